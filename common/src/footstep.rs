@@ -1,0 +1,483 @@
+//! Footstep planner: from a walk request to reference footholds, the gait timeline and the
+//! reference ZMP with single and double support (paper section 3.2, Figure 6 "footstep planner").
+//!
+//! Footholds are numbered in the order they are stood on. Footholds 0 and 1 are the initial feet
+//! (0 is the foot that swings first). Foothold `k >= 2` is placed by the foot of foothold `k - 2`,
+//! while foothold `k - 1` supports. The reference ZMP is a piecewise-linear blend of foothold
+//! positions: constant on the support foot in single support, moving linearly from the support
+//! foot to the new one in double support. The same blend weights form the selection matrix P of
+//! eq. 13 (0/1 in single support, fractional in double support).
+
+use serde::{Deserialize, Serialize};
+
+use crate::params::{StepLimitParams, TimingParams};
+use crate::{Axis, Side};
+
+/// Largest number of steps one request may ask for.
+pub const MAX_STEPS: usize = 2000;
+
+/// What the robot is asked to walk.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WalkRequest {
+    /// Number of steps. The last one brings the feet side by side.
+    pub steps: usize,
+    /// Forward distance of each new foothold from the support foot [m] (0: walk in place).
+    pub step_length_m: f64,
+    /// Lateral distance between the feet [m].
+    pub step_width_m: f64,
+    /// The foot that swings first.
+    pub first_swing: Side,
+    /// Standing time before the first weight shift [s].
+    pub start_delay_s: f64,
+}
+
+/// Why a walk request was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// A field is non-finite or out of its range.
+    #[error("walk.{field} = {value}: allowed range is {allowed}")]
+    OutOfRange {
+        /// Field of [`WalkRequest`].
+        field: &'static str,
+        /// Refused value.
+        value: f64,
+        /// Allowed range.
+        allowed: String,
+    },
+}
+
+/// One foothold of the plan.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Foothold {
+    /// Which foot stands here.
+    pub side: Side,
+    /// Position from the planner [m] (x, y).
+    pub reference: [f64; 2],
+    /// Position once it can no longer change (landed, or swing target frozen) [m].
+    pub fixed: Option<[f64; 2]>,
+}
+
+impl Foothold {
+    /// The fixed position if there is one, else the reference.
+    pub fn position(&self) -> [f64; 2] {
+        self.fixed.unwrap_or(self.reference)
+    }
+}
+
+/// A blend `w f_a + (1 - w) f_b` of two footholds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Anchor {
+    a: usize,
+    b: usize,
+    w: f64,
+}
+
+impl Anchor {
+    fn on(j: usize) -> Self {
+        Self { a: j, b: j, w: 1.0 }
+    }
+    fn between(a: usize, b: usize) -> Self {
+        Self { a, b, w: 0.5 }
+    }
+}
+
+/// What the feet do during a segment of the timeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum SegmentKind {
+    /// Both feet down, ZMP still.
+    Stand,
+    /// Both feet down, ZMP moving between them.
+    Transfer,
+    /// One foot supports while the other swings to foothold `to`.
+    Single {
+        /// Support foothold.
+        support: usize,
+        /// Foothold the swing foot leaves.
+        from: usize,
+        /// Foothold the swing foot lands on.
+        to: usize,
+    },
+}
+
+/// A piece of the timeline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    /// Start [s].
+    pub t0: f64,
+    /// End [s] (infinite for the final stand).
+    pub t1: f64,
+    /// What the feet do.
+    pub kind: SegmentKind,
+    start: Anchor,
+    end: Anchor,
+}
+
+/// Blend weights of at most four footholds; they sum to one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ZmpWeights {
+    /// Foothold indices.
+    pub idx: [usize; 4],
+    /// Weights.
+    pub w: [f64; 4],
+}
+
+impl ZmpWeights {
+    /// Weight of foothold `j` (0 if not involved).
+    pub fn of(&self, j: usize) -> f64 {
+        (0..4).filter(|&i| self.idx[i] == j).map(|i| self.w[i]).sum()
+    }
+
+    /// Weighted position along `axis` using `pos` for each foothold.
+    pub fn blend(&self, axis: Axis, pos: impl Fn(usize) -> [f64; 2]) -> f64 {
+        (0..4)
+            .filter(|&i| self.w[i] != 0.0)
+            .map(|i| self.w[i] * pos(self.idx[i])[axis.index()])
+            .sum()
+    }
+}
+
+/// Reference footholds and the gait timeline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FootstepPlan {
+    footholds: Vec<Foothold>,
+    segments: Vec<Segment>,
+    /// Touchdown time of each foothold (None for the initial feet).
+    touchdown: Vec<Option<f64>>,
+}
+
+impl FootstepPlan {
+    /// Plans `req` from the feet side by side around the origin, checking it against the limits.
+    pub fn new(
+        req: &WalkRequest,
+        timing: &TimingParams,
+        limits: &StepLimitParams,
+    ) -> Result<Self, PlanError> {
+        check(
+            "steps",
+            req.steps as f64,
+            0.0,
+            MAX_STEPS as f64,
+            "steps".into(),
+        )?;
+        check(
+            "step_width_m",
+            req.step_width_m,
+            limits.lateral_min_m,
+            limits.lateral_max_m,
+            "m (step_limits.lateral_min_m..lateral_max_m)".into(),
+        )?;
+        check(
+            "step_length_m",
+            req.step_length_m,
+            limits.sagittal_min_m,
+            limits.sagittal_max_m,
+            "m (step_limits.sagittal_min_m..sagittal_max_m)".into(),
+        )?;
+        check("start_delay_s", req.start_delay_s, 0.0, 3600.0, "s".into())?;
+
+        let w = req.step_width_m;
+        let first = req.first_swing;
+        let mut footholds = Vec::with_capacity(req.steps + 2);
+        let foot = |side: Side, x: f64, y: f64| Foothold {
+            side,
+            reference: [x, y],
+            fixed: Some([x, y]),
+        };
+        footholds.push(foot(first, 0.0, first.lateral_sign() * w / 2.0));
+        footholds.push(foot(first.other(), 0.0, -first.lateral_sign() * w / 2.0));
+        for k in 0..req.steps {
+            let prev = footholds[footholds.len() - 1].reference;
+            let side = footholds[footholds.len() - 2].side;
+            let last = k + 1 == req.steps;
+            let x = if last {
+                prev[0]
+            } else {
+                prev[0] + req.step_length_m
+            };
+            footholds.push(Foothold {
+                side,
+                reference: [x, prev[1] + side.lateral_sign() * w],
+                fixed: None,
+            });
+        }
+
+        let ssp = timing.single_support_s;
+        let dsp = timing.double_support_s;
+        let period = ssp + dsp;
+        let mut segments = Vec::with_capacity(2 * req.steps + 3);
+        let mut t = 0.0;
+        let mut push = |kind, dur: f64, start, end| {
+            segments.push(Segment {
+                t0: t,
+                t1: t + dur,
+                kind,
+                start,
+                end,
+            });
+            t += dur;
+        };
+        if req.steps > 0 {
+            push(
+                SegmentKind::Stand,
+                req.start_delay_s,
+                Anchor::between(0, 1),
+                Anchor::between(0, 1),
+            );
+            // The first and last weight shifts take a whole step period: a 0.1 s shift of the
+            // ZMP from between the feet onto one foot would ask for a needlessly hard start.
+            push(
+                SegmentKind::Transfer,
+                period,
+                Anchor::between(0, 1),
+                Anchor::on(1),
+            );
+            let n = footholds.len();
+            for k in 2..n {
+                push(
+                    SegmentKind::Single {
+                        support: k - 1,
+                        from: k - 2,
+                        to: k,
+                    },
+                    ssp,
+                    Anchor::on(k - 1),
+                    Anchor::on(k - 1),
+                );
+                if k + 1 < n {
+                    push(SegmentKind::Transfer, dsp, Anchor::on(k - 1), Anchor::on(k));
+                } else {
+                    push(
+                        SegmentKind::Transfer,
+                        period,
+                        Anchor::on(k - 1),
+                        Anchor::between(k - 1, k),
+                    );
+                }
+            }
+        }
+        let n = footholds.len();
+        let fin = Anchor::between(n - 2, n - 1);
+        push(SegmentKind::Stand, f64::INFINITY, fin, fin);
+        // Zero-length segments (no start delay, no double support) are dropped.
+        segments.retain(|s| s.t1 > s.t0);
+        let mut touchdown = vec![None; footholds.len()];
+        for s in &segments {
+            if let SegmentKind::Single { to, .. } = s.kind {
+                touchdown[to] = Some(s.t1);
+            }
+        }
+        Ok(Self {
+            footholds,
+            segments,
+            touchdown,
+        })
+    }
+
+    /// All footholds, in stepping order.
+    pub fn footholds(&self) -> &[Foothold] {
+        &self.footholds
+    }
+
+    /// Fixes foothold `j` at `pos` (it landed, or its swing target froze).
+    pub fn fix(&mut self, j: usize, pos: [f64; 2]) {
+        if let Some(f) = self.footholds.get_mut(j) {
+            f.fixed = Some(pos);
+        }
+    }
+
+    /// When foothold `j` is landed on [s] (None for the initial feet, or beyond the plan).
+    pub fn touchdown_time(&self, j: usize) -> Option<f64> {
+        self.touchdown.get(j).copied().flatten()
+    }
+
+    /// The timeline.
+    pub fn segments(&self) -> &[Segment] {
+        &self.segments
+    }
+
+    /// Time at which the walk is over and the robot stands [s].
+    pub fn end_time(&self) -> f64 {
+        self.segments.last().map_or(0.0, |s| s.t0)
+    }
+
+    /// Index of the segment containing `t` (times before 0 map to the first).
+    pub fn segment_index(&self, t: f64) -> usize {
+        self.segments
+            .partition_point(|s| s.t1 <= t)
+            .min(self.segments.len() - 1)
+    }
+
+    /// Blend weights of the reference ZMP at time `t`: the selection of eq. 13.
+    pub fn weights_at(&self, t: f64) -> ZmpWeights {
+        self.weights_in(self.segment_index(t), t)
+    }
+
+    fn weights_in(&self, i: usize, t: f64) -> ZmpWeights {
+        let s = &self.segments[i];
+        let r = if s.t1.is_finite() && s.t1 > s.t0 {
+            ((t - s.t0) / (s.t1 - s.t0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let (a, b) = (s.start, s.end);
+        ZmpWeights {
+            idx: [a.a, a.b, b.a, b.b],
+            w: [
+                (1.0 - r) * a.w,
+                (1.0 - r) * (1.0 - a.w),
+                r * b.w,
+                r * (1.0 - b.w),
+            ],
+        }
+    }
+
+    /// Reference ZMP at `t` along `axis`, with fixed footholds where they are and the others at
+    /// their reference.
+    pub fn zmp_ref(&self, t: f64, axis: Axis) -> f64 {
+        self.weights_at(t)
+            .blend(axis, |j| self.footholds[j].position())
+    }
+
+    /// Reference capture point at `t`: the bounded solution of `xid = omega (xi - z_ref)`
+    /// (eq. 17) for the piecewise-linear reference ZMP, found backwards from the final stand
+    /// where xi = z. It is the xi_ref of the capture-point control law (eq. 18-19).
+    pub fn cp_ref(&self, t: f64, axis: Axis, omega: f64) -> f64 {
+        let pos = |j: usize| self.footholds[j].position();
+        let z_at = |i: usize, t: f64| self.weights_in(i, t).blend(axis, pos);
+        let cur = self.segment_index(t);
+        let last = self.segments.len() - 1;
+        // xi at the end of segment i, walking back from the final stand.
+        let mut xi_end = z_at(last, self.segments[last].t0);
+        for i in (cur..last).rev() {
+            let s = &self.segments[i];
+            let (z0, z1) = (z_at(i, s.t0), z_at(i, s.t1));
+            let slope = (z1 - z0) / (s.t1 - s.t0);
+            let xi_start = z0 + slope / omega + (xi_end - z1 - slope / omega) * (-omega * (s.t1 - s.t0)).exp();
+            if i == cur {
+                let z = z_at(i, t);
+                return z + slope / omega + (xi_end - z1 - slope / omega) * (omega * (t - s.t1)).exp();
+            }
+            xi_end = xi_start;
+        }
+        // In the final stand.
+        z_at(last, t)
+    }
+}
+
+fn check(field: &'static str, value: f64, lo: f64, hi: f64, unit: String) -> Result<(), PlanError> {
+    if value.is_finite() && value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(PlanError::OutOfRange {
+            field,
+            value,
+            allowed: format!("[{lo}, {hi}] {unit}"),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::WalkingParams;
+    use approx::assert_relative_eq;
+
+    fn plan(steps: usize, length: f64) -> FootstepPlan {
+        let p = WalkingParams::paper();
+        let req = WalkRequest {
+            steps,
+            step_length_m: length,
+            step_width_m: 0.22,
+            first_swing: Side::Left,
+            start_delay_s: 0.5,
+        };
+        FootstepPlan::new(&req, &p.timing, &p.step_limits).expect("plan")
+    }
+
+    #[test]
+    fn footholds_alternate_and_advance() {
+        let pl = plan(4, 0.2);
+        let f = pl.footholds();
+        assert_eq!(f.len(), 6);
+        for k in 2..6 {
+            assert_eq!(f[k].side, f[k - 2].side);
+            assert_ne!(f[k].side, f[k - 1].side);
+            let dy = f[k].reference[1] - f[k - 1].reference[1];
+            assert_relative_eq!(dy, f[k].side.lateral_sign() * 0.22, epsilon = 1e-12);
+        }
+        assert_relative_eq!(f[4].reference[0], 0.6, epsilon = 1e-12);
+        // The last step closes the feet.
+        assert_relative_eq!(f[5].reference[0], f[4].reference[0], epsilon = 1e-12);
+    }
+
+    #[test]
+    fn zmp_ref_is_continuous_and_on_the_support_foot_in_single_support() {
+        let pl = plan(3, 0.1);
+        let mut prev = pl.zmp_ref(0.0, Axis::Y);
+        let mut t = 0.0;
+        while t < pl.end_time() + 1.0 {
+            let z = pl.zmp_ref(t, Axis::Y);
+            assert!((z - prev).abs() < 0.22 * 0.001 / 0.1 + 1e-9, "jump at {t}");
+            prev = z;
+            if let SegmentKind::Single { support, .. } = pl.segments()[pl.segment_index(t)].kind {
+                assert_relative_eq!(z, pl.footholds()[support].position()[1], epsilon = 1e-12);
+            }
+            t += 0.001;
+        }
+        let w = pl.weights_at(1.0);
+        assert_relative_eq!(w.w.iter().sum::<f64>(), 1.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn cp_ref_obeys_the_cp_dynamics() {
+        let pl = plan(5, 0.15);
+        let omega = (9.81f64 / 0.77).sqrt();
+        for axis in [Axis::X, Axis::Y] {
+            let mut t = 0.01;
+            while t < pl.end_time() + 0.5 {
+                let dt = 1e-5;
+                let d = (pl.cp_ref(t + dt, axis, omega) - pl.cp_ref(t - dt, axis, omega)) / (2.0 * dt);
+                let rhs = omega * (pl.cp_ref(t, axis, omega) - pl.zmp_ref(t, axis));
+                // Away from the kinks of z_ref the central difference is exact to O(dt^2).
+                let near_kink = pl
+                    .segments()
+                    .iter()
+                    .any(|s| (s.t0 - t).abs() < 2.0 * dt);
+                if !near_kink {
+                    assert!((d - rhs).abs() < 1e-5, "axis {axis:?} t {t}: {d} vs {rhs}");
+                }
+                t += 0.0137;
+            }
+            // At rest in the end.
+            let end = pl.end_time() + 10.0;
+            assert_relative_eq!(pl.cp_ref(end, axis, omega), pl.zmp_ref(end, axis), epsilon = 1e-12);
+        }
+    }
+
+    #[test]
+    fn bad_requests_name_the_field() {
+        let p = WalkingParams::paper();
+        let mut req = WalkRequest {
+            steps: 2,
+            step_length_m: 0.0,
+            step_width_m: 0.1,
+            first_swing: Side::Right,
+            start_delay_s: 0.0,
+        };
+        let e = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect_err("too narrow");
+        assert!(e.to_string().contains("walk.step_width_m"), "{e}");
+        req.step_width_m = 0.2;
+        req.step_length_m = f64::NAN;
+        let e = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect_err("nan");
+        assert!(e.to_string().contains("walk.step_length_m"), "{e}");
+    }
+
+    #[test]
+    fn zero_steps_is_standing() {
+        let pl = plan(0, 0.0);
+        assert_eq!(pl.segments().len(), 1);
+        assert_eq!(pl.segments()[0].kind, SegmentKind::Stand);
+        assert_relative_eq!(pl.zmp_ref(3.0, Axis::Y), 0.0, epsilon = 1e-12);
+    }
+}

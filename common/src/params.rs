@@ -1,0 +1,488 @@
+//! Walking-controller parameters: one struct per component, parsed from TOML with serde and
+//! validated with messages that name the key and the allowed range.
+//!
+//! The single default configuration is `common/config/walking.toml` (Table 1 of the paper); it is
+//! embedded at compile time so that every binary and test reads the same file. A scenario or launch
+//! profile may override individual keys with a table of the same shape ([`WalkingParams::with_overrides`]).
+
+use serde::{Deserialize, Serialize};
+
+/// The default configuration file, embedded. Its values are Table 1 of the paper where it has them.
+pub const DEFAULT_WALKING_TOML: &str = include_str!("../config/walking.toml");
+
+/// Why a configuration was refused. Every variant names the offending key as a dotted path.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    /// The TOML text could not be parsed, or a key is unknown, missing or of the wrong type.
+    #[error("{key}: {message}")]
+    Parse {
+        /// Dotted path of the key (empty when the text itself is malformed).
+        key: String,
+        /// What the parser said.
+        message: String,
+    },
+    /// A value lies outside its allowed range.
+    #[error("{key} = {value}: allowed range is {allowed}")]
+    OutOfRange {
+        /// Dotted path of the key.
+        key: &'static str,
+        /// The refused value.
+        value: f64,
+        /// The allowed range, written as an interval with units.
+        allowed: String,
+    },
+    /// Values that are each in range but contradict each other.
+    #[error("{key}: {reason}")]
+    Inconsistent {
+        /// Dotted path of the key that has to change.
+        key: &'static str,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Physical model of the robot as the pattern generator sees it (LIPM, eq. 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelParams {
+    /// Total mass M [kg].
+    pub mass_kg: f64,
+    /// Constant CoM height h [m].
+    pub com_height_m: f64,
+    /// Gravity g [m/s^2].
+    pub gravity_mps2: f64,
+}
+
+impl ModelParams {
+    /// Natural frequency of the pendulum, omega = sqrt(g / h) [1/s] (eq. 15).
+    pub fn omega(&self) -> f64 {
+        (self.gravity_mps2 / self.com_height_m).sqrt()
+    }
+}
+
+/// Gait timing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimingParams {
+    /// Period of the pattern-generator tick [s] (200 Hz).
+    pub control_period_s: f64,
+    /// Single-support time T_SSP [s].
+    pub single_support_s: f64,
+    /// Double-support time T_DSP [s].
+    pub double_support_s: f64,
+}
+
+impl TimingParams {
+    /// One step: T_SSP + T_DSP [s].
+    pub fn step_period_s(&self) -> f64 {
+        self.single_support_s + self.double_support_s
+    }
+}
+
+/// The MPC of eq. 9-14.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MpcParams {
+    /// Sampling interval Ts of the prediction model [s] (eq. 5).
+    pub sample_time_s: f64,
+    /// Horizon N, in samples (eq. 6-8).
+    pub horizon_steps: usize,
+    /// Weight alpha of the CoM velocity (eq. 9).
+    pub alpha: f64,
+    /// Weight beta of the ZMP tracking error (eq. 9).
+    pub beta: f64,
+    /// Weight gamma of the CoM jerk (eq. 9).
+    pub gamma: f64,
+    /// Weight mu of the footstep variations (eq. 11).
+    pub mu: f64,
+    /// Number m of future footholds the MPC may move (eq. 11).
+    pub adjustable_steps: usize,
+    /// When false the footholds are fixed (dF = 0): the plain ZMP-constrained MPC of Figure 4.
+    pub footstep_adjustment: bool,
+    /// Length l of the allowed ZMP region around the reference ZMP [m] (eq. 12, S = l/2).
+    pub zmp_region_length_m: f64,
+    /// Bound consecutive adjustable footholds too, not only support -> next (extends eq. 14).
+    pub chain_step_limits: bool,
+}
+
+/// Kinematic step limits of eq. 14, between the support foot and the next foothold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StepLimitParams {
+    /// Lmin: smallest lateral distance between the feet [m].
+    pub lateral_min_m: f64,
+    /// Lmax: largest lateral distance between the feet [m].
+    pub lateral_max_m: f64,
+    /// Smallest forward distance of the next foothold from the support foot [m] (negative: behind).
+    pub sagittal_min_m: f64,
+    /// Largest forward distance of the next foothold from the support foot [m].
+    pub sagittal_max_m: f64,
+}
+
+/// Capture-point control (eq. 18-20) and the CP-error filter (section 3.6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CpParams {
+    /// Gain k_cp of eq. 19, > 1.
+    pub k_cp: f64,
+    /// Half-width of the dead zone on the CP error [m].
+    pub dead_zone_m: f64,
+    /// Cut-off of the first-order low-pass filter on the CP error [Hz].
+    pub filter_cutoff_hz: f64,
+}
+
+/// Swing-foot trajectory (section 3.4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwingParams {
+    /// Share rho of T_SSP spent lifting; landing takes (1 - rho) T_SSP.
+    pub rho: f64,
+    /// The horizontal target is frozen for this long before touchdown [s].
+    pub freeze_s: f64,
+    /// Apex height of the swing foot above its start [m].
+    pub height_m: f64,
+}
+
+/// Sole geometry.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FootParams {
+    /// Sole length along x [m].
+    pub length_m: f64,
+    /// Sole width along y [m].
+    pub width_m: f64,
+}
+
+impl FootParams {
+    /// Half size of the sole along an axis [m].
+    pub fn half_extent(&self, axis: crate::Axis) -> f64 {
+        match axis {
+            crate::Axis::X => 0.5 * self.length_m,
+            crate::Axis::Y => 0.5 * self.width_m,
+        }
+    }
+}
+
+/// Damping stabilizer of eq. 25.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StabilizerParams {
+    /// k_damping of eq. 25 [m/(N s)] (or [rad/(N m s)] for torques).
+    pub damping_gain: f64,
+    /// T_r of the support leg [s].
+    pub recovery_time_support_s: f64,
+    /// T_r of the swing leg [s].
+    pub recovery_time_swing_s: f64,
+}
+
+/// Every parameter of the walking controller. Build it with [`WalkingParams::paper`],
+/// [`WalkingParams::from_toml_str`] or [`WalkingParams::with_overrides`]; all of them validate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WalkingParams {
+    /// Robot model.
+    pub model: ModelParams,
+    /// Gait timing.
+    pub timing: TimingParams,
+    /// MPC.
+    pub mpc: MpcParams,
+    /// Step limits.
+    pub step_limits: StepLimitParams,
+    /// Capture-point control.
+    pub cp: CpParams,
+    /// Swing foot.
+    pub swing: SwingParams,
+    /// Sole.
+    pub foot: FootParams,
+    /// Stabilizer.
+    pub stabilizer: StabilizerParams,
+}
+
+/// Largest horizon accepted, in samples: bounds the QP size and so the solve time.
+pub const MAX_HORIZON_STEPS: usize = 60;
+/// Largest number of adjustable footholds accepted.
+pub const MAX_ADJUSTABLE_STEPS: usize = 4;
+
+impl WalkingParams {
+    /// The default configuration (`common/config/walking.toml`).
+    pub fn paper() -> Self {
+        // The embedded file is checked by the unit test `default_file_parses_and_validates`.
+        Self::from_toml_str(DEFAULT_WALKING_TOML)
+            .expect("embedded common/config/walking.toml is valid")
+    }
+
+    /// Parses and validates a complete configuration.
+    pub fn from_toml_str(text: &str) -> Result<Self, ParamError> {
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ParamError::Parse {
+            key: String::new(),
+            message: e.message().to_string(),
+        })?;
+        Self::from_table(table)
+    }
+
+    /// The default configuration with some keys replaced by `overrides`, a table of the same shape
+    /// (for example `{ cp = { k_cp = 3.0 } }`). Unknown keys are refused.
+    pub fn with_overrides(overrides: &toml::Table) -> Result<Self, ParamError> {
+        let mut base: toml::Table =
+            DEFAULT_WALKING_TOML
+                .parse()
+                .map_err(|e: toml::de::Error| ParamError::Parse {
+                    key: String::new(),
+                    message: e.message().to_string(),
+                })?;
+        merge_tables(&mut base, overrides, "")?;
+        Self::from_table(base)
+    }
+
+    fn from_table(table: toml::Table) -> Result<Self, ParamError> {
+        let params: WalkingParams =
+            serde_path_to_error::deserialize(table).map_err(|e| ParamError::Parse {
+                key: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// Checks every value against its allowed range and the values against each other.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        use Bound::{Closed, Open};
+        let m = &self.model;
+        range("model.mass_kg", m.mass_kg, Open(0.0), Closed(1000.0), "kg")?;
+        range("model.com_height_m", m.com_height_m, Open(0.05), Closed(3.0), "m")?;
+        range("model.gravity_mps2", m.gravity_mps2, Open(0.0), Closed(30.0), "m/s^2")?;
+
+        let t = &self.timing;
+        range("timing.control_period_s", t.control_period_s, Closed(0.0005), Closed(0.05), "s")?;
+        range("timing.single_support_s", t.single_support_s, Closed(0.1), Closed(5.0), "s")?;
+        range("timing.double_support_s", t.double_support_s, Closed(0.0), Closed(2.0), "s")?;
+
+        let c = &self.mpc;
+        range("mpc.sample_time_s", c.sample_time_s, Closed(0.005), Closed(0.5), "s")?;
+        range(
+            "mpc.horizon_steps",
+            c.horizon_steps as f64,
+            Closed(2.0),
+            Closed(MAX_HORIZON_STEPS as f64),
+            "samples",
+        )?;
+        range("mpc.alpha", c.alpha, Closed(0.0), Closed(1e12), "")?;
+        range("mpc.beta", c.beta, Open(0.0), Closed(1e12), "")?;
+        range("mpc.gamma", c.gamma, Open(0.0), Closed(1e12), "")?;
+        range("mpc.mu", c.mu, Open(0.0), Closed(1e14), "")?;
+        range(
+            "mpc.adjustable_steps",
+            c.adjustable_steps as f64,
+            Closed(0.0),
+            Closed(MAX_ADJUSTABLE_STEPS as f64),
+            "footholds",
+        )?;
+        range("mpc.zmp_region_length_m", c.zmp_region_length_m, Open(0.0), Closed(1.0), "m")?;
+        if c.sample_time_s < t.control_period_s {
+            return Err(ParamError::Inconsistent {
+                key: "mpc.sample_time_s",
+                reason: format!(
+                    "{} s is shorter than timing.control_period_s = {} s",
+                    c.sample_time_s, t.control_period_s
+                ),
+            });
+        }
+
+        let s = &self.step_limits;
+        range("step_limits.lateral_min_m", s.lateral_min_m, Closed(0.0), Closed(2.0), "m")?;
+        range("step_limits.lateral_max_m", s.lateral_max_m, Open(0.0), Closed(2.0), "m")?;
+        range("step_limits.sagittal_min_m", s.sagittal_min_m, Closed(-2.0), Closed(2.0), "m")?;
+        range("step_limits.sagittal_max_m", s.sagittal_max_m, Closed(-2.0), Closed(2.0), "m")?;
+        if s.lateral_max_m <= s.lateral_min_m {
+            return Err(ParamError::Inconsistent {
+                key: "step_limits.lateral_max_m",
+                reason: format!("must exceed step_limits.lateral_min_m = {}", s.lateral_min_m),
+            });
+        }
+        if s.sagittal_max_m <= s.sagittal_min_m {
+            return Err(ParamError::Inconsistent {
+                key: "step_limits.sagittal_max_m",
+                reason: format!("must exceed step_limits.sagittal_min_m = {}", s.sagittal_min_m),
+            });
+        }
+
+        let p = &self.cp;
+        range("cp.k_cp", p.k_cp, Open(1.0), Closed(20.0), "")?;
+        range("cp.dead_zone_m", p.dead_zone_m, Closed(0.0), Closed(0.5), "m")?;
+        // The Nyquist limit of the 200 Hz tick bounds the cut-off.
+        let nyquist = 0.5 / t.control_period_s;
+        range("cp.filter_cutoff_hz", p.filter_cutoff_hz, Open(0.0), Open(nyquist), "Hz")?;
+
+        let w = &self.swing;
+        range("swing.rho", w.rho, Open(0.0), Open(1.0), "")?;
+        range("swing.freeze_s", w.freeze_s, Closed(0.0), Open(t.single_support_s), "s")?;
+        range("swing.height_m", w.height_m, Closed(0.0), Closed(0.5), "m")?;
+
+        let f = &self.foot;
+        range("foot.length_m", f.length_m, Open(0.0), Closed(1.0), "m")?;
+        range("foot.width_m", f.width_m, Open(0.0), Closed(1.0), "m")?;
+
+        let b = &self.stabilizer;
+        range("stabilizer.damping_gain", b.damping_gain, Closed(0.0), Closed(1.0), "")?;
+        range(
+            "stabilizer.recovery_time_support_s",
+            b.recovery_time_support_s,
+            Open(0.0),
+            Closed(100.0),
+            "s",
+        )?;
+        range(
+            "stabilizer.recovery_time_swing_s",
+            b.recovery_time_swing_s,
+            Open(0.0),
+            Closed(100.0),
+            "s",
+        )?;
+        Ok(())
+    }
+}
+
+/// One end of an allowed interval.
+#[derive(Debug, Clone, Copy)]
+pub enum Bound {
+    /// The end itself is allowed.
+    Closed(f64),
+    /// The end itself is not allowed.
+    Open(f64),
+}
+
+/// Checks `lo <= value <= hi` (or strict, per bound) and that `value` is finite.
+pub fn range(
+    key: &'static str,
+    value: f64,
+    lo: Bound,
+    hi: Bound,
+    unit: &str,
+) -> Result<(), ParamError> {
+    let ok_lo = match lo {
+        Bound::Closed(l) => value >= l,
+        Bound::Open(l) => value > l,
+    };
+    let ok_hi = match hi {
+        Bound::Closed(h) => value <= h,
+        Bound::Open(h) => value < h,
+    };
+    if value.is_finite() && ok_lo && ok_hi {
+        return Ok(());
+    }
+    let (lb, l) = match lo {
+        Bound::Closed(l) => ('[', l),
+        Bound::Open(l) => ('(', l),
+    };
+    let (hb, h) = match hi {
+        Bound::Closed(h) => (']', h),
+        Bound::Open(h) => (')', h),
+    };
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
+    Err(ParamError::OutOfRange {
+        key,
+        value,
+        allowed: format!("{lb}{l}, {h}{hb}{unit}"),
+    })
+}
+
+/// Replaces the leaves of `base` by those of `over`, recursively; refuses keys `base` lacks.
+fn merge_tables(base: &mut toml::Table, over: &toml::Table, prefix: &str) -> Result<(), ParamError> {
+    for (key, value) in over {
+        let path = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        match (base.get_mut(key), value) {
+            (None, _) => {
+                return Err(ParamError::Parse {
+                    key: path,
+                    message: "unknown parameter".into(),
+                });
+            }
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o, &path)?,
+            (Some(toml::Value::Table(_)), _) => {
+                return Err(ParamError::Parse {
+                    key: path,
+                    message: "expected a table of parameters".into(),
+                });
+            }
+            (Some(slot), v) => *slot = v.clone(),
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_file_parses_and_validates() {
+        let p = WalkingParams::from_toml_str(DEFAULT_WALKING_TOML).expect("default parses");
+        // Table 1 of the paper.
+        assert_eq!(p.mpc.alpha, 150.0);
+        assert_eq!(p.mpc.beta, 200000.0);
+        assert_eq!(p.mpc.gamma, 1.0);
+        assert_eq!(p.mpc.mu, 1.0e6);
+        assert_eq!(p.mpc.adjustable_steps, 2);
+        assert_eq!(p.mpc.zmp_region_length_m, 0.02);
+        assert_eq!(p.step_limits.lateral_max_m, 0.3);
+        assert_eq!(p.step_limits.lateral_min_m, 0.18);
+        assert_eq!(p.model.com_height_m, 0.77);
+        assert_eq!(p.timing.single_support_s, 0.7);
+        assert_eq!(p.timing.double_support_s, 0.1);
+        assert_eq!(p.mpc.sample_time_s, 0.1);
+        assert!((p.mpc.horizon_steps as f64 * p.mpc.sample_time_s - 1.5).abs() < 1e-12);
+        assert_eq!(WalkingParams::paper(), p);
+    }
+
+    #[test]
+    fn override_replaces_one_key() {
+        let over: toml::Table = "[cp]\nk_cp = 3.5".parse().expect("toml");
+        let p = WalkingParams::with_overrides(&over).expect("valid");
+        assert_eq!(p.cp.k_cp, 3.5);
+        assert_eq!(p.cp.dead_zone_m, WalkingParams::paper().cp.dead_zone_m);
+    }
+
+    #[test]
+    fn out_of_range_names_key_and_range() {
+        let over: toml::Table = "[cp]\nk_cp = 0.5".parse().expect("toml");
+        let err = WalkingParams::with_overrides(&over).expect_err("k_cp <= 1 refused");
+        let msg = err.to_string();
+        assert!(msg.contains("cp.k_cp"), "{msg}");
+        assert!(msg.contains("(1, 20]"), "{msg}");
+    }
+
+    #[test]
+    fn unknown_and_mistyped_keys_are_named() {
+        let over: toml::Table = "[mpc]\nalpah = 1.0".parse().expect("toml");
+        let msg = WalkingParams::with_overrides(&over).expect_err("unknown").to_string();
+        assert!(msg.contains("mpc.alpah"), "{msg}");
+
+        let over: toml::Table = "[mpc]\nhorizon_steps = \"fifteen\"".parse().expect("toml");
+        let msg = WalkingParams::with_overrides(&over).expect_err("mistyped").to_string();
+        assert!(msg.contains("mpc.horizon_steps"), "{msg}");
+    }
+
+    #[test]
+    fn inconsistent_limits_are_refused() {
+        let over: toml::Table = "[step_limits]\nlateral_max_m = 0.1".parse().expect("toml");
+        let msg = WalkingParams::with_overrides(&over).expect_err("Lmax < Lmin").to_string();
+        assert!(msg.contains("step_limits.lateral_max_m"), "{msg}");
+    }
+
+    #[test]
+    fn non_finite_is_refused() {
+        let over: toml::Table = "[mpc]\nbeta = nan".parse().expect("toml");
+        assert!(matches!(
+            WalkingParams::with_overrides(&over),
+            Err(ParamError::OutOfRange { key: "mpc.beta", .. })
+        ));
+    }
+}

@@ -1,0 +1,529 @@
+//! The walking-pattern generator: footstep planner, capture-point control and the
+//! footstep-adjusting MPC composed into one 200 Hz step (paper Figure 6).
+//!
+//! Each tick at time t, from the estimated CoM position and velocity:
+//! 1. footholds whose swing target froze (last `freeze_s` of single support) are fixed;
+//! 2. per axis, the CP error `xi - xi_ref(t)` is low-pass filtered (section 3.6) and turned into
+//!    `dz = k_cp dead_zone(dxi)` (eq. 19-20); `Z_des = Z_ref + dz` over the horizon (eq. 21-22);
+//! 3. the MPC (eq. 9-14, 23) is solved from `x_k = [x, xd, omega^2 (x - z_cmd)]`, where `z_cmd` is
+//!    the ZMP the last plan commands now. Only position and velocity are fed back; the
+//!    acceleration comes from the command, never from a measurement, so the loop has no
+//!    algebraic feedback of the ZMP (the ill-posedness the paper avoids, section 1);
+//! 4. the swing foot is re-targeted to `F_ref + dF_1` (eq. 24).
+//!
+//! The answer is a [`Plan`]: the CoM and ZMP over the next `N Ts` as a trajectory object that a
+//! faster loop samples without the solver.
+//!
+//! Fallback: if a solve fails (solver status or non-finite data), the tick returns the last valid
+//! plan, which stays usable until its horizon ends (1.5 s with Table 1), and counts the failure;
+//! footholds keep their last adjustment. If no valid plan covers the tick, the generator builds
+//! the nominal plan, ZMP on the reference with no footstep change, from the current state, and
+//! only if that is impossible too (non-finite state) does the tick return an error.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::cp_control::CpController;
+use crate::filter::{FilterError, LowPass};
+use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest};
+use crate::lipm::{Prediction, advance, capture_point, CartTable};
+use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
+use crate::params::{MAX_HORIZON_STEPS, WalkingParams};
+use crate::swing::{FootState, SwingTrajectory};
+use crate::{Axis, Side};
+
+/// Why the pattern generator could not be built or could not produce any plan.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PatternError {
+    /// The walk request is out of range.
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    /// The MPC could not be set up.
+    #[error("MPC setup: {0}")]
+    Setup(MpcError),
+    /// The CP filter could not be built.
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+    /// The estimated state is not finite and there is no plan to fall back to.
+    #[error("non-finite CoM estimate and no valid plan to fall back to")]
+    NoPlan,
+}
+
+/// Estimated CoM state, per axis (x, y).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ComEstimate {
+    /// Position [m].
+    pub pos: [f64; 2],
+    /// Velocity [m/s].
+    pub vel: [f64; 2],
+}
+
+/// The CoM and ZMP over the horizon, from one solve: piecewise-constant jerk (eq. 5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    /// Time of the first sample [s].
+    pub t0: f64,
+    /// Ts [s].
+    pub ts: f64,
+    /// Number of intervals.
+    pub n: usize,
+    /// h / g [s^2].
+    pub h_over_g: f64,
+    /// State at the start of each interval, per axis.
+    states: [[Vector3<f64>; MAX_HORIZON_STEPS + 1]; 2],
+    /// Jerk of each interval, per axis [m/s^3].
+    jerk: [[f64; MAX_HORIZON_STEPS]; 2],
+}
+
+/// One axis of a plan at an instant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlanSample {
+    /// CoM position [m].
+    pub pos: f64,
+    /// CoM velocity [m/s].
+    pub vel: f64,
+    /// CoM acceleration [m/s^2].
+    pub acc: f64,
+    /// ZMP [m].
+    pub zmp: f64,
+}
+
+impl Plan {
+    fn new(t0: f64, ts: f64, n: usize, h_over_g: f64) -> Self {
+        Self {
+            t0,
+            ts,
+            n,
+            h_over_g,
+            states: [[Vector3::zeros(); MAX_HORIZON_STEPS + 1]; 2],
+            jerk: [[0.0; MAX_HORIZON_STEPS]; 2],
+        }
+    }
+
+    fn set_axis(&mut self, axis: Axis, x0: Vector3<f64>, jerk: impl Iterator<Item = f64>) {
+        let a = axis.index();
+        self.states[a][0] = x0;
+        for (i, u) in jerk.take(self.n).enumerate() {
+            self.jerk[a][i] = u;
+            self.states[a][i + 1] = advance(&self.states[a][i], u, self.ts);
+        }
+    }
+
+    /// End of the horizon [s]: past it the plan says nothing.
+    pub fn valid_until(&self) -> f64 {
+        self.t0 + self.n as f64 * self.ts
+    }
+
+    /// Whether `t` lies within the plan.
+    pub fn covers(&self, t: f64) -> bool {
+        t >= self.t0 - 1e-12 && t <= self.valid_until()
+    }
+
+    /// Sample of `axis` at `t` (clamped to the plan's span).
+    pub fn sample(&self, axis: Axis, t: f64) -> PlanSample {
+        let a = axis.index();
+        let tau = (t - self.t0).clamp(0.0, self.n as f64 * self.ts);
+        let i = ((tau / self.ts).floor() as usize).min(self.n - 1);
+        let x = advance(&self.states[a][i], self.jerk[a][i], tau - i as f64 * self.ts);
+        PlanSample {
+            pos: x[0],
+            vel: x[1],
+            acc: x[2],
+            zmp: x[0] - self.h_over_g * x[2],
+        }
+    }
+}
+
+/// How a tick's plan was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum PlanSource {
+    /// Both axes' QPs solved this tick.
+    Solved,
+    /// A solve failed; the last valid plan is reused.
+    LastPlan,
+    /// A solve failed and no plan covered the tick: ZMP on the reference, no footstep change.
+    Nominal,
+}
+
+/// Per-axis diagnostics of one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AxisReport {
+    /// Reference ZMP now (centre of the allowed region) [m].
+    pub zmp_ref: f64,
+    /// Desired ZMP now, z_ref + dz (eq. 20) [m].
+    pub zmp_des: f64,
+    /// ZMP the plan commands now [m].
+    pub zmp_cmd: f64,
+    /// Measured capture point [m].
+    pub cp: f64,
+    /// Reference capture point [m].
+    pub cp_ref: f64,
+    /// Filtered CP error [m].
+    pub cp_error: f64,
+    /// dz of eq. 20 plus any injected ZMP offset [m].
+    pub dz: f64,
+    /// Lower and upper bound of the allowed ZMP region now [m].
+    pub region: (f64, f64),
+}
+
+/// What one tick produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// The plan to execute from now on.
+    pub plan: Plan,
+    /// Where it came from.
+    pub source: PlanSource,
+    /// Per axis (x, y).
+    pub axes: [AxisReport; 2],
+    /// Left and right foot now.
+    pub feet: [FootState; 2],
+    /// Whether the left and right foot are on the ground.
+    pub contact: [bool; 2],
+    /// Index of the first foothold that can still move.
+    pub next_foothold: usize,
+    /// Solve time is measured by the caller; iterations per axis are here.
+    pub iterations: [u32; 2],
+}
+
+/// Counters over the generator's life.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PatternCounters {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks whose QP failed (either axis).
+    pub qp_failures: u64,
+    /// Ticks that reused the last plan.
+    pub fallback_last_plan: u64,
+    /// Ticks that fell back to the nominal plan.
+    pub fallback_nominal: u64,
+}
+
+/// The pattern generator. Build with [`PatternGenerator::new`], then call [`PatternGenerator::tick`]
+/// every `timing.control_period_s`.
+#[derive(Debug)]
+pub struct PatternGenerator {
+    params: WalkingParams,
+    plan: FootstepPlan,
+    mpc: [AxisMpc; 2],
+    inputs: [AxisInput; 2],
+    filters: [LowPass; 2],
+    cp: CpController,
+    omega: f64,
+    /// Current variation of every foothold, per axis (0 until the MPC moves it).
+    df: Vec<[f64; 2]>,
+    next_unfixed: usize,
+    swing: Option<(usize, SwingTrajectory)>,
+    last: Option<Plan>,
+    pzs: nalgebra::DMatrix<f64>,
+    pzu: nalgebra::DMatrix<f64>,
+    counters: PatternCounters,
+}
+
+impl PatternGenerator {
+    /// A generator for `request` with `params`.
+    pub fn new(params: &WalkingParams, request: &WalkRequest) -> Result<Self, PatternError> {
+        let plan = FootstepPlan::new(request, &params.timing, &params.step_limits)?;
+        let mpc = [
+            AxisMpc::new(params).map_err(PatternError::Setup)?,
+            AxisMpc::new(params).map_err(PatternError::Setup)?,
+        ];
+        let inputs = [mpc[0].blank_input(), mpc[1].blank_input()];
+        let fs = 1.0 / params.timing.control_period_s;
+        let lp = LowPass::new(params.cp.filter_cutoff_hz, fs)?;
+        let model = CartTable::new(
+            params.mpc.sample_time_s,
+            params.model.com_height_m,
+            params.model.gravity_mps2,
+        );
+        let pred = Prediction::new(&model, params.mpc.horizon_steps);
+        let next_unfixed = plan
+            .footholds()
+            .iter()
+            .position(|f| f.fixed.is_none())
+            .unwrap_or(plan.footholds().len());
+        Ok(Self {
+            params: *params,
+            df: vec![[0.0; 2]; plan.footholds().len()],
+            plan,
+            mpc,
+            inputs,
+            filters: [lp, lp],
+            cp: CpController::new(&params.cp),
+            omega: params.model.omega(),
+            next_unfixed,
+            swing: None,
+            last: None,
+            pzs: pred.pzs,
+            pzu: pred.pzu,
+            counters: PatternCounters::default(),
+        })
+    }
+
+    /// The footstep plan with the footholds fixed so far.
+    pub fn footsteps(&self) -> &FootstepPlan {
+        &self.plan
+    }
+
+    /// Current variation dF of foothold `j` per axis [m].
+    pub fn variation(&self, j: usize) -> [f64; 2] {
+        self.df.get(j).copied().unwrap_or([0.0; 2])
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> PatternCounters {
+        self.counters
+    }
+
+    /// Parameters in use.
+    pub fn params(&self) -> &WalkingParams {
+        &self.params
+    }
+
+    /// Where foothold `j` is meant to be now: fixed, or reference plus variation.
+    pub fn target(&self, j: usize) -> [f64; 2] {
+        let f = &self.plan.footholds()[j];
+        f.fixed.unwrap_or_else(|| {
+            let d = self.df[j];
+            [f.reference[0] + d[0], f.reference[1] + d[1]]
+        })
+    }
+
+    /// The QPs of the last tick as dense data (x, y), for dumps and external checks.
+    pub fn dense_problems(&self) -> [crate::mpc::DenseQp; 2] {
+        [self.mpc[0].dense_problem(), self.mpc[1].dense_problem()]
+    }
+
+    /// Raw solver solutions of the last tick (x, y).
+    pub fn raw_solutions(&self) -> [Vec<f64>; 2] {
+        [
+            self.mpc[0].raw_solution().0.to_vec(),
+            self.mpc[1].raw_solution().0.to_vec(),
+        ]
+    }
+
+    /// One 200 Hz tick at time `t` [s] with the estimated CoM and an injected ZMP offset per axis
+    /// (the paper's Figure 7 disturbance, 0 in normal use).
+    pub fn tick(
+        &mut self,
+        t: f64,
+        com: &ComEstimate,
+        zmp_offset: [f64; 2],
+    ) -> Result<TickOutput, PatternError> {
+        self.counters.ticks += 1;
+        self.fix_frozen(t);
+        let ts = self.params.mpc.sample_time_s;
+        let n = self.params.mpc.horizon_steps;
+        let m = self.mpc[0].adjustable();
+        let lim = self.params.step_limits;
+        let half = 0.5 * self.params.mpc.zmp_region_length_m;
+        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
+
+        let mut reports = [AxisReport {
+            zmp_ref: 0.0,
+            zmp_des: 0.0,
+            zmp_cmd: 0.0,
+            cp: 0.0,
+            cp_ref: 0.0,
+            cp_error: 0.0,
+            dz: 0.0,
+            region: (0.0, 0.0),
+        }; 2];
+        let omega = self.omega;
+        for axis in Axis::BOTH {
+            let a = axis.index();
+            let (pos, vel) = (com.pos[a], com.vel[a]);
+            let z_cmd = match &self.last {
+                Some(p) if p.covers(t) => p.sample(axis, t).zmp,
+                _ => pos,
+            };
+            let xi = capture_point(pos, vel, omega);
+            let xi_ref = self.plan.cp_ref(t, axis, omega);
+            let err = self.filters[a].update(xi - xi_ref);
+            let dz = self.cp.delta_zmp(err) + zmp_offset[a];
+            let zr = self.plan.zmp_ref(t, axis);
+            reports[a] = AxisReport {
+                zmp_ref: zr,
+                zmp_des: zr + dz,
+                zmp_cmd: z_cmd,
+                cp: xi,
+                cp_ref: xi_ref,
+                cp_error: err,
+                dz,
+                region: (zr - half, zr + half),
+            };
+
+            let inp = &mut self.inputs[a];
+            inp.state = Vector3::new(pos, vel, omega * omega * (pos - z_cmd));
+            for i in 0..n {
+                let w = self.plan.weights_at(t + (i + 1) as f64 * ts);
+                let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
+                inp.zmp_ref[i] = zr;
+                inp.zmp_des[i] = zr + dz;
+                for j in 0..m {
+                    inp.selection[(i, j)] = w.of(self.next_unfixed + j);
+                }
+            }
+            for j in 0..m {
+                let f = self.next_unfixed + j;
+                inp.steps[j] = match self.plan.footholds().get(f) {
+                    None => StepBound::INACTIVE,
+                    Some(_) if j > 0 && !self.params.mpc.chain_step_limits => StepBound::INACTIVE,
+                    Some(foot) => {
+                        let prev = self.plan.footholds()[f - 1].position();
+                        let (sigma, lo, hi) = match axis {
+                            Axis::X => (1.0, lim.sagittal_min_m, lim.sagittal_max_m),
+                            Axis::Y => (foot.side.lateral_sign(), lim.lateral_min_m, lim.lateral_max_m),
+                        };
+                        StepBound {
+                            active: true,
+                            sigma,
+                            d: foot.reference[a] - prev[a],
+                            chained: j > 0,
+                            lo,
+                            hi,
+                        }
+                    }
+                };
+            }
+        }
+
+        let mut iterations = [0u32; 2];
+        let mut solved = finite;
+        if finite {
+            for a in 0..2 {
+                match self.mpc[a].solve(&self.inputs[a]) {
+                    Ok(sol) => iterations[a] = sol.iterations,
+                    Err(_) => solved = false,
+                }
+            }
+        }
+        let (plan, source) = if solved {
+            let mut p = Plan::new(t, ts, n, self.params.model.com_height_m / self.params.model.gravity_mps2);
+            for axis in Axis::BOTH {
+                let a = axis.index();
+                let sol = self.mpc[a].last_solution();
+                p.set_axis(axis, self.inputs[a].state, sol.jerk.iter().copied());
+                for j in 0..m {
+                    if let Some(d) = self.df.get_mut(self.next_unfixed + j) {
+                        d[a] = sol.df[j];
+                    }
+                }
+            }
+            (p, PlanSource::Solved)
+        } else {
+            self.counters.qp_failures += u64::from(finite);
+            match self.last {
+                Some(p) if p.covers(t + self.params.timing.control_period_s) => {
+                    self.counters.fallback_last_plan += 1;
+                    (p, PlanSource::LastPlan)
+                }
+                _ if finite => {
+                    self.counters.fallback_nominal += 1;
+                    (self.nominal_plan(t), PlanSource::Nominal)
+                }
+                _ => return Err(PatternError::NoPlan),
+            }
+        };
+        self.last = Some(plan);
+        let feet = self.update_feet(t);
+        let swinging = self.swing.map(|(k, _)| self.plan.footholds()[k].side);
+        Ok(TickOutput {
+            plan,
+            source,
+            axes: reports,
+            feet,
+            contact: [swinging != Some(Side::Left), swinging != Some(Side::Right)],
+            next_foothold: self.next_unfixed,
+            iterations,
+        })
+    }
+
+    /// ZMP on the region centres, no footstep change: eq. 8 inverted from the loaded inputs.
+    fn nominal_plan(&self, t: f64) -> Plan {
+        let ts = self.params.mpc.sample_time_s;
+        let n = self.params.mpc.horizon_steps;
+        let mut p = Plan::new(t, ts, n, self.params.model.com_height_m / self.params.model.gravity_mps2);
+        for axis in Axis::BOTH {
+            let inp = &self.inputs[axis.index()];
+            let mut u = &inp.zmp_ref - &self.pzs * inp.state;
+            if !self.pzu.solve_lower_triangular_mut(&mut u) {
+                u.fill(0.0);
+            }
+            p.set_axis(axis, inp.state, u.iter().copied());
+        }
+        p
+    }
+
+    /// Fixes every foothold whose swing target has frozen by `t`, at reference + variation.
+    fn fix_frozen(&mut self, t: f64) {
+        let freeze = self.params.swing.freeze_s;
+        while self.next_unfixed < self.plan.footholds().len() {
+            let j = self.next_unfixed;
+            let freeze_at = self
+                .plan
+                .touchdown_time(j)
+                .map_or(f64::NEG_INFINITY, |t1| t1 - freeze);
+            if t < freeze_at {
+                break;
+            }
+            let target = self.target(j);
+            self.plan.fix(j, target);
+            self.next_unfixed += 1;
+        }
+    }
+
+    /// Starts, re-targets and ends swings; returns both feet (left, right) at `t`.
+    fn update_feet(&mut self, t: f64) -> [FootState; 2] {
+        let seg = self.plan.segments()[self.plan.segment_index(t)];
+        if let SegmentKind::Single { from, to, .. } = seg.kind {
+            let fresh = !matches!(self.swing, Some((k, _)) if k == to);
+            if fresh {
+                let a = self.plan.footholds()[from].position();
+                let b = self.target(to);
+                self.swing = Some((
+                    to,
+                    SwingTrajectory::new(seg.t0, seg.t1, [a[0], a[1], 0.0], [b[0], b[1], 0.0], &self.params.swing),
+                ));
+            }
+            let target = self.target(to);
+            if let Some((_, s)) = &mut self.swing {
+                s.retarget(t, target);
+            }
+        } else {
+            self.swing = None;
+        }
+        let mut feet = [FootState {
+            pos: [0.0; 3],
+            vel: [0.0; 3],
+        }; 2];
+        for side in [Side::Left, Side::Right] {
+            let i = match side {
+                Side::Left => 0,
+                Side::Right => 1,
+            };
+            feet[i] = match &self.swing {
+                Some((k, s)) if self.plan.footholds()[*k].side == side => s.sample(t),
+                _ => {
+                    // The last foothold of this side that the foot stands on.
+                    let on = self.standing_foothold(side, t);
+                    let p = self.plan.footholds()[on].position();
+                    FootState {
+                        pos: [p[0], p[1], 0.0],
+                        vel: [0.0; 3],
+                    }
+                }
+            };
+        }
+        feet
+    }
+
+    /// The foothold of `side` that the foot stands on at `t` (outside its swings).
+    pub fn standing_foothold(&self, side: Side, t: f64) -> usize {
+        let f = self.plan.footholds();
+        let landed = |j: usize| self.plan.touchdown_time(j).is_none_or(|t1| t1 <= t);
+        (0..f.len())
+            .rev()
+            .find(|&j| f[j].side == side && landed(j))
+            .unwrap_or(0)
+    }
+}
