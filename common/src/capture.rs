@@ -5,7 +5,8 @@
 //! Per axis, with the ZMP anywhere on the current sole (not only in the MPC's small region):
 //! while the CP lies outside the support interval it diverges from the nearest edge `z` as
 //! `xi(t) = z + (xi_0 - z) e^(omega t)` (eq. 17); at touchdown the new foot goes as close to the CP as
-//! the step limits allow. The CP is captured when it lies within a sole. Placing the foot as close
+//! the step limits allow, and the hull of both soles supports until the next lift-off. The CP is
+//! captured when it lies within the support. Placing the foot as close
 //! as possible to the CP and pushing from the nearest edge is optimal for this one-dimensional
 //! problem, so a greedy roll-out over the next steps decides it.
 
@@ -55,8 +56,9 @@ pub fn capturable(s: &AxisSituation, omega: f64, reach: impl Fn(usize, f64) -> (
         xi = z + (xi - z) * (omega * t).exp();
         let (lo, hi) = reach(k, prev);
         let c = xi.clamp(lo.min(hi), lo.max(hi));
-        a = c - s.sole_half;
-        b = c + s.sole_half;
+        // After touchdown both feet are down: the hull of the new sole and its predecessor's.
+        a = (c - s.sole_half).min(prev - s.sole_half);
+        b = (c + s.sole_half).max(prev + s.sole_half);
         prev = c;
         tau = Some(s.step_period);
     }
@@ -118,6 +120,22 @@ mod tests {
             last = ok;
         }
         assert!(!last);
+    }
+
+    #[test]
+    fn landing_between_the_feet_is_captured() {
+        // Lateral: support on the right foot at 0, the left foot must land 0.18..0.30 to its left.
+        // A CP just left of the right sole ends between the feet at touchdown: double support holds it.
+        let s = AxisSituation {
+            cp: 0.072,
+            support: (-0.07, 0.07),
+            sole_half: 0.07,
+            time_to_touchdown: Some(0.3),
+            steps_left: 3,
+            step_period: 0.8,
+            predecessor: 0.0,
+        };
+        assert!(capturable(&s, OMEGA, |_, prev| (prev + 0.18, prev + 0.30)));
     }
 
     #[test]

@@ -12,6 +12,7 @@ use crate::params::CpParams;
 /// Capture-point controller with a dead zone on the error.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CpController {
+    feedback: bool,
     k_cp: f64,
     dead_zone: f64,
 }
@@ -20,6 +21,7 @@ impl CpController {
     /// From validated parameters.
     pub fn new(params: &CpParams) -> Self {
         Self {
+            feedback: params.feedback,
             k_cp: params.k_cp,
             dead_zone: params.dead_zone_m,
         }
@@ -27,7 +29,11 @@ impl CpController {
 
     /// `dz = k_cp * dead_zone(dxi)` (eq. 19-20). The dead zone is continuous: errors inside
     /// `+-dead_zone` give 0, larger ones are reduced by `dead_zone`, so `dz` never jumps.
+    /// With feedback off it is 0.
     pub fn delta_zmp(&self, cp_error: f64) -> f64 {
+        if !self.feedback {
+            return 0.0;
+        }
         self.k_cp * dead_zone(cp_error, self.dead_zone)
     }
 
@@ -67,6 +73,7 @@ mod tests {
         let omega = (9.81f64 / 0.77).sqrt();
         for k_cp in [1.5, 2.0, 3.0] {
             let ctl = CpController::new(&CpParams {
+                feedback: true,
                 k_cp,
                 dead_zone_m: 0.0,
                 filter_cutoff_hz: 3.56,
@@ -96,6 +103,7 @@ mod tests {
         // The same loop with k_cp = 0.5 (refused by validation) grows: the bound is meaningful.
         let omega = (9.81f64 / 0.77).sqrt();
         let ctl = CpController {
+            feedback: true,
             k_cp: 0.5,
             dead_zone: 0.0,
         };

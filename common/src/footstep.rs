@@ -291,6 +291,26 @@ impl FootstepPlan {
         self.touchdown.get(j).copied().flatten()
     }
 
+    /// Footholds under the robot at `t`: the support foot alone in single support, else the two
+    /// most recently landed. Returns the indices and how many of them are valid (1 or 2).
+    pub fn stance(&self, t: f64) -> ([usize; 2], usize) {
+        if let SegmentKind::Single { support, .. } = self.segments[self.segment_index(t)].kind {
+            return ([support, support], 1);
+        }
+        let last = (2..self.footholds.len())
+            .rev()
+            .find(|&j| self.touchdown[j].is_some_and(|t1| t1 <= t))
+            .unwrap_or(1);
+        ([last - 1, last], 2)
+    }
+
+    /// First foothold not yet landed on at `t` (the number of footholds when all are).
+    pub fn next_touchdown(&self, t: f64) -> usize {
+        (2..self.footholds.len())
+            .find(|&j| self.touchdown[j].is_some_and(|t1| t1 > t))
+            .unwrap_or(self.footholds.len())
+    }
+
     /// The timeline.
     pub fn segments(&self) -> &[Segment] {
         &self.segments

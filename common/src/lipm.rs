@@ -66,6 +66,10 @@ pub fn advance(x: &Vector3<f64>, jerk: f64, dt: f64) -> Vector3<f64> {
 
 /// Prediction matrices of eq. 6-8 over `n` samples:
 /// `X = Pps x + Ppu U`, `Xd = Pvs x + Pvu U`, `Z = Pzs x + Pzu U`, with `U` the `n` jerks.
+///
+/// The first interval may be shorter than Ts (`first` in (0, Ts]): the samples then lie on a grid
+/// fixed in time, so that they coincide with the gait's support changes while the MPC runs every
+/// control period (see [`crate::mpc`]). With `first = Ts` these are the matrices of eq. 6-8.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
     /// Pps, n x 3.
@@ -78,15 +82,17 @@ pub struct Prediction {
     pub pvu: DMatrix<f64>,
     /// Pzs, n x 3.
     pub pzs: DMatrix<f64>,
-    /// Pzu, n x n, lower triangular with the nonzero diagonal Ts^3/6 - Ts h/g.
+    /// Pzu, n x n, lower triangular with a nonzero diagonal (Ts^3/6 - Ts h/g for a full interval).
     pub pzu: DMatrix<f64>,
 }
 
 impl Prediction {
-    /// Builds the matrices in closed form (row i predicts sample k+i+1).
-    pub fn new(model: &CartTable, n: usize) -> Self {
+    /// Builds the matrices in closed form; row i predicts the end of interval i, at
+    /// `first + i Ts` after now.
+    pub fn new(model: &CartTable, n: usize, first: f64) -> Self {
         let t = model.ts;
         let hg = model.h_over_g;
+        let d1 = first;
         let mut pps = DMatrix::zeros(n, 3);
         let mut pvs = DMatrix::zeros(n, 3);
         let mut pzs = DMatrix::zeros(n, 3);
@@ -94,16 +100,22 @@ impl Prediction {
         let mut pvu = DMatrix::zeros(n, n);
         let mut pzu = DMatrix::zeros(n, n);
         for i in 0..n {
-            let s = (i + 1) as f64;
+            // Time from now to sample i, and from the end of the first interval to it.
+            let tau = d1 + i as f64 * t;
+            let s = i as f64 * t;
             pps[(i, 0)] = 1.0;
-            pps[(i, 1)] = s * t;
-            pps[(i, 2)] = s * s * t * t / 2.0;
+            pps[(i, 1)] = tau;
+            pps[(i, 2)] = tau * tau / 2.0;
             pvs[(i, 1)] = 1.0;
-            pvs[(i, 2)] = s * t;
+            pvs[(i, 2)] = tau;
             pzs[(i, 0)] = 1.0;
-            pzs[(i, 1)] = s * t;
-            pzs[(i, 2)] = s * s * t * t / 2.0 - hg;
-            for j in 0..=i {
+            pzs[(i, 1)] = tau;
+            pzs[(i, 2)] = tau * tau / 2.0 - hg;
+            // The first jerk acts for d1, then its effect drifts for s.
+            ppu[(i, 0)] = d1 * d1 * d1 / 6.0 + s * d1 * d1 / 2.0 + s * s * d1 / 2.0;
+            pvu[(i, 0)] = d1 * d1 / 2.0 + s * d1;
+            pzu[(i, 0)] = ppu[(i, 0)] - hg * d1;
+            for j in 1..=i {
                 // Jerk j acts for (i - j) full intervals after its own one.
                 let d = (i - j) as f64;
                 ppu[(i, j)] = (1.0 + 3.0 * d + 3.0 * d * d) * t * t * t / 6.0;
@@ -197,18 +209,22 @@ mod tests {
     fn prediction_matches_stepping_the_discrete_model() {
         let m = model();
         let n = 15;
-        let pred = Prediction::new(&m, n);
-        let x0 = Vector3::new(0.03, -0.2, 0.7);
-        let u = DVector::from_fn(n, |i, _| ((i as f64) * 0.7).sin() * 3.0 - 1.0);
-        let pos = &pred.pps * x0 + &pred.ppu * &u;
-        let vel = &pred.pvs * x0 + &pred.pvu * &u;
-        let zmp = &pred.pzs * x0 + &pred.pzu * &u;
-        let mut x = x0;
-        for i in 0..n {
-            x = m.step(&x, u[i]);
-            assert_relative_eq!(pos[i], x[0], epsilon = 1e-12);
-            assert_relative_eq!(vel[i], x[1], epsilon = 1e-12);
-            assert_relative_eq!(zmp[i], (m.c() * x)[0], epsilon = 1e-12);
+        for first in [0.1, 0.005, 0.037] {
+            let pred = Prediction::new(&m, n, first);
+            let x0 = Vector3::new(0.03, -0.2, 0.7);
+            let u = DVector::from_fn(n, |i, _| ((i as f64) * 0.7).sin() * 3.0 - 1.0);
+            let pos = &pred.pps * x0 + &pred.ppu * &u;
+            let vel = &pred.pvs * x0 + &pred.pvu * &u;
+            let zmp = &pred.pzs * x0 + &pred.pzu * &u;
+            // Step eq. 5 with A, B of the first interval, then of Ts.
+            let m1 = CartTable { ts: first, ..m };
+            let mut x = x0;
+            for i in 0..n {
+                x = if i == 0 { m1.step(&x, u[i]) } else { m.step(&x, u[i]) };
+                assert_relative_eq!(pos[i], x[0], epsilon = 1e-12);
+                assert_relative_eq!(vel[i], x[1], epsilon = 1e-12);
+                assert_relative_eq!(zmp[i], (m.c() * x)[0], epsilon = 1e-12);
+            }
         }
     }
 
@@ -224,7 +240,7 @@ mod tests {
 
     #[test]
     fn pzu_is_invertible_lower_triangular() {
-        let p = Prediction::new(&model(), 10);
+        let p = Prediction::new(&model(), 10, 0.1);
         for i in 0..10 {
             assert!(p.pzu[(i, i)].abs() > 1e-4);
             for j in i + 1..10 {

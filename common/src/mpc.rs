@@ -17,7 +17,8 @@
 //! `U = Pzu^-1 (Z - Pzs x_k)` (eq. 8).
 //!
 //! The solver is set up once per problem structure (N, m); each tick only q, A's values and b
-//! change, written into preallocated buffers and passed to Clarabel's in-place data update. The
+//! change (and P when the first interval of the sampling grid changes, see [`AxisMpc`]), written
+//! into preallocated buffers and passed to Clarabel's in-place data update. The
 //! objective is scaled by 1/beta (same minimiser) and Clarabel's equilibration is off, so the
 //! updates need no rescaling and the tolerances refer to the problem as written.
 
@@ -35,9 +36,10 @@ use crate::params::{MAX_ADJUSTABLE_STEPS, MpcParams, WalkingParams};
 /// [`crate::pattern`]).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MpcError {
-    /// An input (state, reference, selection, bounds) is NaN or infinite; nothing was solved.
-    #[error("non-finite MPC input: {0}")]
-    NonFiniteInput(&'static str),
+    /// An input (state, reference, selection, bounds, grid variant) is NaN, infinite, of the wrong
+    /// size or out of range; nothing was solved.
+    #[error("invalid MPC input: {0}")]
+    InvalidInput(&'static str),
     /// Clarabel stopped without a solution.
     #[error("QP not solved: {0:?}")]
     NotSolved(SolverStatus),
@@ -83,6 +85,8 @@ impl StepBound {
 /// One tick's data for one axis, filled in place by the caller.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AxisInput {
+    /// Grid variant (length of the first interval), from [`AxisMpc::grid_variant`].
+    pub variant: usize,
     /// x_k = [x, xd, xdd].
     pub state: Vector3<f64>,
     /// Z_ref at the N samples: centre of the allowed ZMP region (eq. 12).
@@ -124,17 +128,36 @@ pub struct DenseQp {
     pub b: Vec<f64>,
 }
 
-/// The MPC of one axis, set up once for its (N, m).
-pub struct AxisMpc {
-    n: usize,
-    m: usize,
-    half_region: f64,
-    pzs: DMatrix<f64>,
-    pzu: DMatrix<f64>,
+/// Prediction data for one length of the first interval.
+struct Variant {
+    first: f64,
+    /// Upper triangle of the beta-scaled blkdiag(H, mu I), in the solver's pattern.
+    p_nz: Vec<f64>,
     /// beta-scaled H of eq. 10 (dense, for dumps and checks).
     h_scaled: DMatrix<f64>,
     /// beta-scaled Pc of eq. 10.
     pc_scaled: DMatrix<f64>,
+    pzs: DMatrix<f64>,
+    pzu: DMatrix<f64>,
+}
+
+/// The MPC of one axis, set up once for its (N, m).
+///
+/// Sampling grid: the MPC runs every control period, but its N samples lie on a grid of Ts fixed
+/// in time (multiples of Ts from t = 0), so the first interval is 1..Ts/dt control periods long and
+/// the rest are Ts. The gait's support changes fall on that grid, so the ZMP region of eq. 12 is
+/// enforced where it changes, and the ZMP the robot realises stays in it between samples; with a
+/// grid that floated with the tick, a 0.1 s double support would fall between two samples and the
+/// realised ZMP would leave the region. H and Pc (eq. 10) depend on the first interval only; all
+/// Ts/dt variants are computed at setup and the tick picks one, so nothing is allocated per tick.
+pub struct AxisMpc {
+    n: usize,
+    m: usize,
+    half_region: f64,
+    ts: f64,
+    dt: f64,
+    variants: Vec<Variant>,
+    current: usize,
     mu_scaled: f64,
     beta: f64,
     solver: DefaultSolver<f64>,
@@ -150,8 +173,48 @@ impl std::fmt::Debug for AxisMpc {
         f.debug_struct("AxisMpc")
             .field("n", &self.n)
             .field("m", &self.m)
+            .field("variants", &self.variants.len())
             .finish_non_exhaustive()
     }
+}
+
+fn variant(params: &WalkingParams, first: f64, m: usize) -> Result<Variant, MpcError> {
+    let c: &MpcParams = &params.mpc;
+    let n = c.horizon_steps;
+    let model = CartTable::new(
+        c.sample_time_s,
+        params.model.com_height_m,
+        params.model.gravity_mps2,
+    );
+    let pred = Prediction::new(&model, n, first);
+    let pzu_inv = pred
+        .pzu
+        .clone()
+        .solve_lower_triangular(&DMatrix::identity(n, n))
+        .ok_or_else(|| MpcError::Setup("Pzu is singular".into()))?;
+    let vz = &pred.pvu * &pzu_inv; // Pvu Pzu^-1
+    let h = c.gamma * pzu_inv.transpose() * &pzu_inv
+        + c.alpha * vz.transpose() * &vz
+        + c.beta * DMatrix::identity(n, n);
+    let pc = c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
+        - c.gamma * pzu_inv.transpose() * &pzu_inv * &pred.pzs;
+    let s = 1.0 / c.beta;
+    let h_scaled = h * s;
+    let mut p_nz = Vec::with_capacity(n * (n + 1) / 2 + m);
+    for col in 0..n {
+        for row in 0..=col {
+            p_nz.push(h_scaled[(row, col)]);
+        }
+    }
+    p_nz.extend(std::iter::repeat_n(c.mu * s, m));
+    Ok(Variant {
+        first,
+        p_nz,
+        h_scaled,
+        pc_scaled: pc * s,
+        pzs: pred.pzs,
+        pzu: pred.pzu,
+    })
 }
 
 impl AxisMpc {
@@ -165,47 +228,28 @@ impl AxisMpc {
         } else {
             0
         };
-        let model = CartTable::new(
-            c.sample_time_s,
-            params.model.com_height_m,
-            params.model.gravity_mps2,
-        );
-        let pred = Prediction::new(&model, n);
-        let pzu_inv = pred
-            .pzu
-            .clone()
-            .solve_lower_triangular(&DMatrix::identity(n, n))
-            .ok_or_else(|| MpcError::Setup("Pzu is singular".into()))?;
-        let vz = &pred.pvu * &pzu_inv; // Pvu Pzu^-1
-        let h = c.gamma * pzu_inv.transpose() * &pzu_inv
-            + c.alpha * vz.transpose() * &vz
-            + c.beta * DMatrix::identity(n, n);
-        let pc = c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
-            - c.gamma * pzu_inv.transpose() * &pzu_inv * &pred.pzs;
-        let s = 1.0 / c.beta;
-        let h_scaled = h * s;
-        let pc_scaled = pc * s;
-        let mu_scaled = c.mu * s;
+        let dt = params.timing.control_period_s;
+        let ts = c.sample_time_s;
+        let count = (ts / dt).round().max(1.0) as usize;
+        let variants = (1..=count)
+            .map(|k| variant(params, (k as f64 * dt).min(ts), m))
+            .collect::<Result<Vec<_>, _>>()?;
+        let full = variants.len() - 1;
 
         // P: upper triangle of blkdiag(H, mu I), column by column.
         let nv = n + m;
         let mut colptr = Vec::with_capacity(nv + 1);
         let mut rowval = Vec::new();
-        let mut nzval = Vec::new();
         colptr.push(0);
         for col in 0..nv {
             if col < n {
-                for row in 0..=col {
-                    rowval.push(row);
-                    nzval.push(h_scaled[(row, col)]);
-                }
+                rowval.extend(0..=col);
             } else {
                 rowval.push(col);
-                nzval.push(mu_scaled);
             }
             colptr.push(rowval.len());
         }
-        let p_csc = CscMatrix::new(nv, nv, colptr, rowval, nzval);
+        let p_csc = CscMatrix::new(nv, nv, colptr, rowval, variants[full].p_nz.clone());
 
         // A with a fixed pattern: explicit zeros stay so that every tick has the same structure.
         let rows = 2 * n + 2 * m;
@@ -250,11 +294,11 @@ impl AxisMpc {
             n,
             m,
             half_region: 0.5 * c.zmp_region_length_m,
-            pzs: pred.pzs,
-            pzu: pred.pzu,
-            h_scaled,
-            pc_scaled,
-            mu_scaled,
+            ts,
+            dt,
+            variants,
+            current: full,
+            mu_scaled: c.mu / c.beta,
             beta: c.beta,
             solver,
             q,
@@ -281,9 +325,24 @@ impl AxisMpc {
         self.m
     }
 
-    /// An input of the right dimensions, zeroed.
+    /// The grid variant for a tick at `t` [s]: the first sample is the first multiple of Ts more
+    /// than half a control period after `t`.
+    pub fn grid_variant(&self, t: f64) -> usize {
+        let next = ((t + 0.5 * self.dt) / self.ts).floor() + 1.0;
+        let first = next * self.ts - t;
+        let k = (first / self.dt).round() as usize;
+        k.clamp(1, self.variants.len()) - 1
+    }
+
+    /// Length of the first interval of `variant` [s].
+    pub fn first_interval(&self, variant: usize) -> f64 {
+        self.variants[variant.min(self.variants.len() - 1)].first
+    }
+
+    /// An input of the right dimensions, zeroed, for a full first interval.
     pub fn blank_input(&self) -> AxisInput {
         AxisInput {
+            variant: self.variants.len() - 1,
             state: Vector3::zeros(),
             zmp_ref: DVector::zeros(self.n),
             zmp_des: DVector::zeros(self.n),
@@ -292,30 +351,45 @@ impl AxisMpc {
         }
     }
 
-    /// Writes q, A and b for `input` into the solver's buffers.
-    fn load(&mut self, input: &AxisInput) -> Result<(), MpcError> {
-        let (n, m) = (self.n, self.m);
+    fn check(&self, input: &AxisInput) -> Result<(), MpcError> {
+        if input.variant >= self.variants.len() {
+            return Err(MpcError::InvalidInput("variant"));
+        }
+        if input.zmp_ref.len() != self.n
+            || input.zmp_des.len() != self.n
+            || input.selection.shape() != (self.n, self.m)
+        {
+            return Err(MpcError::InvalidInput("dimensions"));
+        }
         if !input.state.iter().all(|v| v.is_finite()) {
-            return Err(MpcError::NonFiniteInput("state"));
+            return Err(MpcError::InvalidInput("state"));
         }
         if !input.zmp_ref.iter().all(|v| v.is_finite()) {
-            return Err(MpcError::NonFiniteInput("zmp_ref"));
+            return Err(MpcError::InvalidInput("zmp_ref"));
         }
         if !input.zmp_des.iter().all(|v| v.is_finite()) {
-            return Err(MpcError::NonFiniteInput("zmp_des"));
+            return Err(MpcError::InvalidInput("zmp_des"));
         }
         if !input.selection.iter().all(|v| v.is_finite()) {
-            return Err(MpcError::NonFiniteInput("selection"));
+            return Err(MpcError::InvalidInput("selection"));
         }
-        let bounds_finite = input.steps[..m]
-            .iter()
-            .all(|s| s.sigma.is_finite() && s.d.is_finite() && s.lo.is_finite() && s.hi.is_finite());
+        let bounds_finite = input.steps[..self.m].iter().all(|s| {
+            s.sigma.is_finite() && s.sigma != 0.0 && s.d.is_finite() && s.lo.is_finite() && s.hi.is_finite()
+        });
         if !bounds_finite {
-            return Err(MpcError::NonFiniteInput("steps"));
+            return Err(MpcError::InvalidInput("steps"));
         }
+        Ok(())
+    }
+
+    /// Writes P (if the grid variant changed), q, A and b for `input` into the solver.
+    fn load(&mut self, input: &AxisInput) -> Result<(), MpcError> {
+        self.check(input)?;
+        let (n, m) = (self.n, self.m);
+        let v = &self.variants[input.variant];
         // q = (Pc x_k - beta Z_des) / beta  (eq. 23, scaled)
         for i in 0..n {
-            let pc_x: f64 = (0..3).map(|c| self.pc_scaled[(i, c)] * input.state[c]).sum();
+            let pc_x: f64 = (0..3).map(|c| v.pc_scaled[(i, c)] * input.state[c]).sum();
             self.q[i] = pc_x - input.zmp_des[i];
         }
         for j in 0..m {
@@ -341,11 +415,7 @@ impl AxisMpc {
             k += 2;
             if j + 1 < m {
                 let nx = &input.steps[j + 1];
-                let c2 = if nx.active && nx.chained {
-                    nx.sigma
-                } else {
-                    0.0
-                };
+                let c2 = if nx.active && nx.chained { nx.sigma } else { 0.0 };
                 self.a_nz[k] = -c2;
                 self.a_nz[k + 1] = c2;
                 k += 2;
@@ -361,6 +431,12 @@ impl AxisMpc {
             }
         }
         debug_assert_eq!(k, self.a_nz.len());
+        if input.variant != self.current {
+            self.solver
+                .update_P(&self.variants[input.variant].p_nz)
+                .map_err(|e| MpcError::Setup(e.to_string()))?;
+            self.current = input.variant;
+        }
         self.solver
             .update_q(&self.q)
             .and_then(|_| self.solver.update_A(&self.a_nz))
@@ -381,15 +457,14 @@ impl AxisMpc {
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
             return Err(MpcError::NotSolved(status));
         }
-        let x = &self.solver.solution.x;
-        if !x.iter().all(|v| v.is_finite()) {
+        if !self.solver.solution.x.iter().all(|v| v.is_finite()) {
             return Err(MpcError::NonFiniteSolution);
         }
         // Project dF onto the step limits, in order (each depends on its predecessor only).
         let mut df = [0.0; MAX_ADJUSTABLE_STEPS];
         for j in 0..m {
             let s = &input.steps[j];
-            let mut v = x[n + j];
+            let mut v = self.solver.solution.x[n + j];
             if s.active {
                 let prev = if s.chained && j > 0 { df[j - 1] } else { 0.0 };
                 // lo <= sigma (d + v - prev) <= hi
@@ -402,22 +477,43 @@ impl AxisMpc {
         for i in 0..n {
             let shift: f64 = (0..m).map(|j| input.selection[(i, j)] * df[j]).sum();
             let c = input.zmp_ref[i] + shift;
-            self.sol.zmp[i] = x[i].clamp(c - self.half_region, c + self.half_region);
+            let x = self.solver.solution.x[i];
+            self.sol.zmp[i] = x.clamp(c - self.half_region, c + self.half_region);
         }
         self.sol.df = df;
-        // U = Pzu^-1 (Z - Pzs x_k)  (eq. 8)
-        for i in 0..n {
-            let zs: f64 = (0..3).map(|c| self.pzs[(i, c)] * input.state[c]).sum();
-            self.scratch[i] = self.sol.zmp[i] - zs;
-        }
-        if !self.pzu.solve_lower_triangular_mut(&mut self.scratch) {
-            return Err(MpcError::NonFiniteSolution);
-        }
-        self.sol.jerk.copy_from(&self.scratch);
+        self.recover_jerk(input)?;
         Ok(&self.sol)
     }
 
-    /// The solution of the last successful [`AxisMpc::solve`].
+    /// The plan without optimisation: ZMP on the region centres, no footstep change (the
+    /// fallback of [`crate::pattern`]).
+    pub fn nominal(&mut self, input: &AxisInput) -> Result<&AxisSolution, MpcError> {
+        self.check(input)?;
+        self.sol.zmp.copy_from(&input.zmp_ref);
+        self.sol.df = [0.0; MAX_ADJUSTABLE_STEPS];
+        self.sol.status = SolverStatus::Unsolved;
+        self.sol.iterations = 0;
+        self.recover_jerk(input)?;
+        Ok(&self.sol)
+    }
+
+    /// U = Pzu^-1 (Z - Pzs x_k)  (eq. 8), from `self.sol.zmp`.
+    fn recover_jerk(&mut self, input: &AxisInput) -> Result<(), MpcError> {
+        let v = &self.variants[input.variant];
+        for i in 0..self.n {
+            let zs: f64 = (0..3).map(|c| v.pzs[(i, c)] * input.state[c]).sum();
+            self.scratch[i] = self.sol.zmp[i] - zs;
+        }
+        if !v.pzu.solve_lower_triangular_mut(&mut self.scratch)
+            || !self.scratch.iter().all(|u| u.is_finite())
+        {
+            return Err(MpcError::NonFiniteSolution);
+        }
+        self.sol.jerk.copy_from(&self.scratch);
+        Ok(())
+    }
+
+    /// The solution of the last successful [`AxisMpc::solve`] or [`AxisMpc::nominal`].
     pub fn last_solution(&self) -> &AxisSolution {
         &self.sol
     }
@@ -438,10 +534,11 @@ impl AxisMpc {
     pub fn dense_problem(&self) -> DenseQp {
         let (n, m) = (self.n, self.m);
         let nv = n + m;
+        let hs = &self.variants[self.current].h_scaled;
         let mut h = vec![vec![0.0; nv]; nv];
         for r in 0..n {
             for c in 0..n {
-                h[r][c] = self.h_scaled[(r, c)] * self.beta;
+                h[r][c] = hs[(r, c)] * self.beta;
             }
         }
         for j in 0..m {
@@ -626,12 +723,38 @@ mod tests {
         let mut mpc = AxisMpc::new(&params(true)).expect("setup");
         let mut inp = lateral_input(&mpc, 0.0);
         inp.state[1] = f64::NAN;
-        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::NonFiniteInput("state")));
+        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("state")));
         let mut inp = lateral_input(&mpc, 0.0);
         inp.zmp_des[3] = f64::INFINITY;
-        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::NonFiniteInput("zmp_des")));
+        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("zmp_des")));
         // The solver is still usable afterwards.
         assert!(mpc.solve(&lateral_input(&mpc, 0.0)).is_ok());
+    }
+
+    #[test]
+    fn short_first_interval_satisfies_kkt() {
+        let mut mpc = AxisMpc::new(&params(true)).expect("setup");
+        // 0.2 s is on the grid: the first sample is a full Ts away; 0.29 s leaves 10 ms.
+        assert_eq!(mpc.grid_variant(0.2), 19);
+        assert_relative_eq!(mpc.first_interval(mpc.grid_variant(0.29)), 0.01, epsilon = 1e-12);
+        // Off the tick grid: a sample less than half a period away moves to the next grid point.
+        assert_relative_eq!(mpc.first_interval(mpc.grid_variant(0.299)), 0.1, epsilon = 1e-12);
+        assert_relative_eq!(mpc.first_interval(mpc.grid_variant(0.296)), 0.005, epsilon = 1e-12);
+        let mut inp = lateral_input(&mpc, -0.3);
+        inp.variant = mpc.grid_variant(0.29);
+        let sol = mpc.solve(&inp).expect("solved").clone();
+        assert_kkt(&mpc, 1e-6);
+        // Jerk recovers the ZMP through the model with the short first interval (eq. 8).
+        let m1 = CartTable::new(0.01, 0.77, 9.81);
+        let model = CartTable::new(0.1, 0.77, 9.81);
+        let mut xs = m1.step(&inp.state, sol.jerk[0]);
+        assert_relative_eq!(model.zmp(&xs), sol.zmp[0], epsilon = 1e-9);
+        for i in 1..mpc.horizon() {
+            xs = model.step(&xs, sol.jerk[i]);
+            assert_relative_eq!(model.zmp(&xs), sol.zmp[i], epsilon = 1e-9);
+        }
+        inp.variant = 99;
+        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("variant")));
     }
 
     #[test]

@@ -123,6 +123,9 @@ pub struct StepLimitParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CpParams {
+    /// Whether the CP error drives the desired ZMP at all. Off reproduces the paper's Figure 7,
+    /// where the MPC tracks the reference plus an injected offset only.
+    pub feedback: bool,
     /// Gain k_cp of eq. 19, > 1.
     pub k_cp: f64,
     /// Half-width of the dead zone on the CP error [m].
@@ -278,11 +281,12 @@ impl WalkingParams {
             "footholds",
         )?;
         range("mpc.zmp_region_length_m", c.zmp_region_length_m, Open(0.0), Closed(1.0), "m")?;
-        if c.sample_time_s < t.control_period_s {
+        let ratio = c.sample_time_s / t.control_period_s;
+        if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ParamError::Inconsistent {
                 key: "mpc.sample_time_s",
                 reason: format!(
-                    "{} s is shorter than timing.control_period_s = {} s",
+                    "{} s must be a whole multiple of timing.control_period_s = {} s",
                     c.sample_time_s, t.control_period_s
                 ),
             });

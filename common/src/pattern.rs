@@ -26,7 +26,7 @@ use serde::Serialize;
 use crate::cp_control::CpController;
 use crate::filter::{FilterError, LowPass};
 use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest};
-use crate::lipm::{Prediction, advance, capture_point, CartTable};
+use crate::lipm::{advance, capture_point};
 use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
 use crate::params::{MAX_HORIZON_STEPS, WalkingParams};
 use crate::swing::{FootState, SwingTrajectory};
@@ -58,11 +58,14 @@ pub struct ComEstimate {
     pub vel: [f64; 2],
 }
 
-/// The CoM and ZMP over the horizon, from one solve: piecewise-constant jerk (eq. 5).
+/// The CoM and ZMP over the horizon, from one solve: piecewise-constant jerk (eq. 5) over a first
+/// interval of `first` and then intervals of `ts`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
-    /// Time of the first sample [s].
+    /// Time the plan starts from [s].
     pub t0: f64,
+    /// Length of the first interval [s].
+    pub first: f64,
     /// Ts [s].
     pub ts: f64,
     /// Number of intervals.
@@ -89,9 +92,10 @@ pub struct PlanSample {
 }
 
 impl Plan {
-    fn new(t0: f64, ts: f64, n: usize, h_over_g: f64) -> Self {
+    fn new(t0: f64, first: f64, ts: f64, n: usize, h_over_g: f64) -> Self {
         Self {
             t0,
+            first,
             ts,
             n,
             h_over_g,
@@ -105,13 +109,14 @@ impl Plan {
         self.states[a][0] = x0;
         for (i, u) in jerk.take(self.n).enumerate() {
             self.jerk[a][i] = u;
-            self.states[a][i + 1] = advance(&self.states[a][i], u, self.ts);
+            let d = if i == 0 { self.first } else { self.ts };
+            self.states[a][i + 1] = advance(&self.states[a][i], u, d);
         }
     }
 
     /// End of the horizon [s]: past it the plan says nothing.
     pub fn valid_until(&self) -> f64 {
-        self.t0 + self.n as f64 * self.ts
+        self.t0 + self.first + (self.n - 1) as f64 * self.ts
     }
 
     /// Whether `t` lies within the plan.
@@ -122,9 +127,14 @@ impl Plan {
     /// Sample of `axis` at `t` (clamped to the plan's span).
     pub fn sample(&self, axis: Axis, t: f64) -> PlanSample {
         let a = axis.index();
-        let tau = (t - self.t0).clamp(0.0, self.n as f64 * self.ts);
-        let i = ((tau / self.ts).floor() as usize).min(self.n - 1);
-        let x = advance(&self.states[a][i], self.jerk[a][i], tau - i as f64 * self.ts);
+        let tau = (t - self.t0).clamp(0.0, self.valid_until() - self.t0);
+        let (i, start) = if tau < self.first {
+            (0, 0.0)
+        } else {
+            let i = (1 + ((tau - self.first) / self.ts).floor() as usize).min(self.n - 1);
+            (i, self.first + (i - 1) as f64 * self.ts)
+        };
+        let x = advance(&self.states[a][i], self.jerk[a][i], tau - start);
         PlanSample {
             pos: x[0],
             vel: x[1],
@@ -214,8 +224,6 @@ pub struct PatternGenerator {
     next_unfixed: usize,
     swing: Option<(usize, SwingTrajectory)>,
     last: Option<Plan>,
-    pzs: nalgebra::DMatrix<f64>,
-    pzu: nalgebra::DMatrix<f64>,
     counters: PatternCounters,
 }
 
@@ -230,12 +238,6 @@ impl PatternGenerator {
         let inputs = [mpc[0].blank_input(), mpc[1].blank_input()];
         let fs = 1.0 / params.timing.control_period_s;
         let lp = LowPass::new(params.cp.filter_cutoff_hz, fs)?;
-        let model = CartTable::new(
-            params.mpc.sample_time_s,
-            params.model.com_height_m,
-            params.model.gravity_mps2,
-        );
-        let pred = Prediction::new(&model, params.mpc.horizon_steps);
         let next_unfixed = plan
             .footholds()
             .iter()
@@ -253,8 +255,6 @@ impl PatternGenerator {
             next_unfixed,
             swing: None,
             last: None,
-            pzs: pred.pzs,
-            pzu: pred.pzu,
             counters: PatternCounters::default(),
         })
     }
@@ -316,7 +316,9 @@ impl PatternGenerator {
         let m = self.mpc[0].adjustable();
         let lim = self.params.step_limits;
         let half = 0.5 * self.params.mpc.zmp_region_length_m;
-        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
+        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite()) && t.is_finite();
+        let variant = self.mpc[0].grid_variant(t);
+        let first = self.mpc[0].first_interval(variant);
 
         let mut reports = [AxisReport {
             zmp_ref: 0.0,
@@ -353,9 +355,10 @@ impl PatternGenerator {
             };
 
             let inp = &mut self.inputs[a];
+            inp.variant = variant;
             inp.state = Vector3::new(pos, vel, omega * omega * (pos - z_cmd));
             for i in 0..n {
-                let w = self.plan.weights_at(t + (i + 1) as f64 * ts);
+                let w = self.plan.weights_at(t + first + i as f64 * ts);
                 let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
                 inp.zmp_ref[i] = zr;
                 inp.zmp_des[i] = zr + dz;
@@ -397,8 +400,9 @@ impl PatternGenerator {
                 }
             }
         }
+        let h_over_g = self.params.model.com_height_m / self.params.model.gravity_mps2;
         let (plan, source) = if solved {
-            let mut p = Plan::new(t, ts, n, self.params.model.com_height_m / self.params.model.gravity_mps2);
+            let mut p = Plan::new(t, first, ts, n, h_over_g);
             for axis in Axis::BOTH {
                 let a = axis.index();
                 let sol = self.mpc[a].last_solution();
@@ -419,7 +423,15 @@ impl PatternGenerator {
                 }
                 _ if finite => {
                     self.counters.fallback_nominal += 1;
-                    (self.nominal_plan(t), PlanSource::Nominal)
+                    let mut p = Plan::new(t, first, ts, n, h_over_g);
+                    for axis in Axis::BOTH {
+                        let a = axis.index();
+                        let sol = self.mpc[a]
+                            .nominal(&self.inputs[a])
+                            .map_err(|_| PatternError::NoPlan)?;
+                        p.set_axis(axis, self.inputs[a].state, sol.jerk.iter().copied());
+                    }
+                    (p, PlanSource::Nominal)
                 }
                 _ => return Err(PatternError::NoPlan),
             }
@@ -436,22 +448,6 @@ impl PatternGenerator {
             next_foothold: self.next_unfixed,
             iterations,
         })
-    }
-
-    /// ZMP on the region centres, no footstep change: eq. 8 inverted from the loaded inputs.
-    fn nominal_plan(&self, t: f64) -> Plan {
-        let ts = self.params.mpc.sample_time_s;
-        let n = self.params.mpc.horizon_steps;
-        let mut p = Plan::new(t, ts, n, self.params.model.com_height_m / self.params.model.gravity_mps2);
-        for axis in Axis::BOTH {
-            let inp = &self.inputs[axis.index()];
-            let mut u = &inp.zmp_ref - &self.pzs * inp.state;
-            if !self.pzu.solve_lower_triangular_mut(&mut u) {
-                u.fill(0.0);
-            }
-            p.set_axis(axis, inp.state, u.iter().copied());
-        }
-        p
     }
 
     /// Fixes every foothold whose swing target has frozen by `t`, at reference + variation.

@@ -1,0 +1,150 @@
+//! PNG plots of a run, laid out like the paper's Figures 7, 9, 10 and 11. Text is drawn with a font
+//! compiled into the binary (pure-Rust rasteriser), so nothing depends on the system's fonts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::prelude::*;
+
+use crate::offline::{Row, Run};
+use crate::report::ReportError;
+
+static FONT: Once = Once::new();
+
+fn register_font() {
+    FONT.call_once(|| {
+        // The font bytes are a constant of the dependency; a failure would only drop the text.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            epaint_default_fonts::UBUNTU_LIGHT,
+        );
+    });
+}
+
+/// One line of a chart.
+struct Line {
+    label: &'static str,
+    color: RGBColor,
+    width: u32,
+    points: Vec<(f64, f64)>,
+}
+
+fn line(label: &'static str, color: RGBColor, width: u32, rows: &[Row], f: impl Fn(&Row) -> f64) -> Line {
+    Line {
+        label,
+        color,
+        width,
+        points: rows.iter().map(|r| (r.t, f(r))).collect(),
+    }
+}
+
+fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line]) -> Result<PathBuf, ReportError> {
+    register_font();
+    let err = |e: String| ReportError::Plot {
+        path: path.to_path_buf(),
+        message: e,
+    };
+    let (mut t0, mut t1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for l in lines {
+        for &(t, y) in &l.points {
+            if t.is_finite() && y.is_finite() {
+                t0 = t0.min(t);
+                t1 = t1.max(t);
+                y0 = y0.min(y);
+                y1 = y1.max(y);
+            }
+        }
+    }
+    if !(t0 < t1) {
+        t0 = 0.0;
+        t1 = 1.0;
+    }
+    if !(y0 < y1) {
+        y0 -= 0.1;
+        y1 += 0.1;
+    }
+    let pad = 0.08 * (y1 - y0);
+    let root = BitMapBackend::new(path, (1200, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let mut c = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(70)
+        .build_cartesian_2d(t0..t1, (y0 - pad)..(y1 + pad))
+        .map_err(|e| err(e.to_string()))?;
+    c.configure_mesh()
+        .x_desc("Time (s)")
+        .y_desc(y_label)
+        .label_style(("sans-serif", 16))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    for l in lines {
+        let style = ShapeStyle::from(&l.color).stroke_width(l.width);
+        let color = l.color;
+        let series = c
+            .draw_series(LineSeries::new(l.points.iter().copied().filter(|p| p.1.is_finite()), style))
+            .map_err(|e| err(e.to_string()))?;
+        if !l.label.is_empty() {
+            series
+                .label(l.label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3)));
+        }
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(path.to_path_buf())
+}
+
+/// Draws every plot of `run` into `dir`; returns the files.
+pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    let rows = &run.rows;
+    let mut out = Vec::new();
+    let grey = RGBColor(150, 150, 150);
+    for (a, name, plane) in [(0usize, "x", "sagittal"), (1, "y", "lateral")] {
+        let unit = format!("{} (m)", name.to_uppercase());
+        out.push(chart(
+            &dir.join(format!("zmp_{name}.png")),
+            &format!("{}: desired and output ZMP, {plane} (paper Fig. 7 / 10)", run.summary.scenario),
+            &unit,
+            &[
+                line("Support polygon (soles)", grey, 1, rows, |r| r.support_lo[a]),
+                line("", grey, 1, rows, |r| r.support_hi[a]),
+                line("Allowed ZMP region (l)", BLACK, 1, rows, |r| r.region_lo[a]),
+                line("", BLACK, 1, rows, |r| r.region_hi[a]),
+                line("Desired ZMP", BLUE, 2, rows, |r| r.zmp_des[a]),
+                line("Output ZMP (MPC)", RED, 2, rows, |r| r.zmp[a]),
+                line("Robot ZMP (plant)", RGBColor(20, 140, 20), 1, rows, |r| r.plant_zmp[a]),
+            ],
+        )?);
+        out.push(chart(
+            &dir.join(format!("feet_com_{name}.png")),
+            &format!("{}: feet and CoM, {plane} (paper Fig. 11 / 16)", run.summary.scenario),
+            &unit,
+            &[
+                line("Right foot", RGBColor(200, 30, 30), 2, rows, |r| r.right[a]),
+                line("Left foot", RGBColor(30, 30, 200), 2, rows, |r| r.left[a]),
+                line("CoM", RGBColor(20, 140, 20), 2, rows, |r| r.com[a]),
+                line("Capture point", RGBColor(230, 150, 0), 1, rows, |r| r.cp[a]),
+            ],
+        )?);
+        out.push(chart(
+            &dir.join(format!("cp_error_{name}.png")),
+            &format!("{}: capture-point error and delta ZMP, {plane} (paper Fig. 9 / 14)", run.summary.scenario),
+            &unit,
+            &[
+                line("CP error (filtered)", RED, 2, rows, |r| r.cp_error[a]),
+                line("Delta ZMP", BLUE, 2, rows, |r| r.dz[a]),
+            ],
+        )?);
+    }
+    Ok(out)
+}
