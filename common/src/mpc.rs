@@ -193,11 +193,24 @@ fn variant(params: &WalkingParams, first: f64, m: usize) -> Result<Variant, MpcE
         .solve_lower_triangular(&DMatrix::identity(n, n))
         .ok_or_else(|| MpcError::Setup("Pzu is singular".into()))?;
     let vz = &pred.pvu * &pzu_inv; // Pvu Pzu^-1
-    let h = c.gamma * pzu_inv.transpose() * &pzu_inv
+    let mut h = c.gamma * pzu_inv.transpose() * &pzu_inv
         + c.alpha * vz.transpose() * &vz
         + c.beta * DMatrix::identity(n, n);
-    let pc = c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
+    let mut pc = c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
         - c.gamma * pzu_inv.transpose() * &pzu_inv * &pred.pzs;
+    if c.terminal_cp_weight > 0.0 {
+        // kappa/2 (xi_N - z_N)^2 with xi_N - z_N = r'Z + s'x_k: the capture point at the end of
+        // the horizon on the ZMP, i.e. the pattern could come to rest there.
+        let omega = params.model.omega();
+        let last = n - 1;
+        let cp_u = pred.ppu.row(last) + pred.pvu.row(last) / omega; // xi_N from U
+        let cp_x = pred.pps.row(last) + pred.pvs.row(last) / omega; // xi_N from x_k
+        let mut r = (&cp_u * &pzu_inv).transpose();
+        r[last] -= 1.0;
+        let sx = cp_x - &cp_u * &pzu_inv * &pred.pzs;
+        h += c.terminal_cp_weight * &r * r.transpose();
+        pc += c.terminal_cp_weight * &r * sx;
+    }
     let s = 1.0 / c.beta;
     let h_scaled = h * s;
     let mut p_nz = Vec::with_capacity(n * (n + 1) / 2 + m);

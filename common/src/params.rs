@@ -103,6 +103,9 @@ pub struct MpcParams {
     pub zmp_region_length_m: f64,
     /// Bound consecutive adjustable footholds too, not only support -> next (extends eq. 14).
     pub chain_step_limits: bool,
+    /// Weight kappa of a terminal term `kappa/2 (xi_N - z_N)^2` added to eq. 9 (not in the paper;
+    /// 0 leaves eq. 9 as written).
+    pub terminal_cp_weight: f64,
 }
 
 /// Kinematic step limits of eq. 14, between the support foot and the next foothold.
@@ -273,6 +276,7 @@ impl WalkingParams {
         range("mpc.beta", c.beta, Open(0.0), Closed(1e12), "")?;
         range("mpc.gamma", c.gamma, Open(0.0), Closed(1e12), "")?;
         range("mpc.mu", c.mu, Open(0.0), Closed(1e14), "")?;
+        range("mpc.terminal_cp_weight", c.terminal_cp_weight, Closed(0.0), Closed(1e12), "")?;
         range(
             "mpc.adjustable_steps",
             c.adjustable_steps as f64,
