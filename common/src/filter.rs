@@ -29,7 +29,10 @@ impl LowPass {
     /// A filter with cut-off `cutoff_hz` for samples at `sample_hz`.
     pub fn new(cutoff_hz: f64, sample_hz: f64) -> Result<Self, FilterError> {
         let nyquist_hz = sample_hz / 2.0;
-        if !(cutoff_hz.is_finite() && sample_hz.is_finite() && cutoff_hz > 0.0 && cutoff_hz < nyquist_hz)
+        if !(cutoff_hz.is_finite()
+            && sample_hz.is_finite()
+            && cutoff_hz > 0.0
+            && cutoff_hz < nyquist_hz)
         {
             return Err(FilterError::BadCutoff {
                 cutoff_hz,

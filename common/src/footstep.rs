@@ -125,7 +125,10 @@ pub struct ZmpWeights {
 impl ZmpWeights {
     /// Weight of foothold `j` (0 if not involved).
     pub fn of(&self, j: usize) -> f64 {
-        (0..4).filter(|&i| self.idx[i] == j).map(|i| self.w[i]).sum()
+        (0..4)
+            .filter(|&i| self.idx[i] == j)
+            .map(|i| self.w[i])
+            .sum()
     }
 
     /// Weighted position along `axis` using `pos` for each foothold.
@@ -373,10 +376,13 @@ impl FootstepPlan {
             let s = &self.segments[i];
             let (z0, z1) = (z_at(i, s.t0), z_at(i, s.t1));
             let slope = (z1 - z0) / (s.t1 - s.t0);
-            let xi_start = z0 + slope / omega + (xi_end - z1 - slope / omega) * (-omega * (s.t1 - s.t0)).exp();
+            let xi_start =
+                z0 + slope / omega + (xi_end - z1 - slope / omega) * (-omega * (s.t1 - s.t0)).exp();
             if i == cur {
                 let z = z_at(i, t);
-                return z + slope / omega + (xi_end - z1 - slope / omega) * (omega * (t - s.t1)).exp();
+                return z
+                    + slope / omega
+                    + (xi_end - z1 - slope / omega) * (omega * (t - s.t1)).exp();
             }
             xi_end = xi_start;
         }
@@ -457,13 +463,11 @@ mod tests {
             let mut t = 0.01;
             while t < pl.end_time() + 0.5 {
                 let dt = 1e-5;
-                let d = (pl.cp_ref(t + dt, axis, omega) - pl.cp_ref(t - dt, axis, omega)) / (2.0 * dt);
+                let d =
+                    (pl.cp_ref(t + dt, axis, omega) - pl.cp_ref(t - dt, axis, omega)) / (2.0 * dt);
                 let rhs = omega * (pl.cp_ref(t, axis, omega) - pl.zmp_ref(t, axis));
                 // Away from the kinks of z_ref the central difference is exact to O(dt^2).
-                let near_kink = pl
-                    .segments()
-                    .iter()
-                    .any(|s| (s.t0 - t).abs() < 2.0 * dt);
+                let near_kink = pl.segments().iter().any(|s| (s.t0 - t).abs() < 2.0 * dt);
                 if !near_kink {
                     assert!((d - rhs).abs() < 1e-5, "axis {axis:?} t {t}: {d} vs {rhs}");
                 }
@@ -471,7 +475,11 @@ mod tests {
             }
             // At rest in the end.
             let end = pl.end_time() + 10.0;
-            assert_relative_eq!(pl.cp_ref(end, axis, omega), pl.zmp_ref(end, axis), epsilon = 1e-12);
+            assert_relative_eq!(
+                pl.cp_ref(end, axis, omega),
+                pl.zmp_ref(end, axis),
+                epsilon = 1e-12
+            );
         }
     }
 

@@ -220,7 +220,11 @@ mod tests {
             let m1 = CartTable { ts: first, ..m };
             let mut x = x0;
             for i in 0..n {
-                x = if i == 0 { m1.step(&x, u[i]) } else { m.step(&x, u[i]) };
+                x = if i == 0 {
+                    m1.step(&x, u[i])
+                } else {
+                    m.step(&x, u[i])
+                };
                 assert_relative_eq!(pos[i], x[0], epsilon = 1e-12);
                 assert_relative_eq!(vel[i], x[1], epsilon = 1e-12);
                 assert_relative_eq!(zmp[i], (m.c() * x)[0], epsilon = 1e-12);

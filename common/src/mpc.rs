@@ -11,7 +11,8 @@
 //!   Pc = alpha Pzu^-T Pvu' (Pvs - Pvu Pzu^-1 Pzs) - gamma Pzu^-T Pzu^-1 Pzs      (eq. 10)
 //! ```
 //!
-//! subject to the ZMP staying within +-l/2 of the (shifted) reference, `|Z - Zref - P dF| <= S`
+//! plus, not in the paper, `kappa/2 (xi_N - xi*)^2` on the capture point at the last sample (weight
+//! `mpc.terminal_cp_weight`, 0 for eq. 9 as written), subject to the ZMP staying within +-l/2 of the (shifted) reference, `|Z - Zref - P dF| <= S`
 //! (eq. 12-13), and the kinematic step limits `Lmin <= alpha (F1 + dF1 - F0) <= Lmax` (eq. 14), per
 //! adjustable foothold against its predecessor. The CoM jerk is recovered from the optimal ZMP as
 //! `U = Pzu^-1 (Z - Pzs x_k)` (eq. 8).
@@ -95,6 +96,8 @@ pub struct AxisInput {
     pub zmp_des: DVector<f64>,
     /// Selection P (N x m, eq. 13): weight of adjustable foothold j at sample i.
     pub selection: DMatrix<f64>,
+    /// Target xi* of the terminal term: the reference capture point at the last sample [m].
+    pub terminal_cp: f64,
     /// Step limits of the m adjustable footholds.
     pub steps: [StepBound; MAX_ADJUSTABLE_STEPS],
 }
@@ -137,6 +140,8 @@ struct Variant {
     h_scaled: DMatrix<f64>,
     /// beta-scaled Pc of eq. 10.
     pc_scaled: DMatrix<f64>,
+    /// beta-scaled kappa r of the terminal term: q gets -kappa r xi* / beta.
+    terminal_scaled: DVector<f64>,
     pzs: DMatrix<f64>,
     pzu: DMatrix<f64>,
 }
@@ -198,19 +203,17 @@ fn variant(params: &WalkingParams, first: f64, m: usize) -> Result<Variant, MpcE
         + c.beta * DMatrix::identity(n, n);
     let mut pc = c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
         - c.gamma * pzu_inv.transpose() * &pzu_inv * &pred.pzs;
-    if c.terminal_cp_weight > 0.0 {
-        // kappa/2 (xi_N - z_N)^2 with xi_N - z_N = r'Z + s'x_k: the capture point at the end of
-        // the horizon on the ZMP, i.e. the pattern could come to rest there.
-        let omega = params.model.omega();
-        let last = n - 1;
-        let cp_u = pred.ppu.row(last) + pred.pvu.row(last) / omega; // xi_N from U
-        let cp_x = pred.pps.row(last) + pred.pvs.row(last) / omega; // xi_N from x_k
-        let mut r = (&cp_u * &pzu_inv).transpose();
-        r[last] -= 1.0;
-        let sx = cp_x - &cp_u * &pzu_inv * &pred.pzs;
-        h += c.terminal_cp_weight * &r * r.transpose();
-        pc += c.terminal_cp_weight * &r * sx;
-    }
+    // Terminal term kappa/2 (xi_N - xi*)^2 with xi_N = r'Z + s'x_k: the capture point at the end
+    // of the horizon on the reference capture point of that instant.
+    let omega = params.model.omega();
+    let last = n - 1;
+    let cp_u = pred.ppu.row(last) + pred.pvu.row(last) / omega; // xi_N from U
+    let cp_x = pred.pps.row(last) + pred.pvs.row(last) / omega; // xi_N from x_k
+    let r = (&cp_u * &pzu_inv).transpose();
+    let sx = cp_x - &cp_u * &pzu_inv * &pred.pzs;
+    let kappa = c.terminal_cp_weight;
+    h += kappa * &r * r.transpose();
+    pc += kappa * &r * sx;
     let s = 1.0 / c.beta;
     let h_scaled = h * s;
     let mut p_nz = Vec::with_capacity(n * (n + 1) / 2 + m);
@@ -224,6 +227,7 @@ fn variant(params: &WalkingParams, first: f64, m: usize) -> Result<Variant, MpcE
         first,
         p_nz,
         h_scaled,
+        terminal_scaled: r * (kappa * s),
         pc_scaled: pc * s,
         pzs: pred.pzs,
         pzu: pred.pzu,
@@ -360,6 +364,7 @@ impl AxisMpc {
             zmp_ref: DVector::zeros(self.n),
             zmp_des: DVector::zeros(self.n),
             selection: DMatrix::zeros(self.n, self.m),
+            terminal_cp: 0.0,
             steps: [StepBound::INACTIVE; MAX_ADJUSTABLE_STEPS],
         }
     }
@@ -383,11 +388,18 @@ impl AxisMpc {
         if !input.zmp_des.iter().all(|v| v.is_finite()) {
             return Err(MpcError::InvalidInput("zmp_des"));
         }
+        if !input.terminal_cp.is_finite() {
+            return Err(MpcError::InvalidInput("terminal_cp"));
+        }
         if !input.selection.iter().all(|v| v.is_finite()) {
             return Err(MpcError::InvalidInput("selection"));
         }
         let bounds_finite = input.steps[..self.m].iter().all(|s| {
-            s.sigma.is_finite() && s.sigma != 0.0 && s.d.is_finite() && s.lo.is_finite() && s.hi.is_finite()
+            s.sigma.is_finite()
+                && s.sigma != 0.0
+                && s.d.is_finite()
+                && s.lo.is_finite()
+                && s.hi.is_finite()
         });
         if !bounds_finite {
             return Err(MpcError::InvalidInput("steps"));
@@ -400,10 +412,10 @@ impl AxisMpc {
         self.check(input)?;
         let (n, m) = (self.n, self.m);
         let v = &self.variants[input.variant];
-        // q = (Pc x_k - beta Z_des) / beta  (eq. 23, scaled)
+        // q = (Pc x_k - beta Z_des - kappa r xi*) / beta  (eq. 23, scaled, with the terminal term)
         for i in 0..n {
             let pc_x: f64 = (0..3).map(|c| v.pc_scaled[(i, c)] * input.state[c]).sum();
-            self.q[i] = pc_x - input.zmp_des[i];
+            self.q[i] = pc_x - input.zmp_des[i] - v.terminal_scaled[i] * input.terminal_cp;
         }
         for j in 0..m {
             self.q[n + j] = 0.0;
@@ -428,7 +440,11 @@ impl AxisMpc {
             k += 2;
             if j + 1 < m {
                 let nx = &input.steps[j + 1];
-                let c2 = if nx.active && nx.chained { nx.sigma } else { 0.0 };
+                let c2 = if nx.active && nx.chained {
+                    nx.sigma
+                } else {
+                    0.0
+                };
                 self.a_nz[k] = -c2;
                 self.a_nz[k + 1] = c2;
                 k += 2;
@@ -597,9 +613,11 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
 
+    /// The paper's QP exactly: eq. 9-14 without the terminal term.
     fn params(adjust: bool) -> WalkingParams {
         let mut p = WalkingParams::paper();
         p.mpc.footstep_adjustment = adjust;
+        p.mpc.terminal_cp_weight = 0.0;
         p
     }
 
@@ -622,7 +640,10 @@ mod tests {
             let slack = qp.b[i] - ax;
             assert!(slack >= -1e-8, "primal row {i}: {slack}");
             assert!(z[i] >= -1e-12, "dual row {i}: {}", z[i]);
-            assert!((z[i] * slack).abs() <= tol * scale.max(1.0), "complementarity row {i}");
+            assert!(
+                (z[i] * slack).abs() <= tol * scale.max(1.0),
+                "complementarity row {i}"
+            );
         }
     }
 
@@ -739,7 +760,10 @@ mod tests {
         assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("state")));
         let mut inp = lateral_input(&mpc, 0.0);
         inp.zmp_des[3] = f64::INFINITY;
-        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("zmp_des")));
+        assert_eq!(
+            mpc.solve(&inp).err(),
+            Some(MpcError::InvalidInput("zmp_des"))
+        );
         // The solver is still usable afterwards.
         assert!(mpc.solve(&lateral_input(&mpc, 0.0)).is_ok());
     }
@@ -749,10 +773,22 @@ mod tests {
         let mut mpc = AxisMpc::new(&params(true)).expect("setup");
         // 0.2 s is on the grid: the first sample is a full Ts away; 0.29 s leaves 10 ms.
         assert_eq!(mpc.grid_variant(0.2), 19);
-        assert_relative_eq!(mpc.first_interval(mpc.grid_variant(0.29)), 0.01, epsilon = 1e-12);
+        assert_relative_eq!(
+            mpc.first_interval(mpc.grid_variant(0.29)),
+            0.01,
+            epsilon = 1e-12
+        );
         // Off the tick grid: a sample less than half a period away moves to the next grid point.
-        assert_relative_eq!(mpc.first_interval(mpc.grid_variant(0.299)), 0.1, epsilon = 1e-12);
-        assert_relative_eq!(mpc.first_interval(mpc.grid_variant(0.296)), 0.005, epsilon = 1e-12);
+        assert_relative_eq!(
+            mpc.first_interval(mpc.grid_variant(0.299)),
+            0.1,
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(
+            mpc.first_interval(mpc.grid_variant(0.296)),
+            0.005,
+            epsilon = 1e-12
+        );
         let mut inp = lateral_input(&mpc, -0.3);
         inp.variant = mpc.grid_variant(0.29);
         let sol = mpc.solve(&inp).expect("solved").clone();
@@ -767,7 +803,69 @@ mod tests {
             assert_relative_eq!(model.zmp(&xs), sol.zmp[i], epsilon = 1e-9);
         }
         inp.variant = 99;
-        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("variant")));
+        assert_eq!(
+            mpc.solve(&inp).err(),
+            Some(MpcError::InvalidInput("variant"))
+        );
+    }
+
+    /// Objective of eq. 9 + 11 (+ the terminal term) evaluated by stepping the model: the jerk of
+    /// each interval is the one that puts the ZMP at the end of it on Z_i.
+    fn simulated_cost(
+        p: &WalkingParams,
+        inp: &AxisInput,
+        first: f64,
+        z: &[f64],
+        df: &[f64],
+    ) -> f64 {
+        let c = &p.mpc;
+        let omega = p.model.omega();
+        let mut x = inp.state;
+        let mut cost = 0.0;
+        for (i, &zi) in z.iter().enumerate() {
+            let ts = if i == 0 { first } else { c.sample_time_s };
+            let m = CartTable::new(ts, p.model.com_height_m, p.model.gravity_mps2);
+            let u = (zi - (m.c() * m.a() * x)[0]) / (m.c() * m.b())[0];
+            x = m.step(&x, u);
+            cost += 0.5 * c.gamma * u * u
+                + 0.5 * c.alpha * x[1] * x[1]
+                + 0.5 * c.beta * (zi - inp.zmp_des[i]).powi(2);
+        }
+        let xi = x[0] + x[1] / omega;
+        cost += 0.5 * c.terminal_cp_weight * (xi - inp.terminal_cp).powi(2);
+        cost + 0.5 * c.mu * df.iter().map(|d| d * d).sum::<f64>()
+    }
+
+    #[test]
+    fn qp_objective_is_eq_9_with_the_terminal_term() {
+        let mut p = params(true);
+        p.mpc.terminal_cp_weight = 3.0e4;
+        let mut mpc = AxisMpc::new(&p).expect("setup");
+        for variant in [19, 4] {
+            let mut inp = lateral_input(&mpc, -0.1);
+            inp.variant = variant;
+            inp.terminal_cp = -0.07;
+            mpc.solve(&inp).expect("solved");
+            let qp = mpc.dense_problem();
+            let nv = qp.f.len();
+            let quad = |v: &[f64]| -> f64 {
+                let hv: f64 = (0..nv)
+                    .map(|r| (0..nv).map(|c| v[r] * qp.h[r][c] * v[c]).sum::<f64>())
+                    .sum();
+                0.5 * hv + (0..nv).map(|r| qp.f[r] * v[r]).sum::<f64>()
+            };
+            let v1: Vec<f64> = (0..nv).map(|i| 0.1 * ((i as f64) * 1.3).sin()).collect();
+            let v2: Vec<f64> = (0..nv)
+                .map(|i| -0.05 + 0.07 * ((i as f64) * 0.4).cos())
+                .collect();
+            let n = mpc.horizon();
+            let first = mpc.first_interval(variant);
+            let j1 = simulated_cost(&p, &inp, first, &v1[..n], &v1[n..]);
+            let j2 = simulated_cost(&p, &inp, first, &v2[..n], &v2[n..]);
+            // Equal up to a constant: compare differences.
+            let d_qp = quad(&v1) - quad(&v2);
+            assert_relative_eq!(d_qp, j1 - j2, max_relative = 1e-9, epsilon = 1e-6);
+        }
     }
 
     #[test]

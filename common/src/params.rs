@@ -103,8 +103,8 @@ pub struct MpcParams {
     pub zmp_region_length_m: f64,
     /// Bound consecutive adjustable footholds too, not only support -> next (extends eq. 14).
     pub chain_step_limits: bool,
-    /// Weight kappa of a terminal term `kappa/2 (xi_N - z_N)^2` added to eq. 9 (not in the paper;
-    /// 0 leaves eq. 9 as written).
+    /// Weight kappa of a terminal term `kappa/2 (xi_N - xi_ref(t_N))^2` added to eq. 9: the capture
+    /// point at the last sample on its reference (not in the paper; 0 leaves eq. 9 as written).
     pub terminal_cp_weight: f64,
 }
 
@@ -219,10 +219,12 @@ impl WalkingParams {
 
     /// Parses and validates a complete configuration.
     pub fn from_toml_str(text: &str) -> Result<Self, ParamError> {
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ParamError::Parse {
-            key: String::new(),
-            message: e.message().to_string(),
-        })?;
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ParamError::Parse {
+                key: String::new(),
+                message: e.message().to_string(),
+            })?;
         Self::from_table(table)
     }
 
@@ -244,7 +246,7 @@ impl WalkingParams {
         let params: WalkingParams =
             serde_path_to_error::deserialize(table).map_err(|e| ParamError::Parse {
                 key: e.path().to_string(),
-                message: e.inner().to_string(),
+                message: first_line(&e.inner().to_string()),
             })?;
         params.validate()?;
         Ok(params)
@@ -255,16 +257,52 @@ impl WalkingParams {
         use Bound::{Closed, Open};
         let m = &self.model;
         range("model.mass_kg", m.mass_kg, Open(0.0), Closed(1000.0), "kg")?;
-        range("model.com_height_m", m.com_height_m, Open(0.05), Closed(3.0), "m")?;
-        range("model.gravity_mps2", m.gravity_mps2, Open(0.0), Closed(30.0), "m/s^2")?;
+        range(
+            "model.com_height_m",
+            m.com_height_m,
+            Open(0.05),
+            Closed(3.0),
+            "m",
+        )?;
+        range(
+            "model.gravity_mps2",
+            m.gravity_mps2,
+            Open(0.0),
+            Closed(30.0),
+            "m/s^2",
+        )?;
 
         let t = &self.timing;
-        range("timing.control_period_s", t.control_period_s, Closed(0.0005), Closed(0.05), "s")?;
-        range("timing.single_support_s", t.single_support_s, Closed(0.1), Closed(5.0), "s")?;
-        range("timing.double_support_s", t.double_support_s, Closed(0.0), Closed(2.0), "s")?;
+        range(
+            "timing.control_period_s",
+            t.control_period_s,
+            Closed(0.0005),
+            Closed(0.05),
+            "s",
+        )?;
+        range(
+            "timing.single_support_s",
+            t.single_support_s,
+            Closed(0.1),
+            Closed(5.0),
+            "s",
+        )?;
+        range(
+            "timing.double_support_s",
+            t.double_support_s,
+            Closed(0.0),
+            Closed(2.0),
+            "s",
+        )?;
 
         let c = &self.mpc;
-        range("mpc.sample_time_s", c.sample_time_s, Closed(0.005), Closed(0.5), "s")?;
+        range(
+            "mpc.sample_time_s",
+            c.sample_time_s,
+            Closed(0.005),
+            Closed(0.5),
+            "s",
+        )?;
         range(
             "mpc.horizon_steps",
             c.horizon_steps as f64,
@@ -276,7 +314,13 @@ impl WalkingParams {
         range("mpc.beta", c.beta, Open(0.0), Closed(1e12), "")?;
         range("mpc.gamma", c.gamma, Open(0.0), Closed(1e12), "")?;
         range("mpc.mu", c.mu, Open(0.0), Closed(1e14), "")?;
-        range("mpc.terminal_cp_weight", c.terminal_cp_weight, Closed(0.0), Closed(1e12), "")?;
+        range(
+            "mpc.terminal_cp_weight",
+            c.terminal_cp_weight,
+            Closed(0.0),
+            Closed(1e12),
+            "",
+        )?;
         range(
             "mpc.adjustable_steps",
             c.adjustable_steps as f64,
@@ -284,7 +328,13 @@ impl WalkingParams {
             Closed(MAX_ADJUSTABLE_STEPS as f64),
             "footholds",
         )?;
-        range("mpc.zmp_region_length_m", c.zmp_region_length_m, Open(0.0), Closed(1.0), "m")?;
+        range(
+            "mpc.zmp_region_length_m",
+            c.zmp_region_length_m,
+            Open(0.0),
+            Closed(1.0),
+            "m",
+        )?;
         let ratio = c.sample_time_s / t.control_period_s;
         if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ParamError::Inconsistent {
@@ -297,33 +347,81 @@ impl WalkingParams {
         }
 
         let s = &self.step_limits;
-        range("step_limits.lateral_min_m", s.lateral_min_m, Closed(0.0), Closed(2.0), "m")?;
-        range("step_limits.lateral_max_m", s.lateral_max_m, Open(0.0), Closed(2.0), "m")?;
-        range("step_limits.sagittal_min_m", s.sagittal_min_m, Closed(-2.0), Closed(2.0), "m")?;
-        range("step_limits.sagittal_max_m", s.sagittal_max_m, Closed(-2.0), Closed(2.0), "m")?;
+        range(
+            "step_limits.lateral_min_m",
+            s.lateral_min_m,
+            Closed(0.0),
+            Closed(2.0),
+            "m",
+        )?;
+        range(
+            "step_limits.lateral_max_m",
+            s.lateral_max_m,
+            Open(0.0),
+            Closed(2.0),
+            "m",
+        )?;
+        range(
+            "step_limits.sagittal_min_m",
+            s.sagittal_min_m,
+            Closed(-2.0),
+            Closed(2.0),
+            "m",
+        )?;
+        range(
+            "step_limits.sagittal_max_m",
+            s.sagittal_max_m,
+            Closed(-2.0),
+            Closed(2.0),
+            "m",
+        )?;
         if s.lateral_max_m <= s.lateral_min_m {
             return Err(ParamError::Inconsistent {
                 key: "step_limits.lateral_max_m",
-                reason: format!("must exceed step_limits.lateral_min_m = {}", s.lateral_min_m),
+                reason: format!(
+                    "must exceed step_limits.lateral_min_m = {}",
+                    s.lateral_min_m
+                ),
             });
         }
         if s.sagittal_max_m <= s.sagittal_min_m {
             return Err(ParamError::Inconsistent {
                 key: "step_limits.sagittal_max_m",
-                reason: format!("must exceed step_limits.sagittal_min_m = {}", s.sagittal_min_m),
+                reason: format!(
+                    "must exceed step_limits.sagittal_min_m = {}",
+                    s.sagittal_min_m
+                ),
             });
         }
 
         let p = &self.cp;
         range("cp.k_cp", p.k_cp, Open(1.0), Closed(20.0), "")?;
-        range("cp.dead_zone_m", p.dead_zone_m, Closed(0.0), Closed(0.5), "m")?;
+        range(
+            "cp.dead_zone_m",
+            p.dead_zone_m,
+            Closed(0.0),
+            Closed(0.5),
+            "m",
+        )?;
         // The Nyquist limit of the 200 Hz tick bounds the cut-off.
         let nyquist = 0.5 / t.control_period_s;
-        range("cp.filter_cutoff_hz", p.filter_cutoff_hz, Open(0.0), Open(nyquist), "Hz")?;
+        range(
+            "cp.filter_cutoff_hz",
+            p.filter_cutoff_hz,
+            Open(0.0),
+            Open(nyquist),
+            "Hz",
+        )?;
 
         let w = &self.swing;
         range("swing.rho", w.rho, Open(0.0), Open(1.0), "")?;
-        range("swing.freeze_s", w.freeze_s, Closed(0.0), Open(t.single_support_s), "s")?;
+        range(
+            "swing.freeze_s",
+            w.freeze_s,
+            Closed(0.0),
+            Open(t.single_support_s),
+            "s",
+        )?;
         range("swing.height_m", w.height_m, Closed(0.0), Closed(0.5), "m")?;
 
         let f = &self.foot;
@@ -331,7 +429,13 @@ impl WalkingParams {
         range("foot.width_m", f.width_m, Open(0.0), Closed(1.0), "m")?;
 
         let b = &self.stabilizer;
-        range("stabilizer.damping_gain", b.damping_gain, Closed(0.0), Closed(1.0), "")?;
+        range(
+            "stabilizer.damping_gain",
+            b.damping_gain,
+            Closed(0.0),
+            Closed(1.0),
+            "",
+        )?;
         range(
             "stabilizer.recovery_time_support_s",
             b.recovery_time_support_s,
@@ -398,8 +502,18 @@ pub fn range(
     })
 }
 
+/// The first line of a parser's message (TOML errors add the key path on a second line, which
+/// capstep's errors name already).
+pub fn first_line(message: &str) -> String {
+    message.lines().next().unwrap_or("").trim().to_string()
+}
+
 /// Replaces the leaves of `base` by those of `over`, recursively; refuses keys `base` lacks.
-fn merge_tables(base: &mut toml::Table, over: &toml::Table, prefix: &str) -> Result<(), ParamError> {
+fn merge_tables(
+    base: &mut toml::Table,
+    over: &toml::Table,
+    prefix: &str,
+) -> Result<(), ParamError> {
     for (key, value) in over {
         let path = if prefix.is_empty() {
             key.clone()
@@ -470,18 +584,24 @@ mod tests {
     #[test]
     fn unknown_and_mistyped_keys_are_named() {
         let over: toml::Table = "[mpc]\nalpah = 1.0".parse().expect("toml");
-        let msg = WalkingParams::with_overrides(&over).expect_err("unknown").to_string();
+        let msg = WalkingParams::with_overrides(&over)
+            .expect_err("unknown")
+            .to_string();
         assert!(msg.contains("mpc.alpah"), "{msg}");
 
         let over: toml::Table = "[mpc]\nhorizon_steps = \"fifteen\"".parse().expect("toml");
-        let msg = WalkingParams::with_overrides(&over).expect_err("mistyped").to_string();
+        let msg = WalkingParams::with_overrides(&over)
+            .expect_err("mistyped")
+            .to_string();
         assert!(msg.contains("mpc.horizon_steps"), "{msg}");
     }
 
     #[test]
     fn inconsistent_limits_are_refused() {
         let over: toml::Table = "[step_limits]\nlateral_max_m = 0.1".parse().expect("toml");
-        let msg = WalkingParams::with_overrides(&over).expect_err("Lmax < Lmin").to_string();
+        let msg = WalkingParams::with_overrides(&over)
+            .expect_err("Lmax < Lmin")
+            .to_string();
         assert!(msg.contains("step_limits.lateral_max_m"), "{msg}");
     }
 
@@ -490,7 +610,10 @@ mod tests {
         let over: toml::Table = "[mpc]\nbeta = nan".parse().expect("toml");
         assert!(matches!(
             WalkingParams::with_overrides(&over),
-            Err(ParamError::OutOfRange { key: "mpc.beta", .. })
+            Err(ParamError::OutOfRange {
+                key: "mpc.beta",
+                ..
+            })
         ));
     }
 }

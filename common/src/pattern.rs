@@ -293,12 +293,14 @@ impl PatternGenerator {
         [self.mpc[0].dense_problem(), self.mpc[1].dense_problem()]
     }
 
-    /// Raw solver solutions of the last tick (x, y).
-    pub fn raw_solutions(&self) -> [Vec<f64>; 2] {
-        [
-            self.mpc[0].raw_solution().0.to_vec(),
-            self.mpc[1].raw_solution().0.to_vec(),
-        ]
+    /// Raw solver solutions and inequality multipliers of the last tick (x, y), the multipliers
+    /// for the unscaled problem of [`PatternGenerator::dense_problems`].
+    pub fn raw_solutions(&self) -> [(Vec<f64>, Vec<f64>); 2] {
+        [0, 1].map(|a| {
+            let (x, z) = self.mpc[a].raw_solution();
+            let s = self.mpc[a].objective_scale();
+            (x.to_vec(), z.iter().map(|v| v * s).collect())
+        })
     }
 
     /// One 200 Hz tick at time `t` [s] with the estimated CoM and an injected ZMP offset per axis
@@ -357,6 +359,9 @@ impl PatternGenerator {
             let inp = &mut self.inputs[a];
             inp.variant = variant;
             inp.state = Vector3::new(pos, vel, omega * omega * (pos - z_cmd));
+            inp.terminal_cp = self
+                .plan
+                .cp_ref(t + first + (n - 1) as f64 * ts, axis, omega);
             for i in 0..n {
                 let w = self.plan.weights_at(t + first + i as f64 * ts);
                 let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
@@ -375,7 +380,11 @@ impl PatternGenerator {
                         let prev = self.plan.footholds()[f - 1].position();
                         let (sigma, lo, hi) = match axis {
                             Axis::X => (1.0, lim.sagittal_min_m, lim.sagittal_max_m),
-                            Axis::Y => (foot.side.lateral_sign(), lim.lateral_min_m, lim.lateral_max_m),
+                            Axis::Y => (
+                                foot.side.lateral_sign(),
+                                lim.lateral_min_m,
+                                lim.lateral_max_m,
+                            ),
                         };
                         StepBound {
                             active: true,
@@ -478,7 +487,13 @@ impl PatternGenerator {
                 let b = self.target(to);
                 self.swing = Some((
                     to,
-                    SwingTrajectory::new(seg.t0, seg.t1, [a[0], a[1], 0.0], [b[0], b[1], 0.0], &self.params.swing),
+                    SwingTrajectory::new(
+                        seg.t0,
+                        seg.t1,
+                        [a[0], a[1], 0.0],
+                        [b[0], b[1], 0.0],
+                        &self.params.swing,
+                    ),
                 ));
             }
             let target = self.target(to);

@@ -31,7 +31,11 @@ impl DampingController {
     /// is the exact solution of the linear ODE, stable for any `dt`. Non-finite inputs leave the
     /// state unchanged.
     pub fn update(&mut self, dt: f64, desired: f64, measured: f64, swing: bool) -> f64 {
-        let tr = if swing { self.tr_swing } else { self.tr_support };
+        let tr = if swing {
+            self.tr_swing
+        } else {
+            self.tr_support
+        };
         let err = desired - measured;
         if !(dt.is_finite() && dt >= 0.0 && err.is_finite()) {
             return self.delta;
@@ -68,10 +72,15 @@ mod tests {
             let meas = 100.0 * (k as f64 * 0.001).sin();
             exact.update(0.001, 150.0, meas, false);
             for _ in 0..100 {
-                euler += 1e-5 * (p.damping_gain * (150.0 - meas) - euler / p.recovery_time_support_s);
+                euler +=
+                    1e-5 * (p.damping_gain * (150.0 - meas) - euler / p.recovery_time_support_s);
             }
         }
-        assert!((exact.delta() - euler).abs() < 1e-6, "{} vs {euler}", exact.delta());
+        assert!(
+            (exact.delta() - euler).abs() < 1e-6,
+            "{} vs {euler}",
+            exact.delta()
+        );
     }
 
     #[test]

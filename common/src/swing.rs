@@ -23,8 +23,10 @@ impl Quintic {
         let [p1, v1, a1] = end;
         let t = duration;
         let (t2, t3, t4, t5) = (t * t, t * t * t, t * t * t * t, t * t * t * t * t);
-        let c3 = (20.0 * (p1 - p0) - (8.0 * v1 + 12.0 * v0) * t - (3.0 * a0 - a1) * t2) / (2.0 * t3);
-        let c4 = (30.0 * (p0 - p1) + (14.0 * v1 + 16.0 * v0) * t + (3.0 * a0 - 2.0 * a1) * t2) / (2.0 * t4);
+        let c3 =
+            (20.0 * (p1 - p0) - (8.0 * v1 + 12.0 * v0) * t - (3.0 * a0 - a1) * t2) / (2.0 * t3);
+        let c4 = (30.0 * (p0 - p1) + (14.0 * v1 + 16.0 * v0) * t + (3.0 * a0 - 2.0 * a1) * t2)
+            / (2.0 * t4);
         let c5 = (12.0 * (p1 - p0) - (6.0 * v1 + 6.0 * v0) * t - (a0 - a1) * t2) / (2.0 * t5);
         Self {
             c: [p0, v0, a0 / 2.0, c3, c4, c5],
@@ -80,8 +82,12 @@ impl SwingTrajectory {
         let dur = (t1 - t0).max(1e-6);
         let t_apex = params.rho * dur;
         let apex = from[2].max(to[2]) + params.height_m;
-        let horizontal =
-            [0, 1].map(|i| (t0, Quintic::new([from[i], 0.0, 0.0], [to[i], 0.0, 0.0], dur)));
+        let horizontal = [0, 1].map(|i| {
+            (
+                t0,
+                Quintic::new([from[i], 0.0, 0.0], [to[i], 0.0, 0.0], dur),
+            )
+        });
         Self {
             t0,
             t1,
@@ -187,7 +193,10 @@ mod tests {
             let cur = s.sample(t);
             for i in 0..3 {
                 assert!((cur.pos[i] - prev.pos[i]).abs() < 2.0 * dt, "jump at {t}");
-                assert!((cur.vel[i] - prev.vel[i]).abs() < 0.2, "velocity jump at {t} axis {i}");
+                assert!(
+                    (cur.vel[i] - prev.vel[i]).abs() < 0.2,
+                    "velocity jump at {t} axis {i}"
+                );
             }
             prev = cur;
         }
@@ -213,8 +222,12 @@ mod tests {
         let apex = s.sample(0.4 * 0.7);
         assert_relative_eq!(apex.pos[2], 0.05, epsilon = 1e-12);
         // Peak vertical speed when lifting exceeds the one when landing.
-        let up = (0..280).map(|k| s.sample(k as f64 * 0.001).vel[2]).fold(0.0, f64::max);
-        let down = (280..700).map(|k| s.sample(k as f64 * 0.001).vel[2]).fold(0.0, f64::min);
+        let up = (0..280)
+            .map(|k| s.sample(k as f64 * 0.001).vel[2])
+            .fold(0.0, f64::max);
+        let down = (280..700)
+            .map(|k| s.sample(k as f64 * 0.001).vel[2])
+            .fold(0.0, f64::min);
         assert!(up > -down, "{up} vs {down}");
     }
 }

@@ -29,6 +29,8 @@ pub struct QpDumpLine<'a> {
     pub qp: &'a capstep_common::mpc::DenseQp,
     /// Clarabel's primal solution v.
     pub solution: &'a [f64],
+    /// Clarabel's multipliers of the rows of A (for checking the KKT conditions).
+    pub multipliers: &'a [f64],
     /// How the tick's plan was obtained.
     pub status: String,
 }
@@ -51,7 +53,8 @@ pub fn dump_qp(
             axis: axis.name(),
             horizon: pg.params().mpc.horizon_steps,
             qp: &qps[a],
-            solution: &sols[a],
+            solution: &sols[a].0,
+            multipliers: &sols[a].1,
             status: format!("{:?}", out.source),
         };
         serde_json::to_writer(&mut *w, &line)?;

@@ -18,7 +18,9 @@ use std::time::Instant;
 use capstep_common::capture::{AxisSituation, capturable};
 use capstep_common::footstep::FootstepPlan;
 use capstep_common::lipm::LipmPlant;
-use capstep_common::pattern::{ComEstimate, PatternError, PatternGenerator, PlanSource, TickOutput};
+use capstep_common::pattern::{
+    ComEstimate, PatternError, PatternGenerator, PlanSource, TickOutput,
+};
 use capstep_common::stats::Percentiles;
 use capstep_common::{Axis, Side};
 use serde::Serialize;
@@ -37,7 +39,9 @@ pub enum RunError {
     #[error(transparent)]
     Pattern(#[from] PatternError),
     /// The control period is not a whole number of plant steps.
-    #[error("timing.control_period_s = {0} s must be a whole number of {PLANT_STEP_S} s plant steps")]
+    #[error(
+        "timing.control_period_s = {0} s must be a whole number of {PLANT_STEP_S} s plant steps"
+    )]
     Period(f64),
     /// An observer (e.g. the QP dump) failed.
     #[error("{0}")]
@@ -164,7 +168,8 @@ pub struct Run {
 }
 
 /// Called after each tick with its index, time, the generator and its output (for `--dump-qp`).
-pub type Observer<'a> = dyn FnMut(u64, f64, &PatternGenerator, &TickOutput) -> Result<(), String> + 'a;
+pub type Observer<'a> =
+    dyn FnMut(u64, f64, &PatternGenerator, &TickOutput) -> Result<(), String> + 'a;
 
 /// Support interval of the soles under the robot at `t` along `axis`.
 pub fn support_interval(plan: &FootstepPlan, t: f64, axis: Axis, sole_half: f64) -> (f64, f64) {
@@ -288,26 +293,26 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
                 let dz = out.axes[a].dz;
                 let z_des = c + dz;
                 max_des_outside = max_des_outside.max(slo - z_des).max(z_des - shi);
-                match scenario.plant.zmp {
-                    PlantZmp::Pattern => plant[a].step(
-                        PLANT_STEP_S,
-                        |tau| out.plan.sample(axis, ts + tau).zmp,
-                        force[a],
-                    ),
-                    PlantZmp::Stabilizer => plant[a].step(
-                        PLANT_STEP_S,
-                        |tau| {
-                            let (lo, hi) = support_interval(plan, ts + tau, axis, sole);
-                            (plan.zmp_ref(ts + tau, axis) + dz).clamp(lo, hi)
-                        },
-                        force[a],
-                    ),
-                }
-                if s == 0 {
-                    rows.last_mut().map(|r| r.plant_zmp[a] = match scenario.plant.zmp {
+                let robot = |tau: f64| -> f64 {
+                    let t = ts + tau;
+                    let z = out.plan.sample(axis, t).zmp;
+                    match scenario.plant.zmp {
                         PlantZmp::Pattern => z,
-                        PlantZmp::Stabilizer => z_des.clamp(slo, shi),
-                    });
+                        PlantZmp::Stabilizer => {
+                            let c = plan.zmp_ref(t, axis);
+                            let z_des = c + dz;
+                            let excess = z_des - z_des.clamp(c - half_region, c + half_region);
+                            let (lo, hi) = support_interval(plan, t, axis, sole);
+                            (z + excess).clamp(lo, hi)
+                        }
+                    }
+                };
+                let z_robot = robot(0.0);
+                plant[a].step(PLANT_STEP_S, robot, force[a]);
+                if s == 0
+                    && let Some(r) = rows.last_mut()
+                {
+                    r.plant_zmp[a] = z_robot;
                 }
             }
         }
@@ -373,7 +378,13 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
 }
 
 /// The capturability test of one axis at `t` (see the module documentation).
-fn axis_capturable(pg: &PatternGenerator, t: f64, axis: Axis, cp: f64, support: (f64, f64)) -> bool {
+fn axis_capturable(
+    pg: &PatternGenerator,
+    t: f64,
+    axis: Axis,
+    cp: f64,
+    support: (f64, f64),
+) -> bool {
     let p = pg.params();
     let plan = pg.footsteps();
     let next = plan.next_touchdown(t);
@@ -400,7 +411,10 @@ fn axis_capturable(pg: &PatternGenerator, t: f64, axis: Axis, cp: f64, support: 
                 .footholds()
                 .get(next + k)
                 .map_or(1.0, |f| f.side.lateral_sign());
-            (prev + sign * lim.lateral_min_m, prev + sign * lim.lateral_max_m)
+            (
+                prev + sign * lim.lateral_min_m,
+                prev + sign * lim.lateral_max_m,
+            )
         }
     };
     capturable(&situation, p.model.omega(), reach)

@@ -30,7 +30,13 @@ struct Line {
     points: Vec<(f64, f64)>,
 }
 
-fn line(label: &'static str, color: RGBColor, width: u32, rows: &[Row], f: impl Fn(&Row) -> f64) -> Line {
+fn line(
+    label: &'static str,
+    color: RGBColor,
+    width: u32,
+    rows: &[Row],
+    f: impl Fn(&Row) -> f64,
+) -> Line {
     Line {
         label,
         color,
@@ -45,7 +51,12 @@ fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line]) -> Result<Path
         path: path.to_path_buf(),
         message: e,
     };
-    let (mut t0, mut t1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut t0, mut t1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for l in lines {
         for &(t, y) in &l.points {
             if t.is_finite() && y.is_finite() {
@@ -85,12 +96,15 @@ fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line]) -> Result<Path
         let style = ShapeStyle::from(&l.color).stroke_width(l.width);
         let color = l.color;
         let series = c
-            .draw_series(LineSeries::new(l.points.iter().copied().filter(|p| p.1.is_finite()), style))
+            .draw_series(LineSeries::new(
+                l.points.iter().copied().filter(|p| p.1.is_finite()),
+                style,
+            ))
             .map_err(|e| err(e.to_string()))?;
         if !l.label.is_empty() {
-            series
-                .label(l.label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3)));
+            series.label(l.label).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
+            });
         }
     }
     c.configure_series_labels()
@@ -113,21 +127,31 @@ pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
         let unit = format!("{} (m)", name.to_uppercase());
         out.push(chart(
             &dir.join(format!("zmp_{name}.png")),
-            &format!("{}: desired and output ZMP, {plane} (paper Fig. 7 / 10)", run.summary.scenario),
+            &format!(
+                "{}: desired and output ZMP, {plane} (paper Fig. 7 / 10)",
+                run.summary.scenario
+            ),
             &unit,
             &[
-                line("Support polygon (soles)", grey, 1, rows, |r| r.support_lo[a]),
+                line("Support polygon (soles)", grey, 1, rows, |r| {
+                    r.support_lo[a]
+                }),
                 line("", grey, 1, rows, |r| r.support_hi[a]),
                 line("Allowed ZMP region (l)", BLACK, 1, rows, |r| r.region_lo[a]),
                 line("", BLACK, 1, rows, |r| r.region_hi[a]),
                 line("Desired ZMP", BLUE, 2, rows, |r| r.zmp_des[a]),
                 line("Output ZMP (MPC)", RED, 2, rows, |r| r.zmp[a]),
-                line("Robot ZMP (plant)", RGBColor(20, 140, 20), 1, rows, |r| r.plant_zmp[a]),
+                line("Robot ZMP (plant)", RGBColor(20, 140, 20), 1, rows, |r| {
+                    r.plant_zmp[a]
+                }),
             ],
         )?);
         out.push(chart(
             &dir.join(format!("feet_com_{name}.png")),
-            &format!("{}: feet and CoM, {plane} (paper Fig. 11 / 16)", run.summary.scenario),
+            &format!(
+                "{}: feet and CoM, {plane} (paper Fig. 11 / 16)",
+                run.summary.scenario
+            ),
             &unit,
             &[
                 line("Right foot", RGBColor(200, 30, 30), 2, rows, |r| r.right[a]),
@@ -138,7 +162,10 @@ pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
         )?);
         out.push(chart(
             &dir.join(format!("cp_error_{name}.png")),
-            &format!("{}: capture-point error and delta ZMP, {plane} (paper Fig. 9 / 14)", run.summary.scenario),
+            &format!(
+                "{}: capture-point error and delta ZMP, {plane} (paper Fig. 9 / 14)",
+                run.summary.scenario
+            ),
             &unit,
             &[
                 line("CP error (filtered)", RED, 2, rows, |r| r.cp_error[a]),

@@ -29,10 +29,12 @@ pub enum ReportError {
 
 /// Creates `path` for writing, with the error naming it.
 pub fn create(path: &Path) -> Result<BufWriter<File>, ReportError> {
-    File::create(path).map(BufWriter::new).map_err(|source| ReportError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    File::create(path)
+        .map(BufWriter::new)
+        .map_err(|source| ReportError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> ReportError + '_ {
@@ -47,8 +49,20 @@ pub fn csv_header() -> Vec<String> {
     let mut h = vec!["t".to_string()];
     for axis in ["x", "y"] {
         for col in [
-            "com", "com_vel", "cp", "cp_ref", "cp_error", "dz", "zmp_ref", "zmp_des", "zmp",
-            "plant_zmp", "region_lo", "region_hi", "support_lo", "support_hi",
+            "com",
+            "com_vel",
+            "cp",
+            "cp_ref",
+            "cp_error",
+            "dz",
+            "zmp_ref",
+            "zmp_des",
+            "zmp",
+            "plant_zmp",
+            "region_lo",
+            "region_hi",
+            "support_lo",
+            "support_hi",
         ] {
             h.push(format!("{col}_{axis}"));
         }

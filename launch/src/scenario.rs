@@ -2,9 +2,9 @@
 
 use std::path::Path;
 
-use capstep_common::footstep::WalkRequest;
-use capstep_common::params::{ParamError, WalkingParams};
 use capstep_common::Axis;
+use capstep_common::footstep::WalkRequest;
+use capstep_common::params::{ParamError, WalkingParams, first_line};
 use serde::{Deserialize, Serialize};
 
 /// Longest scenario accepted [s].
@@ -86,9 +86,10 @@ pub enum PlantZmp {
     /// The MPC's output ZMP: a robot that tracks the pattern exactly. This is the paper's
     /// simulation of Figure 7, where the pattern generator alone is shown.
     Pattern,
-    /// The desired ZMP of eq. 20, limited to the soles on the ground: an ideal stabilizer, which on
-    /// the paper's robot tracks z_des with the damping controller of eq. 25 (section 3.5), while the
-    /// pattern's own ZMP stays within the small region l.
+    /// An ideal stabilizer: the pattern's ZMP plus the part of the desired ZMP of eq. 20 that lies
+    /// outside the pattern's region l, limited to the soles on the ground. On the paper's robot the
+    /// damping controller of eq. 25 tracks z_des (section 3.5) using the whole sole, while the
+    /// pattern's own ZMP stays within the small region l around the reference.
     Stabilizer,
 }
 
@@ -158,10 +159,10 @@ impl Scenario {
                 .span()
                 .map(|s| text[..s.start.min(text.len())].lines().count().max(1))
                 .unwrap_or(0);
-            invalid(format!("line {line}"), e.message().trim().to_string())
+            invalid(format!("line {line}"), first_line(e.message()))
         })?;
         let raw: ScenarioFile = serde_path_to_error::deserialize(table)
-            .map_err(|e| invalid(e.path().to_string(), e.inner().to_string()))?;
+            .map_err(|e| invalid(e.path().to_string(), first_line(&e.inner().to_string())))?;
         let params = WalkingParams::with_overrides(&raw.params).map_err(|e| match e {
             ParamError::Parse { key, message } => invalid(format!("params.{key}"), message),
             ParamError::OutOfRange {
@@ -174,10 +175,14 @@ impl Scenario {
             ),
             ParamError::Inconsistent { key, reason } => invalid(format!("params.{key}"), reason),
         })?;
-        if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= MAX_DURATION_S) {
+        if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= MAX_DURATION_S)
+        {
             return Err(invalid(
                 "duration_s".into(),
-                format!("{} is outside the allowed range (0, {MAX_DURATION_S}] s", raw.duration_s),
+                format!(
+                    "{} is outside the allowed range (0, {MAX_DURATION_S}] s",
+                    raw.duration_s
+                ),
             ));
         }
         capstep_common::footstep::FootstepPlan::new(&raw.walk, &params.timing, &params.step_limits)
@@ -193,15 +198,24 @@ impl Scenario {
                     ..
                 } => {
                     if !(offset_m.is_finite() && offset_m.abs() <= 1.0) {
-                        return Err(invalid(key("offset_m"), format!("{offset_m} is outside [-1, 1] m")));
+                        return Err(invalid(
+                            key("offset_m"),
+                            format!("{offset_m} is outside [-1, 1] m"),
+                        ));
                     }
                     if !time_ok(start_s) {
-                        return Err(invalid(key("start_s"), format!("{start_s} is outside [0, {MAX_DURATION_S}] s")));
+                        return Err(invalid(
+                            key("start_s"),
+                            format!("{start_s} is outside [0, {MAX_DURATION_S}] s"),
+                        ));
                     }
                     if let Some(dur) = duration_s
                         && !(time_ok(dur) && dur > 0.0)
                     {
-                        return Err(invalid(key("duration_s"), format!("{dur} is outside (0, {MAX_DURATION_S}] s")));
+                        return Err(invalid(
+                            key("duration_s"),
+                            format!("{dur} is outside (0, {MAX_DURATION_S}] s"),
+                        ));
                     }
                 }
                 Disturbance::Push {
@@ -210,7 +224,10 @@ impl Scenario {
                     duration_s,
                 } => {
                     if !force_n.iter().all(|f| f.is_finite() && f.abs() <= 5000.0) {
-                        return Err(invalid(key("force_n"), "each component must be finite, within [-5000, 5000] N".into()));
+                        return Err(invalid(
+                            key("force_n"),
+                            "each component must be finite, within [-5000, 5000] N".into(),
+                        ));
                     }
                     if force_n[2] != 0.0 {
                         return Err(invalid(
@@ -219,10 +236,16 @@ impl Scenario {
                         ));
                     }
                     if !time_ok(start_s) {
-                        return Err(invalid(key("start_s"), format!("{start_s} is outside [0, {MAX_DURATION_S}] s")));
+                        return Err(invalid(
+                            key("start_s"),
+                            format!("{start_s} is outside [0, {MAX_DURATION_S}] s"),
+                        ));
                     }
                     if !(time_ok(duration_s) && duration_s > 0.0) {
-                        return Err(invalid(key("duration_s"), format!("{duration_s} is outside (0, {MAX_DURATION_S}] s")));
+                        return Err(invalid(
+                            key("duration_s"),
+                            format!("{duration_s} is outside (0, {MAX_DURATION_S}] s"),
+                        ));
                     }
                 }
             }
@@ -306,7 +329,9 @@ k_cp = 2.5
     }
 
     fn error_of(text: &str) -> String {
-        Scenario::parse(text, "bad.toml").expect_err("refused").to_string()
+        Scenario::parse(text, "bad.toml")
+            .expect_err("refused")
+            .to_string()
     }
 
     #[test]

@@ -1,0 +1,197 @@
+//! The paper's cases in closed loop on the ideal LIPM plant: Figure 7 and the push experiment.
+
+use capstep_common::Side;
+use capstep_launch::offline::{self, FootholdReport, Run};
+use capstep_tests::load_scenario;
+
+fn run(name: &str) -> Run {
+    let s = load_scenario(name);
+    match offline::run(&s, None) {
+        Ok(r) => r,
+        Err(e) => panic!("{name}: {e}"),
+    }
+}
+
+fn lateral_variation(f: &FootholdReport) -> f64 {
+    f.adjusted[1] - f.reference[1]
+}
+
+#[test]
+fn figure_7_lateral_footsteps_adjust_within_the_step_limits() {
+    let scenario = load_scenario("paper-fig7.toml");
+    let p = scenario.params;
+    let width = scenario.walk.step_width_m;
+    let run = run("paper-fig7.toml");
+    let s = &run.summary;
+    assert!(!s.fell, "the pattern stays capturable: {s:?}");
+
+    // Footholds landed after the perturbation starts at 4.4 s.
+    let after: Vec<&FootholdReport> = s
+        .footholds
+        .iter()
+        .filter(|f| {
+            f.touchdown_s
+                .is_some_and(|t| t > 4.4 && t <= scenario.duration_s)
+        })
+        .collect();
+    assert!(after.len() >= 4, "{after:?}");
+
+    // The first one is the left foot, lifted at 4.4 s beside the right support foot: it moves
+    // right until Lmin stops it, at most w - Lmin = 0.08 m.
+    let left = after[0];
+    assert_eq!(left.side, Side::Left);
+    let d_left = lateral_variation(left);
+    let limit = width - p.step_limits.lateral_min_m;
+    assert!(
+        d_left < -0.05,
+        "left foot adjusted towards the push: {d_left}"
+    );
+    assert!(
+        d_left >= -limit - 1e-9,
+        "left foot moved {d_left}, limit {limit}"
+    );
+    let support = &s.footholds[left.index - 1];
+    let gap = left.adjusted[1] - support.adjusted[1];
+    assert!(
+        (gap - p.step_limits.lateral_min_m).abs() < 1e-6,
+        "Lmin is what limits the left foot: gap {gap}"
+    );
+
+    // The right foot, stepping next, moves further than the left one did.
+    let right = after[1];
+    assert_eq!(right.side, Side::Right);
+    let d_right = lateral_variation(right);
+    assert!(d_right < d_left - 0.02, "right {d_right} vs left {d_left}");
+
+    // Every step taken stays within Lmin..Lmax of its support foot.
+    let landed = |f: &&FootholdReport| f.touchdown_s.is_some_and(|t| t <= s.simulated_s);
+    for f in s.footholds.iter().filter(landed) {
+        let prev = &s.footholds[f.index - 1];
+        let gap = (f.adjusted[1] - prev.adjusted[1]) * f.side.lateral_sign();
+        assert!(
+            gap >= p.step_limits.lateral_min_m - 1e-9,
+            "{f:?}: gap {gap}"
+        );
+        assert!(
+            gap <= p.step_limits.lateral_max_m + 1e-9,
+            "{f:?}: gap {gap}"
+        );
+    }
+
+    // The output ZMP stays in the support polygon, and in the MPC's region up to what the cubic
+    // between two samples adds.
+    assert_eq!(s.max_support_violation_m, 0.0);
+    assert!(s.max_zmp_violation_m < 0.002, "{}", s.max_zmp_violation_m);
+    // Before the perturbation, nothing moves.
+    for f in s
+        .footholds
+        .iter()
+        .filter(|f| f.touchdown_s.is_some_and(|t| t < 4.4))
+    {
+        assert!(lateral_variation(f).abs() < 0.005, "{f:?}");
+    }
+}
+
+#[test]
+fn figure_7_without_the_terminal_term_drifts() {
+    // The terminal capture-point term is what holds the 1.5 s horizon under the persistent
+    // perturbation: with eq. 9 exactly as written the same scenario is lost.
+    let mut scenario = load_scenario("paper-fig7.toml");
+    scenario.params.mpc.terminal_cp_weight = 0.0;
+    let run = offline::run(&scenario, None).expect("runs");
+    assert!(run.summary.fell, "{:?}", run.summary.fell_at_s);
+}
+
+#[test]
+fn paper_pushes_are_recovered_by_stepping_and_not_without() {
+    let scenario = load_scenario("paper-push-lipm.toml");
+    let with = offline::run(&scenario, None).expect("runs");
+    let s = &with.summary;
+    // The three pushes of the paper, on an 83 kg robot.
+    let impulses: Vec<f64> = s.pushes.iter().map(|p| -p.impulse_ns[0]).collect();
+    for (got, want) in impulses.iter().zip([26.5, 25.4, 29.7]) {
+        assert!((got - want).abs() < 1e-9, "{impulses:?}");
+    }
+    assert_eq!(scenario.params.model.mass_kg, 83.0);
+    assert!(!s.fell, "recovered: {:?}", s.fell_at_s);
+    assert_eq!(s.qp_failures, 0);
+    // After each push a foothold within the next two steps moves backwards.
+    for p in &s.pushes {
+        let stepped_back = s.footholds.iter().any(|f| {
+            f.touchdown_s
+                .is_some_and(|t| t > p.start_s && t < p.start_s + 1.8)
+                && f.adjusted[0] - f.reference[0] < -0.05
+        });
+        assert!(
+            stepped_back,
+            "no recovery step after the push at {} s",
+            p.start_s
+        );
+    }
+    assert!(s.footstep_adjustment_max_m[0] > 0.05);
+    // The stabilizer's ZMP stays on the soles, and the pattern's within its region.
+    assert_eq!(s.max_support_violation_m, 0.0);
+    assert!(s.max_zmp_violation_m < 0.002, "{}", s.max_zmp_violation_m);
+
+    let mut fixed = scenario.clone();
+    fixed.params.mpc.footstep_adjustment = false;
+    let without = offline::run(&fixed, None).expect("runs");
+    let w = &without.summary;
+    assert_eq!(w.footstep_adjustment_max_m, [0.0, 0.0]);
+    assert!(
+        w.fell,
+        "without footstep adjustment the strongest push is not recovered"
+    );
+    assert!(
+        w.max_cp_error_m[0] > 2.0 * s.max_cp_error_m[0],
+        "CP excursion {} without vs {} with adjustment",
+        w.max_cp_error_m[0],
+        s.max_cp_error_m[0]
+    );
+}
+
+#[test]
+fn undisturbed_walking_tracks_the_reference() {
+    // Walking in place without disturbance: no fall, footholds on the plan, CP on its reference.
+    let mut scenario = load_scenario("paper-push-lipm.toml");
+    scenario.disturbances.clear();
+    scenario.duration_s = 12.0;
+    let run = offline::run(&scenario, None).expect("runs");
+    let s = &run.summary;
+    assert!(!s.fell);
+    assert!(
+        s.footstep_adjustment_max_m.iter().all(|&d| d < 0.005),
+        "{:?}",
+        s.footstep_adjustment_max_m
+    );
+    assert!(
+        s.max_cp_error_m
+            .iter()
+            .all(|&e| e < scenario.params.cp.dead_zone_m),
+        "{:?}",
+        s.max_cp_error_m
+    );
+}
+
+#[test]
+fn walking_forward_reaches_the_last_footholds() {
+    let mut scenario = load_scenario("paper-push-lipm.toml");
+    scenario.disturbances.clear();
+    scenario.walk.steps = 10;
+    scenario.walk.step_length_m = 0.25;
+    scenario.duration_s = 14.0;
+    let run = offline::run(&scenario, None).expect("runs");
+    let s = &run.summary;
+    assert!(!s.fell);
+    let n = s.footholds.len();
+    let goal = 0.5 * (s.footholds[n - 1].adjusted[0] + s.footholds[n - 2].adjusted[0]);
+    // Nine steps forward, the tenth closing: the footholds end within 5 mm of the plan.
+    assert!((goal - 9.0 * 0.25).abs() < 0.005, "{goal}");
+    let last = run.rows.last().expect("rows");
+    assert!(
+        (last.com[0] - goal).abs() < 0.01,
+        "CoM {} vs goal {goal}",
+        last.com[0]
+    );
+    assert!(last.com_vel[0].abs() < 0.02);
+}
