@@ -163,6 +163,8 @@ pub struct Summary {
 pub struct Run {
     /// The time series, one row per tick.
     pub rows: Vec<Row>,
+    /// Wall time of each tick's `PatternGenerator::tick` [us].
+    pub tick_us: Vec<f64>,
     /// The summary.
     pub summary: Summary,
 }
@@ -368,13 +370,17 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
         footstep_adjustment_max_m: adj,
         footholds,
         pushes,
-        mpc_solve_us: Percentiles::of(&mut solve_us),
+        mpc_solve_us: Percentiles::of(&mut solve_us.clone()),
         qp_failures: c.qp_failures,
         fallback_last_plan: c.fallback_last_plan,
         fallback_nominal: c.fallback_nominal,
         qp_iterations: (it.median as u32, it.max as u32),
     };
-    Ok(Run { rows, summary })
+    Ok(Run {
+        rows,
+        tick_us: solve_us,
+        summary,
+    })
 }
 
 /// The capturability test of one axis at `t` (see the module documentation).

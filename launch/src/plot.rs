@@ -67,11 +67,11 @@ fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line]) -> Result<Path
             }
         }
     }
-    if !(t0 < t1) {
+    if t0.partial_cmp(&t1) != Some(std::cmp::Ordering::Less) {
         t0 = 0.0;
         t1 = 1.0;
     }
-    if !(y0 < y1) {
+    if y0.partial_cmp(&y1) != Some(std::cmp::Ordering::Less) {
         y0 -= 0.1;
         y1 += 0.1;
     }

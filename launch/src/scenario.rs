@@ -189,7 +189,7 @@ impl Scenario {
             .map_err(|e| invalid("walk".into(), e.to_string()))?;
         for (i, d) in raw.disturbance.iter().enumerate() {
             let key = |k: &str| format!("disturbance[{i}].{k}");
-            let time_ok = |v: f64| v.is_finite() && v >= 0.0 && v <= MAX_DURATION_S;
+            let time_ok = |v: f64| (0.0..=MAX_DURATION_S).contains(&v);
             match *d {
                 Disturbance::ZmpOffset {
                     offset_m,
