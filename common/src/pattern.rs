@@ -538,3 +538,139 @@ impl PatternGenerator {
             .unwrap_or(0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn generator() -> PatternGenerator {
+        let p = WalkingParams::paper();
+        let req = WalkRequest {
+            steps: 6,
+            step_length_m: 0.1,
+            step_width_m: 0.22,
+            first_swing: Side::Left,
+            start_delay_s: 0.5,
+        };
+        PatternGenerator::new(&p, &req).expect("generator")
+    }
+
+    /// The generator against a plant that follows its plan exactly.
+    struct Sim {
+        pg: PatternGenerator,
+        com: ComEstimate,
+        t: f64,
+    }
+
+    impl Sim {
+        fn new() -> Self {
+            Self {
+                pg: generator(),
+                com: ComEstimate {
+                    pos: [0.0, 0.0],
+                    vel: [0.0, 0.0],
+                },
+                t: 0.0,
+            }
+        }
+
+        /// Ticks until the last tick is at or after `t_end`; returns that tick's output.
+        fn run_until(&mut self, t_end: f64) -> TickOutput {
+            let dt = self.pg.params().timing.control_period_s;
+            loop {
+                let out = self.pg.tick(self.t, &self.com, [0.0; 2]).expect("tick");
+                let done = self.t >= t_end - 1e-9;
+                self.t += dt;
+                for axis in Axis::BOTH {
+                    let s = out.plan.sample(axis, self.t);
+                    self.com.pos[axis.index()] = s.pos;
+                    self.com.vel[axis.index()] = s.vel;
+                }
+                if done {
+                    return out;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn plan_samples_hit_the_solved_zmp_on_the_grid() {
+        let mut sim = Sim::new();
+        let out = sim.run_until(1.235);
+        let p = out.plan;
+        for axis in Axis::BOTH {
+            let sol = sim.pg.mpc[axis.index()].last_solution();
+            for i in 0..p.n {
+                let t = p.t0 + p.first + i as f64 * p.ts;
+                let s = p.sample(axis, t);
+                assert!((s.zmp - sol.zmp[i]).abs() < 1e-9, "{axis:?} sample {i}");
+            }
+            // Continuous across an interval boundary.
+            let tb = p.t0 + p.first;
+            let (a, b) = (p.sample(axis, tb - 1e-9), p.sample(axis, tb + 1e-9));
+            assert!((a.pos - b.pos).abs() < 1e-9 && (a.vel - b.vel).abs() < 1e-7);
+        }
+        assert!((p.sample(Axis::X, p.t0).zmp - out.axes[0].zmp_cmd).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_estimate_reuses_the_last_plan() {
+        let mut sim = Sim::new();
+        let good = sim.run_until(2.0);
+        let mut com = sim.com;
+        com.vel[1] = f64::NAN;
+        let t = good.plan.t0 + 0.005;
+        let pg = &mut sim.pg;
+        let out = pg.tick(t, &com, [0.0; 2]).expect("falls back");
+        assert_eq!(out.source, PlanSource::LastPlan);
+        assert_eq!(out.plan, good.plan);
+        let c = pg.counters();
+        assert_eq!(c.fallback_last_plan, 1);
+        assert_eq!(c.qp_failures, 0, "a bad estimate is not a solver failure");
+        let s = out.plan.sample(Axis::Y, t);
+        assert!(s.pos.is_finite() && s.zmp.is_finite());
+    }
+
+    #[test]
+    fn bad_estimate_without_any_plan_is_an_error() {
+        let mut pg = generator();
+        let com = ComEstimate {
+            pos: [f64::NAN, 0.0],
+            vel: [0.0, 0.0],
+        };
+        assert_eq!(
+            pg.tick(0.0, &com, [0.0; 2]).err(),
+            Some(PatternError::NoPlan)
+        );
+        // Past the horizon of the last plan, a bad estimate is refused too.
+        let mut sim = Sim::new();
+        let out = sim.run_until(1.0);
+        let mut com = sim.com;
+        com.pos[0] = f64::INFINITY;
+        let late = out.plan.valid_until() + 0.1;
+        assert_eq!(
+            sim.pg.tick(late, &com, [0.0; 2]).err(),
+            Some(PatternError::NoPlan)
+        );
+    }
+
+    #[test]
+    fn swing_target_freezes_and_the_foothold_is_fixed_before_touchdown() {
+        let mut sim = Sim::new();
+        let freeze = sim.pg.params().swing.freeze_s;
+        let touchdown = sim.pg.footsteps().touchdown_time(2).expect("first step");
+        sim.run_until(touchdown - freeze - 0.01);
+        assert!(sim.pg.footsteps().footholds()[2].fixed.is_none());
+        let out = sim.run_until(touchdown - freeze + 0.01);
+        let f = sim.pg.footsteps().footholds()[2];
+        assert!(f.fixed.is_some());
+        assert_eq!(out.next_foothold, 3);
+        // The swing foot lands where the foothold was fixed.
+        let out = sim.run_until(touchdown + 0.001);
+        let left = out.feet[0].pos;
+        let fixed = f.fixed.expect("fixed");
+        assert!((left[0] - fixed[0]).abs() < 1e-6 && (left[1] - fixed[1]).abs() < 1e-6);
+        assert!(left[2].abs() < 1e-9);
+        assert!(out.contact[0] && out.contact[1]);
+    }
+}
