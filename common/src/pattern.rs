@@ -145,9 +145,10 @@ impl Plan {
 }
 
 /// How a tick's plan was obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub enum PlanSource {
     /// Both axes' QPs solved this tick.
+    #[default]
     Solved,
     /// A solve failed; the last valid plan is reused.
     LastPlan,

@@ -49,7 +49,7 @@ pub enum RunError {
 }
 
 /// One row of the time series, at a pattern tick.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Row {
     /// Time [s].
     pub t: f64,
@@ -240,22 +240,11 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
             t,
             com: est.pos,
             com_vel: est.vel,
-            cp: [0.0; 2],
-            cp_ref: [0.0; 2],
-            cp_error: [0.0; 2],
-            dz: [0.0; 2],
-            zmp_ref: [0.0; 2],
-            zmp_des: [0.0; 2],
-            zmp: [0.0; 2],
-            plant_zmp: [0.0; 2],
-            region_lo: [0.0; 2],
-            region_hi: [0.0; 2],
-            support_lo: [0.0; 2],
-            support_hi: [0.0; 2],
             left: out.feet[0].pos,
             right: out.feet[1].pos,
             push: scenario.push_force(t),
             source: out.source,
+            ..Row::default()
         };
         for axis in Axis::BOTH {
             let a = axis.index();

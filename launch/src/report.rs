@@ -138,27 +138,7 @@ mod tests {
 
     #[test]
     fn header_and_rows_have_the_same_width() {
-        let row = Row {
-            t: 0.0,
-            com: [0.0; 2],
-            com_vel: [0.0; 2],
-            cp: [0.0; 2],
-            cp_ref: [0.0; 2],
-            cp_error: [0.0; 2],
-            dz: [0.0; 2],
-            zmp_ref: [0.0; 2],
-            zmp_des: [0.0; 2],
-            zmp: [0.0; 2],
-            plant_zmp: [0.0; 2],
-            region_lo: [0.0; 2],
-            region_hi: [0.0; 2],
-            support_lo: [0.0; 2],
-            support_hi: [0.0; 2],
-            left: [0.0; 3],
-            right: [0.0; 3],
-            push: [0.0; 2],
-            source: capstep_common::pattern::PlanSource::Solved,
-        };
+        let row = Row::default();
         assert_eq!(csv_row(&row).split(',').count(), csv_header().len());
     }
 }

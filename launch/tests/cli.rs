@@ -7,6 +7,27 @@ fn capstep() -> Command {
     Command::new(env!("CARGO_BIN_EXE_capstep"))
 }
 
+/// `capstep pattern SCENARIO --out OUT [--dump-qp DUMP]`.
+fn pattern(scenario: &Path, out: &Path, dump: Option<&Path>) -> std::process::Output {
+    let mut cmd = capstep();
+    cmd.arg("pattern").arg(scenario).arg("--out").arg(out);
+    if let Some(dump) = dump {
+        cmd.arg("--dump-qp").arg(dump);
+    }
+    cmd.output().expect("runs")
+}
+
+/// `pattern` that must succeed.
+fn pattern_ok(scenario: &Path, out: &Path, dump: Option<&Path>) -> std::process::Output {
+    let res = pattern(scenario, out, dump);
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    res
+}
+
 fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("capstep-cli-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -43,20 +64,7 @@ fn pattern_writes_summary_timeseries_and_plots() {
     let dir = temp_dir("ok");
     let scenario = write(&dir, "s.toml", SHORT);
     let out = dir.join("out");
-    let res = capstep()
-        .args([
-            "pattern",
-            scenario.to_str().expect("utf8"),
-            "--out",
-            out.to_str().expect("utf8"),
-        ])
-        .output()
-        .expect("runs");
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
+    let res = pattern_ok(&scenario, &out, None);
     let stdout = String::from_utf8_lossy(&res.stdout);
     assert!(stdout.contains("recovered"), "{stdout}");
 
@@ -119,15 +127,7 @@ fn pattern_writes_summary_timeseries_and_plots() {
 fn assert_refused(text: &str, key: &str) {
     let dir = temp_dir("bad");
     let scenario = write(&dir, "bad.toml", text);
-    let res = capstep()
-        .args([
-            "pattern",
-            scenario.to_str().expect("utf8"),
-            "--out",
-            dir.join("o").to_str().expect("utf8"),
-        ])
-        .output()
-        .expect("runs");
+    let res = pattern(&scenario, &dir.join("o"), None);
     assert_eq!(res.status.code(), Some(2));
     let err = String::from_utf8_lossy(&res.stderr);
     assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
@@ -184,22 +184,7 @@ fn dumped_qps_satisfy_their_kkt_conditions() {
         &SHORT.replace("duration_s = 4.0", "duration_s = 2.5"),
     );
     let dump = dir.join("qp.jsonl");
-    let res = capstep()
-        .args([
-            "pattern",
-            scenario.to_str().expect("utf8"),
-            "--out",
-            dir.join("out").to_str().expect("utf8"),
-            "--dump-qp",
-            dump.to_str().expect("utf8"),
-        ])
-        .output()
-        .expect("runs");
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
+    pattern_ok(&scenario, &dir.join("out"), Some(&dump));
     let text = std::fs::read_to_string(&dump).expect("dump");
     let mut lines = 0;
     let mut active = 0;
