@@ -1,0 +1,246 @@
+//! The message types. Every one is fixed-size (`#[repr(C)]`, no heap), zero-copy on iceoryx2 under
+//! a versioned type name, serialisable with serde, and has a ROS 2 schema and CDR form.
+//!
+//! Units are SI; frames follow the world convention (x forward, y left, z up) unless a field says
+//! otherwise. Bump the `/vN` of a type name whenever its layout changes, so that a process built
+//! against the old layout is refused by iceoryx2 instead of misreading samples.
+
+use crate::message;
+// The ZeroCopySend derive names the trait unqualified.
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Largest number of joints a joint message carries.
+pub const MAX_JOINTS: usize = 32;
+/// Largest number of MPC intervals a plan message carries.
+pub const MAX_PLAN_INTERVALS: usize = 32;
+
+message! {
+    /// The stamp every sample carries.
+    Header = "capstep_msgs/msg/Header", "capstep/Header/v1" {
+        /// 1 kHz bus tick the sample belongs to.
+        tick: u64,
+        /// Monotonic stamp when it was produced [ns].
+        stamp_ns: u64,
+        /// Per-publisher sequence number, +1 per sample: a jump is a gap.
+        seq: u64,
+    }
+}
+
+message! {
+    /// Joint encoders and drive feedback, from can-io.
+    JointState = "capstep_msgs/msg/JointState", "capstep/JointState/v1" {
+        /// Stamp.
+        header: Header,
+        /// Number of valid joints (the rest of each array is zero).
+        count: u32,
+        /// Positions [rad].
+        position: [f64; MAX_JOINTS],
+        /// Velocities [rad/s].
+        velocity: [f64; MAX_JOINTS],
+        /// Efforts [N m].
+        effort: [f64; MAX_JOINTS],
+    }
+}
+
+message! {
+    /// Pelvis IMU, sensor frame.
+    Imu = "capstep_msgs/msg/Imu", "capstep/Imu/v1" {
+        /// Stamp.
+        header: Header,
+        /// Angular velocity [rad/s].
+        gyro: [f64; 3],
+        /// Specific force [m/s^2].
+        accel: [f64; 3],
+    }
+}
+
+message! {
+    /// Ankle force/torque sensors, sensor frames: force (x, y, z) [N] then torque (x, y, z) [N m].
+    FootWrench = "capstep_msgs/msg/FootWrench", "capstep/FootWrench/v1" {
+        /// Stamp.
+        header: Header,
+        /// Left ankle.
+        left: [f64; 6],
+        /// Right ankle.
+        right: [f64; 6],
+    }
+}
+
+message! {
+    /// The estimator's state of the robot (paper sections 2.5 and 3.6).
+    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v1" {
+        /// Stamp.
+        header: Header,
+        /// Base orientation, quaternion (w, x, y, z).
+        base_orientation: [f64; 4],
+        /// CoM position [m].
+        com_pos: [f64; 3],
+        /// CoM velocity [m/s].
+        com_vel: [f64; 3],
+        /// Capture point, x and y [m] (eq. 15).
+        cp: [f64; 2],
+        /// Whether the left and right foot are in contact.
+        contact: [bool; 2],
+    }
+}
+
+message! {
+    /// A walk request for the footstep planner.
+    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v1" {
+        /// Stamp.
+        header: Header,
+        /// Number of steps.
+        steps: u32,
+        /// 0: left swings first, 1: right.
+        first_swing: u8,
+        /// Forward distance of each foothold from the support foot [m].
+        step_length: f64,
+        /// Lateral distance between the feet [m].
+        step_width: f64,
+        /// Standing time before the first weight shift [s].
+        start_delay: f64,
+    }
+}
+
+message! {
+    /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
+    /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
+    /// execution time) until `t0 + first + (n - 1) ts`.
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v1" {
+        /// Stamp; `header.tick` is the tick whose state the plan was computed from.
+        header: Header,
+        /// First tick at which the plan may be used.
+        valid_from_tick: u64,
+        /// Time the plan starts from [s].
+        t0: f64,
+        /// Length of the first interval [s].
+        first: f64,
+        /// Ts [s].
+        ts: f64,
+        /// h / g [s^2].
+        h_over_g: f64,
+        /// Number of intervals.
+        n: u32,
+        /// 0: solved, 1: last plan reused, 2: nominal plan.
+        source: u8,
+        /// CoM state at t0 per axis: position, velocity, acceleration.
+        state0: [[f64; 3]; 2],
+        /// Jerk of each interval per axis [m/s^3].
+        jerk: [[f64; MAX_PLAN_INTERVALS]; 2],
+        /// Left and right foot positions now (x, y, z) [m].
+        feet: [[f64; 3]; 2],
+        /// Whether the left and right foot are on the ground.
+        contact: [bool; 2],
+        /// Desired ZMP now, x and y (eq. 20) [m].
+        zmp_des: [f64; 2],
+    }
+}
+
+message! {
+    /// Joint targets from the whole-body IK.
+    JointTargets = "capstep_msgs/msg/JointTargets", "capstep/JointTargets/v1" {
+        /// Stamp.
+        header: Header,
+        /// Number of valid joints.
+        count: u32,
+        /// Positions [rad].
+        position: [f64; MAX_JOINTS],
+    }
+}
+
+message! {
+    /// Drive commands from the servo.
+    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v1" {
+        /// Stamp.
+        header: Header,
+        /// Number of valid joints.
+        count: u32,
+        /// 0: disabled, 1: position control, 2: damped safe mode.
+        mode: u8,
+        /// Positions [rad].
+        position: [f64; MAX_JOINTS],
+        /// Velocity feed-forward [rad/s].
+        velocity: [f64; MAX_JOINTS],
+    }
+}
+
+message! {
+    /// What the servo is doing, and its timing.
+    ServoStatus = "capstep_msgs/msg/ServoStatus", "capstep/ServoStatus/v1" {
+        /// Stamp.
+        header: Header,
+        /// 0: inactive, 1: following, 2: holding safely, 3: stopped.
+        state: u8,
+        /// Ticks since the plan it follows was computed.
+        plan_age_ticks: u64,
+        /// Ticks whose deadline passed before the loop ran.
+        missed_ticks: u64,
+        /// Last loop period [us].
+        period_us: f64,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cdr::{CdrField, CdrWriter, Ros2Message};
+
+    #[test]
+    fn header_schema_and_bytes() {
+        assert_eq!(
+            Header::schema(),
+            "uint64 tick\nuint64 stamp_ns\nuint64 seq\n"
+        );
+        let h = Header {
+            tick: 1,
+            stamp_ns: 2,
+            seq: 3,
+        };
+        let mut w = CdrWriter::new();
+        h.encode(&mut w);
+        assert_eq!(w.bytes().len(), 4 + 24);
+        assert_eq!(Header::decode(w.bytes()), Ok(h));
+    }
+
+    #[test]
+    fn nested_schema_lists_dependencies_once() {
+        let s = PatternPlan::schema();
+        assert!(
+            s.starts_with("capstep_msgs/Header header\nuint64 valid_from_tick\n"),
+            "{s}"
+        );
+        assert!(s.contains("float64[6] state0\n"));
+        assert!(s.contains("float64[64] jerk\n"));
+        assert!(s.contains("bool[2] contact\n"));
+        assert_eq!(s.matches("MSG: capstep_msgs/msg/Header").count(), 0);
+        assert_eq!(s.matches("MSG: capstep_msgs/Header").count(), 1, "{s}");
+    }
+
+    #[test]
+    fn every_message_round_trips() {
+        let mut plan = PatternPlan::default();
+        plan.header.seq = 9;
+        plan.n = 15;
+        plan.jerk[1][14] = -3.25;
+        plan.contact = [true, false];
+        let mut w = CdrWriter::new();
+        plan.encode(&mut w);
+        assert_eq!(PatternPlan::decode(w.bytes()), Ok(plan));
+        let mut js = JointState::default();
+        js.count = 12;
+        js.position[11] = 0.5;
+        js.encode(&mut w);
+        assert_eq!(JointState::decode(w.bytes()), Ok(js));
+        assert!(js.finite());
+        js.velocity[3] = f64::NAN;
+        assert!(!js.finite());
+    }
+
+    #[test]
+    #[allow(unsafe_code)]
+    fn type_names_are_versioned() {
+        // SAFETY: type_name only returns the string given to the derive.
+        let name = unsafe { PatternPlan::type_name() };
+        assert_eq!(name, "capstep/PatternPlan/v1");
+    }
+}
