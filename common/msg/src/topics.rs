@@ -59,10 +59,13 @@ impl<T: Ros2Message> Topic<T> {
 
 /// What a payload type must be to travel on a topic.
 pub trait TopicMessage:
-    Ros2Message + ZeroCopySend + Copy + Debug + Default + Send + 'static
+    Ros2Message + Stamped + ZeroCopySend + Copy + Debug + Default + Send + 'static
 {
 }
-impl<T: Ros2Message + ZeroCopySend + Copy + Debug + Default + Send + 'static> TopicMessage for T {}
+impl<T> TopicMessage for T where
+    T: Ros2Message + Stamped + ZeroCopySend + Copy + Debug + Default + Send + 'static
+{
+}
 
 /// Code to run once per topic, with the topic's payload type (the recorder subscribes to all
 /// topics this way).

@@ -180,6 +180,39 @@ message! {
     }
 }
 
+/// A message that carries a [`Header`].
+pub trait Stamped {
+    /// The stamp.
+    fn header(&self) -> &Header;
+    /// The stamp, to fill in before publishing.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! stamped {
+    ($($t:ty),* $(,)?) => {
+        $(impl Stamped for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        })*
+    };
+}
+
+stamped!(
+    JointState,
+    Imu,
+    FootWrench,
+    StateEstimate,
+    WalkCommand,
+    PatternPlan,
+    JointTargets,
+    ServoCommand,
+    ServoStatus,
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -226,8 +259,10 @@ mod tests {
         let mut w = CdrWriter::new();
         plan.encode(&mut w);
         assert_eq!(PatternPlan::decode(w.bytes()), Ok(plan));
-        let mut js = JointState::default();
-        js.count = 12;
+        let mut js = JointState {
+            count: 12,
+            ..JointState::default()
+        };
         js.position[11] = 0.5;
         js.encode(&mut w);
         assert_eq!(JointState::decode(w.bytes()), Ok(js));

@@ -1,0 +1,514 @@
+//! capstep's bus: typed publish/subscribe over iceoryx2 shared memory for the topics of
+//! [`capstep_msg::topics`], with one isolated iceoryx2 configuration per launch or test.
+//!
+//! - [`BusConfig`] names a private iceoryx2 world (a file prefix in `/dev/shm` and a root
+//!   directory for the service descriptions). A launch creates one and hands it to its children
+//!   through the environment ([`BusConfig::to_env`] / [`BusConfig::from_env`]); every test makes its
+//!   own, so tests run in parallel without seeing each other, and [`BusConfig::remove_files`] leaves
+//!   nothing behind.
+//! - [`Bus`] is one iceoryx2 node. Creating it removes the resources of nodes whose process died
+//!   (a restart after `kill -9` works).
+//! - [`Publisher`] stamps each sample's sequence number; [`Subscriber`] rejects non-finite samples
+//!   and counts them and the gaps in the sequence.
+//! - [`Periodic`] runs a loop on absolute deadlines and counts the periods it missed.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use capstep_msg::Header;
+use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+use iceoryx2_bb_system_types::file_name::FileName;
+use iceoryx2_bb_system_types::path::Path as IoxPath;
+
+/// Environment variable carrying the bus prefix from the launcher to its processes.
+pub const ENV_PREFIX: &str = "CAPSTEP_BUS_PREFIX";
+/// Environment variable carrying the bus root directory.
+pub const ENV_ROOT: &str = "CAPSTEP_BUS_ROOT";
+/// Where iceoryx2's shared-memory files live.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Why a bus operation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The configuration is malformed (prefix or root not usable as iceoryx2 names).
+    #[error("bus configuration: {0}")]
+    Config(String),
+    /// The iceoryx2 node could not be created.
+    #[error("bus node {name}: {message}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// A topic's service could not be opened or created (for example a payload type that does not
+    /// match the one the service was created with).
+    #[error("topic {topic}: {message}")]
+    Service {
+        /// Topic name.
+        topic: &'static str,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// A publisher or subscriber could not be created.
+    #[error("topic {topic}: port: {message}")]
+    Port {
+        /// Topic name.
+        topic: &'static str,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// Sending or receiving failed.
+    #[error("topic {topic}: {message}")]
+    Transfer {
+        /// Topic name.
+        topic: &'static str,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// Files of the bus could not be removed.
+    #[error("removing bus files: {0}")]
+    Cleanup(String),
+}
+
+static COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// A private iceoryx2 world: the prefix of its shared-memory files and its root directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BusConfig {
+    prefix: String,
+    root: PathBuf,
+}
+
+impl BusConfig {
+    /// A configuration no other process or test uses: `tag`, the process id and a counter.
+    pub fn isolated(tag: &str) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let pid = std::process::id();
+        let tag: String = tag
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .take(24)
+            .collect();
+        Self {
+            prefix: format!("capstep_{tag}_{pid}_{n}_"),
+            root: std::env::temp_dir().join(format!("capstep-bus-{tag}-{pid}-{n}")),
+        }
+    }
+
+    /// The configuration a launcher passed in the environment, if any.
+    pub fn from_env() -> Option<Self> {
+        let prefix = std::env::var(ENV_PREFIX).ok()?;
+        let root = std::env::var(ENV_ROOT).ok()?;
+        Some(Self {
+            prefix,
+            root: PathBuf::from(root),
+        })
+    }
+
+    /// The variables that make a child process join this bus.
+    pub fn to_env(&self) -> [(&'static str, String); 2] {
+        [
+            (ENV_PREFIX, self.prefix.clone()),
+            (ENV_ROOT, self.root.display().to_string()),
+        ]
+    }
+
+    /// File prefix in `/dev/shm`.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Root directory of the service and node descriptions.
+    pub fn root(&self) -> &std::path::Path {
+        &self.root
+    }
+
+    /// The iceoryx2 configuration.
+    pub fn iceoryx(&self) -> Result<Config, BusError> {
+        let mut cfg = Config::default();
+        cfg.global.prefix = FileName::new(self.prefix.as_bytes())
+            .map_err(|e| BusError::Config(format!("prefix {:?}: {e:?}", self.prefix)))?;
+        // iceoryx2 wants the root as a directory path with a trailing separator.
+        let root = format!("{}/", self.root.display());
+        cfg.global.set_root_path(
+            &IoxPath::new(root.as_bytes())
+                .map_err(|e| BusError::Config(format!("root {root:?}: {e:?}")))?,
+        );
+        cfg.global.node.cleanup_dead_nodes_on_creation = true;
+        cfg.global.node.cleanup_dead_nodes_on_destruction = true;
+        Ok(cfg)
+    }
+
+    /// Files of this bus now in `/dev/shm`.
+    pub fn shm_files(&self) -> Vec<PathBuf> {
+        let Ok(dir) = std::fs::read_dir(SHM_DIR) else {
+            return Vec::new();
+        };
+        dir.filter_map(Result::ok)
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&self.prefix))
+            .map(|e| e.path())
+            .collect()
+    }
+
+    /// Removes everything this bus left in `/dev/shm` and its root directory. Call it when no
+    /// process of the bus runs any more; returns how many shared-memory files were removed.
+    pub fn remove_files(&self) -> Result<usize, BusError> {
+        let files = self.shm_files();
+        for f in &files {
+            match std::fs::remove_file(f) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(BusError::Cleanup(format!("{}: {e}", f.display()))),
+            }
+        }
+        match std::fs::remove_dir_all(&self.root) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(BusError::Cleanup(format!("{}: {e}", self.root.display()))),
+        }
+        Ok(files.len())
+    }
+}
+
+/// Removes the bus's files when dropped, also while unwinding from a panic. Owned by whoever
+/// created the bus (the launcher, a test); declare it before the [`Bus`] values so that it is
+/// dropped after them.
+#[derive(Debug)]
+pub struct BusFilesGuard(BusConfig);
+
+impl BusFilesGuard {
+    /// Takes charge of removing the files of `config`.
+    pub fn new(config: &BusConfig) -> Self {
+        Self(config.clone())
+    }
+}
+
+impl Drop for BusFilesGuard {
+    fn drop(&mut self) {
+        // Nothing to report to in a destructor; a failure leaves files that the next start of a
+        // bus with another prefix does not see.
+        let _ = self.0.remove_files();
+    }
+}
+
+/// Monotonic clock of the process [ns], the stamp of every sample.
+pub fn monotonic_ns() -> u64 {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    // A process-local epoch: stamps compare within a process; across processes the tick is the
+    // shared time base.
+    START.get_or_init(Instant::now).elapsed().as_nanos() as u64
+}
+
+/// One participant of the bus (an iceoryx2 node).
+pub struct Bus {
+    node: Node<ipc::Service>,
+    name: String,
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus")
+            .field("name", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Bus {
+    /// Joins the bus of `config` as node `name`; resources of dead nodes are cleaned first.
+    pub fn open(config: &BusConfig, name: &str) -> Result<Self, BusError> {
+        let cfg = config.iceoryx()?;
+        let node_err = |message: String| BusError::Node {
+            name: name.to_string(),
+            message,
+        };
+        let node_name: NodeName = name.try_into().map_err(|e| node_err(format!("{e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            .create::<ipc::Service>()
+            .map_err(|e| node_err(format!("{e:?}")))?;
+        Ok(Self {
+            node,
+            name: name.to_string(),
+        })
+    }
+
+    /// Node name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn service<T: TopicMessage>(
+        &self,
+        spec: &TopicSpec,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        BusError,
+    > {
+        let err = |message: String| BusError::Service {
+            topic: spec.name,
+            message,
+        };
+        let name: ServiceName = spec.name.try_into().map_err(|e| err(format!("{e:?}")))?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(true)
+            .history_size(spec.history)
+            .subscriber_max_buffer_size(spec.recorder_buffer)
+            .max_publishers(spec.max_publishers)
+            .max_subscribers(spec.max_subscribers)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    /// A publisher on `topic`.
+    pub fn publisher<T: TopicMessage>(&self, topic: &Topic<T>) -> Result<Publisher<T>, BusError> {
+        let spec = topic.spec;
+        let service = self.service::<T>(&spec)?;
+        let inner = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| BusError::Port {
+                topic: spec.name,
+                message: format!("{e:?}"),
+            })?;
+        Ok(Publisher {
+            inner,
+            spec,
+            seq: 0,
+        })
+    }
+
+    /// A subscriber on `topic` with the topic's ordinary buffer.
+    pub fn subscriber<T: TopicMessage>(&self, topic: &Topic<T>) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_with_buffer(topic, topic.spec.buffer)
+    }
+
+    /// A subscriber that buffers as much as the service allows (the recorder's).
+    pub fn recording_subscriber<T: TopicMessage>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_with_buffer(topic, topic.spec.recorder_buffer)
+    }
+
+    fn subscriber_with_buffer<T: TopicMessage>(
+        &self,
+        topic: &Topic<T>,
+        buffer: usize,
+    ) -> Result<Subscriber<T>, BusError> {
+        let spec = topic.spec;
+        let service = self.service::<T>(&spec)?;
+        let inner = service
+            .subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(|e| BusError::Port {
+                topic: spec.name,
+                message: format!("{e:?}"),
+            })?;
+        Ok(Subscriber {
+            inner,
+            spec,
+            last_seq: None,
+            stats: ReceiveStats::default(),
+        })
+    }
+}
+
+/// Publishes one topic; stamps the header of every sample.
+pub struct Publisher<T: TopicMessage> {
+    inner: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    spec: TopicSpec,
+    seq: u64,
+}
+
+impl<T: TopicMessage> std::fmt::Debug for Publisher<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Publisher")
+            .field("topic", &self.spec.name)
+            .field("seq", &self.seq)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: TopicMessage> Publisher<T> {
+    /// Sends `msg` for bus tick `tick`, filling its header (tick, monotonic stamp, next sequence
+    /// number). Never blocks: a full subscriber loses its oldest sample.
+    pub fn publish(&mut self, tick: u64, mut msg: T) -> Result<Header, BusError> {
+        self.seq += 1;
+        let header = Header {
+            tick,
+            stamp_ns: monotonic_ns(),
+            seq: self.seq,
+        };
+        *msg.header_mut() = header;
+        let err = |message: String| BusError::Transfer {
+            topic: self.spec.name,
+            message,
+        };
+        let sample = self
+            .inner
+            .loan_uninit()
+            .map_err(|e| err(format!("{e:?}")))?;
+        sample
+            .write_payload(msg)
+            .send()
+            .map_err(|e| err(format!("{e:?}")))?;
+        Ok(header)
+    }
+
+    /// Sends `msg` with its header as it is (replay of recorded samples).
+    pub fn publish_as_is(&mut self, msg: T) -> Result<(), BusError> {
+        let err = |message: String| BusError::Transfer {
+            topic: self.spec.name,
+            message,
+        };
+        let sample = self
+            .inner
+            .loan_uninit()
+            .map_err(|e| err(format!("{e:?}")))?;
+        sample
+            .write_payload(msg)
+            .send()
+            .map_err(|e| err(format!("{e:?}")))?;
+        Ok(())
+    }
+
+    /// The topic.
+    pub fn spec(&self) -> &TopicSpec {
+        &self.spec
+    }
+}
+
+/// What a subscriber saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReceiveStats {
+    /// Valid samples handed out.
+    pub accepted: u64,
+    /// Samples refused because a value was NaN or infinite.
+    pub rejected_non_finite: u64,
+    /// Samples missing according to the sequence numbers (dropped on overflow or never sent).
+    pub missing: u64,
+}
+
+/// Receives one topic; copies samples out, refusing non-finite ones.
+pub struct Subscriber<T: TopicMessage> {
+    inner: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    spec: TopicSpec,
+    last_seq: Option<u64>,
+    stats: ReceiveStats,
+}
+
+impl<T: TopicMessage> std::fmt::Debug for Subscriber<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Subscriber")
+            .field("topic", &self.spec.name)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: TopicMessage> Subscriber<T> {
+    /// The next valid sample, if any. Invalid samples are skipped and counted.
+    pub fn receive(&mut self) -> Result<Option<T>, BusError> {
+        loop {
+            let sample = self.inner.receive().map_err(|e| BusError::Transfer {
+                topic: self.spec.name,
+                message: format!("{e:?}"),
+            })?;
+            let Some(sample) = sample else {
+                return Ok(None);
+            };
+            let msg: T = *sample;
+            let seq = msg.header().seq;
+            if let Some(last) = self.last_seq
+                && seq > last + 1
+            {
+                self.stats.missing += seq - last - 1;
+            }
+            // A publisher that restarted begins again at 1.
+            self.last_seq = Some(seq);
+            if !msg.finite() {
+                self.stats.rejected_non_finite += 1;
+                continue;
+            }
+            self.stats.accepted += 1;
+            return Ok(Some(msg));
+        }
+    }
+
+    /// Drains the queue and returns the newest valid sample.
+    pub fn latest(&mut self) -> Result<Option<T>, BusError> {
+        let mut last = None;
+        while let Some(m) = self.receive()? {
+            last = Some(m);
+        }
+        Ok(last)
+    }
+
+    /// What it saw so far.
+    pub fn stats(&self) -> ReceiveStats {
+        self.stats
+    }
+
+    /// The topic.
+    pub fn spec(&self) -> &TopicSpec {
+        &self.spec
+    }
+}
+
+/// A loop on absolute deadlines: period k ends at `start + k * period`, whatever the work took.
+#[derive(Debug, Clone)]
+pub struct Periodic {
+    start: Instant,
+    period: Duration,
+    next: u64,
+    missed: u64,
+}
+
+impl Periodic {
+    /// A loop whose first period ends one `period` from now.
+    pub fn new(period: Duration) -> Self {
+        Self {
+            start: Instant::now(),
+            period,
+            next: 1,
+            missed: 0,
+        }
+    }
+
+    /// Sleeps until the end of the current period and returns the index of the period that
+    /// starts. If the caller was so late that whole periods passed, they are skipped and counted
+    /// in [`Periodic::missed`], so the loop keeps its phase.
+    pub fn wait(&mut self) -> u64 {
+        let deadline = self.start + self.period.mul_f64(self.next as f64);
+        let now = Instant::now();
+        if now < deadline {
+            std::thread::sleep(deadline - now);
+        } else {
+            let late = now - deadline;
+            let skip = (late.as_secs_f64() / self.period.as_secs_f64()).floor() as u64;
+            self.missed += skip;
+            self.next += skip;
+        }
+        let k = self.next;
+        self.next += 1;
+        k
+    }
+
+    /// Periods skipped because the loop was late.
+    pub fn missed(&self) -> u64 {
+        self.missed
+    }
+
+    /// Period.
+    pub fn period(&self) -> Duration {
+        self.period
+    }
+}

@@ -1,0 +1,261 @@
+//! The bus over iceoryx2: delivery, validation, gaps, isolation, cleanup, and restart after
+//! `kill -9` of a publishing process.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
+use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU, SERVO_STATUS};
+use capstep_msg::{Imu, PatternPlan, ServoStatus};
+
+fn imu(v: f64) -> Imu {
+    Imu {
+        gyro: [v, 0.0, 0.0],
+        ..Imu::default()
+    }
+}
+
+#[test]
+fn samples_arrive_stamped_in_order() {
+    let cfg = BusConfig::isolated("order");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    {
+        let bus = Bus::open(&cfg, "order").expect("bus");
+        let mut publ = bus.publisher(&SENSORS_IMU).expect("publisher");
+        let mut sub = bus.subscriber(&SENSORS_IMU).expect("subscriber");
+        for k in 0..5 {
+            let h = publ.publish(100 + k, imu(k as f64)).expect("send");
+            assert_eq!(h.seq, k + 1);
+        }
+        for k in 0..5 {
+            let m = sub.receive().expect("receive").expect("a sample");
+            assert_eq!(m.header.tick, 100 + k);
+            assert_eq!(m.header.seq, k + 1);
+            assert_eq!(m.gyro[0], k as f64);
+        }
+        assert_eq!(sub.receive().expect("receive"), None);
+        assert_eq!(sub.stats().accepted, 5);
+        assert_eq!(sub.stats().missing, 0);
+    }
+    cfg.remove_files().expect("cleanup");
+}
+
+#[test]
+fn non_finite_samples_are_rejected_and_counted() {
+    let cfg = BusConfig::isolated("nan");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    {
+        let bus = Bus::open(&cfg, "nan").expect("bus");
+        let mut publ = bus.publisher(&SENSORS_IMU).expect("publisher");
+        let mut sub = bus.subscriber(&SENSORS_IMU).expect("subscriber");
+        publ.publish(1, imu(1.0)).expect("send");
+        publ.publish(2, imu(f64::NAN)).expect("send");
+        publ.publish(3, imu(f64::INFINITY)).expect("send");
+        publ.publish(4, imu(4.0)).expect("send");
+        let a = sub.receive().expect("rx").expect("first");
+        let b = sub.receive().expect("rx").expect("second valid");
+        assert_eq!((a.header.tick, b.header.tick), (1, 4));
+        assert_eq!(sub.stats().rejected_non_finite, 2);
+        assert_eq!(sub.stats().missing, 0);
+    }
+    cfg.remove_files().expect("cleanup");
+}
+
+#[test]
+fn a_slow_subscriber_loses_its_oldest_samples_and_counts_them() {
+    let cfg = BusConfig::isolated("overflow");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    {
+        let bus = Bus::open(&cfg, "overflow").expect("bus");
+        let mut publ = bus.publisher(&SENSORS_IMU).expect("publisher");
+        let mut sub = bus.subscriber(&SENSORS_IMU).expect("subscriber");
+        let buffer = SENSORS_IMU.spec.buffer as u64;
+        // Gaps are counted between samples received: first one sample, then a burst of 20.
+        publ.publish(0, imu(0.0)).expect("send");
+        assert!(sub.receive().expect("rx").is_some());
+        for k in 0..20 {
+            publ.publish(k, imu(0.0)).expect("never blocks");
+        }
+        let mut got = Vec::new();
+        while let Some(m) = sub.receive().expect("rx") {
+            got.push(m.header.seq);
+        }
+        assert_eq!(got, ((21 - buffer + 1)..=21).collect::<Vec<_>>());
+        assert_eq!(sub.stats().missing, 20 - buffer);
+        // The recorder's subscriber keeps them all.
+        let mut rec = bus.recording_subscriber(&SENSORS_IMU).expect("recorder");
+        for k in 0..20 {
+            publ.publish(k, imu(0.0)).expect("send");
+        }
+        let mut n = 0;
+        while rec.receive().expect("rx").is_some() {
+            n += 1;
+        }
+        assert_eq!(n, 20);
+    }
+    cfg.remove_files().expect("cleanup");
+}
+
+#[test]
+fn late_subscribers_get_the_last_plan() {
+    let cfg = BusConfig::isolated("history");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    {
+        let bus = Bus::open(&cfg, "history").expect("bus");
+        let mut publ = bus.publisher(&PLAN_PATTERN).expect("publisher");
+        publ.publish(7, PatternPlan::default()).expect("send");
+        publ.publish(8, PatternPlan::default()).expect("send");
+        let mut sub = bus.subscriber(&PLAN_PATTERN).expect("late subscriber");
+        // History is delivered on the publisher's next update.
+        publ.publish(9, PatternPlan::default()).expect("send");
+        let ticks: Vec<u64> = std::iter::from_fn(|| sub.receive().expect("rx"))
+            .map(|m| m.header.tick)
+            .collect();
+        assert!(ticks.ends_with(&[9]), "{ticks:?}");
+        assert!(
+            ticks.contains(&8),
+            "the last plan before subscribing arrives: {ticks:?}"
+        );
+        assert!(!ticks.contains(&7));
+    }
+    cfg.remove_files().expect("cleanup");
+}
+
+#[test]
+fn two_buses_do_not_see_each_other() {
+    let a = BusConfig::isolated("iso");
+    let _a_files = BusFilesGuard::new(&a);
+    let b = BusConfig::isolated("iso");
+    let _b_files = BusFilesGuard::new(&b);
+    assert_ne!(a, b);
+    {
+        let bus_a = Bus::open(&a, "a").expect("bus a");
+        let bus_b = Bus::open(&b, "b").expect("bus b");
+        let mut pa = bus_a.publisher(&SERVO_STATUS).expect("pub a");
+        let mut sb = bus_b.subscriber(&SERVO_STATUS).expect("sub b");
+        let mut sa = bus_a.subscriber(&SERVO_STATUS).expect("sub a");
+        pa.publish(1, ServoStatus::default()).expect("send");
+        assert!(sa.receive().expect("rx").is_some());
+        assert!(sb.receive().expect("rx").is_none());
+    }
+    a.remove_files().expect("cleanup a");
+    b.remove_files().expect("cleanup b");
+}
+
+#[test]
+fn removing_the_files_leaves_nothing_behind() {
+    let cfg = BusConfig::isolated("clean");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    {
+        let bus = Bus::open(&cfg, "clean").expect("bus");
+        let mut p = bus.publisher(&SENSORS_IMU).expect("publisher");
+        let _s = bus.subscriber(&SENSORS_IMU).expect("subscriber");
+        p.publish(1, imu(1.0)).expect("send");
+        assert!(!cfg.shm_files().is_empty(), "the bus lives in /dev/shm");
+        assert!(cfg.root().exists());
+    }
+    cfg.remove_files().expect("cleanup");
+    assert!(cfg.shm_files().is_empty(), "{:?}", cfg.shm_files());
+    assert!(!cfg.root().exists());
+}
+
+const CHILD: &str = "CAPSTEP_BUS_TEST_CHILD";
+
+/// Helper process for `a_killed_publisher_is_cleaned_up_and_replaced`: publishes IMU samples on
+/// the bus named by the environment until killed.
+#[test]
+#[ignore = "helper process, started by a_killed_publisher_is_cleaned_up_and_replaced"]
+fn child_publisher() {
+    if std::env::var(CHILD).is_err() {
+        return;
+    }
+    let cfg = BusConfig::from_env().expect("bus from env");
+    let bus = Bus::open(&cfg, "child").expect("bus");
+    let mut p = bus.publisher(&SENSORS_IMU).expect("publisher");
+    let mut loop_ = Periodic::new(Duration::from_millis(1));
+    loop {
+        let k = loop_.wait();
+        p.publish(k, imu(1.0)).expect("send");
+    }
+}
+
+fn spawn_child(cfg: &BusConfig) -> std::process::Child {
+    let mut cmd = Command::new(std::env::current_exe().expect("test binary"));
+    cmd.args(["--ignored", "--exact", "child_publisher", "--nocapture"])
+        .env(CHILD, "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    for (k, v) in cfg.to_env() {
+        cmd.env(k, v);
+    }
+    cmd.spawn().expect("spawn child")
+}
+
+fn receive_from_child(sub: &mut capstep_bus::Subscriber<Imu>) -> Imu {
+    let t0 = Instant::now();
+    loop {
+        if let Some(m) = sub.receive().expect("rx") {
+            return m;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no sample from the child"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[test]
+fn a_killed_publisher_is_cleaned_up_and_replaced() {
+    let cfg = BusConfig::isolated("kill9");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    {
+        let bus = Bus::open(&cfg, "parent").expect("bus");
+        let mut sub = bus.subscriber(&SENSORS_IMU).expect("subscriber");
+        let mut child = spawn_child(&cfg);
+        let first = receive_from_child(&mut sub);
+        assert!(first.header.seq >= 1);
+        child.kill().expect("SIGKILL");
+        child.wait().expect("reaped");
+        while sub.receive().expect("rx").is_some() {}
+
+        // A new node cleans up the dead one; a new publisher process takes over.
+        let _again = Bus::open(&cfg, "parent2").expect("bus after kill -9");
+        let mut dead = 0;
+        iceoryx2::node::Node::<iceoryx2::prelude::ipc::Service>::list(
+            &cfg.iceoryx().expect("config"),
+            |n| {
+                if matches!(n, iceoryx2::node::NodeState::Dead(_)) {
+                    dead += 1;
+                }
+                iceoryx2::prelude::CallbackProgression::Continue
+            },
+        )
+        .expect("list");
+        assert_eq!(dead, 0, "dead node left after cleanup");
+        let mut child = spawn_child(&cfg);
+        let m = receive_from_child(&mut sub);
+        assert!(
+            m.header.seq <= 1000,
+            "a fresh publisher: seq {}",
+            m.header.seq
+        );
+        child.kill().expect("SIGKILL");
+        child.wait().expect("reaped");
+    }
+    // The dead child's files are still there: the owner of the bus removes them.
+    cfg.remove_files().expect("cleanup");
+    assert!(cfg.shm_files().is_empty());
+}
+
+#[test]
+fn periodic_loop_keeps_its_phase_and_counts_missed_periods() {
+    let mut p = Periodic::new(Duration::from_millis(2));
+    assert_eq!(p.wait(), 1);
+    std::thread::sleep(Duration::from_millis(9));
+    let k = p.wait();
+    // At least three periods passed while sleeping; they are skipped, not run in a burst.
+    assert!(p.missed() >= 3, "missed {}", p.missed());
+    assert_eq!(k, 2 + p.missed());
+    assert_eq!(p.wait(), k + 1);
+}
