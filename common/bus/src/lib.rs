@@ -195,12 +195,11 @@ impl Drop for BusFilesGuard {
     }
 }
 
-/// Monotonic clock of the process [ns], the stamp of every sample.
+/// The system's monotonic clock (CLOCK_MONOTONIC) [ns], the stamp of every sample: one epoch for
+/// all processes of the machine, so stamps of different processes compare.
 pub fn monotonic_ns() -> u64 {
-    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
-    // A process-local epoch: stamps compare within a process; across processes the tick is the
-    // shared time base.
-    START.get_or_init(Instant::now).elapsed().as_nanos() as u64
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
 }
 
 /// One participant of the bus (an iceoryx2 node).
@@ -240,6 +239,12 @@ impl Bus {
     /// Node name.
     pub fn name(&self) -> &str {
         &self.name
+    }
+
+    /// Sleeps for `timeout`; false once the process was asked to stop (SIGINT or SIGTERM, which
+    /// iceoryx2 catches), so that a loop can end and close its files.
+    pub fn wait(&self, timeout: Duration) -> bool {
+        self.node.wait(timeout).is_ok()
     }
 
     fn service<T: TopicMessage>(

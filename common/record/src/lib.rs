@@ -1,0 +1,288 @@
+//! MCAP logs of capstep's topics: profile `ros2`, one schema per message type (`ros2msg`), one
+//! channel per topic (`cdr`), zstd-compressed chunks, log and publish times, and metadata (launch
+//! profile, configuration, version). Such files open in Foxglove and decode with any ROS 2 MCAP
+//! reader.
+//!
+//! The writer is generic over the output so that tests can write into memory; the recorder
+//! process writes a file and closes a chunk at least every second ([`McapLog::flush_chunk`]), so a
+//! `kill -9` loses at most about a second.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
+use capstep_msg::{CdrError, CdrWriter};
+
+/// The `library` field of the MCAP header.
+pub const LIBRARY: &str = concat!("capstep ", env!("CARGO_PKG_VERSION"));
+
+/// Why a log could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The MCAP library refused (I/O error, malformed file, unknown channel).
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// A message of the log does not decode as its topic's type.
+    #[error("topic {topic}, message {index}: {source}")]
+    Decode {
+        /// Topic.
+        topic: String,
+        /// Index of the message on that topic.
+        index: usize,
+        /// What the decoder said.
+        source: CdrError,
+    },
+    /// The log has no channel for a topic that was asked for.
+    #[error("no channel for topic {0} in the log")]
+    NoChannel(String),
+    /// A channel's schema is not the type the topic table says.
+    #[error("topic {topic}: schema {found} in the log, {expected} in the topic table")]
+    SchemaMismatch {
+        /// Topic.
+        topic: String,
+        /// Schema name in the file.
+        found: String,
+        /// Schema name of the table.
+        expected: &'static str,
+    },
+}
+
+/// A channel of an open log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Channel(u16);
+
+/// An MCAP log being written.
+pub struct McapLog<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    cdr: CdrWriter,
+    sequence: u32,
+}
+
+impl<W: Write + Seek> std::fmt::Debug for McapLog<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapLog")
+            .field("sequence", &self.sequence)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<W: Write + Seek> McapLog<W> {
+    /// Starts a log on `out` and writes `metadata` as the record `capstep`.
+    pub fn create(out: W, metadata: &BTreeMap<String, String>) -> Result<Self, RecordError> {
+        let mut writer = mcap::WriteOptions::new()
+            .profile("ros2")
+            .library(LIBRARY)
+            .compression(Some(mcap::Compression::Zstd))
+            .create(out)?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "capstep".into(),
+            metadata: metadata.clone(),
+        })?;
+        Ok(Self {
+            writer,
+            cdr: CdrWriter::new(),
+            sequence: 0,
+        })
+    }
+
+    /// Adds the channel of `topic` (and its schema, once per type).
+    pub fn add_topic<T: TopicMessage>(&mut self, topic: &Topic<T>) -> Result<Channel, RecordError> {
+        let schema = self
+            .writer
+            .add_schema(T::ROS_NAME, "ros2msg", T::schema().as_bytes())?;
+        let mut meta = BTreeMap::new();
+        meta.insert("rate_hz".to_string(), topic.spec.rate_hz.to_string());
+        let id = self
+            .writer
+            .add_channel(schema, topic.spec.name, "cdr", &meta)?;
+        Ok(Channel(id))
+    }
+
+    /// Writes one message; `log_time_ns` is when the recorder got it, the publish time is the
+    /// sample's own stamp.
+    pub fn write<T: TopicMessage>(
+        &mut self,
+        channel: Channel,
+        msg: &T,
+        log_time_ns: u64,
+    ) -> Result<(), RecordError> {
+        msg.encode(&mut self.cdr);
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: channel.0,
+                sequence: self.sequence,
+                log_time: log_time_ns,
+                publish_time: msg.header().stamp_ns,
+            },
+            self.cdr.bytes(),
+        )?;
+        Ok(())
+    }
+
+    /// Closes the current chunk and flushes it to the output.
+    pub fn flush_chunk(&mut self) -> Result<(), RecordError> {
+        self.writer.flush()?;
+        Ok(())
+    }
+
+    /// Writes the summary and returns the output.
+    pub fn finish(mut self) -> Result<W, RecordError> {
+        self.writer.finish()?;
+        Ok(self.writer.into_inner())
+    }
+}
+
+/// A message of a log, decoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Logged<T> {
+    /// When the recorder got it [ns].
+    pub log_time_ns: u64,
+    /// The sample.
+    pub msg: T,
+}
+
+/// Every message of `topic` in the MCAP bytes `log`, in log order.
+pub fn read_topic<T: TopicMessage>(
+    log: &[u8],
+    topic: &Topic<T>,
+) -> Result<Vec<Logged<T>>, RecordError> {
+    let mut out = Vec::new();
+    let mut seen_channel = false;
+    for m in mcap::MessageStream::new(log)? {
+        let m = m?;
+        if m.channel.topic != topic.spec.name {
+            continue;
+        }
+        seen_channel = true;
+        check_schema(&m.channel, &topic.spec)?;
+        let msg = T::decode(&m.data).map_err(|source| RecordError::Decode {
+            topic: topic.spec.name.to_string(),
+            index: out.len(),
+            source,
+        })?;
+        out.push(Logged {
+            log_time_ns: m.log_time,
+            msg,
+        });
+    }
+    if !seen_channel && !has_channel(log, topic.spec.name)? {
+        return Err(RecordError::NoChannel(topic.spec.name.to_string()));
+    }
+    Ok(out)
+}
+
+fn check_schema(channel: &mcap::Channel<'_>, spec: &TopicSpec) -> Result<(), RecordError> {
+    let found = channel
+        .schema
+        .as_ref()
+        .map(|s| s.name.clone())
+        .unwrap_or_default();
+    if found != spec.ros_name {
+        return Err(RecordError::SchemaMismatch {
+            topic: spec.name.to_string(),
+            found,
+            expected: spec.ros_name,
+        });
+    }
+    Ok(())
+}
+
+fn has_channel(log: &[u8], topic: &str) -> Result<bool, RecordError> {
+    let summary = mcap::Summary::read(log)?;
+    Ok(summary
+        .map(|s| s.channels.values().any(|c| c.topic == topic))
+        .unwrap_or(false))
+}
+
+/// The metadata record `capstep` of a log.
+pub fn read_metadata(log: &[u8]) -> Result<BTreeMap<String, String>, RecordError> {
+    let summary = mcap::Summary::read(log)?;
+    let Some(summary) = summary else {
+        return Ok(BTreeMap::new());
+    };
+    for idx in &summary.metadata_indexes {
+        if idx.name == "capstep" {
+            let m = mcap::read::metadata(log, idx)?;
+            return Ok(m.metadata);
+        }
+    }
+    Ok(BTreeMap::new())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU, SERVO_STATUS};
+    use capstep_msg::{Header, Imu, PatternPlan};
+    use std::io::Cursor;
+
+    fn imu(seq: u64) -> Imu {
+        Imu {
+            header: Header {
+                tick: seq * 10,
+                stamp_ns: 1_000 + seq,
+                seq,
+            },
+            gyro: [seq as f64 * 0.5, -1.0, 2.0],
+            accel: [0.0, 0.0, 9.81],
+        }
+    }
+
+    #[test]
+    fn written_messages_read_back_with_their_times_and_metadata() {
+        let mut meta = BTreeMap::new();
+        meta.insert("profile".to_string(), "test".to_string());
+        let mut log = McapLog::create(Cursor::new(Vec::new()), &meta).expect("create");
+        let ch_imu = log.add_topic(&SENSORS_IMU).expect("imu");
+        let ch_plan = log.add_topic(&PLAN_PATTERN).expect("plan");
+        let _status = log.add_topic(&SERVO_STATUS).expect("status");
+        for s in 1..=50 {
+            log.write(ch_imu, &imu(s), 5_000 + s).expect("write");
+            if s % 5 == 0 {
+                let mut p = PatternPlan::default();
+                p.header.seq = s / 5;
+                p.jerk[0][3] = s as f64;
+                log.write(ch_plan, &p, 5_000 + s).expect("write");
+            }
+            if s == 25 {
+                log.flush_chunk().expect("chunk");
+            }
+        }
+        let bytes = log.finish().expect("finish").into_inner();
+        let imus = read_topic(&bytes, &SENSORS_IMU).expect("read imu");
+        assert_eq!(imus.len(), 50);
+        for (i, l) in imus.iter().enumerate() {
+            let s = i as u64 + 1;
+            assert_eq!(l.msg, imu(s));
+            assert_eq!(l.log_time_ns, 5_000 + s);
+        }
+        let plans = read_topic(&bytes, &PLAN_PATTERN).expect("read plans");
+        assert_eq!(plans.len(), 10);
+        assert_eq!(plans[9].msg.jerk[0][3], 50.0);
+        // A topic with a channel and no message reads as empty; the metadata comes back.
+        assert!(
+            read_topic(&bytes, &SERVO_STATUS)
+                .expect("status")
+                .is_empty()
+        );
+        assert_eq!(
+            read_metadata(&bytes)
+                .expect("meta")
+                .get("profile")
+                .map(String::as_str),
+            Some("test")
+        );
+    }
+
+    #[test]
+    fn a_topic_missing_from_the_log_is_an_error() {
+        let mut log = McapLog::create(Cursor::new(Vec::new()), &BTreeMap::new()).expect("create");
+        log.add_topic(&SENSORS_IMU).expect("imu");
+        let bytes = log.finish().expect("finish").into_inner();
+        assert!(matches!(
+            read_topic(&bytes, &PLAN_PATTERN),
+            Err(RecordError::NoChannel(_))
+        ));
+    }
+}
