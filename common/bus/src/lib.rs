@@ -284,6 +284,7 @@ impl Bus {
             })?;
         Ok(Publisher {
             inner,
+            service,
             spec,
             seq: 0,
         })
@@ -329,6 +330,7 @@ impl Bus {
 /// Publishes one topic; stamps the header of every sample.
 pub struct Publisher<T: TopicMessage> {
     inner: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     spec: TopicSpec,
     seq: u64,
 }
@@ -388,6 +390,11 @@ impl<T: TopicMessage> Publisher<T> {
     /// The topic.
     pub fn spec(&self) -> &TopicSpec {
         &self.spec
+    }
+
+    /// Subscribers connected to the topic now.
+    pub fn subscriber_count(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
     }
 }
 

@@ -172,6 +172,46 @@ pub fn read_topic<T: TopicMessage>(
     Ok(out)
 }
 
+/// The messages of `topic` in a log that may be damaged at its end (a recorder killed while
+/// writing): everything up to the first unreadable record, and what stopped the reading.
+pub fn read_topic_until_damage<T: TopicMessage>(
+    log: &[u8],
+    topic: &Topic<T>,
+) -> (Vec<Logged<T>>, Option<RecordError>) {
+    let mut out = Vec::new();
+    let stream = match mcap::MessageStream::new(log) {
+        Ok(s) => s,
+        Err(e) => return (out, Some(e.into())),
+    };
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => return (out, Some(e.into())),
+        };
+        if m.channel.topic != topic.spec.name {
+            continue;
+        }
+        match T::decode(&m.data) {
+            Ok(msg) => out.push(Logged {
+                log_time_ns: m.log_time,
+                msg,
+            }),
+            Err(source) => {
+                let index = out.len();
+                return (
+                    out,
+                    Some(RecordError::Decode {
+                        topic: topic.spec.name.to_string(),
+                        index,
+                        source,
+                    }),
+                );
+            }
+        }
+    }
+    (out, None)
+}
+
 fn check_schema(channel: &mcap::Channel<'_>, spec: &TopicSpec) -> Result<(), RecordError> {
     let found = channel
         .schema
