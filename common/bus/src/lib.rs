@@ -14,7 +14,7 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use capstep_msg::Header;
 use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
@@ -27,6 +27,10 @@ use iceoryx2_bb_system_types::path::Path as IoxPath;
 pub const ENV_PREFIX: &str = "CAPSTEP_BUS_PREFIX";
 /// Environment variable carrying the bus root directory.
 pub const ENV_ROOT: &str = "CAPSTEP_BUS_ROOT";
+/// Environment variable carrying the bus epoch: the monotonic time of tick 0 [ns].
+pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
+/// Period of the bus tick, the time base of the stack (1 kHz) [ns].
+pub const TICK_NS: u64 = 1_000_000;
 /// Where iceoryx2's shared-memory files live.
 pub const SHM_DIR: &str = "/dev/shm";
 
@@ -81,6 +85,7 @@ static COUNTER: AtomicU64 = AtomicU64::new(0);
 pub struct BusConfig {
     prefix: String,
     root: PathBuf,
+    epoch_ns: u64,
 }
 
 impl BusConfig {
@@ -96,6 +101,7 @@ impl BusConfig {
         Self {
             prefix: format!("capstep_{tag}_{pid}_{n}_"),
             root: std::env::temp_dir().join(format!("capstep-bus-{tag}-{pid}-{n}")),
+            epoch_ns: monotonic_ns(),
         }
     }
 
@@ -103,18 +109,31 @@ impl BusConfig {
     pub fn from_env() -> Option<Self> {
         let prefix = std::env::var(ENV_PREFIX).ok()?;
         let root = std::env::var(ENV_ROOT).ok()?;
+        let epoch_ns = std::env::var(ENV_EPOCH).ok()?.parse().ok()?;
         Some(Self {
             prefix,
             root: PathBuf::from(root),
+            epoch_ns,
         })
     }
 
     /// The variables that make a child process join this bus.
-    pub fn to_env(&self) -> [(&'static str, String); 2] {
+    pub fn to_env(&self) -> [(&'static str, String); 3] {
         [
             (ENV_PREFIX, self.prefix.clone()),
             (ENV_ROOT, self.root.display().to_string()),
+            (ENV_EPOCH, self.epoch_ns.to_string()),
         ]
+    }
+
+    /// Monotonic time of tick 0 [ns]: every process of the bus counts ticks from it.
+    pub fn epoch_ns(&self) -> u64 {
+        self.epoch_ns
+    }
+
+    /// The bus tick now.
+    pub fn tick_now(&self) -> u64 {
+        monotonic_ns().saturating_sub(self.epoch_ns) / TICK_NS
     }
 
     /// File prefix in `/dev/shm`.
@@ -475,11 +494,13 @@ impl<T: TopicMessage> Subscriber<T> {
     }
 }
 
-/// A loop on absolute deadlines: period k ends at `start + k * period`, whatever the work took.
+/// A loop on absolute deadlines of the system's monotonic clock: period k ends at
+/// `epoch + k * period`, whatever the work took, so loops of different processes that share an
+/// epoch keep their phase to each other.
 #[derive(Debug, Clone)]
 pub struct Periodic {
-    start: Instant,
-    period: Duration,
+    epoch_ns: u64,
+    period_ns: u64,
     next: u64,
     missed: u64,
 }
@@ -487,25 +508,39 @@ pub struct Periodic {
 impl Periodic {
     /// A loop whose first period ends one `period` from now.
     pub fn new(period: Duration) -> Self {
+        Self::aligned(monotonic_ns(), period)
+    }
+
+    /// A loop on the grid `epoch_ns + k * period`, starting with the next deadline after now.
+    pub fn aligned(epoch_ns: u64, period: Duration) -> Self {
+        let period_ns = (period.as_nanos() as u64).max(1);
+        let now = monotonic_ns();
+        let next = now.saturating_sub(epoch_ns) / period_ns + 1;
         Self {
-            start: Instant::now(),
-            period,
-            next: 1,
+            epoch_ns,
+            period_ns,
+            next,
             missed: 0,
         }
     }
 
-    /// Sleeps until the end of the current period and returns the index of the period that
-    /// starts. If the caller was so late that whole periods passed, they are skipped and counted
-    /// in [`Periodic::missed`], so the loop keeps its phase.
+    /// Sleeps until the end of the current period and returns the index k of the period that
+    /// ends (its deadline is `epoch + k * period`). If the caller was so late that whole periods
+    /// passed, they are skipped and counted in [`Periodic::missed`].
     pub fn wait(&mut self) -> u64 {
-        let deadline = self.start + self.period.mul_f64(self.next as f64);
-        let now = Instant::now();
+        let deadline = self.epoch_ns + self.next * self.period_ns;
+        let now = monotonic_ns();
         if now < deadline {
-            std::thread::sleep(deadline - now);
+            let ts = rustix::time::Timespec {
+                tv_sec: (deadline / 1_000_000_000) as _,
+                tv_nsec: (deadline % 1_000_000_000) as _,
+            };
+            // Interrupted sleeps are retried against the same absolute deadline.
+            while rustix::thread::clock_nanosleep_absolute(rustix::thread::ClockId::Monotonic, &ts)
+                .is_err()
+            {}
         } else {
-            let late = now - deadline;
-            let skip = (late.as_secs_f64() / self.period.as_secs_f64()).floor() as u64;
+            let skip = (now - deadline) / self.period_ns;
             self.missed += skip;
             self.next += skip;
         }
@@ -521,6 +556,6 @@ impl Periodic {
 
     /// Period.
     pub fn period(&self) -> Duration {
-        self.period
+        Duration::from_nanos(self.period_ns)
     }
 }

@@ -250,12 +250,16 @@ fn a_killed_publisher_is_cleaned_up_and_replaced() {
 
 #[test]
 fn periodic_loop_keeps_its_phase_and_counts_missed_periods() {
-    let mut p = Periodic::new(Duration::from_millis(2));
-    assert_eq!(p.wait(), 1);
+    let epoch = capstep_bus::monotonic_ns();
+    let mut p = Periodic::aligned(epoch, Duration::from_millis(2));
+    let first = p.wait();
+    assert!(first >= 1);
+    // The deadline of period k is epoch + 2k ms: waking up is never early.
+    assert!(capstep_bus::monotonic_ns() >= epoch + first * 2_000_000);
     std::thread::sleep(Duration::from_millis(9));
     let k = p.wait();
     // At least three periods passed while sleeping; they are skipped, not run in a burst.
     assert!(p.missed() >= 3, "missed {}", p.missed());
-    assert_eq!(k, 2 + p.missed());
+    assert_eq!(k, first + 1 + p.missed());
     assert_eq!(p.wait(), k + 1);
 }
