@@ -2,6 +2,8 @@
 //!
 //! ```text
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+//! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
+//! capstep node mock|recorder ARGS...      (what a launch runs in each process)
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
 
@@ -10,7 +12,9 @@ use std::process::ExitCode;
 
 use capstep_launch::scenario::Scenario;
 
-const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]";
+const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+       capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
+       capstep node mock|recorder ARGS...";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -92,10 +96,115 @@ fn pattern(args: &[String]) -> ExitCode {
     }
 }
 
+fn launch(args: &[String]) -> ExitCode {
+    use capstep_launch::launcher::{self, Profile};
+    let mut profile = None;
+    let mut duration = None;
+    let mut out = None;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--duration" => match it.next().and_then(|d| d.parse::<f64>().ok()) {
+                Some(d) if d.is_finite() && d > 0.0 => {
+                    duration = Some(std::time::Duration::from_secs_f64(d))
+                }
+                _ => {
+                    eprintln!(
+                        "capstep launch: --duration needs a positive number of seconds\n{USAGE}"
+                    );
+                    return ExitCode::from(2);
+                }
+            },
+            "--out" => match it.next() {
+                Some(d) => out = Some(PathBuf::from(d)),
+                None => {
+                    eprintln!("capstep launch: --out needs a directory\n{USAGE}");
+                    return ExitCode::from(2);
+                }
+            },
+            s if profile.is_none() && !s.starts_with('-') => profile = Some(PathBuf::from(s)),
+            s => {
+                eprintln!("capstep launch: unexpected argument {s}\n{USAGE}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let Some(path) = profile else {
+        eprintln!("capstep launch: missing PROFILE.toml\n{USAGE}");
+        return ExitCode::from(2);
+    };
+    let profile = match Profile::load(&path) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("capstep launch: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let out = out.unwrap_or_else(|| launcher::default_out(&profile));
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    if let Err(e) =
+        ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
+    {
+        eprintln!("capstep launch: cannot handle signals: {e}");
+        return ExitCode::from(1);
+    }
+    match launcher::launch(&profile, duration, &out, stop) {
+        Ok(report) => {
+            let path = out.join("launch.json");
+            let text = serde_json::to_string_pretty(&report).unwrap_or_default();
+            if let Err(e) = std::fs::write(&path, text + "\n") {
+                eprintln!("capstep launch: {}: {e}", path.display());
+            }
+            println!(
+                "profile {}: stopped ({}); {}",
+                report.profile,
+                report.stopped_because,
+                if report.failed {
+                    "a process FAILED"
+                } else {
+                    "all processes ended cleanly"
+                }
+            );
+            for p in &report.processes {
+                println!(
+                    "  {:<16} exit {:>4} restarts {} {}",
+                    p.name,
+                    p.exit_code.map_or("-".to_string(), |c| c.to_string()),
+                    p.restarts,
+                    if p.failed { "FAILED" } else { "ok" }
+                );
+            }
+            if report.failed {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            }
+        }
+        Err(e) => {
+            eprintln!("capstep launch: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn node(args: &[String]) -> ExitCode {
+    match args.first().map(String::as_str) {
+        Some("mock") => capstep_mock::main_from_args(&args[1..]),
+        Some("recorder") => capstep_recorder::main_from_args(&args[1..]),
+        _ => {
+            eprintln!("capstep node: unknown node\n{USAGE}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("pattern") => pattern(&args[1..]),
+        Some("launch") => launch(&args[1..]),
+        Some("node") => node(&args[1..]),
         Some("--help") | Some("-h") | Some("help") => {
             println!("{USAGE}");
             ExitCode::SUCCESS

@@ -1,0 +1,395 @@
+//! `capstep launch PROFILE`: starts a launch profile's processes as one group on a bus of their
+//! own, supervises them, and shuts them down in order.
+//!
+//! Every process is this same executable run as `capstep node NODE ARGS...`, so a launch needs no
+//! other binary on the machine. The launcher creates an isolated bus (its prefix names the profile
+//! and the launcher's pid), passes it to the children in the environment, and removes the bus's
+//! files when the group is down, whatever happened.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use capstep_bus::{BusConfig, BusFilesGuard};
+use serde::{Deserialize, Serialize};
+
+/// How long a process gets to stop after SIGTERM before SIGKILL.
+pub const STOP_GRACE: Duration = Duration::from_secs(3);
+/// How often the launcher looks at its processes.
+const SUPERVISE: Duration = Duration::from_millis(10);
+/// Restarts allowed per process before the group is stopped.
+pub const MAX_RESTARTS: u32 = 5;
+
+/// The node programs a process can run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NodeKind {
+    /// A mock node (`--service NAME`).
+    Mock,
+    /// The recorder (`--out FILE.mcap`).
+    Recorder,
+}
+
+impl NodeKind {
+    /// The word after `capstep node`.
+    pub fn name(self) -> &'static str {
+        match self {
+            NodeKind::Mock => "mock",
+            NodeKind::Recorder => "recorder",
+        }
+    }
+}
+
+/// What happens when a process exits by itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// An exit stops the group; a failed exit fails the launch.
+    Never,
+    /// A failed exit restarts the process (up to [`MAX_RESTARTS`] times).
+    OnFailure,
+    /// Any exit restarts the process (up to [`MAX_RESTARTS`] times).
+    Always,
+}
+
+/// One process of a profile.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// Unique name in the profile.
+    pub name: String,
+    /// The node program.
+    pub node: NodeKind,
+    /// Its arguments; `{out}` is replaced by the output directory.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// What to do when it exits.
+    pub restart: RestartPolicy,
+    /// Shutdown rank: lower stops first (the servo first, to its safe state).
+    pub stop_order: u32,
+    /// CPUs to pin it to (best effort; empty: no pinning).
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+}
+
+/// A launch profile file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Profile {
+    /// Profile name (letters, digits, `-` and `_`).
+    pub name: String,
+    /// What it is for.
+    #[serde(default)]
+    pub description: String,
+    /// The processes.
+    #[serde(rename = "process")]
+    pub processes: Vec<ProcessSpec>,
+}
+
+/// Why a launch could not start or did not end well.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// The profile is unreadable or invalid: the file, the key and the reason.
+    #[error("{file}: {key}: {message}")]
+    Profile {
+        /// Path.
+        file: String,
+        /// Dotted key.
+        key: String,
+        /// Why.
+        message: String,
+    },
+    /// A process could not be started.
+    #[error("process {name}: cannot start: {message}")]
+    Spawn {
+        /// Process.
+        name: String,
+        /// OS error.
+        message: String,
+    },
+    /// Files could not be written.
+    #[error("{0}")]
+    Io(String),
+}
+
+impl Profile {
+    /// Reads and validates a profile.
+    pub fn load(path: &Path) -> Result<Self, LaunchError> {
+        let file = path.display().to_string();
+        let err = |key: String, message: String| LaunchError::Profile {
+            file: file.clone(),
+            key,
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| err("file".into(), e.to_string()))?;
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            err(
+                "syntax".into(),
+                capstep_common::params::first_line(e.message()),
+            )
+        })?;
+        let p: Profile = serde_path_to_error::deserialize(table).map_err(|e| {
+            err(
+                e.path().to_string(),
+                capstep_common::params::first_line(&e.inner().to_string()),
+            )
+        })?;
+        let name_ok = |s: &str| {
+            !s.is_empty()
+                && s.len() <= 32
+                && s.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        };
+        if !name_ok(&p.name) {
+            return Err(err(
+                "name".into(),
+                format!("{:?}: 1 to 32 letters, digits, '-' or '_'", p.name),
+            ));
+        }
+        if p.processes.is_empty() {
+            return Err(err(
+                "process".into(),
+                "a profile needs at least one process".into(),
+            ));
+        }
+        for (i, s) in p.processes.iter().enumerate() {
+            if !name_ok(&s.name) {
+                return Err(err(
+                    format!("process[{i}].name"),
+                    format!("{:?}: 1 to 32 letters, digits, '-' or '_'", s.name),
+                ));
+            }
+            if p.processes[..i].iter().any(|o| o.name == s.name) {
+                return Err(err(
+                    format!("process[{i}].name"),
+                    format!("{:?} is used twice", s.name),
+                ));
+            }
+            if let Some(c) = s.cpus.iter().find(|&&c| c >= 1024) {
+                return Err(err(
+                    format!("process[{i}].cpus"),
+                    format!("{c} is not a CPU index (0..1023)"),
+                ));
+            }
+        }
+        Ok(p)
+    }
+}
+
+/// How one process ended.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ProcessReport {
+    /// Name.
+    pub name: String,
+    /// Exit code, if it exited by itself or on SIGTERM.
+    pub exit_code: Option<i32>,
+    /// Whether it had to be killed after the grace period.
+    pub killed: bool,
+    /// Times it was restarted.
+    pub restarts: u32,
+    /// Whether it counts as failed.
+    pub failed: bool,
+}
+
+/// How the launch ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LaunchReport {
+    /// Profile.
+    pub profile: String,
+    /// Bus prefix used.
+    pub bus_prefix: String,
+    /// Why the group stopped.
+    pub stopped_because: String,
+    /// Per process, in profile order.
+    pub processes: Vec<ProcessReport>,
+    /// Whether any process failed.
+    pub failed: bool,
+}
+
+struct Running {
+    spec: ProcessSpec,
+    child: Option<Child>,
+    restarts: u32,
+    last_status: Option<ExitStatus>,
+    killed: bool,
+    failed: bool,
+}
+
+fn spawn(spec: &ProcessSpec, bus: &BusConfig, out: &Path) -> Result<Child, LaunchError> {
+    let exe = std::env::current_exe().map_err(|e| LaunchError::Spawn {
+        name: spec.name.clone(),
+        message: e.to_string(),
+    })?;
+    let out_s = out.display().to_string();
+    let mut cmd = Command::new(exe);
+    cmd.arg("node")
+        .arg(spec.node.name())
+        .args(spec.args.iter().map(|a| a.replace("{out}", &out_s)))
+        .env("CAPSTEP_PROCESS", &spec.name);
+    for (k, v) in bus.to_env() {
+        cmd.env(k, v);
+    }
+    let child = cmd.spawn().map_err(|e| LaunchError::Spawn {
+        name: spec.name.clone(),
+        message: e.to_string(),
+    })?;
+    if !spec.cpus.is_empty() {
+        let mut set = rustix::thread::CpuSet::new();
+        for &c in &spec.cpus {
+            set.set(c);
+        }
+        let pid = rustix::process::Pid::from_child(&child);
+        if let Err(e) = rustix::thread::sched_setaffinity(Some(pid), &set) {
+            eprintln!(
+                "capstep launch: {}: CPU affinity {:?} not applied: {e}",
+                spec.name, spec.cpus
+            );
+        }
+    }
+    Ok(child)
+}
+
+fn terminate(child: &Child) {
+    let pid = rustix::process::Pid::from_child(child);
+    let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+}
+
+/// Runs `profile` until `duration` passes, a termination signal arrives, or a process ends the
+/// group; writes into `out`.
+pub fn launch(
+    profile: &Profile,
+    duration: Option<Duration>,
+    out: &Path,
+    stop: Arc<AtomicBool>,
+) -> Result<LaunchReport, LaunchError> {
+    std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
+    let bus = BusConfig::isolated(&profile.name);
+    let _files = BusFilesGuard::new(&bus);
+    let mut procs: Vec<Running> = Vec::new();
+    for spec in &profile.processes {
+        let child = match spawn(spec, &bus, out) {
+            Ok(c) => c,
+            Err(e) => {
+                shutdown(&mut procs);
+                return Err(e);
+            }
+        };
+        procs.push(Running {
+            spec: spec.clone(),
+            child: Some(child),
+            restarts: 0,
+            last_status: None,
+            killed: false,
+            failed: false,
+        });
+    }
+    let start = Instant::now();
+    let reason = loop {
+        if stop.load(Ordering::Relaxed) {
+            break "termination signal".to_string();
+        }
+        if duration.is_some_and(|d| start.elapsed() >= d) {
+            break "duration elapsed".to_string();
+        }
+        let mut end = None;
+        for p in &mut procs {
+            let Some(child) = p.child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            p.child = None;
+            p.last_status = Some(status);
+            let restart = match p.spec.restart {
+                RestartPolicy::Never => false,
+                RestartPolicy::OnFailure => !status.success(),
+                RestartPolicy::Always => true,
+            };
+            if restart && p.restarts < MAX_RESTARTS {
+                p.restarts += 1;
+                eprintln!(
+                    "capstep launch: {} exited ({status}); restart {} of {MAX_RESTARTS}",
+                    p.spec.name, p.restarts
+                );
+                match spawn(&p.spec, &bus, out) {
+                    Ok(c) => p.child = Some(c),
+                    Err(e) => {
+                        p.failed = true;
+                        end = Some(e.to_string());
+                    }
+                }
+            } else {
+                p.failed = !status.success();
+                end = Some(format!("{} exited ({status})", p.spec.name));
+            }
+            if end.is_some() {
+                break;
+            }
+        }
+        if let Some(r) = end {
+            break r;
+        }
+        std::thread::sleep(SUPERVISE);
+    };
+    shutdown(&mut procs);
+    let processes: Vec<ProcessReport> = procs
+        .iter()
+        .map(|p| ProcessReport {
+            name: p.spec.name.clone(),
+            exit_code: p.last_status.and_then(|s| s.code()),
+            killed: p.killed,
+            restarts: p.restarts,
+            failed: p.failed,
+        })
+        .collect();
+    let failed = processes.iter().any(|p| p.failed);
+    Ok(LaunchReport {
+        profile: profile.name.clone(),
+        bus_prefix: bus.prefix().to_string(),
+        stopped_because: reason,
+        processes,
+        failed,
+    })
+}
+
+/// Stops the processes in `stop_order`: SIGTERM, then SIGKILL after [`STOP_GRACE`].
+fn shutdown(procs: &mut [Running]) {
+    let mut order: Vec<usize> = (0..procs.len()).collect();
+    order.sort_by_key(|&i| procs[i].spec.stop_order);
+    for i in order {
+        let p = &mut procs[i];
+        let Some(mut child) = p.child.take() else {
+            continue;
+        };
+        terminate(&child);
+        let t0 = Instant::now();
+        let status = loop {
+            match child.try_wait() {
+                Ok(Some(s)) => break Some(s),
+                Ok(None) if t0.elapsed() < STOP_GRACE => std::thread::sleep(SUPERVISE),
+                _ => {
+                    let _ = child.kill();
+                    p.killed = true;
+                    break child.wait().ok();
+                }
+            }
+        };
+        p.last_status = status;
+        // Stopped on request: a clean exit, or death by our SIGTERM, is not a failure.
+        let by_term = status.is_some_and(|s| {
+            use std::os::unix::process::ExitStatusExt;
+            s.success() || s.signal() == Some(15)
+        });
+        if p.killed || !by_term {
+            p.failed = true;
+        }
+    }
+}
+
+/// Where `capstep launch` writes when `--out` is not given.
+pub fn default_out(profile: &Profile) -> PathBuf {
+    PathBuf::from("out").join(&profile.name)
+}

@@ -1,0 +1,237 @@
+//! `capstep launch` with process groups of mocks: data end to end into MCAP, supervision, ordered
+//! shutdown, and nothing left in /dev/shm.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use capstep_msg::topics;
+use capstep_record::read_topic;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("capstep-launch-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+fn profile(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("profiles")
+        .join(name)
+}
+
+fn launch(profile: &Path, extra: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_capstep"))
+        .arg("launch")
+        .arg(profile)
+        .args(extra)
+        .output()
+        .expect("capstep runs")
+}
+
+fn report(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("launch.json")).expect("launch.json"))
+        .expect("json")
+}
+
+/// Files of a finished launch still in /dev/shm.
+fn leftovers(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+macro_rules! assert_contiguous {
+    ($log:expr, $topic:expr, $min:expr) => {{
+        let msgs = read_topic($log, &$topic).expect("topic in the log");
+        assert!(
+            msgs.len() >= $min,
+            "{}: {} samples",
+            $topic.spec.name,
+            msgs.len()
+        );
+        for w in msgs.windows(2) {
+            assert_eq!(
+                w[1].msg.header.seq,
+                w[0].msg.header.seq + 1,
+                "{}: gap",
+                $topic.spec.name
+            );
+            assert!(w[1].msg.header.tick > w[0].msg.header.tick);
+        }
+        msgs.len()
+    }};
+}
+
+#[test]
+fn mock_all_records_every_topic_and_leaves_nothing_behind() {
+    let out = temp_dir("mock-all");
+    let res = launch(
+        &profile("mock-all.toml"),
+        &["--duration", "2", "--out", out.to_str().expect("utf8")],
+    );
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let r = report(&out);
+    assert_eq!(r["failed"], false);
+    assert_eq!(r["stopped_because"], "duration elapsed");
+    assert_eq!(r["processes"].as_array().expect("list").len(), 6);
+
+    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    // Two seconds at 1 kHz and 200 Hz, less the start-up of the processes.
+    assert_contiguous!(&log, topics::SENSORS_JOINTS, 1000);
+    assert_contiguous!(&log, topics::SENSORS_IMU, 1000);
+    assert_contiguous!(&log, topics::SENSORS_FT, 1000);
+    assert_contiguous!(&log, topics::STATE_ESTIMATE, 1000);
+    assert_contiguous!(&log, topics::IK_JOINTS, 1000);
+    assert_contiguous!(&log, topics::SERVO_COMMAND, 1000);
+    assert_contiguous!(&log, topics::SERVO_STATUS, 1000);
+    let plans = read_topic(&log, &topics::PLAN_PATTERN).expect("plans");
+    assert!(plans.len() >= 200, "{} plans", plans.len());
+    // Logical execution time: a plan from tick k is valid from tick k + 5.
+    assert!(
+        plans
+            .iter()
+            .all(|p| p.msg.valid_from_tick == p.msg.header.tick + 5)
+    );
+    assert!(
+        read_topic(&log, &topics::PLAN_WALK)
+            .expect("walk channel")
+            .is_empty()
+    );
+    let meta = capstep_record::read_metadata(&log).expect("meta");
+    assert_eq!(meta.get("profile").map(String::as_str), Some("mock-all"));
+
+    let prefix = r["bus_prefix"].as_str().expect("prefix");
+    assert!(leftovers(prefix).is_empty(), "{:?}", leftovers(prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+fn write_profile(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("p.toml");
+    std::fs::write(&p, text).expect("profile");
+    p
+}
+
+const ONE_BAD_PROCESS: &str = r#"
+name = "bad-process"
+[[process]]
+name = "imu"
+node = "mock"
+args = ["--service", "can-io"]
+restart = "never"
+stop_order = 0
+[[process]]
+name = "broken"
+node = "mock"
+args = ["--service", "no-such-service"]
+restart = "RESTART"
+stop_order = 1
+"#;
+
+#[test]
+fn a_failed_process_stops_the_group_and_fails_the_launch() {
+    let dir = temp_dir("fail");
+    let p = write_profile(&dir, &ONE_BAD_PROCESS.replace("RESTART", "never"));
+    let res = launch(
+        &p,
+        &["--duration", "20", "--out", dir.to_str().expect("utf8")],
+    );
+    assert_eq!(
+        res.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&res.stdout)
+    );
+    let r = report(&dir);
+    assert_eq!(r["failed"], true);
+    assert!(
+        r["stopped_because"]
+            .as_str()
+            .expect("reason")
+            .starts_with("broken exited")
+    );
+    assert_eq!(r["processes"][1]["exit_code"], 2);
+    assert_eq!(
+        r["processes"][0]["failed"], false,
+        "the healthy one stopped cleanly"
+    );
+    assert!(leftovers(r["bus_prefix"].as_str().expect("prefix")).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_process_that_keeps_failing_is_restarted_then_given_up() {
+    let dir = temp_dir("restart");
+    let p = write_profile(&dir, &ONE_BAD_PROCESS.replace("RESTART", "on-failure"));
+    let res = launch(
+        &p,
+        &["--duration", "20", "--out", dir.to_str().expect("utf8")],
+    );
+    assert_eq!(res.status.code(), Some(1));
+    let r = report(&dir);
+    assert_eq!(
+        r["processes"][1]["restarts"],
+        capstep_launch::launcher::MAX_RESTARTS
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sigterm_shuts_the_group_down_in_order() {
+    let dir = temp_dir("term");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep"))
+        .arg("launch")
+        .arg(profile("mock-all.toml"))
+        .args(["--out", dir.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("capstep runs");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let pid = rustix::process::Pid::from_child(&child);
+    rustix::process::kill_process(pid, rustix::process::Signal::TERM).expect("SIGTERM");
+    let status = child.wait().expect("exits");
+    assert!(status.success());
+    let r = report(&dir);
+    assert_eq!(r["stopped_because"], "termination signal");
+    assert_eq!(r["failed"], false);
+    // The recorder stopped last and closed its file: it reads back completely.
+    let log = std::fs::read(dir.join("run.mcap")).expect("run.mcap");
+    assert_contiguous!(&log, topics::SERVO_STATUS, 100);
+    assert!(leftovers(r["bus_prefix"].as_str().expect("prefix")).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bad_profile_names_the_key_and_exits_2() {
+    let dir = temp_dir("badprofile");
+    let p = write_profile(&dir, &ONE_BAD_PROCESS.replace("RESTART", "sometimes"));
+    let res = launch(&p, &[]);
+    assert_eq!(res.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        err.contains("p.toml") && err.contains("process[1].restart"),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1);
+    let p = write_profile(
+        &dir,
+        &ONE_BAD_PROCESS
+            .replace("\"broken\"", "\"imu\"")
+            .replace("RESTART", "never"),
+    );
+    let err = String::from_utf8_lossy(&launch(&p, &[]).stderr).to_string();
+    assert!(
+        err.contains("process[1].name") && err.contains("twice"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

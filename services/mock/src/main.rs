@@ -1,0 +1,6 @@
+//! `capstep-mock --service NAME [--ticks N]`: a mock node on the bus named by the environment.
+
+fn main() -> std::process::ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    capstep_mock::main_from_args(&args)
+}
