@@ -114,6 +114,16 @@ impl Plan {
         }
     }
 
+    /// CoM state at `t0` along `axis`: position, velocity, acceleration.
+    pub fn state0(&self, axis: Axis) -> Vector3<f64> {
+        self.states[axis.index()][0]
+    }
+
+    /// Jerk of each interval along `axis` [m/s^3].
+    pub fn jerks(&self, axis: Axis) -> &[f64] {
+        &self.jerk[axis.index()][..self.n]
+    }
+
     /// End of the horizon [s]: past it the plan says nothing.
     pub fn valid_until(&self) -> f64 {
         self.t0 + self.first + (self.n - 1) as f64 * self.ts

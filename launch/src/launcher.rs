@@ -30,6 +30,10 @@ pub enum NodeKind {
     Mock,
     /// The recorder (`--out FILE.mcap`).
     Recorder,
+    /// The servo.
+    Servo,
+    /// The pattern generator.
+    PatternGen,
 }
 
 impl NodeKind {
@@ -38,6 +42,8 @@ impl NodeKind {
         match self {
             NodeKind::Mock => "mock",
             NodeKind::Recorder => "recorder",
+            NodeKind::Servo => "servo",
+            NodeKind::PatternGen => "pattern-gen",
         }
     }
 }
@@ -72,6 +78,9 @@ pub struct ProcessSpec {
     /// CPUs to pin it to (best effort; empty: no pinning).
     #[serde(default)]
     pub cpus: Vec<usize>,
+    /// Wait before a restart [s] (0 to 60).
+    #[serde(default)]
+    pub restart_delay_s: f64,
 }
 
 /// A launch profile file.
@@ -167,6 +176,15 @@ impl Profile {
                     format!("{:?} is used twice", s.name),
                 ));
             }
+            if !(s.restart_delay_s.is_finite() && (0.0..=60.0).contains(&s.restart_delay_s)) {
+                return Err(err(
+                    format!("process[{i}].restart_delay_s"),
+                    format!(
+                        "{} is outside the allowed range [0, 60] s",
+                        s.restart_delay_s
+                    ),
+                ));
+            }
             if let Some(c) = s.cpus.iter().find(|&&c| c >= 1024) {
                 return Err(err(
                     format!("process[{i}].cpus"),
@@ -211,6 +229,7 @@ pub struct LaunchReport {
 struct Running {
     spec: ProcessSpec,
     child: Option<Child>,
+    restart_at: Option<Instant>,
     restarts: u32,
     last_status: Option<ExitStatus>,
     killed: bool,
@@ -235,6 +254,13 @@ fn spawn(spec: &ProcessSpec, bus: &BusConfig, out: &Path) -> Result<Child, Launc
         name: spec.name.clone(),
         message: e.to_string(),
     })?;
+    // Operators and tests find a process by name: {out}/pids/NAME holds its current pid.
+    let pids = out.join("pids");
+    let written = std::fs::create_dir_all(&pids)
+        .and_then(|_| std::fs::write(pids.join(&spec.name), child.id().to_string()));
+    if let Err(e) = written {
+        eprintln!("capstep launch: {}: pid file not written: {e}", spec.name);
+    }
     if !spec.cpus.is_empty() {
         let mut set = rustix::thread::CpuSet::new();
         for &c in &spec.cpus {
@@ -279,6 +305,7 @@ pub fn launch(
         procs.push(Running {
             spec: spec.clone(),
             child: Some(child),
+            restart_at: None,
             restarts: 0,
             last_status: None,
             killed: false,
@@ -295,6 +322,17 @@ pub fn launch(
         }
         let mut end = None;
         for p in &mut procs {
+            if p.restart_at.is_some_and(|at| Instant::now() >= at) {
+                p.restart_at = None;
+                match spawn(&p.spec, &bus, out) {
+                    Ok(c) => p.child = Some(c),
+                    Err(e) => {
+                        p.failed = true;
+                        end = Some(e.to_string());
+                        break;
+                    }
+                }
+            }
             let Some(child) = p.child.as_mut() else {
                 continue;
             };
@@ -314,13 +352,8 @@ pub fn launch(
                     "capstep launch: {} exited ({status}); restart {} of {MAX_RESTARTS}",
                     p.spec.name, p.restarts
                 );
-                match spawn(&p.spec, &bus, out) {
-                    Ok(c) => p.child = Some(c),
-                    Err(e) => {
-                        p.failed = true;
-                        end = Some(e.to_string());
-                    }
-                }
+                p.restart_at =
+                    Some(Instant::now() + Duration::from_secs_f64(p.spec.restart_delay_s));
             } else {
                 p.failed = !status.success();
                 end = Some(format!("{} exited ({status})", p.spec.name));

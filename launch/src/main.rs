@@ -3,7 +3,7 @@
 //! ```text
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
-//! capstep node mock|recorder ARGS...      (what a launch runs in each process)
+//! capstep node mock|recorder|servo|pattern-gen ARGS...      (what a launch runs in each process)
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
 
@@ -14,7 +14,7 @@ use capstep_launch::scenario::Scenario;
 
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
-       capstep node mock|recorder ARGS...";
+       capstep node mock|recorder|servo|pattern-gen ARGS...";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -192,6 +192,8 @@ fn node(args: &[String]) -> ExitCode {
     match args.first().map(String::as_str) {
         Some("mock") => capstep_mock::main_from_args(&args[1..]),
         Some("recorder") => capstep_recorder::main_from_args(&args[1..]),
+        Some("servo") => capstep_servo::main_from_args(&args[1..]),
+        Some("pattern-gen") => capstep_pattern_gen::main_from_args(&args[1..]),
         _ => {
             eprintln!("capstep node: unknown node\n{USAGE}");
             ExitCode::from(2)

@@ -166,11 +166,13 @@ message! {
 
 message! {
     /// What the servo is doing, and its timing.
-    ServoStatus = "capstep_msgs/msg/ServoStatus", "capstep/ServoStatus/v1" {
+    ServoStatus = "capstep_msgs/msg/ServoStatus", "capstep/ServoStatus/v2" {
         /// Stamp.
         header: Header,
-        /// 0: inactive, 1: following, 2: holding safely, 3: stopped.
+        /// 0: inactive, 1: following, 2: holding safely.
         state: u8,
+        /// Why it does not follow: 0 it does, 1 no valid plan, 2 stale joint targets.
+        reason: u8,
         /// Ticks since the plan it follows was computed.
         plan_age_ticks: u64,
         /// Ticks whose deadline passed before the loop ran.

@@ -1,0 +1,311 @@
+//! The servo's supervision at 1 kHz: follow the joint targets while the plan they come from is
+//! valid and they are fresh, hold the last command safely otherwise, and resume when fresh inputs
+//! return. It never waits for its inputs: each tick decides from what has arrived.
+//!
+//! Lifecycle: `Inactive` (nothing to follow yet: no drive command) -> `Following` -> `Holding`
+//! (plan past its horizon, plan not yet valid, or IK targets stale) -> `Following` ...
+
+use serde::Serialize;
+
+/// Joint targets older than this many ticks are stale.
+pub const MAX_TARGET_AGE_TICKS: u64 = 5;
+/// Plans kept while they are not valid yet.
+pub const PENDING_PLANS: usize = 8;
+
+/// What the servo does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum ServoState {
+    /// No valid input yet; drives are not commanded.
+    Inactive,
+    /// Commanding the IK targets.
+    Following,
+    /// Holding the last command: a plan or target is missing or out of date.
+    Holding,
+}
+
+impl ServoState {
+    /// The code carried in `ServoStatus.state`.
+    pub fn code(self) -> u8 {
+        match self {
+            ServoState::Inactive => 0,
+            ServoState::Following => 1,
+            ServoState::Holding => 2,
+        }
+    }
+}
+
+/// Why the servo holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum HoldReason {
+    /// No plan covers this tick (none yet, not valid yet, or past its horizon).
+    PlanNotValid,
+    /// The joint targets are older than [`MAX_TARGET_AGE_TICKS`].
+    TargetsStale,
+}
+
+impl HoldReason {
+    /// The code carried in `ServoStatus.reason` (0: not holding).
+    pub fn code(reason: Option<HoldReason>) -> u8 {
+        match reason {
+            None => 0,
+            Some(HoldReason::PlanNotValid) => 1,
+            Some(HoldReason::TargetsStale) => 2,
+        }
+    }
+}
+
+/// The validity window of the last plan received, in bus ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlanWindow {
+    /// Tick whose state it was computed from.
+    pub computed_at: u64,
+    /// First tick it may be used (logical execution time).
+    pub valid_from: u64,
+    /// Last tick it covers (its horizon).
+    pub valid_until: u64,
+}
+
+impl PlanWindow {
+    /// Whether `tick` lies in the window.
+    pub fn covers(&self, tick: u64) -> bool {
+        tick >= self.valid_from && tick <= self.valid_until
+    }
+}
+
+/// The servo's decision for one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoDecision<const J: usize> {
+    /// State after this tick.
+    pub state: ServoState,
+    /// Joint positions to command (the last command while holding) [rad].
+    pub command: [f64; J],
+    /// Ticks since the plan in use was computed (0 without a plan).
+    pub plan_age_ticks: u64,
+    /// Why it is not following (None while following).
+    pub reason: Option<HoldReason>,
+}
+
+/// The servo's state machine, for `J` joints.
+#[derive(Debug, Clone)]
+pub struct ServoSupervisor<const J: usize> {
+    state: ServoState,
+    plan: Option<PlanWindow>,
+    /// Newer plans not valid yet: the current one stays in use until one of them is (logical
+    /// execution time). A servo that was held up may find several at once.
+    pending: [Option<PlanWindow>; PENDING_PLANS],
+    targets: Option<(u64, [f64; J])>,
+    last_command: [f64; J],
+    transitions: u64,
+}
+
+impl<const J: usize> Default for ServoSupervisor<J> {
+    fn default() -> Self {
+        Self {
+            state: ServoState::Inactive,
+            plan: None,
+            pending: [None; PENDING_PLANS],
+            targets: None,
+            last_command: [0.0; J],
+            transitions: 0,
+        }
+    }
+}
+
+impl<const J: usize> ServoSupervisor<J> {
+    /// A supervisor in `Inactive`.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A plan arrived. It replaces the plan in use from its `valid_from` tick on; until then the
+    /// previous plan stays in use.
+    pub fn on_plan(&mut self, plan: PlanWindow) {
+        // A free slot, else the oldest pending plan gives way.
+        let slot = match self.pending.iter().position(Option::is_none) {
+            Some(i) => i,
+            None => (0..PENDING_PLANS)
+                .min_by_key(|&i| self.pending[i].map_or(0, |p| p.computed_at))
+                .unwrap_or(0),
+        };
+        self.pending[slot] = Some(plan);
+    }
+
+    /// Joint targets for `tick` arrived. Non-finite targets are refused (false).
+    pub fn on_targets(&mut self, tick: u64, targets: [f64; J]) -> bool {
+        if !targets.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.targets = Some((tick, targets));
+        true
+    }
+
+    /// Decides tick `tick`.
+    pub fn step(&mut self, tick: u64) -> ServoDecision<J> {
+        // The newest plan that is valid by now replaces the one in use; older ones are dropped,
+        // newer ones wait for their tick.
+        let due = self
+            .pending
+            .iter()
+            .flatten()
+            .filter(|p| p.valid_from <= tick)
+            .max_by_key(|p| p.computed_at)
+            .copied();
+        if let Some(due) = due {
+            if self.plan.is_none_or(|c| due.computed_at >= c.computed_at) {
+                self.plan = Some(due);
+            }
+            for slot in &mut self.pending {
+                if slot.is_some_and(|p| p.computed_at <= due.computed_at) {
+                    *slot = None;
+                }
+            }
+        }
+        let plan_ok = self.plan.is_some_and(|p| p.covers(tick));
+        let fresh = self
+            .targets
+            .filter(|(t, _)| tick.saturating_sub(*t) <= MAX_TARGET_AGE_TICKS)
+            .map(|(_, q)| q);
+        let reason = match (plan_ok, fresh) {
+            (false, _) => Some(HoldReason::PlanNotValid),
+            (true, None) => Some(HoldReason::TargetsStale),
+            (true, Some(_)) => None,
+        };
+        let next = match (reason, self.state) {
+            (None, _) => ServoState::Following,
+            (_, ServoState::Inactive) => ServoState::Inactive,
+            _ => ServoState::Holding,
+        };
+        if next != self.state {
+            self.transitions += 1;
+            self.state = next;
+        }
+        if let (ServoState::Following, Some(q)) = (next, fresh) {
+            self.last_command = q;
+        }
+        ServoDecision {
+            state: next,
+            command: self.last_command,
+            plan_age_ticks: self.plan.map_or(0, |p| tick.saturating_sub(p.computed_at)),
+            reason,
+        }
+    }
+
+    /// State changes so far.
+    pub fn transitions(&self) -> u64 {
+        self.transitions
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(at: u64) -> PlanWindow {
+        PlanWindow {
+            computed_at: at,
+            valid_from: at + 5,
+            valid_until: at + 1500,
+        }
+    }
+
+    #[test]
+    fn follows_holds_past_the_horizon_and_resumes() {
+        let mut s = ServoSupervisor::<2>::new();
+        assert_eq!(s.step(0).state, ServoState::Inactive);
+        s.on_plan(plan(0));
+        s.on_targets(3, [0.1, 0.2]);
+        // The plan is not valid before tick 5: still inactive, no command.
+        assert_eq!(s.step(3).state, ServoState::Inactive);
+        s.on_targets(5, [0.1, 0.2]);
+        let d = s.step(5);
+        assert_eq!(d.state, ServoState::Following);
+        assert_eq!(d.command, [0.1, 0.2]);
+        // Targets keep coming but the plan's horizon ends at 1500: hold the last command.
+        for t in 6..=1500 {
+            s.on_targets(t, [0.3, 0.4]);
+            assert_eq!(s.step(t).state, ServoState::Following);
+        }
+        s.on_targets(1501, [9.0, 9.0]);
+        let d = s.step(1501);
+        assert_eq!(d.state, ServoState::Holding);
+        assert_eq!(d.reason, Some(HoldReason::PlanNotValid));
+        assert_eq!(
+            d.command,
+            [0.3, 0.4],
+            "holds, does not follow targets of an expired plan"
+        );
+        assert_eq!(d.plan_age_ticks, 1501);
+        // A new plan brings it back.
+        s.on_plan(plan(1600));
+        s.on_targets(1605, [0.5, 0.6]);
+        let d = s.step(1605);
+        assert_eq!(d.state, ServoState::Following);
+        assert_eq!(d.command, [0.5, 0.6]);
+        assert_eq!(s.transitions(), 3);
+    }
+
+    #[test]
+    fn the_previous_plan_is_used_until_the_next_is_valid() {
+        let mut s = ServoSupervisor::<1>::new();
+        s.on_plan(plan(0));
+        for t in 5..100 {
+            s.on_targets(t, [1.0]);
+            if t % 5 == 0 {
+                // A plan every 5 ticks, valid 5 ticks after it was computed.
+                s.on_plan(plan(t));
+            }
+            let d = s.step(t);
+            assert_eq!(d.state, ServoState::Following, "tick {t}");
+            assert!(
+                d.plan_age_ticks >= 5 && d.plan_age_ticks < 10,
+                "tick {t}: {}",
+                d.plan_age_ticks
+            );
+        }
+    }
+
+    #[test]
+    fn plans_that_arrive_early_wait_for_their_tick() {
+        // A servo held up for a few ticks finds plans computed after the tick it now runs.
+        let mut s = ServoSupervisor::<1>::new();
+        s.on_plan(plan(0));
+        s.on_targets(5, [1.0]);
+        assert_eq!(s.step(5).state, ServoState::Following);
+        for k in 1..=4 {
+            s.on_plan(plan(5 * k));
+        }
+        s.on_targets(6, [1.0]);
+        let d = s.step(6);
+        assert_eq!(d.state, ServoState::Following);
+        assert_eq!(
+            d.plan_age_ticks, 6,
+            "plan(5) is due at 10, so plan(0) is still in use"
+        );
+        s.on_targets(16, [1.0]);
+        assert_eq!(
+            s.step(16).plan_age_ticks,
+            6,
+            "plan(10) in use at 16, plan(15) waits"
+        );
+        s.on_targets(20, [1.0]);
+        assert_eq!(s.step(20).plan_age_ticks, 5, "plan(15) at 20");
+    }
+
+    #[test]
+    fn stale_or_bad_targets_hold() {
+        let mut s = ServoSupervisor::<1>::new();
+        s.on_plan(plan(0));
+        s.on_targets(10, [1.0]);
+        assert_eq!(s.step(10).state, ServoState::Following);
+        assert_eq!(
+            s.step(10 + MAX_TARGET_AGE_TICKS).state,
+            ServoState::Following
+        );
+        let d = s.step(11 + MAX_TARGET_AGE_TICKS);
+        assert_eq!(d.state, ServoState::Holding);
+        assert_eq!(d.reason, Some(HoldReason::TargetsStale));
+        assert!(!s.on_targets(20, [f64::NAN]));
+        assert_eq!(s.step(20).command, [1.0]);
+        assert_eq!(s.step(20).state, ServoState::Holding);
+    }
+}

@@ -1,0 +1,94 @@
+//! The servo process shell: bus in, [`ServoSupervisor::step`], bus out, every tick of 1 kHz. It
+//! never waits for the pattern generator: each tick takes whatever plans and targets have arrived.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS, monotonic_ns};
+use capstep_common::servo::{HoldReason, PlanWindow, ServoState, ServoSupervisor};
+use capstep_msg::topics;
+use capstep_msg::{MAX_JOINTS, PatternPlan, ServoCommand, ServoStatus};
+
+/// The window of ticks a plan message covers.
+pub fn plan_window(p: &PatternPlan) -> PlanWindow {
+    let n = f64::from(p.n.max(1));
+    let end_s = p.t0 + p.first + (n - 1.0) * p.ts;
+    let per_s = 1e9 / TICK_NS as f64;
+    PlanWindow {
+        computed_at: p.header.tick,
+        valid_from: p.valid_from_tick,
+        valid_until: (end_s * per_s).floor().max(0.0) as u64,
+    }
+}
+
+/// Runs the servo until the process is asked to stop (or for `max_ticks`).
+pub fn run(bus: &Bus, config: &BusConfig, max_ticks: Option<u64>) -> Result<(), BusError> {
+    let mut plans = bus.subscriber(&topics::PLAN_PATTERN)?;
+    let mut targets = bus.subscriber(&topics::IK_JOINTS)?;
+    let mut command = bus.publisher(&topics::SERVO_COMMAND)?;
+    let mut status = bus.publisher(&topics::SERVO_STATUS)?;
+    let mut sup = ServoSupervisor::<MAX_JOINTS>::new();
+    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
+    let start = config.tick_now();
+    let mut last_ns = monotonic_ns();
+    while bus.wait(Duration::ZERO) {
+        let tick = lp.wait();
+        if max_ticks.is_some_and(|m| tick.saturating_sub(start) >= m) {
+            break;
+        }
+        let now = monotonic_ns();
+        let period_us = (now - last_ns) as f64 * 1e-3;
+        last_ns = now;
+        while let Some(p) = plans.receive()? {
+            sup.on_plan(plan_window(&p));
+        }
+        while let Some(t) = targets.receive()? {
+            sup.on_targets(t.header.tick, t.position);
+        }
+        let d = sup.step(tick);
+        command.publish(
+            tick,
+            ServoCommand {
+                count: MAX_JOINTS as u32,
+                mode: match d.state {
+                    ServoState::Inactive => 0,
+                    ServoState::Following => 1,
+                    ServoState::Holding => 2,
+                },
+                position: d.command,
+                ..ServoCommand::default()
+            },
+        )?;
+        status.publish(
+            tick,
+            ServoStatus {
+                state: d.state.code(),
+                reason: HoldReason::code(d.reason),
+                plan_age_ticks: d.plan_age_ticks,
+                missed_ticks: lp.missed(),
+                period_us,
+                ..ServoStatus::default()
+            },
+        )?;
+    }
+    Ok(())
+}
+
+/// The servo's command line (no arguments), on the bus named by the environment.
+pub fn main_from_args(args: &[String]) -> ExitCode {
+    if !args.is_empty() {
+        eprintln!("servo: takes no arguments");
+        return ExitCode::from(2);
+    }
+    let Some(cfg) = BusConfig::from_env() else {
+        eprintln!("servo: no bus in the environment: start it with capstep launch");
+        return ExitCode::from(2);
+    };
+    match Bus::open(&cfg, "servo").and_then(|bus| run(&bus, &cfg, None)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("servo: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
