@@ -4,6 +4,7 @@
 pub mod launcher;
 pub mod offline;
 pub mod plot;
+pub mod replay;
 pub mod report;
 pub mod scenario;
 

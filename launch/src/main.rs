@@ -4,6 +4,7 @@
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen ARGS...      (what a launch runs in each process)
+//! capstep replay --node servo|pattern-gen FILE.mcap
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
 
@@ -14,7 +15,8 @@ use capstep_launch::scenario::Scenario;
 
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
-       capstep node mock|recorder|servo|pattern-gen ARGS...";
+       capstep node mock|recorder|servo|pattern-gen ARGS...
+       capstep replay --node servo|pattern-gen FILE.mcap";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -188,6 +190,47 @@ fn launch(args: &[String]) -> ExitCode {
     }
 }
 
+fn replay(args: &[String]) -> ExitCode {
+    let (node, file) = match args {
+        [flag, node, file] if flag == "--node" => (node, file),
+        _ => {
+            eprintln!("capstep replay: {USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    let log = match std::fs::read(file) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match capstep_launch::replay::replay_node(node, &log) {
+        Ok(report) => {
+            println!("{}", serde_json::to_string(&report).unwrap_or_default());
+            if report.bit_exact() {
+                ExitCode::SUCCESS
+            } else {
+                eprintln!(
+                    "capstep replay: {node}: {} of {} outputs differ{}",
+                    report.mismatches,
+                    report.compared,
+                    report
+                        .first_mismatch
+                        .as_deref()
+                        .map(|m| format!("; first at {m}"))
+                        .unwrap_or_default()
+                );
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 fn node(args: &[String]) -> ExitCode {
     match args.first().map(String::as_str) {
         Some("mock") => capstep_mock::main_from_args(&args[1..]),
@@ -207,6 +250,7 @@ fn main() -> ExitCode {
         Some("pattern") => pattern(&args[1..]),
         Some("launch") => launch(&args[1..]),
         Some("node") => node(&args[1..]),
+        Some("replay") => replay(&args[1..]),
         Some("--help") | Some("-h") | Some("help") => {
             println!("{USAGE}");
             ExitCode::SUCCESS

@@ -106,9 +106,12 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v1" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v2" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
+        /// Sequence number of the state estimate it was computed from (0: none yet), so that a
+        /// replay feeds the generator exactly its inputs.
+        estimate_seq: u64,
         /// First tick at which the plan may be used.
         valid_from_tick: u64,
         /// Time the plan starts from [s].
@@ -150,9 +153,17 @@ message! {
 
 message! {
     /// Drive commands from the servo.
-    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v1" {
+    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v2" {
         /// Stamp.
         header: Header,
+        /// Sequence number of the first plan this servo received (0: none yet).
+        plan_seq_from: u64,
+        /// Sequence number of the newest plan received when this was decided (0: none).
+        plan_seq: u64,
+        /// Sequence number of the first joint targets received (0: none yet).
+        targets_seq_from: u64,
+        /// Sequence number of the newest joint targets received (0: none).
+        targets_seq: u64,
         /// Number of valid joints.
         count: u32,
         /// 0: disabled, 1: position control, 2: damped safe mode.

@@ -13,7 +13,7 @@ use capstep_common::params::WalkingParams;
 use capstep_common::pattern::{ComEstimate, PatternGenerator, PlanSource, TickOutput};
 use capstep_common::{Axis, Side};
 use capstep_msg::topics;
-use capstep_msg::{MAX_PLAN_INTERVALS, PatternPlan};
+use capstep_msg::{MAX_PLAN_INTERVALS, PatternPlan, StateEstimate, WalkCommand};
 
 /// Ticks of logical execution time: a plan from tick k is used from tick k + 5.
 pub const LET_TICKS: u64 = 5;
@@ -60,43 +60,122 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
     m
 }
 
+/// The pattern-generator node: the generator and the estimate it last consumed, as a plain value
+/// with a step. The process feeds it from the bus; a replay feeds it from a log.
+#[derive(Debug)]
+pub struct PatternGenNode {
+    pg: PatternGenerator,
+    com: ComEstimate,
+    estimate_seq: u64,
+    start_tick: Option<u64>,
+}
+
+impl PatternGenNode {
+    /// A node for `walk` with the default parameters.
+    pub fn new(walk: &WalkRequest) -> Result<Self, String> {
+        let params = WalkingParams::paper();
+        Ok(Self {
+            pg: PatternGenerator::new(&params, walk).map_err(|e| e.to_string())?,
+            com: ComEstimate {
+                pos: [0.0; 2],
+                vel: [0.0; 2],
+            },
+            estimate_seq: 0,
+            start_tick: None,
+        })
+    }
+
+    /// Ticks between two plans.
+    pub fn period_ticks(&self) -> u64 {
+        (self.pg.params().timing.control_period_s * 1e9 / TICK_NS as f64).round() as u64
+    }
+
+    /// A state estimate arrived.
+    pub fn on_estimate(&mut self, e: &StateEstimate) {
+        self.com = ComEstimate {
+            pos: [e.com_pos[0], e.com_pos[1]],
+            vel: [e.com_vel[0], e.com_vel[1]],
+        };
+        self.estimate_seq = e.header.seq;
+    }
+
+    /// The plan of tick `tick` (header left for the publisher), or why there is none.
+    pub fn step(&mut self, tick: u64) -> Result<PatternPlan, String> {
+        let start_tick = *self.start_tick.get_or_insert(tick);
+        let t = (tick - start_tick) as f64 * TICK_NS as f64 * 1e-9;
+        let out = self
+            .pg
+            .tick(t, &self.com, [0.0; 2])
+            .map_err(|e| e.to_string())?;
+        let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
+        let mut m = plan_message(&out, offset, tick);
+        m.estimate_seq = self.estimate_seq;
+        Ok(m)
+    }
+}
+
+/// The walk as the message that announces it.
+pub fn walk_message(w: &WalkRequest) -> WalkCommand {
+    WalkCommand {
+        steps: w.steps as u32,
+        first_swing: match w.first_swing {
+            Side::Left => 0,
+            Side::Right => 1,
+        },
+        step_length: w.step_length_m,
+        step_width: w.step_width_m,
+        start_delay: w.start_delay_s,
+        ..WalkCommand::default()
+    }
+}
+
+/// The walk a message announces.
+pub fn walk_request(m: &WalkCommand) -> WalkRequest {
+    WalkRequest {
+        steps: m.steps as usize,
+        step_length_m: m.step_length,
+        step_width_m: m.step_width,
+        first_swing: if m.first_swing == 0 {
+            Side::Left
+        } else {
+            Side::Right
+        },
+        start_delay_s: m.start_delay,
+    }
+}
+
+/// Announces the walk again every second, so that a recorder that joins late has it.
+const ANNOUNCE_TICKS: u64 = 1000;
+
 /// Runs the generator until the process is asked to stop.
 pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
-    let params = WalkingParams::paper();
-    let mut pg = PatternGenerator::new(&params, &opts.walk).map_err(|e| e.to_string())?;
+    let mut node = PatternGenNode::new(&opts.walk)?;
     let e = |e: BusError| e.to_string();
     let mut estimates = bus.subscriber(&topics::STATE_ESTIMATE).map_err(e)?;
     let mut plans = bus.publisher(&topics::PLAN_PATTERN).map_err(e)?;
-    let period_ticks = (params.timing.control_period_s * 1e9 / TICK_NS as f64).round() as u64;
+    let mut walk = bus.publisher(&topics::PLAN_WALK).map_err(e)?;
+    let period_ticks = node.period_ticks();
     let mut lp = Periodic::aligned(
         config.epoch_ns(),
         Duration::from_nanos(TICK_NS * period_ticks),
     );
-    let mut com = ComEstimate {
-        pos: [0.0; 2],
-        vel: [0.0; 2],
-    };
-    let mut start = None;
+    let mut announced: Option<u64> = None;
     while bus.wait(Duration::ZERO) {
         let k = lp.wait();
         let tick = k * period_ticks;
-        let start_tick = *start.get_or_insert(tick);
-        if let Some(est) = estimates.latest().map_err(e)? {
-            com = ComEstimate {
-                pos: [est.com_pos[0], est.com_pos[1]],
-                vel: [est.com_vel[0], est.com_vel[1]],
-            };
+        if announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
+            walk.publish(tick, walk_message(&opts.walk)).map_err(e)?;
+            announced = Some(tick);
         }
-        let t = (tick - start_tick) as f64 * TICK_NS as f64 * 1e-9;
+        if let Some(est) = estimates.latest().map_err(e)? {
+            node.on_estimate(&est);
+        }
         if opts.stall_ms > 0 && opts.stall_every > 0 && k.is_multiple_of(opts.stall_every) {
             std::thread::sleep(Duration::from_millis(opts.stall_ms));
         }
-        match pg.tick(t, &com, [0.0; 2]) {
-            Ok(out) => {
-                let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
-                plans
-                    .publish(tick, plan_message(&out, offset, tick))
-                    .map_err(e)?;
+        match node.step(tick) {
+            Ok(m) => {
+                plans.publish(tick, m).map_err(e)?;
             }
             Err(err) => eprintln!("pattern-gen: tick {tick}: {err}"),
         }

@@ -1,0 +1,189 @@
+//! `capstep replay --node NAME FILE.mcap`: re-runs one node offline on the inputs it consumed in a
+//! recorded run and checks that it produces the recorded outputs bit for bit.
+//!
+//! Nodes record what they consumed: a plan names the sequence number of the state estimate it was
+//! computed from, a servo command the sequence numbers of the first and the newest plan and joint
+//! targets received. The replay feeds the node exactly those inputs, in the order they were
+//! published, tick by tick, and compares the CDR bytes of each output (same header) with the log.
+
+use capstep_msg::CdrWriter;
+use capstep_msg::topics::{self, TopicMessage};
+use capstep_pattern_gen::{PatternGenNode, walk_request};
+use capstep_record::{RecordError, read_topic};
+use capstep_servo::ServoNode;
+use serde::Serialize;
+
+/// Nodes that can be replayed.
+pub const NODES: [&str; 2] = ["servo", "pattern-gen"];
+
+/// Why a replay could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The log could not be read.
+    #[error(transparent)]
+    Log(#[from] RecordError),
+    /// The node is not one of [`NODES`].
+    #[error("unknown node {0} (replayable: servo, pattern-gen)")]
+    UnknownNode(String),
+    /// The log lacks what the node needs.
+    #[error("{0}")]
+    Missing(String),
+}
+
+/// The outcome of a replay.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ReplayReport {
+    /// Node.
+    pub node: String,
+    /// Outputs compared.
+    pub compared: usize,
+    /// Outputs that differ.
+    pub mismatches: usize,
+    /// The first difference, described.
+    pub first_mismatch: Option<String>,
+    /// Times the node was restarted during the run (a new life begins at sequence number 1).
+    pub restarts: usize,
+}
+
+impl ReplayReport {
+    /// Whether every output matched.
+    pub fn bit_exact(&self) -> bool {
+        self.compared > 0 && self.mismatches == 0
+    }
+}
+
+struct Compare {
+    a: CdrWriter,
+    b: CdrWriter,
+    report: ReplayReport,
+}
+
+impl Compare {
+    fn new(node: &str) -> Self {
+        Self {
+            a: CdrWriter::new(),
+            b: CdrWriter::new(),
+            report: ReplayReport {
+                node: node.to_string(),
+                compared: 0,
+                mismatches: 0,
+                first_mismatch: None,
+                restarts: 0,
+            },
+        }
+    }
+
+    fn check<T: TopicMessage>(&mut self, recorded: &T, mut replayed: T) {
+        *replayed.header_mut() = *recorded.header();
+        recorded.encode(&mut self.a);
+        replayed.encode(&mut self.b);
+        self.report.compared += 1;
+        if self.a.bytes() != self.b.bytes() {
+            self.report.mismatches += 1;
+            if self.report.first_mismatch.is_none() {
+                self.report.first_mismatch = Some(format!(
+                    "tick {}: recorded {recorded:?}, replayed {replayed:?}",
+                    recorded.header().tick
+                ));
+            }
+        }
+    }
+}
+
+/// Re-runs `node` on the log `log`.
+pub fn replay_node(node: &str, log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    match node {
+        "servo" => replay_servo(log),
+        "pattern-gen" => replay_pattern_gen(log),
+        other => Err(ReplayError::UnknownNode(other.to_string())),
+    }
+}
+
+fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    let plans = read_topic(log, &topics::PLAN_PATTERN)?;
+    let targets = read_topic(log, &topics::IK_JOINTS)?;
+    let commands = read_topic(log, &topics::SERVO_COMMAND)?;
+    let mut cmp = Compare::new("servo");
+    let mut node = ServoNode::new();
+    let (mut pi, mut ti) = (None, None);
+    for c in &commands {
+        let c = &c.msg;
+        if c.header.seq == 1 && cmp.report.compared > 0 {
+            cmp.report.restarts += 1;
+            node = ServoNode::new();
+            (pi, ti) = (None, None);
+        }
+        // Where its inputs begin: the first plan and targets this servo received.
+        if pi.is_none() && c.plan_seq_from != 0 {
+            pi = plans
+                .iter()
+                .position(|p| p.msg.header.seq == c.plan_seq_from);
+        }
+        if ti.is_none() && c.targets_seq_from != 0 {
+            ti = targets
+                .iter()
+                .position(|t| t.msg.header.seq == c.targets_seq_from);
+        }
+        if let Some(i) = pi.as_mut() {
+            while node.consumed().0 != c.plan_seq && *i < plans.len() {
+                node.on_plan(&plans[*i].msg);
+                *i += 1;
+            }
+        }
+        if let Some(i) = ti.as_mut() {
+            while node.consumed().1 != c.targets_seq && *i < targets.len() {
+                node.on_targets(&targets[*i].msg);
+                *i += 1;
+            }
+        }
+        let (replayed, _) = node.step(c.header.tick);
+        cmp.check(c, replayed);
+    }
+    Ok(cmp.report)
+}
+
+fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    let walk = read_topic(log, &topics::PLAN_WALK)?
+        .first()
+        .map(|w| walk_request(&w.msg))
+        .ok_or_else(|| ReplayError::Missing("no walk request (plan/walk) in the log".into()))?;
+    let estimates = read_topic(log, &topics::STATE_ESTIMATE)?;
+    let plans = read_topic(log, &topics::PLAN_PATTERN)?;
+    let mut cmp = Compare::new("pattern-gen");
+    let mut node = PatternGenNode::new(&walk).map_err(ReplayError::Missing)?;
+    let mut ei = 0;
+    for p in &plans {
+        let p = &p.msg;
+        if p.header.seq == 1 && cmp.report.compared > 0 {
+            cmp.report.restarts += 1;
+            node = PatternGenNode::new(&walk).map_err(ReplayError::Missing)?;
+        }
+        if p.estimate_seq != 0 {
+            // Estimates come in order: move to the one this plan was computed from.
+            if let Some(j) = estimates[ei..]
+                .iter()
+                .position(|e| e.msg.header.seq == p.estimate_seq)
+            {
+                ei += j;
+                node.on_estimate(&estimates[ei].msg);
+            } else if let Some(j) = estimates
+                .iter()
+                .position(|e| e.msg.header.seq == p.estimate_seq)
+            {
+                ei = j;
+                node.on_estimate(&estimates[ei].msg);
+            }
+        }
+        match node.step(p.header.tick) {
+            Ok(replayed) => cmp.check(p, replayed),
+            Err(e) => {
+                cmp.report.compared += 1;
+                cmp.report.mismatches += 1;
+                cmp.report.first_mismatch.get_or_insert_with(|| {
+                    format!("tick {}: replay produced no plan: {e}", p.header.tick)
+                });
+            }
+        }
+    }
+    Ok(cmp.report)
+}

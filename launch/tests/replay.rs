@@ -1,0 +1,122 @@
+//! Record a run, then re-run nodes on the recorded inputs: the outputs match bit for bit, and an
+//! altered log is caught.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use capstep_msg::topics;
+use capstep_record::{McapLog, read_topic};
+
+const PROFILE: &str = r#"
+name = "replay"
+[[process]]
+name = "servo"
+node = "servo"
+restart = "never"
+stop_order = 0
+[[process]]
+name = "wbik"
+node = "mock"
+args = ["--service", "wbik"]
+restart = "never"
+stop_order = 1
+[[process]]
+name = "pattern-gen"
+node = "pattern-gen"
+args = ["--steps", "6", "--step-length", "0.1"]
+restart = "never"
+stop_order = 2
+[[process]]
+name = "estimator"
+node = "mock"
+args = ["--service", "estimator"]
+restart = "never"
+stop_order = 3
+[[process]]
+name = "recorder"
+node = "recorder"
+args = ["--out", "{out}/run.mcap"]
+restart = "never"
+stop_order = 9
+"#;
+
+fn capstep() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_capstep"))
+}
+
+fn record(dir: &Path) -> PathBuf {
+    let profile = dir.join("p.toml");
+    std::fs::write(&profile, PROFILE).expect("profile");
+    let out = capstep()
+        .arg("launch")
+        .arg(&profile)
+        .args(["--duration", "3", "--out"])
+        .arg(dir)
+        .output()
+        .expect("launch");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir.join("run.mcap")
+}
+
+fn replay(node: &str, log: &Path) -> (Option<i32>, serde_json::Value) {
+    let out = capstep()
+        .args(["replay", "--node", node])
+        .arg(log)
+        .output()
+        .expect("replay");
+    let report = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    (out.status.code(), report)
+}
+
+#[test]
+fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
+    let dir = std::env::temp_dir().join(format!("capstep-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let log = record(&dir);
+
+    for node in ["servo", "pattern-gen"] {
+        let (code, report) = replay(node, &log);
+        assert_eq!(code, Some(0), "{node}: {report}");
+        assert_eq!(report["mismatches"], 0);
+        assert!(
+            report["compared"].as_u64().expect("count") > 300,
+            "{node}: {report}"
+        );
+    }
+
+    // The same log with one servo command changed by one bit of one position.
+    let bytes = std::fs::read(&log).expect("log");
+    let mut commands = read_topic(&bytes, &topics::SERVO_COMMAND).expect("commands");
+    let k = commands.len() / 2;
+    commands[k].msg.position[0] = f64::from_bits(commands[k].msg.position[0].to_bits() ^ 1);
+    let plans = read_topic(&bytes, &topics::PLAN_PATTERN).expect("plans");
+    let targets = read_topic(&bytes, &topics::IK_JOINTS).expect("targets");
+    let altered = dir.join("altered.mcap");
+    let file = std::fs::File::create(&altered).expect("create");
+    let mut out = McapLog::create(std::io::BufWriter::new(file), &BTreeMap::new()).expect("log");
+    let cp = out.add_topic(&topics::PLAN_PATTERN).expect("plan");
+    let ct = out.add_topic(&topics::IK_JOINTS).expect("ik");
+    let cc = out.add_topic(&topics::SERVO_COMMAND).expect("cmd");
+    for p in &plans {
+        out.write(cp, &p.msg, p.log_time_ns).expect("write");
+    }
+    for t in &targets {
+        out.write(ct, &t.msg, t.log_time_ns).expect("write");
+    }
+    for c in &commands {
+        out.write(cc, &c.msg, c.log_time_ns).expect("write");
+    }
+    out.finish().expect("finish");
+    let (code, report) = replay("servo", &altered);
+    assert_eq!(code, Some(1), "{report}");
+    assert_eq!(report["mismatches"], 1);
+    let (code, _) = replay("wbik", &altered);
+    assert_eq!(code, Some(2), "unknown node");
+    let _ = std::fs::remove_dir_all(&dir);
+}
