@@ -1,0 +1,213 @@
+//! Benchmarks of the runtime (not timed tests): one-hop latency over the shared-memory bus, the
+//! servo's period jitter with and without the MPC process loading the machine, and the
+//! recorder's throughput at the nominal rates. Run with
+//! `cargo bench -p capstep-launch --bench runtime`; it prints median, p99 and max and the machine.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Duration;
+
+use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic, monotonic_ns};
+use capstep_common::stats::Percentiles;
+use capstep_msg::topics;
+use capstep_msg::{Imu, ServoStatus};
+use capstep_record::read_topic;
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
+fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {
+    let p = Percentiles::of(&mut v);
+    println!(
+        "{name:<46} {:>7} {:>10.1} {:>10.1} {:>10.1}  {unit}",
+        p.count, p.median, p.p99, p.max
+    );
+    p
+}
+
+/// Publisher in this thread, subscriber busy-polling in another, both on the iceoryx2 IPC
+/// service: stamp to receipt, at 1 kHz.
+fn one_hop(samples: usize) -> Vec<f64> {
+    let cfg = BusConfig::isolated("bench_hop");
+    let _files = BusFilesGuard::new(&cfg);
+    let rx_cfg = cfg.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let rx = std::thread::spawn(move || {
+        let bus = Bus::open(&rx_cfg, "rx").expect("bus");
+        let mut sub = bus.subscriber(&topics::SENSORS_IMU).expect("sub");
+        ready_tx.send(()).expect("ready");
+        let mut lat = Vec::with_capacity(samples);
+        while lat.len() < samples {
+            if let Some(m) = sub.receive().expect("rx") {
+                lat.push((monotonic_ns() - m.header.stamp_ns) as f64 * 1e-3);
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+        lat
+    });
+    let bus = Bus::open(&cfg, "tx").expect("bus");
+    let mut publ = bus.publisher(&topics::SENSORS_IMU).expect("pub");
+    ready_rx.recv().expect("subscriber up");
+    while publ.subscriber_count() == 0 {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let mut lp = Periodic::new(Duration::from_millis(1));
+    for k in 0..samples as u64 {
+        lp.wait();
+        publ.publish(k, Imu::default()).expect("send");
+    }
+    rx.join().expect("receiver")
+}
+
+const GROUP: &str = r#"
+name = "NAME"
+[[process]]
+name = "servo"
+node = "servo"
+restart = "never"
+stop_order = 0
+[[process]]
+name = "wbik"
+node = "mock"
+args = ["--service", "wbik"]
+restart = "never"
+stop_order = 1
+[[process]]
+name = "pattern-gen"
+PATTERN
+restart = "never"
+stop_order = 2
+[[process]]
+name = "estimator"
+node = "mock"
+args = ["--service", "estimator"]
+restart = "never"
+stop_order = 3
+[[process]]
+name = "can-io"
+node = "mock"
+args = ["--service", "can-io"]
+restart = "never"
+stop_order = 4
+[[process]]
+name = "recorder"
+node = "recorder"
+args = ["--out", "{out}/run.mcap"]
+restart = "never"
+stop_order = 9
+"#;
+
+/// Runs a group for `seconds` and returns its log.
+fn run_group(name: &str, pattern: &str, seconds: u32) -> (Vec<u8>, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("capstep-bench-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let profile = dir.join("p.toml");
+    std::fs::write(
+        &profile,
+        GROUP.replace("NAME", name).replace("PATTERN", pattern),
+    )
+    .expect("profile");
+    let out = Command::new(env!("CARGO_BIN_EXE_capstep"))
+        .arg("launch")
+        .arg(&profile)
+        .args(["--duration", &seconds.to_string(), "--out"])
+        .arg(&dir)
+        .output()
+        .expect("capstep runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (std::fs::read(dir.join("run.mcap")).expect("log"), dir)
+}
+
+fn servo_periods(log: &[u8]) -> Vec<f64> {
+    let status: Vec<ServoStatus> = read_topic(log, &topics::SERVO_STATUS)
+        .expect("status")
+        .into_iter()
+        .map(|l| l.msg)
+        .collect();
+    // Skip the first second: processes are still starting.
+    status.iter().skip(1000).map(|s| s.period_us).collect()
+}
+
+fn main() {
+    println!("capstep runtime benchmarks; machine: {}", machine());
+    println!(
+        "{:<46} {:>7} {:>10} {:>10} {:>10}",
+        "measure", "samples", "median", "p99", "max"
+    );
+    row(
+        "one hop, publish to receive (IPC, 1 kHz)",
+        "us",
+        one_hop(5000),
+    );
+
+    const SECONDS: u32 = 10;
+    let (calm, calm_dir) = run_group(
+        "bench_calm",
+        "node = \"mock\"\nargs = [\"--service\", \"pattern-gen\"]",
+        SECONDS,
+    );
+    let (loaded, loaded_dir) = run_group("bench_mpc", "node = \"pattern-gen\"", SECONDS);
+    let a = row("servo period, mock pattern-gen", "us", servo_periods(&calm));
+    let b = row(
+        "servo period, real MPC pattern-gen",
+        "us",
+        servo_periods(&loaded),
+    );
+    println!(
+        "p99 jitter ratio MPC / mock: {:.2}",
+        (b.p99 - 1000.0).abs().max(1.0) / (a.p99 - 1000.0).abs().max(1.0)
+    );
+
+    // Recorder: messages written per second and losses at the nominal rates.
+    let (total, lost) = recorded(&loaded);
+    println!(
+        "recorder: {total} messages in {SECONDS} s = {:.0} messages/s, {lost} lost (sequence gaps), {} bytes of MCAP",
+        total as f64 / f64::from(SECONDS),
+        loaded.len()
+    );
+    let _ = std::fs::remove_dir_all(&calm_dir);
+    let _ = std::fs::remove_dir_all(&loaded_dir);
+}
+
+/// Messages in the log, and samples lost according to the sequence numbers, over all topics.
+fn recorded(log: &[u8]) -> (usize, u64) {
+    let (mut total, mut lost) = (0usize, 0u64);
+    macro_rules! count {
+        ($($t:expr),*) => {$(
+            let v = read_topic(log, &$t).expect("topic");
+            total += v.len();
+            lost += v
+                .windows(2)
+                .map(|w| w[1].msg.header.seq.saturating_sub(w[0].msg.header.seq + 1))
+                .sum::<u64>();
+        )*};
+    }
+    count!(
+        topics::SENSORS_JOINTS,
+        topics::SENSORS_IMU,
+        topics::SENSORS_FT,
+        topics::STATE_ESTIMATE,
+        topics::PLAN_PATTERN,
+        topics::IK_JOINTS,
+        topics::SERVO_COMMAND,
+        topics::SERVO_STATUS
+    );
+    (total, lost)
+}
