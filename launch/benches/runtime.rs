@@ -74,6 +74,14 @@ fn one_hop(samples: usize) -> Vec<f64> {
 const GROUP: &str = r#"
 name = "NAME"
 [[process]]
+name = "recorder"
+node = "recorder"
+args = ["--out", "{out}/run.mcap"]
+restart = "never"
+wait_ready = true
+stop_order = 9
+
+[[process]]
 name = "servo"
 node = "servo"
 restart = "never"
@@ -101,12 +109,6 @@ node = "mock"
 args = ["--service", "can-io"]
 restart = "never"
 stop_order = 4
-[[process]]
-name = "recorder"
-node = "recorder"
-args = ["--out", "{out}/run.mcap"]
-restart = "never"
-stop_order = 9
 "#;
 
 /// Runs a group for `seconds` and returns its log.

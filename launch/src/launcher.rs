@@ -21,6 +21,8 @@ pub const STOP_GRACE: Duration = Duration::from_secs(3);
 const SUPERVISE: Duration = Duration::from_millis(10);
 /// Restarts allowed per process before the group is stopped.
 pub const MAX_RESTARTS: u32 = 5;
+/// How long the launcher waits for a process with `wait_ready` to report.
+pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// The node programs a process can run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,6 +83,10 @@ pub struct ProcessSpec {
     /// Wait before a restart [s] (0 to 60).
     #[serde(default)]
     pub restart_delay_s: f64,
+    /// Start the next process only once this one reports it is set up (the recorder, so that it
+    /// records from the first sample).
+    #[serde(default)]
+    pub wait_ready: bool,
 }
 
 /// A launch profile file.
@@ -242,11 +248,22 @@ fn spawn(spec: &ProcessSpec, bus: &BusConfig, out: &Path) -> Result<Child, Launc
         message: e.to_string(),
     })?;
     let out_s = out.display().to_string();
+    let ready = out.join("ready").join(&spec.name);
+    let _ = std::fs::remove_file(&ready);
+    if spec.wait_ready {
+        std::fs::create_dir_all(out.join("ready")).map_err(|e| LaunchError::Spawn {
+            name: spec.name.clone(),
+            message: format!("ready directory: {e}"),
+        })?;
+    }
     let mut cmd = Command::new(exe);
     cmd.arg("node")
         .arg(spec.node.name())
         .args(spec.args.iter().map(|a| a.replace("{out}", &out_s)))
         .env("CAPSTEP_PROCESS", &spec.name);
+    if spec.wait_ready {
+        cmd.env(capstep_bus::ENV_READY_FILE, &ready);
+    }
     for (k, v) in bus.to_env() {
         cmd.env(k, v);
     }
@@ -295,13 +312,34 @@ pub fn launch(
     let _files = BusFilesGuard::new(&bus);
     let mut procs: Vec<Running> = Vec::new();
     for spec in &profile.processes {
-        let child = match spawn(spec, &bus, out) {
+        let mut child = match spawn(spec, &bus, out) {
             Ok(c) => c,
             Err(e) => {
                 shutdown(&mut procs);
                 return Err(e);
             }
         };
+        if spec.wait_ready {
+            let ready = out.join("ready").join(&spec.name);
+            let t0 = Instant::now();
+            while !ready.exists() {
+                let gone = matches!(child.try_wait(), Ok(Some(_)));
+                if gone || t0.elapsed() > READY_TIMEOUT {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    shutdown(&mut procs);
+                    return Err(LaunchError::Spawn {
+                        name: spec.name.clone(),
+                        message: if gone {
+                            "exited before it was ready".into()
+                        } else {
+                            format!("not ready after {} s", READY_TIMEOUT.as_secs())
+                        },
+                    });
+                }
+                std::thread::sleep(SUPERVISE);
+            }
+        }
         procs.push(Running {
             spec: spec.clone(),
             child: Some(child),

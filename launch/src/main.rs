@@ -5,6 +5,7 @@
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen FILE.mcap
+//! capstep replay FILE.mcap --topics TOPIC,... [--speed X]
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
 
@@ -16,7 +17,8 @@ use capstep_launch::scenario::Scenario;
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen ARGS...
-       capstep replay --node servo|pattern-gen FILE.mcap";
+       capstep replay --node servo|pattern-gen FILE.mcap
+       capstep replay FILE.mcap --topics TOPIC,... [--speed X]";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -190,9 +192,73 @@ fn launch(args: &[String]) -> ExitCode {
     }
 }
 
+/// `capstep replay FILE.mcap --topics a,b [--speed X]`: re-publishes recorded topics on a new
+/// bus whose ticks continue the log's, and prints the environment that lets live services join.
+fn republish(file: &str, rest: &[String]) -> ExitCode {
+    let mut topics = Vec::new();
+    let mut speed = 1.0;
+    let mut it = rest.iter();
+    while let Some(a) = it.next() {
+        match (a.as_str(), it.next()) {
+            ("--topics", Some(t)) => topics = t.split(',').map(str::to_string).collect(),
+            ("--speed", Some(s)) => match s.parse::<f64>() {
+                Ok(v) if v.is_finite() && v > 0.0 && v <= 100.0 => speed = v,
+                _ => {
+                    eprintln!("capstep replay: --speed must be in (0, 100]");
+                    return ExitCode::from(2);
+                }
+            },
+            _ => {
+                eprintln!("capstep replay: {USAGE}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let log = match std::fs::read(file) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let first = match capstep_launch::replay::first_tick(&log, &topics) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let cfg = match capstep_bus::BusConfig::from_env() {
+        Some(c) => c,
+        None => capstep_bus::BusConfig::isolated("replay").with_tick_now(first),
+    };
+    let _files = capstep_bus::BusFilesGuard::new(&cfg);
+    for (k, v) in cfg.to_env() {
+        println!("export {k}={v}");
+    }
+    let result = capstep_bus::Bus::open(&cfg, "replay")
+        .map_err(|e| e.to_string())
+        .and_then(|bus| {
+            capstep_launch::replay::republish(&log, &bus, &topics, speed).map_err(|e| e.to_string())
+        });
+    match result {
+        Ok(done) => {
+            for (t, n) in done {
+                println!("replayed {t}: {n} messages");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("capstep replay: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
 fn replay(args: &[String]) -> ExitCode {
     let (node, file) = match args {
         [flag, node, file] if flag == "--node" => (node, file),
+        [file, rest @ ..] if !file.starts_with('-') => return republish(file, rest),
         _ => {
             eprintln!("capstep replay: {USAGE}");
             return ExitCode::from(2);

@@ -187,3 +187,146 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     }
     Ok(cmp.report)
 }
+
+/// One recorded topic being re-published.
+trait Stream {
+    /// Bus tick of the next message, if any is left.
+    fn next_time(&self) -> Option<u64>;
+    /// Publishes the next message as recorded (header included).
+    fn publish_next(&mut self) -> Result<(), String>;
+    /// Topic and messages published.
+    fn done(&self) -> (&'static str, usize);
+}
+
+struct TopicStream<T: TopicMessage> {
+    msgs: Vec<capstep_record::Logged<T>>,
+    next: usize,
+    publisher: capstep_bus::Publisher<T>,
+}
+
+impl<T: TopicMessage> Stream for TopicStream<T> {
+    fn next_time(&self) -> Option<u64> {
+        self.msgs.get(self.next).map(|m| m.msg.header().tick)
+    }
+    fn publish_next(&mut self) -> Result<(), String> {
+        let m = self.msgs[self.next].msg;
+        self.next += 1;
+        self.publisher.publish_as_is(m).map_err(|e| e.to_string())
+    }
+    fn done(&self) -> (&'static str, usize) {
+        (self.publisher.spec().name, self.next)
+    }
+}
+
+struct OpenStreams<'a> {
+    log: &'a [u8],
+    bus: &'a capstep_bus::Bus,
+    wanted: &'a [String],
+    streams: Vec<Box<dyn Stream>>,
+    first_tick: Option<u64>,
+    error: Option<String>,
+}
+
+impl topics::TopicVisitor for OpenStreams<'_> {
+    fn visit<T: TopicMessage>(&mut self, topic: &topics::Topic<T>) {
+        if self.error.is_some() || !self.wanted.iter().any(|w| w == topic.spec.name) {
+            return;
+        }
+        let made = read_topic(self.log, topic)
+            .map_err(|e| e.to_string())
+            .and_then(|msgs| {
+                let publisher = self.bus.publisher(topic).map_err(|e| e.to_string())?;
+                Ok(TopicStream {
+                    msgs,
+                    next: 0,
+                    publisher,
+                })
+            });
+        match made {
+            Ok(s) => {
+                if let Some(m) = s.msgs.first() {
+                    let t = m.msg.header().tick;
+                    self.first_tick = Some(self.first_tick.map_or(t, |f| f.min(t)));
+                }
+                self.streams.push(Box::new(s));
+            }
+            Err(e) => self.error = Some(format!("{}: {e}", topic.spec.name)),
+        }
+    }
+}
+
+/// The first tick of the chosen topics in `log` (to place the bus epoch of a replay).
+pub fn first_tick(log: &[u8], wanted: &[String]) -> Result<u64, ReplayError> {
+    let mut first = None;
+    for name in wanted {
+        let spec = topics::ALL
+            .iter()
+            .find(|s| s.name == name.as_str())
+            .ok_or_else(|| ReplayError::Missing(format!("unknown topic {name}")))?;
+        let summary_first = mcap::MessageStream::new(log)
+            .map_err(RecordError::from)?
+            .filter_map(Result::ok)
+            .find(|m| m.channel.topic == spec.name)
+            .and_then(|m| {
+                capstep_msg::CdrReader::new(&m.data)
+                    .ok()
+                    .and_then(|mut r| capstep_msg::CdrField::read(&mut r).ok())
+            })
+            .map(|h: capstep_msg::Header| h.tick);
+        if let Some(t) = summary_first {
+            first = Some(first.map_or(t, |f: u64| f.min(t)));
+        }
+    }
+    first.ok_or_else(|| ReplayError::Missing("none of the topics has a message".into()))
+}
+
+/// Re-publishes the topics `wanted` of `log` on `bus`, as recorded (headers included), each at the
+/// time of its tick, the recorded spacing divided by `speed`. Returns how many messages per topic.
+pub fn republish(
+    log: &[u8],
+    bus: &capstep_bus::Bus,
+    wanted: &[String],
+    speed: f64,
+) -> Result<Vec<(&'static str, usize)>, ReplayError> {
+    for w in wanted {
+        if !topics::ALL.iter().any(|s| s.name == w.as_str()) {
+            return Err(ReplayError::Missing(format!("unknown topic {w}")));
+        }
+    }
+    let mut open = OpenStreams {
+        log,
+        bus,
+        wanted,
+        streams: Vec::new(),
+        first_tick: None,
+        error: None,
+    };
+    topics::visit_all(&mut open);
+    if let Some(e) = open.error {
+        return Err(ReplayError::Missing(e));
+    }
+    let mut streams = open.streams;
+    let t0 = streams
+        .iter()
+        .filter_map(|s| s.next_time())
+        .min()
+        .unwrap_or(0);
+    let start = capstep_bus::monotonic_ns();
+    loop {
+        let Some((i, t)) = streams
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.next_time().map(|t| (i, t)))
+            .min_by_key(|(_, t)| *t)
+        else {
+            break;
+        };
+        let due = start + ((t - t0) as f64 * capstep_bus::TICK_NS as f64 / speed) as u64;
+        let now = capstep_bus::monotonic_ns();
+        if due > now {
+            std::thread::sleep(std::time::Duration::from_nanos(due - now));
+        }
+        streams[i].publish_next().map_err(ReplayError::Missing)?;
+    }
+    Ok(streams.iter().map(|s| s.done()).collect())
+}

@@ -11,6 +11,14 @@ use capstep_record::{McapLog, read_topic};
 const PROFILE: &str = r#"
 name = "replay"
 [[process]]
+name = "recorder"
+node = "recorder"
+args = ["--out", "{out}/run.mcap"]
+restart = "never"
+wait_ready = true
+stop_order = 9
+
+[[process]]
 name = "servo"
 node = "servo"
 restart = "never"
@@ -33,12 +41,6 @@ node = "mock"
 args = ["--service", "estimator"]
 restart = "never"
 stop_order = 3
-[[process]]
-name = "recorder"
-node = "recorder"
-args = ["--out", "{out}/run.mcap"]
-restart = "never"
-stop_order = 9
 "#;
 
 fn capstep() -> Command {
@@ -118,5 +120,63 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
     assert_eq!(report["mismatches"], 1);
     let (code, _) = replay("wbik", &altered);
     assert_eq!(code, Some(2), "unknown node");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `capstep replay FILE --topics ...` re-publishes the plans and joint targets on a bus whose
+/// ticks continue the log's; a live servo joins it and follows them.
+#[test]
+fn a_live_servo_runs_against_a_replayed_log() {
+    use std::io::{BufRead, BufReader};
+    let dir = std::env::temp_dir().join(format!("capstep-live-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let log = record(&dir);
+    let mut replayer = capstep()
+        .arg("replay")
+        .arg(&log)
+        .args(["--topics", "plan/pattern,ik/joints"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("replay runs");
+    let mut lines = BufReader::new(replayer.stdout.take().expect("stdout")).lines();
+    let mut env = Vec::new();
+    for _ in 0..3 {
+        let line = lines.next().expect("an export line").expect("utf8");
+        let (k, v) = line
+            .strip_prefix("export ")
+            .and_then(|kv| kv.split_once('='))
+            .expect("export K=V");
+        env.push((k.to_string(), v.to_string()));
+    }
+    let mut servo = capstep();
+    servo
+        .args(["node", "servo"])
+        .envs(env.iter().map(|(k, v)| (k, v)));
+    let mut servo = servo.spawn().expect("servo runs");
+    let cfg = capstep_bus::BusConfig::from_lookup(|k| {
+        env.iter().find(|(n, _)| n == k).map(|(_, v)| v.clone())
+    })
+    .expect("the replay's bus");
+    let bus = capstep_bus::Bus::open(&cfg, "watcher").expect("bus");
+    let mut status = bus.subscriber(&topics::SERVO_STATUS).expect("status");
+    let t0 = std::time::Instant::now();
+    let mut followed = false;
+    while t0.elapsed() < std::time::Duration::from_secs(10) && !followed {
+        while let Some(s) = status.receive().expect("rx") {
+            followed |= s.state == 1;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    servo.kill().expect("stop servo");
+    servo.wait().expect("reaped");
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(replayer.wait().expect("replay ends").success());
+    assert!(followed, "the live servo followed the replayed plans");
+    assert!(
+        rest.iter().any(|l| l.starts_with("replayed plan/pattern")),
+        "{rest:?}"
+    );
+    drop(bus);
     let _ = std::fs::remove_dir_all(&dir);
 }

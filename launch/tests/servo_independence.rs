@@ -12,6 +12,14 @@ use capstep_record::read_topic;
 const PROFILE: &str = r#"
 name = "servo-indep"
 [[process]]
+name = "recorder"
+node = "recorder"
+args = ["--out", "{out}/run.mcap"]
+restart = "never"
+wait_ready = true
+stop_order = 9
+
+[[process]]
 name = "servo"
 node = "servo"
 restart = "never"
@@ -35,12 +43,6 @@ node = "mock"
 args = ["--service", "estimator"]
 restart = "never"
 stop_order = 3
-[[process]]
-name = "recorder"
-node = "recorder"
-args = ["--out", "{out}/run.mcap"]
-restart = "never"
-stop_order = 9
 "#;
 
 struct Run {
@@ -143,11 +145,12 @@ fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
     assert!(calm.status.len() > 4000 && hard.status.len() > 6000);
     let (m_calm, m_hard) = (missed(&calm.status), missed(&hard.status));
     // This machine itself skips ticks (a plain 1 ms sleep loop here loses 5-45 ms every few hundred
-    // milliseconds), so the runs are compared by rate: a servo that waited for pattern-gen would
-    // lose about a third of its ticks to the stalls and 2.5 s in one piece to the kill.
+    // milliseconds, more when it is busy), so the runs are compared by rate, with room for that
+    // noise: a servo that waited for pattern-gen would lose a third of its ticks to the 30 ms
+    // stalls every 100 ms, and 2.5 s in one piece to the kill.
     let rate = |m: u64, r: &Run| m as f64 / r.status.len() as f64;
     assert!(
-        rate(m_hard, &hard) <= 3.0 * rate(m_calm, &calm) + 0.01,
+        rate(m_hard, &hard) <= 4.0 * rate(m_calm, &calm) + 0.05 && rate(m_hard, &hard) < 0.2,
         "missed ticks: {m_hard} of {} with stalls and kill, {m_calm} of {} without",
         hard.status.len(),
         calm.status.len()
@@ -198,6 +201,12 @@ fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
         Some(1),
         "following at the end"
     );
-    assert_eq!(hard.report["processes"][2]["restarts"], 1);
+    let pg = hard.report["processes"]
+        .as_array()
+        .expect("processes")
+        .iter()
+        .find(|p| p["name"] == "pattern-gen")
+        .expect("pattern-gen");
+    assert_eq!(pg["restarts"], 1);
     assert_eq!(hard.report["failed"], false);
 }

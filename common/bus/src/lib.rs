@@ -29,6 +29,20 @@ pub const ENV_PREFIX: &str = "CAPSTEP_BUS_PREFIX";
 pub const ENV_ROOT: &str = "CAPSTEP_BUS_ROOT";
 /// Environment variable carrying the bus epoch: the monotonic time of tick 0 [ns].
 pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
+/// Environment variable naming the file a node creates once it is set up (the launcher waits for
+/// it before starting the next process, when the profile asks).
+pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
+
+/// Tells the launcher that this process is set up (its ports exist), if it asked. Best effort: a
+/// failure to write is reported on stderr and the launcher's wait runs into its timeout.
+pub fn signal_ready() {
+    if let Ok(path) = std::env::var(ENV_READY_FILE)
+        && let Err(e) = std::fs::write(&path, b"ready\n")
+    {
+        eprintln!("capstep: ready file {path}: {e}");
+    }
+}
+
 /// Period of the bus tick, the time base of the stack (1 kHz) [ns].
 pub const TICK_NS: u64 = 1_000_000;
 /// Where iceoryx2's shared-memory files live.
@@ -107,9 +121,14 @@ impl BusConfig {
 
     /// The configuration a launcher passed in the environment, if any.
     pub fn from_env() -> Option<Self> {
-        let prefix = std::env::var(ENV_PREFIX).ok()?;
-        let root = std::env::var(ENV_ROOT).ok()?;
-        let epoch_ns = std::env::var(ENV_EPOCH).ok()?.parse().ok()?;
+        Self::from_lookup(|k| std::env::var(k).ok())
+    }
+
+    /// The configuration described by the variables of [`BusConfig::to_env`], looked up by `var`.
+    pub fn from_lookup(var: impl Fn(&str) -> Option<String>) -> Option<Self> {
+        let prefix = var(ENV_PREFIX)?;
+        let root = var(ENV_ROOT)?;
+        let epoch_ns = var(ENV_EPOCH)?.parse().ok()?;
         Some(Self {
             prefix,
             root: PathBuf::from(root),
@@ -134,6 +153,13 @@ impl BusConfig {
     /// The bus tick now.
     pub fn tick_now(&self) -> u64 {
         monotonic_ns().saturating_sub(self.epoch_ns) / TICK_NS
+    }
+
+    /// The same bus with tick 0 placed so that tick `tick` is now: a replay uses it to let the
+    /// ticks of a log run on as bus time.
+    pub fn with_tick_now(mut self, tick: u64) -> Self {
+        self.epoch_ns = monotonic_ns().saturating_sub(tick.saturating_mul(TICK_NS));
+        self
     }
 
     /// File prefix in `/dev/shm`.

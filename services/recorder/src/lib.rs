@@ -189,6 +189,7 @@ fn run(cli: &[String]) -> Result<(), String> {
     let file = std::fs::File::create(&out).map_err(|e| format!("{out}: {e}"))?;
     let mut rec =
         Recorder::new(&bus, std::io::BufWriter::new(file), &meta).map_err(|e| e.to_string())?;
+    capstep_bus::signal_ready();
     let mut last_chunk = Instant::now();
     while bus.wait(POLL) {
         rec.poll().map_err(|e| e.to_string())?;
