@@ -312,15 +312,12 @@ pub fn republish(
         .min()
         .unwrap_or(0);
     let start = capstep_bus::monotonic_ns();
-    loop {
-        let Some((i, t)) = streams
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| s.next_time().map(|t| (i, t)))
-            .min_by_key(|(_, t)| *t)
-        else {
-            break;
-        };
+    while let Some((i, t)) = streams
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.next_time().map(|t| (i, t)))
+        .min_by_key(|(_, t)| *t)
+    {
         let due = start + ((t - t0) as f64 * capstep_bus::TICK_NS as f64 / speed) as u64;
         let now = capstep_bus::monotonic_ns();
         if due > now {
