@@ -83,6 +83,9 @@ pub struct ProcessSpec {
     /// Wait before a restart [s] (0 to 60).
     #[serde(default)]
     pub restart_delay_s: f64,
+    /// Real-time priority (SCHED_FIFO, 1 to 99; 0: normal scheduling), best effort.
+    #[serde(default)]
+    pub priority: u8,
     /// Start the next process only once this one reports it is set up (the recorder, so that it
     /// records from the first sample).
     #[serde(default)]
@@ -191,6 +194,12 @@ impl Profile {
                     ),
                 ));
             }
+            if s.priority > 99 {
+                return Err(err(
+                    format!("process[{i}].priority"),
+                    format!("{} is outside the allowed range [0, 99]", s.priority),
+                ));
+            }
             if let Some(c) = s.cpus.iter().find(|&&c| c >= 1024) {
                 return Err(err(
                     format!("process[{i}].cpus"),
@@ -264,6 +273,7 @@ fn spawn(spec: &ProcessSpec, bus: &BusConfig, out: &Path) -> Result<Child, Launc
     if spec.wait_ready {
         cmd.env(capstep_bus::ENV_READY_FILE, &ready);
     }
+    cmd.env(capstep_bus::ENV_RT_PRIORITY, spec.priority.to_string());
     for (k, v) in bus.to_env() {
         cmd.env(k, v);
     }

@@ -43,6 +43,64 @@ pub fn signal_ready() {
     }
 }
 
+/// Environment variable carrying a process's real-time priority from its launch profile.
+pub const ENV_RT_PRIORITY: &str = "CAPSTEP_RT_PRIORITY";
+
+/// What [`realtime_setup`] could apply.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RealtimeReport {
+    /// Memory locked (no page faults on the hot path).
+    pub memory_locked: bool,
+    /// SCHED_FIFO at this priority, if it was granted.
+    pub fifo_priority: Option<u8>,
+}
+
+/// Best-effort real-time setup of the calling thread for priority `priority` (1..=99; 0 does
+/// nothing): lock the process's memory and switch the thread to SCHED_FIFO. What the system does
+/// not permit is reported on stderr and skipped, so nothing needs privileges to run.
+pub fn realtime_setup(priority: u8) -> RealtimeReport {
+    let mut report = RealtimeReport {
+        memory_locked: false,
+        fifo_priority: None,
+    };
+    if priority == 0 {
+        return report;
+    }
+    use rustix::mm::{MlockAllFlags, mlockall};
+    match mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE) {
+        Ok(()) => report.memory_locked = true,
+        Err(e) => eprintln!("capstep: memory not locked: {e}"),
+    }
+    match set_thread_fifo(priority) {
+        Ok(()) => report.fifo_priority = Some(priority),
+        Err(e) => eprintln!("capstep: SCHED_FIFO {priority} not granted: {e}"),
+    }
+    report
+}
+
+/// Switches the calling thread to SCHED_FIFO at `priority` (1..=99).
+pub fn set_thread_fifo(priority: u8) -> Result<(), String> {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    };
+    let value = ThreadPriorityValue::try_from(priority.clamp(1, 99)).map_err(|e| e.to_string())?;
+    thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("{e:?}"))
+}
+
+/// [`realtime_setup`] with the priority the launcher passed, if any.
+pub fn realtime_setup_from_env() -> RealtimeReport {
+    let priority = std::env::var(ENV_RT_PRIORITY)
+        .ok()
+        .and_then(|p| p.parse().ok())
+        .unwrap_or(0);
+    realtime_setup(priority)
+}
+
 /// Period of the bus tick, the time base of the stack (1 kHz) [ns].
 pub const TICK_NS: u64 = 1_000_000;
 /// Where iceoryx2's shared-memory files live.

@@ -263,3 +263,28 @@ fn periodic_loop_keeps_its_phase_and_counts_missed_periods() {
     assert_eq!(k, first + 1 + p.missed());
     assert_eq!(p.wait(), k + 1);
 }
+
+#[test]
+fn realtime_setup_is_best_effort() {
+    // Priority 0 asks for nothing.
+    let r = capstep_bus::realtime_setup(0);
+    assert!(!r.memory_locked && r.fifo_priority.is_none());
+    // SCHED_FIFO on a thread of its own: granted where permitted, and then really in force.
+    let granted = std::thread::spawn(|| {
+        let ok = capstep_bus::set_thread_fifo(10).is_ok();
+        let policy = thread_priority::unix::thread_schedule_policy().ok();
+        (ok, policy)
+    })
+    .join()
+    .expect("thread");
+    if granted.0 {
+        assert_eq!(
+            granted.1,
+            Some(thread_priority::unix::ThreadSchedulePolicy::Realtime(
+                thread_priority::unix::RealtimeThreadSchedulePolicy::Fifo
+            ))
+        );
+    } else {
+        eprintln!("SCHED_FIFO not permitted here: the setup reported it and went on");
+    }
+}

@@ -149,6 +149,7 @@ const ANNOUNCE_TICKS: u64 = 1000;
 
 /// Runs the generator until the process is asked to stop.
 pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
+    capstep_bus::realtime_setup_from_env();
     let mut node = PatternGenNode::new(&opts.walk)?;
     let e = |e: BusError| e.to_string();
     let mut estimates = bus.subscriber(&topics::STATE_ESTIMATE).map_err(e)?;

@@ -88,6 +88,7 @@ pub fn run(bus: &Bus, config: &BusConfig, max_ticks: Option<u64>) -> Result<(), 
     let mut targets = bus.subscriber(&topics::IK_JOINTS)?;
     let mut command = bus.publisher(&topics::SERVO_COMMAND)?;
     let mut status = bus.publisher(&topics::SERVO_STATUS)?;
+    capstep_bus::realtime_setup_from_env();
     let mut node = ServoNode::new();
     let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
     let start = config.tick_now();
