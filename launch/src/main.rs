@@ -221,27 +221,37 @@ fn republish(file: &str, rest: &[String]) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let first = match capstep_launch::replay::first_tick(&log, &topics) {
-        Ok(t) => t,
+    let from_launch = capstep_bus::BusConfig::from_env();
+    let cfg = from_launch
+        .clone()
+        .unwrap_or_else(|| capstep_bus::BusConfig::isolated("replay"));
+    let _files = from_launch
+        .is_none()
+        .then(|| capstep_bus::BusFilesGuard::new(&cfg));
+    let bus = match capstep_bus::Bus::open(&cfg, "replay") {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("capstep replay: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let republisher = match capstep_launch::replay::Republisher::new(&log, &bus, &topics) {
+        Ok(r) => r,
         Err(e) => {
             eprintln!("capstep replay: {file}: {e}");
             return ExitCode::from(2);
         }
     };
-    let cfg = match capstep_bus::BusConfig::from_env() {
+    // The log's first tick is now: live services that join count ticks on from the log's.
+    let start = capstep_bus::monotonic_ns();
+    let cfg = match from_launch {
         Some(c) => c,
-        None => capstep_bus::BusConfig::isolated("replay").with_tick_now(first),
+        None => cfg.with_tick_at(republisher.first_tick(), start),
     };
-    let _files = capstep_bus::BusFilesGuard::new(&cfg);
     for (k, v) in cfg.to_env() {
         println!("export {k}={v}");
     }
-    let result = capstep_bus::Bus::open(&cfg, "replay")
-        .map_err(|e| e.to_string())
-        .and_then(|bus| {
-            capstep_launch::replay::republish(&log, &bus, &topics, speed).map_err(|e| e.to_string())
-        });
-    match result {
+    match republisher.run(start, speed) {
         Ok(done) => {
             for (t, n) in done {
                 println!("replayed {t}: {n} messages");

@@ -223,7 +223,6 @@ struct OpenStreams<'a> {
     bus: &'a capstep_bus::Bus,
     wanted: &'a [String],
     streams: Vec<Box<dyn Stream>>,
-    first_tick: Option<u64>,
     error: Option<String>,
 }
 
@@ -243,87 +242,88 @@ impl topics::TopicVisitor for OpenStreams<'_> {
                 })
             });
         match made {
-            Ok(s) => {
-                if let Some(m) = s.msgs.first() {
-                    let t = m.msg.header().tick;
-                    self.first_tick = Some(self.first_tick.map_or(t, |f| f.min(t)));
-                }
-                self.streams.push(Box::new(s));
-            }
+            Ok(s) => self.streams.push(Box::new(s)),
             Err(e) => self.error = Some(format!("{}: {e}", topic.spec.name)),
         }
     }
 }
 
-/// The first tick of the chosen topics in `log` (to place the bus epoch of a replay).
-pub fn first_tick(log: &[u8], wanted: &[String]) -> Result<u64, ReplayError> {
-    let mut first = None;
-    for name in wanted {
-        let spec = topics::ALL
-            .iter()
-            .find(|s| s.name == name.as_str())
-            .ok_or_else(|| ReplayError::Missing(format!("unknown topic {name}")))?;
-        let summary_first = mcap::MessageStream::new(log)
-            .map_err(RecordError::from)?
-            .filter_map(Result::ok)
-            .find(|m| m.channel.topic == spec.name)
-            .and_then(|m| {
-                capstep_msg::CdrReader::new(&m.data)
-                    .ok()
-                    .and_then(|mut r| capstep_msg::CdrField::read(&mut r).ok())
-            })
-            .map(|h: capstep_msg::Header| h.tick);
-        if let Some(t) = summary_first {
-            first = Some(first.map_or(t, |f: u64| f.min(t)));
-        }
-    }
-    first.ok_or_else(|| ReplayError::Missing("none of the topics has a message".into()))
+/// Recorded topics ready to be re-published (decoded, publishers created).
+pub struct Republisher {
+    streams: Vec<Box<dyn Stream>>,
+    first_tick: u64,
 }
 
-/// Re-publishes the topics `wanted` of `log` on `bus`, as recorded (headers included), each at the
-/// time of its tick, the recorded spacing divided by `speed`. Returns how many messages per topic.
-pub fn republish(
-    log: &[u8],
-    bus: &capstep_bus::Bus,
-    wanted: &[String],
-    speed: f64,
-) -> Result<Vec<(&'static str, usize)>, ReplayError> {
-    for w in wanted {
-        if !topics::ALL.iter().any(|s| s.name == w.as_str()) {
-            return Err(ReplayError::Missing(format!("unknown topic {w}")));
+impl std::fmt::Debug for Republisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Republisher")
+            .field("topics", &self.streams.len())
+            .field("first_tick", &self.first_tick)
+            .finish()
+    }
+}
+
+impl Republisher {
+    /// Decodes the topics `wanted` of `log` and creates their publishers on `bus`.
+    pub fn new(log: &[u8], bus: &capstep_bus::Bus, wanted: &[String]) -> Result<Self, ReplayError> {
+        for w in wanted {
+            if !topics::ALL.iter().any(|s| s.name == w.as_str()) {
+                return Err(ReplayError::Missing(format!("unknown topic {w}")));
+            }
         }
-    }
-    let mut open = OpenStreams {
-        log,
-        bus,
-        wanted,
-        streams: Vec::new(),
-        first_tick: None,
-        error: None,
-    };
-    topics::visit_all(&mut open);
-    if let Some(e) = open.error {
-        return Err(ReplayError::Missing(e));
-    }
-    let mut streams = open.streams;
-    let t0 = streams
-        .iter()
-        .filter_map(|s| s.next_time())
-        .min()
-        .unwrap_or(0);
-    let start = capstep_bus::monotonic_ns();
-    while let Some((i, t)) = streams
-        .iter()
-        .enumerate()
-        .filter_map(|(i, s)| s.next_time().map(|t| (i, t)))
-        .min_by_key(|(_, t)| *t)
-    {
-        let due = start + ((t - t0) as f64 * capstep_bus::TICK_NS as f64 / speed) as u64;
-        let now = capstep_bus::monotonic_ns();
-        if due > now {
-            std::thread::sleep(std::time::Duration::from_nanos(due - now));
+        let mut open = OpenStreams {
+            log,
+            bus,
+            wanted,
+            streams: Vec::new(),
+            error: None,
+        };
+        topics::visit_all(&mut open);
+        if let Some(e) = open.error {
+            return Err(ReplayError::Missing(e));
         }
-        streams[i].publish_next().map_err(ReplayError::Missing)?;
+        let first_tick = open
+            .streams
+            .iter()
+            .filter_map(|s| s.next_time())
+            .min()
+            .ok_or_else(|| ReplayError::Missing("none of the topics has a message".into()))?;
+        Ok(Self {
+            streams: open.streams,
+            first_tick,
+        })
     }
-    Ok(streams.iter().map(|s| s.done()).collect())
+
+    /// Tick of the first message.
+    pub fn first_tick(&self) -> u64 {
+        self.first_tick
+    }
+
+    /// Publishes everything as recorded (headers included), the first tick at monotonic time
+    /// `start_ns` and each later one at its tick, the recorded spacing divided by `speed`.
+    /// Returns how many messages per topic.
+    pub fn run(
+        mut self,
+        start_ns: u64,
+        speed: f64,
+    ) -> Result<Vec<(&'static str, usize)>, ReplayError> {
+        while let Some((i, t)) = self
+            .streams
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.next_time().map(|t| (i, t)))
+            .min_by_key(|(_, t)| *t)
+        {
+            let due = start_ns
+                + ((t - self.first_tick) as f64 * capstep_bus::TICK_NS as f64 / speed) as u64;
+            let now = capstep_bus::monotonic_ns();
+            if due > now {
+                std::thread::sleep(std::time::Duration::from_nanos(due - now));
+            }
+            self.streams[i]
+                .publish_next()
+                .map_err(ReplayError::Missing)?;
+        }
+        Ok(self.streams.iter().map(|s| s.done()).collect())
+    }
 }

@@ -213,10 +213,10 @@ impl BusConfig {
         monotonic_ns().saturating_sub(self.epoch_ns) / TICK_NS
     }
 
-    /// The same bus with tick 0 placed so that tick `tick` is now: a replay uses it to let the
-    /// ticks of a log run on as bus time.
-    pub fn with_tick_now(mut self, tick: u64) -> Self {
-        self.epoch_ns = monotonic_ns().saturating_sub(tick.saturating_mul(TICK_NS));
+    /// The same bus with tick `tick` at monotonic time `at_ns`: a replay uses it to let the ticks
+    /// of a log run on as bus time.
+    pub fn with_tick_at(mut self, tick: u64, at_ns: u64) -> Self {
+        self.epoch_ns = at_ns.saturating_sub(tick.saturating_mul(TICK_NS));
         self
     }
 
