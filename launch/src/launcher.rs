@@ -104,6 +104,9 @@ pub struct Profile {
     /// The processes.
     #[serde(rename = "process")]
     pub processes: Vec<ProcessSpec>,
+    /// The file it was read from.
+    #[serde(skip)]
+    pub file: PathBuf,
 }
 
 /// Why a launch could not start or did not end well.
@@ -148,7 +151,7 @@ impl Profile {
                 capstep_common::params::first_line(e.message()),
             )
         })?;
-        let p: Profile = serde_path_to_error::deserialize(table).map_err(|e| {
+        let mut p: Profile = serde_path_to_error::deserialize(table).map_err(|e| {
             err(
                 e.path().to_string(),
                 capstep_common::params::first_line(&e.inner().to_string()),
@@ -160,6 +163,7 @@ impl Profile {
                 && s.chars()
                     .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
         };
+        p.file = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         if !name_ok(&p.name) {
             return Err(err(
                 "name".into(),
@@ -251,7 +255,12 @@ struct Running {
     failed: bool,
 }
 
-fn spawn(spec: &ProcessSpec, bus: &BusConfig, out: &Path) -> Result<Child, LaunchError> {
+fn spawn(
+    spec: &ProcessSpec,
+    bus: &BusConfig,
+    out: &Path,
+    profile_file: &Path,
+) -> Result<Child, LaunchError> {
     let exe = std::env::current_exe().map_err(|e| LaunchError::Spawn {
         name: spec.name.clone(),
         message: e.to_string(),
@@ -274,6 +283,7 @@ fn spawn(spec: &ProcessSpec, bus: &BusConfig, out: &Path) -> Result<Child, Launc
         cmd.env(capstep_bus::ENV_READY_FILE, &ready);
     }
     cmd.env(capstep_bus::ENV_RT_PRIORITY, spec.priority.to_string());
+    cmd.env(capstep_recorder::PROFILE_FILE_ENV, profile_file);
     for (k, v) in bus.to_env() {
         cmd.env(k, v);
     }
@@ -322,7 +332,7 @@ pub fn launch(
     let _files = BusFilesGuard::new(&bus);
     let mut procs: Vec<Running> = Vec::new();
     for spec in &profile.processes {
-        let mut child = match spawn(spec, &bus, out) {
+        let mut child = match spawn(spec, &bus, out, &profile.file) {
             Ok(c) => c,
             Err(e) => {
                 shutdown(&mut procs);
@@ -372,7 +382,7 @@ pub fn launch(
         for p in &mut procs {
             if p.restart_at.is_some_and(|at| Instant::now() >= at) {
                 p.restart_at = None;
-                match spawn(&p.spec, &bus, out) {
+                match spawn(&p.spec, &bus, out, &profile.file) {
                     Ok(c) => p.child = Some(c),
                     Err(e) => {
                         p.failed = true;

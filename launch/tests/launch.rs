@@ -109,6 +109,14 @@ fn mock_all_records_every_topic_and_leaves_nothing_behind() {
     );
     let meta = capstep_record::read_metadata(&log).expect("meta");
     assert_eq!(meta.get("profile").map(String::as_str), Some("mock-all"));
+    assert!(
+        meta.get("profile_toml")
+            .is_some_and(|t| t.contains("name = \"mock-all\""))
+    );
+    assert!(
+        meta.get("walking_toml")
+            .is_some_and(|t| t.contains("beta = 200000.0"))
+    );
 
     let prefix = r["bus_prefix"].as_str().expect("prefix");
     assert!(leftovers(prefix).is_empty(), "{:?}", leftovers(prefix));

@@ -26,6 +26,9 @@ pub enum RecorderError {
     Record(#[from] RecordError),
 }
 
+/// Environment variable naming the launch profile file, which the recorder stores in the log.
+pub const PROFILE_FILE_ENV: &str = "CAPSTEP_PROFILE_FILE";
+
 /// What was recorded of one topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct TopicReport {
@@ -185,6 +188,19 @@ fn run(cli: &[String]) -> Result<(), String> {
     let cfg =
         BusConfig::from_env().ok_or("no bus in the environment: start it with capstep launch")?;
     meta.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+    // The configuration of the run: the walking parameters and the launch profile.
+    meta.insert(
+        "walking_toml".into(),
+        capstep_common::params::DEFAULT_WALKING_TOML.into(),
+    );
+    if let Ok(path) = std::env::var(PROFILE_FILE_ENV) {
+        match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                meta.insert("profile_toml".into(), text);
+            }
+            Err(e) => eprintln!("capstep-recorder: profile {path}: {e}"),
+        }
+    }
     let bus = Bus::open(&cfg, "recorder").map_err(|e| e.to_string())?;
     let file = std::fs::File::create(&out).map_err(|e| format!("{out}: {e}"))?;
     let mut rec =
