@@ -13,20 +13,6 @@ use capstep_launch::scenario::Scenario;
 
 const ROUNDS: usize = 5;
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores")
-}
-
 /// Per-tick wall times of one closed-loop run [us].
 fn run_tick_samples(scenario: &Scenario) -> Vec<f64> {
     match offline::run(scenario, None) {
@@ -66,7 +52,7 @@ fn main() {
         "pattern-generator tick (both axes: QP build + Clarabel solve), {} s of the push scenario x {ROUNDS}",
         scenario.duration_s
     );
-    println!("machine: {}", machine());
+    println!("machine: {}", capstep_launch::machine_description());
     println!(
         "{:<34} {:>8} {:>10} {:>10} {:>10}",
         "configuration", "ticks", "median us", "p99 us", "max us"

@@ -13,19 +13,8 @@ use capstep_msg::topics;
 use capstep_msg::{Imu, ServoStatus};
 use capstep_record::read_topic;
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores")
-}
+#[path = "../tests/support/mod.rs"]
+mod support;
 
 fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {
     let p = Percentiles::of(&mut v);
@@ -71,57 +60,14 @@ fn one_hop(samples: usize) -> Vec<f64> {
     rx.join().expect("receiver")
 }
 
-const GROUP: &str = r#"
-name = "NAME"
-[[process]]
-name = "recorder"
-node = "recorder"
-args = ["--out", "{out}/run.mcap"]
-restart = "never"
-wait_ready = true
-stop_order = 9
-
-[[process]]
-name = "servo"
-node = "servo"
-restart = "never"
-stop_order = 0
-[[process]]
-name = "wbik"
-node = "mock"
-args = ["--service", "wbik"]
-restart = "never"
-stop_order = 1
-[[process]]
-name = "pattern-gen"
-PATTERN
-restart = "never"
-stop_order = 2
-[[process]]
-name = "estimator"
-node = "mock"
-args = ["--service", "estimator"]
-restart = "never"
-stop_order = 3
-[[process]]
-name = "can-io"
-node = "mock"
-args = ["--service", "can-io"]
-restart = "never"
-stop_order = 4
-"#;
-
 /// Runs a group for `seconds` and returns its log.
 fn run_group(name: &str, pattern: &str, seconds: u32) -> (Vec<u8>, PathBuf) {
     let dir = std::env::temp_dir().join(format!("capstep-bench-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");
     let profile = dir.join("p.toml");
-    std::fs::write(
-        &profile,
-        GROUP.replace("NAME", name).replace("PATTERN", pattern),
-    )
-    .expect("profile");
+    let pattern = format!("{pattern}\nrestart = \"never\"");
+    std::fs::write(&profile, support::chain_profile(name, &pattern)).expect("profile");
     let out = Command::new(env!("CARGO_BIN_EXE_capstep"))
         .arg("launch")
         .arg(&profile)
@@ -148,7 +94,10 @@ fn servo_periods(log: &[u8]) -> Vec<f64> {
 }
 
 fn main() {
-    println!("capstep runtime benchmarks; machine: {}", machine());
+    println!(
+        "capstep runtime benchmarks; machine: {}",
+        capstep_launch::machine_description()
+    );
     println!(
         "{:<46} {:>7} {:>10} {:>10} {:>10}",
         "measure", "samples", "median", "p99", "max"

@@ -15,6 +15,21 @@ use capstep_common::Axis;
 use capstep_common::pattern::{PatternGenerator, TickOutput};
 use serde::Serialize;
 
+/// The machine, for benchmark reports: CPU model and number of cores.
+pub fn machine_description() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
 /// One line of `--dump-qp`: the QP of one axis at one tick, as dense data.
 #[derive(Debug, Serialize)]
 pub struct QpDumpLine<'a> {

@@ -6,42 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use capstep_msg::topics;
+
+mod support;
 use capstep_record::{McapLog, read_topic};
-
-const PROFILE: &str = r#"
-name = "replay"
-[[process]]
-name = "recorder"
-node = "recorder"
-args = ["--out", "{out}/run.mcap"]
-restart = "never"
-wait_ready = true
-stop_order = 9
-
-[[process]]
-name = "servo"
-node = "servo"
-restart = "never"
-stop_order = 0
-[[process]]
-name = "wbik"
-node = "mock"
-args = ["--service", "wbik"]
-restart = "never"
-stop_order = 1
-[[process]]
-name = "pattern-gen"
-node = "pattern-gen"
-args = ["--steps", "6", "--step-length", "0.1"]
-restart = "never"
-stop_order = 2
-[[process]]
-name = "estimator"
-node = "mock"
-args = ["--service", "estimator"]
-restart = "never"
-stop_order = 3
-"#;
 
 fn capstep() -> Command {
     Command::new(env!("CARGO_BIN_EXE_capstep"))
@@ -49,7 +16,11 @@ fn capstep() -> Command {
 
 fn record(dir: &Path) -> PathBuf {
     let profile = dir.join("p.toml");
-    std::fs::write(&profile, PROFILE).expect("profile");
+    let text = support::chain_profile(
+        "replay",
+        "node = \"pattern-gen\"\nargs = [\"--steps\", \"6\", \"--step-length\", \"0.1\"]\nrestart = \"never\"",
+    );
+    std::fs::write(&profile, text).expect("profile");
     let out = capstep()
         .arg("launch")
         .arg(&profile)

@@ -9,41 +9,7 @@ use std::time::Duration;
 use capstep_msg::topics;
 use capstep_record::read_topic;
 
-const PROFILE: &str = r#"
-name = "servo-indep"
-[[process]]
-name = "recorder"
-node = "recorder"
-args = ["--out", "{out}/run.mcap"]
-restart = "never"
-wait_ready = true
-stop_order = 9
-
-[[process]]
-name = "servo"
-node = "servo"
-restart = "never"
-stop_order = 0
-[[process]]
-name = "wbik"
-node = "mock"
-args = ["--service", "wbik"]
-restart = "never"
-stop_order = 1
-[[process]]
-name = "pattern-gen"
-node = "pattern-gen"
-args = [STALL]
-restart = "on-failure"
-restart_delay_s = 2.5
-stop_order = 2
-[[process]]
-name = "estimator"
-node = "mock"
-args = ["--service", "estimator"]
-restart = "never"
-stop_order = 3
-"#;
+mod support;
 
 struct Run {
     /// (tick, state, reason) of every servo status, in order.
@@ -58,7 +24,14 @@ fn run_group(name: &str, stall: &str, seconds: f64, kill_after: Option<f64>) -> 
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");
     let profile = dir.join("p.toml");
-    std::fs::write(&profile, PROFILE.replace("STALL", stall)).expect("profile");
+    let pattern_gen = format!(
+        "node = \"pattern-gen\"\nargs = [{stall}]\nrestart = \"on-failure\"\nrestart_delay_s = 2.5"
+    );
+    std::fs::write(
+        &profile,
+        support::chain_profile("servo-indep", &pattern_gen),
+    )
+    .expect("profile");
     let mut child = Command::new(env!("CARGO_BIN_EXE_capstep"))
         .arg("launch")
         .arg(&profile)

@@ -458,18 +458,7 @@ impl<T: TopicMessage> Publisher<T> {
             seq: self.seq,
         };
         *msg.header_mut() = header;
-        let err = |message: String| BusError::Transfer {
-            topic: self.spec.name,
-            message,
-        };
-        let sample = self
-            .inner
-            .loan_uninit()
-            .map_err(|e| err(format!("{e:?}")))?;
-        sample
-            .write_payload(msg)
-            .send()
-            .map_err(|e| err(format!("{e:?}")))?;
+        self.publish_as_is(msg)?;
         Ok(header)
     }
 
