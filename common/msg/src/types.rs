@@ -252,7 +252,9 @@ mod tests {
     fn nested_schema_lists_dependencies_once() {
         let s = PatternPlan::schema();
         assert!(
-            s.starts_with("capstep_msgs/Header header\nuint64 valid_from_tick\n"),
+            s.starts_with(
+                "capstep_msgs/Header header\nuint64 estimate_seq\nuint64 valid_from_tick\n"
+            ),
             "{s}"
         );
         assert!(s.contains("float64[6] state0\n"));
@@ -289,6 +291,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v1");
+        assert_eq!(name, "capstep/PatternPlan/v2");
     }
 }
