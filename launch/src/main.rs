@@ -194,7 +194,7 @@ fn launch(args: &[String]) -> ExitCode {
 
 /// `capstep replay FILE.mcap --topics a,b [--speed X]`: re-publishes recorded topics on a new
 /// bus whose ticks continue the log's, and prints the environment that lets live services join.
-fn republish(file: &str, rest: &[String]) -> ExitCode {
+fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
     let mut topics = Vec::new();
     let mut speed = 1.0;
     let mut it = rest.iter();
@@ -214,13 +214,6 @@ fn republish(file: &str, rest: &[String]) -> ExitCode {
             }
         }
     }
-    let log = match std::fs::read(file) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("capstep replay: {file}: {e}");
-            return ExitCode::from(2);
-        }
-    };
     let from_launch = capstep_bus::BusConfig::from_env();
     let cfg = from_launch
         .clone()
@@ -235,7 +228,7 @@ fn republish(file: &str, rest: &[String]) -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let republisher = match capstep_launch::replay::Republisher::new(&log, &bus, &topics) {
+    let republisher = match capstep_launch::replay::Republisher::new(log, &bus, &topics) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("capstep replay: {file}: {e}");
@@ -266,9 +259,9 @@ fn republish(file: &str, rest: &[String]) -> ExitCode {
 }
 
 fn replay(args: &[String]) -> ExitCode {
-    let (node, file) = match args {
-        [flag, node, file] if flag == "--node" => (node, file),
-        [file, rest @ ..] if !file.starts_with('-') => return republish(file, rest),
+    let (node, file, rest) = match args {
+        [flag, node, file] if flag == "--node" => (Some(node), file, &[][..]),
+        [file, rest @ ..] if !file.starts_with('-') => (None, file, rest),
         _ => {
             eprintln!("capstep replay: {USAGE}");
             return ExitCode::from(2);
@@ -280,6 +273,9 @@ fn replay(args: &[String]) -> ExitCode {
             eprintln!("capstep replay: {file}: {e}");
             return ExitCode::from(2);
         }
+    };
+    let Some(node) = node else {
+        return republish(file, &log, rest);
     };
     match capstep_launch::replay::replay_node(node, &log) {
         Ok(report) => {
