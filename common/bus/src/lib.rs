@@ -8,8 +8,8 @@
 //!   nothing behind.
 //! - [`Bus`] is one iceoryx2 node. Creating it removes the resources of nodes whose process died
 //!   (a restart after `kill -9` works).
-//! - [`Publisher`] stamps each sample's sequence number; [`Subscriber`] rejects non-finite samples
-//!   and counts them and the gaps in the sequence.
+//! - [`Publisher`] stamps each sample's sequence number; [`Subscriber`] rejects non-finite and
+//!   out-of-range samples (the type's [`capstep_msg::InRange`]) and counts them and the gaps.
 //! - [`Periodic`] runs a loop on absolute deadlines and counts the periods it missed.
 
 use std::path::PathBuf;
@@ -497,11 +497,13 @@ pub struct ReceiveStats {
     pub accepted: u64,
     /// Samples refused because a value was NaN or infinite.
     pub rejected_non_finite: u64,
+    /// Samples refused by the message type's range checks.
+    pub rejected_out_of_range: u64,
     /// Samples missing according to the sequence numbers (dropped on overflow or never sent).
     pub missing: u64,
 }
 
-/// Receives one topic; copies samples out, refusing non-finite ones.
+/// Receives one topic; copies samples out, refusing non-finite and out-of-range ones.
 pub struct Subscriber<T: TopicMessage> {
     inner: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
     spec: TopicSpec,
@@ -540,6 +542,10 @@ impl<T: TopicMessage> Subscriber<T> {
             self.last_seq = Some(seq);
             if !msg.finite() {
                 self.stats.rejected_non_finite += 1;
+                continue;
+            }
+            if msg.out_of_range().is_some() {
+                self.stats.rejected_out_of_range += 1;
                 continue;
             }
             self.stats.accepted += 1;

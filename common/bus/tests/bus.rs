@@ -8,6 +8,17 @@ use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
 use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU, SERVO_STATUS};
 use capstep_msg::{Imu, PatternPlan, ServoStatus};
 
+/// A plan computed at `tick` that passes the range checks.
+fn plan(tick: u64) -> PatternPlan {
+    PatternPlan {
+        n: 15,
+        first: 0.1,
+        ts: 0.1,
+        valid_from_tick: tick + 5,
+        ..PatternPlan::default()
+    }
+}
+
 fn imu(v: f64) -> Imu {
     Imu {
         gyro: [v, 0.0, 0.0],
@@ -103,11 +114,11 @@ fn late_subscribers_get_the_last_plan() {
     {
         let bus = Bus::open(&cfg, "history").expect("bus");
         let mut publ = bus.publisher(&PLAN_PATTERN).expect("publisher");
-        publ.publish(7, PatternPlan::default()).expect("send");
-        publ.publish(8, PatternPlan::default()).expect("send");
+        publ.publish(7, plan(7)).expect("send");
+        publ.publish(8, plan(8)).expect("send");
         let mut sub = bus.subscriber(&PLAN_PATTERN).expect("late subscriber");
         // History is delivered on the publisher's next update.
-        publ.publish(9, PatternPlan::default()).expect("send");
+        publ.publish(9, plan(9)).expect("send");
         let ticks: Vec<u64> = std::iter::from_fn(|| sub.receive().expect("rx"))
             .map(|m| m.header.tick)
             .collect();
@@ -287,4 +298,27 @@ fn realtime_setup_is_best_effort() {
     } else {
         eprintln!("SCHED_FIFO not permitted here: the setup reported it and went on");
     }
+}
+
+#[test]
+fn out_of_range_samples_are_rejected_and_counted() {
+    let cfg = BusConfig::isolated("range");
+    let _files = BusFilesGuard::new(&cfg);
+    let bus = Bus::open(&cfg, "range").expect("bus");
+    let mut publ = bus
+        .publisher(&capstep_msg::topics::SENSORS_JOINTS)
+        .expect("publisher");
+    let mut sub = bus
+        .subscriber(&capstep_msg::topics::SENSORS_JOINTS)
+        .expect("subscriber");
+    let bad = capstep_msg::JointState {
+        count: 40,
+        ..capstep_msg::JointState::default()
+    };
+    publ.publish(1, bad).expect("send");
+    publ.publish(2, capstep_msg::JointState::default())
+        .expect("send");
+    let m = sub.receive().expect("rx").expect("the valid one");
+    assert_eq!(m.header.tick, 2);
+    assert_eq!(sub.stats().rejected_out_of_range, 1);
 }

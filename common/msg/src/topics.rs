@@ -59,11 +59,11 @@ impl<T: Ros2Message> Topic<T> {
 
 /// What a payload type must be to travel on a topic.
 pub trait TopicMessage:
-    Ros2Message + Stamped + ZeroCopySend + Copy + Debug + Default + Send + 'static
+    Ros2Message + Stamped + InRange + ZeroCopySend + Copy + Debug + Default + Send + 'static
 {
 }
 impl<T> TopicMessage for T where
-    T: Ros2Message + Stamped + ZeroCopySend + Copy + Debug + Default + Send + 'static
+    T: Ros2Message + Stamped + InRange + ZeroCopySend + Copy + Debug + Default + Send + 'static
 {
 }
 

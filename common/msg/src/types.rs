@@ -193,6 +193,70 @@ message! {
     }
 }
 
+/// Range checks of a message's values beyond finiteness (counts within the arrays, a unit
+/// quaternion, a usable plan). A sample that fails is rejected where it enters a process.
+pub trait InRange {
+    /// Why the sample is out of range, or None.
+    fn out_of_range(&self) -> Option<&'static str> {
+        None
+    }
+}
+
+fn joints_ok(count: u32) -> bool {
+    count as usize <= MAX_JOINTS
+}
+
+impl InRange for JointState {
+    fn out_of_range(&self) -> Option<&'static str> {
+        (!joints_ok(self.count)).then_some("joint count above MAX_JOINTS")
+    }
+}
+impl InRange for JointTargets {
+    fn out_of_range(&self) -> Option<&'static str> {
+        (!joints_ok(self.count)).then_some("joint count above MAX_JOINTS")
+    }
+}
+impl InRange for ServoCommand {
+    fn out_of_range(&self) -> Option<&'static str> {
+        if !joints_ok(self.count) {
+            Some("joint count above MAX_JOINTS")
+        } else if self.mode > 2 {
+            Some("unknown servo mode")
+        } else {
+            None
+        }
+    }
+}
+impl InRange for StateEstimate {
+    fn out_of_range(&self) -> Option<&'static str> {
+        let n2: f64 = self.base_orientation.iter().map(|q| q * q).sum();
+        // A default (all-zero) orientation means "not estimated"; anything else must be unit.
+        (n2 != 0.0 && (n2 - 1.0).abs() > 1e-3)
+            .then_some("base orientation is not a unit quaternion")
+    }
+}
+impl InRange for PatternPlan {
+    fn out_of_range(&self) -> Option<&'static str> {
+        if self.n == 0 || self.n as usize > MAX_PLAN_INTERVALS {
+            Some("plan interval count outside 1..=MAX_PLAN_INTERVALS")
+        } else if !(self.ts > 0.0 && self.first > 0.0 && self.first <= self.ts + 1e-9) {
+            Some("plan intervals not positive, or first longer than Ts")
+        } else if self.valid_from_tick < self.header.tick {
+            Some("plan valid before the tick it was computed from")
+        } else {
+            None
+        }
+    }
+}
+impl InRange for WalkCommand {
+    fn out_of_range(&self) -> Option<&'static str> {
+        (self.first_swing > 1).then_some("first swing is neither left (0) nor right (1)")
+    }
+}
+impl InRange for Imu {}
+impl InRange for FootWrench {}
+impl InRange for ServoStatus {}
+
 /// A message that carries a [`Header`].
 pub trait Stamped {
     /// The stamp.
@@ -284,6 +348,34 @@ mod tests {
         assert!(js.finite());
         js.velocity[3] = f64::NAN;
         assert!(!js.finite());
+    }
+
+    #[test]
+    fn range_checks_catch_what_finiteness_does_not() {
+        let mut j = JointState::default();
+        assert_eq!(j.out_of_range(), None);
+        j.count = 33;
+        assert!(j.out_of_range().is_some());
+        let mut e = StateEstimate {
+            base_orientation: [1.0, 0.0, 0.0, 0.0],
+            ..StateEstimate::default()
+        };
+        assert_eq!(e.out_of_range(), None);
+        e.base_orientation = [0.5, 0.0, 0.0, 0.0];
+        assert!(e.out_of_range().is_some());
+        let mut p = PatternPlan {
+            n: 15,
+            ts: 0.1,
+            first: 0.05,
+            valid_from_tick: 5,
+            ..PatternPlan::default()
+        };
+        assert_eq!(p.out_of_range(), None);
+        p.first = 0.2;
+        assert!(p.out_of_range().is_some());
+        p.first = 0.05;
+        p.n = 0;
+        assert!(p.out_of_range().is_some());
     }
 
     #[test]

@@ -66,13 +66,14 @@ impl<T: TopicMessage, W: Write + Seek> Drain<W> for TopicDrain<T> {
         let ReceiveStats {
             accepted,
             rejected_non_finite,
+            rejected_out_of_range,
             missing,
         } = self.sub.stats();
         TopicReport {
             topic: self.sub.spec().name,
             recorded: accepted,
             missing,
-            rejected: rejected_non_finite,
+            rejected: rejected_non_finite + rejected_out_of_range,
         }
     }
 }

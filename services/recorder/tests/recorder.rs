@@ -44,7 +44,14 @@ fn publish(imu: &mut Publisher<Imu>, plan: &mut Publisher<PatternPlan>, n: u64) 
         };
         imu.publish(k, m).expect("imu");
         if k % 5 == 0 {
-            plan.publish(k, PatternPlan::default()).expect("plan");
+            let p = PatternPlan {
+                n: 15,
+                first: 0.1,
+                ts: 0.1,
+                valid_from_tick: k + 5,
+                ..PatternPlan::default()
+            };
+            plan.publish(k, p).expect("plan");
         }
     }
 }
