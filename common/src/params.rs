@@ -219,35 +219,19 @@ impl WalkingParams {
 
     /// Parses and validates a complete configuration.
     pub fn from_toml_str(text: &str) -> Result<Self, ParamError> {
-        let table: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| ParamError::Parse {
-                key: String::new(),
-                message: e.message().to_string(),
-            })?;
-        Self::from_table(table)
+        Self::from_table(parse_toml_table(text)?)
     }
 
     /// The default configuration with some keys replaced by `overrides`, a table of the same shape
     /// (for example `{ cp = { k_cp = 3.0 } }`). Unknown keys are refused.
     pub fn with_overrides(overrides: &toml::Table) -> Result<Self, ParamError> {
-        let mut base: toml::Table =
-            DEFAULT_WALKING_TOML
-                .parse()
-                .map_err(|e: toml::de::Error| ParamError::Parse {
-                    key: String::new(),
-                    message: e.message().to_string(),
-                })?;
+        let mut base = parse_toml_table(DEFAULT_WALKING_TOML)?;
         merge_tables(&mut base, overrides, "")?;
         Self::from_table(base)
     }
 
     fn from_table(table: toml::Table) -> Result<Self, ParamError> {
-        let params: WalkingParams =
-            serde_path_to_error::deserialize(table).map_err(|e| ParamError::Parse {
-                key: e.path().to_string(),
-                message: first_line(&e.inner().to_string()),
-            })?;
+        let params: WalkingParams = deserialize_table(table)?;
         params.validate()?;
         Ok(params)
     }
@@ -499,6 +483,31 @@ pub fn range(
         key,
         value,
         allowed: format!("{lb}{l}, {h}{hb}{unit}"),
+    })
+}
+
+/// Parses TOML text into a table; a syntax error is reported as `line N` with the parser's message.
+pub fn parse_toml_table(text: &str) -> Result<toml::Table, ParamError> {
+    text.parse().map_err(|e: toml::de::Error| {
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].lines().count().max(1))
+            .unwrap_or(0);
+        ParamError::Parse {
+            key: format!("line {line}"),
+            message: first_line(e.message()),
+        }
+    })
+}
+
+/// Deserialises `table` into `T`; an unknown, missing or mistyped key is reported by its dotted
+/// path.
+pub fn deserialize_table<T: serde::de::DeserializeOwned>(
+    table: toml::Table,
+) -> Result<T, ParamError> {
+    serde_path_to_error::deserialize(table).map_err(|e| ParamError::Parse {
+        key: e.path().to_string(),
+        message: first_line(&e.inner().to_string()),
     })
 }
 

@@ -145,18 +145,13 @@ impl Profile {
             message,
         };
         let text = std::fs::read_to_string(path).map_err(|e| err("file".into(), e.to_string()))?;
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            err(
-                "syntax".into(),
-                capstep_common::params::first_line(e.message()),
-            )
-        })?;
-        let mut p: Profile = serde_path_to_error::deserialize(table).map_err(|e| {
-            err(
-                e.path().to_string(),
-                capstep_common::params::first_line(&e.inner().to_string()),
-            )
-        })?;
+        use capstep_common::params::{ParamError, deserialize_table, parse_toml_table};
+        let mut p: Profile = parse_toml_table(&text)
+            .and_then(deserialize_table)
+            .map_err(|e| match e {
+                ParamError::Parse { key, message } => err(key, message),
+                other => err(String::new(), other.to_string()),
+            })?;
         let name_ok = |s: &str| {
             !s.is_empty()
                 && s.len() <= 32

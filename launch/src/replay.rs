@@ -159,17 +159,15 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             node = PatternGenNode::new(&walk).map_err(ReplayError::Missing)?;
         }
         if p.estimate_seq != 0 {
-            // Estimates come in order: move to the one this plan was computed from.
-            if let Some(j) = estimates[ei..]
-                .iter()
-                .position(|e| e.msg.header.seq == p.estimate_seq)
-            {
-                ei += j;
-                node.on_estimate(&estimates[ei].msg);
-            } else if let Some(j) = estimates
-                .iter()
-                .position(|e| e.msg.header.seq == p.estimate_seq)
-            {
+            // Estimates come in order: look from the last one used, and from the start only if
+            // the estimator restarted (its numbers began again).
+            let at = |from: usize| {
+                estimates[from..]
+                    .iter()
+                    .position(|e| e.msg.header.seq == p.estimate_seq)
+                    .map(|j| from + j)
+            };
+            if let Some(j) = at(ei).or_else(|| at(0)) {
                 ei = j;
                 node.on_estimate(&estimates[ei].msg);
             }

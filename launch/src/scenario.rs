@@ -4,7 +4,7 @@ use std::path::Path;
 
 use capstep_common::Axis;
 use capstep_common::footstep::WalkRequest;
-use capstep_common::params::{ParamError, WalkingParams, first_line};
+use capstep_common::params::{ParamError, WalkingParams, deserialize_table, parse_toml_table};
 use serde::{Deserialize, Serialize};
 
 /// Longest scenario accepted [s].
@@ -154,15 +154,13 @@ impl Scenario {
             key,
             message,
         };
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].lines().count().max(1))
-                .unwrap_or(0);
-            invalid(format!("line {line}"), first_line(e.message()))
-        })?;
-        let raw: ScenarioFile = serde_path_to_error::deserialize(table)
-            .map_err(|e| invalid(e.path().to_string(), first_line(&e.inner().to_string())))?;
+        let parse_err = |e: ParamError| match e {
+            ParamError::Parse { key, message } => invalid(key, message),
+            other => invalid(String::new(), other.to_string()),
+        };
+        let raw: ScenarioFile = parse_toml_table(text)
+            .and_then(deserialize_table)
+            .map_err(parse_err)?;
         let params = WalkingParams::with_overrides(&raw.params).map_err(|e| match e {
             ParamError::Parse { key, message } => invalid(format!("params.{key}"), message),
             ParamError::OutOfRange {
