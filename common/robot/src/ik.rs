@@ -254,7 +254,7 @@ pub fn stand(
     let mut q = vec![0.0; model.dof_count()];
     let right = Isometry3::translation(0.0, -half_width, 0.0);
     let left = Isometry3::translation(0.0, half_width, 0.0);
-    let mut com_at = |x: f64, z: f64, q: &mut Vec<f64>| -> Result<Vector3<f64>, LegIkError> {
+    let com_at = |x: f64, z: f64, q: &mut Vec<f64>| -> Result<Vector3<f64>, LegIkError> {
         let pelvis = Isometry3::translation(x, 0.0, z);
         leg_ik(model, Side::Right, &pelvis, &right, q)?;
         leg_ik(model, Side::Left, &pelvis, &left, q)?;

@@ -32,7 +32,8 @@ fn fmt_pose(out: &mut String, x: &Isometry3<f64>) {
 }
 
 /// Writes the MJCF text of `model`. Sensors: gyro and accelerometer at the `imu` link, force and
-/// torque at each `<side>_foot` link (the F/T sensors between ankle and foot).
+/// torque at each `<side>_foot` link (the F/T sensors between ankle and foot), and the whole-body
+/// CoM velocity (`com_velocity`, ground truth).
 pub fn to_mjcf(model: &RobotModel, options: &MjcfOptions) -> String {
     let links = model.links();
     let joints = model.all_joints();
@@ -148,7 +149,7 @@ pub fn to_mjcf(model: &RobotModel, options: &MjcfOptions) -> String {
             stack.push((c, depth + 1));
         }
     }
-    while let Some(_) = open.pop() {
+    while open.pop().is_some() {
         let _ = writeln!(out, "{}</body>", "  ".repeat(open.len() + 2));
     }
     out.push_str("  </worldbody>\n  <actuator>\n");
@@ -172,6 +173,11 @@ pub fn to_mjcf(model: &RobotModel, options: &MjcfOptions) -> String {
             );
         }
     }
+    let _ = writeln!(
+        out,
+        "    <subtreelinvel name=\"com_velocity\" body=\"{}\"/>",
+        links[0].name
+    );
     out.push_str("  </sensor>\n</mujoco>\n");
     out
 }
