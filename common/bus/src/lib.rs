@@ -12,6 +12,7 @@
 //!   out-of-range samples (the type's [`capstep_msg::InRange`]) and counts them and the gaps.
 //! - [`Periodic`] runs a loop on absolute deadlines and counts the periods it missed.
 
+use std::fmt::Debug;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -142,6 +143,14 @@ pub enum BusError {
     Transfer {
         /// Topic name.
         topic: &'static str,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// A channel outside the topic table (a virtual CAN bus) failed.
+    #[error("channel {name}: {message}")]
+    Channel {
+        /// Channel name.
+        name: String,
         /// What iceoryx2 said.
         message: String,
     },
@@ -426,6 +435,92 @@ impl Bus {
             spec,
             last_seq: None,
             stats: ReceiveStats::default(),
+        })
+    }
+}
+
+/// A many-to-many channel outside the topic table, such as a virtual CAN bus: every port sends and
+/// receives, and sees what every port sends (its own samples included; the payload says who sent
+/// it). A full receive queue drops its oldest sample.
+pub struct Channel<T: ZeroCopySend + Copy + Debug + 'static> {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    name: String,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> std::fmt::Debug for Channel<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Channel")
+            .field("name", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Channel<T> {
+    fn err(&self, e: impl Debug) -> BusError {
+        BusError::Channel {
+            name: self.name.clone(),
+            message: format!("{e:?}"),
+        }
+    }
+
+    /// Sends one sample to every port of the channel. Never blocks.
+    pub fn send(&mut self, value: T) -> Result<(), BusError> {
+        let sample = self.publisher.loan_uninit().map_err(|e| self.err(e))?;
+        sample
+            .write_payload(value)
+            .send()
+            .map_err(|e| self.err(e))?;
+        Ok(())
+    }
+
+    /// The next sample, if any.
+    pub fn receive(&mut self) -> Result<Option<T>, BusError> {
+        let sample = self.subscriber.receive().map_err(|e| self.err(e))?;
+        Ok(sample.map(|s| *s))
+    }
+
+    /// Channel name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl Bus {
+    /// Joins the many-to-many channel `name` (created by the first port) with a receive queue of
+    /// `buffer` samples; at most `max_ports` ports may be connected at once.
+    pub fn channel<T: ZeroCopySend + Copy + Debug + 'static>(
+        &self,
+        name: &str,
+        buffer: usize,
+        max_ports: usize,
+    ) -> Result<Channel<T>, BusError> {
+        let err = |e: &dyn Debug| BusError::Channel {
+            name: name.to_string(),
+            message: format!("{e:?}"),
+        };
+        let service_name: ServiceName = name.try_into().map_err(|e| err(&e))?;
+        let service = self
+            .node
+            .service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(true)
+            .history_size(0)
+            .subscriber_max_buffer_size(buffer)
+            .max_publishers(max_ports)
+            .max_subscribers(max_ports)
+            .open_or_create()
+            .map_err(|e| err(&e))?;
+        let publisher = service.publisher_builder().create().map_err(|e| err(&e))?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(|e| err(&e))?;
+        Ok(Channel {
+            publisher,
+            subscriber,
+            name: name.to_string(),
         })
     }
 }
