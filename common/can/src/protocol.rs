@@ -489,7 +489,7 @@ mod tests {
     fn every_kind_round_trips() {
         let p = protocol();
         let c = DriveCommand {
-            position: -0.523_598,
+            position: -0.412_345,
             velocity: 1.25,
             torque_ff: -12.5,
             mode: DriveMode::Position,
