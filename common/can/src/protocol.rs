@@ -496,13 +496,17 @@ mod tests {
             counter: 9,
         };
         let f = p.command(3, &c).expect("encode");
-        assert_eq!(
-            p.decode(&f).expect("decode"),
-            Decoded::Command {
-                joint: 3,
-                command: c
-            }
-        );
+        let Decoded::Command {
+            joint: 3,
+            command: back,
+        } = p.decode(&f).expect("decode")
+        else {
+            panic!("not joint 3's command")
+        };
+        // Within half a step of the position's resolution.
+        assert!((back.position - c.position).abs() <= 0.5e-6);
+        assert_eq!((back.velocity, back.torque_ff), (c.velocity, c.torque_ff));
+        assert_eq!((back.mode, back.counter), (c.mode, c.counter));
         let fb = DriveFeedback {
             position: 1.0,
             velocity: -2.0,
