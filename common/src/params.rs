@@ -518,7 +518,8 @@ pub fn first_line(message: &str) -> String {
 }
 
 /// Replaces the leaves of `base` by those of `over`, recursively; refuses keys `base` lacks.
-fn merge_tables(
+/// `prefix` is the dotted path of `base` in error messages ("" at the top).
+pub fn merge_tables(
     base: &mut toml::Table,
     over: &toml::Table,
     prefix: &str,

@@ -356,6 +356,23 @@ impl Message {
         Ok(frame)
     }
 
+    /// Packs values as a sensor does: each is clamped into its signal's range (a sensor
+    /// saturates); only a non-finite value is an error.
+    ///
+    /// # Errors
+    /// As [`Self::encode`], for non-finite values.
+    pub fn encode_saturating(&self, values: &[f64]) -> Result<Frame, CodecError> {
+        let mut clamped = [0.0; 16];
+        let n = values.len().min(clamped.len());
+        for (k, (c, &v)) in clamped.iter_mut().zip(values).enumerate() {
+            *c = match self.signals.get(k) {
+                Some(s) if v.is_finite() => v.clamp(s.min, s.max),
+                _ => v,
+            };
+        }
+        self.encode(&clamped[..n])
+    }
+
     /// Unpacks every signal (DBC order) into `out`.
     ///
     /// # Errors

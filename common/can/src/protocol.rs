@@ -319,12 +319,12 @@ impl Protocol {
         ])
     }
 
-    /// A drive's feedback frame.
+    /// A drive's feedback frame; values beyond the frame's range saturate, as the device's do.
     ///
     /// # Errors
-    /// [`CodecError::OutOfRange`] for a value the frame cannot carry.
+    /// [`CodecError::OutOfRange`] for a non-finite value.
     pub fn feedback(&self, joint: usize, f: &DriveFeedback) -> Result<Frame, CodecError> {
-        self.msg(self.feedback[joint]).encode(&[
+        self.msg(self.feedback[joint]).encode_saturating(&[
             f.position,
             f.velocity,
             f.torque,
@@ -333,12 +333,12 @@ impl Protocol {
         ])
     }
 
-    /// A drive's status frame.
+    /// A drive's status frame (saturating).
     ///
     /// # Errors
-    /// [`CodecError::OutOfRange`] for a value the frame cannot carry.
+    /// [`CodecError::OutOfRange`] for a non-finite value.
     pub fn status(&self, joint: usize, s: &DriveStatus) -> Result<Frame, CodecError> {
-        self.msg(self.status[joint]).encode(&[
+        self.msg(self.status[joint]).encode_saturating(&[
             f64::from(s.faults),
             s.temperature,
             s.bus_voltage,
@@ -347,13 +347,14 @@ impl Protocol {
     }
 
     fn vector(&self, i: usize, v: &[f64; 3], counter: u8) -> Result<Frame, CodecError> {
-        self.msg(i).encode(&[v[0], v[1], v[2], f64::from(counter)])
+        self.msg(i)
+            .encode_saturating(&[v[0], v[1], v[2], f64::from(counter)])
     }
 
     /// The IMU's gyro frame.
     ///
     /// # Errors
-    /// [`CodecError::OutOfRange`] for a rate beyond the sensor's range.
+    /// [`CodecError::OutOfRange`] for a non-finite value (values beyond the range saturate).
     pub fn gyro(&self, v: &[f64; 3], counter: u8) -> Result<Frame, CodecError> {
         self.vector(self.gyro, v, counter)
     }
@@ -369,7 +370,7 @@ impl Protocol {
     /// An ankle's force frame.
     ///
     /// # Errors
-    /// [`CodecError::OutOfRange`] for a force beyond the sensor's range.
+    /// [`CodecError::OutOfRange`] for a non-finite value (values beyond the range saturate).
     pub fn force(&self, side: usize, v: &[f64; 3], counter: u8) -> Result<Frame, CodecError> {
         self.vector(self.force[side], v, counter)
     }
@@ -377,7 +378,7 @@ impl Protocol {
     /// An ankle's torque frame.
     ///
     /// # Errors
-    /// [`CodecError::OutOfRange`] for a torque beyond the sensor's range.
+    /// [`CodecError::OutOfRange`] for a non-finite value (values beyond the range saturate).
     pub fn torque(&self, side: usize, v: &[f64; 3], counter: u8) -> Result<Frame, CodecError> {
         self.vector(self.torque[side], v, counter)
     }
@@ -571,7 +572,13 @@ mod tests {
                 ..
             })
         ));
-        assert!(p.gyro(&[40.0, 0.0, 0.0], 0).is_err());
+        // A sensor saturates; a non-finite reading is refused.
+        let sat = p.gyro(&[40.0, 0.0, 0.0], 0).expect("saturates");
+        let Decoded::Gyro { value, .. } = p.decode(&sat).expect("decode") else {
+            panic!("gyro")
+        };
+        assert!((value[0] - 32.767).abs() < 1e-9);
+        assert!(p.gyro(&[f64::NAN, 0.0, 0.0], 0).is_err());
         assert!(Protocol::new(Dbc::parse(crate::ROBOT_DBC).expect("dbc"), &["r_elbow"]).is_err());
     }
 }

@@ -107,6 +107,12 @@ topic_table! {
     SERVO_COMMAND: ServoCommand = "servo/command", 1000.0, buffer 8, history 0;
     /// Servo state and timing (servo).
     SERVO_STATUS: ServoStatus = "servo/status", 1000.0, buffer 8, history 0;
+    /// Every CAN frame of a tick, both directions (can-io).
+    CAN_FRAMES: CanFrames = "can/frames", 1000.0, buffer 8, history 0;
+    /// Bus health and error counters (can-io).
+    CAN_STATUS: CanStatus = "can/status", 1000.0, buffer 8, history 0;
+    /// Ground truth of the simulated robot, pushes and obstacles (sim).
+    SIM_TRUTH: SimTruth = "sim/truth", 1000.0, buffer 8, history 0;
 }
 
 #[cfg(test)]

@@ -13,6 +13,11 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const MAX_JOINTS: usize = 32;
 /// Largest number of MPC intervals a plan message carries.
 pub const MAX_PLAN_INTERVALS: usize = 32;
+/// Largest number of CAN frames one raw-frame sample carries; a tick with more is published as
+/// several samples.
+pub const MAX_FRAMES: usize = 32;
+/// Largest number of obstacles the simulator reports.
+pub const MAX_OBSTACLES: usize = 8;
 
 message! {
     /// The stamp every sample carries.
@@ -28,11 +33,16 @@ message! {
 
 message! {
     /// Joint encoders and drive feedback, from can-io.
-    JointState = "capstep_msgs/msg/JointState", "capstep/JointState/v1" {
+    JointState = "capstep_msgs/msg/JointState", "capstep/JointState/v2" {
         /// Stamp.
         header: Header,
-        /// Number of valid joints (the rest of each array is zero).
+        /// Number of joints (the rest of each array is zero).
         count: u32,
+        /// Whether this tick's feedback of the joint arrived and decoded (false: its values are
+        /// the last good ones and must not be trusted as new).
+        fresh: [bool; MAX_JOINTS],
+        /// Drive state per joint (0 damped, 1 position, 2 torque, 3 off, 4 fault).
+        drive_state: [u8; MAX_JOINTS],
         /// Positions [rad].
         position: [f64; MAX_JOINTS],
         /// Velocities [rad/s].
@@ -193,6 +203,87 @@ message! {
     }
 }
 
+message! {
+    /// CAN frames can-io sent or received in one tick, all channels (`can/frames`); a tick with
+    /// more than MAX_FRAMES frames takes several samples.
+    CanFrames = "capstep_msgs/msg/CanFrames", "capstep/CanFrames/v1" {
+        /// Stamp.
+        header: Header,
+        /// Frames in this sample.
+        count: u32,
+        /// Channel index (buses.toml order).
+        channel: [u8; MAX_FRAMES],
+        /// 0: received by can-io, 1: sent by can-io.
+        direction: [u8; MAX_FRAMES],
+        /// 11-bit identifier.
+        id: [u32; MAX_FRAMES],
+        /// Data length [bytes].
+        len: [u8; MAX_FRAMES],
+        /// Data bytes (frame k in bytes 8k..8k+len).
+        data: [[u8; 8]; MAX_FRAMES],
+    }
+}
+
+message! {
+    /// can-io's bus health, per tick (`can/status`): running totals since start.
+    CanStatus = "capstep_msgs/msg/CanStatus", "capstep/CanStatus/v1" {
+        /// Stamp.
+        header: Header,
+        /// Frames received.
+        frames_received: u64,
+        /// Frames sent.
+        frames_sent: u64,
+        /// Frames with an id the DBC does not define.
+        unknown_id: u64,
+        /// Frames whose length is not the DBC's.
+        wrong_length: u64,
+        /// Frames with a value outside the DBC's range (or not a defined mode).
+        out_of_range: u64,
+        /// Expected frames that did not arrive in their tick.
+        missing: u64,
+        /// Gaps in the devices' rolling counters (frames lost on the wire).
+        counter_gaps: u64,
+        /// Commands not sent because a value did not fit the frame.
+        unsendable: u64,
+        /// Fault bits last reported by each drive.
+        drive_faults: [u8; MAX_JOINTS],
+    }
+}
+
+message! {
+    /// The simulator's ground truth (`sim/truth`), for tests and plots, never for control.
+    SimTruth = "capstep_msgs/msg/SimTruth", "capstep/SimTruth/v1" {
+        /// Stamp.
+        header: Header,
+        /// Simulated time [s].
+        time: f64,
+        /// Pelvis position [m].
+        base_position: [f64; 3],
+        /// Pelvis orientation (w, x, y, z).
+        base_orientation: [f64; 4],
+        /// Pelvis linear velocity, world [m/s].
+        base_linear_velocity: [f64; 3],
+        /// Pelvis angular velocity, world [rad/s].
+        base_angular_velocity: [f64; 3],
+        /// Whole-body CoM [m].
+        com: [f64; 3],
+        /// Whole-body CoM velocity [m/s].
+        com_velocity: [f64; 3],
+        /// Ground force on the right sole then the left, world [N].
+        sole_force: [f64; 6],
+        /// Sole centre of the right foot then the left, world [m].
+        sole_position: [f64; 6],
+        /// Whether anything but the soles touches the ground or an obstacle.
+        other_contact: bool,
+        /// External force on the pelvis now (a scenario's push), world [N].
+        push_force: [f64; 3],
+        /// Obstacles placed so far.
+        obstacle_count: u32,
+        /// Per obstacle: size x, y, z then centre x, y, z [m].
+        obstacles: [[f64; 6]; MAX_OBSTACLES],
+    }
+}
+
 /// Range checks of a message's values beyond finiteness (counts within the arrays, a unit
 /// quaternion, a usable plan). A sample that fails is rejected where it enters a process.
 pub trait InRange {
@@ -253,6 +344,24 @@ impl InRange for WalkCommand {
         (self.first_swing > 1).then_some("first swing is neither left (0) nor right (1)")
     }
 }
+impl InRange for CanFrames {
+    fn out_of_range(&self) -> Option<&'static str> {
+        if self.count as usize > MAX_FRAMES {
+            Some("frame count above MAX_FRAMES")
+        } else if self.len[..self.count as usize].iter().any(|&l| l > 8) {
+            Some("frame longer than 8 bytes")
+        } else {
+            None
+        }
+    }
+}
+impl InRange for SimTruth {
+    fn out_of_range(&self) -> Option<&'static str> {
+        (self.obstacle_count as usize > MAX_OBSTACLES)
+            .then_some("obstacle count above MAX_OBSTACLES")
+    }
+}
+impl InRange for CanStatus {}
 impl InRange for Imu {}
 impl InRange for FootWrench {}
 impl InRange for ServoStatus {}
@@ -288,6 +397,9 @@ stamped!(
     JointTargets,
     ServoCommand,
     ServoStatus,
+    CanFrames,
+    CanStatus,
+    SimTruth,
 );
 
 #[cfg(test)]

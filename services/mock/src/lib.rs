@@ -104,6 +104,8 @@ impl Publishers {
                 };
                 for i in 0..MOCK_JOINTS as usize {
                     j.position[i] = 0.1 * s * (i as f64 + 1.0);
+                    j.fresh[i] = true;
+                    j.drive_state[i] = 1;
                 }
                 joints.publish(tick, j)?;
                 imu.publish(

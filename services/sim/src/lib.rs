@@ -1,6 +1,17 @@
-//! capstep's simulated robot. [`World`] is MuJoCo stepping the robot of `capstep-robot` (its MJCF
-//! is written from the URDF) at 1 ms, with ground truth for tests and plots.
+//! capstep's simulated robot: MuJoCo stepping the robot of `capstep-robot` (its MJCF is written
+//! from the URDF) at 1 ms, with drives and sensors that speak the robot's CAN protocol.
+//!
+//! - [`World`]: the physics, sensors and ground truth.
+//! - [`drive::Drive`]: a joint drive (PD position loop, torque mode, watchdog, safe mode).
+//! - [`node::SimNode`]: the robot as a node on its bus (frames in, frames out).
+//! - [`scenario`]: initial state, pushes, debris; [`params`]: the documented defaults.
+//! - [`script::Script`]: open-loop joint targets (stand, step in place).
 
+pub mod drive;
+pub mod node;
+pub mod params;
+pub mod scenario;
+pub mod script;
 mod world;
 
-pub use world::{SensorReadout, Truth, World, WorldError, WorldOptions};
+pub use world::{Obstacle, SensorReadout, Truth, World, WorldError, WorldOptions};

@@ -26,14 +26,15 @@ pub enum WorldError {
     },
 }
 
-/// A box lying on the ground (debris).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+/// A box that can be put on the ground (debris). It waits far away until placed.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obstacle {
     /// Full side lengths [m].
     pub size: [f64; 3],
-    /// Centre of its footprint on the ground (x, y) [m].
-    pub position: [f64; 2],
 }
+
+/// Where obstacles wait before they are placed: far outside any walk.
+const PARKED_X: f64 = 1000.0;
 
 /// How the world is built.
 #[derive(Debug, Clone)]
@@ -107,6 +108,9 @@ pub struct World {
     soles: [usize; 2],
     /// Geom ids of things that are not the robot (floor, obstacles).
     environment: Vec<usize>,
+    /// Mocap index of each obstacle.
+    mocap: Vec<usize>,
+    obstacles: Vec<Obstacle>,
     mjcf: String,
 }
 
@@ -138,23 +142,25 @@ impl World {
         }
         let mut extra = String::new();
         for (k, o) in options.obstacles.iter().enumerate() {
-            if !o.size.iter().chain(&o.position).all(|v| v.is_finite())
-                || o.size.iter().any(|&v| v <= 0.0)
+            if !o
+                .size
+                .iter()
+                .all(|v| v.is_finite() && (0.001..=1.0).contains(v))
             {
                 return Err(WorldError::Option {
                     key: "obstacle.size",
                     value: o.size.iter().copied().fold(f64::NAN, f64::min),
-                    range: "finite and > 0",
+                    range: "[0.001, 1] m",
                 });
             }
+            // A mocap body: fixed in the world, yet movable between steps (placed at run time).
             let _ = writeln!(
                 extra,
-                r#"    <geom name="obstacle_{k}" type="box" size="{:?} {:?} {:?}" pos="{:?} {:?} {:?}" contype="0" conaffinity="1" rgba="0.7 0.4 0.2 1"/>"#,
+                r#"    <body name="obstacle_{k}" mocap="true" pos="{:?} 0 {:?}"><geom name="obstacle_{k}" type="box" size="{:?} {:?} {:?}" contype="0" conaffinity="1" rgba="0.7 0.4 0.2 1"/></body>"#,
+                PARKED_X + 10.0 * k as f64,
+                o.size[2] / 2.0,
                 o.size[0] / 2.0,
                 o.size[1] / 2.0,
-                o.size[2] / 2.0,
-                o.position[0],
-                o.position[1],
                 o.size[2] / 2.0
             );
         }
@@ -200,8 +206,19 @@ impl World {
                 &format!("obstacle_{k}"),
             )?);
         }
+        let mut mocap = Vec::new();
+        for k in 0..options.obstacles.len() {
+            let b = id(&model, MjtObjBase::mjOBJ_BODY, &format!("obstacle_{k}"))?;
+            let m = model.body_mocapid()[b];
+            mocap.push(
+                usize::try_from(m)
+                    .map_err(|_| WorldError::Missing(format!("mocap obstacle_{k}")))?,
+            );
+        }
         let data = MjData::new(Box::new(model));
         Ok(Self {
+            mocap,
+            obstacles: options.obstacles.clone(),
             data,
             dofs: robot.dof_count(),
             qpos_adr,
@@ -287,6 +304,26 @@ impl World {
         let pelvis = self.pelvis;
         let xfrc = self.data.xfrc_applied_mut();
         xfrc[pelvis] = [force[0], force[1], force[2], 0.0, 0.0, 0.0];
+    }
+
+    /// Puts obstacle `k` on the ground, its footprint centred at (x, y); takes effect from the
+    /// next step. False if there is no such obstacle.
+    pub fn place_obstacle(&mut self, k: usize, x: f64, y: f64) -> bool {
+        let (Some(&m), Some(o)) = (self.mocap.get(k), self.obstacles.get(k)) else {
+            return false;
+        };
+        self.data.mocap_pos_mut()[m] = [x, y, o.size[2] / 2.0];
+        true
+    }
+
+    /// Obstacles on the ground: size then centre.
+    pub fn placed_obstacles(&self) -> impl Iterator<Item = ([f64; 3], [f64; 3])> + '_ {
+        let pos = self.data.mocap_pos();
+        self.mocap
+            .iter()
+            .zip(&self.obstacles)
+            .map(|(&m, o)| (o.size, pos[m]))
+            .filter(|(_, p)| p[0] < PARKED_X / 2.0)
     }
 
     /// One physics step with the torques and force set. Afterwards everything that depends on

@@ -1,0 +1,377 @@
+//! The simulated robot as a node on its CAN bus: drives that latch commands and answer the sync
+//! frame, an IMU and two F/T sensors with noise and latency, and the world's pushes and debris.
+//! Bus-agnostic: frames in, frames out; the shells put it on a real or virtual bus.
+
+use crate::drive::Drive;
+use crate::params::SimParams;
+use crate::scenario::{Foot, Initial, Phase, WorldEvents};
+use crate::world::{Obstacle, SensorReadout, Truth, World, WorldError, WorldOptions};
+use capstep_can::Frame;
+use capstep_can::dbc::Dbc;
+use capstep_can::load::{Layout, LayoutError};
+use capstep_can::protocol::{Decoded, LEFT, Protocol, ProtocolError, RIGHT};
+use capstep_msg::{MAX_OBSTACLES, SimTruth};
+use capstep_robot::{LegIkError, RobotModel};
+use std::collections::VecDeque;
+
+/// Why the simulated robot cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// MuJoCo world.
+    #[error(transparent)]
+    World(#[from] WorldError),
+    /// The initial posture is unreachable.
+    #[error("initial posture: {0}")]
+    Posture(#[from] LegIkError),
+    /// The DBC does not fit the robot.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    /// The DBC text is broken.
+    #[error(transparent)]
+    Dbc(#[from] capstep_can::dbc::DbcError),
+    /// The channel layout is refused.
+    #[error(transparent)]
+    Layout(#[from] LayoutError),
+}
+
+/// Deterministic Gaussian noise (xorshift64* and Box-Muller): the same seed, the same log.
+#[derive(Debug, Clone)]
+struct Noise(u64);
+
+impl Noise {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let x = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d);
+        ((x >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn gauss(&mut self, sigma: f64) -> f64 {
+        if sigma == 0.0 {
+            return 0.0;
+        }
+        let (u, v) = (self.uniform(), self.uniform());
+        sigma * (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+/// Fault injection for tests: a drive or sensor that stops answering.
+#[derive(Debug, Clone, Default)]
+pub struct Silenced {
+    /// Drives (dof index) that send nothing.
+    pub drives: Vec<usize>,
+    /// The IMU sends nothing.
+    pub imu: bool,
+}
+
+/// The simulated robot on its bus.
+pub struct SimNode {
+    world: World,
+    drives: Vec<Drive>,
+    protocol: Protocol,
+    routes: Vec<Vec<usize>>,
+    params: SimParams,
+    events: WorldEvents,
+    push_started: Vec<Option<f64>>,
+    debris_placed: Vec<bool>,
+    noise: Noise,
+    history: VecDeque<SensorReadout>,
+    readout: SensorReadout,
+    counter_imu: u8,
+    counter_ft: u8,
+    last_tick: Option<u64>,
+    push: [f64; 3],
+    mass: f64,
+    /// Faults injected by tests.
+    pub silenced: Silenced,
+    /// Frames that decoded but are not for a device of the robot (feedback of another robot).
+    pub ignored_frames: u64,
+    /// Frames that did not decode.
+    pub bad_frames: u64,
+}
+
+impl std::fmt::Debug for SimNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimNode")
+            .field("last_tick", &self.last_tick)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimNode {
+    /// The robot standing in its initial posture, drives damped until commanded.
+    ///
+    /// # Errors
+    /// [`SimError`] when the world, the posture or the bus description is unusable.
+    pub fn new(
+        robot: &RobotModel,
+        params: SimParams,
+        initial: &Initial,
+        events: WorldEvents,
+    ) -> Result<Self, SimError> {
+        let world = World::new(
+            robot,
+            &WorldOptions {
+                timestep_s: params.physics.timestep_s,
+                armature: vec![params.drives.armature_kgm2; robot.dof_count()],
+                friction: params.physics.friction,
+                obstacles: events
+                    .debris
+                    .iter()
+                    .take(MAX_OBSTACLES)
+                    .map(|d| Obstacle { size: d.size_m })
+                    .collect(),
+            },
+        )?;
+        let names: Vec<&str> = robot.joints().map(|j| j.name.as_str()).collect();
+        let dbc = Dbc::parse(capstep_can::ROBOT_DBC)?;
+        let layout = Layout::robot(&dbc)?;
+        let protocol = Protocol::new(dbc, &names)?;
+        let drives = robot
+            .joints()
+            .map(|j| Drive::new(params.drive(), j.effort, j.lower, j.upper))
+            .collect();
+        let (pelvis, q) = capstep_robot::stand(robot, initial.com_height_m, initial.half_width_m)?;
+        let mut node = Self {
+            world,
+            drives,
+            protocol,
+            routes: layout.routes,
+            push_started: vec![None; events.pushes.len()],
+            debris_placed: vec![false; events.debris.len()],
+            noise: Noise(params.sensors.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1),
+            params,
+            events,
+            history: VecDeque::new(),
+            readout: SensorReadout::default(),
+            counter_imu: 0,
+            counter_ft: 0,
+            last_tick: None,
+            push: [0.0; 3],
+            mass: robot.total_mass(),
+            silenced: Silenced::default(),
+            ignored_frames: 0,
+            bad_frames: 0,
+        };
+        node.world.set_configuration(&pelvis, &q);
+        Ok(node)
+    }
+
+    /// The MuJoCo world (for tests and the truth topic).
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// The protocol.
+    pub fn protocol(&self) -> &Protocol {
+        &self.protocol
+    }
+
+    /// Takes one frame off the bus: commands are latched by their drive; a sync frame of a tick
+    /// not yet run returns that tick (the caller then runs [`Self::cycle`]).
+    pub fn handle(&mut self, frame: &Frame) -> Option<u64> {
+        match self.protocol.decode(frame) {
+            Ok(Decoded::Sync { tick }) => {
+                let tick = u64::from(tick);
+                // The sync frame travels on every channel: run each tick once.
+                if self.last_tick.is_some_and(|t| tick <= t) {
+                    return None;
+                }
+                Some(tick)
+            }
+            Ok(Decoded::Command { joint, command }) => {
+                let now = self.last_tick.map_or(0, |t| t + 1);
+                self.drives[joint].on_command(command, now);
+                None
+            }
+            Ok(_) => {
+                self.ignored_frames += 1;
+                None
+            }
+            Err(_) => {
+                self.bad_frames += 1;
+                None
+            }
+        }
+    }
+
+    fn phase(&self, truth: &Truth) -> Phase {
+        let loaded = |k: usize| truth.sole_force[k][2] > 0.1 * self.mass * 9.81;
+        match (loaded(RIGHT), loaded(LEFT)) {
+            (true, false) => Phase::RightSupport,
+            (false, true) => Phase::LeftSupport,
+            _ => Phase::DoubleSupport,
+        }
+    }
+
+    /// Runs tick `tick`: the drives' torques, the scenario's push and debris, one physics step,
+    /// then the devices' frames (channel index, frame) appended to `out`.
+    pub fn cycle(&mut self, tick: u64, out: &mut Vec<(usize, Frame)>) {
+        self.last_tick = Some(tick);
+        let t = self.world.time();
+        // The drives run on their own encoders (noise-free, no bus in between).
+        self.world.read_sensors(&mut self.readout);
+        let tau: Vec<f64> = self
+            .drives
+            .iter_mut()
+            .enumerate()
+            .map(|(j, d)| d.torque(self.readout.q[j], self.readout.qd[j], tick))
+            .collect();
+        self.world.set_torques(&tau);
+        let truth = self.world.truth();
+        let phase = self.phase(&truth);
+        self.push = self.events.force_at(t, phase, &mut self.push_started);
+        self.world.set_pelvis_force(self.push);
+        for k in 0..self.events.debris.len().min(MAX_OBSTACLES) {
+            let d = self.events.debris[k];
+            if self.debris_placed[k] || t < d.at_s {
+                continue;
+            }
+            let [x, y] = match (d.position_m, d.under) {
+                (Some(p), _) => p,
+                (None, Some(foot)) => {
+                    let name = match foot {
+                        Foot::Right => "r_sole",
+                        Foot::Left => "l_sole",
+                    };
+                    let p = self
+                        .world
+                        .body_pose(name)
+                        .map_or([0.0; 3], |p| p.translation.vector.into());
+                    [p[0] + d.offset_m[0], p[1] + d.offset_m[1]]
+                }
+                (None, None) => continue,
+            };
+            self.debris_placed[k] = self.world.place_obstacle(k, x, y);
+        }
+        self.world.step();
+        let mut now = SensorReadout::default();
+        self.world.read_sensors(&mut now);
+        self.history.push_front(now);
+        let s = &self.params.sensors;
+        let keep = 1 + s
+            .joint_latency_ticks
+            .max(s.imu_latency_ticks)
+            .max(s.ft_latency_ticks) as usize;
+        self.history.truncate(keep);
+        self.emit(tick, out);
+    }
+
+    fn delayed(&self, ticks: u32) -> &SensorReadout {
+        let k = (ticks as usize).min(self.history.len().saturating_sub(1));
+        &self.history[k]
+    }
+
+    fn route(&self, frame: &Frame) -> usize {
+        self.protocol
+            .message_index(frame.id())
+            .and_then(|i| self.routes[i].first().copied())
+            .unwrap_or(0)
+    }
+
+    fn emit(&mut self, tick: u64, out: &mut Vec<(usize, Frame)>) {
+        let s = self.params.sensors;
+        let joints = self.delayed(s.joint_latency_ticks).clone();
+        for j in 0..self.drives.len() {
+            if self.silenced.drives.contains(&j) {
+                continue;
+            }
+            let q = joints.q[j] + self.noise.gauss(s.joint_position_noise_rad);
+            let qd = joints.qd[j] + self.noise.gauss(s.joint_velocity_noise_radps);
+            let fb = self.drives[j].feedback(q, qd);
+            if let Ok(f) = self.protocol.feedback(j, &fb) {
+                out.push((self.route(&f), f));
+            }
+            if tick % 10 == j as u64 % 10 {
+                let st = self.drives[j].status(tick);
+                if let Ok(f) = self.protocol.status(j, &st) {
+                    out.push((self.route(&f), f));
+                }
+            }
+        }
+        let imu = self.delayed(s.imu_latency_ticks).clone();
+        self.counter_imu = self.counter_imu.wrapping_add(1);
+        if !self.silenced.imu {
+            let mut g = imu.gyro;
+            let mut a = imu.accel;
+            for k in 0..3 {
+                g[k] += self.noise.gauss(s.gyro_noise_radps);
+                a[k] += self.noise.gauss(s.accel_noise_mps2);
+            }
+            for f in [
+                self.protocol.gyro(&g, self.counter_imu),
+                self.protocol.accel(&a, self.counter_imu),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                out.push((self.route(&f), f));
+            }
+        }
+        let ft = self.delayed(s.ft_latency_ticks).clone();
+        self.counter_ft = self.counter_ft.wrapping_add(1);
+        for side in [RIGHT, LEFT] {
+            let mut f = ft.ft_force[side];
+            let mut m = ft.ft_torque[side];
+            for k in 0..3 {
+                f[k] += self.noise.gauss(s.force_noise_n);
+                m[k] += self.noise.gauss(s.torque_noise_nm);
+            }
+            for frame in [
+                self.protocol.force(side, &f, self.counter_ft),
+                self.protocol.torque(side, &m, self.counter_ft),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                out.push((self.route(&frame), frame));
+            }
+        }
+    }
+
+    /// Ground truth now, as the `sim/truth` message (header left for the publisher).
+    pub fn truth(&self) -> SimTruth {
+        let t = self.world.truth();
+        let mut msg = SimTruth {
+            time: t.time,
+            base_position: t.base_position,
+            base_orientation: t.base_orientation,
+            base_linear_velocity: t.base_linear_velocity,
+            base_angular_velocity: t.base_angular_velocity,
+            com: t.com,
+            com_velocity: t.com_velocity,
+            other_contact: t.other_contact,
+            push_force: self.push,
+            ..SimTruth::default()
+        };
+        msg.sole_force[..3].copy_from_slice(&t.sole_force[RIGHT]);
+        msg.sole_force[3..].copy_from_slice(&t.sole_force[LEFT]);
+        for (side, name) in [(RIGHT, "r_sole"), (LEFT, "l_sole")] {
+            if let Some(p) = self.world.body_pose(name) {
+                msg.sole_position[3 * side..3 * side + 3]
+                    .copy_from_slice(p.translation.vector.as_slice());
+            }
+        }
+        for (k, (size, centre)) in self
+            .world
+            .placed_obstacles()
+            .enumerate()
+            .take(MAX_OBSTACLES)
+        {
+            msg.obstacles[k] = [size[0], size[1], size[2], centre[0], centre[1], centre[2]];
+            msg.obstacle_count = k as u32 + 1;
+        }
+        msg
+    }
+
+    /// The drives (for tests).
+    pub fn drives(&self) -> &[Drive] {
+        &self.drives
+    }
+
+    /// Frames that failed to decode.
+    pub fn codec_errors(&self) -> u64 {
+        self.bad_frames
+    }
+}

@@ -1,0 +1,294 @@
+//! What a simulation scenario puts into the world: the initial stance, pushes at the pelvis and
+//! debris on the ground, and the simulator's parameter overrides. The TOML sections are parsed by
+//! the scenario files of `capstep sim` and `capstep run` (see the README).
+
+use capstep_common::params::{Bound, ParamError, range};
+
+/// The robot's initial state: standing still, soles flat.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Initial {
+    /// CoM height of the standing posture [m].
+    pub com_height_m: f64,
+    /// Lateral distance of each sole centre from the mid-line [m].
+    pub half_width_m: f64,
+}
+
+/// Gait phase a push may wait for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Only the right sole carries load.
+    RightSupport,
+    /// Only the left sole carries load.
+    LeftSupport,
+    /// Both soles carry load.
+    DoubleSupport,
+}
+
+/// A push at the pelvis.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Push {
+    /// Force, world frame [N].
+    pub force_n: [f64; 3],
+    /// Earliest start [s].
+    pub start_s: f64,
+    /// How long it lasts [s].
+    pub duration_s: f64,
+    /// If given, the push starts at the first tick at or after `start_s` in this phase.
+    #[serde(default)]
+    pub phase: Option<Phase>,
+}
+
+/// Which foot debris goes under.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Foot {
+    /// The right foot.
+    Right,
+    /// The left foot.
+    Left,
+}
+
+/// A box put on the ground.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Debris {
+    /// Side lengths x, y, z [m].
+    pub size_m: [f64; 3],
+    /// When it appears [s].
+    pub at_s: f64,
+    /// A fixed place (x, y) [m] ...
+    #[serde(default)]
+    pub position_m: Option<[f64; 2]>,
+    /// ... or under this foot: where it is at `at_s` (in the air, about to land: the next
+    /// footstep when walking in place), shifted by `offset_m`.
+    #[serde(default)]
+    pub under: Option<Foot>,
+    /// Shift from the foot [m].
+    #[serde(default)]
+    pub offset_m: [f64; 2],
+}
+
+/// Everything a scenario adds to the world.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct WorldEvents {
+    /// Pushes in time order.
+    pub pushes: Vec<Push>,
+    /// Debris in time order.
+    pub debris: Vec<Debris>,
+}
+
+/// Checks the initial state.
+///
+/// # Errors
+/// [`ParamError`] naming the key.
+pub fn validate_initial(i: &Initial) -> Result<(), ParamError> {
+    use Bound::Closed;
+    range(
+        "initial.com_height_m",
+        i.com_height_m,
+        Closed(0.5),
+        Closed(0.9),
+        "m",
+    )?;
+    range(
+        "initial.half_width_m",
+        i.half_width_m,
+        Closed(0.08),
+        Closed(0.2),
+        "m",
+    )?;
+    Ok(())
+}
+
+/// Checks pushes and debris against a scenario of `duration_s`.
+///
+/// # Errors
+/// [`ParamError`] naming the entry (`push[k].key`, `debris[k].key`) and its range.
+pub fn validate_events(e: &WorldEvents, duration_s: f64) -> Result<(), ParamError> {
+    use Bound::{Closed, Open};
+    // Keys of list elements are built only when a check fails.
+    let check = |kind: &str, k: usize, field: &str, v: f64, lo: Bound, hi: Bound, unit: &str| {
+        range("", v, lo, hi, unit).map_err(|e| match e {
+            ParamError::OutOfRange { value, allowed, .. } => ParamError::Parse {
+                key: format!("{kind}[{k}].{field}"),
+                message: format!("{value}: allowed range is {allowed}"),
+            },
+            other => other,
+        })
+    };
+    for (k, p) in e.pushes.iter().enumerate() {
+        for (c, &f) in p.force_n.iter().enumerate() {
+            check(
+                "push",
+                k,
+                &format!("force_n[{c}]"),
+                f,
+                Closed(-2000.0),
+                Closed(2000.0),
+                "N",
+            )?;
+        }
+        check(
+            "push",
+            k,
+            "start_s",
+            p.start_s,
+            Closed(0.0),
+            Closed(duration_s),
+            "s",
+        )?;
+        check(
+            "push",
+            k,
+            "duration_s",
+            p.duration_s,
+            Open(0.0),
+            Closed(5.0),
+            "s",
+        )?;
+    }
+    if e.debris.len() > capstep_msg::MAX_OBSTACLES {
+        return range(
+            "debris",
+            e.debris.len() as f64,
+            Closed(0.0),
+            Closed(capstep_msg::MAX_OBSTACLES as f64),
+            "boxes",
+        );
+    }
+    for (k, d) in e.debris.iter().enumerate() {
+        for (c, &s) in d.size_m.iter().enumerate() {
+            check(
+                "debris",
+                k,
+                &format!("size_m[{c}]"),
+                s,
+                Closed(0.001),
+                Closed(1.0),
+                "m",
+            )?;
+        }
+        check(
+            "debris",
+            k,
+            "at_s",
+            d.at_s,
+            Closed(0.0),
+            Closed(duration_s),
+            "s",
+        )?;
+        match (d.position_m, d.under) {
+            (Some(p), None) => {
+                for (c, &v) in p.iter().enumerate() {
+                    check(
+                        "debris",
+                        k,
+                        &format!("position_m[{c}]"),
+                        v,
+                        Closed(-100.0),
+                        Closed(100.0),
+                        "m",
+                    )?;
+                }
+            }
+            (None, Some(_)) => {}
+            _ => {
+                return Err(ParamError::Parse {
+                    key: format!("debris[{k}]"),
+                    message: "give exactly one of position_m and under".into(),
+                });
+            }
+        }
+        for (c, &v) in d.offset_m.iter().enumerate() {
+            check(
+                "debris",
+                k,
+                &format!("offset_m[{c}]"),
+                v,
+                Closed(-0.5),
+                Closed(0.5),
+                "m",
+            )?;
+        }
+    }
+    Ok(())
+}
+
+impl WorldEvents {
+    /// The push force at time `t` [s] given which soles carry load now; `started` remembers
+    /// when each phase-triggered push began.
+    pub fn force_at(&self, t: f64, phase: Phase, started: &mut [Option<f64>]) -> [f64; 3] {
+        let mut f = [0.0; 3];
+        for (k, p) in self.pushes.iter().enumerate() {
+            if started[k].is_none() && t >= p.start_s && p.phase.is_none_or(|ph| ph == phase) {
+                started[k] = Some(t);
+            }
+            if let Some(t0) = started[k]
+                && t < t0 + p.duration_s
+            {
+                for c in 0..3 {
+                    f[c] += p.force_n[c];
+                }
+            }
+        }
+        f
+    }
+
+    /// Impulse of each push [N s].
+    pub fn impulses(&self) -> Vec<f64> {
+        self.pushes
+            .iter()
+            .map(|p| p.force_n.iter().map(|f| f * f).sum::<f64>().sqrt() * p.duration_s)
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pushes_wait_for_their_phase_and_bad_entries_are_named() {
+        let e = WorldEvents {
+            pushes: vec![Push {
+                force_n: [-100.0, 0.0, 0.0],
+                start_s: 1.0,
+                duration_s: 0.2,
+                phase: Some(Phase::LeftSupport),
+            }],
+            debris: Vec::new(),
+        };
+        let mut started = [None];
+        assert_eq!(
+            e.force_at(1.1, Phase::DoubleSupport, &mut started),
+            [0.0; 3]
+        );
+        assert_eq!(e.force_at(1.3, Phase::LeftSupport, &mut started)[0], -100.0);
+        assert_eq!(
+            e.force_at(1.45, Phase::DoubleSupport, &mut started)[0],
+            -100.0
+        );
+        assert_eq!(e.force_at(1.51, Phase::DoubleSupport, &mut started)[0], 0.0);
+        assert!((e.impulses()[0] - 20.0).abs() < 1e-12);
+        validate_events(&e, 10.0).expect("valid");
+        let mut bad = e.clone();
+        bad.pushes[0].duration_s = 0.0;
+        let err = validate_events(&bad, 10.0).expect_err("duration");
+        assert!(err.to_string().contains("push[0].duration_s"), "{err}");
+        let both = WorldEvents {
+            pushes: Vec::new(),
+            debris: vec![Debris {
+                size_m: [0.1, 0.1, 0.02],
+                at_s: 1.0,
+                position_m: Some([0.0, 0.0]),
+                under: Some(Foot::Left),
+                offset_m: [0.0; 2],
+            }],
+        };
+        let err = validate_events(&both, 10.0).expect_err("both");
+        assert!(err.to_string().contains("debris[0]"), "{err}");
+    }
+}
