@@ -1,0 +1,420 @@
+//! The can-io node: servo commands to drive frames, and device frames to typed samples, once per
+//! 1 kHz cycle. Every frame is checked against the DBC; anything unknown, mis-sized, out of range
+//! or missing is counted and never reaches the estimator as valid data.
+
+use capstep_can::Frame;
+use capstep_can::dbc::{CodecError, Dbc, DbcError};
+use capstep_can::load::{Layout, LayoutError};
+use capstep_can::protocol::{Decoded, DriveCommand, DriveMode, Protocol, ProtocolError, RIGHT};
+use capstep_msg::{
+    CanFrames, CanStatus, FootWrench, Imu, JointState, MAX_FRAMES, MAX_JOINTS, ServoCommand,
+};
+
+/// Why can-io cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum CanIoError {
+    /// The DBC text is broken.
+    #[error(transparent)]
+    Dbc(#[from] DbcError),
+    /// The DBC does not fit the robot.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    /// The channel layout is refused.
+    #[error(transparent)]
+    Layout(#[from] LayoutError),
+    /// More joints than a message carries.
+    #[error("{0} joints, a joint message carries at most {MAX_JOINTS}")]
+    TooManyJoints(usize),
+}
+
+/// The samples of one cycle.
+#[derive(Debug, Clone, Default)]
+pub struct CycleOutput {
+    /// Joint feedback (always; joints whose frame is missing are marked not fresh).
+    pub joints: JointState,
+    /// The IMU, when both its frames arrived.
+    pub imu: Option<Imu>,
+    /// Both F/T sensors, when all four frames arrived.
+    pub ft: Option<FootWrench>,
+    /// Counters.
+    pub status: CanStatus,
+    /// The cycle's raw frames, in samples of at most [`MAX_FRAMES`].
+    pub frames: Vec<CanFrames>,
+}
+
+/// Direction of a raw frame in [`CanFrames`].
+const RECEIVED: u8 = 0;
+const SENT: u8 = 1;
+
+/// can-io's state.
+#[derive(Debug)]
+pub struct CanIoNode {
+    protocol: Protocol,
+    routes: Vec<Vec<usize>>,
+    joints: JointState,
+    imu: Imu,
+    imu_parts: u8,
+    ft: FootWrench,
+    ft_parts: u8,
+    status: CanStatus,
+    counters: Vec<Option<u8>>,
+    command_counter: u8,
+    log: Vec<(u8, u8, Frame)>,
+}
+
+fn gap(last: &mut Option<u8>, now: u8, modulo: u16) -> u64 {
+    let g = last.map_or(0, |l| (u16::from(now) + modulo - u16::from(l) - 1) % modulo);
+    *last = Some(now);
+    u64::from(g)
+}
+
+impl CanIoNode {
+    /// can-io for a robot with these joints (URDF names, dof order), on the shipped DBC and
+    /// channel layout.
+    ///
+    /// # Errors
+    /// [`CanIoError`] when the bus description does not fit.
+    pub fn new(joints: &[&str]) -> Result<Self, CanIoError> {
+        if joints.len() > MAX_JOINTS {
+            return Err(CanIoError::TooManyJoints(joints.len()));
+        }
+        let dbc = Dbc::parse(capstep_can::ROBOT_DBC)?;
+        let layout = Layout::robot(&dbc)?;
+        let n_messages = dbc.messages.len();
+        let protocol = Protocol::new(dbc, joints)?;
+        let js = JointState {
+            count: joints.len() as u32,
+            ..JointState::default()
+        };
+        Ok(Self {
+            protocol,
+            routes: layout.routes,
+            joints: js,
+            imu: Imu::default(),
+            imu_parts: 0,
+            ft: FootWrench::default(),
+            ft_parts: 0,
+            status: CanStatus::default(),
+            counters: vec![None; n_messages],
+            command_counter: 0,
+            log: Vec::new(),
+        })
+    }
+
+    /// The protocol.
+    pub fn protocol(&self) -> &Protocol {
+        &self.protocol
+    }
+
+    fn send(&mut self, frame: Frame, out: &mut Vec<(usize, Frame)>) {
+        let routes = self
+            .protocol
+            .message_index(frame.id())
+            .map(|i| self.routes[i].clone())
+            .unwrap_or_default();
+        for c in routes {
+            out.push((c, frame));
+            self.log.push((c as u8, SENT, frame));
+            self.status.frames_sent += 1;
+        }
+    }
+
+    /// Starts cycle `tick`: one command frame per drive from the servo's command (none if there
+    /// is no command: the drives' watchdogs then take them to their safe mode), then the sync
+    /// frame on every channel. Appends (channel, frame) to `out`.
+    pub fn start_cycle(
+        &mut self,
+        tick: u64,
+        command: Option<&ServoCommand>,
+        out: &mut Vec<(usize, Frame)>,
+    ) {
+        let n = self.protocol.joints();
+        if let Some(c) = command {
+            if c.count as usize == n {
+                self.command_counter = (self.command_counter + 1) & 0xf;
+                let mode = match c.mode {
+                    1 => DriveMode::Position,
+                    _ => DriveMode::Damped,
+                };
+                for j in 0..n {
+                    let dc = DriveCommand {
+                        position: c.position[j],
+                        velocity: c.velocity[j],
+                        torque_ff: 0.0,
+                        mode,
+                        counter: self.command_counter,
+                    };
+                    match self.protocol.command(j, &dc) {
+                        Ok(f) => self.send(f, out),
+                        Err(_) => self.status.unsendable += 1,
+                    }
+                }
+            } else {
+                self.status.unsendable += n as u64;
+            }
+        }
+        let sync = self.protocol.sync(tick);
+        self.send(sync, out);
+    }
+
+    /// A frame received on `channel`.
+    pub fn receive(&mut self, channel: usize, frame: &Frame) {
+        self.status.frames_received += 1;
+        self.log.push((channel as u8, RECEIVED, *frame));
+        let decoded = match self.protocol.decode(frame) {
+            Ok(d) => d,
+            Err(CodecError::UnknownId(_)) => {
+                self.status.unknown_id += 1;
+                return;
+            }
+            Err(CodecError::WrongLength { .. }) => {
+                self.status.wrong_length += 1;
+                return;
+            }
+            Err(_) => {
+                self.status.out_of_range += 1;
+                return;
+            }
+        };
+        let index = self.protocol.message_index(frame.id()).unwrap_or(0);
+        match decoded {
+            Decoded::Feedback { joint, feedback } => {
+                self.status.counter_gaps += gap(&mut self.counters[index], feedback.counter, 16);
+                let j = &mut self.joints;
+                j.position[joint] = feedback.position;
+                j.velocity[joint] = feedback.velocity;
+                j.effort[joint] = feedback.torque;
+                j.drive_state[joint] = feedback.state as u8;
+                j.fresh[joint] = true;
+            }
+            Decoded::Status { joint, status } => {
+                self.status.drive_faults[joint] = status.faults;
+            }
+            Decoded::Gyro { value, counter } => {
+                self.status.counter_gaps += gap(&mut self.counters[index], counter, 256);
+                self.imu.gyro = value;
+                self.imu_parts |= 1;
+            }
+            Decoded::Accel { value, counter } => {
+                self.status.counter_gaps += gap(&mut self.counters[index], counter, 256);
+                self.imu.accel = value;
+                self.imu_parts |= 2;
+            }
+            Decoded::Force {
+                side,
+                value,
+                counter,
+            } => {
+                self.status.counter_gaps += gap(&mut self.counters[index], counter, 256);
+                let w = if side == RIGHT {
+                    &mut self.ft.right
+                } else {
+                    &mut self.ft.left
+                };
+                w[..3].copy_from_slice(&value);
+                self.ft_parts |= 1 << (2 * side);
+            }
+            Decoded::Torque {
+                side,
+                value,
+                counter,
+            } => {
+                self.status.counter_gaps += gap(&mut self.counters[index], counter, 256);
+                let w = if side == RIGHT {
+                    &mut self.ft.right
+                } else {
+                    &mut self.ft.left
+                };
+                w[3..].copy_from_slice(&value);
+                self.ft_parts |= 2 << (2 * side);
+            }
+            // Commands and sync from another master on the bus: not for can-io.
+            Decoded::Command { .. } | Decoded::Sync { .. } => {}
+        }
+    }
+
+    /// Ends the cycle: the samples for the devices' answers received since its start. Headers
+    /// are left for the publisher to stamp.
+    pub fn finish_cycle(&mut self) -> CycleOutput {
+        let n = self.protocol.joints();
+        let missing_joints = self.joints.fresh[..n].iter().filter(|f| !**f).count() as u64;
+        let missing_imu = u64::from(2 - self.imu_parts.count_ones().min(2));
+        let missing_ft = u64::from(4 - self.ft_parts.count_ones().min(4));
+        self.status.missing += missing_joints + missing_imu + missing_ft;
+        let out = CycleOutput {
+            joints: self.joints,
+            imu: (self.imu_parts == 3).then_some(self.imu),
+            ft: (self.ft_parts == 0xf).then_some(self.ft),
+            status: self.status,
+            frames: self
+                .log
+                .chunks(MAX_FRAMES)
+                .map(|chunk| {
+                    let mut m = CanFrames {
+                        count: chunk.len() as u32,
+                        ..CanFrames::default()
+                    };
+                    for (k, (c, d, f)) in chunk.iter().enumerate() {
+                        m.channel[k] = *c;
+                        m.direction[k] = *d;
+                        m.id[k] = f.id();
+                        m.len[k] = f.len() as u8;
+                        m.data[k][..f.len()].copy_from_slice(f.data());
+                    }
+                    m
+                })
+                .collect(),
+        };
+        self.log.clear();
+        self.joints.fresh = [false; MAX_JOINTS];
+        self.imu_parts = 0;
+        self.ft_parts = 0;
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstep_can::protocol::{DriveFeedback, LEFT};
+
+    const JOINTS: [&str; 13] = [
+        "r_hip_yaw",
+        "r_hip_roll",
+        "r_hip_pitch",
+        "r_knee",
+        "r_ankle_pitch",
+        "r_ankle_roll",
+        "l_hip_yaw",
+        "l_hip_roll",
+        "l_hip_pitch",
+        "l_knee",
+        "l_ankle_pitch",
+        "l_ankle_roll",
+        "waist_yaw",
+    ];
+
+    /// Every device's frames of one cycle, with counters `k`.
+    fn devices(p: &Protocol, k: u8) -> Vec<Frame> {
+        let mut f: Vec<Frame> = (0..JOINTS.len())
+            .map(|j| {
+                p.feedback(
+                    j,
+                    &DriveFeedback {
+                        position: 0.01 * j as f64,
+                        velocity: 0.0,
+                        torque: 1.0,
+                        state: DriveMode::Position,
+                        counter: k & 0xf,
+                    },
+                )
+                .expect("fb")
+            })
+            .collect();
+        f.push(p.gyro(&[0.0, 0.0, 0.1], k).expect("gyro"));
+        f.push(p.accel(&[0.0, 0.0, 9.81], k).expect("accel"));
+        for side in [RIGHT, LEFT] {
+            f.push(p.force(side, &[0.0, 0.0, 400.0], k).expect("force"));
+            f.push(p.torque(side, &[0.0, 1.0, 0.0], k).expect("torque"));
+        }
+        f
+    }
+
+    #[test]
+    fn a_complete_cycle_gives_fresh_samples_and_counts_nothing() {
+        let mut node = CanIoNode::new(&JOINTS).expect("can-io");
+        let cmd = ServoCommand {
+            count: 13,
+            mode: 1,
+            ..ServoCommand::default()
+        };
+        let mut out = Vec::new();
+        node.start_cycle(7, Some(&cmd), &mut out);
+        // 13 commands on their leg's channel (or can2 for the waist) and the sync on all 3.
+        assert_eq!(out.len(), 13 + 3);
+        for f in devices(&node.protocol, 1) {
+            node.receive(0, &f);
+        }
+        let o = node.finish_cycle();
+        assert!(o.joints.fresh[..13].iter().all(|&f| f));
+        assert!((o.joints.position[12] - 0.12).abs() < 1e-6);
+        assert_eq!(o.ft.expect("ft").left[2], 400.0);
+        assert!(o.imu.is_some());
+        let s = o.status;
+        assert_eq!(
+            (
+                s.missing,
+                s.unknown_id,
+                s.wrong_length,
+                s.out_of_range,
+                s.counter_gaps
+            ),
+            (0, 0, 0, 0, 0)
+        );
+        let raw: u32 = o.frames.iter().map(|f| f.count).sum();
+        assert_eq!(raw as usize, 16 + 19, "every frame mirrored");
+    }
+
+    #[test]
+    fn bad_and_missing_frames_are_counted_and_never_fresh() {
+        let mut node = CanIoNode::new(&JOINTS).expect("can-io");
+        let p = node.protocol.clone();
+        let mut frames = devices(&p, 1);
+        for f in &frames {
+            node.receive(0, f);
+        }
+        node.finish_cycle();
+        frames = devices(&p, 3); // counter jumps by 2: one frame of each device lost
+        // The knee's feedback dropped, the IMU gyro mis-sized, an unknown id, the waist
+        // feedback corrupted into an undefined state.
+        frames.remove(3);
+        let gyro = frames.iter().position(|f| f.id() == 0x50).expect("gyro");
+        frames[gyro] = Frame::from_bytes(0x50, &frames[gyro].data()[..5]).expect("short");
+        frames.push(Frame::new(0x7aa, 8));
+        let waist = frames.iter().position(|f| f.id() == 0x18c).expect("waist");
+        frames[waist].data_mut()[7] = 0xff;
+        for f in &frames {
+            node.receive(1, f);
+        }
+        let o = node.finish_cycle();
+        assert!(!o.joints.fresh[3], "knee not fresh");
+        assert!(!o.joints.fresh[12], "corrupted waist not fresh");
+        assert!(o.joints.fresh[0]);
+        assert!(o.imu.is_none(), "incomplete IMU not published");
+        assert!(o.ft.is_some());
+        let s = o.status;
+        assert_eq!(s.unknown_id, 1);
+        assert_eq!(s.wrong_length, 1);
+        assert_eq!(s.out_of_range, 1);
+        // knee + waist + gyro missing in this cycle.
+        assert_eq!(s.missing, 3);
+        // 11 drives + accel + 4 F/T frames each skipped one counter value.
+        assert_eq!(s.counter_gaps, 16);
+    }
+
+    #[test]
+    fn no_command_no_drive_frames_and_wrong_counts_are_refused() {
+        let mut node = CanIoNode::new(&JOINTS).expect("can-io");
+        let mut out = Vec::new();
+        node.start_cycle(1, None, &mut out);
+        assert_eq!(out.len(), 3, "sync only: the drives' watchdogs take over");
+        out.clear();
+        let cmd = ServoCommand {
+            count: 12,
+            mode: 1,
+            ..ServoCommand::default()
+        };
+        node.start_cycle(2, Some(&cmd), &mut out);
+        assert_eq!(out.len(), 3);
+        assert_eq!(node.finish_cycle().status.unsendable, 13);
+        let mut far = ServoCommand {
+            count: 13,
+            mode: 1,
+            ..ServoCommand::default()
+        };
+        far.position[0] = 100.0;
+        out.clear();
+        node.start_cycle(3, Some(&far), &mut out);
+        assert_eq!(out.len(), 12 + 3, "the unsendable command is not sent");
+    }
+}
