@@ -7,6 +7,7 @@ pub mod plot;
 pub mod replay;
 pub mod report;
 pub mod scenario;
+pub mod simrun;
 
 use std::io::Write;
 use std::path::Path;

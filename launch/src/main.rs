@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+//! capstep sim SCENARIO.toml --out DIR [--lockstep]
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen FILE.mcap
@@ -15,6 +16,7 @@ use std::process::ExitCode;
 use capstep_launch::scenario::Scenario;
 
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+       capstep sim SCENARIO.toml --out DIR [--lockstep]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen ARGS...
        capstep replay --node servo|pattern-gen FILE.mcap
@@ -95,6 +97,77 @@ fn pattern(args: &[String]) -> ExitCode {
         }
         Err(e) => {
             eprintln!("capstep pattern: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn sim(args: &[String]) -> ExitCode {
+    use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+    let mut scenario = None;
+    let mut out = None;
+    let mut lockstep = false;
+    let mut it = args.iter();
+    let usage = |e: &str| {
+        eprintln!("capstep sim: {e}\n{USAGE}");
+        ExitCode::from(2)
+    };
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => match it.next() {
+                Some(d) => out = Some(PathBuf::from(d)),
+                None => return usage("--out needs a directory"),
+            },
+            "--lockstep" => lockstep = true,
+            s if s.starts_with('-') => return usage(&format!("unknown option {s}")),
+            s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
+            s => return usage(&format!("unexpected argument {s}")),
+        }
+    }
+    let (Some(scenario), Some(out)) = (scenario, out) else {
+        return usage("needs SCENARIO.toml and --out DIR");
+    };
+    let scenario = match SimScenario::load(&scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("capstep sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run_sim(
+        &scenario,
+        &SimOptions {
+            lockstep,
+            out: out.clone(),
+        },
+    ) {
+        Ok(run) => {
+            let s = &run.summary;
+            println!("scenario      {} ({})", s.scenario, s.mode);
+            println!(
+                "outcome       {}",
+                match s.fell_at_s {
+                    Some(t) => format!("FELL at {t:.2} s"),
+                    None => "no fall".into(),
+                }
+            );
+            println!(
+                "contact force {:.1} N over the last second (m g = {:.1} N)",
+                s.contact_force_sum_n, s.weight_n
+            );
+            println!(
+                "bus           {} frames rejected, {} missing, {} counter gaps; sample gaps joints/imu/ft {:?}",
+                s.can_frames_rejected, s.can_frames_missing, s.can_counter_gaps, s.sample_gaps
+            );
+            println!(
+                "speed         {:.1}x real time; tick median {:.0} us, p99 {:.0} us",
+                s.sim_realtime_factor, s.tick_us.median, s.tick_us.p99
+            );
+            println!("output        {}", run.mcap.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("capstep sim: {e}");
             ExitCode::from(1)
         }
     }
@@ -321,6 +394,7 @@ fn main() -> ExitCode {
     match args.first().map(String::as_str) {
         Some("pattern") => pattern(&args[1..]),
         Some("launch") => launch(&args[1..]),
+        Some("sim") => sim(&args[1..]),
         Some("node") => node(&args[1..]),
         Some("replay") => replay(&args[1..]),
         Some("--help") | Some("-h") | Some("help") => {

@@ -87,7 +87,7 @@ pub struct Joint {
     pub damping: f64,
 }
 
-/// The robot: links in topological order (every parent before its children), the base first.
+/// The robot: links in depth-first order (every parent before its children), the base first.
 #[derive(Debug, Clone)]
 pub struct RobotModel {
     /// Robot name from the URDF.
@@ -193,11 +193,25 @@ impl RobotModel {
             })
         };
         links.push(convert_link(root, None)?);
-        // Breadth-first from the root keeps parents before children.
-        let mut next = 0;
-        while next < links.len() {
-            let parent_name = links[next].name.clone();
-            for j in robot.joints.iter().filter(|j| j.parent.link == parent_name) {
+        // Depth-first from the root, children in file order: parents come before children and
+        // each leg's joints stay together (hip to ankle), the order of the joint vector.
+        let children_of = |name: &str| -> Vec<&urdf_rs::Joint> {
+            robot
+                .joints
+                .iter()
+                .filter(|j| j.parent.link == name)
+                .collect()
+        };
+        let mut stack: Vec<(&urdf_rs::Joint, usize)> = children_of(&root.name)
+            .into_iter()
+            .rev()
+            .map(|j| (j, 0))
+            .collect();
+        if robot.joints.len() > robot.links.len() {
+            return Err(invalid("has more joints than links (a loop)"));
+        }
+        while let Some((j, next)) = stack.pop() {
+            {
                 let child = robot
                     .links
                     .iter()
@@ -245,8 +259,16 @@ impl RobotModel {
                     velocity: j.limit.velocity,
                     damping: j.dynamics.as_ref().map_or(0.0, |d| d.damping),
                 });
+                if links.len() > robot.links.len() {
+                    return Err(invalid("has a link with two parents"));
+                }
+                stack.extend(
+                    children_of(&child.name)
+                        .into_iter()
+                        .rev()
+                        .map(|c| (c, child_index)),
+                );
             }
-            next += 1;
         }
         if links.len() != robot.links.len() {
             return Err(invalid("has links not connected to the root"));
@@ -424,6 +446,11 @@ mod tests {
         let m = model();
         assert_relative_eq!(m.total_mass(), 83.0, epsilon = 1e-9);
         assert_eq!(m.dof_count(), 13);
+        // Depth-first: the waist, then each leg from hip to ankle.
+        let names: Vec<&str> = m.joints().map(|j| j.name.as_str()).collect();
+        assert_eq!(&names[..3], &["waist_yaw", "r_hip_yaw", "r_hip_roll"]);
+        assert_eq!(names[6], "r_ankle_roll");
+        assert_eq!(names[12], "l_ankle_roll");
         for name in ["r_hip_yaw", "l_ankle_roll", "waist_yaw"] {
             assert!(m.dof(name).is_some(), "{name}");
         }

@@ -111,6 +111,8 @@ pub struct World {
     /// Mocap index of each obstacle.
     mocap: Vec<usize>,
     obstacles: Vec<Obstacle>,
+    /// Sole forces and other contact, from the last constraint solve (see [`World::step`]).
+    contacts: ([[f64; 3]; 2], bool),
     mjcf: String,
 }
 
@@ -232,6 +234,7 @@ impl World {
             com_velocity,
             soles,
             environment,
+            contacts: ([[0.0; 3]; 2], false),
             mjcf,
         })
     }
@@ -267,6 +270,7 @@ impl World {
         }
         self.data.qvel_mut().fill(0.0);
         self.data.forward();
+        self.contacts = self.contact_forces();
     }
 
     /// Pelvis pose and joint positions as MuJoCo has them.
@@ -332,7 +336,37 @@ impl World {
     /// (1 ms old, like a sensor's own latency).
     pub fn step(&mut self) {
         self.data.step2();
+        // The contacts and the constraint forces now belong to the same solve; after step1 the
+        // contacts are those of the new state while the forces are not yet solved.
+        self.contacts = self.contact_forces();
         self.data.step1();
+    }
+
+    fn contact_forces(&self) -> ([[f64; 3]; 2], bool) {
+        let d = &self.data;
+        let mut sole = [[0.0; 3]; 2];
+        let mut other = false;
+        for (i, c) in d.contact().iter().enumerate() {
+            let (g1, g2) = (c.geom[0] as usize, c.geom[1] as usize);
+            let env1 = self.environment.contains(&g1);
+            let env2 = self.environment.contains(&g2);
+            if env1 == env2 {
+                continue;
+            }
+            let robot_geom = if env1 { g2 } else { g1 };
+            let Some(side) = self.soles.iter().position(|&s| s == robot_geom) else {
+                other = true;
+                continue;
+            };
+            // Contact-frame force acts on geom2 along +normal; flip when the robot is geom1.
+            let f = d.contact_force(i);
+            let fr = &c.frame;
+            let sign = if env1 { 1.0 } else { -1.0 };
+            for k in 0..3 {
+                sole[side][k] += sign * (f[0] * fr[k] + f[1] * fr[3 + k] + f[2] * fr[6 + k]);
+            }
+        }
+        (sole, other)
     }
 
     /// The sensors at this instant.
@@ -360,7 +394,7 @@ impl World {
         }
     }
 
-    /// Ground truth at this instant.
+    /// Ground truth at this instant (contact forces: of the last step's solve).
     pub fn truth(&self) -> Truth {
         let d = &self.data;
         let qpos = d.qpos();
@@ -381,27 +415,7 @@ impl World {
         let s = d.sensordata();
         let a = self.com_velocity;
         truth.com_velocity = [s[a], s[a + 1], s[a + 2]];
-        for (i, c) in d.contact().iter().enumerate() {
-            let (g1, g2) = (c.geom[0] as usize, c.geom[1] as usize);
-            let env1 = self.environment.contains(&g1);
-            let env2 = self.environment.contains(&g2);
-            if env1 == env2 {
-                continue;
-            }
-            let robot_geom = if env1 { g2 } else { g1 };
-            let Some(side) = self.soles.iter().position(|&s| s == robot_geom) else {
-                truth.other_contact = true;
-                continue;
-            };
-            // Contact-frame force acts on geom2 along +normal; flip when the robot is geom1.
-            let f = d.contact_force(i);
-            let fr = &c.frame;
-            let sign = if env1 { 1.0 } else { -1.0 };
-            for k in 0..3 {
-                truth.sole_force[side][k] +=
-                    sign * (f[0] * fr[k] + f[1] * fr[3 + k] + f[2] * fr[6 + k]);
-            }
-        }
+        (truth.sole_force, truth.other_contact) = self.contacts;
         truth
     }
 }

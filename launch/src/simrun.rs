@@ -1,0 +1,570 @@
+//! `capstep sim`: the simulated robot and can-io on the shared-memory virtual CAN bus, driven by
+//! scripted joint targets (no walking controller), recorded to MCAP.
+//!
+//! Each 1 ms tick: the script's command goes to can-io, which sends the drive commands and the
+//! sync frame; the simulator takes them off the bus, steps the physics and answers with the
+//! devices' frames; can-io decodes them into the tick's samples. In lockstep mode the ticks run
+//! back to back in one thread, so a scenario gives the same log bit for bit on every run; in
+//! realtime mode each tick starts at its deadline on the wall clock.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
+use capstep_can::virtual_bus::VirtualCan;
+use capstep_can::{CanBus, CanError, Frame};
+use capstep_can_io::CanIoNode;
+use capstep_common::params::{ParamError, deserialize_table, parse_toml_table};
+use capstep_msg::topics::{
+    CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SERVO_COMMAND, SIM_TRUTH,
+};
+use capstep_msg::{Header, ServoCommand, Stamped};
+use capstep_record::{Channel, McapLog};
+use capstep_robot::RobotModel;
+use capstep_sim::node::{SimError, SimNode};
+use capstep_sim::params::SimParams;
+use capstep_sim::scenario::{
+    Debris, Initial, Push, WorldEvents, validate_events, validate_initial,
+};
+use capstep_sim::script::{Script, ScriptConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::scenario::{MAX_DURATION_S, ScenarioError};
+use capstep_common::stats::Percentiles;
+
+/// Pelvis height below which the robot counts as fallen [m] (standing: about 0.86 m).
+pub const FALL_PELVIS_HEIGHT_M: f64 = 0.55;
+
+/// Faults put on the wire between the devices and can-io, for testing both ends (all off by
+/// default).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Faults {
+    /// Drop every n-th device frame (0: none).
+    #[serde(default)]
+    pub drop_every_nth_frame: u64,
+    /// Set the last data byte of every n-th device frame to 0xff (0: none).
+    #[serde(default)]
+    pub corrupt_every_nth_frame: u64,
+    /// Give every n-th device frame an id the DBC does not define (0: none).
+    #[serde(default)]
+    pub wrong_id_every_nth_frame: u64,
+    /// Cut the last byte off every n-th device frame (0: none).
+    #[serde(default)]
+    pub truncate_every_nth_frame: u64,
+    /// A drive (URDF joint name) that stops answering ...
+    #[serde(default)]
+    pub silent_drive: Option<String>,
+    /// ... from this time on [s].
+    #[serde(default)]
+    pub silent_from_s: f64,
+    /// can-io stops sending drive commands at this time [s] (the drives' watchdogs fire).
+    #[serde(default)]
+    pub commands_stop_s: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SimScenarioFile {
+    name: String,
+    description: String,
+    duration_s: f64,
+    initial: Initial,
+    script: ScriptConfig,
+    #[serde(default)]
+    sim: toml::Table,
+    #[serde(default)]
+    push: Vec<Push>,
+    #[serde(default)]
+    debris: Vec<Debris>,
+    #[serde(default)]
+    faults: Faults,
+}
+
+/// A `capstep sim` scenario.
+#[derive(Debug, Clone)]
+pub struct SimScenario {
+    /// Name.
+    pub name: String,
+    /// One line.
+    pub description: String,
+    /// Simulated time [s].
+    pub duration_s: f64,
+    /// Initial stance.
+    pub initial: Initial,
+    /// Joint-target script.
+    pub script: ScriptConfig,
+    /// Simulator parameters (defaults with the scenario's `[sim]` overrides).
+    pub params: SimParams,
+    /// Pushes and debris.
+    pub events: WorldEvents,
+    /// Injected faults.
+    pub faults: Faults,
+    /// The file's text (recorded in the log's metadata).
+    pub text: String,
+}
+
+impl SimScenario {
+    /// Reads and validates a scenario file.
+    ///
+    /// # Errors
+    /// [`ScenarioError`] naming the file and the key.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        Self::parse(&text, &file)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    ///
+    /// # Errors
+    /// [`ScenarioError`] naming the file and the key.
+    pub fn parse(text: &str, file: &str) -> Result<Self, ScenarioError> {
+        let err = |e: ParamError| {
+            let (key, message) = match e {
+                ParamError::Parse { key, message } => (key, message),
+                ParamError::OutOfRange {
+                    key,
+                    value,
+                    allowed,
+                } => (
+                    key.to_string(),
+                    format!("{value} is out of range, allowed {allowed}"),
+                ),
+                other => (String::new(), other.to_string()),
+            };
+            ScenarioError::Invalid {
+                file: file.to_string(),
+                key,
+                message,
+            }
+        };
+        let raw: SimScenarioFile = parse_toml_table(text)
+            .and_then(deserialize_table)
+            .map_err(err)?;
+        capstep_common::params::range(
+            "duration_s",
+            raw.duration_s,
+            capstep_common::params::Bound::Open(0.0),
+            capstep_common::params::Bound::Closed(MAX_DURATION_S),
+            "s",
+        )
+        .map_err(err)?;
+        validate_initial(&raw.initial).map_err(err)?;
+        raw.script.validate().map_err(err)?;
+        let params = SimParams::with_overrides(&raw.sim).map_err(err)?;
+        let events = WorldEvents {
+            pushes: raw.push,
+            debris: raw.debris,
+        };
+        validate_events(&events, raw.duration_s).map_err(err)?;
+        Ok(Self {
+            name: raw.name,
+            description: raw.description,
+            duration_s: raw.duration_s,
+            initial: raw.initial,
+            script: raw.script,
+            params,
+            events,
+            faults: raw.faults,
+            text: text.to_string(),
+        })
+    }
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    /// Back-to-back ticks, deterministic (true) or paced by the wall clock (false).
+    pub lockstep: bool,
+    /// Output directory (`run.mcap`, `summary.json`).
+    pub out: PathBuf,
+}
+
+/// Why a run could not be carried out.
+#[derive(Debug, thiserror::Error)]
+pub enum SimRunError {
+    /// The simulated robot.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// can-io.
+    #[error(transparent)]
+    CanIo(#[from] capstep_can_io::CanIoError),
+    /// The virtual bus.
+    #[error(transparent)]
+    Can(#[from] CanError),
+    /// The shared-memory bus.
+    #[error(transparent)]
+    Bus(#[from] capstep_bus::BusError),
+    /// The script's postures.
+    #[error("script: {0}")]
+    Script(#[from] capstep_robot::LegIkError),
+    /// The robot model.
+    #[error(transparent)]
+    Model(#[from] capstep_robot::ModelError),
+    /// Writing the outputs.
+    #[error("{path}: {message}")]
+    Output {
+        /// File.
+        path: String,
+        /// What failed.
+        message: String,
+    },
+}
+
+/// What `summary.json` holds.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SimSummary {
+    /// Scenario name.
+    pub scenario: String,
+    /// "lockstep" or "realtime".
+    pub mode: String,
+    /// Whether the robot fell (pelvis below [`FALL_PELVIS_HEIGHT_M`], or anything but the
+    /// soles touching the ground).
+    pub fell: bool,
+    /// When [s].
+    pub fell_at_s: Option<f64>,
+    /// Simulated time [s].
+    pub simulated_s: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Mean of the vertical ground force on both soles over the last second [N].
+    pub contact_force_sum_n: f64,
+    /// The robot's weight m g [N].
+    pub weight_n: f64,
+    /// Simulated time over wall time.
+    pub sim_realtime_factor: f64,
+    /// Frames can-io refused (unknown id, wrong length, out of range).
+    pub can_frames_rejected: u64,
+    /// Expected frames that did not arrive in their tick.
+    pub can_frames_missing: u64,
+    /// Gaps in the devices' rolling counters.
+    pub can_counter_gaps: u64,
+    /// Ticks without a complete joint / IMU / F/T sample.
+    pub sample_gaps: [u64; 3],
+    /// Highest sole height of the right and left foot [m].
+    pub max_sole_height_m: [f64; 2],
+    /// Impulse of each push [N s].
+    pub push_impulses_ns: Vec<f64>,
+    /// Physics + bus time per tick [us].
+    pub tick_us: Percentiles,
+    /// Load of each CAN channel at the DBC's cycle times.
+    pub bus_load: BTreeMap<String, f64>,
+}
+
+/// A finished run.
+#[derive(Debug)]
+pub struct SimRun {
+    /// The summary (also written to `summary.json`).
+    pub summary: SimSummary,
+    /// The log's path.
+    pub mcap: PathBuf,
+}
+
+struct Channels {
+    joints: Channel,
+    imu: Channel,
+    ft: Channel,
+    command: Channel,
+    frames: Channel,
+    status: Channel,
+    truth: Channel,
+}
+
+fn output_err(path: &Path, e: impl std::fmt::Display) -> SimRunError {
+    SimRunError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// The wire between the devices and can-io: applies the scenario's faults to device frames.
+struct Wire {
+    faults: Faults,
+    count: u64,
+}
+
+impl Wire {
+    fn pass(&mut self, mut f: Frame) -> Option<Frame> {
+        self.count += 1;
+        let hit = |n: u64| n != 0 && self.count.is_multiple_of(n);
+        let fl = &self.faults;
+        if hit(fl.drop_every_nth_frame) {
+            return None;
+        }
+        if hit(fl.corrupt_every_nth_frame) && !f.is_empty() {
+            let n = f.len();
+            f.data_mut()[n - 1] = 0xff;
+        }
+        if hit(fl.wrong_id_every_nth_frame) {
+            f = Frame::from_bytes(0x7f0, f.data())?;
+        }
+        if hit(fl.truncate_every_nth_frame) && !f.is_empty() {
+            f = Frame::from_bytes(f.id(), &f.data()[..f.len() - 1])?;
+        }
+        Some(f)
+    }
+}
+
+fn stamp<T: Stamped>(mut msg: T, tick: u64, seq: &mut u64, lockstep: bool) -> T {
+    *seq += 1;
+    *msg.header_mut() = Header {
+        tick,
+        // Lockstep logs carry simulated time, so that they are the same on every run.
+        stamp_ns: if lockstep {
+            tick * capstep_bus::TICK_NS
+        } else {
+            capstep_bus::monotonic_ns()
+        },
+        seq: *seq,
+    };
+    msg
+}
+
+/// Runs `scenario`.
+///
+/// # Errors
+/// [`SimRunError`] when the robot, the bus or the outputs cannot be set up or written.
+pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, SimRunError> {
+    let model = RobotModel::builtin()?;
+    let names: Vec<&str> = model.joints().map(|j| j.name.as_str()).collect();
+    let mut sim = SimNode::new(
+        &model,
+        scenario.params,
+        &scenario.initial,
+        scenario.events.clone(),
+    )?;
+    let mut canio = CanIoNode::new(&names)?;
+    let script = Script::new(
+        &model,
+        scenario.script,
+        scenario.initial.com_height_m,
+        scenario.initial.half_width_m,
+    )?;
+    if let Some(name) = &scenario.faults.silent_drive {
+        model.dof(name).ok_or_else(|| SimRunError::Output {
+            path: "faults.silent_drive".into(),
+            message: format!("{name} is not a joint of the robot"),
+        })?;
+    }
+    let silent_drive = scenario
+        .faults
+        .silent_drive
+        .as_deref()
+        .and_then(|n| model.dof(n));
+
+    let cfg = BusConfig::isolated(&format!("sim-{}", scenario.name));
+    let _files = BusFilesGuard::new(&cfg);
+    let bus = Bus::open(&cfg, "sim")?;
+    let layout = {
+        let dbc = capstep_can::dbc::Dbc::parse(capstep_can::ROBOT_DBC)
+            .map_err(capstep_sim::node::SimError::from)?;
+        capstep_can::load::Layout::robot(&dbc).map_err(capstep_sim::node::SimError::from)?
+    };
+    let mut sim_side: Vec<VirtualCan> = Vec::new();
+    let mut io_side: Vec<VirtualCan> = Vec::new();
+    for c in &layout.channels {
+        sim_side.push(VirtualCan::open(&bus, &c.name)?);
+        io_side.push(VirtualCan::open(&bus, &c.name)?);
+    }
+
+    std::fs::create_dir_all(&options.out).map_err(|e| output_err(&options.out, e))?;
+    let mcap_path = options.out.join("run.mcap");
+    let file = std::fs::File::create(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
+    let mut meta = BTreeMap::new();
+    meta.insert("scenario".to_string(), scenario.text.clone());
+    meta.insert("sim_params".to_string(), format!("{:?}", scenario.params));
+    meta.insert(
+        "mode".to_string(),
+        if options.lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        }
+        .into(),
+    );
+    meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
+    let mut log = McapLog::create(std::io::BufWriter::new(file), &meta)
+        .map_err(|e| output_err(&mcap_path, e))?;
+    let add = |name: &str, r: Result<Channel, capstep_record::RecordError>| {
+        r.map_err(|e| output_err(&mcap_path, format!("channel {name}: {e}")))
+    };
+    let ch = Channels {
+        joints: add("joints", log.add_topic(&SENSORS_JOINTS))?,
+        imu: add("imu", log.add_topic(&SENSORS_IMU))?,
+        ft: add("ft", log.add_topic(&SENSORS_FT))?,
+        command: add("command", log.add_topic(&SERVO_COMMAND))?,
+        frames: add("frames", log.add_topic(&CAN_FRAMES))?,
+        status: add("status", log.add_topic(&CAN_STATUS))?,
+        truth: add("truth", log.add_topic(&SIM_TRUTH))?,
+    };
+
+    let ticks = (scenario.duration_s * 1000.0).round() as u64;
+    let mut wire = Wire {
+        faults: scenario.faults.clone(),
+        count: 0,
+    };
+    let mut seq = [0u64; 7];
+    let mut out = Vec::new();
+    let mut tick_us = Vec::with_capacity(ticks as usize);
+    let mut fell_at = None;
+    let mut load = Vec::new();
+    let mut gaps = [0u64; 3];
+    let mut max_height = [0.0f64; 2];
+    let mut last_status = capstep_msg::CanStatus::default();
+    let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
+    let started = Instant::now();
+    let mut write_err = None;
+    for tick in 0..ticks {
+        if let Some(p) = periodic.as_mut() {
+            p.wait();
+        }
+        let t0 = Instant::now();
+        let t = tick as f64 * 1e-3;
+        let (q, qd) = script.targets(t)?;
+        let mut cmd = ServoCommand {
+            count: q.len() as u32,
+            mode: 1,
+            ..ServoCommand::default()
+        };
+        cmd.position[..q.len()].copy_from_slice(&q);
+        cmd.velocity[..qd.len()].copy_from_slice(&qd);
+        let cmd = stamp(cmd, tick, &mut seq[0], options.lockstep);
+        let commanding = scenario.faults.commands_stop_s.is_none_or(|s| t < s);
+        out.clear();
+        canio.start_cycle(tick, commanding.then_some(&cmd), &mut out);
+        for (c, f) in &out {
+            io_side[*c].send(f)?;
+        }
+        sim.silenced.drives = silent_drive
+            .filter(|_| t >= scenario.faults.silent_from_s)
+            .into_iter()
+            .collect();
+        let mut sync = None;
+        for bus in sim_side.iter_mut() {
+            while let Some(f) = bus.try_recv()? {
+                if let Some(k) = sim.handle(&f) {
+                    sync = Some(k);
+                }
+            }
+        }
+        out.clear();
+        if let Some(k) = sync {
+            sim.cycle(k, &mut out);
+        }
+        for (c, f) in &out {
+            if let Some(f) = wire.pass(*f) {
+                sim_side[*c].send(&f)?;
+            }
+        }
+        for (c, bus) in io_side.iter_mut().enumerate() {
+            while let Some(f) = bus.try_recv()? {
+                canio.receive(c, &f);
+            }
+        }
+        let o = canio.finish_cycle();
+        tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        let truth = stamp(sim.truth(), tick, &mut seq[1], options.lockstep);
+        let n = names.len();
+        gaps[0] += u64::from(!o.joints.fresh[..n].iter().all(|&f| f));
+        gaps[1] += u64::from(o.imu.is_none());
+        gaps[2] += u64::from(o.ft.is_none());
+        last_status = o.status;
+        if fell_at.is_none()
+            && (truth.base_position[2] < FALL_PELVIS_HEIGHT_M || truth.other_contact)
+        {
+            fell_at = Some(t);
+        }
+        if tick + 1000 >= ticks {
+            load.push(truth.sole_force[2] + truth.sole_force[5]);
+        }
+        for k in 0..2 {
+            max_height[k] = max_height[k].max(truth.sole_position[3 * k + 2]);
+        }
+        let at = truth.header.stamp_ns;
+        let r = (|| -> Result<(), capstep_record::RecordError> {
+            log.write(ch.command, &cmd, at)?;
+            log.write(
+                ch.joints,
+                &stamp(o.joints, tick, &mut seq[2], options.lockstep),
+                at,
+            )?;
+            if let Some(imu) = o.imu {
+                log.write(ch.imu, &stamp(imu, tick, &mut seq[3], options.lockstep), at)?;
+            }
+            if let Some(ft) = o.ft {
+                log.write(ch.ft, &stamp(ft, tick, &mut seq[4], options.lockstep), at)?;
+            }
+            for f in o.frames {
+                log.write(
+                    ch.frames,
+                    &stamp(f, tick, &mut seq[5], options.lockstep),
+                    at,
+                )?;
+            }
+            log.write(
+                ch.status,
+                &stamp(o.status, tick, &mut seq[6], options.lockstep),
+                at,
+            )?;
+            log.write(ch.truth, &truth, at)?;
+            if tick % 1000 == 999 {
+                log.flush_chunk()?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = r {
+            write_err = Some(e);
+            break;
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    if let Some(e) = write_err {
+        return Err(output_err(&mcap_path, e));
+    }
+    log.finish().map_err(|e| output_err(&mcap_path, e))?;
+    let s = last_status;
+    let summary = SimSummary {
+        scenario: scenario.name.clone(),
+        mode: if options.lockstep {
+            "lockstep"
+        } else {
+            "realtime"
+        }
+        .into(),
+        fell: fell_at.is_some(),
+        fell_at_s: fell_at,
+        simulated_s: ticks as f64 * 1e-3,
+        ticks,
+        contact_force_sum_n: if load.is_empty() {
+            0.0
+        } else {
+            load.iter().sum::<f64>() / load.len() as f64
+        },
+        weight_n: model.total_mass() * 9.81,
+        sim_realtime_factor: ticks as f64 * 1e-3 / wall.max(1e-9),
+        can_frames_rejected: s.unknown_id + s.wrong_length + s.out_of_range,
+        can_frames_missing: s.missing,
+        can_counter_gaps: s.counter_gaps,
+        sample_gaps: gaps,
+        max_sole_height_m: max_height,
+        push_impulses_ns: scenario.events.impulses(),
+        tick_us: Percentiles::of(&mut tick_us),
+        bus_load: layout
+            .loads
+            .iter()
+            .map(|l| (l.name.clone(), l.load))
+            .collect(),
+    };
+    let path = options.out.join("summary.json");
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
+    std::fs::write(&path, json + "\n").map_err(|e| output_err(&path, e))?;
+    Ok(SimRun {
+        summary,
+        mcap: mcap_path,
+    })
+}

@@ -1,0 +1,252 @@
+//! The simulated robot on its CAN bus with can-io, in lockstep: standing, an open-loop step in
+//! place, determinism, and faults on the wire and in the drives.
+
+use std::path::{Path, PathBuf};
+
+use capstep_launch::simrun::{SimOptions, SimRun, SimScenario, run_sim};
+use capstep_msg::topics::{
+    CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH,
+};
+use capstep_record::read_topic;
+
+fn scenario_file(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("sim")
+        .join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(scenario: &SimScenario, name: &str) -> (SimRun, Vec<u8>) {
+    let run = run_sim(
+        scenario,
+        &SimOptions {
+            lockstep: true,
+            out: out_dir(name),
+        },
+    )
+    .expect("run");
+    let bytes = std::fs::read(&run.mcap).expect("log");
+    (run, bytes)
+}
+
+/// The stand scenario, shortened, with extra TOML appended.
+fn stand_with(seconds: f64, extra: &str) -> SimScenario {
+    let text = std::fs::read_to_string(scenario_file("stand.toml"))
+        .expect("stand.toml")
+        .replace("duration_s = 10.0", &format!("duration_s = {seconds}"));
+    SimScenario::parse(&format!("{text}\n{extra}"), "stand.toml").expect("scenario")
+}
+
+#[test]
+fn stands_ten_seconds_with_weight_on_the_soles_and_every_sample_every_tick() {
+    let scenario = SimScenario::load(&scenario_file("stand.toml")).expect("stand.toml");
+    let (run, log) = run(&scenario, "stand");
+    let s = &run.summary;
+    assert!(!s.fell);
+    assert_eq!(s.ticks, 10_000);
+    let err = (s.contact_force_sum_n - s.weight_n).abs() / s.weight_n;
+    assert!(
+        err < 0.01,
+        "contact {} N vs m g {} N",
+        s.contact_force_sum_n,
+        s.weight_n
+    );
+    assert_eq!(s.sample_gaps, [0, 0, 0]);
+    assert_eq!(
+        (
+            s.can_frames_rejected,
+            s.can_frames_missing,
+            s.can_counter_gaps
+        ),
+        (0, 0, 0)
+    );
+    // can-io published joints, IMU and F/T for every tick, in order, fresh.
+    let joints = read_topic(&log, &SENSORS_JOINTS).expect("joints");
+    let imu = read_topic(&log, &SENSORS_IMU).expect("imu");
+    let ft = read_topic(&log, &SENSORS_FT).expect("ft");
+    assert_eq!(
+        (joints.len(), imu.len(), ft.len()),
+        (10_000, 10_000, 10_000)
+    );
+    for (k, j) in joints.iter().enumerate() {
+        assert_eq!(j.msg.header.tick, k as u64);
+        assert_eq!(j.msg.header.seq, k as u64 + 1);
+        assert!(j.msg.fresh[..13].iter().all(|&f| f));
+        assert!(
+            j.msg.drive_state[..13].iter().all(|&d| d == 1),
+            "position mode"
+        );
+    }
+    // The F/T sensors carry the weight less the feet below them; the IMU sees gravity.
+    let last = ft.last().expect("ft").msg;
+    let load = last.right[2] + last.left[2];
+    assert!(load > 0.9 * s.weight_n && load < s.weight_n, "F/T {load} N");
+    let a = imu.last().expect("imu").msg.accel;
+    assert!((a[2] - 9.81).abs() < 0.3, "accel {a:?}");
+    // Every frame of the bus is in the log.
+    let frames = read_topic(&log, &CAN_FRAMES).expect("frames");
+    let n: u64 = frames.iter().map(|f| u64::from(f.msg.count)).sum();
+    let status = read_topic(&log, &CAN_STATUS).expect("status");
+    let st = status.last().expect("status").msg;
+    assert_eq!(n, st.frames_sent + st.frames_received);
+}
+
+#[test]
+fn step_in_place_moves_the_load_and_lifts_each_foot() {
+    let scenario =
+        SimScenario::load(&scenario_file("step-in-place-open-loop.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "step");
+    assert!(!run.summary.fell, "{:?}", run.summary);
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let weight = run.summary.weight_n;
+    // Script (start 1.0, shift 1.5, lift 0.6, hold 0.6): the right foot is at its top from
+    // 3.1 s to 3.7 s, the left from 7.9 s to 8.5 s.
+    for (from, to, up) in [(3.15, 3.65, 0), (7.95, 8.45, 1)] {
+        let support = 1 - up;
+        let window: Vec<_> = truth
+            .iter()
+            .map(|t| t.msg)
+            .filter(|t| t.time >= from && t.time <= to)
+            .collect();
+        assert!(!window.is_empty());
+        for t in &window {
+            let lifted = t.sole_force[3 * up + 2];
+            let carrying = t.sole_force[3 * support + 2];
+            assert!(lifted < 1.0, "t {} lifted foot carries {lifted} N", t.time);
+            assert!(
+                (carrying - weight).abs() < 0.15 * weight,
+                "t {} support {carrying} N",
+                t.time
+            );
+            let clearance = t.sole_position[3 * up + 2];
+            assert!(clearance > 0.03, "t {} clearance {clearance} m", t.time);
+        }
+    }
+    // Standing on both feet again at the end, weight shared.
+    let end = truth.last().expect("truth").msg;
+    assert!(
+        end.sole_force[2] > 0.3 * weight && end.sole_force[5] > 0.3 * weight,
+        "{end:?}"
+    );
+}
+
+#[test]
+fn lockstep_runs_give_the_same_log_bit_for_bit() {
+    let scenario = stand_with(1.0, "");
+    let (_, a) = run(&scenario, "same-a");
+    let (_, b) = run(&scenario, "same-b");
+    assert!(a == b, "logs differ");
+    // A different noise seed gives a different log: the comparison can fail.
+    let other = stand_with(1.0, "[sim]\nsensors = { seed = 2 }");
+    let (_, c) = run(&other, "same-c");
+    assert!(a != c);
+}
+
+#[test]
+fn faults_on_the_wire_are_counted_and_never_become_samples() {
+    let scenario = stand_with(
+        2.0,
+        "[faults]\ndrop_every_nth_frame = 97\ncorrupt_every_nth_frame = 89\nwrong_id_every_nth_frame = 103\ntruncate_every_nth_frame = 107",
+    );
+    let (run, log) = run(&scenario, "wire");
+    let s = &run.summary;
+    assert!(!s.fell, "the robot still stands");
+    let status = read_topic(&log, &CAN_STATUS).expect("status");
+    let st = status.last().expect("status").msg;
+    // About 20 device frames per tick for 2000 ticks.
+    let device = st.frames_received as f64;
+    let near = |count: u64, every: f64| {
+        (count as f64 - device / every).abs() < 0.05 * device / every + 5.0
+    };
+    assert!(near(st.unknown_id, 103.0), "unknown ids {}", st.unknown_id);
+    assert!(
+        near(st.wrong_length, 107.0),
+        "wrong lengths {}",
+        st.wrong_length
+    );
+    // A corrupted last byte is detectable in a drive's feedback (an undefined state) only.
+    assert!(st.out_of_range > 0);
+    assert!(st.missing > 0 && st.counter_gaps > 0);
+    assert_eq!(
+        s.can_frames_rejected,
+        st.unknown_id + st.wrong_length + st.out_of_range
+    );
+    // Every tick that lost a joint frame published that joint as not fresh.
+    let joints = read_topic(&log, &SENSORS_JOINTS).expect("joints");
+    let stale: u64 = joints
+        .iter()
+        .map(|j| j.msg.fresh[..13].iter().filter(|f| !**f).count() as u64)
+        .sum();
+    assert!(stale > 0 && stale <= st.missing);
+    // Incomplete IMU or F/T ticks are not published at all.
+    let imu = read_topic(&log, &SENSORS_IMU).expect("imu");
+    assert_eq!(imu.len() as u64 + s.sample_gaps[1], 2000);
+    assert!(s.sample_gaps[1] > 0);
+}
+
+#[test]
+fn a_silent_drive_is_reported_missing_and_its_joint_never_fresh() {
+    let scenario = stand_with(
+        1.5,
+        "[faults]\nsilent_drive = \"r_knee\"\nsilent_from_s = 1.0",
+    );
+    let (run, log) = run(&scenario, "silent");
+    let joints = read_topic(&log, &SENSORS_JOINTS).expect("joints");
+    let knee = capstep_robot::RobotModel::builtin()
+        .expect("model")
+        .dof("r_knee")
+        .expect("knee");
+    for j in &joints {
+        let t = j.msg.header.tick;
+        assert_eq!(j.msg.fresh[knee], t < 1000, "tick {t}");
+        assert!(
+            j.msg.fresh[..13]
+                .iter()
+                .enumerate()
+                .all(|(k, &f)| f || k == knee)
+        );
+    }
+    assert_eq!(run.summary.can_frames_missing, 500);
+    assert_eq!(run.summary.sample_gaps[0], 500);
+}
+
+#[test]
+fn the_drives_watchdog_fires_when_commands_stop() {
+    let scenario = stand_with(2.0, "[faults]\ncommands_stop_s = 1.0");
+    let (run, log) = run(&scenario, "watchdog");
+    let joints = read_topic(&log, &SENSORS_JOINTS).expect("joints");
+    // 50 ms watchdog: position mode until 1.05 s, then the safe mode (reported as a fault).
+    let at = |tick: u64| {
+        joints
+            .iter()
+            .find(|j| j.msg.header.tick == tick)
+            .expect("tick")
+            .msg
+    };
+    assert!(at(1040).drive_state[..13].iter().all(|&d| d == 1));
+    assert!(
+        at(1060).drive_state[..13].iter().all(|&d| d == 4),
+        "{:?}",
+        at(1060).drive_state
+    );
+    let status = read_topic(&log, &CAN_STATUS).expect("status");
+    let st = status.last().expect("status").msg;
+    assert!(
+        st.drive_faults[..13]
+            .iter()
+            .all(|&f| f & capstep_can::protocol::FAULT_WATCHDOG != 0)
+    );
+    // Damped joints do not hold the robot up: it sinks.
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let z0 = truth[900].msg.base_position[2];
+    let z1 = truth.last().expect("truth").msg.base_position[2];
+    assert!(z1 < z0 - 0.05, "pelvis {z0} -> {z1}");
+    assert!(run.summary.ticks == 2000);
+}
