@@ -3,6 +3,7 @@
 /// A profile named `name` with the recorder (started first), the real servo, mocks of wbik,
 /// estimator and can-io, and a pattern-gen process whose node, arguments and restart policy are
 /// the TOML lines `pattern_gen`.
+#[allow(dead_code)]
 pub fn chain_profile(name: &str, pattern_gen: &str) -> String {
     format!(
         r#"
@@ -43,4 +44,35 @@ restart = "never"
 stop_order = 4
 "#
     )
+}
+
+/// A `PYTHONPATH` directory under the build directory from which `import_line` works, installing
+/// `packages` there with pip first if needed (the test setup of the Python cross-checks).
+#[allow(dead_code)]
+pub fn python_packages(dir: &str, import_line: &str, packages: &[&str]) -> String {
+    use std::process::Command;
+    let deps = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(dir);
+    let deps = deps.display().to_string();
+    let importable = || {
+        Command::new("python3")
+            .args(["-c", import_line])
+            .env("PYTHONPATH", &deps)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !importable() {
+        let out = Command::new("python3")
+            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
+            .arg(&deps)
+            .args(packages)
+            .output()
+            .expect("python3 runs");
+        assert!(
+            out.status.success(),
+            "pip install {packages:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(importable(), "`{import_line}` still fails with PYTHONPATH={deps}");
+    }
+    deps
 }

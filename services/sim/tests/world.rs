@@ -99,3 +99,14 @@ fn robot_stands_on_position_controlled_joints() {
     let ft = s.ft_force[0][2] + s.ft_force[1][2];
     assert!(ft > 0.9 * weight && ft < weight, "F/T {ft} N");
 }
+
+#[test]
+fn the_walking_parameters_use_the_urdf_sole() {
+    let model = RobotModel::builtin().expect("model");
+    let foot = model.link("r_foot").expect("foot");
+    let capstep_robot::Shape::Box([x, y, _]) = model.links()[foot].collisions[0].shape else {
+        panic!("the sole is a box")
+    };
+    let p = capstep_common::params::WalkingParams::paper();
+    assert_eq!((p.foot.length_m, p.foot.width_m), (x, y));
+}

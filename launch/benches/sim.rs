@@ -1,0 +1,124 @@
+//! Benchmarks of the simulated robot on its bus (not timed tests): the simulator's real-time
+//! factor in lockstep, can-io's frame throughput, and the virtual CAN bus latency of one frame
+//! between two threads. Run with `cargo bench -p capstep-launch --bench sim`; it prints median,
+//! p99 and max and the machine.
+
+use std::time::{Duration, Instant};
+
+use capstep_bus::{Bus, BusConfig, BusFilesGuard, monotonic_ns};
+use capstep_can::virtual_bus::VirtualCan;
+use capstep_can::{CanBus, Frame};
+use capstep_can_io::CanIoNode;
+use capstep_common::stats::Percentiles;
+use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_msg::topics::CAN_FRAMES;
+use capstep_record::read_topic;
+
+fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {
+    let p = Percentiles::of(&mut v);
+    println!(
+        "{name:<46} {:>7} {:>10.1} {:>10.1} {:>10.1}  {unit}",
+        p.count, p.median, p.p99, p.max
+    );
+    p
+}
+
+fn scenario(name: &str, seconds: f64) -> SimScenario {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
+    let text = std::fs::read_to_string(&path).expect("scenario");
+    let text = text
+        .lines()
+        .map(|l| if l.starts_with("duration_s") { format!("duration_s = {seconds}") } else { l.to_string() })
+        .collect::<Vec<_>>()
+        .join("\n");
+    SimScenario::parse(&text, name).expect("scenario")
+}
+
+/// One frame from a thread to another over the shared-memory virtual bus, stamp to receipt.
+fn frame_latency(samples: usize) -> Vec<f64> {
+    let cfg = BusConfig::isolated("bench_vcan");
+    let _files = BusFilesGuard::new(&cfg);
+    let rx_cfg = cfg.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let rx = std::thread::spawn(move || {
+        let bus = Bus::open(&rx_cfg, "rx").expect("bus");
+        let mut can = VirtualCan::open(&bus, "can0").expect("can");
+        ready_tx.send(()).expect("ready");
+        let mut lat = Vec::with_capacity(samples);
+        while lat.len() < samples {
+            match can.try_recv().expect("rx") {
+                Some(f) => {
+                    let sent = u64::from_le_bytes(f.data().try_into().expect("8 bytes"));
+                    lat.push((monotonic_ns() - sent) as f64 * 1e-3);
+                }
+                None => std::hint::spin_loop(),
+            }
+        }
+        lat
+    });
+    let bus = Bus::open(&cfg, "tx").expect("bus");
+    let mut can = VirtualCan::open(&bus, "can0").expect("can");
+    ready_rx.recv().expect("receiver up");
+    std::thread::sleep(Duration::from_millis(20));
+    for _ in 0..samples {
+        std::thread::sleep(Duration::from_micros(200));
+        let f = Frame::from_bytes(0x180, &monotonic_ns().to_le_bytes()).expect("frame");
+        can.send(&f).expect("send");
+    }
+    rx.join().expect("receiver")
+}
+
+fn main() {
+    println!("machine: {}", capstep_launch::machine_description());
+    println!("{:<46} {:>7} {:>10} {:>10} {:>10}", "", "n", "median", "p99", "max");
+
+    let tmp = std::env::temp_dir().join(format!("capstep-bench-sim-{}", std::process::id()));
+    let mut factors = Vec::new();
+    let mut ticks = Vec::new();
+    for k in 0..5 {
+        let run = run_sim(
+            &scenario("step-in-place-open-loop.toml", 4.0),
+            &SimOptions { lockstep: true, out: tmp.join(format!("rtf-{k}")) },
+        )
+        .expect("run");
+        factors.push(run.summary.sim_realtime_factor);
+        ticks.push(run.summary.tick_us.median);
+    }
+    row("lockstep real-time factor (4 s step in place)", "x", factors);
+    row("lockstep tick, physics + bus (run medians)", "us", ticks);
+
+    // can-io's decoding of a recorded run's device frames.
+    let run = run_sim(
+        &scenario("step-in-place-open-loop.toml", 2.0),
+        &SimOptions { lockstep: true, out: tmp.join("frames") },
+    )
+    .expect("run");
+    let log = std::fs::read(&run.mcap).expect("log");
+    let mut frames = Vec::new();
+    for m in read_topic(&log, &CAN_FRAMES).expect("frames") {
+        for k in 0..m.msg.count as usize {
+            if m.msg.direction[k] == 0 {
+                let f = Frame::from_bytes(m.msg.id[k], &m.msg.data[k][..usize::from(m.msg.len[k])]).expect("frame");
+                frames.push((usize::from(m.msg.channel[k]), f));
+            }
+        }
+    }
+    let names = capstep_robot::RobotModel::builtin().expect("model");
+    let names: Vec<&str> = names.joints().map(|j| j.name.as_str()).collect();
+    let mut node = CanIoNode::new(&names).expect("can-io");
+    let per_tick = frames.len() / 2000;
+    let mut rates = Vec::new();
+    for _ in 0..20 {
+        let t0 = Instant::now();
+        for chunk in frames.chunks(per_tick.max(1)) {
+            for (c, f) in chunk {
+                node.receive(*c, f);
+            }
+            std::hint::black_box(node.finish_cycle());
+        }
+        rates.push(frames.len() as f64 / t0.elapsed().as_secs_f64() / 1e6);
+    }
+    row("can-io decode throughput (recorded frames)", "Mframe/s", rates);
+    row("virtual CAN frame latency, thread to thread", "us", frame_latency(20_000));
+    let _ = std::fs::remove_dir_all(&tmp);
+}
