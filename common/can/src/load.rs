@@ -272,6 +272,11 @@ mod tests {
             e.to_string().contains("channel can0") && e.to_string().contains("80 %"),
             "{e}"
         );
+        let LayoutError::Overloaded { load, .. } = e else {
+            panic!("overloaded")
+        };
+        // 12 drive frames, the sync and the status share: well over the bus.
+        assert!(load > 1.7 && load < 1.9, "classic CAN load {load}");
         // Everything on one channel.
         let one = "[[channel]]\nname = \"can0\"\nnominal_bitrate = 1000000\ndata_bitrate = 5000000\nnodes = [";
         let all: Vec<String> = d
