@@ -24,11 +24,19 @@ fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {
 }
 
 fn scenario(name: &str, seconds: f64) -> SimScenario {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name);
     let text = std::fs::read_to_string(&path).expect("scenario");
     let text = text
         .lines()
-        .map(|l| if l.starts_with("duration_s") { format!("duration_s = {seconds}") } else { l.to_string() })
+        .map(|l| {
+            if l.starts_with("duration_s") {
+                format!("duration_s = {seconds}")
+            } else {
+                l.to_string()
+            }
+        })
         .collect::<Vec<_>>()
         .join("\n");
     SimScenario::parse(&text, name).expect("scenario")
@@ -70,7 +78,10 @@ fn frame_latency(samples: usize) -> Vec<f64> {
 
 fn main() {
     println!("machine: {}", capstep_launch::machine_description());
-    println!("{:<46} {:>7} {:>10} {:>10} {:>10}", "", "n", "median", "p99", "max");
+    println!(
+        "{:<46} {:>7} {:>10} {:>10} {:>10}",
+        "", "n", "median", "p99", "max"
+    );
 
     let tmp = std::env::temp_dir().join(format!("capstep-bench-sim-{}", std::process::id()));
     let mut factors = Vec::new();
@@ -78,19 +89,29 @@ fn main() {
     for k in 0..5 {
         let run = run_sim(
             &scenario("step-in-place-open-loop.toml", 4.0),
-            &SimOptions { lockstep: true, out: tmp.join(format!("rtf-{k}")) },
+            &SimOptions {
+                lockstep: true,
+                out: tmp.join(format!("rtf-{k}")),
+            },
         )
         .expect("run");
         factors.push(run.summary.sim_realtime_factor);
         ticks.push(run.summary.tick_us.median);
     }
-    row("lockstep real-time factor (4 s step in place)", "x", factors);
+    row(
+        "lockstep real-time factor (4 s step in place)",
+        "x",
+        factors,
+    );
     row("lockstep tick, physics + bus (run medians)", "us", ticks);
 
     // can-io's decoding of a recorded run's device frames.
     let run = run_sim(
         &scenario("step-in-place-open-loop.toml", 2.0),
-        &SimOptions { lockstep: true, out: tmp.join("frames") },
+        &SimOptions {
+            lockstep: true,
+            out: tmp.join("frames"),
+        },
     )
     .expect("run");
     let log = std::fs::read(&run.mcap).expect("log");
@@ -98,7 +119,8 @@ fn main() {
     for m in read_topic(&log, &CAN_FRAMES).expect("frames") {
         for k in 0..m.msg.count as usize {
             if m.msg.direction[k] == 0 {
-                let f = Frame::from_bytes(m.msg.id[k], &m.msg.data[k][..usize::from(m.msg.len[k])]).expect("frame");
+                let f = Frame::from_bytes(m.msg.id[k], &m.msg.data[k][..usize::from(m.msg.len[k])])
+                    .expect("frame");
                 frames.push((usize::from(m.msg.channel[k]), f));
             }
         }
@@ -118,7 +140,15 @@ fn main() {
         }
         rates.push(frames.len() as f64 / t0.elapsed().as_secs_f64() / 1e6);
     }
-    row("can-io decode throughput (recorded frames)", "Mframe/s", rates);
-    row("virtual CAN frame latency, thread to thread", "us", frame_latency(20_000));
+    row(
+        "can-io decode throughput (recorded frames)",
+        "Mframe/s",
+        rates,
+    );
+    row(
+        "virtual CAN frame latency, thread to thread",
+        "us",
+        frame_latency(20_000),
+    );
     let _ = std::fs::remove_dir_all(&tmp);
 }

@@ -21,7 +21,14 @@ fn cantools_decodes_recorded_frames_to_the_same_values() {
         .replace("duration_s = 12.0", "duration_s = 0.3");
     let scenario = SimScenario::parse(&text, "step").expect("scenario");
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cantools-run");
-    let run = run_sim(&scenario, &SimOptions { lockstep: true, out }).expect("run");
+    let run = run_sim(
+        &scenario,
+        &SimOptions {
+            lockstep: true,
+            out,
+        },
+    )
+    .expect("run");
     let log = std::fs::read(&run.mcap).expect("log");
     let mut frames = Vec::new();
     for f in read_topic(&log, &CAN_FRAMES).expect("frames") {
@@ -53,7 +60,11 @@ fn cantools_decodes_recorded_frames_to_the_same_values() {
     let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
     let output = child.wait_with_output().expect("decoder");
     writer.join().expect("writer").expect("write");
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).expect("json"))
@@ -68,7 +79,12 @@ fn cantools_decodes_recorded_frames_to_the_same_values() {
         let ours = m.decode(f).expect("decode");
         for (s, v) in m.signals.iter().zip(&ours) {
             let theirs = py["values"][s.name].as_f64().expect("value");
-            assert!((theirs - v).abs() <= 1e-9 * v.abs().max(1.0), "{}.{}: {v} vs {theirs}", m.name, s.name);
+            assert!(
+                (theirs - v).abs() <= 1e-9 * v.abs().max(1.0),
+                "{}.{}: {v} vs {theirs}",
+                m.name,
+                s.name
+            );
             compared += 1;
         }
     }

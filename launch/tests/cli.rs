@@ -241,3 +241,80 @@ fn dumped_qps_satisfy_their_kkt_conditions() {
     assert!(active > 100, "constraints were active in {active} rows");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn capstep_sim_runs_a_scenario_and_refuses_bad_ones_naming_the_key() {
+    let dir = temp_dir("sim");
+    let stand = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/stand.toml"),
+    )
+    .expect("stand.toml")
+    .replace("duration_s = 10.0", "duration_s = 0.2");
+    let good = write(&dir, "stand.toml", &stand);
+    let out = dir.join("o");
+    let res = capstep()
+        .args([
+            "sim",
+            good.to_str().expect("path"),
+            "--out",
+            out.to_str().expect("path"),
+            "--lockstep",
+        ])
+        .output()
+        .expect("runs");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(String::from_utf8_lossy(&res.stdout).contains("no fall"));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    for key in [
+        "fell",
+        "contact_force_sum_n",
+        "sim_realtime_factor",
+        "can_frames_rejected",
+    ] {
+        assert!(summary.get(key).is_some(), "{key}");
+    }
+    assert!(out.join("run.mcap").exists());
+    for (text, key) in [
+        (
+            stand.replace("half_width_m = 0.11", "half_width_m = 0.5"),
+            "initial.half_width_m",
+        ),
+        (
+            stand.replace("[script]", "[sim]\ndrives = { kp = -3.0 }\n[script]"),
+            "sim.drives.kp",
+        ),
+        (
+            format!("{stand}\n[[push]]\nforce_n = [1.0, 0.0]\nstart_s = 0.1\nduration_s = 0.1\n"),
+            "push[0].force_n",
+        ),
+        (
+            stand.replace("kind = \"stand\"", "kind = \"dance\""),
+            "script.kind",
+        ),
+    ] {
+        let bad = write(&dir, "bad.toml", &text);
+        let res = capstep()
+            .args([
+                "sim",
+                bad.to_str().expect("path"),
+                "--out",
+                dir.join("b").to_str().expect("path"),
+            ])
+            .output()
+            .expect("runs");
+        assert_eq!(res.status.code(), Some(2), "{key}");
+        let err = String::from_utf8_lossy(&res.stderr);
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+        assert!(
+            err.contains("bad.toml") && err.contains(key),
+            "{key}: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -250,3 +250,76 @@ fn the_drives_watchdog_fires_when_commands_stop() {
     assert!(z1 < z0 - 0.05, "pelvis {z0} -> {z1}");
     assert!(run.summary.ticks == 2000);
 }
+
+#[test]
+fn pushes_and_debris_appear_in_the_recorded_truth() {
+    let scenario = stand_with(
+        1.0,
+        "[[push]]\nforce_n = [0.0, 150.0, 0.0]\nstart_s = 0.3\nduration_s = 0.1\n\n\
+         [[debris]]\nsize_m = [0.2, 0.2, 0.03]\nat_s = 0.5\nposition_m = [0.5, 0.0]\n\n\
+         [[debris]]\nsize_m = [0.1, 0.1, 0.02]\nat_s = 0.6\nunder = \"left\"\noffset_m = [0.3, 0.0]",
+    );
+    let (run, log) = run(&scenario, "events");
+    assert_eq!(run.summary.push_impulses_ns.len(), 1);
+    assert!((run.summary.push_impulses_ns[0] - 15.0).abs() < 1e-9);
+    let truth: Vec<_> = read_topic(&log, &SIM_TRUTH)
+        .expect("truth")
+        .into_iter()
+        .map(|t| t.msg)
+        .collect();
+    let during = |t: f64| {
+        truth
+            .iter()
+            .find(|m| (m.time - t).abs() < 5e-4)
+            .expect("time")
+    };
+    assert_eq!(during(0.25).push_force, [0.0; 3]);
+    assert_eq!(during(0.35).push_force, [0.0, 150.0, 0.0]);
+    assert_eq!(during(0.45).push_force, [0.0; 3]);
+    // The push moved the robot sideways (+y) and it kept standing.
+    assert!(
+        during(0.45).com_velocity[1] > 0.01,
+        "{:?}",
+        during(0.45).com_velocity
+    );
+    assert!(!run.summary.fell);
+    assert_eq!(during(0.45).obstacle_count, 0);
+    assert_eq!(during(0.55).obstacle_count, 1);
+    let end = truth.last().expect("truth");
+    assert_eq!(end.obstacle_count, 2);
+    assert_eq!(end.obstacles[0][..3], [0.2, 0.2, 0.03]);
+    assert!(
+        (end.obstacles[0][3] - 0.5).abs() < 1e-12 && (end.obstacles[0][5] - 0.015).abs() < 1e-12
+    );
+    // The second box went where the left foot was at 0.6 s, 0.3 m ahead of it.
+    let left = during(0.6).sole_position;
+    assert!(
+        (end.obstacles[1][3] - (left[3] + 0.3)).abs() < 0.01,
+        "{:?} vs {left:?}",
+        end.obstacles[1]
+    );
+    assert!((end.obstacles[1][4] - left[4]).abs() < 0.01);
+}
+
+#[test]
+fn realtime_mode_runs_at_the_wall_clock() {
+    let scenario = stand_with(0.5, "");
+    let run = run_sim(
+        &scenario,
+        &SimOptions {
+            lockstep: false,
+            out: out_dir("realtime"),
+        },
+    )
+    .expect("run");
+    let s = &run.summary;
+    assert_eq!(s.mode, "realtime");
+    assert_eq!(s.ticks, 500);
+    // Paced by 1 ms deadlines: about real time, never much faster (this VM may lose a few ms).
+    assert!(
+        s.sim_realtime_factor > 0.5 && s.sim_realtime_factor < 1.05,
+        "{}",
+        s.sim_realtime_factor
+    );
+    assert!(!s.fell);
+}

@@ -62,7 +62,14 @@ pub fn python_packages(dir: &str, import_line: &str, packages: &[&str]) -> Strin
     };
     if !importable() {
         let out = Command::new("python3")
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "--target",
+            ])
             .arg(&deps)
             .args(packages)
             .output()
@@ -72,7 +79,10 @@ pub fn python_packages(dir: &str, import_line: &str, packages: &[&str]) -> Strin
             "pip install {packages:?} failed: {}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(importable(), "`{import_line}` still fails with PYTHONPATH={deps}");
+        assert!(
+            importable(),
+            "`{import_line}` still fails with PYTHONPATH={deps}"
+        );
     }
     deps
 }
