@@ -7,31 +7,9 @@ use capstep_common::footstep::WalkRequest;
 use capstep_common::params::{ParamError, WalkingParams, deserialize_table, parse_toml_table};
 use serde::{Deserialize, Serialize};
 
-/// Longest scenario accepted [s].
-pub const MAX_DURATION_S: f64 = 600.0;
-
-/// Why a scenario was refused. Displayed as one line naming the file and the key.
-#[derive(Debug, thiserror::Error)]
-pub enum ScenarioError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Read {
-        /// Path.
-        file: String,
-        /// OS error.
-        source: std::io::Error,
-    },
-    /// A key is malformed, unknown, missing, or out of range.
-    #[error("{file}: {key}: {message}")]
-    Invalid {
-        /// Path.
-        file: String,
-        /// Dotted key.
-        key: String,
-        /// Why.
-        message: String,
-    },
-}
+/// Longest scenario accepted, and the one-line error of a refused file: shared by every kind of
+/// scenario file.
+pub use capstep_sim::scenario::{MAX_DURATION_S, ScenarioError};
 
 /// A disturbance applied during the run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

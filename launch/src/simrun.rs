@@ -13,9 +13,8 @@ use std::time::{Duration, Instant};
 
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
 use capstep_can::virtual_bus::VirtualCan;
-use capstep_can::{CanBus, CanError, Frame};
+use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
-use capstep_common::params::{ParamError, deserialize_table, parse_toml_table};
 use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SERVO_COMMAND, SIM_TRUTH,
 };
@@ -23,158 +22,15 @@ use capstep_msg::{Header, ServoCommand, Stamped};
 use capstep_record::{Channel, McapLog};
 use capstep_robot::RobotModel;
 use capstep_sim::node::{SimError, SimNode};
-use capstep_sim::params::SimParams;
-use capstep_sim::scenario::{
-    Debris, Initial, Push, WorldEvents, validate_events, validate_initial,
-};
-use capstep_sim::script::{Script, ScriptConfig};
+use capstep_sim::scenario::Wire;
+pub use capstep_sim::scenario::{Faults, SimScenario};
+use capstep_sim::script::Script;
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::{MAX_DURATION_S, ScenarioError};
 use capstep_common::stats::Percentiles;
 
 /// Pelvis height below which the robot counts as fallen [m] (standing: about 0.86 m).
 pub const FALL_PELVIS_HEIGHT_M: f64 = 0.55;
-
-/// Faults put on the wire between the devices and can-io, for testing both ends (all off by
-/// default).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Faults {
-    /// Drop every n-th device frame (0: none).
-    #[serde(default)]
-    pub drop_every_nth_frame: u64,
-    /// Set the last data byte of every n-th device frame to 0xff (0: none).
-    #[serde(default)]
-    pub corrupt_every_nth_frame: u64,
-    /// Give every n-th device frame an id the DBC does not define (0: none).
-    #[serde(default)]
-    pub wrong_id_every_nth_frame: u64,
-    /// Cut the last byte off every n-th device frame (0: none).
-    #[serde(default)]
-    pub truncate_every_nth_frame: u64,
-    /// A drive (URDF joint name) that stops answering ...
-    #[serde(default)]
-    pub silent_drive: Option<String>,
-    /// ... from this time on [s].
-    #[serde(default)]
-    pub silent_from_s: f64,
-    /// can-io stops sending drive commands at this time [s] (the drives' watchdogs fire).
-    #[serde(default)]
-    pub commands_stop_s: Option<f64>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SimScenarioFile {
-    name: String,
-    description: String,
-    duration_s: f64,
-    initial: Initial,
-    script: ScriptConfig,
-    #[serde(default)]
-    sim: toml::Table,
-    #[serde(default)]
-    push: Vec<Push>,
-    #[serde(default)]
-    debris: Vec<Debris>,
-    #[serde(default)]
-    faults: Faults,
-}
-
-/// A `capstep sim` scenario.
-#[derive(Debug, Clone)]
-pub struct SimScenario {
-    /// Name.
-    pub name: String,
-    /// One line.
-    pub description: String,
-    /// Simulated time [s].
-    pub duration_s: f64,
-    /// Initial stance.
-    pub initial: Initial,
-    /// Joint-target script.
-    pub script: ScriptConfig,
-    /// Simulator parameters (defaults with the scenario's `[sim]` overrides).
-    pub params: SimParams,
-    /// Pushes and debris.
-    pub events: WorldEvents,
-    /// Injected faults.
-    pub faults: Faults,
-    /// The file's text (recorded in the log's metadata).
-    pub text: String,
-}
-
-impl SimScenario {
-    /// Reads and validates a scenario file.
-    ///
-    /// # Errors
-    /// [`ScenarioError`] naming the file and the key.
-    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
-            file: file.clone(),
-            source,
-        })?;
-        Self::parse(&text, &file)
-    }
-
-    /// Parses and validates scenario text; `file` names it in errors.
-    ///
-    /// # Errors
-    /// [`ScenarioError`] naming the file and the key.
-    pub fn parse(text: &str, file: &str) -> Result<Self, ScenarioError> {
-        let err = |e: ParamError| {
-            let (key, message) = match e {
-                ParamError::Parse { key, message } => (key, message),
-                ParamError::OutOfRange {
-                    key,
-                    value,
-                    allowed,
-                } => (
-                    key.to_string(),
-                    format!("{value} is out of range, allowed {allowed}"),
-                ),
-                other => (String::new(), other.to_string()),
-            };
-            ScenarioError::Invalid {
-                file: file.to_string(),
-                key,
-                message,
-            }
-        };
-        let raw: SimScenarioFile = parse_toml_table(text)
-            .and_then(deserialize_table)
-            .map_err(err)?;
-        capstep_common::params::range(
-            "duration_s",
-            raw.duration_s,
-            capstep_common::params::Bound::Open(0.0),
-            capstep_common::params::Bound::Closed(MAX_DURATION_S),
-            "s",
-        )
-        .map_err(err)?;
-        validate_initial(&raw.initial).map_err(err)?;
-        raw.script.validate().map_err(err)?;
-        let params = SimParams::with_overrides(&raw.sim).map_err(err)?;
-        let events = WorldEvents {
-            pushes: raw.push,
-            debris: raw.debris,
-        };
-        validate_events(&events, raw.duration_s).map_err(err)?;
-        Ok(Self {
-            name: raw.name,
-            description: raw.description,
-            duration_s: raw.duration_s,
-            initial: raw.initial,
-            script: raw.script,
-            params,
-            events,
-            faults: raw.faults,
-            text: text.to_string(),
-        })
-    }
-}
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -282,34 +138,6 @@ fn output_err(path: &Path, e: impl std::fmt::Display) -> SimRunError {
     }
 }
 
-/// The wire between the devices and can-io: applies the scenario's faults to device frames.
-struct Wire {
-    faults: Faults,
-    count: u64,
-}
-
-impl Wire {
-    fn pass(&mut self, mut f: Frame) -> Option<Frame> {
-        self.count += 1;
-        let hit = |n: u64| n != 0 && self.count.is_multiple_of(n);
-        let fl = &self.faults;
-        if hit(fl.drop_every_nth_frame) {
-            return None;
-        }
-        if hit(fl.corrupt_every_nth_frame) && !f.is_empty() {
-            let n = f.len();
-            f.data_mut()[n - 1] = 0xff;
-        }
-        if hit(fl.wrong_id_every_nth_frame) {
-            f = Frame::from_bytes(0x7f0, f.data())?;
-        }
-        if hit(fl.truncate_every_nth_frame) && !f.is_empty() {
-            f = Frame::from_bytes(f.id(), &f.data()[..f.len() - 1])?;
-        }
-        Some(f)
-    }
-}
-
 fn stamp<T: Stamped>(mut msg: T, tick: u64, seq: &mut u64, lockstep: bool) -> T {
     *seq += 1;
     *msg.header_mut() = Header {
@@ -404,10 +232,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     };
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
-    let mut wire = Wire {
-        faults: scenario.faults.clone(),
-        count: 0,
-    };
+    let mut wire = Wire::new(scenario.faults.clone());
     let mut seq = [0u64; 7];
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);

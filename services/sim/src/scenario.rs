@@ -1,8 +1,41 @@
-//! What a simulation scenario puts into the world: the initial stance, pushes at the pelvis and
-//! debris on the ground, and the simulator's parameter overrides. The TOML sections are parsed by
-//! the scenario files of `capstep sim` and `capstep run` (see the README).
+//! Simulation scenarios (TOML, documented in the README): the initial stance, the joint-target
+//! script, pushes at the pelvis, debris on the ground, the simulator's parameter overrides and the
+//! faults injected on the wire.
 
-use capstep_common::params::{Bound, ParamError, range};
+use std::path::Path;
+
+use capstep_can::Frame;
+use capstep_common::params::{Bound, ParamError, deserialize_table, parse_toml_table, range};
+use serde::{Deserialize, Serialize};
+
+use crate::params::SimParams;
+use crate::script::ScriptConfig;
+
+/// Longest scenario accepted [s].
+pub const MAX_DURATION_S: f64 = 600.0;
+
+/// Why a scenario file was refused. Displayed as one line naming the file and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// Path.
+        file: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// A key is malformed, unknown, missing, or out of range.
+    #[error("{file}: {key}: {message}")]
+    Invalid {
+        /// Path.
+        file: String,
+        /// Dotted key.
+        key: String,
+        /// Why.
+        message: String,
+    },
+}
 
 /// The robot's initial state: standing still, soles flat.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -243,6 +276,180 @@ impl WorldEvents {
             .iter()
             .map(|p| p.force_n.iter().map(|f| f * f).sum::<f64>().sqrt() * p.duration_s)
             .collect()
+    }
+}
+
+/// Faults put on the wire between the devices and can-io, for testing both ends (all off by
+/// default).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Faults {
+    /// Drop every n-th device frame (0: none).
+    #[serde(default)]
+    pub drop_every_nth_frame: u64,
+    /// Set the last data byte of every n-th device frame to 0xff (0: none).
+    #[serde(default)]
+    pub corrupt_every_nth_frame: u64,
+    /// Give every n-th device frame an id the DBC does not define (0: none).
+    #[serde(default)]
+    pub wrong_id_every_nth_frame: u64,
+    /// Cut the last byte off every n-th device frame (0: none).
+    #[serde(default)]
+    pub truncate_every_nth_frame: u64,
+    /// A drive (URDF joint name) that stops answering ...
+    #[serde(default)]
+    pub silent_drive: Option<String>,
+    /// ... from this time on [s].
+    #[serde(default)]
+    pub silent_from_s: f64,
+    /// can-io stops sending drive commands at this time [s] (the drives' watchdogs fire).
+    #[serde(default)]
+    pub commands_stop_s: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SimScenarioFile {
+    name: String,
+    description: String,
+    duration_s: f64,
+    initial: Initial,
+    script: ScriptConfig,
+    #[serde(default)]
+    sim: toml::Table,
+    #[serde(default)]
+    push: Vec<Push>,
+    #[serde(default)]
+    debris: Vec<Debris>,
+    #[serde(default)]
+    faults: Faults,
+}
+
+/// A `capstep sim` scenario.
+#[derive(Debug, Clone)]
+pub struct SimScenario {
+    /// Name.
+    pub name: String,
+    /// One line.
+    pub description: String,
+    /// Simulated time [s].
+    pub duration_s: f64,
+    /// Initial stance.
+    pub initial: Initial,
+    /// Joint-target script.
+    pub script: ScriptConfig,
+    /// Simulator parameters (defaults with the scenario's `[sim]` overrides).
+    pub params: SimParams,
+    /// Pushes and debris.
+    pub events: WorldEvents,
+    /// Injected faults.
+    pub faults: Faults,
+    /// The file's text (recorded in the log's metadata).
+    pub text: String,
+}
+
+impl SimScenario {
+    /// Reads and validates a scenario file.
+    ///
+    /// # Errors
+    /// [`ScenarioError`] naming the file and the key.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        Self::parse(&text, &file)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    ///
+    /// # Errors
+    /// [`ScenarioError`] naming the file and the key.
+    pub fn parse(text: &str, file: &str) -> Result<Self, ScenarioError> {
+        let err = |e: ParamError| {
+            let (key, message) = match e {
+                ParamError::Parse { key, message } => (key, message),
+                ParamError::OutOfRange {
+                    key,
+                    value,
+                    allowed,
+                } => (
+                    key.to_string(),
+                    format!("{value} is out of range, allowed {allowed}"),
+                ),
+                other => (String::new(), other.to_string()),
+            };
+            ScenarioError::Invalid {
+                file: file.to_string(),
+                key,
+                message,
+            }
+        };
+        let raw: SimScenarioFile = parse_toml_table(text)
+            .and_then(deserialize_table)
+            .map_err(err)?;
+        capstep_common::params::range(
+            "duration_s",
+            raw.duration_s,
+            capstep_common::params::Bound::Open(0.0),
+            capstep_common::params::Bound::Closed(MAX_DURATION_S),
+            "s",
+        )
+        .map_err(err)?;
+        validate_initial(&raw.initial).map_err(err)?;
+        raw.script.validate().map_err(err)?;
+        let params = SimParams::with_overrides(&raw.sim).map_err(err)?;
+        let events = WorldEvents {
+            pushes: raw.push,
+            debris: raw.debris,
+        };
+        validate_events(&events, raw.duration_s).map_err(err)?;
+        Ok(Self {
+            name: raw.name,
+            description: raw.description,
+            duration_s: raw.duration_s,
+            initial: raw.initial,
+            script: raw.script,
+            params,
+            events,
+            faults: raw.faults,
+            text: text.to_string(),
+        })
+    }
+}
+
+/// The wire between the devices and can-io: applies the scenario's faults to device frames.
+pub struct Wire {
+    faults: Faults,
+    count: u64,
+}
+
+impl Wire {
+    /// A wire with these faults.
+    pub fn new(faults: Faults) -> Self {
+        Self { faults, count: 0 }
+    }
+
+    /// The frame as it arrives, or None if it is lost.
+    pub fn pass(&mut self, mut f: Frame) -> Option<Frame> {
+        self.count += 1;
+        let hit = |n: u64| n != 0 && self.count.is_multiple_of(n);
+        let fl = &self.faults;
+        if hit(fl.drop_every_nth_frame) {
+            return None;
+        }
+        if hit(fl.corrupt_every_nth_frame) && !f.is_empty() {
+            let n = f.len();
+            f.data_mut()[n - 1] = 0xff;
+        }
+        if hit(fl.wrong_id_every_nth_frame) {
+            f = Frame::from_bytes(0x7f0, f.data())?;
+        }
+        if hit(fl.truncate_every_nth_frame) && !f.is_empty() {
+            f = Frame::from_bytes(f.id(), &f.data()[..f.len() - 1])?;
+        }
+        Some(f)
     }
 }
 
