@@ -36,6 +36,12 @@ pub enum NodeKind {
     Servo,
     /// The pattern generator.
     PatternGen,
+    /// can-io (`[--socketcan]`).
+    CanIo,
+    /// The simulated robot (`--scenario FILE`).
+    Sim,
+    /// Scripted servo commands (`--scenario FILE`).
+    Script,
 }
 
 impl NodeKind {
@@ -46,6 +52,9 @@ impl NodeKind {
             NodeKind::Recorder => "recorder",
             NodeKind::Servo => "servo",
             NodeKind::PatternGen => "pattern-gen",
+            NodeKind::CanIo => "can-io",
+            NodeKind::Sim => "sim",
+            NodeKind::Script => "script",
         }
     }
 }
@@ -70,7 +79,8 @@ pub struct ProcessSpec {
     pub name: String,
     /// The node program.
     pub node: NodeKind,
-    /// Its arguments; `{out}` is replaced by the output directory.
+    /// Its arguments; `{out}` is replaced by the output directory, `{profile_dir}` by the
+    /// directory of the profile file.
     #[serde(default)]
     pub args: Vec<String>,
     /// What to do when it exits.
@@ -261,6 +271,9 @@ fn spawn(
         message: e.to_string(),
     })?;
     let out_s = out.display().to_string();
+    let profile_dir = profile_file
+        .parent()
+        .map_or_else(|| ".".to_string(), |d| d.display().to_string());
     let ready = out.join("ready").join(&spec.name);
     let _ = std::fs::remove_file(&ready);
     if spec.wait_ready {
@@ -272,7 +285,10 @@ fn spawn(
     let mut cmd = Command::new(exe);
     cmd.arg("node")
         .arg(spec.node.name())
-        .args(spec.args.iter().map(|a| a.replace("{out}", &out_s)))
+        .args(spec.args.iter().map(|a| {
+            a.replace("{out}", &out_s)
+                .replace("{profile_dir}", &profile_dir)
+        }))
         .env("CAPSTEP_PROCESS", &spec.name);
     if spec.wait_ready {
         cmd.env(capstep_bus::ENV_READY_FILE, &ready);

@@ -243,3 +243,52 @@ fn a_bad_profile_names_the_key_and_exits_2() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
+    let out = temp_dir("sim-stand");
+    let res = launch(
+        &profile("sim-stand.toml"),
+        &["--duration", "3", "--out", out.to_str().expect("utf8")],
+    );
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    // can-io publishes what the simulator answers over the virtual CAN bus, every tick.
+    let joints = assert_contiguous!(&log, topics::SENSORS_JOINTS, 1500);
+    assert_contiguous!(&log, topics::SENSORS_IMU, 1500);
+    assert_contiguous!(&log, topics::SENSORS_FT, 1500);
+    let truth = read_topic(&log, &topics::SIM_TRUTH).expect("truth");
+    // One physics step per sync frame: as many as can-io's cycles (realtime on a shared machine:
+    // a late answer arrives a cycle late, but none is skipped).
+    assert!(
+        truth.len() + 20 >= joints,
+        "{} truth samples for {joints} joint samples",
+        truth.len()
+    );
+    assert!(
+        truth
+            .windows(2)
+            .all(|w| w[1].msg.header.tick > w[0].msg.header.tick)
+    );
+    // Standing on the drives: the soles carry the weight at the end, nothing else touches.
+    let end = truth.last().expect("truth").msg;
+    let load = end.sole_force[2] + end.sole_force[5];
+    assert!(
+        (load - 83.0 * 9.81).abs() < 0.05 * 83.0 * 9.81,
+        "load {load} N"
+    );
+    assert!(end.base_position[2] > 0.8 && !end.other_contact, "{end:?}");
+    let status = read_topic(&log, &topics::CAN_STATUS).expect("status");
+    let st = status.last().expect("status").msg;
+    assert_eq!(st.unknown_id + st.wrong_length + st.out_of_range, 0);
+    let prefix = report(&out)["bus_prefix"]
+        .as_str()
+        .expect("prefix")
+        .to_string();
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -29,6 +29,8 @@ pub struct Drive {
     lower: f64,
     upper: f64,
     command: Option<DriveCommand>,
+    /// A command arrived since the last sync.
+    new_command: bool,
     last_command_tick: Option<u64>,
     mode: DriveMode,
     faults: u8,
@@ -45,6 +47,7 @@ impl Drive {
             lower,
             upper,
             command: None,
+            new_command: false,
             last_command_tick: None,
             mode: DriveMode::Damped,
             faults: 0,
@@ -53,10 +56,11 @@ impl Drive {
         }
     }
 
-    /// A command arrived at `tick`. After a watchdog fault the drive stays damped until it is
-    /// reset by a command in [`DriveMode::Off`]: it never jumps back to a stale target by itself.
-    pub fn on_command(&mut self, c: DriveCommand, tick: u64) {
-        self.last_command_tick = Some(tick);
+    /// A command arrived; the drive latches it at the next sync. After a watchdog fault the drive
+    /// stays damped until it is reset by a command in [`DriveMode::Off`]: it never jumps back to
+    /// a stale target by itself.
+    pub fn on_command(&mut self, c: DriveCommand) {
+        self.new_command = true;
         if self.faults & FAULT_WATCHDOG != 0 {
             if c.mode == DriveMode::Off {
                 self.faults &= !FAULT_WATCHDOG;
@@ -68,8 +72,11 @@ impl Drive {
         self.command = Some(c);
     }
 
-    /// The torque for this tick from the joint's position and velocity [N m].
+    /// The torque for sync tick `tick` from the joint's position and velocity [N m].
     pub fn torque(&mut self, q: f64, qd: f64, tick: u64) -> f64 {
+        if std::mem::take(&mut self.new_command) {
+            self.last_command_tick = Some(tick);
+        }
         let silent = self
             .last_command_tick
             .is_none_or(|t| tick.saturating_sub(t) > u64::from(self.params.watchdog_ms));
@@ -169,9 +176,9 @@ mod tests {
     fn position_loop_limits_torque() {
         let mut d = drive();
         assert_eq!(d.torque(0.0, 1.0, 0), -20.0, "damped before any command");
-        d.on_command(cmd(DriveMode::Position, 0.05), 1);
+        d.on_command(cmd(DriveMode::Position, 0.05));
         assert!((d.torque(0.0, 0.0, 1) - 50.0).abs() < 1e-9);
-        d.on_command(cmd(DriveMode::Position, 0.5), 2);
+        d.on_command(cmd(DriveMode::Position, 0.5));
         assert_eq!(d.torque(0.0, 0.0, 2), 100.0);
         assert_ne!(d.faults() & FAULT_TORQUE_LIMIT, 0);
     }
@@ -179,23 +186,25 @@ mod tests {
     #[test]
     fn watchdog_damps_and_latches_until_reset() {
         let mut d = drive();
-        d.on_command(cmd(DriveMode::Position, 0.1), 0);
-        assert!(d.torque(0.0, 0.0, 20) > 0.0, "within the watchdog time");
+        // Latched at the sync of tick 1000 (bus ticks are absolute).
+        d.on_command(cmd(DriveMode::Position, 0.1));
+        assert!(d.torque(0.0, 0.0, 1000) > 0.0);
+        assert!(d.torque(0.0, 0.0, 1020) > 0.0, "within the watchdog time");
         assert_eq!(
-            d.torque(0.0, 2.0, 21),
+            d.torque(0.0, 2.0, 1021),
             -40.0,
             "damped after 20 ms of silence"
         );
         assert_eq!(d.feedback(0.0, 2.0).state, DriveMode::Fault);
-        d.on_command(cmd(DriveMode::Position, 0.1), 22);
+        d.on_command(cmd(DriveMode::Position, 0.1));
         assert_eq!(
-            d.torque(0.0, 0.0, 22),
+            d.torque(0.0, 0.0, 1022),
             0.0,
-            "still damped: a position command does not clear it"
+            "a position command does not clear it"
         );
-        d.on_command(cmd(DriveMode::Off, 0.0), 23);
-        d.on_command(cmd(DriveMode::Position, 0.1), 24);
-        assert!(d.torque(0.0, 0.0, 24) > 0.0, "reset by Off, then follows");
+        d.on_command(cmd(DriveMode::Off, 0.0));
+        d.on_command(cmd(DriveMode::Position, 0.1));
+        assert!(d.torque(0.0, 0.0, 1024) > 0.0, "reset by Off, then follows");
         assert_eq!(d.faults() & FAULT_WATCHDOG, 0);
     }
 }

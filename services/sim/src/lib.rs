@@ -6,12 +6,14 @@
 //! - [`node::SimNode`]: the robot as a node on its bus (frames in, frames out).
 //! - [`scenario`]: initial state, pushes, debris; [`params`]: the documented defaults.
 //! - [`script::Script`]: open-loop joint targets (stand, step in place).
+//! - [`shell`]: the `sim` and `script` processes.
 
 pub mod drive;
 pub mod node;
 pub mod params;
 pub mod scenario;
 pub mod script;
+pub mod shell;
 mod world;
 
 pub use world::{Obstacle, SensorReadout, Truth, World, WorldError, WorldOptions};

@@ -181,8 +181,7 @@ impl SimNode {
                 Some(tick)
             }
             Ok(Decoded::Command { joint, command }) => {
-                let now = self.last_tick.map_or(0, |t| t + 1);
-                self.drives[joint].on_command(command, now);
+                self.drives[joint].on_command(command);
                 None
             }
             Ok(_) => {

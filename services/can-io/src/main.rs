@@ -1,0 +1,6 @@
+//! `capstep-can-io`: can-io on the bus named by the environment.
+
+fn main() -> std::process::ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    capstep_can_io::main_from_args(&args)
+}

@@ -1,0 +1,6 @@
+//! `capstep-sim`: the simulated robot on the bus named by the environment.
+
+fn main() -> std::process::ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    capstep_sim::shell::sim_main(&args)
+}

@@ -1,0 +1,178 @@
+//! The simulator and script processes.
+//!
+//! `sim`: the robot on the launch's virtual CAN bus, paced by the bus: it steps when can-io's sync
+//! frame arrives (realtime mode) and publishes the ground truth. `script`: the scenario's joint
+//! targets as the servo's commands, at 1 kHz (open-loop tests without a walking controller).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS};
+use capstep_can::dbc::Dbc;
+use capstep_can::load::Layout;
+use capstep_can::virtual_bus::VirtualCan;
+use capstep_can::{CanBus, CanError};
+use capstep_msg::{ServoCommand, topics};
+use capstep_robot::RobotModel;
+
+use crate::node::{SimError, SimNode};
+use crate::scenario::{ScenarioError, SimScenario, Wire};
+use crate::script::Script;
+
+/// Why a process stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The scenario file.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The simulated robot.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The topic bus.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// A CAN channel.
+    #[error(transparent)]
+    Can(#[from] CanError),
+    /// The robot model.
+    #[error(transparent)]
+    Model(#[from] capstep_robot::ModelError),
+    /// The script's postures.
+    #[error("script: {0}")]
+    Script(#[from] capstep_robot::LegIkError),
+}
+
+/// Runs the simulator until asked to stop: waits for sync frames, steps, answers.
+pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
+    let model = RobotModel::builtin()?;
+    let mut sim = SimNode::new(
+        &model,
+        scenario.params,
+        &scenario.initial,
+        scenario.events.clone(),
+    )?;
+    let dbc = Dbc::parse(capstep_can::ROBOT_DBC).map_err(SimError::from)?;
+    let layout = Layout::robot(&dbc).map_err(SimError::from)?;
+    let mut channels = Vec::new();
+    for c in &layout.channels {
+        channels.push(VirtualCan::open(bus, &c.name)?);
+    }
+    let mut truth = bus.publisher(&topics::SIM_TRUTH)?;
+    let mut wire = Wire::new(scenario.faults.clone());
+    let silent = scenario
+        .faults
+        .silent_drive
+        .as_deref()
+        .and_then(|n| model.dof(n));
+    capstep_bus::signal_ready();
+    let mut out = Vec::new();
+    while bus.wait(Duration::ZERO) {
+        // Each sync frame arrives on every channel; a late simulator may find several ticks.
+        let mut syncs = Vec::new();
+        for ch in channels.iter_mut() {
+            while let Some(f) = ch.try_recv()? {
+                if let Some(t) = sim.handle(&f)
+                    && !syncs.contains(&t)
+                {
+                    syncs.push(t);
+                }
+            }
+        }
+        if syncs.is_empty() {
+            // Nothing to do until the next sync: a short sleep keeps a core free.
+            std::thread::sleep(Duration::from_micros(50));
+            continue;
+        }
+        syncs.sort_unstable();
+        // Catch up: one physics step per tick, so simulated time keeps to the bus's.
+        for tick in syncs {
+            let t = sim.world().time();
+            sim.silenced.drives = silent
+                .filter(|_| t >= scenario.faults.silent_from_s)
+                .into_iter()
+                .collect();
+            out.clear();
+            sim.cycle(tick, &mut out);
+            for (c, f) in &out {
+                if let Some(f) = wire.pass(*f) {
+                    channels[*c].send(&f)?;
+                }
+            }
+            truth.publish(tick, sim.truth())?;
+        }
+    }
+    Ok(())
+}
+
+/// Publishes the scenario's script as servo commands at 1 kHz until asked to stop.
+pub fn run_script(bus: &Bus, config: &BusConfig, scenario: &SimScenario) -> Result<(), RunError> {
+    let model = RobotModel::builtin()?;
+    let script = Script::new(
+        &model,
+        scenario.script,
+        scenario.initial.com_height_m,
+        scenario.initial.half_width_m,
+    )?;
+    let mut commands = bus.publisher(&topics::SERVO_COMMAND)?;
+    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
+    let start = config.tick_now();
+    while bus.wait(Duration::ZERO) {
+        let tick = lp.wait();
+        let (q, qd) = script.targets(tick.saturating_sub(start) as f64 * 1e-3)?;
+        let mut cmd = ServoCommand {
+            count: q.len() as u32,
+            mode: 1,
+            ..ServoCommand::default()
+        };
+        cmd.position[..q.len()].copy_from_slice(&q);
+        cmd.velocity[..qd.len()].copy_from_slice(&qd);
+        commands.publish(tick, cmd)?;
+    }
+    Ok(())
+}
+
+fn main_with(
+    name: &str,
+    args: &[String],
+    f: impl FnOnce(&Bus, &BusConfig, &SimScenario) -> Result<(), RunError>,
+) -> ExitCode {
+    let scenario = match args {
+        [flag, file] if flag == "--scenario" => PathBuf::from(file),
+        _ => {
+            eprintln!("{name}: usage: {name} --scenario FILE.toml");
+            return ExitCode::from(2);
+        }
+    };
+    let scenario = match SimScenario::load(&scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let Some(cfg) = BusConfig::from_env() else {
+        eprintln!("{name}: no bus in the environment: start it with capstep launch");
+        return ExitCode::from(2);
+    };
+    match Bus::open(&cfg, name)
+        .map_err(RunError::from)
+        .and_then(|bus| f(&bus, &cfg, &scenario))
+    {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `capstep node sim --scenario FILE.toml`.
+pub fn sim_main(args: &[String]) -> ExitCode {
+    main_with("sim", args, |bus, _, s| run_sim(bus, s))
+}
+
+/// `capstep node script --scenario FILE.toml`.
+pub fn script_main(args: &[String]) -> ExitCode {
+    main_with("script", args, run_script)
+}
