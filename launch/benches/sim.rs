@@ -130,13 +130,16 @@ fn main() {
     let mut node = CanIoNode::new(&names).expect("can-io");
     let per_tick = frames.len() / 2000;
     let mut rates = Vec::new();
+    let mut cycles = Vec::new();
     for _ in 0..20 {
         let t0 = Instant::now();
         for chunk in frames.chunks(per_tick.max(1)) {
+            let c0 = Instant::now();
             for (c, f) in chunk {
                 node.receive(*c, f);
             }
             std::hint::black_box(node.finish_cycle());
+            cycles.push(c0.elapsed().as_secs_f64() * 1e6);
         }
         rates.push(frames.len() as f64 / t0.elapsed().as_secs_f64() / 1e6);
     }
@@ -145,6 +148,7 @@ fn main() {
         "Mframe/s",
         rates,
     );
+    row(&format!("can-io cycle, {per_tick} frames in to samples out"), "us", cycles);
     row(
         "virtual CAN frame latency, thread to thread",
         "us",
