@@ -148,7 +148,11 @@ fn main() {
         "Mframe/s",
         rates,
     );
-    row(&format!("can-io cycle, {per_tick} frames in to samples out"), "us", cycles);
+    row(
+        &format!("can-io cycle, {per_tick} frames in to samples out"),
+        "us",
+        cycles,
+    );
     row(
         "virtual CAN frame latency, thread to thread",
         "us",

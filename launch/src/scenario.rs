@@ -4,7 +4,7 @@ use std::path::Path;
 
 use capstep_common::Axis;
 use capstep_common::footstep::WalkRequest;
-use capstep_common::params::{ParamError, WalkingParams, deserialize_table, parse_toml_table};
+use capstep_common::params::{WalkingParams, deserialize_table, parse_toml_table};
 use serde::{Deserialize, Serialize};
 
 /// Longest scenario accepted, and the one-line error of a refused file: shared by every kind of
@@ -117,11 +117,7 @@ pub struct Scenario {
 impl Scenario {
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
-            file: file.clone(),
-            source,
-        })?;
+        let (text, file) = capstep_sim::scenario::read_scenario_text(path)?;
         Self::parse(&text, &file)
     }
 
@@ -132,25 +128,11 @@ impl Scenario {
             key,
             message,
         };
-        let parse_err = |e: ParamError| match e {
-            ParamError::Parse { key, message } => invalid(key, message),
-            other => invalid(String::new(), other.to_string()),
-        };
         let raw: ScenarioFile = parse_toml_table(text)
             .and_then(deserialize_table)
-            .map_err(parse_err)?;
-        let params = WalkingParams::with_overrides(&raw.params).map_err(|e| match e {
-            ParamError::Parse { key, message } => invalid(format!("params.{key}"), message),
-            ParamError::OutOfRange {
-                key,
-                value,
-                allowed,
-            } => invalid(
-                format!("params.{key}"),
-                format!("{value} is outside the allowed range {allowed}"),
-            ),
-            ParamError::Inconsistent { key, reason } => invalid(format!("params.{key}"), reason),
-        })?;
+            .map_err(|e| ScenarioError::param(file, "", e))?;
+        let params = WalkingParams::with_overrides(&raw.params)
+            .map_err(|e| ScenarioError::param(file, "params.", e))?;
         if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= MAX_DURATION_S)
         {
             return Err(invalid(

@@ -278,25 +278,21 @@ mod tests {
     use super::*;
     use capstep_can::protocol::{DriveFeedback, LEFT};
 
-    const JOINTS: [&str; 13] = [
-        "r_hip_yaw",
-        "r_hip_roll",
-        "r_hip_pitch",
-        "r_knee",
-        "r_ankle_pitch",
-        "r_ankle_roll",
-        "l_hip_yaw",
-        "l_hip_roll",
-        "l_hip_pitch",
-        "l_knee",
-        "l_ankle_pitch",
-        "l_ankle_roll",
-        "waist_yaw",
-    ];
+    /// The robot's joints, in dof order.
+    fn joint_names() -> Vec<String> {
+        let model = capstep_robot::RobotModel::builtin().expect("model");
+        model.joints().map(|j| j.name.clone()).collect()
+    }
+
+    fn node() -> CanIoNode {
+        let names = joint_names();
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        CanIoNode::new(&names).expect("can-io")
+    }
 
     /// Every device's frames of one cycle, with counters `k`.
     fn devices(p: &Protocol, k: u8) -> Vec<Frame> {
-        let mut f: Vec<Frame> = (0..JOINTS.len())
+        let mut f: Vec<Frame> = (0..p.joints())
             .map(|j| {
                 p.feedback(
                     j,
@@ -322,7 +318,7 @@ mod tests {
 
     #[test]
     fn a_complete_cycle_gives_fresh_samples_and_counts_nothing() {
-        let mut node = CanIoNode::new(&JOINTS).expect("can-io");
+        let mut node = node();
         let cmd = ServoCommand {
             count: 13,
             mode: 1,
@@ -357,7 +353,7 @@ mod tests {
 
     #[test]
     fn bad_and_missing_frames_are_counted_and_never_fresh() {
-        let mut node = CanIoNode::new(&JOINTS).expect("can-io");
+        let mut node = node();
         let p = node.protocol.clone();
         let mut frames = devices(&p, 1);
         for f in &frames {
@@ -367,19 +363,27 @@ mod tests {
         frames = devices(&p, 3); // counter jumps by 2: one frame of each device lost
         // The knee's feedback dropped, the IMU gyro mis-sized, an unknown id, the waist
         // feedback corrupted into an undefined state.
-        frames.remove(3);
+        let model = capstep_robot::RobotModel::builtin().expect("model");
+        let knee = model.dof("r_knee").expect("knee");
+        let waist_dof = model.dof("waist_yaw").expect("waist");
+        let hip = model.dof("r_hip_yaw").expect("hip");
+        frames.remove(knee);
         let gyro = frames.iter().position(|f| f.id() == 0x50).expect("gyro");
         frames[gyro] = Frame::from_bytes(0x50, &frames[gyro].data()[..5]).expect("short");
         frames.push(Frame::new(0x7aa, 8));
-        let waist = frames.iter().position(|f| f.id() == 0x18c).expect("waist");
+        let waist_id = p.dbc().by_name("JOINT_FB_WAIST_YAW").expect("waist").id;
+        let waist = frames
+            .iter()
+            .position(|f| f.id() == waist_id)
+            .expect("waist");
         frames[waist].data_mut()[7] = 0xff;
         for f in &frames {
             node.receive(1, f);
         }
         let o = node.finish_cycle();
-        assert!(!o.joints.fresh[3], "knee not fresh");
-        assert!(!o.joints.fresh[12], "corrupted waist not fresh");
-        assert!(o.joints.fresh[0]);
+        assert!(!o.joints.fresh[knee], "knee not fresh");
+        assert!(!o.joints.fresh[waist_dof], "corrupted waist not fresh");
+        assert!(o.joints.fresh[hip]);
         assert!(o.imu.is_none(), "incomplete IMU not published");
         assert!(o.ft.is_some());
         let s = o.status;
@@ -394,7 +398,7 @@ mod tests {
 
     #[test]
     fn no_command_no_drive_frames_and_wrong_counts_are_refused() {
-        let mut node = CanIoNode::new(&JOINTS).expect("can-io");
+        let mut node = node();
         let mut out = Vec::new();
         node.start_cycle(1, None, &mut out);
         assert_eq!(out.len(), 3, "sync only: the drives' watchdogs take over");

@@ -37,6 +37,48 @@ pub enum ScenarioError {
     },
 }
 
+impl ScenarioError {
+    /// The error of `file` for a refused parameter; `prefix` is the table the parameters sit in
+    /// within the file ("" at the top, "params." for an overrides table).
+    pub fn param(file: &str, prefix: &str, e: ParamError) -> Self {
+        let (key, message) = match e {
+            ParamError::Parse { key, message } => (key, message),
+            ParamError::OutOfRange {
+                key,
+                value,
+                allowed,
+            } => (
+                key.to_string(),
+                format!("{value} is outside the allowed range {allowed}"),
+            ),
+            ParamError::Inconsistent { key, reason } => (key.to_string(), reason),
+        };
+        let key = if prefix.is_empty() || key.is_empty() {
+            key
+        } else {
+            format!("{prefix}{key}")
+        };
+        Self::Invalid {
+            file: file.to_string(),
+            key,
+            message,
+        }
+    }
+}
+
+/// The text of a scenario file and its name for errors.
+///
+/// # Errors
+/// [`ScenarioError::Read`].
+pub fn read_scenario_text(path: &Path) -> Result<(String, String), ScenarioError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+        file: file.clone(),
+        source,
+    })?;
+    Ok((text, file))
+}
+
 /// The robot's initial state: standing still, soles flat.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
@@ -354,11 +396,7 @@ impl SimScenario {
     /// # Errors
     /// [`ScenarioError`] naming the file and the key.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
-            file: file.clone(),
-            source,
-        })?;
+        let (text, file) = read_scenario_text(path)?;
         Self::parse(&text, &file)
     }
 
@@ -367,25 +405,7 @@ impl SimScenario {
     /// # Errors
     /// [`ScenarioError`] naming the file and the key.
     pub fn parse(text: &str, file: &str) -> Result<Self, ScenarioError> {
-        let err = |e: ParamError| {
-            let (key, message) = match e {
-                ParamError::Parse { key, message } => (key, message),
-                ParamError::OutOfRange {
-                    key,
-                    value,
-                    allowed,
-                } => (
-                    key.to_string(),
-                    format!("{value} is out of range, allowed {allowed}"),
-                ),
-                other => (String::new(), other.to_string()),
-            };
-            ScenarioError::Invalid {
-                file: file.to_string(),
-                key,
-                message,
-            }
-        };
+        let err = |e: ParamError| ScenarioError::param(file, "", e);
         let raw: SimScenarioFile = parse_toml_table(text)
             .and_then(deserialize_table)
             .map_err(err)?;
