@@ -13,7 +13,7 @@ use capstep_msg::topics;
 use capstep_msg::{Imu, ServoStatus};
 use capstep_record::read_topic;
 
-#[path = "../tests/support/mod.rs"]
+#[path = "../../tests/tests/support/mod.rs"]
 mod support;
 
 fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {

@@ -1,6 +1,7 @@
 //! The `capstep` command's library: scenario files, the offline closed loop of `capstep pattern`,
 //! and the files it writes.
 
+pub mod cli;
 pub mod launcher;
 pub mod offline;
 pub mod plot;

@@ -115,6 +115,7 @@ pub fn run_script(bus: &Bus, config: &BusConfig, scenario: &SimScenario) -> Resu
         scenario.initial.half_width_m,
     )?;
     let mut commands = bus.publisher(&topics::SERVO_COMMAND)?;
+    capstep_bus::realtime_setup_from_env();
     let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
     let start = config.tick_now();
     while bus.wait(Duration::ZERO) {

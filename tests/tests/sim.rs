@@ -11,7 +11,7 @@ use capstep_record::read_topic;
 
 fn scenario_file(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
+        .join("../launch/scenarios")
         .join(name)
 }
 

@@ -16,9 +16,10 @@ use capstep_record::read_topic;
 #[test]
 fn cantools_decodes_recorded_frames_to_the_same_values() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(root.join("scenarios/step-in-place-open-loop.toml"))
-        .expect("scenario")
-        .replace("duration_s = 12.0", "duration_s = 0.3");
+    let text =
+        std::fs::read_to_string(root.join("../launch/scenarios/step-in-place-open-loop.toml"))
+            .expect("scenario")
+            .replace("duration_s = 12.0", "duration_s = 0.3");
     let scenario = SimScenario::parse(&text, "step").expect("scenario");
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cantools-run");
     let run = run_sim(

@@ -32,7 +32,7 @@ fn run_group(name: &str, stall: &str, seconds: f64, kill_after: Option<f64>) -> 
         support::chain_profile("servo-indep", &pattern_gen),
     )
     .expect("profile");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("launch")
         .arg(&profile)
         .args(["--duration", &seconds.to_string(), "--out"])

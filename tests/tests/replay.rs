@@ -11,7 +11,7 @@ mod support;
 use capstep_record::{McapLog, read_topic};
 
 fn capstep() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_capstep"))
+    Command::new(env!("CARGO_BIN_EXE_capstep-it"))
 }
 
 fn record(dir: &Path) -> PathBuf {

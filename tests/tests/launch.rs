@@ -16,12 +16,12 @@ fn temp_dir(name: &str) -> PathBuf {
 
 fn profile(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("profiles")
+        .join("../launch/profiles")
         .join(name)
 }
 
 fn launch(profile: &Path, extra: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_capstep"))
+    Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("launch")
         .arg(profile)
         .args(extra)
@@ -196,7 +196,7 @@ fn a_process_that_keeps_failing_is_restarted_then_given_up() {
 #[test]
 fn sigterm_shuts_the_group_down_in_order() {
     let dir = temp_dir("term");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("launch")
         .arg(profile("mock-all.toml"))
         .args(["--out", dir.to_str().expect("utf8")])
@@ -274,14 +274,29 @@ fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
             .windows(2)
             .all(|w| w[1].msg.header.tick > w[0].msg.header.tick)
     );
-    // Standing on the drives: the soles carry the weight at the end, nothing else touches.
-    let end = truth.last().expect("truth").msg;
-    let load = end.sole_force[2] + end.sole_force[5];
+    // Standing on the drives from 1 s to 2 s of simulated time (the group's shutdown stops the
+    // script first, after which the drives' watchdogs let the robot sink): the soles carry the
+    // weight, nothing else touches.
+    let window: Vec<_> = truth
+        .iter()
+        .map(|t| t.msg)
+        .filter(|t| t.time >= 1.0 && t.time < 2.0)
+        .collect();
+    assert!(window.len() > 500, "{} samples in the window", window.len());
+    let load = window
+        .iter()
+        .map(|t| t.sole_force[2] + t.sole_force[5])
+        .sum::<f64>()
+        / window.len() as f64;
     assert!(
-        (load - 83.0 * 9.81).abs() < 0.05 * 83.0 * 9.81,
+        (load - 83.0 * 9.81).abs() < 0.02 * 83.0 * 9.81,
         "load {load} N"
     );
-    assert!(end.base_position[2] > 0.8 && !end.other_contact, "{end:?}");
+    assert!(
+        window
+            .iter()
+            .all(|t| t.base_position[2] > 0.8 && !t.other_contact)
+    );
     let status = read_topic(&log, &topics::CAN_STATUS).expect("status");
     let st = status.last().expect("status").msg;
     assert_eq!(st.unknown_id + st.wrong_length + st.out_of_range, 0);

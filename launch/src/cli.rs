@@ -1,0 +1,416 @@
+//! `capstep`: the project's command line (the binary is a thin shell around [`main_from_args`]).
+//!
+//! ```text
+//! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+//! capstep sim SCENARIO.toml --out DIR [--lockstep]
+//! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
+//! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script ARGS...      (what a launch runs in each process)
+//! capstep replay --node servo|pattern-gen FILE.mcap
+//! capstep replay FILE.mcap --topics TOPIC,... [--speed X]
+//! ```
+//! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use crate::scenario::Scenario;
+
+const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+       capstep sim SCENARIO.toml --out DIR [--lockstep]
+       capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
+       capstep node mock|recorder|servo|pattern-gen|can-io|sim|script ARGS...
+       capstep replay --node servo|pattern-gen FILE.mcap
+       capstep replay FILE.mcap --topics TOPIC,... [--speed X]";
+
+struct PatternArgs {
+    scenario: PathBuf,
+    out: PathBuf,
+    dump: Option<PathBuf>,
+}
+
+fn parse_pattern(args: &[String]) -> Result<PatternArgs, String> {
+    let mut scenario = None;
+    let mut out = None;
+    let mut dump = None;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => out = Some(PathBuf::from(it.next().ok_or("--out needs a directory")?)),
+            "--dump-qp" => dump = Some(PathBuf::from(it.next().ok_or("--dump-qp needs a file")?)),
+            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
+            s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
+            s => return Err(format!("unexpected argument {s}")),
+        }
+    }
+    Ok(PatternArgs {
+        scenario: scenario.ok_or("missing SCENARIO.toml")?,
+        out: out.ok_or("missing --out DIR")?,
+        dump,
+    })
+}
+
+fn pattern(args: &[String]) -> ExitCode {
+    let args = match parse_pattern(args) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("capstep pattern: {e}\n{USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    let scenario = match Scenario::load(&args.scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("capstep pattern: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match crate::run_pattern(&scenario, &args.out, args.dump.as_deref()) {
+        Ok(run) => {
+            let s = &run.summary;
+            println!("scenario      {}", s.scenario);
+            println!(
+                "outcome       {}",
+                match s.fell_at_s {
+                    Some(t) => format!("FELL at {t:.2} s (capture point no longer capturable)"),
+                    None => "recovered / no fall".to_string(),
+                }
+            );
+            println!("simulated     {:.2} s, {} ticks", s.simulated_s, s.ticks);
+            println!(
+                "max CP error  x {:.3} m, y {:.3} m",
+                s.max_cp_error_m[0], s.max_cp_error_m[1]
+            );
+            println!(
+                "max footstep adjustment  x {:.3} m, y {:.3} m",
+                s.footstep_adjustment_max_m[0], s.footstep_adjustment_max_m[1]
+            );
+            println!(
+                "ZMP outside allowed region  {:.2e} m; outside soles {:.2e} m",
+                s.max_zmp_violation_m, s.max_support_violation_m
+            );
+            println!(
+                "MPC tick      median {:.0} us, p99 {:.0} us, max {:.0} us; QP failures {}",
+                s.mpc_solve_us.median, s.mpc_solve_us.p99, s.mpc_solve_us.max, s.qp_failures
+            );
+            println!("output        {}", args.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("capstep pattern: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn sim(args: &[String]) -> ExitCode {
+    use crate::simrun::{SimOptions, SimScenario, run_sim};
+    let mut scenario = None;
+    let mut out = None;
+    let mut lockstep = false;
+    let mut it = args.iter();
+    let usage = |e: &str| {
+        eprintln!("capstep sim: {e}\n{USAGE}");
+        ExitCode::from(2)
+    };
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => match it.next() {
+                Some(d) => out = Some(PathBuf::from(d)),
+                None => return usage("--out needs a directory"),
+            },
+            "--lockstep" => lockstep = true,
+            s if s.starts_with('-') => return usage(&format!("unknown option {s}")),
+            s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
+            s => return usage(&format!("unexpected argument {s}")),
+        }
+    }
+    let (Some(scenario), Some(out)) = (scenario, out) else {
+        return usage("needs SCENARIO.toml and --out DIR");
+    };
+    let scenario = match SimScenario::load(&scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("capstep sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run_sim(
+        &scenario,
+        &SimOptions {
+            lockstep,
+            out: out.clone(),
+        },
+    ) {
+        Ok(run) => {
+            let s = &run.summary;
+            println!("scenario      {} ({})", s.scenario, s.mode);
+            println!(
+                "outcome       {}",
+                match s.fell_at_s {
+                    Some(t) => format!("FELL at {t:.2} s"),
+                    None => "no fall".into(),
+                }
+            );
+            println!(
+                "contact force {:.1} N over the last second (m g = {:.1} N)",
+                s.contact_force_sum_n, s.weight_n
+            );
+            println!(
+                "bus           {} frames rejected, {} missing, {} counter gaps; sample gaps joints/imu/ft {:?}",
+                s.can_frames_rejected, s.can_frames_missing, s.can_counter_gaps, s.sample_gaps
+            );
+            println!(
+                "speed         {:.1}x real time; tick median {:.0} us, p99 {:.0} us",
+                s.sim_realtime_factor, s.tick_us.median, s.tick_us.p99
+            );
+            println!("output        {}", run.mcap.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("capstep sim: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn launch(args: &[String]) -> ExitCode {
+    use crate::launcher::{self, Profile};
+    let mut profile = None;
+    let mut duration = None;
+    let mut out = None;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--duration" => match it.next().and_then(|d| d.parse::<f64>().ok()) {
+                Some(d) if d.is_finite() && d > 0.0 => {
+                    duration = Some(std::time::Duration::from_secs_f64(d))
+                }
+                _ => {
+                    eprintln!(
+                        "capstep launch: --duration needs a positive number of seconds\n{USAGE}"
+                    );
+                    return ExitCode::from(2);
+                }
+            },
+            "--out" => match it.next() {
+                Some(d) => out = Some(PathBuf::from(d)),
+                None => {
+                    eprintln!("capstep launch: --out needs a directory\n{USAGE}");
+                    return ExitCode::from(2);
+                }
+            },
+            s if profile.is_none() && !s.starts_with('-') => profile = Some(PathBuf::from(s)),
+            s => {
+                eprintln!("capstep launch: unexpected argument {s}\n{USAGE}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let Some(path) = profile else {
+        eprintln!("capstep launch: missing PROFILE.toml\n{USAGE}");
+        return ExitCode::from(2);
+    };
+    let profile = match Profile::load(&path) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("capstep launch: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let out = out.unwrap_or_else(|| launcher::default_out(&profile));
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    if let Err(e) =
+        ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
+    {
+        eprintln!("capstep launch: cannot handle signals: {e}");
+        return ExitCode::from(1);
+    }
+    match launcher::launch(&profile, duration, &out, stop) {
+        Ok(report) => {
+            let path = out.join("launch.json");
+            let text = serde_json::to_string_pretty(&report).unwrap_or_default();
+            if let Err(e) = std::fs::write(&path, text + "\n") {
+                eprintln!("capstep launch: {}: {e}", path.display());
+            }
+            println!(
+                "profile {}: stopped ({}); {}",
+                report.profile,
+                report.stopped_because,
+                if report.failed {
+                    "a process FAILED"
+                } else {
+                    "all processes ended cleanly"
+                }
+            );
+            for p in &report.processes {
+                println!(
+                    "  {:<16} exit {:>4} restarts {} {}",
+                    p.name,
+                    p.exit_code.map_or("-".to_string(), |c| c.to_string()),
+                    p.restarts,
+                    if p.failed { "FAILED" } else { "ok" }
+                );
+            }
+            if report.failed {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            }
+        }
+        Err(e) => {
+            eprintln!("capstep launch: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// `capstep replay FILE.mcap --topics a,b [--speed X]`: re-publishes recorded topics on a new
+/// bus whose ticks continue the log's, and prints the environment that lets live services join.
+fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
+    let mut topics = Vec::new();
+    let mut speed = 1.0;
+    let mut it = rest.iter();
+    while let Some(a) = it.next() {
+        match (a.as_str(), it.next()) {
+            ("--topics", Some(t)) => topics = t.split(',').map(str::to_string).collect(),
+            ("--speed", Some(s)) => match s.parse::<f64>() {
+                Ok(v) if v.is_finite() && v > 0.0 && v <= 100.0 => speed = v,
+                _ => {
+                    eprintln!("capstep replay: --speed must be in (0, 100]");
+                    return ExitCode::from(2);
+                }
+            },
+            _ => {
+                eprintln!("capstep replay: {USAGE}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let from_launch = capstep_bus::BusConfig::from_env();
+    let cfg = from_launch
+        .clone()
+        .unwrap_or_else(|| capstep_bus::BusConfig::isolated("replay"));
+    let _files = from_launch
+        .is_none()
+        .then(|| capstep_bus::BusFilesGuard::new(&cfg));
+    let bus = match capstep_bus::Bus::open(&cfg, "replay") {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("capstep replay: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let republisher = match crate::replay::Republisher::new(log, &bus, &topics) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    // The log's first tick is now: live services that join count ticks on from the log's.
+    let start = capstep_bus::monotonic_ns();
+    let cfg = match from_launch {
+        Some(c) => c,
+        None => cfg.with_tick_at(republisher.first_tick(), start),
+    };
+    for (k, v) in cfg.to_env() {
+        println!("export {k}={v}");
+    }
+    match republisher.run(start, speed) {
+        Ok(done) => {
+            for (t, n) in done {
+                println!("replayed {t}: {n} messages");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("capstep replay: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn replay(args: &[String]) -> ExitCode {
+    let (node, file, rest) = match args {
+        [flag, node, file] if flag == "--node" => (Some(node), file, &[][..]),
+        [file, rest @ ..] if !file.starts_with('-') => (None, file, rest),
+        _ => {
+            eprintln!("capstep replay: {USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    let log = match std::fs::read(file) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let Some(node) = node else {
+        return republish(file, &log, rest);
+    };
+    match crate::replay::replay_node(node, &log) {
+        Ok(report) => {
+            println!("{}", serde_json::to_string(&report).unwrap_or_default());
+            if report.bit_exact() {
+                ExitCode::SUCCESS
+            } else {
+                eprintln!(
+                    "capstep replay: {node}: {} of {} outputs differ{}",
+                    report.mismatches,
+                    report.compared,
+                    report
+                        .first_mismatch
+                        .as_deref()
+                        .map(|m| format!("; first at {m}"))
+                        .unwrap_or_default()
+                );
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("capstep replay: {file}: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn node(args: &[String]) -> ExitCode {
+    match args.first().map(String::as_str) {
+        Some("mock") => capstep_mock::main_from_args(&args[1..]),
+        Some("recorder") => capstep_recorder::main_from_args(&args[1..]),
+        Some("servo") => capstep_servo::main_from_args(&args[1..]),
+        Some("pattern-gen") => capstep_pattern_gen::main_from_args(&args[1..]),
+        Some("can-io") => capstep_can_io::main_from_args(&args[1..]),
+        Some("sim") => capstep_sim::shell::sim_main(&args[1..]),
+        Some("script") => capstep_sim::shell::script_main(&args[1..]),
+        _ => {
+            eprintln!("capstep node: unknown node\n{USAGE}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// The `capstep` command with `args` (the words after the program name).
+pub fn main_from_args(args: &[String]) -> ExitCode {
+    match args.first().map(String::as_str) {
+        Some("pattern") => pattern(&args[1..]),
+        Some("launch") => launch(&args[1..]),
+        Some("sim") => sim(&args[1..]),
+        Some("node") => node(&args[1..]),
+        Some("replay") => replay(&args[1..]),
+        Some("--help") | Some("-h") | Some("help") => {
+            println!("{USAGE}");
+            ExitCode::SUCCESS
+        }
+        Some(other) => {
+            eprintln!("capstep: unknown command {other}\n{USAGE}");
+            ExitCode::from(2)
+        }
+        None => {
+            eprintln!("{USAGE}");
+            ExitCode::from(2)
+        }
+    }
+}
