@@ -6,7 +6,7 @@
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen FILE.mcap
-//! capstep replay FILE.mcap --topics TOPIC,... [--speed X]
+//! capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
 
@@ -20,7 +20,7 @@ const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp F
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen|can-io|sim|script ARGS...
        capstep replay --node servo|pattern-gen FILE.mcap
-       capstep replay FILE.mcap --topics TOPIC,... [--speed X]";
+       capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -270,10 +270,12 @@ fn launch(args: &[String]) -> ExitCode {
 fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
     let mut topics = Vec::new();
     let mut speed = 1.0;
+    let mut lockstep = None;
     let mut it = rest.iter();
     while let Some(a) = it.next() {
         match (a.as_str(), it.next()) {
             ("--topics", Some(t)) => topics = t.split(',').map(str::to_string).collect(),
+            ("--lockstep", Some(t)) => lockstep = Some(t.clone()),
             ("--speed", Some(s)) => match s.parse::<f64>() {
                 Ok(v) if v.is_finite() && v > 0.0 && v <= 100.0 => speed = v,
                 _ => {
@@ -317,7 +319,17 @@ fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
     for (k, v) in cfg.to_env() {
         println!("export {k}={v}");
     }
-    match republisher.run(start, speed) {
+    let done = match lockstep {
+        None => republisher.run(start, speed),
+        Some(topic) => match crate::replay::Ack::new(&bus, &topic) {
+            Ok(ack) => republisher.run_lockstep(ack, std::time::Duration::from_secs(5)),
+            Err(e) => {
+                eprintln!("capstep replay: --lockstep: {e}");
+                return ExitCode::from(2);
+            }
+        },
+    };
+    match done {
         Ok(done) => {
             for (t, n) in done {
                 println!("replayed {t}: {n} messages");

@@ -246,6 +246,67 @@ impl topics::TopicVisitor for OpenStreams<'_> {
     }
 }
 
+/// The newest tick a live node has published on one topic: the acknowledgement of a lockstep
+/// replay.
+pub struct Ack {
+    latest: Box<dyn FnMut() -> Result<Option<u64>, String>>,
+    topic: &'static str,
+}
+
+impl std::fmt::Debug for Ack {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Ack")
+            .field("topic", &self.topic)
+            .finish_non_exhaustive()
+    }
+}
+
+struct OpenAck<'a> {
+    bus: &'a capstep_bus::Bus,
+    wanted: &'a str,
+    made: Option<Result<Ack, String>>,
+}
+
+impl topics::TopicVisitor for OpenAck<'_> {
+    fn visit<T: TopicMessage>(&mut self, topic: &topics::Topic<T>) {
+        if topic.spec.name != self.wanted {
+            return;
+        }
+        let name = topic.spec.name;
+        self.made = Some(
+            self.bus
+                .subscriber(topic)
+                .map_err(|e| e.to_string())
+                .map(|mut sub| {
+                    let latest = move || -> Result<Option<u64>, String> {
+                        let m = sub.latest().map_err(|e| e.to_string())?;
+                        Ok(m.map(|m| m.header().tick))
+                    };
+                    Ack {
+                        latest: Box::new(latest),
+                        topic: name,
+                    }
+                }),
+        );
+    }
+}
+
+impl Ack {
+    /// Watches `topic` on `bus`.
+    pub fn new(bus: &capstep_bus::Bus, topic: &str) -> Result<Self, ReplayError> {
+        let mut open = OpenAck {
+            bus,
+            wanted: topic,
+            made: None,
+        };
+        topics::visit_all(&mut open);
+        match open.made {
+            Some(r) => r.map_err(ReplayError::Missing),
+            None => Err(ReplayError::Missing(format!("unknown topic {topic}"))),
+        }
+    }
+}
+
 /// Recorded topics ready to be re-published (decoded, publishers created).
 pub struct Republisher {
     streams: Vec<Box<dyn Stream>>,
@@ -321,6 +382,40 @@ impl Republisher {
             self.streams[i]
                 .publish_next()
                 .map_err(ReplayError::Missing)?;
+        }
+        Ok(self.streams.iter().map(|s| s.done()).collect())
+    }
+
+    /// Publishes tick by tick in lockstep with a live node: every message of a tick, then a wait
+    /// until `ack` shows the node's output of that tick (at most `timeout` each), then the next
+    /// tick. The replay so goes exactly as fast as the node, and none of its inputs is dropped
+    /// from a queue because the replay ran ahead.
+    pub fn run_lockstep(
+        mut self,
+        mut ack: Ack,
+        timeout: std::time::Duration,
+    ) -> Result<Vec<(&'static str, usize)>, ReplayError> {
+        let mut acked: Option<u64> = None;
+        while let Some(t) = self.streams.iter().filter_map(|s| s.next_time()).min() {
+            for s in self.streams.iter_mut() {
+                while s.next_time() == Some(t) {
+                    s.publish_next().map_err(ReplayError::Missing)?;
+                }
+            }
+            let since = std::time::Instant::now();
+            while acked.is_none_or(|a| a < t) {
+                if let Some(k) = (ack.latest)().map_err(ReplayError::Missing)? {
+                    acked = Some(acked.map_or(k, |a| a.max(k)));
+                    continue;
+                }
+                if since.elapsed() > timeout {
+                    return Err(ReplayError::Missing(format!(
+                        "lockstep: {} did not reach tick {t} within {timeout:?}",
+                        ack.topic
+                    )));
+                }
+                std::thread::sleep(std::time::Duration::from_micros(100));
+            }
         }
         Ok(self.streams.iter().map(|s| s.done()).collect())
     }

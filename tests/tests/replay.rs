@@ -96,17 +96,21 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
 
 /// `capstep replay FILE --topics ...` re-publishes the plans and joint targets on a bus whose
 /// ticks continue the log's; a live servo joins it and follows them.
-#[test]
-fn a_live_servo_runs_against_a_replayed_log() {
+/// Re-publishes the plans and joint targets of a recorded run (with `extra` replay options) to a
+/// live servo started on the replay's bus; returns whether the servo followed them and how long
+/// the replay took.
+fn live_servo_against(extra: &[&str], name: &str) -> (bool, std::time::Duration) {
     use std::io::{BufRead, BufReader};
-    let dir = std::env::temp_dir().join(format!("capstep-live-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("capstep-live-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");
     let log = record(&dir);
+    let started = std::time::Instant::now();
     let mut replayer = capstep()
         .arg("replay")
         .arg(&log)
         .args(["--topics", "plan/pattern,ik/joints"])
+        .args(extra)
         .stdout(std::process::Stdio::piped())
         .spawn()
         .expect("replay runs");
@@ -139,15 +143,35 @@ fn a_live_servo_runs_against_a_replayed_log() {
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let ok = replayer.wait().expect("replay ends").success();
+    let took = started.elapsed();
     servo.kill().expect("stop servo");
     servo.wait().expect("reaped");
-    let rest: Vec<String> = lines.map_while(Result::ok).collect();
-    assert!(replayer.wait().expect("replay ends").success());
-    assert!(followed, "the live servo followed the replayed plans");
+    assert!(ok, "the replay succeeded: {rest:?}");
     assert!(
         rest.iter().any(|l| l.starts_with("replayed plan/pattern")),
         "{rest:?}"
     );
     drop(bus);
     let _ = std::fs::remove_dir_all(&dir);
+    (followed, took)
+}
+
+#[test]
+fn a_live_servo_runs_against_a_replayed_log() {
+    let (followed, _) = live_servo_against(&[], "timed");
+    assert!(followed, "the live servo followed the replayed plans");
+}
+
+#[test]
+fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
+    // Each recorded tick waits for the servo's command of that tick; the servo runs on its own
+    // 1 kHz clock, so the replay cannot run ahead of it (the log holds close to 3 s).
+    let (followed, took) = live_servo_against(&["--lockstep", "servo/command"], "lockstep");
+    assert!(followed, "the live servo followed the replayed plans");
+    assert!(
+        took > std::time::Duration::from_millis(2000),
+        "replay took {took:?}"
+    );
 }
