@@ -174,14 +174,16 @@ impl BusConfig {
     pub fn isolated(tag: &str) -> Self {
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let pid = std::process::id();
+        // Short: iceoryx2 builds socket paths from the root and the prefix, and a Unix socket
+        // path has at most 107 bytes.
         let tag: String = tag
             .chars()
             .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
-            .take(24)
+            .take(12)
             .collect();
         Self {
             prefix: format!("capstep_{tag}_{pid}_{n}_"),
-            root: std::env::temp_dir().join(format!("capstep-bus-{tag}-{pid}-{n}")),
+            root: std::env::temp_dir().join(format!("cs-{tag}-{pid}-{n}")),
             epoch_ns: monotonic_ns(),
         }
     }
@@ -445,6 +447,10 @@ impl Bus {
 pub struct Channel<T: ZeroCopySend + Copy + Debug + 'static> {
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    /// Every send is also announced on the channel's event service, so that a port can sleep in a
+    /// wait set until something arrives.
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
     name: String,
 }
 
@@ -464,14 +470,54 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Channel<T> {
         }
     }
 
-    /// Sends one sample to every port of the channel. Never blocks.
+    /// Sends one sample to every port of the channel and wakes the ports waiting on it. Never
+    /// blocks.
     pub fn send(&mut self, value: T) -> Result<(), BusError> {
         let sample = self.publisher.loan_uninit().map_err(|e| self.err(e))?;
         sample
             .write_payload(value)
             .send()
             .map_err(|e| self.err(e))?;
+        self.notifier.notify().map_err(|e| self.err(e))?;
         Ok(())
+    }
+
+    /// Sleeps until a sample was sent on any of `channels` (by any port, its own included) or
+    /// `timeout` passed: an iceoryx2 wait set over their event listeners. Returns whether one
+    /// was; false also when the process is asked to stop.
+    pub fn wait_any(channels: &[&Self], timeout: Duration) -> Result<bool, BusError> {
+        let Some(first) = channels.first() else {
+            std::thread::sleep(timeout);
+            return Ok(false);
+        };
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| first.err(e))?;
+        let guards = channels
+            .iter()
+            .map(|c| {
+                waitset
+                    .attach_notification(&c.listener)
+                    .map_err(|e| c.err(e))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut woken = false;
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    for (c, g) in channels.iter().zip(&guards) {
+                        if id.has_event_from(g) {
+                            // Consume the wake-ups, or the wait set would fire again at once.
+                            let _ = c.listener.try_wait(|_| {});
+                            woken = true;
+                        }
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| first.err(e))?;
+        Ok(woken && result != iceoryx2::waitset::WaitSetRunResult::TerminationRequest)
     }
 
     /// The next sample, if any.
@@ -517,9 +563,25 @@ impl Bus {
             .buffer_size(buffer)
             .create()
             .map_err(|e| err(&e))?;
+        let event_name: ServiceName = format!("{name}#event")
+            .as_str()
+            .try_into()
+            .map_err(|e| err(&e))?;
+        let events = self
+            .node
+            .service_builder(&event_name)
+            .event()
+            .max_notifiers(max_ports)
+            .max_listeners(max_ports)
+            .open_or_create()
+            .map_err(|e| err(&e))?;
+        let notifier = events.notifier_builder().create().map_err(|e| err(&e))?;
+        let listener = events.listener_builder().create().map_err(|e| err(&e))?;
         Ok(Channel {
             publisher,
             subscriber,
+            notifier,
+            listener,
             name: name.to_string(),
         })
     }

@@ -59,6 +59,18 @@ impl VirtualCan {
     }
 }
 
+impl VirtualCan {
+    /// Sleeps until a frame was sent on any of `buses` or `timeout` passed (an iceoryx2 wait
+    /// set); true if one was. The frame may be this node's own, which `try_recv` then skips.
+    ///
+    /// # Errors
+    /// [`CanError::Shm`] when the wait set fails.
+    pub fn wait_any(buses: &[&VirtualCan], timeout: std::time::Duration) -> Result<bool, CanError> {
+        let channels: Vec<&Channel<WireFrame>> = buses.iter().map(|b| &b.channel).collect();
+        Ok(Channel::wait_any(&channels, timeout)?)
+    }
+}
+
 impl CanBus for VirtualCan {
     fn send(&mut self, frame: &Frame) -> Result<(), CanError> {
         self.seq += 1;

@@ -70,6 +70,40 @@ fn a_node_that_does_not_read_loses_its_oldest_frames_and_counts_them() {
     assert_eq!(b.dropped, 10);
 }
 
+#[test]
+fn a_node_sleeps_in_a_wait_set_until_a_frame_arrives() {
+    let cfg = BusConfig::isolated("vcan-wait");
+    let _files = BusFilesGuard::new(&cfg);
+    let bus = Bus::open(&cfg, "vcan-wait").expect("bus");
+    let mut rx0 = VirtualCan::open(&bus, "can0").expect("rx0");
+    let rx1 = VirtualCan::open(&bus, "can1").expect("rx1");
+    let t0 = std::time::Instant::now();
+    assert!(
+        !VirtualCan::wait_any(&[&rx0, &rx1], std::time::Duration::from_millis(30)).expect("wait")
+    );
+    assert!(
+        t0.elapsed() >= std::time::Duration::from_millis(25),
+        "slept until the timeout"
+    );
+    let tx_cfg = cfg.clone();
+    let sender = std::thread::spawn(move || {
+        let bus = Bus::open(&tx_cfg, "vcan-wait-tx").expect("bus");
+        let mut tx = VirtualCan::open(&bus, "can0").expect("tx");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        tx.send(&frame(0x10, 1)).expect("send");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    });
+    let t0 = std::time::Instant::now();
+    assert!(VirtualCan::wait_any(&[&rx0, &rx1], std::time::Duration::from_secs(5)).expect("wait"));
+    let waited = t0.elapsed();
+    assert!(
+        waited < std::time::Duration::from_secs(2),
+        "woken by the frame, not the timeout: {waited:?}"
+    );
+    assert_eq!(rx0.try_recv().expect("recv"), Some(frame(0x10, 1)));
+    sender.join().expect("sender");
+}
+
 /// SocketCAN needs a kernel with CAN (the `can` and `vcan` modules) and an interface. Where there
 /// is none, the test says so and passes without checking anything else.
 #[test]

@@ -80,8 +80,9 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
             }
         }
         if syncs.is_empty() {
-            // Nothing to do until the next sync: a short sleep keeps a core free.
-            std::thread::sleep(Duration::from_micros(50));
+            // Nothing to do until the next frame: sleep in a wait set on the channels.
+            let refs: Vec<&VirtualCan> = channels.iter().collect();
+            VirtualCan::wait_any(&refs, Duration::from_millis(10))?;
             continue;
         }
         syncs.sort_unstable();
