@@ -15,8 +15,10 @@ use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
 use capstep_can::virtual_bus::VirtualCan;
 use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
+use capstep_estimator::{EstimatorNode, EstimatorParams};
 use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SERVO_COMMAND, SIM_TRUTH,
+    STATE_ESTIMATE,
 };
 use capstep_msg::{Header, ServoCommand, Stamped};
 use capstep_record::{Channel, McapLog};
@@ -110,6 +112,68 @@ pub struct SimSummary {
     pub tick_us: Percentiles,
     /// Load of each CAN channel at the DBC's cycle times.
     pub bus_load: BTreeMap<String, f64>,
+    /// The estimator against the ground truth.
+    pub estimator: EstimatorAccuracy,
+}
+
+/// How far the estimator's output is from the simulator's ground truth over a run.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct EstimatorAccuracy {
+    /// Largest CoM position error, horizontal [m].
+    pub com_max_m: f64,
+    /// RMS CoM position error, horizontal [m].
+    pub com_rms_m: f64,
+    /// RMS CoM velocity error, horizontal [m/s].
+    pub com_velocity_rms_mps: f64,
+    /// Largest tilt error (roll and pitch) [rad].
+    pub tilt_max_rad: f64,
+    /// Ticks in which the estimated contact of a foot differed from the truth (sole load > 5 % of
+    /// m g).
+    pub contact_mismatch_ticks: u64,
+}
+
+#[derive(Debug, Default)]
+struct AccuracyAcc {
+    n: u64,
+    com_sq: f64,
+    vel_sq: f64,
+    acc: EstimatorAccuracy,
+}
+
+impl AccuracyAcc {
+    fn add(&mut self, e: &capstep_msg::StateEstimate, t: &capstep_msg::SimTruth, weight: f64) {
+        let dc = ((e.com_pos[0] - t.com[0]).powi(2) + (e.com_pos[1] - t.com[1]).powi(2)).sqrt();
+        let dv =
+            (e.com_vel[0] - t.com_velocity[0]).powi(2) + (e.com_vel[1] - t.com_velocity[1]).powi(2);
+        self.n += 1;
+        self.com_sq += dc * dc;
+        self.vel_sq += dv;
+        self.acc.com_max_m = self.acc.com_max_m.max(dc);
+        let est = capstep_estimator::orientation(e);
+        let [w, x, y, z] = t.base_orientation;
+        let truth =
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let up_e = est * nalgebra::Vector3::z();
+        let up_t = truth * nalgebra::Vector3::z();
+        self.acc.tilt_max_rad = self.acc.tilt_max_rad.max(up_e.angle(&up_t));
+        // The estimate's contact is (left, right); the truth's sole forces (right, left).
+        let truth_contact = [
+            t.sole_force[5] > 0.05 * weight,
+            t.sole_force[2] > 0.05 * weight,
+        ];
+        if truth_contact != e.contact {
+            self.acc.contact_mismatch_ticks += 1;
+        }
+    }
+
+    fn finish(self) -> EstimatorAccuracy {
+        let n = self.n.max(1) as f64;
+        EstimatorAccuracy {
+            com_rms_m: (self.com_sq / n).sqrt(),
+            com_velocity_rms_mps: (self.vel_sq / n).sqrt(),
+            ..self.acc
+        }
+    }
 }
 
 /// A finished run.
@@ -129,6 +193,7 @@ struct Channels {
     frames: Channel,
     status: Channel,
     truth: Channel,
+    estimate: Channel,
 }
 
 fn output_err(path: &Path, e: impl std::fmt::Display) -> SimRunError {
@@ -167,6 +232,18 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.events.clone(),
     )?;
     let mut canio = CanIoNode::new(&names)?;
+    let mut estimator = EstimatorNode::new(
+        &model,
+        EstimatorParams {
+            com_height_m: scenario.initial.com_height_m,
+            ..EstimatorParams::default()
+        },
+    )
+    .map_err(|e| SimRunError::Output {
+        path: "estimator".into(),
+        message: e.to_string(),
+    })?;
+    let mut accuracy = AccuracyAcc::default();
     let script = Script::new(
         &model,
         scenario.script,
@@ -229,11 +306,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         frames: add("frames", log.add_topic(&CAN_FRAMES))?,
         status: add("status", log.add_topic(&CAN_STATUS))?,
         truth: add("truth", log.add_topic(&SIM_TRUTH))?,
+        estimate: add("estimate", log.add_topic(&STATE_ESTIMATE))?,
     };
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
-    let mut seq = [0u64; 7];
+    let mut seq = [0u64; 8];
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let mut fell_at = None;
@@ -294,6 +372,15 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         let o = canio.finish_cycle();
         tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
         let truth = stamp(sim.truth(), tick, &mut seq[1], options.lockstep);
+        estimator.on_joints(&o.joints);
+        if let Some(m) = &o.imu {
+            estimator.on_imu(m);
+        }
+        if let Some(m) = &o.ft {
+            estimator.on_ft(m);
+        }
+        let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
+        accuracy.add(&estimate, &truth, model.total_mass() * 9.81);
         let n = names.len();
         gaps[0] += u64::from(!o.joints.fresh[..n].iter().all(|&f| f));
         gaps[1] += u64::from(o.imu.is_none());
@@ -337,6 +424,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 at,
             )?;
             log.write(ch.truth, &truth, at)?;
+            log.write(ch.estimate, &estimate, at)?;
             if tick % 1000 == 999 {
                 log.flush_chunk()?;
             }
@@ -384,6 +472,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             .iter()
             .map(|l| (l.name.clone(), l.load))
             .collect(),
+        estimator: accuracy.finish(),
     };
     let path = options.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;

@@ -129,6 +129,15 @@ fn step_in_place_moves_the_load_and_lifts_each_foot() {
             assert!(clearance > 0.03, "t {} clearance {clearance} m", t.time);
         }
     }
+    // The estimator, fed only by can-io's samples, against the ground truth.
+    let acc = run.summary.estimator;
+    assert!(acc.com_max_m < 0.01, "{acc:?}");
+    assert!(acc.com_velocity_rms_mps < 0.03, "{acc:?}");
+    assert!(acc.tilt_max_rad < 0.02, "{acc:?}");
+    // Contact switches agree with the truth except around the moments of lift-off and landing.
+    assert!(acc.contact_mismatch_ticks < 200, "{acc:?}");
+    let estimates = read_topic(&log, &capstep_msg::topics::STATE_ESTIMATE).expect("estimates");
+    assert_eq!(estimates.len(), truth.len());
     // Standing on both feet again at the end, weight shared.
     let end = truth.last().expect("truth").msg;
     assert!(

@@ -1,0 +1,324 @@
+//! The state estimator (paper section 3.6): base orientation from the IMU, CoM position and
+//! velocity from the stance leg's kinematics and that orientation, contact from the F/T sensors,
+//! and the capture point (eq. 15).
+//!
+//! - Orientation: the gyro is integrated (quaternion), and the tilt is pulled toward the
+//!   accelerometer's gravity direction with a time constant of `tilt_time_constant_s` while the
+//!   specific force is close to g (a complementary filter; yaw is not observable and drifts).
+//! - Position: a foot in contact does not move. Each foot's world position is anchored when it
+//!   touches down (from the estimate of the moment) and the pelvis position follows from the
+//!   anchors through the leg kinematics (averaged over the feet in contact).
+//! - CoM: the whole-body CoM of the robot model at the estimated pelvis pose; its velocity by the
+//!   first-order difference of the position (paper 3.6), low-pass filtered.
+
+use capstep_common::filter::{FilterError, LowPass};
+use capstep_msg::{FootWrench, Imu, JointState, StateEstimate};
+use capstep_robot::{RobotModel, Stance};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+
+/// Estimator settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorParams {
+    /// Sample period [s] (1 kHz).
+    pub dt: f64,
+    /// Time constant of the accelerometer's tilt correction [s].
+    pub tilt_time_constant_s: f64,
+    /// Vertical force above which a foot is in contact [N] ...
+    pub contact_on_n: f64,
+    /// ... and below which it is not any more [N] (hysteresis).
+    pub contact_off_n: f64,
+    /// Cut-off of the CoM velocity low-pass [Hz].
+    pub velocity_cutoff_hz: f64,
+    /// Gravity [m/s^2].
+    pub gravity: f64,
+    /// CoM height for the capture point's omega [m].
+    pub com_height_m: f64,
+}
+
+impl Default for EstimatorParams {
+    fn default() -> Self {
+        Self {
+            dt: 1e-3,
+            tilt_time_constant_s: 5.0,
+            contact_on_n: 80.0,
+            contact_off_n: 40.0,
+            velocity_cutoff_hz: 30.0,
+            gravity: 9.81,
+            com_height_m: 0.77,
+        }
+    }
+}
+
+/// Which foot (the order of the estimate's `contact`: left, then right).
+const LEFT: usize = 0;
+const RIGHT: usize = 1;
+
+/// The estimator's state.
+#[derive(Debug, Clone)]
+pub struct EstimatorNode {
+    model: RobotModel,
+    params: EstimatorParams,
+    soles: [usize; 2],
+    orientation: UnitQuaternion<f64>,
+    anchors: [Option<Vector3<f64>>; 2],
+    contact: [bool; 2],
+    pelvis: Vector3<f64>,
+    com: Option<Vector3<f64>>,
+    velocity: [LowPass; 3],
+    q: Vec<f64>,
+    stance: Stance,
+    imu: Option<Imu>,
+    ft: Option<FootWrench>,
+    joints_fresh: bool,
+    initialized: bool,
+    /// Ticks whose joint sample had a joint that was not fresh (the last good value was used).
+    pub stale_joint_ticks: u64,
+}
+
+impl EstimatorNode {
+    /// An estimator for a robot that starts standing on flat ground: at its first joint sample
+    /// the tilt comes from the accelerometer (yaw 0), and the pelvis is placed so that the lower
+    /// sole is on the ground (z = 0) with the soles' mid-point at x = y = 0, the world origin.
+    ///
+    /// # Errors
+    /// [`FilterError`] when the velocity cut-off does not fit the sample rate.
+    pub fn new(model: &RobotModel, params: EstimatorParams) -> Result<Self, FilterError> {
+        let soles = [
+            model.link("l_sole").unwrap_or(0),
+            model.link("r_sole").unwrap_or(0),
+        ];
+        let q = vec![0.0; model.dof_count()];
+        let stance = model.stance(&Isometry3::identity(), &q);
+        let cutoff = params.velocity_cutoff_hz;
+        let lp = || LowPass::new(cutoff, 1.0 / params.dt);
+        Ok(Self {
+            model: model.clone(),
+            params,
+            soles,
+            orientation: UnitQuaternion::identity(),
+            anchors: [None, None],
+            contact: [true, true],
+            pelvis: Vector3::zeros(),
+            com: None,
+            velocity: [lp()?, lp()?, lp()?],
+            q,
+            initialized: false,
+            stance,
+            imu: None,
+            ft: None,
+            joints_fresh: true,
+            stale_joint_ticks: 0,
+        })
+    }
+
+    /// A joint sample arrived.
+    pub fn on_joints(&mut self, j: &JointState) {
+        let n = self.q.len().min(j.count as usize);
+        self.joints_fresh = j.fresh[..n].iter().all(|&f| f);
+        for k in 0..n {
+            // A joint without this tick's frame keeps its last good value.
+            if j.fresh[k] {
+                self.q[k] = j.position[k];
+            }
+        }
+    }
+
+    /// An IMU sample arrived.
+    pub fn on_imu(&mut self, m: &Imu) {
+        self.imu = Some(*m);
+    }
+
+    /// An F/T sample arrived.
+    pub fn on_ft(&mut self, m: &FootWrench) {
+        self.ft = Some(*m);
+    }
+
+    fn initialize(&mut self) {
+        // Standing still the specific force is gravity: it gives the tilt; anything else (a
+        // landing, a shake) is not trusted and the robot is taken as upright.
+        if let Some(imu) = &self.imu {
+            let a = Vector3::from(imu.accel);
+            if (a.norm() - self.params.gravity).abs() < 0.05 * self.params.gravity
+                && let Some(tilt) = UnitQuaternion::rotation_between(&a, &Vector3::z())
+            {
+                self.orientation = tilt;
+            }
+        }
+        let base = Isometry3::from_parts(Translation3::identity(), self.orientation);
+        self.model.forward(&base, &self.q, &mut self.stance);
+        let l = self.stance[self.soles[LEFT]].translation.vector;
+        let r = self.stance[self.soles[RIGHT]].translation.vector;
+        let mid = 0.5 * (l + r);
+        self.pelvis = Vector3::new(-mid.x, -mid.y, -l.z.min(r.z));
+        self.initialized = true;
+    }
+
+    /// The estimate of this tick (header left for the publisher).
+    pub fn step(&mut self) -> StateEstimate {
+        let p = self.params;
+        if !self.initialized {
+            self.initialize();
+        }
+        if !self.joints_fresh {
+            self.stale_joint_ticks += 1;
+        }
+        if let Some(imu) = self.imu.take() {
+            let w = Vector3::from(imu.gyro);
+            self.orientation *= UnitQuaternion::from_scaled_axis(w * p.dt);
+            let a = Vector3::from(imu.accel);
+            let norm = a.norm();
+            // Correct the tilt only when the specific force is about gravity (no big accelerations).
+            if (norm - p.gravity).abs() < 0.1 * p.gravity {
+                let up_measured = self.orientation * (a / norm);
+                if let Some(c) = UnitQuaternion::rotation_between(&up_measured, &Vector3::z()) {
+                    let k = (p.dt / p.tilt_time_constant_s).min(1.0);
+                    self.orientation = UnitQuaternion::identity().slerp(&c, k) * self.orientation;
+                }
+            }
+        }
+        if let Some(ft) = self.ft {
+            // The F/T sensors measure the foot's load in their frame: z along the leg.
+            for (side, fz) in [(LEFT, ft.left[2]), (RIGHT, ft.right[2])] {
+                if self.contact[side] && fz < p.contact_off_n {
+                    self.contact[side] = false;
+                } else if !self.contact[side] && fz > p.contact_on_n {
+                    self.contact[side] = true;
+                }
+            }
+        }
+        // Leg kinematics with the base at the origin, rotated as estimated.
+        let base = Isometry3::from_parts(Translation3::identity(), self.orientation);
+        self.model.forward(&base, &self.q, &mut self.stance);
+        let mut sum = Vector3::zeros();
+        let mut n = 0.0;
+        for side in [LEFT, RIGHT] {
+            let foot = self.stance[self.soles[side]].translation.vector;
+            if self.contact[side] {
+                let anchor = *self.anchors[side].get_or_insert(self.pelvis + foot);
+                sum += anchor - foot;
+                n += 1.0;
+            } else {
+                self.anchors[side] = None;
+            }
+        }
+        if n > 0.0 {
+            self.pelvis = sum / n;
+        }
+        // (In flight, with no foot on the ground, the pelvis keeps its last position.)
+        for side in [LEFT, RIGHT] {
+            if self.contact[side] && self.anchors[side].is_none() {
+                self.anchors[side] =
+                    Some(self.pelvis + self.stance[self.soles[side]].translation.vector);
+            }
+        }
+        let com = self.pelvis + self.model.com(&self.stance);
+        let raw_vel = self.com.map_or(Vector3::zeros(), |c| (com - c) / p.dt);
+        self.com = Some(com);
+        let vel = Vector3::new(
+            self.velocity[0].update(raw_vel.x),
+            self.velocity[1].update(raw_vel.y),
+            self.velocity[2].update(raw_vel.z),
+        );
+        let omega = (p.gravity / p.com_height_m).sqrt();
+        let q = self.orientation.quaternion();
+        StateEstimate {
+            base_orientation: [q.w, q.i, q.j, q.k],
+            com_pos: [com.x, com.y, com.z],
+            com_vel: [vel.x, vel.y, vel.z],
+            cp: [com.x + vel.x / omega, com.y + vel.y / omega],
+            contact: self.contact,
+            ..StateEstimate::default()
+        }
+    }
+
+    /// Estimated pelvis pose.
+    pub fn pelvis(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(self.pelvis), self.orientation)
+    }
+}
+
+/// The estimate's orientation as a unit quaternion.
+pub fn orientation(e: &StateEstimate) -> UnitQuaternion<f64> {
+    let [w, x, y, z] = e.base_orientation;
+    UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn standing_joints(model: &RobotModel) -> JointState {
+        let (_, q) = capstep_robot::stand(model, 0.77, 0.11).expect("stand");
+        let mut j = JointState {
+            count: q.len() as u32,
+            ..JointState::default()
+        };
+        j.position[..q.len()].copy_from_slice(&q);
+        j.fresh[..q.len()].iter_mut().for_each(|f| *f = true);
+        j
+    }
+
+    #[test]
+    fn gyro_integration_and_contact_hysteresis() {
+        let model = RobotModel::builtin().expect("model");
+        let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        e.on_joints(&standing_joints(&model));
+        let still = Imu {
+            gyro: [0.0, 0.0, 1.0],
+            accel: [0.0, 0.0, 9.81],
+            ..Imu::default()
+        };
+        let mut est = StateEstimate::default();
+        for _ in 0..1000 {
+            e.on_imu(&still);
+            est = e.step();
+        }
+        let (_, _, yaw) = orientation(&est).euler_angles();
+        assert!((yaw - 1.0).abs() < 1e-6, "yaw {yaw}");
+        // Standing: the CoM at the posture's height above the soles' mid-point.
+        assert!(
+            (est.com_pos[2] - 0.77).abs() < 1e-6 && est.com_pos[0].abs() < 1e-6,
+            "{:?}",
+            est.com_pos
+        );
+        for (fz, expect) in [
+            (100.0, true),
+            (60.0, true),
+            (30.0, false),
+            (60.0, false),
+            (90.0, true),
+        ] {
+            e.on_ft(&FootWrench {
+                left: [0.0, 0.0, fz, 0.0, 0.0, 0.0],
+                right: [0.0, 0.0, 400.0, 0.0, 0.0, 0.0],
+                ..FootWrench::default()
+            });
+            assert_eq!(e.step().contact, [expect, true], "Fz {fz}");
+        }
+    }
+
+    #[test]
+    fn the_accelerometer_removes_a_tilt_error_slowly() {
+        let model = RobotModel::builtin().expect("model");
+        let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        e.on_joints(&standing_joints(&model));
+        // Start 0.1 rad off in roll: the IMU says upright from then on.
+        e.orientation = UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
+        e.initialized = true;
+        let upright = Imu {
+            accel: [0.0, 0.0, 9.81],
+            ..Imu::default()
+        };
+        let roll = |e: &mut EstimatorNode| {
+            e.on_imu(&upright);
+            orientation(&e.step()).euler_angles().0
+        };
+        let r1 = roll(&mut e);
+        for _ in 0..5000 {
+            roll(&mut e);
+        }
+        let r2 = roll(&mut e);
+        // About one time constant (5 s): the error shrinks by about e.
+        assert!(r1 > 0.099 && r2 < 0.05 && r2 > 0.02, "{r1} -> {r2}");
+    }
+}
