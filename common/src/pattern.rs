@@ -114,6 +114,29 @@ impl Plan {
         }
     }
 
+    /// The plan of a message's fields (both axes' initial state and jerks), so that a consumer
+    /// samples it exactly as the generator does. Intervals beyond [`MAX_HORIZON_STEPS`] or the
+    /// jerks given are dropped.
+    pub fn from_parts(
+        t0: f64,
+        first: f64,
+        ts: f64,
+        h_over_g: f64,
+        state0: [Vector3<f64>; 2],
+        jerks: [&[f64]; 2],
+    ) -> Self {
+        let n = jerks[0]
+            .len()
+            .min(jerks[1].len())
+            .clamp(1, MAX_HORIZON_STEPS);
+        let mut plan = Self::new(t0, first, ts, n, h_over_g);
+        for axis in [Axis::X, Axis::Y] {
+            let a = axis.index();
+            plan.set_axis(axis, state0[a], jerks[a].iter().copied());
+        }
+        plan
+    }
+
     /// CoM state at `t0` along `axis`: position, velocity, acceleration.
     pub fn state0(&self, axis: Axis) -> Vector3<f64> {
         self.states[axis.index()][0]

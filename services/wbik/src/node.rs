@@ -1,0 +1,324 @@
+//! Whole-body IK at 1 kHz: joint targets that put the robot's whole-body CoM (the full mass model,
+//! not the pelvis) where the pattern generator's plan says for this tick, both soles where the
+//! plan says, the pelvis upright.
+//!
+//! The legs are solved in closed form (`capstep_robot::leg_ik`), so the soles are exact; the
+//! pelvis position is the unknown, found by Newton's method on `com(pelvis) = com_desired` with
+//! a finite-difference 3x3 Jacobian (two or three iterations from the last tick's pelvis).
+//! Plans apply from their `valid_from_tick` (logical execution time); the feet, which a plan
+//! gives at its start, are interpolated between the two newest valid plans.
+
+use capstep_common::Axis;
+use capstep_common::pattern::Plan;
+use capstep_msg::{JointTargets, MAX_JOINTS, PatternPlan};
+use capstep_robot::{LegIkError, RobotModel, Side, Stance, leg_ik};
+use nalgebra::{Isometry3, Matrix3, Vector3};
+
+/// Why a tick has no joint targets.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WbikError {
+    /// No plan covers the tick (none yet, or the newest ended).
+    #[error("no plan covers tick {0}")]
+    NoPlan(u64),
+    /// A foot target cannot be reached.
+    #[error(transparent)]
+    Leg(#[from] LegIkError),
+    /// Newton's method did not bring the CoM within the tolerance.
+    #[error("CoM off by {0:.2e} m after the iterations")]
+    NotConverged(f64),
+}
+
+/// Tolerance on the CoM [m].
+pub const COM_TOLERANCE_M: f64 = 1e-5;
+const MAX_ITERATIONS: usize = 10;
+
+/// Pending plans kept until they become valid.
+const PENDING: usize = 8;
+
+#[derive(Debug, Clone)]
+struct Active {
+    plan: Plan,
+    msg: PatternPlan,
+}
+
+/// The whole-body IK node.
+#[derive(Debug, Clone)]
+pub struct WbikNode {
+    model: RobotModel,
+    pending: Vec<PatternPlan>,
+    current: Option<Active>,
+    previous: Option<PatternPlan>,
+    pelvis: Vector3<f64>,
+    q: Vec<f64>,
+    stance: Stance,
+    com_height: f64,
+    /// Iterations of the last solve.
+    pub iterations: usize,
+    /// Sequence number of the plan used last (0: none), for replays.
+    pub plan_seq: u64,
+}
+
+fn ticks_to_s(tick: u64) -> f64 {
+    tick as f64 * 1e-3
+}
+
+impl WbikNode {
+    /// A node for `model` whose pelvis starts at `pelvis` with joints `q` (the standing posture).
+    pub fn new(model: &RobotModel, pelvis: &Isometry3<f64>, q: &[f64]) -> Self {
+        let stance = model.stance(pelvis, q);
+        let com_height = model.com(&stance).z;
+        Self {
+            model: model.clone(),
+            pending: Vec::new(),
+            current: None,
+            previous: None,
+            pelvis: pelvis.translation.vector,
+            q: q.to_vec(),
+            stance,
+            com_height,
+            iterations: 0,
+            plan_seq: 0,
+        }
+    }
+
+    /// A plan arrived; it is used from its `valid_from_tick` on.
+    pub fn on_plan(&mut self, p: &PatternPlan) {
+        if self.pending.len() == PENDING {
+            self.pending.remove(0);
+        }
+        self.pending.push(*p);
+    }
+
+    fn activate(&mut self, tick: u64) {
+        // The newest plan already valid replaces the current one.
+        let Some(i) = self.pending.iter().rposition(|p| p.valid_from_tick <= tick) else {
+            return;
+        };
+        let msg = self.pending[i];
+        self.pending.drain(..=i);
+        let n = (msg.n as usize).min(capstep_msg::MAX_PLAN_INTERVALS);
+        let state = |a: usize| Vector3::new(msg.state0[a][0], msg.state0[a][1], msg.state0[a][2]);
+        let plan = Plan::from_parts(
+            msg.t0,
+            msg.first,
+            msg.ts,
+            msg.h_over_g,
+            [state(0), state(1)],
+            [&msg.jerk[0][..n], &msg.jerk[1][..n]],
+        );
+        self.com_height = msg.h_over_g * 9.81;
+        if let Some(c) = self.current.take() {
+            self.previous = Some(c.msg);
+        }
+        self.current = Some(Active { plan, msg });
+    }
+
+    fn feet_at(&self, t: f64) -> [Vector3<f64>; 2] {
+        let Some(c) = &self.current else {
+            return [Vector3::zeros(); 2];
+        };
+        let now = c.msg.feet.map(Vector3::from);
+        let Some(prev) = &self.previous else {
+            return now;
+        };
+        // Between the two newest plans' start times, linearly; past the newest, its feet.
+        let span = c.msg.t0 - prev.t0;
+        if span <= 0.0 {
+            return now;
+        }
+        let s = ((t - prev.t0) / span).clamp(0.0, 1.0);
+        let before = prev.feet.map(Vector3::from);
+        [before[0].lerp(&now[0], s), before[1].lerp(&now[1], s)]
+    }
+
+    fn solve_legs(
+        &mut self,
+        pelvis: &Vector3<f64>,
+        feet: &[Vector3<f64>; 2],
+    ) -> Result<Vector3<f64>, LegIkError> {
+        let base = Isometry3::translation(pelvis.x, pelvis.y, pelvis.z);
+        // Feet of the message: left then right.
+        leg_ik(
+            &self.model,
+            Side::Left,
+            &base,
+            &Isometry3::translation(feet[0].x, feet[0].y, feet[0].z),
+            &mut self.q,
+        )?;
+        leg_ik(
+            &self.model,
+            Side::Right,
+            &base,
+            &Isometry3::translation(feet[1].x, feet[1].y, feet[1].z),
+            &mut self.q,
+        )?;
+        self.model.forward(&base, &self.q, &mut self.stance);
+        Ok(self.model.com(&self.stance))
+    }
+
+    /// The CoM and both soles for `tick`: (CoM, [left sole, right sole]) from the active plan.
+    pub fn targets_at(
+        &mut self,
+        tick: u64,
+    ) -> Result<(Vector3<f64>, [Vector3<f64>; 2]), WbikError> {
+        self.activate(tick);
+        let t = ticks_to_s(tick);
+        let Some(c) = &self.current else {
+            return Err(WbikError::NoPlan(tick));
+        };
+        if !c.plan.covers(t) {
+            return Err(WbikError::NoPlan(tick));
+        }
+        let com = Vector3::new(
+            c.plan.sample(Axis::X, t).pos,
+            c.plan.sample(Axis::Y, t).pos,
+            self.com_height,
+        );
+        Ok((com, self.feet_at(t)))
+    }
+
+    /// Joint targets that put the CoM at `com` and the soles at `feet` (left, right), pelvis
+    /// upright. Starts from the last solution.
+    pub fn solve(
+        &mut self,
+        com: &Vector3<f64>,
+        feet: &[Vector3<f64>; 2],
+    ) -> Result<JointTargets, WbikError> {
+        let mut p = self.pelvis;
+        let mut c = self.solve_legs(&p, feet)?;
+        let mut err = com - c;
+        self.iterations = 0;
+        while err.norm() > COM_TOLERANCE_M {
+            if self.iterations == MAX_ITERATIONS {
+                return Err(WbikError::NotConverged(err.norm()));
+            }
+            self.iterations += 1;
+            let h = 1e-5;
+            let mut jac = Matrix3::zeros();
+            for k in 0..3 {
+                let mut pk = p;
+                pk[k] += h;
+                let ck = self.solve_legs(&pk, feet)?;
+                jac.set_column(k, &((ck - c) / h));
+            }
+            let step = jac.try_inverse().map_or(err, |inv| inv * err);
+            p += step;
+            c = self.solve_legs(&p, feet)?;
+            err = com - c;
+        }
+        self.pelvis = p;
+        let mut out = JointTargets {
+            count: self.q.len().min(MAX_JOINTS) as u32,
+            ..JointTargets::default()
+        };
+        out.position[..self.q.len()].copy_from_slice(&self.q);
+        Ok(out)
+    }
+
+    /// This tick's joint targets from the plans received.
+    ///
+    /// # Errors
+    /// [`WbikError`] when no plan covers the tick or the targets are unreachable; the servo
+    /// then holds.
+    pub fn step(&mut self, tick: u64) -> Result<JointTargets, WbikError> {
+        let (com, feet) = self.targets_at(tick)?;
+        self.plan_seq = self.current.as_ref().map_or(0, |c| c.msg.header.seq);
+        self.solve(&com, &feet)
+    }
+
+    /// The whole-body CoM of the last solution (for tests).
+    pub fn com(&self) -> Vector3<f64> {
+        self.model.com(&self.stance)
+    }
+
+    /// The link poses of the last solution.
+    pub fn stance(&self) -> &Stance {
+        &self.stance
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn com_and_feet_land_where_asked_within_the_tolerances() {
+        let model = RobotModel::builtin().expect("model");
+        let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
+        let mut node = WbikNode::new(&model, &pelvis, &q);
+        let l_sole = model.link("l_sole").expect("sole");
+        let r_sole = model.link("r_sole").expect("sole");
+        let mut seed = 7u64;
+        let mut rand = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut worst_iterations = 0;
+        for _ in 0..200 {
+            let left = Vector3::new(0.3 * rand(), 0.11 + 0.05 * rand(), 0.05 * (rand() + 0.5));
+            let right = Vector3::new(0.3 * rand(), -0.11 + 0.05 * rand(), 0.0);
+            let mid = 0.5 * (left + right);
+            let com = Vector3::new(
+                mid.x + 0.05 * rand(),
+                mid.y + 0.1 * rand(),
+                0.77 + 0.02 * rand(),
+            );
+            node.solve(&com, &[left, right]).expect("solvable");
+            worst_iterations = worst_iterations.max(node.iterations);
+            assert!(
+                (node.com() - com).norm() < 1e-4,
+                "CoM {} vs {com}",
+                node.com()
+            );
+            let s = node.stance();
+            assert!((s[l_sole].translation.vector - left).norm() < 1e-4);
+            assert!((s[r_sole].translation.vector - right).norm() < 1e-4);
+            assert!(s[l_sole].rotation.angle() < 1e-3 && s[r_sole].rotation.angle() < 1e-3);
+            assert!(s[0].rotation.angle() < 1e-12, "pelvis upright");
+            for (v, j) in node.q.iter().zip(model.joints()) {
+                assert!(
+                    *v >= j.lower - 1e-9 && *v <= j.upper + 1e-9,
+                    "{} = {v}",
+                    j.name
+                );
+            }
+        }
+        assert!(
+            worst_iterations <= 4,
+            "{worst_iterations} Newton iterations"
+        );
+        // A sole out of reach is an error, not a wrong posture.
+        let far = [Vector3::new(0.0, 0.11, 0.0), Vector3::new(0.9, -0.11, 0.0)];
+        assert!(node.solve(&Vector3::new(0.0, 0.0, 0.77), &far).is_err());
+    }
+
+    #[test]
+    fn plans_apply_from_their_valid_tick_and_end_with_their_horizon() {
+        let model = RobotModel::builtin().expect("model");
+        let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
+        let mut node = WbikNode::new(&model, &pelvis, &q);
+        let mut plan = PatternPlan {
+            n: 15,
+            first: 0.1,
+            ts: 0.1,
+            t0: 1.0,
+            h_over_g: 0.77 / 9.81,
+            valid_from_tick: 1005,
+            feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
+            ..PatternPlan::default()
+        };
+        plan.header.tick = 1000;
+        plan.header.seq = 3;
+        plan.state0 = [[0.01, 0.1, 0.0], [0.0, 0.0, 0.0]];
+        node.on_plan(&plan);
+        assert_eq!(node.step(1004), Err(WbikError::NoPlan(1004)));
+        node.step(1005).expect("valid from 1005");
+        assert_eq!(node.plan_seq, 3);
+        // x(t) = 0.01 + 0.1 (t - 1.0) with no jerk.
+        assert!((node.com().x - (0.01 + 0.1 * 0.005)).abs() < 1e-4);
+        assert!(node.step(2500).is_ok(), "within 1.5 s");
+        assert_eq!(node.step(2600), Err(WbikError::NoPlan(2600)));
+    }
+}
