@@ -135,6 +135,31 @@ fn main() {
     );
     let _ = std::fs::remove_dir_all(&calm_dir);
     let _ = std::fs::remove_dir_all(&loaded_dir);
+
+    // Sensor to command through the real chain on the simulated robot: can-io -> estimator ->
+    // pattern-gen (+5 ticks of logical execution time) -> wbik -> servo.
+    let dir = std::env::temp_dir().join(format!("capstep-bench-chain-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let profile = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("profiles/sim-chain.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_capstep"))
+        .arg("launch")
+        .arg(&profile)
+        .args(["--duration", &SECONDS.to_string(), "--out"])
+        .arg(&dir)
+        .output()
+        .expect("capstep runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let log = std::fs::read(dir.join("run.mcap")).expect("log");
+    row(
+        "sensor to command, real chain (incl. 5 ms LET)",
+        "us",
+        capstep_launch::replay::chain_latency_us(&log).expect("chain"),
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Messages in the log, and samples lost according to the sequence numbers, over all topics.

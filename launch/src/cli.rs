@@ -4,7 +4,7 @@
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
 //! capstep sim SCENARIO.toml --out DIR [--lockstep]
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
-//! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script ARGS...      (what a launch runs in each process)
+//! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen FILE.mcap
 //! capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
 //! ```
@@ -18,7 +18,7 @@ use crate::scenario::Scenario;
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
        capstep sim SCENARIO.toml --out DIR [--lockstep]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
-       capstep node mock|recorder|servo|pattern-gen|can-io|sim|script ARGS...
+       capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...
        capstep replay --node servo|pattern-gen FILE.mcap
        capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]";
 
@@ -397,6 +397,8 @@ fn node(args: &[String]) -> ExitCode {
         Some("can-io") => capstep_can_io::main_from_args(&args[1..]),
         Some("sim") => capstep_sim::shell::sim_main(&args[1..]),
         Some("script") => capstep_sim::shell::script_main(&args[1..]),
+        Some("estimator") => capstep_estimator::main_from_args(&args[1..]),
+        Some("wbik") => capstep_wbik::main_from_args(&args[1..]),
         _ => {
             eprintln!("capstep node: unknown node\n{USAGE}");
             ExitCode::from(2)

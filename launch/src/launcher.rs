@@ -42,6 +42,10 @@ pub enum NodeKind {
     Sim,
     /// Scripted servo commands (`--scenario FILE`).
     Script,
+    /// The state estimator.
+    Estimator,
+    /// The whole-body IK.
+    Wbik,
 }
 
 impl NodeKind {
@@ -55,6 +59,8 @@ impl NodeKind {
             NodeKind::CanIo => "can-io",
             NodeKind::Sim => "sim",
             NodeKind::Script => "script",
+            NodeKind::Estimator => "estimator",
+            NodeKind::Wbik => "wbik",
         }
     }
 }

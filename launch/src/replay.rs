@@ -420,3 +420,51 @@ impl Republisher {
         Ok(self.streams.iter().map(|s| s.done()).collect())
     }
 }
+
+/// Sensor-to-command latency of a recorded run through the chain, for every servo command that
+/// follows targets [us]: from the stamp of the joint sample that the command derives from (command
+/// -> its joint targets -> their plan -> its state estimate -> that estimate's joint sample) to
+/// the command's own stamp. The path includes the plan's logical execution time.
+pub fn chain_latency_us(log: &[u8]) -> Result<Vec<f64>, ReplayError> {
+    use std::collections::HashMap;
+    let by_seq = |stamps: Vec<(u64, u64)>| stamps.into_iter().collect::<HashMap<u64, u64>>();
+    let joints = by_seq(
+        read_topic(log, &topics::SENSORS_JOINTS)?
+            .iter()
+            .map(|m| (m.msg.header.seq, m.msg.header.stamp_ns))
+            .collect(),
+    );
+    let estimates = by_seq(
+        read_topic(log, &topics::STATE_ESTIMATE)?
+            .iter()
+            .map(|m| (m.msg.header.seq, m.msg.joints_seq))
+            .collect(),
+    );
+    let plans = by_seq(
+        read_topic(log, &topics::PLAN_PATTERN)?
+            .iter()
+            .map(|m| (m.msg.header.seq, m.msg.estimate_seq))
+            .collect(),
+    );
+    let targets = by_seq(
+        read_topic(log, &topics::IK_JOINTS)?
+            .iter()
+            .map(|m| (m.msg.header.seq, m.msg.plan_seq))
+            .collect(),
+    );
+    let mut out = Vec::new();
+    for c in read_topic(log, &topics::SERVO_COMMAND)? {
+        if c.msg.mode != 1 {
+            continue;
+        }
+        let sensor = targets
+            .get(&c.msg.targets_seq)
+            .and_then(|p| plans.get(p))
+            .and_then(|e| estimates.get(e))
+            .and_then(|j| joints.get(j));
+        if let Some(&stamp) = sensor {
+            out.push(c.msg.header.stamp_ns.saturating_sub(stamp) as f64 * 1e-3);
+        }
+    }
+    Ok(out)
+}

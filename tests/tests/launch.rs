@@ -7,6 +7,10 @@ use std::process::{Command, Output};
 use capstep_msg::topics;
 use capstep_record::read_topic;
 
+/// The simulated robot's groups run in realtime with SCHED_FIFO loops: on a two-core machine two
+/// of them at once starve each other's 1 kHz loops past the drives' watchdog, so they take turns.
+static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("capstep-launch-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -246,6 +250,7 @@ fn a_bad_profile_names_the_key_and_exits_2() {
 
 #[test]
 fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
+    let _alone = REALTIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let out = temp_dir("sim-stand");
     let res = launch(
         &profile("sim-stand.toml"),
@@ -305,5 +310,39 @@ fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
         .expect("prefix")
         .to_string();
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_real_chain_runs_as_a_process_group_and_its_latency_can_be_traced() {
+    let _alone = REALTIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let out = temp_dir("sim-chain");
+    let res = launch(
+        &profile("sim-chain.toml"),
+        &["--duration", "3", "--out", out.to_str().expect("utf8")],
+    );
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    // Every stage published: sensors from can-io, estimates, plans, targets and commands.
+    assert_contiguous!(&log, topics::STATE_ESTIMATE, 1000);
+    assert_contiguous!(&log, topics::IK_JOINTS, 500);
+    let plans = read_topic(&log, &topics::PLAN_PATTERN).expect("plans");
+    assert!(
+        plans.iter().filter(|p| p.msg.estimate_seq > 0).count() > 200,
+        "{} plans",
+        plans.len()
+    );
+    // A command follows targets computed from a plan computed from an estimate of a joint
+    // sample: at least the plan's 5 ticks of logical execution time later.
+    let lat = capstep_launch::replay::chain_latency_us(&log).expect("chain");
+    assert!(lat.len() > 500, "{} traced commands", lat.len());
+    let mut sorted = lat.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!((5000.0..20_000.0).contains(&median), "median {median} us");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -78,9 +78,12 @@ message! {
 
 message! {
     /// The estimator's state of the robot (paper sections 2.5 and 3.6).
-    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v1" {
+    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v2" {
         /// Stamp.
         header: Header,
+        /// Sequence number of the joint sample it was computed from (0: none), so that the
+        /// latency from a sensor sample to a command can be traced through the chain.
+        joints_seq: u64,
         /// Base orientation, quaternion (w, x, y, z).
         base_orientation: [f64; 4],
         /// CoM position [m].
@@ -151,9 +154,11 @@ message! {
 
 message! {
     /// Joint targets from the whole-body IK.
-    JointTargets = "capstep_msgs/msg/JointTargets", "capstep/JointTargets/v1" {
+    JointTargets = "capstep_msgs/msg/JointTargets", "capstep/JointTargets/v2" {
         /// Stamp.
         header: Header,
+        /// Sequence number of the plan they were computed from (0: none).
+        plan_seq: u64,
         /// Number of valid joints.
         count: u32,
         /// Positions [rad].

@@ -1,5 +1,8 @@
-//! capstep's state estimator (paper section 3.6). [`node::EstimatorNode`] is the logic (no I/O).
+//! capstep's state estimator (paper section 3.6). [`node::EstimatorNode`] is the logic (no I/O);
+//! [`shell`] runs it at 1 kHz on the bus.
 
 pub mod node;
+pub mod shell;
 
 pub use node::{EstimatorNode, EstimatorParams, orientation};
+pub use shell::main_from_args;

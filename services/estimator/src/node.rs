@@ -70,6 +70,7 @@ pub struct EstimatorNode {
     imu: Option<Imu>,
     ft: Option<FootWrench>,
     joints_fresh: bool,
+    joints_seq: u64,
     initialized: bool,
     /// Ticks whose joint sample had a joint that was not fresh (the last good value was used).
     pub stale_joint_ticks: u64,
@@ -102,6 +103,7 @@ impl EstimatorNode {
             com: None,
             velocity: [lp()?, lp()?, lp()?],
             q,
+            joints_seq: 0,
             initialized: false,
             stance,
             imu: None,
@@ -113,6 +115,7 @@ impl EstimatorNode {
 
     /// A joint sample arrived.
     pub fn on_joints(&mut self, j: &JointState) {
+        self.joints_seq = j.header.seq;
         let n = self.q.len().min(j.count as usize);
         self.joints_fresh = j.fresh[..n].iter().all(|&f| f);
         for k in 0..n {
@@ -227,6 +230,7 @@ impl EstimatorNode {
             com_vel: [vel.x, vel.y, vel.z],
             cp: [com.x + vel.x / omega, com.y + vel.y / omega],
             contact: self.contact,
+            joints_seq: self.joints_seq,
             ..StateEstimate::default()
         }
     }

@@ -30,6 +30,8 @@ pub struct ServoNode {
     plan_seq: u64,
     targets_seq_from: u64,
     targets_seq: u64,
+    /// Joints of the newest targets (the drives' count).
+    count: u32,
 }
 
 impl ServoNode {
@@ -50,6 +52,7 @@ impl ServoNode {
     /// Joint targets arrived.
     pub fn on_targets(&mut self, t: &JointTargets) {
         self.sup.on_targets(t.header.tick, t.position);
+        self.count = t.count;
         if self.targets_seq_from == 0 {
             self.targets_seq_from = t.header.seq;
         }
@@ -69,7 +72,7 @@ impl ServoNode {
             plan_seq: self.plan_seq,
             targets_seq_from: self.targets_seq_from,
             targets_seq: self.targets_seq,
-            count: MAX_JOINTS as u32,
+            count: self.count,
             mode: match d.state {
                 ServoState::Inactive => 0,
                 ServoState::Following => 1,

@@ -223,7 +223,9 @@ impl WbikNode {
     pub fn step(&mut self, tick: u64) -> Result<JointTargets, WbikError> {
         let (com, feet) = self.targets_at(tick)?;
         self.plan_seq = self.current.as_ref().map_or(0, |c| c.msg.header.seq);
-        self.solve(&com, &feet)
+        let mut t = self.solve(&com, &feet)?;
+        t.plan_seq = self.plan_seq;
+        Ok(t)
     }
 
     /// The whole-body CoM of the last solution (for tests).

@@ -1,0 +1,73 @@
+//! The estimator process: at 1 kHz, every sensor sample that arrived in, the estimate out.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use capstep_bus::{Bus, BusConfig, Periodic, TICK_NS};
+use capstep_msg::topics;
+
+use crate::node::{EstimatorNode, EstimatorParams};
+
+/// Runs the estimator until asked to stop.
+///
+/// # Errors
+/// One line saying what failed (the bus, the model or the filter).
+pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
+    let com_height = capstep_common::params::WalkingParams::paper()
+        .model
+        .com_height_m;
+    let params = EstimatorParams {
+        com_height_m: com_height,
+        ..EstimatorParams::default()
+    };
+    let mut node = EstimatorNode::new(&model, params).map_err(|x| e(&x))?;
+    let mut joints = bus.subscriber(&topics::SENSORS_JOINTS).map_err(|x| e(&x))?;
+    let mut imu = bus.subscriber(&topics::SENSORS_IMU).map_err(|x| e(&x))?;
+    let mut ft = bus.subscriber(&topics::SENSORS_FT).map_err(|x| e(&x))?;
+    let mut out = bus.publisher(&topics::STATE_ESTIMATE).map_err(|x| e(&x))?;
+    capstep_bus::realtime_setup_from_env();
+    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
+    let mut seen_joints = false;
+    while bus.wait(Duration::ZERO) {
+        let tick = lp.wait();
+        while let Some(m) = joints.receive().map_err(|x| e(&x))? {
+            node.on_joints(&m);
+            seen_joints = true;
+        }
+        while let Some(m) = imu.receive().map_err(|x| e(&x))? {
+            node.on_imu(&m);
+        }
+        while let Some(m) = ft.receive().map_err(|x| e(&x))? {
+            node.on_ft(&m);
+        }
+        // Nothing to estimate from before the first joint sample.
+        if seen_joints {
+            out.publish(tick, node.step()).map_err(|x| e(&x))?;
+        }
+    }
+    Ok(())
+}
+
+/// `capstep node estimator` (no arguments), on the bus named by the environment.
+pub fn main_from_args(args: &[String]) -> ExitCode {
+    if !args.is_empty() {
+        eprintln!("estimator: takes no arguments");
+        return ExitCode::from(2);
+    }
+    let Some(cfg) = BusConfig::from_env() else {
+        eprintln!("estimator: no bus in the environment: start it with capstep launch");
+        return ExitCode::from(2);
+    };
+    match Bus::open(&cfg, "estimator")
+        .map_err(|e| e.to_string())
+        .and_then(|bus| run(&bus, &cfg))
+    {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("estimator: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

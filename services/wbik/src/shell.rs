@@ -1,0 +1,69 @@
+//! The wbik process: at 1 kHz, the plans that arrived in, this tick's joint targets out (none
+//! while no plan covers the tick: the servo then holds).
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use capstep_bus::{Bus, BusConfig, Periodic, TICK_NS};
+use capstep_msg::topics;
+
+use crate::node::{WbikError, WbikNode};
+
+/// Runs wbik until asked to stop; `unsolved` counts the ticks without targets.
+///
+/// # Errors
+/// One line saying what failed (the bus, the model or the standing posture).
+pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
+    let walking = capstep_common::params::WalkingParams::paper();
+    let (pelvis, q) =
+        capstep_robot::stand(&model, walking.model.com_height_m, 0.11).map_err(|x| e(&x))?;
+    let mut node = WbikNode::new(&model, &pelvis, &q);
+    let mut plans = bus.subscriber(&topics::PLAN_PATTERN).map_err(|x| e(&x))?;
+    let mut out = bus.publisher(&topics::IK_JOINTS).map_err(|x| e(&x))?;
+    capstep_bus::realtime_setup_from_env();
+    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
+    let mut unsolved = 0u64;
+    while bus.wait(Duration::ZERO) {
+        let tick = lp.wait();
+        while let Some(p) = plans.receive().map_err(|x| e(&x))? {
+            node.on_plan(&p);
+        }
+        match node.step(tick) {
+            Ok(t) => {
+                out.publish(tick, t).map_err(|x| e(&x))?;
+            }
+            Err(WbikError::NoPlan(_)) => {}
+            Err(other) => {
+                unsolved += 1;
+                if unsolved.is_power_of_two() {
+                    eprintln!("wbik: tick {tick}: {other} ({unsolved} ticks so far)");
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `capstep node wbik` (no arguments), on the bus named by the environment.
+pub fn main_from_args(args: &[String]) -> ExitCode {
+    if !args.is_empty() {
+        eprintln!("wbik: takes no arguments");
+        return ExitCode::from(2);
+    }
+    let Some(cfg) = BusConfig::from_env() else {
+        eprintln!("wbik: no bus in the environment: start it with capstep launch");
+        return ExitCode::from(2);
+    };
+    match Bus::open(&cfg, "wbik")
+        .map_err(|e| e.to_string())
+        .and_then(|bus| run(&bus, &cfg))
+    {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("wbik: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
