@@ -347,6 +347,9 @@ pub fn launch(
     std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
     let bus = BusConfig::isolated(&profile.name);
     let _files = BusFilesGuard::new(&bus);
+    // `cd OUT && iox2 service list` inspects the running group.
+    bus.write_iox2_config(out)
+        .map_err(|e| LaunchError::Io(e.to_string()))?;
     let mut procs: Vec<Running> = Vec::new();
     for spec in &profile.processes {
         let mut child = match spawn(spec, &bus, out, &profile.file) {

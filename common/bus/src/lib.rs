@@ -257,6 +257,18 @@ impl BusConfig {
         Ok(cfg)
     }
 
+    /// Writes this bus's iceoryx2 configuration as `DIR/config/iceoryx2.toml`, where the `iox2`
+    /// tool (iceoryx2-cli of the same version) looks when run in `DIR`: `cd DIR && iox2 service
+    /// list` then lists this bus's services.
+    pub fn write_iox2_config(&self, dir: &std::path::Path) -> Result<PathBuf, BusError> {
+        let text = toml::to_string(&self.iceoryx()?).map_err(|e| BusError::Config(e.to_string()))?;
+        let path = dir.join("config").join("iceoryx2.toml");
+        std::fs::create_dir_all(dir.join("config"))
+            .and_then(|_| std::fs::write(&path, text))
+            .map_err(|e| BusError::Config(format!("{}: {e}", path.display())))?;
+        Ok(path)
+    }
+
     /// Files of this bus now in `/dev/shm`.
     pub fn shm_files(&self) -> Vec<PathBuf> {
         let Ok(dir) = std::fs::read_dir(SHM_DIR) else {

@@ -322,3 +322,39 @@ fn out_of_range_samples_are_rejected_and_counted() {
     assert_eq!(m.header.tick, 2);
     assert_eq!(sub.stats().rejected_out_of_range, 1);
 }
+
+/// The `iox2` tool of the pinned iceoryx2 version (`cargo install iceoryx2-cli --version 0.10.0`,
+/// which `.ci/run` does) lists the services of an isolated bus from the configuration the bus
+/// writes. Where the tool is not installed the test says so and checks only the file.
+#[test]
+fn the_iox2_tool_lists_the_services_of_an_isolated_bus() {
+    let cfg = BusConfig::isolated("iox2");
+    let _files = BusFilesGuard::new(&cfg);
+    let bus = Bus::open(&cfg, "iox2").expect("bus");
+    let _publ = bus.publisher(&SENSORS_IMU).expect("publisher");
+    let dir = std::env::temp_dir().join(format!("capstep-iox2-{}", std::process::id()));
+    let path = cfg.write_iox2_config(&dir).expect("config");
+    let text = std::fs::read_to_string(&path).expect("read");
+    assert!(text.contains(cfg.prefix()), "the file names the bus's prefix");
+    let home = std::env::var("HOME").unwrap_or_default();
+    let iox2 = ["iox2".to_string(), format!("{home}/.cargo/bin/iox2")]
+        .into_iter()
+        .find(|p| Command::new(p).arg("--version").output().is_ok_and(|o| o.status.success()));
+    let Some(iox2) = iox2 else {
+        eprintln!("skipped: the iox2 tool is not installed (cargo install iceoryx2-cli --version 0.10.0)");
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    };
+    let out = Command::new(&iox2)
+        .args(["service", "list"])
+        .current_dir(&dir)
+        .stdout(Stdio::piped())
+        .output()
+        .expect("iox2 runs");
+    let listed = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(listed.contains("sensors/imu"), "iox2 lists the bus's service: {listed}");
+    // Another bus's services are not in the list.
+    assert!(!listed.contains("servo/status"), "{listed}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
