@@ -250,7 +250,9 @@ fn a_bad_profile_names_the_key_and_exits_2() {
 
 #[test]
 fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
-    let _alone = REALTIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _alone = REALTIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let out = temp_dir("sim-stand");
     let res = launch(
         &profile("sim-stand.toml"),
@@ -315,7 +317,9 @@ fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
 
 #[test]
 fn the_real_chain_runs_as_a_process_group_and_its_latency_can_be_traced() {
-    let _alone = REALTIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _alone = REALTIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let out = temp_dir("sim-chain");
     let res = launch(
         &profile("sim-chain.toml"),

@@ -261,7 +261,8 @@ impl BusConfig {
     /// tool (iceoryx2-cli of the same version) looks when run in `DIR`: `cd DIR && iox2 service
     /// list` then lists this bus's services.
     pub fn write_iox2_config(&self, dir: &std::path::Path) -> Result<PathBuf, BusError> {
-        let text = toml::to_string(&self.iceoryx()?).map_err(|e| BusError::Config(e.to_string()))?;
+        let text =
+            toml::to_string(&self.iceoryx()?).map_err(|e| BusError::Config(e.to_string()))?;
         let path = dir.join("config").join("iceoryx2.toml");
         std::fs::create_dir_all(dir.join("config"))
             .and_then(|_| std::fs::write(&path, text))
@@ -449,6 +450,7 @@ impl Bus {
             spec,
             last_seq: None,
             stats: ReceiveStats::default(),
+            max_age: None,
         })
     }
 }
@@ -670,6 +672,8 @@ pub struct ReceiveStats {
     pub rejected_out_of_range: u64,
     /// Samples missing according to the sequence numbers (dropped on overflow or never sent).
     pub missing: u64,
+    /// Samples refused because their tick was older than the subscriber's freshness limit.
+    pub rejected_stale: u64,
 }
 
 /// Receives one topic; copies samples out, refusing non-finite and out-of-range ones.
@@ -678,6 +682,8 @@ pub struct Subscriber<T: TopicMessage> {
     spec: TopicSpec,
     last_seq: Option<u64>,
     stats: ReceiveStats,
+    /// Bus epoch and the oldest tick age accepted, when freshness is checked.
+    max_age: Option<(u64, u64)>,
 }
 
 impl<T: TopicMessage> std::fmt::Debug for Subscriber<T> {
@@ -717,9 +723,23 @@ impl<T: TopicMessage> Subscriber<T> {
                 self.stats.rejected_out_of_range += 1;
                 continue;
             }
+            if let Some((epoch_ns, max)) = self.max_age {
+                let now = monotonic_ns().saturating_sub(epoch_ns) / TICK_NS;
+                if now.saturating_sub(msg.header().tick) > max {
+                    self.stats.rejected_stale += 1;
+                    continue;
+                }
+            }
             self.stats.accepted += 1;
             return Ok(Some(msg));
         }
+    }
+
+    /// From now on refuse (and count) samples whose tick is more than `ticks` behind the bus
+    /// tick of `config`: a value that old must not be acted on.
+    pub fn max_age(mut self, config: &BusConfig, ticks: u64) -> Self {
+        self.max_age = Some((config.epoch_ns(), ticks));
+        self
     }
 
     /// Drains the queue and returns the newest valid sample.

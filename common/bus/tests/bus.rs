@@ -335,13 +335,23 @@ fn the_iox2_tool_lists_the_services_of_an_isolated_bus() {
     let dir = std::env::temp_dir().join(format!("capstep-iox2-{}", std::process::id()));
     let path = cfg.write_iox2_config(&dir).expect("config");
     let text = std::fs::read_to_string(&path).expect("read");
-    assert!(text.contains(cfg.prefix()), "the file names the bus's prefix");
+    assert!(
+        text.contains(cfg.prefix()),
+        "the file names the bus's prefix"
+    );
     let home = std::env::var("HOME").unwrap_or_default();
     let iox2 = ["iox2".to_string(), format!("{home}/.cargo/bin/iox2")]
         .into_iter()
-        .find(|p| Command::new(p).arg("--version").output().is_ok_and(|o| o.status.success()));
+        .find(|p| {
+            Command::new(p)
+                .arg("--version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        });
     let Some(iox2) = iox2 else {
-        eprintln!("skipped: the iox2 tool is not installed (cargo install iceoryx2-cli --version 0.10.0)");
+        eprintln!(
+            "skipped: the iox2 tool is not installed (cargo install iceoryx2-cli --version 0.10.0)"
+        );
         let _ = std::fs::remove_dir_all(&dir);
         return;
     };
@@ -352,9 +362,36 @@ fn the_iox2_tool_lists_the_services_of_an_isolated_bus() {
         .output()
         .expect("iox2 runs");
     let listed = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(listed.contains("sensors/imu"), "iox2 lists the bus's service: {listed}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        listed.contains("sensors/imu"),
+        "iox2 lists the bus's service: {listed}"
+    );
     // Another bus's services are not in the list.
     assert!(!listed.contains("servo/status"), "{listed}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_subscriber_with_a_freshness_limit_refuses_old_samples() {
+    let cfg = BusConfig::isolated("fresh");
+    let _files = BusFilesGuard::new(&cfg);
+    let bus = Bus::open(&cfg, "fresh").expect("bus");
+    let mut publ = bus.publisher(&SENSORS_IMU).expect("publisher");
+    let mut sub = bus
+        .subscriber(&SENSORS_IMU)
+        .expect("subscriber")
+        .max_age(&cfg, 5);
+    let now = cfg.tick_now();
+    publ.publish(now.saturating_sub(50), imu(1.0)).expect("old");
+    publ.publish(now, imu(2.0)).expect("fresh");
+    let got = sub.receive().expect("rx").expect("the fresh one");
+    assert_eq!(got.gyro[0], 2.0);
+    assert!(sub.receive().expect("rx").is_none());
+    assert_eq!(sub.stats().rejected_stale, 1);
+    assert_eq!(sub.stats().accepted, 1);
 }

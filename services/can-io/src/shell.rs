@@ -68,7 +68,9 @@ pub fn run(
     let mut ft = bus.publisher(&topics::SENSORS_FT)?;
     let mut frames = bus.publisher(&topics::CAN_FRAMES)?;
     let mut status = bus.publisher(&topics::CAN_STATUS)?;
-    let mut commands = bus.subscriber(&topics::SERVO_COMMAND)?;
+    let mut commands = bus
+        .subscriber(&topics::SERVO_COMMAND)?
+        .max_age(config, MAX_COMMAND_AGE_TICKS);
     capstep_bus::realtime_setup_from_env();
     capstep_bus::signal_ready();
     let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));

@@ -68,12 +68,13 @@ impl<T: TopicMessage, W: Write + Seek> Drain<W> for TopicDrain<T> {
             rejected_non_finite,
             rejected_out_of_range,
             missing,
+            rejected_stale,
         } = self.sub.stats();
         TopicReport {
             topic: self.sub.spec().name,
             recorded: accepted,
             missing,
-            rejected: rejected_non_finite + rejected_out_of_range,
+            rejected: rejected_non_finite + rejected_out_of_range + rejected_stale,
         }
     }
 }
