@@ -106,6 +106,20 @@ pub struct MpcParams {
     /// Weight kappa of a terminal term `kappa/2 (xi_N - xi_ref(t_N))^2` added to eq. 9: the capture
     /// point at the last sample on its reference (not in the paper; 0 leaves eq. 9 as written).
     pub terminal_cp_weight: f64,
+    /// Where each tick's MPC starts: the measured CoM (`measured`), or the previous plan at this
+    /// instant (`plan`), the measured capture-point error then acting through the desired ZMP
+    /// only (eq. 19-20), as on a position-controlled robot that follows its pattern.
+    pub initial_state: InitialState,
+}
+
+/// Where the MPC of each tick starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialState {
+    /// From the estimated CoM position and velocity (an ideal plant: the LIPM loop).
+    Measured,
+    /// From the previous plan at this instant (a robot that tracks its pattern).
+    Plan,
 }
 
 /// Kinematic step limits of eq. 14, between the support foot and the next foothold.

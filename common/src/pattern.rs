@@ -28,7 +28,7 @@ use crate::filter::{FilterError, LowPass};
 use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest};
 use crate::lipm::{advance, capture_point};
 use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
-use crate::params::{MAX_HORIZON_STEPS, WalkingParams};
+use crate::params::{InitialState, MAX_HORIZON_STEPS, WalkingParams};
 use crate::swing::{FootState, SwingTrajectory};
 use crate::{Axis, Side};
 
@@ -390,9 +390,17 @@ impl PatternGenerator {
                 region: (zr - half, zr + half),
             };
 
+            let planned = match (&self.last, self.params.mpc.initial_state) {
+                (Some(p), InitialState::Plan) if p.covers(t) => {
+                    let s = p.sample(axis, t);
+                    Some(Vector3::new(s.pos, s.vel, s.acc))
+                }
+                _ => None,
+            };
             let inp = &mut self.inputs[a];
             inp.variant = variant;
-            inp.state = Vector3::new(pos, vel, omega * omega * (pos - z_cmd));
+            inp.state =
+                planned.unwrap_or_else(|| Vector3::new(pos, vel, omega * omega * (pos - z_cmd)));
             inp.terminal_cp = self
                 .plan
                 .cp_ref(t + first + (n - 1) as f64 * ts, axis, omega);

@@ -17,16 +17,19 @@ use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
 use capstep_msg::topics::{
-    CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SERVO_COMMAND, SIM_TRUTH,
-    STATE_ESTIMATE,
+    CAN_FRAMES, CAN_STATUS, IK_JOINTS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS,
+    SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
 };
 use capstep_msg::{Header, ServoCommand, Stamped};
+use capstep_pattern_gen::PatternGenNode;
 use capstep_record::{Channel, McapLog};
 use capstep_robot::RobotModel;
+use capstep_servo::ServoNode;
 use capstep_sim::node::{SimError, SimNode};
-use capstep_sim::scenario::Wire;
+use capstep_sim::scenario::{Driver, Wire};
 pub use capstep_sim::scenario::{Faults, SimScenario};
 use capstep_sim::script::Script;
+use capstep_wbik::WbikNode;
 use serde::{Deserialize, Serialize};
 
 use capstep_common::stats::Percentiles;
@@ -194,6 +197,23 @@ struct Channels {
     status: Channel,
     truth: Channel,
     estimate: Channel,
+    plan: Channel,
+    targets: Channel,
+}
+
+/// The walking controller of a scenario, run in lockstep: the pattern generator every 5 ms, the
+/// whole-body IK and the servo every tick.
+struct Controller {
+    pattern: PatternGenNode,
+    wbik: WbikNode,
+    servo: ServoNode,
+    /// The servo's command for the next tick.
+    next: Option<ServoCommand>,
+}
+
+enum Drive {
+    Script(Script),
+    Controller(Box<Controller>),
 }
 
 fn output_err(path: &Path, e: impl std::fmt::Display) -> SimRunError {
@@ -244,12 +264,32 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         message: e.to_string(),
     })?;
     let mut accuracy = AccuracyAcc::default();
-    let script = Script::new(
+    // The standing posture: the script's start, and what the controller holds until its servo
+    // follows a plan.
+    let (stand_pelvis, stand_q) = capstep_robot::stand(
         &model,
-        scenario.script,
         scenario.initial.com_height_m,
         scenario.initial.half_width_m,
     )?;
+    let mut driver = match scenario.driver {
+        Driver::Script(config) => Drive::Script(Script::new(
+            &model,
+            config,
+            scenario.initial.com_height_m,
+            scenario.initial.half_width_m,
+        )?),
+        Driver::Walk(walk) => Drive::Controller(Box::new(Controller {
+            pattern: PatternGenNode::with_params(&scenario.walking, &walk).map_err(|message| {
+                SimRunError::Output {
+                    path: "walk".into(),
+                    message,
+                }
+            })?,
+            wbik: WbikNode::new(&model, &stand_pelvis, &stand_q),
+            servo: ServoNode::new(),
+            next: None,
+        })),
+    };
     if let Some(name) = &scenario.faults.silent_drive {
         model.dof(name).ok_or_else(|| SimRunError::Output {
             path: "faults.silent_drive".into(),
@@ -307,11 +347,13 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         status: add("status", log.add_topic(&CAN_STATUS))?,
         truth: add("truth", log.add_topic(&SIM_TRUTH))?,
         estimate: add("estimate", log.add_topic(&STATE_ESTIMATE))?,
+        plan: add("plan", log.add_topic(&PLAN_PATTERN))?,
+        targets: add("targets", log.add_topic(&IK_JOINTS))?,
     };
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
-    let mut seq = [0u64; 8];
+    let mut seq = [0u64; 10];
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let mut fell_at = None;
@@ -328,14 +370,29 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         let t0 = Instant::now();
         let t = tick as f64 * 1e-3;
-        let (q, qd) = script.targets(t)?;
-        let mut cmd = ServoCommand {
-            count: q.len() as u32,
-            mode: 1,
-            ..ServoCommand::default()
+        let cmd = match &mut driver {
+            Drive::Script(script) => {
+                let (q, qd) = script.targets(t)?;
+                let mut cmd = ServoCommand {
+                    count: q.len() as u32,
+                    mode: 1,
+                    ..ServoCommand::default()
+                };
+                cmd.position[..q.len()].copy_from_slice(&q);
+                cmd.velocity[..qd.len()].copy_from_slice(&qd);
+                cmd
+            }
+            // The servo's decision of the previous tick; the standing posture until it follows.
+            Drive::Controller(c) => c.next.filter(|m| m.mode != 0).unwrap_or_else(|| {
+                let mut cmd = ServoCommand {
+                    count: stand_q.len() as u32,
+                    mode: 2,
+                    ..ServoCommand::default()
+                };
+                cmd.position[..stand_q.len()].copy_from_slice(&stand_q);
+                cmd
+            }),
         };
-        cmd.position[..q.len()].copy_from_slice(&q);
-        cmd.velocity[..qd.len()].copy_from_slice(&qd);
         let cmd = stamp(cmd, tick, &mut seq[0], options.lockstep);
         let commanding = scenario.faults.commands_stop_s.is_none_or(|s| t < s);
         out.clear();
@@ -381,6 +438,25 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
         accuracy.add(&estimate, &truth, model.total_mass() * 9.81);
+        let mut plan_msg = None;
+        let mut targets_msg = None;
+        if let Drive::Controller(c) = &mut driver {
+            if tick % c.pattern.period_ticks() == 0 {
+                c.pattern.on_estimate(&estimate);
+                if let Ok(p) = c.pattern.step(tick) {
+                    let p = stamp(p, tick, &mut seq[8], options.lockstep);
+                    c.wbik.on_plan(&p);
+                    c.servo.on_plan(&p);
+                    plan_msg = Some(p);
+                }
+            }
+            if let Ok(t) = c.wbik.step(tick) {
+                let t = stamp(t, tick, &mut seq[9], options.lockstep);
+                c.servo.on_targets(&t);
+                targets_msg = Some(t);
+            }
+            c.next = Some(c.servo.step(tick).0);
+        }
         let n = names.len();
         gaps[0] += u64::from(!o.joints.fresh[..n].iter().all(|&f| f));
         gaps[1] += u64::from(o.imu.is_none());
@@ -425,6 +501,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             )?;
             log.write(ch.truth, &truth, at)?;
             log.write(ch.estimate, &estimate, at)?;
+            if let Some(p) = &plan_msg {
+                log.write(ch.plan, p, at)?;
+            }
+            if let Some(t) = &targets_msg {
+                log.write(ch.targets, t, at)?;
+            }
             if tick % 1000 == 999 {
                 log.flush_chunk()?;
             }

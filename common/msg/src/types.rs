@@ -181,7 +181,8 @@ message! {
         targets_seq: u64,
         /// Number of valid joints.
         count: u32,
-        /// 0: disabled, 1: position control, 2: damped safe mode.
+        /// 0: disabled (drives damped), 1: following the targets, 2: holding the last command
+        /// (both position control).
         mode: u8,
         /// Positions [rad].
         position: [f64; MAX_JOINTS],

@@ -132,8 +132,9 @@ impl CanIoNode {
         if let Some(c) = command {
             if c.count as usize == n {
                 self.command_counter = (self.command_counter + 1) & 0xf;
+                // Following (1) and holding (2) are both position control; disabled (0) damps.
                 let mode = match c.mode {
-                    1 => DriveMode::Position,
+                    1 | 2 => DriveMode::Position,
                     _ => DriveMode::Damped,
                 };
                 for j in 0..n {

@@ -73,7 +73,12 @@ pub struct PatternGenNode {
 impl PatternGenNode {
     /// A node for `walk` with the default parameters.
     pub fn new(walk: &WalkRequest) -> Result<Self, String> {
-        let params = WalkingParams::paper();
+        Self::with_params(&WalkingParams::paper(), walk)
+    }
+
+    /// A node for `walk` with `params`.
+    pub fn with_params(params: &WalkingParams, walk: &WalkRequest) -> Result<Self, String> {
+        let params = params.clone();
         Ok(Self {
             pg: PatternGenerator::new(&params, walk).map_err(|e| e.to_string())?,
             com: ComEstimate {

@@ -356,7 +356,12 @@ struct SimScenarioFile {
     description: String,
     duration_s: f64,
     initial: Initial,
-    script: ScriptConfig,
+    #[serde(default)]
+    script: Option<ScriptConfig>,
+    #[serde(default)]
+    walk: Option<capstep_common::footstep::WalkRequest>,
+    #[serde(default)]
+    params: toml::Table,
     #[serde(default)]
     sim: toml::Table,
     #[serde(default)]
@@ -365,6 +370,15 @@ struct SimScenarioFile {
     debris: Vec<Debris>,
     #[serde(default)]
     faults: Faults,
+}
+
+/// What drives the joints in a scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Driver {
+    /// Scripted joint targets (`[script]`, open loop).
+    Script(ScriptConfig),
+    /// The walking controller: estimator, pattern generator, whole-body IK and servo (`[walk]`).
+    Walk(capstep_common::footstep::WalkRequest),
 }
 
 /// A `capstep sim` scenario.
@@ -378,8 +392,10 @@ pub struct SimScenario {
     pub duration_s: f64,
     /// Initial stance.
     pub initial: Initial,
-    /// Joint-target script.
-    pub script: ScriptConfig,
+    /// What drives the joints: a script of targets, or the walking controller.
+    pub driver: Driver,
+    /// The walking controller's parameters: the defaults with the file's `[params]` overrides.
+    pub walking: capstep_common::params::WalkingParams,
     /// Simulator parameters (defaults with the scenario's `[sim]` overrides).
     pub params: SimParams,
     /// Pushes and debris.
@@ -418,7 +434,34 @@ impl SimScenario {
         )
         .map_err(err)?;
         validate_initial(&raw.initial).map_err(err)?;
-        raw.script.validate().map_err(err)?;
+        let walking = capstep_common::params::WalkingParams::with_overrides(&raw.params)
+            .map_err(|e| ScenarioError::param(file, "params.", e))?;
+        let driver = match (raw.script, raw.walk) {
+            (Some(s), None) => {
+                s.validate().map_err(err)?;
+                Driver::Script(s)
+            }
+            (None, Some(w)) => {
+                capstep_common::footstep::FootstepPlan::new(
+                    &w,
+                    &walking.timing,
+                    &walking.step_limits,
+                )
+                .map_err(|e| ScenarioError::Invalid {
+                    file: file.to_string(),
+                    key: "walk".into(),
+                    message: e.to_string(),
+                })?;
+                Driver::Walk(w)
+            }
+            _ => {
+                return Err(ScenarioError::Invalid {
+                    file: file.to_string(),
+                    key: "script".into(),
+                    message: "give exactly one of [script] (scripted joint targets) and [walk] (the walking controller)".into(),
+                });
+            }
+        };
         let params = SimParams::with_overrides(&raw.sim).map_err(err)?;
         let events = WorldEvents {
             pushes: raw.push,
@@ -430,7 +473,8 @@ impl SimScenario {
             description: raw.description,
             duration_s: raw.duration_s,
             initial: raw.initial,
-            script: raw.script,
+            driver,
+            walking,
             params,
             events,
             faults: raw.faults,

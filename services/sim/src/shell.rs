@@ -41,6 +41,9 @@ pub enum RunError {
     /// The script's postures.
     #[error("script: {0}")]
     Script(#[from] capstep_robot::LegIkError),
+    /// The scenario drives the robot with the walking controller, not a script.
+    #[error("the scenario has no [script] (it walks with the controller)")]
+    NoScript,
 }
 
 /// Runs the simulator until asked to stop: waits for sync frames, steps, answers.
@@ -109,9 +112,12 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
 /// Publishes the scenario's script as servo commands at 1 kHz until asked to stop.
 pub fn run_script(bus: &Bus, config: &BusConfig, scenario: &SimScenario) -> Result<(), RunError> {
     let model = RobotModel::builtin()?;
+    let crate::scenario::Driver::Script(script_config) = scenario.driver else {
+        return Err(RunError::NoScript);
+    };
     let script = Script::new(
         &model,
-        scenario.script,
+        script_config,
         scenario.initial.com_height_m,
         scenario.initial.half_width_m,
     )?;
