@@ -117,6 +117,10 @@ pub struct SimSummary {
     pub bus_load: BTreeMap<String, f64>,
     /// The estimator against the ground truth.
     pub estimator: EstimatorAccuracy,
+    /// Lift-offs of either foot (a sole's load falling below 2 % of m g after it carried 20 %).
+    pub steps_taken: u64,
+    /// Largest horizontal distance of the true capture point from the soles' mid-point [m].
+    pub max_cp_offset_m: f64,
 }
 
 /// How far the estimator's output is from the simulator's ground truth over a run.
@@ -212,7 +216,7 @@ struct Controller {
 }
 
 enum Drive {
-    Script(Script),
+    Script(Box<Script>),
     Controller(Box<Controller>),
 }
 
@@ -272,12 +276,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.initial.half_width_m,
     )?;
     let mut driver = match scenario.driver {
-        Driver::Script(config) => Drive::Script(Script::new(
+        Driver::Script(config) => Drive::Script(Box::new(Script::new(
             &model,
             config,
             scenario.initial.com_height_m,
             scenario.initial.half_width_m,
-        )?),
+        )?)),
         Driver::Walk(walk) => Drive::Controller(Box::new(Controller {
             pattern: PatternGenNode::with_params(&scenario.walking, &walk).map_err(|message| {
                 SimRunError::Output {
@@ -360,6 +364,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
     let mut max_height = [0.0f64; 2];
+    // A foot is loaded above 20 % of m g and lifted below 2 % (hysteresis against the chatter of
+    // a landing); a lift-off is a step.
+    let mut loaded = [false; 2];
+    let mut steps_taken = 0u64;
+    let mut max_cp_offset = 0.0f64;
+    let omega = (9.81 / scenario.initial.com_height_m).sqrt();
     let mut last_status = capstep_msg::CanStatus::default();
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
     let started = Instant::now();
@@ -472,6 +482,21 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         for k in 0..2 {
             max_height[k] = max_height[k].max(truth.sole_position[3 * k + 2]);
+            let load = truth.sole_force[3 * k + 2] / (model.total_mass() * 9.81);
+            if loaded[k] && load < 0.02 {
+                steps_taken += 1;
+                loaded[k] = false;
+            } else if !loaded[k] && load > 0.2 {
+                loaded[k] = true;
+            }
+        }
+        if fell_at.is_none() {
+            let mid = [
+                0.5 * (truth.sole_position[0] + truth.sole_position[3]),
+                0.5 * (truth.sole_position[1] + truth.sole_position[4]),
+            ];
+            let cp = [0, 1].map(|a| truth.com[a] + truth.com_velocity[a] / omega - mid[a]);
+            max_cp_offset = max_cp_offset.max(cp[0].hypot(cp[1]));
         }
         let at = truth.header.stamp_ns;
         let r = (|| -> Result<(), capstep_record::RecordError> {
@@ -555,6 +580,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             .map(|l| (l.name.clone(), l.load))
             .collect(),
         estimator: accuracy.finish(),
+        steps_taken,
+        max_cp_offset_m: max_cp_offset,
     };
     let path = options.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;

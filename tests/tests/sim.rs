@@ -332,3 +332,73 @@ fn realtime_mode_runs_at_the_wall_clock() {
     );
     assert!(!s.fell);
 }
+
+#[test]
+fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
+    let scenario = SimScenario::load(&scenario_file("walk-in-place.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "walk-in-place");
+    let s = &run.summary;
+    assert!(!s.fell, "{s:?}");
+    // Six steps planned: each foot leaves the ground at least three times.
+    assert!(s.steps_taken >= 6, "{} lift-offs", s.steps_taken);
+    assert!(
+        s.max_sole_height_m.iter().all(|&h| h > 0.02),
+        "{:?}",
+        s.max_sole_height_m
+    );
+    // The controller's topics are in the log: plans every 5 ms, targets, commands.
+    let plans = read_topic(&log, &capstep_msg::topics::PLAN_PATTERN).expect("plans");
+    assert!(plans.len() >= 1500, "{} plans", plans.len());
+    assert!(
+        plans
+            .iter()
+            .all(|p| p.msg.valid_from_tick == p.msg.header.tick + 5)
+    );
+    let commands = read_topic(&log, &capstep_msg::topics::SERVO_COMMAND).expect("commands");
+    assert!(
+        commands.iter().filter(|c| c.msg.mode == 1).count() > 7000,
+        "servo following"
+    );
+    // Standing on both feet at the end.
+    let end = read_topic(&log, &SIM_TRUTH)
+        .expect("truth")
+        .last()
+        .expect("truth")
+        .msg;
+    assert!(
+        end.sole_force[2] > 0.3 * s.weight_n && end.sole_force[5] > 0.3 * s.weight_n,
+        "{end:?}"
+    );
+}
+
+#[test]
+fn the_paper_pushes_are_recovered_and_not_without_footstep_adjustment() {
+    let push = SimScenario::load(&scenario_file("paper-push.toml")).expect("scenario");
+    let (with, log) = run(&push, "paper-push");
+    let s = &with.summary;
+    assert!(!s.fell, "{s:?}");
+    assert_eq!(s.push_impulses_ns.len(), 3);
+    for (got, want) in s.push_impulses_ns.iter().zip([26.5, 25.4, 29.7]) {
+        assert!((got - want).abs() < 1e-9);
+    }
+    // All three pushes reached the robot (the truth carries the force).
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    for t0 in [5.0, 10.3, 16.1] {
+        let m = truth
+            .iter()
+            .find(|m| (m.msg.time - (t0 + 0.1)).abs() < 5e-4)
+            .expect("time")
+            .msg;
+        assert!(m.push_force[0] < -120.0, "push at {t0}: {:?}", m.push_force);
+    }
+    let off = SimScenario::load(&scenario_file("paper-push-no-adjust.toml")).expect("scenario");
+    let (without, _) = run(&off, "paper-push-no-adjust");
+    let w = &without.summary;
+    assert!(
+        w.fell || w.max_cp_offset_m > 1.5 * s.max_cp_offset_m,
+        "without adjustment: fell {} CP {} vs {}",
+        w.fell,
+        w.max_cp_offset_m,
+        s.max_cp_offset_m
+    );
+}

@@ -78,9 +78,8 @@ impl PatternGenNode {
 
     /// A node for `walk` with `params`.
     pub fn with_params(params: &WalkingParams, walk: &WalkRequest) -> Result<Self, String> {
-        let params = params.clone();
         Ok(Self {
-            pg: PatternGenerator::new(&params, walk).map_err(|e| e.to_string())?,
+            pg: PatternGenerator::new(params, walk).map_err(|e| e.to_string())?,
             com: ComEstimate {
                 pos: [0.0; 2],
                 vel: [0.0; 2],
