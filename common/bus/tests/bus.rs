@@ -378,7 +378,8 @@ fn the_iox2_tool_lists_the_services_of_an_isolated_bus() {
 
 #[test]
 fn a_subscriber_with_a_freshness_limit_refuses_old_samples() {
-    let cfg = BusConfig::isolated("fresh");
+    // A bus whose clock is at tick 1000 now, so that a sample 50 ticks old exists.
+    let cfg = BusConfig::isolated("fresh").with_tick_at(1000, capstep_bus::monotonic_ns());
     let _files = BusFilesGuard::new(&cfg);
     let bus = Bus::open(&cfg, "fresh").expect("bus");
     let mut publ = bus.publisher(&SENSORS_IMU).expect("publisher");
@@ -387,7 +388,8 @@ fn a_subscriber_with_a_freshness_limit_refuses_old_samples() {
         .expect("subscriber")
         .max_age(&cfg, 5);
     let now = cfg.tick_now();
-    publ.publish(now.saturating_sub(50), imu(1.0)).expect("old");
+    assert!(now >= 1000);
+    publ.publish(now - 50, imu(1.0)).expect("old");
     publ.publish(now, imu(2.0)).expect("fresh");
     let got = sub.receive().expect("rx").expect("the fresh one");
     assert_eq!(got.gyro[0], 2.0);
