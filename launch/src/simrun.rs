@@ -381,17 +381,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         let t0 = Instant::now();
         let t = tick as f64 * 1e-3;
         let cmd = match &mut driver {
-            Drive::Script(script) => {
-                let (q, qd) = script.targets(t)?;
-                let mut cmd = ServoCommand {
-                    count: q.len() as u32,
-                    mode: 1,
-                    ..ServoCommand::default()
-                };
-                cmd.position[..q.len()].copy_from_slice(&q);
-                cmd.velocity[..qd.len()].copy_from_slice(&qd);
-                cmd
-            }
+            Drive::Script(script) => script.command(t)?,
             // The servo's decision of the previous tick; the standing posture until it follows.
             Drive::Controller(c) => c.next.filter(|m| m.mode != 0).unwrap_or_else(|| {
                 let mut cmd = ServoCommand {

@@ -11,6 +11,34 @@ use capstep_record::read_topic;
 /// of them at once starve each other's 1 kHz loops past the drives' watchdog, so they take turns.
 static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// Runs one of the simulated robot's shipped profiles for `seconds`, alone (see [`REALTIME`]);
+/// returns its output directory and log.
+fn run_realtime_profile(
+    name: &str,
+    seconds: u32,
+) -> (PathBuf, Vec<u8>, std::sync::MutexGuard<'static, ()>) {
+    let alone = REALTIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let out = temp_dir(name.trim_end_matches(".toml"));
+    let res = launch(
+        &profile(name),
+        &[
+            "--duration",
+            &seconds.to_string(),
+            "--out",
+            out.to_str().expect("utf8"),
+        ],
+    );
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    (out, log, alone)
+}
+
 fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("capstep-launch-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -250,20 +278,7 @@ fn a_bad_profile_names_the_key_and_exits_2() {
 
 #[test]
 fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
-    let _alone = REALTIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
-    let out = temp_dir("sim-stand");
-    let res = launch(
-        &profile("sim-stand.toml"),
-        &["--duration", "3", "--out", out.to_str().expect("utf8")],
-    );
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
-    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    let (out, log, _alone) = run_realtime_profile("sim-stand.toml", 3);
     // can-io publishes what the simulator answers over the virtual CAN bus, every tick.
     let joints = assert_contiguous!(&log, topics::SENSORS_JOINTS, 1500);
     assert_contiguous!(&log, topics::SENSORS_IMU, 1500);
@@ -317,20 +332,7 @@ fn the_simulated_robot_stands_as_a_process_group_over_its_can_bus() {
 
 #[test]
 fn the_real_chain_runs_as_a_process_group_and_its_latency_can_be_traced() {
-    let _alone = REALTIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
-    let out = temp_dir("sim-chain");
-    let res = launch(
-        &profile("sim-chain.toml"),
-        &["--duration", "3", "--out", out.to_str().expect("utf8")],
-    );
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
-    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    let (out, log, _alone) = run_realtime_profile("sim-chain.toml", 3);
     // Every stage published: sensors from can-io, estimates, plans, targets and commands.
     assert_contiguous!(&log, topics::STATE_ESTIMATE, 1000);
     assert_contiguous!(&log, topics::IK_JOINTS, 500);

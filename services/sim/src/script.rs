@@ -200,6 +200,23 @@ impl Script {
         Ok((q, qd))
     }
 
+    /// The servo command of time `t`: the targets in position mode.
+    ///
+    /// # Errors
+    /// As [`Self::targets`].
+    pub fn command(&self, t: f64) -> Result<capstep_msg::ServoCommand, LegIkError> {
+        let (q, qd) = self.targets(t)?;
+        let n = q.len().min(capstep_msg::MAX_JOINTS);
+        let mut cmd = capstep_msg::ServoCommand {
+            count: n as u32,
+            mode: 1,
+            ..capstep_msg::ServoCommand::default()
+        };
+        cmd.position[..n].copy_from_slice(&q[..n]);
+        cmd.velocity[..n].copy_from_slice(&qd[..n]);
+        Ok(cmd)
+    }
+
     /// The standing pelvis pose.
     pub fn pelvis(&self) -> Isometry3<f64> {
         self.pelvis

@@ -13,7 +13,7 @@ use capstep_can::dbc::Dbc;
 use capstep_can::load::Layout;
 use capstep_can::virtual_bus::VirtualCan;
 use capstep_can::{CanBus, CanError};
-use capstep_msg::{ServoCommand, topics};
+use capstep_msg::topics;
 use capstep_robot::RobotModel;
 
 use crate::node::{SimError, SimNode};
@@ -127,14 +127,7 @@ pub fn run_script(bus: &Bus, config: &BusConfig, scenario: &SimScenario) -> Resu
     let start = config.tick_now();
     while bus.wait(Duration::ZERO) {
         let tick = lp.wait();
-        let (q, qd) = script.targets(tick.saturating_sub(start) as f64 * 1e-3)?;
-        let mut cmd = ServoCommand {
-            count: q.len() as u32,
-            mode: 1,
-            ..ServoCommand::default()
-        };
-        cmd.position[..q.len()].copy_from_slice(&q);
-        cmd.velocity[..qd.len()].copy_from_slice(&qd);
+        let cmd = script.command(tick.saturating_sub(start) as f64 * 1e-3)?;
         commands.publish(tick, cmd)?;
     }
     Ok(())
