@@ -68,11 +68,16 @@ fn run_group(name: &str, pattern: &str, seconds: u32) -> (Vec<u8>, PathBuf) {
     let profile = dir.join("p.toml");
     let pattern = format!("{pattern}\nrestart = \"never\"");
     std::fs::write(&profile, support::chain_profile(name, &pattern)).expect("profile");
+    (launch_profile(&profile, seconds, &dir), dir)
+}
+
+/// `capstep launch PROFILE --duration SECONDS --out DIR`; returns the recorded log.
+fn launch_profile(profile: &std::path::Path, seconds: u32, dir: &std::path::Path) -> Vec<u8> {
     let out = Command::new(env!("CARGO_BIN_EXE_capstep"))
         .arg("launch")
-        .arg(&profile)
+        .arg(profile)
         .args(["--duration", &seconds.to_string(), "--out"])
-        .arg(&dir)
+        .arg(dir)
         .output()
         .expect("capstep runs");
     assert!(
@@ -80,7 +85,7 @@ fn run_group(name: &str, pattern: &str, seconds: u32) -> (Vec<u8>, PathBuf) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    (std::fs::read(dir.join("run.mcap")).expect("log"), dir)
+    std::fs::read(dir.join("run.mcap")).expect("log")
 }
 
 fn servo_periods(log: &[u8]) -> Vec<f64> {
@@ -141,19 +146,7 @@ fn main() {
     let dir = std::env::temp_dir().join(format!("capstep-bench-chain-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let profile = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("profiles/sim-chain.toml");
-    let out = Command::new(env!("CARGO_BIN_EXE_capstep"))
-        .arg("launch")
-        .arg(&profile)
-        .args(["--duration", &SECONDS.to_string(), "--out"])
-        .arg(&dir)
-        .output()
-        .expect("capstep runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let log = std::fs::read(dir.join("run.mcap")).expect("log");
+    let log = launch_profile(&profile, SECONDS, &dir);
     row(
         "sensor to command, real chain (incl. 5 ms LET)",
         "us",
