@@ -23,11 +23,11 @@ fn register_font() {
 }
 
 /// One line of a chart.
-struct Line {
-    label: &'static str,
-    color: RGBColor,
-    width: u32,
-    points: Vec<(f64, f64)>,
+pub(crate) struct Line {
+    pub(crate) label: &'static str,
+    pub(crate) color: RGBColor,
+    pub(crate) width: u32,
+    pub(crate) points: Vec<(f64, f64)>,
 }
 
 fn line(
@@ -45,7 +45,12 @@ fn line(
     }
 }
 
-fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line]) -> Result<PathBuf, ReportError> {
+pub(crate) fn chart(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    lines: &[Line],
+) -> Result<PathBuf, ReportError> {
     register_font();
     let err = |e: String| ReportError::Plot {
         path: path.to_path_buf(),
@@ -170,6 +175,151 @@ pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
             &[
                 line("CP error (filtered)", RED, 2, rows, |r| r.cp_error[a]),
                 line("Delta ZMP", BLUE, 2, rows, |r| r.dz[a]),
+            ],
+        )?);
+    }
+    Ok(out)
+}
+
+/// Plots of a simulated run from its log, like the paper's Figures 9-11 per axis: the plans' desired
+/// ZMP within the extent of their feet on the ground (the support polygon, in the planner's frame),
+/// the true feet and CoM, and the capture point (estimated and true) from the soles' mid-point.
+pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    use capstep_msg::topics::{PLAN_PATTERN, SIM_TRUTH, STATE_ESTIMATE};
+    let read_err = |e: capstep_record::RecordError| ReportError::Plot {
+        path: dir.to_path_buf(),
+        message: e.to_string(),
+    };
+    let truth = capstep_record::read_topic(log, &SIM_TRUTH).map_err(read_err)?;
+    let plans = capstep_record::read_topic(log, &PLAN_PATTERN).map_err(read_err)?;
+    let estimates = capstep_record::read_topic(log, &STATE_ESTIMATE).map_err(read_err)?;
+    let omega = (9.81_f64 / 0.77).sqrt();
+    let t_of = |tick: u64| tick as f64 * 1e-3;
+    let t_first = truth.first().map_or(0, |m| m.msg.header.tick);
+    let t = |tick: u64| t_of(tick.saturating_sub(t_first));
+    // The sole's half extent along each axis (the URDF's 0.22 x 0.14 m sole).
+    let half = [0.11, 0.07];
+    let mut out = Vec::new();
+    for (a, axis) in ["x", "y"].into_iter().enumerate() {
+        let every = |k: usize| k.is_multiple_of(5);
+        let sole = |m: &capstep_msg::SimTruth, side: usize| m.sole_position[3 * side + a];
+        // The support polygon in the planner's frame (the frame of the desired ZMP): the extent
+        // of the soles the plan has on the ground.
+        let support = |p: &capstep_msg::PatternPlan, lo: bool| {
+            let mut v = f64::NAN;
+            for side in 0..2 {
+                if p.contact[side] {
+                    let c = p.feet[side][a];
+                    let e = if lo { c - half[a] } else { c + half[a] };
+                    v = if v.is_nan() {
+                        e
+                    } else if lo {
+                        v.min(e)
+                    } else {
+                        v.max(e)
+                    };
+                }
+            }
+            v
+        };
+        let plan_pts = |f: &dyn Fn(&capstep_msg::PatternPlan) -> f64| -> Vec<(f64, f64)> {
+            plans
+                .iter()
+                .map(|p| (t(p.msg.header.tick), f(&p.msg)))
+                .collect()
+        };
+        let pts = |f: &dyn Fn(&capstep_msg::SimTruth) -> f64| -> Vec<(f64, f64)> {
+            truth
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| every(*k))
+                .map(|(_, m)| (t(m.msg.header.tick), f(&m.msg)))
+                .collect()
+        };
+        let grey = RGBColor(150, 150, 150);
+        let zmp = plan_pts(&|p| p.zmp_des[a]);
+        out.push(chart(
+            &dir.join(format!("zmp_{axis}.png")),
+            &format!("Desired ZMP and support polygon, {axis}"),
+            &format!("{} (m)", axis.to_uppercase()),
+            &[
+                Line {
+                    label: "support polygon (planned feet)",
+                    color: grey,
+                    width: 1,
+                    points: plan_pts(&|p| support(p, true)),
+                },
+                Line {
+                    label: "",
+                    color: grey,
+                    width: 1,
+                    points: plan_pts(&|p| support(p, false)),
+                },
+                Line {
+                    label: "desired ZMP",
+                    color: RED,
+                    width: 2,
+                    points: zmp,
+                },
+            ],
+        )?);
+        out.push(chart(
+            &dir.join(format!("feet_com_{axis}.png")),
+            &format!("Feet and CoM, {axis}"),
+            &format!("{} (m)", axis.to_uppercase()),
+            &[
+                Line {
+                    label: "right foot",
+                    color: BLUE,
+                    width: 2,
+                    points: pts(&|m| sole(m, 0)),
+                },
+                Line {
+                    label: "left foot",
+                    color: RGBColor(0, 150, 0),
+                    width: 2,
+                    points: pts(&|m| sole(m, 1)),
+                },
+                Line {
+                    label: "CoM",
+                    color: RED,
+                    width: 2,
+                    points: pts(&|m| m.com[a]),
+                },
+            ],
+        )?);
+        let mid = |m: &capstep_msg::SimTruth| 0.5 * (sole(m, 0) + sole(m, 1));
+        let by_tick: std::collections::HashMap<u64, f64> = truth
+            .iter()
+            .map(|m| (m.msg.header.tick, mid(&m.msg)))
+            .collect();
+        let est: Vec<(f64, f64)> = estimates
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| every(*k))
+            .filter_map(|(_, e)| {
+                by_tick
+                    .get(&e.msg.header.tick)
+                    .map(|m| (t(e.msg.header.tick), e.msg.cp[a] - m))
+            })
+            .collect();
+        out.push(chart(
+            &dir.join(format!("cp_{axis}.png")),
+            &format!("Capture point from the soles' mid-point, {axis}"),
+            &format!("{} (m)", axis.to_uppercase()),
+            &[
+                Line {
+                    label: "true",
+                    color: BLACK,
+                    width: 2,
+                    points: pts(&|m| m.com[a] + m.com_velocity[a] / omega - mid(m)),
+                },
+                Line {
+                    label: "estimated",
+                    color: RED,
+                    width: 1,
+                    points: est,
+                },
             ],
         )?);
     }

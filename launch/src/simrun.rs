@@ -573,6 +573,10 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         steps_taken,
         max_cp_offset_m: max_cp_offset,
     };
+    if matches!(scenario.driver, Driver::Walk(_)) {
+        let log = std::fs::read(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
+        crate::plot::plot_sim(&log, &options.out).map_err(|e| output_err(&options.out, e))?;
+    }
     let path = options.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
     std::fs::write(&path, json + "\n").map_err(|e| output_err(&path, e))?;

@@ -359,6 +359,14 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
         commands.iter().filter(|c| c.msg.mode == 1).count() > 7000,
         "servo following"
     );
+    // The plots of the run.
+    for name in ["zmp_x", "zmp_y", "feet_com_x", "feet_com_y", "cp_x", "cp_y"] {
+        let png = std::fs::read(run.mcap.with_file_name(format!("{name}.png"))).expect("png");
+        assert!(
+            png.starts_with(b"\x89PNG") && png.len() > 20_000,
+            "{name}.png"
+        );
+    }
     // Standing on both feet at the end.
     let end = read_topic(&log, &SIM_TRUTH)
         .expect("truth")
