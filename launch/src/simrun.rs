@@ -121,6 +121,23 @@ pub struct SimSummary {
     pub steps_taken: u64,
     /// Largest horizontal distance of the true capture point from the soles' mid-point [m].
     pub max_cp_offset_m: f64,
+    /// Compute time of the controller's nodes per call [us] (walking scenarios; zero counts
+    /// otherwise): the estimator and whole-body IK every tick, the pattern generator (CP control
+    /// and both MPC QPs) every 5 ms.
+    pub controller_us: ControllerTiming,
+}
+
+/// Compute time of each controller node in a lockstep run.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct ControllerTiming {
+    /// State estimator, per tick.
+    pub estimator: Percentiles,
+    /// Pattern generator, per 200 Hz tick.
+    pub mpc_tick: Percentiles,
+    /// Whole-body IK, per tick.
+    pub wbik: Percentiles,
+    /// Servo decision, per tick.
+    pub servo: Percentiles,
 }
 
 /// How far the estimator's output is from the simulator's ground truth over a run.
@@ -360,6 +377,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut seq = [0u64; 10];
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
+    let mut timing: [Vec<f64>; 4] = Default::default();
     let mut fell_at = None;
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
@@ -436,26 +454,36 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         if let Some(m) = &o.ft {
             estimator.on_ft(m);
         }
+        let e0 = Instant::now();
         let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
+        timing[0].push(e0.elapsed().as_secs_f64() * 1e6);
         accuracy.add(&estimate, &truth, model.total_mass() * 9.81);
         let mut plan_msg = None;
         let mut targets_msg = None;
         if let Drive::Controller(c) = &mut driver {
             if tick % c.pattern.period_ticks() == 0 {
                 c.pattern.on_estimate(&estimate);
-                if let Ok(p) = c.pattern.step(tick) {
+                let p0 = Instant::now();
+                let plan = c.pattern.step(tick);
+                timing[1].push(p0.elapsed().as_secs_f64() * 1e6);
+                if let Ok(p) = plan {
                     let p = stamp(p, tick, &mut seq[8], options.lockstep);
                     c.wbik.on_plan(&p);
                     c.servo.on_plan(&p);
                     plan_msg = Some(p);
                 }
             }
-            if let Ok(t) = c.wbik.step(tick) {
+            let w0 = Instant::now();
+            let targets = c.wbik.step(tick);
+            timing[2].push(w0.elapsed().as_secs_f64() * 1e6);
+            if let Ok(t) = targets {
                 let t = stamp(t, tick, &mut seq[9], options.lockstep);
                 c.servo.on_targets(&t);
                 targets_msg = Some(t);
             }
+            let s0 = Instant::now();
             c.next = Some(c.servo.step(tick).0);
+            timing[3].push(s0.elapsed().as_secs_f64() * 1e6);
         }
         let n = names.len();
         gaps[0] += u64::from(!o.joints.fresh[..n].iter().all(|&f| f));
@@ -572,6 +600,15 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         estimator: accuracy.finish(),
         steps_taken,
         max_cp_offset_m: max_cp_offset,
+        controller_us: {
+            let [e, m, w, sv] = &mut timing;
+            ControllerTiming {
+                estimator: Percentiles::of(e),
+                mpc_tick: Percentiles::of(m),
+                wbik: Percentiles::of(w),
+                servo: Percentiles::of(sv),
+            }
+        },
     };
     if matches!(scenario.driver, Driver::Walk(_)) {
         let log = std::fs::read(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
