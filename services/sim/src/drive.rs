@@ -184,6 +184,26 @@ mod tests {
     }
 
     #[test]
+    fn torque_mode_passes_the_feed_forward_within_the_limit() {
+        let mut d = drive();
+        let mut c = cmd(DriveMode::Torque, 0.7);
+        c.torque_ff = 42.0;
+        d.on_command(c);
+        // The position set-point plays no part in torque mode.
+        assert_eq!(d.torque(0.3, 1.0, 0), 42.0);
+        c.torque_ff = -250.0;
+        d.on_command(c);
+        assert_eq!(
+            d.torque(0.3, 1.0, 1),
+            -100.0,
+            "limited to the joint's torque"
+        );
+        assert_eq!(d.mode(), DriveMode::Torque);
+        d.on_command(cmd(DriveMode::Off, 0.0));
+        assert_eq!(d.torque(0.3, 1.0, 2), 0.0, "off: no torque");
+    }
+
+    #[test]
     fn watchdog_damps_and_latches_until_reset() {
         let mut d = drive();
         // Latched at the sync of tick 1000 (bus ticks are absolute).
