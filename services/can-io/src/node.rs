@@ -207,13 +207,7 @@ impl CanIoNode {
                 counter,
             } => {
                 self.status.counter_gaps += gap(&mut self.counters[index], counter, 256);
-                let w = if side == RIGHT {
-                    &mut self.ft.right
-                } else {
-                    &mut self.ft.left
-                };
-                w[..3].copy_from_slice(&value);
-                self.ft_parts |= 1 << (2 * side);
+                self.put_wrench(side, 0, &value);
             }
             Decoded::Torque {
                 side,
@@ -221,17 +215,22 @@ impl CanIoNode {
                 counter,
             } => {
                 self.status.counter_gaps += gap(&mut self.counters[index], counter, 256);
-                let w = if side == RIGHT {
-                    &mut self.ft.right
-                } else {
-                    &mut self.ft.left
-                };
-                w[3..].copy_from_slice(&value);
-                self.ft_parts |= 2 << (2 * side);
+                self.put_wrench(side, 3, &value);
             }
             // Commands and sync from another master on the bus: not for can-io.
             Decoded::Command { .. } | Decoded::Sync { .. } => {}
         }
+    }
+
+    /// Stores the force (`at` 0) or torque (`at` 3) of one ankle and marks that frame received.
+    fn put_wrench(&mut self, side: usize, at: usize, value: &[f64; 3]) {
+        let w = if side == RIGHT {
+            &mut self.ft.right
+        } else {
+            &mut self.ft.left
+        };
+        w[at..at + 3].copy_from_slice(value);
+        self.ft_parts |= (1 + at as u8 / 3) << (2 * side);
     }
 
     /// Ends the cycle: the samples for the devices' answers received since its start. Headers
