@@ -187,8 +187,10 @@ impl FootParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StabilizerParams {
-    /// k_damping of eq. 25 [m/(N s)] (or [rad/(N m s)] for torques).
-    pub damping_gain: f64,
+    /// k_damping of eq. 25 for the feet's force difference [m/(N s)].
+    pub force_damping_gain: f64,
+    /// k_damping of eq. 25 for the ankle torques [rad/(N m s)].
+    pub torque_damping_gain: f64,
     /// T_r of the support leg [s].
     pub recovery_time_support_s: f64,
     /// T_r of the swing leg [s].
@@ -428,11 +430,18 @@ impl WalkingParams {
 
         let b = &self.stabilizer;
         range(
-            "stabilizer.damping_gain",
-            b.damping_gain,
+            "stabilizer.force_damping_gain",
+            b.force_damping_gain,
             Closed(0.0),
-            Closed(1.0),
-            "",
+            Closed(0.1),
+            "m/(N s)",
+        )?;
+        range(
+            "stabilizer.torque_damping_gain",
+            b.torque_damping_gain,
+            Closed(0.0),
+            Closed(10.0),
+            "rad/(N m s)",
         )?;
         range(
             "stabilizer.recovery_time_support_s",

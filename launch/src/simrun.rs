@@ -67,6 +67,9 @@ pub enum SimRunError {
     /// The robot model.
     #[error(transparent)]
     Model(#[from] capstep_robot::ModelError),
+    /// The whole-body IK.
+    #[error("wbik: {0}")]
+    Wbik(#[from] capstep_wbik::WbikError),
     /// Writing the outputs.
     #[error("{path}: {message}")]
     Output {
@@ -121,10 +124,51 @@ pub struct SimSummary {
     pub steps_taken: u64,
     /// Largest horizontal distance of the true capture point from the soles' mid-point [m].
     pub max_cp_offset_m: f64,
+    /// Largest filtered capture-point error the pattern generator acted on, |measured -
+    /// reference| (eq. 19), over the plans of the run [m] (walking scenarios; 0 otherwise).
+    pub max_cp_error_m: f64,
+    /// Largest footstep adjustment |dF| (eq. 11) of the next movable foothold over the plans of
+    /// the run [m].
+    pub footstep_adjustment_max_m: f64,
     /// Compute time of the controller's nodes per call [us] (walking scenarios; zero counts
     /// otherwise): the estimator and whole-body IK every tick, the pattern generator (CP control
     /// and both MPC QPs) every 5 ms.
     pub controller_us: ControllerTiming,
+}
+
+/// What the pattern generator's plans in a log say about a walk.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PlanMetrics {
+    /// Largest |filtered CP error| [m].
+    pub max_cp_error_m: f64,
+    /// Largest |dF| of the next movable foothold [m].
+    pub footstep_adjustment_max_m: f64,
+    /// Number of plans.
+    pub plans: usize,
+}
+
+impl PlanMetrics {
+    /// From the `plan/pattern` samples of an MCAP log.
+    ///
+    /// # Errors
+    /// The log cannot be read.
+    pub fn of(log: &[u8]) -> Result<Self, capstep_record::RecordError> {
+        let plans = capstep_record::read_topic(log, &capstep_msg::topics::PLAN_PATTERN)?;
+        let norm = |v: [f64; 2]| v[0].hypot(v[1]);
+        Ok(plans.iter().fold(
+            Self {
+                plans: plans.len(),
+                ..Self::default()
+            },
+            |m, p| Self {
+                max_cp_error_m: m.max_cp_error_m.max(norm(p.msg.cp_error)),
+                footstep_adjustment_max_m: m
+                    .footstep_adjustment_max_m
+                    .max(norm(p.msg.foothold_shift)),
+                ..m
+            },
+        ))
+    }
 }
 
 /// Compute time of each controller node in a lockstep run.
@@ -306,7 +350,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                     message,
                 }
             })?,
-            wbik: WbikNode::new(&model, &stand_pelvis, &stand_q),
+            wbik: WbikNode::new(&model, &stand_pelvis, &stand_q, &scenario.walking)?,
             servo: ServoNode::new(),
             next: None,
         })),
@@ -453,6 +497,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         if let Some(m) = &o.ft {
             estimator.on_ft(m);
+            if let Drive::Controller(c) = &mut driver {
+                c.wbik.on_wrench(m);
+            }
         }
         let e0 = Instant::now();
         let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
@@ -600,6 +647,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         estimator: accuracy.finish(),
         steps_taken,
         max_cp_offset_m: max_cp_offset,
+        max_cp_error_m: 0.0,
+        footstep_adjustment_max_m: 0.0,
         controller_us: {
             let [e, m, w, sv] = &mut timing;
             ControllerTiming {
@@ -610,8 +659,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             }
         },
     };
+    let mut summary = summary;
     if matches!(scenario.driver, Driver::Walk(_)) {
         let log = std::fs::read(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
+        let m = PlanMetrics::of(&log).map_err(|e| output_err(&mcap_path, e))?;
+        summary.max_cp_error_m = m.max_cp_error_m;
+        summary.footstep_adjustment_max_m = m.footstep_adjustment_max_m;
         crate::plot::plot_sim(&log, &options.out).map_err(|e| output_err(&options.out, e))?;
     }
     let path = options.out.join("summary.json");

@@ -380,7 +380,7 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
 }
 
 #[test]
-fn the_paper_pushes_are_recovered_and_not_without_footstep_adjustment() {
+fn the_paper_pushes_are_recovered_with_and_without_footstep_adjustment() {
     let push = SimScenario::load(&scenario_file("paper-push.toml")).expect("scenario");
     let (with, log) = run(&push, "paper-push");
     let s = &with.summary;
@@ -399,14 +399,64 @@ fn the_paper_pushes_are_recovered_and_not_without_footstep_adjustment() {
             .msg;
         assert!(m.push_force[0] < -120.0, "push at {t0}: {:?}", m.push_force);
     }
+    // The pushes are felt as a CP error, and the footholds move (visible in the log's plans).
+    assert!(s.max_cp_error_m > 0.04, "{s:?}");
+    assert!(s.footstep_adjustment_max_m > 0.02, "{s:?}");
+    // Without footstep adjustment the footholds stay put; the stabilized robot still recovers
+    // from pushes of this size by the ZMP alone (push-strong shows where that ends).
     let off = SimScenario::load(&scenario_file("paper-push-no-adjust.toml")).expect("scenario");
     let (without, _) = run(&off, "paper-push-no-adjust");
     let w = &without.summary;
+    assert!(!w.fell, "{w:?}");
+    assert_eq!(w.footstep_adjustment_max_m, 0.0);
+    assert!(w.max_cp_error_m > 0.04, "{w:?}");
+}
+
+#[test]
+fn a_push_beyond_the_ankle_is_recovered_only_with_footstep_adjustment() {
+    let push = SimScenario::load(&scenario_file("push-strong.toml")).expect("scenario");
+    let (with, _) = run(&push, "push-strong");
+    let s = &with.summary;
+    assert!(!s.fell, "{s:?}");
+    assert!(s.footstep_adjustment_max_m > 0.05, "{s:?}");
+    let off = SimScenario::load(&scenario_file("push-strong-no-adjust.toml")).expect("scenario");
+    let (without, _) = run(&off, "push-strong-no-adjust");
+    let w = &without.summary;
+    assert!(w.fell, "{w:?}");
     assert!(
-        w.fell || w.max_cp_offset_m > 1.5 * s.max_cp_offset_m,
-        "without adjustment: fell {} CP {} vs {}",
-        w.fell,
-        w.max_cp_offset_m,
-        s.max_cp_offset_m
+        w.fell_at_s.is_some_and(|t| t > 5.0),
+        "falls after the push: {w:?}"
     );
+}
+
+#[test]
+fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
+    let path = scenario_file("paper-debris.toml");
+    let debris = SimScenario::load(&path).expect("scenario");
+    let (with, log) = run(&debris, "paper-debris");
+    let s = &with.summary;
+    assert!(!s.fell, "{s:?}");
+    // The three boxes appeared, and the left foot carried load on top of each of them.
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let last = truth.last().expect("truth").msg;
+    assert_eq!(last.obstacle_count, 3);
+    let heights: Vec<f64> = last.obstacles[..3].iter().map(|o| o[2]).collect();
+    for (k, h) in [0.025, 0.035, 0.035].into_iter().enumerate() {
+        assert!((heights[k] - h).abs() < 1e-9, "{heights:?}");
+        let on_top = truth.iter().any(|m| {
+            m.msg.obstacle_count as usize > k
+                && m.msg.sole_position[5] > 0.5 * h
+                && m.msg.sole_force[5] > 0.5 * s.weight_n
+        });
+        assert!(on_top, "left foot loaded on box {k}");
+    }
+    // The same run with the stabilizer's gains at zero falls.
+    let text = std::fs::read_to_string(&path).expect("scenario").replace(
+        "mpc = { initial_state = \"plan\" }",
+        "mpc = { initial_state = \"plan\" }\n\
+         stabilizer = { force_damping_gain = 0.0, torque_damping_gain = 0.0 }",
+    );
+    let off = SimScenario::parse(&text, "paper-debris.toml").expect("scenario");
+    let (without, _) = run(&off, "paper-debris-no-stabilizer");
+    assert!(without.summary.fell, "{:?}", without.summary);
 }

@@ -119,7 +119,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v2" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v3" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -149,6 +149,10 @@ message! {
         contact: [bool; 2],
         /// Desired ZMP now, x and y (eq. 20) [m].
         zmp_des: [f64; 2],
+        /// Filtered capture-point error now, measured minus reference, x and y (eq. 19) [m].
+        cp_error: [f64; 2],
+        /// Variation dF of the next foothold that can still move, x and y (eq. 11) [m].
+        foothold_shift: [f64; 2],
     }
 }
 
@@ -501,6 +505,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v2");
+        assert_eq!(name, "capstep/PatternPlan/v3");
     }
 }

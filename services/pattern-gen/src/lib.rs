@@ -46,6 +46,7 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
         },
         contact: out.contact,
         zmp_des: [out.axes[0].zmp_des, out.axes[1].zmp_des],
+        cp_error: [out.axes[0].cp_error, out.axes[1].cp_error],
         ..PatternPlan::default()
     };
     for axis in Axis::BOTH {
@@ -114,6 +115,7 @@ impl PatternGenNode {
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
         let mut m = plan_message(&out, offset, tick);
         m.estimate_seq = self.estimate_seq;
+        m.foothold_shift = self.pg.variation(out.next_foothold);
         Ok(m)
     }
 }

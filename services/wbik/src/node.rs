@@ -7,12 +7,19 @@
 //! a finite-difference 3x3 Jacobian (two or three iterations from the last tick's pelvis).
 //! Plans apply from their `valid_from_tick` (logical execution time); the feet, which a plan
 //! gives at its start, are interpolated between the two newest valid plans.
+//!
+//! The stabilizer of paper section 3.5 (eq. 25, `capstep_common::stabilizer`) then moves the
+//! soles: it distributes the plan's desired ZMP (eq. 20) over the feet and tracks the resulting
+//! force difference and ankle torques, measured by the ankle F/T sensors, through the soles'
+//! height difference, roll and pitch.
 
 use capstep_common::Axis;
+use capstep_common::params::WalkingParams;
 use capstep_common::pattern::Plan;
-use capstep_msg::{JointTargets, MAX_JOINTS, PatternPlan};
+use capstep_common::stabilizer::{FootSense, SoleCorrection, Stabilizer, torque_at_sole};
+use capstep_msg::{FootWrench, JointTargets, MAX_JOINTS, PatternPlan};
 use capstep_robot::{LegIkError, RobotModel, Side, Stance, leg_ik};
-use nalgebra::{Isometry3, Matrix3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
 /// Why a tick has no joint targets.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -26,6 +33,9 @@ pub enum WbikError {
     /// Newton's method did not bring the CoM within the tolerance.
     #[error("CoM off by {0:.2e} m after the iterations")]
     NotConverged(f64),
+    /// The robot model lacks a link the node needs.
+    #[error("the robot model has no link {0}")]
+    MissingLink(&'static str),
 }
 
 /// Tolerance on the CoM [m].
@@ -52,6 +62,12 @@ pub struct WbikNode {
     q: Vec<f64>,
     stance: Stance,
     com_height: f64,
+    stabilizer: Stabilizer,
+    /// Height of the ankle F/T sensors above the soles [m].
+    sensor_height: f64,
+    wrench: Option<FootWrench>,
+    /// The stabilizer's corrections of the last tick (left, right).
+    pub correction: [SoleCorrection; 2],
     /// Iterations of the last solve.
     pub iterations: usize,
     /// Sequence number of the plan used last (0: none), for replays.
@@ -63,11 +79,23 @@ fn ticks_to_s(tick: u64) -> f64 {
 }
 
 impl WbikNode {
-    /// A node for `model` whose pelvis starts at `pelvis` with joints `q` (the standing posture).
-    pub fn new(model: &RobotModel, pelvis: &Isometry3<f64>, q: &[f64]) -> Self {
+    /// A node for `model` whose pelvis starts at `pelvis` with joints `q` (the standing posture),
+    /// with the sole and stabilizer of `params`.
+    ///
+    /// # Errors
+    /// [`WbikError::MissingLink`]: the model lacks `l_foot` (the F/T sensor) or `l_sole`.
+    pub fn new(
+        model: &RobotModel,
+        pelvis: &Isometry3<f64>,
+        q: &[f64],
+        params: &WalkingParams,
+    ) -> Result<Self, WbikError> {
         let stance = model.stance(pelvis, q);
         let com_height = model.com(&stance).z;
-        Self {
+        let link = |name| model.link(name).ok_or(WbikError::MissingLink(name));
+        let (sensor, sole) = (link("l_foot")?, link("l_sole")?);
+        let sensor_height = stance[sensor].translation.z - stance[sole].translation.z;
+        Ok(Self {
             model: model.clone(),
             pending: Vec::new(),
             current: None,
@@ -76,9 +104,18 @@ impl WbikNode {
             q: q.to_vec(),
             stance,
             com_height,
+            stabilizer: Stabilizer::new(&params.stabilizer, &params.foot),
+            sensor_height,
+            wrench: None,
+            correction: [SoleCorrection::default(); 2],
             iterations: 0,
             plan_seq: 0,
-        }
+        })
+    }
+
+    /// The ankle F/T sensors' newest sample.
+    pub fn on_wrench(&mut self, m: &FootWrench) {
+        self.wrench = Some(*m);
     }
 
     /// A plan arrived; it is used from its `valid_from_tick` on.
@@ -134,24 +171,12 @@ impl WbikNode {
     fn solve_legs(
         &mut self,
         pelvis: &Vector3<f64>,
-        feet: &[Vector3<f64>; 2],
+        feet: &[Isometry3<f64>; 2],
     ) -> Result<Vector3<f64>, LegIkError> {
         let base = Isometry3::translation(pelvis.x, pelvis.y, pelvis.z);
         // Feet of the message: left then right.
-        leg_ik(
-            &self.model,
-            Side::Left,
-            &base,
-            &Isometry3::translation(feet[0].x, feet[0].y, feet[0].z),
-            &mut self.q,
-        )?;
-        leg_ik(
-            &self.model,
-            Side::Right,
-            &base,
-            &Isometry3::translation(feet[1].x, feet[1].y, feet[1].z),
-            &mut self.q,
-        )?;
+        leg_ik(&self.model, Side::Left, &base, &feet[0], &mut self.q)?;
+        leg_ik(&self.model, Side::Right, &base, &feet[1], &mut self.q)?;
         self.model.forward(&base, &self.q, &mut self.stance);
         Ok(self.model.com(&self.stance))
     }
@@ -177,12 +202,12 @@ impl WbikNode {
         Ok((com, self.feet_at(t)))
     }
 
-    /// Joint targets that put the CoM at `com` and the soles at `feet` (left, right), pelvis
-    /// upright. Starts from the last solution.
+    /// Joint targets that put the CoM at `com` and the soles at the poses `feet` (left, right),
+    /// pelvis upright. Starts from the last solution.
     pub fn solve(
         &mut self,
         com: &Vector3<f64>,
-        feet: &[Vector3<f64>; 2],
+        feet: &[Isometry3<f64>; 2],
     ) -> Result<JointTargets, WbikError> {
         let mut p = self.pelvis;
         let mut c = self.solve_legs(&p, feet)?;
@@ -222,8 +247,31 @@ impl WbikNode {
     /// then holds.
     pub fn step(&mut self, tick: u64) -> Result<JointTargets, WbikError> {
         let (com, feet) = self.targets_at(tick)?;
-        self.plan_seq = self.current.as_ref().map_or(0, |c| c.msg.header.seq);
-        let mut t = self.solve(&com, &feet)?;
+        let Some(c) = &self.current else {
+            return Err(WbikError::NoPlan(tick));
+        };
+        self.plan_seq = c.msg.header.seq;
+        let (zmp, support) = (c.msg.zmp_des, c.msg.contact);
+        let wrench = self.wrench.map_or([[0.0; 6]; 2], |w| [w.left, w.right]);
+        let sense = [0, 1].map(|k| {
+            let (f, tau) = wrench[k].split_at(3);
+            let (f, tau) = ([f[0], f[1], f[2]], [tau[0], tau[1], tau[2]]);
+            FootSense {
+                sole: [feet[k].x, feet[k].y],
+                support: support[k],
+                force_z: f[2],
+                torque: torque_at_sole(&f, &tau, self.sensor_height),
+            }
+        });
+        self.correction = self.stabilizer.update(1e-3, zmp, &sense);
+        let poses = [0, 1].map(|k| {
+            let c = self.correction[k];
+            Isometry3::from_parts(
+                Translation3::from(feet[k] + Vector3::new(0.0, 0.0, c.dz)),
+                UnitQuaternion::from_euler_angles(c.roll, c.pitch, 0.0),
+            )
+        });
+        let mut t = self.solve(&com, &poses)?;
         t.plan_seq = self.plan_seq;
         Ok(t)
     }
@@ -247,7 +295,7 @@ mod tests {
     fn com_and_feet_land_where_asked_within_the_tolerances() {
         let model = RobotModel::builtin().expect("model");
         let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
-        let mut node = WbikNode::new(&model, &pelvis, &q);
+        let mut node = WbikNode::new(&model, &pelvis, &q, &WalkingParams::paper()).expect("node");
         let l_sole = model.link("l_sole").expect("sole");
         let r_sole = model.link("r_sole").expect("sole");
         let mut seed = 7u64;
@@ -267,7 +315,8 @@ mod tests {
                 mid.y + 0.1 * rand(),
                 0.77 + 0.02 * rand(),
             );
-            node.solve(&com, &[left, right]).expect("solvable");
+            let poses = [left, right].map(|p| Isometry3::translation(p.x, p.y, p.z));
+            node.solve(&com, &poses).expect("solvable");
             worst_iterations = worst_iterations.max(node.iterations);
             assert!(
                 (node.com() - com).norm() < 1e-4,
@@ -292,7 +341,10 @@ mod tests {
             "{worst_iterations} Newton iterations"
         );
         // A sole out of reach is an error, not a wrong posture.
-        let far = [Vector3::new(0.0, 0.11, 0.0), Vector3::new(0.9, -0.11, 0.0)];
+        let far = [
+            Isometry3::translation(0.0, 0.11, 0.0),
+            Isometry3::translation(0.9, -0.11, 0.0),
+        ];
         assert!(node.solve(&Vector3::new(0.0, 0.0, 0.77), &far).is_err());
     }
 
@@ -300,7 +352,7 @@ mod tests {
     fn plans_apply_from_their_valid_tick_and_end_with_their_horizon() {
         let model = RobotModel::builtin().expect("model");
         let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
-        let mut node = WbikNode::new(&model, &pelvis, &q);
+        let mut node = WbikNode::new(&model, &pelvis, &q, &WalkingParams::paper()).expect("node");
         let mut plan = PatternPlan {
             n: 15,
             first: 0.1,

@@ -1,5 +1,5 @@
-//! The wbik process: at 1 kHz, the plans that arrived in, this tick's joint targets out (none
-//! while no plan covers the tick: the servo then holds).
+//! The wbik process: at 1 kHz, the plans and the ankle F/T samples that arrived in, this tick's
+//! joint targets out (none while no plan covers the tick: the servo then holds).
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -19,8 +19,9 @@ pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
     let walking = capstep_common::params::WalkingParams::paper();
     let (pelvis, q) =
         capstep_robot::stand(&model, walking.model.com_height_m, 0.11).map_err(|x| e(&x))?;
-    let mut node = WbikNode::new(&model, &pelvis, &q);
+    let mut node = WbikNode::new(&model, &pelvis, &q, &walking).map_err(|x| e(&x))?;
     let mut plans = bus.subscriber(&topics::PLAN_PATTERN).map_err(|x| e(&x))?;
+    let mut wrenches = bus.subscriber(&topics::SENSORS_FT).map_err(|x| e(&x))?;
     let mut out = bus.publisher(&topics::IK_JOINTS).map_err(|x| e(&x))?;
     capstep_bus::realtime_setup_from_env();
     let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
@@ -29,6 +30,9 @@ pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
         let tick = lp.wait();
         while let Some(p) = plans.receive().map_err(|x| e(&x))? {
             node.on_plan(&p);
+        }
+        while let Some(w) = wrenches.receive().map_err(|x| e(&x))? {
+            node.on_wrench(&w);
         }
         match node.step(tick) {
             Ok(t) => {
