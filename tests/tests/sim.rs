@@ -380,6 +380,34 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
 }
 
 #[test]
+fn the_whole_stack_walks_ten_steps_forward() {
+    let scenario = SimScenario::load(&scenario_file("walk.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "walk");
+    let s = &run.summary;
+    assert!(!s.fell, "{s:?}");
+    assert!(s.steps_taken >= 10, "{} lift-offs", s.steps_taken);
+    // Ten steps of 0.15 m: the robot ends standing about 1.35-1.5 m ahead, the CoM between the
+    // feet.
+    let end = read_topic(&log, &SIM_TRUTH)
+        .expect("truth")
+        .last()
+        .expect("truth")
+        .msg;
+    let mid = 0.5 * (end.sole_position[0] + end.sole_position[3]);
+    assert!((1.3..1.55).contains(&mid), "feet end at x = {mid}");
+    assert!(
+        (end.com[0] - mid).abs() < 0.05,
+        "CoM {:?} feet {mid}",
+        end.com
+    );
+    assert!(
+        end.sole_force[2] > 0.3 * s.weight_n && end.sole_force[5] > 0.3 * s.weight_n,
+        "{end:?}"
+    );
+    assert!(s.max_cp_error_m < 0.1, "{s:?}");
+}
+
+#[test]
 fn the_paper_pushes_are_recovered_with_and_without_footstep_adjustment() {
     let push = SimScenario::load(&scenario_file("paper-push.toml")).expect("scenario");
     let (with, log) = run(&push, "paper-push");
