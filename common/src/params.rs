@@ -246,6 +246,18 @@ impl WalkingParams {
         Self::from_table(base)
     }
 
+    /// The default configuration with the keys of the TOML text `overrides` replaced (a scenario's
+    /// `[params]`, or a complete configuration).
+    pub fn with_overrides_str(overrides: &str) -> Result<Self, ParamError> {
+        Self::with_overrides(&parse_toml_table(overrides)?)
+    }
+
+    /// The configuration as TOML text that [`WalkingParams::from_toml_str`] reads back to the same
+    /// value (to hand to another process, or to store with a log).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("walking parameters are plain numbers, booleans and strings")
+    }
+
     fn from_table(table: toml::Table) -> Result<Self, ParamError> {
         let params: WalkingParams = deserialize_table(table)?;
         params.validate()?;
@@ -648,5 +660,19 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn the_toml_text_reads_back_to_the_same_parameters() {
+        let mut p = WalkingParams::paper();
+        p.cp.k_cp += 0.5;
+        p.mpc.initial_state = InitialState::Plan;
+        let text = p.to_toml_string();
+        assert_eq!(WalkingParams::from_toml_str(&text), Ok(p));
+        assert_eq!(WalkingParams::with_overrides_str(&text), Ok(p));
+        assert_eq!(
+            WalkingParams::with_overrides_str("cp = { k_cp = 2.5 }").map(|q| q.cp.k_cp),
+            Ok(2.5)
+        );
     }
 }

@@ -3,7 +3,7 @@
 use serde::Serialize;
 
 /// Median, 99th percentile and maximum of a sample set.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct Percentiles {
     /// Number of samples.
     pub count: usize,

@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-//! capstep sim SCENARIO.toml --out DIR [--lockstep]
+//! capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process]
+//! capstep sim SCENARIO.toml --out DIR [--lockstep]          (capstep run --single-process)
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen FILE.mcap
@@ -16,6 +17,7 @@ use std::process::ExitCode;
 use crate::scenario::Scenario;
 
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
+       capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process]
        capstep sim SCENARIO.toml --out DIR [--lockstep]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...
@@ -102,14 +104,17 @@ fn pattern(args: &[String]) -> ExitCode {
     }
 }
 
-fn sim(args: &[String]) -> ExitCode {
-    use crate::simrun::{SimOptions, SimScenario, run_sim};
+/// `capstep run` (a process group unless `--single-process` or `--lockstep`) and `capstep sim`
+/// (one process: `capstep run --single-process`).
+fn run(cmd: &str, args: &[String]) -> ExitCode {
+    use crate::run::{RunMode, run, run_group, screen};
+    use crate::simrun::SimScenario;
     let mut scenario = None;
     let mut out = None;
-    let mut lockstep = false;
+    let (mut lockstep, mut single) = (false, cmd == "sim");
     let mut it = args.iter();
     let usage = |e: &str| {
-        eprintln!("capstep sim: {e}\n{USAGE}");
+        eprintln!("capstep {cmd}: {e}\n{USAGE}");
         ExitCode::from(2)
     };
     while let Some(a) = it.next() {
@@ -119,6 +124,7 @@ fn sim(args: &[String]) -> ExitCode {
                 None => return usage("--out needs a directory"),
             },
             "--lockstep" => lockstep = true,
+            "--single-process" if cmd == "run" => single = true,
             s if s.starts_with('-') => return usage(&format!("unknown option {s}")),
             s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
             s => return usage(&format!("unexpected argument {s}")),
@@ -130,44 +136,36 @@ fn sim(args: &[String]) -> ExitCode {
     let scenario = match SimScenario::load(&scenario) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("capstep sim: {e}");
+            eprintln!("capstep {cmd}: {e}");
             return ExitCode::from(2);
         }
     };
-    match run_sim(
-        &scenario,
-        &SimOptions {
-            lockstep,
-            out: out.clone(),
-        },
-    ) {
-        Ok(run) => {
-            let s = &run.summary;
-            println!("scenario      {} ({})", s.scenario, s.mode);
-            println!(
-                "outcome       {}",
-                match s.fell_at_s {
-                    Some(t) => format!("FELL at {t:.2} s"),
-                    None => "no fall".into(),
-                }
-            );
-            println!(
-                "contact force {:.1} N over the last second (m g = {:.1} N)",
-                s.contact_force_sum_n, s.weight_n
-            );
-            println!(
-                "bus           {} frames rejected, {} missing, {} counter gaps; sample gaps joints/imu/ft {:?}",
-                s.can_frames_rejected, s.can_frames_missing, s.can_counter_gaps, s.sample_gaps
-            );
-            println!(
-                "speed         {:.1}x real time; tick median {:.0} us, p99 {:.0} us",
-                s.sim_realtime_factor, s.tick_us.median, s.tick_us.p99
-            );
-            println!("output        {}", run.mcap.display());
+    let mode = match (lockstep, single) {
+        (true, _) => RunMode::Lockstep,
+        (false, true) => RunMode::SingleProcess,
+        (false, false) => RunMode::ProcessGroup,
+    };
+    let result = if mode == RunMode::ProcessGroup {
+        // Ctrl-C stops the group cleanly (its log is closed and summarised).
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        if let Err(e) =
+            ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
+        {
+            eprintln!("capstep {cmd}: cannot handle signals: {e}");
+            return ExitCode::from(1);
+        }
+        run_group(&scenario, &out, stop)
+    } else {
+        run(&scenario, mode, &out)
+    };
+    match result {
+        Ok(r) => {
+            println!("{}", screen(&r));
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("capstep sim: {e}");
+            eprintln!("capstep {cmd}: {e}");
             ExitCode::from(1)
         }
     }
@@ -411,7 +409,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     match args.first().map(String::as_str) {
         Some("pattern") => pattern(&args[1..]),
         Some("launch") => launch(&args[1..]),
-        Some("sim") => sim(&args[1..]),
+        Some(cmd @ ("run" | "sim")) => run(cmd, &args[1..]),
         Some("node") => node(&args[1..]),
         Some("replay") => replay(&args[1..]),
         Some("--help") | Some("-h") | Some("help") => {

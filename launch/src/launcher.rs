@@ -304,6 +304,21 @@ fn spawn(
     for (k, v) in bus.to_env() {
         cmd.env(k, v);
     }
+    // A process's standard output (reports, progress) goes to {out}/logs/NAME.log, so that the
+    // launcher's own output stays readable; errors stay on the launcher's standard error.
+    let logs = out.join("logs");
+    let log = std::fs::create_dir_all(&logs)
+        .and_then(|_| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(logs.join(format!("{}.log", spec.name)))
+        })
+        .map_err(|e| LaunchError::Spawn {
+            name: spec.name.clone(),
+            message: format!("log file: {e}"),
+        })?;
+    cmd.stdout(log);
     let child = cmd.spawn().map_err(|e| LaunchError::Spawn {
         name: spec.name.clone(),
         message: e.to_string(),

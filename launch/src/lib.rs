@@ -4,9 +4,11 @@
 pub mod cli;
 pub mod launcher;
 pub mod offline;
+pub mod outcome;
 pub mod plot;
 pub mod replay;
 pub mod report;
+pub mod run;
 pub mod scenario;
 pub mod simrun;
 

@@ -3,9 +3,10 @@
 //!
 //! Nodes record what they consumed: a plan names the sequence number of the state estimate it was
 //! computed from, a servo command the sequence numbers of the first and the newest plan and joint
-//! targets received. The replay feeds the node exactly those inputs, in the order they were
+//! targets received, and of the joint sample whose posture it held before its first targets. The replay feeds the node exactly those inputs, in the order they were
 //! published, tick by tick, and compares the CDR bytes of each output (same header) with the log.
 
+use capstep_common::params::WalkingParams;
 use capstep_msg::CdrWriter;
 use capstep_msg::topics::{self, TopicMessage};
 use capstep_pattern_gen::{PatternGenNode, walk_request};
@@ -103,6 +104,11 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
     let targets = read_topic(log, &topics::IK_JOINTS)?;
     let commands = read_topic(log, &topics::SERVO_COMMAND)?;
+    // Joint samples matter only to a servo that held its power-on posture.
+    let joints = match read_topic(log, &topics::SENSORS_JOINTS) {
+        Err(RecordError::NoChannel(_)) => Vec::new(),
+        other => other?,
+    };
     let mut cmp = Compare::new("servo");
     let mut node = ServoNode::new();
     let (mut pi, mut ti) = (None, None);
@@ -136,10 +142,33 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
                 *i += 1;
             }
         }
+        if c.hold_joints_seq != 0
+            && !node.has_power_on_posture()
+            && let Some(j) = joints
+                .iter()
+                .find(|j| j.msg.header.seq == c.hold_joints_seq)
+        {
+            node.on_joints(&j.msg);
+        }
         let (replayed, _) = node.step(c.header.tick);
         cmp.check(c, replayed);
     }
     Ok(cmp.report)
+}
+
+/// Metadata key of the walking parameters a run used (TOML, [`WalkingParams::to_toml_string`]).
+pub const WALKING_PARAMS_KEY: &str = "walking_params";
+
+/// The walking parameters of a log: its metadata's, or the defaults for a log without them.
+///
+/// # Errors
+/// The log is unreadable, or its parameters do not parse.
+pub fn walking_params(log: &[u8]) -> Result<WalkingParams, ReplayError> {
+    match capstep_record::read_metadata(log)?.get(WALKING_PARAMS_KEY) {
+        Some(text) => WalkingParams::from_toml_str(text)
+            .map_err(|e| ReplayError::Missing(format!("metadata {WALKING_PARAMS_KEY}: {e}"))),
+        None => Ok(WalkingParams::paper()),
+    }
 }
 
 fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
@@ -147,16 +176,18 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
         .first()
         .map(|w| walk_request(&w.msg))
         .ok_or_else(|| ReplayError::Missing("no walk request (plan/walk) in the log".into()))?;
+    let params = walking_params(log)?;
     let estimates = read_topic(log, &topics::STATE_ESTIMATE)?;
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
     let mut cmp = Compare::new("pattern-gen");
-    let mut node = PatternGenNode::new(&walk).map_err(ReplayError::Missing)?;
+    let new_node = || PatternGenNode::with_params(&params, &walk).map_err(ReplayError::Missing);
+    let mut node = new_node()?;
     let mut ei = 0;
     for p in &plans {
         let p = &p.msg;
         if p.header.seq == 1 && cmp.report.compared > 0 {
             cmp.report.restarts += 1;
-            node = PatternGenNode::new(&walk).map_err(ReplayError::Missing)?;
+            node = new_node()?;
         }
         if p.estimate_seq != 0 {
             // Estimates come in order: look from the last one used, and from the start only if
@@ -173,7 +204,14 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             }
         }
         match node.step(p.header.tick) {
-            Ok(replayed) => cmp.check(p, replayed),
+            // The process's own compute time is a measurement, not an output of its inputs.
+            Ok(replayed) => cmp.check(
+                p,
+                capstep_msg::PatternPlan {
+                    compute_us: p.compute_us,
+                    ..replayed
+                },
+            ),
             Err(e) => {
                 cmp.report.compared += 1;
                 cmp.report.mismatches += 1;

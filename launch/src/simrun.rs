@@ -34,8 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use capstep_common::stats::Percentiles;
 
-/// Pelvis height below which the robot counts as fallen [m] (standing: about 0.86 m).
-pub const FALL_PELVIS_HEIGHT_M: f64 = 0.55;
+pub use crate::outcome::{EstimatorAccuracy, FALL_PELVIS_HEIGHT_M, Outcome};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -85,7 +84,7 @@ pub enum SimRunError {
 pub struct SimSummary {
     /// Scenario name.
     pub scenario: String,
-    /// "lockstep" or "realtime".
+    /// "lockstep", "realtime" (one process) or "process-group".
     pub mode: String,
     /// Whether the robot fell (pelvis below [`FALL_PELVIS_HEIGHT_M`], or anything but the
     /// soles touching the ground).
@@ -130,6 +129,12 @@ pub struct SimSummary {
     /// Largest footstep adjustment |dF| (eq. 11) of the next movable foothold over the plans of
     /// the run [m].
     pub footstep_adjustment_max_m: f64,
+    /// Compute time of the pattern generator per 200 Hz tick (CP control and both QPs) [us].
+    pub mpc_tick_us: Percentiles,
+    /// Period of the servo's 1 kHz loop [us] (process groups; zero counts in one process).
+    pub servo_period_us: Percentiles,
+    /// 1 kHz ticks the servo's loop missed (process groups).
+    pub servo_missed_ticks: u64,
     /// Compute time of the controller's nodes per call [us] (walking scenarios; zero counts
     /// otherwise): the estimator and whole-body IK every tick, the pattern generator (CP control
     /// and both MPC QPs) every 5 ms.
@@ -171,77 +176,25 @@ impl PlanMetrics {
     }
 }
 
-/// Compute time of each controller node in a lockstep run.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+/// Compute time of the 1 kHz controller nodes in a single-process run.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 pub struct ControllerTiming {
     /// State estimator, per tick.
     pub estimator: Percentiles,
-    /// Pattern generator, per 200 Hz tick.
-    pub mpc_tick: Percentiles,
     /// Whole-body IK, per tick.
     pub wbik: Percentiles,
     /// Servo decision, per tick.
     pub servo: Percentiles,
 }
 
-/// How far the estimator's output is from the simulator's ground truth over a run.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
-pub struct EstimatorAccuracy {
-    /// Largest CoM position error, horizontal [m].
-    pub com_max_m: f64,
-    /// RMS CoM position error, horizontal [m].
-    pub com_rms_m: f64,
-    /// RMS CoM velocity error, horizontal [m/s].
-    pub com_velocity_rms_mps: f64,
-    /// Largest tilt error (roll and pitch) [rad].
-    pub tilt_max_rad: f64,
-    /// Ticks in which the estimated contact of a foot differed from the truth (sole load > 5 % of
-    /// m g).
-    pub contact_mismatch_ticks: u64,
-}
-
-#[derive(Debug, Default)]
-struct AccuracyAcc {
-    n: u64,
-    com_sq: f64,
-    vel_sq: f64,
-    acc: EstimatorAccuracy,
-}
-
-impl AccuracyAcc {
-    fn add(&mut self, e: &capstep_msg::StateEstimate, t: &capstep_msg::SimTruth, weight: f64) {
-        let dc = ((e.com_pos[0] - t.com[0]).powi(2) + (e.com_pos[1] - t.com[1]).powi(2)).sqrt();
-        let dv =
-            (e.com_vel[0] - t.com_velocity[0]).powi(2) + (e.com_vel[1] - t.com_velocity[1]).powi(2);
-        self.n += 1;
-        self.com_sq += dc * dc;
-        self.vel_sq += dv;
-        self.acc.com_max_m = self.acc.com_max_m.max(dc);
-        let est = capstep_estimator::orientation(e);
-        let [w, x, y, z] = t.base_orientation;
-        let truth =
-            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-        let up_e = est * nalgebra::Vector3::z();
-        let up_t = truth * nalgebra::Vector3::z();
-        self.acc.tilt_max_rad = self.acc.tilt_max_rad.max(up_e.angle(&up_t));
-        // The estimate's contact is (left, right); the truth's sole forces (right, left).
-        let truth_contact = [
-            t.sole_force[5] > 0.05 * weight,
-            t.sole_force[2] > 0.05 * weight,
-        ];
-        if truth_contact != e.contact {
-            self.acc.contact_mismatch_ticks += 1;
-        }
-    }
-
-    fn finish(self) -> EstimatorAccuracy {
-        let n = self.n.max(1) as f64;
-        EstimatorAccuracy {
-            com_rms_m: (self.com_sq / n).sqrt(),
-            com_velocity_rms_mps: (self.vel_sq / n).sqrt(),
-            ..self.acc
-        }
-    }
+/// The robot's CAN channels and their loads (`common/can`'s DBC and bus layout).
+///
+/// # Errors
+/// The built-in DBC or layout is invalid.
+pub fn bus_layout() -> Result<capstep_can::load::Layout, SimRunError> {
+    let dbc = capstep_can::dbc::Dbc::parse(capstep_can::ROBOT_DBC)
+        .map_err(capstep_sim::node::SimError::from)?;
+    Ok(capstep_can::load::Layout::robot(&dbc).map_err(capstep_sim::node::SimError::from)?)
 }
 
 /// A finished run.
@@ -328,7 +281,6 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         path: "estimator".into(),
         message: e.to_string(),
     })?;
-    let mut accuracy = AccuracyAcc::default();
     // The standing posture: the script's start, and what the controller holds until its servo
     // follows a plan.
     let (stand_pelvis, stand_q) = capstep_robot::stand(
@@ -370,11 +322,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let cfg = BusConfig::isolated(&format!("sim-{}", scenario.name));
     let _files = BusFilesGuard::new(&cfg);
     let bus = Bus::open(&cfg, "sim")?;
-    let layout = {
-        let dbc = capstep_can::dbc::Dbc::parse(capstep_can::ROBOT_DBC)
-            .map_err(capstep_sim::node::SimError::from)?;
-        capstep_can::load::Layout::robot(&dbc).map_err(capstep_sim::node::SimError::from)?
-    };
+    let layout = bus_layout()?;
     let mut sim_side: Vec<VirtualCan> = Vec::new();
     let mut io_side: Vec<VirtualCan> = Vec::new();
     for c in &layout.channels {
@@ -396,6 +344,10 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             "realtime"
         }
         .into(),
+    );
+    meta.insert(
+        crate::replay::WALKING_PARAMS_KEY.to_string(),
+        scenario.walking.to_toml_string(),
     );
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
     let mut log = McapLog::create(std::io::BufWriter::new(file), &meta)
@@ -422,16 +374,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let mut timing: [Vec<f64>; 4] = Default::default();
-    let mut fell_at = None;
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
-    let mut max_height = [0.0f64; 2];
-    // A foot is loaded above 20 % of m g and lifted below 2 % (hysteresis against the chatter of
-    // a landing); a lift-off is a step.
-    let mut loaded = [false; 2];
-    let mut steps_taken = 0u64;
-    let mut max_cp_offset = 0.0f64;
-    let omega = (9.81 / scenario.initial.com_height_m).sqrt();
+    let mut outcome = Outcome::new(model.total_mass() * 9.81, scenario.initial.com_height_m);
     let mut last_status = capstep_msg::CanStatus::default();
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
     let started = Instant::now();
@@ -492,6 +437,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
         let truth = stamp(sim.truth(), tick, &mut seq[1], options.lockstep);
         estimator.on_joints(&o.joints);
+        if let Drive::Controller(c) = &mut driver {
+            c.servo.on_joints(&o.joints);
+        }
         if let Some(m) = &o.imu {
             estimator.on_imu(m);
         }
@@ -504,7 +452,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         let e0 = Instant::now();
         let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
         timing[0].push(e0.elapsed().as_secs_f64() * 1e6);
-        accuracy.add(&estimate, &truth, model.total_mass() * 9.81);
+        outcome.add_estimate(&estimate, &truth);
         let mut plan_msg = None;
         let mut targets_msg = None;
         if let Drive::Controller(c) = &mut driver {
@@ -537,31 +485,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         gaps[1] += u64::from(o.imu.is_none());
         gaps[2] += u64::from(o.ft.is_none());
         last_status = o.status;
-        if fell_at.is_none()
-            && (truth.base_position[2] < FALL_PELVIS_HEIGHT_M || truth.other_contact)
-        {
-            fell_at = Some(t);
-        }
+        outcome.add_truth(&truth);
         if tick + 1000 >= ticks {
             load.push(truth.sole_force[2] + truth.sole_force[5]);
-        }
-        for k in 0..2 {
-            max_height[k] = max_height[k].max(truth.sole_position[3 * k + 2]);
-            let load = truth.sole_force[3 * k + 2] / (model.total_mass() * 9.81);
-            if loaded[k] && load < 0.02 {
-                steps_taken += 1;
-                loaded[k] = false;
-            } else if !loaded[k] && load > 0.2 {
-                loaded[k] = true;
-            }
-        }
-        if fell_at.is_none() {
-            let mid = [
-                0.5 * (truth.sole_position[0] + truth.sole_position[3]),
-                0.5 * (truth.sole_position[1] + truth.sole_position[4]),
-            ];
-            let cp = [0, 1].map(|a| truth.com[a] + truth.com_velocity[a] / omega - mid[a]);
-            max_cp_offset = max_cp_offset.max(cp[0].hypot(cp[1]));
         }
         let at = truth.header.stamp_ns;
         let r = (|| -> Result<(), capstep_record::RecordError> {
@@ -621,8 +547,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             "realtime"
         }
         .into(),
-        fell: fell_at.is_some(),
-        fell_at_s: fell_at,
+        fell: outcome.fell_at_s.is_some(),
+        fell_at_s: outcome.fell_at_s,
         simulated_s: ticks as f64 * 1e-3,
         ticks,
         contact_force_sum_n: if load.is_empty() {
@@ -636,7 +562,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         can_frames_missing: s.missing,
         can_counter_gaps: s.counter_gaps,
         sample_gaps: gaps,
-        max_sole_height_m: max_height,
+        max_sole_height_m: outcome.max_sole_height_m,
         push_impulses_ns: scenario.events.impulses(),
         tick_us: Percentiles::of(&mut tick_us),
         bus_load: layout
@@ -644,16 +570,18 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             .iter()
             .map(|l| (l.name.clone(), l.load))
             .collect(),
-        estimator: accuracy.finish(),
-        steps_taken,
-        max_cp_offset_m: max_cp_offset,
+        estimator: outcome.accuracy(),
+        steps_taken: outcome.steps_taken,
+        max_cp_offset_m: outcome.max_cp_offset_m,
         max_cp_error_m: 0.0,
         footstep_adjustment_max_m: 0.0,
+        mpc_tick_us: Percentiles::of(&mut timing[1]),
+        servo_period_us: Percentiles::default(),
+        servo_missed_ticks: 0,
         controller_us: {
-            let [e, m, w, sv] = &mut timing;
+            let [e, _, w, sv] = &mut timing;
             ControllerTiming {
                 estimator: Percentiles::of(e),
-                mpc_tick: Percentiles::of(m),
                 wbik: Percentiles::of(w),
                 servo: Percentiles::of(sv),
             }

@@ -70,12 +70,17 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
     commands[k].msg.position[0] = f64::from_bits(commands[k].msg.position[0].to_bits() ^ 1);
     let plans = read_topic(&bytes, &topics::PLAN_PATTERN).expect("plans");
     let targets = read_topic(&bytes, &topics::IK_JOINTS).expect("targets");
+    let joints = read_topic(&bytes, &topics::SENSORS_JOINTS).expect("joints");
     let altered = dir.join("altered.mcap");
     let file = std::fs::File::create(&altered).expect("create");
     let mut out = McapLog::create(std::io::BufWriter::new(file), &BTreeMap::new()).expect("log");
     let cp = out.add_topic(&topics::PLAN_PATTERN).expect("plan");
     let ct = out.add_topic(&topics::IK_JOINTS).expect("ik");
     let cc = out.add_topic(&topics::SERVO_COMMAND).expect("cmd");
+    let cj = out.add_topic(&topics::SENSORS_JOINTS).expect("joints");
+    for j in &joints {
+        out.write(cj, &j.msg, j.log_time_ns).expect("write");
+    }
     for p in &plans {
         out.write(cp, &p.msg, p.log_time_ns).expect("write");
     }

@@ -153,6 +153,10 @@ message! {
         cp_error: [f64; 2],
         /// Variation dF of the next foothold that can still move, x and y (eq. 11) [m].
         foothold_shift: [f64; 2],
+        /// Wall time the pattern-gen process spent on this tick (CP control and both QPs) [us];
+        /// 0 where it is not measured (lockstep runs, replays), so that it never makes two logs
+        /// of the same inputs differ.
+        compute_us: f64,
     }
 }
 
@@ -172,7 +176,7 @@ message! {
 
 message! {
     /// Drive commands from the servo.
-    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v2" {
+    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v3" {
         /// Stamp.
         header: Header,
         /// Sequence number of the first plan this servo received (0: none yet).
@@ -183,10 +187,13 @@ message! {
         targets_seq_from: u64,
         /// Sequence number of the newest joint targets received (0: none).
         targets_seq: u64,
+        /// Sequence number of the joint sample whose posture the servo holds until its first
+        /// targets (0: none).
+        hold_joints_seq: u64,
         /// Number of valid joints.
         count: u32,
         /// 0: disabled (drives damped), 1: following the targets, 2: holding the last command
-        /// (both position control).
+        /// or, before the first targets, the posture measured at start (both position control).
         mode: u8,
         /// Positions [rad].
         position: [f64; MAX_JOINTS],

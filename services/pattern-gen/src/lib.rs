@@ -23,6 +23,8 @@ pub const LET_TICKS: u64 = 5;
 pub struct Options {
     /// The walk.
     pub walk: WalkRequest,
+    /// The walking controller's parameters.
+    pub params: WalkingParams,
     /// Stall length [ms] (0: none).
     pub stall_ms: u64,
     /// Stall every this many 200 Hz ticks.
@@ -156,7 +158,7 @@ const ANNOUNCE_TICKS: u64 = 1000;
 /// Runs the generator until the process is asked to stop.
 pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
     capstep_bus::realtime_setup_from_env();
-    let mut node = PatternGenNode::new(&opts.walk)?;
+    let mut node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
     let e = |e: BusError| e.to_string();
     let mut estimates = bus.subscriber(&topics::STATE_ESTIMATE).map_err(e)?;
     let mut plans = bus.publisher(&topics::PLAN_PATTERN).map_err(e)?;
@@ -180,8 +182,10 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
         if opts.stall_ms > 0 && opts.stall_every > 0 && k.is_multiple_of(opts.stall_every) {
             std::thread::sleep(Duration::from_millis(opts.stall_ms));
         }
+        let t0 = std::time::Instant::now();
         match node.step(tick) {
-            Ok(m) => {
+            Ok(mut m) => {
+                m.compute_us = t0.elapsed().as_secs_f64() * 1e6;
                 plans.publish(tick, m).map_err(e)?;
             }
             Err(err) => eprintln!("pattern-gen: tick {tick}: {err}"),
@@ -190,7 +194,11 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
     Ok(())
 }
 
-/// The command line: `[--steps N] [--step-length M] [--step-width M] [--stall-ms X --stall-every N]`.
+const USAGE: &str = "usage: [--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]";
+
+/// The command line: `[--params FILE.toml] [--steps N] [--step-length M] [--step-width M]
+/// [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]`. `--params` names
+/// a walking-parameter file: keys it does not give keep the values of `common/config/walking.toml`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
     let mut opts = Options {
         walk: WalkRequest {
@@ -200,6 +208,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
             first_swing: Side::Left,
             start_delay_s: 1.0,
         },
+        params: WalkingParams::paper(),
         stall_ms: 0,
         stall_every: 0,
     };
@@ -207,17 +216,42 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     while let Some(a) = it.next() {
         let v = it.next();
         let ok = match (a.as_str(), v) {
+            ("--params", Some(v)) => {
+                let read = std::fs::read_to_string(v)
+                    .map_err(|e| e.to_string())
+                    .and_then(|t| WalkingParams::with_overrides_str(&t).map_err(|e| e.to_string()));
+                match read {
+                    Ok(p) => {
+                        opts.params = p;
+                        true
+                    }
+                    Err(e) => {
+                        eprintln!("pattern-gen: {v}: {e}");
+                        return ExitCode::from(2);
+                    }
+                }
+            }
             ("--steps", Some(v)) => v.parse().map(|x| opts.walk.steps = x).is_ok(),
             ("--step-length", Some(v)) => v.parse().map(|x| opts.walk.step_length_m = x).is_ok(),
             ("--step-width", Some(v)) => v.parse().map(|x| opts.walk.step_width_m = x).is_ok(),
+            ("--start-delay", Some(v)) => v.parse().map(|x| opts.walk.start_delay_s = x).is_ok(),
+            ("--first-swing", Some(v)) => match v.as_str() {
+                "left" => {
+                    opts.walk.first_swing = Side::Left;
+                    true
+                }
+                "right" => {
+                    opts.walk.first_swing = Side::Right;
+                    true
+                }
+                _ => false,
+            },
             ("--stall-ms", Some(v)) => v.parse().map(|x| opts.stall_ms = x).is_ok(),
             ("--stall-every", Some(v)) => v.parse().map(|x| opts.stall_every = x).is_ok(),
             _ => false,
         };
         if !ok {
-            eprintln!(
-                "pattern-gen: bad argument {a}: usage: [--steps N] [--step-length M] [--step-width M] [--stall-ms X --stall-every N]"
-            );
+            eprintln!("pattern-gen: bad argument {a}: {USAGE}");
             return ExitCode::from(2);
         }
     }

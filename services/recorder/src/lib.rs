@@ -181,12 +181,20 @@ fn run(cli: &[String]) -> Result<(), String> {
             "--meta" => {
                 let kv = args.next().ok_or("--meta needs KEY=VALUE")?;
                 let (k, v) = kv.split_once('=').ok_or("--meta needs KEY=VALUE")?;
-                meta.insert(k.to_string(), v.to_string());
+                // KEY=@FILE: the value is the file's text (a configuration too long for a
+                // command line).
+                let v = match v.strip_prefix('@') {
+                    Some(path) => std::fs::read_to_string(path)
+                        .map_err(|e| format!("--meta {k}: {path}: {e}"))?,
+                    None => v.to_string(),
+                };
+                meta.insert(k.to_string(), v);
             }
             other => return Err(format!("unexpected argument {other}")),
         }
     }
-    let out = out.ok_or("usage: capstep-recorder --out FILE.mcap [--meta KEY=VALUE ...]")?;
+    let out =
+        out.ok_or("usage: capstep-recorder --out FILE.mcap [--meta KEY=VALUE|KEY=@FILE ...]")?;
     let cfg =
         BusConfig::from_env().ok_or("no bus in the environment: start it with capstep launch")?;
     meta.insert("version".into(), env!("CARGO_PKG_VERSION").into());
@@ -223,7 +231,7 @@ fn run(cli: &[String]) -> Result<(), String> {
     Ok(())
 }
 
-/// The recorder's command line: `--out FILE.mcap [--meta KEY=VALUE ...]`.
+/// The recorder's command line: `--out FILE.mcap [--meta KEY=VALUE|KEY=@FILE ...]`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,7 +7,7 @@ use std::time::Duration;
 use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS, monotonic_ns};
 use capstep_common::servo::{HoldReason, PlanWindow, ServoDecision, ServoState, ServoSupervisor};
 use capstep_msg::topics;
-use capstep_msg::{JointTargets, MAX_JOINTS, PatternPlan, ServoCommand, ServoStatus};
+use capstep_msg::{JointState, JointTargets, MAX_JOINTS, PatternPlan, ServoCommand, ServoStatus};
 
 /// The window of ticks a plan message covers.
 pub fn plan_window(p: &PatternPlan) -> PlanWindow {
@@ -32,6 +32,8 @@ pub struct ServoNode {
     targets_seq: u64,
     /// Joints of the newest targets (the drives' count).
     count: u32,
+    /// The first complete joint sample: the posture held until the first targets.
+    power_on: Option<JointState>,
 }
 
 impl ServoNode {
@@ -59,6 +61,21 @@ impl ServoNode {
         self.targets_seq = t.header.seq;
     }
 
+    /// A joint sample arrived. The first one with every joint fresh is the posture the servo
+    /// holds until its first targets, so that a robot standing at start stays standing while the
+    /// controller comes up, instead of sinking into the damped drives.
+    pub fn on_joints(&mut self, j: &JointState) {
+        let n = (j.count as usize).min(MAX_JOINTS);
+        if self.power_on.is_none() && n > 0 && j.fresh[..n].iter().all(|&f| f) {
+            self.power_on = Some(*j);
+        }
+    }
+
+    /// Whether the power-on posture is known.
+    pub fn has_power_on_posture(&self) -> bool {
+        self.power_on.is_some()
+    }
+
     /// Sequence numbers of the newest plan and targets consumed.
     pub fn consumed(&self) -> (u64, u64) {
         (self.plan_seq, self.targets_seq)
@@ -67,7 +84,7 @@ impl ServoNode {
     /// Decides tick `tick`: the drive command (header left for the publisher) and the decision.
     pub fn step(&mut self, tick: u64) -> (ServoCommand, ServoDecision<MAX_JOINTS>) {
         let d = self.sup.step(tick);
-        let cmd = ServoCommand {
+        let mut cmd = ServoCommand {
             plan_seq_from: self.plan_seq_from,
             plan_seq: self.plan_seq,
             targets_seq_from: self.targets_seq_from,
@@ -81,6 +98,12 @@ impl ServoNode {
             position: d.command,
             ..ServoCommand::default()
         };
+        if let (ServoState::Inactive, Some(j)) = (d.state, &self.power_on) {
+            cmd.mode = 2;
+            cmd.count = j.count;
+            cmd.position = j.position;
+            cmd.hold_joints_seq = j.header.seq;
+        }
         (cmd, d)
     }
 }
@@ -89,6 +112,7 @@ impl ServoNode {
 pub fn run(bus: &Bus, config: &BusConfig, max_ticks: Option<u64>) -> Result<(), BusError> {
     let mut plans = bus.subscriber(&topics::PLAN_PATTERN)?;
     let mut targets = bus.subscriber(&topics::IK_JOINTS)?;
+    let mut joints = bus.subscriber(&topics::SENSORS_JOINTS)?;
     let mut command = bus.publisher(&topics::SERVO_COMMAND)?;
     let mut status = bus.publisher(&topics::SERVO_STATUS)?;
     capstep_bus::realtime_setup_from_env();
@@ -109,6 +133,11 @@ pub fn run(bus: &Bus, config: &BusConfig, max_ticks: Option<u64>) -> Result<(), 
         }
         while let Some(t) = targets.receive()? {
             node.on_targets(&t);
+        }
+        if !node.has_power_on_posture() {
+            while let Some(j) = joints.receive()? {
+                node.on_joints(&j);
+            }
         }
         let (cmd, d) = node.step(tick);
         command.publish(tick, cmd)?;
@@ -143,5 +172,61 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
             eprintln!("servo: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn joints(seq: u64, fresh: usize) -> JointState {
+        let mut j = JointState {
+            count: 13,
+            ..JointState::default()
+        };
+        j.header.seq = seq;
+        for k in 0..13 {
+            j.fresh[k] = k < fresh;
+            j.position[k] = 0.1 * k as f64 + seq as f64;
+        }
+        j
+    }
+
+    #[test]
+    fn holds_the_first_complete_measured_posture_until_the_first_targets() {
+        let mut node = ServoNode::new();
+        assert_eq!(node.step(0).0.mode, 0, "nothing measured: disabled");
+        node.on_joints(&joints(1, 12));
+        assert_eq!(node.step(1).0.mode, 0, "one joint not fresh: not a posture");
+        node.on_joints(&joints(2, 13));
+        node.on_joints(&joints(3, 13));
+        let (cmd, d) = node.step(2);
+        assert_eq!(d.state, ServoState::Inactive);
+        assert_eq!((cmd.mode, cmd.count, cmd.hold_joints_seq), (2, 13, 2));
+        assert_eq!(
+            cmd.position,
+            joints(2, 13).position,
+            "the first complete sample"
+        );
+        // With a valid plan and fresh targets it follows them.
+        node.on_plan(&PatternPlan {
+            n: 10,
+            ts: 0.1,
+            first: 0.1,
+            valid_from_tick: 3,
+            ..PatternPlan::default()
+        });
+        let mut t = JointTargets {
+            count: 13,
+            ..JointTargets::default()
+        };
+        t.header.tick = 3;
+        t.position[4] = -0.5;
+        node.on_targets(&t);
+        let (cmd, _) = node.step(3);
+        assert_eq!(
+            (cmd.mode, cmd.position[4], cmd.hold_joints_seq),
+            (1, -0.5, 0)
+        );
     }
 }

@@ -204,9 +204,21 @@ impl SimNode {
         }
     }
 
+    /// The last tick stepped, if any.
+    pub fn last_tick(&self) -> Option<u64> {
+        self.last_tick
+    }
+
     /// Runs tick `tick`: the drives' torques, the scenario's push and debris, one physics step,
     /// then the devices' frames (channel index, frame) appended to `out`.
     pub fn cycle(&mut self, tick: u64, out: &mut Vec<(usize, Frame)>) {
+        self.coast(tick);
+        self.emit(tick, out);
+    }
+
+    /// Runs tick `tick` without a sync: the physics goes on under the drives' latched commands and
+    /// no device answers (their rolling counters do not advance).
+    pub fn coast(&mut self, tick: u64) {
         self.last_tick = Some(tick);
         let t = self.world.time();
         // The drives run on their own encoders (noise-free, no bus in between).
@@ -254,7 +266,6 @@ impl SimNode {
             .max(s.imu_latency_ticks)
             .max(s.ft_latency_ticks) as usize;
         self.history.truncate(keep);
-        self.emit(tick, out);
     }
 
     fn delayed(&self, ticks: u32) -> &SensorReadout {

@@ -46,6 +46,9 @@ pub enum RunError {
     NoScript,
 }
 
+/// Largest number of ticks the simulator steps without a sync to catch up with the bus (1 s).
+pub const MAX_COAST_TICKS: u64 = 1000;
+
 /// Runs the simulator until asked to stop: waits for sync frames, steps, answers.
 pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
     let model = RobotModel::builtin()?;
@@ -89,15 +92,26 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
             continue;
         }
         syncs.sort_unstable();
-        // Catch up: one physics step per tick, so simulated time keeps to the bus's.
-        for tick in syncs {
+        // Physics does not wait for the controller: ticks for which can-io sent no sync (it was
+        // late and skipped them) are stepped too, on the drives' latched commands, so simulated
+        // time keeps to the bus's as a real robot's does. Only synced ticks are answered.
+        let newest = syncs[syncs.len() - 1];
+        let from = sim.last_tick().map_or(syncs[0], |t| {
+            (t + 1).max(newest.saturating_sub(MAX_COAST_TICKS))
+        });
+        for tick in from..=newest {
+            let answered = syncs.binary_search(&tick).is_ok();
             let t = sim.world().time();
             sim.silenced.drives = silent
                 .filter(|_| t >= scenario.faults.silent_from_s)
                 .into_iter()
                 .collect();
             out.clear();
-            sim.cycle(tick, &mut out);
+            if answered {
+                sim.cycle(tick, &mut out);
+            } else {
+                sim.coast(tick);
+            }
             for (c, f) in &out {
                 if let Some(f) = wire.pass(*f) {
                     channels[*c].send(&f)?;

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use capstep_bus::{Bus, BusConfig, Periodic, TICK_NS};
+use capstep_common::params::WalkingParams;
 use capstep_msg::topics;
 
 use crate::node::{WbikError, WbikNode};
@@ -13,13 +14,12 @@ use crate::node::{WbikError, WbikNode};
 ///
 /// # Errors
 /// One line saying what failed (the bus, the model or the standing posture).
-pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
+pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let walking = capstep_common::params::WalkingParams::paper();
     let (pelvis, q) =
         capstep_robot::stand(&model, walking.model.com_height_m, 0.11).map_err(|x| e(&x))?;
-    let mut node = WbikNode::new(&model, &pelvis, &q, &walking).map_err(|x| e(&x))?;
+    let mut node = WbikNode::new(&model, &pelvis, &q, walking).map_err(|x| e(&x))?;
     let mut plans = bus.subscriber(&topics::PLAN_PATTERN).map_err(|x| e(&x))?;
     let mut wrenches = bus.subscriber(&topics::SENSORS_FT).map_err(|x| e(&x))?;
     let mut out = bus.publisher(&topics::IK_JOINTS).map_err(|x| e(&x))?;
@@ -50,19 +50,36 @@ pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
     Ok(())
 }
 
-/// `capstep node wbik` (no arguments), on the bus named by the environment.
+/// `capstep node wbik [--params FILE.toml]`, on the bus named by the environment. `--params` names
+/// a walking-parameter file (the sole and the stabilizer are read from it): keys it does not give
+/// keep the values of `common/config/walking.toml`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    if !args.is_empty() {
-        eprintln!("wbik: takes no arguments");
-        return ExitCode::from(2);
-    }
+    let walking = match args {
+        [] => WalkingParams::paper(),
+        [flag, file] if flag == "--params" => {
+            match std::fs::read_to_string(file)
+                .map_err(|e| e.to_string())
+                .and_then(|t| WalkingParams::with_overrides_str(&t).map_err(|e| e.to_string()))
+            {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("wbik: {file}: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+        }
+        _ => {
+            eprintln!("wbik: usage: wbik [--params FILE.toml]");
+            return ExitCode::from(2);
+        }
+    };
     let Some(cfg) = BusConfig::from_env() else {
         eprintln!("wbik: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     match Bus::open(&cfg, "wbik")
         .map_err(|e| e.to_string())
-        .and_then(|bus| run(&bus, &cfg))
+        .and_then(|bus| run(&bus, &cfg, &walking))
     {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -1,0 +1,419 @@
+//! `capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process]`: the whole stack against
+//! the simulated robot.
+//!
+//! By default every node is its own process, as on the robot: the simulator, can-io, the
+//! estimator, the pattern generator, the whole-body IK, the servo and the recorder, launched as a
+//! process group from a profile written into `DIR` (so `capstep launch DIR/profile.toml` runs the
+//! same group again). `--single-process` runs the same nodes in one process, paced by the wall
+//! clock; `--lockstep` runs them there tick after tick as fast as they go (deterministic: two runs
+//! give the same log bit for bit).
+//!
+//! Either way `DIR` receives `run.mcap`, the plots and `summary.json`; the summary of a process
+//! group is computed from its log.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use capstep_common::Side;
+use capstep_common::stats::Percentiles;
+use capstep_msg::topics;
+use capstep_record::read_topic;
+use capstep_sim::scenario::Driver;
+
+use crate::launcher::{self, NodeKind, ProcessSpec, Profile, RestartPolicy};
+use crate::outcome::Outcome;
+use crate::simrun::{
+    ControllerTiming, PlanMetrics, SimOptions, SimRun, SimRunError, SimScenario, SimSummary,
+    run_sim,
+};
+
+/// How the stack runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunMode {
+    /// Every node in its own process, in real time.
+    ProcessGroup,
+    /// All nodes in one process, in real time.
+    SingleProcess,
+    /// All nodes in one process, tick after tick.
+    Lockstep,
+}
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The single-process run.
+    #[error(transparent)]
+    Sim(#[from] SimRunError),
+    /// The process group.
+    #[error(transparent)]
+    Launch(#[from] launcher::LaunchError),
+    /// The group's log could not be read.
+    #[error(transparent)]
+    Log(#[from] capstep_record::RecordError),
+    /// The group's files.
+    #[error("{path}: {message}")]
+    Output {
+        /// File.
+        path: PathBuf,
+        /// What failed.
+        message: String,
+    },
+}
+
+/// Time the group runs beyond the scenario's duration, for its processes to come up [s].
+const STARTUP_S: f64 = 1.0;
+
+/// Runs `scenario` in `mode`, writing into `out`.
+///
+/// # Errors
+/// [`RunError`]: the run or its outputs failed.
+pub fn run(scenario: &SimScenario, mode: RunMode, out: &Path) -> Result<SimRun, RunError> {
+    match mode {
+        RunMode::SingleProcess | RunMode::Lockstep => Ok(run_sim(
+            scenario,
+            &SimOptions {
+                lockstep: mode == RunMode::Lockstep,
+                out: out.to_path_buf(),
+            },
+        )?),
+        RunMode::ProcessGroup => run_group(scenario, out, Arc::new(AtomicBool::new(false))),
+    }
+}
+
+fn output_err(path: &Path, e: impl std::fmt::Display) -> RunError {
+    RunError::Output {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+fn process(
+    name: &str,
+    node: NodeKind,
+    args: &[String],
+    stop_order: u32,
+    priority: u8,
+) -> ProcessSpec {
+    ProcessSpec {
+        name: name.into(),
+        node,
+        args: args.to_vec(),
+        restart: RestartPolicy::Never,
+        stop_order,
+        cpus: Vec::new(),
+        restart_delay_s: 0.0,
+        priority,
+        wait_ready: matches!(node, NodeKind::Recorder | NodeKind::Sim),
+    }
+}
+
+/// The process group of `scenario`, whose files (`scenario.toml`, `walking-params.toml`) are in
+/// the profile's directory.
+pub fn group_profile(scenario: &SimScenario) -> Profile {
+    let s = |v: &str| v.to_string();
+    let scenario_arg = [s("--scenario"), s("{profile_dir}/scenario.toml")];
+    let params_arg = [s("--params"), s("{profile_dir}/walking-params.toml")];
+    let mut processes = vec![
+        process(
+            "recorder",
+            NodeKind::Recorder,
+            &[
+                s("--out"),
+                s("{out}/run.mcap"),
+                s("--meta"),
+                s("scenario=@{profile_dir}/scenario.toml"),
+                s("--meta"),
+                format!(
+                    "{}=@{{profile_dir}}/walking-params.toml",
+                    crate::replay::WALKING_PARAMS_KEY
+                ),
+                s("--meta"),
+                s("mode=process-group"),
+            ],
+            9,
+            0,
+        ),
+        // The simulator stands for the robot's physics and drives, which never wait: it runs
+        // above every controller process.
+        process("sim", NodeKind::Sim, &scenario_arg, 8, 90),
+        process("can-io", NodeKind::CanIo, &[], 1, 80),
+    ];
+    match &scenario.driver {
+        Driver::Script(_) => {
+            processes.push(process("script", NodeKind::Script, &scenario_arg, 0, 85));
+        }
+        Driver::Walk(w) => {
+            let mut walk = params_arg.to_vec();
+            walk.extend([
+                s("--steps"),
+                w.steps.to_string(),
+                s("--step-length"),
+                w.step_length_m.to_string(),
+                s("--step-width"),
+                w.step_width_m.to_string(),
+                s("--first-swing"),
+                s(match w.first_swing {
+                    Side::Left => "left",
+                    Side::Right => "right",
+                }),
+                s("--start-delay"),
+                w.start_delay_s.to_string(),
+            ]);
+            processes.extend([
+                process("estimator", NodeKind::Estimator, &[], 2, 75),
+                process("pattern-gen", NodeKind::PatternGen, &walk, 3, 60),
+                process("wbik", NodeKind::Wbik, &params_arg, 4, 75),
+                process("servo", NodeKind::Servo, &[], 0, 85),
+            ]);
+        }
+    }
+    Profile {
+        name: format!("run-{}", scenario.name)
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+            .take(32)
+            .collect(),
+        description: format!("capstep run {}: {}", scenario.name, scenario.description),
+        processes,
+        file: PathBuf::new(),
+    }
+}
+
+/// Runs the process group of `scenario` for its duration (or until `stop`), then summarises its
+/// log.
+///
+/// # Errors
+/// [`RunError`]: the group could not be launched, a process failed, or the log is unreadable.
+pub fn run_group(
+    scenario: &SimScenario,
+    out: &Path,
+    stop: Arc<AtomicBool>,
+) -> Result<SimRun, RunError> {
+    std::fs::create_dir_all(out).map_err(|e| output_err(out, e))?;
+    let write = |name: &str, text: &str| {
+        let path = out.join(name);
+        std::fs::write(&path, text).map_err(|e| output_err(&path, e))
+    };
+    write("scenario.toml", &scenario.text)?;
+    write("walking-params.toml", &scenario.walking.to_toml_string())?;
+    let profile = group_profile(scenario);
+    let text = toml::to_string(&profile).map_err(|e| output_err(out, e))?;
+    write("profile.toml", &text)?;
+    let profile = Profile::load(&out.join("profile.toml"))?;
+    let started = Instant::now();
+    let report = launcher::launch(
+        &profile,
+        Some(Duration::from_secs_f64(scenario.duration_s + STARTUP_S)),
+        out,
+        stop,
+    )?;
+    let wall = started.elapsed().as_secs_f64();
+    let report_path = out.join("launch.json");
+    let json = serde_json::to_string_pretty(&report).map_err(|e| output_err(&report_path, e))?;
+    std::fs::write(&report_path, json + "\n").map_err(|e| output_err(&report_path, e))?;
+    if report.failed {
+        let failed: Vec<&str> = report
+            .processes
+            .iter()
+            .filter(|p| p.failed)
+            .map(|p| p.name.as_str())
+            .collect();
+        return Err(output_err(
+            &report_path,
+            format!(
+                "process group failed ({}): {}",
+                report.stopped_because,
+                failed.join(", ")
+            ),
+        ));
+    }
+    let mcap = out.join("run.mcap");
+    let log = std::fs::read(&mcap).map_err(|e| output_err(&mcap, e))?;
+    let summary = summary_from_log(&log, scenario, wall)?;
+    if matches!(scenario.driver, Driver::Walk(_)) {
+        crate::plot::plot_sim(&log, out).map_err(|e| output_err(out, e))?;
+    }
+    let path = out.join("summary.json");
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
+    std::fs::write(&path, json + "\n").map_err(|e| output_err(&path, e))?;
+    Ok(SimRun { summary, mcap })
+}
+
+/// The summary of a process group's run from its log, over the scenario's duration from the
+/// simulator's first tick. Compute times of the estimator, wbik and servo are not in the log
+/// (zero counts); the pattern generator's are (`compute_us` of its plans).
+///
+/// # Errors
+/// The log cannot be read.
+pub fn summary_from_log(
+    log: &[u8],
+    scenario: &SimScenario,
+    wall_s: f64,
+) -> Result<SimSummary, RunError> {
+    let model = capstep_robot::RobotModel::builtin().map_err(SimRunError::from)?;
+    let weight = model.total_mass() * 9.81;
+    let truth: Vec<_> = read_topic(log, &topics::SIM_TRUTH)?
+        .into_iter()
+        .map(|m| m.msg)
+        .filter(|t| t.time <= scenario.duration_s)
+        .collect();
+    let last_tick = truth.last().map_or(0, |t| t.header.tick);
+    let first_tick = truth.first().map_or(0, |t| t.header.tick);
+    let mut outcome = Outcome::new(weight, scenario.initial.com_height_m);
+    let by_tick: BTreeMap<u64, &capstep_msg::SimTruth> =
+        truth.iter().map(|t| (t.header.tick, t)).collect();
+    for t in &truth {
+        outcome.add_truth(t);
+    }
+    let in_run = |tick: u64| (first_tick..=last_tick).contains(&tick);
+    for e in read_topic(log, &topics::STATE_ESTIMATE)? {
+        if let Some(t) = by_tick.get(&e.msg.header.tick) {
+            outcome.add_estimate(&e.msg, t);
+        }
+    }
+    let count = |n: usize| n as u64;
+    let joints = read_topic(log, &topics::SENSORS_JOINTS)?;
+    let imu = read_topic(log, &topics::SENSORS_IMU)?;
+    let ft = read_topic(log, &topics::SENSORS_FT)?;
+    let ticks = count(truth.len());
+    let stale_joints = joints
+        .iter()
+        .filter(|j| in_run(j.msg.header.tick))
+        .filter(|j| {
+            let n = (j.msg.count as usize).min(capstep_msg::MAX_JOINTS);
+            !j.msg.fresh[..n].iter().all(|&f| f)
+        })
+        .count();
+    let seen =
+        |ticks_of: &mut dyn Iterator<Item = u64>| count(ticks_of.filter(|&k| in_run(k)).count());
+    let sample_gaps = [
+        count(stale_joints)
+            + ticks.saturating_sub(seen(&mut joints.iter().map(|m| m.msg.header.tick))),
+        ticks.saturating_sub(seen(&mut imu.iter().map(|m| m.msg.header.tick))),
+        ticks.saturating_sub(seen(&mut ft.iter().map(|m| m.msg.header.tick))),
+    ];
+    let status = read_topic(log, &topics::CAN_STATUS)?
+        .last()
+        .map(|m| m.msg)
+        .unwrap_or_default();
+    let servo = read_topic(log, &topics::SERVO_STATUS)?;
+    let mut periods: Vec<f64> = servo
+        .iter()
+        .filter(|s| in_run(s.msg.header.tick))
+        .skip(1)
+        .map(|s| s.msg.period_us)
+        .collect();
+    let plans = PlanMetrics::of(log)?;
+    let mut compute: Vec<f64> = read_topic(log, &topics::PLAN_PATTERN)?
+        .iter()
+        .filter(|p| in_run(p.msg.header.tick))
+        .map(|p| p.msg.compute_us)
+        .collect();
+    let tail = truth.iter().rev().take(1000);
+    let n_tail = tail.len().max(1) as f64;
+    let layout = crate::simrun::bus_layout()?;
+    Ok(SimSummary {
+        scenario: scenario.name.clone(),
+        mode: "process-group".into(),
+        fell: outcome.fell_at_s.is_some(),
+        fell_at_s: outcome.fell_at_s,
+        simulated_s: truth.last().map_or(0.0, |t| t.time),
+        ticks,
+        contact_force_sum_n: truth
+            .iter()
+            .rev()
+            .take(1000)
+            .map(|t| t.sole_force[2] + t.sole_force[5])
+            .sum::<f64>()
+            / n_tail,
+        weight_n: weight,
+        sim_realtime_factor: truth.last().map_or(0.0, |t| t.time) / wall_s.max(1e-9),
+        can_frames_rejected: status.unknown_id + status.wrong_length + status.out_of_range,
+        can_frames_missing: status.missing,
+        can_counter_gaps: status.counter_gaps,
+        sample_gaps,
+        max_sole_height_m: outcome.max_sole_height_m,
+        push_impulses_ns: scenario.events.impulses(),
+        tick_us: Percentiles::default(),
+        bus_load: layout
+            .loads
+            .iter()
+            .map(|l| (l.name.clone(), l.load))
+            .collect(),
+        estimator: outcome.accuracy(),
+        steps_taken: outcome.steps_taken,
+        max_cp_offset_m: outcome.max_cp_offset_m,
+        max_cp_error_m: plans.max_cp_error_m,
+        footstep_adjustment_max_m: plans.footstep_adjustment_max_m,
+        mpc_tick_us: Percentiles::of(&mut compute),
+        servo_period_us: Percentiles::of(&mut periods),
+        servo_missed_ticks: servo.last().map_or(0, |s| s.msg.missed_ticks),
+        controller_us: ControllerTiming::default(),
+    })
+}
+
+/// The one-screen summary of a run.
+pub fn screen(run: &SimRun) -> String {
+    let s = &run.summary;
+    let mut lines = vec![
+        format!("scenario      {} ({})", s.scenario, s.mode),
+        format!(
+            "outcome       {}",
+            match s.fell_at_s {
+                Some(t) => format!("FELL at {t:.2} s"),
+                None => "recovered: no fall".into(),
+            }
+        ),
+        format!(
+            "simulated     {:.2} s, {:.1}x real time",
+            s.simulated_s, s.sim_realtime_factor
+        ),
+    ];
+    if s.max_cp_error_m > 0.0 || s.steps_taken > 0 {
+        lines.push(format!(
+            "walking       {} steps; largest CP error {:.3} m; footholds moved up to {:.3} m",
+            s.steps_taken, s.max_cp_error_m, s.footstep_adjustment_max_m
+        ));
+    }
+    if !s.push_impulses_ns.is_empty() {
+        let p: Vec<String> = s
+            .push_impulses_ns
+            .iter()
+            .map(|i| format!("{i:.1}"))
+            .collect();
+        lines.push(format!("pushes        {} N s", p.join(", ")));
+    }
+    let t = |p: &Percentiles| {
+        format!(
+            "median {:.0} / p99 {:.0} / max {:.0} us",
+            p.median, p.p99, p.max
+        )
+    };
+    if s.mpc_tick_us.count > 0 {
+        lines.push(format!("MPC tick      {}", t(&s.mpc_tick_us)));
+    }
+    if s.servo_period_us.count > 0 {
+        lines.push(format!(
+            "servo period  {}; {} missed ticks",
+            t(&s.servo_period_us),
+            s.servo_missed_ticks
+        ));
+    }
+    lines.push(format!(
+        "estimator     CoM error max {:.3} m, rms {:.3} m; tilt max {:.3} rad",
+        s.estimator.com_max_m, s.estimator.com_rms_m, s.estimator.tilt_max_rad
+    ));
+    lines.push(format!(
+        "bus           {} frames rejected, {} missing, {} counter gaps; sample gaps joints/imu/ft {:?}",
+        s.can_frames_rejected, s.can_frames_missing, s.can_counter_gaps, s.sample_gaps
+    ));
+    lines.push(format!(
+        "contact force {:.1} N over the last second (m g = {:.1} N)",
+        s.contact_force_sum_n, s.weight_n
+    ));
+    lines.push(format!("output        {}", run.mcap.display()));
+    lines.join("\n")
+}
