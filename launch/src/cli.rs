@@ -6,7 +6,7 @@
 //! capstep sim SCENARIO.toml --out DIR [--lockstep]          (capstep run --single-process)
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
-//! capstep replay --node servo|pattern-gen FILE.mcap
+//! capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
 //! capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
@@ -21,7 +21,7 @@ const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp F
        capstep sim SCENARIO.toml --out DIR [--lockstep]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...
-       capstep replay --node servo|pattern-gen FILE.mcap
+       capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
        capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]";
 
 struct PatternArgs {

@@ -15,7 +15,7 @@ use capstep_servo::ServoNode;
 use serde::Serialize;
 
 /// Nodes that can be replayed.
-pub const NODES: [&str; 2] = ["servo", "pattern-gen"];
+pub const NODES: [&str; 4] = ["servo", "pattern-gen", "estimator", "wbik"];
 
 /// Why a replay could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -24,8 +24,11 @@ pub enum ReplayError {
     #[error(transparent)]
     Log(#[from] RecordError),
     /// The node is not one of [`NODES`].
-    #[error("unknown node {0} (replayable: servo, pattern-gen)")]
+    #[error("unknown node {0} (replayable: servo, pattern-gen, estimator, wbik)")]
     UnknownNode(String),
+    /// The node could not be built as the run built it.
+    #[error("{0}")]
+    Node(String),
     /// The log lacks what the node needs.
     #[error("{0}")]
     Missing(String),
@@ -74,6 +77,15 @@ impl Compare {
         }
     }
 
+    /// The replay gave no output where the run recorded one.
+    fn none(&mut self, tick: u64, why: &dyn std::fmt::Display) {
+        self.report.compared += 1;
+        self.report.mismatches += 1;
+        self.report
+            .first_mismatch
+            .get_or_insert_with(|| format!("tick {tick}: the replay produced nothing: {why}"));
+    }
+
     fn check<T: TopicMessage>(&mut self, recorded: &T, mut replayed: T) {
         *replayed.header_mut() = *recorded.header();
         recorded.encode(&mut self.a);
@@ -96,6 +108,8 @@ pub fn replay_node(node: &str, log: &[u8]) -> Result<ReplayReport, ReplayError> 
     match node {
         "servo" => replay_servo(log),
         "pattern-gen" => replay_pattern_gen(log),
+        "estimator" => replay_estimator(log),
+        "wbik" => replay_wbik(log),
         other => Err(ReplayError::UnknownNode(other.to_string())),
     }
 }
@@ -212,13 +226,119 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
                     ..replayed
                 },
             ),
-            Err(e) => {
-                cmp.report.compared += 1;
-                cmp.report.mismatches += 1;
-                cmp.report.first_mismatch.get_or_insert_with(|| {
-                    format!("tick {}: replay produced no plan: {e}", p.header.tick)
-                });
-            }
+            Err(e) => cmp.none(p.header.tick, &e),
+        }
+    }
+    Ok(cmp.report)
+}
+
+/// Feeds a node the samples it consumed between two of its outputs, numbered `from..=to` (`from`
+/// 0: none), in order, from `msgs[*next..]`. Samples between them that are missing from that
+/// range were dropped by a full subscriber and never reached the node.
+fn feed_range<T: TopicMessage>(
+    msgs: &[capstep_record::Logged<T>],
+    next: &mut usize,
+    from: u64,
+    to: u64,
+    mut feed: impl FnMut(&T),
+) {
+    if from == 0 {
+        return;
+    }
+    let seq = |i: usize| msgs[i].msg.header().seq;
+    let Some(start) = (*next..msgs.len()).find(|&i| seq(i) == from) else {
+        return;
+    };
+    for i in start..msgs.len() {
+        feed(&msgs[i].msg);
+        *next = i + 1;
+        if seq(i) == to {
+            break;
+        }
+    }
+}
+
+/// Feeds the newest of the samples up to the one numbered `seq` (a node that keeps only the
+/// latest sample of a topic).
+fn feed_latest<T: TopicMessage>(
+    msgs: &[capstep_record::Logged<T>],
+    next: &mut usize,
+    seq: u64,
+    mut feed: impl FnMut(&T),
+) {
+    if seq == 0 {
+        return;
+    }
+    if let Some(i) = (*next..msgs.len()).find(|&i| msgs[i].msg.header().seq == seq) {
+        feed(&msgs[i].msg);
+        *next = i + 1;
+    }
+}
+
+fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    use capstep_estimator::{EstimatorNode, EstimatorParams};
+    let params = EstimatorParams::for_walking(&walking_params(log)?);
+    let model =
+        capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
+    let new_node =
+        || EstimatorNode::new(&model, params).map_err(|e| ReplayError::Node(e.to_string()));
+    let joints = read_topic(log, &topics::SENSORS_JOINTS)?;
+    let imu = read_topic(log, &topics::SENSORS_IMU)?;
+    let ft = read_topic(log, &topics::SENSORS_FT)?;
+    let estimates = read_topic(log, &topics::STATE_ESTIMATE)?;
+    let mut cmp = Compare::new("estimator");
+    let mut node = new_node()?;
+    let mut next = [0usize; 3];
+    for e in &estimates {
+        let e = &e.msg;
+        if e.header.seq == 1 && cmp.report.compared > 0 {
+            cmp.report.restarts += 1;
+            node = new_node()?;
+        }
+        feed_range(
+            &joints,
+            &mut next[0],
+            e.joints_from_seq,
+            e.joints_seq,
+            |m| node.on_joints(m),
+        );
+        feed_latest(&imu, &mut next[1], e.imu_seq, |m| node.on_imu(m));
+        feed_latest(&ft, &mut next[2], e.ft_seq, |m| node.on_ft(m));
+        cmp.check(e, node.step());
+    }
+    Ok(cmp.report)
+}
+
+fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    use capstep_wbik::WbikNode;
+    let params = walking_params(log)?;
+    let model =
+        capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
+    let new_node =
+        || WbikNode::standing(&model, &params).map_err(|e| ReplayError::Node(e.to_string()));
+    let plans = read_topic(log, &topics::PLAN_PATTERN)?;
+    let ft = read_topic(log, &topics::SENSORS_FT)?;
+    let targets = read_topic(log, &topics::IK_JOINTS)?;
+    let mut cmp = Compare::new("wbik");
+    let mut node = new_node()?;
+    let mut next = [0usize; 2];
+    for t in &targets {
+        let t = &t.msg;
+        if t.header.seq == 1 && cmp.report.compared > 0 {
+            cmp.report.restarts += 1;
+            node = new_node()?;
+        }
+        feed_range(
+            &plans,
+            &mut next[0],
+            t.plans_from_seq,
+            t.plans_received_seq,
+            |m| node.on_plan(m),
+        );
+        feed_latest(&ft, &mut next[1], t.ft_seq, |m| node.on_wrench(m));
+        match node.step(t.header.tick) {
+            Ok(replayed) => cmp.check(t, replayed),
+            Err(e) => cmp.none(t.header.tick, &e),
         }
     }
     Ok(cmp.report)

@@ -163,7 +163,7 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
                 w.start_delay_s.to_string(),
             ]);
             processes.extend([
-                process("estimator", NodeKind::Estimator, &[], 2, 75),
+                process("estimator", NodeKind::Estimator, &params_arg, 2, 75),
                 process("pattern-gen", NodeKind::PatternGen, &walk, 3, 60),
                 process("wbik", NodeKind::Wbik, &params_arg, 4, 75),
                 process("servo", NodeKind::Servo, &[], 0, 85),

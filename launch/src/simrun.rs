@@ -270,17 +270,11 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.events.clone(),
     )?;
     let mut canio = CanIoNode::new(&names)?;
-    let mut estimator = EstimatorNode::new(
-        &model,
-        EstimatorParams {
-            com_height_m: scenario.initial.com_height_m,
-            ..EstimatorParams::default()
-        },
-    )
-    .map_err(|e| SimRunError::Output {
-        path: "estimator".into(),
-        message: e.to_string(),
-    })?;
+    let mut estimator = EstimatorNode::new(&model, EstimatorParams::for_walking(&scenario.walking))
+        .map_err(|e| SimRunError::Output {
+            path: "estimator".into(),
+            message: e.to_string(),
+        })?;
     // The standing posture: the script's start, and what the controller holds until its servo
     // follows a plan.
     let (stand_pelvis, stand_q) = capstep_robot::stand(

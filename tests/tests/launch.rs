@@ -352,3 +352,87 @@ fn the_real_chain_runs_as_a_process_group_and_its_latency_can_be_traced() {
     assert!((5000.0..20_000.0).contains(&median), "median {median} us");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Scenario 2, the paper's three pushes, as a real process group (`capstep run`, every node its
+/// own process in realtime): the robot recovers, and each node re-run on the inputs it recorded
+/// reproduces its outputs bit for bit.
+#[test]
+fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bit_for_bit() {
+    let _alone = REALTIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let out = temp_dir("run-paper-push");
+    let scenario =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/paper-push.toml");
+    let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("run")
+        .arg(&scenario)
+        .args(["--out", out.to_str().expect("utf8")])
+        .output()
+        .expect("capstep run");
+    let screen = String::from_utf8_lossy(&res.stdout);
+    assert!(
+        res.status.success(),
+        "{screen}{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(
+        screen.contains("process-group") && screen.contains("recovered"),
+        "{screen}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["mode"], "process-group");
+    assert_eq!(summary["fell"], false, "{summary}");
+    assert!(
+        summary["simulated_s"].as_f64().expect("time") > 23.0,
+        "{summary}"
+    );
+    assert!(
+        summary["steps_taken"].as_u64().expect("steps") >= 20,
+        "{summary}"
+    );
+    assert!(
+        summary["max_cp_error_m"].as_f64().expect("cp") > 0.04,
+        "{summary}"
+    );
+    assert!(
+        summary["footstep_adjustment_max_m"].as_f64().expect("dF") > 0.02,
+        "{summary}"
+    );
+    // Timing of the real loops: a plan every 5 ms, a servo tick every millisecond.
+    assert!(
+        summary["mpc_tick_us"]["count"].as_u64().expect("n") > 4000,
+        "{summary}"
+    );
+    assert!(
+        summary["servo_period_us"]["count"].as_u64().expect("n") > 20_000,
+        "{summary}"
+    );
+    let median = summary["servo_period_us"]["median"]
+        .as_f64()
+        .expect("median");
+    assert!((900.0..1100.0).contains(&median), "{summary}");
+    for name in ["zmp_x", "zmp_y", "feet_com_x", "feet_com_y", "cp_x", "cp_y"] {
+        let png = std::fs::read(out.join(format!("{name}.png"))).expect("png");
+        assert!(png.starts_with(b"\x89PNG"), "{name}.png");
+    }
+    let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
+    // The three pushes reached the robot.
+    let truth = read_topic(&log, &topics::SIM_TRUTH).expect("truth");
+    for t0 in [5.0, 10.3, 16.1] {
+        assert!(
+            truth
+                .iter()
+                .any(|m| (m.msg.time - (t0 + 0.1)).abs() < 2e-3 && m.msg.push_force[0] < -120.0),
+            "push at {t0}"
+        );
+    }
+    for node in capstep_launch::replay::NODES {
+        let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+        assert!(r.bit_exact(), "{node}: {r:?}");
+        assert!(r.compared > 4000, "{node}: {r:?}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

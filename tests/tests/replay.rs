@@ -94,7 +94,7 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
     let (code, report) = replay("servo", &altered);
     assert_eq!(code, Some(1), "{report}");
     assert_eq!(report["mismatches"], 1);
-    let (code, _) = replay("wbik", &altered);
+    let (code, _) = replay("planner", &altered);
     assert_eq!(code, Some(2), "unknown node");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -34,6 +34,18 @@ pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
 /// it before starting the next process, when the profile asks).
 pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
 
+/// The walking parameters of a process's `--params FILE.toml`: a walking-parameter file whose
+/// missing keys keep the values of `common/config/walking.toml`. The error names the file and,
+/// for a bad value, the key and its allowed range.
+pub fn walking_params_file(path: &str) -> Result<capstep_common::params::WalkingParams, String> {
+    std::fs::read_to_string(path)
+        .map_err(|e| format!("{path}: {e}"))
+        .and_then(|t| {
+            capstep_common::params::WalkingParams::with_overrides_str(&t)
+                .map_err(|e| format!("{path}: {e}"))
+        })
+}
+
 /// Tells the launcher that this process is set up (its ports exist), if it asked. Best effort: a
 /// failure to write is reported on stderr and the launcher's wait runs into its timeout.
 pub fn signal_ready() {

@@ -78,12 +78,19 @@ message! {
 
 message! {
     /// The estimator's state of the robot (paper sections 2.5 and 3.6).
-    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v2" {
+    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v3" {
         /// Stamp.
         header: Header,
         /// Sequence number of the joint sample it was computed from (0: none), so that the
         /// latency from a sensor sample to a command can be traced through the chain.
         joints_seq: u64,
+        /// Sequence number of the oldest joint sample received since the previous estimate (0:
+        /// none): with `joints_seq`, the samples it consumed, for replays.
+        joints_from_seq: u64,
+        /// Sequence number of the newest IMU sample it used (0: none), for replays.
+        imu_seq: u64,
+        /// Sequence number of the newest F/T sample it used (0: none), for replays.
+        ft_seq: u64,
         /// Base orientation, quaternion (w, x, y, z).
         base_orientation: [f64; 4],
         /// CoM position [m].
@@ -162,11 +169,17 @@ message! {
 
 message! {
     /// Joint targets from the whole-body IK.
-    JointTargets = "capstep_msgs/msg/JointTargets", "capstep/JointTargets/v2" {
+    JointTargets = "capstep_msgs/msg/JointTargets", "capstep/JointTargets/v3" {
         /// Stamp.
         header: Header,
         /// Sequence number of the plan they were computed from (0: none).
         plan_seq: u64,
+        /// Sequence number of the newest plan received (0: none), for replays.
+        plans_received_seq: u64,
+        /// Sequence number of the oldest plan received since the previous targets (0: none).
+        plans_from_seq: u64,
+        /// Sequence number of the newest F/T sample the stabilizer used (0: none), for replays.
+        ft_seq: u64,
         /// Number of valid joints.
         count: u32,
         /// Positions [rad].

@@ -35,6 +35,17 @@ pub struct EstimatorParams {
     pub com_height_m: f64,
 }
 
+impl EstimatorParams {
+    /// The defaults, with the CoM height of the walking parameters (the capture point's omega
+    /// must be the pattern generator's).
+    pub fn for_walking(walking: &capstep_common::params::WalkingParams) -> Self {
+        Self {
+            com_height_m: walking.model.com_height_m,
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for EstimatorParams {
     fn default() -> Self {
         Self {
@@ -71,6 +82,9 @@ pub struct EstimatorNode {
     ft: Option<FootWrench>,
     joints_fresh: bool,
     joints_seq: u64,
+    joints_from_seq: Option<u64>,
+    imu_seq: u64,
+    ft_seq: u64,
     initialized: bool,
     /// Ticks whose joint sample had a joint that was not fresh (the last good value was used).
     pub stale_joint_ticks: u64,
@@ -104,6 +118,9 @@ impl EstimatorNode {
             velocity: [lp()?, lp()?, lp()?],
             q,
             joints_seq: 0,
+            joints_from_seq: None,
+            imu_seq: 0,
+            ft_seq: 0,
             initialized: false,
             stance,
             imu: None,
@@ -116,6 +133,7 @@ impl EstimatorNode {
     /// A joint sample arrived.
     pub fn on_joints(&mut self, j: &JointState) {
         self.joints_seq = j.header.seq;
+        self.joints_from_seq.get_or_insert(j.header.seq);
         let n = self.q.len().min(j.count as usize);
         self.joints_fresh = j.fresh[..n].iter().all(|&f| f);
         for k in 0..n {
@@ -128,11 +146,13 @@ impl EstimatorNode {
 
     /// An IMU sample arrived.
     pub fn on_imu(&mut self, m: &Imu) {
+        self.imu_seq = m.header.seq;
         self.imu = Some(*m);
     }
 
     /// An F/T sample arrived.
     pub fn on_ft(&mut self, m: &FootWrench) {
+        self.ft_seq = m.header.seq;
         self.ft = Some(*m);
     }
 
@@ -231,6 +251,9 @@ impl EstimatorNode {
             cp: [com.x + vel.x / omega, com.y + vel.y / omega],
             contact: self.contact,
             joints_seq: self.joints_seq,
+            joints_from_seq: self.joints_from_seq.take().unwrap_or(0),
+            imu_seq: self.imu_seq,
+            ft_seq: self.ft_seq,
             ..StateEstimate::default()
         }
     }

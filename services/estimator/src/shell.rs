@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use capstep_bus::{Bus, BusConfig, Periodic, TICK_NS};
+use capstep_common::params::WalkingParams;
 use capstep_msg::topics;
 
 use crate::node::{EstimatorNode, EstimatorParams};
@@ -12,17 +13,11 @@ use crate::node::{EstimatorNode, EstimatorParams};
 ///
 /// # Errors
 /// One line saying what failed (the bus, the model or the filter).
-pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
+pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let com_height = capstep_common::params::WalkingParams::paper()
-        .model
-        .com_height_m;
-    let params = EstimatorParams {
-        com_height_m: com_height,
-        ..EstimatorParams::default()
-    };
-    let mut node = EstimatorNode::new(&model, params).map_err(|x| e(&x))?;
+    let mut node =
+        EstimatorNode::new(&model, EstimatorParams::for_walking(walking)).map_err(|x| e(&x))?;
     let mut joints = bus.subscriber(&topics::SENSORS_JOINTS).map_err(|x| e(&x))?;
     let mut imu = bus.subscriber(&topics::SENSORS_IMU).map_err(|x| e(&x))?;
     let mut ft = bus.subscriber(&topics::SENSORS_FT).map_err(|x| e(&x))?;
@@ -50,19 +45,31 @@ pub fn run(bus: &Bus, config: &BusConfig) -> Result<(), String> {
     Ok(())
 }
 
-/// `capstep node estimator` (no arguments), on the bus named by the environment.
+/// `capstep node estimator [--params FILE.toml]`, on the bus named by the environment; the CoM
+/// height of the capture point's omega is the walking parameters' (`--params`: a walking-parameter
+/// file whose missing keys keep the values of `common/config/walking.toml`).
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    if !args.is_empty() {
-        eprintln!("estimator: takes no arguments");
-        return ExitCode::from(2);
-    }
+    let walking = match args {
+        [] => WalkingParams::paper(),
+        [flag, file] if flag == "--params" => match capstep_bus::walking_params_file(file) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("estimator: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        _ => {
+            eprintln!("estimator: usage: estimator [--params FILE.toml]");
+            return ExitCode::from(2);
+        }
+    };
     let Some(cfg) = BusConfig::from_env() else {
         eprintln!("estimator: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     match Bus::open(&cfg, "estimator")
         .map_err(|e| e.to_string())
-        .and_then(|bus| run(&bus, &cfg))
+        .and_then(|bus| run(&bus, &cfg, &walking))
     {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

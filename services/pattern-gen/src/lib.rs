@@ -216,21 +216,16 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     while let Some(a) = it.next() {
         let v = it.next();
         let ok = match (a.as_str(), v) {
-            ("--params", Some(v)) => {
-                let read = std::fs::read_to_string(v)
-                    .map_err(|e| e.to_string())
-                    .and_then(|t| WalkingParams::with_overrides_str(&t).map_err(|e| e.to_string()));
-                match read {
-                    Ok(p) => {
-                        opts.params = p;
-                        true
-                    }
-                    Err(e) => {
-                        eprintln!("pattern-gen: {v}: {e}");
-                        return ExitCode::from(2);
-                    }
+            ("--params", Some(v)) => match capstep_bus::walking_params_file(v) {
+                Ok(p) => {
+                    opts.params = p;
+                    true
                 }
-            }
+                Err(e) => {
+                    eprintln!("pattern-gen: {e}");
+                    return ExitCode::from(2);
+                }
+            },
             ("--steps", Some(v)) => v.parse().map(|x| opts.walk.steps = x).is_ok(),
             ("--step-length", Some(v)) => v.parse().map(|x| opts.walk.step_length_m = x).is_ok(),
             ("--step-width", Some(v)) => v.parse().map(|x| opts.walk.step_width_m = x).is_ok(),

@@ -66,6 +66,8 @@ pub struct WbikNode {
     /// Height of the ankle F/T sensors above the soles [m].
     sensor_height: f64,
     wrench: Option<FootWrench>,
+    plans_received_seq: u64,
+    plans_from_seq: Option<u64>,
     /// The stabilizer's corrections of the last tick (left, right).
     pub correction: [SoleCorrection; 2],
     /// Iterations of the last solve.
@@ -107,10 +109,27 @@ impl WbikNode {
             stabilizer: Stabilizer::new(&params.stabilizer, &params.foot),
             sensor_height,
             wrench: None,
+            plans_received_seq: 0,
+            plans_from_seq: None,
             correction: [SoleCorrection::default(); 2],
             iterations: 0,
             plan_seq: 0,
         })
+    }
+
+    /// A node for the robot standing as the walking parameters say (CoM height, soles 0.22 m
+    /// apart): what the wbik process starts from, and so what a replay of it starts from.
+    ///
+    /// # Errors
+    /// The standing posture is out of reach, or the model lacks a link.
+    pub fn standing(model: &RobotModel, params: &WalkingParams) -> Result<Self, WbikError> {
+        let (pelvis, q) = capstep_robot::stand(model, params.model.com_height_m, 0.11)?;
+        Self::new(model, &pelvis, &q, params)
+    }
+
+    /// Sequence number of the newest plan received (0: none).
+    pub fn plans_received_seq(&self) -> u64 {
+        self.plans_received_seq
     }
 
     /// The ankle F/T sensors' newest sample.
@@ -120,6 +139,8 @@ impl WbikNode {
 
     /// A plan arrived; it is used from its `valid_from_tick` on.
     pub fn on_plan(&mut self, p: &PatternPlan) {
+        self.plans_received_seq = p.header.seq;
+        self.plans_from_seq.get_or_insert(p.header.seq);
         if self.pending.len() == PENDING {
             self.pending.remove(0);
         }
@@ -273,6 +294,9 @@ impl WbikNode {
         });
         let mut t = self.solve(&com, &poses)?;
         t.plan_seq = self.plan_seq;
+        t.plans_received_seq = self.plans_received_seq;
+        t.plans_from_seq = self.plans_from_seq.take().unwrap_or(0);
+        t.ft_seq = self.wrench.map_or(0, |w| w.header.seq);
         Ok(t)
     }
 

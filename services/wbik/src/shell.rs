@@ -17,9 +17,7 @@ use crate::node::{WbikError, WbikNode};
 pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let (pelvis, q) =
-        capstep_robot::stand(&model, walking.model.com_height_m, 0.11).map_err(|x| e(&x))?;
-    let mut node = WbikNode::new(&model, &pelvis, &q, walking).map_err(|x| e(&x))?;
+    let mut node = WbikNode::standing(&model, walking).map_err(|x| e(&x))?;
     let mut plans = bus.subscriber(&topics::PLAN_PATTERN).map_err(|x| e(&x))?;
     let mut wrenches = bus.subscriber(&topics::SENSORS_FT).map_err(|x| e(&x))?;
     let mut out = bus.publisher(&topics::IK_JOINTS).map_err(|x| e(&x))?;
@@ -56,18 +54,13 @@ pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(),
 pub fn main_from_args(args: &[String]) -> ExitCode {
     let walking = match args {
         [] => WalkingParams::paper(),
-        [flag, file] if flag == "--params" => {
-            match std::fs::read_to_string(file)
-                .map_err(|e| e.to_string())
-                .and_then(|t| WalkingParams::with_overrides_str(&t).map_err(|e| e.to_string()))
-            {
-                Ok(p) => p,
-                Err(e) => {
-                    eprintln!("wbik: {file}: {e}");
-                    return ExitCode::from(2);
-                }
+        [flag, file] if flag == "--params" => match capstep_bus::walking_params_file(file) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("wbik: {e}");
+                return ExitCode::from(2);
             }
-        }
+        },
         _ => {
             eprintln!("wbik: usage: wbik [--params FILE.toml]");
             return ExitCode::from(2);
