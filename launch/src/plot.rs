@@ -183,7 +183,8 @@ pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
 
 /// Plots of a simulated run from its log, like the paper's Figures 9-11 per axis: the plans' desired
 /// ZMP within the extent of their feet on the ground (the support polygon, in the planner's frame),
-/// the true feet and CoM, and the capture point (estimated and true) from the soles' mid-point.
+/// the true feet and CoM, the capture point (estimated and true) from the soles' mid-point and the
+/// capture-point error the pattern generator acted on.
 pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
     use capstep_msg::topics::{PLAN_PATTERN, SIM_TRUTH, STATE_ESTIMATE};
     let read_err = |e: capstep_record::RecordError| ReportError::Plot {
@@ -319,6 +320,12 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
                     color: RED,
                     width: 1,
                     points: est,
+                },
+                Line {
+                    label: "CP error the MPC acted on (eq. 19, filtered)",
+                    color: BLUE,
+                    width: 1,
+                    points: plan_pts(&|p| p.cp_error[a]),
                 },
             ],
         )?);

@@ -183,7 +183,8 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
 }
 
 /// Runs the process group of `scenario` for its duration (or until `stop`), then summarises its
-/// log.
+/// log. Its processes are `capstep node ...` of the running executable (as for
+/// [`launcher::launch`]): call it from the `capstep` command, not from another program.
 ///
 /// # Errors
 /// [`RunError`]: the group could not be launched, a process failed, or the log is unreadable.
