@@ -104,6 +104,20 @@ fn pattern(args: &[String]) -> ExitCode {
     }
 }
 
+/// A flag that Ctrl-C and SIGTERM raise, for a process group to stop in order; `None` (reported)
+/// if the handler cannot be installed.
+fn stop_on_signal(cmd: &str) -> Option<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    match ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed)) {
+        Ok(()) => Some(stop),
+        Err(e) => {
+            eprintln!("capstep {cmd}: cannot handle signals: {e}");
+            None
+        }
+    }
+}
+
 /// `capstep run` (a process group unless `--single-process` or `--lockstep`) and `capstep sim`
 /// (one process: `capstep run --single-process`).
 fn run(cmd: &str, args: &[String]) -> ExitCode {
@@ -147,14 +161,9 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
     };
     let result = if mode == RunMode::ProcessGroup {
         // Ctrl-C stops the group cleanly (its log is closed and summarised).
-        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let flag = stop.clone();
-        if let Err(e) =
-            ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
-        {
-            eprintln!("capstep {cmd}: cannot handle signals: {e}");
+        let Some(stop) = stop_on_signal(cmd) else {
             return ExitCode::from(1);
-        }
+        };
         run_group(&scenario, &out, stop)
     } else {
         run(&scenario, mode, &out)
@@ -216,14 +225,9 @@ fn launch(args: &[String]) -> ExitCode {
         }
     };
     let out = out.unwrap_or_else(|| launcher::default_out(&profile));
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flag = stop.clone();
-    if let Err(e) =
-        ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
-    {
-        eprintln!("capstep launch: cannot handle signals: {e}");
+    let Some(stop) = stop_on_signal("launch") else {
         return ExitCode::from(1);
-    }
+    };
     match launcher::launch(&profile, duration, &out, stop) {
         Ok(report) => {
             let path = out.join("launch.json");
