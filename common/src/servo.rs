@@ -196,6 +196,67 @@ impl<const J: usize> ServoSupervisor<J> {
     }
 }
 
+/// Position and velocity limits of one joint (the robot model's).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimit {
+    /// Lowest position [rad].
+    pub lower: f64,
+    /// Highest position [rad].
+    pub upper: f64,
+    /// Largest speed [rad/s].
+    pub velocity: f64,
+}
+
+/// Shapes what the servo sends to the drives: each joint's command moves towards the decided one by
+/// at most its speed limit per tick (so a command never jumps: not when following starts from the
+/// posture held at power-on, nor when following resumes after a hold, where the targets have moved
+/// on) and stays within the joint's range. No velocity feed-forward: the drives damp towards zero
+/// speed (with the 1 kHz difference of the targets as feed-forward the simulated robot's gait
+/// chatters). Torque limits are the drives' own (they clamp and report it).
+#[derive(Debug, Clone)]
+pub struct CommandShaper<const J: usize> {
+    limits: Vec<JointLimit>,
+    dt: f64,
+    last: Option<[f64; J]>,
+    /// Joint-ticks at which a limit changed the command.
+    pub limited: u64,
+}
+
+impl<const J: usize> CommandShaper<J> {
+    /// For joints with `limits` (the first `limits.len()` of `J`), ticks of `dt` [s].
+    pub fn new(limits: Vec<JointLimit>, dt: f64) -> Self {
+        Self {
+            limits,
+            dt,
+            last: None,
+            limited: 0,
+        }
+    }
+
+    /// Starts from `q` (the posture the drives hold now) without shaping.
+    pub fn reset(&mut self, q: &[f64; J]) {
+        self.last = Some(*q);
+    }
+
+    /// The command towards `target`.
+    pub fn shape(&mut self, target: &[f64; J]) -> [f64; J] {
+        let mut pos = *target;
+        for (k, l) in self.limits.iter().enumerate().take(J) {
+            let mut q = target[k].clamp(l.lower, l.upper);
+            if let Some(last) = &self.last {
+                let step = l.velocity * self.dt;
+                q = q.clamp(last[k] - step, last[k] + step);
+            }
+            if q != target[k] {
+                self.limited += 1;
+            }
+            pos[k] = q;
+        }
+        self.last = Some(pos);
+        pos
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -307,5 +368,30 @@ mod tests {
         assert!(!s.on_targets(20, [f64::NAN]));
         assert_eq!(s.step(20).command, [1.0]);
         assert_eq!(s.step(20).state, ServoState::Holding);
+    }
+
+    #[test]
+    fn the_shaper_keeps_range_and_speed_and_never_jumps() {
+        let limit = JointLimit {
+            lower: -1.0,
+            upper: 0.5,
+            velocity: 2.0,
+        };
+        let mut s = CommandShaper::<2>::new(vec![limit, limit], 1e-3);
+        // Without a start, the first command is only clamped to the range.
+        assert_eq!(s.shape(&[0.8, -0.2]), [0.5, -0.2]);
+        // From a held posture, a far target is approached at 2 rad/s.
+        s.reset(&[0.0, 0.0]);
+        let q = s.shape(&[0.3, -0.0005]);
+        assert!((q[0] - 0.002).abs() < 1e-12, "{q:?}");
+        assert_eq!(q[1], -0.0005, "within the step: as asked");
+        let mut last = q;
+        for _ in 0..200 {
+            let q = s.shape(&[0.3, -0.0005]);
+            assert!((q[0] - last[0]).abs() <= 0.002 + 1e-12);
+            last = q;
+        }
+        assert_eq!(last, [0.3, -0.0005], "reached within 0.15 s");
+        assert!(s.limited >= 150);
     }
 }

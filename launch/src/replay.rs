@@ -124,13 +124,16 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
         other => other?,
     };
     let mut cmp = Compare::new("servo");
-    let mut node = ServoNode::new();
+    let model =
+        capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
+    let limits = capstep_servo::joint_limits(&model);
+    let mut node = ServoNode::new(limits.clone());
     let (mut pi, mut ti) = (None, None);
     for c in &commands {
         let c = &c.msg;
         if c.header.seq == 1 && cmp.report.compared > 0 {
             cmp.report.restarts += 1;
-            node = ServoNode::new();
+            node = ServoNode::new(limits.clone());
             (pi, ti) = (None, None);
         }
         // Where its inputs begin: the first plan and targets this servo received.

@@ -297,7 +297,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 }
             })?,
             wbik: WbikNode::new(&model, &stand_pelvis, &stand_q, &scenario.walking)?,
-            servo: ServoNode::new(),
+            servo: ServoNode::new(capstep_servo::joint_limits(&model)),
             next: None,
         })),
     };

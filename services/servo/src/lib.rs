@@ -5,7 +5,9 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS, monotonic_ns};
-use capstep_common::servo::{HoldReason, PlanWindow, ServoDecision, ServoState, ServoSupervisor};
+use capstep_common::servo::{
+    CommandShaper, HoldReason, JointLimit, PlanWindow, ServoDecision, ServoState, ServoSupervisor,
+};
 use capstep_msg::topics;
 use capstep_msg::{JointState, JointTargets, MAX_JOINTS, PatternPlan, ServoCommand, ServoStatus};
 
@@ -21,11 +23,12 @@ pub fn plan_window(p: &PatternPlan) -> PlanWindow {
     }
 }
 
-/// The servo node: the supervisor plus what it consumed, as a plain value with a step. The
-/// process feeds it from the bus; a replay feeds it from a log.
-#[derive(Debug, Clone, Default)]
+/// The servo node: the supervisor, the command shaper and what it consumed, as a plain value with
+/// a step. The process feeds it from the bus; a replay feeds it from a log.
+#[derive(Debug, Clone)]
 pub struct ServoNode {
     sup: ServoSupervisor<MAX_JOINTS>,
+    shaper: CommandShaper<MAX_JOINTS>,
     plan_seq_from: u64,
     plan_seq: u64,
     targets_seq_from: u64,
@@ -37,9 +40,23 @@ pub struct ServoNode {
 }
 
 impl ServoNode {
-    /// A node in `Inactive`.
-    pub fn new() -> Self {
-        Self::default()
+    /// A node in `Inactive` for joints with `limits` (in the robot's joint order).
+    pub fn new(limits: Vec<JointLimit>) -> Self {
+        Self {
+            sup: ServoSupervisor::new(),
+            shaper: CommandShaper::new(limits, TICK_NS as f64 * 1e-9),
+            plan_seq_from: 0,
+            plan_seq: 0,
+            targets_seq_from: 0,
+            targets_seq: 0,
+            count: 0,
+            power_on: None,
+        }
+    }
+
+    /// Joint-ticks at which the position or speed limit changed the command.
+    pub fn limited(&self) -> u64 {
+        self.shaper.limited
     }
 
     /// A plan arrived.
@@ -98,25 +115,46 @@ impl ServoNode {
             position: d.command,
             ..ServoCommand::default()
         };
-        if let (ServoState::Inactive, Some(j)) = (d.state, &self.power_on) {
-            cmd.mode = 2;
-            cmd.count = j.count;
-            cmd.position = j.position;
-            cmd.hold_joints_seq = j.header.seq;
+        match (d.state, &self.power_on) {
+            (ServoState::Inactive, Some(j)) => {
+                cmd.mode = 2;
+                cmd.count = j.count;
+                cmd.position = j.position;
+                cmd.hold_joints_seq = j.header.seq;
+                self.shaper.reset(&j.position);
+            }
+            (ServoState::Inactive, None) => {}
+            _ => cmd.position = self.shaper.shape(&d.command),
         }
         (cmd, d)
     }
 }
 
-/// Runs the servo until the process is asked to stop (or for `max_ticks`).
-pub fn run(bus: &Bus, config: &BusConfig, max_ticks: Option<u64>) -> Result<(), BusError> {
+/// The limits of the robot model's joints, in its joint order.
+pub fn joint_limits(model: &capstep_robot::RobotModel) -> Vec<JointLimit> {
+    model
+        .joints()
+        .map(|j| JointLimit {
+            lower: j.lower,
+            upper: j.upper,
+            velocity: j.velocity,
+        })
+        .collect()
+}
+
+/// Runs the servo `node` until the process is asked to stop (or for `max_ticks`).
+pub fn run(
+    bus: &Bus,
+    config: &BusConfig,
+    mut node: ServoNode,
+    max_ticks: Option<u64>,
+) -> Result<(), BusError> {
     let mut plans = bus.subscriber(&topics::PLAN_PATTERN)?;
     let mut targets = bus.subscriber(&topics::IK_JOINTS)?;
     let mut joints = bus.subscriber(&topics::SENSORS_JOINTS)?;
     let mut command = bus.publisher(&topics::SERVO_COMMAND)?;
     let mut status = bus.publisher(&topics::SERVO_STATUS)?;
     capstep_bus::realtime_setup_from_env();
-    let mut node = ServoNode::new();
     let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
     let start = config.tick_now();
     let mut last_ns = monotonic_ns();
@@ -166,7 +204,15 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         eprintln!("servo: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
-    match Bus::open(&cfg, "servo").and_then(|bus| run(&bus, &cfg, None)) {
+    let model = match capstep_robot::RobotModel::builtin() {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("servo: robot model: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let node = ServoNode::new(joint_limits(&model));
+    match Bus::open(&cfg, "servo").and_then(|bus| run(&bus, &cfg, node, None)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("servo: {e}");
@@ -187,14 +233,15 @@ mod tests {
         j.header.seq = seq;
         for k in 0..13 {
             j.fresh[k] = k < fresh;
-            j.position[k] = 0.1 * k as f64 + seq as f64;
+            j.position[k] = 0.01 * k as f64 + 0.001 * seq as f64;
         }
         j
     }
 
     #[test]
     fn holds_the_first_complete_measured_posture_until_the_first_targets() {
-        let mut node = ServoNode::new();
+        let model = capstep_robot::RobotModel::builtin().expect("model");
+        let mut node = ServoNode::new(joint_limits(&model));
         assert_eq!(node.step(0).0.mode, 0, "nothing measured: disabled");
         node.on_joints(&joints(1, 12));
         assert_eq!(node.step(1).0.mode, 0, "one joint not fresh: not a posture");
@@ -208,7 +255,8 @@ mod tests {
             joints(2, 13).position,
             "the first complete sample"
         );
-        // With a valid plan and fresh targets it follows them.
+        // With a valid plan and fresh targets it follows them, from the held posture at no more
+        // than each joint's speed limit, within its range.
         node.on_plan(&PatternPlan {
             n: 10,
             ts: 0.1,
@@ -216,17 +264,28 @@ mod tests {
             valid_from_tick: 3,
             ..PatternPlan::default()
         });
+        let limits = joint_limits(&model);
         let mut t = JointTargets {
             count: 13,
             ..JointTargets::default()
         };
-        t.header.tick = 3;
-        t.position[4] = -0.5;
-        node.on_targets(&t);
-        let (cmd, _) = node.step(3);
-        assert_eq!(
-            (cmd.mode, cmd.position[4], cmd.hold_joints_seq),
-            (1, -0.5, 0)
-        );
+        t.position[3] = -0.5;
+        t.position[5] = 10.0;
+        let mut last = joints(2, 13).position;
+        for tick in 3..1000 {
+            t.header.tick = tick;
+            node.on_targets(&t);
+            let (cmd, _) = node.step(tick);
+            assert_eq!((cmd.mode, cmd.hold_joints_seq), (1, 0));
+            for (k, l) in limits.iter().enumerate() {
+                let v = (cmd.position[k] - last[k]).abs() / 1e-3;
+                assert!(v <= l.velocity + 1e-9, "joint {k}: {v} rad/s");
+                assert!((l.lower..=l.upper).contains(&cmd.position[k]));
+            }
+            last = cmd.position;
+        }
+        assert_eq!(last[3], -0.5, "reached");
+        assert_eq!(last[5], limits[5].upper, "clamped to the range");
+        assert!(node.limited() > 0);
     }
 }
