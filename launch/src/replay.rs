@@ -189,22 +189,50 @@ pub fn walking_params(log: &[u8]) -> Result<WalkingParams, ReplayError> {
 }
 
 fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
-    let walk = read_topic(log, &topics::PLAN_WALK)?
-        .first()
-        .map(|w| walk_request(&w.msg))
-        .ok_or_else(|| ReplayError::Missing("no walk request (plan/walk) in the log".into()))?;
+    let walks = read_topic(log, &topics::PLAN_WALK)?;
     let params = walking_params(log)?;
     let estimates = read_topic(log, &topics::STATE_ESTIMATE)?;
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
+    // pattern-gen announces its walk on its first tick and at once when it takes a request; a
+    // request taken on the first tick replaces a standing walk.
+    let walk_at = |tick: u64| {
+        walks
+            .iter()
+            .rev()
+            .find(|w| w.msg.header.tick == tick)
+            .map(|w| w.msg)
+    };
+    let first = plans.first().map_or(0, |p| p.msg.header.tick);
+    let initial = walk_at(first)
+        .or_else(|| walks.first().map(|w| w.msg))
+        .map(|m| walk_request(&m))
+        .ok_or_else(|| ReplayError::Missing("no walk request (plan/walk) in the log".into()))?;
+    let standing = capstep_common::footstep::WalkRequest {
+        steps: 0,
+        ..initial
+    };
+    let new_node = |walk_tick: u64| {
+        let walk = if walk_tick == 0 { &initial } else { &standing };
+        PatternGenNode::with_params(&params, walk).map_err(ReplayError::Missing)
+    };
     let mut cmp = Compare::new("pattern-gen");
-    let new_node = || PatternGenNode::with_params(&params, &walk).map_err(ReplayError::Missing);
-    let mut node = new_node()?;
+    let mut node = new_node(plans.first().map_or(0, |p| p.msg.walk_tick))?;
+    let mut walk_tick = 0;
     let mut ei = 0;
     for p in &plans {
         let p = &p.msg;
         if p.header.seq == 1 && cmp.report.compared > 0 {
             cmp.report.restarts += 1;
-            node = new_node()?;
+            node = new_node(p.walk_tick)?;
+            walk_tick = 0;
+        }
+        if p.walk_tick != walk_tick {
+            walk_tick = p.walk_tick;
+            let m = walk_at(walk_tick).ok_or_else(|| {
+                ReplayError::Missing(format!("no walk announced at tick {walk_tick}"))
+            })?;
+            // A refusal shows as mismatching plans.
+            let _ = node.on_walk_request(&m, walk_tick);
         }
         if p.estimate_seq != 0 {
             // Estimates come in order: look from the last one used, and from the start only if

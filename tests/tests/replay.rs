@@ -180,3 +180,72 @@ fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
         "replay took {took:?}"
     );
 }
+
+/// A walk requested on `plan/walk` while pattern-gen stands: the replay re-creates the walk at the
+/// tick the generator took it (its plans name it), and reproduces every plan bit for bit.
+#[test]
+fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
+    use capstep_common::Side;
+    use capstep_common::footstep::WalkRequest;
+    use capstep_pattern_gen::{PatternGenNode, walk_message};
+    let standing = WalkRequest {
+        steps: 0,
+        step_length_m: 0.0,
+        step_width_m: 0.22,
+        first_swing: Side::Right,
+        start_delay_s: 1.0,
+    };
+    let walk = WalkRequest {
+        steps: 4,
+        step_length_m: 0.1,
+        start_delay_s: 0.3,
+        ..standing
+    };
+    let write = |with_announcement: bool| -> Vec<u8> {
+        let mut node = PatternGenNode::new(&standing).expect("node");
+        let mut log =
+            McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+        let cw = log.add_topic(&topics::PLAN_WALK).expect("walk");
+        let cp = log.add_topic(&topics::PLAN_PATTERN).expect("plan");
+        // No estimates: the generator plans from its own previous plans.
+        log.add_topic(&topics::STATE_ESTIMATE).expect("estimate");
+        let mut walk_seq = 0u64;
+        let mut plan_seq = 0u64;
+        let mut put_walk =
+            |log: &mut McapLog<std::io::Cursor<Vec<u8>>>, tick: u64, w: &WalkRequest| {
+                walk_seq += 1;
+                let mut m = walk_message(w);
+                m.header.tick = tick;
+                m.header.seq = walk_seq;
+                log.write(cw, &m, tick * 1_000_000).expect("write");
+            };
+        put_walk(&mut log, 100, &standing);
+        for k in 0..800u64 {
+            let tick = 100 + 5 * k;
+            if tick == 1100 {
+                let mut request = walk_message(&walk);
+                request.header.tick = tick;
+                assert_eq!(node.on_walk_request(&request, tick), Ok(true));
+                if with_announcement {
+                    put_walk(&mut log, tick, &walk);
+                }
+            }
+            let mut p = node.step(tick).expect("plan");
+            plan_seq += 1;
+            p.header.tick = tick;
+            p.header.seq = plan_seq;
+            log.write(cp, &p, tick * 1_000_000).expect("write");
+        }
+        log.finish().expect("finish").into_inner()
+    };
+    let log = write(true);
+    let plans = read_topic(&log, &topics::PLAN_PATTERN).expect("plans");
+    assert!(
+        plans.iter().any(|p| p.msg.contact != [true, true]),
+        "it walked"
+    );
+    let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
+    assert!(r.bit_exact() && r.compared == 800, "{r:?}");
+    // Without the announcement the replay cannot know the walk, and says so.
+    assert!(capstep_launch::replay::replay_node("pattern-gen", &write(false)).is_err());
+}

@@ -97,7 +97,8 @@ topic_table! {
     SENSORS_FT: FootWrench = "sensors/ft", 1000.0, buffer 8, history 0;
     /// Estimated state (estimator).
     STATE_ESTIMATE: StateEstimate = "state/estimate", 1000.0, buffer 8, history 0;
-    /// Walk requests (operator, scenarios); the last one reaches a late subscriber.
+    /// Walk requests (an operator) and the walk pattern-gen plans (it announces it on start, when
+    /// it takes a request, and every second); the last one reaches a late subscriber.
     PLAN_WALK: WalkCommand = "plan/walk", 0.0, buffer 4, history 1;
     /// The pattern generator's plan (pattern-gen, 200 Hz); the last one reaches a late subscriber.
     PLAN_PATTERN: PatternPlan = "plan/pattern", 200.0, buffer 4, history 1;

@@ -160,6 +160,9 @@ message! {
         cp_error: [f64; 2],
         /// Variation dF of the next foothold that can still move, x and y (eq. 11) [m].
         foothold_shift: [f64; 2],
+        /// Tick at which the walk being planned was accepted from `plan/walk` (0: the walk the
+        /// process was started with).
+        walk_tick: u64,
         /// Wall time the pattern-gen process spent on this tick (CP control and both QPs) [us];
         /// 0 where it is not measured (lockstep runs, replays), so that it never makes two logs
         /// of the same inputs differ.

@@ -68,9 +68,24 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
 #[derive(Debug)]
 pub struct PatternGenNode {
     pg: PatternGenerator,
+    params: WalkingParams,
+    walk: WalkRequest,
+    walk_tick: u64,
     com: ComEstimate,
     estimate_seq: u64,
     start_tick: Option<u64>,
+}
+
+/// Why a walk request was not taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WalkRequestError {
+    /// The generator is walking (or was started with a walk): a new walk could only start from
+    /// the footholds it has reached, which it does not do yet.
+    #[error("walk request refused: already walking {0} steps")]
+    Walking(usize),
+    /// The request itself is invalid.
+    #[error("walk request refused: {0}")]
+    Invalid(String),
 }
 
 impl PatternGenNode {
@@ -83,6 +98,9 @@ impl PatternGenNode {
     pub fn with_params(params: &WalkingParams, walk: &WalkRequest) -> Result<Self, String> {
         Ok(Self {
             pg: PatternGenerator::new(params, walk).map_err(|e| e.to_string())?,
+            params: *params,
+            walk: *walk,
+            walk_tick: 0,
             com: ComEstimate {
                 pos: [0.0; 2],
                 vel: [0.0; 2],
@@ -95,6 +113,38 @@ impl PatternGenNode {
     /// Ticks between two plans.
     pub fn period_ticks(&self) -> u64 {
         (self.pg.params().timing.control_period_s * 1e9 / TICK_NS as f64).round() as u64
+    }
+
+    /// The walk being planned.
+    pub fn walk(&self) -> &WalkRequest {
+        &self.walk
+    }
+
+    /// A walk request arrived on `plan/walk` at tick `tick`. A generator that stands (its walk has
+    /// no steps) takes it: the new walk starts from the same standing stance, so its plans
+    /// continue the standing ones, and its time (and start delay) counts from the next tick. The
+    /// walk already planned is not a new request (`Ok(false)`).
+    ///
+    /// # Errors
+    /// [`WalkRequestError`]: the generator is walking, or the request is invalid.
+    pub fn on_walk_request(
+        &mut self,
+        m: &WalkCommand,
+        tick: u64,
+    ) -> Result<bool, WalkRequestError> {
+        let walk = walk_request(m);
+        if walk == self.walk {
+            return Ok(false);
+        }
+        if self.walk.steps > 0 {
+            return Err(WalkRequestError::Walking(self.walk.steps));
+        }
+        self.pg = PatternGenerator::new(&self.params, &walk)
+            .map_err(|e| WalkRequestError::Invalid(e.to_string()))?;
+        self.walk = walk;
+        self.walk_tick = tick;
+        self.start_tick = None;
+        Ok(true)
     }
 
     /// A state estimate arrived.
@@ -117,6 +167,7 @@ impl PatternGenNode {
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
         let mut m = plan_message(&out, offset, tick);
         m.estimate_seq = self.estimate_seq;
+        m.walk_tick = self.walk_tick;
         m.foothold_shift = self.pg.variation(out.next_foothold);
         Ok(m)
     }
@@ -163,6 +214,8 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
     let mut estimates = bus.subscriber(&topics::STATE_ESTIMATE).map_err(e)?;
     let mut plans = bus.publisher(&topics::PLAN_PATTERN).map_err(e)?;
     let mut walk = bus.publisher(&topics::PLAN_WALK).map_err(e)?;
+    let mut requests = bus.subscriber(&topics::PLAN_WALK).map_err(e)?;
+    let mut refused = 0u64;
     let period_ticks = node.period_ticks();
     let mut lp = Periodic::aligned(
         config.epoch_ns(),
@@ -172,8 +225,21 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
     while bus.wait(Duration::ZERO) {
         let k = lp.wait();
         let tick = k * period_ticks;
+        while let Some(m) = requests.receive().map_err(e)? {
+            match node.on_walk_request(&m, tick) {
+                // Announced at once: the tick a replay re-creates the walk at.
+                Ok(true) => announced = None,
+                Ok(false) => {}
+                Err(err) => {
+                    refused += 1;
+                    if refused.is_power_of_two() {
+                        eprintln!("pattern-gen: tick {tick}: {err} ({refused} refused so far)");
+                    }
+                }
+            }
+        }
         if announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
-            walk.publish(tick, walk_message(&opts.walk)).map_err(e)?;
+            walk.publish(tick, walk_message(node.walk())).map_err(e)?;
             announced = Some(tick);
         }
         if let Some(est) = estimates.latest().map_err(e)? {
@@ -263,5 +329,76 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
             eprintln!("pattern-gen: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn standing() -> WalkRequest {
+        WalkRequest {
+            steps: 0,
+            step_length_m: 0.0,
+            step_width_m: 0.22,
+            first_swing: Side::Left,
+            start_delay_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_standing_generator_takes_a_walk_request_and_a_walking_one_refuses() {
+        let mut node = PatternGenNode::new(&standing()).expect("node");
+        for k in 0..100 {
+            let p = node.step(1000 + 5 * k).expect("plan");
+            assert_eq!(p.contact, [true, true], "standing");
+            assert_eq!(p.walk_tick, 0);
+        }
+        // Its own announcement is not a request.
+        assert_eq!(
+            node.on_walk_request(&walk_message(&standing()), 1500),
+            Ok(false)
+        );
+        let walk = WalkRequest {
+            steps: 4,
+            start_delay_s: 0.5,
+            ..standing()
+        };
+        assert_eq!(node.on_walk_request(&walk_message(&walk), 1500), Ok(true));
+        assert_eq!(node.walk(), &walk);
+        let plans: Vec<PatternPlan> = (0..600)
+            .map(|k| node.step(1500 + 5 * k).expect("plan"))
+            .collect();
+        assert!(plans.iter().all(|p| p.walk_tick == 1500));
+        // Its time counts from the request: the first lift-off comes as many plans after it as
+        // for a generator started with this walk.
+        let lift = |plans: &[PatternPlan]| {
+            plans
+                .iter()
+                .position(|p| p.contact != [true, true])
+                .expect("a step")
+        };
+        let mut direct = PatternGenNode::new(&walk).expect("node");
+        let reference: Vec<PatternPlan> = (0..600)
+            .map(|k| direct.step(7000 + 5 * k).expect("plan"))
+            .collect();
+        assert!(lift(&plans) > 100, "standing through the start delay");
+        assert_eq!(lift(&plans), lift(&reference));
+        // Walking, a different request is refused and changes nothing.
+        let other = WalkRequest { steps: 8, ..walk };
+        assert_eq!(
+            node.on_walk_request(&walk_message(&other), 4500),
+            Err(WalkRequestError::Walking(4))
+        );
+        assert_eq!(node.walk(), &walk);
+        let bad = WalkRequest {
+            step_width_m: -1.0,
+            ..walk
+        };
+        let mut fresh = PatternGenNode::new(&standing()).expect("node");
+        assert!(matches!(
+            fresh.on_walk_request(&walk_message(&bad), 10),
+            Err(WalkRequestError::Invalid(_))
+        ));
     }
 }
