@@ -34,6 +34,46 @@ pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
 /// it before starting the next process, when the profile asks).
 pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
 
+/// The shell of a node whose only option is `[--params FILE.toml]`: reads the walking parameters
+/// (the defaults without the option), opens the bus named by the environment as `name` and runs
+/// `run` on it. Failures are one line on stderr: exit 2 for a bad command line, parameter file or
+/// environment, 1 when the run fails.
+pub fn run_with_walking_params(
+    name: &str,
+    args: &[String],
+    run: impl FnOnce(&Bus, &BusConfig, &capstep_common::params::WalkingParams) -> Result<(), String>,
+) -> std::process::ExitCode {
+    use std::process::ExitCode;
+    let walking = match args {
+        [] => capstep_common::params::WalkingParams::paper(),
+        [flag, file] if flag == "--params" => match walking_params_file(file) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("{name}: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        _ => {
+            eprintln!("{name}: usage: {name} [--params FILE.toml]");
+            return ExitCode::from(2);
+        }
+    };
+    let Some(cfg) = BusConfig::from_env() else {
+        eprintln!("{name}: no bus in the environment: start it with capstep launch");
+        return ExitCode::from(2);
+    };
+    match Bus::open(&cfg, name)
+        .map_err(|e| e.to_string())
+        .and_then(|bus| run(&bus, &cfg, &walking))
+    {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 /// The walking parameters of a process's `--params FILE.toml`: a walking-parameter file whose
 /// missing keys keep the values of `common/config/walking.toml`. The error names the file and,
 /// for a bad value, the key and its allowed range.

@@ -49,32 +49,5 @@ pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(),
 /// height of the capture point's omega is the walking parameters' (`--params`: a walking-parameter
 /// file whose missing keys keep the values of `common/config/walking.toml`).
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    let walking = match args {
-        [] => WalkingParams::paper(),
-        [flag, file] if flag == "--params" => match capstep_bus::walking_params_file(file) {
-            Ok(p) => p,
-            Err(e) => {
-                eprintln!("estimator: {e}");
-                return ExitCode::from(2);
-            }
-        },
-        _ => {
-            eprintln!("estimator: usage: estimator [--params FILE.toml]");
-            return ExitCode::from(2);
-        }
-    };
-    let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("estimator: no bus in the environment: start it with capstep launch");
-        return ExitCode::from(2);
-    };
-    match Bus::open(&cfg, "estimator")
-        .map_err(|e| e.to_string())
-        .and_then(|bus| run(&bus, &cfg, &walking))
-    {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("estimator: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    capstep_bus::run_with_walking_params("estimator", args, run)
 }

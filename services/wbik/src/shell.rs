@@ -52,32 +52,5 @@ pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(),
 /// a walking-parameter file (the sole and the stabilizer are read from it): keys it does not give
 /// keep the values of `common/config/walking.toml`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    let walking = match args {
-        [] => WalkingParams::paper(),
-        [flag, file] if flag == "--params" => match capstep_bus::walking_params_file(file) {
-            Ok(p) => p,
-            Err(e) => {
-                eprintln!("wbik: {e}");
-                return ExitCode::from(2);
-            }
-        },
-        _ => {
-            eprintln!("wbik: usage: wbik [--params FILE.toml]");
-            return ExitCode::from(2);
-        }
-    };
-    let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("wbik: no bus in the environment: start it with capstep launch");
-        return ExitCode::from(2);
-    };
-    match Bus::open(&cfg, "wbik")
-        .map_err(|e| e.to_string())
-        .and_then(|bus| run(&bus, &cfg, &walking))
-    {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("wbik: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    capstep_bus::run_with_walking_params("wbik", args, run)
 }
