@@ -313,8 +313,8 @@ pub fn summary_from_log(
         .filter(|p| in_run(p.msg.header.tick))
         .map(|p| p.msg.compute_us)
         .collect();
-    let tail = truth.iter().rev().take(1000);
-    let n_tail = tail.len().max(1) as f64;
+    // The soles' load over the last second.
+    let last_second = &truth[truth.len().saturating_sub(1000)..];
     let layout = crate::simrun::bus_layout()?;
     Ok(SimSummary {
         scenario: scenario.name.clone(),
@@ -323,13 +323,11 @@ pub fn summary_from_log(
         fell_at_s: outcome.fell_at_s,
         simulated_s: truth.last().map_or(0.0, |t| t.time),
         ticks,
-        contact_force_sum_n: truth
+        contact_force_sum_n: last_second
             .iter()
-            .rev()
-            .take(1000)
             .map(|t| t.sole_force[2] + t.sole_force[5])
             .sum::<f64>()
-            / n_tail,
+            / last_second.len().max(1) as f64,
         weight_n: weight,
         sim_realtime_factor: truth.last().map_or(0.0, |t| t.time) / wall_s.max(1e-9),
         can_frames_rejected: status.unknown_id + status.wrong_length + status.out_of_range,
