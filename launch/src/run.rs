@@ -275,11 +275,17 @@ pub fn summary_from_log(
             outcome.add_estimate(&e.msg, t);
         }
     }
-    let count = |n: usize| n as u64;
     let joints = read_topic(log, &topics::SENSORS_JOINTS)?;
-    let imu = read_topic(log, &topics::SENSORS_IMU)?;
-    let ft = read_topic(log, &topics::SENSORS_FT)?;
-    let ticks = count(truth.len());
+    let ticks = truth.len() as u64;
+    // Ticks of the run without a sample of the topic.
+    fn missing<T: capstep_msg::topics::TopicMessage>(
+        msgs: &[capstep_record::Logged<T>],
+        ticks: u64,
+        in_run: impl Fn(u64) -> bool,
+    ) -> u64 {
+        let seen = msgs.iter().filter(|m| in_run(m.msg.header().tick)).count() as u64;
+        ticks.saturating_sub(seen)
+    }
     let stale_joints = joints
         .iter()
         .filter(|j| in_run(j.msg.header.tick))
@@ -287,14 +293,11 @@ pub fn summary_from_log(
             let n = (j.msg.count as usize).min(capstep_msg::MAX_JOINTS);
             !j.msg.fresh[..n].iter().all(|&f| f)
         })
-        .count();
-    let seen =
-        |ticks_of: &mut dyn Iterator<Item = u64>| count(ticks_of.filter(|&k| in_run(k)).count());
+        .count() as u64;
     let sample_gaps = [
-        count(stale_joints)
-            + ticks.saturating_sub(seen(&mut joints.iter().map(|m| m.msg.header.tick))),
-        ticks.saturating_sub(seen(&mut imu.iter().map(|m| m.msg.header.tick))),
-        ticks.saturating_sub(seen(&mut ft.iter().map(|m| m.msg.header.tick))),
+        stale_joints + missing(&joints, ticks, in_run),
+        missing(&read_topic(log, &topics::SENSORS_IMU)?, ticks, in_run),
+        missing(&read_topic(log, &topics::SENSORS_FT)?, ticks, in_run),
     ];
     let status = read_topic(log, &topics::CAN_STATUS)?
         .last()
