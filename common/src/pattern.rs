@@ -58,6 +58,56 @@ pub struct ComEstimate {
     pub vel: [f64; 2],
 }
 
+/// Where the plan's frame lies in the estimator's. The CP error of eq. 19 is the robot's against
+/// its support; the estimator measures by leg odometry and the plan keeps its own footholds, and
+/// every landing a few millimetres off (leg compliance, a slip) carries over into odometry: walking
+/// in place for 20 s, the simulated soles crept 8 cm forward of the plan's, and the CP error with
+/// them, with no disturbance at all. So the estimate is moved onto the plan's footholds: the
+/// offset is the mean of measured minus planned position over the feet that are on the ground in
+/// both, renewed at every tick (a landing error enters at touchdown, once), kept while no foot is.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SupportFrame {
+    offset: [f64; 2],
+}
+
+impl SupportFrame {
+    /// Re-anchors on the feet on the ground both as `measured` (left, right) and as `planned`.
+    pub fn update(
+        &mut self,
+        measured: &[[f64; 3]; 2],
+        measured_contact: [bool; 2],
+        planned: &[FootState; 2],
+        planned_contact: [bool; 2],
+    ) {
+        let mut sum = [0.0; 2];
+        let mut n = 0.0;
+        for side in 0..2 {
+            let d = [0, 1].map(|a| measured[side][a] - planned[side].pos[a]);
+            if measured_contact[side] && planned_contact[side] && d.iter().all(|v| v.is_finite()) {
+                sum[0] += d[0];
+                sum[1] += d[1];
+                n += 1.0;
+            }
+        }
+        if n > 0.0 {
+            self.offset = sum.map(|v| v / n);
+        }
+    }
+
+    /// Measured minus planned position of the support, x and y [m].
+    pub fn offset(&self) -> [f64; 2] {
+        self.offset
+    }
+
+    /// `com` (estimator's frame) in the plan's frame.
+    pub fn to_plan(&self, com: &ComEstimate) -> ComEstimate {
+        ComEstimate {
+            pos: [com.pos[0] - self.offset[0], com.pos[1] - self.offset[1]],
+            vel: com.vel,
+        }
+    }
+}
+
 /// The CoM and ZMP over the horizon, from one solve: piecewise-constant jerk (eq. 5) over a first
 /// interval of `first` and then intervals of `ts`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -584,6 +634,7 @@ impl PatternGenerator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use approx::assert_relative_eq;
 
     fn generator() -> PatternGenerator {
         let p = WalkingParams::paper();
@@ -633,6 +684,49 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_support_frame_follows_the_feet_on_the_ground_in_both() {
+        let foot = |x: f64, y: f64| FootState {
+            pos: [x, y, 0.0],
+            vel: [0.0; 3],
+        };
+        let planned = [foot(0.0, 0.11), foot(0.0, -0.11)];
+        let mut f = SupportFrame::default();
+        // Left on the ground in both, right only as measured: the left one counts.
+        f.update(
+            &[[0.02, 0.12, 0.0], [0.5, -0.2, 0.0]],
+            [true, true],
+            &planned,
+            [true, false],
+        );
+        assert_relative_eq!(f.offset()[0], 0.02, epsilon = 1e-12);
+        assert_relative_eq!(f.offset()[1], 0.01, epsilon = 1e-12);
+        // Both: the mean.
+        f.update(
+            &[[0.02, 0.12, 0.0], [0.04, -0.11, 0.0]],
+            [true, true],
+            &planned,
+            [true, true],
+        );
+        assert_relative_eq!(f.offset()[0], 0.03, epsilon = 1e-12);
+        assert_relative_eq!(f.offset()[1], 0.005, epsilon = 1e-12);
+        // No foot on the ground in both (or a non-finite measurement): kept.
+        f.update(
+            &[[f64::NAN, 0.0, 0.0], [9.0, 9.0, 0.0]],
+            [true, false],
+            &planned,
+            [true, true],
+        );
+        assert_relative_eq!(f.offset()[0], 0.03, epsilon = 1e-12);
+        let c = f.to_plan(&ComEstimate {
+            pos: [0.1, 0.2],
+            vel: [0.3, 0.4],
+        });
+        assert_relative_eq!(c.pos[0], 0.07, epsilon = 1e-12);
+        assert_relative_eq!(c.pos[1], 0.195, epsilon = 1e-12);
+        assert_eq!(c.vel, [0.3, 0.4]);
     }
 
     #[test]

@@ -32,11 +32,26 @@ fn run_realtime_profile(
     );
     assert!(
         res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
+        "{}\n{}\n{}",
+        String::from_utf8_lossy(&res.stderr),
+        String::from_utf8_lossy(&res.stdout),
+        process_logs(&out)
     );
     let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
     (out, log, alone)
+}
+
+/// What the group's processes wrote to `DIR/logs`, for a failure's message.
+fn process_logs(out: &Path) -> String {
+    let Ok(dir) = std::fs::read_dir(out.join("logs")) else {
+        return "(no process logs)".into();
+    };
+    dir.flatten()
+        .map(|e| {
+            let text = std::fs::read_to_string(e.path()).unwrap_or_default();
+            format!("--- {}\n{text}", e.file_name().to_string_lossy())
+        })
+        .collect()
 }
 
 fn temp_dir(name: &str) -> PathBuf {

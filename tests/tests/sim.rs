@@ -138,6 +138,19 @@ fn step_in_place_moves_the_load_and_lifts_each_foot() {
     assert!(acc.contact_mismatch_ticks < 200, "{acc:?}");
     let estimates = read_topic(&log, &capstep_msg::topics::STATE_ESTIMATE).expect("estimates");
     assert_eq!(estimates.len(), truth.len());
+    // The soles where the estimate puts them (truth: right then left; estimate: left, right).
+    for (e, t) in estimates.iter().zip(&truth).step_by(50) {
+        for (side, truth_side) in [(0, 1), (1, 0)] {
+            for a in 0..3 {
+                let err = e.msg.feet[side][a] - t.msg.sole_position[3 * truth_side + a];
+                assert!(
+                    err.abs() < 0.01,
+                    "t {}: foot {side} axis {a}: {err}",
+                    t.msg.time
+                );
+            }
+        }
+    }
     // Standing on both feet again at the end, weight shared.
     let end = truth.last().expect("truth").msg;
     assert!(
@@ -346,6 +359,9 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
         "{:?}",
         s.max_sole_height_m
     );
+    // Undisturbed, the CP error stays within a few centimetres: it is taken against the support,
+    // so the millimetres each landing adds to leg odometry do not pile up into one.
+    assert!(s.max_cp_error_m < 0.03, "{s:?}");
     // The controller's topics are in the log: plans every 5 ms, targets, commands.
     let plans = read_topic(&log, &capstep_msg::topics::PLAN_PATTERN).expect("plans");
     assert!(plans.len() >= 1500, "{} plans", plans.len());
@@ -404,7 +420,7 @@ fn the_whole_stack_walks_ten_steps_forward() {
         end.sole_force[2] > 0.3 * s.weight_n && end.sole_force[5] > 0.3 * s.weight_n,
         "{end:?}"
     );
-    assert!(s.max_cp_error_m < 0.1, "{s:?}");
+    assert!(s.max_cp_error_m < 0.06, "{s:?}");
 }
 
 #[test]

@@ -78,7 +78,7 @@ message! {
 
 message! {
     /// The estimator's state of the robot (paper sections 2.5 and 3.6).
-    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v3" {
+    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v4" {
         /// Stamp.
         header: Header,
         /// Sequence number of the joint sample it was computed from (0: none), so that the
@@ -101,6 +101,10 @@ message! {
         cp: [f64; 2],
         /// Whether the left and right foot are in contact.
         contact: [bool; 2],
+        /// Sole centres of the left and right foot, in the frame of `com_pos` [m]: a foot in
+        /// contact is where it touched down (leg odometry), a foot in the air where the
+        /// kinematics put it.
+        feet: [[f64; 3]; 2],
     }
 }
 
@@ -126,7 +130,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v3" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v4" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -160,6 +164,9 @@ message! {
         cp_error: [f64; 2],
         /// Variation dF of the next foothold that can still move, x and y (eq. 11) [m].
         foothold_shift: [f64; 2],
+        /// Where the plan's footholds lie in the estimator's frame: measured minus planned
+        /// position of the support, x and y [m]; the estimate is moved by it before use.
+        support_offset: [f64; 2],
         /// Tick at which the walk being planned was accepted from `plan/walk` (0: the walk the
         /// process was started with).
         walk_tick: u64,
@@ -528,6 +535,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v3");
+        assert_eq!(name, "capstep/PatternPlan/v4");
     }
 }

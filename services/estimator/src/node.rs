@@ -234,6 +234,11 @@ impl EstimatorNode {
                     Some(self.pelvis + self.stance[self.soles[side]].translation.vector);
             }
         }
+        let feet = [LEFT, RIGHT].map(|side| {
+            let f = self.anchors[side]
+                .unwrap_or_else(|| self.pelvis + self.stance[self.soles[side]].translation.vector);
+            [f.x, f.y, f.z]
+        });
         let com = self.pelvis + self.model.com(&self.stance);
         let raw_vel = self.com.map_or(Vector3::zeros(), |c| (com - c) / p.dt);
         self.com = Some(com);
@@ -250,6 +255,7 @@ impl EstimatorNode {
             com_vel: [vel.x, vel.y, vel.z],
             cp: [com.x + vel.x / omega, com.y + vel.y / omega],
             contact: self.contact,
+            feet,
             joints_seq: self.joints_seq,
             joints_from_seq: self.joints_from_seq.take().unwrap_or(0),
             imu_seq: self.imu_seq,

@@ -132,6 +132,7 @@ impl Publishers {
                         base_orientation: [1.0, 0.0, 0.0, 0.0],
                         com_pos: [0.0, 0.02 * s, 0.77],
                         contact: [true, true],
+                        feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
                         ..StateEstimate::default()
                     },
                 )?;

@@ -10,7 +10,10 @@ use std::time::Duration;
 use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS};
 use capstep_common::footstep::WalkRequest;
 use capstep_common::params::WalkingParams;
-use capstep_common::pattern::{ComEstimate, PatternGenerator, PlanSource, TickOutput};
+use capstep_common::pattern::{
+    ComEstimate, PatternGenerator, PlanSource, SupportFrame, TickOutput,
+};
+use capstep_common::swing::FootState;
 use capstep_common::{Axis, Side};
 use capstep_msg::topics;
 use capstep_msg::{MAX_PLAN_INTERVALS, PatternPlan, StateEstimate, WalkCommand};
@@ -72,6 +75,10 @@ pub struct PatternGenNode {
     walk: WalkRequest,
     walk_tick: u64,
     com: ComEstimate,
+    measured_feet: [[f64; 3]; 2],
+    measured_contact: [bool; 2],
+    planned: Option<([FootState; 2], [bool; 2])>,
+    support: SupportFrame,
     estimate_seq: u64,
     start_tick: Option<u64>,
 }
@@ -105,6 +112,10 @@ impl PatternGenNode {
                 pos: [0.0; 2],
                 vel: [0.0; 2],
             },
+            measured_feet: [[0.0; 3]; 2],
+            measured_contact: [false; 2],
+            planned: None,
+            support: SupportFrame::default(),
             estimate_seq: 0,
             start_tick: None,
         })
@@ -144,6 +155,8 @@ impl PatternGenNode {
         self.walk = walk;
         self.walk_tick = tick;
         self.start_tick = None;
+        // The new walk starts from the same standing footholds: the support frame carries on.
+        self.planned = None;
         Ok(true)
     }
 
@@ -153,6 +166,8 @@ impl PatternGenNode {
             pos: [e.com_pos[0], e.com_pos[1]],
             vel: [e.com_vel[0], e.com_vel[1]],
         };
+        self.measured_feet = e.feet;
+        self.measured_contact = e.contact;
         self.estimate_seq = e.header.seq;
     }
 
@@ -160,12 +175,18 @@ impl PatternGenNode {
     pub fn step(&mut self, tick: u64) -> Result<PatternPlan, String> {
         let start_tick = *self.start_tick.get_or_insert(tick);
         let t = (tick - start_tick) as f64 * TICK_NS as f64 * 1e-9;
+        if let Some((feet, contact)) = &self.planned {
+            self.support
+                .update(&self.measured_feet, self.measured_contact, feet, *contact);
+        }
         let out = self
             .pg
-            .tick(t, &self.com, [0.0; 2])
+            .tick(t, &self.support.to_plan(&self.com), [0.0; 2])
             .map_err(|e| e.to_string())?;
+        self.planned = Some((out.feet, out.contact));
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
         let mut m = plan_message(&out, offset, tick);
+        m.support_offset = self.support.offset();
         m.estimate_seq = self.estimate_seq;
         m.walk_tick = self.walk_tick;
         m.foothold_shift = self.pg.variation(out.next_foothold);
@@ -343,6 +364,52 @@ mod tests {
             step_width_m: 0.22,
             first_swing: Side::Left,
             start_delay_s: 1.0,
+        }
+    }
+
+    /// Estimates of a robot standing still with its CoM at `com` and its soles at `feet`.
+    fn standing_estimate(seq: u64, com: [f64; 2], feet: [[f64; 3]; 2]) -> StateEstimate {
+        let mut e = StateEstimate {
+            com_pos: [com[0], com[1], 0.77],
+            cp: com,
+            contact: [true, true],
+            feet,
+            ..StateEstimate::default()
+        };
+        e.header.seq = seq;
+        e
+    }
+
+    #[test]
+    fn the_cp_error_is_taken_against_the_support_not_the_odometry_frame() {
+        let shifted =
+            |feet: [[f64; 3]; 2], d: [f64; 2]| feet.map(|f| [f[0] + d[0], f[1] + d[1], f[2]]);
+        let d = [0.05, -0.03];
+        // The whole robot stands d away from the plan's footholds (leg odometry drifted): no
+        // CP error. Only its CoM d away from the soles: a CP error of d.
+        for (com_moves_alone, want) in [(false, [0.0, 0.0]), (true, d)] {
+            let mut node = PatternGenNode::new(&standing()).expect("node");
+            let planned = node.step(0).expect("plan").feet;
+            let feet = if com_moves_alone {
+                planned
+            } else {
+                shifted(planned, d)
+            };
+            let mut last = None;
+            for k in 1..400u64 {
+                node.on_estimate(&standing_estimate(k, d, feet));
+                last = Some(node.step(5 * k).expect("plan"));
+            }
+            let p = last.expect("plans");
+            for a in 0..2 {
+                assert!(
+                    (p.cp_error[a] - want[a]).abs() < 1e-3,
+                    "{com_moves_alone}: axis {a}: {:?}",
+                    p.cp_error
+                );
+                let offset = if com_moves_alone { 0.0 } else { d[a] };
+                assert!((p.support_offset[a] - offset).abs() < 1e-12);
+            }
         }
     }
 
