@@ -196,7 +196,7 @@ impl<const J: usize> ServoSupervisor<J> {
     }
 }
 
-/// Position and velocity limits of one joint (the robot model's).
+/// Position, velocity and torque limits of one joint (the robot model's).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimit {
     /// Lowest position [rad].
@@ -205,14 +205,23 @@ pub struct JointLimit {
     pub upper: f64,
     /// Largest speed [rad/s].
     pub velocity: f64,
+    /// Largest torque [N m].
+    pub effort: f64,
 }
+
+/// Share of a joint's torque limit from which its drive counts as saturated.
+pub const SATURATED_SHARE: f64 = 0.95;
 
 /// Shapes what the servo sends to the drives: each joint's command moves towards the decided one by
 /// at most its speed limit per tick (so a command never jumps: not when following starts from the
 /// posture held at power-on, nor when following resumes after a hold, where the targets have moved
-/// on) and stays within the joint's range. No velocity feed-forward: the drives damp towards zero
-/// speed (with the 1 kHz difference of the targets as feed-forward the simulated robot's gait
-/// chatters). Torque limits are the drives' own (they clamp and report it).
+/// on) and stays within the joint's range. A joint whose drive reports its torque at the limit
+/// (from [`SATURATED_SHARE`] of it) gets no command further in that direction: a position loop's
+/// torque grows with the command's lead over the joint, so a command that ran on would only wind
+/// up, and the joint would jump when its load eased. The drives clamp their torque themselves;
+/// this keeps the servo from asking for more. No velocity feed-forward: the drives damp towards
+/// zero speed (with the 1 kHz difference of the targets as feed-forward the simulated robot's gait
+/// chatters).
 #[derive(Debug, Clone)]
 pub struct CommandShaper<const J: usize> {
     limits: Vec<JointLimit>,
@@ -238,14 +247,20 @@ impl<const J: usize> CommandShaper<J> {
         self.last = Some(*q);
     }
 
-    /// The command towards `target`.
-    pub fn shape(&mut self, target: &[f64; J]) -> [f64; J] {
+    /// The command towards `target`, with the drives' measured torques where known (`None` for a
+    /// joint whose drive did not report this tick).
+    pub fn shape(&mut self, target: &[f64; J], torque: &[Option<f64>; J]) -> [f64; J] {
         let mut pos = *target;
         for (k, l) in self.limits.iter().enumerate().take(J) {
             let mut q = target[k].clamp(l.lower, l.upper);
             if let Some(last) = &self.last {
                 let step = l.velocity * self.dt;
                 q = q.clamp(last[k] - step, last[k] + step);
+                match torque[k] {
+                    Some(t) if t >= SATURATED_SHARE * l.effort => q = q.min(last[k]),
+                    Some(t) if t <= -SATURATED_SHARE * l.effort => q = q.max(last[k]),
+                    _ => {}
+                }
             }
             if q != target[k] {
                 self.limited += 1;
@@ -376,22 +391,54 @@ mod tests {
             lower: -1.0,
             upper: 0.5,
             velocity: 2.0,
+            effort: 100.0,
         };
+        let unknown = [None; 2];
         let mut s = CommandShaper::<2>::new(vec![limit, limit], 1e-3);
         // Without a start, the first command is only clamped to the range.
-        assert_eq!(s.shape(&[0.8, -0.2]), [0.5, -0.2]);
+        assert_eq!(s.shape(&[0.8, -0.2], &unknown), [0.5, -0.2]);
         // From a held posture, a far target is approached at 2 rad/s.
         s.reset(&[0.0, 0.0]);
-        let q = s.shape(&[0.3, -0.0005]);
+        let q = s.shape(&[0.3, -0.0005], &unknown);
         assert!((q[0] - 0.002).abs() < 1e-12, "{q:?}");
         assert_eq!(q[1], -0.0005, "within the step: as asked");
         let mut last = q;
         for _ in 0..200 {
-            let q = s.shape(&[0.3, -0.0005]);
+            let q = s.shape(&[0.3, -0.0005], &unknown);
             assert!((q[0] - last[0]).abs() <= 0.002 + 1e-12);
             last = q;
         }
         assert_eq!(last, [0.3, -0.0005], "reached within 0.15 s");
         assert!(s.limited >= 150);
+    }
+
+    #[test]
+    fn a_saturated_joint_gets_no_command_further_into_saturation() {
+        let limit = JointLimit {
+            lower: -1.0,
+            upper: 1.0,
+            velocity: 2.0,
+            effort: 100.0,
+        };
+        let mut s = CommandShaper::<3>::new(vec![limit; 3], 1e-3);
+        s.reset(&[0.1, 0.1, 0.1]);
+        // Joint 0 pushes at its positive limit: its command may come back, not go on. Joint 1
+        // at the negative limit: the mirror. Joint 2 below the saturated share: free.
+        let torque = [Some(99.0), Some(-96.0), Some(90.0)];
+        let q = s.shape(&[0.2, 0.0, 0.2], &torque);
+        assert_eq!(
+            [q[0], q[1]],
+            [0.1, 0.1],
+            "held against the saturated direction"
+        );
+        assert!((q[2] - 0.102).abs() < 1e-12, "{q:?}");
+        let q = s.shape(&[0.0, 0.2, 0.0], &torque);
+        assert!((q[0] - 0.098).abs() < 1e-12, "eases off: {q:?}");
+        assert!((q[1] - 0.102).abs() < 1e-12, "eases off: {q:?}");
+        assert!((q[2] - 0.1).abs() < 1e-12, "{q:?}");
+        // Unknown torque (no fresh report): speed and range only.
+        let q = s.shape(&[0.2, 0.2, 0.0], &[None; 3]);
+        assert!((q[0] - 0.1).abs() < 1e-12, "{q:?}");
+        assert!((q[1] - 0.104).abs() < 1e-12, "{q:?}");
     }
 }

@@ -118,7 +118,7 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
     let targets = read_topic(log, &topics::IK_JOINTS)?;
     let commands = read_topic(log, &topics::SERVO_COMMAND)?;
-    // Joint samples matter only to a servo that held its power-on posture.
+    // Joint samples: the power-on posture, and the torques of the newest one each tick.
     let joints = match read_topic(log, &topics::SENSORS_JOINTS) {
         Err(RecordError::NoChannel(_)) => Vec::new(),
         other => other?,
@@ -129,12 +129,14 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let limits = capstep_servo::joint_limits(&model);
     let mut node = ServoNode::new(limits.clone());
     let (mut pi, mut ti) = (None, None);
+    // Where the joint samples were read up to, and the one whose torques the node has.
+    let (mut ji, mut fed) = (0, None);
     for c in &commands {
         let c = &c.msg;
         if c.header.seq == 1 && cmp.report.compared > 0 {
             cmp.report.restarts += 1;
             node = ServoNode::new(limits.clone());
-            (pi, ti) = (None, None);
+            (pi, ti, fed) = (None, None, None);
         }
         // Where its inputs begin: the first plan and targets this servo received.
         if pi.is_none() && c.plan_seq_from != 0 {
@@ -166,6 +168,18 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
                 .find(|j| j.msg.header.seq == c.hold_joints_seq)
         {
             node.on_joints(&j.msg);
+            fed = None;
+        }
+        if c.joints_seq != 0 && fed != Some(c.joints_seq) {
+            // Samples in log order; a restarted can-io numbers from 1 again.
+            ji += joints[ji..]
+                .iter()
+                .position(|j| j.msg.header.seq == c.joints_seq)
+                .ok_or_else(|| {
+                    ReplayError::Missing(format!("joint sample {} of the servo", c.joints_seq))
+                })?;
+            node.on_joints(&joints[ji].msg);
+            fed = Some(c.joints_seq);
         }
         let (replayed, _) = node.step(c.header.tick);
         cmp.check(c, replayed);

@@ -199,7 +199,7 @@ message! {
 
 message! {
     /// Drive commands from the servo.
-    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v3" {
+    ServoCommand = "capstep_msgs/msg/ServoCommand", "capstep/ServoCommand/v4" {
         /// Stamp.
         header: Header,
         /// Sequence number of the first plan this servo received (0: none yet).
@@ -213,6 +213,9 @@ message! {
         /// Sequence number of the joint sample whose posture the servo holds until its first
         /// targets (0: none).
         hold_joints_seq: u64,
+        /// Sequence number of the newest joint sample received, whose torques the torque limit
+        /// used (0: none).
+        joints_seq: u64,
         /// Number of valid joints.
         count: u32,
         /// 0: disabled (drives damped), 1: following the targets, 2: holding the last command

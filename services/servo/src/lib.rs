@@ -37,6 +37,10 @@ pub struct ServoNode {
     count: u32,
     /// The first complete joint sample: the posture held until the first targets.
     power_on: Option<JointState>,
+    /// Sequence number of the newest joint sample (0: none).
+    joints_seq: u64,
+    /// The drives' torques in it, where fresh.
+    torque: [Option<f64>; MAX_JOINTS],
 }
 
 impl ServoNode {
@@ -51,10 +55,12 @@ impl ServoNode {
             targets_seq: 0,
             count: 0,
             power_on: None,
+            joints_seq: 0,
+            torque: [None; MAX_JOINTS],
         }
     }
 
-    /// Joint-ticks at which the position or speed limit changed the command.
+    /// Joint-ticks at which the position, speed or torque limit changed the command.
     pub fn limited(&self) -> u64 {
         self.shaper.limited
     }
@@ -80,11 +86,16 @@ impl ServoNode {
 
     /// A joint sample arrived. The first one with every joint fresh is the posture the servo
     /// holds until its first targets, so that a robot standing at start stays standing while the
-    /// controller comes up, instead of sinking into the damped drives.
+    /// controller comes up, instead of sinking into the damped drives. The newest one's torques
+    /// are the torque limit's measurement (a joint not fresh in it has none).
     pub fn on_joints(&mut self, j: &JointState) {
         let n = (j.count as usize).min(MAX_JOINTS);
         if self.power_on.is_none() && n > 0 && j.fresh[..n].iter().all(|&f| f) {
             self.power_on = Some(*j);
+        }
+        self.joints_seq = j.header.seq;
+        for k in 0..MAX_JOINTS {
+            self.torque[k] = (k < n && j.fresh[k]).then_some(j.effort[k]);
         }
     }
 
@@ -106,6 +117,7 @@ impl ServoNode {
             plan_seq: self.plan_seq,
             targets_seq_from: self.targets_seq_from,
             targets_seq: self.targets_seq,
+            joints_seq: self.joints_seq,
             count: self.count,
             mode: match d.state {
                 ServoState::Inactive => 0,
@@ -124,7 +136,7 @@ impl ServoNode {
                 self.shaper.reset(&j.position);
             }
             (ServoState::Inactive, None) => {}
-            _ => cmd.position = self.shaper.shape(&d.command),
+            _ => cmd.position = self.shaper.shape(&d.command, &self.torque),
         }
         (cmd, d)
     }
@@ -138,6 +150,7 @@ pub fn joint_limits(model: &capstep_robot::RobotModel) -> Vec<JointLimit> {
             lower: j.lower,
             upper: j.upper,
             velocity: j.velocity,
+            effort: j.effort,
         })
         .collect()
 }
@@ -172,10 +185,8 @@ pub fn run(
         while let Some(t) = targets.receive()? {
             node.on_targets(&t);
         }
-        if !node.has_power_on_posture() {
-            while let Some(j) = joints.receive()? {
-                node.on_joints(&j);
-            }
+        while let Some(j) = joints.receive()? {
+            node.on_joints(&j);
         }
         let (cmd, d) = node.step(tick);
         command.publish(tick, cmd)?;
@@ -287,5 +298,52 @@ mod tests {
         assert_eq!(last[3], -0.5, "reached");
         assert_eq!(last[5], limits[5].upper, "clamped to the range");
         assert!(node.limited() > 0);
+    }
+
+    #[test]
+    fn the_newest_joint_sample_s_torques_limit_the_command() {
+        let model = capstep_robot::RobotModel::builtin().expect("model");
+        let limits = joint_limits(&model);
+        let mut node = ServoNode::new(limits.clone());
+        node.on_joints(&joints(1, 13));
+        assert_eq!(node.step(0).0.mode, 2, "holding the power-on posture");
+        node.on_plan(&PatternPlan {
+            n: 10,
+            ts: 0.1,
+            first: 0.1,
+            valid_from_tick: 1,
+            ..PatternPlan::default()
+        });
+        let mut t = JointTargets {
+            count: 13,
+            ..JointTargets::default()
+        };
+        let held = joints(1, 13).position;
+        t.position = held;
+        t.position[2] += 0.3;
+        t.position[4] += 0.3;
+        // Joint 2's drive at its torque limit in the sample, joint 4 not fresh in it.
+        let mut j = joints(2, 13);
+        j.effort[2] = limits[2].effort;
+        j.fresh[4] = false;
+        j.effort[4] = limits[4].effort;
+        node.on_joints(&j);
+        for tick in 1..50 {
+            t.header.tick = tick;
+            node.on_targets(&t);
+            let (cmd, _) = node.step(tick);
+            assert_eq!(cmd.joints_seq, 2);
+            assert_eq!(cmd.position[2], held[2], "tick {tick}: saturated, held");
+            assert!(cmd.position[4] > held[4], "no torque known: follows");
+        }
+        // The next sample: the load eased, the command moves on.
+        let mut j = joints(3, 13);
+        j.effort[2] = 0.5 * limits[2].effort;
+        node.on_joints(&j);
+        t.header.tick = 50;
+        node.on_targets(&t);
+        let (cmd, _) = node.step(50);
+        assert_eq!(cmd.joints_seq, 3);
+        assert!(cmd.position[2] > held[2]);
     }
 }
