@@ -347,7 +347,9 @@ fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             e.joints_seq,
             |m| node.on_joints(m),
         );
-        feed_latest(&imu, &mut next[1], e.imu_seq, |m| node.on_imu(m));
+        feed_range(&imu, &mut next[1], e.imu_from_seq, e.imu_seq, |m| {
+            node.on_imu(m)
+        });
         feed_latest(&ft, &mut next[2], e.ft_seq, |m| node.on_ft(m));
         cmp.check(e, node.step());
     }

@@ -427,8 +427,13 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 canio.receive(c, &f);
             }
         }
-        let o = canio.finish_cycle();
+        let mut o = canio.finish_cycle();
         tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        // Stamped as the bus stamps them, before any node sees them: the nodes read their ticks
+        // and sequence numbers, and a replay of this log must see what they saw.
+        o.joints = stamp(o.joints, tick, &mut seq[2], options.lockstep);
+        o.imu = o.imu.map(|m| stamp(m, tick, &mut seq[3], options.lockstep));
+        o.ft = o.ft.map(|m| stamp(m, tick, &mut seq[4], options.lockstep));
         let truth = stamp(sim.truth(), tick, &mut seq[1], options.lockstep);
         estimator.on_joints(&o.joints);
         if let Drive::Controller(c) = &mut driver {
@@ -486,16 +491,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         let at = truth.header.stamp_ns;
         let r = (|| -> Result<(), capstep_record::RecordError> {
             log.write(ch.command, &cmd, at)?;
-            log.write(
-                ch.joints,
-                &stamp(o.joints, tick, &mut seq[2], options.lockstep),
-                at,
-            )?;
-            if let Some(imu) = o.imu {
-                log.write(ch.imu, &stamp(imu, tick, &mut seq[3], options.lockstep), at)?;
+            log.write(ch.joints, &o.joints, at)?;
+            if let Some(imu) = &o.imu {
+                log.write(ch.imu, imu, at)?;
             }
-            if let Some(ft) = o.ft {
-                log.write(ch.ft, &stamp(ft, tick, &mut seq[4], options.lockstep), at)?;
+            if let Some(ft) = &o.ft {
+                log.write(ch.ft, ft, at)?;
             }
             for f in o.frames {
                 log.write(

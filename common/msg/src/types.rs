@@ -87,7 +87,10 @@ message! {
         /// Sequence number of the oldest joint sample received since the previous estimate (0:
         /// none): with `joints_seq`, the samples it consumed, for replays.
         joints_from_seq: u64,
-        /// Sequence number of the newest IMU sample it used (0: none), for replays.
+        /// Sequence numbers of the oldest and the newest IMU sample it integrated since the
+        /// previous estimate (0: none), for replays.
+        imu_from_seq: u64,
+        /// See `imu_from_seq`.
         imu_seq: u64,
         /// Sequence number of the newest F/T sample it used (0: none), for replays.
         ft_seq: u64,

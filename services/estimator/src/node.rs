@@ -5,11 +5,16 @@
 //! - Orientation: the gyro is integrated (quaternion), and the tilt is pulled toward the
 //!   accelerometer's gravity direction with a time constant of `tilt_time_constant_s` while the
 //!   specific force is close to g (a complementary filter; yaw is not observable and drifts).
+//!   Every IMU sample is integrated over the ticks since the one before it (at the mean of the
+//!   two rates where samples are missing in between), so that samples the bus lost (a late can-io
+//!   cycle, the robot's time going on) cost as little rotation as they can, and samples that
+//!   arrived together (a late estimator) none.
 //! - Position: a foot in contact does not move. Each foot's world position is anchored when it
 //!   touches down (from the estimate of the moment) and the pelvis position follows from the
 //!   anchors through the leg kinematics (averaged over the feet in contact).
 //! - CoM: the whole-body CoM of the robot model at the estimated pelvis pose; its velocity by the
-//!   first-order difference of the position (paper 3.6), low-pass filtered.
+//!   first-order difference of the position (paper 3.6) over the ticks between the joint samples
+//!   it comes from, low-pass filtered at 1 kHz (held over a gap).
 
 use capstep_common::filter::{FilterError, LowPass};
 use capstep_msg::{FootWrench, Imu, JointState, StateEstimate};
@@ -60,6 +65,16 @@ impl Default for EstimatorParams {
     }
 }
 
+/// The longest gap between two samples that is integrated as such [ticks]; a longer one (the
+/// sensors stopped) counts as this long.
+pub const MAX_GAP_TICKS: u64 = 100;
+
+/// Ticks from sample tick `prev` to `now`, within 1..=[`MAX_GAP_TICKS`] (1 for a first sample
+/// or one that is not newer).
+fn gap_ticks(prev: Option<u64>, now: u64) -> u64 {
+    prev.map_or(1, |p| now.saturating_sub(p).clamp(1, MAX_GAP_TICKS))
+}
+
 /// Which foot (the order of the estimate's `contact`: left, then right).
 const LEFT: usize = 0;
 const RIGHT: usize = 1;
@@ -75,14 +90,24 @@ pub struct EstimatorNode {
     contact: [bool; 2],
     pelvis: Vector3<f64>,
     com: Option<Vector3<f64>>,
+    /// Tick of the joint sample `com` comes from.
+    com_tick: Option<u64>,
     velocity: [LowPass; 3],
+    vel: Vector3<f64>,
     q: Vec<f64>,
     stance: Stance,
+    /// The newest IMU sample (the tilt at start) and its tick.
     imu: Option<Imu>,
+    imu_tick: Option<u64>,
+    last_gyro: Vector3<f64>,
+    /// IMU samples not integrated yet.
+    imu_pending: Vec<Imu>,
     ft: Option<FootWrench>,
+    joints_tick: u64,
     joints_fresh: bool,
     joints_seq: u64,
     joints_from_seq: Option<u64>,
+    imu_from_seq: Option<u64>,
     imu_seq: u64,
     ft_seq: u64,
     initialized: bool,
@@ -115,16 +140,23 @@ impl EstimatorNode {
             contact: [true, true],
             pelvis: Vector3::zeros(),
             com: None,
+            com_tick: None,
             velocity: [lp()?, lp()?, lp()?],
+            vel: Vector3::zeros(),
             q,
             joints_seq: 0,
             joints_from_seq: None,
+            imu_from_seq: None,
             imu_seq: 0,
             ft_seq: 0,
             initialized: false,
             stance,
             imu: None,
+            imu_tick: None,
+            last_gyro: Vector3::zeros(),
+            imu_pending: Vec::with_capacity(MAX_GAP_TICKS as usize),
             ft: None,
+            joints_tick: 0,
             joints_fresh: true,
             stale_joint_ticks: 0,
         })
@@ -133,6 +165,7 @@ impl EstimatorNode {
     /// A joint sample arrived.
     pub fn on_joints(&mut self, j: &JointState) {
         self.joints_seq = j.header.seq;
+        self.joints_tick = j.header.tick;
         self.joints_from_seq.get_or_insert(j.header.seq);
         let n = self.q.len().min(j.count as usize);
         self.joints_fresh = j.fresh[..n].iter().all(|&f| f);
@@ -144,10 +177,17 @@ impl EstimatorNode {
         }
     }
 
-    /// An IMU sample arrived.
+    /// An IMU sample arrived (integrated at the next step, over the ticks since the one before).
     pub fn on_imu(&mut self, m: &Imu) {
         self.imu_seq = m.header.seq;
+        self.imu_from_seq.get_or_insert(m.header.seq);
         self.imu = Some(*m);
+        if self.imu_pending.len() >= MAX_GAP_TICKS as usize {
+            // More than the longest gap's worth at once: the oldest gives way (and its interval
+            // goes to the next one's gap).
+            self.imu_pending.remove(0);
+        }
+        self.imu_pending.push(*m);
     }
 
     /// An F/T sample arrived.
@@ -185,20 +225,30 @@ impl EstimatorNode {
         if !self.joints_fresh {
             self.stale_joint_ticks += 1;
         }
-        if let Some(imu) = self.imu.take() {
-            let w = Vector3::from(imu.gyro);
-            self.orientation *= UnitQuaternion::from_scaled_axis(w * p.dt);
+        for i in 0..self.imu_pending.len() {
+            let imu = self.imu_pending[i];
+            let gap = gap_ticks(self.imu_tick, imu.header.tick);
+            let dt = gap as f64 * p.dt;
+            self.imu_tick = Some(imu.header.tick);
+            let mut w = Vector3::from(imu.gyro);
+            if gap > 1 {
+                // Over the lost samples, the mean of the rates at the gap's two ends.
+                w = 0.5 * (w + self.last_gyro);
+            }
+            self.last_gyro = Vector3::from(imu.gyro);
+            self.orientation *= UnitQuaternion::from_scaled_axis(w * dt);
             let a = Vector3::from(imu.accel);
             let norm = a.norm();
             // Correct the tilt only when the specific force is about gravity (no big accelerations).
             if (norm - p.gravity).abs() < 0.1 * p.gravity {
                 let up_measured = self.orientation * (a / norm);
                 if let Some(c) = UnitQuaternion::rotation_between(&up_measured, &Vector3::z()) {
-                    let k = (p.dt / p.tilt_time_constant_s).min(1.0);
+                    let k = (dt / p.tilt_time_constant_s).min(1.0);
                     self.orientation = UnitQuaternion::identity().slerp(&c, k) * self.orientation;
                 }
             }
         }
+        self.imu_pending.clear();
         if let Some(ft) = self.ft {
             // The F/T sensors measure the foot's load in their frame: z along the leg.
             for (side, fz) in [(LEFT, ft.left[2]), (RIGHT, ft.right[2])] {
@@ -212,24 +262,32 @@ impl EstimatorNode {
         // Leg kinematics with the base at the origin, rotated as estimated.
         let base = Isometry3::from_parts(Translation3::identity(), self.orientation);
         self.model.forward(&base, &self.q, &mut self.stance);
+        // The pelvis from the anchored feet still on the ground; if none is (support changed
+        // between two samples the bus delivered, or the robot is in flight), from those that just
+        // left it, once more: their anchors are nearer the truth than the last pelvis, which is
+        // as old as the gap. Only then are new touchdowns anchored, at the pelvis of this sample.
+        let on_ground = [LEFT, RIGHT].map(|s| self.contact[s] && self.anchors[s].is_some());
+        let from = if on_ground.contains(&true) {
+            on_ground
+        } else {
+            [LEFT, RIGHT].map(|s| self.anchors[s].is_some())
+        };
         let mut sum = Vector3::zeros();
         let mut n = 0.0;
         for side in [LEFT, RIGHT] {
-            let foot = self.stance[self.soles[side]].translation.vector;
-            if self.contact[side] {
-                let anchor = *self.anchors[side].get_or_insert(self.pelvis + foot);
-                sum += anchor - foot;
+            if let (true, Some(anchor)) = (from[side], self.anchors[side]) {
+                sum += anchor - self.stance[self.soles[side]].translation.vector;
                 n += 1.0;
-            } else {
-                self.anchors[side] = None;
             }
         }
         if n > 0.0 {
             self.pelvis = sum / n;
         }
-        // (In flight, with no foot on the ground, the pelvis keeps its last position.)
+        // (With no foot on the ground, the pelvis keeps its last position.)
         for side in [LEFT, RIGHT] {
-            if self.contact[side] && self.anchors[side].is_none() {
+            if !self.contact[side] {
+                self.anchors[side] = None;
+            } else if self.anchors[side].is_none() {
                 self.anchors[side] =
                     Some(self.pelvis + self.stance[self.soles[side]].translation.vector);
             }
@@ -240,13 +298,32 @@ impl EstimatorNode {
             [f.x, f.y, f.z]
         });
         let com = self.pelvis + self.model.com(&self.stance);
-        let raw_vel = self.com.map_or(Vector3::zeros(), |c| (com - c) / p.dt);
+        match (self.com, self.com_tick) {
+            (Some(c), Some(t)) if self.joints_tick > t => {
+                // The difference over the ticks between the samples, fed to the 1 kHz filter once
+                // per tick of the gap.
+                let n = gap_ticks(Some(t), self.joints_tick);
+                let raw = (com - c) / (n as f64 * p.dt);
+                for _ in 0..n {
+                    self.vel = Vector3::new(
+                        self.velocity[0].update(raw.x),
+                        self.velocity[1].update(raw.y),
+                        self.velocity[2].update(raw.z),
+                    );
+                }
+            }
+            (Some(_), Some(_)) => {}
+            _ => {
+                self.vel = Vector3::new(
+                    self.velocity[0].update(0.0),
+                    self.velocity[1].update(0.0),
+                    self.velocity[2].update(0.0),
+                );
+            }
+        }
         self.com = Some(com);
-        let vel = Vector3::new(
-            self.velocity[0].update(raw_vel.x),
-            self.velocity[1].update(raw_vel.y),
-            self.velocity[2].update(raw_vel.z),
-        );
+        self.com_tick = Some(self.joints_tick);
+        let vel = self.vel;
         let omega = (p.gravity / p.com_height_m).sqrt();
         let q = self.orientation.quaternion();
         StateEstimate {
@@ -258,6 +335,7 @@ impl EstimatorNode {
             feet,
             joints_seq: self.joints_seq,
             joints_from_seq: self.joints_from_seq.take().unwrap_or(0),
+            imu_from_seq: self.imu_from_seq.take().unwrap_or(0),
             imu_seq: self.imu_seq,
             ft_seq: self.ft_seq,
             ..StateEstimate::default()
@@ -328,6 +406,53 @@ mod tests {
             });
             assert_eq!(e.step().contact, [expect, true], "Fz {fz}");
         }
+    }
+
+    #[test]
+    fn lost_imu_samples_are_integrated_over_their_gap() {
+        let model = RobotModel::builtin().expect("model");
+        let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        let mut joints = standing_joints(&model);
+        let imu = |tick: u64, gyro: [f64; 3]| {
+            let mut m = Imu {
+                gyro,
+                accel: [0.0, 0.0, 9.81],
+                ..Imu::default()
+            };
+            m.header.tick = tick;
+            m
+        };
+        let mut yaw = |e: &mut EstimatorNode, tick: u64, samples: &[Imu]| {
+            joints.header.tick = tick;
+            e.on_joints(&joints);
+            for m in samples {
+                e.on_imu(m);
+            }
+            orientation(&e.step()).euler_angles().2
+        };
+        // Turning at 1 rad/s about the vertical; sample 11..=60 lost, then two arrive at once.
+        let mut last = 0.0;
+        for tick in 1..=10 {
+            last = yaw(&mut e, tick, &[imu(tick, [0.0, 0.0, 1.0])]);
+        }
+        assert!((last - 0.010).abs() < 1e-9, "yaw {last}");
+        for tick in 11..=60 {
+            last = yaw(&mut e, tick, &[]);
+        }
+        assert!((last - 0.010).abs() < 1e-9, "nothing new: yaw {last}");
+        let yaw_now = yaw(
+            &mut e,
+            62,
+            &[imu(61, [0.0, 0.0, 1.0]), imu(62, [0.0, 0.0, 1.0])],
+        );
+        assert!((yaw_now - 0.062).abs() < 1e-9, "yaw {yaw_now}");
+        // Where the rate changed in a gap, its mean over the gap: 1 and 3 rad/s over 10 ms.
+        let yaw_then = yaw(&mut e, 72, &[imu(72, [0.0, 0.0, 3.0])]);
+        assert!((yaw_then - (0.062 + 0.020)).abs() < 1e-9, "yaw {yaw_then}");
+        // A gap beyond MAX_GAP_TICKS counts as that long.
+        let far = yaw(&mut e, 1072, &[imu(1072, [0.0, 0.0, 3.0])]);
+        let want = 0.082 + 3.0 * MAX_GAP_TICKS as f64 * 1e-3;
+        assert!((far - want).abs() < 1e-9, "yaw {far} vs {want}");
     }
 
     #[test]
