@@ -156,6 +156,34 @@ impl FootstepPlan {
         timing: &TimingParams,
         limits: &StepLimitParams,
     ) -> Result<Self, PlanError> {
+        let half = req.step_width_m / 2.0;
+        Self::from_stance(req, timing, limits, [[0.0, half], [0.0, -half]])
+    }
+
+    /// Plans `req` from the feet where they stand, `stance` (left then right sole centre, x and
+    /// y): a walk that follows another starts from the footholds the first one reached. Each new
+    /// foothold is placed from the one before it, as from the origin.
+    pub fn from_stance(
+        req: &WalkRequest,
+        timing: &TimingParams,
+        limits: &StepLimitParams,
+        stance: [[f64; 2]; 2],
+    ) -> Result<Self, PlanError> {
+        for (side, p) in stance.iter().enumerate() {
+            for v in p {
+                check(
+                    if side == 0 {
+                        "stance.left"
+                    } else {
+                        "stance.right"
+                    },
+                    *v,
+                    -1e6,
+                    1e6,
+                    "m".into(),
+                )?;
+            }
+        }
         check(
             "steps",
             req.steps as f64,
@@ -187,8 +215,14 @@ impl FootstepPlan {
             reference: [x, y],
             fixed: Some([x, y]),
         };
-        footholds.push(foot(first, 0.0, first.lateral_sign() * w / 2.0));
-        footholds.push(foot(first.other(), 0.0, -first.lateral_sign() * w / 2.0));
+        let at = |side: Side| match side {
+            Side::Left => stance[0],
+            Side::Right => stance[1],
+        };
+        for side in [first, first.other()] {
+            let [x, y] = at(side);
+            footholds.push(foot(side, x, y));
+        }
         for k in 0..req.steps {
             let prev = footholds[footholds.len() - 1].reference;
             let side = footholds[footholds.len() - 2].side;
@@ -419,6 +453,32 @@ mod tests {
             start_delay_s: 0.5,
         };
         FootstepPlan::new(&req, &p.timing, &p.step_limits).expect("plan")
+    }
+
+    #[test]
+    fn a_plan_from_a_stance_is_the_plan_from_the_origin_moved_there() {
+        let p = WalkingParams::paper();
+        let req = WalkRequest {
+            steps: 5,
+            step_length_m: 0.15,
+            step_width_m: 0.22,
+            first_swing: Side::Right,
+            start_delay_s: 0.5,
+        };
+        let origin = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect("plan");
+        let d = [1.2, -0.4];
+        let stance = [[1.2, -0.29], [1.2, -0.51]];
+        let moved =
+            FootstepPlan::from_stance(&req, &p.timing, &p.step_limits, stance).expect("plan");
+        assert_eq!(moved.segments(), origin.segments());
+        for (a, b) in origin.footholds().iter().zip(moved.footholds()) {
+            assert_eq!(a.side, b.side);
+            for k in 0..2 {
+                assert_relative_eq!(b.reference[k], a.reference[k] + d[k], epsilon = 1e-12);
+            }
+        }
+        let bad = [[f64::NAN, 0.0], [0.0, 0.0]];
+        assert!(FootstepPlan::from_stance(&req, &p.timing, &p.step_limits, bad).is_err());
     }
 
     #[test]

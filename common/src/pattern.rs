@@ -315,6 +315,21 @@ impl PatternGenerator {
     /// A generator for `request` with `params`.
     pub fn new(params: &WalkingParams, request: &WalkRequest) -> Result<Self, PatternError> {
         let plan = FootstepPlan::new(request, &params.timing, &params.step_limits)?;
+        Self::with_plan(params, plan)
+    }
+
+    /// A generator for `request` from the feet at `stance` (left, right; x, y), as where a
+    /// previous walk ended ([`PatternGenerator::final_stance`]).
+    pub fn from_stance(
+        params: &WalkingParams,
+        request: &WalkRequest,
+        stance: [[f64; 2]; 2],
+    ) -> Result<Self, PatternError> {
+        let plan = FootstepPlan::from_stance(request, &params.timing, &params.step_limits, stance)?;
+        Self::with_plan(params, plan)
+    }
+
+    fn with_plan(params: &WalkingParams, plan: FootstepPlan) -> Result<Self, PatternError> {
         let mpc = [
             AxisMpc::new(params).map_err(PatternError::Setup)?,
             AxisMpc::new(params).map_err(PatternError::Setup)?,
@@ -346,6 +361,24 @@ impl PatternGenerator {
     /// The footstep plan with the footholds fixed so far.
     pub fn footsteps(&self) -> &FootstepPlan {
         &self.plan
+    }
+
+    /// Where the walk leaves the feet (left, right; x, y): each side's last foothold, as fixed.
+    pub fn final_stance(&self) -> [[f64; 2]; 2] {
+        let last = |side: Side| {
+            self.plan
+                .footholds()
+                .iter()
+                .rev()
+                .find(|f| f.side == side)
+                .map_or([0.0; 2], |f| f.position())
+        };
+        [last(Side::Left), last(Side::Right)]
+    }
+
+    /// Whether the walk is over at `t`: its last step has landed and the feet stand side by side.
+    pub fn walk_ended(&self, t: f64) -> bool {
+        t >= self.plan.end_time()
     }
 
     /// Current variation dF of foothold `j` per axis [m].

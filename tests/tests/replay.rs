@@ -181,13 +181,14 @@ fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
     );
 }
 
-/// A walk requested on `plan/walk` while pattern-gen stands: the replay re-creates the walk at the
+/// A walk requested on `plan/walk` while pattern-gen stands, and a second one while it walks
+/// (taken when the first ends, from its last footholds): the replay re-creates each walk at the
 /// tick the generator took it (its plans name it), and reproduces every plan bit for bit.
 #[test]
 fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     use capstep_common::Side;
     use capstep_common::footstep::WalkRequest;
-    use capstep_pattern_gen::{PatternGenNode, walk_message};
+    use capstep_pattern_gen::{PatternGenNode, WalkRequestOutcome, walk_message};
     let standing = WalkRequest {
         steps: 0,
         step_length_m: 0.0,
@@ -201,6 +202,7 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         start_delay_s: 0.3,
         ..standing
     };
+    let second = WalkRequest { steps: 2, ..walk };
     let write = |with_announcement: bool| -> Vec<u8> {
         let mut node = PatternGenNode::new(&standing).expect("node");
         let mut log =
@@ -212,25 +214,41 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         let mut walk_seq = 0u64;
         let mut plan_seq = 0u64;
         let mut put_walk =
-            |log: &mut McapLog<std::io::Cursor<Vec<u8>>>, tick: u64, w: &WalkRequest| {
+            |log: &mut McapLog<std::io::Cursor<Vec<u8>>>, tick: u64, id: u64, w: &WalkRequest| {
                 walk_seq += 1;
-                let mut m = walk_message(w);
+                let mut m = walk_message(id, w);
                 m.header.tick = tick;
                 m.header.seq = walk_seq;
                 log.write(cw, &m, tick * 1_000_000).expect("write");
             };
-        put_walk(&mut log, 100, &standing);
-        for k in 0..800u64 {
+        put_walk(&mut log, 100, 0, &standing);
+        for k in 0..2000u64 {
             let tick = 100 + 5 * k;
             if tick == 1100 {
-                let mut request = walk_message(&walk);
+                let mut request = walk_message(1, &walk);
                 request.header.tick = tick;
-                assert_eq!(node.on_walk_request(&request, tick), Ok(true));
+                assert_eq!(
+                    node.on_walk_request(&request, tick),
+                    Ok(WalkRequestOutcome::Started)
+                );
                 if with_announcement {
-                    put_walk(&mut log, tick, &walk);
+                    put_walk(&mut log, tick, 1, &walk);
                 }
             }
+            if tick == 2100 {
+                // While walking: the second walk waits for the first's end.
+                let request = walk_message(2, &second);
+                assert_eq!(
+                    node.on_walk_request(&request, tick),
+                    Ok(WalkRequestOutcome::Pending)
+                );
+            }
+            let before = node.walk_id();
             let mut p = node.step(tick).expect("plan");
+            if node.walk_id() != before {
+                // Announced where it starts, as the process does.
+                put_walk(&mut log, tick, node.walk_id(), node.walk());
+            }
             plan_seq += 1;
             p.header.tick = tick;
             p.header.seq = plan_seq;
@@ -244,8 +262,15 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         plans.iter().any(|p| p.msg.contact != [true, true]),
         "it walked"
     );
+    let walk_ticks: std::collections::BTreeSet<u64> =
+        plans.iter().map(|p| p.msg.walk_tick).collect();
+    assert_eq!(
+        walk_ticks.len(),
+        3,
+        "standing, the first walk, the second: {walk_ticks:?}"
+    );
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
-    assert!(r.bit_exact() && r.compared == 800, "{r:?}");
+    assert!(r.bit_exact() && r.compared == 2000, "{r:?}");
     // Without the announcement the replay cannot know the walk, and says so.
     assert!(capstep_launch::replay::replay_node("pattern-gen", &write(false)).is_err());
 }

@@ -113,9 +113,13 @@ message! {
 
 message! {
     /// A walk request for the footstep planner.
-    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v1" {
+    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v2" {
         /// Stamp.
         header: Header,
+        /// Request number, chosen by the requester from 1 (0: the walk pattern-gen was started
+        /// with). pattern-gen's announcements carry the number of the walk they announce, so a
+        /// message with the number of the walk it plans or holds pending is not a new request.
+        id: u64,
         /// Number of steps.
         steps: u32,
         /// 0: left swings first, 1: right.

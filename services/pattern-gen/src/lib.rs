@@ -73,7 +73,10 @@ pub struct PatternGenNode {
     pg: PatternGenerator,
     params: WalkingParams,
     walk: WalkRequest,
+    walk_id: u64,
     walk_tick: u64,
+    /// A request that came while walking, taken when the walk ends.
+    pending: Option<(u64, WalkRequest)>,
     com: ComEstimate,
     measured_feet: [[f64; 3]; 2],
     measured_contact: [bool; 2],
@@ -83,16 +86,28 @@ pub struct PatternGenNode {
     start_tick: Option<u64>,
 }
 
+/// What became of a walk request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WalkRequestOutcome {
+    /// The walk being planned or held pending (pattern-gen's own announcement, say).
+    Known,
+    /// Taken: the new walk starts now.
+    Started,
+    /// Held until the walk being planned ends (a newer request replaces it).
+    Pending,
+}
+
 /// Why a walk request was not taken.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WalkRequestError {
-    /// The generator is walking (or was started with a walk): a new walk could only start from
-    /// the footholds it has reached, which it does not do yet.
-    #[error("walk request refused: already walking {0} steps")]
-    Walking(usize),
     /// The request itself is invalid.
-    #[error("walk request refused: {0}")]
-    Invalid(String),
+    #[error("walk request {id} refused: {reason}")]
+    Invalid {
+        /// Its number.
+        id: u64,
+        /// What is wrong with it.
+        reason: String,
+    },
 }
 
 impl PatternGenNode {
@@ -107,7 +122,9 @@ impl PatternGenNode {
             pg: PatternGenerator::new(params, walk).map_err(|e| e.to_string())?,
             params: *params,
             walk: *walk,
+            walk_id: 0,
             walk_tick: 0,
+            pending: None,
             com: ComEstimate {
                 pos: [0.0; 2],
                 vel: [0.0; 2],
@@ -131,33 +148,67 @@ impl PatternGenNode {
         &self.walk
     }
 
-    /// A walk request arrived on `plan/walk` at tick `tick`. A generator that stands (its walk has
-    /// no steps) takes it: the new walk starts from the same standing stance, so its plans
-    /// continue the standing ones, and its time (and start delay) counts from the next tick. The
-    /// walk already planned is not a new request (`Ok(false)`).
+    /// A walk request arrived on `plan/walk` at tick `tick`. A generator whose walk has ended (or
+    /// that stands: a walk of no steps) takes it at once: the new walk starts from the footholds
+    /// the feet stand on, so its plans continue the standing ones, and its time (and start delay)
+    /// counts from the next tick. While walking, the request waits for the walk's end (the newest
+    /// one waiting is taken). The walk planned or pending is not a new request.
     ///
     /// # Errors
-    /// [`WalkRequestError`]: the generator is walking, or the request is invalid.
+    /// [`WalkRequestError`]: the request is invalid (checked on arrival, also while it would wait).
     pub fn on_walk_request(
         &mut self,
         m: &WalkCommand,
         tick: u64,
-    ) -> Result<bool, WalkRequestError> {
+    ) -> Result<WalkRequestOutcome, WalkRequestError> {
+        if m.id == self.walk_id || self.pending.is_some_and(|(id, _)| id == m.id) {
+            return Ok(WalkRequestOutcome::Known);
+        }
         let walk = walk_request(m);
-        if walk == self.walk {
+        let invalid = |e: capstep_common::pattern::PatternError| WalkRequestError::Invalid {
+            id: m.id,
+            reason: e.to_string(),
+        };
+        // Checked now, so that a bad request is refused when it comes, not when it is due.
+        PatternGenerator::from_stance(&self.params, &walk, self.pg.final_stance())
+            .map_err(invalid)?;
+        self.pending = Some((m.id, walk));
+        if self.start_next(tick).map_err(invalid)? {
+            Ok(WalkRequestOutcome::Started)
+        } else {
+            Ok(WalkRequestOutcome::Pending)
+        }
+    }
+
+    /// Starts the pending walk at `tick` if the current one has ended.
+    fn start_next(&mut self, tick: u64) -> Result<bool, capstep_common::pattern::PatternError> {
+        let Some((id, walk)) = self.pending else {
+            return Ok(false);
+        };
+        if !self.pg.walk_ended(self.time(tick)) {
             return Ok(false);
         }
-        if self.walk.steps > 0 {
-            return Err(WalkRequestError::Walking(self.walk.steps));
-        }
-        self.pg = PatternGenerator::new(&self.params, &walk)
-            .map_err(|e| WalkRequestError::Invalid(e.to_string()))?;
+        self.pg = PatternGenerator::from_stance(&self.params, &walk, self.pg.final_stance())?;
+        self.pending = None;
         self.walk = walk;
+        self.walk_id = id;
         self.walk_tick = tick;
         self.start_tick = None;
-        // The new walk starts from the same standing footholds: the support frame carries on.
+        // The feet stay where they are: the support frame carries on.
         self.planned = None;
         Ok(true)
+    }
+
+    /// The generator's time at `tick` [s] (0 before its first tick).
+    fn time(&self, tick: u64) -> f64 {
+        self.start_tick.map_or(0.0, |s| {
+            tick.saturating_sub(s) as f64 * TICK_NS as f64 * 1e-9
+        })
+    }
+
+    /// Number of the walk being planned (0: the one the node was made with).
+    pub fn walk_id(&self) -> u64 {
+        self.walk_id
     }
 
     /// A state estimate arrived.
@@ -173,6 +224,7 @@ impl PatternGenNode {
 
     /// The plan of tick `tick` (header left for the publisher), or why there is none.
     pub fn step(&mut self, tick: u64) -> Result<PatternPlan, String> {
+        self.start_next(tick).map_err(|e| e.to_string())?;
         let start_tick = *self.start_tick.get_or_insert(tick);
         let t = (tick - start_tick) as f64 * TICK_NS as f64 * 1e-9;
         if let Some((feet, contact)) = &self.planned {
@@ -194,9 +246,10 @@ impl PatternGenNode {
     }
 }
 
-/// The walk as the message that announces it.
-pub fn walk_message(w: &WalkRequest) -> WalkCommand {
+/// Walk `w` as request (or announcement) number `id`.
+pub fn walk_message(id: u64, w: &WalkRequest) -> WalkCommand {
     WalkCommand {
+        id,
         steps: w.steps as u32,
         first_swing: match w.first_swing {
             Side::Left => 0,
@@ -248,9 +301,9 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
         let tick = k * period_ticks;
         while let Some(m) = requests.receive().map_err(e)? {
             match node.on_walk_request(&m, tick) {
+                Ok(WalkRequestOutcome::Known | WalkRequestOutcome::Pending) => {}
                 // Announced at once: the tick a replay re-creates the walk at.
-                Ok(true) => announced = None,
-                Ok(false) => {}
+                Ok(WalkRequestOutcome::Started) => announced = None,
                 Err(err) => {
                     refused += 1;
                     if refused.is_power_of_two() {
@@ -259,16 +312,13 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
                 }
             }
         }
-        if announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
-            walk.publish(tick, walk_message(node.walk())).map_err(e)?;
-            announced = Some(tick);
-        }
         if let Some(est) = estimates.latest().map_err(e)? {
             node.on_estimate(&est);
         }
         if opts.stall_ms > 0 && opts.stall_every > 0 && k.is_multiple_of(opts.stall_every) {
             std::thread::sleep(Duration::from_millis(opts.stall_ms));
         }
+        let walk_before = node.walk_id();
         let t0 = std::time::Instant::now();
         match node.step(tick) {
             Ok(mut m) => {
@@ -276,6 +326,15 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
                 plans.publish(tick, m).map_err(e)?;
             }
             Err(err) => eprintln!("pattern-gen: tick {tick}: {err}"),
+        }
+        // A pending walk the step started is announced at once too.
+        if node.walk_id() != walk_before {
+            announced = None;
+        }
+        if announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
+            walk.publish(tick, walk_message(node.walk_id(), node.walk()))
+                .map_err(e)?;
+            announced = Some(tick);
         }
     }
     Ok(())
@@ -414,8 +473,14 @@ mod tests {
     }
 
     #[test]
-    fn a_standing_generator_takes_a_walk_request_and_a_walking_one_refuses() {
-        let mut node = PatternGenNode::new(&standing()).expect("node");
+    fn a_request_starts_a_walk_at_once_when_standing_and_after_the_walk_while_walking() {
+        // Planning from its own plans with no CP feedback (no estimates here), the generator keeps
+        // the reference footholds, so where each walk leaves the feet is known.
+        let params = WalkingParams::with_overrides_str(
+            "mpc = { initial_state = \"plan\" }\ncp = { feedback = false }",
+        )
+        .expect("params");
+        let mut node = PatternGenNode::with_params(&params, &standing()).expect("node");
         for k in 0..100 {
             let p = node.step(1000 + 5 * k).expect("plan");
             assert_eq!(p.contact, [true, true], "standing");
@@ -423,16 +488,20 @@ mod tests {
         }
         // Its own announcement is not a request.
         assert_eq!(
-            node.on_walk_request(&walk_message(&standing()), 1500),
-            Ok(false)
+            node.on_walk_request(&walk_message(0, &standing()), 1500),
+            Ok(WalkRequestOutcome::Known)
         );
         let walk = WalkRequest {
             steps: 4,
+            step_length_m: 0.1,
             start_delay_s: 0.5,
             ..standing()
         };
-        assert_eq!(node.on_walk_request(&walk_message(&walk), 1500), Ok(true));
-        assert_eq!(node.walk(), &walk);
+        assert_eq!(
+            node.on_walk_request(&walk_message(1, &walk), 1500),
+            Ok(WalkRequestOutcome::Started)
+        );
+        assert_eq!((node.walk(), node.walk_id()), (&walk, 1));
         let plans: Vec<PatternPlan> = (0..600)
             .map(|k| node.step(1500 + 5 * k).expect("plan"))
             .collect();
@@ -445,27 +514,72 @@ mod tests {
                 .position(|p| p.contact != [true, true])
                 .expect("a step")
         };
-        let mut direct = PatternGenNode::new(&walk).expect("node");
+        let mut direct = PatternGenNode::with_params(&params, &walk).expect("node");
         let reference: Vec<PatternPlan> = (0..600)
             .map(|k| direct.step(7000 + 5 * k).expect("plan"))
             .collect();
         assert!(lift(&plans) > 100, "standing through the start delay");
         assert_eq!(lift(&plans), lift(&reference));
-        // Walking, a different request is refused and changes nothing.
-        let other = WalkRequest { steps: 8, ..walk };
+        // Walking, a request waits for the walk's end; a bad one is refused at once.
+        let next = WalkRequest {
+            steps: 2,
+            start_delay_s: 0.2,
+            ..walk
+        };
         assert_eq!(
-            node.on_walk_request(&walk_message(&other), 4500),
-            Err(WalkRequestError::Walking(4))
+            node.on_walk_request(&walk_message(2, &next), 4500),
+            Ok(WalkRequestOutcome::Pending)
         );
-        assert_eq!(node.walk(), &walk);
+        assert_eq!(
+            node.on_walk_request(&walk_message(2, &next), 4600),
+            Ok(WalkRequestOutcome::Known)
+        );
         let bad = WalkRequest {
             step_width_m: -1.0,
             ..walk
         };
-        let mut fresh = PatternGenNode::new(&standing()).expect("node");
         assert!(matches!(
-            fresh.on_walk_request(&walk_message(&bad), 10),
-            Err(WalkRequestError::Invalid(_))
+            node.on_walk_request(&walk_message(3, &bad), 4600),
+            Err(WalkRequestError::Invalid { id: 3, .. })
         ));
+        assert_eq!(node.walk_id(), 1);
+        // A robot that follows its plans exactly: each estimate is the last plan's state.
+        let mut plans: Vec<PatternPlan> = Vec::new();
+        for k in 0..1200 {
+            if let Some(p) = plans.last() {
+                let mut e = StateEstimate {
+                    com_pos: [p.state0[0][0], p.state0[1][0], 0.77],
+                    com_vel: [p.state0[0][1], p.state0[1][1], 0.0],
+                    contact: p.contact,
+                    feet: p.feet,
+                    ..StateEstimate::default()
+                };
+                e.header.seq = k;
+                node.on_estimate(&e);
+            }
+            plans.push(node.step(4500 + 5 * k).expect("plan"));
+        }
+        let switch = plans
+            .iter()
+            .position(|p| p.walk_tick != 1500)
+            .expect("the pending walk started");
+        assert_eq!(node.walk_id(), 2);
+        // The first walk ended standing on its last footholds (four steps of 0.1 m: x = 0.3),
+        // and the second starts there and ends 0.1 m further.
+        let feet_x = |p: &PatternPlan| [p.feet[0][0], p.feet[1][0]];
+        let before = &plans[switch - 1];
+        assert_eq!(before.contact, [true, true]);
+        for x in feet_x(before) {
+            assert!((x - 0.3).abs() < 1e-3, "{:?}", before.feet);
+        }
+        assert_eq!(
+            feet_x(&plans[switch]),
+            feet_x(before),
+            "no jump at the switch"
+        );
+        for x in feet_x(plans.last().expect("plans")) {
+            assert!((x - 0.4).abs() < 1e-3, "{:?}", plans.last().map(|p| p.feet));
+        }
+        assert!(plans[switch..].iter().any(|p| p.contact != [true, true]));
     }
 }
