@@ -443,27 +443,27 @@ mod tests {
     use crate::params::WalkingParams;
     use approx::assert_relative_eq;
 
-    fn plan(steps: usize, length: f64) -> FootstepPlan {
-        let p = WalkingParams::paper();
-        let req = WalkRequest {
+    fn request(steps: usize, length: f64) -> WalkRequest {
+        WalkRequest {
             steps,
             step_length_m: length,
             step_width_m: 0.22,
             first_swing: Side::Left,
             start_delay_s: 0.5,
-        };
-        FootstepPlan::new(&req, &p.timing, &p.step_limits).expect("plan")
+        }
+    }
+
+    fn plan(steps: usize, length: f64) -> FootstepPlan {
+        let p = WalkingParams::paper();
+        FootstepPlan::new(&request(steps, length), &p.timing, &p.step_limits).expect("plan")
     }
 
     #[test]
     fn a_plan_from_a_stance_is_the_plan_from_the_origin_moved_there() {
         let p = WalkingParams::paper();
         let req = WalkRequest {
-            steps: 5,
-            step_length_m: 0.15,
-            step_width_m: 0.22,
             first_swing: Side::Right,
-            start_delay_s: 0.5,
+            ..request(5, 0.15)
         };
         let origin = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect("plan");
         let d = [1.2, -0.4];

@@ -456,6 +456,34 @@ mod tests {
     }
 
     #[test]
+    fn the_com_velocity_spans_the_ticks_between_joint_samples() {
+        let model = RobotModel::builtin().expect("model");
+        let crouch = |tick: u64, height: f64| {
+            let (_, q) = capstep_robot::stand(&model, height, 0.11).expect("stand");
+            let mut j = standing_joints(&model);
+            j.position[..q.len()].copy_from_slice(&q);
+            j.header.tick = tick;
+            j
+        };
+        let new = || EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        // Sinking at 0.1 m/s: one node sees every sample, the other loses ticks 11..=19 (it still
+        // steps every tick, as the process does) and then sees tick 20.
+        let (mut every, mut gap) = (new(), new());
+        let mut last = [0.0; 2];
+        for tick in 1..=20u64 {
+            let j = crouch(tick, 0.77 - 1e-4 * tick.saturating_sub(10) as f64);
+            every.on_joints(&j);
+            last[0] = every.step().com_vel[2];
+            if !(11..=19).contains(&tick) {
+                gap.on_joints(&j);
+            }
+            last[1] = gap.step().com_vel[2];
+        }
+        assert!(last[0] < -0.05, "sinking: {last:?}");
+        assert!((last[1] - last[0]).abs() < 2e-3, "{last:?}");
+    }
+
+    #[test]
     fn the_accelerometer_removes_a_tilt_error_slowly() {
         let model = RobotModel::builtin().expect("model");
         let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
