@@ -246,12 +246,22 @@ fn launch(args: &[String]) -> ExitCode {
                 }
             );
             for p in &report.processes {
+                let ended = match (p.exit_code, p.signal) {
+                    (Some(c), _) => c.to_string(),
+                    (None, Some(sig)) => format!("signal {sig}"),
+                    (None, None) => "-".to_string(),
+                };
                 println!(
-                    "  {:<16} exit {:>4} restarts {} {}",
+                    "  {:<16} exit {:>4} restarts {} {}{}",
                     p.name,
-                    p.exit_code.map_or("-".to_string(), |c| c.to_string()),
+                    ended,
                     p.restarts,
-                    if p.failed { "FAILED" } else { "ok" }
+                    if p.failed { "FAILED" } else { "ok" },
+                    if p.killed {
+                        " (killed: no exit within the grace period after SIGTERM)"
+                    } else {
+                        ""
+                    }
                 );
             }
             if report.failed {

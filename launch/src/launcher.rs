@@ -233,6 +233,8 @@ pub struct ProcessReport {
     pub name: String,
     /// Exit code, if it exited by itself or on SIGTERM.
     pub exit_code: Option<i32>,
+    /// The signal that ended it, if one did.
+    pub signal: Option<i32>,
     /// Whether it had to be killed after the grace period.
     pub killed: bool,
     /// Times it was restarted.
@@ -466,6 +468,10 @@ pub fn launch(
         .map(|p| ProcessReport {
             name: p.spec.name.clone(),
             exit_code: p.last_status.and_then(|s| s.code()),
+            signal: p.last_status.and_then(|s| {
+                use std::os::unix::process::ExitStatusExt;
+                s.signal()
+            }),
             killed: p.killed,
             restarts: p.restarts,
             failed: p.failed,

@@ -14,7 +14,7 @@
 
 use std::fmt::Debug;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use capstep_msg::Header;
@@ -381,6 +381,9 @@ pub fn monotonic_ns() -> u64 {
     (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
 }
 
+/// Whether this process was asked to stop (SIGINT or SIGTERM), as seen by any of the bus's waits.
+static TERMINATION_REQUESTED: AtomicBool = AtomicBool::new(false);
+
 /// One participant of the bus (an iceoryx2 node).
 pub struct Bus {
     node: Node<ipc::Service>,
@@ -421,9 +424,18 @@ impl Bus {
     }
 
     /// Sleeps for `timeout`; false once the process was asked to stop (SIGINT or SIGTERM, which
-    /// iceoryx2 catches), so that a loop can end and close its files.
+    /// iceoryx2 catches), so that a loop can end and close its files. It stays false from then
+    /// on, also when the request was seen by a wait set ([`VirtualCan::wait_any`]): iceoryx2 hands
+    /// a caught signal to the first one who asks.
     pub fn wait(&self, timeout: Duration) -> bool {
-        self.node.wait(timeout).is_ok()
+        if TERMINATION_REQUESTED.load(Ordering::Relaxed) {
+            return false;
+        }
+        let running = self.node.wait(timeout).is_ok();
+        if !running {
+            TERMINATION_REQUESTED.store(true, Ordering::Relaxed);
+        }
+        running
     }
 
     fn service<T: TopicMessage>(
@@ -583,7 +595,12 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Channel<T> {
                 timeout,
             )
             .map_err(|e| first.err(e))?;
-        Ok(woken && result != iceoryx2::waitset::WaitSetRunResult::TerminationRequest)
+        if result == iceoryx2::waitset::WaitSetRunResult::TerminationRequest {
+            // Taken from iceoryx2's signal state by this wait: kept for the loop's `Bus::wait`.
+            TERMINATION_REQUESTED.store(true, Ordering::Relaxed);
+            return Ok(false);
+        }
+        Ok(woken)
     }
 
     /// The next sample, if any.

@@ -96,11 +96,10 @@ pub struct EstimatorNode {
     vel: Vector3<f64>,
     q: Vec<f64>,
     stance: Stance,
-    /// The newest IMU sample (the tilt at start) and its tick.
-    imu: Option<Imu>,
+    /// Tick of the last IMU sample integrated.
     imu_tick: Option<u64>,
     last_gyro: Vector3<f64>,
-    /// IMU samples not integrated yet.
+    /// IMU samples not integrated yet (the newest gives the tilt at start).
     imu_pending: Vec<Imu>,
     ft: Option<FootWrench>,
     joints_tick: u64,
@@ -151,7 +150,6 @@ impl EstimatorNode {
             ft_seq: 0,
             initialized: false,
             stance,
-            imu: None,
             imu_tick: None,
             last_gyro: Vector3::zeros(),
             imu_pending: Vec::with_capacity(MAX_GAP_TICKS as usize),
@@ -181,7 +179,6 @@ impl EstimatorNode {
     pub fn on_imu(&mut self, m: &Imu) {
         self.imu_seq = m.header.seq;
         self.imu_from_seq.get_or_insert(m.header.seq);
-        self.imu = Some(*m);
         if self.imu_pending.len() >= MAX_GAP_TICKS as usize {
             // More than the longest gap's worth at once: the oldest gives way (and its interval
             // goes to the next one's gap).
@@ -199,7 +196,7 @@ impl EstimatorNode {
     fn initialize(&mut self) {
         // Standing still the specific force is gravity: it gives the tilt; anything else (a
         // landing, a shake) is not trusted and the robot is taken as upright.
-        if let Some(imu) = &self.imu {
+        if let Some(imu) = self.imu_pending.last() {
             let a = Vector3::from(imu.accel);
             if (a.norm() - self.params.gravity).abs() < 0.05 * self.params.gravity
                 && let Some(tilt) = UnitQuaternion::rotation_between(&a, &Vector3::z())

@@ -226,7 +226,7 @@ impl PatternGenNode {
     pub fn step(&mut self, tick: u64) -> Result<PatternPlan, String> {
         self.start_next(tick).map_err(|e| e.to_string())?;
         let start_tick = *self.start_tick.get_or_insert(tick);
-        let t = (tick - start_tick) as f64 * TICK_NS as f64 * 1e-9;
+        let t = self.time(tick);
         if let Some((feet, contact)) = &self.planned {
             self.support
                 .update(&self.measured_feet, self.measured_contact, feet, *contact);
