@@ -425,7 +425,7 @@ impl Bus {
 
     /// Sleeps for `timeout`; false once the process was asked to stop (SIGINT or SIGTERM, which
     /// iceoryx2 catches), so that a loop can end and close its files. It stays false from then
-    /// on, also when the request was seen by a wait set ([`VirtualCan::wait_any`]): iceoryx2 hands
+    /// on, also when the request was seen by a wait set ([`Channel::wait_any`]): iceoryx2 hands
     /// a caught signal to the first one who asks.
     pub fn wait(&self, timeout: Duration) -> bool {
         if TERMINATION_REQUESTED.load(Ordering::Relaxed) {

@@ -134,3 +134,85 @@ fn socketcan_round_trip_where_the_kernel_has_can() {
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
 }
+
+const STOP_CHILD: &str = "CAPSTEP_TEST_STOP_CHILD";
+
+/// Helper process for `a_node_asleep_in_its_wait_set_stops_on_sigterm`: waits on a channel no one
+/// sends on, as the simulator does once can-io has stopped, until asked to stop. It polls its wait
+/// set back to back, so that SIGTERM almost always lands where the wait set, not `Bus::wait`,
+/// takes it from iceoryx2 (the race that now and then left the simulator running after SIGTERM).
+#[test]
+#[ignore = "helper process, started by a_node_asleep_in_its_wait_set_stops_on_sigterm"]
+fn child_asleep_in_a_wait_set() {
+    if std::env::var(STOP_CHILD).is_err() {
+        return;
+    }
+    let cfg = BusConfig::from_env().expect("bus from env");
+    let bus = Bus::open(&cfg, "sleeper").expect("bus");
+    let ch = VirtualCan::open(&bus, "can0").expect("channel");
+    println!("ready");
+    while bus.wait(std::time::Duration::ZERO) {
+        VirtualCan::wait_any(&[&ch], std::time::Duration::ZERO).expect("wait");
+    }
+}
+
+#[test]
+fn a_node_asleep_in_its_wait_set_stops_on_sigterm() {
+    use std::io::BufRead;
+    use std::time::{Duration, Instant};
+    let cfg = BusConfig::isolated("vcan-stop");
+    let _files = BusFilesGuard::new(&cfg);
+    let mut cmd = std::process::Command::new(std::env::current_exe().expect("test binary"));
+    cmd.args([
+        "--ignored",
+        "--exact",
+        "child_asleep_in_a_wait_set",
+        "--nocapture",
+    ])
+    .env(STOP_CHILD, "1")
+    .stdout(std::process::Stdio::piped())
+    .stderr(std::process::Stdio::null());
+    for (k, v) in cfg.to_env() {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().expect("spawn child");
+    // Its output is read to the end, so that it never writes into a closed pipe.
+    let out = child.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.contains("ready") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    assert!(
+        rx.recv_timeout(Duration::from_secs(20)).is_ok(),
+        "the child came up"
+    );
+    // In its wait set almost all the time from now on: that is where SIGTERM finds it.
+    std::thread::sleep(Duration::from_millis(200));
+    let pid = child.id().to_string();
+    let sent = std::process::Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .expect("kill");
+    assert!(sent.success());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break Some(s);
+        }
+        if t0.elapsed() > Duration::from_secs(3) {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let _ = reader.join();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the child left its loop and exited cleanly: {status:?}"
+    );
+}
