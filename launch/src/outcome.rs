@@ -16,6 +16,10 @@ pub struct EstimatorAccuracy {
     pub com_max_m: f64,
     /// RMS CoM position error, horizontal [m].
     pub com_rms_m: f64,
+    /// RMS error of the CoM's horizontal position from the soles' mid-point [m]: what balance
+    /// depends on, without the drift of leg odometry that the world position carries (and that
+    /// the pattern generator's support frame takes out of the CP error).
+    pub com_from_feet_rms_m: f64,
     /// RMS CoM velocity error, horizontal [m/s].
     pub com_velocity_rms_mps: f64,
     /// Largest tilt error (roll and pitch) [rad].
@@ -43,6 +47,7 @@ pub struct Outcome {
     pub max_cp_offset_m: f64,
     n: u64,
     com_sq: f64,
+    com_feet_sq: f64,
     vel_sq: f64,
     accuracy: EstimatorAccuracy,
 }
@@ -60,6 +65,7 @@ impl Outcome {
             max_cp_offset_m: 0.0,
             n: 0,
             com_sq: 0.0,
+            com_feet_sq: 0.0,
             vel_sq: 0.0,
             accuracy: EstimatorAccuracy::default(),
         }
@@ -101,6 +107,13 @@ impl Outcome {
         self.n += 1;
         self.com_sq += dc * dc;
         self.vel_sq += dv;
+        // The estimate's feet are (left, right), the truth's soles (right, left): the mid-point
+        // is the same either way.
+        for a in 0..2 {
+            let est = e.com_pos[a] - 0.5 * (e.feet[0][a] + e.feet[1][a]);
+            let tru = t.com[a] - 0.5 * (t.sole_position[a] + t.sole_position[3 + a]);
+            self.com_feet_sq += (est - tru).powi(2);
+        }
         let acc = &mut self.accuracy;
         acc.com_max_m = acc.com_max_m.max(dc);
         let est = capstep_estimator::orientation(e);
@@ -125,6 +138,7 @@ impl Outcome {
         let n = self.n.max(1) as f64;
         EstimatorAccuracy {
             com_rms_m: (self.com_sq / n).sqrt(),
+            com_from_feet_rms_m: (self.com_feet_sq / n).sqrt(),
             com_velocity_rms_mps: (self.vel_sq / n).sqrt(),
             ..self.accuracy
         }

@@ -359,6 +359,8 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
         "{:?}",
         s.max_sole_height_m
     );
+    // The estimator places the CoM over the feet to within millimetres.
+    assert!(s.estimator.com_from_feet_rms_m < 0.005, "{:?}", s.estimator);
     // Undisturbed, the CP error stays within a few centimetres: it is taken against the support,
     // so the millimetres each landing adds to leg odometry do not pile up into one.
     assert!(s.max_cp_error_m < 0.03, "{s:?}");
