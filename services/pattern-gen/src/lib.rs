@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS};
-use capstep_common::footstep::WalkRequest;
+use capstep_common::footstep::{FootstepPlan, WalkRequest};
 use capstep_common::params::WalkingParams;
 use capstep_common::pattern::{
     ComEstimate, PatternGenerator, PlanSource, SupportFrame, TickOutput,
@@ -169,9 +169,12 @@ impl PatternGenNode {
             id: m.id,
             reason: e.to_string(),
         };
-        // Checked now, so that a bad request is refused when it comes, not when it is due.
-        PatternGenerator::from_stance(&self.params, &walk, self.pg.final_stance())
-            .map_err(invalid)?;
+        // Checked now, so that a bad request is refused when it comes, not when it is due. Only
+        // the footstep plan depends on the request (the MPC was set up from the same parameters
+        // at start), so only it is built here, not a whole generator in the 200 Hz loop.
+        let p = &self.params;
+        FootstepPlan::from_stance(&walk, &p.timing, &p.step_limits, self.pg.final_stance())
+            .map_err(|e| invalid(e.into()))?;
         self.pending = Some((m.id, walk));
         if self.start_next(tick).map_err(invalid)? {
             Ok(WalkRequestOutcome::Started)
