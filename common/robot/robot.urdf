@@ -139,16 +139,16 @@
     <limit lower="-0.6" upper="0.6" effort="200" velocity="6"/>
     <dynamics damping="1" friction="0"/>
   </joint>
-  <!-- sole 0.22 x 0.14 m; the F/T sensor is the joint into this link -->
+  <!-- sole 0.19 x 0.14 m; the F/T sensor is the joint into this link -->
   <link name="r_foot">
     <inertial>
       <origin xyz="0 0 -0.04" rpy="0 0 0"/>
       <mass value="2"/>
-      <inertia ixx="0.00353333" ixy="0" ixz="0" iyy="0.00833333" iyz="0" izz="0.0113333"/>
+      <inertia ixx="0.00353333" ixy="0" ixz="0" iyy="0.0062833333" iyz="0" izz="0.0092833333"/>
     </inertial>
     <collision>
       <origin xyz="0 0 -0.05" rpy="0 0 0"/>
-      <geometry><box size="0.22 0.14 0.02"/></geometry>
+      <geometry><box size="0.19 0.14 0.02"/></geometry>
     </collision>
   </link>
   <joint name="r_ft" type="fixed">
@@ -261,16 +261,16 @@
     <limit lower="-0.6" upper="0.6" effort="200" velocity="6"/>
     <dynamics damping="1" friction="0"/>
   </joint>
-  <!-- sole 0.22 x 0.14 m; the F/T sensor is the joint into this link -->
+  <!-- sole 0.19 x 0.14 m; the F/T sensor is the joint into this link -->
   <link name="l_foot">
     <inertial>
       <origin xyz="0 0 -0.04" rpy="0 0 0"/>
       <mass value="2"/>
-      <inertia ixx="0.00353333" ixy="0" ixz="0" iyy="0.00833333" iyz="0" izz="0.0113333"/>
+      <inertia ixx="0.00353333" ixy="0" ixz="0" iyy="0.0062833333" iyz="0" izz="0.0092833333"/>
     </inertial>
     <collision>
       <origin xyz="0 0 -0.05" rpy="0 0 0"/>
-      <geometry><box size="0.22 0.14 0.02"/></geometry>
+      <geometry><box size="0.19 0.14 0.02"/></geometry>
     </collision>
   </link>
   <joint name="l_ft" type="fixed">

@@ -434,16 +434,10 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         assert!(png.starts_with(b"\x89PNG"), "{name}.png");
     }
     let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
-    // The three pushes reached the robot.
+    // The three pushes reached the robot, each as a foot lifted.
     let truth = read_topic(&log, &topics::SIM_TRUTH).expect("truth");
-    for t0 in [5.0, 10.3, 16.1] {
-        assert!(
-            truth
-                .iter()
-                .any(|m| (m.msg.time - (t0 + 0.1)).abs() < 2e-3 && m.msg.push_force[0] < -120.0),
-            "push at {t0}"
-        );
-    }
+    let weight = summary["weight_n"].as_f64().expect("weight");
+    capstep_tests::assert_paper_pushes(truth.iter().map(|m| &m.msg), weight);
     for node in capstep_launch::replay::NODES {
         let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
         assert!(r.bit_exact(), "{node}: {r:?}");

@@ -139,8 +139,9 @@ fn paper_pushes_are_recovered_by_stepping_and_not_without() {
     let w = &without.summary;
     assert_eq!(w.footstep_adjustment_max_m, [0.0, 0.0]);
     assert!(
-        w.fell,
-        "without footstep adjustment the strongest push is not recovered"
+        w.fell && w.fell_at_s.is_some_and(|t| t > 5.0),
+        "without footstep adjustment a push is not recovered: {:?}",
+        w.fell_at_s
     );
     assert!(
         w.max_cp_error_m[0] > 2.0 * s.max_cp_error_m[0],

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use capstep_launch::simrun::{SimOptions, SimRun, SimScenario, run_sim};
 use capstep_msg::topics::{
-    CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH,
+    CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH,
 };
 use capstep_record::read_topic;
 
@@ -426,7 +426,7 @@ fn the_whole_stack_walks_ten_steps_forward() {
 }
 
 #[test]
-fn the_paper_pushes_are_recovered_with_and_without_footstep_adjustment() {
+fn the_paper_pushes_are_recovered_with_footstep_adjustment_and_not_without() {
     let push = SimScenario::load(&scenario_file("paper-push.toml")).expect("scenario");
     let (with, log) = run(&push, "paper-push");
     let s = &with.summary;
@@ -435,43 +435,29 @@ fn the_paper_pushes_are_recovered_with_and_without_footstep_adjustment() {
     for (got, want) in s.push_impulses_ns.iter().zip([26.5, 25.4, 29.7]) {
         assert!((got - want).abs() < 1e-9);
     }
-    // All three pushes reached the robot (the truth carries the force).
+    // All three pushes reached the robot (the truth carries the force), each as a foot lifted.
     let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
-    for t0 in [5.0, 10.3, 16.1] {
-        let m = truth
-            .iter()
-            .find(|m| (m.msg.time - (t0 + 0.1)).abs() < 5e-4)
-            .expect("time")
-            .msg;
-        assert!(m.push_force[0] < -120.0, "push at {t0}: {:?}", m.push_force);
-    }
-    // The pushes are felt as a CP error, and the footholds move (visible in the log's plans).
-    assert!(s.max_cp_error_m > 0.04, "{s:?}");
-    assert!(s.footstep_adjustment_max_m > 0.02, "{s:?}");
-    // Without footstep adjustment the footholds stay put; the stabilized robot still recovers
-    // from pushes of this size by the ZMP alone (push-strong shows where that ends).
+    capstep_tests::assert_paper_pushes(truth.iter().map(|m| &m.msg), s.weight_n);
+    // The pushes are felt as a CP error, and the footholds move backward by steps of the
+    // paper's size (its Figure 11: up to about 0.1 m), visible in the log's plans.
+    assert!(s.max_cp_error_m > 0.06, "{s:?}");
+    assert!(s.footstep_adjustment_max_m > 0.05, "{s:?}");
+    let moved_back = read_topic(&log, &PLAN_PATTERN)
+        .expect("plans")
+        .iter()
+        .any(|m| m.msg.foothold_shift[0] < -0.05);
+    assert!(moved_back, "no foothold moved 5 cm backward");
+    // Without footstep adjustment the footholds stay put: the ankle alone absorbs the first two
+    // pushes, and the robot falls after the third, the strongest (where the paper's robot took
+    // two steps).
     let off = SimScenario::load(&scenario_file("paper-push-no-adjust.toml")).expect("scenario");
     let (without, _) = run(&off, "paper-push-no-adjust");
     let w = &without.summary;
-    assert!(!w.fell, "{w:?}");
     assert_eq!(w.footstep_adjustment_max_m, 0.0);
-    assert!(w.max_cp_error_m > 0.04, "{w:?}");
-}
-
-#[test]
-fn a_push_beyond_the_ankle_is_recovered_only_with_footstep_adjustment() {
-    let push = SimScenario::load(&scenario_file("push-strong.toml")).expect("scenario");
-    let (with, _) = run(&push, "push-strong");
-    let s = &with.summary;
-    assert!(!s.fell, "{s:?}");
-    assert!(s.footstep_adjustment_max_m > 0.05, "{s:?}");
-    let off = SimScenario::load(&scenario_file("push-strong-no-adjust.toml")).expect("scenario");
-    let (without, _) = run(&off, "push-strong-no-adjust");
-    let w = &without.summary;
     assert!(w.fell, "{w:?}");
     assert!(
-        w.fell_at_s.is_some_and(|t| t > 5.0),
-        "falls after the push: {w:?}"
+        w.fell_at_s.is_some_and(|t| t > 16.1),
+        "falls after the third push, not before: {w:?}"
     );
 }
 
