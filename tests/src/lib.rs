@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use capstep_launch::scenario::Scenario;
 use capstep_msg::types::SimTruth;
+use capstep_sim::scenario::{Phase, Push};
 
 /// Path of a shipped scenario file, `launch/scenarios/NAME`.
 pub fn scenario_path(name: &str) -> PathBuf {
@@ -22,29 +23,37 @@ pub fn load_scenario(name: &str) -> Scenario {
     }
 }
 
-/// Checks that the ground truth of a paper-push run (`launch/scenarios/paper-push.toml`) carries
-/// its three pushes in order, each starting after the file's `start_s` (within a step) and, as
-/// its phase trigger asks, while a foot is up: one sole carries load, the other less than a tenth
-/// of the weight `weight_n`.
-pub fn assert_paper_pushes<'a>(truth: impl IntoIterator<Item = &'a SimTruth>, weight_n: f64) {
+/// Checks that the ground truth of a run carries the scenario's `pushes` in order, each starting
+/// at or after its `start_s` (within a step: a phase-triggered push waits for its phase) with its
+/// force, and, where it waits for a single-support phase, while a foot is up: one sole carries load,
+/// the other less than a tenth of the weight `weight_n`.
+pub fn assert_pushes_as_scheduled<'a>(
+    truth: impl IntoIterator<Item = &'a SimTruth>,
+    pushes: &[Push],
+    weight_n: f64,
+) {
     let truth: Vec<&SimTruth> = truth.into_iter().collect();
     let starts: Vec<&SimTruth> = truth
         .windows(2)
-        .filter(|w| w[0].push_force[0] == 0.0 && w[1].push_force[0] < 0.0)
+        .filter(|w| w[0].push_force == [0.0; 3] && w[1].push_force != [0.0; 3])
         .map(|w| w[1])
         .collect();
-    assert_eq!(starts.len(), 3, "push starts");
-    for (m, (after, force)) in starts
-        .iter()
-        .zip([(4.6, -132.5), (10.2, -127.0), (15.8, -148.5)])
-    {
-        assert!(m.time > after && m.time < after + 1.0, "push at {}", m.time);
-        assert!((m.push_force[0] - force).abs() < 1e-9, "{:?}", m.push_force);
-        let loaded = [m.sole_force[2], m.sole_force[5]].map(|f| f > 0.1 * weight_n);
-        assert_ne!(
-            loaded[0], loaded[1],
-            "one foot up at {}: {:?}",
-            m.time, m.sole_force
+    assert_eq!(starts.len(), pushes.len(), "push starts");
+    for (m, p) in starts.iter().zip(pushes) {
+        assert!(
+            m.time >= p.start_s && m.time < p.start_s + 1.0,
+            "push of {:?} at {} s",
+            p.force_n,
+            m.time
         );
+        assert_eq!(m.push_force, p.force_n, "at {} s", m.time);
+        if matches!(p.phase, Some(Phase::LeftSupport | Phase::RightSupport)) {
+            let loaded = [m.sole_force[2], m.sole_force[5]].map(|f| f > 0.1 * weight_n);
+            assert_ne!(
+                loaded[0], loaded[1],
+                "one foot up at {}: {:?}",
+                m.time, m.sole_force
+            );
+        }
     }
 }

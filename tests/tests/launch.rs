@@ -437,7 +437,11 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
     // The three pushes reached the robot, each as a foot lifted.
     let truth = read_topic(&log, &topics::SIM_TRUTH).expect("truth");
     let weight = summary["weight_n"].as_f64().expect("weight");
-    capstep_tests::assert_paper_pushes(truth.iter().map(|m| &m.msg), weight);
+    let pushes = capstep_launch::simrun::SimScenario::load(&scenario)
+        .expect("scenario")
+        .events
+        .pushes;
+    capstep_tests::assert_pushes_as_scheduled(truth.iter().map(|m| &m.msg), &pushes, weight);
     for node in capstep_launch::replay::NODES {
         let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
         assert!(r.bit_exact(), "{node}: {r:?}");

@@ -437,7 +437,11 @@ fn the_paper_pushes_are_recovered_with_footstep_adjustment_and_not_without() {
     }
     // All three pushes reached the robot (the truth carries the force), each as a foot lifted.
     let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
-    capstep_tests::assert_paper_pushes(truth.iter().map(|m| &m.msg), s.weight_n);
+    capstep_tests::assert_pushes_as_scheduled(
+        truth.iter().map(|m| &m.msg),
+        &push.events.pushes,
+        s.weight_n,
+    );
     // The pushes are felt as a CP error, and the footholds move backward by steps of the
     // paper's size (its Figure 11: up to about 0.1 m), visible in the log's plans.
     assert!(s.max_cp_error_m > 0.06, "{s:?}");
