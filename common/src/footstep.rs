@@ -45,6 +45,12 @@ pub enum PlanError {
         /// Allowed range.
         allowed: String,
     },
+    /// A walk can only continue after a foothold that some step lands on.
+    #[error("foothold {foothold} is not a step's landing")]
+    NotAStep {
+        /// The foothold asked for.
+        foothold: usize,
+    },
 }
 
 /// One foothold of the plan.
@@ -184,30 +190,8 @@ impl FootstepPlan {
                 )?;
             }
         }
-        check(
-            "steps",
-            req.steps as f64,
-            0.0,
-            MAX_STEPS as f64,
-            "steps".into(),
-        )?;
-        check(
-            "step_width_m",
-            req.step_width_m,
-            limits.lateral_min_m,
-            limits.lateral_max_m,
-            "m (step_limits.lateral_min_m..lateral_max_m)".into(),
-        )?;
-        check(
-            "step_length_m",
-            req.step_length_m,
-            limits.sagittal_min_m,
-            limits.sagittal_max_m,
-            "m (step_limits.sagittal_min_m..sagittal_max_m)".into(),
-        )?;
-        check("start_delay_s", req.start_delay_s, 0.0, 3600.0, "s".into())?;
+        check_request(req, limits)?;
 
-        let w = req.step_width_m;
         let first = req.first_swing;
         let mut footholds = Vec::with_capacity(req.steps + 2);
         let foot = |side: Side, x: f64, y: f64| Foothold {
@@ -223,39 +207,15 @@ impl FootstepPlan {
             let [x, y] = at(side);
             footholds.push(foot(side, x, y));
         }
-        for k in 0..req.steps {
-            let prev = footholds[footholds.len() - 1].reference;
-            let side = footholds[footholds.len() - 2].side;
-            let last = k + 1 == req.steps;
-            let x = if last {
-                prev[0]
-            } else {
-                prev[0] + req.step_length_m
-            };
-            footholds.push(Foothold {
-                side,
-                reference: [x, prev[1] + side.lateral_sign() * w],
-                fixed: None,
-            });
-        }
+        append_steps(&mut footholds, req, req.steps);
 
-        let ssp = timing.single_support_s;
-        let dsp = timing.double_support_s;
-        let period = ssp + dsp;
+        let period = timing.single_support_s + timing.double_support_s;
         let mut segments = Vec::with_capacity(2 * req.steps + 3);
         let mut t = 0.0;
-        let mut push = |kind, dur: f64, start, end| {
-            segments.push(Segment {
-                t0: t,
-                t1: t + dur,
-                kind,
-                start,
-                end,
-            });
-            t += dur;
-        };
         if req.steps > 0 {
-            push(
+            push_segment(
+                &mut segments,
+                &mut t,
                 SegmentKind::Stand,
                 req.start_delay_s,
                 Anchor::between(0, 1),
@@ -263,39 +223,103 @@ impl FootstepPlan {
             );
             // The first and last weight shifts take a whole step period: a 0.1 s shift of the
             // ZMP from between the feet onto one foot would ask for a needlessly hard start.
-            push(
+            push_segment(
+                &mut segments,
+                &mut t,
                 SegmentKind::Transfer,
                 period,
                 Anchor::between(0, 1),
                 Anchor::on(1),
             );
-            let n = footholds.len();
-            for k in 2..n {
-                push(
-                    SegmentKind::Single {
-                        support: k - 1,
-                        from: k - 2,
-                        to: k,
-                    },
-                    ssp,
+        }
+        Ok(Self::with_timeline(footholds, segments, t, 2, timing))
+    }
+
+    /// This plan with its steps after foothold `k` replaced by `req`'s: the footholds up to `k`
+    /// and the timeline up to `k`'s landing stay, then `req.steps` new steps (at least one: the
+    /// last brings the feet side by side) go on from `k` and the foothold before it without a
+    /// pause. The gait decides which foot swings, so `req.first_swing` and `req.start_delay_s`
+    /// are not used. Footholds keep their numbers and fixed positions.
+    ///
+    /// # Errors
+    /// [`PlanError::OutOfRange`] for an invalid request, [`PlanError::NotAStep`] when no step
+    /// of this plan lands on `k`.
+    pub fn continued_after(
+        &self,
+        k: usize,
+        req: &WalkRequest,
+        timing: &TimingParams,
+        limits: &StepLimitParams,
+    ) -> Result<Self, PlanError> {
+        check_request(req, limits)?;
+        let i = self
+            .segments
+            .iter()
+            .position(|s| matches!(s.kind, SegmentKind::Single { to, .. } if to == k))
+            .ok_or(PlanError::NotAStep { foothold: k })?;
+        let mut footholds = self.footholds[..=k].to_vec();
+        append_steps(&mut footholds, req, req.steps.max(1));
+        let segments = self.segments[..i].to_vec();
+        let t = self.segments[i].t0;
+        Ok(Self::with_timeline(footholds, segments, t, k, timing))
+    }
+
+    /// Completes a timeline that reaches `t` with the steps onto footholds `from..` (a single
+    /// support, then a double support: the last one a whole step period, the ZMP ending between
+    /// the feet) and the final stand.
+    fn with_timeline(
+        footholds: Vec<Foothold>,
+        mut segments: Vec<Segment>,
+        mut t: f64,
+        from: usize,
+        timing: &TimingParams,
+    ) -> Self {
+        let ssp = timing.single_support_s;
+        let dsp = timing.double_support_s;
+        let period = ssp + dsp;
+        let n = footholds.len();
+        for k in from..n {
+            push_segment(
+                &mut segments,
+                &mut t,
+                SegmentKind::Single {
+                    support: k - 1,
+                    from: k - 2,
+                    to: k,
+                },
+                ssp,
+                Anchor::on(k - 1),
+                Anchor::on(k - 1),
+            );
+            if k + 1 < n {
+                push_segment(
+                    &mut segments,
+                    &mut t,
+                    SegmentKind::Transfer,
+                    dsp,
                     Anchor::on(k - 1),
-                    Anchor::on(k - 1),
+                    Anchor::on(k),
                 );
-                if k + 1 < n {
-                    push(SegmentKind::Transfer, dsp, Anchor::on(k - 1), Anchor::on(k));
-                } else {
-                    push(
-                        SegmentKind::Transfer,
-                        period,
-                        Anchor::on(k - 1),
-                        Anchor::between(k - 1, k),
-                    );
-                }
+            } else {
+                push_segment(
+                    &mut segments,
+                    &mut t,
+                    SegmentKind::Transfer,
+                    period,
+                    Anchor::on(k - 1),
+                    Anchor::between(k - 1, k),
+                );
             }
         }
-        let n = footholds.len();
         let fin = Anchor::between(n - 2, n - 1);
-        push(SegmentKind::Stand, f64::INFINITY, fin, fin);
+        push_segment(
+            &mut segments,
+            &mut t,
+            SegmentKind::Stand,
+            f64::INFINITY,
+            fin,
+            fin,
+        );
         // Zero-length segments (no start delay, no double support) are dropped.
         segments.retain(|s| s.t1 > s.t0);
         let mut touchdown = vec![None; footholds.len()];
@@ -304,11 +328,11 @@ impl FootstepPlan {
                 touchdown[to] = Some(s.t1);
             }
         }
-        Ok(Self {
+        Self {
             footholds,
             segments,
             touchdown,
-        })
+        }
     }
 
     /// All footholds, in stepping order.
@@ -425,6 +449,69 @@ impl FootstepPlan {
     }
 }
 
+fn check_request(req: &WalkRequest, limits: &StepLimitParams) -> Result<(), PlanError> {
+    check(
+        "steps",
+        req.steps as f64,
+        0.0,
+        MAX_STEPS as f64,
+        "steps".into(),
+    )?;
+    check(
+        "step_width_m",
+        req.step_width_m,
+        limits.lateral_min_m,
+        limits.lateral_max_m,
+        "m (step_limits.lateral_min_m..lateral_max_m)".into(),
+    )?;
+    check(
+        "step_length_m",
+        req.step_length_m,
+        limits.sagittal_min_m,
+        limits.sagittal_max_m,
+        "m (step_limits.sagittal_min_m..sagittal_max_m)".into(),
+    )?;
+    check("start_delay_s", req.start_delay_s, 0.0, 3600.0, "s".into())?;
+    Ok(())
+}
+
+/// Appends `steps` footholds, each placed from the one before it by the foot two before it; the
+/// last brings the feet side by side.
+fn append_steps(footholds: &mut Vec<Foothold>, req: &WalkRequest, steps: usize) {
+    for k in 0..steps {
+        let prev = footholds[footholds.len() - 1].reference;
+        let side = footholds[footholds.len() - 2].side;
+        let x = if k + 1 == steps {
+            prev[0]
+        } else {
+            prev[0] + req.step_length_m
+        };
+        footholds.push(Foothold {
+            side,
+            reference: [x, prev[1] + side.lateral_sign() * req.step_width_m],
+            fixed: None,
+        });
+    }
+}
+
+fn push_segment(
+    segments: &mut Vec<Segment>,
+    t: &mut f64,
+    kind: SegmentKind,
+    dur: f64,
+    start: Anchor,
+    end: Anchor,
+) {
+    segments.push(Segment {
+        t0: *t,
+        t1: *t + dur,
+        kind,
+        start,
+        end,
+    });
+    *t += dur;
+}
+
 fn check(field: &'static str, value: f64, lo: f64, hi: f64, unit: String) -> Result<(), PlanError> {
     if value.is_finite() && value >= lo && value <= hi {
         Ok(())
@@ -456,6 +543,75 @@ mod tests {
     fn plan(steps: usize, length: f64) -> FootstepPlan {
         let p = WalkingParams::paper();
         FootstepPlan::new(&request(steps, length), &p.timing, &p.step_limits).expect("plan")
+    }
+
+    #[test]
+    fn a_walk_continued_after_a_step_keeps_everything_up_to_it_and_goes_on_without_a_pause() {
+        let p = WalkingParams::paper();
+        let walk = plan(10, 0.1);
+        let stop = request(2, 0.0);
+        let k = 4;
+        let c = walk
+            .continued_after(k, &stop, &p.timing, &p.step_limits)
+            .expect("continued");
+        // Footholds up to k, and the timeline up to k's landing, are the original ones.
+        assert_eq!(&c.footholds()[..=k], &walk.footholds()[..=k]);
+        let landed = walk.touchdown_time(k).expect("k is a step");
+        let kept = walk.segments().iter().filter(|s| s.t1 <= landed).count();
+        assert_eq!(&c.segments()[..kept], &walk.segments()[..kept]);
+        assert_eq!(c.touchdown_time(k), Some(landed));
+        // Two new steps, alternating feet, in place from k: the second beside the first.
+        assert_eq!(c.footholds().len(), k + 3);
+        let f = c.footholds();
+        for j in k + 1..f.len() {
+            assert_eq!(f[j].side, f[j - 2].side);
+            assert_relative_eq!(f[j].reference[0], f[k].reference[0]);
+            assert_relative_eq!((f[j].reference[1] - f[j - 1].reference[1]).abs(), 0.22);
+        }
+        // The next single support follows k's double support at once.
+        let step = p.timing.single_support_s + p.timing.double_support_s;
+        assert_relative_eq!(c.touchdown_time(k + 1).expect("step"), landed + step);
+        assert_relative_eq!(c.touchdown_time(k + 2).expect("step"), landed + 2.0 * step);
+        assert_relative_eq!(c.end_time(), landed + 3.0 * step);
+        // Up to the next landing the reference ZMP is the original one (onto k, then on it),
+        // and so continuous where the new steps begin; then it stays in place.
+        for t in [
+            landed - 0.01,
+            landed,
+            landed + 0.05,
+            landed + 0.1,
+            landed + 0.5,
+        ] {
+            assert_relative_eq!(
+                c.zmp_ref(t, Axis::X),
+                walk.zmp_ref(t, Axis::X),
+                epsilon = 1e-9
+            );
+        }
+        assert_relative_eq!(c.zmp_ref(landed + 1.5, Axis::X), f[k].reference[0]);
+        assert!(walk.zmp_ref(landed + 1.5, Axis::X) > f[k].reference[0] + 0.05);
+    }
+
+    #[test]
+    fn a_walk_continues_only_after_a_step_and_only_with_a_valid_request() {
+        let p = WalkingParams::paper();
+        let walk = plan(4, 0.1);
+        for k in [0, 1, 6, 60] {
+            let e = walk
+                .continued_after(k, &request(2, 0.0), &p.timing, &p.step_limits)
+                .expect_err("not a step");
+            assert_eq!(e, PlanError::NotAStep { foothold: k });
+        }
+        let e = walk
+            .continued_after(3, &request(2, 0.9), &p.timing, &p.step_limits)
+            .expect_err("too long");
+        assert!(e.to_string().contains("walk.step_length_m"), "{e}");
+        // A request of no steps still closes the walk with one step beside the last.
+        let c = walk
+            .continued_after(3, &request(0, 0.0), &p.timing, &p.step_limits)
+            .expect("continued");
+        assert_eq!(c.footholds().len(), 5);
+        assert_relative_eq!(c.footholds()[4].reference[0], c.footholds()[3].reference[0]);
     }
 
     #[test]

@@ -376,6 +376,34 @@ impl PatternGenerator {
         [last(Side::Left), last(Side::Right)]
     }
 
+    /// Replaces the steps after the one under way at `t` by `request`'s (in double support, after
+    /// the one about to start): the swinging foot lands where it is going, then the new steps
+    /// follow without a pause ([`FootstepPlan::continued_after`]), on the same time axis. This is
+    /// how a walk is stopped early or changed while it goes on. Returns the foothold after which
+    /// the new steps begin, or `None`, with nothing changed, when no step is left to continue after
+    /// (the last one has landed: start the new walk when this one ends).
+    ///
+    /// # Errors
+    /// [`PatternError::Plan`] for an invalid request; the walk is then unchanged.
+    pub fn continue_with(
+        &mut self,
+        t: f64,
+        request: &WalkRequest,
+    ) -> Result<Option<usize>, PatternError> {
+        let k = self.plan.next_touchdown(t);
+        if k >= self.plan.footholds().len() {
+            return Ok(None);
+        }
+        let p = &self.params;
+        self.plan = self
+            .plan
+            .continued_after(k, request, &p.timing, &p.step_limits)?;
+        // The new footholds start from their references; the MPC moves them from the next tick.
+        self.df.truncate(k + 1);
+        self.df.resize(self.plan.footholds().len(), [0.0; 2]);
+        Ok(Some(k))
+    }
+
     /// Whether the walk is over at `t`: its last step has landed and the feet stand side by side.
     pub fn walk_ended(&self, t: f64) -> bool {
         t >= self.plan.end_time()

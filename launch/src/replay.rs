@@ -207,13 +207,20 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let params = walking_params(log)?;
     let estimates = read_topic(log, &topics::STATE_ESTIMATE)?;
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
-    // pattern-gen announces its walk on its first tick and at once when it takes a request; a
-    // request taken on the first tick replaces a standing walk.
+    // pattern-gen announces its walk on its first tick and at once when it takes a request (in
+    // the tick its plans first name it); a request taken on the first tick replaces a standing
+    // walk.
     let walk_at = |tick: u64| {
         walks
             .iter()
             .rev()
             .find(|w| w.msg.header.tick == tick)
+            .map(|w| w.msg)
+    };
+    let announced = |tick: u64, id: u64| {
+        walks
+            .iter()
+            .find(|w| w.msg.header.tick == tick && w.msg.id == id)
             .map(|w| w.msg)
     };
     let first = plans.first().map_or(0, |p| p.msg.header.tick);
@@ -231,22 +238,22 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     };
     let mut cmp = Compare::new("pattern-gen");
     let mut node = new_node(plans.first().map_or(0, |p| p.msg.walk_tick))?;
-    let mut walk_tick = 0;
     let mut ei = 0;
     for p in &plans {
         let p = &p.msg;
         if p.header.seq == 1 && cmp.report.compared > 0 {
             cmp.report.restarts += 1;
             node = new_node(p.walk_tick)?;
-            walk_tick = 0;
         }
-        if p.walk_tick != walk_tick {
-            walk_tick = p.walk_tick;
-            let m = walk_at(walk_tick).ok_or_else(|| {
-                ReplayError::Missing(format!("no walk announced at tick {walk_tick}"))
+        if p.walk_id != node.walk_id() {
+            let m = announced(p.header.tick, p.walk_id).ok_or_else(|| {
+                ReplayError::Missing(format!(
+                    "walk {} not announced at tick {}",
+                    p.walk_id, p.header.tick
+                ))
             })?;
             // A refusal shows as mismatching plans.
-            let _ = node.on_walk_request(&m, walk_tick);
+            let _ = node.on_walk_request(&m, p.header.tick);
         }
         if p.estimate_seq != 0 {
             // Estimates come in order: look from the last one used, and from the start only if

@@ -181,9 +181,10 @@ fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
     );
 }
 
-/// A walk requested on `plan/walk` while pattern-gen stands, and a second one while it walks
-/// (taken when the first ends, from its last footholds): the replay re-creates each walk at the
-/// tick the generator took it (its plans name it), and reproduces every plan bit for bit.
+/// A walk requested on `plan/walk` while pattern-gen stands, a second one while it walks (taken
+/// after the step under way), and a third in the second's last weight shift (taken when it ends,
+/// from its last footholds): the replay re-creates each walk at the tick the generator took it
+/// (its announcements name it), and reproduces every plan bit for bit.
 #[test]
 fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     use capstep_common::Side;
@@ -203,6 +204,10 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         ..standing
     };
     let second = WalkRequest { steps: 2, ..walk };
+    let third = WalkRequest {
+        step_length_m: 0.05,
+        ..second
+    };
     let write = |with_announcement: bool| -> Vec<u8> {
         let mut node = PatternGenNode::new(&standing).expect("node");
         let mut log =
@@ -236,8 +241,19 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
                 }
             }
             if tick == 2100 {
-                // While walking: the second walk waits for the first's end.
+                // While walking: the second walk takes over after the first step.
                 let request = walk_message(2, &second);
+                assert_eq!(
+                    node.on_walk_request(&request, tick),
+                    Ok(WalkRequestOutcome::Continued { after_foothold: 2 })
+                );
+                if with_announcement {
+                    put_walk(&mut log, tick, 2, &second);
+                }
+            }
+            if tick == 4700 {
+                // In its last weight shift: the third walk waits for the second's end.
+                let request = walk_message(3, &third);
                 assert_eq!(
                     node.on_walk_request(&request, tick),
                     Ok(WalkRequestOutcome::Pending)
@@ -267,7 +283,7 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     assert_eq!(
         walk_ticks.len(),
         3,
-        "standing, the first walk, the second: {walk_ticks:?}"
+        "standing, the first walk continued by the second, the third: {walk_ticks:?}"
     );
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact() && r.compared == 2000, "{r:?}");

@@ -93,7 +93,14 @@ pub enum WalkRequestOutcome {
     Known,
     /// Taken: the new walk starts now.
     Started,
-    /// Held until the walk being planned ends (a newer request replaces it).
+    /// Taken while walking: its steps follow the one under way, which lands on foothold
+    /// `after_foothold` as planned.
+    Continued {
+        /// The foothold after which the new steps begin.
+        after_foothold: usize,
+    },
+    /// Held until the walk being planned ends (a newer request replaces it): it came in the last
+    /// weight shift, with no step left to continue after.
     Pending,
 }
 
@@ -151,8 +158,11 @@ impl PatternGenNode {
     /// A walk request arrived on `plan/walk` at tick `tick`. A generator whose walk has ended (or
     /// that stands: a walk of no steps) takes it at once: the new walk starts from the footholds
     /// the feet stand on, so its plans continue the standing ones, and its time (and start delay)
-    /// counts from the next tick. While walking, the request waits for the walk's end (the newest
-    /// one waiting is taken). The walk planned or pending is not a new request.
+    /// counts from the next tick. While walking, the request takes over after the step under way
+    /// ([`PatternGenerator::continue_with`]): that foot lands where it is going and the new steps
+    /// follow without a pause, so a walk can be stopped early (one step, of length 0) or changed.
+    /// In the walk's last weight shift, with no step left, it waits for the walk's end (the
+    /// newest one waiting is taken). The walk planned or pending is not a new request.
     ///
     /// # Errors
     /// [`WalkRequestError`]: the request is invalid (checked on arrival, also while it would wait).
@@ -177,10 +187,19 @@ impl PatternGenNode {
             .map_err(|e| invalid(e.into()))?;
         self.pending = Some((m.id, walk));
         if self.start_next(tick).map_err(invalid)? {
-            Ok(WalkRequestOutcome::Started)
-        } else {
-            Ok(WalkRequestOutcome::Pending)
+            return Ok(WalkRequestOutcome::Started);
         }
+        let Some(after_foothold) = self
+            .pg
+            .continue_with(self.time(tick), &walk)
+            .map_err(invalid)?
+        else {
+            return Ok(WalkRequestOutcome::Pending);
+        };
+        self.pending = None;
+        self.walk = walk;
+        self.walk_id = m.id;
+        Ok(WalkRequestOutcome::Continued { after_foothold })
     }
 
     /// Starts the pending walk at `tick` if the current one has ended.
@@ -244,6 +263,7 @@ impl PatternGenNode {
         m.support_offset = self.support.offset();
         m.estimate_seq = self.estimate_seq;
         m.walk_tick = self.walk_tick;
+        m.walk_id = self.walk_id;
         m.foothold_shift = self.pg.variation(out.next_foothold);
         Ok(m)
     }
@@ -306,7 +326,9 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
             match node.on_walk_request(&m, tick) {
                 Ok(WalkRequestOutcome::Known | WalkRequestOutcome::Pending) => {}
                 // Announced at once: the tick a replay re-creates the walk at.
-                Ok(WalkRequestOutcome::Started) => announced = None,
+                Ok(WalkRequestOutcome::Started | WalkRequestOutcome::Continued { .. }) => {
+                    announced = None;
+                }
                 Err(err) => {
                     refused += 1;
                     if refused.is_power_of_two() {
@@ -476,7 +498,8 @@ mod tests {
     }
 
     #[test]
-    fn a_request_starts_a_walk_at_once_when_standing_and_after_the_walk_while_walking() {
+    fn a_request_starts_a_walk_when_standing_takes_over_after_the_step_under_way_and_waits_in_the_last_shift()
+     {
         // Planning from its own plans with no CP feedback (no estimates here), the generator keeps
         // the reference footholds, so where each walk leaves the feet is known.
         let params = WalkingParams::with_overrides_str(
@@ -495,7 +518,7 @@ mod tests {
             Ok(WalkRequestOutcome::Known)
         );
         let walk = WalkRequest {
-            steps: 4,
+            steps: 8,
             step_length_m: 0.1,
             start_delay_s: 0.5,
             ..standing()
@@ -523,32 +546,50 @@ mod tests {
             .collect();
         assert!(lift(&plans) > 100, "standing through the start delay");
         assert_eq!(lift(&plans), lift(&reference));
-        // Walking, a request waits for the walk's end; a bad one is refused at once.
+        // From here a robot that follows its plans exactly: each estimate is the last plan's state.
+        let stop = WalkRequest {
+            steps: 1,
+            step_length_m: 0.0,
+            ..walk
+        };
         let next = WalkRequest {
             steps: 2,
             start_delay_s: 0.2,
             ..walk
         };
-        assert_eq!(
-            node.on_walk_request(&walk_message(2, &next), 4500),
-            Ok(WalkRequestOutcome::Pending)
-        );
-        assert_eq!(
-            node.on_walk_request(&walk_message(2, &next), 4600),
-            Ok(WalkRequestOutcome::Known)
-        );
         let bad = WalkRequest {
             step_width_m: -1.0,
             ..walk
         };
-        assert!(matches!(
-            node.on_walk_request(&walk_message(3, &bad), 4600),
-            Err(WalkRequestError::Invalid { id: 3, .. })
-        ));
-        assert_eq!(node.walk_id(), 1);
-        // A robot that follows its plans exactly: each estimate is the last plan's state.
         let mut plans: Vec<PatternPlan> = Vec::new();
-        for k in 0..1200 {
+        for k in 0..2000 {
+            let tick = 4500 + 5 * k;
+            if tick == 4500 {
+                // 3.0 s into the walk the left foot swings to foothold 4 (x = 0.3): the stop
+                // lets it land there and closes with the right foot beside it.
+                assert_eq!(
+                    node.on_walk_request(&walk_message(2, &stop), tick),
+                    Ok(WalkRequestOutcome::Continued { after_foothold: 4 })
+                );
+                assert_eq!((node.walk(), node.walk_id()), (&stop, 2));
+            }
+            if tick == 6300 {
+                // 4.8 s: the closing step has landed, the weight shifts to between the feet;
+                // the next walk waits for the end (5.2 s), and a bad one is refused at once.
+                assert_eq!(
+                    node.on_walk_request(&walk_message(3, &next), tick),
+                    Ok(WalkRequestOutcome::Pending)
+                );
+                assert_eq!(
+                    node.on_walk_request(&walk_message(3, &next), tick + 100),
+                    Ok(WalkRequestOutcome::Known)
+                );
+                assert!(matches!(
+                    node.on_walk_request(&walk_message(4, &bad), tick),
+                    Err(WalkRequestError::Invalid { id: 4, .. })
+                ));
+                assert_eq!(node.walk_id(), 2);
+            }
             if let Some(p) = plans.last() {
                 let mut e = StateEstimate {
                     com_pos: [p.state0[0][0], p.state0[1][0], 0.77],
@@ -560,25 +601,33 @@ mod tests {
                 e.header.seq = k;
                 node.on_estimate(&e);
             }
-            plans.push(node.step(4500 + 5 * k).expect("plan"));
+            plans.push(node.step(tick).expect("plan"));
         }
+        let feet_x = |p: &PatternPlan| [p.feet[0][0], p.feet[1][0]];
+        // The feet never jump: at most a swing's few millimetres from one plan to the next.
+        for w in plans.windows(2) {
+            for side in 0..2 {
+                let d = (w[1].feet[side][0] - w[0].feet[side][0]).abs();
+                assert!(d < 0.01, "{:?} -> {:?}", w[0].feet, w[1].feet);
+            }
+        }
+        // The stopped walk stands at x = 0.3 (eight steps would have gone to 0.7), on the same
+        // time axis, before the next walk starts from there and ends 0.1 m further.
         let switch = plans
             .iter()
             .position(|p| p.walk_tick != 1500)
             .expect("the pending walk started");
-        assert_eq!(node.walk_id(), 2);
-        // The first walk ended standing on its last footholds (four steps of 0.1 m: x = 0.3),
-        // and the second starts there and ends 0.1 m further.
-        let feet_x = |p: &PatternPlan| [p.feet[0][0], p.feet[1][0]];
+        assert_eq!(plans[switch].walk_tick, 6700, "at the stopped walk's end");
+        assert_eq!(node.walk_id(), 3);
         let before = &plans[switch - 1];
         assert_eq!(before.contact, [true, true]);
         for x in feet_x(before) {
             assert!((x - 0.3).abs() < 1e-3, "{:?}", before.feet);
         }
-        assert_eq!(
-            feet_x(&plans[switch]),
-            feet_x(before),
-            "no jump at the switch"
+        assert!(
+            plans[..switch]
+                .iter()
+                .all(|p| feet_x(p).iter().all(|x| *x < 0.3 + 1e-3))
         );
         for x in feet_x(plans.last().expect("plans")) {
             assert!((x - 0.4).abs() < 1e-3, "{:?}", plans.last().map(|p| p.feet));
