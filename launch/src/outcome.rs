@@ -29,6 +29,9 @@ pub struct EstimatorAccuracy {
     pub contact_mismatch_ticks: u64,
 }
 
+/// How far a sole rises after leaving its load for that to count as a step [m].
+const STEP_RISE_M: f64 = 0.01;
+
 /// The accumulator.
 #[derive(Debug, Clone)]
 pub struct Outcome {
@@ -36,10 +39,13 @@ pub struct Outcome {
     omega: f64,
     /// Simulated time of the first fall [s].
     pub fell_at_s: Option<f64>,
-    /// Lift-offs of either foot (a sole's load falling below 2 % of m g after it carried 20 %,
-    /// hysteresis against the chatter of a landing).
+    /// Steps of either foot: a sole's load falls below 2 % of m g after it carried 20 %
+    /// (hysteresis against the chatter of a landing), and the sole then rises 1 cm above where
+    /// it left its load (a foot that bounces as it lands is not a step).
     pub steps_taken: u64,
     loaded: [bool; 2],
+    /// Height of each sole when it last left its load, until it has risen as a step [m].
+    unloaded_at: [Option<f64>; 2],
     /// Highest sole height of the right and left foot [m].
     pub max_sole_height_m: [f64; 2],
     /// Largest horizontal distance of the true capture point from the soles' mid-point before a
@@ -61,6 +67,7 @@ impl Outcome {
             fell_at_s: None,
             steps_taken: 0,
             loaded: [false; 2],
+            unloaded_at: [None; 2],
             max_sole_height_m: [0.0; 2],
             max_cp_offset_m: 0.0,
             n: 0,
@@ -82,11 +89,17 @@ impl Outcome {
             self.max_sole_height_m[k] =
                 self.max_sole_height_m[k].max(truth.sole_position[3 * k + 2]);
             let load = truth.sole_force[3 * k + 2] / self.weight_n;
+            let height = truth.sole_position[3 * k + 2];
             if self.loaded[k] && load < 0.02 {
-                self.steps_taken += 1;
                 self.loaded[k] = false;
+                self.unloaded_at[k] = Some(height);
             } else if !self.loaded[k] && load > 0.2 {
                 self.loaded[k] = true;
+                self.unloaded_at[k] = None;
+            }
+            if self.unloaded_at[k].is_some_and(|h| height > h + STEP_RISE_M) {
+                self.steps_taken += 1;
+                self.unloaded_at[k] = None;
             }
         }
         if self.fell_at_s.is_none() {

@@ -17,11 +17,11 @@ use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
 use capstep_msg::topics::{
-    CAN_FRAMES, CAN_STATUS, IK_JOINTS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS,
-    SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
+    CAN_FRAMES, CAN_STATUS, IK_JOINTS, PLAN_PATTERN, PLAN_WALK, SENSORS_FT, SENSORS_IMU,
+    SENSORS_JOINTS, SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
 };
 use capstep_msg::{Header, ServoCommand, Stamped};
-use capstep_pattern_gen::PatternGenNode;
+use capstep_pattern_gen::{PatternGenNode, walk_message};
 use capstep_record::{Channel, McapLog};
 use capstep_robot::RobotModel;
 use capstep_servo::ServoNode;
@@ -69,6 +69,9 @@ pub enum SimRunError {
     /// The whole-body IK.
     #[error("wbik: {0}")]
     Wbik(#[from] capstep_wbik::WbikError),
+    /// pattern-gen refused one of the scenario's walk requests.
+    #[error("pattern-gen: {0}")]
+    WalkRequest(#[from] capstep_pattern_gen::WalkRequestError),
     /// Writing the outputs.
     #[error("{path}: {message}")]
     Output {
@@ -217,6 +220,7 @@ struct Channels {
     estimate: Channel,
     plan: Channel,
     targets: Channel,
+    walk: Channel,
 }
 
 /// The walking controller of a scenario, run in lockstep: the pattern generator every 5 ms, the
@@ -360,11 +364,13 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         estimate: add("estimate", log.add_topic(&STATE_ESTIMATE))?,
         plan: add("plan", log.add_topic(&PLAN_PATTERN))?,
         targets: add("targets", log.add_topic(&IK_JOINTS))?,
+        walk: add("walk", log.add_topic(&PLAN_WALK))?,
     };
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
-    let mut seq = [0u64; 10];
+    let mut seq = [0u64; 11];
+    let mut requests = scenario.walk_requests.iter().enumerate().peekable();
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let mut timing: [Vec<f64>; 4] = Default::default();
@@ -454,12 +460,38 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         outcome.add_estimate(&estimate, &truth);
         let mut plan_msg = None;
         let mut targets_msg = None;
+        let mut walk_msgs = Vec::new();
         if let Drive::Controller(c) = &mut driver {
             if tick % c.pattern.period_ticks() == 0 {
+                // pattern-gen's announcement of its walk at its first tick, then the scenario's
+                // requests as they fall due, as an operator sends them (each is also what
+                // pattern-gen announces when it takes it, so the log replays).
+                if tick == 0 {
+                    let m = walk_message(c.pattern.walk_id(), c.pattern.walk());
+                    walk_msgs.push(stamp(m, tick, &mut seq[10], options.lockstep));
+                }
+                while let Some((k, r)) =
+                    requests.next_if(|(_, r)| (r.at_s * 1000.0).round() as u64 <= tick)
+                {
+                    let m = stamp(
+                        walk_message(k as u64 + 1, &r.walk),
+                        tick,
+                        &mut seq[10],
+                        options.lockstep,
+                    );
+                    c.pattern.on_walk_request(&m, tick)?;
+                    walk_msgs.push(m);
+                }
                 c.pattern.on_estimate(&estimate);
+                let walk_before = c.pattern.walk_id();
                 let p0 = Instant::now();
                 let plan = c.pattern.step(tick);
                 timing[1].push(p0.elapsed().as_secs_f64() * 1e6);
+                // A waiting request the step started is announced, as the process does.
+                if c.pattern.walk_id() != walk_before {
+                    let m = walk_message(c.pattern.walk_id(), c.pattern.walk());
+                    walk_msgs.push(stamp(m, tick, &mut seq[10], options.lockstep));
+                }
                 if let Ok(p) = plan {
                     let p = stamp(p, tick, &mut seq[8], options.lockstep);
                     c.wbik.on_plan(&p);
@@ -512,6 +544,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             )?;
             log.write(ch.truth, &truth, at)?;
             log.write(ch.estimate, &estimate, at)?;
+            for m in &walk_msgs {
+                log.write(ch.walk, m, at)?;
+            }
             if let Some(p) = &plan_msg {
                 log.write(ch.plan, p, at)?;
             }

@@ -25,8 +25,9 @@ pub fn load_scenario(name: &str) -> Scenario {
 
 /// Checks that the ground truth of a run carries the scenario's `pushes` in order, each starting
 /// at or after its `start_s` (within a step: a phase-triggered push waits for its phase) with its
-/// force, and, where it waits for a single-support phase, while a foot is up: one sole carries load,
-/// the other less than a tenth of the weight `weight_n`.
+/// force, and one that waits for a single-support phase as that phase holds: within its first
+/// 50 ms (a landing's chatter about the simulator's 10 % threshold can start it a few
+/// milliseconds early), only the support sole carries more than a tenth of the weight `weight_n`.
 pub fn assert_pushes_as_scheduled<'a>(
     truth: impl IntoIterator<Item = &'a SimTruth>,
     pushes: &[Push],
@@ -47,13 +48,16 @@ pub fn assert_pushes_as_scheduled<'a>(
             m.time
         );
         assert_eq!(m.push_force, p.force_n, "at {} s", m.time);
-        if matches!(p.phase, Some(Phase::LeftSupport | Phase::RightSupport)) {
-            let loaded = [m.sole_force[2], m.sole_force[5]].map(|f| f > 0.1 * weight_n);
-            assert_ne!(
-                loaded[0], loaded[1],
-                "one foot up at {}: {:?}",
-                m.time, m.sole_force
-            );
-        }
+        // Loaded soles, right then left (the truth's order).
+        let want = match p.phase {
+            Some(Phase::RightSupport) => [true, false],
+            Some(Phase::LeftSupport) => [false, true],
+            _ => continue,
+        };
+        let held = truth
+            .iter()
+            .filter(|t| t.time >= m.time && t.time < m.time + 0.05)
+            .any(|t| [t.sole_force[2], t.sole_force[5]].map(|f| f > 0.1 * weight_n) == want);
+        assert!(held, "{:?} held after the push at {} s", p.phase, m.time);
     }
 }

@@ -426,6 +426,51 @@ fn the_whole_stack_walks_ten_steps_forward() {
 }
 
 #[test]
+fn a_walk_stopped_by_a_request_stands_where_the_step_under_way_landed() {
+    let scenario = SimScenario::load(&scenario_file("walk-stop.toml")).expect("scenario");
+    assert_eq!(scenario.walk_requests.len(), 1);
+    let (run, log) = run(&scenario, "walk-stop");
+    let s = &run.summary;
+    assert!(!s.fell, "{s:?}");
+    // Two steps ahead (0.15 m, then 0.30 m, swinging when the request came) and the closing
+    // step: not the ten asked for at first.
+    assert!(
+        (3..=4).contains(&s.steps_taken),
+        "{} lift-offs",
+        s.steps_taken
+    );
+    let end = read_topic(&log, &SIM_TRUTH)
+        .expect("truth")
+        .last()
+        .expect("truth")
+        .msg;
+    for x in [end.sole_position[0], end.sole_position[3]] {
+        assert!(
+            (0.25..0.35).contains(&x),
+            "feet end at {:?}",
+            end.sole_position
+        );
+    }
+    let mid = 0.5 * (end.sole_position[0] + end.sole_position[3]);
+    assert!(
+        (end.com[0] - mid).abs() < 0.05,
+        "CoM {:?} feet {mid}",
+        end.com
+    );
+    // The request is in the log, the plans name it from the tick it was taken, and
+    // pattern-gen re-run on the log takes it there again: every plan bit for bit.
+    let plans = read_topic(&log, &PLAN_PATTERN).expect("plans");
+    let taken = plans
+        .iter()
+        .find(|p| p.msg.walk_id == 1)
+        .expect("walk 1 planned");
+    assert_eq!(taken.msg.header.tick, 3000);
+    assert!(plans.iter().all(|p| p.msg.walk_tick == 0), "one time axis");
+    let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
+    assert!(r.bit_exact() && r.compared == plans.len(), "{r:?}");
+}
+
+#[test]
 fn the_paper_pushes_are_recovered_with_footstep_adjustment_and_not_without() {
     let push = SimScenario::load(&scenario_file("paper-push.toml")).expect("scenario");
     let (with, log) = run(&push, "paper-push");

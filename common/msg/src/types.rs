@@ -133,6 +133,37 @@ message! {
     }
 }
 
+/// Walk `w` as request (or announcement) number `id`.
+pub fn walk_message(id: u64, w: &capstep_common::footstep::WalkRequest) -> WalkCommand {
+    WalkCommand {
+        id,
+        steps: w.steps as u32,
+        first_swing: match w.first_swing {
+            capstep_common::Side::Left => 0,
+            capstep_common::Side::Right => 1,
+        },
+        step_length: w.step_length_m,
+        step_width: w.step_width_m,
+        start_delay: w.start_delay_s,
+        ..WalkCommand::default()
+    }
+}
+
+/// The walk a message announces.
+pub fn walk_request(m: &WalkCommand) -> capstep_common::footstep::WalkRequest {
+    capstep_common::footstep::WalkRequest {
+        steps: m.steps as usize,
+        step_length_m: m.step_length,
+        step_width_m: m.step_width,
+        first_swing: if m.first_swing == 0 {
+            capstep_common::Side::Left
+        } else {
+            capstep_common::Side::Right
+        },
+        start_delay_s: m.start_delay,
+    }
+}
+
 message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical

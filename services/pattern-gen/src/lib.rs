@@ -17,6 +17,7 @@ use capstep_common::swing::FootState;
 use capstep_common::{Axis, Side};
 use capstep_msg::topics;
 use capstep_msg::{MAX_PLAN_INTERVALS, PatternPlan, StateEstimate, WalkCommand};
+pub use capstep_msg::{walk_message, walk_request};
 
 /// Ticks of logical execution time: a plan from tick k is used from tick k + 5.
 pub const LET_TICKS: u64 = 5;
@@ -266,37 +267,6 @@ impl PatternGenNode {
         m.walk_id = self.walk_id;
         m.foothold_shift = self.pg.variation(out.next_foothold);
         Ok(m)
-    }
-}
-
-/// Walk `w` as request (or announcement) number `id`.
-pub fn walk_message(id: u64, w: &WalkRequest) -> WalkCommand {
-    WalkCommand {
-        id,
-        steps: w.steps as u32,
-        first_swing: match w.first_swing {
-            Side::Left => 0,
-            Side::Right => 1,
-        },
-        step_length: w.step_length_m,
-        step_width: w.step_width_m,
-        start_delay: w.start_delay_s,
-        ..WalkCommand::default()
-    }
-}
-
-/// The walk a message announces.
-pub fn walk_request(m: &WalkCommand) -> WalkRequest {
-    WalkRequest {
-        steps: m.steps as usize,
-        step_length_m: m.step_length,
-        step_width_m: m.step_width,
-        first_swing: if m.first_swing == 0 {
-            Side::Left
-        } else {
-            Side::Right
-        },
-        start_delay_s: m.start_delay,
     }
 }
 

@@ -361,6 +361,8 @@ struct SimScenarioFile {
     #[serde(default)]
     walk: Option<capstep_common::footstep::WalkRequest>,
     #[serde(default)]
+    walk_request: Vec<TimedWalkRequest>,
+    #[serde(default)]
     params: toml::Table,
     #[serde(default)]
     sim: toml::Table,
@@ -370,6 +372,17 @@ struct SimScenarioFile {
     debris: Vec<Debris>,
     #[serde(default)]
     faults: Faults,
+}
+
+/// A walk request sent to pattern-gen on `plan/walk` while the scenario runs, as an operator
+/// would: `[[walk_request]]` with `at_s` and a `walk` table of the same shape as `[walk]`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimedWalkRequest {
+    /// Simulated time at which it is sent [s].
+    pub at_s: f64,
+    /// The walk asked for.
+    pub walk: capstep_common::footstep::WalkRequest,
 }
 
 /// What drives the joints in a scenario.
@@ -402,6 +415,9 @@ pub struct SimScenario {
     pub events: WorldEvents,
     /// Injected faults.
     pub faults: Faults,
+    /// Walk requests sent during the run, in time order (walking scenarios only); each is sent
+    /// with its number in this list plus one as its `id`.
+    pub walk_requests: Vec<TimedWalkRequest>,
     /// The file's text (recorded in the log's metadata).
     pub text: String,
 }
@@ -462,6 +478,36 @@ impl SimScenario {
                 });
             }
         };
+        let invalid = |key: String, message: String| ScenarioError::Invalid {
+            file: file.to_string(),
+            key,
+            message,
+        };
+        if !raw.walk_request.is_empty() && !matches!(driver, Driver::Walk(_)) {
+            return Err(invalid(
+                "walk_request".into(),
+                "walk requests need the walking controller ([walk])".into(),
+            ));
+        }
+        let mut previous = 0.0;
+        for (k, r) in raw.walk_request.iter().enumerate() {
+            if !(r.at_s.is_finite() && r.at_s >= previous && r.at_s <= raw.duration_s) {
+                return Err(invalid(
+                    format!("walk_request[{k}].at_s"),
+                    format!(
+                        "{}: allowed range is [{previous}, {}] s (in time order, within the run)",
+                        r.at_s, raw.duration_s
+                    ),
+                ));
+            }
+            previous = r.at_s;
+            capstep_common::footstep::FootstepPlan::new(
+                &r.walk,
+                &walking.timing,
+                &walking.step_limits,
+            )
+            .map_err(|e| invalid(format!("walk_request[{k}]"), e.to_string()))?;
+        }
         let params = SimParams::with_overrides(&raw.sim).map_err(err)?;
         let events = WorldEvents {
             pushes: raw.push,
@@ -478,6 +524,7 @@ impl SimScenario {
             params,
             events,
             faults: raw.faults,
+            walk_requests: raw.walk_request,
             text: text.to_string(),
         })
     }
@@ -520,6 +567,57 @@ impl Wire {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const WALKING: &str = r#"
+name = "w"
+description = "d"
+duration_s = 5.0
+[initial]
+com_height_m = 0.77
+half_width_m = 0.11
+[walk]
+steps = 4
+step_length_m = 0.1
+step_width_m = 0.22
+first_swing = "left"
+start_delay_s = 1.0
+"#;
+
+    fn request(at_s: f64, steps: u32, length: f64) -> String {
+        format!(
+            "[[walk_request]]\nat_s = {at_s:?}\nwalk = {{ steps = {steps}, step_length_m = {length:?}, \
+             step_width_m = 0.22, first_swing = \"left\", start_delay_s = 0.0 }}\n"
+        )
+    }
+
+    #[test]
+    fn walk_requests_are_checked_and_kept_in_order() {
+        let text = format!("{WALKING}{}{}", request(2.0, 1, 0.0), request(3.0, 2, 0.05));
+        let s = SimScenario::parse(&text, "w.toml").expect("valid");
+        assert_eq!(s.walk_requests.len(), 2);
+        assert_eq!(
+            (s.walk_requests[1].at_s, s.walk_requests[1].walk.steps),
+            (3.0, 2)
+        );
+        for (bad, key) in [
+            (
+                format!("{}{}", request(3.0, 1, 0.0), request(2.0, 1, 0.0)),
+                "walk_request[1].at_s",
+            ),
+            (request(6.0, 1, 0.0), "walk_request[0].at_s"),
+            (request(2.0, 1, 0.9), "walk_request[0]"),
+        ] {
+            let e = SimScenario::parse(&format!("{WALKING}{bad}"), "w.toml").expect_err("bad");
+            assert!(e.to_string().contains(key), "{e}");
+        }
+        let scripted = WALKING.replace(
+            "[walk]\nsteps = 4\nstep_length_m = 0.1\nstep_width_m = 0.22\nfirst_swing = \"left\"\nstart_delay_s = 1.0\n",
+            "[script]\nkind = \"stand\"\nstart_s = 1.0\nshift_s = 1.5\nlift_s = 0.6\nhold_s = 0.6\nstep_height_m = 0.05\n",
+        );
+        let e = SimScenario::parse(&format!("{scripted}{}", request(2.0, 1, 0.0)), "w.toml")
+            .expect_err("no walk");
+        assert!(e.to_string().contains("walk_request"), "{e}");
+    }
 
     #[test]
     fn pushes_wait_for_their_phase_and_bad_entries_are_named() {

@@ -65,6 +65,13 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
         channels.push(VirtualCan::open(bus, &c.name)?);
     }
     let mut truth = bus.publisher(&topics::SIM_TRUTH)?;
+    // The scenario's walk requests, sent as an operator would when simulated time reaches them.
+    let mut walk = if scenario.walk_requests.is_empty() {
+        None
+    } else {
+        Some(bus.publisher(&topics::PLAN_WALK)?)
+    };
+    let mut requests = scenario.walk_requests.iter().enumerate().peekable();
     let mut wire = Wire::new(scenario.faults.clone());
     let silent = scenario
         .faults
@@ -118,6 +125,12 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
                 }
             }
             truth.publish(tick, sim.truth())?;
+            if let Some(walk) = walk.as_mut() {
+                let t = sim.world().time();
+                while let Some((k, r)) = requests.next_if(|(_, r)| r.at_s <= t) {
+                    walk.publish(tick, capstep_msg::walk_message(k as u64 + 1, &r.walk))?;
+                }
+            }
         }
     }
     Ok(())
