@@ -489,14 +489,26 @@ impl SimScenario {
                 "walk requests need the walking controller ([walk])".into(),
             ));
         }
+        // After the start: pattern-gen's first plans are of the walk it was started with.
         let mut previous = 0.0;
         for (k, r) in raw.walk_request.iter().enumerate() {
-            if !(r.at_s.is_finite() && r.at_s >= previous && r.at_s <= raw.duration_s) {
+            let in_order = if k == 0 {
+                r.at_s > 0.0
+            } else {
+                r.at_s >= previous
+            };
+            if !(r.at_s.is_finite() && in_order && r.at_s <= raw.duration_s) {
+                let d = raw.duration_s;
+                let allowed = if k == 0 {
+                    format!("(0, {d}]")
+                } else {
+                    format!("[{previous}, {d}]")
+                };
                 return Err(invalid(
                     format!("walk_request[{k}].at_s"),
                     format!(
-                        "{}: allowed range is [{previous}, {}] s (in time order, within the run)",
-                        r.at_s, raw.duration_s
+                        "{}: allowed range is {allowed} s (in time order, within the run)",
+                        r.at_s
                     ),
                 ));
             }
@@ -605,6 +617,7 @@ start_delay_s = 1.0
                 "walk_request[1].at_s",
             ),
             (request(6.0, 1, 0.0), "walk_request[0].at_s"),
+            (request(0.0, 1, 0.0), "allowed range is (0, 5] s"),
             (request(2.0, 1, 0.9), "walk_request[0]"),
         ] {
             let e = SimScenario::parse(&format!("{WALKING}{bad}"), "w.toml").expect_err("bad");
