@@ -186,21 +186,29 @@ impl PatternGenNode {
         let p = &self.params;
         FootstepPlan::from_stance(&walk, &p.timing, &p.step_limits, self.pg.final_stance())
             .map_err(|e| invalid(e.into()))?;
-        self.pending = Some((m.id, walk));
-        if self.start_next(tick).map_err(invalid)? {
-            return Ok(WalkRequestOutcome::Started);
+        // A request refused below leaves the one waiting before it waiting.
+        let previous = self.pending.replace((m.id, walk));
+        match self.start_next(tick) {
+            Ok(true) => return Ok(WalkRequestOutcome::Started),
+            Ok(false) => {}
+            Err(e) => {
+                self.pending = previous;
+                return Err(invalid(e));
+            }
         }
-        let Some(after_foothold) = self
-            .pg
-            .continue_with(self.time(tick), &walk)
-            .map_err(invalid)?
-        else {
-            return Ok(WalkRequestOutcome::Pending);
-        };
-        self.pending = None;
-        self.walk = walk;
-        self.walk_id = m.id;
-        Ok(WalkRequestOutcome::Continued { after_foothold })
+        match self.pg.continue_with(self.time(tick), &walk) {
+            Ok(None) => Ok(WalkRequestOutcome::Pending),
+            Ok(Some(after_foothold)) => {
+                self.pending = None;
+                self.walk = walk;
+                self.walk_id = m.id;
+                Ok(WalkRequestOutcome::Continued { after_foothold })
+            }
+            Err(e) => {
+                self.pending = previous;
+                Err(invalid(e))
+            }
+        }
     }
 
     /// Starts the pending walk at `tick` if the current one has ended.
