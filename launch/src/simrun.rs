@@ -370,7 +370,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
     let mut seq = [0u64; 11];
-    let mut requests = scenario.walk_requests.iter().enumerate().peekable();
+    let commands = scenario.walk_commands();
+    let mut requests = commands.iter().peekable();
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let mut timing: [Vec<f64>; 4] = Default::default();
@@ -470,15 +471,10 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                     let m = walk_message(c.pattern.walk_id(), c.pattern.walk());
                     walk_msgs.push(stamp(m, tick, &mut seq[10], options.lockstep));
                 }
-                while let Some((k, r)) =
-                    requests.next_if(|(_, r)| (r.at_s * 1000.0).round() as u64 <= tick)
+                while let Some((_, m)) =
+                    requests.next_if(|(at_s, _)| (at_s * 1000.0).round() as u64 <= tick)
                 {
-                    let m = stamp(
-                        walk_message(k as u64 + 1, &r.walk),
-                        tick,
-                        &mut seq[10],
-                        options.lockstep,
-                    );
+                    let m = stamp(*m, tick, &mut seq[10], options.lockstep);
                     c.pattern.on_walk_request(&m, tick)?;
                     walk_msgs.push(m);
                 }

@@ -229,35 +229,28 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         put_walk(&mut log, 100, 0, &standing);
         for k in 0..2000u64 {
             let tick = 100 + 5 * k;
-            if tick == 1100 {
-                let mut request = walk_message(1, &walk);
+            // Standing: the first walk starts at once. Walking: the second takes over after
+            // the first step. In its last weight shift: the third waits for the second's end.
+            // Taken requests are announced at once, as the process does.
+            let schedule = [
+                (1100, &walk, WalkRequestOutcome::Started),
+                (
+                    2100,
+                    &second,
+                    WalkRequestOutcome::Continued { after_foothold: 2 },
+                ),
+                (4700, &third, WalkRequestOutcome::Pending),
+            ];
+            for (id, (at, w, outcome)) in (1u64..).zip(schedule) {
+                if tick != at {
+                    continue;
+                }
+                let mut request = walk_message(id, w);
                 request.header.tick = tick;
-                assert_eq!(
-                    node.on_walk_request(&request, tick),
-                    Ok(WalkRequestOutcome::Started)
-                );
-                if with_announcement {
-                    put_walk(&mut log, tick, 1, &walk);
+                assert_eq!(node.on_walk_request(&request, tick), Ok(outcome));
+                if with_announcement && outcome != WalkRequestOutcome::Pending {
+                    put_walk(&mut log, tick, id, w);
                 }
-            }
-            if tick == 2100 {
-                // While walking: the second walk takes over after the first step.
-                let request = walk_message(2, &second);
-                assert_eq!(
-                    node.on_walk_request(&request, tick),
-                    Ok(WalkRequestOutcome::Continued { after_foothold: 2 })
-                );
-                if with_announcement {
-                    put_walk(&mut log, tick, 2, &second);
-                }
-            }
-            if tick == 4700 {
-                // In its last weight shift: the third walk waits for the second's end.
-                let request = walk_message(3, &third);
-                assert_eq!(
-                    node.on_walk_request(&request, tick),
-                    Ok(WalkRequestOutcome::Pending)
-                );
             }
             let before = node.walk_id();
             let mut p = node.step(tick).expect("plan");

@@ -415,14 +415,24 @@ pub struct SimScenario {
     pub events: WorldEvents,
     /// Injected faults.
     pub faults: Faults,
-    /// Walk requests sent during the run, in time order (walking scenarios only); each is sent
-    /// with its number in this list plus one as its `id`.
+    /// Walk requests sent during the run, in time order (walking scenarios only); as messages,
+    /// [`SimScenario::walk_commands`].
     pub walk_requests: Vec<TimedWalkRequest>,
     /// The file's text (recorded in the log's metadata).
     pub text: String,
 }
 
 impl SimScenario {
+    /// The walk requests as the messages sent on `plan/walk`, with their times [s]: numbered
+    /// from 1 in the file's order.
+    pub fn walk_commands(&self) -> Vec<(f64, capstep_msg::WalkCommand)> {
+        self.walk_requests
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.at_s, capstep_msg::walk_message(k as u64 + 1, &r.walk)))
+            .collect()
+    }
+
     /// Reads and validates a scenario file.
     ///
     /// # Errors

@@ -71,7 +71,8 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
     } else {
         Some(bus.publisher(&topics::PLAN_WALK)?)
     };
-    let mut requests = scenario.walk_requests.iter().enumerate().peekable();
+    let commands = scenario.walk_commands();
+    let mut requests = commands.iter().peekable();
     let mut wire = Wire::new(scenario.faults.clone());
     let silent = scenario
         .faults
@@ -127,8 +128,8 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
             truth.publish(tick, sim.truth())?;
             if let Some(walk) = walk.as_mut() {
                 let t = sim.world().time();
-                while let Some((k, r)) = requests.next_if(|(_, r)| r.at_s <= t) {
-                    walk.publish(tick, capstep_msg::walk_message(k as u64 + 1, &r.walk))?;
+                while let Some((_, m)) = requests.next_if(|(at_s, _)| *at_s <= t) {
+                    walk.publish(tick, *m)?;
                 }
             }
         }
