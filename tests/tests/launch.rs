@@ -7,9 +7,17 @@ use std::process::{Command, Output};
 use capstep_msg::topics;
 use capstep_record::read_topic;
 
-/// The simulated robot's groups run in realtime with SCHED_FIFO loops: on a two-core machine two
-/// of them at once starve each other's 1 kHz loops past the drives' watchdog, so they take turns.
+/// The simulated robot's groups run in realtime with SCHED_FIFO loops: on a two-core machine
+/// another group at the same time (a mock group too) starves their 1 kHz loops past the drives'
+/// watchdog, so every test that starts a group takes its turn ([`alone`]).
 static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Holds the machine for one process group until dropped (see [`REALTIME`]).
+fn alone() -> std::sync::MutexGuard<'static, ()> {
+    REALTIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 /// Runs one of the simulated robot's shipped profiles for `seconds`, alone (see [`REALTIME`]);
 /// returns its output directory and log.
@@ -17,9 +25,7 @@ fn run_realtime_profile(
     name: &str,
     seconds: u32,
 ) -> (PathBuf, Vec<u8>, std::sync::MutexGuard<'static, ()>) {
-    let alone = REALTIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let alone = alone();
     let out = temp_dir(name.trim_end_matches(".toml"));
     let res = launch(
         &profile(name),
@@ -117,6 +123,7 @@ macro_rules! assert_contiguous {
 
 #[test]
 fn mock_all_records_every_topic_and_leaves_nothing_behind() {
+    let _alone = alone();
     let out = temp_dir("mock-all");
     let res = launch(
         &profile("mock-all.toml"),
@@ -194,6 +201,7 @@ stop_order = 1
 
 #[test]
 fn a_failed_process_stops_the_group_and_fails_the_launch() {
+    let _alone = alone();
     let dir = temp_dir("fail");
     let p = write_profile(&dir, &ONE_BAD_PROCESS.replace("RESTART", "never"));
     let res = launch(
@@ -225,6 +233,7 @@ fn a_failed_process_stops_the_group_and_fails_the_launch() {
 
 #[test]
 fn a_process_that_keeps_failing_is_restarted_then_given_up() {
+    let _alone = alone();
     let dir = temp_dir("restart");
     let p = write_profile(&dir, &ONE_BAD_PROCESS.replace("RESTART", "on-failure"));
     let res = launch(
@@ -242,6 +251,7 @@ fn a_process_that_keeps_failing_is_restarted_then_given_up() {
 
 #[test]
 fn sigterm_shuts_the_group_down_in_order() {
+    let _alone = alone();
     let dir = temp_dir("term");
     let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("launch")
@@ -373,9 +383,7 @@ fn the_real_chain_runs_as_a_process_group_and_its_latency_can_be_traced() {
 /// reproduces its outputs bit for bit.
 #[test]
 fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bit_for_bit() {
-    let _alone = REALTIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _alone = alone();
     let out = temp_dir("run-paper-push");
     let scenario =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/paper-push.toml");
