@@ -424,30 +424,58 @@ impl FootstepPlan {
     /// (eq. 17) for the piecewise-linear reference ZMP, found backwards from the final stand
     /// where xi = z. It is the xi_ref of the capture-point control law (eq. 18-19).
     pub fn cp_ref(&self, t: f64, axis: Axis, omega: f64) -> f64 {
-        let pos = |j: usize| self.footholds[j].position();
-        let z_at = |i: usize, t: f64| self.weights_in(i, t).blend(axis, pos);
+        self.cp_ref_with(t, omega, |j| self.footholds[j].position()[axis.index()])
+    }
+
+    /// How the reference capture point at `t` moves with foothold `j`: `d xi_ref(t) / d F_j`.
+    /// Eq. 17 is linear in the reference ZMP, itself a blend of the footholds with weights that
+    /// sum to one, so this is the reference capture point of a plan with foothold `j` at 1 and
+    /// every other at 0.
+    pub fn cp_ref_sensitivity(&self, t: f64, j: usize, omega: f64) -> f64 {
+        self.cp_ref_with(t, omega, |k| if k == j { 1.0 } else { 0.0 })
+    }
+
+    /// Eq. 17's bounded solution with foothold positions `pos` along one axis. A segment that
+    /// starts `CP_HORIZON_OMEGA / omega` after `t` weighs less than e^-37 (below the precision of
+    /// a double) in it, so the walk back starts there, where `xi ~ z`: the cost is bounded by
+    /// that window, not by the length of the walk.
+    fn cp_ref_with(&self, t: f64, omega: f64, pos: impl Fn(usize) -> f64) -> f64 {
+        let z_at = |i: usize, t: f64| {
+            let w = self.weights_in(i, t);
+            (0..4)
+                .filter(|&k| w.w[k] != 0.0)
+                .map(|k| w.w[k] * pos(w.idx[k]))
+                .sum::<f64>()
+        };
         let cur = self.segment_index(t);
-        let last = self.segments.len() - 1;
-        // xi at the end of segment i, walking back from the final stand.
+        let horizon = t + CP_HORIZON_OMEGA / omega;
+        let last = self
+            .segments
+            .partition_point(|s| s.t0 <= horizon)
+            .min(self.segments.len() - 1)
+            .max(cur);
+        // xi at the end of segment i, walking back from the final stand (or the window's end).
         let mut xi_end = z_at(last, self.segments[last].t0);
         for i in (cur..last).rev() {
             let s = &self.segments[i];
             let (z0, z1) = (z_at(i, s.t0), z_at(i, s.t1));
             let slope = (z1 - z0) / (s.t1 - s.t0);
-            let xi_start =
-                z0 + slope / omega + (xi_end - z1 - slope / omega) * (-omega * (s.t1 - s.t0)).exp();
             if i == cur {
                 let z = z_at(i, t);
                 return z
                     + slope / omega
                     + (xi_end - z1 - slope / omega) * (omega * (t - s.t1)).exp();
             }
-            xi_end = xi_start;
+            xi_end =
+                z0 + slope / omega + (xi_end - z1 - slope / omega) * (-omega * (s.t1 - s.t0)).exp();
         }
         // In the final stand.
         z_at(last, t)
     }
 }
+
+/// omega times the look-ahead of [`FootstepPlan::cp_ref`]: e^-37 < 1e-16.
+const CP_HORIZON_OMEGA: f64 = 37.0;
 
 fn check_request(req: &WalkRequest, limits: &StepLimitParams) -> Result<(), PlanError> {
     check(
@@ -669,6 +697,37 @@ mod tests {
         }
         let w = pl.weights_at(1.0);
         assert_relative_eq!(w.w.iter().sum::<f64>(), 1.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn cp_ref_of_a_long_walk_looks_ahead_a_bounded_window_and_is_linear_in_the_footholds() {
+        let omega = (9.81f64 / 0.77).sqrt();
+        // 400 steps: the walk back from the final stand would take 800 segments per call.
+        let long = plan(400, 0.15);
+        let short = plan(20, 0.15);
+        for t in [0.3, 1.234, 5.0, 9.9] {
+            for axis in [Axis::X, Axis::Y] {
+                // The first 20 steps are the same in both; what lies beyond weighs nothing.
+                let (a, b) = (long.cp_ref(t, axis, omega), short.cp_ref(t, axis, omega));
+                assert!((a - b).abs() < 1e-12, "{t} {axis:?}: {a} vs {b}");
+            }
+        }
+        // The sensitivity to a foothold is the finite difference of moving it.
+        let mut moved = short.clone();
+        let j = 5;
+        let t = short.touchdown_time(4).expect("step 4") + 0.05;
+        let base = short.cp_ref(t, Axis::X, omega);
+        let p = short.footholds()[j].reference;
+        moved.fix(j, [p[0] + 0.1, p[1]]);
+        let d = (moved.cp_ref(t, Axis::X, omega) - base) / 0.1;
+        let s = short.cp_ref_sensitivity(t, j, omega);
+        assert!(s > 0.01 && s < 1.0, "{s}");
+        assert_relative_eq!(d, s, epsilon = 1e-9);
+        // Weights of every foothold sum to one (a plan moved as a whole moves its CP with it).
+        let total: f64 = (0..short.footholds().len())
+            .map(|k| short.cp_ref_sensitivity(t, k, omega))
+            .sum();
+        assert_relative_eq!(total, 1.0, epsilon = 1e-12);
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod lipm;
 pub mod mpc;
 pub mod params;
 pub mod pattern;
+pub mod qp;
 pub mod servo;
 pub mod stabilizer;
 pub mod stats;

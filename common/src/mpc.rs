@@ -1,5 +1,5 @@
 //! The MPC of the paper, per horizontal axis: ZMP as decision variable with footstep variations
-//! (eq. 9-14), tracking the desired ZMP of capture-point control (eq. 21-23), solved with Clarabel.
+//! (eq. 9-14), tracking the desired ZMP of capture-point control (eq. 21-23).
 //!
 //! Decision vector `v = [Z; dF]` with `Z` the ZMP at the `N` future samples and `dF` the variations
 //! of the `m` adjustable footholds. The QP (eq. 11)
@@ -11,27 +11,35 @@
 //!   Pc = alpha Pzu^-T Pvu' (Pvs - Pvu Pzu^-1 Pzs) - gamma Pzu^-T Pzu^-1 Pzs      (eq. 10)
 //! ```
 //!
-//! plus, not in the paper, `kappa/2 (xi_N - xi*)^2` on the capture point at the last sample (weight
-//! `mpc.terminal_cp_weight`, 0 for eq. 9 as written), subject to the ZMP staying within +-l/2 of the (shifted) reference, `|Z - Zref - P dF| <= S`
+//! plus, not in the paper, `kappa/2 (xi_N - xi*_N)^2` on the capture point at the last sample
+//! (weight `mpc.terminal_cp_weight`, 0 for eq. 9 as written). Its target is the reference capture
+//! point at that instant for the footholds as the plan moves them: the reference capture point
+//! is linear in the footholds (eq. 17 for a ZMP blended from them), so
+//! `xi*_N = xi_ref,N + w' dF` with `w` the sensitivity of each adjustable foothold, which adds
+//! `kappa g g'` with `g = [r; -w]` to the Hessian (cross terms between Z and dF). A target fixed
+//! at the unmoved footholds would pull every plan back against its own footstep adjustment.
+//!
+//! Subject to the ZMP staying within +-l/2 of the (shifted) reference, `|Z - Zref - P dF| <= S`
 //! (eq. 12-13), and the kinematic step limits `Lmin <= alpha (F1 + dF1 - F0) <= Lmax` (eq. 14), per
 //! adjustable foothold against its predecessor. The CoM jerk is recovered from the optimal ZMP as
 //! `U = Pzu^-1 (Z - Pzs x_k)` (eq. 8).
 //!
-//! The solver is set up once per problem structure (N, m); each tick only q, A's values and b
-//! change (and P when the first interval of the sampling grid changes, see [`AxisMpc`]), written
-//! into preallocated buffers and passed to Clarabel's in-place data update. The
-//! objective is scaled by 1/beta (same minimiser) and Clarabel's equilibration is off, so the
-//! updates need no rescaling and the tolerances refer to the problem as written.
+//! Two solvers, chosen by `mpc.solver`: the dual active-set method of [`crate::qp`] (the default:
+//! warm-started, no allocation, the Hessian's factor per grid variant set up once and updated by
+//! the rank-one terminal term per tick) and Clarabel's interior-point method (the reference). Both
+//! see the same dense data, the objective scaled by 1/beta (same minimiser), so that tolerances
+//! refer to numbers of order one.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
     SolverStatus,
 };
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, RowVector3, Vector3};
 
 use crate::lipm::{CartTable, Prediction};
-use crate::params::{MAX_ADJUSTABLE_STEPS, MpcParams, WalkingParams};
+use crate::params::{MAX_ADJUSTABLE_STEPS, MpcParams, QpSolverKind, WalkingParams};
+use crate::qp::{ActiveSetQp, QpFactor, QpStatus, SolveBudget};
 
 /// Why a solve produced no plan. The caller falls back to its last valid plan (see
 /// [`crate::pattern`]).
@@ -41,13 +49,14 @@ pub enum MpcError {
     /// size or out of range; nothing was solved.
     #[error("invalid MPC input: {0}")]
     InvalidInput(&'static str),
-    /// Clarabel stopped without a solution.
+    /// The solver stopped without a solution.
     #[error("QP not solved: {0:?}")]
-    NotSolved(SolverStatus),
-    /// Clarabel reported success but the solution is not finite.
+    NotSolved(QpStatus),
+    /// The solver reported success but the solution is not finite.
     #[error("QP solution is not finite")]
     NonFiniteSolution,
-    /// Clarabel refused the problem data (dimensions or structure).
+    /// The solver refused the problem data (dimensions, structure, a Hessian that is not
+    /// positive definite).
     #[error("QP setup refused: {0}")]
     Setup(String),
 }
@@ -96,8 +105,12 @@ pub struct AxisInput {
     pub zmp_des: DVector<f64>,
     /// Selection P (N x m, eq. 13): weight of adjustable foothold j at sample i.
     pub selection: DMatrix<f64>,
-    /// Target xi* of the terminal term: the reference capture point at the last sample [m].
+    /// Target of the terminal term for unmoved footholds: the reference capture point at the
+    /// last sample [m].
     pub terminal_cp: f64,
+    /// How that target moves with each adjustable foothold: d xi_ref(t_N) / d F_j (eq. 17; 0 for a
+    /// target fixed at the unmoved footholds).
+    pub terminal_cp_df: [f64; MAX_ADJUSTABLE_STEPS],
     /// Step limits of the m adjustable footholds.
     pub steps: [StepBound; MAX_ADJUSTABLE_STEPS],
 }
@@ -111,15 +124,15 @@ pub struct AxisSolution {
     pub jerk: DVector<f64>,
     /// Footstep variations dF [m].
     pub df: [f64; MAX_ADJUSTABLE_STEPS],
-    /// Clarabel's status.
-    pub status: SolverStatus,
-    /// Interior-point iterations.
+    /// The solver's status.
+    pub status: QpStatus,
+    /// Iterations: interior-point steps (Clarabel) or active-set changes.
     pub iterations: u32,
 }
 
 /// A QP as dense data, for `--dump-qp` and for checking against other solvers:
 /// `min 1/2 v'Hv + f'v  s.t.  A v <= b`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DenseQp {
     /// Hessian, row-major n x n.
     pub h: Vec<Vec<f64>>,
@@ -131,19 +144,34 @@ pub struct DenseQp {
     pub b: Vec<f64>,
 }
 
-/// Prediction data for one length of the first interval.
+/// Prediction data for one length of the first interval, all of it scaled by 1/beta.
 struct Variant {
     first: f64,
-    /// Upper triangle of the beta-scaled blkdiag(H, mu I), in the solver's pattern.
-    p_nz: Vec<f64>,
-    /// beta-scaled H of eq. 10 (dense, for dumps and checks).
-    h_scaled: DMatrix<f64>,
-    /// beta-scaled Pc of eq. 10.
-    pc_scaled: DMatrix<f64>,
-    /// beta-scaled kappa r of the terminal term: q gets -kappa r xi* / beta.
-    terminal_scaled: DVector<f64>,
+    /// H of eq. 10 without the terminal term.
+    h: DMatrix<f64>,
+    /// Pc of eq. 10 without the terminal term.
+    pc: DMatrix<f64>,
+    /// xi_N = r'Z + sx x_k: the capture point at the last sample.
+    r: DVector<f64>,
+    sx: RowVector3<f64>,
+    /// Factor of blkdiag(H, mu I), for the active-set solver.
+    factor: QpFactor,
     pzs: DMatrix<f64>,
     pzu: DMatrix<f64>,
+}
+
+/// The solver behind [`AxisMpc`].
+enum Backend {
+    ActiveSet(Box<ActiveSetQp>),
+    Clarabel {
+        solver: Box<DefaultSolver<f64>>,
+        /// Dense index (row * nv + col) of each stored entry of P's upper triangle and of A, in
+        /// Clarabel's column order.
+        p_index: Vec<usize>,
+        a_index: Vec<usize>,
+        p_nz: Vec<f64>,
+        a_nz: Vec<f64>,
+    },
 }
 
 /// The MPC of one axis, set up once for its (N, m).
@@ -158,17 +186,26 @@ struct Variant {
 pub struct AxisMpc {
     n: usize,
     m: usize,
+    nv: usize,
+    rows: usize,
     half_region: f64,
     ts: f64,
     dt: f64,
     variants: Vec<Variant>,
+    /// Variant of the last loaded problem.
     current: usize,
     mu_scaled: f64,
+    kappa_scaled: f64,
     beta: f64,
-    solver: DefaultSolver<f64>,
+    backend: Backend,
+    /// The loaded problem (scaled): q, A (row-major, rows x nv), b, and g of the terminal term.
     q: Vec<f64>,
-    a_nz: Vec<f64>,
+    a: Vec<f64>,
     b: Vec<f64>,
+    g: Vec<f64>,
+    /// Primal solution and row multipliers of the last solve (scaled problem).
+    x: Vec<f64>,
+    z: Vec<f64>,
     sol: AxisSolution,
     scratch: DVector<f64>,
 }
@@ -179,6 +216,7 @@ impl std::fmt::Debug for AxisMpc {
             .field("n", &self.n)
             .field("m", &self.m)
             .field("variants", &self.variants.len())
+            .field("solver", &self.solver_kind())
             .finish_non_exhaustive()
     }
 }
@@ -198,37 +236,35 @@ fn variant(params: &WalkingParams, first: f64, m: usize) -> Result<Variant, MpcE
         .solve_lower_triangular(&DMatrix::identity(n, n))
         .ok_or_else(|| MpcError::Setup("Pzu is singular".into()))?;
     let vz = &pred.pvu * &pzu_inv; // Pvu Pzu^-1
-    let mut h = c.gamma * pzu_inv.transpose() * &pzu_inv
+    let s = 1.0 / c.beta;
+    let h = (c.gamma * pzu_inv.transpose() * &pzu_inv
         + c.alpha * vz.transpose() * &vz
-        + c.beta * DMatrix::identity(n, n);
-    let mut pc = c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
-        - c.gamma * pzu_inv.transpose() * &pzu_inv * &pred.pzs;
-    // Terminal term kappa/2 (xi_N - xi*)^2 with xi_N = r'Z + s'x_k: the capture point at the end
-    // of the horizon on the reference capture point of that instant.
+        + c.beta * DMatrix::identity(n, n))
+        * s;
+    let pc = (c.alpha * vz.transpose() * (&pred.pvs - &vz * &pred.pzs)
+        - c.gamma * pzu_inv.transpose() * &pzu_inv * &pred.pzs)
+        * s;
+    // xi_N = r'Z + sx x_k, from xi_N in terms of U and x_k with U = Pzu^-1 (Z - Pzs x_k).
     let omega = params.model.omega();
     let last = n - 1;
-    let cp_u = pred.ppu.row(last) + pred.pvu.row(last) / omega; // xi_N from U
-    let cp_x = pred.pps.row(last) + pred.pvs.row(last) / omega; // xi_N from x_k
+    let cp_u = pred.ppu.row(last) + pred.pvu.row(last) / omega;
+    let cp_x = pred.pps.row(last) + pred.pvs.row(last) / omega;
     let r = (&cp_u * &pzu_inv).transpose();
-    let sx = cp_x - &cp_u * &pzu_inv * &pred.pzs;
-    let kappa = c.terminal_cp_weight;
-    h += kappa * &r * r.transpose();
-    pc += kappa * &r * sx;
-    let s = 1.0 / c.beta;
-    let h_scaled = h * s;
-    let mut p_nz = Vec::with_capacity(n * (n + 1) / 2 + m);
-    for col in 0..n {
-        for row in 0..=col {
-            p_nz.push(h_scaled[(row, col)]);
-        }
+    let sx_dyn = cp_x - &cp_u * &pzu_inv * &pred.pzs;
+    let sx = RowVector3::new(sx_dyn[0], sx_dyn[1], sx_dyn[2]);
+    let mut g = DMatrix::zeros(n + m, n + m);
+    g.view_mut((0, 0), (n, n)).copy_from(&h);
+    for j in 0..m {
+        g[(n + j, n + j)] = c.mu * s;
     }
-    p_nz.extend(std::iter::repeat_n(c.mu * s, m));
+    let factor = QpFactor::new(&g).map_err(|e| MpcError::Setup(e.to_string()))?;
     Ok(Variant {
         first,
-        p_nz,
-        h_scaled,
-        terminal_scaled: r * (kappa * s),
-        pc_scaled: pc * s,
+        h,
+        pc,
+        r,
+        sx,
+        factor,
         pzs: pred.pzs,
         pzu: pred.pzu,
     })
@@ -236,7 +272,7 @@ fn variant(params: &WalkingParams, first: f64, m: usize) -> Result<Variant, MpcE
 
 impl AxisMpc {
     /// Sets up the QP structure for the parameters' N and m (m = 0 when footstep adjustment is
-    /// off) and the Clarabel solver that is reused every tick.
+    /// off) and the solver of `mpc.solver`, reused every tick.
     pub fn new(params: &WalkingParams) -> Result<Self, MpcError> {
         let c: &MpcParams = &params.mpc;
         let n = c.horizon_steps;
@@ -252,84 +288,60 @@ impl AxisMpc {
             .map(|k| variant(params, (k as f64 * dt).min(ts), m))
             .collect::<Result<Vec<_>, _>>()?;
         let full = variants.len() - 1;
-
-        // P: upper triangle of blkdiag(H, mu I), column by column.
         let nv = n + m;
-        let mut colptr = Vec::with_capacity(nv + 1);
-        let mut rowval = Vec::new();
-        colptr.push(0);
-        for col in 0..nv {
-            if col < n {
-                rowval.extend(0..=col);
-            } else {
-                rowval.push(col);
-            }
-            colptr.push(rowval.len());
-        }
-        let p_csc = CscMatrix::new(nv, nv, colptr, rowval, variants[full].p_nz.clone());
-
-        // A with a fixed pattern: explicit zeros stay so that every tick has the same structure.
         let rows = 2 * n + 2 * m;
-        let mut colptr = Vec::with_capacity(nv + 1);
-        let mut rowval = Vec::new();
-        colptr.push(0);
-        for col in 0..nv {
-            if col < n {
-                rowval.extend([col, n + col]);
-            } else {
-                let j = col - n;
-                rowval.extend(0..2 * n);
-                rowval.extend([2 * n + 2 * j, 2 * n + 2 * j + 1]);
-                if j + 1 < m {
-                    rowval.extend([2 * n + 2 * (j + 1), 2 * n + 2 * (j + 1) + 1]);
-                }
-            }
-            colptr.push(rowval.len());
-        }
-        let nnz = rowval.len();
-        let mut a_nz = vec![0.0; nnz];
-        // Z columns are +1 / -1; the dF columns are written per tick.
+
+        // A's fixed part: the Z columns are +1 / -1 in the region rows (eq. 12).
+        let mut a = vec![0.0; rows * nv];
         for i in 0..n {
-            a_nz[2 * i] = 1.0;
-            a_nz[2 * i + 1] = -1.0;
+            a[i * nv + i] = 1.0;
+            a[(n + i) * nv + i] = -1.0;
         }
-        let a_csc = CscMatrix::new(rows, nv, colptr, rowval, a_nz.clone());
-        let q = vec![0.0; nv];
-        let b = vec![1.0; rows];
-        let settings: DefaultSettings<f64> = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .presolve_enable(false)
-            .input_sparse_dropzeros(false)
-            .equilibrate_enable(false)
-            .max_iter(100)
-            .build()
-            .map_err(|e| MpcError::Setup(e.to_string()))?;
-        let cones = [NonnegativeConeT(rows)];
-        let solver = DefaultSolver::new(&p_csc, &q, &a_csc, &b, &cones, settings)
-            .map_err(|e| MpcError::Setup(e.to_string()))?;
+        let backend = match c.solver {
+            QpSolverKind::ActiveSet => Backend::ActiveSet(Box::new(ActiveSetQp::new(
+                nv,
+                rows,
+                c.solver_max_iterations,
+            ))),
+            QpSolverKind::Clarabel => clarabel_backend(n, m, rows, &a, c.solver_max_iterations)?,
+        };
         Ok(Self {
             n,
             m,
+            nv,
+            rows,
             half_region: 0.5 * c.zmp_region_length_m,
             ts,
             dt,
             variants,
             current: full,
             mu_scaled: c.mu / c.beta,
+            kappa_scaled: c.terminal_cp_weight / c.beta,
             beta: c.beta,
-            solver,
-            q,
-            a_nz,
-            b,
+            backend,
+            q: vec![0.0; nv],
+            a,
+            b: vec![1.0; rows],
+            g: vec![0.0; nv],
+            x: vec![0.0; nv],
+            z: vec![0.0; rows],
             sol: AxisSolution {
                 zmp: DVector::zeros(n),
                 jerk: DVector::zeros(n),
                 df: [0.0; MAX_ADJUSTABLE_STEPS],
-                status: SolverStatus::Unsolved,
+                status: QpStatus::Unsolved,
                 iterations: 0,
             },
             scratch: DVector::zeros(n),
         })
+    }
+
+    /// Which solver this MPC uses.
+    pub fn solver_kind(&self) -> QpSolverKind {
+        match self.backend {
+            Backend::ActiveSet(_) => QpSolverKind::ActiveSet,
+            Backend::Clarabel { .. } => QpSolverKind::Clarabel,
+        }
     }
 
     /// Horizon N.
@@ -365,6 +377,7 @@ impl AxisMpc {
             zmp_des: DVector::zeros(self.n),
             selection: DMatrix::zeros(self.n, self.m),
             terminal_cp: 0.0,
+            terminal_cp_df: [0.0; MAX_ADJUSTABLE_STEPS],
             steps: [StepBound::INACTIVE; MAX_ADJUSTABLE_STEPS],
         }
     }
@@ -388,7 +401,7 @@ impl AxisMpc {
         if !input.zmp_des.iter().all(|v| v.is_finite()) {
             return Err(MpcError::InvalidInput("zmp_des"));
         }
-        if !input.terminal_cp.is_finite() {
+        if !input.terminal_cp.is_finite() || !input.terminal_cp_df.iter().all(|v| v.is_finite()) {
             return Err(MpcError::InvalidInput("terminal_cp"));
         }
         if !input.selection.iter().all(|v| v.is_finite()) {
@@ -407,93 +420,148 @@ impl AxisMpc {
         Ok(())
     }
 
-    /// Writes P (if the grid variant changed), q, A and b for `input` into the solver.
+    /// Writes q, A, b and the terminal term's g for `input` (all scaled by 1/beta).
     fn load(&mut self, input: &AxisInput) -> Result<(), MpcError> {
         self.check(input)?;
-        let (n, m) = (self.n, self.m);
+        let (n, m, nv) = (self.n, self.m, self.nv);
         let v = &self.variants[input.variant];
-        // q = (Pc x_k - beta Z_des - kappa r xi*) / beta  (eq. 23, scaled, with the terminal term)
+        self.current = input.variant;
+        // g = [r; -w]; e0 = sx x_k - xi*: the terminal error at v = 0.
         for i in 0..n {
-            let pc_x: f64 = (0..3).map(|c| v.pc_scaled[(i, c)] * input.state[c]).sum();
-            self.q[i] = pc_x - input.zmp_des[i] - v.terminal_scaled[i] * input.terminal_cp;
+            self.g[i] = v.r[i];
         }
         for j in 0..m {
-            self.q[n + j] = 0.0;
+            self.g[n + j] = -input.terminal_cp_df[j];
+        }
+        let e0 = (v.sx * input.state)[0] - input.terminal_cp;
+        // q = (Pc x_k - beta Z_des) / beta + kappa/beta e0 g  (eq. 23, with the terminal term)
+        for i in 0..n {
+            let pc_x: f64 = (0..3).map(|c| v.pc[(i, c)] * input.state[c]).sum();
+            self.q[i] = pc_x - input.zmp_des[i] + self.kappa_scaled * e0 * self.g[i];
+        }
+        for j in 0..m {
+            self.q[n + j] = self.kappa_scaled * e0 * self.g[n + j];
         }
         // ZMP region rows (eq. 12): Z - P dF <= Zref + S and -Z + P dF <= -Zref + S.
         for i in 0..n {
             self.b[i] = input.zmp_ref[i] + self.half_region;
             self.b[n + i] = -input.zmp_ref[i] + self.half_region;
+            for j in 0..m {
+                let p = input.selection[(i, j)];
+                self.a[i * nv + n + j] = -p;
+                self.a[(n + i) * nv + n + j] = p;
+            }
         }
-        // dF columns start after the 2n entries of the Z columns.
-        let mut k = 2 * n;
+        // Step rows (eq. 14): sigma (dF_j - chained dF_{j-1}) <= hi - sigma d, and the lower one.
         for j in 0..m {
-            for i in 0..n {
-                self.a_nz[k + i] = -input.selection[(i, j)];
-                self.a_nz[k + n + i] = input.selection[(i, j)];
-            }
-            k += 2 * n;
             let s = &input.steps[j];
-            let coef = if s.active { s.sigma } else { 0.0 };
-            self.a_nz[k] = coef;
-            self.a_nz[k + 1] = -coef;
-            k += 2;
-            if j + 1 < m {
-                let nx = &input.steps[j + 1];
-                let c2 = if nx.active && nx.chained {
-                    nx.sigma
-                } else {
-                    0.0
-                };
-                self.a_nz[k] = -c2;
-                self.a_nz[k + 1] = c2;
-                k += 2;
-            }
-            // sigma dF_j - ... <= hi - sigma d ; -sigma dF_j + ... <= -lo + sigma d
-            let r = 2 * n + 2 * j;
+            let (r0, r1) = ((2 * n + 2 * j) * nv, (2 * n + 2 * j + 1) * nv);
+            self.a[r0 + n..r0 + nv].iter_mut().for_each(|x| *x = 0.0);
+            self.a[r1 + n..r1 + nv].iter_mut().for_each(|x| *x = 0.0);
             if s.active {
-                self.b[r] = s.hi - s.sigma * s.d;
-                self.b[r + 1] = -s.lo + s.sigma * s.d;
+                self.a[r0 + n + j] = s.sigma;
+                self.a[r1 + n + j] = -s.sigma;
+                if s.chained && j > 0 {
+                    self.a[r0 + n + j - 1] = -s.sigma;
+                    self.a[r1 + n + j - 1] = s.sigma;
+                }
+                self.b[2 * n + 2 * j] = s.hi - s.sigma * s.d;
+                self.b[2 * n + 2 * j + 1] = -s.lo + s.sigma * s.d;
             } else {
-                self.b[r] = 1.0;
-                self.b[r + 1] = 1.0;
+                self.b[2 * n + 2 * j] = 1.0;
+                self.b[2 * n + 2 * j + 1] = 1.0;
             }
         }
-        debug_assert_eq!(k, self.a_nz.len());
-        if input.variant != self.current {
-            self.solver
-                .update_P(&self.variants[input.variant].p_nz)
-                .map_err(|e| MpcError::Setup(e.to_string()))?;
-            self.current = input.variant;
-        }
-        self.solver
-            .update_q(&self.q)
-            .and_then(|_| self.solver.update_A(&self.a_nz))
-            .and_then(|_| self.solver.update_b(&self.b))
-            .map_err(|e| MpcError::Setup(e.to_string()))
+        Ok(())
     }
 
-    /// Solves one tick. On success the solution satisfies the constraints exactly: Clarabel's
-    /// answer (feasible to its tolerance) is projected onto the step limits, then the ZMP onto its
-    /// region, which moves it by at most the solver tolerance.
-    pub fn solve(&mut self, input: &AxisInput) -> Result<&AxisSolution, MpcError> {
-        self.load(input)?;
-        self.solver.solve();
-        let (n, m) = (self.n, self.m);
-        let status = self.solver.solution.status;
+    /// Solves one tick; `budget` may stop the active-set solver early (Clarabel runs to its
+    /// iteration bound). On success the solution satisfies the constraints exactly: the solver's
+    /// answer (feasible to its tolerance) is projected onto the step limits, then the ZMP onto
+    /// its region, which moves it by at most the solver tolerance.
+    pub fn solve(
+        &mut self,
+        input: &AxisInput,
+        budget: &mut dyn SolveBudget,
+    ) -> Result<&AxisSolution, MpcError> {
+        if let Err(e) = self.load(input) {
+            self.sol.status = QpStatus::Unsolved;
+            self.sol.iterations = 0;
+            return Err(e);
+        }
+        let (n, m, nv) = (self.n, self.m, self.nv);
+        let v = &self.variants[self.current];
+        let (status, iterations) = match &mut self.backend {
+            Backend::ActiveSet(qp) => {
+                let st = qp.solve(
+                    &v.factor,
+                    Some((self.kappa_scaled, &self.g)),
+                    &self.q,
+                    &self.a,
+                    &self.b,
+                    budget,
+                );
+                self.x.copy_from_slice(qp.solution());
+                self.z.copy_from_slice(qp.multipliers());
+                (st, qp.iterations())
+            }
+            Backend::Clarabel {
+                solver,
+                p_index,
+                a_index,
+                p_nz,
+                a_nz,
+            } => {
+                let (mu, ks, g) = (self.mu_scaled, self.kappa_scaled, &self.g);
+                for (k, &idx) in p_index.iter().enumerate() {
+                    let (r, c) = (idx / nv, idx % nv);
+                    let base = if r < n && c < n {
+                        v.h[(r, c)]
+                    } else if r == c {
+                        mu
+                    } else {
+                        0.0
+                    };
+                    p_nz[k] = base + ks * g[r] * g[c];
+                }
+                for (k, &idx) in a_index.iter().enumerate() {
+                    a_nz[k] = self.a[idx];
+                }
+                solver
+                    .update_P(&*p_nz)
+                    .and_then(|_| solver.update_q(&self.q))
+                    .and_then(|_| solver.update_A(&*a_nz))
+                    .and_then(|_| solver.update_b(&self.b))
+                    .map_err(|e| MpcError::Setup(e.to_string()))?;
+                solver.solve();
+                let sol = &solver.solution;
+                self.x.copy_from_slice(&sol.x);
+                self.z.copy_from_slice(&sol.z);
+                let st = match sol.status {
+                    SolverStatus::Solved | SolverStatus::AlmostSolved => QpStatus::Solved,
+                    SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                        QpStatus::Infeasible
+                    }
+                    SolverStatus::MaxIterations => QpStatus::MaxIterations,
+                    SolverStatus::MaxTime => QpStatus::TimeLimit,
+                    _ => QpStatus::Unsolved,
+                };
+                (st, sol.iterations)
+            }
+        };
         self.sol.status = status;
-        self.sol.iterations = self.solver.solution.iterations;
-        if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+        self.sol.iterations = iterations;
+        if status != QpStatus::Solved {
             return Err(MpcError::NotSolved(status));
         }
-        if !self.solver.solution.x.iter().all(|v| v.is_finite()) {
+        if !self.x.iter().all(|v| v.is_finite()) {
             return Err(MpcError::NonFiniteSolution);
         }
         // Project dF onto the step limits, in order (each depends on its predecessor only).
         let mut df = [0.0; MAX_ADJUSTABLE_STEPS];
         for j in 0..m {
             let s = &input.steps[j];
-            let mut v = self.solver.solution.x[n + j];
+            let mut v = self.x[n + j];
             if s.active {
                 let prev = if s.chained && j > 0 { df[j - 1] } else { 0.0 };
                 // lo <= sigma (d + v - prev) <= hi
@@ -506,21 +574,30 @@ impl AxisMpc {
         for i in 0..n {
             let shift: f64 = (0..m).map(|j| input.selection[(i, j)] * df[j]).sum();
             let c = input.zmp_ref[i] + shift;
-            let x = self.solver.solution.x[i];
-            self.sol.zmp[i] = x.clamp(c - self.half_region, c + self.half_region);
+            self.sol.zmp[i] = self.x[i].clamp(c - self.half_region, c + self.half_region);
         }
         self.sol.df = df;
         self.recover_jerk(input)?;
         Ok(&self.sol)
     }
 
-    /// The plan without optimisation: ZMP on the region centres, no footstep change (the
-    /// fallback of [`crate::pattern`]).
-    pub fn nominal(&mut self, input: &AxisInput) -> Result<&AxisSolution, MpcError> {
+    /// The plan without optimisation: ZMP on the region centres shifted by `df`, the footholds
+    /// where the feet are going (the fallback of [`crate::pattern`]).
+    pub fn nominal(
+        &mut self,
+        input: &AxisInput,
+        df: [f64; MAX_ADJUSTABLE_STEPS],
+    ) -> Result<&AxisSolution, MpcError> {
         self.check(input)?;
-        self.sol.zmp.copy_from(&input.zmp_ref);
-        self.sol.df = [0.0; MAX_ADJUSTABLE_STEPS];
-        self.sol.status = SolverStatus::Unsolved;
+        if !df.iter().all(|v| v.is_finite()) {
+            return Err(MpcError::InvalidInput("df"));
+        }
+        for i in 0..self.n {
+            let shift: f64 = (0..self.m).map(|j| input.selection[(i, j)] * df[j]).sum();
+            self.sol.zmp[i] = input.zmp_ref[i] + shift;
+        }
+        self.sol.df = df;
+        self.sol.status = QpStatus::Unsolved;
         self.sol.iterations = 0;
         self.recover_jerk(input)?;
         Ok(&self.sol)
@@ -547,11 +624,11 @@ impl AxisMpc {
         &self.sol
     }
 
-    /// Clarabel's raw primal solution and inequality multipliers of the last solve. The
+    /// The solver's raw primal solution and inequality multipliers of the last solve. The
     /// multipliers belong to the 1/beta-scaled objective: multiply them by beta for
     /// [`AxisMpc::dense_problem`].
     pub fn raw_solution(&self) -> (&[f64], &[f64]) {
-        (&self.solver.solution.x, &self.solver.solution.z)
+        (&self.x, &self.z)
     }
 
     /// beta, the factor between the solver's objective and eq. 11.
@@ -561,63 +638,135 @@ impl AxisMpc {
 
     /// The last loaded QP as dense data, unscaled (multiplied back by beta).
     pub fn dense_problem(&self) -> DenseQp {
-        let (n, m) = (self.n, self.m);
-        let nv = n + m;
-        let hs = &self.variants[self.current].h_scaled;
-        let mut h = vec![vec![0.0; nv]; nv];
-        for r in 0..n {
-            for c in 0..n {
-                h[r][c] = hs[(r, c)] * self.beta;
-            }
-        }
-        for j in 0..m {
-            h[n + j][n + j] = self.mu_scaled * self.beta;
-        }
-        let f = self.q.iter().map(|v| v * self.beta).collect();
-        let rows = self.b.len();
-        let mut a = vec![vec![0.0; nv]; rows];
-        // Walk the fixed pattern in the same order as `new` built it.
-        let mut k = 0;
-        for col in 0..nv {
-            if col < n {
-                a[col][col] = self.a_nz[k];
-                a[n + col][col] = self.a_nz[k + 1];
-                k += 2;
-            } else {
-                let j = col - n;
-                for r in 0..2 * n {
-                    a[r][col] = self.a_nz[k + r];
-                }
-                k += 2 * n;
-                a[2 * n + 2 * j][col] = self.a_nz[k];
-                a[2 * n + 2 * j + 1][col] = self.a_nz[k + 1];
-                k += 2;
-                if j + 1 < m {
-                    a[2 * n + 2 * (j + 1)][col] = self.a_nz[k];
-                    a[2 * n + 2 * (j + 1) + 1][col] = self.a_nz[k + 1];
-                    k += 2;
-                }
-            }
-        }
+        let (n, nv) = (self.n, self.nv);
+        let v = &self.variants[self.current];
+        let h = (0..nv)
+            .map(|r| {
+                (0..nv)
+                    .map(|c| {
+                        let base = if r < n && c < n {
+                            v.h[(r, c)]
+                        } else if r == c {
+                            self.mu_scaled
+                        } else {
+                            0.0
+                        };
+                        (base + self.kappa_scaled * self.g[r] * self.g[c]) * self.beta
+                    })
+                    .collect()
+            })
+            .collect();
         DenseQp {
             h,
-            f,
-            a,
+            f: self.q.iter().map(|v| v * self.beta).collect(),
+            a: self.a.chunks(nv).map(<[f64]>::to_vec).collect(),
             b: self.b.clone(),
         }
     }
+
+    /// Number of rows of A.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+}
+
+/// Clarabel set up for the problem's structure: P's whole upper triangle (the terminal term
+/// couples Z and dF) and A's pattern with explicit zeros, so that every tick has the same
+/// structure and only values change.
+fn clarabel_backend(
+    n: usize,
+    m: usize,
+    rows: usize,
+    a: &[f64],
+    max_iter: u32,
+) -> Result<Backend, MpcError> {
+    let nv = n + m;
+    let mut colptr = vec![0];
+    let mut rowval = Vec::new();
+    let mut p_index = Vec::new();
+    for col in 0..nv {
+        for row in 0..=col {
+            rowval.push(row);
+            p_index.push(row * nv + col);
+        }
+        colptr.push(rowval.len());
+    }
+    let p_nz = vec![0.0; p_index.len()];
+    let mut p_init = p_nz.clone();
+    // Any positive definite values will do for the set-up; the first solve writes the real ones.
+    for col in 0..nv {
+        p_init[col * (col + 1) / 2 + col] = 1.0;
+    }
+    let p_csc = CscMatrix::new(nv, nv, colptr, rowval, p_init);
+
+    // A: Z columns hit their two region rows; dF columns every region row and the step rows of
+    // their own foothold and of the next one (chained limits).
+    let mut colptr = vec![0];
+    let mut rowval = Vec::new();
+    let mut a_index = Vec::new();
+    for col in 0..nv {
+        let mut rows_of_col: Vec<usize> = if col < n {
+            vec![col, n + col]
+        } else {
+            let j = col - n;
+            let mut r: Vec<usize> = (0..2 * n).collect();
+            r.extend([2 * n + 2 * j, 2 * n + 2 * j + 1]);
+            if j + 1 < m {
+                r.extend([2 * n + 2 * (j + 1), 2 * n + 2 * (j + 1) + 1]);
+            }
+            r
+        };
+        rows_of_col.sort_unstable();
+        for r in rows_of_col {
+            rowval.push(r);
+            a_index.push(r * nv + col);
+        }
+        colptr.push(rowval.len());
+    }
+    let a_nz: Vec<f64> = a_index.iter().map(|&i| a[i]).collect();
+    let a_csc = CscMatrix::new(rows, nv, colptr, rowval, a_nz.clone());
+    let q = vec![0.0; nv];
+    let b = vec![1.0; rows];
+    let settings: DefaultSettings<f64> = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .equilibrate_enable(false)
+        // As the reference, solved well past the default 1e-8: the scaled objective is of order
+        // 1e-4, where an absolute gap of 1e-8 would be 1e-4 relative.
+        .tol_gap_abs(1e-13)
+        .tol_gap_rel(1e-11)
+        .tol_feas(1e-11)
+        .tol_ktratio(1e-9)
+        .max_iter(max_iter)
+        .build()
+        .map_err(|e| MpcError::Setup(e.to_string()))?;
+    let cones = [NonnegativeConeT(rows)];
+    let solver = DefaultSolver::new(&p_csc, &q, &a_csc, &b, &cones, settings)
+        .map_err(|e| MpcError::Setup(e.to_string()))?;
+    Ok(Backend::Clarabel {
+        solver: Box::new(solver),
+        p_index,
+        a_index,
+        p_nz,
+        a_nz,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::qp::Unlimited;
     use approx::assert_relative_eq;
 
+    const SOLVERS: [QpSolverKind; 2] = [QpSolverKind::ActiveSet, QpSolverKind::Clarabel];
+
     /// The paper's QP exactly: eq. 9-14 without the terminal term.
-    fn params(adjust: bool) -> WalkingParams {
+    fn params_with(adjust: bool, solver: QpSolverKind) -> WalkingParams {
         let mut p = WalkingParams::paper();
         p.mpc.footstep_adjustment = adjust;
         p.mpc.terminal_cp_weight = 0.0;
+        p.mpc.solver = solver;
         p
     }
 
@@ -688,125 +837,138 @@ mod tests {
 
     #[test]
     fn unconstrained_optimum_matches_closed_form() {
-        // A region wide enough that no constraint is active: Z = -H^-1 f, dF = 0.
-        let mut p = params(true);
-        p.mpc.zmp_region_length_m = 1.0;
-        let mut mpc = AxisMpc::new(&p).expect("setup");
-        let inp = lateral_input(&mpc, 0.0);
-        let sol = mpc.solve(&inp).expect("solved").clone();
-        let qp = mpc.dense_problem();
-        let n = mpc.horizon();
-        let h = DMatrix::from_fn(n, n, |r, c| qp.h[r][c]);
-        let f = DVector::from_fn(n, |r, _| qp.f[r]);
-        let z_star = -h.clone().cholesky().expect("H > 0").solve(&f);
-        for i in 0..n {
-            assert_relative_eq!(sol.zmp[i], z_star[i], epsilon = 1e-6);
+        for solver in SOLVERS {
+            // A region wide enough that no constraint is active: Z = -H^-1 f, dF = 0.
+            let mut p = params_with(true, solver);
+            p.mpc.zmp_region_length_m = 1.0;
+            let mut mpc = AxisMpc::new(&p).expect("setup");
+            let inp = lateral_input(&mpc, 0.0);
+            let sol = mpc.solve(&inp, &mut Unlimited).expect("solved").clone();
+            let qp = mpc.dense_problem();
+            let n = mpc.horizon();
+            let h = DMatrix::from_fn(n, n, |r, c| qp.h[r][c]);
+            let f = DVector::from_fn(n, |r, _| qp.f[r]);
+            let z_star = -h.clone().cholesky().expect("H > 0").solve(&f);
+            for i in 0..n {
+                assert_relative_eq!(sol.zmp[i], z_star[i], epsilon = 1e-6);
+            }
+            assert!(sol.df[0].abs() < 1e-7 && sol.df[1].abs() < 1e-7);
+            // No constraint active: all multipliers vanish.
+            let (_, z) = mpc.raw_solution();
+            assert!(z.iter().all(|&v| v.abs() < 1e-6));
         }
-        assert!(sol.df[0].abs() < 1e-7 && sol.df[1].abs() < 1e-7);
-        // No constraint active: all multipliers vanish.
-        let (_, z) = mpc.raw_solution();
-        assert!(z.iter().all(|&v| v.abs() < 1e-6));
     }
 
     #[test]
     fn constrained_solution_satisfies_kkt_and_constraints() {
-        let mut mpc = AxisMpc::new(&params(true)).expect("setup");
-        // A desired ZMP 0.3 m to the right: the region binds and the footholds move.
-        let inp = lateral_input(&mpc, -0.3);
-        let sol = mpc.solve(&inp).expect("solved").clone();
-        let qp = mpc.dense_problem();
-        assert_kkt(&mpc, 1e-6);
-        // The projected solution satisfies every row of A v <= b within 1e-9.
-        let mut v: Vec<f64> = sol.zmp.iter().copied().collect();
-        v.extend_from_slice(&sol.df[..mpc.adjustable()]);
-        for (row, b) in qp.a.iter().zip(&qp.b) {
-            let ax: f64 = row.iter().zip(&v).map(|(a, x)| a * x).sum();
-            assert!(ax <= b + 1e-9, "{ax} > {b}");
-        }
-        // The left foot may come at most 0.22 - 0.18 = 0.04 m towards the support foot.
-        assert!(sol.df[0] < -0.01, "left foot moved right: {}", sol.df[0]);
-        assert!(sol.df[0] >= -0.04 - 1e-9, "Lmin respected: {}", sol.df[0]);
-        // The right foothold after it moves further right than the left one did.
-        assert!(sol.df[1] < sol.df[0], "{:?}", sol.df);
-        // Jerk recovers the ZMP through the model (eq. 8).
-        let model = CartTable::new(0.1, 0.77, 9.81);
-        let mut xs = inp.state;
-        for i in 0..mpc.horizon() {
-            xs = model.step(&xs, sol.jerk[i]);
-            assert_relative_eq!(model.zmp(&xs), sol.zmp[i], epsilon = 1e-9);
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");
+            // A desired ZMP 0.3 m to the right: the region binds and the footholds move.
+            let inp = lateral_input(&mpc, -0.3);
+            let sol = mpc.solve(&inp, &mut Unlimited).expect("solved").clone();
+            let qp = mpc.dense_problem();
+            assert_kkt(&mpc, 1e-6);
+            // The projected solution satisfies every row of A v <= b within 1e-9.
+            let mut v: Vec<f64> = sol.zmp.iter().copied().collect();
+            v.extend_from_slice(&sol.df[..mpc.adjustable()]);
+            for (row, b) in qp.a.iter().zip(&qp.b) {
+                let ax: f64 = row.iter().zip(&v).map(|(a, x)| a * x).sum();
+                assert!(ax <= b + 1e-9, "{ax} > {b}");
+            }
+            // The left foot may come at most 0.22 - 0.18 = 0.04 m towards the support foot.
+            assert!(sol.df[0] < -0.01, "left foot moved right: {}", sol.df[0]);
+            assert!(sol.df[0] >= -0.04 - 1e-9, "Lmin respected: {}", sol.df[0]);
+            // The right foothold after it moves further right than the left one did.
+            assert!(sol.df[1] < sol.df[0], "{:?}", sol.df);
+            // Jerk recovers the ZMP through the model (eq. 8).
+            let model = CartTable::new(0.1, 0.77, 9.81);
+            let mut xs = inp.state;
+            for i in 0..mpc.horizon() {
+                xs = model.step(&xs, sol.jerk[i]);
+                assert_relative_eq!(model.zmp(&xs), sol.zmp[i], epsilon = 1e-9);
+            }
         }
     }
 
     #[test]
     fn without_adjustment_the_zmp_saturates_at_the_region() {
-        let mut mpc = AxisMpc::new(&params(false)).expect("setup");
-        assert_eq!(mpc.adjustable(), 0);
-        let inp = lateral_input(&mpc, -0.3);
-        let sol = mpc.solve(&inp).expect("solved").clone();
-        for i in 0..mpc.horizon() {
-            assert!(sol.zmp[i] >= inp.zmp_ref[i] - 0.01 - 1e-12);
-            assert!(sol.zmp[i] <= inp.zmp_ref[i] + 0.01 + 1e-12);
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(false, solver)).expect("setup");
+            assert_eq!(mpc.adjustable(), 0);
+            let inp = lateral_input(&mpc, -0.3);
+            let sol = mpc.solve(&inp, &mut Unlimited).expect("solved").clone();
+            for i in 0..mpc.horizon() {
+                assert!(sol.zmp[i] >= inp.zmp_ref[i] - 0.01 - 1e-12);
+                assert!(sol.zmp[i] <= inp.zmp_ref[i] + 0.01 + 1e-12);
+            }
+            // Later samples sit on the lower edge of the region, as close to Z_des as allowed.
+            assert_relative_eq!(sol.zmp[8], inp.zmp_ref[8] - 0.01, epsilon = 1e-6);
+            assert_kkt(&mpc, 1e-6);
         }
-        // Later samples sit on the lower edge of the region, as close to Z_des as allowed.
-        assert_relative_eq!(sol.zmp[8], inp.zmp_ref[8] - 0.01, epsilon = 1e-6);
-        assert_kkt(&mpc, 1e-6);
     }
 
     #[test]
     fn non_finite_input_is_an_error_not_a_panic() {
-        let mut mpc = AxisMpc::new(&params(true)).expect("setup");
-        let mut inp = lateral_input(&mpc, 0.0);
-        inp.state[1] = f64::NAN;
-        assert_eq!(mpc.solve(&inp).err(), Some(MpcError::InvalidInput("state")));
-        let mut inp = lateral_input(&mpc, 0.0);
-        inp.zmp_des[3] = f64::INFINITY;
-        assert_eq!(
-            mpc.solve(&inp).err(),
-            Some(MpcError::InvalidInput("zmp_des"))
-        );
-        // The solver is still usable afterwards.
-        assert!(mpc.solve(&lateral_input(&mpc, 0.0)).is_ok());
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");
+            let mut inp = lateral_input(&mpc, 0.0);
+            inp.state[1] = f64::NAN;
+            assert_eq!(
+                mpc.solve(&inp, &mut Unlimited).err(),
+                Some(MpcError::InvalidInput("state"))
+            );
+            let mut inp = lateral_input(&mpc, 0.0);
+            inp.zmp_des[3] = f64::INFINITY;
+            assert_eq!(
+                mpc.solve(&inp, &mut Unlimited).err(),
+                Some(MpcError::InvalidInput("zmp_des"))
+            );
+            // The solver is still usable afterwards.
+            assert!(mpc.solve(&lateral_input(&mpc, 0.0), &mut Unlimited).is_ok());
+        }
     }
 
     #[test]
     fn short_first_interval_satisfies_kkt() {
-        let mut mpc = AxisMpc::new(&params(true)).expect("setup");
-        // 0.2 s is on the grid: the first sample is a full Ts away; 0.29 s leaves 10 ms.
-        assert_eq!(mpc.grid_variant(0.2), 19);
-        assert_relative_eq!(
-            mpc.first_interval(mpc.grid_variant(0.29)),
-            0.01,
-            epsilon = 1e-12
-        );
-        // Off the tick grid: a sample less than half a period away moves to the next grid point.
-        assert_relative_eq!(
-            mpc.first_interval(mpc.grid_variant(0.299)),
-            0.1,
-            epsilon = 1e-12
-        );
-        assert_relative_eq!(
-            mpc.first_interval(mpc.grid_variant(0.296)),
-            0.005,
-            epsilon = 1e-12
-        );
-        let mut inp = lateral_input(&mpc, -0.3);
-        inp.variant = mpc.grid_variant(0.29);
-        let sol = mpc.solve(&inp).expect("solved").clone();
-        assert_kkt(&mpc, 1e-6);
-        // Jerk recovers the ZMP through the model with the short first interval (eq. 8).
-        let m1 = CartTable::new(0.01, 0.77, 9.81);
-        let model = CartTable::new(0.1, 0.77, 9.81);
-        let mut xs = m1.step(&inp.state, sol.jerk[0]);
-        assert_relative_eq!(model.zmp(&xs), sol.zmp[0], epsilon = 1e-9);
-        for i in 1..mpc.horizon() {
-            xs = model.step(&xs, sol.jerk[i]);
-            assert_relative_eq!(model.zmp(&xs), sol.zmp[i], epsilon = 1e-9);
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");
+            // 0.2 s is on the grid: the first sample is a full Ts away; 0.29 s leaves 10 ms.
+            assert_eq!(mpc.grid_variant(0.2), 19);
+            assert_relative_eq!(
+                mpc.first_interval(mpc.grid_variant(0.29)),
+                0.01,
+                epsilon = 1e-12
+            );
+            // Off the tick grid: a sample less than half a period away moves to the next grid point.
+            assert_relative_eq!(
+                mpc.first_interval(mpc.grid_variant(0.299)),
+                0.1,
+                epsilon = 1e-12
+            );
+            assert_relative_eq!(
+                mpc.first_interval(mpc.grid_variant(0.296)),
+                0.005,
+                epsilon = 1e-12
+            );
+            let mut inp = lateral_input(&mpc, -0.3);
+            inp.variant = mpc.grid_variant(0.29);
+            let sol = mpc.solve(&inp, &mut Unlimited).expect("solved").clone();
+            assert_kkt(&mpc, 1e-6);
+            // Jerk recovers the ZMP through the model with the short first interval (eq. 8).
+            let m1 = CartTable::new(0.01, 0.77, 9.81);
+            let model = CartTable::new(0.1, 0.77, 9.81);
+            let mut xs = m1.step(&inp.state, sol.jerk[0]);
+            assert_relative_eq!(model.zmp(&xs), sol.zmp[0], epsilon = 1e-9);
+            for i in 1..mpc.horizon() {
+                xs = model.step(&xs, sol.jerk[i]);
+                assert_relative_eq!(model.zmp(&xs), sol.zmp[i], epsilon = 1e-9);
+            }
+            inp.variant = 99;
+            assert_eq!(
+                mpc.solve(&inp, &mut Unlimited).err(),
+                Some(MpcError::InvalidInput("variant"))
+            );
         }
-        inp.variant = 99;
-        assert_eq!(
-            mpc.solve(&inp).err(),
-            Some(MpcError::InvalidInput("variant"))
-        );
     }
 
     /// Objective of eq. 9 + 11 (+ the terminal term) evaluated by stepping the model: the jerk of
@@ -832,50 +994,70 @@ mod tests {
                 + 0.5 * c.beta * (zi - inp.zmp_des[i]).powi(2);
         }
         let xi = x[0] + x[1] / omega;
-        cost += 0.5 * c.terminal_cp_weight * (xi - inp.terminal_cp).powi(2);
+        let target = inp.terminal_cp
+            + df.iter()
+                .zip(&inp.terminal_cp_df)
+                .map(|(d, w)| d * w)
+                .sum::<f64>();
+        cost += 0.5 * c.terminal_cp_weight * (xi - target).powi(2);
         cost + 0.5 * c.mu * df.iter().map(|d| d * d).sum::<f64>()
     }
 
     #[test]
     fn qp_objective_is_eq_9_with_the_terminal_term() {
-        let mut p = params(true);
-        p.mpc.terminal_cp_weight = 3.0e4;
-        let mut mpc = AxisMpc::new(&p).expect("setup");
-        for variant in [19, 4] {
-            let mut inp = lateral_input(&mpc, -0.1);
-            inp.variant = variant;
-            inp.terminal_cp = -0.07;
-            mpc.solve(&inp).expect("solved");
-            let qp = mpc.dense_problem();
-            let nv = qp.f.len();
-            let quad = |v: &[f64]| -> f64 {
-                let hv: f64 = (0..nv)
-                    .map(|r| (0..nv).map(|c| v[r] * qp.h[r][c] * v[c]).sum::<f64>())
-                    .sum();
-                0.5 * hv + (0..nv).map(|r| qp.f[r] * v[r]).sum::<f64>()
-            };
-            let v1: Vec<f64> = (0..nv).map(|i| 0.1 * ((i as f64) * 1.3).sin()).collect();
-            let v2: Vec<f64> = (0..nv)
-                .map(|i| -0.05 + 0.07 * ((i as f64) * 0.4).cos())
-                .collect();
-            let n = mpc.horizon();
-            let first = mpc.first_interval(variant);
-            let j1 = simulated_cost(&p, &inp, first, &v1[..n], &v1[n..]);
-            let j2 = simulated_cost(&p, &inp, first, &v2[..n], &v2[n..]);
-            // Equal up to a constant: compare differences.
-            let d_qp = quad(&v1) - quad(&v2);
-            assert_relative_eq!(d_qp, j1 - j2, max_relative = 1e-9, epsilon = 1e-6);
+        for solver in SOLVERS {
+            let mut p = params_with(true, solver);
+            p.mpc.terminal_cp_weight = 3.0e4;
+            let mut mpc = AxisMpc::new(&p).expect("setup");
+            for variant in [19, 4] {
+                let mut inp = lateral_input(&mpc, -0.1);
+                inp.variant = variant;
+                inp.terminal_cp = -0.07;
+                // The target moves with the footholds (eq. 17 is linear in them).
+                inp.terminal_cp_df[0] = 0.3;
+                inp.terminal_cp_df[1] = 0.55;
+                mpc.solve(&inp, &mut Unlimited).expect("solved");
+                let qp = mpc.dense_problem();
+                let nv = qp.f.len();
+                let quad = |v: &[f64]| -> f64 {
+                    let hv: f64 = (0..nv)
+                        .map(|r| (0..nv).map(|c| v[r] * qp.h[r][c] * v[c]).sum::<f64>())
+                        .sum();
+                    0.5 * hv + (0..nv).map(|r| qp.f[r] * v[r]).sum::<f64>()
+                };
+                let v1: Vec<f64> = (0..nv).map(|i| 0.1 * ((i as f64) * 1.3).sin()).collect();
+                let v2: Vec<f64> = (0..nv)
+                    .map(|i| -0.05 + 0.07 * ((i as f64) * 0.4).cos())
+                    .collect();
+                let n = mpc.horizon();
+                let first = mpc.first_interval(variant);
+                let j1 = simulated_cost(&p, &inp, first, &v1[..n], &v1[n..]);
+                let j2 = simulated_cost(&p, &inp, first, &v2[..n], &v2[n..]);
+                // Equal up to a constant: compare differences.
+                let d_qp = quad(&v1) - quad(&v2);
+                assert_relative_eq!(d_qp, j1 - j2, max_relative = 1e-9, epsilon = 1e-6);
+            }
         }
     }
 
     #[test]
     fn repeated_solves_reuse_the_structure() {
-        let mut mpc = AxisMpc::new(&params(true)).expect("setup");
-        let a = mpc.solve(&lateral_input(&mpc, -0.2)).expect("a").clone();
-        let _ = mpc.solve(&lateral_input(&mpc, 0.1)).expect("b");
-        let c = mpc.solve(&lateral_input(&mpc, -0.2)).expect("c").clone();
-        for i in 0..mpc.horizon() {
-            assert_relative_eq!(a.zmp[i], c.zmp[i], epsilon = 1e-12);
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");
+            let a = mpc
+                .solve(&lateral_input(&mpc, -0.2), &mut Unlimited)
+                .expect("a")
+                .clone();
+            let _ = mpc
+                .solve(&lateral_input(&mpc, 0.1), &mut Unlimited)
+                .expect("b");
+            let c = mpc
+                .solve(&lateral_input(&mpc, -0.2), &mut Unlimited)
+                .expect("c")
+                .clone();
+            for i in 0..mpc.horizon() {
+                assert_relative_eq!(a.zmp[i], c.zmp[i], epsilon = 1e-12);
+            }
         }
     }
 }

@@ -106,10 +106,41 @@ pub struct MpcParams {
     /// Weight kappa of a terminal term `kappa/2 (xi_N - xi_ref(t_N))^2` added to eq. 9: the capture
     /// point at the last sample on its reference (not in the paper; 0 leaves eq. 9 as written).
     pub terminal_cp_weight: f64,
+    /// Whether the terminal term's target moves with the footstep variations (`xi_ref(t_N)` of
+    /// the adjusted footholds, affine in dF) or stays at the unmoved footholds' reference.
+    pub terminal_cp_follows_footholds: bool,
+    /// The QP solver of each tick.
+    pub solver: QpSolverKind,
+    /// Iteration bound of one solve (active-set changes, or Clarabel's interior-point steps).
+    pub solver_max_iterations: u32,
+    /// Wall-time bound of one solve in the pattern-gen process [s]: a solve still running then
+    /// stops and the tick falls back to the last plan. Runs without a wall clock (lockstep,
+    /// replay, `capstep pattern`) bound the iterations only, so they stay deterministic.
+    pub solver_time_limit_s: f64,
     /// Where each tick's MPC starts: the measured CoM (`measured`), or the previous plan at this
     /// instant (`plan`), the measured capture-point error then acting through the desired ZMP
     /// only (eq. 19-20), as on a position-controlled robot that follows its pattern.
     pub initial_state: InitialState,
+}
+
+/// The QP solver of the MPC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum QpSolverKind {
+    /// The warm-started dual active-set method of [`crate::qp`].
+    ActiveSet,
+    /// Clarabel's interior-point method (the reference).
+    Clarabel,
+}
+
+impl QpSolverKind {
+    /// The name used in the configuration, plans and summaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            QpSolverKind::ActiveSet => "active-set",
+            QpSolverKind::Clarabel => "clarabel",
+        }
+    }
 }
 
 /// Where the MPC of each tick starts.
@@ -334,6 +365,20 @@ impl WalkingParams {
             "",
         )?;
         range(
+            "mpc.solver_max_iterations",
+            f64::from(c.solver_max_iterations),
+            Closed(1.0),
+            Closed(10_000.0),
+            "iterations",
+        )?;
+        range(
+            "mpc.solver_time_limit_s",
+            c.solver_time_limit_s,
+            Closed(1e-5),
+            Closed(t.control_period_s),
+            "s",
+        )?;
+        range(
             "mpc.adjustable_steps",
             c.adjustable_steps as f64,
             Closed(0.0),
@@ -427,10 +472,12 @@ impl WalkingParams {
 
         let w = &self.swing;
         range("swing.rho", w.rho, Open(0.0), Open(1.0), "")?;
+        // At least one tick: a target frozen for less would move within the last control period,
+        // and the swing's re-planned quintic would span next to no time.
         range(
             "swing.freeze_s",
             w.freeze_s,
-            Closed(0.0),
+            Closed(t.control_period_s),
             Open(t.single_support_s),
             "s",
         )?;

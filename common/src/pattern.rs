@@ -28,7 +28,10 @@ use crate::filter::{FilterError, LowPass};
 use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest};
 use crate::lipm::{advance, capture_point};
 use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
-use crate::params::{InitialState, MAX_HORIZON_STEPS, WalkingParams};
+use crate::params::{
+    InitialState, MAX_ADJUSTABLE_STEPS, MAX_HORIZON_STEPS, QpSolverKind, WalkingParams,
+};
+use crate::qp::{QpStatus, SolveBudget, Unlimited};
 use crate::swing::{FootState, SwingTrajectory};
 use crate::{Axis, Side};
 
@@ -44,6 +47,9 @@ pub enum PatternError {
     /// The CP filter could not be built.
     #[error(transparent)]
     Filter(#[from] FilterError),
+    /// The tick's time is not finite; nothing was changed.
+    #[error("non-finite tick time")]
+    BadTime,
     /// The estimated state is not finite and there is no plan to fall back to.
     #[error("non-finite CoM estimate and no valid plan to fall back to")]
     NoPlan,
@@ -277,6 +283,10 @@ pub struct TickOutput {
     pub next_foothold: usize,
     /// Solve time is measured by the caller; iterations per axis are here.
     pub iterations: [u32; 2],
+    /// The solver's status per axis (`Unsolved` where no solve ran: a non-finite estimate).
+    pub status: [QpStatus; 2],
+    /// The solver that ran.
+    pub solver: QpSolverKind,
 }
 
 /// Counters over the generator's life.
@@ -449,21 +459,38 @@ impl PatternGenerator {
     }
 
     /// One 200 Hz tick at time `t` [s] with the estimated CoM and an injected ZMP offset per axis
-    /// (the paper's Figure 7 disturbance, 0 in normal use).
+    /// (the paper's Figure 7 disturbance, 0 in normal use), the solves bounded by their
+    /// iterations only.
     pub fn tick(
         &mut self,
         t: f64,
         com: &ComEstimate,
         zmp_offset: [f64; 2],
     ) -> Result<TickOutput, PatternError> {
+        self.tick_with_budget(t, com, zmp_offset, &mut Unlimited)
+    }
+
+    /// [`PatternGenerator::tick`] with a budget that may stop each axis' solve early (a process's
+    /// wall-time bound, `mpc.solver_time_limit_s`); a solve stopped so counts as a failure.
+    pub fn tick_with_budget(
+        &mut self,
+        t: f64,
+        com: &ComEstimate,
+        zmp_offset: [f64; 2],
+        budget: &mut dyn SolveBudget,
+    ) -> Result<TickOutput, PatternError> {
         self.counters.ticks += 1;
+        if !t.is_finite() {
+            // Refused before anything uses it: fix_frozen would fix every remaining foothold.
+            return Err(PatternError::BadTime);
+        }
         self.fix_frozen(t);
         let ts = self.params.mpc.sample_time_s;
         let n = self.params.mpc.horizon_steps;
         let m = self.mpc[0].adjustable();
         let lim = self.params.step_limits;
         let half = 0.5 * self.params.mpc.zmp_region_length_m;
-        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite()) && t.is_finite();
+        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
         let variant = self.mpc[0].grid_variant(t);
         let first = self.mpc[0].first_interval(variant);
 
@@ -512,9 +539,19 @@ impl PatternGenerator {
             inp.variant = variant;
             inp.state =
                 planned.unwrap_or_else(|| Vector3::new(pos, vel, omega * omega * (pos - z_cmd)));
-            inp.terminal_cp = self
-                .plan
-                .cp_ref(t + first + (n - 1) as f64 * ts, axis, omega);
+            let t_end = t + first + (n - 1) as f64 * ts;
+            inp.terminal_cp = self.plan.cp_ref(t_end, axis, omega);
+            for j in 0..MAX_ADJUSTABLE_STEPS {
+                let f = self.next_unfixed + j;
+                inp.terminal_cp_df[j] = if j < m
+                    && self.params.mpc.terminal_cp_follows_footholds
+                    && f < self.plan.footholds().len()
+                {
+                    self.plan.cp_ref_sensitivity(t_end, f, omega)
+                } else {
+                    0.0
+                };
+            }
             for i in 0..n {
                 let w = self.plan.weights_at(t + first + i as f64 * ts);
                 let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
@@ -553,13 +590,15 @@ impl PatternGenerator {
         }
 
         let mut iterations = [0u32; 2];
+        let mut status = [QpStatus::Unsolved; 2];
         let mut solved = finite;
         if finite {
             for a in 0..2 {
-                match self.mpc[a].solve(&self.inputs[a]) {
-                    Ok(sol) => iterations[a] = sol.iterations,
-                    Err(_) => solved = false,
+                if self.mpc[a].solve(&self.inputs[a], budget).is_err() {
+                    solved = false;
                 }
+                let sol = self.mpc[a].last_solution();
+                (iterations[a], status[a]) = (sol.iterations, sol.status);
             }
         }
         let h_over_g = self.params.model.com_height_m / self.params.model.gravity_mps2;
@@ -588,8 +627,13 @@ impl PatternGenerator {
                     let mut p = Plan::new(t, first, ts, n, h_over_g);
                     for axis in Axis::BOTH {
                         let a = axis.index();
+                        // Centred on the footholds the feet are going to (their last variation).
+                        let mut df = [0.0; MAX_ADJUSTABLE_STEPS];
+                        for (j, d) in df.iter_mut().enumerate().take(m) {
+                            *d = self.df.get(self.next_unfixed + j).map_or(0.0, |d| d[a]);
+                        }
                         let sol = self.mpc[a]
-                            .nominal(&self.inputs[a])
+                            .nominal(&self.inputs[a], df)
                             .map_err(|_| PatternError::NoPlan)?;
                         p.set_axis(axis, self.inputs[a].state, sol.jerk.iter().copied());
                     }
@@ -609,6 +653,8 @@ impl PatternGenerator {
             contact: [swinging != Some(Side::Left), swinging != Some(Side::Right)],
             next_foothold: self.next_unfixed,
             iterations,
+            status,
+            solver: self.mpc[0].solver_kind(),
         })
     }
 

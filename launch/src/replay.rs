@@ -9,7 +9,7 @@
 use capstep_common::params::WalkingParams;
 use capstep_msg::CdrWriter;
 use capstep_msg::topics::{self, TopicMessage};
-use capstep_pattern_gen::{PatternGenNode, walk_request};
+use capstep_pattern_gen::{LoggedBudget, PatternGenNode, walk_request};
 use capstep_record::{RecordError, read_topic};
 use capstep_servo::ServoNode;
 use serde::Serialize;
@@ -269,7 +269,7 @@ fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
                 node.on_estimate(&estimates[ei].msg);
             }
         }
-        match node.step(p.header.tick) {
+        match node.step_with_budget(p.header.tick, &mut LoggedBudget::of(p)) {
             // The process's own compute time is a measurement, not an output of its inputs.
             Ok(replayed) => cmp.check(
                 p,

@@ -351,6 +351,9 @@ pub fn summary_from_log(
         max_cp_error_m: plans.max_cp_error_m,
         footstep_adjustment_max_m: plans.footstep_adjustment_max_m,
         mpc_tick_us: Percentiles::of(&mut compute),
+        mpc_solver: plans.solver.into(),
+        mpc_fallback_plans: plans.fallback_plans,
+        mpc_time_limits: plans.time_limits,
         servo_period_us: Percentiles::of(&mut periods),
         servo_missed_ticks: servo.last().map_or(0, |s| s.msg.missed_ticks),
         controller_us: ControllerTiming::default(),
@@ -395,7 +398,13 @@ pub fn screen(run: &SimRun) -> String {
         )
     };
     if s.mpc_tick_us.count > 0 {
-        lines.push(format!("MPC tick      {}", t(&s.mpc_tick_us)));
+        lines.push(format!(
+            "MPC tick      {} ({}; {} fallback plans, {} solves out of time)",
+            t(&s.mpc_tick_us),
+            s.mpc_solver,
+            s.mpc_fallback_plans,
+            s.mpc_time_limits
+        ));
     }
     if s.servo_period_us.count > 0 {
         lines.push(format!(

@@ -32,6 +32,8 @@ use capstep_sim::script::Script;
 use capstep_wbik::WbikNode;
 use serde::{Deserialize, Serialize};
 
+use capstep_common::params::QpSolverKind;
+use capstep_common::qp::QpStatus;
 use capstep_common::stats::Percentiles;
 
 pub use crate::outcome::{EstimatorAccuracy, FALL_PELVIS_HEIGHT_M, Outcome};
@@ -134,6 +136,12 @@ pub struct SimSummary {
     pub footstep_adjustment_max_m: f64,
     /// Compute time of the pattern generator per 200 Hz tick (CP control and both QPs) [us].
     pub mpc_tick_us: Percentiles,
+    /// The QP solver named by the plans (`active-set`, `clarabel`; empty without plans).
+    pub mpc_solver: String,
+    /// Plans that are not a fresh solve (the last plan reused, or the nominal plan).
+    pub mpc_fallback_plans: u64,
+    /// Solves that ran out of their wall-time bound (`mpc.solver_time_limit_s`).
+    pub mpc_time_limits: u64,
     /// Period of the servo's 1 kHz loop [us] (process groups; zero counts in one process).
     pub servo_period_us: Percentiles,
     /// 1 kHz ticks the servo's loop missed (process groups).
@@ -153,6 +161,12 @@ pub struct PlanMetrics {
     pub footstep_adjustment_max_m: f64,
     /// Number of plans.
     pub plans: usize,
+    /// The solver the plans name.
+    pub solver: &'static str,
+    /// Plans that reused the last plan or fell back to the nominal one.
+    pub fallback_plans: u64,
+    /// Axis solves stopped by the time bound.
+    pub time_limits: u64,
 }
 
 impl PlanMetrics {
@@ -169,6 +183,17 @@ impl PlanMetrics {
                 ..Self::default()
             },
             |m, p| Self {
+                solver: match p.msg.solver {
+                    0 => QpSolverKind::ActiveSet.name(),
+                    _ => QpSolverKind::Clarabel.name(),
+                },
+                fallback_plans: m.fallback_plans + u64::from(p.msg.source != 0),
+                time_limits: m.time_limits
+                    + p.msg
+                        .qp_status
+                        .iter()
+                        .filter(|&&s| s == QpStatus::TimeLimit.code())
+                        .count() as u64,
                 max_cp_error_m: m.max_cp_error_m.max(norm(p.msg.cp_error)),
                 footstep_adjustment_max_m: m
                     .footstep_adjustment_max_m
@@ -602,6 +627,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         max_cp_error_m: 0.0,
         footstep_adjustment_max_m: 0.0,
         mpc_tick_us: Percentiles::of(&mut timing[1]),
+        mpc_solver: String::new(),
+        mpc_fallback_plans: 0,
+        mpc_time_limits: 0,
         servo_period_us: Percentiles::default(),
         servo_missed_ticks: 0,
         controller_us: {
@@ -619,6 +647,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         let m = PlanMetrics::of(&log).map_err(|e| output_err(&mcap_path, e))?;
         summary.max_cp_error_m = m.max_cp_error_m;
         summary.footstep_adjustment_max_m = m.footstep_adjustment_max_m;
+        summary.mpc_solver = m.solver.into();
+        summary.mpc_fallback_plans = m.fallback_plans;
+        summary.mpc_time_limits = m.time_limits;
         crate::plot::plot_sim(&log, &options.out).map_err(|e| output_err(&options.out, e))?;
     }
     let path = options.out.join("summary.json");

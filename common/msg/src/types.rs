@@ -168,7 +168,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v5" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v6" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -188,6 +188,13 @@ message! {
         n: u32,
         /// 0: solved, 1: last plan reused, 2: nominal plan.
         source: u8,
+        /// The QP solver of `mpc.solver`: 0 active-set, 1 Clarabel.
+        solver: u8,
+        /// Each axis' solve, x and y: 0 solved, 1 infeasible, 2 iteration bound, 3 time bound,
+        /// 4 not solved (bad input); a replay re-creates a time bound from it.
+        qp_status: [u8; 2],
+        /// Each axis' solver iterations, x and y.
+        qp_iterations: [u32; 2],
         /// CoM state at t0 per axis: position, velocity, acceleration.
         state0: [[f64; 3]; 2],
         /// Jerk of each interval per axis [m/s^3].
@@ -579,6 +586,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v5");
+        assert_eq!(name, "capstep/PatternPlan/v6");
     }
 }

@@ -9,10 +9,11 @@ use std::time::Duration;
 
 use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS};
 use capstep_common::footstep::{FootstepPlan, WalkRequest};
-use capstep_common::params::WalkingParams;
+use capstep_common::params::{QpSolverKind, WalkingParams};
 use capstep_common::pattern::{
     ComEstimate, PatternGenerator, PlanSource, SupportFrame, TickOutput,
 };
+use capstep_common::qp::{QpStatus, SolveBudget};
 use capstep_common::swing::FootState;
 use capstep_common::{Axis, Side};
 use capstep_msg::topics;
@@ -50,6 +51,12 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
             PlanSource::LastPlan => 1,
             PlanSource::Nominal => 2,
         },
+        solver: match out.solver {
+            QpSolverKind::ActiveSet => 0,
+            QpSolverKind::Clarabel => 1,
+        },
+        qp_status: out.status.map(QpStatus::code),
+        qp_iterations: out.iterations,
         contact: out.contact,
         zmp_des: [out.axes[0].zmp_des, out.axes[1].zmp_des],
         cp_error: [out.axes[0].cp_error, out.axes[1].cp_error],
@@ -253,8 +260,19 @@ impl PatternGenNode {
         self.estimate_seq = e.header.seq;
     }
 
-    /// The plan of tick `tick` (header left for the publisher), or why there is none.
+    /// The plan of tick `tick` (header left for the publisher), or why there is none; the solves
+    /// bounded by their iterations only.
     pub fn step(&mut self, tick: u64) -> Result<PatternPlan, String> {
+        self.step_with_budget(tick, &mut capstep_common::qp::Unlimited)
+    }
+
+    /// [`PatternGenNode::step`] with a budget for each solve ([`WallClockBudget`] in the process,
+    /// [`LoggedBudget`] in a replay).
+    pub fn step_with_budget(
+        &mut self,
+        tick: u64,
+        budget: &mut dyn SolveBudget,
+    ) -> Result<PatternPlan, String> {
         self.start_next(tick).map_err(|e| e.to_string())?;
         let start_tick = *self.start_tick.get_or_insert(tick);
         let t = self.time(tick);
@@ -264,7 +282,7 @@ impl PatternGenNode {
         }
         let out = self
             .pg
-            .tick(t, &self.support.to_plan(&self.com), [0.0; 2])
+            .tick_with_budget(t, &self.support.to_plan(&self.com), [0.0; 2], budget)
             .map_err(|e| e.to_string())?;
         self.planned = Some((out.feet, out.contact));
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
@@ -275,6 +293,64 @@ impl PatternGenNode {
         m.walk_id = self.walk_id;
         m.foothold_shift = self.pg.variation(out.next_foothold);
         Ok(m)
+    }
+}
+
+/// The wall-time bound of each solve in the process (`mpc.solver_time_limit_s`): the clock is
+/// read here, in the shell, never in the algorithm.
+#[derive(Debug, Clone, Copy)]
+pub struct WallClockBudget {
+    limit: Duration,
+    deadline: std::time::Instant,
+}
+
+impl WallClockBudget {
+    /// A budget of `limit_s` seconds per solve.
+    pub fn new(limit_s: f64) -> Self {
+        Self {
+            limit: Duration::from_secs_f64(limit_s),
+            deadline: std::time::Instant::now(),
+        }
+    }
+}
+
+impl SolveBudget for WallClockBudget {
+    fn begin(&mut self) {
+        self.deadline = std::time::Instant::now() + self.limit;
+    }
+    fn exhausted(&mut self) -> bool {
+        std::time::Instant::now() >= self.deadline
+    }
+}
+
+/// A replay's budget: runs out at once for the solves that ran out of time in the log (the
+/// plan's `qp_status`, axis x then y), never for the others, so the replay takes the same
+/// fallback.
+#[derive(Debug, Clone, Copy)]
+pub struct LoggedBudget {
+    timed_out: [bool; 2],
+    next: usize,
+    current: bool,
+}
+
+impl LoggedBudget {
+    /// The budget of the tick whose plan is `logged`.
+    pub fn of(logged: &PatternPlan) -> Self {
+        Self {
+            timed_out: logged.qp_status.map(|s| s == QpStatus::TimeLimit.code()),
+            next: 0,
+            current: false,
+        }
+    }
+}
+
+impl SolveBudget for LoggedBudget {
+    fn begin(&mut self) {
+        self.current = self.timed_out.get(self.next).copied().unwrap_or(false);
+        self.next += 1;
+    }
+    fn exhausted(&mut self) -> bool {
+        self.current
     }
 }
 
@@ -297,6 +373,7 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
         Duration::from_nanos(TICK_NS * period_ticks),
     );
     let mut announced: Option<u64> = None;
+    let mut budget = WallClockBudget::new(opts.params.mpc.solver_time_limit_s);
     while bus.wait(Duration::ZERO) {
         let k = lp.wait();
         let tick = k * period_ticks;
@@ -323,7 +400,7 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> 
         }
         let walk_before = node.walk_id();
         let t0 = std::time::Instant::now();
-        match node.step(tick) {
+        match node.step_with_budget(tick, &mut budget) {
             Ok(mut m) => {
                 m.compute_us = t0.elapsed().as_secs_f64() * 1e6;
                 plans.publish(tick, m).map_err(e)?;
