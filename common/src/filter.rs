@@ -23,6 +23,9 @@ pub enum FilterError {
 pub struct LowPass {
     a: f64,
     y: Option<f64>,
+    /// Non-finite samples in a row, and how many are bridged by holding the output.
+    bad: u32,
+    max_hold: u32,
 }
 
 impl LowPass {
@@ -40,18 +43,29 @@ impl LowPass {
                 nyquist_hz,
             });
         }
+        // One time constant: longer than that, the held value says nothing about the input.
+        let tau_samples = sample_hz / (2.0 * std::f64::consts::PI * cutoff_hz);
         Ok(Self {
             a: 1.0 - (-2.0 * std::f64::consts::PI * cutoff_hz / sample_hz).exp(),
             y: None,
+            bad: 0,
+            max_hold: tau_samples.ceil().max(1.0) as u32,
         })
     }
 
     /// Filters one sample. A non-finite sample is ignored and the last output returned, so one
-    /// bad value cannot poison the state.
+    /// bad value cannot poison the state; after more than one time constant of them in a row the
+    /// state is forgotten (output 0) and the next finite sample starts the filter again, instead
+    /// of holding a value that no longer says anything.
     pub fn update(&mut self, x: f64) -> f64 {
         if !x.is_finite() {
+            self.bad = self.bad.saturating_add(1);
+            if self.bad > self.max_hold {
+                self.y = None;
+            }
             return self.y.unwrap_or(0.0);
         }
+        self.bad = 0;
         let y = match self.y {
             None => x,
             Some(y) => y + self.a * (x - y),
@@ -68,12 +82,33 @@ impl LowPass {
     /// Forgets the state.
     pub fn reset(&mut self) {
         self.y = None;
+        self.bad = 0;
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_of_bad_samples_is_bridged_for_one_time_constant_then_forgotten() {
+        let mut f = LowPass::new(3.56, 200.0).expect("filter");
+        for _ in 0..200 {
+            f.update(0.05);
+        }
+        // 200 / (2 pi 3.56) = 8.9 samples: nine are bridged with the last output.
+        for k in 0..9 {
+            assert_eq!(f.update(f64::NAN), f.value(), "sample {k}");
+            assert!((f.value() - 0.05).abs() < 1e-9);
+        }
+        assert_eq!(f.update(f64::INFINITY), 0.0);
+        assert_eq!(f.value(), 0.0);
+        // The next finite sample starts it again, with no transient from the old state.
+        assert_eq!(f.update(-0.02), -0.02);
+        // A single bad sample in between is still ignored.
+        assert_eq!(f.update(f64::NAN), -0.02);
+        assert_eq!(f.update(-0.02), -0.02);
+    }
 
     #[test]
     fn step_response_has_the_time_constant_of_the_cutoff() {

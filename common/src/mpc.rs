@@ -144,6 +144,81 @@ pub struct DenseQp {
     pub b: Vec<f64>,
 }
 
+impl DenseQp {
+    /// `1/2 v'Hv + f'v`.
+    pub fn objective(&self, v: &[f64]) -> f64 {
+        let hv: f64 = self
+            .h
+            .iter()
+            .zip(v)
+            .map(|(row, x)| x * row.iter().zip(v).map(|(h, y)| h * y).sum::<f64>())
+            .sum();
+        0.5 * hv + self.f.iter().zip(v).map(|(f, x)| f * x).sum::<f64>()
+    }
+
+    /// Largest `a_i'v - b_i` over the rows, 0 when every row holds.
+    pub fn max_violation(&self, v: &[f64]) -> f64 {
+        self.a
+            .iter()
+            .zip(&self.b)
+            .map(|(row, b)| row.iter().zip(v).map(|(a, x)| a * x).sum::<f64>() - b)
+            .fold(0.0, f64::max)
+    }
+
+    /// Solves the problem as written with Clarabel at tight tolerances (the objective scaled by
+    /// the largest entry of H, which moves no minimiser): the reference that dumps are checked
+    /// against.
+    ///
+    /// # Errors
+    /// [`MpcError::Setup`] for inconsistent dimensions, [`MpcError::NotSolved`] when Clarabel
+    /// finds no solution.
+    pub fn solve_with_clarabel(&self) -> Result<Vec<f64>, MpcError> {
+        let n = self.f.len();
+        let rows = self.b.len();
+        if self.h.len() != n
+            || self.h.iter().any(|r| r.len() != n)
+            || self.a.len() != rows
+            || self.a.iter().any(|r| r.len() != n)
+        {
+            return Err(MpcError::Setup("inconsistent dimensions".into()));
+        }
+        let scale = self
+            .h
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, v| m.max(v.abs()))
+            .max(f64::MIN_POSITIVE);
+        let mut p = DMatrix::from_fn(n, n, |r, c| self.h[r][c] / scale);
+        // Clarabel takes the upper triangle.
+        for r in 0..n {
+            for c in 0..r {
+                p[(r, c)] = 0.0;
+            }
+        }
+        let p = CscMatrix::from(
+            p.row_iter()
+                .map(|r| r.iter().copied().collect::<Vec<_>>())
+                .collect::<Vec<_>>()
+                .as_slice(),
+        );
+        let a = CscMatrix::from(self.a.as_slice());
+        let q: Vec<f64> = self.f.iter().map(|v| v / scale).collect();
+        let settings = clarabel_settings(200, true)?;
+        let mut solver =
+            DefaultSolver::new(&p, &q, &a, &self.b, &[NonnegativeConeT(rows)], settings)
+                .map_err(|e| MpcError::Setup(e.to_string()))?;
+        solver.solve();
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => Ok(solver.solution.x.clone()),
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                Err(MpcError::NotSolved(QpStatus::Infeasible))
+            }
+            SolverStatus::MaxIterations => Err(MpcError::NotSolved(QpStatus::MaxIterations)),
+            _ => Err(MpcError::NotSolved(QpStatus::Unsolved)),
+        }
+    }
+}
+
 /// Prediction data for one length of the first interval, all of it scaled by 1/beta.
 struct Variant {
     first: f64,
@@ -670,6 +745,24 @@ impl AxisMpc {
     }
 }
 
+/// Clarabel's settings as the reference: solved well past the default 1e-8, since the scaled
+/// objective is of order 1e-4, where an absolute gap of 1e-8 would be 1e-4 relative. Presolve
+/// and dropping explicit zeros stay off so that every tick has the same structure.
+fn clarabel_settings(max_iter: u32, equilibrate: bool) -> Result<DefaultSettings<f64>, MpcError> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .equilibrate_enable(equilibrate)
+        .tol_gap_abs(1e-13)
+        .tol_gap_rel(1e-11)
+        .tol_feas(1e-11)
+        .tol_ktratio(1e-9)
+        .max_iter(max_iter)
+        .build()
+        .map_err(|e| MpcError::Setup(e.to_string()))
+}
+
 /// Clarabel set up for the problem's structure: P's whole upper triangle (the terminal term
 /// couples Z and dF) and A's pattern with explicit zeros, so that every tick has the same
 /// structure and only values change.
@@ -727,20 +820,8 @@ fn clarabel_backend(
     let a_csc = CscMatrix::new(rows, nv, colptr, rowval, a_nz.clone());
     let q = vec![0.0; nv];
     let b = vec![1.0; rows];
-    let settings: DefaultSettings<f64> = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .presolve_enable(false)
-        .input_sparse_dropzeros(false)
-        .equilibrate_enable(false)
-        // As the reference, solved well past the default 1e-8: the scaled objective is of order
-        // 1e-4, where an absolute gap of 1e-8 would be 1e-4 relative.
-        .tol_gap_abs(1e-13)
-        .tol_gap_rel(1e-11)
-        .tol_feas(1e-11)
-        .tol_ktratio(1e-9)
-        .max_iter(max_iter)
-        .build()
-        .map_err(|e| MpcError::Setup(e.to_string()))?;
+    // Equilibration off: the data are already of order one, and updates need no rescaling.
+    let settings = clarabel_settings(max_iter, false)?;
     let cones = [NonnegativeConeT(rows)];
     let solver = DefaultSolver::new(&p_csc, &q, &a_csc, &b, &cones, settings)
         .map_err(|e| MpcError::Setup(e.to_string()))?;

@@ -217,7 +217,8 @@ impl Plan {
     pub fn sample(&self, axis: Axis, t: f64) -> PlanSample {
         let a = axis.index();
         let tau = (t - self.t0).clamp(0.0, self.valid_until() - self.t0);
-        let (i, start) = if tau < self.first {
+        // A one-interval plan has no second interval to index.
+        let (i, start) = if tau < self.first || self.n < 2 {
             (0, 0.0)
         } else {
             let i = (1 + ((tau - self.first) / self.ts).floor() as usize).min(self.n - 1);
@@ -854,6 +855,41 @@ mod tests {
             assert!((a.pos - b.pos).abs() < 1e-9 && (a.vel - b.vel).abs() < 1e-7);
         }
         assert!((p.sample(Axis::X, p.t0).zmp - out.axes[0].zmp_cmd).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_one_interval_plan_is_sampled_over_its_span() {
+        let x0 = Vector3::new(0.1, 0.2, -0.3);
+        let p = Plan::from_parts(1.0, 0.05, 0.1, 0.077, [x0, x0], [&[2.0], &[-1.0]]);
+        assert_eq!(p.n, 1);
+        assert_relative_eq!(p.valid_until(), 1.05, epsilon = 1e-12);
+        let end = advance(&x0, 2.0, 0.05);
+        for t in [1.0, 1.03, 1.05, 2.0] {
+            let s = p.sample(Axis::X, t);
+            let x = advance(&x0, 2.0, (t - 1.0).min(0.05));
+            assert_relative_eq!(s.pos, x[0], epsilon = 1e-12);
+        }
+        assert_relative_eq!(p.sample(Axis::X, 5.0).pos, end[0], epsilon = 1e-12);
+    }
+
+    #[test]
+    fn a_non_finite_time_is_refused_and_fixes_no_foothold() {
+        let mut sim = Sim::new();
+        sim.run_until(0.6);
+        let com = sim.com;
+        let before = sim.pg.footsteps().clone();
+        assert_eq!(
+            sim.pg.tick(f64::NAN, &com, [0.0; 2]).err(),
+            Some(PatternError::BadTime)
+        );
+        assert_eq!(
+            sim.pg.tick(f64::INFINITY, &com, [0.0; 2]).err(),
+            Some(PatternError::BadTime)
+        );
+        assert_eq!(sim.pg.footsteps(), &before);
+        // The walk goes on.
+        sim.run_until(3.0);
+        assert!(sim.pg.footsteps().footholds()[3].fixed.is_some());
     }
 
     #[test]

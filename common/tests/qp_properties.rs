@@ -3,7 +3,7 @@
 //! own structure (eq. 11-14 with the terminal term) it matches Clarabel's objective within 1e-6
 //! and satisfies the constraints within 1e-9, cold or warm-started.
 
-use capstep_common::mpc::{AxisInput, AxisMpc, DenseQp, StepBound};
+use capstep_common::mpc::{AxisInput, AxisMpc, StepBound};
 use capstep_common::params::{QpSolverKind, WalkingParams};
 use capstep_common::qp::{ActiveSetQp, QpFactor, QpStatus, SolveBudget, Unlimited};
 use nalgebra::{DMatrix, Vector3};
@@ -171,32 +171,15 @@ proptest! {
         prop_assert_eq!(&qp, &reference.dense_problem());
         let (xa, _) = fast.raw_solution();
         let (xc, _) = reference.raw_solution();
-        let (ja, jc) = (objective(&qp, xa), objective(&qp, xc));
+        let (ja, jc) = (qp.objective(xa), qp.objective(xc));
         prop_assert!((ja - jc).abs() <= 1e-6 * jc.abs().max(1.0), "objective {} vs Clarabel {}", ja, jc);
-        prop_assert!(max_violation(&qp, xa) <= 1e-9);
+        prop_assert!(qp.max_violation(xa) <= 1e-9);
         // The projected plan is feasible too.
         let sol = fast.last_solution();
         let mut v: Vec<f64> = sol.zmp.iter().copied().collect();
         v.extend_from_slice(&sol.df[..fast.adjustable()]);
-        prop_assert!(max_violation(&qp, &v) <= 1e-9);
+        prop_assert!(qp.max_violation(&v) <= 1e-9);
     }
-}
-
-/// `1/2 v'Hv + f'v`.
-pub fn objective(qp: &DenseQp, v: &[f64]) -> f64 {
-    let n = v.len();
-    let hv: f64 = (0..n)
-        .map(|r| (0..n).map(|c| v[r] * qp.h[r][c] * v[c]).sum::<f64>())
-        .sum();
-    0.5 * hv + qp.f.iter().zip(v).map(|(f, x)| f * x).sum::<f64>()
-}
-
-/// Largest `A v - b` over the rows (0 when all hold).
-pub fn max_violation(qp: &DenseQp, v: &[f64]) -> f64 {
-    qp.a.iter()
-        .zip(&qp.b)
-        .map(|(row, b)| row.iter().zip(v).map(|(a, x)| a * x).sum::<f64>() - b)
-        .fold(0.0, f64::max)
 }
 
 #[test]

@@ -69,7 +69,7 @@ fn main() {
         "", "count", "median", "p99", "max"
     );
 
-    let lockstep = run(&scenario, RunMode::Lockstep, &out("lockstep")).expect("lockstep run");
+    let lockstep = run(&scenario, RunMode::Lockstep, &out("lockstep"), None).expect("lockstep run");
     let s = &lockstep.summary;
     assert!(!s.fell, "the lockstep run fell: {s:?}");
     row(

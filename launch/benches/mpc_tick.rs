@@ -1,12 +1,14 @@
-//! Benchmark of one 200 Hz pattern-generator tick (both axes' QP build and Clarabel solve, CP
-//! control, footstep bookkeeping), measured on every tick of the paper's push scenario in closed
-//! loop, with footstep adjustment (N = 15, m = 2) and without (N = 15, m = 0) in the same run.
+//! Benchmark of one 200 Hz pattern-generator tick (both axes' QP build and solve, CP control,
+//! footstep bookkeeping), measured on every tick of the paper's push scenario in closed loop:
+//! the active-set solver and Clarabel, each with footstep adjustment (N = 15, m = 2) and without
+//! (N = 15, m = 0), interleaved in the same run.
 //!
 //! `cargo bench -p capstep-launch --bench mpc_tick` prints median, p99 and max per configuration,
-//! the ratio of the medians, and the machine.
+//! the ratios Clarabel / active-set, and the machine.
 
 use std::path::PathBuf;
 
+use capstep_common::params::QpSolverKind;
 use capstep_common::stats::Percentiles;
 use capstep_launch::offline;
 use capstep_launch::scenario::Scenario;
@@ -35,43 +37,57 @@ fn main() {
         }
     };
     // Without adjustment the robot falls at the third push; the run stops half a second later.
-    let mut fixed = scenario.clone();
-    fixed.params.mpc.footstep_adjustment = false;
+    let configs: Vec<(String, Scenario)> = [QpSolverKind::ActiveSet, QpSolverKind::Clarabel]
+        .into_iter()
+        .flat_map(|solver| {
+            [true, false].map(|adjust| {
+                let mut s = scenario.clone();
+                s.params.mpc.solver = solver;
+                s.params.mpc.footstep_adjustment = adjust;
+                let m = if adjust {
+                    "adjustment, N=15 m=2"
+                } else {
+                    "fixed feet, N=15 m=0"
+                };
+                (format!("{} ({m})", solver.name()), s)
+            })
+        })
+        .collect();
     // Warm up caches and the allocator.
-    let _ = run_tick_samples(&scenario);
-
-    let mut with = Vec::new();
-    let mut without = Vec::new();
-    for _ in 0..ROUNDS {
-        with.extend(run_tick_samples(&scenario));
-        without.extend(run_tick_samples(&fixed));
+    for (_, s) in &configs {
+        let _ = run_tick_samples(s);
     }
-    let a = Percentiles::of(&mut with);
-    let b = Percentiles::of(&mut without);
+    let mut samples = vec![Vec::new(); configs.len()];
+    for _ in 0..ROUNDS {
+        for (k, (_, s)) in configs.iter().enumerate() {
+            samples[k].extend(run_tick_samples(s));
+        }
+    }
+    let p: Vec<Percentiles> = samples.iter_mut().map(|v| Percentiles::of(v)).collect();
     println!(
-        "pattern-generator tick (both axes: QP build + Clarabel solve), {} s of the push scenario x {ROUNDS}",
+        "pattern-generator tick (both axes: QP build + solve, CP control), {} s of the push scenario x {ROUNDS}",
         scenario.duration_s
     );
     println!("machine: {}", capstep_launch::machine_description());
     println!(
-        "{:<34} {:>8} {:>10} {:>10} {:>10}",
+        "{:<40} {:>8} {:>10} {:>10} {:>10}",
         "configuration", "ticks", "median us", "p99 us", "max us"
     );
-    for (name, p) in [
-        ("footstep adjustment (N=15, m=2)", a),
-        ("fixed footsteps (N=15, m=0)", b),
-    ] {
+    for ((name, _), p) in configs.iter().zip(&p) {
         println!(
-            "{:<34} {:>8} {:>10.1} {:>10.1} {:>10.1}",
+            "{:<40} {:>8} {:>10.1} {:>10.1} {:>10.1}",
             name, p.count, p.median, p.p99, p.max
         );
     }
+    for (k, what) in [(0, "with adjustment"), (1, "fixed feet")] {
+        println!(
+            "Clarabel / active-set, {what}: median {:.1}x, p99 {:.1}x",
+            p[k + 2].median / p[k].median,
+            p[k + 2].p99 / p[k].p99
+        );
+    }
     println!(
-        "median ratio adjustment / fixed: {:.2}",
-        a.median / b.median
-    );
-    println!(
-        "share of the 5 ms period at p99: {:.1} %",
-        a.p99 / 5000.0 * 100.0
+        "share of the 5 ms period at p99 (active-set, adjustment): {:.2} %",
+        p[0].p99 / 5000.0 * 100.0
     );
 }

@@ -92,6 +92,7 @@ fn main() {
             &SimOptions {
                 lockstep: true,
                 out: tmp.join(format!("rtf-{k}")),
+                dump_qp: None,
             },
         )
         .expect("run");
@@ -111,6 +112,7 @@ fn main() {
         &SimOptions {
             lockstep: true,
             out: tmp.join("frames"),
+            dump_qp: None,
         },
     )
     .expect("run");

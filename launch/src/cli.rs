@@ -2,8 +2,8 @@
 //!
 //! ```text
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-//! capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process]
-//! capstep sim SCENARIO.toml --out DIR [--lockstep]          (capstep run --single-process)
+//! capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE]
+//! capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]          (capstep run --single-process)
 //! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
 //! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
@@ -17,8 +17,8 @@ use std::process::ExitCode;
 use crate::scenario::Scenario;
 
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-       capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process]
-       capstep sim SCENARIO.toml --out DIR [--lockstep]
+       capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE]
+       capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...
        capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
@@ -126,6 +126,7 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
     let mut scenario = None;
     let mut out = None;
     let (mut lockstep, mut single) = (false, cmd == "sim");
+    let mut dump = None;
     let mut it = args.iter();
     let usage = |e: &str| {
         eprintln!("capstep {cmd}: {e}\n{USAGE}");
@@ -139,6 +140,10 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
             },
             "--lockstep" => lockstep = true,
             "--single-process" if cmd == "run" => single = true,
+            "--dump-qp" => match it.next() {
+                Some(f) => dump = Some(PathBuf::from(f)),
+                None => return usage("--dump-qp needs a file"),
+            },
             s if s.starts_with('-') => return usage(&format!("unknown option {s}")),
             s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
             s => return usage(&format!("unexpected argument {s}")),
@@ -159,6 +164,11 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
         (false, true) => RunMode::SingleProcess,
         (false, false) => RunMode::ProcessGroup,
     };
+    if dump.is_some() && mode == RunMode::ProcessGroup {
+        return usage(
+            "--dump-qp needs --lockstep or --single-process (the MPC runs in this process)",
+        );
+    }
     let result = if mode == RunMode::ProcessGroup {
         // Ctrl-C stops the group cleanly (its log is closed and summarised).
         let Some(stop) = stop_on_signal(cmd) else {
@@ -166,7 +176,7 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
         };
         run_group(&scenario, &out, stop)
     } else {
-        run(&scenario, mode, &out)
+        run(&scenario, mode, &out, dump.as_deref())
     };
     match result {
         Ok(r) => {

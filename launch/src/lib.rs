@@ -48,12 +48,23 @@ pub struct QpDumpLine<'a> {
     /// The problem `min 1/2 v'Hv + f'v  s.t.  A v <= b` (eq. 11-14, 23).
     #[serde(flatten)]
     pub qp: &'a capstep_common::mpc::DenseQp,
-    /// Clarabel's primal solution v.
+    /// The solver that produced `solution` (`active-set` or `clarabel`).
+    pub solver: &'static str,
+    /// The solver's primal solution v.
     pub solution: &'a [f64],
-    /// Clarabel's multipliers of the rows of A (for checking the KKT conditions).
+    /// The solver's multipliers of the rows of A (for checking the KKT conditions).
     pub multipliers: &'a [f64],
     /// How the tick's plan was obtained.
-    pub status: String,
+    pub status: &'a str,
+}
+
+/// The name of a plan's source (`PatternPlan.source`) in dumps.
+pub fn plan_source_name(code: u8) -> &'static str {
+    match code {
+        0 => "Solved",
+        1 => "LastPlan",
+        _ => "Nominal",
+    }
 }
 
 /// Writes the tick's two QPs as JSON lines to `w`.
@@ -62,7 +73,7 @@ pub fn dump_qp(
     tick: u64,
     t: f64,
     pg: &PatternGenerator,
-    out: &TickOutput,
+    source: &str,
 ) -> std::io::Result<()> {
     let qps = pg.dense_problems();
     let sols = pg.raw_solutions();
@@ -74,9 +85,10 @@ pub fn dump_qp(
             axis: axis.name(),
             horizon: pg.params().mpc.horizon_steps,
             qp: &qps[a],
+            solver: pg.params().mpc.solver.name(),
             solution: &sols[a].0,
             multipliers: &sols[a].1,
-            status: format!("{:?}", out.source),
+            status: source,
         };
         serde_json::to_writer(&mut *w, &line)?;
         writeln!(w)?;
@@ -97,7 +109,8 @@ pub fn run_pattern(
     let run = match writer.as_mut() {
         Some(w) => {
             let mut obs = |tick: u64, t: f64, pg: &PatternGenerator, o: &TickOutput| {
-                dump_qp(w, tick, t, pg, o).map_err(|e| e.to_string())
+                let source = format!("{:?}", o.source);
+                dump_qp(w, tick, t, pg, &source).map_err(|e| e.to_string())
             };
             offline::run(scenario, Some(&mut obs))
         }

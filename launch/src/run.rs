@@ -66,17 +66,23 @@ pub enum RunError {
 /// Time the group runs beyond the scenario's duration, for its processes to come up [s].
 const STARTUP_S: f64 = 1.0;
 
-/// Runs `scenario` in `mode`, writing into `out`.
+/// Runs `scenario` in `mode`, writing into `out` (and, in one process, every QP into `dump_qp`).
 ///
 /// # Errors
 /// [`RunError`]: the run or its outputs failed.
-pub fn run(scenario: &SimScenario, mode: RunMode, out: &Path) -> Result<SimRun, RunError> {
+pub fn run(
+    scenario: &SimScenario,
+    mode: RunMode,
+    out: &Path,
+    dump_qp: Option<&Path>,
+) -> Result<SimRun, RunError> {
     match mode {
         RunMode::SingleProcess | RunMode::Lockstep => Ok(run_sim(
             scenario,
             &SimOptions {
                 lockstep: mode == RunMode::Lockstep,
                 out: out.to_path_buf(),
+                dump_qp: dump_qp.map(Path::to_path_buf),
             },
         )?),
         RunMode::ProcessGroup => run_group(scenario, out, Arc::new(AtomicBool::new(false))),

@@ -45,6 +45,9 @@ pub struct SimOptions {
     pub lockstep: bool,
     /// Output directory (`run.mcap`, `summary.json`).
     pub out: PathBuf,
+    /// Where to write every QP of the pattern generator (`--dump-qp`, see
+    /// [`crate::QpDumpLine`]).
+    pub dump_qp: Option<PathBuf>,
 }
 
 /// Why a run could not be carried out.
@@ -354,6 +357,10 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     }
 
     std::fs::create_dir_all(&options.out).map_err(|e| output_err(&options.out, e))?;
+    let mut dump = match &options.dump_qp {
+        Some(p) => Some(crate::report::create(p).map_err(|e| output_err(p, e))?),
+        None => None,
+    };
     let mcap_path = options.out.join("run.mcap");
     let file = std::fs::File::create(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
     let mut meta = BTreeMap::new();
@@ -508,6 +515,17 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 let p0 = Instant::now();
                 let plan = c.pattern.step(tick);
                 timing[1].push(p0.elapsed().as_secs_f64() * 1e6);
+                if let (Some(w), Ok(p)) = (dump.as_mut(), &plan) {
+                    let path = options.dump_qp.as_deref().unwrap_or(Path::new("dump"));
+                    crate::dump_qp(
+                        w,
+                        tick / c.pattern.period_ticks(),
+                        tick as f64 * 1e-3,
+                        c.pattern.generator(),
+                        crate::plan_source_name(p.source),
+                    )
+                    .map_err(|e| output_err(path, e))?;
+                }
                 // A waiting request the step started is announced, as the process does.
                 if c.pattern.walk_id() != walk_before {
                     let m = walk_message(c.pattern.walk_id(), c.pattern.walk());
@@ -589,6 +607,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         return Err(output_err(&mcap_path, e));
     }
     log.finish().map_err(|e| output_err(&mcap_path, e))?;
+    if let (Some(mut w), Some(p)) = (dump, &options.dump_qp) {
+        std::io::Write::flush(&mut w).map_err(|e| output_err(p, e))?;
+    }
     let s = last_status;
     let summary = SimSummary {
         scenario: scenario.name.clone(),

@@ -27,6 +27,7 @@ fn cantools_decodes_recorded_frames_to_the_same_values() {
         &SimOptions {
             lockstep: true,
             out,
+            dump_qp: None,
         },
     )
     .expect("run");

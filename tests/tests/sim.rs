@@ -29,6 +29,7 @@ fn run(scenario: &SimScenario, name: &str) -> (SimRun, Vec<u8>) {
         &SimOptions {
             lockstep: true,
             out: out_dir(name),
+            dump_qp: None,
         },
     )
     .expect("run");
@@ -331,6 +332,7 @@ fn realtime_mode_runs_at_the_wall_clock() {
         &SimOptions {
             lockstep: false,
             out: out_dir("realtime"),
+            dump_qp: None,
         },
     )
     .expect("run");

@@ -244,6 +244,11 @@ impl PatternGenNode {
         })
     }
 
+    /// The generator (its last QPs, for dumps).
+    pub fn generator(&self) -> &PatternGenerator {
+        &self.pg
+    }
+
     /// Number of the walk being planned (0: the one the node was made with).
     pub fn walk_id(&self) -> u64 {
         self.walk_id

@@ -62,6 +62,8 @@ pub struct WbikNode {
     q: Vec<f64>,
     stance: Stance,
     com_height: f64,
+    /// g of the walking parameters [m/s^2]: a plan carries h / g.
+    gravity: f64,
     stabilizer: Stabilizer,
     /// Height of the ankle F/T sensors above the soles [m].
     sensor_height: f64,
@@ -106,6 +108,7 @@ impl WbikNode {
             q: q.to_vec(),
             stance,
             com_height,
+            gravity: params.model.gravity_mps2,
             stabilizer: Stabilizer::new(&params.stabilizer, &params.foot),
             sensor_height,
             wrench: None,
@@ -164,7 +167,7 @@ impl WbikNode {
             [state(0), state(1)],
             [&msg.jerk[0][..n], &msg.jerk[1][..n]],
         );
-        self.com_height = msg.h_over_g * 9.81;
+        self.com_height = msg.h_over_g * self.gravity;
         if let Some(c) = self.current.take() {
             self.previous = Some(c.msg);
         }
