@@ -192,6 +192,9 @@ pub struct SwingParams {
     pub freeze_s: f64,
     /// Apex height of the swing foot above its start [m].
     pub height_m: f64,
+    /// Largest horizontal acceleration a re-targeted swing may plan [m/s^2]: bounds where the
+    /// MPC may still move the swinging foot's foothold, so a late change is never a jolt.
+    pub max_acceleration_mps2: f64,
 }
 
 /// Sole geometry.
@@ -482,6 +485,13 @@ impl WalkingParams {
             "s",
         )?;
         range("swing.height_m", w.height_m, Closed(0.0), Closed(0.5), "m")?;
+        range(
+            "swing.max_acceleration_mps2",
+            w.max_acceleration_mps2,
+            Open(0.0),
+            Closed(1000.0),
+            "m/s^2",
+        )?;
 
         let f = &self.foot;
         range("foot.length_m", f.length_m, Open(0.0), Closed(1.0), "m")?;

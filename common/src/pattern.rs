@@ -577,10 +577,26 @@ impl PatternGenerator {
                                 lim.lateral_max_m,
                             ),
                         };
+                        let d = foot.reference[a] - prev[a];
+                        let (lo, hi) = match &self.swing {
+                            // The swinging foot can still reach only so far (swing.max_acc...).
+                            Some((k, sw)) if j == 0 && *k == f => {
+                                let (r_lo, r_hi) =
+                                    sw.reachable(t, a, self.params.swing.max_acceleration_mps2);
+                                reach_in_step_bound(
+                                    sigma,
+                                    d,
+                                    foot.reference[a],
+                                    (r_lo, r_hi),
+                                    (lo, hi),
+                                )
+                            }
+                            _ => (lo, hi),
+                        };
                         StepBound {
                             active: true,
                             sigma,
-                            d: foot.reference[a] - prev[a],
+                            d,
                             chained: j > 0,
                             lo,
                             hi,
@@ -736,6 +752,28 @@ impl PatternGenerator {
             .rev()
             .find(|&j| f[j].side == side && landed(j))
             .unwrap_or(0)
+    }
+}
+
+/// The step bound `lo <= sigma (d + dF) <= hi` of the swinging foot's foothold (reference
+/// `reference`) narrowed to the targets its swing can still reach, `reach` (world positions):
+/// the MPC then never moves a foothold where the foot cannot get to smoothly. If the two do not
+/// meet, the reach wins: a target outside it cannot be flown to anyway.
+fn reach_in_step_bound(
+    sigma: f64,
+    d: f64,
+    reference: f64,
+    reach: (f64, f64),
+    (lo, hi): (f64, f64),
+) -> (f64, f64) {
+    let a = sigma * (d + reach.0 - reference);
+    let b = sigma * (d + reach.1 - reference);
+    let (r_lo, r_hi) = (a.min(b), a.max(b));
+    let (n_lo, n_hi) = (lo.max(r_lo), hi.min(r_hi));
+    if n_lo <= n_hi {
+        (n_lo, n_hi)
+    } else {
+        (r_lo, r_hi)
     }
 }
 

@@ -115,6 +115,43 @@ impl SwingTrajectory {
         self.t1
     }
 
+    /// The targets along axis `i` (0: x, 1: y) that a swing re-planned at `t` can still reach
+    /// with at most `max_acc` [m/s^2] of horizontal acceleration, as an interval `(lo, hi)`; the
+    /// current target alone once frozen (or when no target keeps within `max_acc`).
+    ///
+    /// The re-planned quintic's acceleration is affine in the target (`A0(tau) + D A1(tau)`,
+    /// `D` the distance from the foot's position now), so each instant bounds `D` to an
+    /// interval; their intersection over 128 instants of the remaining swing is the answer
+    /// (the cubic's peak between two of them exceeds `max_acc` by well under 1 %).
+    pub fn reachable(&self, t: f64, i: usize, max_acc: f64) -> (f64, f64) {
+        let held = (self.target[i], self.target[i]);
+        if self.is_frozen(t) || i > 1 || !(t.is_finite() && max_acc > 0.0) {
+            return held;
+        }
+        let t = t.max(self.t0);
+        let rest = self.t1 - t;
+        let (ts, q) = self.horizontal[i];
+        let now = q.eval(t - ts);
+        let free = Quintic::new(now, [now[0], 0.0, 0.0], rest);
+        let unit = Quintic::new([0.0; 3], [1.0, 0.0, 0.0], rest);
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        const SAMPLES: usize = 128;
+        for k in 1..=SAMPLES {
+            let tau = rest * k as f64 / SAMPLES as f64;
+            let (a0, a1) = (free.eval(tau)[2], unit.eval(tau)[2]);
+            if a1.abs() < 1e-12 {
+                continue;
+            }
+            let (p, q) = ((-max_acc - a0) / a1, (max_acc - a0) / a1);
+            lo = lo.max(p.min(q));
+            hi = hi.min(p.max(q));
+        }
+        if lo > hi {
+            return held;
+        }
+        (now[0] + lo, now[0] + hi)
+    }
+
     /// Moves the horizontal target at time `t` (eq. 24): a new quintic from the current state to
     /// `target` at touchdown. Returns false, changing nothing, once frozen.
     pub fn retarget(&mut self, t: f64, target: [f64; 2]) -> bool {
@@ -160,6 +197,7 @@ mod tests {
             rho: 0.4,
             freeze_s: 0.1,
             height_m: 0.05,
+            max_acceleration_mps2: 20.0,
         }
     }
 
@@ -180,32 +218,83 @@ mod tests {
         assert_relative_eq!(d, q.eval(0.3)[1], epsilon = 1e-6);
     }
 
+    /// Largest horizontal acceleration of `s` over `[from, to]`, sampled every 0.1 ms.
+    fn peak_acc(s: &SwingTrajectory, from: f64, to: f64) -> f64 {
+        let mut peak = 0.0f64;
+        let mut t = from;
+        while t <= to {
+            for (ts, q) in s.horizontal {
+                peak = peak.max(q.eval(t - ts)[2].abs());
+            }
+            t += 1e-4;
+        }
+        peak
+    }
+
     #[test]
     fn retargeting_is_smooth_and_lands_on_the_new_target() {
         let mut s = SwingTrajectory::new(0.0, 0.7, [0.0, 0.1, 0.0], [0.2, 0.1, 0.0], &params());
+        let max_acc = 20.0;
         let mut prev = s.sample(0.0);
         let mut t = 0.0;
         let dt = 0.001;
         while t < 0.7 {
             t += dt;
-            // The target creeps outward every tick, as the MPC's dF_1 would.
-            s.retarget(t, [0.2 + 0.1 * t, 0.1 - 0.05 * t]);
+            // The target creeps outward every tick, as the MPC's dF_1 would, and jumps 8 cm
+            // 0.13 s before touchdown; each request is clamped to what the foot can reach.
+            let want = [
+                0.2 + 0.1 * t + if t > 0.57 { 0.08 } else { 0.0 },
+                0.1 - 0.05 * t,
+            ];
+            let target = [0, 1].map(|i| {
+                let (lo, hi) = s.reachable(t, i, max_acc);
+                want[i].clamp(lo, hi)
+            });
+            s.retarget(t, target);
             let cur = s.sample(t);
-            for i in 0..3 {
-                assert!((cur.pos[i] - prev.pos[i]).abs() < 2.0 * dt, "jump at {t}");
+            for i in 0..2 {
+                // |dv| per tick bounded by the acceleration limit (+1 % for the sampling).
                 assert!(
-                    (cur.vel[i] - prev.vel[i]).abs() < 0.2,
-                    "velocity jump at {t} axis {i}"
+                    (cur.vel[i] - prev.vel[i]).abs() <= 1.01 * max_acc * dt,
+                    "velocity jump at {t} axis {i}: {}",
+                    cur.vel[i] - prev.vel[i]
                 );
+                assert!((cur.pos[i] - prev.pos[i]).abs() <= 1.5 * dt, "jump at {t}");
             }
             prev = cur;
         }
+        assert!(peak_acc(&s, 0.0, 0.7) <= 1.01 * max_acc);
         let end = s.sample(0.7);
-        // Frozen at 0.6 s: the target of that instant.
+        // The late jump was taken in part: as far as the limit allowed.
+        assert!(s.target()[0] > 0.2 + 0.1 * 0.6 + 0.005, "{:?}", s.target());
+        assert!(
+            s.target()[0] < 0.2 + 0.1 * 0.6 + 0.08 - 0.005,
+            "{:?}",
+            s.target()
+        );
         assert_relative_eq!(end.pos[0], s.target()[0], epsilon = 1e-9);
-        assert_relative_eq!(s.target()[0], 0.2 + 0.1 * 0.6, epsilon = 0.002);
         assert_relative_eq!(end.pos[2], 0.0, epsilon = 1e-12);
         assert!(end.vel.iter().all(|v| v.abs() < 1e-9));
+    }
+
+    #[test]
+    fn a_late_unclamped_jump_is_what_the_limit_prevents() {
+        // 5 cm asked 0.1 s before touchdown, unclamped: about 26 m/s^2 (5.77 D / T^2 at rest).
+        let mut p = params();
+        p.freeze_s = 0.05;
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], &p);
+        s.retarget(0.6, [0.25, 0.0]);
+        let peak = peak_acc(&s, 0.6, 0.7);
+        assert!(peak > 25.0 && peak < 30.0, "{peak}");
+        // Clamped, the same request keeps within the limit and still moves the target.
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], &p);
+        let (lo, hi) = s.reachable(0.6, 0, 20.0);
+        assert!(lo < 0.2 && hi > 0.2 && hi < 0.25, "{lo} {hi}");
+        s.retarget(0.6, [0.25f64.clamp(lo, hi), 0.0]);
+        let peak = peak_acc(&s, 0.6, 0.7);
+        assert!(peak <= 20.0 * 1.005 && peak > 19.0, "{peak}");
+        // Frozen: only the current target.
+        assert_eq!(s.reachable(0.66, 0, 20.0), (s.target()[0], s.target()[0]));
     }
 
     #[test]

@@ -129,9 +129,37 @@ fn paper_pushes_are_recovered_by_stepping_and_not_without() {
         );
     }
     assert!(s.footstep_adjustment_max_m[0] > 0.05);
-    // The stabilizer's ZMP stays on the soles, and the pattern's within its region.
+    // The pattern's ZMP stays on the soles and within its region (checked every 1 ms).
     assert_eq!(s.max_support_violation_m, 0.0);
     assert!(s.max_zmp_violation_m < 0.002, "{}", s.max_zmp_violation_m);
+    // The ZMP the plant realised (the pattern's plus the stabilizer's share of the desired
+    // ZMP, eq. 20) stays on the soles too, while the stabilizer really used the sole beyond the
+    // pattern's region: the desired ZMP asked for more than the feet could give.
+    assert!(
+        s.max_zmp_des_outside_soles_m > 0.05,
+        "{}",
+        s.max_zmp_des_outside_soles_m
+    );
+    let mut beyond_region = 0.0f64;
+    for r in &with.rows {
+        for a in 0..2 {
+            let z = r.plant_zmp[a];
+            assert!(
+                z >= r.support_lo[a] - 1e-12 && z <= r.support_hi[a] + 1e-12,
+                "plant ZMP {z} off the soles [{}, {}] at {} s",
+                r.support_lo[a],
+                r.support_hi[a],
+                r.t
+            );
+            beyond_region = beyond_region
+                .max(r.region_lo[a] - z)
+                .max(z - r.region_hi[a]);
+        }
+    }
+    assert!(
+        beyond_region > 0.03,
+        "stabilizer ZMP beyond the region: {beyond_region}"
+    );
 
     let mut fixed = scenario.clone();
     fixed.params.mpc.footstep_adjustment = false;
