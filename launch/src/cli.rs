@@ -22,7 +22,9 @@ const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp F
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
        capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...
        capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
-       capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]";
+       capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
+       capstep envelope SCENARIO.toml --out DIR [--direction backward|forward|left|right]
+                        [--from S --every S --count N] [--max NS] [--steps K] [--duration S] [--settle S]";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -410,6 +412,108 @@ fn replay(args: &[String]) -> ExitCode {
     }
 }
 
+/// `capstep envelope SCENARIO.toml --out DIR [--direction D] [--from S --every S --count N]
+/// [--max NS] [--steps K] [--duration S] [--settle S]`.
+fn envelope(args: &[String]) -> ExitCode {
+    use crate::envelope::{Plant, Sweep, sweep, table};
+    let usage = |e: &str| {
+        eprintln!("capstep envelope: {e}\n{USAGE}");
+        ExitCode::from(2)
+    };
+    let mut scenario = None;
+    let mut out = None;
+    let mut direction = [-1.0, 0.0];
+    let (mut from, mut every, mut count) = (4.0, 0.2, 8usize);
+    let mut s = Sweep {
+        starts_s: Vec::new(),
+        direction,
+        duration_s: 0.2,
+        max_impulse_ns: 120.0,
+        steps: 6,
+        settle_s: 3.0,
+    };
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let flag = a.as_str();
+        if matches!(
+            flag,
+            "--from" | "--every" | "--count" | "--max" | "--steps" | "--duration" | "--settle"
+        ) {
+            let Some(v) = it
+                .next()
+                .and_then(|v| v.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+            else {
+                return usage(&format!("{flag} needs a number"));
+            };
+            match flag {
+                "--from" => from = v,
+                "--every" => every = v,
+                "--count" => count = v.max(0.0) as usize,
+                "--max" => s.max_impulse_ns = v,
+                "--steps" => s.steps = v.clamp(0.0, 64.0) as u32,
+                "--duration" => s.duration_s = v,
+                _ => s.settle_s = v,
+            }
+            continue;
+        }
+        match flag {
+            "--out" => match it.next() {
+                Some(d) => out = Some(PathBuf::from(d)),
+                None => return usage("--out needs a directory"),
+            },
+            "--direction" => {
+                direction = match it.next().map(String::as_str) {
+                    Some("backward") => [-1.0, 0.0],
+                    Some("forward") => [1.0, 0.0],
+                    Some("left") => [0.0, 1.0],
+                    Some("right") => [0.0, -1.0],
+                    _ => return usage("--direction is backward, forward, left or right"),
+                };
+            }
+            o if o.starts_with('-') => return usage(&format!("unknown option {o}")),
+            o if scenario.is_none() => scenario = Some(PathBuf::from(o)),
+            o => return usage(&format!("unexpected argument {o}")),
+        }
+    }
+    let (Some(scenario), Some(out)) = (scenario, out) else {
+        return usage("needs SCENARIO.toml and --out DIR");
+    };
+    if !(1..=100).contains(&count) || every.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+        return usage("--count must lie in 1..=100 and --every be positive");
+    }
+    s.direction = direction;
+    s.starts_s = (0..count).map(|k| from + k as f64 * every).collect();
+    let plant = match Plant::load(&scenario) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("capstep envelope: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = std::fs::create_dir_all(&out) {
+        eprintln!("capstep envelope: {}: {e}", out.display());
+        return ExitCode::from(1);
+    }
+    let e = match sweep(&plant, &s, &out.join("runs")) {
+        Ok(e) => e,
+        Err(crate::envelope::EnvelopeError::Settings(m)) => return usage(&m),
+        Err(e) => {
+            eprintln!("capstep envelope: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let path = out.join("envelope.json");
+    let json = serde_json::to_string_pretty(&e).unwrap_or_default();
+    if let Err(err) = std::fs::write(&path, json + "\n") {
+        eprintln!("capstep envelope: {}: {err}", path.display());
+        return ExitCode::from(1);
+    }
+    let _ = std::fs::remove_dir_all(out.join("runs"));
+    println!("{}", table(&e));
+    ExitCode::SUCCESS
+}
+
 fn node(args: &[String]) -> ExitCode {
     match args.first().map(String::as_str) {
         Some("mock") => capstep_mock::main_from_args(&args[1..]),
@@ -436,6 +540,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         Some(cmd @ ("run" | "sim")) => run(cmd, &args[1..]),
         Some("node") => node(&args[1..]),
         Some("replay") => replay(&args[1..]),
+        Some("envelope") => envelope(&args[1..]),
         Some("--help") | Some("-h") | Some("help") => {
             println!("{USAGE}");
             ExitCode::SUCCESS

@@ -2,6 +2,7 @@
 //! and the files it writes.
 
 pub mod cli;
+pub mod envelope;
 pub mod launcher;
 pub mod offline;
 pub mod outcome;

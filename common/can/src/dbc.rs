@@ -289,13 +289,36 @@ impl Signal {
         }
     }
 
+    /// The signal's bits within one little-endian 64-bit word, when the frame is a classic one
+    /// (at most 8 bytes): then a shift and a mask read and write it, not a loop over its bits.
+    fn word_mask(&self, data_len: usize) -> Option<u64> {
+        let end = self.start + self.len;
+        (data_len <= 8 && end <= 64).then(|| {
+            if self.len >= 64 {
+                !0
+            } else {
+                (1u64 << self.len) - 1
+            }
+        })
+    }
+
     fn read(&self, data: &[u8]) -> f64 {
-        let mut raw: u64 = 0;
-        for i in 0..self.len {
-            let bit = self.start + i;
-            let byte = data[(bit / 8) as usize];
-            raw |= u64::from((byte >> (bit % 8)) & 1) << i;
-        }
+        let raw = match self.word_mask(data.len()) {
+            Some(mask) => {
+                let mut word = [0u8; 8];
+                word[..data.len()].copy_from_slice(data);
+                (u64::from_le_bytes(word) >> self.start) & mask
+            }
+            None => {
+                let mut raw: u64 = 0;
+                for i in 0..self.len {
+                    let bit = self.start + i;
+                    let byte = data[(bit / 8) as usize];
+                    raw |= u64::from((byte >> (bit % 8)) & 1) << i;
+                }
+                raw
+            }
+        };
         let value = if self.signed && self.len < 64 && raw & (1 << (self.len - 1)) != 0 {
             (raw | (!0u64 << self.len)) as i64
         } else {
@@ -306,6 +329,15 @@ impl Signal {
 
     fn write(&self, data: &mut [u8], raw: i64) {
         let raw = raw as u64;
+        if let Some(mask) = self.word_mask(data.len()) {
+            let n = data.len();
+            let mut word = [0u8; 8];
+            word[..n].copy_from_slice(data);
+            let w =
+                (u64::from_le_bytes(word) & !(mask << self.start)) | ((raw & mask) << self.start);
+            data.copy_from_slice(&w.to_le_bytes()[..n]);
+            return;
+        }
         for i in 0..self.len {
             let bit = self.start + i;
             let byte = &mut data[(bit / 8) as usize];

@@ -83,8 +83,12 @@ const LEG_AXES: [[f64; 3]; 6] = [
     [1.0, 0.0, 0.0],
 ];
 
+#[derive(Debug, Clone)]
 struct LegGeometry {
     dofs: [usize; 6],
+    /// Each joint's name and range [rad], hip to ankle.
+    names: [String; 6],
+    limits: [(f64, f64); 6],
     hip: Vector3<f64>,
     thigh: f64,
     shank: f64,
@@ -95,6 +99,8 @@ fn geometry(model: &RobotModel, side: Side) -> Result<LegGeometry, LegIkError> {
     let leg = side.prefix();
     let structure = |what: String| LegIkError::Structure { leg, what };
     let mut dofs = [0; 6];
+    let mut names: [String; 6] = Default::default();
+    let mut limits = [(0.0, 0.0); 6];
     let mut offsets = [Vector3::zeros(); 6];
     for (k, name) in LEG_JOINTS.iter().enumerate() {
         let full = format!("{leg}_{name}");
@@ -120,6 +126,8 @@ fn geometry(model: &RobotModel, side: Side) -> Result<LegGeometry, LegIkError> {
             )));
         }
         dofs[k] = d;
+        names[k] = j.name.clone();
+        limits[k] = (j.lower, j.upper);
         offsets[k] = j.origin.translation.vector;
     }
     let coincident = |k: usize| offsets[k].norm() < 1e-12;
@@ -159,6 +167,8 @@ fn geometry(model: &RobotModel, side: Side) -> Result<LegGeometry, LegIkError> {
     }
     Ok(LegGeometry {
         dofs,
+        names,
+        limits,
         hip: offsets[0],
         thigh: -offsets[3].z,
         shank: -offsets[4].z,
@@ -166,8 +176,47 @@ fn geometry(model: &RobotModel, side: Side) -> Result<LegGeometry, LegIkError> {
     })
 }
 
-/// Joint angles of one leg that put its sole frame at `sole` (world) with the pelvis at `pelvis`
-/// (world). Writes the six angles into `q` at the leg's dof indices, leaves the rest alone.
+/// The closed-form leg IK of a model, its legs' geometry checked and looked up once: what a
+/// 1 kHz loop keeps, so that a solve looks up no joint by name and allocates nothing.
+#[derive(Debug, Clone)]
+pub struct LegIk {
+    /// Left, right.
+    legs: [LegGeometry; 2],
+}
+
+impl LegIk {
+    /// The IK of `model`'s legs.
+    ///
+    /// # Errors
+    /// [`LegIkError::Structure`] when a leg is not of this kind.
+    pub fn new(model: &RobotModel) -> Result<Self, LegIkError> {
+        Ok(Self {
+            legs: [geometry(model, Side::Left)?, geometry(model, Side::Right)?],
+        })
+    }
+
+    /// Joint angles of one leg that put its sole frame at `sole` (world) with the pelvis at
+    /// `pelvis` (world). Writes the six angles into `q` at the leg's dof indices, leaves the rest
+    /// alone.
+    ///
+    /// # Errors
+    /// [`LegIkError`] when the target is out of reach or a joint would leave its limits.
+    pub fn solve(
+        &self,
+        side: Side,
+        pelvis: &Isometry3<f64>,
+        sole: &Isometry3<f64>,
+        q: &mut [f64],
+    ) -> Result<(), LegIkError> {
+        let g = match side {
+            Side::Left => &self.legs[0],
+            Side::Right => &self.legs[1],
+        };
+        solve_leg(g, side.prefix(), pelvis, sole, q)
+    }
+}
+
+/// [`LegIk::solve`] for a one-off solve (the geometry is looked up each call).
 ///
 /// # Errors
 /// [`LegIkError`] when the model's leg is not of this kind, the target is out of reach, or a joint
@@ -179,8 +228,16 @@ pub fn leg_ik(
     sole: &Isometry3<f64>,
     q: &mut [f64],
 ) -> Result<(), LegIkError> {
-    let leg = side.prefix();
-    let g = geometry(model, side)?;
+    LegIk::new(model)?.solve(side, pelvis, sole, q)
+}
+
+fn solve_leg(
+    g: &LegGeometry,
+    leg: &'static str,
+    pelvis: &Isometry3<f64>,
+    sole: &Isometry3<f64>,
+    q: &mut [f64],
+) -> Result<(), LegIkError> {
     let hip = pelvis * nalgebra::Point3::from(g.hip);
     let foot_rot = sole.rotation;
     let ankle = sole.translation.vector + foot_rot * Vector3::new(0.0, 0.0, g.ankle_to_sole);
@@ -221,16 +278,15 @@ pub fn leg_ik(
     let hip_roll = m[(2, 1)].atan2(-m[(0, 1)] * sz + m[(1, 1)] * cz);
     let hip_pitch = (-m[(2, 0)]).atan2(m[(2, 2)]);
     let angles = [hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll];
-    let joints: Vec<_> = model.joints().collect();
     for (k, &angle) in angles.iter().enumerate() {
-        let j = joints[g.dofs[k]];
-        if angle < j.lower - 1e-9 || angle > j.upper + 1e-9 {
+        let (lower, upper) = g.limits[k];
+        if angle < lower - 1e-9 || angle > upper + 1e-9 {
             return Err(LegIkError::JointLimit {
                 leg,
-                joint: j.name.clone(),
+                joint: g.names[k].clone(),
                 angle_rad: angle,
-                lower: j.lower,
-                upper: j.upper,
+                lower,
+                upper,
             });
         }
     }
@@ -254,13 +310,14 @@ pub fn stand(
     let mut q = vec![0.0; model.dof_count()];
     let right = Isometry3::translation(0.0, -half_width, 0.0);
     let left = Isometry3::translation(0.0, half_width, 0.0);
+    let ik = LegIk::new(model)?;
     let com_at = |x: f64, z: f64, q: &mut Vec<f64>| -> Result<Vector3<f64>, LegIkError> {
         let pelvis = Isometry3::translation(x, 0.0, z);
-        leg_ik(model, Side::Right, &pelvis, &right, q)?;
-        leg_ik(model, Side::Left, &pelvis, &left, q)?;
+        ik.solve(Side::Right, &pelvis, &right, q)?;
+        ik.solve(Side::Left, &pelvis, &left, q)?;
         Ok(model.com(&model.stance(&pelvis, q)))
     };
-    let g = geometry(model, Side::Right)?;
+    let g = &ik.legs[1];
     let reach = g.thigh + g.shank;
     let dy = half_width - g.hip.y.abs();
     let mut x = 0.0;

@@ -11,7 +11,7 @@ mod ik;
 mod mjcf;
 mod model;
 
-pub use ik::{LegIkError, Side, leg_ik, stand};
+pub use ik::{LegIk, LegIkError, Side, leg_ik, stand};
 pub use mjcf::{MjcfOptions, to_mjcf};
 pub use model::{Collision, Joint, Link, ModelError, RobotModel, Shape, Stance};
 

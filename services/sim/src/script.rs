@@ -3,7 +3,7 @@
 //! on the other side. Targets come from the leg IK of the robot model.
 
 use capstep_common::params::{Bound, ParamError, range};
-use capstep_robot::{LegIkError, RobotModel, Side, leg_ik, stand};
+use capstep_robot::{LegIk, LegIkError, RobotModel, Side, stand};
 use nalgebra::{Isometry3, Vector3};
 
 /// Which script.
@@ -80,7 +80,7 @@ impl ScriptConfig {
 /// Joint targets over time.
 #[derive(Debug, Clone)]
 pub struct Script {
-    model: RobotModel,
+    ik: LegIk,
     config: ScriptConfig,
     pelvis: Isometry3<f64>,
     half_width: f64,
@@ -107,7 +107,7 @@ impl Script {
     ) -> Result<Self, LegIkError> {
         let (pelvis, q_stand) = stand(model, com_height, half_width)?;
         let mut s = Self {
-            model: model.clone(),
+            ik: LegIk::new(model)?,
             config,
             pelvis,
             half_width,
@@ -140,7 +140,7 @@ impl Script {
             };
             let z = if side == lifted { height } else { 0.0 };
             let sole = Isometry3::translation(0.0, y, z);
-            leg_ik(&self.model, side, &pelvis, &sole, &mut q)?;
+            self.ik.solve(side, &pelvis, &sole, &mut q)?;
         }
         Ok(q)
     }

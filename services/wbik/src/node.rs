@@ -18,7 +18,7 @@ use capstep_common::params::WalkingParams;
 use capstep_common::pattern::Plan;
 use capstep_common::stabilizer::{FootSense, SoleCorrection, Stabilizer, torque_at_sole};
 use capstep_msg::{FootWrench, JointTargets, MAX_JOINTS, PatternPlan};
-use capstep_robot::{LegIkError, RobotModel, Side, Stance, leg_ik};
+use capstep_robot::{LegIk, LegIkError, RobotModel, Side, Stance};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
 /// Why a tick has no joint targets.
@@ -55,6 +55,7 @@ struct Active {
 #[derive(Debug, Clone)]
 pub struct WbikNode {
     model: RobotModel,
+    ik: LegIk,
     pending: Vec<PatternPlan>,
     current: Option<Active>,
     previous: Option<PatternPlan>,
@@ -101,6 +102,7 @@ impl WbikNode {
         let sensor_height = stance[sensor].translation.z - stance[sole].translation.z;
         Ok(Self {
             model: model.clone(),
+            ik: LegIk::new(model)?,
             pending: Vec::new(),
             current: None,
             previous: None,
@@ -199,8 +201,8 @@ impl WbikNode {
     ) -> Result<Vector3<f64>, LegIkError> {
         let base = Isometry3::translation(pelvis.x, pelvis.y, pelvis.z);
         // Feet of the message: left then right.
-        leg_ik(&self.model, Side::Left, &base, &feet[0], &mut self.q)?;
-        leg_ik(&self.model, Side::Right, &base, &feet[1], &mut self.q)?;
+        self.ik.solve(Side::Left, &base, &feet[0], &mut self.q)?;
+        self.ik.solve(Side::Right, &base, &feet[1], &mut self.q)?;
         self.model.forward(&base, &self.q, &mut self.stance);
         Ok(self.model.com(&self.stance))
     }

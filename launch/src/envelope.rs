@@ -1,0 +1,297 @@
+//! `capstep envelope`: the largest push the controller recovers from, per gait phase, found by
+//! bisection on the impulse, on either plant (the ideal LIPM of `capstep pattern` or the
+//! simulated robot in lockstep).
+//!
+//! For each push start time, a run with that one push (of a fixed duration, in a fixed
+//! direction, at the CoM or pelvis) is repeated with the impulse halved towards the boundary
+//! between recovered and fallen. The scenario's own disturbances are dropped; the walk, the
+//! parameters and the simulator settings are the file's, so a variant of the controller is
+//! measured by a variant of the file (`[params]`). Runs of different phases go on in parallel
+//! threads, one per core.
+
+use std::path::{Path, PathBuf};
+
+use capstep_sim::scenario::Push;
+use serde::Serialize;
+
+use crate::scenario::{Disturbance, Scenario};
+use crate::simrun::{SimOptions, SimScenario, run_sim};
+
+/// The plant a sweep runs on.
+#[derive(Debug, Clone)]
+pub enum Plant {
+    /// The ideal LIPM of `capstep pattern` (its scenario files have `[plant]`).
+    Lipm(Box<Scenario>),
+    /// The simulated robot, in lockstep.
+    Robot(Box<SimScenario>),
+}
+
+impl Plant {
+    /// Loads a scenario file of either kind: one with a `[plant]` table is a LIPM scenario.
+    ///
+    /// # Errors
+    /// The file cannot be read or is invalid (the message names the file and the key).
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        if table.contains_key("plant") {
+            Scenario::load(path)
+                .map(|s| Self::Lipm(Box::new(s)))
+                .map_err(|e| e.to_string())
+        } else {
+            SimScenario::load(path)
+                .map(|s| Self::Robot(Box::new(s)))
+                .map_err(|e| e.to_string())
+        }
+    }
+
+    /// "lipm" or "robot".
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Plant::Lipm(_) => "lipm",
+            Plant::Robot(_) => "robot",
+        }
+    }
+
+    fn name(&self) -> &str {
+        match self {
+            Plant::Lipm(s) => &s.name,
+            Plant::Robot(s) => &s.name,
+        }
+    }
+}
+
+/// What a sweep measures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sweep {
+    /// Push start times [s].
+    pub starts_s: Vec<f64>,
+    /// Horizontal direction of the push (x, y), a unit vector.
+    pub direction: [f64; 2],
+    /// Push duration [s].
+    pub duration_s: f64,
+    /// Upper end of the bisection [N s]; a push this strong that is recovered is reported as it.
+    pub max_impulse_ns: f64,
+    /// Bisection steps: the answer is within `max_impulse_ns / 2^steps`.
+    pub steps: u32,
+    /// Simulated time after the push ends before a run counts as recovered [s].
+    pub settle_s: f64,
+}
+
+/// The largest impulse recovered at each start time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Envelope {
+    /// Scenario name.
+    pub scenario: String,
+    /// "lipm" or "robot".
+    pub plant: &'static str,
+    /// What was measured.
+    pub sweep: Sweep,
+    /// Largest recovered impulse per start time [N s] (0: not even the weakest push tried).
+    pub recovered_ns: Vec<f64>,
+    /// Runs made.
+    pub runs: usize,
+}
+
+/// Why a sweep failed.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvelopeError {
+    /// A run could not be carried out.
+    #[error("run at {start_s} s with {impulse_ns} N s: {message}")]
+    Run {
+        /// Push start [s].
+        start_s: f64,
+        /// Impulse [N s].
+        impulse_ns: f64,
+        /// What failed.
+        message: String,
+    },
+    /// The sweep's settings are out of range.
+    #[error("{0}")]
+    Settings(String),
+}
+
+impl Sweep {
+    fn check(&self) -> Result<(), EnvelopeError> {
+        let bad = |m: String| Err(EnvelopeError::Settings(m));
+        let norm = self.direction[0].hypot(self.direction[1]);
+        if (norm - 1.0).abs().partial_cmp(&1e-9) != Some(std::cmp::Ordering::Less) {
+            return bad(format!(
+                "direction {:?} must be a unit vector",
+                self.direction
+            ));
+        }
+        if !(self.duration_s > 0.0 && self.duration_s <= 2.0) {
+            return bad(format!(
+                "push duration {} s must lie in (0, 2] s",
+                self.duration_s
+            ));
+        }
+        if !(self.max_impulse_ns > 0.0 && self.max_impulse_ns <= 1000.0) {
+            return bad(format!(
+                "largest impulse {} N s must lie in (0, 1000] N s",
+                self.max_impulse_ns
+            ));
+        }
+        if !(1..=20).contains(&self.steps) {
+            return bad(format!("{} bisection steps must lie in 1..=20", self.steps));
+        }
+        if !(self.settle_s > 0.0 && self.settle_s <= 30.0) {
+            return bad(format!(
+                "settle time {} s must lie in (0, 30] s",
+                self.settle_s
+            ));
+        }
+        if self.starts_s.is_empty() || !self.starts_s.iter().all(|t| *t > 0.0 && *t < 600.0) {
+            return bad("push start times must lie in (0, 600) s".into());
+        }
+        Ok(())
+    }
+}
+
+/// Whether `plant` recovers from one push of `impulse_ns` starting at `start_s`; `scratch` is a
+/// directory for the robot run's outputs.
+fn recovers(
+    plant: &Plant,
+    sweep: &Sweep,
+    start_s: f64,
+    impulse_ns: f64,
+    scratch: &Path,
+) -> Result<bool, EnvelopeError> {
+    let f = impulse_ns / sweep.duration_s;
+    let force = [f * sweep.direction[0], f * sweep.direction[1]];
+    let end = start_s + sweep.duration_s + sweep.settle_s;
+    let err = |message: String| EnvelopeError::Run {
+        start_s,
+        impulse_ns,
+        message,
+    };
+    match plant {
+        Plant::Lipm(s) => {
+            let mut s = (**s).clone();
+            s.disturbances = vec![Disturbance::Push {
+                force_n: [force[0], force[1], 0.0],
+                start_s,
+                duration_s: sweep.duration_s,
+            }];
+            s.duration_s = end;
+            let run = crate::offline::run(&s, None).map_err(|e| err(e.to_string()))?;
+            Ok(!run.summary.fell)
+        }
+        Plant::Robot(s) => {
+            let mut s = (**s).clone();
+            s.events.pushes = vec![Push {
+                force_n: [force[0], force[1], 0.0],
+                start_s,
+                duration_s: sweep.duration_s,
+                phase: None,
+            }];
+            s.events.debris.clear();
+            s.duration_s = end;
+            let run = run_sim(
+                &s,
+                &SimOptions {
+                    lockstep: true,
+                    out: scratch.to_path_buf(),
+                    dump_qp: None,
+                },
+            )
+            .map_err(|e| err(e.to_string()))?;
+            Ok(!run.summary.fell)
+        }
+    }
+}
+
+/// Bisection at one start time: the largest impulse in `(0, max]` recovered, to
+/// `max / 2^steps`. Returns it and the number of runs.
+fn largest_recovered(
+    plant: &Plant,
+    sweep: &Sweep,
+    start_s: f64,
+    scratch: &Path,
+) -> Result<(f64, usize), EnvelopeError> {
+    let (mut lo, mut hi) = (0.0, sweep.max_impulse_ns);
+    let mut runs = 1;
+    if recovers(plant, sweep, start_s, hi, scratch)? {
+        return Ok((hi, runs));
+    }
+    for _ in 0..sweep.steps {
+        let mid = 0.5 * (lo + hi);
+        runs += 1;
+        if recovers(plant, sweep, start_s, mid, scratch)? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok((lo, runs))
+}
+
+/// Runs the sweep, the start times shared among the cores; `scratch` receives the robot runs'
+/// outputs (one directory per thread).
+///
+/// # Errors
+/// [`EnvelopeError`]: bad settings, or a run failed.
+pub fn sweep(plant: &Plant, sweep: &Sweep, scratch: &Path) -> Result<Envelope, EnvelopeError> {
+    sweep.check()?;
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(sweep.starts_s.len());
+    let results: Vec<Result<(usize, f64, usize), EnvelopeError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|k| {
+                let dir: PathBuf = scratch.join(format!("worker-{k}"));
+                scope.spawn(move || {
+                    let mut out = Vec::new();
+                    for (i, &t) in sweep.starts_s.iter().enumerate().skip(k).step_by(threads) {
+                        out.push(largest_recovered(plant, sweep, t, &dir).map(|(v, r)| (i, v, r)));
+                    }
+                    out
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    vec![Err(EnvelopeError::Settings(
+                        "a sweep thread panicked".into(),
+                    ))]
+                })
+            })
+            .collect()
+    });
+    let mut recovered = vec![0.0; sweep.starts_s.len()];
+    let mut runs = 0;
+    for r in results {
+        let (i, v, n) = r?;
+        recovered[i] = v;
+        runs += n;
+    }
+    Ok(Envelope {
+        scenario: plant.name().to_string(),
+        plant: plant.kind(),
+        sweep: sweep.clone(),
+        recovered_ns: recovered,
+        runs,
+    })
+}
+
+/// The envelope as a table: one column per start time.
+pub fn table(e: &Envelope) -> String {
+    let mut head = format!("{:<28}", "push start [s]");
+    let mut row = format!("{:<28}", format!("{} ({})", e.scenario, e.plant));
+    for (t, v) in e.sweep.starts_s.iter().zip(&e.recovered_ns) {
+        head.push_str(&format!(" {t:>6.2}"));
+        row.push_str(&format!(" {v:>6.1}"));
+    }
+    format!(
+        "largest impulse recovered [N s], push of {} s towards ({:.2}, {:.2}), to {:.2} N s\n{head}\n{row}",
+        e.sweep.duration_s,
+        e.sweep.direction[0],
+        e.sweep.direction[1],
+        e.sweep.max_impulse_ns / f64::from(1u32 << e.sweep.steps)
+    )
+}
