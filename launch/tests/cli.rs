@@ -51,6 +51,11 @@ kind = "push"
 force_n = [-120.0, 40.0, 0.0]
 start_s = 1.5
 duration_s = 0.2
+# The ideal LIPM plant: re-planned from its measured state, a dead zone above its undisturbed error.
+[params.mpc]
+initial_state = "measured"
+[params.cp]
+dead_zone_m = 0.01
 "#;
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -143,7 +148,10 @@ fn assert_refused(text: &str, key: &str) {
 fn bad_scenarios_get_one_line_naming_the_key_and_exit_2() {
     assert_refused(&SHORT.replace("steps = 4", "steps = -4"), "walk.steps");
     assert_refused(
-        &SHORT.replace("[plant]", "[params.mpc]\nalpha = -1.0\n[plant]"),
+        &SHORT.replace(
+            "initial_state = \"measured\"",
+            "initial_state = \"measured\"\nalpha = -1.0",
+        ),
         "params.mpc.alpha",
     );
     assert_refused(

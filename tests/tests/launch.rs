@@ -420,8 +420,9 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         summary["max_cp_error_m"].as_f64().expect("cp") > 0.04,
         "{summary}"
     );
+    // Footholds moved for the pushes (undisturbed walking moves them by at most 2 mm).
     assert!(
-        summary["footstep_adjustment_max_m"].as_f64().expect("dF") > 0.02,
+        summary["footstep_adjustment_max_m"].as_f64().expect("dF") > 0.01,
         "{summary}"
     );
     // Timing of the real loops: a plan every 5 ms, a servo tick every millisecond.

@@ -1,6 +1,9 @@
-//! The paper's cases in closed loop on the ideal LIPM plant: Figure 7 and the push experiment.
+//! The paper's cases in closed loop on the ideal LIPM plant: Figure 7 and the push experiment,
+//! with the MPC started from the measured state (the LIPM scenarios' setting) and from its own
+//! plan (the robot's, `mpc.initial_state = "plan"`).
 
 use capstep_common::Side;
+use capstep_common::params::InitialState;
 use capstep_launch::offline::{self, FootholdReport, Run};
 use capstep_tests::load_scenario;
 
@@ -181,46 +184,99 @@ fn paper_pushes_are_recovered_by_stepping_and_not_without() {
 
 #[test]
 fn undisturbed_walking_tracks_the_reference() {
-    // Walking in place without disturbance: no fall, footholds on the plan, CP on its reference.
-    let mut scenario = load_scenario("paper-push-lipm.toml");
-    scenario.disturbances.clear();
-    scenario.duration_s = 12.0;
-    let run = offline::run(&scenario, None).expect("runs");
-    let s = &run.summary;
-    assert!(!s.fell);
-    assert!(
-        s.footstep_adjustment_max_m.iter().all(|&d| d < 0.005),
-        "{:?}",
-        s.footstep_adjustment_max_m
-    );
-    assert!(
-        s.max_cp_error_m
-            .iter()
-            .all(|&e| e < scenario.params.cp.dead_zone_m),
-        "{:?}",
-        s.max_cp_error_m
-    );
+    for start in [InitialState::Measured, InitialState::Plan] {
+        // Walking in place without disturbance: no fall, footholds on the plan, CP on its reference.
+        let mut scenario = load_scenario("paper-push-lipm.toml");
+        scenario.params.mpc.initial_state = start;
+        scenario.disturbances.clear();
+        scenario.duration_s = 12.0;
+        let run = offline::run(&scenario, None).expect("runs");
+        let s = &run.summary;
+        assert!(!s.fell, "{start:?}");
+        // From the plan, the drift below moves the footholds by up to about 2 cm sideways.
+        let moved = match start {
+            InitialState::Measured => 0.005,
+            InitialState::Plan => 0.03,
+        };
+        assert!(
+            s.footstep_adjustment_max_m.iter().all(|&d| d < moved),
+            "{start:?}: {:?}",
+            s.footstep_adjustment_max_m
+        );
+        // From the measured state the CP error stays inside the dead zone; from the plan the
+        // plant drifts from it by up to about 4 cm in place (the stabilizer's share of the ZMP is
+        // not in the plan), which the CP control and the footholds hold.
+        let bound = match start {
+            InitialState::Measured => scenario.params.cp.dead_zone_m,
+            InitialState::Plan => 0.05,
+        };
+        assert!(
+            s.max_cp_error_m.iter().all(|&e| e < bound),
+            "{start:?}: {:?}",
+            s.max_cp_error_m
+        );
+    }
 }
 
 #[test]
 fn walking_forward_reaches_the_last_footholds() {
+    // From the measured state only: from its own plan on this ideal plant, whose ZMP is the
+    // pattern's plus the stabilizer's share, the CoM drifts from the plan walking forward, which
+    // nothing brings back (the robot tracks its plan; see README, initial state).
+    {
+        let start = InitialState::Measured;
+        let mut scenario = load_scenario("paper-push-lipm.toml");
+        scenario.params.mpc.initial_state = start;
+        scenario.disturbances.clear();
+        scenario.walk.steps = 10;
+        scenario.walk.step_length_m = 0.25;
+        scenario.duration_s = 14.0;
+        let run = offline::run(&scenario, None).expect("runs");
+        let s = &run.summary;
+        assert!(!s.fell);
+        let n = s.footholds.len();
+        let goal = 0.5 * (s.footholds[n - 1].adjusted[0] + s.footholds[n - 2].adjusted[0]);
+        // Nine steps forward, the tenth closing: the footholds end within 5 mm of the plan.
+        assert!((goal - 9.0 * 0.25).abs() < 0.005, "{goal}");
+        let last = run.rows.last().expect("rows");
+        assert!(
+            (last.com[0] - goal).abs() < 0.01,
+            "CoM {} vs goal {goal}",
+            last.com[0]
+        );
+        assert!(last.com_vel[0].abs() < 0.02);
+    }
+}
+
+/// From its own plan the MPC sees a disturbance of the state only through the CP error: on the
+/// LIPM, where Figure 7's offset acts on the state and CP feedback is off, the plan-started loop
+/// falls after the offset starts, while the measured one recovers (the test above).
+#[test]
+fn figure_7_needs_the_measured_state() {
+    let mut scenario = load_scenario("paper-fig7.toml");
+    scenario.params.mpc.initial_state = InitialState::Plan;
+    let run = offline::run(&scenario, None).expect("runs");
+    assert!(
+        run.summary.fell_at_s.is_some_and(|t| t > 4.4),
+        "{:?}",
+        run.summary.fell_at_s
+    );
+}
+
+/// Started from its own plan (as on the robot), the MPC recovers the first two paper pushes and
+/// loses the third, the strongest (29.7 N s): plan-started, the footstep adjustment reacts to the
+/// CP error through the desired ZMP only, about 28 N s at any gait phase on this plant
+/// (`capstep envelope`, README), against up to 75 N s from the measured state.
+#[test]
+fn paper_pushes_from_the_plan_are_recovered_up_to_the_third() {
     let mut scenario = load_scenario("paper-push-lipm.toml");
-    scenario.disturbances.clear();
-    scenario.walk.steps = 10;
-    scenario.walk.step_length_m = 0.25;
-    scenario.duration_s = 14.0;
+    scenario.params.mpc.initial_state = InitialState::Plan;
     let run = offline::run(&scenario, None).expect("runs");
     let s = &run.summary;
-    assert!(!s.fell);
-    let n = s.footholds.len();
-    let goal = 0.5 * (s.footholds[n - 1].adjusted[0] + s.footholds[n - 2].adjusted[0]);
-    // Nine steps forward, the tenth closing: the footholds end within 5 mm of the plan.
-    assert!((goal - 9.0 * 0.25).abs() < 0.005, "{goal}");
-    let last = run.rows.last().expect("rows");
+    assert!(s.fell_at_s.is_some_and(|t| t > 16.1), "{:?}", s.fell_at_s);
     assert!(
-        (last.com[0] - goal).abs() < 0.01,
-        "CoM {} vs goal {goal}",
-        last.com[0]
+        s.footstep_adjustment_max_m[0] > 0.05,
+        "{:?}",
+        s.footstep_adjustment_max_m
     );
-    assert!(last.com_vel[0].abs() < 0.02);
 }

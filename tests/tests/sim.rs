@@ -366,6 +366,8 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
     // Undisturbed, the CP error stays within a few centimetres: it is taken against the support,
     // so the millimetres each landing adds to leg odometry do not pile up into one.
     assert!(s.max_cp_error_m < 0.03, "{s:?}");
+    // Undisturbed walking moves no foothold (the dead zone is above that error; section 4.1).
+    assert!(s.footstep_adjustment_max_m <= 0.005, "{s:?}");
     // The controller's topics are in the log: plans every 5 ms, targets, commands.
     let plans = read_topic(&log, &capstep_msg::topics::PLAN_PATTERN).expect("plans");
     assert!(plans.len() >= 1500, "{} plans", plans.len());
@@ -425,6 +427,8 @@ fn the_whole_stack_walks_ten_steps_forward() {
         "{end:?}"
     );
     assert!(s.max_cp_error_m < 0.06, "{s:?}");
+    // Walking forward undisturbed moves no foothold either.
+    assert!(s.footstep_adjustment_max_m <= 0.005, "{s:?}");
 }
 
 #[test]
@@ -473,7 +477,7 @@ fn a_walk_stopped_by_a_request_stands_where_the_step_under_way_landed() {
 }
 
 #[test]
-fn the_paper_pushes_are_recovered_with_footstep_adjustment_and_not_without() {
+fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
     let push = SimScenario::load(&scenario_file("paper-push.toml")).expect("scenario");
     let (with, log) = run(&push, "paper-push");
     let s = &with.summary;
@@ -489,27 +493,24 @@ fn the_paper_pushes_are_recovered_with_footstep_adjustment_and_not_without() {
         &push.events.pushes,
         s.weight_n,
     );
-    // The pushes are felt as a CP error, and the footholds move backward by steps of the
-    // paper's size (its Figure 11: up to about 0.1 m), visible in the log's plans.
+    // The pushes are felt as a CP error beyond the 5 cm dead zone, and the next footholds move
+    // backward (undisturbed walking moves none: see the walking tests), visible in the plans.
     assert!(s.max_cp_error_m > 0.06, "{s:?}");
-    assert!(s.footstep_adjustment_max_m > 0.05, "{s:?}");
+    assert!(s.footstep_adjustment_max_m > 0.015, "{s:?}");
     let moved_back = read_topic(&log, &PLAN_PATTERN)
         .expect("plans")
         .iter()
-        .any(|m| m.msg.foothold_shift[0] < -0.05);
-    assert!(moved_back, "no foothold moved 5 cm backward");
-    // Without footstep adjustment the footholds stay put: the ankle alone absorbs the first two
-    // pushes, and the robot falls after the third, the strongest (where the paper's robot took
-    // two steps).
+        .any(|m| m.msg.foothold_shift[0] < -0.015);
+    assert!(moved_back, "no foothold moved backward");
+    // Without footstep adjustment the footholds stay put, and with the dead zone sized for this
+    // robot the ankle alone absorbs all three pushes (with a 1 cm dead zone it fell after the
+    // third): on this robot, these pushes do not need a step.
     let off = SimScenario::load(&scenario_file("paper-push-no-adjust.toml")).expect("scenario");
     let (without, _) = run(&off, "paper-push-no-adjust");
     let w = &without.summary;
     assert_eq!(w.footstep_adjustment_max_m, 0.0);
-    assert!(w.fell, "{w:?}");
-    assert!(
-        w.fell_at_s.is_some_and(|t| t > 16.1),
-        "falls after the third push, not before: {w:?}"
-    );
+    assert!(!w.fell, "{w:?}");
+    assert!(w.max_cp_error_m > 0.06, "{w:?}");
 }
 
 #[test]
@@ -534,11 +535,8 @@ fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
         assert!(on_top, "left foot loaded on box {k}");
     }
     // The same run with the stabilizer's gains at zero falls.
-    let text = std::fs::read_to_string(&path).expect("scenario").replace(
-        "mpc = { initial_state = \"plan\" }",
-        "mpc = { initial_state = \"plan\" }\n\
-         stabilizer = { force_damping_gain = 0.0, torque_damping_gain = 0.0 }",
-    );
+    let text = std::fs::read_to_string(&path).expect("scenario")
+        + "\n[params]\nstabilizer = { force_damping_gain = 0.0, torque_damping_gain = 0.0 }\n";
     let off = SimScenario::parse(&text, "paper-debris.toml").expect("scenario");
     let (without, _) = run(&off, "paper-debris-no-stabilizer");
     assert!(without.summary.fell, "{:?}", without.summary);

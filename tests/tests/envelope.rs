@@ -1,0 +1,93 @@
+//! `capstep envelope`: the bisection brackets the recovery boundary, checked by independent runs
+//! of the LIPM closed loop, and the command writes its table and refuses bad options.
+
+use std::process::Command;
+
+use capstep_launch::envelope::{Plant, Sweep, sweep};
+use capstep_launch::offline;
+use capstep_launch::scenario::Disturbance;
+use capstep_tests::{load_scenario, scenario_path};
+
+fn falls_with(impulse_ns: f64, start_s: f64) -> bool {
+    let mut s = load_scenario("push-envelope-lipm.toml");
+    s.disturbances = vec![Disturbance::Push {
+        force_n: [-impulse_ns / 0.2, 0.0, 0.0],
+        start_s,
+        duration_s: 0.2,
+    }];
+    s.duration_s = start_s + 3.2;
+    offline::run(&s, None).expect("run").summary.fell
+}
+
+#[test]
+fn the_envelope_brackets_the_largest_recovered_push() {
+    let plant = Plant::load(&scenario_path("push-envelope-lipm.toml")).expect("scenario");
+    assert_eq!(plant.kind(), "lipm");
+    let s = Sweep {
+        starts_s: vec![4.0, 4.6],
+        direction: [-1.0, 0.0],
+        duration_s: 0.2,
+        max_impulse_ns: 120.0,
+        steps: 4,
+        settle_s: 3.0,
+    };
+    let dir = std::env::temp_dir().join(format!("capstep-envelope-{}", std::process::id()));
+    let e = sweep(&plant, &s, &dir).expect("sweep");
+    assert_eq!(e.recovered_ns.len(), 2);
+    let resolution = 120.0 / 16.0;
+    for (&t, &v) in s.starts_s.iter().zip(&e.recovered_ns) {
+        assert!(v > 0.0 && v < 120.0, "{t}: {v}");
+        assert!(!falls_with(v, t), "{v} N s at {t} s is recovered");
+        assert!(
+            falls_with(v + resolution, t),
+            "{} N s at {t} s falls",
+            v + resolution
+        );
+    }
+    // Late in single support a push is recovered by a larger step: the envelope depends on phase.
+    assert!(
+        e.recovered_ns[1] > e.recovered_ns[0],
+        "{:?}",
+        e.recovered_ns
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_command_writes_its_table_and_refuses_bad_options() {
+    let out = std::env::temp_dir().join(format!("capstep-envelope-cli-{}", std::process::id()));
+    let scenario = scenario_path("push-envelope-lipm.toml");
+    let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .args(["envelope", scenario.to_str().expect("path"), "--out"])
+        .arg(&out)
+        .args(["--count", "2", "--steps", "2", "--direction", "left"])
+        .output()
+        .expect("runs");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(String::from_utf8_lossy(&res.stdout).contains("push start [s]"));
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
+    )
+    .expect("json");
+    assert_eq!(json["recovered_ns"].as_array().map(Vec::len), Some(2));
+    assert_eq!(json["sweep"]["direction"][1], 1.0);
+    for bad in [
+        vec!["--direction", "up"],
+        vec!["--steps", "0"],
+        vec!["--max", "-5"],
+        vec!["--wobble"],
+    ] {
+        let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+            .args(["envelope", scenario.to_str().expect("path"), "--out"])
+            .arg(&out)
+            .args(&bad)
+            .output()
+            .expect("runs");
+        assert_eq!(res.status.code(), Some(2), "{bad:?}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
