@@ -120,7 +120,7 @@ pub struct Segment {
 }
 
 /// Blend weights of at most four footholds; they sum to one.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ZmpWeights {
     /// Foothold indices.
     pub idx: [usize; 4],

@@ -25,7 +25,7 @@ use serde::Serialize;
 
 use crate::cp_control::CpController;
 use crate::filter::{FilterError, LowPass};
-use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest};
+use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest, ZmpWeights};
 use crate::lipm::{advance, capture_point};
 use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
 use crate::params::{
@@ -320,6 +320,8 @@ pub struct PatternGenerator {
     swing: Option<(usize, SwingTrajectory)>,
     last: Option<Plan>,
     counters: PatternCounters,
+    /// The samples' blend weights of the current tick.
+    weights: [ZmpWeights; MAX_HORIZON_STEPS],
 }
 
 impl PatternGenerator {
@@ -366,6 +368,7 @@ impl PatternGenerator {
             swing: None,
             last: None,
             counters: PatternCounters::default(),
+            weights: [ZmpWeights::default(); MAX_HORIZON_STEPS],
         })
     }
 
@@ -506,6 +509,19 @@ impl PatternGenerator {
             region: (0.0, 0.0),
         }; 2];
         let omega = self.omega;
+        // Per tick, not per axis: the blend weights of the samples (eq. 13) and how the terminal
+        // reference capture point moves with each adjustable foothold depend on time only.
+        let t_end = t + first + (n - 1) as f64 * ts;
+        for i in 0..n {
+            self.weights[i] = self.plan.weights_at(t + first + i as f64 * ts);
+        }
+        let mut terminal_df = [0.0; MAX_ADJUSTABLE_STEPS];
+        for (j, w) in terminal_df.iter_mut().enumerate().take(m) {
+            let f = self.next_unfixed + j;
+            if self.params.mpc.terminal_cp_follows_footholds && f < self.plan.footholds().len() {
+                *w = self.plan.cp_ref_sensitivity(t_end, f, omega);
+            }
+        }
         for axis in Axis::BOTH {
             let a = axis.index();
             let (pos, vel) = (com.pos[a], com.vel[a]);
@@ -540,21 +556,10 @@ impl PatternGenerator {
             inp.variant = variant;
             inp.state =
                 planned.unwrap_or_else(|| Vector3::new(pos, vel, omega * omega * (pos - z_cmd)));
-            let t_end = t + first + (n - 1) as f64 * ts;
             inp.terminal_cp = self.plan.cp_ref(t_end, axis, omega);
-            for j in 0..MAX_ADJUSTABLE_STEPS {
-                let f = self.next_unfixed + j;
-                inp.terminal_cp_df[j] = if j < m
-                    && self.params.mpc.terminal_cp_follows_footholds
-                    && f < self.plan.footholds().len()
-                {
-                    self.plan.cp_ref_sensitivity(t_end, f, omega)
-                } else {
-                    0.0
-                };
-            }
+            inp.terminal_cp_df = terminal_df;
             for i in 0..n {
-                let w = self.plan.weights_at(t + first + i as f64 * ts);
+                let w = self.weights[i];
                 let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
                 inp.zmp_ref[i] = zr;
                 inp.zmp_des[i] = zr + dz;

@@ -149,7 +149,13 @@ pub struct ActiveSetQp {
     d: Vec<f64>,
     z: Vec<f64>,
     rv: Vec<f64>,
-    np: Vec<f64>,
+    /// The row being added: its nonzeros (column, value of n_p = -a_p).
+    np_col: Vec<usize>,
+    np_val: Vec<f64>,
+    /// A's rows as sparse lists (the MPC's rows have 1 + m nonzeros of 17), built per solve.
+    nz_ptr: Vec<usize>,
+    nz_col: Vec<usize>,
+    nz_val: Vec<f64>,
     tmp: Vec<f64>,
     warm: Vec<usize>,
     lambda: Vec<f64>,
@@ -174,7 +180,11 @@ impl ActiveSetQp {
             d: vec![0.0; n],
             z: vec![0.0; n],
             rv: vec![0.0; n],
-            np: vec![0.0; n],
+            np_col: Vec::with_capacity(n),
+            np_val: Vec::with_capacity(n),
+            nz_ptr: vec![0; rows + 1],
+            nz_col: Vec::with_capacity(rows * n),
+            nz_val: Vec::with_capacity(rows * n),
             tmp: vec![0.0; n],
             warm: Vec::with_capacity(n),
             lambda: vec![0.0; rows],
@@ -265,11 +275,23 @@ impl ActiveSetQp {
 
     fn run(&mut self, c: &[f64], a: &[f64], b: &[f64], budget: &mut dyn SolveBudget) -> QpStatus {
         let n = self.n;
+        self.nz_col.clear();
+        self.nz_val.clear();
+        for i in 0..self.rows {
+            self.nz_ptr[i] = self.nz_col.len();
+            for (k, &v) in a[i * n..(i + 1) * n].iter().enumerate() {
+                if v != 0.0 {
+                    self.nz_col.push(k);
+                    self.nz_val.push(v);
+                }
+            }
+        }
+        self.nz_ptr[self.rows] = self.nz_col.len();
         // Hot start on the previous active set.
         let warm = std::mem::take(&mut self.warm);
         for &i in &warm {
             if i < self.rows && !self.is_active[i] {
-                self.load_normal(a, i);
+                self.load_normal(i);
                 self.compute_d();
                 if self.try_add(i) {
                     self.is_active[i] = true;
@@ -306,7 +328,7 @@ impl ActiveSetQp {
                 if self.is_active[i] {
                     continue;
                 }
-                let s = b[i] - dot(&a[i * n..(i + 1) * n], &self.x);
+                let s = b[i] - self.row_dot(i);
                 if s < sp {
                     sp = s;
                     p = i;
@@ -315,7 +337,7 @@ impl ActiveSetQp {
             if p == usize::MAX {
                 return QpStatus::Solved;
             }
-            self.load_normal(a, p);
+            self.load_normal(p);
             let q0 = self.active.len();
             self.u[q0] = 0.0;
             // Step 2: move towards satisfying row p, dropping active rows whose multipliers
@@ -357,7 +379,7 @@ impl ActiveSetQp {
                 let t2 = if dependent {
                     f64::INFINITY
                 } else {
-                    let s = b[p] - dot(&a[p * n..(p + 1) * n], &self.x);
+                    let s = b[p] - self.row_dot(p);
                     // z'n_p = |d2|^2 > 0.
                     (-s / (d2norm * d2norm)).max(0.0)
                 };
@@ -420,19 +442,36 @@ impl ActiveSetQp {
         }
     }
 
-    /// np = n_p = -a_p (the dual method's rows are `n'v >= -b`).
-    fn load_normal(&mut self, a: &[f64], p: usize) {
-        let n = self.n;
-        for (o, v) in self.np.iter_mut().zip(&a[p * n..(p + 1) * n]) {
-            *o = -v;
-        }
+    /// a_i'x over the row's nonzeros.
+    fn row_dot(&self, i: usize) -> f64 {
+        let (r0, r1) = (self.nz_ptr[i], self.nz_ptr[i + 1]);
+        self.nz_col[r0..r1]
+            .iter()
+            .zip(&self.nz_val[r0..r1])
+            .map(|(&k, v)| v * self.x[k])
+            .sum()
+    }
+
+    /// n_p = -a_p (the dual method's rows are `n'v >= -b`), as its nonzeros.
+    fn load_normal(&mut self, p: usize) {
+        let (r0, r1) = (self.nz_ptr[p], self.nz_ptr[p + 1]);
+        self.np_col.clear();
+        self.np_val.clear();
+        self.np_col.extend_from_slice(&self.nz_col[r0..r1]);
+        self.np_val.extend(self.nz_val[r0..r1].iter().map(|v| -v));
     }
 
     /// d = J' n_p.
     fn compute_d(&mut self) {
         let n = self.n;
         for col in 0..n {
-            self.d[col] = dot(&self.j[col * n..(col + 1) * n], &self.np);
+            let jc = &self.j[col * n..(col + 1) * n];
+            self.d[col] = self
+                .np_col
+                .iter()
+                .zip(&self.np_val)
+                .map(|(&k, v)| jc[k] * v)
+                .sum();
         }
     }
 

@@ -132,17 +132,23 @@ impl SwingTrajectory {
         let rest = self.t1 - t;
         let (ts, q) = self.horizontal[i];
         let now = q.eval(t - ts);
-        let free = Quintic::new(now, [now[0], 0.0, 0.0], rest);
-        let unit = Quintic::new([0.0; 3], [1.0, 0.0, 0.0], rest);
+        let (v0, a0) = (now[1], now[2]);
         let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        let (vr, r2) = (v0 / rest, rest * rest);
         const SAMPLES: usize = 128;
         for k in 1..=SAMPLES {
-            let tau = rest * k as f64 / SAMPLES as f64;
-            let (a0, a1) = (free.eval(tau)[2], unit.eval(tau)[2]);
-            if a1.abs() < 1e-12 {
+            // The quintic from (p, v0, a0) to (p + D, 0, 0) over `rest`, at s = tau / rest:
+            // acc = a0 (1 - 9s + 18s^2 - 10s^3) + v0/rest (-36s + 96s^2 - 60s^3)
+            //     + D/rest^2 (60s - 180s^2 + 120s^3).
+            let s = k as f64 / SAMPLES as f64;
+            let a_free = a0 * (1.0 + s * (-9.0 + s * (18.0 - 10.0 * s)))
+                + vr * (s * (-36.0 + s * (96.0 - 60.0 * s)));
+            let unit = s * (60.0 + s * (-180.0 + 120.0 * s));
+            if unit.abs() < 1e-9 {
                 continue;
             }
-            let (p, q) = ((-max_acc - a0) / a1, (max_acc - a0) / a1);
+            let per_d = r2 / unit;
+            let (p, q) = ((-max_acc - a_free) * per_d, (max_acc - a_free) * per_d);
             lo = lo.max(p.min(q));
             hi = hi.min(p.max(q));
         }
