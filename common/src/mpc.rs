@@ -1122,6 +1122,29 @@ mod tests {
     }
 
     #[test]
+    fn the_nominal_plan_is_centred_on_the_footholds_the_feet_go_to() {
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");
+            let inp = lateral_input(&mpc, 0.0);
+            let df = [0.04, -0.02, 0.0, 0.0];
+            let sol = mpc.nominal(&inp, df).expect("nominal").clone();
+            assert_eq!(sol.df, df);
+            for i in 0..mpc.horizon() {
+                let shift = inp.selection[(i, 0)] * 0.04 - inp.selection[(i, 1)] * 0.02;
+                assert_relative_eq!(sol.zmp[i], inp.zmp_ref[i] + shift, epsilon = 1e-15);
+            }
+            // The jerk puts the ZMP there (eq. 8).
+            let model = CartTable::new(0.1, 0.77, 9.81);
+            let mut x = inp.state;
+            for i in 0..mpc.horizon() {
+                x = model.step(&x, sol.jerk[i]);
+                assert_relative_eq!(model.zmp(&x), sol.zmp[i], epsilon = 1e-9);
+            }
+            assert!(mpc.nominal(&inp, [f64::NAN, 0.0, 0.0, 0.0]).is_err());
+        }
+    }
+
+    #[test]
     fn repeated_solves_reuse_the_structure() {
         for solver in SOLVERS {
             let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");

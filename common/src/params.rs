@@ -708,6 +708,36 @@ mod tests {
     }
 
     #[test]
+    fn solver_settings_and_a_zero_freeze_are_refused_naming_the_key() {
+        for (text, key) in [
+            ("[swing]\nfreeze_s = 0.0", "swing.freeze_s"),
+            (
+                "[swing]\nmax_acceleration_mps2 = 0.0",
+                "swing.max_acceleration_mps2",
+            ),
+            (
+                "[mpc]\nsolver_max_iterations = 0",
+                "mpc.solver_max_iterations",
+            ),
+            (
+                "[mpc]\nsolver_time_limit_s = 0.5",
+                "mpc.solver_time_limit_s",
+            ),
+            ("[mpc]\nsolver = \"qpoases\"", "mpc.solver"),
+        ] {
+            let over: toml::Table = text.parse().expect("toml");
+            let msg = WalkingParams::with_overrides(&over)
+                .expect_err(text)
+                .to_string();
+            assert!(msg.contains(key), "{text}: {msg}");
+        }
+        let over: toml::Table = "[mpc]\nsolver = \"clarabel\"".parse().expect("toml");
+        let p = WalkingParams::with_overrides(&over).expect("clarabel");
+        assert_eq!(p.mpc.solver, QpSolverKind::Clarabel);
+        assert_eq!(WalkingParams::paper().mpc.solver, QpSolverKind::ActiveSet);
+    }
+
+    #[test]
     fn non_finite_is_refused() {
         let over: toml::Table = "[mpc]\nbeta = nan".parse().expect("toml");
         assert!(matches!(

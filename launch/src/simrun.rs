@@ -1,4 +1,4 @@
-//! `capstep sim`: the simulated robot and can-io on the shared-memory virtual CAN bus, driven by
+//! `capstep sim`: the simulated robot and can-io on an in-process CAN bus, driven by
 //! scripted joint targets (no walking controller), recorded to MCAP.
 //!
 //! Each 1 ms tick: the script's command goes to can-io, which sends the drive commands and the
@@ -11,8 +11,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
-use capstep_can::virtual_bus::VirtualCan;
+use capstep_bus::Periodic;
+use capstep_can::local_bus::{LocalCan, LocalChannel};
 use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
@@ -62,9 +62,6 @@ pub enum SimRunError {
     /// The virtual bus.
     #[error(transparent)]
     Can(#[from] CanError),
-    /// The shared-memory bus.
-    #[error(transparent)]
-    Bus(#[from] capstep_bus::BusError),
     /// The script's postures.
     #[error("script: {0}")]
     Script(#[from] capstep_robot::LegIkError),
@@ -345,15 +342,16 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         .as_deref()
         .and_then(|n| model.dof(n));
 
-    let cfg = BusConfig::isolated(&format!("sim-{}", scenario.name));
-    let _files = BusFilesGuard::new(&cfg);
-    let bus = Bus::open(&cfg, "sim")?;
+    // Both ends in this process: each CAN channel is an in-process one, with the shared-memory
+    // bus's semantics (what one node sends the other receives, in order; a full queue drops its
+    // oldest frame) and no iceoryx2 sample per frame.
     let layout = bus_layout()?;
-    let mut sim_side: Vec<VirtualCan> = Vec::new();
-    let mut io_side: Vec<VirtualCan> = Vec::new();
+    let mut sim_side: Vec<LocalCan> = Vec::new();
+    let mut io_side: Vec<LocalCan> = Vec::new();
     for c in &layout.channels {
-        sim_side.push(VirtualCan::open(&bus, &c.name)?);
-        io_side.push(VirtualCan::open(&bus, &c.name)?);
+        let channel = LocalChannel::new(&c.name);
+        sim_side.push(channel.join());
+        io_side.push(channel.join());
     }
 
     std::fs::create_dir_all(&options.out).map_err(|e| output_err(&options.out, e))?;

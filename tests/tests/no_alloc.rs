@@ -1,9 +1,8 @@
 //! The 200 Hz tick allocates nothing of its own: everything is set up when the generator is built.
 //!
-//! A counting global allocator wraps the system one for this test binary only. Clarabel 0.11
-//! rebuilds one nested map of its internal solve timers on every `solve()` (one small allocation,
-//! which its API offers no way to switch off); the budget is therefore exactly one allocation per QP
-//! solve, two per tick, and anything capstep's own code allocated per tick would exceed it.
+//! A counting global allocator wraps the system one for this test binary only. With the
+//! active-set solver (the default) a tick allocates nothing; Clarabel 0.11, the reference, would
+//! rebuild one nested map of its solve timers on every `solve()`.
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -79,10 +78,11 @@ fn a_tick_allocates_nothing() {
         f.fixed
             .is_some_and(|x| (x[0] - f.reference[0]).abs() > 0.01)
     }));
-    let solves = 2 * counted_ticks;
-    let n = ALLOCATIONS.load(Ordering::Relaxed);
-    assert!(
-        n <= solves,
-        "{n} allocations in {counted_ticks} ticks ({solves} QP solves)"
+    // The active-set solver (the default) allocates nothing at all.
+    assert_eq!(
+        p.mpc.solver,
+        capstep_common::params::QpSolverKind::ActiveSet
     );
+    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    assert_eq!(n, 0, "{n} allocations in {counted_ticks} ticks");
 }

@@ -7,10 +7,12 @@
 //! - [`load`]: the channels of `buses.toml`, which messages travel on which, and each channel's
 //!   load from the DBC's sizes and cycle times; a layout over 80 % is refused.
 //! - [`CanBus`]: the bus trait, with [`virtual_bus::VirtualCan`] (shared memory, several nodes on
-//!   one bus: the simulator and the tests) and [`socketcan_bus::SocketCan`] (the robot).
+//!   one bus: the simulator's and can-io's processes, and the tests), [`local_bus::LocalCan`]
+//!   (the same within one process) and [`socketcan_bus::SocketCan`] (the robot).
 
 pub mod dbc;
 pub mod load;
+pub mod local_bus;
 pub mod protocol;
 pub mod socketcan_bus;
 pub mod virtual_bus;

@@ -404,4 +404,31 @@ mod tests {
         assert!(node.step(2500).is_ok(), "within 1.5 s");
         assert_eq!(node.step(2600), Err(WbikError::NoPlan(2600)));
     }
+
+    #[test]
+    fn the_com_height_of_a_plan_is_taken_with_the_parameters_gravity() {
+        let model = RobotModel::builtin().expect("model");
+        let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
+        let mut params = WalkingParams::paper();
+        params.model.gravity_mps2 = 9.7;
+        let mut node = WbikNode::new(&model, &pelvis, &q, &params).expect("node");
+        let mut plan = PatternPlan {
+            n: 15,
+            first: 0.1,
+            ts: 0.1,
+            t0: 1.0,
+            h_over_g: 0.75 / 9.7,
+            valid_from_tick: 1000,
+            feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
+            ..PatternPlan::default()
+        };
+        plan.header.seq = 1;
+        node.on_plan(&plan);
+        node.step(1000).expect("step");
+        assert!(
+            (node.com_height - 0.75).abs() < 1e-12,
+            "{}",
+            node.com_height
+        );
+    }
 }
