@@ -192,6 +192,10 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
     }
 }
 
+/// Longest `capstep launch --duration` [s]: a year; without `--duration` a group runs until it is
+/// stopped.
+const MAX_LAUNCH_S: f64 = 365.0 * 24.0 * 3600.0;
+
 fn launch(args: &[String]) -> ExitCode {
     use crate::launcher::{self, Profile};
     let mut profile = None;
@@ -201,12 +205,12 @@ fn launch(args: &[String]) -> ExitCode {
     while let Some(a) = it.next() {
         match a.as_str() {
             "--duration" => match it.next().and_then(|d| d.parse::<f64>().ok()) {
-                Some(d) if d.is_finite() && d > 0.0 => {
+                Some(d) if d > 0.0 && d <= MAX_LAUNCH_S => {
                     duration = Some(std::time::Duration::from_secs_f64(d))
                 }
                 _ => {
                     eprintln!(
-                        "capstep launch: --duration needs a positive number of seconds\n{USAGE}"
+                        "capstep launch: --duration needs a number of seconds in (0, {MAX_LAUNCH_S}]\n{USAGE}"
                     );
                     return ExitCode::from(2);
                 }

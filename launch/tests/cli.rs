@@ -180,6 +180,18 @@ fn usage_errors_exit_2() {
         .expect("runs");
     assert_eq!(res.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&res.stderr).contains("/nonexistent/s.toml"));
+    // A duration no clock can hold is a usage error, not a panic.
+    for d in ["1e20", "inf", "NaN", "0", "-3"] {
+        let res = capstep()
+            .args(["launch", "/nonexistent/p.toml", "--duration", d])
+            .output()
+            .expect("runs");
+        assert_eq!(res.status.code(), Some(2), "--duration {d}");
+        assert!(
+            String::from_utf8_lossy(&res.stderr).contains("--duration"),
+            "--duration {d}"
+        );
+    }
 }
 
 /// Every dumped QP is checked against its own KKT conditions, from the dump alone.

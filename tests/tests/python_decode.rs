@@ -10,38 +10,14 @@ use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU};
 use capstep_msg::{Header, Imu, PatternPlan};
 use capstep_record::McapLog;
 
+mod support;
+
 fn python_path() -> String {
-    let deps = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("pydeps");
-    let deps = deps.display().to_string();
-    let importable = |path: &str| {
-        Command::new("python3")
-            .args(["-c", "import mcap, mcap_ros2"])
-            .env("PYTHONPATH", path)
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if !importable(&deps) {
-        let out = Command::new("python3")
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--quiet",
-                "--disable-pip-version-check",
-                "--target",
-            ])
-            .arg(&deps)
-            .args(["mcap", "mcap-ros2-support"])
-            .output()
-            .expect("python3 runs");
-        assert!(
-            out.status.success(),
-            "pip install mcap mcap-ros2-support failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        assert!(importable(&deps), "mcap still not importable from {deps}");
-    }
-    deps
+    support::python_packages(
+        "pydeps",
+        "import mcap, mcap_ros2",
+        &["mcap", "mcap-ros2-support"],
+    )
 }
 
 #[test]
