@@ -262,7 +262,6 @@ pub struct AxisMpc {
     n: usize,
     m: usize,
     nv: usize,
-    rows: usize,
     half_region: f64,
     ts: f64,
     dt: f64,
@@ -384,7 +383,6 @@ impl AxisMpc {
             n,
             m,
             nv,
-            rows,
             half_region: 0.5 * c.zmp_region_length_m,
             ts,
             dt,
@@ -737,11 +735,6 @@ impl AxisMpc {
             a: self.a.chunks(nv).map(<[f64]>::to_vec).collect(),
             b: self.b.clone(),
         }
-    }
-
-    /// Number of rows of A.
-    pub fn rows(&self) -> usize {
-        self.rows
     }
 }
 

@@ -98,11 +98,6 @@ impl QpFactor {
         }
         Ok(Self { n, j0 })
     }
-
-    /// Number of variables.
-    pub fn dim(&self) -> usize {
-        self.n
-    }
 }
 
 /// A budget the caller grants each solve: checked once per iteration. The solver has no clock of
@@ -159,7 +154,6 @@ pub struct ActiveSetQp {
     tmp: Vec<f64>,
     warm: Vec<usize>,
     lambda: Vec<f64>,
-    status: QpStatus,
     iterations: u32,
 }
 
@@ -188,7 +182,6 @@ impl ActiveSetQp {
             tmp: vec![0.0; n],
             warm: Vec::with_capacity(n),
             lambda: vec![0.0; rows],
-            status: QpStatus::Unsolved,
             iterations: 0,
         }
     }
@@ -201,16 +194,6 @@ impl ActiveSetQp {
     /// Multipliers of every row for the last solve (0 for the inactive ones).
     pub fn multipliers(&self) -> &[f64] {
         &self.lambda
-    }
-
-    /// The rows active at the last solve's end, in the order they were factorised.
-    pub fn active_set(&self) -> &[usize] {
-        &self.active
-    }
-
-    /// Status of the last solve.
-    pub fn status(&self) -> QpStatus {
-        self.status
     }
 
     /// Changes of the active set in the last solve (each add or drop counts one).
@@ -250,9 +233,8 @@ impl ActiveSetQp {
                     || !g.iter().all(|v| v.is_finite())
             })
         {
-            self.status = QpStatus::Unsolved;
             self.warm.clear();
-            return self.status;
+            return QpStatus::Unsolved;
         }
         budget.begin();
         self.j.copy_from_slice(&factor.j0);
@@ -262,7 +244,6 @@ impl ActiveSetQp {
         self.active.clear();
         self.is_active.iter_mut().for_each(|v| *v = false);
         let status = self.run(c, a, b, budget);
-        self.status = status;
         self.warm.clear();
         if status == QpStatus::Solved {
             self.warm.extend_from_slice(&self.active);

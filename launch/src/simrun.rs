@@ -356,7 +356,10 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
 
     std::fs::create_dir_all(&options.out).map_err(|e| output_err(&options.out, e))?;
     let mut dump = match &options.dump_qp {
-        Some(p) => Some(crate::report::create(p).map_err(|e| output_err(p, e))?),
+        Some(p) => Some((
+            crate::report::create(p).map_err(|e| output_err(p, e))?,
+            p.as_path(),
+        )),
         None => None,
     };
     let mcap_path = options.out.join("run.mcap");
@@ -513,8 +516,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 let p0 = Instant::now();
                 let plan = c.pattern.step(tick);
                 timing[1].push(p0.elapsed().as_secs_f64() * 1e6);
-                if let (Some(w), Ok(p)) = (dump.as_mut(), &plan) {
-                    let path = options.dump_qp.as_deref().unwrap_or(Path::new("dump"));
+                if let (Some((w, path)), Ok(p)) = (dump.as_mut(), &plan) {
                     crate::dump_qp(
                         w,
                         tick / c.pattern.period_ticks(),
@@ -605,7 +607,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         return Err(output_err(&mcap_path, e));
     }
     log.finish().map_err(|e| output_err(&mcap_path, e))?;
-    if let (Some(mut w), Some(p)) = (dump, &options.dump_qp) {
+    if let Some((mut w, p)) = dump {
         std::io::Write::flush(&mut w).map_err(|e| output_err(p, e))?;
     }
     let s = last_status;
