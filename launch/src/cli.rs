@@ -166,6 +166,11 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
         (false, true) => RunMode::SingleProcess,
         (false, false) => RunMode::ProcessGroup,
     };
+    if scenario.ideal.any() && mode == RunMode::ProcessGroup {
+        return usage(
+            "[ideal] needs --lockstep or --single-process (the whole stack in one process)",
+        );
+    }
     if dump.is_some() && mode == RunMode::ProcessGroup {
         return usage(
             "--dump-qp needs --lockstep or --single-process (the MPC runs in this process)",

@@ -53,6 +53,9 @@ pub enum RunError {
     /// The group's log could not be read.
     #[error(transparent)]
     Log(#[from] capstep_record::RecordError),
+    /// The scenario asks for what a process group cannot do.
+    #[error("{0}")]
+    Unsupported(&'static str),
     /// The group's files.
     #[error("{path}: {message}")]
     Output {
@@ -199,6 +202,11 @@ pub fn run_group(
     out: &Path,
     stop: Arc<AtomicBool>,
 ) -> Result<SimRun, RunError> {
+    if scenario.ideal.any() {
+        return Err(RunError::Unsupported(
+            "[ideal] needs the whole stack in one process (--lockstep or --single-process)",
+        ));
+    }
     std::fs::create_dir_all(out).map_err(|e| output_err(out, e))?;
     let write = |name: &str, text: &str| {
         let path = out.join(name);

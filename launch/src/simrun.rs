@@ -285,6 +285,37 @@ fn stamp<T: Stamped>(mut msg: T, tick: u64, seq: &mut u64, lockstep: bool) -> T 
     msg
 }
 
+/// The simulator's truth as a state estimate (`[ideal] state`): CoM, its velocity and capture
+/// point (eq. 15, omega from the true CoM height), the soles (left, right) and their contacts (a
+/// sole carrying a tenth of the weight `weight_n`), with the estimate's header and provenance
+/// kept.
+fn ideal_estimate(
+    estimate: &capstep_msg::StateEstimate,
+    truth: &capstep_msg::types::SimTruth,
+    weight_n: f64,
+    gravity: f64,
+) -> capstep_msg::StateEstimate {
+    let omega = (gravity / truth.com[2].max(0.1)).sqrt();
+    let sole = |k: usize| {
+        [
+            truth.sole_position[3 * k],
+            truth.sole_position[3 * k + 1],
+            truth.sole_position[3 * k + 2],
+        ]
+    };
+    let loaded = |k: usize| truth.sole_force[3 * k + 2] > 0.1 * weight_n;
+    capstep_msg::StateEstimate {
+        base_orientation: truth.base_orientation,
+        com_pos: truth.com,
+        com_vel: truth.com_velocity,
+        cp: [0, 1].map(|a| truth.com[a] + truth.com_velocity[a] / omega),
+        // The truth lists the right sole first, an estimate the left.
+        contact: [loaded(1), loaded(0)],
+        feet: [sole(1), sole(0)],
+        ..*estimate
+    }
+}
+
 /// Runs `scenario`.
 ///
 /// # Errors
@@ -413,6 +444,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut outcome = Outcome::new(model.total_mass() * 9.81, scenario.initial.com_height_m);
     let mut last_status = capstep_msg::CanStatus::default();
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
+    let weight = model.total_mass() * 9.81;
     let started = Instant::now();
     let mut write_err = None;
     for tick in 0..ticks {
@@ -492,6 +524,18 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
         timing[0].push(e0.elapsed().as_secs_f64() * 1e6);
         outcome.add_estimate(&estimate, &truth);
+        // What the pattern generator consumes (and the log carries): the estimator's, or the
+        // truth where the scenario idealises the state.
+        let estimate = if scenario.ideal.state {
+            ideal_estimate(
+                &estimate,
+                &truth,
+                weight,
+                scenario.walking.model.gravity_mps2,
+            )
+        } else {
+            estimate
+        };
         let mut plan_msg = None;
         let mut targets_msg = None;
         let mut walk_msgs = Vec::new();
@@ -628,7 +672,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         } else {
             load.iter().sum::<f64>() / load.len() as f64
         },
-        weight_n: model.total_mass() * 9.81,
+        weight_n: weight,
         sim_realtime_factor: ticks as f64 * 1e-3 / wall.max(1e-9),
         can_frames_rejected: s.unknown_id + s.wrong_length + s.out_of_range,
         can_frames_missing: s.missing,

@@ -180,6 +180,26 @@ fn usage_errors_exit_2() {
         .expect("runs");
     assert_eq!(res.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&res.stderr).contains("/nonexistent/s.toml"));
+    // [ideal] needs the whole stack in one process.
+    let dir = temp_dir("ideal");
+    let stand = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/walk-in-place.toml"),
+    )
+    .expect("scenario");
+    let ideal = write(
+        &dir,
+        "ideal.toml",
+        &format!("{stand}\n[ideal]\nstate = true\n"),
+    );
+    let res = capstep()
+        .args(["run", ideal.to_str().expect("path"), "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .expect("runs");
+    assert_eq!(res.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&res.stderr).contains("[ideal]"));
+    assert!(!dir.join("o").exists(), "no group started");
+    let _ = std::fs::remove_dir_all(&dir);
     // A duration no clock can hold is a usage error, not a panic.
     for d in ["1e20", "inf", "NaN", "0", "-3"] {
         let res = capstep()

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use capstep_launch::simrun::{SimOptions, SimRun, SimScenario, run_sim};
 use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH,
+    STATE_ESTIMATE,
 };
 use capstep_record::read_topic;
 
@@ -540,4 +541,28 @@ fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
     let off = SimScenario::parse(&text, "paper-debris.toml").expect("scenario");
     let (without, _) = run(&off, "paper-debris-no-stabilizer");
     assert!(without.summary.fell, "{:?}", without.summary);
+}
+
+#[test]
+fn an_ideal_state_hands_the_pattern_generator_the_truth_and_still_replays() {
+    let text = std::fs::read_to_string(scenario_file("walk-in-place.toml"))
+        .expect("scenario")
+        .replace("duration_s = 8.0", "duration_s = 3.0")
+        + "\n[ideal]\nstate = true\n";
+    let scenario = SimScenario::parse(&text, "walk-in-place.toml").expect("scenario");
+    assert!(scenario.ideal.state);
+    let (run, log) = run(&scenario, "ideal-state");
+    assert!(!run.summary.fell, "{:?}", run.summary);
+    // The logged estimate, which the pattern generator consumed, is the truth of its tick.
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let estimates = read_topic(&log, &STATE_ESTIMATE).expect("estimates");
+    assert_eq!(truth.len(), estimates.len());
+    for (t, e) in truth.iter().zip(&estimates) {
+        assert_eq!(t.msg.header.tick, e.msg.header.tick);
+        assert_eq!(e.msg.com_pos, t.msg.com);
+        assert_eq!(e.msg.com_vel, t.msg.com_velocity);
+        assert_eq!(e.msg.feet[0][..2], t.msg.sole_position[3..5]);
+    }
+    let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
+    assert!(r.bit_exact() && r.compared > 500, "{r:?}");
 }

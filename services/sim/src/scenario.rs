@@ -372,6 +372,27 @@ struct SimScenarioFile {
     debris: Vec<Debris>,
     #[serde(default)]
     faults: Faults,
+    #[serde(default)]
+    ideal: Ideal,
+}
+
+/// Parts of the controller's world made ideal, one at a time, to measure what each costs the
+/// robot (`[ideal]`; all off by default). Honoured where the whole stack runs in one process
+/// (`capstep run --lockstep` or `--single-process`); a process group refuses them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ideal {
+    /// The pattern generator takes the simulator's true CoM, feet and contacts instead of the
+    /// estimator's (the log then carries that estimate, so the pattern generator still replays).
+    #[serde(default)]
+    pub state: bool,
+}
+
+impl Ideal {
+    /// Whether anything is idealised.
+    pub fn any(&self) -> bool {
+        self.state
+    }
 }
 
 /// A walk request sent to pattern-gen on `plan/walk` while the scenario runs, as an operator
@@ -415,6 +436,8 @@ pub struct SimScenario {
     pub events: WorldEvents,
     /// Injected faults.
     pub faults: Faults,
+    /// Idealised parts (one-process runs only).
+    pub ideal: Ideal,
     /// Walk requests sent during the run, in time order (walking scenarios only); as messages,
     /// [`SimScenario::walk_commands`].
     pub walk_requests: Vec<TimedWalkRequest>,
@@ -546,6 +569,7 @@ impl SimScenario {
             params,
             events,
             faults: raw.faults,
+            ideal: raw.ideal,
             walk_requests: raw.walk_request,
             text: text.to_string(),
         })
