@@ -20,6 +20,7 @@ use std::time::Duration;
 use capstep_msg::Header;
 use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
 use iceoryx2::config::Config;
+use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::prelude::*;
 use iceoryx2_bb_system_types::file_name::FileName;
 use iceoryx2_bb_system_types::path::Path as IoxPath;
@@ -471,7 +472,14 @@ impl Bus {
             .create()
             .map_err(|e| BusError::Port {
                 topic: spec.name,
-                message: format!("{e:?}"),
+                message: match e {
+                    PublisherCreateError::ExceedsMaxSupportedPublishers => format!(
+                        "already has its {} publisher{} (another process writes it)",
+                        spec.max_publishers,
+                        if spec.max_publishers == 1 { "" } else { "s" }
+                    ),
+                    e => format!("{e:?}"),
+                },
             })?;
         Ok(Publisher {
             inner,

@@ -5,7 +5,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic};
-use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU, SERVO_STATUS};
+use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU, SERVO_COMMAND, SERVO_STATUS};
 use capstep_msg::{Imu, PatternPlan, ServoStatus};
 
 /// A plan computed at `tick` that passes the range checks.
@@ -130,6 +130,31 @@ fn late_subscribers_get_the_last_plan() {
         assert!(!ticks.contains(&7));
     }
     cfg.remove_files().expect("cleanup");
+}
+
+#[test]
+fn the_drive_commands_have_one_writer_and_a_second_is_refused_naming_the_topic() {
+    let cfg = BusConfig::isolated("one-writer");
+    let _files = BusFilesGuard::new(&cfg);
+    let bus = Bus::open(&cfg, "one-writer").expect("bus");
+    let other = Bus::open(&cfg, "other").expect("second node");
+    let first = bus.publisher(&SERVO_COMMAND).expect("the servo");
+    let Err(err) = other.publisher(&SERVO_COMMAND) else {
+        panic!("a second writer of servo/command was accepted");
+    };
+    let err = err.to_string();
+    assert!(
+        err.contains("servo/command") && err.contains("already has its 1 publisher"),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+    // Other topics take the table's count: two writers on the status.
+    let _a = bus.publisher(&SERVO_STATUS).expect("one");
+    let _b = other.publisher(&SERVO_STATUS).expect("two");
+    assert!(other.publisher(&SERVO_STATUS).is_err(), "a third");
+    // Once the writer is gone another may take its place.
+    drop(first);
+    other.publisher(&SERVO_COMMAND).expect("the next writer");
 }
 
 #[test]

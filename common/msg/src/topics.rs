@@ -24,7 +24,8 @@ pub struct TopicSpec {
     pub recorder_buffer: usize,
     /// Samples a subscriber that connects late still receives.
     pub history: usize,
-    /// Publishers allowed at once (a mock and the real node are never up together).
+    /// Publishers allowed at once: one for the drives' commands, whose writer must be unique; two
+    /// elsewhere (a node and a replay or an operator).
     pub max_publishers: usize,
     /// Subscribers allowed at once.
     pub max_subscribers: usize,
@@ -39,7 +40,13 @@ pub struct Topic<T> {
 }
 
 impl<T: Ros2Message> Topic<T> {
-    const fn new(name: &'static str, rate_hz: f64, buffer: usize, history: usize) -> Self {
+    const fn new(
+        name: &'static str,
+        rate_hz: f64,
+        buffer: usize,
+        history: usize,
+        max_publishers: usize,
+    ) -> Self {
         Self {
             spec: TopicSpec {
                 name,
@@ -49,7 +56,7 @@ impl<T: Ros2Message> Topic<T> {
                 // One second of samples at 1 kHz: the recorder drains in bursts.
                 recorder_buffer: 1024,
                 history,
-                max_publishers: 2,
+                max_publishers,
                 max_subscribers: 16,
             },
             _payload: PhantomData,
@@ -75,8 +82,8 @@ pub trait TopicVisitor {
 }
 
 macro_rules! topic_table {
-    ( $( $(#[$m:meta])* $konst:ident : $ty:ty = $name:literal, $rate:expr, buffer $buf:expr, history $hist:expr ; )* ) => {
-        $( $(#[$m])* pub const $konst: Topic<$ty> = Topic::new($name, $rate, $buf, $hist); )*
+    ( $( $(#[$m:meta])* $konst:ident : $ty:ty = $name:literal, $rate:expr, buffer $buf:expr, history $hist:expr, publishers $pubs:expr ; )* ) => {
+        $( $(#[$m])* pub const $konst: Topic<$ty> = Topic::new($name, $rate, $buf, $hist, $pubs); )*
 
         /// Every topic's settings, in table order.
         pub const ALL: &[TopicSpec] = &[ $( $konst.spec, )* ];
@@ -90,30 +97,30 @@ macro_rules! topic_table {
 
 topic_table! {
     /// Joint encoders and drive feedback (can-io).
-    SENSORS_JOINTS: JointState = "sensors/joints", 1000.0, buffer 8, history 0;
+    SENSORS_JOINTS: JointState = "sensors/joints", 1000.0, buffer 8, history 0, publishers 2;
     /// Pelvis IMU (can-io).
-    SENSORS_IMU: Imu = "sensors/imu", 1000.0, buffer 8, history 0;
+    SENSORS_IMU: Imu = "sensors/imu", 1000.0, buffer 8, history 0, publishers 2;
     /// Ankle F/T sensors (can-io).
-    SENSORS_FT: FootWrench = "sensors/ft", 1000.0, buffer 8, history 0;
+    SENSORS_FT: FootWrench = "sensors/ft", 1000.0, buffer 8, history 0, publishers 2;
     /// Estimated state (estimator).
-    STATE_ESTIMATE: StateEstimate = "state/estimate", 1000.0, buffer 8, history 0;
+    STATE_ESTIMATE: StateEstimate = "state/estimate", 1000.0, buffer 8, history 0, publishers 2;
     /// Walk requests (an operator) and the walk pattern-gen plans (it announces it on start, when
     /// it takes a request, and every second); the last one reaches a late subscriber.
-    PLAN_WALK: WalkCommand = "plan/walk", 0.0, buffer 4, history 1;
+    PLAN_WALK: WalkCommand = "plan/walk", 0.0, buffer 4, history 1, publishers 2;
     /// The pattern generator's plan (pattern-gen, 200 Hz); the last one reaches a late subscriber.
-    PLAN_PATTERN: PatternPlan = "plan/pattern", 200.0, buffer 4, history 1;
+    PLAN_PATTERN: PatternPlan = "plan/pattern", 200.0, buffer 4, history 1, publishers 2;
     /// Joint targets (wbik).
-    IK_JOINTS: JointTargets = "ik/joints", 1000.0, buffer 8, history 0;
+    IK_JOINTS: JointTargets = "ik/joints", 1000.0, buffer 8, history 0, publishers 2;
     /// Drive commands (servo).
-    SERVO_COMMAND: ServoCommand = "servo/command", 1000.0, buffer 8, history 0;
+    SERVO_COMMAND: ServoCommand = "servo/command", 1000.0, buffer 8, history 0, publishers 1;
     /// Servo state and timing (servo).
-    SERVO_STATUS: ServoStatus = "servo/status", 1000.0, buffer 8, history 0;
+    SERVO_STATUS: ServoStatus = "servo/status", 1000.0, buffer 8, history 0, publishers 2;
     /// Every CAN frame of a tick, both directions (can-io).
-    CAN_FRAMES: CanFrames = "can/frames", 1000.0, buffer 8, history 0;
+    CAN_FRAMES: CanFrames = "can/frames", 1000.0, buffer 8, history 0, publishers 2;
     /// Bus health and error counters (can-io).
-    CAN_STATUS: CanStatus = "can/status", 1000.0, buffer 8, history 0;
+    CAN_STATUS: CanStatus = "can/status", 1000.0, buffer 8, history 0, publishers 2;
     /// Ground truth of the simulated robot, pushes and obstacles (sim).
-    SIM_TRUTH: SimTruth = "sim/truth", 1000.0, buffer 8, history 0;
+    SIM_TRUTH: SimTruth = "sim/truth", 1000.0, buffer 8, history 0, publishers 2;
 }
 
 #[cfg(test)]
@@ -130,7 +137,10 @@ mod tests {
             assert!(a.history <= a.buffer);
             assert!(a.rate_hz >= 0.0 && a.rate_hz <= 1000.0);
             assert!(a.ros_name.starts_with("capstep_msgs/msg/"));
+            assert!(a.max_publishers >= 1);
         }
+        // One writer for the drives' commands.
+        assert_eq!(SERVO_COMMAND.spec.max_publishers, 1);
     }
 
     #[test]
