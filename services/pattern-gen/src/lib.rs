@@ -524,6 +524,56 @@ mod tests {
         e
     }
 
+    /// A budget spent from the start: every solve runs out of time at once.
+    struct Spent;
+    impl SolveBudget for Spent {
+        fn exhausted(&mut self) -> bool {
+            true
+        }
+    }
+
+    #[test]
+    fn a_solve_out_of_time_falls_back_is_logged_and_is_re_created_by_the_replay_budget() {
+        let walk = WalkRequest {
+            steps: 4,
+            ..standing()
+        };
+        let feet = [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]];
+        let run = |timed_out: &[u64], replayed: Option<&[PatternPlan]>| {
+            let mut node = PatternGenNode::new(&walk).expect("node");
+            let mut plans = Vec::new();
+            for k in 0..60u64 {
+                node.on_estimate(&standing_estimate(k + 1, [0.0, 0.0], feet));
+                let tick = 1000 + 5 * k;
+                let p = match replayed {
+                    Some(log) => {
+                        node.step_with_budget(tick, &mut LoggedBudget::of(&log[k as usize]))
+                    }
+                    None if timed_out.contains(&k) => node.step_with_budget(tick, &mut Spent),
+                    None => node.step(tick),
+                }
+                .expect("plan");
+                plans.push(p);
+            }
+            plans
+        };
+        let live = run(&[20, 21, 40], None);
+        for k in [20, 21, 40] {
+            let p = &live[k];
+            assert_eq!(p.qp_status, [QpStatus::TimeLimit.code(); 2], "tick {k}");
+            assert_eq!(p.source, 1, "the last plan is reused");
+            assert_eq!(p.solver, 0);
+        }
+        assert_eq!(live[22].qp_status, [QpStatus::Solved.code(); 2]);
+        assert_eq!(live[22].source, 0);
+        // A replay fed the logged statuses takes the same fallbacks: the same plans bit for bit.
+        let replay = run(&[], Some(&live));
+        assert_eq!(replay, live);
+        // Without them it would not (the timed-out ticks would solve).
+        let unbounded = run(&[], None);
+        assert_ne!(unbounded[20], live[20]);
+    }
+
     #[test]
     fn the_cp_error_is_taken_against_the_support_not_the_odometry_frame() {
         let shifted =
