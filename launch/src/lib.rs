@@ -17,7 +17,7 @@ use std::io::Write;
 use std::path::Path;
 
 use capstep_common::Axis;
-use capstep_common::pattern::{PatternGenerator, TickOutput};
+use capstep_common::pattern::{PatternGenerator, PlanSource, TickOutput};
 use serde::Serialize;
 
 /// The machine, for benchmark reports: CPU model and number of cores.
@@ -59,23 +59,15 @@ pub struct QpDumpLine<'a> {
     pub status: &'a str,
 }
 
-/// The name of a plan's source (`PatternPlan.source`) in dumps.
-pub fn plan_source_name(code: u8) -> &'static str {
-    match code {
-        0 => "Solved",
-        1 => "LastPlan",
-        _ => "Nominal",
-    }
-}
-
 /// Writes the tick's two QPs as JSON lines to `w`.
 pub fn dump_qp(
     w: &mut impl Write,
     tick: u64,
     t: f64,
     pg: &PatternGenerator,
-    source: &str,
+    source: PlanSource,
 ) -> std::io::Result<()> {
+    let source = format!("{source:?}");
     let qps = pg.dense_problems();
     let sols = pg.raw_solutions();
     for axis in Axis::BOTH {
@@ -89,7 +81,7 @@ pub fn dump_qp(
             solver: pg.params().mpc.solver.name(),
             solution: &sols[a].0,
             multipliers: &sols[a].1,
-            status: source,
+            status: &source,
         };
         serde_json::to_writer(&mut *w, &line)?;
         writeln!(w)?;
@@ -110,8 +102,7 @@ pub fn run_pattern(
     let run = match writer.as_mut() {
         Some(w) => {
             let mut obs = |tick: u64, t: f64, pg: &PatternGenerator, o: &TickOutput| {
-                let source = format!("{:?}", o.source);
-                dump_qp(w, tick, t, pg, &source).map_err(|e| e.to_string())
+                dump_qp(w, tick, t, pg, o.source).map_err(|e| e.to_string())
             };
             offline::run(scenario, Some(&mut obs))
         }

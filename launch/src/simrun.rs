@@ -32,7 +32,6 @@ use capstep_sim::script::Script;
 use capstep_wbik::WbikNode;
 use serde::{Deserialize, Serialize};
 
-use capstep_common::params::QpSolverKind;
 use capstep_common::qp::QpStatus;
 use capstep_common::stats::Percentiles;
 
@@ -183,10 +182,7 @@ impl PlanMetrics {
                 ..Self::default()
             },
             |m, p| Self {
-                solver: match p.msg.solver {
-                    0 => QpSolverKind::ActiveSet.name(),
-                    _ => QpSolverKind::Clarabel.name(),
-                },
+                solver: capstep_pattern_gen::solver_kind(p.msg.solver).name(),
                 fallback_plans: m.fallback_plans + u64::from(p.msg.source != 0),
                 time_limits: m.time_limits
                     + p.msg
@@ -566,7 +562,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                         tick / c.pattern.period_ticks(),
                         tick as f64 * 1e-3,
                         c.pattern.generator(),
-                        crate::plan_source_name(p.source),
+                        capstep_pattern_gen::plan_source(p.source),
                     )
                     .map_err(|e| output_err(path, e))?;
                 }

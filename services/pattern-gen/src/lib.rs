@@ -36,6 +36,41 @@ pub struct Options {
     pub stall_every: u64,
 }
 
+/// `PatternPlan.source` of a plan's source: 0 solved, 1 last plan, 2 nominal.
+pub fn plan_source_code(source: PlanSource) -> u8 {
+    match source {
+        PlanSource::Solved => 0,
+        PlanSource::LastPlan => 1,
+        PlanSource::Nominal => 2,
+    }
+}
+
+/// The source a `PatternPlan.source` code names (unknown codes as the nominal plan, the last
+/// resort).
+pub fn plan_source(code: u8) -> PlanSource {
+    match code {
+        0 => PlanSource::Solved,
+        1 => PlanSource::LastPlan,
+        _ => PlanSource::Nominal,
+    }
+}
+
+/// `PatternPlan.solver` of a solver: 0 active-set, 1 Clarabel.
+pub fn solver_code(solver: QpSolverKind) -> u8 {
+    match solver {
+        QpSolverKind::ActiveSet => 0,
+        QpSolverKind::Clarabel => 1,
+    }
+}
+
+/// The solver a `PatternPlan.solver` code names.
+pub fn solver_kind(code: u8) -> QpSolverKind {
+    match code {
+        0 => QpSolverKind::ActiveSet,
+        _ => QpSolverKind::Clarabel,
+    }
+}
+
 /// The plan message of a tick; `t_offset` turns the generator's time into bus time [s].
 pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
     let p = &out.plan;
@@ -46,15 +81,8 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
         ts: p.ts,
         h_over_g: p.h_over_g,
         n: p.n.min(MAX_PLAN_INTERVALS) as u32,
-        source: match out.source {
-            PlanSource::Solved => 0,
-            PlanSource::LastPlan => 1,
-            PlanSource::Nominal => 2,
-        },
-        solver: match out.solver {
-            QpSolverKind::ActiveSet => 0,
-            QpSolverKind::Clarabel => 1,
-        },
+        source: plan_source_code(out.source),
+        solver: solver_code(out.solver),
         qp_status: out.status.map(QpStatus::code),
         qp_iterations: out.iterations,
         contact: out.contact,
