@@ -154,7 +154,7 @@ pub struct Summary {
     pub fallback_last_plan: u64,
     /// Ticks that used the nominal plan.
     pub fallback_nominal: u64,
-    /// Clarabel iterations per solve, (median, max).
+    /// Solver iterations per solve (active-set changes or interior-point steps), (median, max).
     pub qp_iterations: (u32, u32),
 }
 
