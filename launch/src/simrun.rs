@@ -281,6 +281,18 @@ fn stamp<T: Stamped>(mut msg: T, tick: u64, seq: &mut u64, lockstep: bool) -> T 
     msg
 }
 
+/// The joints' limits for the servo; `ideal_speed` (`[ideal] servo_speed`) lifts the speed limit
+/// (a joint then moves a metre of angle per millisecond: any decided position in one tick).
+fn servo_limits(model: &RobotModel, ideal_speed: bool) -> Vec<capstep_common::servo::JointLimit> {
+    let mut limits = capstep_servo::joint_limits(model);
+    if ideal_speed {
+        for l in &mut limits {
+            l.velocity = 1000.0;
+        }
+    }
+    limits
+}
+
 /// The simulator's truth as a state estimate (`[ideal] state`): CoM, its velocity and capture
 /// point (eq. 15, omega from the true CoM height), the soles (left, right) and their contacts (a
 /// sole carrying a tenth of the weight `weight_n`), with the estimate's header and provenance
@@ -353,7 +365,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 }
             })?,
             wbik: WbikNode::new(&model, &stand_pelvis, &stand_q, &scenario.walking)?,
-            servo: ServoNode::new(capstep_servo::joint_limits(&model)),
+            servo: ServoNode::new(servo_limits(&model, scenario.ideal.servo_speed)),
             next: None,
         })),
     };

@@ -566,3 +566,36 @@ fn an_ideal_state_hands_the_pattern_generator_the_truth_and_still_replays() {
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact() && r.compared > 500, "{r:?}");
 }
+
+#[test]
+fn an_ideal_servo_moves_joints_faster_than_their_speed_limit() {
+    let text = std::fs::read_to_string(scenario_file("walk-in-place.toml"))
+        .expect("scenario")
+        .replace("duration_s = 8.0", "duration_s = 3.0");
+    let model = capstep_robot::RobotModel::builtin().expect("model");
+    let limits: Vec<f64> = model.joints().map(|j| j.velocity).collect();
+    // The fastest a joint's command moves per tick, as a share of its speed limit.
+    let fastest = |text: &str, name: &str| {
+        let scenario = SimScenario::parse(text, "walk-in-place.toml").expect("scenario");
+        let (run, log) = run(&scenario, name);
+        assert!(!run.summary.fell, "{name}: {:?}", run.summary);
+        let commands = read_topic(&log, &capstep_msg::topics::SERVO_COMMAND).expect("commands");
+        commands
+            .windows(2)
+            .filter(|w| w[0].msg.mode == w[1].msg.mode)
+            .flat_map(|w| {
+                let l = &limits;
+                (0..l.len()).map(move |j| {
+                    (w[1].msg.position[j] - w[0].msg.position[j]).abs() / (l[j] * 1e-3)
+                })
+            })
+            .fold(0.0f64, f64::max)
+    };
+    let limited = fastest(&text, "servo-limited");
+    let ideal = fastest(
+        &format!("{text}\n[ideal]\nservo_speed = true\n"),
+        "servo-ideal",
+    );
+    assert!(limited <= 1.0 + 1e-9, "{limited}");
+    assert!(ideal > 1.0, "{ideal}");
+}

@@ -386,12 +386,16 @@ pub struct Ideal {
     /// estimator's (the log then carries that estimate, so the pattern generator still replays).
     #[serde(default)]
     pub state: bool,
+    /// The servo moves each joint to its decided position in one tick, not at most at the
+    /// joint's speed limit (the URDF's); its range and torque checks stay.
+    #[serde(default)]
+    pub servo_speed: bool,
 }
 
 impl Ideal {
     /// Whether anything is idealised.
     pub fn any(&self) -> bool {
-        self.state
+        self.state || self.servo_speed
     }
 }
 
