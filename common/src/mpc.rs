@@ -585,17 +585,15 @@ impl AxisMpc {
                 p_nz,
                 a_nz,
             } => {
-                let (mu, ks, g) = (self.mu_scaled, self.kappa_scaled, &self.g);
                 for (k, &idx) in p_index.iter().enumerate() {
-                    let (r, c) = (idx / nv, idx % nv);
-                    let base = if r < n && c < n {
-                        v.h[(r, c)]
-                    } else if r == c {
-                        mu
-                    } else {
-                        0.0
-                    };
-                    p_nz[k] = base + ks * g[r] * g[c];
+                    p_nz[k] = hessian_entry(
+                        v,
+                        self.mu_scaled,
+                        self.kappa_scaled,
+                        &self.g,
+                        idx / nv,
+                        idx % nv,
+                    );
                 }
                 for (k, &idx) in a_index.iter().enumerate() {
                     a_nz[k] = self.a[idx];
@@ -711,20 +709,14 @@ impl AxisMpc {
 
     /// The last loaded QP as dense data, unscaled (multiplied back by beta).
     pub fn dense_problem(&self) -> DenseQp {
-        let (n, nv) = (self.n, self.nv);
+        let nv = self.nv;
         let v = &self.variants[self.current];
         let h = (0..nv)
             .map(|r| {
                 (0..nv)
                     .map(|c| {
-                        let base = if r < n && c < n {
-                            v.h[(r, c)]
-                        } else if r == c {
-                            self.mu_scaled
-                        } else {
-                            0.0
-                        };
-                        (base + self.kappa_scaled * self.g[r] * self.g[c]) * self.beta
+                        hessian_entry(v, self.mu_scaled, self.kappa_scaled, &self.g, r, c)
+                            * self.beta
                     })
                     .collect()
             })
@@ -736,6 +728,20 @@ impl AxisMpc {
             b: self.b.clone(),
         }
     }
+}
+
+/// Entry (r, c) of the scaled Hessian `blkdiag(H, mu I) + kappa g g'` (eq. 10-11 with the
+/// terminal term), for the variant's H.
+fn hessian_entry(v: &Variant, mu: f64, kappa: f64, g: &[f64], r: usize, c: usize) -> f64 {
+    let n = v.h.nrows();
+    let base = if r < n && c < n {
+        v.h[(r, c)]
+    } else if r == c {
+        mu
+    } else {
+        0.0
+    };
+    base + kappa * g[r] * g[c]
 }
 
 /// Clarabel's settings as the reference: solved well past the default 1e-8, since the scaled

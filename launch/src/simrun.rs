@@ -32,6 +32,7 @@ use capstep_sim::script::Script;
 use capstep_wbik::WbikNode;
 use serde::{Deserialize, Serialize};
 
+use capstep_common::lipm::capture_point;
 use capstep_common::qp::QpStatus;
 use capstep_common::stats::Percentiles;
 
@@ -316,7 +317,7 @@ fn ideal_estimate(
         base_orientation: truth.base_orientation,
         com_pos: truth.com,
         com_vel: truth.com_velocity,
-        cp: [0, 1].map(|a| truth.com[a] + truth.com_velocity[a] / omega),
+        cp: [0, 1].map(|a| capture_point(truth.com[a], truth.com_velocity[a], omega)),
         // The truth lists the right sole first, an estimate the left.
         contact: [loaded(1), loaded(0)],
         feet: [sole(1), sole(0)],
