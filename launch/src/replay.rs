@@ -181,7 +181,7 @@ fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             node.on_joints(&joints[ji].msg);
             fed = Some(c.joints_seq);
         }
-        let (replayed, _) = node.step(c.header.tick);
+        let (replayed, _) = node.decide(c.header.tick);
         cmp.check(c, replayed);
     }
     Ok(cmp.report)
@@ -358,7 +358,7 @@ fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             node.on_imu(m)
         });
         feed_latest(&ft, &mut next[2], e.ft_seq, |m| node.on_ft(m));
-        cmp.check(e, node.step());
+        cmp.check(e, node.estimate());
     }
     Ok(cmp.report)
 }
@@ -369,7 +369,7 @@ fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let model =
         capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
     let new_node =
-        || WbikNode::standing(&model, &params).map_err(|e| ReplayError::Node(e.to_string()));
+        || WbikNode::from_params(&model, &params).map_err(|e| ReplayError::Node(e.to_string()));
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
     let ft = read_topic(log, &topics::SENSORS_FT)?;
     let targets = read_topic(log, &topics::IK_JOINTS)?;
@@ -390,7 +390,7 @@ fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             |m| node.on_plan(m),
         );
         feed_latest(&ft, &mut next[1], t.ft_seq, |m| node.on_wrench(m));
-        match node.step(t.header.tick) {
+        match node.targets(t.header.tick) {
             Ok(replayed) => cmp.check(t, replayed),
             Err(e) => cmp.none(t.header.tick, &e),
         }

@@ -15,13 +15,17 @@ use capstep_bus::Periodic;
 use capstep_can::local_bus::{LocalCan, LocalChannel};
 use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
+use capstep_can_io::shell::MAX_COMMAND_AGE_TICKS;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
+use capstep_msg::ServoCommand;
 use capstep_msg::topics::{
-    CAN_FRAMES, CAN_STATUS, IK_JOINTS, PLAN_PATTERN, PLAN_WALK, SENSORS_FT, SENSORS_IMU,
-    SENSORS_JOINTS, SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
+    CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, PLAN_WALK, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS,
+    SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
 };
-use capstep_msg::{Header, ServoCommand, Stamped};
-use capstep_pattern_gen::{PatternGenNode, walk_message};
+use capstep_msg::topics::{Topic, TopicMessage, TopicVisitor};
+use capstep_node::lockstep::{Lockstep, NodeId, PublisherId};
+use capstep_node::{Context, Input, Node, Ports, StepError};
+use capstep_pattern_gen::PatternGenNode;
 use capstep_record::{Channel, McapLog};
 use capstep_robot::RobotModel;
 use capstep_servo::ServoNode;
@@ -71,9 +75,9 @@ pub enum SimRunError {
     /// The whole-body IK.
     #[error("wbik: {0}")]
     Wbik(#[from] capstep_wbik::WbikError),
-    /// pattern-gen refused one of the scenario's walk requests.
-    #[error("pattern-gen: {0}")]
-    WalkRequest(#[from] capstep_pattern_gen::WalkRequestError),
+    /// The lockstep driver could not connect a node.
+    #[error("lockstep: {0}")]
+    Lockstep(#[from] capstep_node::lockstep::LockstepError),
     /// Writing the outputs.
     #[error("{path}: {message}")]
     Output {
@@ -231,33 +235,24 @@ pub struct SimRun {
     pub mcap: PathBuf,
 }
 
-struct Channels {
-    joints: Channel,
-    imu: Channel,
-    ft: Channel,
-    command: Channel,
-    frames: Channel,
-    status: Channel,
-    truth: Channel,
-    estimate: Channel,
-    plan: Channel,
-    targets: Channel,
-    walk: Channel,
+/// The estimator of a run: the node itself, or (`[ideal] state`) the node wrapped so that what
+/// it publishes is the simulator's truth.
+enum Estimation {
+    Real(NodeId<EstimatorNode>),
+    Ideal(NodeId<IdealEstimator>),
 }
 
-/// The walking controller of a scenario, run in lockstep: the pattern generator every 5 ms, the
-/// whole-body IK and the servo every tick.
+/// The walking controller's nodes, stepped by the lockstep driver in data-flow order: the
+/// pattern generator every 5 ms, the whole-body IK and the servo every tick.
 struct Controller {
-    pattern: PatternGenNode,
-    wbik: WbikNode,
-    servo: ServoNode,
-    /// The servo's command for the next tick.
-    next: Option<ServoCommand>,
+    pattern: NodeId<PatternGenNode>,
+    wbik: NodeId<WbikNode>,
+    servo: NodeId<ServoNode>,
 }
 
 enum Drive {
-    Script(Box<Script>),
-    Controller(Box<Controller>),
+    Script(Box<Script>, PublisherId<ServoCommand>),
+    Controller(Controller),
 }
 
 fn output_err(path: &Path, e: impl std::fmt::Display) -> SimRunError {
@@ -265,21 +260,6 @@ fn output_err(path: &Path, e: impl std::fmt::Display) -> SimRunError {
         path: path.display().to_string(),
         message: e.to_string(),
     }
-}
-
-fn stamp<T: Stamped>(mut msg: T, tick: u64, seq: &mut u64, lockstep: bool) -> T {
-    *seq += 1;
-    *msg.header_mut() = Header {
-        tick,
-        // Lockstep logs carry simulated time, so that they are the same on every run.
-        stamp_ns: if lockstep {
-            tick * capstep_bus::TICK_NS
-        } else {
-            capstep_bus::monotonic_ns()
-        },
-        seq: *seq,
-    };
-    msg
 }
 
 /// The joints' limits for the servo; `ideal_speed` (`[ideal] servo_speed`) lifts the speed limit
@@ -296,8 +276,7 @@ fn servo_limits(model: &RobotModel, ideal_speed: bool) -> Vec<capstep_common::se
 
 /// The simulator's truth as a state estimate (`[ideal] state`): CoM, its velocity and capture
 /// point (eq. 15, omega from the true CoM height), the soles (left, right) and their contacts (a
-/// sole carrying a tenth of the weight `weight_n`), with the estimate's header and provenance
-/// kept.
+/// sole carrying a tenth of the weight `weight_n`), with the estimate's provenance kept.
 fn ideal_estimate(
     estimate: &capstep_msg::StateEstimate,
     truth: &capstep_msg::types::SimTruth,
@@ -325,6 +304,108 @@ fn ideal_estimate(
     }
 }
 
+/// The estimator whose published estimate is the simulator's truth (`[ideal] state`, one process
+/// only); the estimator's own estimate is kept for the accuracy summary.
+struct IdealEstimator {
+    inner: EstimatorNode,
+    scratch: capstep_estimator::node::EstimatorOutputs,
+    weight_n: f64,
+    gravity: f64,
+    /// The estimator's own estimate of the last step.
+    real: Option<capstep_msg::StateEstimate>,
+}
+
+/// The ideal estimator's inputs: the estimator's, and the truth.
+#[derive(Debug)]
+struct IdealInputs {
+    estimator: capstep_estimator::node::EstimatorInputs,
+    truth: Input<capstep_msg::types::SimTruth>,
+}
+
+impl Ports for IdealInputs {
+    fn visit<V: capstep_node::PortVisitor>(&mut self, v: &mut V) {
+        self.estimator.visit(v);
+        capstep_node::Port::accept(&mut self.truth, v);
+    }
+}
+
+impl Node for IdealEstimator {
+    type Inputs = IdealInputs;
+    type Outputs = capstep_estimator::node::EstimatorOutputs;
+
+    fn name(&self) -> &'static str {
+        "estimator"
+    }
+
+    fn ports(&self) -> (IdealInputs, Self::Outputs) {
+        let (estimator, outputs) = self.inner.ports();
+        (
+            IdealInputs {
+                estimator,
+                truth: Input::new(&SIM_TRUTH).latest_only(),
+            },
+            outputs,
+        )
+    }
+
+    fn step(
+        &mut self,
+        ctx: &Context<'_>,
+        inputs: &IdealInputs,
+        out: &mut Self::Outputs,
+    ) -> Result<(), StepError> {
+        self.inner.step(ctx, &inputs.estimator, &mut self.scratch)?;
+        for (_, e) in self.scratch.estimate.drain(ctx.tick) {
+            self.real = Some(e);
+            if let Some(truth) = inputs.truth.latest() {
+                out.estimate
+                    .push(ideal_estimate(&e, truth, self.weight_n, self.gravity));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Writes what the lockstep run published in a tick to the log, topic by topic of the table.
+struct LogTap<'a, W: std::io::Write + std::io::Seek> {
+    log: &'a mut McapLog<W>,
+    ls: &'a mut Lockstep,
+    channels: &'a BTreeMap<&'static str, Channel>,
+    at: u64,
+    err: Option<capstep_record::RecordError>,
+}
+
+impl<W: std::io::Write + std::io::Seek> TopicVisitor for LogTap<'_, W> {
+    fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
+        let Some(&ch) = self.channels.get(topic.spec.name) else {
+            return;
+        };
+        for m in self.ls.published(topic) {
+            if let Err(e) = self.log.write(ch, m, self.at) {
+                self.err = self.err.take().or(Some(e));
+            }
+        }
+    }
+}
+
+/// Adds a channel for every topic of the table.
+struct AddChannels<'a, W: std::io::Write + std::io::Seek> {
+    log: &'a mut McapLog<W>,
+    channels: BTreeMap<&'static str, Channel>,
+    err: Option<capstep_record::RecordError>,
+}
+
+impl<W: std::io::Write + std::io::Seek> TopicVisitor for AddChannels<'_, W> {
+    fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
+        match self.log.add_topic(topic) {
+            Ok(c) => {
+                self.channels.insert(topic.spec.name, c);
+            }
+            Err(e) => self.err = self.err.take().or(Some(e)),
+        }
+    }
+}
+
 /// Runs `scenario`.
 ///
 /// # Errors
@@ -339,37 +420,70 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.events.clone(),
     )?;
     let mut canio = CanIoNode::new(&names)?;
-    let mut estimator = EstimatorNode::new(&model, EstimatorParams::for_walking(&scenario.walking))
+    let weight = model.total_mass() * 9.81;
+    let estimator = EstimatorNode::new(&model, EstimatorParams::for_walking(&scenario.walking))
         .map_err(|e| SimRunError::Output {
             path: "estimator".into(),
             message: e.to_string(),
         })?;
+    // The nodes run by the lockstep driver, in data-flow order; the plant (the simulated robot and
+    // can-io on their CAN channels) publishes the sensors' topics before they step.
+    let mut ls = Lockstep::new(true);
+    let walking = matches!(scenario.driver, Driver::Walk(_));
+    let estimation = if walking && scenario.ideal.state {
+        let (_, scratch) = estimator.ports();
+        Estimation::Ideal(ls.add(IdealEstimator {
+            inner: estimator,
+            scratch,
+            weight_n: weight,
+            gravity: scenario.walking.model.gravity_mps2,
+            real: None,
+        })?)
+    } else {
+        Estimation::Real(ls.add(estimator)?)
+    };
     // The standing posture: the script's start, and what the controller holds until its servo
     // follows a plan.
-    let (stand_pelvis, stand_q) = capstep_robot::stand(
+    let (_, stand_q) = capstep_robot::stand(
         &model,
         scenario.initial.com_height_m,
         scenario.initial.half_width_m,
     )?;
     let mut driver = match scenario.driver {
-        Driver::Script(config) => Drive::Script(Box::new(Script::new(
-            &model,
-            config,
-            scenario.initial.com_height_m,
-            scenario.initial.half_width_m,
-        )?)),
-        Driver::Walk(walk) => Drive::Controller(Box::new(Controller {
-            pattern: PatternGenNode::with_params(&scenario.walking, &walk).map_err(|message| {
-                SimRunError::Output {
-                    path: "walk".into(),
-                    message,
-                }
-            })?,
-            wbik: WbikNode::new(&model, &stand_pelvis, &stand_q, &scenario.walking)?,
-            servo: ServoNode::new(servo_limits(&model, scenario.ideal.servo_speed)),
-            next: None,
-        })),
+        Driver::Script(config) => Drive::Script(
+            Box::new(Script::new(
+                &model,
+                config,
+                scenario.initial.com_height_m,
+                scenario.initial.half_width_m,
+            )?),
+            ls.publisher(&SERVO_COMMAND)?,
+        ),
+        Driver::Walk(walk) => Drive::Controller(Controller {
+            pattern: ls.add(
+                PatternGenNode::with_params(&scenario.walking, &walk).map_err(|message| {
+                    SimRunError::Output {
+                        path: "walk".into(),
+                        message,
+                    }
+                })?,
+            )?,
+            wbik: ls.add(WbikNode::from_params(&model, &scenario.walking)?)?,
+            servo: ls.add(ServoNode::new(servo_limits(
+                &model,
+                scenario.ideal.servo_speed,
+            )))?,
+        }),
     };
+    let p_joints = ls.publisher(&SENSORS_JOINTS)?;
+    let p_imu = ls.publisher(&SENSORS_IMU)?;
+    let p_ft = ls.publisher(&SENSORS_FT)?;
+    let p_frames = ls.publisher(&CAN_FRAMES)?;
+    let p_status = ls.publisher(&CAN_STATUS)?;
+    let p_truth = ls.publisher(&SIM_TRUTH)?;
+    let p_walk = ls.publisher(&PLAN_WALK)?;
+    // can-io's command input, with the process's freshness limit.
+    let mut s_command = ls.subscriber(&SERVO_COMMAND, Some(MAX_COMMAND_AGE_TICKS))?;
     if let Some(name) = &scenario.faults.silent_drive {
         model.dof(name).ok_or_else(|| SimRunError::Output {
             path: "faults.silent_drive".into(),
@@ -423,37 +537,38 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
     let mut log = McapLog::create(std::io::BufWriter::new(file), &meta)
         .map_err(|e| output_err(&mcap_path, e))?;
-    let add = |name: &str, r: Result<Channel, capstep_record::RecordError>| {
-        r.map_err(|e| output_err(&mcap_path, format!("channel {name}: {e}")))
+    let mut add = AddChannels {
+        log: &mut log,
+        channels: BTreeMap::new(),
+        err: None,
     };
-    let ch = Channels {
-        joints: add("joints", log.add_topic(&SENSORS_JOINTS))?,
-        imu: add("imu", log.add_topic(&SENSORS_IMU))?,
-        ft: add("ft", log.add_topic(&SENSORS_FT))?,
-        command: add("command", log.add_topic(&SERVO_COMMAND))?,
-        frames: add("frames", log.add_topic(&CAN_FRAMES))?,
-        status: add("status", log.add_topic(&CAN_STATUS))?,
-        truth: add("truth", log.add_topic(&SIM_TRUTH))?,
-        estimate: add("estimate", log.add_topic(&STATE_ESTIMATE))?,
-        plan: add("plan", log.add_topic(&PLAN_PATTERN))?,
-        targets: add("targets", log.add_topic(&IK_JOINTS))?,
-        walk: add("walk", log.add_topic(&PLAN_WALK))?,
-    };
+    capstep_msg::topics::visit_all(&mut add);
+    if let Some(e) = add.err {
+        return Err(output_err(&mcap_path, e));
+    }
+    let channels = add.channels;
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
-    let mut seq = [0u64; 11];
     let commands = scenario.walk_commands();
     let mut requests = commands.iter().peekable();
     let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
-    let mut timing: [Vec<f64>; 4] = Default::default();
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
-    let mut outcome = Outcome::new(model.total_mass() * 9.81, scenario.initial.com_height_m);
+    let mut outcome = Outcome::new(weight, scenario.initial.com_height_m);
     let mut last_status = capstep_msg::CanStatus::default();
+    let mut last_command: Option<ServoCommand> = None;
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
-    let weight = model.total_mass() * 9.81;
+    let stand = {
+        let mut cmd = ServoCommand {
+            count: stand_q.len() as u32,
+            mode: 2,
+            ..ServoCommand::default()
+        };
+        cmd.position[..stand_q.len()].copy_from_slice(&stand_q);
+        cmd
+    };
     let started = Instant::now();
     let mut write_err = None;
     for tick in 0..ticks {
@@ -462,23 +577,24 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         let t0 = Instant::now();
         let t = tick as f64 * 1e-3;
-        let cmd = match &mut driver {
-            Drive::Script(script) => script.command(t)?,
-            // The servo's decision of the previous tick; the standing posture until it follows.
-            Drive::Controller(c) => c.next.filter(|m| m.mode != 0).unwrap_or_else(|| {
-                let mut cmd = ServoCommand {
-                    count: stand_q.len() as u32,
-                    mode: 2,
-                    ..ServoCommand::default()
-                };
-                cmd.position[..stand_q.len()].copy_from_slice(&stand_q);
-                cmd
-            }),
+        // can-io's command: the script's for this tick, or the servo's of the tick before (the
+        // standing posture until the servo follows or holds).
+        if let Drive::Script(script, p) = &mut driver {
+            let c = script.command(t)?;
+            ls.publish(p, tick, c);
+        }
+        if let Some(c) = ls.latest(&mut s_command, tick) {
+            last_command = Some(c);
+        }
+        let fresh =
+            last_command.filter(|c| tick.saturating_sub(c.header.tick) <= MAX_COMMAND_AGE_TICKS);
+        let cmd = match &driver {
+            Drive::Script(..) => fresh,
+            Drive::Controller(_) => Some(fresh.filter(|m| m.mode != 0).unwrap_or(stand)),
         };
-        let cmd = stamp(cmd, tick, &mut seq[0], options.lockstep);
         let commanding = scenario.faults.commands_stop_s.is_none_or(|s| t < s);
         out.clear();
-        canio.start_cycle(tick, commanding.then_some(&cmd), &mut out);
+        canio.start_cycle(tick, cmd.as_ref().filter(|_| commanding), &mut out);
         for (c, f) in &out {
             io_side[*c].send(f)?;
         }
@@ -508,100 +624,47 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                 canio.receive(c, &f);
             }
         }
-        let mut o = canio.finish_cycle();
+        let o = canio.finish_cycle();
         tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        // Stamped as the bus stamps them, before any node sees them: the nodes read their ticks
-        // and sequence numbers, and a replay of this log must see what they saw.
-        o.joints = stamp(o.joints, tick, &mut seq[2], options.lockstep);
-        o.imu = o.imu.map(|m| stamp(m, tick, &mut seq[3], options.lockstep));
-        o.ft = o.ft.map(|m| stamp(m, tick, &mut seq[4], options.lockstep));
-        let truth = stamp(sim.truth(), tick, &mut seq[1], options.lockstep);
-        estimator.on_joints(&o.joints);
-        if let Drive::Controller(c) = &mut driver {
-            c.servo.on_joints(&o.joints);
+        // The plant's samples of this tick, stamped and numbered as the bus does, then the
+        // operator's walk requests as they fall due; then the nodes step on them.
+        let truth = ls.publish(&p_truth, tick, sim.truth());
+        ls.publish(&p_joints, tick, o.joints);
+        if let Some(m) = o.imu {
+            ls.publish(&p_imu, tick, m);
         }
-        if let Some(m) = &o.imu {
-            estimator.on_imu(m);
+        if let Some(m) = o.ft {
+            ls.publish(&p_ft, tick, m);
         }
-        if let Some(m) = &o.ft {
-            estimator.on_ft(m);
-            if let Drive::Controller(c) = &mut driver {
-                c.wbik.on_wrench(m);
-            }
+        for f in o.frames {
+            ls.publish(&p_frames, tick, f);
         }
-        let e0 = Instant::now();
-        let estimate = stamp(estimator.step(), tick, &mut seq[7], options.lockstep);
-        timing[0].push(e0.elapsed().as_secs_f64() * 1e6);
-        outcome.add_estimate(&estimate, &truth);
-        // What the pattern generator consumes (and the log carries): the estimator's, or the
-        // truth where the scenario idealises the state.
-        let estimate = if scenario.ideal.state {
-            ideal_estimate(
-                &estimate,
-                &truth,
-                weight,
-                scenario.walking.model.gravity_mps2,
-            )
-        } else {
-            estimate
+        ls.publish(&p_status, tick, o.status);
+        while let Some((_, m)) =
+            requests.next_if(|(at_s, _)| (at_s * 1000.0).round() as u64 <= tick)
+        {
+            ls.publish(&p_walk, tick, *m);
+        }
+        ls.step(tick);
+        let estimate = match &estimation {
+            Estimation::Real(_) => ls.published(&STATE_ESTIMATE).last().copied(),
+            Estimation::Ideal(id) => ls.node(id).real,
         };
-        let mut plan_msg = None;
-        let mut targets_msg = None;
-        let mut walk_msgs = Vec::new();
-        if let Drive::Controller(c) = &mut driver {
-            if tick % c.pattern.period_ticks() == 0 {
-                // pattern-gen's announcement of its walk at its first tick, then the scenario's
-                // requests as they fall due, as an operator sends them (each is also what
-                // pattern-gen announces when it takes it, so the log replays).
-                if tick == 0 {
-                    let m = walk_message(c.pattern.walk_id(), c.pattern.walk());
-                    walk_msgs.push(stamp(m, tick, &mut seq[10], options.lockstep));
-                }
-                while let Some((_, m)) =
-                    requests.next_if(|(at_s, _)| (at_s * 1000.0).round() as u64 <= tick)
-                {
-                    let m = stamp(*m, tick, &mut seq[10], options.lockstep);
-                    c.pattern.on_walk_request(&m, tick)?;
-                    walk_msgs.push(m);
-                }
-                c.pattern.on_estimate(&estimate);
-                let walk_before = c.pattern.walk_id();
-                let p0 = Instant::now();
-                let plan = c.pattern.step(tick);
-                timing[1].push(p0.elapsed().as_secs_f64() * 1e6);
-                if let (Some((w, path)), Ok(p)) = (dump.as_mut(), &plan) {
-                    crate::dump_qp(
-                        w,
-                        tick / c.pattern.period_ticks(),
-                        tick as f64 * 1e-3,
-                        c.pattern.generator(),
-                        capstep_pattern_gen::plan_source(p.source),
-                    )
-                    .map_err(|e| output_err(path, e))?;
-                }
-                // A waiting request the step started is announced, as the process does.
-                if c.pattern.walk_id() != walk_before {
-                    let m = walk_message(c.pattern.walk_id(), c.pattern.walk());
-                    walk_msgs.push(stamp(m, tick, &mut seq[10], options.lockstep));
-                }
-                if let Ok(p) = plan {
-                    let p = stamp(p, tick, &mut seq[8], options.lockstep);
-                    c.wbik.on_plan(&p);
-                    c.servo.on_plan(&p);
-                    plan_msg = Some(p);
-                }
-            }
-            let w0 = Instant::now();
-            let targets = c.wbik.step(tick);
-            timing[2].push(w0.elapsed().as_secs_f64() * 1e6);
-            if let Ok(t) = targets {
-                let t = stamp(t, tick, &mut seq[9], options.lockstep);
-                c.servo.on_targets(&t);
-                targets_msg = Some(t);
-            }
-            let s0 = Instant::now();
-            c.next = Some(c.servo.step(tick).0);
-            timing[3].push(s0.elapsed().as_secs_f64() * 1e6);
+        if let Some(e) = &estimate {
+            outcome.add_estimate(e, &truth);
+        }
+        if let (Drive::Controller(c), Some((w, path))) = (&driver, dump.as_mut())
+            && let Some(p) = ls.published(&PLAN_PATTERN).last().copied()
+        {
+            let pattern = ls.node(&c.pattern);
+            crate::dump_qp(
+                w,
+                tick / pattern.period_ticks(),
+                tick as f64 * 1e-3,
+                pattern.generator(),
+                capstep_pattern_gen::plan_source(p.source),
+            )
+            .map_err(|e| output_err(path, e))?;
         }
         let n = names.len();
         gaps[0] += u64::from(!o.joints.fresh[..n].iter().all(|&f| f));
@@ -612,49 +675,25 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         if tick + 1000 >= ticks {
             load.push(truth.sole_force[2] + truth.sole_force[5]);
         }
-        let at = truth.header.stamp_ns;
-        let r = (|| -> Result<(), capstep_record::RecordError> {
-            log.write(ch.command, &cmd, at)?;
-            log.write(ch.joints, &o.joints, at)?;
-            if let Some(imu) = &o.imu {
-                log.write(ch.imu, imu, at)?;
-            }
-            if let Some(ft) = &o.ft {
-                log.write(ch.ft, ft, at)?;
-            }
-            for f in o.frames {
-                log.write(
-                    ch.frames,
-                    &stamp(f, tick, &mut seq[5], options.lockstep),
-                    at,
-                )?;
-            }
-            log.write(
-                ch.status,
-                &stamp(o.status, tick, &mut seq[6], options.lockstep),
-                at,
-            )?;
-            log.write(ch.truth, &truth, at)?;
-            log.write(ch.estimate, &estimate, at)?;
-            for m in &walk_msgs {
-                log.write(ch.walk, m, at)?;
-            }
-            if let Some(p) = &plan_msg {
-                log.write(ch.plan, p, at)?;
-            }
-            if let Some(t) = &targets_msg {
-                log.write(ch.targets, t, at)?;
-            }
-            if tick % 1000 == 999 {
-                log.flush_chunk()?;
-            }
-            Ok(())
-        })();
+        let mut tap = LogTap {
+            log: &mut log,
+            ls: &mut ls,
+            channels: &channels,
+            at: truth.header.stamp_ns,
+            err: None,
+        };
+        capstep_msg::topics::visit_all(&mut tap);
+        let mut r = tap.err.map_or(Ok(()), Err);
+        ls.clear_published();
+        if r.is_ok() && tick % 1000 == 999 {
+            r = log.flush_chunk();
+        }
         if let Err(e) = r {
             write_err = Some(e);
             break;
         }
     }
+    ls.finish();
     let wall = started.elapsed().as_secs_f64();
     if let Some(e) = write_err {
         return Err(output_err(&mcap_path, e));
@@ -700,19 +739,28 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         max_cp_offset_m: outcome.max_cp_offset_m,
         max_cp_error_m: 0.0,
         footstep_adjustment_max_m: 0.0,
-        mpc_tick_us: Percentiles::of(&mut timing[1]),
+        mpc_tick_us: match &driver {
+            Drive::Controller(c) => Percentiles::of(&mut ls.step_times_us(&c.pattern).to_vec()),
+            Drive::Script(..) => Percentiles::default(),
+        },
         mpc_solver: String::new(),
         mpc_fallback_plans: 0,
         mpc_time_limits: 0,
         servo_period_us: Percentiles::default(),
         servo_missed_ticks: 0,
-        controller_us: {
-            let [e, _, w, sv] = &mut timing;
-            ControllerTiming {
-                estimator: Percentiles::of(e),
-                wbik: Percentiles::of(w),
-                servo: Percentiles::of(sv),
+        controller_us: match &driver {
+            Drive::Controller(c) => {
+                let times = |v: &[f64]| Percentiles::of(&mut v.to_vec());
+                ControllerTiming {
+                    estimator: times(match &estimation {
+                        Estimation::Real(id) => ls.step_times_us(id),
+                        Estimation::Ideal(id) => ls.step_times_us(id),
+                    }),
+                    wbik: times(ls.step_times_us(&c.wbik)),
+                    servo: times(ls.step_times_us(&c.servo)),
+                }
             }
+            Drive::Script(..) => ControllerTiming::default(),
         },
     };
     let mut summary = summary;

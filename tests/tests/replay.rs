@@ -253,7 +253,7 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
                 }
             }
             let before = node.walk_id();
-            let mut p = node.step(tick).expect("plan");
+            let mut p = node.plan(tick).expect("plan");
             if node.walk_id() != before {
                 // Announced where it starts, as the process does.
                 put_walk(&mut log, tick, node.walk_id(), node.walk());

@@ -12,6 +12,10 @@
 //!   out-of-range samples (the type's [`capstep_msg::InRange`]) and counts them and the gaps.
 //! - [`Periodic`] runs a loop on absolute deadlines and counts the periods it missed.
 
+mod driver;
+
+pub use driver::{DriverOptions, MonotonicClock, run_node};
+
 use std::fmt::Debug;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -19,6 +23,7 @@ use std::time::Duration;
 
 use capstep_msg::Header;
 use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
+pub use capstep_node::{Gate, ReceiveStats, TICK_NS};
 use iceoryx2::config::Config;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::prelude::*;
@@ -155,8 +160,6 @@ pub fn realtime_setup_from_env() -> RealtimeReport {
     realtime_setup(priority)
 }
 
-/// Period of the bus tick, the time base of the stack (1 kHz) [ns].
-pub const TICK_NS: u64 = 1_000_000;
 /// Where iceoryx2's shared-memory files live.
 pub const SHM_DIR: &str = "/dev/shm";
 
@@ -520,9 +523,8 @@ impl Bus {
         Ok(Subscriber {
             inner,
             spec,
-            last_seq: None,
-            stats: ReceiveStats::default(),
-            max_age: None,
+            gate: Gate::default(),
+            epoch_ns: 0,
         })
     }
 }
@@ -738,36 +740,20 @@ impl<T: TopicMessage> Publisher<T> {
     }
 }
 
-/// What a subscriber saw.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct ReceiveStats {
-    /// Valid samples handed out.
-    pub accepted: u64,
-    /// Samples refused because a value was NaN or infinite.
-    pub rejected_non_finite: u64,
-    /// Samples refused by the message type's range checks.
-    pub rejected_out_of_range: u64,
-    /// Samples missing according to the sequence numbers (dropped on overflow or never sent).
-    pub missing: u64,
-    /// Samples refused because their tick was older than the subscriber's freshness limit.
-    pub rejected_stale: u64,
-}
-
 /// Receives one topic; copies samples out, refusing non-finite and out-of-range ones.
 pub struct Subscriber<T: TopicMessage> {
     inner: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
     spec: TopicSpec,
-    last_seq: Option<u64>,
-    stats: ReceiveStats,
-    /// Bus epoch and the oldest tick age accepted, when freshness is checked.
-    max_age: Option<(u64, u64)>,
+    gate: Gate,
+    /// Bus epoch, when freshness is checked.
+    epoch_ns: u64,
 }
 
 impl<T: TopicMessage> std::fmt::Debug for Subscriber<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Subscriber")
             .field("topic", &self.spec.name)
-            .field("stats", &self.stats)
+            .field("stats", &self.gate.stats())
             .finish_non_exhaustive()
     }
 }
@@ -776,46 +762,35 @@ impl<T: TopicMessage> Subscriber<T> {
     /// The next valid sample, if any. Invalid samples are skipped and counted.
     pub fn receive(&mut self) -> Result<Option<T>, BusError> {
         loop {
-            let sample = self.inner.receive().map_err(|e| BusError::Transfer {
-                topic: self.spec.name,
-                message: format!("{e:?}"),
-            })?;
-            let Some(sample) = sample else {
+            let Some(msg) = self.receive_unchecked()? else {
                 return Ok(None);
             };
-            let msg: T = *sample;
-            let seq = msg.header().seq;
-            if let Some(last) = self.last_seq
-                && seq > last + 1
-            {
-                self.stats.missing += seq - last - 1;
+            let now = if self.gate.max_age_ticks.is_some() {
+                monotonic_ns().saturating_sub(self.epoch_ns) / TICK_NS
+            } else {
+                0
+            };
+            if self.gate.admit(&msg, now) {
+                return Ok(Some(msg));
             }
-            // A publisher that restarted begins again at 1.
-            self.last_seq = Some(seq);
-            if !msg.finite() {
-                self.stats.rejected_non_finite += 1;
-                continue;
-            }
-            if msg.out_of_range().is_some() {
-                self.stats.rejected_out_of_range += 1;
-                continue;
-            }
-            if let Some((epoch_ns, max)) = self.max_age {
-                let now = monotonic_ns().saturating_sub(epoch_ns) / TICK_NS;
-                if now.saturating_sub(msg.header().tick) > max {
-                    self.stats.rejected_stale += 1;
-                    continue;
-                }
-            }
-            self.stats.accepted += 1;
-            return Ok(Some(msg));
         }
+    }
+
+    /// The next sample as it arrived, unchecked (for a driver that passes it through a node
+    /// port's own gate).
+    pub fn receive_unchecked(&mut self) -> Result<Option<T>, BusError> {
+        let sample = self.inner.receive().map_err(|e| BusError::Transfer {
+            topic: self.spec.name,
+            message: format!("{e:?}"),
+        })?;
+        Ok(sample.map(|s| *s))
     }
 
     /// From now on refuse (and count) samples whose tick is more than `ticks` behind the bus
     /// tick of `config`: a value that old must not be acted on.
     pub fn max_age(mut self, config: &BusConfig, ticks: u64) -> Self {
-        self.max_age = Some((config.epoch_ns(), ticks));
+        self.gate.max_age_ticks = Some(ticks);
+        self.epoch_ns = config.epoch_ns();
         self
     }
 
@@ -830,7 +805,7 @@ impl<T: TopicMessage> Subscriber<T> {
 
     /// What it saw so far.
     pub fn stats(&self) -> ReceiveStats {
-        self.stats
+        self.gate.stats()
     }
 
     /// The topic.

@@ -17,7 +17,9 @@
 //!   it comes from, low-pass filtered at 1 kHz (held over a gap).
 
 use capstep_common::filter::{FilterError, LowPass};
+use capstep_msg::topics::{SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, STATE_ESTIMATE};
 use capstep_msg::{FootWrench, Imu, JointState, StateEstimate};
+use capstep_node::{Context, Input, Node, Output, StepError};
 use capstep_robot::{RobotModel, Stance};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
@@ -110,6 +112,8 @@ pub struct EstimatorNode {
     imu_seq: u64,
     ft_seq: u64,
     initialized: bool,
+    /// Whether a joint sample arrived: there is nothing to estimate from before.
+    has_joints: bool,
     /// Ticks whose joint sample had a joint that was not fresh (the last good value was used).
     pub stale_joint_ticks: u64,
 }
@@ -149,6 +153,7 @@ impl EstimatorNode {
             imu_seq: 0,
             ft_seq: 0,
             initialized: false,
+            has_joints: false,
             stance,
             imu_tick: None,
             last_gyro: Vector3::zeros(),
@@ -162,6 +167,7 @@ impl EstimatorNode {
 
     /// A joint sample arrived.
     pub fn on_joints(&mut self, j: &JointState) {
+        self.has_joints = true;
         self.joints_seq = j.header.seq;
         self.joints_tick = j.header.tick;
         self.joints_from_seq.get_or_insert(j.header.seq);
@@ -214,7 +220,7 @@ impl EstimatorNode {
     }
 
     /// The estimate of this tick (header left for the publisher).
-    pub fn step(&mut self) -> StateEstimate {
+    pub fn estimate(&mut self) -> StateEstimate {
         let p = self.params;
         if !self.initialized {
             self.initialize();
@@ -345,6 +351,69 @@ impl EstimatorNode {
     }
 }
 
+capstep_node::ports! {
+    /// The estimator's inputs: every sensor sample of the tick.
+    pub struct EstimatorInputs {
+        /// Joint encoders.
+        joints: Input<JointState>,
+        /// The pelvis IMU.
+        imu: Input<Imu>,
+        /// The ankle F/T sensors.
+        ft: Input<FootWrench>,
+    }
+}
+
+capstep_node::ports! {
+    /// The estimator's output.
+    pub struct EstimatorOutputs {
+        /// The estimate, every tick from the first joint sample on.
+        estimate: Output<StateEstimate>,
+    }
+}
+
+impl Node for EstimatorNode {
+    type Inputs = EstimatorInputs;
+    type Outputs = EstimatorOutputs;
+
+    fn name(&self) -> &'static str {
+        "estimator"
+    }
+
+    fn ports(&self) -> (EstimatorInputs, EstimatorOutputs) {
+        (
+            EstimatorInputs {
+                joints: Input::new(&SENSORS_JOINTS).trigger(),
+                imu: Input::new(&SENSORS_IMU),
+                ft: Input::new(&SENSORS_FT),
+            },
+            EstimatorOutputs {
+                estimate: Output::new(&STATE_ESTIMATE),
+            },
+        )
+    }
+
+    fn step(
+        &mut self,
+        _: &Context<'_>,
+        inputs: &EstimatorInputs,
+        out: &mut EstimatorOutputs,
+    ) -> Result<(), StepError> {
+        for m in inputs.joints.samples() {
+            self.on_joints(m);
+        }
+        for m in inputs.imu.samples() {
+            self.on_imu(m);
+        }
+        for m in inputs.ft.samples() {
+            self.on_ft(m);
+        }
+        if self.has_joints {
+            out.estimate.push(self.estimate());
+        }
+        Ok(())
+    }
+}
+
 /// The estimate's orientation as a unit quaternion.
 pub fn orientation(e: &StateEstimate) -> UnitQuaternion<f64> {
     let [w, x, y, z] = e.base_orientation;
@@ -379,7 +448,7 @@ mod tests {
         let mut est = StateEstimate::default();
         for _ in 0..1000 {
             e.on_imu(&still);
-            est = e.step();
+            est = e.estimate();
         }
         let (_, _, yaw) = orientation(&est).euler_angles();
         assert!((yaw - 1.0).abs() < 1e-6, "yaw {yaw}");
@@ -401,7 +470,7 @@ mod tests {
                 right: [0.0, 0.0, 400.0, 0.0, 0.0, 0.0],
                 ..FootWrench::default()
             });
-            assert_eq!(e.step().contact, [expect, true], "Fz {fz}");
+            assert_eq!(e.estimate().contact, [expect, true], "Fz {fz}");
         }
     }
 
@@ -425,7 +494,7 @@ mod tests {
             for m in samples {
                 e.on_imu(m);
             }
-            orientation(&e.step()).euler_angles().2
+            orientation(&e.estimate()).euler_angles().2
         };
         // Turning at 1 rad/s about the vertical; sample 11..=60 lost, then two arrive at once.
         let mut last = 0.0;
@@ -470,11 +539,11 @@ mod tests {
         for tick in 1..=20u64 {
             let j = crouch(tick, 0.77 - 1e-4 * tick.saturating_sub(10) as f64);
             every.on_joints(&j);
-            last[0] = every.step().com_vel[2];
+            last[0] = every.estimate().com_vel[2];
             if !(11..=19).contains(&tick) {
                 gap.on_joints(&j);
             }
-            last[1] = gap.step().com_vel[2];
+            last[1] = gap.estimate().com_vel[2];
         }
         assert!(last[0] < -0.05, "sinking: {last:?}");
         assert!((last[1] - last[0]).abs() < 2e-3, "{last:?}");
@@ -494,7 +563,7 @@ mod tests {
         };
         let roll = |e: &mut EstimatorNode| {
             e.on_imu(&upright);
-            orientation(&e.step()).euler_angles().0
+            orientation(&e.estimate()).euler_angles().0
         };
         let r1 = roll(&mut e);
         for _ in 0..5000 {

@@ -1,13 +1,12 @@
-//! The pattern-generator process shell: every 5 ms, the latest state estimate in,
+//! The pattern-generator node: every 5 ms, the latest state estimate in,
 //! [`PatternGenerator::tick`], the plan out, valid from 5 ticks later (logical execution time).
 //!
-//! For tests it can stall: `--stall-ms X --stall-every N` sleeps X ms every N ticks, as a slow
-//! solve would.
+//! For tests its process can stall: `--stall-ms X --stall-every N` sleeps X ms every N ticks, as
+//! a slow solve would.
 
 use std::process::ExitCode;
-use std::time::Duration;
 
-use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS};
+use capstep_bus::{Bus, BusConfig, DriverOptions, TICK_NS};
 use capstep_common::footstep::{FootstepPlan, WalkRequest};
 use capstep_common::params::{QpSolverKind, WalkingParams};
 use capstep_common::pattern::{
@@ -16,9 +15,10 @@ use capstep_common::pattern::{
 use capstep_common::qp::{QpStatus, SolveBudget};
 use capstep_common::swing::FootState;
 use capstep_common::{Axis, Side};
-use capstep_msg::topics;
+use capstep_msg::topics::{PLAN_PATTERN, PLAN_WALK, STATE_ESTIMATE};
 use capstep_msg::{MAX_PLAN_INTERVALS, PatternPlan, StateEstimate, WalkCommand};
 pub use capstep_msg::{walk_message, walk_request};
+use capstep_node::{Clock, Context, Input, Node, Output, StepError};
 
 /// Ticks of logical execution time: a plan from tick k is used from tick k + 5.
 pub const LET_TICKS: u64 = 5;
@@ -120,6 +120,10 @@ pub struct PatternGenNode {
     support: SupportFrame,
     estimate_seq: u64,
     start_tick: Option<u64>,
+    /// Tick of the last announcement of the walk on `plan/walk`.
+    announced: Option<u64>,
+    /// Walk requests refused.
+    refused: u64,
 }
 
 /// What became of a walk request.
@@ -178,6 +182,8 @@ impl PatternGenNode {
             support: SupportFrame::default(),
             estimate_seq: 0,
             start_tick: None,
+            announced: None,
+            refused: 0,
         })
     }
 
@@ -295,11 +301,11 @@ impl PatternGenNode {
 
     /// The plan of tick `tick` (header left for the publisher), or why there is none; the solves
     /// bounded by their iterations only.
-    pub fn step(&mut self, tick: u64) -> Result<PatternPlan, String> {
+    pub fn plan(&mut self, tick: u64) -> Result<PatternPlan, String> {
         self.step_with_budget(tick, &mut capstep_common::qp::Unlimited)
     }
 
-    /// [`PatternGenNode::step`] with a budget for each solve ([`WallClockBudget`] in the process,
+    /// [`PatternGenNode::plan`] with a budget for each solve ([`ClockBudget`] under a driver,
     /// [`LoggedBudget`] in a replay).
     pub fn step_with_budget(
         &mut self,
@@ -329,30 +335,32 @@ impl PatternGenNode {
     }
 }
 
-/// The wall-time bound of each solve in the process (`mpc.solver_time_limit_s`): the clock is
-/// read here, in the shell, never in the algorithm.
-#[derive(Debug, Clone, Copy)]
-pub struct WallClockBudget {
-    limit: Duration,
-    deadline: std::time::Instant,
+/// The time bound of each solve (`mpc.solver_time_limit_s`) on the driver's clock: the wall
+/// clock in a process; in lockstep no time passes within a tick, so it never runs out there. The
+/// clock is read here, in the node's adapter, never in the algorithm.
+pub struct ClockBudget<'a> {
+    clock: &'a dyn Clock,
+    limit_ns: u64,
+    deadline_ns: u64,
 }
 
-impl WallClockBudget {
-    /// A budget of `limit_s` seconds per solve.
-    pub fn new(limit_s: f64) -> Self {
+impl<'a> ClockBudget<'a> {
+    /// A budget of `limit_s` seconds per solve on `clock`.
+    pub fn new(clock: &'a dyn Clock, limit_s: f64) -> Self {
         Self {
-            limit: Duration::from_secs_f64(limit_s),
-            deadline: std::time::Instant::now(),
+            clock,
+            limit_ns: (limit_s * 1e9) as u64,
+            deadline_ns: 0,
         }
     }
 }
 
-impl SolveBudget for WallClockBudget {
+impl SolveBudget for ClockBudget<'_> {
     fn begin(&mut self) {
-        self.deadline = std::time::Instant::now() + self.limit;
+        self.deadline_ns = self.clock.now_ns().saturating_add(self.limit_ns);
     }
     fn exhausted(&mut self) -> bool {
-        std::time::Instant::now() >= self.deadline
+        self.clock.now_ns() >= self.deadline_ns
     }
 }
 
@@ -390,67 +398,112 @@ impl SolveBudget for LoggedBudget {
 /// Announces the walk again every second, so that a recorder that joins late has it.
 const ANNOUNCE_TICKS: u64 = 1000;
 
-/// Runs the generator until the process is asked to stop.
-pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
-    capstep_bus::realtime_setup_from_env();
-    let mut node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
-    let e = |e: BusError| e.to_string();
-    let mut estimates = bus.subscriber(&topics::STATE_ESTIMATE).map_err(e)?;
-    let mut plans = bus.publisher(&topics::PLAN_PATTERN).map_err(e)?;
-    let mut walk = bus.publisher(&topics::PLAN_WALK).map_err(e)?;
-    let mut requests = bus.subscriber(&topics::PLAN_WALK).map_err(e)?;
-    let mut refused = 0u64;
-    let period_ticks = node.period_ticks();
-    let mut lp = Periodic::aligned(
-        config.epoch_ns(),
-        Duration::from_nanos(TICK_NS * period_ticks),
-    );
-    let mut announced: Option<u64> = None;
-    let mut budget = WallClockBudget::new(opts.params.mpc.solver_time_limit_s);
-    while bus.wait(Duration::ZERO) {
-        let k = lp.wait();
-        let tick = k * period_ticks;
-        while let Some(m) = requests.receive().map_err(e)? {
-            match node.on_walk_request(&m, tick) {
+capstep_node::ports! {
+    /// pattern-gen's inputs.
+    pub struct PatternGenInputs {
+        /// The state estimate (the newest).
+        estimate: Input<StateEstimate>,
+        /// Walk requests (and its own announcements, which it knows).
+        walk: Input<WalkCommand>,
+    }
+}
+
+capstep_node::ports! {
+    /// pattern-gen's outputs.
+    pub struct PatternGenOutputs {
+        /// The plan, every period.
+        plan: Output<PatternPlan>,
+        /// The walk it plans: at its first step, at once when it takes a request, then every
+        /// second.
+        walk: Output<WalkCommand>,
+    }
+}
+
+impl Node for PatternGenNode {
+    type Inputs = PatternGenInputs;
+    type Outputs = PatternGenOutputs;
+
+    fn name(&self) -> &'static str {
+        "pattern-gen"
+    }
+
+    fn ports(&self) -> (PatternGenInputs, PatternGenOutputs) {
+        (
+            PatternGenInputs {
+                estimate: Input::new(&STATE_ESTIMATE).latest_only(),
+                walk: Input::new(&PLAN_WALK),
+            },
+            PatternGenOutputs {
+                plan: Output::new(&PLAN_PATTERN),
+                walk: Output::new(&PLAN_WALK),
+            },
+        )
+    }
+
+    fn period_ticks(&self) -> u64 {
+        PatternGenNode::period_ticks(self)
+    }
+
+    fn step(
+        &mut self,
+        ctx: &Context<'_>,
+        inputs: &PatternGenInputs,
+        out: &mut PatternGenOutputs,
+    ) -> Result<(), StepError> {
+        let tick = ctx.tick;
+        for m in inputs.walk.samples() {
+            match self.on_walk_request(m, tick) {
                 Ok(WalkRequestOutcome::Known | WalkRequestOutcome::Pending) => {}
                 // Announced at once: the tick a replay re-creates the walk at.
                 Ok(WalkRequestOutcome::Started | WalkRequestOutcome::Continued { .. }) => {
-                    announced = None;
+                    self.announced = None;
                 }
                 Err(err) => {
-                    refused += 1;
-                    if refused.is_power_of_two() {
-                        eprintln!("pattern-gen: tick {tick}: {err} ({refused} refused so far)");
+                    self.refused += 1;
+                    if self.refused.is_power_of_two() {
+                        tracing::warn!(tick, refused = self.refused, "{err}");
                     }
                 }
             }
         }
-        if let Some(est) = estimates.latest().map_err(e)? {
-            node.on_estimate(&est);
+        if let Some(e) = inputs.estimate.latest() {
+            self.on_estimate(e);
         }
-        if opts.stall_ms > 0 && opts.stall_every > 0 && k.is_multiple_of(opts.stall_every) {
-            std::thread::sleep(Duration::from_millis(opts.stall_ms));
-        }
-        let walk_before = node.walk_id();
-        let t0 = std::time::Instant::now();
-        match node.step_with_budget(tick, &mut budget) {
-            Ok(mut m) => {
-                m.compute_us = t0.elapsed().as_secs_f64() * 1e6;
-                plans.publish(tick, m).map_err(e)?;
-            }
-            Err(err) => eprintln!("pattern-gen: tick {tick}: {err}"),
-        }
+        let walk_before = self.walk_id();
+        let t0 = ctx.clock.now_ns();
+        let mut budget = ClockBudget::new(ctx.clock, self.params.mpc.solver_time_limit_s);
+        let plan = self.step_with_budget(tick, &mut budget);
+        let compute_ns = ctx.clock.now_ns().saturating_sub(t0);
         // A pending walk the step started is announced at once too.
-        if node.walk_id() != walk_before {
-            announced = None;
+        if self.walk_id() != walk_before {
+            self.announced = None;
         }
-        if announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
-            walk.publish(tick, walk_message(node.walk_id(), node.walk()))
-                .map_err(e)?;
-            announced = Some(tick);
+        let plan = plan.map(|m| {
+            out.plan.push(PatternPlan {
+                compute_us: compute_ns as f64 * 1e-3,
+                ..m
+            })
+        });
+        if self.announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
+            out.walk.push(walk_message(self.walk_id(), self.walk()));
+            self.announced = Some(tick);
         }
+        Ok(plan?)
     }
-    Ok(())
+}
+
+/// Runs the generator until the process is asked to stop.
+///
+/// # Errors
+/// One line saying what failed (the walk, the bus).
+pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
+    let mut node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
+    let options = DriverOptions {
+        stall_ms: opts.stall_ms,
+        stall_every: opts.stall_every,
+        ..DriverOptions::default()
+    };
+    capstep_bus::run_node(bus, config, &mut node, options).map_err(|e| e.to_string())
 }
 
 const USAGE: &str = "usage: [--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]";
@@ -578,7 +631,7 @@ mod tests {
                         node.step_with_budget(tick, &mut LoggedBudget::of(&log[k as usize]))
                     }
                     None if timed_out.contains(&k) => node.step_with_budget(tick, &mut Spent),
-                    None => node.step(tick),
+                    None => node.plan(tick),
                 }
                 .expect("plan");
                 plans.push(p);
@@ -611,7 +664,7 @@ mod tests {
         // CP error. Only its CoM d away from the soles: a CP error of d.
         for (com_moves_alone, want) in [(false, [0.0, 0.0]), (true, d)] {
             let mut node = PatternGenNode::new(&standing()).expect("node");
-            let planned = node.step(0).expect("plan").feet;
+            let planned = node.plan(0).expect("plan").feet;
             let feet = if com_moves_alone {
                 planned
             } else {
@@ -620,7 +673,7 @@ mod tests {
             let mut last = None;
             for k in 1..400u64 {
                 node.on_estimate(&standing_estimate(k, d, feet));
-                last = Some(node.step(5 * k).expect("plan"));
+                last = Some(node.plan(5 * k).expect("plan"));
             }
             let p = last.expect("plans");
             for a in 0..2 {
@@ -646,7 +699,7 @@ mod tests {
         .expect("params");
         let mut node = PatternGenNode::with_params(&params, &standing()).expect("node");
         for k in 0..100 {
-            let p = node.step(1000 + 5 * k).expect("plan");
+            let p = node.plan(1000 + 5 * k).expect("plan");
             assert_eq!(p.contact, [true, true], "standing");
             assert_eq!(p.walk_tick, 0);
         }
@@ -667,7 +720,7 @@ mod tests {
         );
         assert_eq!((node.walk(), node.walk_id()), (&walk, 1));
         let plans: Vec<PatternPlan> = (0..600)
-            .map(|k| node.step(1500 + 5 * k).expect("plan"))
+            .map(|k| node.plan(1500 + 5 * k).expect("plan"))
             .collect();
         assert!(plans.iter().all(|p| p.walk_tick == 1500));
         // Its time counts from the request: the first lift-off comes as many plans after it as
@@ -680,7 +733,7 @@ mod tests {
         };
         let mut direct = PatternGenNode::with_params(&params, &walk).expect("node");
         let reference: Vec<PatternPlan> = (0..600)
-            .map(|k| direct.step(7000 + 5 * k).expect("plan"))
+            .map(|k| direct.plan(7000 + 5 * k).expect("plan"))
             .collect();
         assert!(lift(&plans) > 100, "standing through the start delay");
         assert_eq!(lift(&plans), lift(&reference));
@@ -739,7 +792,7 @@ mod tests {
                 e.header.seq = k;
                 node.on_estimate(&e);
             }
-            plans.push(node.step(tick).expect("plan"));
+            plans.push(node.plan(tick).expect("plan"));
         }
         let feet_x = |p: &PatternPlan| [p.feet[0][0], p.feet[1][0]];
         // The feet never jump: at most a swing's few millimetres from one plan to the next.

@@ -1,15 +1,15 @@
-//! The servo process shell: bus in, [`ServoSupervisor::step`], bus out, every tick of 1 kHz. It
-//! never waits for the pattern generator: each tick takes whatever plans and targets have arrived.
+//! The servo node: every tick of 1 kHz, [`ServoSupervisor::step`] on whatever plans, targets and
+//! joint samples have arrived. It never waits for the pattern generator.
 
 use std::process::ExitCode;
-use std::time::Duration;
 
-use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS, monotonic_ns};
+use capstep_bus::{Bus, BusConfig, BusError, DriverOptions, TICK_NS};
 use capstep_common::servo::{
     CommandShaper, HoldReason, JointLimit, PlanWindow, ServoDecision, ServoState, ServoSupervisor,
 };
-use capstep_msg::topics;
+use capstep_msg::topics::{IK_JOINTS, PLAN_PATTERN, SENSORS_JOINTS, SERVO_COMMAND, SERVO_STATUS};
 use capstep_msg::{JointState, JointTargets, MAX_JOINTS, PatternPlan, ServoCommand, ServoStatus};
+use capstep_node::{Context, Input, Node, Output, StepError};
 
 /// The window of ticks a plan message covers.
 pub fn plan_window(p: &PatternPlan) -> PlanWindow {
@@ -41,6 +41,8 @@ pub struct ServoNode {
     joints_seq: u64,
     /// The drives' torques in it, where fresh.
     torque: [Option<f64>; MAX_JOINTS],
+    /// Clock reading of the last step [ns], for the period in the status.
+    last_step_ns: Option<u64>,
 }
 
 impl ServoNode {
@@ -57,6 +59,7 @@ impl ServoNode {
             power_on: None,
             joints_seq: 0,
             torque: [None; MAX_JOINTS],
+            last_step_ns: None,
         }
     }
 
@@ -110,7 +113,7 @@ impl ServoNode {
     }
 
     /// Decides tick `tick`: the drive command (header left for the publisher) and the decision.
-    pub fn step(&mut self, tick: u64) -> (ServoCommand, ServoDecision<MAX_JOINTS>) {
+    pub fn decide(&mut self, tick: u64) -> (ServoCommand, ServoDecision<MAX_JOINTS>) {
         let d = self.sup.step(tick);
         let mut cmd = ServoCommand {
             plan_seq_from: self.plan_seq_from,
@@ -155,54 +158,99 @@ pub fn joint_limits(model: &capstep_robot::RobotModel) -> Vec<JointLimit> {
         .collect()
 }
 
+capstep_node::ports! {
+    /// The servo's inputs.
+    pub struct ServoInputs {
+        /// The plans (their windows of validity).
+        plans: Input<PatternPlan>,
+        /// Joint targets.
+        targets: Input<JointTargets>,
+        /// Joint samples (the power-on posture, the torques).
+        joints: Input<JointState>,
+    }
+}
+
+capstep_node::ports! {
+    /// The servo's outputs.
+    pub struct ServoOutputs {
+        /// The drives' command, every tick.
+        command: Output<ServoCommand>,
+        /// State and timing, every tick.
+        status: Output<ServoStatus>,
+    }
+}
+
+impl Node for ServoNode {
+    type Inputs = ServoInputs;
+    type Outputs = ServoOutputs;
+
+    fn name(&self) -> &'static str {
+        "servo"
+    }
+
+    fn ports(&self) -> (ServoInputs, ServoOutputs) {
+        (
+            ServoInputs {
+                plans: Input::new(&PLAN_PATTERN),
+                targets: Input::new(&IK_JOINTS).trigger(),
+                joints: Input::new(&SENSORS_JOINTS),
+            },
+            ServoOutputs {
+                command: Output::new(&SERVO_COMMAND),
+                status: Output::new(&SERVO_STATUS),
+            },
+        )
+    }
+
+    fn step(
+        &mut self,
+        ctx: &Context<'_>,
+        inputs: &ServoInputs,
+        out: &mut ServoOutputs,
+    ) -> Result<(), StepError> {
+        let now = ctx.clock.now_ns();
+        let period_us = self
+            .last_step_ns
+            .map_or(0.0, |last| now.saturating_sub(last) as f64 * 1e-3);
+        self.last_step_ns = Some(now);
+        for p in inputs.plans.samples() {
+            self.on_plan(p);
+        }
+        for t in inputs.targets.samples() {
+            self.on_targets(t);
+        }
+        for j in inputs.joints.samples() {
+            self.on_joints(j);
+        }
+        let (cmd, d) = self.decide(ctx.tick);
+        out.command.push(cmd);
+        out.status.push(ServoStatus {
+            state: d.state.code(),
+            reason: HoldReason::code(d.reason),
+            plan_age_ticks: d.plan_age_ticks,
+            missed_ticks: ctx.missed_periods,
+            period_us,
+            ..ServoStatus::default()
+        });
+        Ok(())
+    }
+}
+
 /// Runs the servo `node` until the process is asked to stop (or for `max_ticks`).
+///
+/// # Errors
+/// [`BusError`]: a port could not be created or a transfer failed.
 pub fn run(
     bus: &Bus,
     config: &BusConfig,
     mut node: ServoNode,
     max_ticks: Option<u64>,
 ) -> Result<(), BusError> {
-    let mut plans = bus.subscriber(&topics::PLAN_PATTERN)?;
-    let mut targets = bus.subscriber(&topics::IK_JOINTS)?;
-    let mut joints = bus.subscriber(&topics::SENSORS_JOINTS)?;
-    let mut command = bus.publisher(&topics::SERVO_COMMAND)?;
-    let mut status = bus.publisher(&topics::SERVO_STATUS)?;
-    capstep_bus::realtime_setup_from_env();
-    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
-    let start = config.tick_now();
-    let mut last_ns = monotonic_ns();
-    while bus.wait(Duration::ZERO) {
-        let tick = lp.wait();
-        if max_ticks.is_some_and(|m| tick.saturating_sub(start) >= m) {
-            break;
-        }
-        let now = monotonic_ns();
-        let period_us = (now - last_ns) as f64 * 1e-3;
-        last_ns = now;
-        while let Some(p) = plans.receive()? {
-            node.on_plan(&p);
-        }
-        while let Some(t) = targets.receive()? {
-            node.on_targets(&t);
-        }
-        while let Some(j) = joints.receive()? {
-            node.on_joints(&j);
-        }
-        let (cmd, d) = node.step(tick);
-        command.publish(tick, cmd)?;
-        status.publish(
-            tick,
-            ServoStatus {
-                state: d.state.code(),
-                reason: HoldReason::code(d.reason),
-                plan_age_ticks: d.plan_age_ticks,
-                missed_ticks: lp.missed(),
-                period_us,
-                ..ServoStatus::default()
-            },
-        )?;
-    }
-    Ok(())
+    let options = DriverOptions {
+        max_ticks,
+        ..DriverOptions::default()
+    };
+    capstep_bus::run_node(bus, config, &mut node, options)
 }
 
 /// The servo's command line (no arguments), on the bus named by the environment.
@@ -253,12 +301,16 @@ mod tests {
     fn holds_the_first_complete_measured_posture_until_the_first_targets() {
         let model = capstep_robot::RobotModel::builtin().expect("model");
         let mut node = ServoNode::new(joint_limits(&model));
-        assert_eq!(node.step(0).0.mode, 0, "nothing measured: disabled");
+        assert_eq!(node.decide(0).0.mode, 0, "nothing measured: disabled");
         node.on_joints(&joints(1, 12));
-        assert_eq!(node.step(1).0.mode, 0, "one joint not fresh: not a posture");
+        assert_eq!(
+            node.decide(1).0.mode,
+            0,
+            "one joint not fresh: not a posture"
+        );
         node.on_joints(&joints(2, 13));
         node.on_joints(&joints(3, 13));
-        let (cmd, d) = node.step(2);
+        let (cmd, d) = node.decide(2);
         assert_eq!(d.state, ServoState::Inactive);
         assert_eq!((cmd.mode, cmd.count, cmd.hold_joints_seq), (2, 13, 2));
         assert_eq!(
@@ -286,7 +338,7 @@ mod tests {
         for tick in 3..1000 {
             t.header.tick = tick;
             node.on_targets(&t);
-            let (cmd, _) = node.step(tick);
+            let (cmd, _) = node.decide(tick);
             assert_eq!((cmd.mode, cmd.hold_joints_seq), (1, 0));
             for (k, l) in limits.iter().enumerate() {
                 let v = (cmd.position[k] - last[k]).abs() / 1e-3;
@@ -306,7 +358,7 @@ mod tests {
         let limits = joint_limits(&model);
         let mut node = ServoNode::new(limits.clone());
         node.on_joints(&joints(1, 13));
-        assert_eq!(node.step(0).0.mode, 2, "holding the power-on posture");
+        assert_eq!(node.decide(0).0.mode, 2, "holding the power-on posture");
         node.on_plan(&PatternPlan {
             n: 10,
             ts: 0.1,
@@ -331,7 +383,7 @@ mod tests {
         for tick in 1..50 {
             t.header.tick = tick;
             node.on_targets(&t);
-            let (cmd, _) = node.step(tick);
+            let (cmd, _) = node.decide(tick);
             assert_eq!(cmd.joints_seq, 2);
             assert_eq!(cmd.position[2], held[2], "tick {tick}: saturated, held");
             assert!(cmd.position[4] > held[4], "no torque known: follows");
@@ -342,7 +394,7 @@ mod tests {
         node.on_joints(&j);
         t.header.tick = 50;
         node.on_targets(&t);
-        let (cmd, _) = node.step(50);
+        let (cmd, _) = node.decide(50);
         assert_eq!(cmd.joints_seq, 3);
         assert!(cmd.position[2] > held[2]);
     }

@@ -17,7 +17,9 @@ use capstep_common::Axis;
 use capstep_common::params::WalkingParams;
 use capstep_common::pattern::Plan;
 use capstep_common::stabilizer::{FootSense, SoleCorrection, Stabilizer, torque_at_sole};
+use capstep_msg::topics::{IK_JOINTS, PLAN_PATTERN, SENSORS_FT};
 use capstep_msg::{FootWrench, JointTargets, MAX_JOINTS, PatternPlan};
+use capstep_node::{Context, Input, Node, Output, StepError};
 use capstep_robot::{LegIk, LegIkError, RobotModel, Side, Stance};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
@@ -71,6 +73,8 @@ pub struct WbikNode {
     wrench: Option<FootWrench>,
     plans_received_seq: u64,
     plans_from_seq: Option<u64>,
+    /// Whether the first plan gives the posture to start from.
+    seed_from_first_plan: bool,
     /// The stabilizer's corrections of the last tick (left, right).
     pub correction: [SoleCorrection; 2],
     /// Iterations of the last solve.
@@ -116,20 +120,24 @@ impl WbikNode {
             wrench: None,
             plans_received_seq: 0,
             plans_from_seq: None,
+            seed_from_first_plan: false,
             correction: [SoleCorrection::default(); 2],
             iterations: 0,
             plan_seq: 0,
         })
     }
 
-    /// A node for the robot standing as the walking parameters say (CoM height, soles 0.22 m
-    /// apart): what the wbik process starts from, and so what a replay of it starts from.
+    /// The node as every driver builds it: standing as the walking parameters say until its
+    /// first plan, whose feet and CoM height then give the posture Newton's method starts from
+    /// (see [`WbikNode::activate_plan`]), so that its outputs depend on its inputs only.
     ///
     /// # Errors
     /// The standing posture is out of reach, or the model lacks a link.
-    pub fn standing(model: &RobotModel, params: &WalkingParams) -> Result<Self, WbikError> {
+    pub fn from_params(model: &RobotModel, params: &WalkingParams) -> Result<Self, WbikError> {
         let (pelvis, q) = capstep_robot::stand(model, params.model.com_height_m, 0.11)?;
-        Self::new(model, &pelvis, &q, params)
+        let mut node = Self::new(model, &pelvis, &q, params)?;
+        node.seed_from_first_plan = true;
+        Ok(node)
     }
 
     /// Sequence number of the newest plan received (0: none).
@@ -152,7 +160,22 @@ impl WbikNode {
         self.pending.push(*p);
     }
 
-    fn activate(&mut self, tick: u64) {
+    /// The standing posture under the first plan: soles where it puts them at its start, CoM at
+    /// its height (when reachable; the last posture otherwise).
+    fn seed(&mut self, msg: &PatternPlan) {
+        let [l, r] = msg.feet.map(Vector3::from);
+        let half_width = 0.5 * (l.y - r.y);
+        let mid = 0.5 * (l + r);
+        if let Ok((pelvis, q)) =
+            capstep_robot::stand(&self.model, msg.h_over_g * self.gravity, half_width)
+        {
+            self.pelvis = pelvis.translation.vector + mid;
+            self.q = q;
+        }
+    }
+
+    /// Makes the newest plan already valid at `tick` the current one.
+    fn activate_plan(&mut self, tick: u64) {
         // The newest plan already valid replaces the current one.
         let Some(i) = self.pending.iter().rposition(|p| p.valid_from_tick <= tick) else {
             return;
@@ -170,6 +193,10 @@ impl WbikNode {
             [&msg.jerk[0][..n], &msg.jerk[1][..n]],
         );
         self.com_height = msg.h_over_g * self.gravity;
+        if self.seed_from_first_plan {
+            self.seed_from_first_plan = false;
+            self.seed(&msg);
+        }
         if let Some(c) = self.current.take() {
             self.previous = Some(c.msg);
         }
@@ -212,7 +239,7 @@ impl WbikNode {
         &mut self,
         tick: u64,
     ) -> Result<(Vector3<f64>, [Vector3<f64>; 2]), WbikError> {
-        self.activate(tick);
+        self.activate_plan(tick);
         let t = ticks_to_s(tick);
         let Some(c) = &self.current else {
             return Err(WbikError::NoPlan(tick));
@@ -271,7 +298,7 @@ impl WbikNode {
     /// # Errors
     /// [`WbikError`] when no plan covers the tick or the targets are unreachable; the servo
     /// then holds.
-    pub fn step(&mut self, tick: u64) -> Result<JointTargets, WbikError> {
+    pub fn targets(&mut self, tick: u64) -> Result<JointTargets, WbikError> {
         let (com, feet) = self.targets_at(tick)?;
         let Some(c) = &self.current else {
             return Err(WbikError::NoPlan(tick));
@@ -313,6 +340,66 @@ impl WbikNode {
     /// The link poses of the last solution.
     pub fn stance(&self) -> &Stance {
         &self.stance
+    }
+}
+
+capstep_node::ports! {
+    /// wbik's inputs.
+    pub struct WbikInputs {
+        /// The pattern generator's plans (each used from its `valid_from_tick`).
+        plans: Input<PatternPlan>,
+        /// The ankle F/T sensors (the newest of the tick).
+        ft: Input<FootWrench>,
+    }
+}
+
+capstep_node::ports! {
+    /// wbik's output.
+    pub struct WbikOutputs {
+        /// Joint targets, at every tick a plan covers.
+        targets: Output<JointTargets>,
+    }
+}
+
+impl Node for WbikNode {
+    type Inputs = WbikInputs;
+    type Outputs = WbikOutputs;
+
+    fn name(&self) -> &'static str {
+        "wbik"
+    }
+
+    fn ports(&self) -> (WbikInputs, WbikOutputs) {
+        (
+            WbikInputs {
+                plans: Input::new(&PLAN_PATTERN),
+                ft: Input::new(&SENSORS_FT).latest_only().trigger(),
+            },
+            WbikOutputs {
+                targets: Output::new(&IK_JOINTS),
+            },
+        )
+    }
+
+    fn step(
+        &mut self,
+        ctx: &Context<'_>,
+        inputs: &WbikInputs,
+        out: &mut WbikOutputs,
+    ) -> Result<(), StepError> {
+        for p in inputs.plans.samples() {
+            self.on_plan(p);
+        }
+        if let Some(w) = inputs.ft.latest() {
+            self.on_wrench(w);
+        }
+        match self.targets(ctx.tick) {
+            Ok(t) => out.targets.push(t),
+            // Before the first plan and past the last one's horizon the servo holds.
+            Err(WbikError::NoPlan(_)) => {}
+            Err(e) => return Err(e.into()),
+        }
+        Ok(())
     }
 }
 
@@ -396,13 +483,13 @@ mod tests {
         plan.header.seq = 3;
         plan.state0 = [[0.01, 0.1, 0.0], [0.0, 0.0, 0.0]];
         node.on_plan(&plan);
-        assert_eq!(node.step(1004), Err(WbikError::NoPlan(1004)));
-        node.step(1005).expect("valid from 1005");
+        assert_eq!(node.targets(1004), Err(WbikError::NoPlan(1004)));
+        node.targets(1005).expect("valid from 1005");
         assert_eq!(node.plan_seq, 3);
         // x(t) = 0.01 + 0.1 (t - 1.0) with no jerk.
         assert!((node.com().x - (0.01 + 0.1 * 0.005)).abs() < 1e-4);
-        assert!(node.step(2500).is_ok(), "within 1.5 s");
-        assert_eq!(node.step(2600), Err(WbikError::NoPlan(2600)));
+        assert!(node.targets(2500).is_ok(), "within 1.5 s");
+        assert_eq!(node.targets(2600), Err(WbikError::NoPlan(2600)));
     }
 
     #[test]
@@ -424,7 +511,7 @@ mod tests {
         };
         plan.header.seq = 1;
         node.on_plan(&plan);
-        node.step(1000).expect("step");
+        node.targets(1000).expect("step");
         assert!(
             (node.com_height - 0.75).abs() < 1e-12,
             "{}",

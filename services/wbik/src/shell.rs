@@ -1,51 +1,21 @@
-//! The wbik process: at 1 kHz, the plans and the ankle F/T samples that arrived in, this tick's
-//! joint targets out (none while no plan covers the tick: the servo then holds).
+//! The wbik process: the node under the process driver, every tick.
 
 use std::process::ExitCode;
-use std::time::Duration;
 
-use capstep_bus::{Bus, BusConfig, Periodic, TICK_NS};
+use capstep_bus::{Bus, BusConfig, DriverOptions};
 use capstep_common::params::WalkingParams;
-use capstep_msg::topics;
 
-use crate::node::{WbikError, WbikNode};
+use crate::node::WbikNode;
 
-/// Runs wbik until asked to stop; `unsolved` counts the ticks without targets.
+/// Runs wbik until asked to stop.
 ///
 /// # Errors
 /// One line saying what failed (the bus, the model or the standing posture).
 pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let mut node = WbikNode::standing(&model, walking).map_err(|x| e(&x))?;
-    let mut plans = bus.subscriber(&topics::PLAN_PATTERN).map_err(|x| e(&x))?;
-    let mut wrenches = bus.subscriber(&topics::SENSORS_FT).map_err(|x| e(&x))?;
-    let mut out = bus.publisher(&topics::IK_JOINTS).map_err(|x| e(&x))?;
-    capstep_bus::realtime_setup_from_env();
-    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
-    let mut unsolved = 0u64;
-    while bus.wait(Duration::ZERO) {
-        let tick = lp.wait();
-        while let Some(p) = plans.receive().map_err(|x| e(&x))? {
-            node.on_plan(&p);
-        }
-        while let Some(w) = wrenches.receive().map_err(|x| e(&x))? {
-            node.on_wrench(&w);
-        }
-        match node.step(tick) {
-            Ok(t) => {
-                out.publish(tick, t).map_err(|x| e(&x))?;
-            }
-            Err(WbikError::NoPlan(_)) => {}
-            Err(other) => {
-                unsolved += 1;
-                if unsolved.is_power_of_two() {
-                    eprintln!("wbik: tick {tick}: {other} ({unsolved} ticks so far)");
-                }
-            }
-        }
-    }
-    Ok(())
+    let mut node = WbikNode::from_params(&model, walking).map_err(|x| e(&x))?;
+    capstep_bus::run_node(bus, config, &mut node, DriverOptions::default()).map_err(|x| e(&x))
 }
 
 /// `capstep node wbik [--params FILE.toml]`, on the bus named by the environment. `--params` names

@@ -1,0 +1,120 @@
+//! capstep's node model. Every service's logic is a value that implements [`Node`]: it declares
+//! its input and output ports as topics of the one topic table ([`ports!`]), each input with its
+//! freshness limit and whether its arrival triggers the step; it is configured by its
+//! constructor from validated parameters, activated at its first tick, stepped once per period
+//! with the samples its inputs received, and deactivated when its driver stops. A step has no
+//! clock, no I/O and no globals of its own: time comes from the [`Context`], samples from the
+//! driver.
+//!
+//! Drivers, written once for any node:
+//! - [`lockstep::Lockstep`] (this crate): any set of nodes in one process, tick after tick, on
+//!   in-process queues;
+//! - the process driver (`capstep_bus::run_node`): one node in its own process on iceoryx2.
+//!
+//! Both deliver every sample through the same [`gate::Gate`] (non-finite and range checks,
+//! freshness, sequence accounting) and stamp outputs the same way, so a node behaves alike under
+//! both, start-up included.
+
+pub mod gate;
+pub mod lockstep;
+pub mod port;
+
+pub use gate::{Gate, ReceiveStats};
+pub use port::{Input, Output, Port, PortInfo, PortVisitor, Ports, Read, describe};
+
+/// Length of one bus tick [ns]: the 1 kHz time base of every node.
+pub const TICK_NS: u64 = 1_000_000;
+
+/// A monotonic clock a driver hands its nodes: the system's in a process, simulated time in
+/// lockstep (so that lockstep runs are the same bit for bit).
+pub trait Clock {
+    /// Now [ns].
+    fn now_ns(&self) -> u64;
+}
+
+/// Simulated time: a tick lasts [`TICK_NS`] and no time passes within one.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TickClock(pub u64);
+
+impl Clock for TickClock {
+    fn now_ns(&self) -> u64 {
+        self.0 * TICK_NS
+    }
+}
+
+/// What a step knows of time.
+pub struct Context<'a> {
+    /// The bus tick of this step.
+    pub tick: u64,
+    /// Periods the driver skipped because it was late (0 in lockstep).
+    pub missed_periods: u64,
+    /// The driver's clock.
+    pub clock: &'a dyn Clock,
+}
+
+impl std::fmt::Debug for Context<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Context")
+            .field("tick", &self.tick)
+            .field("missed_periods", &self.missed_periods)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Why a step produced less than it should have; the driver counts it and reports it (rate
+/// limited), and the node runs on.
+pub type StepError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// A node: ports, lifecycle and a pure step.
+pub trait Node {
+    /// The input ports (a struct declared with [`ports!`], or `()`).
+    type Inputs: Ports;
+    /// The output ports.
+    type Outputs: Ports;
+
+    /// The node's name (its registry entry and its name on the bus).
+    fn name(&self) -> &'static str;
+
+    /// Its ports, as the driver should connect them.
+    fn ports(&self) -> (Self::Inputs, Self::Outputs);
+
+    /// Its period [ticks]; it steps at the ticks that are multiples of it.
+    fn period_ticks(&self) -> u64 {
+        1
+    }
+
+    /// Called once before the first step, at the tick of that step.
+    fn activate(&mut self, tick: u64) {
+        let _ = tick;
+    }
+
+    /// One step: `inputs` holds what arrived since the last one (each input's samples passed its
+    /// gate); whatever is pushed to `outputs` is published, stamped with the step's tick.
+    ///
+    /// # Errors
+    /// What kept the step from producing its outputs (the node runs on).
+    fn step(
+        &mut self,
+        ctx: &Context<'_>,
+        inputs: &Self::Inputs,
+        outputs: &mut Self::Outputs,
+    ) -> Result<(), StepError>;
+
+    /// Called once when the driver stops.
+    fn deactivate(&mut self) {}
+}
+
+/// Step errors of one node: counted, and reported through `tracing` at the 1st, 2nd, 4th, 8th,
+/// ... occurrence, so that a node failing every tick does not flood the log.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ErrorCount(pub u64);
+
+impl ErrorCount {
+    /// Counts `err` of `node` at `tick` and reports it if its count is a power of two.
+    pub fn report(&mut self, node: &str, tick: u64, err: &StepError) {
+        self.0 += 1;
+        if self.0.is_power_of_two() {
+            tracing::warn!(node, tick, errors = self.0, "{err}");
+        }
+    }
+}

@@ -1,0 +1,265 @@
+//! A node's ports: each input and output is a topic of the one topic table
+//! ([`capstep_msg::topics`]), declared by the node as a field of its port structs (see
+//! [`crate::ports!`]). Drivers visit the ports generically ([`Ports`], [`PortVisitor`]) to
+//! connect them to their transport.
+
+use capstep_msg::topics::{Topic, TopicMessage};
+
+use crate::gate::{Gate, ReceiveStats};
+
+/// How a node reads an input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Read {
+    /// Every sample that arrived since the node's last step, oldest first (up to the topic's
+    /// buffer; older ones were dropped and are counted as missing).
+    All,
+    /// Only the newest of them.
+    Latest,
+}
+
+/// An input port: the samples of one topic that the driver delivered for this step, each through
+/// the port's [`Gate`].
+#[derive(Debug)]
+pub struct Input<T: TopicMessage> {
+    /// The topic.
+    pub topic: &'static Topic<T>,
+    /// Whether an arriving sample should wake the node (with the tick deadline as the fallback).
+    pub trigger: bool,
+    /// Every sample or only the newest.
+    pub read: Read,
+    gate: Gate,
+    samples: Vec<T>,
+}
+
+impl<T: TopicMessage> Input<T> {
+    /// A port on `topic` that reads every sample, with no freshness limit and no trigger.
+    pub fn new(topic: &'static Topic<T>) -> Self {
+        Self {
+            topic,
+            trigger: false,
+            read: Read::All,
+            gate: Gate::default(),
+            samples: Vec::with_capacity(topic.spec.buffer),
+        }
+    }
+
+    /// Refuses (and counts) samples more than `ticks` older than the step's tick: a value that
+    /// old must not be acted on.
+    pub fn max_age(mut self, ticks: u64) -> Self {
+        self.gate.max_age_ticks = Some(ticks);
+        self
+    }
+
+    /// Keeps only the newest sample of each step.
+    pub fn latest_only(mut self) -> Self {
+        self.read = Read::Latest;
+        self
+    }
+
+    /// An arrival wakes the node.
+    pub fn trigger(mut self) -> Self {
+        self.trigger = true;
+        self
+    }
+
+    /// The samples delivered for this step, oldest first.
+    pub fn samples(&self) -> &[T] {
+        &self.samples
+    }
+
+    /// The newest sample delivered for this step.
+    pub fn latest(&self) -> Option<&T> {
+        self.samples.last()
+    }
+
+    /// What the port's gate saw so far.
+    pub fn stats(&self) -> ReceiveStats {
+        self.gate.stats()
+    }
+
+    /// The freshness limit [ticks].
+    pub fn max_age_ticks(&self) -> Option<u64> {
+        self.gate.max_age_ticks
+    }
+
+    /// Driver side: offers a received sample for the step at `now_tick`; it is kept if the gate
+    /// admits it.
+    pub fn offer(&mut self, msg: T, now_tick: u64) {
+        if !self.gate.admit(&msg, now_tick) {
+            return;
+        }
+        if self.read == Read::Latest {
+            self.samples.clear();
+        }
+        self.samples.push(msg);
+    }
+
+    /// Driver side: forgets the step's samples.
+    pub fn clear(&mut self) {
+        self.samples.clear();
+    }
+}
+
+/// An output port: what the node publishes in a step, stamped and numbered by the driver.
+#[derive(Debug)]
+pub struct Output<T: TopicMessage> {
+    /// The topic.
+    pub topic: &'static Topic<T>,
+    items: Vec<(Option<u64>, T)>,
+}
+
+impl<T: TopicMessage> Output<T> {
+    /// A port on `topic`.
+    pub fn new(topic: &'static Topic<T>) -> Self {
+        Self {
+            topic,
+            items: Vec::with_capacity(topic.spec.buffer),
+        }
+    }
+
+    /// Publishes `msg` for the step's tick.
+    pub fn push(&mut self, msg: T) {
+        self.items.push((None, msg));
+    }
+
+    /// Publishes `msg` for bus tick `tick` (a sample that belongs to an earlier tick than the
+    /// step's, such as the sensor answers to the previous sync).
+    pub fn push_for_tick(&mut self, tick: u64, msg: T) {
+        self.items.push((Some(tick), msg));
+    }
+
+    /// Driver side: the step's samples with the tick each belongs to, in push order.
+    pub fn drain(&mut self, step_tick: u64) -> impl Iterator<Item = (u64, T)> + '_ {
+        self.items
+            .drain(..)
+            .map(move |(t, m)| (t.unwrap_or(step_tick), m))
+    }
+
+    /// The samples pushed so far in this step.
+    pub fn pending(&self) -> impl Iterator<Item = &T> {
+        self.items.iter().map(|(_, m)| m)
+    }
+}
+
+/// Code a driver runs for each port of a node, with the port's payload type. A set visits its
+/// ports in the same order every time, so a driver can number them by counting.
+pub trait PortVisitor {
+    /// An input port.
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        let _ = port;
+    }
+    /// An output port.
+    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
+        let _ = port;
+    }
+}
+
+/// One port of either kind.
+pub trait Port {
+    /// Calls the visitor's method for this port's kind.
+    fn accept<V: PortVisitor>(&mut self, v: &mut V);
+}
+
+impl<T: TopicMessage> Port for Input<T> {
+    fn accept<V: PortVisitor>(&mut self, v: &mut V) {
+        v.input(self);
+    }
+}
+
+impl<T: TopicMessage> Port for Output<T> {
+    fn accept<V: PortVisitor>(&mut self, v: &mut V) {
+        v.output(self);
+    }
+}
+
+/// A set of ports (a node's inputs, or its outputs); a set may hold other sets (a node that wraps
+/// another).
+pub trait Ports {
+    /// Calls `v` for every port, always in the same order.
+    fn visit<V: PortVisitor>(&mut self, v: &mut V);
+}
+
+impl Ports for () {
+    fn visit<V: PortVisitor>(&mut self, _: &mut V) {}
+}
+
+/// Declares a struct of ports and its [`Ports`] implementation:
+///
+/// ```
+/// use capstep_msg::{FootWrench, JointState, StateEstimate};
+/// capstep_node::ports! {
+///     /// The inputs.
+///     pub struct In {
+///         /// Joint samples.
+///         joints: Input<JointState>,
+///         /// F/T samples.
+///         ft: Input<FootWrench>,
+///     }
+/// }
+/// capstep_node::ports! {
+///     /// The outputs.
+///     pub struct Out {
+///         /// The estimate.
+///         estimate: Output<StateEstimate>,
+///     }
+/// }
+/// ```
+#[macro_export]
+macro_rules! ports {
+    (
+        $(#[$m:meta])* $vis:vis struct $name:ident {
+            $( $(#[$fm:meta])* $field:ident : $kind:ident < $ty:ty > ),* $(,)?
+        }
+    ) => {
+        $(#[$m])*
+        #[derive(Debug)]
+        $vis struct $name {
+            $( $(#[$fm])* pub $field: $crate::$kind<$ty>, )*
+        }
+        impl $crate::Ports for $name {
+            fn visit<V: $crate::PortVisitor>(&mut self, v: &mut V) {
+                $( $crate::Port::accept(&mut self.$field, v); )*
+            }
+        }
+    };
+}
+
+/// Every port of a set, listed (topic name, whether an input, freshness limit, trigger), for the
+/// registry's description of a node.
+pub fn describe(ports: &mut impl Ports) -> Vec<PortInfo> {
+    struct D(Vec<PortInfo>);
+    impl PortVisitor for D {
+        fn input<T: TopicMessage>(&mut self, p: &mut Input<T>) {
+            self.0.push(PortInfo {
+                topic: p.topic.spec.name,
+                input: true,
+                max_age_ticks: p.max_age_ticks(),
+                trigger: p.trigger,
+            });
+        }
+        fn output<T: TopicMessage>(&mut self, p: &mut Output<T>) {
+            self.0.push(PortInfo {
+                topic: p.topic.spec.name,
+                input: false,
+                max_age_ticks: None,
+                trigger: false,
+            });
+        }
+    }
+    let mut d = D(Vec::new());
+    ports.visit(&mut d);
+    d.0
+}
+
+/// One port, described.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PortInfo {
+    /// Topic name.
+    pub topic: &'static str,
+    /// An input (true) or an output.
+    pub input: bool,
+    /// The input's freshness limit [ticks].
+    pub max_age_ticks: Option<u64>,
+    /// Whether the input wakes the node.
+    pub trigger: bool,
+}
