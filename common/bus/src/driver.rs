@@ -1,12 +1,13 @@
 //! The process driver: one [`Node`] in its own process on the bus. Each period (the node's, on
-//! the bus's tick grid) it hands the node every sample that arrived on its inputs, through the
-//! ports' gates, steps it and publishes what it pushed, stamped by the bus.
+//! the bus's tick grid) its [`Runner`] hands it every sample that arrived on its inputs, through
+//! the ports' gates, steps it and publishes what it pushed, stamped by the bus: the same runner
+//! as the lockstep driver's, on the iceoryx2 transport ([`BusTransport`]).
 
 use std::any::Any;
 use std::time::Duration;
 
-use capstep_msg::topics::TopicMessage;
-use capstep_node::{Clock, Context, ErrorCount, Input, Node, Output, PortVisitor, Ports, TICK_NS};
+use capstep_msg::topics::{Topic, TopicMessage};
+use capstep_node::{Clock, Node, Runner, TICK_NS, Transport};
 
 use crate::{Bus, BusConfig, BusError, Periodic, Publisher, Subscriber, monotonic_ns};
 
@@ -31,118 +32,97 @@ pub struct DriverOptions {
     pub stall_every: u64,
 }
 
-struct Connect<'a> {
+/// The iceoryx2 bus as a node's transport: a subscriber or publisher per port.
+pub struct BusTransport<'a> {
     bus: &'a Bus,
-    subs: Vec<Box<dyn Any>>,
-    pubs: Vec<Box<dyn Any>>,
-    err: Option<BusError>,
+    subs: Vec<(&'static str, Box<dyn Any>)>,
+    pubs: Vec<(&'static str, Box<dyn Any>)>,
 }
 
-impl PortVisitor for Connect<'_> {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        match self.bus.subscriber(port.topic) {
-            Ok(s) => self.subs.push(Box::new(s)),
-            Err(e) => self.err = self.err.take().or(Some(e)),
-        }
-    }
-    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
-        match self.bus.publisher(port.topic) {
-            Ok(p) => self.pubs.push(Box::new(p)),
-            Err(e) => self.err = self.err.take().or(Some(e)),
-        }
+impl std::fmt::Debug for BusTransport<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BusTransport")
+            .field("bus", &self.bus.name())
+            .field("subscribers", &self.subs.len())
+            .field("publishers", &self.pubs.len())
+            .finish()
     }
 }
 
-struct Fill<'a> {
-    next: usize,
-    subs: &'a mut [Box<dyn Any>],
-    tick: u64,
-    err: Option<BusError>,
+impl<'a> BusTransport<'a> {
+    /// No ports yet.
+    pub fn new(bus: &'a Bus) -> Self {
+        Self {
+            bus,
+            subs: Vec::new(),
+            pubs: Vec::new(),
+        }
+    }
 }
 
-impl PortVisitor for Fill<'_> {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        let index = self.next;
-        self.next += 1;
-        let Some(sub) = self.subs[index].downcast_mut::<Subscriber<T>>() else {
-            return;
+fn wrong_port(topic: &'static str) -> BusError {
+    BusError::Transfer {
+        topic,
+        message: "port used with another payload type".into(),
+    }
+}
+
+impl Transport for BusTransport<'_> {
+    type Error = BusError;
+
+    fn subscribe<T: TopicMessage>(&mut self, topic: &'static Topic<T>) -> Result<usize, BusError> {
+        let sub = self.bus.subscriber(topic)?;
+        self.subs.push((topic.spec.name, Box::new(sub)));
+        Ok(self.subs.len() - 1)
+    }
+
+    fn advertise<T: TopicMessage>(&mut self, topic: &'static Topic<T>) -> Result<usize, BusError> {
+        let publisher = self.bus.publisher(topic)?;
+        self.pubs.push((topic.spec.name, Box::new(publisher)));
+        Ok(self.pubs.len() - 1)
+    }
+
+    fn receive<T: TopicMessage>(&mut self, sub: usize) -> Result<Option<T>, BusError> {
+        let Some((name, s)) = self.subs.get_mut(sub) else {
+            return Err(wrong_port("(no such subscriber)"));
         };
-        loop {
-            match sub.receive_unchecked() {
-                Ok(Some(m)) => port.offer(m, self.tick),
-                Ok(None) => break,
-                Err(e) => {
-                    self.err = self.err.take().or(Some(e));
-                    break;
-                }
-            }
+        match s.downcast_mut::<Subscriber<T>>() {
+            Some(s) => s.receive_unchecked(),
+            None => Err(wrong_port(name)),
         }
     }
-}
 
-struct Publish<'a> {
-    next: usize,
-    pubs: &'a mut [Box<dyn Any>],
-    tick: u64,
-    err: Option<BusError>,
-}
-
-impl PortVisitor for Publish<'_> {
-    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
-        let index = self.next;
-        self.next += 1;
-        let Some(p) = self.pubs[index].downcast_mut::<Publisher<T>>() else {
-            return;
+    fn publish<T: TopicMessage>(&mut self, port: usize, tick: u64, msg: T) -> Result<(), BusError> {
+        let Some((name, p)) = self.pubs.get_mut(port) else {
+            return Err(wrong_port("(no such publisher)"));
         };
-        for (tick, m) in port.drain(self.tick) {
-            if let Err(e) = p.publish(tick, m) {
-                self.err = self.err.take().or(Some(e));
-            }
+        match p.downcast_mut::<Publisher<T>>() {
+            Some(p) => p.publish(tick, msg).map(|_| ()),
+            None => Err(wrong_port(name)),
         }
-    }
-}
-
-struct Clear;
-
-impl PortVisitor for Clear {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        port.clear();
     }
 }
 
 /// Runs `node` on `bus` until the process is asked to stop (or for `options.max_ticks`): each of
-/// its periods on the bus's tick grid, the samples that arrived go through its input ports'
-/// gates, it steps, and its outputs are published with the step's tick.
+/// its periods on the bus's tick grid, one [`Runner::step`] on the [`BusTransport`] with the
+/// system's clock.
 ///
 /// # Errors
 /// [`BusError`]: a port could not be created, or a transfer failed.
 pub fn run_node<N: Node>(
     bus: &Bus,
     config: &BusConfig,
-    node: &mut N,
+    node: N,
     options: DriverOptions,
-) -> Result<(), BusError> {
-    let (mut inputs, mut outputs) = node.ports();
-    let mut c = Connect {
-        bus,
-        subs: Vec::new(),
-        pubs: Vec::new(),
-        err: None,
-    };
-    inputs.visit(&mut c);
-    outputs.visit(&mut c);
-    if let Some(e) = c.err {
-        return Err(e);
-    }
-    let (mut subs, mut pubs) = (c.subs, c.pubs);
+) -> Result<N, BusError> {
+    let mut transport = BusTransport::new(bus);
+    let mut runner = Runner::new(node, &mut transport)?;
     crate::realtime_setup_from_env();
     crate::signal_ready();
-    let period = node.period_ticks().max(1);
+    let period = runner.node().period_ticks().max(1);
     let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS * period));
     let start = config.tick_now();
-    let mut errors = ErrorCount::default();
-    let mut active = false;
-    let _span = tracing::info_span!("node", name = node.name()).entered();
+    let _span = tracing::info_span!("node", name = runner.node().name()).entered();
     while bus.wait(Duration::ZERO) {
         let k = lp.wait();
         let tick = k * period;
@@ -152,46 +132,12 @@ pub fn run_node<N: Node>(
         {
             break;
         }
-        let mut fill = Fill {
-            next: 0,
-            subs: &mut subs,
-            tick,
-            err: None,
-        };
-        inputs.visit(&mut fill);
-        if let Some(e) = fill.err {
-            return Err(e);
-        }
-        if !active {
-            node.activate(tick);
-            active = true;
-        }
         if options.stall_ms > 0 && options.stall_every > 0 && k.is_multiple_of(options.stall_every)
         {
             std::thread::sleep(Duration::from_millis(options.stall_ms));
         }
-        let ctx = Context {
-            tick,
-            missed_periods: lp.missed(),
-            clock: &MonotonicClock,
-        };
-        if let Err(e) = node.step(&ctx, &inputs, &mut outputs) {
-            errors.report(node.name(), tick, &e);
-        }
-        let mut publish = Publish {
-            next: 0,
-            pubs: &mut pubs,
-            tick,
-            err: None,
-        };
-        outputs.visit(&mut publish);
-        if let Some(e) = publish.err {
-            return Err(e);
-        }
-        inputs.visit(&mut Clear);
+        runner.step(&mut transport, tick, lp.missed(), &MonotonicClock)?;
     }
-    if active {
-        node.deactivate();
-    }
-    Ok(())
+    runner.deactivate();
+    Ok(runner.into_node())
 }

@@ -14,7 +14,7 @@
 
 mod driver;
 
-pub use driver::{DriverOptions, MonotonicClock, run_node};
+pub use driver::{BusTransport, DriverOptions, MonotonicClock, run_node};
 
 use std::fmt::Debug;
 use std::path::PathBuf;

@@ -18,9 +18,11 @@
 pub mod gate;
 pub mod lockstep;
 pub mod port;
+pub mod runner;
 
 pub use gate::{Gate, ReceiveStats};
 pub use port::{Input, Output, Port, PortInfo, PortVisitor, Ports, Read, describe};
+pub use runner::{Runner, Transport};
 
 /// Length of one bus tick [ns]: the 1 kHz time base of every node.
 pub const TICK_NS: u64 = 1_000_000;

@@ -19,8 +19,8 @@ use capstep_msg::Header;
 use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
 
 use crate::gate::Gate;
-use crate::port::{Input, Output, PortVisitor, Ports};
-use crate::{Context, ErrorCount, Node, TICK_NS, TickClock};
+use crate::runner::{Runner, Transport};
+use crate::{Node, TICK_NS, TickClock};
 
 /// Why a node or port could not be connected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -40,18 +40,18 @@ pub enum LockstepError {
 
 struct LocalTopic<T> {
     spec: TopicSpec,
-    seq: u64,
     queues: Vec<VecDeque<T>>,
     published: Vec<T>,
 }
 
 impl<T: TopicMessage> LocalTopic<T> {
-    fn publish(&mut self, tick: u64, mut msg: T) -> T {
-        self.seq += 1;
+    /// Publishes `msg` as the `seq`-th sample of its publisher (each publisher numbers its own
+    /// samples, as on the bus).
+    fn publish(&mut self, tick: u64, seq: u64, mut msg: T) -> T {
         *msg.header_mut() = Header {
             tick,
             stamp_ns: tick * TICK_NS,
-            seq: self.seq,
+            seq,
         };
         for q in &mut self.queues {
             if q.len() >= self.spec.buffer {
@@ -77,54 +77,82 @@ fn clear_published<T: TopicMessage>(t: &mut dyn Any) {
     }
 }
 
-/// The topics of a lockstep run.
+/// The topics of a lockstep run: the transport of its nodes.
 #[derive(Default)]
-struct Topics(Vec<TopicSlot>);
+pub struct Topics {
+    topics: Vec<TopicSlot>,
+    /// Subscriptions: topic and queue.
+    subs: Vec<(usize, usize)>,
+    /// Publishers: topic, and the sequence number of the last sample.
+    pubs: Vec<(usize, u64)>,
+}
 
 impl Topics {
     fn index<T: TopicMessage>(&mut self, topic: &Topic<T>) -> Result<usize, LockstepError> {
         let spec = topic.spec;
-        if let Some(i) = self.0.iter().position(|s| s.name == spec.name) {
-            return if self.0[i].topic.is::<LocalTopic<T>>() {
+        if let Some(i) = self.topics.iter().position(|s| s.name == spec.name) {
+            return if self.topics[i].topic.is::<LocalTopic<T>>() {
                 Ok(i)
             } else {
                 Err(LockstepError::TypeMismatch(spec.name))
             };
         }
-        self.0.push(TopicSlot {
+        self.topics.push(TopicSlot {
             name: spec.name,
             publishers: 0,
             topic: Box::new(LocalTopic::<T> {
                 spec,
-                seq: 0,
                 queues: Vec::new(),
                 published: Vec::new(),
             }),
             clear: clear_published::<T>,
         });
-        Ok(self.0.len() - 1)
+        Ok(self.topics.len() - 1)
     }
 
     fn get<T: TopicMessage>(&mut self, i: usize) -> Option<&mut LocalTopic<T>> {
-        self.0.get_mut(i)?.topic.downcast_mut()
+        self.topics.get_mut(i)?.topic.downcast_mut()
     }
+}
+
+impl Topics {
+    fn publish_stamped<T: TopicMessage>(&mut self, port: usize, tick: u64, msg: T) -> T {
+        let Some((t, seq)) = self.pubs.get_mut(port) else {
+            return msg;
+        };
+        *seq += 1;
+        let (t, seq) = (*t, *seq);
+        match self.get::<T>(t) {
+            Some(topic) => topic.publish(tick, seq, msg),
+            None => msg,
+        }
+    }
+}
+
+impl Transport for Topics {
+    type Error = LockstepError;
 
     fn subscribe<T: TopicMessage>(
         &mut self,
-        topic: &Topic<T>,
-    ) -> Result<(usize, usize), LockstepError> {
+        topic: &'static Topic<T>,
+    ) -> Result<usize, LockstepError> {
         let i = self.index(topic)?;
         let t = self
             .get::<T>(i)
             .ok_or(LockstepError::TypeMismatch(topic.spec.name))?;
         t.queues
             .push(VecDeque::with_capacity(topic.spec.buffer.max(1)));
-        Ok((i, t.queues.len() - 1))
+        let q = t.queues.len() - 1;
+        self.subs.push((i, q));
+        Ok(self.subs.len() - 1)
     }
 
-    fn advertise<T: TopicMessage>(&mut self, topic: &Topic<T>) -> Result<usize, LockstepError> {
+    fn advertise<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+    ) -> Result<usize, LockstepError> {
         let i = self.index(topic)?;
-        let slot = &mut self.0[i];
+        let slot = &mut self.topics[i];
         if slot.publishers >= topic.spec.max_publishers {
             return Err(LockstepError::TooManyPublishers {
                 topic: topic.spec.name,
@@ -132,76 +160,25 @@ impl Topics {
             });
         }
         slot.publishers += 1;
-        Ok(i)
+        self.pubs.push((i, 0));
+        Ok(self.pubs.len() - 1)
     }
-}
 
-struct Connect<'a> {
-    topics: &'a mut Topics,
-    subs: Vec<(usize, usize)>,
-    pubs: Vec<usize>,
-    err: Option<LockstepError>,
-}
-
-impl PortVisitor for Connect<'_> {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        match self.topics.subscribe(port.topic) {
-            Ok(s) => self.subs.push(s),
-            Err(e) => self.err = self.err.take().or(Some(e)),
-        }
+    fn receive<T: TopicMessage>(&mut self, sub: usize) -> Result<Option<T>, LockstepError> {
+        let Some(&(t, q)) = self.subs.get(sub) else {
+            return Ok(None);
+        };
+        Ok(self.get::<T>(t).and_then(|t| t.queues[q].pop_front()))
     }
-    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
-        match self.topics.advertise(port.topic) {
-            Ok(p) => self.pubs.push(p),
-            Err(e) => self.err = self.err.take().or(Some(e)),
-        }
-    }
-}
 
-struct Fill<'a> {
-    next: usize,
-    topics: &'a mut Topics,
-    subs: &'a [(usize, usize)],
-    tick: u64,
-}
-
-impl PortVisitor for Fill<'_> {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        let index = self.next;
-        self.next += 1;
-        let (t, q) = self.subs[index];
-        if let Some(topic) = self.topics.get::<T>(t) {
-            while let Some(m) = topic.queues[q].pop_front() {
-                port.offer(m, self.tick);
-            }
-        }
-    }
-}
-
-struct Publish<'a> {
-    next: usize,
-    topics: &'a mut Topics,
-    pubs: &'a [usize],
-    tick: u64,
-}
-
-impl PortVisitor for Publish<'_> {
-    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
-        let index = self.next;
-        self.next += 1;
-        if let Some(topic) = self.topics.get::<T>(self.pubs[index]) {
-            for (tick, m) in port.drain(self.tick) {
-                topic.publish(tick, m);
-            }
-        }
-    }
-}
-
-struct Clear;
-
-impl PortVisitor for Clear {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        port.clear();
+    fn publish<T: TopicMessage>(
+        &mut self,
+        port: usize,
+        tick: u64,
+        msg: T,
+    ) -> Result<(), LockstepError> {
+        self.publish_stamped(port, tick, msg);
+        Ok(())
     }
 }
 
@@ -215,57 +192,24 @@ trait Slot {
 }
 
 struct NodeSlot<N: Node> {
-    node: N,
-    inputs: N::Inputs,
-    outputs: N::Outputs,
-    subs: Vec<(usize, usize)>,
-    pubs: Vec<usize>,
-    active: bool,
-    errors: ErrorCount,
+    runner: Runner<N>,
     times_us: Vec<f64>,
 }
 
 impl<N: Node + 'static> Slot for NodeSlot<N> {
     fn step(&mut self, tick: u64, topics: &mut Topics, timed: bool) {
-        self.inputs.visit(&mut Fill {
-            next: 0,
-            topics,
-            subs: &self.subs,
-            tick,
-        });
-        if !self.active {
-            self.node.activate(tick);
-            self.active = true;
-        }
-        let clock = TickClock(tick);
-        let ctx = Context {
-            tick,
-            missed_periods: 0,
-            clock: &clock,
-        };
         let started = timed.then(Instant::now);
-        if let Err(e) = self.node.step(&ctx, &self.inputs, &mut self.outputs) {
-            self.errors.report(self.node.name(), tick, &e);
-        }
+        // The in-process transport cannot fail once connected.
+        let _ = self.runner.step(topics, tick, 0, &TickClock(tick));
         if let Some(t0) = started {
             self.times_us.push(t0.elapsed().as_secs_f64() * 1e6);
         }
-        self.outputs.visit(&mut Publish {
-            next: 0,
-            topics,
-            pubs: &self.pubs,
-            tick,
-        });
-        self.inputs.visit(&mut Clear);
     }
     fn period(&self) -> u64 {
-        self.node.period_ticks().max(1)
+        self.runner.node().period_ticks().max(1)
     }
     fn deactivate(&mut self) {
-        if self.active {
-            self.node.deactivate();
-            self.active = false;
-        }
+        self.runner.deactivate();
     }
     fn times_us(&self) -> &[f64] {
         &self.times_us
@@ -288,15 +232,14 @@ pub struct NodeId<N> {
 /// A publisher from outside the nodes.
 #[derive(Debug)]
 pub struct PublisherId<T> {
-    topic: usize,
+    port: usize,
     _payload: PhantomData<fn() -> T>,
 }
 
 /// A subscriber from outside the nodes, with its own gate.
 #[derive(Debug)]
 pub struct SubscriberId<T> {
-    topic: usize,
-    queue: usize,
+    sub: usize,
     gate: Gate,
     _payload: PhantomData<fn() -> T>,
 }
@@ -321,7 +264,12 @@ impl std::fmt::Debug for Lockstep {
         f.debug_struct("Lockstep")
             .field(
                 "topics",
-                &self.topics.0.iter().map(|t| t.name).collect::<Vec<_>>(),
+                &self
+                    .topics
+                    .topics
+                    .iter()
+                    .map(|t| t.name)
+                    .collect::<Vec<_>>(),
             )
             .field("nodes", &self.nodes.len())
             .finish()
@@ -342,27 +290,8 @@ impl Lockstep {
     /// # Errors
     /// [`LockstepError`]: an output would exceed its topic's publishers.
     pub fn add<N: Node + 'static>(&mut self, node: N) -> Result<NodeId<N>, LockstepError> {
-        let (mut inputs, mut outputs) = node.ports();
-        let mut c = Connect {
-            topics: &mut self.topics,
-            subs: Vec::new(),
-            pubs: Vec::new(),
-            err: None,
-        };
-        inputs.visit(&mut c);
-        outputs.visit(&mut c);
-        if let Some(e) = c.err {
-            return Err(e);
-        }
-        let (subs, pubs) = (c.subs, c.pubs);
         self.nodes.push(Box::new(NodeSlot {
-            node,
-            inputs,
-            outputs,
-            subs,
-            pubs,
-            active: false,
-            errors: ErrorCount::default(),
+            runner: Runner::new(node, &mut self.topics)?,
             times_us: Vec::new(),
         }));
         Ok(NodeId {
@@ -380,17 +309,14 @@ impl Lockstep {
         topic: &'static Topic<T>,
     ) -> Result<PublisherId<T>, LockstepError> {
         Ok(PublisherId {
-            topic: self.topics.advertise(topic)?,
+            port: self.topics.advertise(topic)?,
             _payload: PhantomData,
         })
     }
 
     /// Publishes `msg` for `tick`: stamped and numbered as a node's output; returns it stamped.
     pub fn publish<T: TopicMessage>(&mut self, id: &PublisherId<T>, tick: u64, msg: T) -> T {
-        match self.topics.get::<T>(id.topic) {
-            Some(t) => t.publish(tick, msg),
-            None => msg,
-        }
+        self.topics.publish_stamped(id.port, tick, msg)
     }
 
     /// A subscriber on `topic` for what is not a node, refusing samples more than
@@ -403,10 +329,8 @@ impl Lockstep {
         topic: &'static Topic<T>,
         max_age_ticks: Option<u64>,
     ) -> Result<SubscriberId<T>, LockstepError> {
-        let (topic, queue) = self.topics.subscribe(topic)?;
         Ok(SubscriberId {
-            topic,
-            queue,
+            sub: self.topics.subscribe(topic)?,
             gate: Gate::new(max_age_ticks),
             _payload: PhantomData,
         })
@@ -418,8 +342,7 @@ impl Lockstep {
         id: &mut SubscriberId<T>,
         now_tick: u64,
     ) -> Option<T> {
-        let t = self.topics.get::<T>(id.topic)?;
-        while let Some(m) = t.queues[id.queue].pop_front() {
+        while let Ok(Some(m)) = self.topics.receive::<T>(id.sub) {
             if id.gate.admit(&m, now_tick) {
                 return Some(m);
             }
@@ -459,7 +382,7 @@ impl Lockstep {
 
     /// Forgets what was published (after it was logged).
     pub fn clear_published(&mut self) {
-        for t in &mut self.topics.0 {
+        for t in &mut self.topics.topics {
             (t.clear)(t.topic.as_mut());
         }
     }
@@ -467,7 +390,7 @@ impl Lockstep {
     /// The node `id`.
     pub fn node<N: Node + 'static>(&self, id: &NodeId<N>) -> &N {
         match self.nodes[id.index].as_any().downcast_ref::<NodeSlot<N>>() {
-            Some(s) => &s.node,
+            Some(s) => s.runner.node(),
             None => unreachable!("a NodeId names the node it was returned for"),
         }
     }
@@ -478,7 +401,7 @@ impl Lockstep {
             .as_any_mut()
             .downcast_mut::<NodeSlot<N>>()
         {
-            Some(s) => &mut s.node,
+            Some(s) => s.runner.node_mut(),
             None => unreachable!("a NodeId names the node it was returned for"),
         }
     }

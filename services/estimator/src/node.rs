@@ -573,4 +573,41 @@ mod tests {
         // About one time constant (5 s): the error shrinks by about e.
         assert!(r1 > 0.099 && r2 < 0.05 && r2 > 0.02, "{r1} -> {r2}");
     }
+
+    #[test]
+    fn under_the_lockstep_driver_it_publishes_from_its_first_joint_sample_on_as_in_a_process() {
+        use capstep_msg::topics::{SENSORS_IMU, SENSORS_JOINTS, STATE_ESTIMATE};
+        let model = RobotModel::builtin().expect("model");
+        let params = EstimatorParams::for_walking(&capstep_common::params::WalkingParams::paper());
+        let mut ls = capstep_node::lockstep::Lockstep::new(false);
+        ls.add(EstimatorNode::new(&model, params).expect("node"))
+            .expect("add");
+        let imu = ls.publisher(&SENSORS_IMU).expect("imu");
+        let joints = ls.publisher(&SENSORS_JOINTS).expect("joints");
+        let mut out = ls.subscriber(&STATE_ESTIMATE, None).expect("estimates");
+        let mut first = None;
+        for tick in 0..10 {
+            ls.publish(
+                &imu,
+                tick,
+                Imu {
+                    accel: [0.0, 0.0, 9.81],
+                    ..Imu::default()
+                },
+            );
+            if tick >= 3 {
+                let mut j = JointState {
+                    count: model.dof_count() as u32,
+                    ..JointState::default()
+                };
+                j.fresh = [true; capstep_msg::MAX_JOINTS];
+                ls.publish(&joints, tick, j);
+            }
+            ls.step(tick);
+            while let Some(e) = ls.receive(&mut out, tick) {
+                first.get_or_insert(e.header.tick);
+            }
+        }
+        assert_eq!(first, Some(3));
+    }
 }

@@ -14,9 +14,11 @@ use crate::node::{EstimatorNode, EstimatorParams};
 pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let mut node =
+    let node =
         EstimatorNode::new(&model, EstimatorParams::for_walking(walking)).map_err(|x| e(&x))?;
-    capstep_bus::run_node(bus, config, &mut node, DriverOptions::default()).map_err(|x| e(&x))
+    capstep_bus::run_node(bus, config, node, DriverOptions::default())
+        .map(|_| ())
+        .map_err(|x| e(&x))
 }
 
 /// `capstep node estimator [--params FILE.toml]`, on the bus named by the environment; the CoM

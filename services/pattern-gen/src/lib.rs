@@ -497,13 +497,15 @@ impl Node for PatternGenNode {
 /// # Errors
 /// One line saying what failed (the walk, the bus).
 pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
-    let mut node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
+    let node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
     let options = DriverOptions {
         stall_ms: opts.stall_ms,
         stall_every: opts.stall_every,
         ..DriverOptions::default()
     };
-    capstep_bus::run_node(bus, config, &mut node, options).map_err(|e| e.to_string())
+    capstep_bus::run_node(bus, config, node, options)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
 }
 
 const USAGE: &str = "usage: [--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]";
@@ -824,5 +826,26 @@ mod tests {
             assert!((x - 0.4).abs() < 1e-3, "{:?}", plans.last().map(|p| p.feet));
         }
         assert!(plans[switch..].iter().any(|p| p.contact != [true, true]));
+    }
+
+    #[test]
+    fn under_the_lockstep_driver_it_announces_its_walk_at_start_and_every_second_as_in_a_process() {
+        let mut ls = capstep_node::lockstep::Lockstep::new(false);
+        ls.add(PatternGenNode::new(&standing()).expect("node"))
+            .expect("add");
+        let mut walk = ls.subscriber(&PLAN_WALK, None).expect("walk");
+        let estimate = ls.publisher(&STATE_ESTIMATE).expect("estimate");
+        let mut ticks = Vec::new();
+        for tick in 0..2600 {
+            if tick % 5 == 0 {
+                let feet = [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]];
+                ls.publish(&estimate, tick, standing_estimate(tick + 1, [0.0; 2], feet));
+            }
+            ls.step(tick);
+            while let Some(m) = ls.receive(&mut walk, tick) {
+                ticks.push(m.header.tick);
+            }
+        }
+        assert_eq!(ticks, [0, 1000, 2000]);
     }
 }

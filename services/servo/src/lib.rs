@@ -243,14 +243,14 @@ impl Node for ServoNode {
 pub fn run(
     bus: &Bus,
     config: &BusConfig,
-    mut node: ServoNode,
+    node: ServoNode,
     max_ticks: Option<u64>,
 ) -> Result<(), BusError> {
     let options = DriverOptions {
         max_ticks,
         ..DriverOptions::default()
     };
-    capstep_bus::run_node(bus, config, &mut node, options)
+    capstep_bus::run_node(bus, config, node, options).map(|_| ())
 }
 
 /// The servo's command line (no arguments), on the bus named by the environment.

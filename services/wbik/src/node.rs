@@ -518,4 +518,38 @@ mod tests {
             node.com_height
         );
     }
+
+    #[test]
+    fn from_params_its_outputs_depend_on_its_inputs_only_not_on_a_standing_posture_of_its_own() {
+        // As a process and in lockstep alike, the posture Newton's method starts from comes from
+        // the first plan, whatever the parameters' standing height.
+        let model = RobotModel::builtin().expect("model");
+        let mut low = WalkingParams::paper();
+        low.model.com_height_m = 0.70;
+        let mut plan = PatternPlan {
+            n: 15,
+            first: 0.1,
+            ts: 0.1,
+            t0: 1.0,
+            h_over_g: 0.77 / 9.81,
+            valid_from_tick: 1000,
+            feet: [[0.02, 0.1, 0.0], [0.02, -0.1, 0.0]],
+            ..PatternPlan::default()
+        };
+        plan.header.seq = 1;
+        plan.state0 = [[0.02, 0.05, 0.0], [0.0, 0.0, 0.0]];
+        let targets = |params: &WalkingParams| {
+            let mut node = WbikNode::from_params(&model, params).expect("node");
+            node.on_plan(&plan);
+            (1000..1010)
+                .map(|k| node.targets(k).expect("targets").position)
+                .collect::<Vec<_>>()
+        };
+        let a = targets(&WalkingParams::paper());
+        let b = targets(&low);
+        assert!(
+            a == b,
+            "the targets differ with the parameters' standing height"
+        );
+    }
 }

@@ -14,8 +14,10 @@ use crate::node::WbikNode;
 pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let mut node = WbikNode::from_params(&model, walking).map_err(|x| e(&x))?;
-    capstep_bus::run_node(bus, config, &mut node, DriverOptions::default()).map_err(|x| e(&x))
+    let node = WbikNode::from_params(&model, walking).map_err(|x| e(&x))?;
+    capstep_bus::run_node(bus, config, node, DriverOptions::default())
+        .map(|_| ())
+        .map_err(|x| e(&x))
 }
 
 /// `capstep node wbik [--params FILE.toml]`, on the bus named by the environment. `--params` names

@@ -1,0 +1,258 @@
+//! One node on a transport: what every driver does each step, written once. The transport
+//! carries samples (in-process queues, the iceoryx2 bus); the [`Runner`] connects the node's
+//! ports to it, hands each input the samples that arrived through its gate, steps the node and
+//! publishes what it pushed.
+
+use capstep_msg::topics::{Topic, TopicMessage};
+
+use crate::port::{Input, Output, PortVisitor, Ports};
+use crate::{Clock, Context, ErrorCount, Node, ReceiveStats};
+
+/// What carries samples between nodes. Ports are numbered by the transport when they are
+/// created.
+pub trait Transport {
+    /// Why a port could not be created or a sample not carried.
+    type Error: std::error::Error;
+    /// A subscription to `topic`, with the topic's ordinary buffer.
+    ///
+    /// # Errors
+    /// The subscription cannot be made.
+    fn subscribe<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+    ) -> Result<usize, Self::Error>;
+    /// A publisher on `topic`.
+    ///
+    /// # Errors
+    /// The topic has its publishers, or the publisher cannot be made.
+    fn advertise<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+    ) -> Result<usize, Self::Error>;
+    /// The next sample of subscription `sub` as it arrived (the runner's gates check it).
+    ///
+    /// # Errors
+    /// The transfer failed.
+    fn receive<T: TopicMessage>(&mut self, sub: usize) -> Result<Option<T>, Self::Error>;
+    /// Publishes `msg` on publisher `port` for bus tick `tick`: the transport stamps its header
+    /// (tick, time, the publisher's next sequence number).
+    ///
+    /// # Errors
+    /// The transfer failed.
+    fn publish<T: TopicMessage>(
+        &mut self,
+        port: usize,
+        tick: u64,
+        msg: T,
+    ) -> Result<(), Self::Error>;
+}
+
+struct Connect<'a, X: Transport> {
+    transport: &'a mut X,
+    subs: Vec<usize>,
+    pubs: Vec<usize>,
+    err: Option<X::Error>,
+}
+
+impl<X: Transport> PortVisitor for Connect<'_, X> {
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        match self.transport.subscribe(port.topic) {
+            Ok(s) => self.subs.push(s),
+            Err(e) => self.err = self.err.take().or(Some(e)),
+        }
+    }
+    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
+        match self.transport.advertise(port.topic) {
+            Ok(p) => self.pubs.push(p),
+            Err(e) => self.err = self.err.take().or(Some(e)),
+        }
+    }
+}
+
+struct Fill<'a, X: Transport> {
+    transport: &'a mut X,
+    subs: &'a [usize],
+    next: usize,
+    tick: u64,
+    err: Option<X::Error>,
+}
+
+impl<X: Transport> PortVisitor for Fill<'_, X> {
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        let sub = self.subs[self.next];
+        self.next += 1;
+        loop {
+            match self.transport.receive::<T>(sub) {
+                Ok(Some(m)) => port.offer(m, self.tick),
+                Ok(None) => break,
+                Err(e) => {
+                    self.err = self.err.take().or(Some(e));
+                    break;
+                }
+            }
+        }
+    }
+}
+
+struct Publish<'a, X: Transport> {
+    transport: &'a mut X,
+    pubs: &'a [usize],
+    next: usize,
+    tick: u64,
+    err: Option<X::Error>,
+}
+
+impl<X: Transport> PortVisitor for Publish<'_, X> {
+    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
+        let p = self.pubs[self.next];
+        self.next += 1;
+        for (tick, m) in port.drain(self.tick) {
+            if let Err(e) = self.transport.publish(p, tick, m) {
+                self.err = self.err.take().or(Some(e));
+            }
+        }
+    }
+}
+
+struct Clear;
+
+impl PortVisitor for Clear {
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        port.clear();
+    }
+}
+
+struct Stats(Vec<(&'static str, ReceiveStats)>);
+
+impl PortVisitor for Stats {
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        self.0.push((port.topic.spec.name, port.stats()));
+    }
+}
+
+/// A node with its ports connected to a transport.
+#[derive(Debug)]
+pub struct Runner<N: Node> {
+    node: N,
+    inputs: N::Inputs,
+    outputs: N::Outputs,
+    subs: Vec<usize>,
+    pubs: Vec<usize>,
+    active: bool,
+    errors: ErrorCount,
+}
+
+impl<N: Node> Runner<N> {
+    /// Connects `node`'s ports to `transport`.
+    ///
+    /// # Errors
+    /// The transport's, for the first port that could not be created.
+    pub fn new<X: Transport>(node: N, transport: &mut X) -> Result<Self, X::Error> {
+        let (mut inputs, mut outputs) = node.ports();
+        let mut c = Connect {
+            transport,
+            subs: Vec::new(),
+            pubs: Vec::new(),
+            err: None,
+        };
+        inputs.visit(&mut c);
+        outputs.visit(&mut c);
+        if let Some(e) = c.err {
+            return Err(e);
+        }
+        let (subs, pubs) = (c.subs, c.pubs);
+        Ok(Self {
+            node,
+            inputs,
+            outputs,
+            subs,
+            pubs,
+            active: false,
+            errors: ErrorCount::default(),
+        })
+    }
+
+    /// One step at bus tick `tick`: the samples that arrived pass the input ports' gates, the
+    /// node is activated (first step) and stepped, and its outputs are published. A step error is
+    /// counted and reported; the node runs on.
+    ///
+    /// # Errors
+    /// The transport's.
+    pub fn step<X: Transport>(
+        &mut self,
+        transport: &mut X,
+        tick: u64,
+        missed_periods: u64,
+        clock: &dyn Clock,
+    ) -> Result<(), X::Error> {
+        let mut fill = Fill {
+            transport: &mut *transport,
+            subs: &self.subs,
+            next: 0,
+            tick,
+            err: None,
+        };
+        self.inputs.visit(&mut fill);
+        if let Some(e) = fill.err {
+            self.inputs.visit(&mut Clear);
+            return Err(e);
+        }
+        if !self.active {
+            self.node.activate(tick);
+            self.active = true;
+        }
+        let ctx = Context {
+            tick,
+            missed_periods,
+            clock,
+        };
+        if let Err(e) = self.node.step(&ctx, &self.inputs, &mut self.outputs) {
+            self.errors.report(self.node.name(), tick, &e);
+        }
+        self.inputs.visit(&mut Clear);
+        let mut publish = Publish {
+            transport,
+            pubs: &self.pubs,
+            next: 0,
+            tick,
+            err: None,
+        };
+        self.outputs.visit(&mut publish);
+        publish.err.map_or(Ok(()), Err)
+    }
+
+    /// Deactivates the node if it was activated.
+    pub fn deactivate(&mut self) {
+        if self.active {
+            self.node.deactivate();
+            self.active = false;
+        }
+    }
+
+    /// The node.
+    pub fn node(&self) -> &N {
+        &self.node
+    }
+
+    /// The node, to change.
+    pub fn node_mut(&mut self) -> &mut N {
+        &mut self.node
+    }
+
+    /// The node, taken back.
+    pub fn into_node(self) -> N {
+        self.node
+    }
+
+    /// Step errors so far.
+    pub fn errors(&self) -> u64 {
+        self.errors.0
+    }
+
+    /// What each input port's gate saw, by topic.
+    pub fn input_stats(&mut self) -> Vec<(&'static str, ReceiveStats)> {
+        let mut s = Stats(Vec::new());
+        self.inputs.visit(&mut s);
+        s.0
+    }
+}

@@ -1,0 +1,256 @@
+//! The node model's conformance test, one body for every driver's transport (as iceoryx2 writes
+//! `fn test<S: Service>()`): each node, stepped tick by tick on the same inputs, publishes the same
+//! samples on the lockstep driver's in-process queues as on the iceoryx2 bus of the process
+//! driver, start-up included. Inputs are the topics of a lockstep run of the robot walking in
+//! place; both transports re-stamp them the same way.
+
+use std::path::Path;
+
+use capstep_bus::{Bus, BusConfig, BusFilesGuard, BusTransport};
+use capstep_estimator::{EstimatorNode, EstimatorParams};
+use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_msg::CdrWriter;
+use capstep_msg::topics::{self, Topic, TopicMessage};
+use capstep_node::lockstep::Topics;
+use capstep_node::{Node, Runner, TickClock, Transport, describe};
+use capstep_pattern_gen::PatternGenNode;
+use capstep_record::read_topic;
+use capstep_robot::RobotModel;
+use capstep_servo::ServoNode;
+use capstep_wbik::WbikNode;
+
+/// Recorded samples of one topic, published when their tick comes.
+struct Feed<T: TopicMessage> {
+    topic: &'static Topic<T>,
+    samples: Vec<T>,
+    port: Option<usize>,
+    next: usize,
+}
+
+trait Pump<X: Transport> {
+    fn connect(&mut self, t: &mut X, wanted: &[&str]);
+    fn pump(&mut self, t: &mut X, tick: u64);
+}
+
+impl<T: TopicMessage, X: Transport> Pump<X> for Feed<T> {
+    fn connect(&mut self, t: &mut X, wanted: &[&str]) {
+        if wanted.contains(&self.topic.spec.name) {
+            self.port = Some(t.advertise(self.topic).expect("publisher"));
+        }
+    }
+    fn pump(&mut self, t: &mut X, tick: u64) {
+        let Some(port) = self.port else { return };
+        while let Some(m) = self.samples.get(self.next) {
+            let at = m.header().tick;
+            if at > tick {
+                break;
+            }
+            t.publish(port, at, *m).expect("publish");
+            self.next += 1;
+        }
+    }
+}
+
+/// A node's output topic, read after each step; each sample encoded with its time stamp zeroed
+/// (the bus stamps the system's time, the lockstep queues simulated time).
+struct Collect<T: TopicMessage> {
+    topic: &'static Topic<T>,
+    sub: Option<usize>,
+}
+
+trait Drain<X: Transport> {
+    fn connect(&mut self, t: &mut X, wanted: &[&str]);
+    fn drain(&mut self, t: &mut X, tick: u64, out: &mut Vec<(u64, &'static str, Vec<u8>)>);
+}
+
+impl<T: TopicMessage, X: Transport> Drain<X> for Collect<T> {
+    fn connect(&mut self, t: &mut X, wanted: &[&str]) {
+        if wanted.contains(&self.topic.spec.name) {
+            self.sub = Some(t.subscribe(self.topic).expect("subscriber"));
+        }
+    }
+    fn drain(&mut self, t: &mut X, tick: u64, out: &mut Vec<(u64, &'static str, Vec<u8>)>) {
+        let Some(sub) = self.sub else { return };
+        while let Some(mut m) = t.receive::<T>(sub).expect("receive") {
+            m.header_mut().stamp_ns = 0;
+            let mut w = CdrWriter::new();
+            m.encode(&mut w);
+            out.push((tick, self.topic.spec.name, w.bytes().to_vec()));
+        }
+    }
+}
+
+struct Recorded {
+    joints: Vec<capstep_msg::JointState>,
+    imu: Vec<capstep_msg::Imu>,
+    ft: Vec<capstep_msg::FootWrench>,
+    estimate: Vec<capstep_msg::StateEstimate>,
+    plan: Vec<capstep_msg::PatternPlan>,
+    walk: Vec<capstep_msg::WalkCommand>,
+    targets: Vec<capstep_msg::JointTargets>,
+    ticks: u64,
+}
+
+fn recorded() -> Recorded {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    let text = std::fs::read_to_string(&path)
+        .expect("scenario")
+        .replace("duration_s = 8.0", "duration_s = 3.0");
+    let scenario = SimScenario::parse(&text, "walk-in-place.toml").expect("scenario");
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("conformance");
+    let run = run_sim(
+        &scenario,
+        &SimOptions {
+            lockstep: true,
+            out,
+            dump_qp: None,
+        },
+    )
+    .expect("run");
+    let log = std::fs::read(&run.mcap).expect("log");
+    fn msgs<T: TopicMessage>(log: &[u8], t: &Topic<T>) -> Vec<T> {
+        read_topic(log, t)
+            .expect("topic")
+            .into_iter()
+            .map(|l| l.msg)
+            .collect()
+    }
+    Recorded {
+        joints: msgs(&log, &topics::SENSORS_JOINTS),
+        imu: msgs(&log, &topics::SENSORS_IMU),
+        ft: msgs(&log, &topics::SENSORS_FT),
+        estimate: msgs(&log, &topics::STATE_ESTIMATE),
+        plan: msgs(&log, &topics::PLAN_PATTERN),
+        walk: msgs(&log, &topics::PLAN_WALK),
+        targets: msgs(&log, &topics::IK_JOINTS),
+        ticks: run.summary.ticks,
+    }
+}
+
+fn feed<T: TopicMessage, X: Transport>(
+    topic: &'static Topic<T>,
+    samples: &[T],
+) -> Box<dyn Pump<X>> {
+    Box::new(Feed {
+        topic,
+        samples: samples.to_vec(),
+        port: None,
+        next: 0,
+    })
+}
+
+fn collect<T: TopicMessage, X: Transport>(topic: &'static Topic<T>) -> Box<dyn Drain<X>> {
+    Box::new(Collect { topic, sub: None })
+}
+
+/// Steps `node` on `transport` over the recorded ticks, on its period, and returns what it
+/// published, tick by tick.
+fn drive<N: Node, X: Transport>(
+    transport: &mut X,
+    node: N,
+    rec: &Recorded,
+) -> Vec<(u64, &'static str, Vec<u8>)> {
+    let (mut i, mut o) = node.ports();
+    let inputs: Vec<&str> = describe(&mut i).iter().map(|p| p.topic).collect();
+    let outputs: Vec<&str> = describe(&mut o).iter().map(|p| p.topic).collect();
+    let mut runner = Runner::new(node, transport).expect("runner");
+    let mut feeds: Vec<Box<dyn Pump<X>>> = vec![
+        feed(&topics::SENSORS_JOINTS, &rec.joints),
+        feed(&topics::SENSORS_IMU, &rec.imu),
+        feed(&topics::SENSORS_FT, &rec.ft),
+        feed(&topics::STATE_ESTIMATE, &rec.estimate),
+        feed(&topics::PLAN_PATTERN, &rec.plan),
+        feed(&topics::PLAN_WALK, &rec.walk),
+        feed(&topics::IK_JOINTS, &rec.targets),
+    ];
+    let mut collectors: Vec<Box<dyn Drain<X>>> = vec![
+        collect(&topics::STATE_ESTIMATE),
+        collect(&topics::PLAN_PATTERN),
+        collect(&topics::PLAN_WALK),
+        collect(&topics::IK_JOINTS),
+        collect(&topics::SERVO_COMMAND),
+        collect(&topics::SERVO_STATUS),
+    ];
+    for f in &mut feeds {
+        f.connect(transport, &inputs);
+    }
+    for c in &mut collectors {
+        c.connect(transport, &outputs);
+    }
+    let period = runner.node().period_ticks();
+    let mut out = Vec::new();
+    for tick in 0..rec.ticks {
+        for f in &mut feeds {
+            f.pump(transport, tick);
+        }
+        if tick.is_multiple_of(period) {
+            runner
+                .step(transport, tick, 0, &TickClock(tick))
+                .expect("step");
+        }
+        for c in &mut collectors {
+            c.drain(transport, tick, &mut out);
+        }
+    }
+    assert_eq!(runner.errors(), 0, "{}: step errors", runner.node().name());
+    out
+}
+
+/// The same node on both transports: identical outputs, and some of them.
+fn conforms<N: Node>(make: impl Fn() -> N, rec: &Recorded, expect_outputs: usize) {
+    let name = make().name();
+    let local = drive(&mut Topics::default(), make(), rec);
+    let config = BusConfig::isolated(&format!("conformance-{name}"));
+    let _files = BusFilesGuard::new(&config);
+    let bus = Bus::open(&config, "conformance").expect("bus");
+    let on_bus = drive(&mut BusTransport::new(&bus), make(), rec);
+    assert!(
+        local.len() >= expect_outputs,
+        "{name}: {} outputs, expected at least {expect_outputs}",
+        local.len()
+    );
+    assert_eq!(local.len(), on_bus.len(), "{name}: output counts differ");
+    for (a, b) in local.iter().zip(&on_bus) {
+        assert_eq!(
+            (a.0, a.1),
+            (b.0, b.1),
+            "{name}: outputs in a different order"
+        );
+        assert!(a.2 == b.2, "{name}: {} at tick {} differs", a.1, a.0);
+    }
+}
+
+#[test]
+fn every_controller_node_publishes_the_same_samples_under_the_lockstep_and_the_process_transport() {
+    let rec = recorded();
+    let model = RobotModel::builtin().expect("model");
+    let params = capstep_common::params::WalkingParams::paper();
+    let ticks = rec.ticks as usize;
+    conforms(
+        || EstimatorNode::new(&model, EstimatorParams::for_walking(&params)).expect("estimator"),
+        &rec,
+        ticks,
+    );
+    conforms(
+        || WbikNode::from_params(&model, &params).expect("wbik"),
+        &rec,
+        ticks / 2,
+    );
+    conforms(
+        || ServoNode::new(capstep_servo::joint_limits(&model)),
+        &rec,
+        2 * ticks,
+    );
+    let walk = capstep_common::footstep::WalkRequest {
+        steps: 6,
+        step_length_m: 0.0,
+        step_width_m: 0.22,
+        first_swing: capstep_common::Side::Left,
+        start_delay_s: 1.0,
+    };
+    conforms(
+        || PatternGenNode::with_params(&params, &walk).expect("pattern-gen"),
+        &rec,
+        ticks / 5,
+    );
+}
