@@ -20,8 +20,8 @@ const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp F
        capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE]
        capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]
        capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
-       capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...
-       capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
+       capstep node NODE ARGS...            (capstep node --list: the nodes and their arguments)
+       capstep replay --node NODE FILE.mcap (a node that replays, see capstep node --list)
        capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
        capstep envelope SCENARIO.toml --out DIR [--direction backward|forward|left|right]
                         [--from S --every S --count N] [--max NS] [--steps K] [--duration S] [--settle S]";
@@ -524,17 +524,19 @@ fn envelope(args: &[String]) -> ExitCode {
 }
 
 fn node(args: &[String]) -> ExitCode {
-    match args.first().map(String::as_str) {
-        Some("mock") => capstep_mock::main_from_args(&args[1..]),
-        Some("recorder") => capstep_recorder::main_from_args(&args[1..]),
-        Some("servo") => capstep_servo::main_from_args(&args[1..]),
-        Some("pattern-gen") => capstep_pattern_gen::main_from_args(&args[1..]),
-        Some("can-io") => capstep_can_io::main_from_args(&args[1..]),
-        Some("sim") => capstep_sim::shell::sim_main(&args[1..]),
-        Some("script") => capstep_sim::shell::script_main(&args[1..]),
-        Some("estimator") => capstep_estimator::main_from_args(&args[1..]),
-        Some("wbik") => capstep_wbik::main_from_args(&args[1..]),
-        _ => {
+    if args.first().is_some_and(|a| a == "--list") {
+        for n in crate::registry::NODES {
+            let replays = if n.replay.is_some() { " (replays)" } else { "" };
+            println!(
+                "{:<12} {}{replays}\n{:<12} args: {}",
+                n.name, n.about, "", n.args
+            );
+        }
+        return ExitCode::SUCCESS;
+    }
+    match args.first().and_then(|n| crate::registry::find(n)) {
+        Some(entry) => (entry.main)(&args[1..]),
+        None => {
             eprintln!("capstep node: unknown node\n{USAGE}");
             ExitCode::from(2)
         }

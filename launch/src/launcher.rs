@@ -15,6 +15,8 @@ use std::time::{Duration, Instant};
 use capstep_bus::{BusConfig, BusFilesGuard};
 use serde::{Deserialize, Serialize};
 
+use crate::registry::NodeName;
+
 /// How long a process gets to stop after SIGTERM before SIGKILL.
 pub const STOP_GRACE: Duration = Duration::from_secs(3);
 /// How often the launcher looks at its processes.
@@ -23,47 +25,6 @@ const SUPERVISE: Duration = Duration::from_millis(10);
 pub const MAX_RESTARTS: u32 = 5;
 /// How long the launcher waits for a process with `wait_ready` to report.
 pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
-
-/// The node programs a process can run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum NodeKind {
-    /// A mock node (`--service NAME`).
-    Mock,
-    /// The recorder (`--out FILE.mcap`).
-    Recorder,
-    /// The servo.
-    Servo,
-    /// The pattern generator.
-    PatternGen,
-    /// can-io (`[--socketcan]`).
-    CanIo,
-    /// The simulated robot (`--scenario FILE`).
-    Sim,
-    /// Scripted servo commands (`--scenario FILE`).
-    Script,
-    /// The state estimator.
-    Estimator,
-    /// The whole-body IK.
-    Wbik,
-}
-
-impl NodeKind {
-    /// The word after `capstep node`.
-    pub fn name(self) -> &'static str {
-        match self {
-            NodeKind::Mock => "mock",
-            NodeKind::Recorder => "recorder",
-            NodeKind::Servo => "servo",
-            NodeKind::PatternGen => "pattern-gen",
-            NodeKind::CanIo => "can-io",
-            NodeKind::Sim => "sim",
-            NodeKind::Script => "script",
-            NodeKind::Estimator => "estimator",
-            NodeKind::Wbik => "wbik",
-        }
-    }
-}
 
 /// What happens when a process exits by itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -83,8 +44,8 @@ pub enum RestartPolicy {
 pub struct ProcessSpec {
     /// Unique name in the profile.
     pub name: String,
-    /// The node program.
-    pub node: NodeKind,
+    /// The node it runs (a name of the node registry, [`crate::registry`]).
+    pub node: NodeName,
     /// Its arguments; `{out}` is replaced by the output directory, `{profile_dir}` by the
     /// directory of the profile file.
     #[serde(default)]

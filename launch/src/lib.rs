@@ -7,6 +7,7 @@ pub mod launcher;
 pub mod offline;
 pub mod outcome;
 pub mod plot;
+pub mod registry;
 pub mod replay;
 pub mod report;
 pub mod run;

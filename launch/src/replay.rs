@@ -14,17 +14,14 @@ use capstep_record::{RecordError, read_topic};
 use capstep_servo::ServoNode;
 use serde::Serialize;
 
-/// Nodes that can be replayed.
-pub const NODES: [&str; 4] = ["servo", "pattern-gen", "estimator", "wbik"];
-
 /// Why a replay could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     /// The log could not be read.
     #[error(transparent)]
     Log(#[from] RecordError),
-    /// The node is not one of [`NODES`].
-    #[error("unknown node {0} (replayable: servo, pattern-gen, estimator, wbik)")]
+    /// The node is not one the registry can replay.
+    #[error("unknown node {name} (replayable: {})", crate::registry::replayable().join(", "), name = .0)]
     UnknownNode(String),
     /// The node could not be built as the run built it.
     #[error("{0}")]
@@ -105,16 +102,14 @@ impl Compare {
 
 /// Re-runs `node` on the log `log`.
 pub fn replay_node(node: &str, log: &[u8]) -> Result<ReplayReport, ReplayError> {
-    match node {
-        "servo" => replay_servo(log),
-        "pattern-gen" => replay_pattern_gen(log),
-        "estimator" => replay_estimator(log),
-        "wbik" => replay_wbik(log),
-        other => Err(ReplayError::UnknownNode(other.to_string())),
+    match crate::registry::find(node).and_then(|n| n.replay) {
+        Some(replay) => replay(log),
+        None => Err(ReplayError::UnknownNode(node.to_string())),
     }
 }
 
-fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+/// Re-runs the node on `log` (its registry entry's replay).
+pub fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
     let targets = read_topic(log, &topics::IK_JOINTS)?;
     let commands = read_topic(log, &topics::SERVO_COMMAND)?;
@@ -202,7 +197,8 @@ pub fn walking_params(log: &[u8]) -> Result<WalkingParams, ReplayError> {
     }
 }
 
-fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+/// Re-runs the node on `log` (its registry entry's replay).
+pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let walks = read_topic(log, &topics::PLAN_WALK)?;
     let params = walking_params(log)?;
     let estimates = read_topic(log, &topics::STATE_ESTIMATE)?;
@@ -327,7 +323,8 @@ fn feed_latest<T: TopicMessage>(
     }
 }
 
-fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+/// Re-runs the node on `log` (its registry entry's replay).
+pub fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     use capstep_estimator::{EstimatorNode, EstimatorParams};
     let params = EstimatorParams::for_walking(&walking_params(log)?);
     let model =
@@ -363,7 +360,8 @@ fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     Ok(cmp.report)
 }
 
-fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+/// Re-runs the node on `log` (its registry entry's replay).
+pub fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     use capstep_wbik::WbikNode;
     let params = walking_params(log)?;
     let model =

@@ -23,8 +23,9 @@ use capstep_msg::topics;
 use capstep_record::read_topic;
 use capstep_sim::scenario::Driver;
 
-use crate::launcher::{self, NodeKind, ProcessSpec, Profile, RestartPolicy};
+use crate::launcher::{self, ProcessSpec, Profile, RestartPolicy};
 use crate::outcome::Outcome;
+use crate::registry::NodeName;
 use crate::simrun::{
     ControllerTiming, PlanMetrics, SimOptions, SimRun, SimRunError, SimScenario, SimSummary,
     run_sim,
@@ -99,23 +100,22 @@ fn output_err(path: &Path, e: impl std::fmt::Display) -> RunError {
     }
 }
 
-fn process(
-    name: &str,
-    node: NodeKind,
-    args: &[String],
-    stop_order: u32,
-    priority: u8,
-) -> ProcessSpec {
+/// The process `name` running node `node` of the registry, with the registry's priority,
+/// shutdown rank and readiness for it.
+fn process(name: &str, node: &str, args: &[String]) -> ProcessSpec {
+    // Every name used here is a registry entry (the test of the group profile runs them all).
+    let node = NodeName::of(node).unwrap_or_else(|| unreachable!("{node} is in the registry"));
+    let e = node.entry();
     ProcessSpec {
         name: name.into(),
         node,
         args: args.to_vec(),
         restart: RestartPolicy::Never,
-        stop_order,
+        stop_order: e.stop_order,
         cpus: Vec::new(),
         restart_delay_s: 0.0,
-        priority,
-        wait_ready: matches!(node, NodeKind::Recorder | NodeKind::Sim),
+        priority: e.priority,
+        wait_ready: e.wait_ready,
     }
 }
 
@@ -128,7 +128,7 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
     let mut processes = vec![
         process(
             "recorder",
-            NodeKind::Recorder,
+            "recorder",
             &[
                 s("--out"),
                 s("{out}/run.mcap"),
@@ -142,17 +142,13 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
                 s("--meta"),
                 s("mode=process-group"),
             ],
-            9,
-            0,
         ),
-        // The simulator stands for the robot's physics and drives, which never wait: it runs
-        // above every controller process.
-        process("sim", NodeKind::Sim, &scenario_arg, 8, 90),
-        process("can-io", NodeKind::CanIo, &[], 1, 80),
+        process("sim", "sim", &scenario_arg),
+        process("can-io", "can-io", &[]),
     ];
     match &scenario.driver {
         Driver::Script(_) => {
-            processes.push(process("script", NodeKind::Script, &scenario_arg, 0, 85));
+            processes.push(process("script", "script", &scenario_arg));
         }
         Driver::Walk(w) => {
             let mut walk = params_arg.to_vec();
@@ -172,10 +168,10 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
                 w.start_delay_s.to_string(),
             ]);
             processes.extend([
-                process("estimator", NodeKind::Estimator, &params_arg, 2, 75),
-                process("pattern-gen", NodeKind::PatternGen, &walk, 3, 60),
-                process("wbik", NodeKind::Wbik, &params_arg, 4, 75),
-                process("servo", NodeKind::Servo, &[], 0, 85),
+                process("estimator", "estimator", &params_arg),
+                process("pattern-gen", "pattern-gen", &walk),
+                process("wbik", "wbik", &params_arg),
+                process("servo", "servo", &[]),
             ]);
         }
     }

@@ -451,7 +451,7 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         .events
         .pushes;
     capstep_tests::assert_pushes_as_scheduled(truth.iter().map(|m| &m.msg), &pushes, weight);
-    for node in capstep_launch::replay::NODES {
+    for node in capstep_launch::registry::replayable() {
         let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
         assert!(r.bit_exact(), "{node}: {r:?}");
         assert!(r.compared > 4000, "{node}: {r:?}");
