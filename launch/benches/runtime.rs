@@ -152,6 +152,7 @@ fn main() {
         "us",
         capstep_launch::replay::chain_latency_us(&log).expect("chain"),
     );
+
     let _ = std::fs::remove_dir_all(&dir);
 }
 

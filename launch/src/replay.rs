@@ -678,3 +678,38 @@ pub fn chain_latency_us(log: &[u8]) -> Result<Vec<f64>, ReplayError> {
     }
     Ok(out)
 }
+
+/// The stabilizer's chain in a log, from each ankle F/T sample to the first servo command that
+/// follows targets computed from it [us] (command stamp minus sample stamp; traced through
+/// `ik/joints.ft_seq` and `servo/command.targets_seq`): can-io -> wbik -> servo.
+///
+/// # Errors
+/// The log cannot be read.
+pub fn ft_to_command_us(log: &[u8]) -> Result<Vec<f64>, RecordError> {
+    use std::collections::HashMap;
+    let ft: HashMap<u64, u64> = read_topic(log, &topics::SENSORS_FT)?
+        .iter()
+        .map(|m| (m.msg.header.seq, m.msg.header.stamp_ns))
+        .collect();
+    let targets: HashMap<u64, u64> = read_topic(log, &topics::IK_JOINTS)?
+        .iter()
+        .map(|m| (m.msg.header.seq, m.msg.ft_seq))
+        .collect();
+    let mut seen = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for c in read_topic(log, &topics::SERVO_COMMAND)? {
+        if c.msg.mode != 1 {
+            continue;
+        }
+        let Some(&f) = targets.get(&c.msg.targets_seq) else {
+            continue;
+        };
+        if !seen.insert(f) {
+            continue;
+        }
+        if let Some(&stamp) = ft.get(&f) {
+            out.push(c.msg.header.stamp_ns.saturating_sub(stamp) as f64 * 1e-3);
+        }
+    }
+    Ok(out)
+}

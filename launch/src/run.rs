@@ -366,6 +366,7 @@ pub fn summary_from_log(
         mpc_time_limits: plans.time_limits,
         servo_period_us: Percentiles::of(&mut periods),
         servo_missed_ticks: servo.last().map_or(0, |s| s.msg.missed_ticks),
+        ft_to_command_us: Percentiles::of(&mut crate::replay::ft_to_command_us(log)?),
         controller_us: ControllerTiming::default(),
     })
 }
@@ -422,6 +423,9 @@ pub fn screen(run: &SimRun) -> String {
             t(&s.servo_period_us),
             s.servo_missed_ticks
         ));
+    }
+    if s.ft_to_command_us.count > 0 {
+        lines.push(format!("F/T->command  {}", t(&s.ft_to_command_us)));
     }
     lines.push(format!(
         "estimator     CoM error max {:.3} m, rms {:.3} m (from the feet: rms {:.3} m); tilt max {:.3} rad",

@@ -150,6 +150,10 @@ pub struct SimSummary {
     pub servo_period_us: Percentiles,
     /// 1 kHz ticks the servo's loop missed (process groups).
     pub servo_missed_ticks: u64,
+    /// From an ankle F/T sample's stamp to the stamp of the first servo command following
+    /// targets computed from it [us] (process groups; zero counts in one process, where no time
+    /// passes within a tick): [`crate::replay::ft_to_command_us`].
+    pub ft_to_command_us: Percentiles,
     /// Compute time of the controller's nodes per call [us] (walking scenarios; zero counts
     /// otherwise): the estimator and whole-body IK every tick, the pattern generator (CP control
     /// and both MPC QPs) every 5 ms.
@@ -748,6 +752,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         mpc_time_limits: 0,
         servo_period_us: Percentiles::default(),
         servo_missed_ticks: 0,
+        ft_to_command_us: Percentiles::default(),
         controller_us: match &driver {
             Drive::Controller(c) => {
                 let times = |v: &[f64]| Percentiles::of(&mut v.to_vec());

@@ -6,10 +6,14 @@
 use std::any::Any;
 use std::time::Duration;
 
-use capstep_msg::topics::{Topic, TopicMessage};
-use capstep_node::{Clock, Node, Runner, TICK_NS, Transport};
+use capstep_msg::topics::{self, Topic, TopicMessage};
+use capstep_node::{Clock, Node, Runner, TICK_NS, Transport, describe};
+use iceoryx2::prelude::*;
 
-use crate::{Bus, BusConfig, BusError, Periodic, Publisher, Subscriber, monotonic_ns};
+use crate::{
+    Bus, BusConfig, BusError, Periodic, Publisher, Subscriber, TERMINATION_REQUESTED,
+    TopicListener, monotonic_ns,
+};
 
 /// The system's monotonic clock.
 #[derive(Debug, Clone, Copy, Default)]
@@ -18,6 +22,30 @@ pub struct MonotonicClock;
 impl Clock for MonotonicClock {
     fn now_ns(&self) -> u64 {
         monotonic_ns()
+    }
+}
+
+/// How long into its tick a node with trigger inputs waits for one of them before it steps
+/// without [ns]: most of the tick (the chain's stages share two cores with the simulator's
+/// physics), leaving the rest for the step, so that a late input never delays it past the tick.
+pub const TRIGGER_WAIT_NS: u64 = TICK_NS * 17 / 20;
+
+/// Environment variable choosing how nodes with trigger inputs wake: `trigger` (the default: on
+/// their inputs, within the tick) or `deadline` (every node at its period's deadline, taking
+/// what arrived; each hop of the chain then costs a tick), for comparisons.
+pub const ENV_WAKE: &str = "CAPSTEP_WAKE";
+
+/// Whether nodes wake on their trigger inputs ([`ENV_WAKE`]).
+///
+/// # Errors
+/// The variable is set to something else than `trigger` or `deadline`.
+pub fn wake_on_triggers_from_env() -> Result<bool, BusError> {
+    match std::env::var(ENV_WAKE).as_deref() {
+        Err(_) | Ok("trigger") => Ok(true),
+        Ok("deadline") => Ok(false),
+        Ok(other) => Err(BusError::Config(format!(
+            "{ENV_WAKE}={other}: expected trigger or deadline"
+        ))),
     }
 }
 
@@ -105,7 +133,10 @@ impl Transport for BusTransport<'_> {
 
 /// Runs `node` on `bus` until the process is asked to stop (or for `options.max_ticks`): each of
 /// its periods on the bus's tick grid, one [`Runner::step`] on the [`BusTransport`] with the
-/// system's clock.
+/// system's clock. A node with trigger inputs steps as soon as one of them brings a sample after
+/// the period's deadline (an iceoryx2 wait set over the topics' events), at the latest
+/// [`TRIGGER_WAIT_NS`] after it: the 1 kHz chain runs within the tick it starts in, and a late
+/// input never holds a node up past its tick.
 ///
 /// # Errors
 /// [`BusError`]: a port could not be created, or a transfer failed.
@@ -115,6 +146,26 @@ pub fn run_node<N: Node>(
     node: N,
     options: DriverOptions,
 ) -> Result<N, BusError> {
+    let (mut inputs, _) = node.ports();
+    let triggers = wake_on_triggers_from_env()?;
+    let listeners = describe(&mut inputs)
+        .iter()
+        .filter(|p| p.trigger && triggers)
+        .filter_map(|p| topics::ALL.iter().find(|t| t.name == p.topic))
+        .map(|spec| bus.listener(spec))
+        .collect::<Result<Vec<TopicListener>, _>>()?;
+    let waitset_err = |e: &dyn std::fmt::Debug| BusError::Node {
+        name: bus.name().to_string(),
+        message: format!("wait set: {e:?}"),
+    };
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| waitset_err(&e))?;
+    let _guards = listeners
+        .iter()
+        .map(|l| waitset.attach_notification(&l.inner))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| waitset_err(&e))?;
     let mut transport = BusTransport::new(bus);
     let mut runner = Runner::new(node, &mut transport)?;
     crate::realtime_setup_from_env();
@@ -131,6 +182,33 @@ pub fn run_node<N: Node>(
             .is_some_and(|m| tick.saturating_sub(start) >= m)
         {
             break;
+        }
+        if !listeners.is_empty() {
+            // The announcements only wake the loop; what it waits for is a trigger sample
+            // published since the deadline (one published late in the previous tick was
+            // announced then, and must not start this tick's step early).
+            let deadline = lp.deadline_ns(k);
+            let latest = deadline + TRIGGER_WAIT_NS;
+            loop {
+                for l in &listeners {
+                    l.drain()?;
+                }
+                runner.pull(&mut transport, tick)?;
+                let now = monotonic_ns();
+                if runner.triggered_since(deadline) || now >= latest {
+                    break;
+                }
+                let r = waitset
+                    .wait_and_process_once_with_timeout(
+                        |_| CallbackProgression::Stop,
+                        Duration::from_nanos(latest - now),
+                    )
+                    .map_err(|e| waitset_err(&e))?;
+                if r == iceoryx2::waitset::WaitSetRunResult::TerminationRequest {
+                    TERMINATION_REQUESTED.store(true, std::sync::atomic::Ordering::Relaxed);
+                    break;
+                }
+            }
         }
         if options.stall_ms > 0 && options.stall_every > 0 && k.is_multiple_of(options.stall_every)
         {

@@ -14,7 +14,10 @@
 
 mod driver;
 
-pub use driver::{BusTransport, DriverOptions, MonotonicClock, run_node};
+pub use driver::{
+    BusTransport, DriverOptions, ENV_WAKE, MonotonicClock, TRIGGER_WAIT_NS, run_node,
+    wake_on_triggers_from_env,
+};
 
 use std::fmt::Debug;
 use std::path::PathBuf;
@@ -466,6 +469,44 @@ impl Bus {
             .map_err(|e| err(format!("{e:?}")))
     }
 
+    /// The event service on which `spec`'s publishers announce their samples.
+    fn events(
+        &self,
+        spec: &TopicSpec,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, BusError> {
+        let err = |message: String| BusError::Service {
+            topic: spec.name,
+            message,
+        };
+        let name: ServiceName = format!("{}#event", spec.name)
+            .as_str()
+            .try_into()
+            .map_err(|e| err(format!("{e:?}")))?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(spec.max_publishers)
+            .max_listeners(spec.max_subscribers)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    /// Wakes on the samples published on the topic `spec` (a node's trigger input).
+    pub fn listener(&self, spec: &TopicSpec) -> Result<TopicListener, BusError> {
+        let inner = self
+            .events(spec)?
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::Port {
+                topic: spec.name,
+                message: format!("{e:?}"),
+            })?;
+        Ok(TopicListener {
+            inner,
+            topic: spec.name,
+        })
+    }
+
     /// A publisher on `topic`.
     pub fn publisher<T: TopicMessage>(&self, topic: &Topic<T>) -> Result<Publisher<T>, BusError> {
         let spec = topic.spec;
@@ -484,9 +525,18 @@ impl Bus {
                     e => format!("{e:?}"),
                 },
             })?;
+        let notifier = self
+            .events(&spec)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| BusError::Port {
+                topic: spec.name,
+                message: format!("{e:?}"),
+            })?;
         Ok(Publisher {
             inner,
             service,
+            notifier,
             spec,
             seq: 0,
         })
@@ -680,10 +730,54 @@ impl Bus {
     }
 }
 
+/// Wakes when a sample is published on one topic.
+pub struct TopicListener {
+    pub(crate) inner: iceoryx2::port::listener::Listener<ipc::Service>,
+    topic: &'static str,
+}
+
+impl std::fmt::Debug for TopicListener {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TopicListener")
+            .field("topic", &self.topic)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TopicListener {
+    /// Sleeps until a sample was published on the topic since the last wait, or `timeout`
+    /// passed; returns whether one was. Announcements already pending return at once.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, BusError> {
+        let n = self
+            .inner
+            .timed_wait(|_| {}, timeout)
+            .map_err(|e| BusError::Transfer {
+                topic: self.topic,
+                message: format!("{e:?}"),
+            })?;
+        Ok(n > 0)
+    }
+
+    /// Forgets the announcements pending now; returns whether there were any.
+    pub fn drain(&self) -> Result<bool, BusError> {
+        let n = self
+            .inner
+            .try_wait(|_| {})
+            .map_err(|e| BusError::Transfer {
+                topic: self.topic,
+                message: format!("{e:?}"),
+            })?;
+        Ok(n > 0)
+    }
+}
+
 /// Publishes one topic; stamps the header of every sample.
 pub struct Publisher<T: TopicMessage> {
     inner: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
     service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    /// Every sample is also announced on the topic's event service, so that a node whose input
+    /// it triggers wakes at once ([`TopicListener`]); with no listener connected it costs nothing.
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
     spec: TopicSpec,
     seq: u64,
 }
@@ -726,6 +820,7 @@ impl<T: TopicMessage> Publisher<T> {
             .write_payload(msg)
             .send()
             .map_err(|e| err(format!("{e:?}")))?;
+        self.notifier.notify().map_err(|e| err(format!("{e:?}")))?;
         Ok(())
     }
 
@@ -867,6 +962,11 @@ impl Periodic {
         let k = self.next;
         self.next += 1;
         k
+    }
+
+    /// The deadline of period `k` on the monotonic clock [ns].
+    pub fn deadline_ns(&self, k: u64) -> u64 {
+        self.epoch_ns + k * self.period_ns
     }
 
     /// Periods skipped because the loop was late.

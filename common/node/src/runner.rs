@@ -172,9 +172,7 @@ impl<N: Node> Runner<N> {
         })
     }
 
-    /// One step at bus tick `tick`: the samples that arrived pass the input ports' gates, the
-    /// node is activated (first step) and stepped, and its outputs are published. A step error is
-    /// counted and reported; the node runs on.
+    /// One step at bus tick `tick`: [`Runner::pull`], then [`Runner::step_pulled`].
     ///
     /// # Errors
     /// The transport's.
@@ -185,18 +183,55 @@ impl<N: Node> Runner<N> {
         missed_periods: u64,
         clock: &dyn Clock,
     ) -> Result<(), X::Error> {
+        self.pull(transport, tick)?;
+        self.step_pulled(transport, tick, missed_periods, clock)
+    }
+
+    /// Takes every sample that arrived so far into the input ports, through their gates (checked
+    /// for the step at bus tick `tick`); they stay there until the next step.
+    ///
+    /// # Errors
+    /// The transport's.
+    pub fn pull<X: Transport>(&mut self, transport: &mut X, tick: u64) -> Result<(), X::Error> {
         let mut fill = Fill {
-            transport: &mut *transport,
+            transport,
             subs: &self.subs,
             next: 0,
             tick,
             err: None,
         };
         self.inputs.visit(&mut fill);
-        if let Some(e) = fill.err {
-            self.inputs.visit(&mut Clear);
-            return Err(e);
+        fill.err.map_or(Ok(()), Err)
+    }
+
+    /// Whether a trigger input holds a sample published at or after `stamp_ns` (on the
+    /// transport's clock): what a node that wakes on its inputs waits for after its deadline.
+    pub fn triggered_since(&mut self, stamp_ns: u64) -> bool {
+        struct Since(u64, bool);
+        impl PortVisitor for Since {
+            fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+                self.1 |=
+                    port.trigger && port.latest().is_some_and(|m| m.header().stamp_ns >= self.0);
+            }
         }
+        let mut v = Since(stamp_ns, false);
+        self.inputs.visit(&mut v);
+        v.1
+    }
+
+    /// Steps the node at bus tick `tick` on the samples pulled since the last step (the node is
+    /// activated at its first step) and publishes its outputs. A step error is counted and
+    /// reported; the node runs on.
+    ///
+    /// # Errors
+    /// The transport's.
+    pub fn step_pulled<X: Transport>(
+        &mut self,
+        transport: &mut X,
+        tick: u64,
+        missed_periods: u64,
+        clock: &dyn Clock,
+    ) -> Result<(), X::Error> {
         if !self.active {
             self.node.activate(tick);
             self.active = true;

@@ -63,21 +63,21 @@ pub const MOCK_JOINTS: u32 = 12;
 
 /// The publishers of one mock: only its own topics.
 enum Publishers {
-    CanIo(Publisher<JointState>, Publisher<Imu>, Publisher<FootWrench>),
+    CanIo(Box<(Publisher<JointState>, Publisher<Imu>, Publisher<FootWrench>)>),
     Estimator(Publisher<StateEstimate>),
     PatternGen(Publisher<PatternPlan>),
     Wbik(Publisher<JointTargets>),
-    Servo(Publisher<ServoCommand>, Publisher<ServoStatus>),
+    Servo(Box<(Publisher<ServoCommand>, Publisher<ServoStatus>)>),
 }
 
 impl Publishers {
     fn new(service: MockService, bus: &Bus) -> Result<Self, BusError> {
         Ok(match service {
-            MockService::CanIo => Publishers::CanIo(
+            MockService::CanIo => Publishers::CanIo(Box::new((
                 bus.publisher(&topics::SENSORS_JOINTS)?,
                 bus.publisher(&topics::SENSORS_IMU)?,
                 bus.publisher(&topics::SENSORS_FT)?,
-            ),
+            ))),
             MockService::Estimator => {
                 Publishers::Estimator(bus.publisher(&topics::STATE_ESTIMATE)?)
             }
@@ -85,10 +85,10 @@ impl Publishers {
                 Publishers::PatternGen(bus.publisher(&topics::PLAN_PATTERN)?)
             }
             MockService::Wbik => Publishers::Wbik(bus.publisher(&topics::IK_JOINTS)?),
-            MockService::Servo => Publishers::Servo(
+            MockService::Servo => Publishers::Servo(Box::new((
                 bus.publisher(&topics::SERVO_COMMAND)?,
                 bus.publisher(&topics::SERVO_STATUS)?,
-            ),
+            ))),
         })
     }
 
@@ -97,7 +97,8 @@ impl Publishers {
         let t = tick as f64 * 1e-3;
         let s = (2.0 * std::f64::consts::PI * 0.5 * t).sin();
         match self {
-            Publishers::CanIo(joints, imu, ft) => {
+            Publishers::CanIo(ports) => {
+                let (joints, imu, ft) = &mut **ports;
                 let mut j = JointState {
                     count: MOCK_JOINTS,
                     ..JointState::default()
@@ -160,7 +161,8 @@ impl Publishers {
                     },
                 )?;
             }
-            Publishers::Servo(cmd, status) => {
+            Publishers::Servo(ports) => {
+                let (cmd, status) = &mut **ports;
                 cmd.publish(
                     tick,
                     ServoCommand {
