@@ -54,7 +54,7 @@ fn run(wake: &str, round: usize) -> Measured {
 fn row(name: &str, mut v: Vec<f64>) -> Percentiles {
     let p = Percentiles::of(&mut v);
     println!(
-        "{name:<52} {:>7} {:>9.0} {:>9.0} {:>9.0}",
+        "{name:<58} {:>7} {:>9.0} {:>9.0} {:>9.0}",
         p.count, p.median, p.p99, p.max
     );
     p
@@ -73,7 +73,7 @@ fn main() {
         }
     }
     println!(
-        "{:<52} {:>7} {:>9} {:>9} {:>9}  [us]",
+        "{:<58} {:>7} {:>9} {:>9} {:>9}  [us]",
         "measure", "samples", "median", "p99", "max"
     );
     let mut p99 = Vec::new();

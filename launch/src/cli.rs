@@ -545,6 +545,12 @@ fn node(args: &[String]) -> ExitCode {
 
 /// The `capstep` command with `args` (the words after the program name).
 pub fn main_from_args(args: &[String]) -> ExitCode {
+    // Diagnostics through `tracing`, named after the node a process runs.
+    let process = match (args.first().map(String::as_str), args.get(1)) {
+        (Some("node"), Some(n)) => crate::registry::find(n).map_or("capstep", |e| e.name),
+        _ => "capstep",
+    };
+    capstep_bus::diagnostics::init(process);
     match args.first().map(String::as_str) {
         Some("pattern") => pattern(&args[1..]),
         Some("launch") => launch(&args[1..]),

@@ -291,7 +291,7 @@ fn spawn(
     let written = std::fs::create_dir_all(&pids)
         .and_then(|_| std::fs::write(pids.join(&spec.name), child.id().to_string()));
     if let Err(e) = written {
-        eprintln!("capstep launch: {}: pid file not written: {e}", spec.name);
+        tracing::warn!("capstep launch: {}: pid file not written: {e}", spec.name);
     }
     if !spec.cpus.is_empty() {
         let mut set = rustix::thread::CpuSet::new();
@@ -300,9 +300,10 @@ fn spawn(
         }
         let pid = rustix::process::Pid::from_child(&child);
         if let Err(e) = rustix::thread::sched_setaffinity(Some(pid), &set) {
-            eprintln!(
+            tracing::warn!(
                 "capstep launch: {}: CPU affinity {:?} not applied: {e}",
-                spec.name, spec.cpus
+                spec.name,
+                spec.cpus
             );
         }
     }
@@ -404,9 +405,10 @@ pub fn launch(
             };
             if restart && p.restarts < MAX_RESTARTS {
                 p.restarts += 1;
-                eprintln!(
+                tracing::warn!(
                     "capstep launch: {} exited ({status}); restart {} of {MAX_RESTARTS}",
-                    p.spec.name, p.restarts
+                    p.spec.name,
+                    p.restarts
                 );
                 p.restart_at =
                     Some(Instant::now() + Duration::from_secs_f64(p.spec.restart_delay_s));

@@ -167,6 +167,7 @@ pub fn run_node<N: Node>(
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| waitset_err(&e))?;
     let mut transport = BusTransport::new(bus);
+    let mut log = bus.publisher(&topics::LOG)?;
     let mut runner = Runner::new(node, &mut transport)?;
     crate::realtime_setup_from_env();
     crate::signal_ready();
@@ -215,6 +216,7 @@ pub fn run_node<N: Node>(
             std::thread::sleep(Duration::from_millis(options.stall_ms));
         }
         runner.step(&mut transport, tick, lp.missed(), &MonotonicClock)?;
+        crate::diagnostics::publish_pending(&mut log, tick)?;
     }
     runner.deactivate();
     Ok(runner.into_node())

@@ -12,6 +12,7 @@
 //!   out-of-range samples (the type's [`capstep_msg::InRange`]) and counts them and the gaps.
 //! - [`Periodic`] runs a loop on absolute deadlines and counts the periods it missed.
 
+pub mod diagnostics;
 mod driver;
 
 pub use driver::{
@@ -58,17 +59,17 @@ pub fn run_with_walking_params(
         [flag, file] if flag == "--params" => match walking_params_file(file) {
             Ok(p) => p,
             Err(e) => {
-                eprintln!("{name}: {e}");
+                tracing::error!("{name}: {e}");
                 return ExitCode::from(2);
             }
         },
         _ => {
-            eprintln!("{name}: usage: {name} [--params FILE.toml]");
+            tracing::error!("{name}: usage: {name} [--params FILE.toml]");
             return ExitCode::from(2);
         }
     };
     let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("{name}: no bus in the environment: start it with capstep launch");
+        tracing::error!("{name}: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     match Bus::open(&cfg, name)
@@ -77,7 +78,7 @@ pub fn run_with_walking_params(
     {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{name}: {e}");
+            tracing::error!("{name}: {e}");
             ExitCode::FAILURE
         }
     }
@@ -96,12 +97,12 @@ pub fn walking_params_file(path: &str) -> Result<capstep_common::params::Walking
 }
 
 /// Tells the launcher that this process is set up (its ports exist), if it asked. Best effort: a
-/// failure to write is reported on stderr and the launcher's wait runs into its timeout.
+/// failure to write is reported through `tracing` and the launcher's wait runs into its timeout.
 pub fn signal_ready() {
     if let Ok(path) = std::env::var(ENV_READY_FILE)
         && let Err(e) = std::fs::write(&path, b"ready\n")
     {
-        eprintln!("capstep: ready file {path}: {e}");
+        tracing::warn!("capstep: ready file {path}: {e}");
     }
 }
 
@@ -119,7 +120,7 @@ pub struct RealtimeReport {
 
 /// Best-effort real-time setup of the calling thread for priority `priority` (1..=99; 0 does
 /// nothing): lock the process's memory and switch the thread to SCHED_FIFO. What the system does
-/// not permit is reported on stderr and skipped, so nothing needs privileges to run.
+/// not permit is reported through `tracing` and skipped, so nothing needs privileges to run.
 pub fn realtime_setup(priority: u8) -> RealtimeReport {
     let mut report = RealtimeReport {
         memory_locked: false,
@@ -131,11 +132,11 @@ pub fn realtime_setup(priority: u8) -> RealtimeReport {
     use rustix::mm::{MlockAllFlags, mlockall};
     match mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE) {
         Ok(()) => report.memory_locked = true,
-        Err(e) => eprintln!("capstep: memory not locked: {e}"),
+        Err(e) => tracing::warn!("capstep: memory not locked: {e}"),
     }
     match set_thread_fifo(priority) {
         Ok(()) => report.fifo_priority = Some(priority),
-        Err(e) => eprintln!("capstep: SCHED_FIFO {priority} not granted: {e}"),
+        Err(e) => tracing::warn!("capstep: SCHED_FIFO {priority} not granted: {e}"),
     }
     report
 }

@@ -121,6 +121,8 @@ topic_table! {
     CAN_STATUS: CanStatus = "can/status", 1000.0, buffer 8, history 0, publishers 2;
     /// Ground truth of the simulated robot, pushes and obstacles (sim).
     SIM_TRUTH: SimTruth = "sim/truth", 1000.0, buffer 8, history 0, publishers 2;
+    /// Diagnostics of every process (warnings and errors), beside the data in the log.
+    LOG: LogRecord = "log", 0.0, buffer 32, history 0, publishers 16;
 }
 
 #[cfg(test)]

@@ -457,6 +457,80 @@ impl InRange for Imu {}
 impl InRange for FootWrench {}
 impl InRange for ServoStatus {}
 
+message! {
+    /// A diagnostic event of a process (a `tracing` event at warn level or above), so that the
+    /// log shows it beside the data.
+    LogRecord = "capstep_msgs/msg/LogRecord", "capstep/LogRecord/v1" {
+        /// Stamp (the bus tick of the process when it happened).
+        header: Header,
+        /// 1 trace, 2 debug, 3 info, 4 warn, 5 error.
+        level: u8,
+        /// The process (node) that logged it, UTF-8, zero-padded.
+        node: [u8; 32],
+        /// Bytes of `text` used.
+        len: u32,
+        /// The event: its message and fields, UTF-8, cut at a character boundary to fit.
+        text: [[u8; 32]; 8],
+    }
+}
+
+impl LogRecord {
+    /// Capacity of `text` [bytes].
+    pub const TEXT_BYTES: usize = 256;
+
+    /// A record of `level` from `node` saying `text` (both cut at a character boundary to fit).
+    pub fn new(level: u8, node: &str, text: &str) -> Self {
+        fn cut(s: &str, n: usize) -> &str {
+            let mut end = s.len().min(n);
+            while !s.is_char_boundary(end) {
+                end -= 1;
+            }
+            &s[..end]
+        }
+        let mut r = Self {
+            level,
+            ..Self::default()
+        };
+        let node = cut(node, r.node.len());
+        r.node[..node.len()].copy_from_slice(node.as_bytes());
+        let text = cut(text, Self::TEXT_BYTES);
+        for (i, b) in text.bytes().enumerate() {
+            r.text[i / 32][i % 32] = b;
+        }
+        r.len = text.len() as u32;
+        r
+    }
+
+    /// The text.
+    pub fn text(&self) -> String {
+        let bytes: Vec<u8> = self.text.iter().flatten().copied().collect();
+        let n = (self.len as usize).min(Self::TEXT_BYTES);
+        String::from_utf8_lossy(&bytes[..n]).into_owned()
+    }
+
+    /// The node's name.
+    pub fn node(&self) -> String {
+        let n = self
+            .node
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.node.len());
+        String::from_utf8_lossy(&self.node[..n]).into_owned()
+    }
+}
+
+impl InRange for LogRecord {
+    fn out_of_range(&self) -> Option<&'static str> {
+        if self.len as usize > Self::TEXT_BYTES {
+            Some("text length above 256")
+        } else if !(1..=5).contains(&self.level) {
+            Some("level outside 1..=5")
+        } else {
+            None
+        }
+    }
+}
+
 /// A message that carries a [`Header`].
 pub trait Stamped {
     /// The stamp.
@@ -491,6 +565,7 @@ stamped!(
     CanFrames,
     CanStatus,
     SimTruth,
+    LogRecord,
 );
 
 #[cfg(test)]

@@ -124,12 +124,12 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         [] => Backend::Virtual,
         [a] if a == "--socketcan" => Backend::SocketCan,
         _ => {
-            eprintln!("can-io: usage: can-io [--socketcan]");
+            tracing::error!("can-io: usage: can-io [--socketcan]");
             return ExitCode::from(2);
         }
     };
     let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("can-io: no bus in the environment: start it with capstep launch");
+        tracing::error!("can-io: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     match Bus::open(&cfg, "can-io")
@@ -138,7 +138,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("can-io: {e}");
+            tracing::error!("can-io: {e}");
             ExitCode::FAILURE
         }
     }

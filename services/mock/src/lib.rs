@@ -220,17 +220,17 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
             ("--service", Some(s)) => service = MockService::from_name(s),
             ("--ticks", Some(n)) => ticks = n.parse().ok(),
             _ => {
-                eprintln!("mock: {usage}");
+                tracing::error!("mock: {usage}");
                 return ExitCode::from(2);
             }
         }
     }
     let Some(service) = service else {
-        eprintln!("mock: {usage}");
+        tracing::error!("mock: {usage}");
         return ExitCode::from(2);
     };
     let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("mock: no bus in the environment: start it with capstep launch");
+        tracing::error!("mock: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     let result = Bus::open(&cfg, &format!("mock-{}", service.name()))
@@ -238,7 +238,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     match result {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("mock {}: {e}", service.name());
+            tracing::error!("mock {}: {e}", service.name());
             ExitCode::FAILURE
         }
     }

@@ -536,7 +536,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
                     true
                 }
                 Err(e) => {
-                    eprintln!("pattern-gen: {e}");
+                    tracing::error!("pattern-gen: {e}");
                     return ExitCode::from(2);
                 }
             },
@@ -560,12 +560,12 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
             _ => false,
         };
         if !ok {
-            eprintln!("pattern-gen: bad argument {a}: {USAGE}");
+            tracing::error!("pattern-gen: bad argument {a}: {USAGE}");
             return ExitCode::from(2);
         }
     }
     let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("pattern-gen: no bus in the environment: start it with capstep launch");
+        tracing::error!("pattern-gen: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     let result = Bus::open(&cfg, "pattern-gen")
@@ -574,7 +574,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("pattern-gen: {e}");
+            tracing::error!("pattern-gen: {e}");
             ExitCode::FAILURE
         }
     }

@@ -208,7 +208,7 @@ fn run(cli: &[String]) -> Result<(), String> {
             Ok(text) => {
                 meta.insert("profile_toml".into(), text);
             }
-            Err(e) => eprintln!("capstep-recorder: profile {path}: {e}"),
+            Err(e) => tracing::warn!("recorder: profile {path}: {e}"),
         }
     }
     let bus = Bus::open(&cfg, "recorder").map_err(|e| e.to_string())?;
@@ -236,7 +236,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("capstep-recorder: {e}");
+            tracing::error!("recorder: {e}");
             ExitCode::FAILURE
         }
     }

@@ -256,17 +256,17 @@ pub fn run(
 /// The servo's command line (no arguments), on the bus named by the environment.
 pub fn main_from_args(args: &[String]) -> ExitCode {
     if !args.is_empty() {
-        eprintln!("servo: takes no arguments");
+        tracing::error!("servo: takes no arguments");
         return ExitCode::from(2);
     }
     let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("servo: no bus in the environment: start it with capstep launch");
+        tracing::error!("servo: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     let model = match capstep_robot::RobotModel::builtin() {
         Ok(m) => m,
         Err(e) => {
-            eprintln!("servo: robot model: {e}");
+            tracing::error!("servo: robot model: {e}");
             return ExitCode::FAILURE;
         }
     };
@@ -274,7 +274,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
     match Bus::open(&cfg, "servo").and_then(|bus| run(&bus, &cfg, node, None)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("servo: {e}");
+            tracing::error!("servo: {e}");
             ExitCode::FAILURE
         }
     }

@@ -169,19 +169,19 @@ fn main_with(
     let scenario = match args {
         [flag, file] if flag == "--scenario" => PathBuf::from(file),
         _ => {
-            eprintln!("{name}: usage: {name} --scenario FILE.toml");
+            tracing::error!("{name}: usage: {name} --scenario FILE.toml");
             return ExitCode::from(2);
         }
     };
     let scenario = match SimScenario::load(&scenario) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("{name}: {e}");
+            tracing::error!("{name}: {e}");
             return ExitCode::from(2);
         }
     };
     let Some(cfg) = BusConfig::from_env() else {
-        eprintln!("{name}: no bus in the environment: start it with capstep launch");
+        tracing::error!("{name}: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
     match Bus::open(&cfg, name)
@@ -190,7 +190,7 @@ fn main_with(
     {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{name}: {e}");
+            tracing::error!("{name}: {e}");
             ExitCode::FAILURE
         }
     }
