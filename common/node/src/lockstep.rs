@@ -13,7 +13,6 @@
 use std::any::Any;
 use std::collections::VecDeque;
 use std::marker::PhantomData;
-use std::time::Instant;
 
 use capstep_msg::Header;
 use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
@@ -183,7 +182,7 @@ impl Transport for Topics {
 }
 
 trait Slot {
-    fn step(&mut self, tick: u64, topics: &mut Topics, timed: bool);
+    fn step(&mut self, tick: u64, topics: &mut Topics);
     fn period(&self) -> u64;
     fn deactivate(&mut self);
     fn times_us(&self) -> &[f64];
@@ -193,17 +192,12 @@ trait Slot {
 
 struct NodeSlot<N: Node> {
     runner: Runner<N>,
-    times_us: Vec<f64>,
 }
 
 impl<N: Node + 'static> Slot for NodeSlot<N> {
-    fn step(&mut self, tick: u64, topics: &mut Topics, timed: bool) {
-        let started = timed.then(Instant::now);
+    fn step(&mut self, tick: u64, topics: &mut Topics) {
         // The in-process transport cannot fail once connected.
         let _ = self.runner.step(topics, tick, 0, &TickClock(tick));
-        if let Some(t0) = started {
-            self.times_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        }
     }
     fn period(&self) -> u64 {
         self.runner.node().period_ticks().max(1)
@@ -212,7 +206,7 @@ impl<N: Node + 'static> Slot for NodeSlot<N> {
         self.runner.deactivate();
     }
     fn times_us(&self) -> &[f64] {
-        &self.times_us
+        self.runner.step_times_us()
     }
     fn as_any(&self) -> &dyn Any {
         self
@@ -277,7 +271,8 @@ impl std::fmt::Debug for Lockstep {
 }
 
 impl Lockstep {
-    /// No nodes yet; with `timed`, every step's compute time is measured.
+    /// No nodes yet; with `timed`, the compute time of every node's step is measured (the node's
+    /// own, without the driver's delivery and publishing).
     pub fn new(timed: bool) -> Self {
         Self {
             timed,
@@ -290,10 +285,11 @@ impl Lockstep {
     /// # Errors
     /// [`LockstepError`]: an output would exceed its topic's publishers.
     pub fn add<N: Node + 'static>(&mut self, node: N) -> Result<NodeId<N>, LockstepError> {
-        self.nodes.push(Box::new(NodeSlot {
-            runner: Runner::new(node, &mut self.topics)?,
-            times_us: Vec::new(),
-        }));
+        let mut runner = Runner::new(node, &mut self.topics)?;
+        if self.timed {
+            runner.time_steps();
+        }
+        self.nodes.push(Box::new(NodeSlot { runner }));
         Ok(NodeId {
             index: self.nodes.len() - 1,
             _node: PhantomData,
@@ -367,7 +363,7 @@ impl Lockstep {
     pub fn step(&mut self, tick: u64) {
         for n in &mut self.nodes {
             if tick.is_multiple_of(n.period()) {
-                n.step(tick, &mut self.topics, self.timed);
+                n.step(tick, &mut self.topics);
             }
         }
     }

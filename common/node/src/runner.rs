@@ -140,6 +140,8 @@ pub struct Runner<N: Node> {
     pubs: Vec<usize>,
     active: bool,
     errors: ErrorCount,
+    /// Wall time of each of the node's steps [us], when timed.
+    step_us: Option<Vec<f64>>,
 }
 
 impl<N: Node> Runner<N> {
@@ -169,7 +171,19 @@ impl<N: Node> Runner<N> {
             pubs,
             active: false,
             errors: ErrorCount::default(),
+            step_us: None,
         })
+    }
+
+    /// From now on, measure the wall time of each of the node's own steps (not the runner's
+    /// delivery and publishing around it).
+    pub fn time_steps(&mut self) {
+        self.step_us.get_or_insert_with(Vec::new);
+    }
+
+    /// The measured step times so far [us] (empty unless timed).
+    pub fn step_times_us(&self) -> &[f64] {
+        self.step_us.as_deref().unwrap_or(&[])
     }
 
     /// One step at bus tick `tick`: [`Runner::pull`], then [`Runner::step_pulled`].
@@ -241,7 +255,12 @@ impl<N: Node> Runner<N> {
             missed_periods,
             clock,
         };
-        if let Err(e) = self.node.step(&ctx, &self.inputs, &mut self.outputs) {
+        let started = self.step_us.is_some().then(std::time::Instant::now);
+        let result = self.node.step(&ctx, &self.inputs, &mut self.outputs);
+        if let (Some(t0), Some(v)) = (started, self.step_us.as_mut()) {
+            v.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        if let Err(e) = result {
             self.errors.report(self.node.name(), tick, &e);
         }
         self.inputs.visit(&mut Clear);
