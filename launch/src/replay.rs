@@ -713,3 +713,31 @@ pub fn ft_to_command_us(log: &[u8]) -> Result<Vec<f64>, RecordError> {
     }
     Ok(out)
 }
+
+/// Of the servo commands in a log that follow joint targets (mode 1), how many answer sensor
+/// frames of their own tick (the F/T sample their targets took belongs to the command's tick: the
+/// chain ran within the tick), and how many there are.
+///
+/// # Errors
+/// The log cannot be read.
+pub fn commands_answering_their_tick(log: &[u8]) -> Result<(usize, usize), RecordError> {
+    use std::collections::HashMap;
+    let ft: HashMap<u64, u64> = read_topic(log, &topics::SENSORS_FT)?
+        .iter()
+        .map(|m| (m.msg.header.seq, m.msg.header.tick))
+        .collect();
+    let targets: HashMap<u64, u64> = read_topic(log, &topics::IK_JOINTS)?
+        .iter()
+        .map(|m| (m.msg.header.seq, m.msg.ft_seq))
+        .collect();
+    let (mut same, mut total) = (0, 0);
+    for c in read_topic(log, &topics::SERVO_COMMAND)? {
+        if c.msg.mode != 1 {
+            continue;
+        }
+        total += 1;
+        let tick = targets.get(&c.msg.targets_seq).and_then(|f| ft.get(f));
+        same += usize::from(tick == Some(&c.msg.header.tick));
+    }
+    Ok((same, total))
+}

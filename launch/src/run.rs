@@ -346,6 +346,7 @@ pub fn summary_from_log(
         can_frames_rejected: status.unknown_id + status.wrong_length + status.out_of_range,
         can_frames_missing: status.missing,
         can_counter_gaps: status.counter_gaps,
+        can_commands_on_time_late: [status.commands_on_time, status.commands_late],
         sample_gaps,
         max_sole_height_m: outcome.max_sole_height_m,
         push_impulses_ns: scenario.events.impulses(),
@@ -425,7 +426,11 @@ pub fn screen(run: &SimRun) -> String {
         ));
     }
     if s.ft_to_command_us.count > 0 {
-        lines.push(format!("F/T->command  {}", t(&s.ft_to_command_us)));
+        let [on_time, late] = s.can_commands_on_time_late;
+        lines.push(format!(
+            "F/T->command  {}; commands sent in their tick {on_time}, later {late}",
+            t(&s.ft_to_command_us)
+        ));
     }
     lines.push(format!(
         "estimator     CoM error max {:.3} m, rms {:.3} m (from the feet: rms {:.3} m); tilt max {:.3} rad",

@@ -116,6 +116,9 @@ pub struct SimSummary {
     pub can_frames_missing: u64,
     /// Gaps in the devices' rolling counters.
     pub can_counter_gaps: u64,
+    /// Servo commands can-io sent in the tick they were computed for, answering that tick's
+    /// sensor frames, and those it sent a tick or more later (process groups; 0 in one process).
+    pub can_commands_on_time_late: [u64; 2],
     /// Ticks without a complete joint / IMU / F/T sample.
     pub sample_gaps: [u64; 3],
     /// Highest sole height of the right and left foot [m].
@@ -729,6 +732,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         can_frames_rejected: s.unknown_id + s.wrong_length + s.out_of_range,
         can_frames_missing: s.missing,
         can_counter_gaps: s.counter_gaps,
+        can_commands_on_time_late: [0, 0],
         sample_gaps: gaps,
         max_sole_height_m: outcome.max_sole_height_m,
         push_impulses_ns: scenario.events.impulses(),

@@ -375,6 +375,25 @@ fn the_real_chain_runs_as_a_process_group_and_its_latency_can_be_traced() {
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     assert!((5000.0..20_000.0).contains(&median), "median {median} us");
+    // The stabilizer's chain runs within the tick: can-io publishes the answers to the tick's sync
+    // in that tick, wbik and the servo wake on them, and can-io sends the command before the next
+    // sync. (Waking at deadlines, no command answers its own tick's frames.)
+    let (same, total) = capstep_launch::replay::commands_answering_their_tick(&log).expect("log");
+    assert!(
+        total > 500 && same > total / 2,
+        "{same} of {total} commands"
+    );
+    let status = read_topic(&log, &topics::CAN_STATUS)
+        .expect("status")
+        .last()
+        .map(|s| s.msg)
+        .expect("a status");
+    assert!(
+        status.commands_on_time > 10 * status.commands_late,
+        "{} commands sent in their tick, {} later",
+        status.commands_on_time,
+        status.commands_late
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 

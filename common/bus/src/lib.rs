@@ -749,14 +749,15 @@ impl TopicListener {
     /// Sleeps until a sample was published on the topic since the last wait, or `timeout`
     /// passed; returns whether one was. Announcements already pending return at once.
     pub fn wait(&self, timeout: Duration) -> Result<bool, BusError> {
-        let n = self
-            .inner
-            .timed_wait(|_| {}, timeout)
-            .map_err(|e| BusError::Transfer {
+        match self.inner.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            // A signal (the launcher's SIGTERM, say): the caller's loop sees it in `Bus::wait`.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(BusError::Transfer {
                 topic: self.topic,
                 message: format!("{e:?}"),
-            })?;
-        Ok(n > 0)
+            }),
+        }
     }
 
     /// Forgets the announcements pending now; returns whether there were any.

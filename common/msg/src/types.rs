@@ -317,7 +317,7 @@ message! {
 
 message! {
     /// can-io's bus health, per tick (`can/status`): running totals since start.
-    CanStatus = "capstep_msgs/msg/CanStatus", "capstep/CanStatus/v1" {
+    CanStatus = "capstep_msgs/msg/CanStatus", "capstep/CanStatus/v2" {
         /// Stamp.
         header: Header,
         /// Frames received.
@@ -338,6 +338,11 @@ message! {
         unsendable: u64,
         /// Fault bits last reported by each drive.
         drive_faults: [u8; MAX_JOINTS],
+        /// Servo commands sent in the tick they were computed for, in answer to that tick's
+        /// sensor frames (a process that wakes on its inputs).
+        commands_on_time: u64,
+        /// Servo commands sent a tick or more after the one they were computed for.
+        commands_late: u64,
     }
 }
 

@@ -119,43 +119,69 @@ impl CanIoNode {
         }
     }
 
-    /// Starts cycle `tick`: one command frame per drive from the servo's command (none if there
-    /// is no command: the drives' watchdogs then take them to their safe mode), then the sync
-    /// frame on every channel. Appends (channel, frame) to `out`.
+    /// Starts cycle `tick`: [`Self::send_command`], then [`Self::send_sync`] (what one process does
+    /// in lockstep, where the command of the tick before is ready when the tick starts).
     pub fn start_cycle(
         &mut self,
         tick: u64,
         command: Option<&ServoCommand>,
         out: &mut Vec<(usize, Frame)>,
     ) {
+        self.send_command(command, out);
+        self.send_sync(tick, out);
+    }
+
+    /// One command frame per drive from the servo's command (none if there is no command: the
+    /// drives' watchdogs then take them to their safe mode; the drives latch it until the next
+    /// sync). Appends (channel, frame) to `out`.
+    pub fn send_command(&mut self, command: Option<&ServoCommand>, out: &mut Vec<(usize, Frame)>) {
         let n = self.protocol.joints();
-        if let Some(c) = command {
-            if c.count as usize == n {
-                self.command_counter = (self.command_counter + 1) & 0xf;
-                // Following (1) and holding (2) are both position control; disabled (0) damps.
-                let mode = match c.mode {
-                    1 | 2 => DriveMode::Position,
-                    _ => DriveMode::Damped,
-                };
-                for j in 0..n {
-                    let dc = DriveCommand {
-                        position: c.position[j],
-                        velocity: c.velocity[j],
-                        torque_ff: 0.0,
-                        mode,
-                        counter: self.command_counter,
-                    };
-                    match self.protocol.command(j, &dc) {
-                        Ok(f) => self.send(f, out),
-                        Err(_) => self.status.unsendable += 1,
-                    }
-                }
-            } else {
-                self.status.unsendable += n as u64;
+        let Some(c) = command else { return };
+        if c.count as usize != n {
+            self.status.unsendable += n as u64;
+            return;
+        }
+        self.command_counter = (self.command_counter + 1) & 0xf;
+        // Following (1) and holding (2) are both position control; disabled (0) damps.
+        let mode = match c.mode {
+            1 | 2 => DriveMode::Position,
+            _ => DriveMode::Damped,
+        };
+        for j in 0..n {
+            let dc = DriveCommand {
+                position: c.position[j],
+                velocity: c.velocity[j],
+                torque_ff: 0.0,
+                mode,
+                counter: self.command_counter,
+            };
+            match self.protocol.command(j, &dc) {
+                Ok(f) => self.send(f, out),
+                Err(_) => self.status.unsendable += 1,
             }
         }
+    }
+
+    /// The sync frame of cycle `tick` on every channel: the devices run the tick and answer.
+    pub fn send_sync(&mut self, tick: u64, out: &mut Vec<(usize, Frame)>) {
         let sync = self.protocol.sync(tick);
         self.send(sync, out);
+    }
+
+    /// Whether every expected answer of the cycle arrived (each joint, both IMU and all four F/T
+    /// frames).
+    pub fn cycle_complete(&self) -> bool {
+        let n = self.protocol.joints();
+        self.joints.fresh[..n].iter().all(|&f| f) && self.imu_parts == 3 && self.ft_parts == 0xf
+    }
+
+    /// Counts a servo command sent in the tick it was computed for (`on_time`) or later.
+    pub fn count_command(&mut self, on_time: bool) {
+        if on_time {
+            self.status.commands_on_time += 1;
+        } else {
+            self.status.commands_late += 1;
+        }
     }
 
     /// A frame received on `channel`.
