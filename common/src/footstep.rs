@@ -8,7 +8,7 @@
 //! foot to the new one in double support. The same blend weights form the selection matrix P of
 //! eq. 13 (0/1 in single support, fractional in double support).
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use crate::params::{StepLimitParams, TimingParams};
 use crate::{Axis, Side};
@@ -16,21 +16,7 @@ use crate::{Axis, Side};
 /// Largest number of steps one request may ask for.
 pub const MAX_STEPS: usize = 2000;
 
-/// What the robot is asked to walk.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WalkRequest {
-    /// Number of steps. The last one brings the feet side by side.
-    pub steps: usize,
-    /// Forward distance of each new foothold from the support foot [m] (0: walk in place).
-    pub step_length_m: f64,
-    /// Lateral distance between the feet [m].
-    pub step_width_m: f64,
-    /// The foot that swings first.
-    pub first_swing: Side,
-    /// Standing time before the first weight shift [s].
-    pub start_delay_s: f64,
-}
+pub use capstep_config::WalkRequest;
 
 /// Why a walk request was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

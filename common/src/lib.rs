@@ -13,7 +13,7 @@ pub mod filter;
 pub mod footstep;
 pub mod lipm;
 pub mod mpc;
-pub mod params;
+pub use capstep_config::params;
 pub mod pattern;
 pub mod qp;
 pub mod servo;
@@ -21,72 +21,4 @@ pub mod stabilizer;
 pub mod stats;
 pub mod swing;
 
-use serde::{Deserialize, Serialize};
-
-/// A horizontal axis. The LIPM and the MPC are decoupled per axis (paper section 2.2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Axis {
-    /// Sagittal, forward.
-    X,
-    /// Lateral, to the left.
-    Y,
-}
-
-impl Axis {
-    /// Both axes, x first.
-    pub const BOTH: [Axis; 2] = [Axis::X, Axis::Y];
-
-    /// 0 for x, 1 for y.
-    pub fn index(self) -> usize {
-        match self {
-            Axis::X => 0,
-            Axis::Y => 1,
-        }
-    }
-
-    /// Lowercase name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Axis::X => "x",
-            Axis::Y => "y",
-        }
-    }
-}
-
-/// A foot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Side {
-    /// Left foot.
-    Left,
-    /// Right foot.
-    Right,
-}
-
-impl Side {
-    /// The other foot.
-    pub fn other(self) -> Side {
-        match self {
-            Side::Left => Side::Right,
-            Side::Right => Side::Left,
-        }
-    }
-
-    /// +1 for the left foot, -1 for the right: the sign of the lateral step this foot takes away
-    /// from the other. It is the alpha of eq. 14, written for y pointing left.
-    pub fn lateral_sign(self) -> f64 {
-        match self {
-            Side::Left => 1.0,
-            Side::Right => -1.0,
-        }
-    }
-
-    /// Lowercase name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Side::Left => "left",
-            Side::Right => "right",
-        }
-    }
-}
+pub use capstep_config::{Axis, Side};

@@ -51,11 +51,11 @@ pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
 pub fn run_with_walking_params(
     name: &str,
     args: &[String],
-    run: impl FnOnce(&Bus, &BusConfig, &capstep_common::params::WalkingParams) -> Result<(), String>,
+    run: impl FnOnce(&Bus, &BusConfig, &capstep_config::params::WalkingParams) -> Result<(), String>,
 ) -> std::process::ExitCode {
     use std::process::ExitCode;
     let walking = match args {
-        [] => capstep_common::params::WalkingParams::paper(),
+        [] => capstep_config::params::WalkingParams::paper(),
         [flag, file] if flag == "--params" => match walking_params_file(file) {
             Ok(p) => p,
             Err(e) => {
@@ -87,11 +87,11 @@ pub fn run_with_walking_params(
 /// The walking parameters of a process's `--params FILE.toml`: a walking-parameter file whose
 /// missing keys keep the values of `common/config/walking.toml`. The error names the file and,
 /// for a bad value, the key and its allowed range.
-pub fn walking_params_file(path: &str) -> Result<capstep_common::params::WalkingParams, String> {
+pub fn walking_params_file(path: &str) -> Result<capstep_config::params::WalkingParams, String> {
     std::fs::read_to_string(path)
         .map_err(|e| format!("{path}: {e}"))
         .and_then(|t| {
-            capstep_common::params::WalkingParams::with_overrides_str(&t)
+            capstep_config::params::WalkingParams::with_overrides_str(&t)
                 .map_err(|e| format!("{path}: {e}"))
         })
 }

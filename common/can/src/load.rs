@@ -2,7 +2,7 @@
 //! where, and the load of each channel computed from the DBC's frame sizes and cycle times.
 
 use crate::dbc::{Dbc, Message};
-use capstep_common::params::{ParamError, deserialize_table, parse_toml_table};
+use capstep_config::params::{ParamError, deserialize_table, parse_toml_table};
 
 /// Highest load a channel may carry: above it arbitration delays grow and a retransmission no
 /// longer fits the 1 ms cycle.

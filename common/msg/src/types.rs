@@ -134,13 +134,13 @@ message! {
 }
 
 /// Walk `w` as request (or announcement) number `id`.
-pub fn walk_message(id: u64, w: &capstep_common::footstep::WalkRequest) -> WalkCommand {
+pub fn walk_message(id: u64, w: &capstep_config::WalkRequest) -> WalkCommand {
     WalkCommand {
         id,
         steps: w.steps as u32,
         first_swing: match w.first_swing {
-            capstep_common::Side::Left => 0,
-            capstep_common::Side::Right => 1,
+            capstep_config::Side::Left => 0,
+            capstep_config::Side::Right => 1,
         },
         step_length: w.step_length_m,
         step_width: w.step_width_m,
@@ -150,15 +150,15 @@ pub fn walk_message(id: u64, w: &capstep_common::footstep::WalkRequest) -> WalkC
 }
 
 /// The walk a message announces.
-pub fn walk_request(m: &WalkCommand) -> capstep_common::footstep::WalkRequest {
-    capstep_common::footstep::WalkRequest {
+pub fn walk_request(m: &WalkCommand) -> capstep_config::WalkRequest {
+    capstep_config::WalkRequest {
         steps: m.steps as usize,
         step_length_m: m.step_length,
         step_width_m: m.step_width,
         first_swing: if m.first_swing == 0 {
-            capstep_common::Side::Left
+            capstep_config::Side::Left
         } else {
-            capstep_common::Side::Right
+            capstep_config::Side::Right
         },
         start_delay_s: m.start_delay,
     }

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 /// The default configuration file, embedded. Its values are Table 1 of the paper where it has them.
-pub const DEFAULT_WALKING_TOML: &str = include_str!("../config/walking.toml");
+pub const DEFAULT_WALKING_TOML: &str = include_str!("../walking.toml");
 
 /// Why a configuration was refused. Every variant names the offending key as a dotted path.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
