@@ -13,7 +13,7 @@ use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_msg::topics::{self, Topic, TopicMessage};
 use capstep_node::lockstep::Lockstep;
 use capstep_pattern_gen::PatternGenNode;
-use capstep_record::read_topic;
+use capstep_record::read_messages;
 use capstep_robot::RobotModel;
 use capstep_servo::ServoNode;
 use capstep_wbik::WbikNode;
@@ -21,11 +21,7 @@ use capstep_wbik::WbikNode;
 const ROUNDS: usize = 5;
 
 fn msgs<T: TopicMessage>(log: &[u8], t: &Topic<T>) -> Vec<T> {
-    read_topic(log, t)
-        .expect("topic")
-        .into_iter()
-        .map(|l| l.msg)
-        .collect()
+    read_messages(log, t).expect("topic")
 }
 
 fn main() {

@@ -194,12 +194,16 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
     let truth = capstep_record::read_topic(log, &SIM_TRUTH).map_err(read_err)?;
     let plans = capstep_record::read_topic(log, &PLAN_PATTERN).map_err(read_err)?;
     let estimates = capstep_record::read_topic(log, &STATE_ESTIMATE).map_err(read_err)?;
-    let omega = (9.81_f64 / 0.77).sqrt();
+    // The run's own parameters, recorded in the log: the soles' extent and the LIPM's omega.
+    let params = crate::replay::walking_params(log).map_err(|e| ReportError::Plot {
+        path: dir.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let omega = (params.model.gravity_mps2 / params.model.com_height_m).sqrt();
     let t_of = |tick: u64| tick as f64 * 1e-3;
     let t_first = truth.first().map_or(0, |m| m.msg.header.tick);
     let t = |tick: u64| t_of(tick.saturating_sub(t_first));
-    // The sole's half extent along each axis (the URDF's 0.22 x 0.14 m sole).
-    let half = [0.11, 0.07];
+    let half = capstep_common::Axis::BOTH.map(|a| params.foot.half_extent(a));
     let mut out = Vec::new();
     for (a, axis) in ["x", "y"].into_iter().enumerate() {
         let every = |k: usize| k.is_multiple_of(5);

@@ -679,6 +679,25 @@ pub fn chain_latency_us(log: &[u8]) -> Result<Vec<f64>, ReplayError> {
     Ok(out)
 }
 
+/// For each joint-targets sample of a log (by sequence number), the F/T sample its stabilizer
+/// took: (stamp [ns], tick, sequence number).
+fn ft_of_targets(
+    log: &[u8],
+) -> Result<std::collections::HashMap<u64, (u64, u64, u64)>, RecordError> {
+    use std::collections::HashMap;
+    let ft: HashMap<u64, (u64, u64)> = read_topic(log, &topics::SENSORS_FT)?
+        .iter()
+        .map(|m| (m.msg.header.seq, (m.msg.header.stamp_ns, m.msg.header.tick)))
+        .collect();
+    Ok(read_topic(log, &topics::IK_JOINTS)?
+        .iter()
+        .filter_map(|m| {
+            let &(stamp, tick) = ft.get(&m.msg.ft_seq)?;
+            Some((m.msg.header.seq, (stamp, tick, m.msg.ft_seq)))
+        })
+        .collect())
+}
+
 /// The stabilizer's chain in a log, from each ankle F/T sample to the first servo command that
 /// follows targets computed from it [us] (command stamp minus sample stamp; traced through
 /// `ik/joints.ft_seq` and `servo/command.targets_seq`): can-io -> wbik -> servo.
@@ -686,28 +705,16 @@ pub fn chain_latency_us(log: &[u8]) -> Result<Vec<f64>, ReplayError> {
 /// # Errors
 /// The log cannot be read.
 pub fn ft_to_command_us(log: &[u8]) -> Result<Vec<f64>, RecordError> {
-    use std::collections::HashMap;
-    let ft: HashMap<u64, u64> = read_topic(log, &topics::SENSORS_FT)?
-        .iter()
-        .map(|m| (m.msg.header.seq, m.msg.header.stamp_ns))
-        .collect();
-    let targets: HashMap<u64, u64> = read_topic(log, &topics::IK_JOINTS)?
-        .iter()
-        .map(|m| (m.msg.header.seq, m.msg.ft_seq))
-        .collect();
+    let ft = ft_of_targets(log)?;
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for c in read_topic(log, &topics::SERVO_COMMAND)? {
         if c.msg.mode != 1 {
             continue;
         }
-        let Some(&f) = targets.get(&c.msg.targets_seq) else {
-            continue;
-        };
-        if !seen.insert(f) {
-            continue;
-        }
-        if let Some(&stamp) = ft.get(&f) {
+        if let Some(&(stamp, _, seq)) = ft.get(&c.msg.targets_seq)
+            && seen.insert(seq)
+        {
             out.push(c.msg.header.stamp_ns.saturating_sub(stamp) as f64 * 1e-3);
         }
     }
@@ -721,23 +728,15 @@ pub fn ft_to_command_us(log: &[u8]) -> Result<Vec<f64>, RecordError> {
 /// # Errors
 /// The log cannot be read.
 pub fn commands_answering_their_tick(log: &[u8]) -> Result<(usize, usize), RecordError> {
-    use std::collections::HashMap;
-    let ft: HashMap<u64, u64> = read_topic(log, &topics::SENSORS_FT)?
-        .iter()
-        .map(|m| (m.msg.header.seq, m.msg.header.tick))
-        .collect();
-    let targets: HashMap<u64, u64> = read_topic(log, &topics::IK_JOINTS)?
-        .iter()
-        .map(|m| (m.msg.header.seq, m.msg.ft_seq))
-        .collect();
+    let ft = ft_of_targets(log)?;
     let (mut same, mut total) = (0, 0);
     for c in read_topic(log, &topics::SERVO_COMMAND)? {
         if c.msg.mode != 1 {
             continue;
         }
         total += 1;
-        let tick = targets.get(&c.msg.targets_seq).and_then(|f| ft.get(f));
-        same += usize::from(tick == Some(&c.msg.header.tick));
+        let tick = ft.get(&c.msg.targets_seq).map(|&(_, tick, _)| tick);
+        same += usize::from(tick == Some(c.msg.header.tick));
     }
     Ok((same, total))
 }

@@ -9,29 +9,18 @@ use std::process::{Command, Stdio};
 
 use capstep_can::Frame;
 use capstep_can::dbc::Dbc;
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_msg::topics::CAN_FRAMES;
 use capstep_record::read_topic;
 
 #[test]
 fn cantools_decodes_recorded_frames_to_the_same_values() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let text =
-        std::fs::read_to_string(root.join("../launch/scenarios/step-in-place-open-loop.toml"))
-            .expect("scenario")
-            .replace("duration_s = 12.0", "duration_s = 0.3");
-    let scenario = SimScenario::parse(&text, "step").expect("scenario");
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cantools-run");
-    let run = run_sim(
-        &scenario,
-        &SimOptions {
-            lockstep: true,
-            out,
-            dump_qp: None,
-        },
-    )
-    .expect("run");
-    let log = std::fs::read(&run.mcap).expect("log");
+    let (_, log) = support::lockstep_log(
+        "step-in-place-open-loop.toml",
+        "duration_s = 12.0",
+        "duration_s = 0.3",
+        "cantools-run",
+    );
     let mut frames = Vec::new();
     for f in read_topic(&log, &CAN_FRAMES).expect("frames") {
         let m = f.msg;

@@ -4,20 +4,19 @@
 //! driver, start-up included. Inputs are the topics of a lockstep run of the robot walking in
 //! place; both transports re-stamp them the same way.
 
-use std::path::Path;
-
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, BusTransport};
 use capstep_estimator::{EstimatorNode, EstimatorParams};
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_msg::CdrWriter;
 use capstep_msg::topics::{self, Topic, TopicMessage};
 use capstep_node::lockstep::Topics;
 use capstep_node::{Node, Runner, TickClock, Transport, describe};
 use capstep_pattern_gen::PatternGenNode;
-use capstep_record::read_topic;
+use capstep_record::read_messages;
 use capstep_robot::RobotModel;
 use capstep_servo::ServoNode;
 use capstep_wbik::WbikNode;
+
+mod support;
 
 /// Recorded samples of one topic, published when their tick comes.
 struct Feed<T: TopicMessage> {
@@ -92,37 +91,20 @@ struct Recorded {
 }
 
 fn recorded() -> Recorded {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
-    let text = std::fs::read_to_string(&path)
-        .expect("scenario")
-        .replace("duration_s = 8.0", "duration_s = 3.0");
-    let scenario = SimScenario::parse(&text, "walk-in-place.toml").expect("scenario");
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("conformance");
-    let run = run_sim(
-        &scenario,
-        &SimOptions {
-            lockstep: true,
-            out,
-            dump_qp: None,
-        },
-    )
-    .expect("run");
-    let log = std::fs::read(&run.mcap).expect("log");
-    fn msgs<T: TopicMessage>(log: &[u8], t: &Topic<T>) -> Vec<T> {
-        read_topic(log, t)
-            .expect("topic")
-            .into_iter()
-            .map(|l| l.msg)
-            .collect()
-    }
+    let (run, log) = support::lockstep_log(
+        "walk-in-place.toml",
+        "duration_s = 8.0",
+        "duration_s = 3.0",
+        "conformance",
+    );
     Recorded {
-        joints: msgs(&log, &topics::SENSORS_JOINTS),
-        imu: msgs(&log, &topics::SENSORS_IMU),
-        ft: msgs(&log, &topics::SENSORS_FT),
-        estimate: msgs(&log, &topics::STATE_ESTIMATE),
-        plan: msgs(&log, &topics::PLAN_PATTERN),
-        walk: msgs(&log, &topics::PLAN_WALK),
-        targets: msgs(&log, &topics::IK_JOINTS),
+        joints: read_messages(&log, &topics::SENSORS_JOINTS).expect("topic"),
+        imu: read_messages(&log, &topics::SENSORS_IMU).expect("topic"),
+        ft: read_messages(&log, &topics::SENSORS_FT).expect("topic"),
+        estimate: read_messages(&log, &topics::STATE_ESTIMATE).expect("topic"),
+        plan: read_messages(&log, &topics::PLAN_PATTERN).expect("topic"),
+        walk: read_messages(&log, &topics::PLAN_WALK).expect("topic"),
+        targets: read_messages(&log, &topics::IK_JOINTS).expect("topic"),
         ticks: run.summary.ticks,
     }
 }

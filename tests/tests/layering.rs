@@ -8,10 +8,7 @@ fn the_lower_crates_do_not_import_the_algorithm_crate() {
     for krate in ["msg", "bus", "can", "node", "record", "robot", "config"] {
         let manifest = root.join("common").join(krate).join("Cargo.toml");
         let text = std::fs::read_to_string(&manifest).expect("manifest");
-        let deps: Vec<&str> = text
-            .lines()
-            .filter(|l| l.starts_with("capstep-"))
-            .collect();
+        let deps: Vec<&str> = text.lines().filter(|l| l.starts_with("capstep-")).collect();
         assert!(
             !deps.iter().any(|l| l.starts_with("capstep-common")),
             "common/{krate} depends on the algorithm crate: {deps:?}"

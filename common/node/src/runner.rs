@@ -69,18 +69,27 @@ impl<X: Transport> PortVisitor for Connect<'_, X> {
     }
 }
 
-struct Fill<'a, X: Transport> {
+/// Moves the samples of one port set: inputs take what arrived (through their gates), outputs
+/// publish what the node pushed. `ports` are the transport's numbers of the set's ports, in
+/// visiting order.
+struct Carry<'a, X: Transport> {
     transport: &'a mut X,
-    subs: &'a [usize],
+    ports: &'a [usize],
     next: usize,
     tick: u64,
     err: Option<X::Error>,
 }
 
-impl<X: Transport> PortVisitor for Fill<'_, X> {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        let sub = self.subs[self.next];
+impl<X: Transport> Carry<'_, X> {
+    fn port(&mut self) -> usize {
         self.next += 1;
+        self.ports[self.next - 1]
+    }
+}
+
+impl<X: Transport> PortVisitor for Carry<'_, X> {
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        let sub = self.port();
         loop {
             match self.transport.receive::<T>(sub) {
                 Ok(Some(m)) => port.offer(m, self.tick),
@@ -92,20 +101,8 @@ impl<X: Transport> PortVisitor for Fill<'_, X> {
             }
         }
     }
-}
-
-struct Publish<'a, X: Transport> {
-    transport: &'a mut X,
-    pubs: &'a [usize],
-    next: usize,
-    tick: u64,
-    err: Option<X::Error>,
-}
-
-impl<X: Transport> PortVisitor for Publish<'_, X> {
     fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
-        let p = self.pubs[self.next];
-        self.next += 1;
+        let p = self.port();
         for (tick, m) in port.drain(self.tick) {
             if let Err(e) = self.transport.publish(p, tick, m) {
                 self.err = self.err.take().or(Some(e));
@@ -207,15 +204,15 @@ impl<N: Node> Runner<N> {
     /// # Errors
     /// The transport's.
     pub fn pull<X: Transport>(&mut self, transport: &mut X, tick: u64) -> Result<(), X::Error> {
-        let mut fill = Fill {
+        let mut carry = Carry {
             transport,
-            subs: &self.subs,
+            ports: &self.subs,
             next: 0,
             tick,
             err: None,
         };
-        self.inputs.visit(&mut fill);
-        fill.err.map_or(Ok(()), Err)
+        self.inputs.visit(&mut carry);
+        carry.err.map_or(Ok(()), Err)
     }
 
     /// Whether a trigger input holds a sample published at or after `stamp_ns` (on the
@@ -264,15 +261,15 @@ impl<N: Node> Runner<N> {
             self.errors.report(self.node.name(), tick, &e);
         }
         self.inputs.visit(&mut Clear);
-        let mut publish = Publish {
+        let mut carry = Carry {
             transport,
-            pubs: &self.pubs,
+            ports: &self.pubs,
             next: 0,
             tick,
             err: None,
         };
-        self.outputs.visit(&mut publish);
-        publish.err.map_or(Ok(()), Err)
+        self.outputs.visit(&mut carry);
+        carry.err.map_or(Ok(()), Err)
     }
 
     /// Deactivates the node if it was activated.

@@ -143,6 +143,17 @@ pub struct Logged<T> {
 }
 
 /// Every message of `topic` in the MCAP bytes `log`, in log order.
+///
+/// # Errors
+/// [`RecordError`]: the log cannot be read, lacks the topic's channel, or its schema differs.
+pub fn read_messages<T: TopicMessage>(log: &[u8], topic: &Topic<T>) -> Result<Vec<T>, RecordError> {
+    Ok(read_topic(log, topic)?.into_iter().map(|l| l.msg).collect())
+}
+
+/// Every sample of `topic` in the log, in log order, with its log time.
+///
+/// # Errors
+/// As [`read_messages`].
 pub fn read_topic<T: TopicMessage>(
     log: &[u8],
     topic: &Topic<T>,

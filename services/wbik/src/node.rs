@@ -407,6 +407,23 @@ impl Node for WbikNode {
 mod tests {
     use super::*;
 
+    /// A plan of 15 intervals of 0.1 s from t = 1 s, with no jerk, valid from `valid_from`, the
+    /// soles at `feet`, for a CoM `h` high under gravity `g`, numbered 1.
+    fn plan(valid_from: u64, feet: [[f64; 3]; 2], h: f64, g: f64) -> PatternPlan {
+        let mut p = PatternPlan {
+            n: 15,
+            first: 0.1,
+            ts: 0.1,
+            t0: 1.0,
+            h_over_g: h / g,
+            valid_from_tick: valid_from,
+            feet,
+            ..PatternPlan::default()
+        };
+        p.header.seq = 1;
+        p
+    }
+
     #[test]
     fn com_and_feet_land_where_asked_within_the_tolerances() {
         let model = RobotModel::builtin().expect("model");
@@ -469,16 +486,7 @@ mod tests {
         let model = RobotModel::builtin().expect("model");
         let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
         let mut node = WbikNode::new(&model, &pelvis, &q, &WalkingParams::paper()).expect("node");
-        let mut plan = PatternPlan {
-            n: 15,
-            first: 0.1,
-            ts: 0.1,
-            t0: 1.0,
-            h_over_g: 0.77 / 9.81,
-            valid_from_tick: 1005,
-            feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
-            ..PatternPlan::default()
-        };
+        let mut plan = plan(1005, [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]], 0.77, 9.81);
         plan.header.tick = 1000;
         plan.header.seq = 3;
         plan.state0 = [[0.01, 0.1, 0.0], [0.0, 0.0, 0.0]];
@@ -499,18 +507,12 @@ mod tests {
         let mut params = WalkingParams::paper();
         params.model.gravity_mps2 = 9.7;
         let mut node = WbikNode::new(&model, &pelvis, &q, &params).expect("node");
-        let mut plan = PatternPlan {
-            n: 15,
-            first: 0.1,
-            ts: 0.1,
-            t0: 1.0,
-            h_over_g: 0.75 / 9.7,
-            valid_from_tick: 1000,
-            feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
-            ..PatternPlan::default()
-        };
-        plan.header.seq = 1;
-        node.on_plan(&plan);
+        node.on_plan(&plan(
+            1000,
+            [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
+            0.75,
+            9.7,
+        ));
         node.targets(1000).expect("step");
         assert!(
             (node.com_height - 0.75).abs() < 1e-12,
@@ -526,17 +528,7 @@ mod tests {
         let model = RobotModel::builtin().expect("model");
         let mut low = WalkingParams::paper();
         low.model.com_height_m = 0.70;
-        let mut plan = PatternPlan {
-            n: 15,
-            first: 0.1,
-            ts: 0.1,
-            t0: 1.0,
-            h_over_g: 0.77 / 9.81,
-            valid_from_tick: 1000,
-            feet: [[0.02, 0.1, 0.0], [0.02, -0.1, 0.0]],
-            ..PatternPlan::default()
-        };
-        plan.header.seq = 1;
+        let mut plan = plan(1000, [[0.02, 0.1, 0.0], [0.02, -0.1, 0.0]], 0.77, 9.81);
         plan.state0 = [[0.02, 0.05, 0.0], [0.0, 0.0, 0.0]];
         let targets = |params: &WalkingParams| {
             let mut node = WbikNode::from_params(&model, params).expect("node");

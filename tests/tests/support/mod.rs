@@ -86,3 +86,31 @@ pub fn python_packages(dir: &str, import_line: &str, packages: &[&str]) -> Strin
     }
     deps
 }
+
+/// Runs the shipped scenario `file` (`launch/scenarios/`) in lockstep with `from` replaced by `to`
+/// in its text (a shorter duration, say), into the build directory's `out`; the run and its log.
+#[allow(dead_code)]
+pub fn lockstep_log(
+    file: &str,
+    from: &str,
+    to: &str,
+    out: &str,
+) -> (capstep_launch::simrun::SimRun, Vec<u8>) {
+    use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("../launch/scenarios").join(file))
+        .expect("scenario")
+        .replace(from, to);
+    let scenario = SimScenario::parse(&text, file).expect("scenario");
+    let run = run_sim(
+        &scenario,
+        &SimOptions {
+            lockstep: true,
+            out: std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(out),
+            dump_qp: None,
+        },
+    )
+    .expect("run");
+    let log = std::fs::read(&run.mcap).expect("log");
+    (run, log)
+}
