@@ -31,19 +31,14 @@ impl Plant {
     ///
     /// # Errors
     /// The file cannot be read or is invalid (the message names the file and the key).
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let table: toml::Table = text
-            .parse()
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn load(path: &Path) -> Result<Self, capstep_sim::scenario::ScenarioError> {
+        let (text, file) = capstep_sim::scenario::read_scenario_text(path)?;
+        let table: toml::Table = capstep_common::params::parse_toml_table(&text)
+            .map_err(|e| capstep_sim::scenario::ScenarioError::param(&file, "", e))?;
         if table.contains_key("plant") {
-            Scenario::load(path)
-                .map(|s| Self::Lipm(Box::new(s)))
-                .map_err(|e| e.to_string())
+            Scenario::parse(&text, &file).map(|s| Self::Lipm(Box::new(s)))
         } else {
-            SimScenario::load(path)
-                .map(|s| Self::Robot(Box::new(s)))
-                .map_err(|e| e.to_string())
+            SimScenario::parse(&text, &file).map(|s| Self::Robot(Box::new(s)))
         }
     }
 

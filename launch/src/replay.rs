@@ -26,6 +26,9 @@ pub enum ReplayError {
     /// The node could not be built as the run built it.
     #[error("{0}")]
     Node(String),
+    /// pattern-gen refused the log's walk or parameters.
+    #[error("pattern-gen: {0}")]
+    Pattern(#[from] capstep_common::pattern::PatternError),
     /// The log lacks what the node needs.
     #[error("{0}")]
     Missing(String),
@@ -230,7 +233,7 @@ pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     };
     let new_node = |walk_tick: u64| {
         let walk = if walk_tick == 0 { &initial } else { &standing };
-        PatternGenNode::with_params(&params, walk).map_err(ReplayError::Missing)
+        PatternGenNode::with_params(&params, walk).map_err(ReplayError::Pattern)
     };
     let mut cmp = Compare::new("pattern-gen");
     let mut node = new_node(plans.first().map_or(0, |p| p.msg.walk_tick))?;

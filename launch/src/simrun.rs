@@ -75,6 +75,9 @@ pub enum SimRunError {
     /// The whole-body IK.
     #[error("wbik: {0}")]
     Wbik(#[from] capstep_wbik::WbikError),
+    /// pattern-gen refused the scenario's walk or parameters.
+    #[error("pattern-gen: {0}")]
+    Pattern(#[from] capstep_common::pattern::PatternError),
     /// The lockstep driver could not connect a node.
     #[error("lockstep: {0}")]
     Lockstep(#[from] capstep_node::lockstep::LockstepError),
@@ -467,14 +470,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             ls.publisher(&SERVO_COMMAND)?,
         ),
         Driver::Walk(walk) => Drive::Controller(Controller {
-            pattern: ls.add(
-                PatternGenNode::with_params(&scenario.walking, &walk).map_err(|message| {
-                    SimRunError::Output {
-                        path: "walk".into(),
-                        message,
-                    }
-                })?,
-            )?,
+            pattern: ls.add(PatternGenNode::with_params(&scenario.walking, &walk)?)?,
             wbik: ls.add(WbikNode::from_params(&model, &scenario.walking)?)?,
             servo: ls.add(ServoNode::new(servo_limits(
                 &model,

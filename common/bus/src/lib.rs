@@ -48,10 +48,10 @@ pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
 /// (the defaults without the option), opens the bus named by the environment as `name` and runs
 /// `run` on it. Failures are one line on stderr: exit 2 for a bad command line, parameter file or
 /// environment, 1 when the run fails.
-pub fn run_with_walking_params(
+pub fn run_with_walking_params<E: std::fmt::Display>(
     name: &str,
     args: &[String],
-    run: impl FnOnce(&Bus, &BusConfig, &capstep_config::params::WalkingParams) -> Result<(), String>,
+    run: impl FnOnce(&Bus, &BusConfig, &capstep_config::params::WalkingParams) -> Result<(), E>,
 ) -> std::process::ExitCode {
     use std::process::ExitCode;
     let walking = match args {
@@ -72,10 +72,14 @@ pub fn run_with_walking_params(
         tracing::error!("{name}: no bus in the environment: start it with capstep launch");
         return ExitCode::from(2);
     };
-    match Bus::open(&cfg, name)
-        .map_err(|e| e.to_string())
-        .and_then(|bus| run(&bus, &cfg, &walking))
-    {
+    let bus = match Bus::open(&cfg, name) {
+        Ok(b) => b,
+        Err(e) => {
+            tracing::error!("{name}: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match run(&bus, &cfg, &walking) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{name}: {e}");
@@ -84,16 +88,53 @@ pub fn run_with_walking_params(
     }
 }
 
+/// Why a walking-parameter file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamFileError {
+    /// It cannot be read.
+    #[error("{path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// What the system said.
+        source: std::io::Error,
+    },
+    /// A key is unknown or a value out of its range (the message names the key and the range).
+    #[error("{path}: {source}")]
+    Param {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        source: capstep_config::params::ParamError,
+    },
+}
+
+/// Why SCHED_FIFO was not applied.
+#[derive(Debug, thiserror::Error)]
+#[error("SCHED_FIFO {priority}: {message}")]
+pub struct RealtimeError {
+    /// The priority asked for.
+    pub priority: u8,
+    /// What the system said.
+    pub message: String,
+}
+
 /// The walking parameters of a process's `--params FILE.toml`: a walking-parameter file whose
 /// missing keys keep the values of `common/config/walking.toml`. The error names the file and,
 /// for a bad value, the key and its allowed range.
-pub fn walking_params_file(path: &str) -> Result<capstep_config::params::WalkingParams, String> {
-    std::fs::read_to_string(path)
-        .map_err(|e| format!("{path}: {e}"))
-        .and_then(|t| {
-            capstep_config::params::WalkingParams::with_overrides_str(&t)
-                .map_err(|e| format!("{path}: {e}"))
-        })
+pub fn walking_params_file(
+    path: &str,
+) -> Result<capstep_config::params::WalkingParams, ParamFileError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ParamFileError::Read {
+        path: path.to_string(),
+        source,
+    })?;
+    capstep_config::params::WalkingParams::with_overrides_str(&text).map_err(|source| {
+        ParamFileError::Param {
+            path: path.to_string(),
+            source,
+        }
+    })
 }
 
 /// Tells the launcher that this process is set up (its ports exist), if it asked. Best effort: a
@@ -136,23 +177,28 @@ pub fn realtime_setup(priority: u8) -> RealtimeReport {
     }
     match set_thread_fifo(priority) {
         Ok(()) => report.fifo_priority = Some(priority),
-        Err(e) => tracing::warn!("capstep: SCHED_FIFO {priority} not granted: {e}"),
+        Err(e) => tracing::warn!("capstep: not granted: {e}"),
     }
     report
 }
 
 /// Switches the calling thread to SCHED_FIFO at `priority` (1..=99).
-pub fn set_thread_fifo(priority: u8) -> Result<(), String> {
+///
+/// # Errors
+/// [`RealtimeError`]: the system does not permit it.
+pub fn set_thread_fifo(priority: u8) -> Result<(), RealtimeError> {
     use thread_priority::{
         RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
     };
-    let value = ThreadPriorityValue::try_from(priority.clamp(1, 99)).map_err(|e| e.to_string())?;
+    let err = |message: String| RealtimeError { priority, message };
+    let value =
+        ThreadPriorityValue::try_from(priority.clamp(1, 99)).map_err(|e| err(e.to_string()))?;
     thread_priority::set_thread_priority_and_policy(
         thread_priority::thread_native_id(),
         ThreadPriority::Crossplatform(value),
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
     )
-    .map_err(|e| format!("{e:?}"))
+    .map_err(|e| err(format!("{e:?}")))
 }
 
 /// [`realtime_setup`] with the priority the launcher passed, if any.

@@ -7,18 +7,29 @@ use capstep_common::params::WalkingParams;
 
 use crate::node::{EstimatorNode, EstimatorParams};
 
+/// Why the estimator process stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The robot model.
+    #[error(transparent)]
+    Model(#[from] capstep_robot::ModelError),
+    /// The velocity filter does not fit the sample rate.
+    #[error(transparent)]
+    Filter(#[from] capstep_common::filter::FilterError),
+    /// The bus.
+    #[error(transparent)]
+    Bus(#[from] capstep_bus::BusError),
+}
+
 /// Runs the estimator until asked to stop.
 ///
 /// # Errors
-/// One line saying what failed (the bus, the model or the filter).
-pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
-    let e = |e: &dyn std::fmt::Display| e.to_string();
-    let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let node =
-        EstimatorNode::new(&model, EstimatorParams::for_walking(walking)).map_err(|x| e(&x))?;
-    capstep_bus::run_node(bus, config, node, DriverOptions::default())
-        .map(|_| ())
-        .map_err(|x| e(&x))
+/// [`RunError`]: the model, the filter or the bus.
+pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), RunError> {
+    let model = capstep_robot::RobotModel::builtin()?;
+    let node = EstimatorNode::new(&model, EstimatorParams::for_walking(walking))?;
+    capstep_bus::run_node(bus, config, node, DriverOptions::default())?;
+    Ok(())
 }
 
 /// `capstep node estimator [--params FILE.toml]`, on the bus named by the environment; the CoM

@@ -10,7 +10,7 @@ use capstep_bus::{Bus, BusConfig, DriverOptions, TICK_NS};
 use capstep_common::footstep::{FootstepPlan, WalkRequest};
 use capstep_common::params::{QpSolverKind, WalkingParams};
 use capstep_common::pattern::{
-    ComEstimate, PatternGenerator, PlanSource, SupportFrame, TickOutput,
+    ComEstimate, PatternError, PatternGenerator, PlanSource, SupportFrame, TickOutput,
 };
 use capstep_common::qp::{QpStatus, SolveBudget};
 use capstep_common::swing::FootState;
@@ -159,14 +159,20 @@ pub enum WalkRequestError {
 
 impl PatternGenNode {
     /// A node for `walk` with the default parameters.
-    pub fn new(walk: &WalkRequest) -> Result<Self, String> {
+    ///
+    /// # Errors
+    /// [`PatternError`]: the walk is refused.
+    pub fn new(walk: &WalkRequest) -> Result<Self, PatternError> {
         Self::with_params(&WalkingParams::paper(), walk)
     }
 
     /// A node for `walk` with `params`.
-    pub fn with_params(params: &WalkingParams, walk: &WalkRequest) -> Result<Self, String> {
+    ///
+    /// # Errors
+    /// [`PatternError`]: the walk or the parameters are refused.
+    pub fn with_params(params: &WalkingParams, walk: &WalkRequest) -> Result<Self, PatternError> {
         Ok(Self {
-            pg: PatternGenerator::new(params, walk).map_err(|e| e.to_string())?,
+            pg: PatternGenerator::new(params, walk)?,
             params: *params,
             walk: *walk,
             walk_id: 0,
@@ -301,28 +307,33 @@ impl PatternGenNode {
 
     /// The plan of tick `tick` (header left for the publisher), or why there is none; the solves
     /// bounded by their iterations only.
-    pub fn plan(&mut self, tick: u64) -> Result<PatternPlan, String> {
+    ///
+    /// # Errors
+    /// [`PatternError`]: the tick is before the last one, or the walk waiting cannot start.
+    pub fn plan(&mut self, tick: u64) -> Result<PatternPlan, PatternError> {
         self.step_with_budget(tick, &mut capstep_common::qp::Unlimited)
     }
 
     /// [`PatternGenNode::plan`] with a budget for each solve ([`ClockBudget`] under a driver,
     /// [`LoggedBudget`] in a replay).
+    ///
+    /// # Errors
+    /// As [`PatternGenNode::plan`].
     pub fn step_with_budget(
         &mut self,
         tick: u64,
         budget: &mut dyn SolveBudget,
-    ) -> Result<PatternPlan, String> {
-        self.start_next(tick).map_err(|e| e.to_string())?;
+    ) -> Result<PatternPlan, PatternError> {
+        self.start_next(tick)?;
         let start_tick = *self.start_tick.get_or_insert(tick);
         let t = self.time(tick);
         if let Some((feet, contact)) = &self.planned {
             self.support
                 .update(&self.measured_feet, self.measured_contact, feet, *contact);
         }
-        let out = self
-            .pg
-            .tick_with_budget(t, &self.support.to_plan(&self.com), [0.0; 2], budget)
-            .map_err(|e| e.to_string())?;
+        let out =
+            self.pg
+                .tick_with_budget(t, &self.support.to_plan(&self.com), [0.0; 2], budget)?;
         self.planned = Some((out.feet, out.contact));
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
         let mut m = plan_message(&out, offset, tick);
@@ -492,20 +503,30 @@ impl Node for PatternGenNode {
     }
 }
 
+/// Why the pattern-gen process stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The walk or the parameters were refused.
+    #[error(transparent)]
+    Walk(#[from] PatternError),
+    /// The bus.
+    #[error(transparent)]
+    Bus(#[from] capstep_bus::BusError),
+}
+
 /// Runs the generator until the process is asked to stop.
 ///
 /// # Errors
-/// One line saying what failed (the walk, the bus).
-pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), String> {
+/// [`RunError`]: the walk is refused, or the bus failed.
+pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), RunError> {
     let node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
     let options = DriverOptions {
         stall_ms: opts.stall_ms,
         stall_every: opts.stall_every,
         ..DriverOptions::default()
     };
-    capstep_bus::run_node(bus, config, node, options)
-        .map(|_| ())
-        .map_err(|e| e.to_string())
+    capstep_bus::run_node(bus, config, node, options)?;
+    Ok(())
 }
 
 const USAGE: &str = "usage: [--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]";
@@ -569,7 +590,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         return ExitCode::from(2);
     };
     let result = Bus::open(&cfg, "pattern-gen")
-        .map_err(|e| e.to_string())
+        .map_err(RunError::from)
         .and_then(|bus| run(&bus, &cfg, &opts));
     match result {
         Ok(()) => ExitCode::SUCCESS,

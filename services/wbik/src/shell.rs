@@ -7,17 +7,29 @@ use capstep_common::params::WalkingParams;
 
 use crate::node::WbikNode;
 
+/// Why the wbik process stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The robot model.
+    #[error(transparent)]
+    Model(#[from] capstep_robot::ModelError),
+    /// The standing posture or a link of the model.
+    #[error(transparent)]
+    Wbik(#[from] crate::node::WbikError),
+    /// The bus.
+    #[error(transparent)]
+    Bus(#[from] capstep_bus::BusError),
+}
+
 /// Runs wbik until asked to stop.
 ///
 /// # Errors
-/// One line saying what failed (the bus, the model or the standing posture).
-pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), String> {
-    let e = |e: &dyn std::fmt::Display| e.to_string();
-    let model = capstep_robot::RobotModel::builtin().map_err(|x| e(&x))?;
-    let node = WbikNode::from_params(&model, walking).map_err(|x| e(&x))?;
-    capstep_bus::run_node(bus, config, node, DriverOptions::default())
-        .map(|_| ())
-        .map_err(|x| e(&x))
+/// [`RunError`]: the model, the standing posture or the bus.
+pub fn run(bus: &Bus, config: &BusConfig, walking: &WalkingParams) -> Result<(), RunError> {
+    let model = capstep_robot::RobotModel::builtin()?;
+    let node = WbikNode::from_params(&model, walking)?;
+    capstep_bus::run_node(bus, config, node, DriverOptions::default())?;
+    Ok(())
 }
 
 /// `capstep node wbik [--params FILE.toml]`, on the bus named by the environment. `--params` names
