@@ -188,13 +188,14 @@ pub fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
 /// Metadata key of the walking parameters a run used (TOML, [`WalkingParams::to_toml_string`]).
 pub const WALKING_PARAMS_KEY: &str = "walking_params";
 
-/// The walking parameters of a log: its metadata's, or the defaults for a log without them.
+/// The walking parameters of a log: its metadata's (keys a log of an older version lacks keep the
+/// defaults), or the defaults for a log without them.
 ///
 /// # Errors
 /// The log is unreadable, or its parameters do not parse.
 pub fn walking_params(log: &[u8]) -> Result<WalkingParams, ReplayError> {
     match capstep_record::read_metadata(log)?.get(WALKING_PARAMS_KEY) {
-        Some(text) => WalkingParams::from_toml_str(text)
+        Some(text) => WalkingParams::with_overrides_str(text)
             .map_err(|e| ReplayError::Missing(format!("metadata {WALKING_PARAMS_KEY}: {e}"))),
         None => Ok(WalkingParams::paper()),
     }

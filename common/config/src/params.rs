@@ -231,6 +231,20 @@ pub struct StabilizerParams {
     pub recovery_time_swing_s: f64,
 }
 
+/// The state estimator (section 3.6): its filters and the contact detection.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Time constant of the accelerometer's tilt correction of the integrated gyro [s].
+    pub tilt_time_constant_s: f64,
+    /// Vertical force above which a foot is in contact [N] ...
+    pub contact_on_n: f64,
+    /// ... and below which it is not any more [N] (hysteresis).
+    pub contact_off_n: f64,
+    /// Cut-off of the CoM velocity low-pass [Hz].
+    pub velocity_cutoff_hz: f64,
+}
+
 /// Every parameter of the walking controller. Build it with [`WalkingParams::paper`],
 /// [`WalkingParams::from_toml_str`] or [`WalkingParams::with_overrides`]; all of them validate.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -252,6 +266,8 @@ pub struct WalkingParams {
     pub foot: FootParams,
     /// Stabilizer.
     pub stabilizer: StabilizerParams,
+    /// State estimator.
+    pub estimator: EstimatorConfig,
 }
 
 /// Largest horizon accepted, in samples: bounds the QP size and so the solve time.
@@ -526,6 +542,46 @@ impl WalkingParams {
             Closed(100.0),
             "s",
         )?;
+
+        let e = &self.estimator;
+        range(
+            "estimator.tilt_time_constant_s",
+            e.tilt_time_constant_s,
+            Open(0.0),
+            Closed(1000.0),
+            "s",
+        )?;
+        range(
+            "estimator.contact_on_n",
+            e.contact_on_n,
+            Open(0.0),
+            Closed(5000.0),
+            "N",
+        )?;
+        range(
+            "estimator.contact_off_n",
+            e.contact_off_n,
+            Closed(0.0),
+            Closed(5000.0),
+            "N",
+        )?;
+        if e.contact_off_n >= e.contact_on_n {
+            return Err(ParamError::Inconsistent {
+                key: "estimator.contact_off_n",
+                reason: format!(
+                    "{} N must be below estimator.contact_on_n = {} N (the hysteresis)",
+                    e.contact_off_n, e.contact_on_n
+                ),
+            });
+        }
+        // Below the Nyquist frequency of the 1 kHz samples, with room for the filter.
+        range(
+            "estimator.velocity_cutoff_hz",
+            e.velocity_cutoff_hz,
+            Open(0.0),
+            Closed(200.0),
+            "Hz",
+        )?;
         Ok(())
     }
 }
@@ -664,6 +720,25 @@ mod tests {
         assert_eq!(p.mpc.sample_time_s, 0.1);
         assert!((p.mpc.horizon_steps as f64 * p.mpc.sample_time_s - 1.5).abs() < 1e-12);
         assert_eq!(WalkingParams::paper(), p);
+    }
+
+    #[test]
+    fn the_estimator_s_contact_hysteresis_must_open_and_its_filters_fit_the_tick() {
+        let e = WalkingParams::with_overrides_str("[estimator]\ncontact_off_n = 80.0")
+            .expect_err("no hysteresis");
+        assert_eq!(
+            e.to_string(),
+            "estimator.contact_off_n: 80 N must be below estimator.contact_on_n = 80 N (the hysteresis)"
+        );
+        let e = WalkingParams::with_overrides_str("[estimator]\nvelocity_cutoff_hz = 600.0")
+            .expect_err("above Nyquist");
+        assert!(
+            e.to_string().contains("estimator.velocity_cutoff_hz"),
+            "{e}"
+        );
+        let p = WalkingParams::with_overrides_str("[estimator]\ntilt_time_constant_s = 2.0")
+            .expect("valid");
+        assert_eq!(p.estimator.tilt_time_constant_s, 2.0);
     }
 
     #[test]

@@ -43,27 +43,27 @@ pub struct EstimatorParams {
 }
 
 impl EstimatorParams {
-    /// The defaults, with the CoM height of the walking parameters (the capture point's omega
-    /// must be the pattern generator's).
+    /// The estimator's settings from the walking parameters: its `[estimator]` table, and the
+    /// model's gravity and CoM height (the capture point's omega must be the pattern generator's);
+    /// the sample period is the bus tick's.
     pub fn for_walking(walking: &capstep_common::params::WalkingParams) -> Self {
+        let e = &walking.estimator;
         Self {
+            dt: capstep_node::TICK_NS as f64 * 1e-9,
+            tilt_time_constant_s: e.tilt_time_constant_s,
+            contact_on_n: e.contact_on_n,
+            contact_off_n: e.contact_off_n,
+            velocity_cutoff_hz: e.velocity_cutoff_hz,
+            gravity: walking.model.gravity_mps2,
             com_height_m: walking.model.com_height_m,
-            ..Self::default()
         }
     }
 }
 
 impl Default for EstimatorParams {
+    /// [`EstimatorParams::for_walking`] of the default walking parameters.
     fn default() -> Self {
-        Self {
-            dt: 1e-3,
-            tilt_time_constant_s: 5.0,
-            contact_on_n: 80.0,
-            contact_off_n: 40.0,
-            velocity_cutoff_hz: 30.0,
-            gravity: 9.81,
-            com_height_m: 0.77,
-        }
+        Self::for_walking(&capstep_common::params::WalkingParams::paper())
     }
 }
 
@@ -609,5 +609,25 @@ mod tests {
             }
         }
         assert_eq!(first, Some(3));
+    }
+
+    #[test]
+    fn its_settings_are_the_walking_parameters_estimator_table_gravity_and_com_height() {
+        let mut w = capstep_common::params::WalkingParams::paper();
+        w.estimator.velocity_cutoff_hz = 12.0;
+        w.estimator.contact_on_n = 100.0;
+        w.model.gravity_mps2 = 9.7;
+        w.model.com_height_m = 0.8;
+        let p = EstimatorParams::for_walking(&w);
+        assert_eq!(
+            (
+                p.velocity_cutoff_hz,
+                p.contact_on_n,
+                p.gravity,
+                p.com_height_m
+            ),
+            (12.0, 100.0, 9.7, 0.8)
+        );
+        assert_eq!(p.dt, 1e-3);
     }
 }

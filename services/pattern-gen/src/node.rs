@@ -15,9 +15,6 @@ use capstep_msg::{MAX_PLAN_INTERVALS, PatternPlan, StateEstimate, WalkCommand};
 pub use capstep_msg::{walk_message, walk_request};
 use capstep_node::{Clock, Context, Input, Node, Output, StepError};
 
-/// Ticks of logical execution time: a plan from tick k is used from tick k + 5.
-pub const LET_TICKS: u64 = 5;
-
 /// `PatternPlan.source` of a plan's source: 0 solved, 1 last plan, 2 nominal.
 pub fn plan_source_code(source: PlanSource) -> u8 {
     match source {
@@ -53,11 +50,12 @@ pub fn solver_kind(code: u8) -> QpSolverKind {
     }
 }
 
-/// The plan message of a tick; `t_offset` turns the generator's time into bus time [s].
-pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64) -> PatternPlan {
+/// The plan message of a tick; `t_offset` turns the generator's time into bus time [s]; it is
+/// valid `let_ticks` after `tick` (logical execution time).
+pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) -> PatternPlan {
     let p = &out.plan;
     let mut m = PatternPlan {
-        valid_from_tick: tick + LET_TICKS,
+        valid_from_tick: tick + let_ticks,
         t0: p.t0 + t_offset,
         first: p.first,
         ts: p.ts,
@@ -318,7 +316,8 @@ impl PatternGenNode {
                 .tick_with_budget(t, &self.support.to_plan(&self.com), [0.0; 2], budget)?;
         self.planned = Some((out.feet, out.contact));
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
-        let mut m = plan_message(&out, offset, tick);
+        // Logical execution time: one control period (the plan of tick k is used from tick k + 5).
+        let mut m = plan_message(&out, offset, tick, self.period_ticks());
         m.support_offset = self.support.offset();
         m.estimate_seq = self.estimate_seq;
         m.walk_tick = self.walk_tick;
