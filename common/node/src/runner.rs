@@ -111,6 +111,24 @@ impl<X: Transport> PortVisitor for Carry<'_, X> {
     }
 }
 
+/// Carries the samples of the port set `set`, whose ports the transport numbered `ports`.
+fn carry<X: Transport, P: Ports>(
+    transport: &mut X,
+    ports: &[usize],
+    set: &mut P,
+    tick: u64,
+) -> Result<(), X::Error> {
+    let mut c = Carry {
+        transport,
+        ports,
+        next: 0,
+        tick,
+        err: None,
+    };
+    set.visit(&mut c);
+    c.err.map_or(Ok(()), Err)
+}
+
 struct Clear;
 
 impl PortVisitor for Clear {
@@ -204,15 +222,7 @@ impl<N: Node> Runner<N> {
     /// # Errors
     /// The transport's.
     pub fn pull<X: Transport>(&mut self, transport: &mut X, tick: u64) -> Result<(), X::Error> {
-        let mut carry = Carry {
-            transport,
-            ports: &self.subs,
-            next: 0,
-            tick,
-            err: None,
-        };
-        self.inputs.visit(&mut carry);
-        carry.err.map_or(Ok(()), Err)
+        carry(transport, &self.subs, &mut self.inputs, tick)
     }
 
     /// Whether a trigger input holds a sample published at or after `stamp_ns` (on the
@@ -261,15 +271,7 @@ impl<N: Node> Runner<N> {
             self.errors.report(self.node.name(), tick, &e);
         }
         self.inputs.visit(&mut Clear);
-        let mut carry = Carry {
-            transport,
-            ports: &self.pubs,
-            next: 0,
-            tick,
-            err: None,
-        };
-        self.outputs.visit(&mut carry);
-        carry.err.map_or(Ok(()), Err)
+        carry(transport, &self.pubs, &mut self.outputs, tick)
     }
 
     /// Deactivates the node if it was activated.
