@@ -23,9 +23,15 @@ pub enum ReplayError {
     /// The node is not one the registry can replay.
     #[error("unknown node {name} (replayable: {})", crate::registry::replayable().join(", "), name = .0)]
     UnknownNode(String),
-    /// The node could not be built as the run built it.
-    #[error("{0}")]
-    Node(String),
+    /// The robot model.
+    #[error(transparent)]
+    Model(#[from] capstep_robot::ModelError),
+    /// The estimator could not be built as the run built it.
+    #[error("estimator: {0}")]
+    Estimator(#[from] capstep_common::filter::FilterError),
+    /// wbik could not be built as the run built it.
+    #[error("wbik: {0}")]
+    Wbik(#[from] capstep_wbik::WbikError),
     /// pattern-gen refused the log's walk or parameters.
     #[error("pattern-gen: {0}")]
     Pattern(#[from] capstep_common::pattern::PatternError),
@@ -122,8 +128,7 @@ pub fn replay_servo(log: &[u8]) -> Result<ReplayReport, ReplayError> {
         other => other?,
     };
     let mut cmp = Compare::new("servo");
-    let model =
-        capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
+    let model = capstep_robot::RobotModel::builtin()?;
     let limits = capstep_servo::joint_limits(&model);
     let mut node = ServoNode::new(limits.clone());
     let (mut pi, mut ti) = (None, None);
@@ -331,10 +336,8 @@ fn feed_latest<T: TopicMessage>(
 pub fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     use capstep_estimator::{EstimatorNode, EstimatorParams};
     let params = EstimatorParams::for_walking(&walking_params(log)?);
-    let model =
-        capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
-    let new_node =
-        || EstimatorNode::new(&model, params).map_err(|e| ReplayError::Node(e.to_string()));
+    let model = capstep_robot::RobotModel::builtin()?;
+    let new_node = || EstimatorNode::new(&model, params).map_err(ReplayError::from);
     let joints = read_topic(log, &topics::SENSORS_JOINTS)?;
     let imu = read_topic(log, &topics::SENSORS_IMU)?;
     let ft = read_topic(log, &topics::SENSORS_FT)?;
@@ -368,10 +371,8 @@ pub fn replay_estimator(log: &[u8]) -> Result<ReplayReport, ReplayError> {
 pub fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     use capstep_wbik::WbikNode;
     let params = walking_params(log)?;
-    let model =
-        capstep_robot::RobotModel::builtin().map_err(|e| ReplayError::Node(e.to_string()))?;
-    let new_node =
-        || WbikNode::from_params(&model, &params).map_err(|e| ReplayError::Node(e.to_string()));
+    let model = capstep_robot::RobotModel::builtin()?;
+    let new_node = || WbikNode::from_params(&model, &params).map_err(ReplayError::from);
     let plans = read_topic(log, &topics::PLAN_PATTERN)?;
     let ft = read_topic(log, &topics::SENSORS_FT)?;
     let targets = read_topic(log, &topics::IK_JOINTS)?;
