@@ -7,7 +7,7 @@ use std::any::Any;
 use std::time::Duration;
 
 use capstep_msg::topics::{self, Topic, TopicMessage};
-use capstep_node::{Clock, Node, Runner, TICK_NS, Transport, describe};
+use capstep_node::{Clock, Node, Runner, TICK_NS, Transport};
 use iceoryx2::prelude::*;
 
 use crate::{
@@ -146,9 +146,12 @@ pub fn run_node<N: Node>(
     node: N,
     options: DriverOptions,
 ) -> Result<N, BusError> {
-    let (mut inputs, _) = node.ports();
+    let mut transport = BusTransport::new(bus);
+    let mut log = bus.publisher(&topics::LOG)?;
+    let mut runner = Runner::new(node, &mut transport)?;
     let triggers = wake_on_triggers_from_env()?;
-    let listeners = describe(&mut inputs)
+    let listeners = runner
+        .inputs()
         .iter()
         .filter(|p| p.trigger && triggers)
         .filter_map(|p| topics::ALL.iter().find(|t| t.name == p.topic))
@@ -166,9 +169,6 @@ pub fn run_node<N: Node>(
         .map(|l| waitset.attach_notification(&l.inner))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| waitset_err(&e))?;
-    let mut transport = BusTransport::new(bus);
-    let mut log = bus.publisher(&topics::LOG)?;
-    let mut runner = Runner::new(node, &mut transport)?;
     crate::realtime_setup_from_env();
     crate::signal_ready();
     let period = runner.node().period_ticks().max(1);

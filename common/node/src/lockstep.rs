@@ -187,7 +187,6 @@ trait Slot {
     fn deactivate(&mut self);
     fn times_us(&self) -> &[f64];
     fn as_any(&self) -> &dyn Any;
-    fn as_any_mut(&mut self) -> &mut dyn Any;
 }
 
 struct NodeSlot<N: Node> {
@@ -209,9 +208,6 @@ impl<N: Node + 'static> Slot for NodeSlot<N> {
         self.runner.step_times_us()
     }
     fn as_any(&self) -> &dyn Any {
-        self
-    }
-    fn as_any_mut(&mut self) -> &mut dyn Any {
         self
     }
 }
@@ -387,17 +383,6 @@ impl Lockstep {
     pub fn node<N: Node + 'static>(&self, id: &NodeId<N>) -> &N {
         match self.nodes[id.index].as_any().downcast_ref::<NodeSlot<N>>() {
             Some(s) => s.runner.node(),
-            None => unreachable!("a NodeId names the node it was returned for"),
-        }
-    }
-
-    /// The node `id`, to change.
-    pub fn node_mut<N: Node + 'static>(&mut self, id: &NodeId<N>) -> &mut N {
-        match self.nodes[id.index]
-            .as_any_mut()
-            .downcast_mut::<NodeSlot<N>>()
-        {
-            Some(s) => s.runner.node_mut(),
             None => unreachable!("a NodeId names the node it was returned for"),
         }
     }

@@ -134,11 +134,6 @@ impl<T: TopicMessage> Output<T> {
             .drain(..)
             .map(move |(t, m)| (t.unwrap_or(step_tick), m))
     }
-
-    /// The samples pushed so far in this step.
-    pub fn pending(&self) -> impl Iterator<Item = &T> {
-        self.items.iter().map(|(_, m)| m)
-    }
 }
 
 /// Code a driver runs for each port of a node, with the port's payload type. A set visits its

@@ -6,7 +6,7 @@
 use capstep_msg::topics::{Topic, TopicMessage};
 
 use crate::port::{Input, Output, PortVisitor, Ports};
-use crate::{Clock, Context, ErrorCount, Node, ReceiveStats};
+use crate::{Clock, Context, ErrorCount, Node, PortInfo, describe};
 
 /// What carries samples between nodes. Ports are numbered by the transport when they are
 /// created.
@@ -134,14 +134,6 @@ struct Clear;
 impl PortVisitor for Clear {
     fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
         port.clear();
-    }
-}
-
-struct Stats(Vec<(&'static str, ReceiveStats)>);
-
-impl PortVisitor for Stats {
-    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        self.0.push((port.topic.spec.name, port.stats()));
     }
 }
 
@@ -302,10 +294,8 @@ impl<N: Node> Runner<N> {
         self.errors.0
     }
 
-    /// What each input port's gate saw, by topic.
-    pub fn input_stats(&mut self) -> Vec<(&'static str, ReceiveStats)> {
-        let mut s = Stats(Vec::new());
-        self.inputs.visit(&mut s);
-        s.0
+    /// The node's input ports as connected (topic, freshness limit, trigger).
+    pub fn inputs(&mut self) -> Vec<PortInfo> {
+        describe(&mut self.inputs)
     }
 }
