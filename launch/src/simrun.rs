@@ -377,42 +377,116 @@ impl Node for IdealEstimator {
 }
 
 /// Writes what the lockstep run published in a tick to the log, topic by topic of the table.
-struct LogTap<'a, W: std::io::Write + std::io::Seek> {
-    log: &'a mut McapLog<W>,
-    ls: &'a mut Lockstep,
-    channels: &'a BTreeMap<&'static str, Channel>,
-    at: u64,
-    err: Option<capstep_record::RecordError>,
+/// A lockstep run's log: every topic of the table is a channel, and whatever the lockstep
+/// published is written tick by tick.
+pub struct LockstepLog<W: std::io::Write + std::io::Seek> {
+    log: McapLog<W>,
+    channels: BTreeMap<&'static str, Channel>,
 }
 
-impl<W: std::io::Write + std::io::Seek> TopicVisitor for LogTap<'_, W> {
-    fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
-        let Some(&ch) = self.channels.get(topic.spec.name) else {
-            return;
-        };
-        for m in self.ls.published(topic) {
-            if let Err(e) = self.log.write(ch, m, self.at) {
-                self.err = self.err.take().or(Some(e));
-            }
-        }
+impl<W: std::io::Write + std::io::Seek> std::fmt::Debug for LockstepLog<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LockstepLog")
+            .field("channels", &self.channels.len())
+            .finish_non_exhaustive()
     }
 }
 
-/// Adds a channel for every topic of the table.
-struct AddChannels<'a, W: std::io::Write + std::io::Seek> {
-    log: &'a mut McapLog<W>,
-    channels: BTreeMap<&'static str, Channel>,
-    err: Option<capstep_record::RecordError>,
-}
-
-impl<W: std::io::Write + std::io::Seek> TopicVisitor for AddChannels<'_, W> {
-    fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
-        match self.log.add_topic(topic) {
-            Ok(c) => {
-                self.channels.insert(topic.spec.name, c);
-            }
-            Err(e) => self.err = self.err.take().or(Some(e)),
+impl<W: std::io::Write + std::io::Seek> LockstepLog<W> {
+    /// Starts the log on `out` with `metadata`, a channel per topic.
+    ///
+    /// # Errors
+    /// The log cannot be written.
+    pub fn create(
+        out: W,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<Self, capstep_record::RecordError> {
+        struct AddChannels<'a, W: std::io::Write + std::io::Seek> {
+            log: &'a mut McapLog<W>,
+            channels: BTreeMap<&'static str, Channel>,
+            err: Option<capstep_record::RecordError>,
         }
+        impl<W: std::io::Write + std::io::Seek> TopicVisitor for AddChannels<'_, W> {
+            fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
+                match self.log.add_topic(topic) {
+                    Ok(c) => {
+                        self.channels.insert(topic.spec.name, c);
+                    }
+                    Err(e) => self.err = self.err.take().or(Some(e)),
+                }
+            }
+        }
+        let mut log = McapLog::create(out, metadata)?;
+        let mut add = AddChannels {
+            log: &mut log,
+            channels: BTreeMap::new(),
+            err: None,
+        };
+        capstep_msg::topics::visit_all(&mut add);
+        match add.err {
+            Some(e) => Err(e),
+            None => Ok(Self {
+                channels: add.channels,
+                log,
+            }),
+        }
+    }
+
+    /// Writes what `ls` published since the last call, logged at `at` [ns], and forgets it.
+    ///
+    /// # Errors
+    /// The log cannot be written.
+    pub fn write_published(
+        &mut self,
+        ls: &mut Lockstep,
+        at: u64,
+    ) -> Result<(), capstep_record::RecordError> {
+        struct Tap<'a, W: std::io::Write + std::io::Seek> {
+            log: &'a mut McapLog<W>,
+            ls: &'a mut Lockstep,
+            channels: &'a BTreeMap<&'static str, Channel>,
+            at: u64,
+            err: Option<capstep_record::RecordError>,
+        }
+        impl<W: std::io::Write + std::io::Seek> TopicVisitor for Tap<'_, W> {
+            fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
+                let Some(&ch) = self.channels.get(topic.spec.name) else {
+                    return;
+                };
+                for m in self.ls.published(topic) {
+                    if let Err(e) = self.log.write(ch, m, self.at) {
+                        self.err = self.err.take().or(Some(e));
+                    }
+                }
+            }
+        }
+        let mut tap = Tap {
+            log: &mut self.log,
+            ls,
+            channels: &self.channels,
+            at,
+            err: None,
+        };
+        capstep_msg::topics::visit_all(&mut tap);
+        let err = tap.err;
+        ls.clear_published();
+        err.map_or(Ok(()), Err)
+    }
+
+    /// Closes the current chunk.
+    ///
+    /// # Errors
+    /// The log cannot be written.
+    pub fn flush_chunk(&mut self) -> Result<(), capstep_record::RecordError> {
+        self.log.flush_chunk()
+    }
+
+    /// Writes the summary and returns the output.
+    ///
+    /// # Errors
+    /// The log cannot be written.
+    pub fn finish(self) -> Result<W, capstep_record::RecordError> {
+        self.log.finish()
     }
 }
 
@@ -538,18 +612,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.walking.to_toml_string(),
     );
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
-    let mut log = McapLog::create(std::io::BufWriter::new(file), &meta)
+    let mut log = LockstepLog::create(std::io::BufWriter::new(file), &meta)
         .map_err(|e| output_err(&mcap_path, e))?;
-    let mut add = AddChannels {
-        log: &mut log,
-        channels: BTreeMap::new(),
-        err: None,
-    };
-    capstep_msg::topics::visit_all(&mut add);
-    if let Some(e) = add.err {
-        return Err(output_err(&mcap_path, e));
-    }
-    let channels = add.channels;
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
@@ -678,16 +742,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         if tick + 1000 >= ticks {
             load.push(truth.sole_force[2] + truth.sole_force[5]);
         }
-        let mut tap = LogTap {
-            log: &mut log,
-            ls: &mut ls,
-            channels: &channels,
-            at: truth.header.stamp_ns,
-            err: None,
-        };
-        capstep_msg::topics::visit_all(&mut tap);
-        let mut r = tap.err.map_or(Ok(()), Err);
-        ls.clear_published();
+        let mut r = log.write_published(&mut ls, truth.header.stamp_ns);
         if r.is_ok() && tick % 1000 == 999 {
             r = log.flush_chunk();
         }

@@ -71,6 +71,8 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
     let plans = read_topic(&bytes, &topics::PLAN_PATTERN).expect("plans");
     let targets = read_topic(&bytes, &topics::IK_JOINTS).expect("targets");
     let joints = read_topic(&bytes, &topics::SENSORS_JOINTS).expect("joints");
+    let steps = read_topic(&bytes, &topics::NODE_STEPS).expect("steps");
+    let status = read_topic(&bytes, &topics::SERVO_STATUS).expect("status");
     let altered = dir.join("altered.mcap");
     let file = std::fs::File::create(&altered).expect("create");
     let mut out = McapLog::create(std::io::BufWriter::new(file), &BTreeMap::new()).expect("log");
@@ -78,6 +80,14 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
     let ct = out.add_topic(&topics::IK_JOINTS).expect("ik");
     let cc = out.add_topic(&topics::SERVO_COMMAND).expect("cmd");
     let cj = out.add_topic(&topics::SENSORS_JOINTS).expect("joints");
+    let cs = out.add_topic(&topics::NODE_STEPS).expect("steps");
+    for s in &steps {
+        out.write(cs, &s.msg, s.log_time_ns).expect("write");
+    }
+    let cst = out.add_topic(&topics::SERVO_STATUS).expect("status");
+    for s in &status {
+        out.write(cst, &s.msg, s.log_time_ns).expect("write");
+    }
     for j in &joints {
         out.write(cj, &j.msg, j.log_time_ns).expect("write");
     }
@@ -183,13 +193,16 @@ fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
 
 /// A walk requested on `plan/walk` while pattern-gen stands, a second one while it walks (taken
 /// after the step under way), and a third in the second's last weight shift (taken when it ends,
-/// from its last footholds): the replay re-creates each walk at the tick the generator took it
-/// (its announcements name it), and reproduces every plan bit for bit.
+/// from its last footholds), under the lockstep driver: the replay offers each request at the
+/// step that took it and reproduces every plan and announcement bit for bit; a log that lacks
+/// one of the requests is caught.
 #[test]
 fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     use capstep_common::Side;
     use capstep_common::footstep::WalkRequest;
-    use capstep_pattern_gen::{PatternGenNode, WalkRequestOutcome, walk_message};
+    use capstep_launch::simrun::LockstepLog;
+    use capstep_node::lockstep::Lockstep;
+    use capstep_pattern_gen::{PatternGenNode, walk_message};
     let standing = WalkRequest {
         steps: 0,
         step_length_m: 0.0,
@@ -208,64 +221,26 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         step_length_m: 0.05,
         ..second
     };
-    let write = |with_announcement: bool| -> Vec<u8> {
-        let mut node = PatternGenNode::new(&standing).expect("node");
-        let mut log =
-            McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
-        let cw = log.add_topic(&topics::PLAN_WALK).expect("walk");
-        let cp = log.add_topic(&topics::PLAN_PATTERN).expect("plan");
-        // No estimates: the generator plans from its own previous plans.
-        log.add_topic(&topics::STATE_ESTIMATE).expect("estimate");
-        let mut walk_seq = 0u64;
-        let mut plan_seq = 0u64;
-        let mut put_walk =
-            |log: &mut McapLog<std::io::Cursor<Vec<u8>>>, tick: u64, id: u64, w: &WalkRequest| {
-                walk_seq += 1;
-                let mut m = walk_message(id, w);
-                m.header.tick = tick;
-                m.header.seq = walk_seq;
-                log.write(cw, &m, tick * 1_000_000).expect("write");
-            };
-        put_walk(&mut log, 100, 0, &standing);
-        for k in 0..2000u64 {
-            let tick = 100 + 5 * k;
-            // Standing: the first walk starts at once. Walking: the second takes over after
-            // the first step. In its last weight shift: the third waits for the second's end.
-            // Taken requests are announced at once, as the process does.
-            let schedule = [
-                (1100, &walk, WalkRequestOutcome::Started),
-                (
-                    2100,
-                    &second,
-                    WalkRequestOutcome::Continued { after_foothold: 2 },
-                ),
-                (4700, &third, WalkRequestOutcome::Pending),
-            ];
-            for (id, (at, w, outcome)) in (1u64..).zip(schedule) {
-                if tick != at {
-                    continue;
-                }
-                let mut request = walk_message(id, w);
-                request.header.tick = tick;
-                assert_eq!(node.on_walk_request(&request, tick), Ok(outcome));
-                if with_announcement && outcome != WalkRequestOutcome::Pending {
-                    put_walk(&mut log, tick, id, w);
-                }
+    let mut ls = Lockstep::new(false);
+    ls.add(PatternGenNode::new(&standing).expect("node"))
+        .expect("add");
+    let operator = ls.publisher(&topics::PLAN_WALK).expect("operator");
+    let mut log =
+        LockstepLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+    // No estimates: the generator plans from its own previous plans.
+    let schedule = [(1100, &walk), (2100, &second), (4700, &third)];
+    for tick in 0..10_100u64 {
+        for (id, (at, w)) in (1u64..).zip(schedule) {
+            if tick == at {
+                ls.publish(&operator, tick, walk_message(id, w));
             }
-            let before = node.walk_id();
-            let mut p = node.plan(tick).expect("plan");
-            if node.walk_id() != before {
-                // Announced where it starts, as the process does.
-                put_walk(&mut log, tick, node.walk_id(), node.walk());
-            }
-            plan_seq += 1;
-            p.header.tick = tick;
-            p.header.seq = plan_seq;
-            log.write(cp, &p, tick * 1_000_000).expect("write");
         }
-        log.finish().expect("finish").into_inner()
-    };
-    let log = write(true);
+        ls.step(tick);
+        log.write_published(&mut ls, tick * 1_000_000)
+            .expect("write");
+    }
+    ls.finish();
+    let log = log.finish().expect("finish").into_inner();
     let plans = read_topic(&log, &topics::PLAN_PATTERN).expect("plans");
     assert!(
         plans.iter().any(|p| p.msg.contact != [true, true]),
@@ -279,7 +254,38 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         "standing, the first walk continued by the second, the third: {walk_ticks:?}"
     );
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
-    assert!(r.bit_exact() && r.compared == 2000, "{r:?}");
-    // Without the announcement the replay cannot know the walk, and says so.
-    assert!(capstep_launch::replay::replay_node("pattern-gen", &write(false)).is_err());
+    assert!(r.bit_exact(), "{r:?}");
+    assert!(
+        r.compared >= 2 * plans.len(),
+        "plans and step records: {r:?}"
+    );
+
+    // The same log without the operator's second request.
+    let mut altered =
+        McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+    let cw = altered.add_topic(&topics::PLAN_WALK).expect("walk");
+    let mut dropped = false;
+    for w in read_topic(&log, &topics::PLAN_WALK).expect("walks") {
+        if w.msg.id == 2 && !dropped {
+            dropped = true;
+            continue;
+        }
+        altered.write(cw, &w.msg, w.log_time_ns).expect("write");
+    }
+    let cp = altered.add_topic(&topics::PLAN_PATTERN).expect("plan");
+    for p in &plans {
+        altered.write(cp, &p.msg, p.log_time_ns).expect("write");
+    }
+    let cs = altered.add_topic(&topics::NODE_STEPS).expect("steps");
+    for s in read_topic(&log, &topics::NODE_STEPS).expect("steps") {
+        altered.write(cs, &s.msg, s.log_time_ns).expect("write");
+    }
+    let altered = altered.finish().expect("finish").into_inner();
+    let r = capstep_launch::replay::replay_node("pattern-gen", &altered).expect("replay");
+    assert!(!r.bit_exact(), "{r:?}");
+    let why = r.first_mismatch.expect("a mismatch");
+    assert!(
+        why.contains("tick 2100") && why.contains("plan/walk"),
+        "{why}"
+    );
 }

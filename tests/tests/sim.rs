@@ -474,7 +474,7 @@ fn a_walk_stopped_by_a_request_stands_where_the_step_under_way_landed() {
     assert_eq!(taken.msg.header.tick, 3000);
     assert!(plans.iter().all(|p| p.msg.walk_tick == 0), "one time axis");
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
-    assert!(r.bit_exact() && r.compared == plans.len(), "{r:?}");
+    assert!(r.bit_exact() && r.compared >= 2 * plans.len(), "{r:?}");
 }
 
 #[test]

@@ -123,6 +123,8 @@ topic_table! {
     SIM_TRUTH: SimTruth = "sim/truth", 1000.0, buffer 8, history 0, publishers 2;
     /// Diagnostics of every process (warnings and errors), beside the data in the log.
     LOG: LogRecord = "log", 0.0, buffer 32, history 0, publishers 16;
+    /// What each step of each node consumed and produced (every driver), for replays.
+    NODE_STEPS: NodeStep = "node/steps", 1000.0, buffer 32, history 0, publishers 16;
 }
 
 #[cfg(test)]

@@ -485,19 +485,11 @@ impl LogRecord {
 
     /// A record of `level` from `node` saying `text` (both cut at a character boundary to fit).
     pub fn new(level: u8, node: &str, text: &str) -> Self {
-        fn cut(s: &str, n: usize) -> &str {
-            let mut end = s.len().min(n);
-            while !s.is_char_boundary(end) {
-                end -= 1;
-            }
-            &s[..end]
-        }
         let mut r = Self {
             level,
             ..Self::default()
         };
-        let node = cut(node, r.node.len());
-        r.node[..node.len()].copy_from_slice(node.as_bytes());
+        r.node = name_bytes(node);
         let text = cut(text, Self::TEXT_BYTES);
         for (i, b) in text.bytes().enumerate() {
             r.text[i / 32][i % 32] = b;
@@ -515,13 +507,92 @@ impl LogRecord {
 
     /// The node's name.
     pub fn node(&self) -> String {
-        let n = self
-            .node
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(self.node.len());
-        String::from_utf8_lossy(&self.node[..n]).into_owned()
+        name_str(&self.node)
     }
+}
+
+/// Cuts `s` to at most `n` bytes at a character boundary.
+fn cut(s: &str, n: usize) -> &str {
+    let mut end = s.len().min(n);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+/// A node's name as a message carries it: UTF-8, zero-padded, cut to fit.
+pub fn name_bytes(name: &str) -> [u8; 32] {
+    let mut b = [0; 32];
+    let name = cut(name, b.len());
+    b[..name.len()].copy_from_slice(name.as_bytes());
+    b
+}
+
+/// The name in `bytes` (UTF-8, zero-padded).
+pub fn name_str(bytes: &[u8; 32]) -> String {
+    let n = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..n]).into_owned()
+}
+
+/// Largest number of input (or output) ports a [`NodeStep`] accounts for.
+pub const MAX_PORTS: usize = 8;
+
+message! {
+    /// What one step of a node consumed and produced, so that a replay can feed the node exactly
+    /// the samples it was given and find what it published. Samples are named by the tick and
+    /// sequence number in their header.
+    NodeStep = "capstep_msgs/msg/NodeStep", "capstep/NodeStep/v1" {
+        /// Stamp: the step's tick; its sequence number begins at 1 with each life of the node.
+        header: Header,
+        /// The node, UTF-8, zero-padded.
+        node: [u8; 32],
+        /// Periods its driver skipped before this step.
+        missed_periods: u64,
+        /// Whether the step returned an error.
+        failed: bool,
+        /// Input ports, in the order the node declares them.
+        inputs: u32,
+        /// Samples each input was offered for the step (through its gate, admitted or not).
+        offered: [u32; MAX_PORTS],
+        /// Tick of the first of them.
+        first_tick: [u64; MAX_PORTS],
+        /// Sequence number of the first of them.
+        first_seq: [u64; MAX_PORTS],
+        /// Tick of the last of them.
+        last_tick: [u64; MAX_PORTS],
+        /// Sequence number of the last of them.
+        last_seq: [u64; MAX_PORTS],
+        /// Output ports, in the order the node declares them.
+        outputs: u32,
+        /// Samples each output published in the step.
+        published: [u32; MAX_PORTS],
+    }
+}
+
+impl NodeStep {
+    /// The node's name.
+    pub fn node(&self) -> String {
+        name_str(&self.node)
+    }
+}
+
+impl InRange for NodeStep {
+    fn out_of_range(&self) -> Option<&'static str> {
+        (self.inputs as usize > MAX_PORTS || self.outputs as usize > MAX_PORTS)
+            .then_some("port count above MAX_PORTS")
+    }
+}
+
+/// `msg` without the fields that measure the run rather than follow from a node's inputs (a
+/// step's compute time, the period between steps), which a replay cannot reproduce.
+pub fn without_measurements<T: std::any::Any>(mut msg: T) -> T {
+    let any = &mut msg as &mut dyn std::any::Any;
+    if let Some(p) = any.downcast_mut::<PatternPlan>() {
+        p.compute_us = 0.0;
+    } else if let Some(s) = any.downcast_mut::<ServoStatus>() {
+        s.period_us = 0.0;
+    }
+    msg
 }
 
 impl InRange for LogRecord {
@@ -571,6 +642,7 @@ stamped!(
     CanStatus,
     SimTruth,
     LogRecord,
+    NodeStep,
 );
 
 #[cfg(test)]

@@ -21,7 +21,7 @@ pub mod port;
 pub mod runner;
 
 pub use gate::{Gate, ReceiveStats};
-pub use port::{Input, Output, Port, PortInfo, PortVisitor, Ports, Read, describe};
+pub use port::{Input, Offered, Output, Port, PortInfo, PortVisitor, Ports, Read, describe};
 pub use runner::{Runner, Transport};
 
 /// Length of one bus tick [ns]: the 1 kHz time base of every node.
@@ -104,6 +104,13 @@ pub trait Node {
 
     /// Called once when the driver stops.
     fn deactivate(&mut self) {}
+
+    /// In a replay, before the step that published `recorded` in the run: a node whose outputs
+    /// depend on more than its inputs (a solve its time budget cut short) takes that decision
+    /// from what it published. Nodes that depend on their inputs alone ignore it.
+    fn recall(&mut self, recorded: &Self::Outputs) {
+        let _ = recorded;
+    }
 }
 
 /// Step errors of one node: counted, and reported through `tracing` at the 1st, 2nd, 4th, 8th,

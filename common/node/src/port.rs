@@ -29,6 +29,19 @@ pub struct Input<T: TopicMessage> {
     pub read: Read,
     gate: Gate,
     samples: Vec<T>,
+    offered: Offered,
+}
+
+/// The samples an input was offered for one step, named by (tick, sequence number): what a
+/// replay needs to offer it the same ones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Offered {
+    /// How many.
+    pub count: u32,
+    /// The first one's (tick, seq).
+    pub first: (u64, u64),
+    /// The last one's (tick, seq).
+    pub last: (u64, u64),
 }
 
 impl<T: TopicMessage> Input<T> {
@@ -40,6 +53,7 @@ impl<T: TopicMessage> Input<T> {
             read: Read::All,
             gate: Gate::default(),
             samples: Vec::with_capacity(topic.spec.buffer),
+            offered: Offered::default(),
         }
     }
 
@@ -85,6 +99,13 @@ impl<T: TopicMessage> Input<T> {
     /// Driver side: offers a received sample for the step at `now_tick`; it is kept if the gate
     /// admits it.
     pub fn offer(&mut self, msg: T, now_tick: u64) {
+        let h = msg.header();
+        let id = (h.tick, h.seq);
+        if self.offered.count == 0 {
+            self.offered.first = id;
+        }
+        self.offered.last = id;
+        self.offered.count += 1;
         if !self.gate.admit(&msg, now_tick) {
             return;
         }
@@ -94,9 +115,15 @@ impl<T: TopicMessage> Input<T> {
         self.samples.push(msg);
     }
 
+    /// What was offered for this step so far.
+    pub fn offered(&self) -> Offered {
+        self.offered
+    }
+
     /// Driver side: forgets the step's samples.
     pub fn clear(&mut self) {
         self.samples.clear();
+        self.offered = Offered::default();
     }
 }
 
@@ -126,6 +153,11 @@ impl<T: TopicMessage> Output<T> {
     /// step's, such as the sensor answers to the previous sync).
     pub fn push_for_tick(&mut self, tick: u64, msg: T) {
         self.items.push((Some(tick), msg));
+    }
+
+    /// What was pushed so far in this step (a replay's recorded outputs, before the step).
+    pub fn pending(&self) -> impl Iterator<Item = &T> {
+        self.items.iter().map(|(_, m)| m)
     }
 
     /// Driver side: the step's samples with the tick each belongs to, in push order.

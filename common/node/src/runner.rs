@@ -3,9 +3,10 @@
 //! ports to it, hands each input the samples that arrived through its gate, steps the node and
 //! publishes what it pushed.
 
-use capstep_msg::topics::{Topic, TopicMessage};
+use capstep_msg::topics::{NODE_STEPS, Topic, TopicMessage};
+use capstep_msg::{MAX_PORTS, NodeStep, name_bytes};
 
-use crate::port::{Input, Output, PortVisitor, Ports};
+use crate::port::{Input, Offered, Output, PortVisitor, Ports};
 use crate::{Clock, Context, ErrorCount, Node, PortInfo, describe};
 
 /// What carries samples between nodes. Ports are numbered by the transport when they are
@@ -77,6 +78,8 @@ struct Carry<'a, X: Transport> {
     ports: &'a [usize],
     next: usize,
     tick: u64,
+    /// Samples published per output port.
+    published: [u32; MAX_PORTS],
     err: Option<X::Error>,
 }
 
@@ -103,30 +106,68 @@ impl<X: Transport> PortVisitor for Carry<'_, X> {
     }
     fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
         let p = self.port();
+        let mut n = 0;
         for (tick, m) in port.drain(self.tick) {
-            if let Err(e) = self.transport.publish(p, tick, m) {
-                self.err = self.err.take().or(Some(e));
+            match self.transport.publish(p, tick, m) {
+                Ok(()) => n += 1,
+                Err(e) => self.err = self.err.take().or(Some(e)),
             }
+        }
+        if let Some(c) = self.published.get_mut(self.next - 1) {
+            *c = n;
         }
     }
 }
 
-/// Carries the samples of the port set `set`, whose ports the transport numbered `ports`.
+/// Carries the samples of the port set `set`, whose ports the transport numbered `ports`;
+/// returns how many each output published.
 fn carry<X: Transport, P: Ports>(
     transport: &mut X,
     ports: &[usize],
     set: &mut P,
     tick: u64,
-) -> Result<(), X::Error> {
+) -> Result<[u32; MAX_PORTS], X::Error> {
     let mut c = Carry {
         transport,
         ports,
         next: 0,
         tick,
+        published: [0; MAX_PORTS],
         err: None,
     };
     set.visit(&mut c);
-    c.err.map_or(Ok(()), Err)
+    c.err.map_or(Ok(c.published), Err)
+}
+
+impl Offered {
+    /// What input `port` was offered at the step `record` describes (nothing for a port beyond
+    /// [`MAX_PORTS`]).
+    pub fn of(record: &NodeStep, port: usize) -> Self {
+        if port >= MAX_PORTS {
+            return Self::default();
+        }
+        Self {
+            count: record.offered[port],
+            first: (record.first_tick[port], record.first_seq[port]),
+            last: (record.last_tick[port], record.last_seq[port]),
+        }
+    }
+}
+
+/// Writes what each input was offered into a step's record.
+struct Account<'a>(&'a mut NodeStep);
+
+impl PortVisitor for Account<'_> {
+    fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
+        let i = self.0.inputs as usize;
+        if i < MAX_PORTS {
+            let o = port.offered();
+            self.0.offered[i] = o.count;
+            (self.0.first_tick[i], self.0.first_seq[i]) = o.first;
+            (self.0.last_tick[i], self.0.last_seq[i]) = o.last;
+            self.0.inputs += 1;
+        }
+    }
 }
 
 struct Clear;
@@ -145,6 +186,8 @@ pub struct Runner<N: Node> {
     outputs: N::Outputs,
     subs: Vec<usize>,
     pubs: Vec<usize>,
+    /// The publisher of the steps' records ([`NODE_STEPS`]).
+    steps: usize,
     active: bool,
     errors: ErrorCount,
     /// Wall time of each of the node's steps [us], when timed.
@@ -170,12 +213,20 @@ impl<N: Node> Runner<N> {
             return Err(e);
         }
         let (subs, pubs) = (c.subs, c.pubs);
+        if subs.len() > MAX_PORTS || pubs.len() > MAX_PORTS {
+            tracing::warn!(
+                node = node.name(),
+                "more than {MAX_PORTS} inputs or outputs: the steps' records name the first ones only"
+            );
+        }
+        let steps = transport.advertise(&NODE_STEPS)?;
         Ok(Self {
             node,
             inputs,
             outputs,
             subs,
             pubs,
+            steps,
             active: false,
             errors: ErrorCount::default(),
             step_us: None,
@@ -214,7 +265,7 @@ impl<N: Node> Runner<N> {
     /// # Errors
     /// The transport's.
     pub fn pull<X: Transport>(&mut self, transport: &mut X, tick: u64) -> Result<(), X::Error> {
-        carry(transport, &self.subs, &mut self.inputs, tick)
+        carry(transport, &self.subs, &mut self.inputs, tick).map(|_| ())
     }
 
     /// Whether a trigger input holds a sample published at or after `stamp_ns` (on the
@@ -233,8 +284,8 @@ impl<N: Node> Runner<N> {
     }
 
     /// Steps the node at bus tick `tick` on the samples pulled since the last step (the node is
-    /// activated at its first step) and publishes its outputs. A step error is counted and
-    /// reported; the node runs on.
+    /// activated at its first step) and publishes its outputs, then the step's record
+    /// ([`NodeStep`] on [`NODE_STEPS`]). A step error is counted and reported; the node runs on.
     ///
     /// # Errors
     /// The transport's.
@@ -259,11 +310,25 @@ impl<N: Node> Runner<N> {
         if let (Some(t0), Some(v)) = (started, self.step_us.as_mut()) {
             v.push(t0.elapsed().as_secs_f64() * 1e6);
         }
+        let mut record = NodeStep {
+            node: name_bytes(self.node.name()),
+            missed_periods,
+            failed: result.is_err(),
+            outputs: self.pubs.len().min(MAX_PORTS) as u32,
+            ..NodeStep::default()
+        };
         if let Err(e) = result {
             self.errors.report(self.node.name(), tick, &e);
         }
+        self.inputs.visit(&mut Account(&mut record));
         self.inputs.visit(&mut Clear);
-        carry(transport, &self.pubs, &mut self.outputs, tick)
+        record.published = carry(transport, &self.pubs, &mut self.outputs, tick)?;
+        transport.publish(self.steps, tick, record)
+    }
+
+    /// In a replay: hands the node what its next step published in the run ([`Node::recall`]).
+    pub fn recall(&mut self, recorded: &N::Outputs) {
+        self.node.recall(recorded);
     }
 
     /// Deactivates the node if it was activated.

@@ -104,6 +104,8 @@ pub struct PatternGenNode {
     announced: Option<u64>,
     /// Walk requests refused.
     refused: u64,
+    /// In a replay, the next step's solve budget as the run spent it.
+    recalled: Option<LoggedBudget>,
 }
 
 /// What became of a walk request.
@@ -170,6 +172,7 @@ impl PatternGenNode {
             start_tick: None,
             announced: None,
             refused: 0,
+            recalled: None,
         })
     }
 
@@ -463,8 +466,13 @@ impl Node for PatternGenNode {
         }
         let walk_before = self.walk_id();
         let t0 = ctx.clock.now_ns();
-        let mut budget = ClockBudget::new(ctx.clock, self.params.mpc.solver_time_limit_s);
-        let plan = self.step_with_budget(tick, &mut budget);
+        let plan = match self.recalled.take() {
+            Some(mut logged) => self.step_with_budget(tick, &mut logged),
+            None => {
+                let limit = self.params.mpc.solver_time_limit_s;
+                self.step_with_budget(tick, &mut ClockBudget::new(ctx.clock, limit))
+            }
+        };
         let compute_ns = ctx.clock.now_ns().saturating_sub(t0);
         // A pending walk the step started is announced at once too.
         if self.walk_id() != walk_before {
@@ -481,6 +489,11 @@ impl Node for PatternGenNode {
             self.announced = Some(tick);
         }
         Ok(plan?)
+    }
+
+    /// A solve the run's clock cut short is cut short again.
+    fn recall(&mut self, recorded: &PatternGenOutputs) {
+        self.recalled = recorded.plan.pending().next().map(LoggedBudget::of);
     }
 }
 

@@ -1,0 +1,411 @@
+//! The replay driver: any node re-run on the inputs it recorded consuming, compared bit for bit
+//! with what it published.
+//!
+//! Every driver publishes, after each step of a node, the step's record ([`NodeStep`] on
+//! [`topics::NODE_STEPS`]): which samples each input was offered (by tick and sequence number)
+//! and how many each output published. The replay rebuilds the node as the run built it, and for
+//! each record offers each input exactly those samples from the log (through the same gates, by
+//! the same [`Runner`]), steps the node at the record's tick and compares every output with the
+//! log's sample of the same tick and sequence number (fields that measure the run, such as
+//! compute times, aside). A record numbered 1 is a new life of the node (a restart): the replay
+//! starts a new node there.
+
+use std::any::Any;
+use std::collections::{HashMap, VecDeque};
+use std::rc::Rc;
+
+use capstep_msg::topics::{self, Topic, TopicMessage};
+use capstep_msg::{CdrWriter, Header, NodeStep, without_measurements};
+use capstep_node::{
+    Node, Offered, Output, PortVisitor, Ports, Runner, TICK_NS, TickClock, Transport,
+};
+use capstep_record::{RecordError, read_messages};
+
+use super::{ReplayError, ReplayReport};
+
+/// The samples of one topic in a log, found by (tick, sequence number).
+struct Track<T> {
+    msgs: Vec<T>,
+    index: HashMap<(u64, u64), Vec<usize>>,
+}
+
+impl<T: TopicMessage> Track<T> {
+    fn read(log: &[u8], topic: &Topic<T>) -> Result<Self, RecordError> {
+        let msgs = match read_messages(log, topic) {
+            Err(RecordError::NoChannel(_)) => Vec::new(),
+            other => other?,
+        };
+        let mut index: HashMap<_, Vec<usize>> = HashMap::new();
+        for (i, m) in msgs.iter().enumerate() {
+            let h = m.header();
+            index.entry((h.tick, h.seq)).or_default().push(i);
+        }
+        Ok(Self { msgs, index })
+    }
+
+    /// Where the sample `key` is: the first at or after `from`, else the first (two publishers of
+    /// one topic may number a sample alike in one tick; log order decides).
+    fn find(&self, key: (u64, u64), from: usize) -> Option<usize> {
+        let at = self.index.get(&key)?;
+        at.iter()
+            .copied()
+            .find(|&i| i >= from)
+            .or(at.first().copied())
+    }
+}
+
+/// An input port of the replayed node: the samples to offer at the next step.
+struct InSlot<T> {
+    track: Rc<Track<T>>,
+    topic: &'static str,
+    cursor: usize,
+    queue: VecDeque<T>,
+}
+
+/// An output port: its sequence numbers, and what the node published in the step.
+struct OutSlot<T> {
+    track: Rc<Track<T>>,
+    topic: &'static str,
+    seq: u64,
+    cursor: usize,
+    replayed: Vec<T>,
+}
+
+/// What the driver does with a port of either kind, whatever its payload type.
+trait Slot {
+    /// Input: queues the samples the record says the port was offered.
+    fn prepare(&mut self, offered: Offered) -> Result<(), String>;
+    /// Output: compares what the node published with the log (the record says how many there
+    /// were), and forgets it.
+    fn check(&mut self, published: u32, cmp: &mut Compare, tick: u64);
+    fn any(&mut self) -> &mut dyn Any;
+}
+
+impl<T: TopicMessage> Slot for InSlot<T> {
+    fn prepare(&mut self, o: Offered) -> Result<(), String> {
+        self.queue.clear();
+        if o.count == 0 {
+            return Ok(());
+        }
+        let missing = |(tick, seq): (u64, u64)| {
+            format!(
+                "{}: the log lacks the sample of tick {tick}, seq {seq} it was offered",
+                self.topic
+            )
+        };
+        let a = self
+            .track
+            .find(o.first, self.cursor)
+            .ok_or_else(|| missing(o.first))?;
+        let b = self.track.find(o.last, a).ok_or_else(|| missing(o.last))?;
+        let range = self.track.msgs.get(a..=b).unwrap_or_default();
+        if range.len() != o.count as usize {
+            return Err(format!(
+                "{}: offered {} samples, the log holds {} from tick {} seq {} to tick {} seq {}",
+                self.topic,
+                o.count,
+                range.len(),
+                o.first.0,
+                o.first.1,
+                o.last.0,
+                o.last.1
+            ));
+        }
+        self.queue.extend(range.iter().copied());
+        self.cursor = b + 1;
+        Ok(())
+    }
+
+    fn check(&mut self, _: u32, _: &mut Compare, _: u64) {}
+
+    fn any(&mut self) -> &mut dyn Any {
+        self
+    }
+}
+
+impl<T: TopicMessage> OutSlot<T> {
+    /// The log's samples of the next `count` this port publishes at `tick`.
+    fn recorded(&self, tick: u64, count: u32) -> impl Iterator<Item = Option<T>> + '_ {
+        let mut from = self.cursor;
+        (1..=u64::from(count)).map(move |k| {
+            let i = self.track.find((tick, self.seq + k), from)?;
+            from = i + 1;
+            Some(self.track.msgs[i])
+        })
+    }
+}
+
+impl<T: TopicMessage> Slot for OutSlot<T> {
+    fn prepare(&mut self, _: Offered) -> Result<(), String> {
+        Ok(())
+    }
+
+    fn check(&mut self, published: u32, cmp: &mut Compare, tick: u64) {
+        if self.replayed.len() != published as usize {
+            cmp.differs(
+                tick,
+                &format!(
+                    "{}: published {published} in the run, {} in the replay",
+                    self.topic,
+                    self.replayed.len()
+                ),
+            );
+        }
+        for m in std::mem::take(&mut self.replayed) {
+            let h = *m.header();
+            match self.track.find((h.tick, h.seq), self.cursor) {
+                Some(i) => {
+                    cmp.check(&self.track.msgs[i], m);
+                    self.cursor = i + 1;
+                }
+                None => cmp.differs(
+                    h.tick,
+                    &format!("{}: the log lacks the output seq {}", self.topic, h.seq),
+                ),
+            }
+        }
+    }
+
+    fn any(&mut self) -> &mut dyn Any {
+        self
+    }
+}
+
+/// The replay's transport: inputs from the log as the records say, outputs kept for comparison.
+struct Replayer<'a> {
+    log: &'a [u8],
+    tracks: HashMap<&'static str, Rc<dyn Any>>,
+    ins: Vec<Box<dyn Slot>>,
+    outs: Vec<Box<dyn Slot>>,
+}
+
+impl Replayer<'_> {
+    fn track<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+    ) -> Result<Rc<Track<T>>, ReplayError> {
+        let name = topic.spec.name;
+        if !self.tracks.contains_key(name) {
+            let t: Rc<dyn Any> = Rc::new(Track::read(self.log, topic)?);
+            self.tracks.insert(name, t);
+        }
+        self.tracks[name]
+            .clone()
+            .downcast::<Track<T>>()
+            .map_err(|_| ReplayError::TypeMismatch(name))
+    }
+}
+
+impl Transport for Replayer<'_> {
+    type Error = ReplayError;
+
+    fn subscribe<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+    ) -> Result<usize, ReplayError> {
+        let track = self.track(topic)?;
+        self.ins.push(Box::new(InSlot {
+            track,
+            topic: topic.spec.name,
+            cursor: 0,
+            queue: VecDeque::new(),
+        }));
+        Ok(self.ins.len() - 1)
+    }
+
+    fn advertise<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+    ) -> Result<usize, ReplayError> {
+        let track = self.track(topic)?;
+        self.outs.push(Box::new(OutSlot {
+            track,
+            topic: topic.spec.name,
+            seq: 0,
+            cursor: 0,
+            replayed: Vec::new(),
+        }));
+        Ok(self.outs.len() - 1)
+    }
+
+    fn receive<T: TopicMessage>(&mut self, sub: usize) -> Result<Option<T>, ReplayError> {
+        Ok(self
+            .ins
+            .get_mut(sub)
+            .and_then(|s| s.any().downcast_mut::<InSlot<T>>())
+            .and_then(|s| s.queue.pop_front()))
+    }
+
+    fn publish<T: TopicMessage>(
+        &mut self,
+        port: usize,
+        tick: u64,
+        mut msg: T,
+    ) -> Result<(), ReplayError> {
+        if let Some(s) = self
+            .outs
+            .get_mut(port)
+            .and_then(|s| s.any().downcast_mut::<OutSlot<T>>())
+        {
+            s.seq += 1;
+            *msg.header_mut() = Header {
+                tick,
+                stamp_ns: tick * TICK_NS,
+                seq: s.seq,
+            };
+            s.replayed.push(msg);
+        }
+        Ok(())
+    }
+}
+
+/// Fills a fresh set of output ports with what the run published at one step, for
+/// [`Node::recall`].
+struct Recall<'a> {
+    outs: &'a mut [Box<dyn Slot>],
+    record: &'a NodeStep,
+    next: usize,
+}
+
+impl PortVisitor for Recall<'_> {
+    fn output<T: TopicMessage>(&mut self, port: &mut Output<T>) {
+        let j = self.next;
+        self.next += 1;
+        let count = self.record.published.get(j).copied().unwrap_or(0);
+        if let Some(s) = self
+            .outs
+            .get_mut(j)
+            .and_then(|s| s.any().downcast_mut::<OutSlot<T>>())
+        {
+            for m in s.recorded(self.record.header.tick, count).flatten() {
+                port.push(m);
+            }
+        }
+    }
+}
+
+/// Byte-wise comparison of outputs, and the report.
+pub(super) struct Compare {
+    a: CdrWriter,
+    b: CdrWriter,
+    pub(super) report: ReplayReport,
+}
+
+impl Compare {
+    pub(super) fn new(node: &str) -> Self {
+        Self {
+            a: CdrWriter::new(),
+            b: CdrWriter::new(),
+            report: ReplayReport {
+                node: node.to_string(),
+                compared: 0,
+                mismatches: 0,
+                first_mismatch: None,
+                restarts: 0,
+                skipped: 0,
+            },
+        }
+    }
+
+    /// A difference that is not between two samples (a count, a sample the log lacks).
+    fn differs(&mut self, tick: u64, what: &str) {
+        self.report.compared += 1;
+        self.report.mismatches += 1;
+        self.report
+            .first_mismatch
+            .get_or_insert_with(|| format!("tick {tick}: {what}"));
+    }
+
+    fn check<T: TopicMessage>(&mut self, recorded: &T, mut replayed: T) {
+        *replayed.header_mut() = *recorded.header();
+        without_measurements(*recorded).encode(&mut self.a);
+        without_measurements(replayed).encode(&mut self.b);
+        self.report.compared += 1;
+        if self.a.bytes() != self.b.bytes() {
+            self.report.mismatches += 1;
+            if self.report.first_mismatch.is_none() {
+                self.report.first_mismatch = Some(format!(
+                    "tick {}: recorded {recorded:?}, replayed {replayed:?}",
+                    recorded.header().tick
+                ));
+            }
+        }
+    }
+}
+
+/// Re-runs the node `name` on `log`: `make(tick)` builds it as the run built the life that began
+/// at bus tick `tick`.
+///
+/// # Errors
+/// The log cannot be read or holds no step of the node, or the node cannot be built.
+pub fn replay<N: Node>(
+    log: &[u8],
+    name: &str,
+    mut make: impl FnMut(u64) -> Result<N, ReplayError>,
+) -> Result<ReplayReport, ReplayError> {
+    let records: Vec<NodeStep> = match read_messages(log, &topics::NODE_STEPS) {
+        Err(RecordError::NoChannel(_)) => Vec::new(),
+        other => other?,
+    }
+    .into_iter()
+    .filter(|r| r.node() == name)
+    .collect();
+    // Steps before the first recorded start of the node cannot be re-created.
+    let start = records
+        .iter()
+        .position(|r| r.header.seq == 1)
+        .ok_or_else(|| ReplayError::NoSteps(name.to_string()))?;
+    let mut x = Replayer {
+        log,
+        tracks: HashMap::new(),
+        ins: Vec::new(),
+        outs: Vec::new(),
+    };
+    let mut cmp = Compare::new(name);
+    cmp.report.skipped = start;
+    let mut life: Option<(Runner<N>, usize, usize)> = None;
+    for r in &records[start..] {
+        let tick = r.header.tick;
+        if r.header.seq == 1 {
+            if life.is_some() {
+                cmp.report.restarts += 1;
+            }
+            let node = make(tick)?;
+            if node.name() != name {
+                return Err(ReplayError::UnknownNode(name.to_string()));
+            }
+            let (i0, o0) = (x.ins.len(), x.outs.len());
+            life = Some((Runner::new(node, &mut x)?, i0, o0));
+        }
+        let Some((runner, i0, o0)) = life.as_mut() else {
+            continue;
+        };
+        for (k, slot) in x.ins[*i0..].iter_mut().enumerate() {
+            if let Err(e) = slot.prepare(Offered::of(r, k)) {
+                cmp.differs(tick, &e);
+            }
+        }
+        let mut recorded = runner.node().ports().1;
+        recorded.visit(&mut Recall {
+            outs: &mut x.outs[*o0..],
+            record: r,
+            next: 0,
+        });
+        runner.recall(&recorded);
+        runner.step(&mut x, tick, r.missed_periods, &TickClock(tick))?;
+        // The node's outputs, then its own record (the last port the runner made).
+        let outs = &mut x.outs[*o0..];
+        let (own, ports) = outs
+            .split_last_mut()
+            .ok_or(ReplayError::NoSteps(name.to_string()))?;
+        for (j, slot) in ports.iter_mut().enumerate() {
+            slot.check(r.published.get(j).copied().unwrap_or(0), &mut cmp, tick);
+        }
+        if let Some(s) = own.any().downcast_mut::<OutSlot<NodeStep>>() {
+            for m in std::mem::take(&mut s.replayed) {
+                cmp.check(r, m);
+            }
+        }
+    }
+    Ok(cmp.report)
+}
