@@ -103,7 +103,6 @@ fn main() {
                 fi += 1;
             }
             ls.step(tick);
-            ls.clear_published();
             let all = t0.elapsed().as_secs_f64() * 1e6;
             let after = node_time(&ls);
             total.push(all);

@@ -22,11 +22,10 @@ use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, PLAN_WALK, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS,
     SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
 };
-use capstep_msg::topics::{Topic, TopicMessage, TopicVisitor};
 use capstep_node::lockstep::{Lockstep, NodeId, PublisherId};
 use capstep_node::{Context, Input, Node, Ports, StepError};
 use capstep_pattern_gen::PatternGenNode;
-use capstep_record::{Channel, McapLog};
+use capstep_recorder::RecorderNode;
 use capstep_robot::RobotModel;
 use capstep_servo::ServoNode;
 use capstep_sim::node::{SimError, SimNode};
@@ -337,6 +336,10 @@ impl Ports for IdealInputs {
         self.estimator.visit(v);
         capstep_node::Port::accept(&mut self.truth, v);
     }
+    fn read<V: capstep_node::PortReader>(&self, v: &mut V) {
+        self.estimator.read(v);
+        capstep_node::Port::show(&self.truth, v);
+    }
 }
 
 impl Node for IdealEstimator {
@@ -377,119 +380,6 @@ impl Node for IdealEstimator {
 }
 
 /// Writes what the lockstep run published in a tick to the log, topic by topic of the table.
-/// A lockstep run's log: every topic of the table is a channel, and whatever the lockstep
-/// published is written tick by tick.
-pub struct LockstepLog<W: std::io::Write + std::io::Seek> {
-    log: McapLog<W>,
-    channels: BTreeMap<&'static str, Channel>,
-}
-
-impl<W: std::io::Write + std::io::Seek> std::fmt::Debug for LockstepLog<W> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LockstepLog")
-            .field("channels", &self.channels.len())
-            .finish_non_exhaustive()
-    }
-}
-
-impl<W: std::io::Write + std::io::Seek> LockstepLog<W> {
-    /// Starts the log on `out` with `metadata`, a channel per topic.
-    ///
-    /// # Errors
-    /// The log cannot be written.
-    pub fn create(
-        out: W,
-        metadata: &BTreeMap<String, String>,
-    ) -> Result<Self, capstep_record::RecordError> {
-        struct AddChannels<'a, W: std::io::Write + std::io::Seek> {
-            log: &'a mut McapLog<W>,
-            channels: BTreeMap<&'static str, Channel>,
-            err: Option<capstep_record::RecordError>,
-        }
-        impl<W: std::io::Write + std::io::Seek> TopicVisitor for AddChannels<'_, W> {
-            fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
-                match self.log.add_topic(topic) {
-                    Ok(c) => {
-                        self.channels.insert(topic.spec.name, c);
-                    }
-                    Err(e) => self.err = self.err.take().or(Some(e)),
-                }
-            }
-        }
-        let mut log = McapLog::create(out, metadata)?;
-        let mut add = AddChannels {
-            log: &mut log,
-            channels: BTreeMap::new(),
-            err: None,
-        };
-        capstep_msg::topics::visit_all(&mut add);
-        match add.err {
-            Some(e) => Err(e),
-            None => Ok(Self {
-                channels: add.channels,
-                log,
-            }),
-        }
-    }
-
-    /// Writes what `ls` published since the last call, logged at `at` [ns], and forgets it.
-    ///
-    /// # Errors
-    /// The log cannot be written.
-    pub fn write_published(
-        &mut self,
-        ls: &mut Lockstep,
-        at: u64,
-    ) -> Result<(), capstep_record::RecordError> {
-        struct Tap<'a, W: std::io::Write + std::io::Seek> {
-            log: &'a mut McapLog<W>,
-            ls: &'a mut Lockstep,
-            channels: &'a BTreeMap<&'static str, Channel>,
-            at: u64,
-            err: Option<capstep_record::RecordError>,
-        }
-        impl<W: std::io::Write + std::io::Seek> TopicVisitor for Tap<'_, W> {
-            fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
-                let Some(&ch) = self.channels.get(topic.spec.name) else {
-                    return;
-                };
-                for m in self.ls.published(topic) {
-                    if let Err(e) = self.log.write(ch, m, self.at) {
-                        self.err = self.err.take().or(Some(e));
-                    }
-                }
-            }
-        }
-        let mut tap = Tap {
-            log: &mut self.log,
-            ls,
-            channels: &self.channels,
-            at,
-            err: None,
-        };
-        capstep_msg::topics::visit_all(&mut tap);
-        let err = tap.err;
-        ls.clear_published();
-        err.map_or(Ok(()), Err)
-    }
-
-    /// Closes the current chunk.
-    ///
-    /// # Errors
-    /// The log cannot be written.
-    pub fn flush_chunk(&mut self) -> Result<(), capstep_record::RecordError> {
-        self.log.flush_chunk()
-    }
-
-    /// Writes the summary and returns the output.
-    ///
-    /// # Errors
-    /// The log cannot be written.
-    pub fn finish(self) -> Result<W, capstep_record::RecordError> {
-        self.log.finish()
-    }
-}
-
 /// Runs `scenario`.
 ///
 /// # Errors
@@ -612,8 +502,13 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.walking.to_toml_string(),
     );
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
-    let mut log = LockstepLog::create(std::io::BufWriter::new(file), &meta)
-        .map_err(|e| output_err(&mcap_path, e))?;
+    // Last, so that it records each tick after every node stepped.
+    let recorder = ls.add(
+        RecorderNode::new(std::io::BufWriter::new(file), &meta)
+            .map_err(|e| output_err(&mcap_path, e))?,
+    )?;
+    let mut s_estimate = ls.subscriber(&STATE_ESTIMATE, None)?;
+    let mut s_plan = ls.subscriber(&PLAN_PATTERN, None)?;
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
     let mut wire = Wire::new(scenario.faults.clone());
@@ -637,7 +532,6 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         cmd
     };
     let started = Instant::now();
-    let mut write_err = None;
     for tick in 0..ticks {
         if let Some(p) = periodic.as_mut() {
             p.wait();
@@ -714,14 +608,14 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         ls.step(tick);
         let estimate = match &estimation {
-            Estimation::Real(_) => ls.published(&STATE_ESTIMATE).last().copied(),
+            Estimation::Real(_) => ls.latest(&mut s_estimate, tick),
             Estimation::Ideal(id) => ls.node(id).real,
         };
         if let Some(e) = &estimate {
             outcome.add_estimate(e, &truth);
         }
         if let (Drive::Controller(c), Some((w, path))) = (&driver, dump.as_mut())
-            && let Some(p) = ls.published(&PLAN_PATTERN).last().copied()
+            && let Some(p) = ls.latest(&mut s_plan, tick)
         {
             let pattern = ls.node(&c.pattern);
             crate::dump_qp(
@@ -742,21 +636,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         if tick + 1000 >= ticks {
             load.push(truth.sole_force[2] + truth.sole_force[5]);
         }
-        let mut r = log.write_published(&mut ls, truth.header.stamp_ns);
-        if r.is_ok() && tick % 1000 == 999 {
-            r = log.flush_chunk();
-        }
-        if let Err(e) = r {
-            write_err = Some(e);
-            break;
-        }
     }
     ls.finish();
     let wall = started.elapsed().as_secs_f64();
-    if let Some(e) = write_err {
+    if let Some(Err(e)) = ls.node_mut(&recorder).take_closed() {
         return Err(output_err(&mcap_path, e));
     }
-    log.finish().map_err(|e| output_err(&mcap_path, e))?;
     if let Some((mut w, p)) = dump {
         std::io::Write::flush(&mut w).map_err(|e| output_err(p, e))?;
     }

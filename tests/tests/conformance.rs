@@ -65,7 +65,10 @@ trait Drain<X: Transport> {
 impl<T: TopicMessage, X: Transport> Drain<X> for Collect<T> {
     fn connect(&mut self, t: &mut X, wanted: &[&str]) {
         if wanted.contains(&self.topic.spec.name) {
-            self.sub = Some(t.subscribe(self.topic).expect("subscriber"));
+            self.sub = Some(
+                t.subscribe(self.topic, self.topic.spec.buffer)
+                    .expect("subscriber"),
+            );
         }
     }
     fn drain(&mut self, t: &mut X, tick: u64, out: &mut Vec<(u64, &'static str, Vec<u8>)>) {

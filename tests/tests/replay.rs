@@ -200,9 +200,9 @@ fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
 fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     use capstep_common::Side;
     use capstep_common::footstep::WalkRequest;
-    use capstep_launch::simrun::LockstepLog;
     use capstep_node::lockstep::Lockstep;
     use capstep_pattern_gen::{PatternGenNode, walk_message};
+    use capstep_recorder::RecorderNode;
     let standing = WalkRequest {
         steps: 0,
         step_length_m: 0.0,
@@ -225,8 +225,9 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     ls.add(PatternGenNode::new(&standing).expect("node"))
         .expect("add");
     let operator = ls.publisher(&topics::PLAN_WALK).expect("operator");
-    let mut log =
-        LockstepLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+    let recorder = ls
+        .add(RecorderNode::new(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log"))
+        .expect("recorder");
     // No estimates: the generator plans from its own previous plans.
     let schedule = [(1100, &walk), (2100, &second), (4700, &third)];
     for tick in 0..10_100u64 {
@@ -236,11 +237,14 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
             }
         }
         ls.step(tick);
-        log.write_published(&mut ls, tick * 1_000_000)
-            .expect("write");
     }
     ls.finish();
-    let log = log.finish().expect("finish").into_inner();
+    let log = ls
+        .node_mut(&recorder)
+        .take_closed()
+        .expect("closed")
+        .expect("log written")
+        .into_inner();
     let plans = read_topic(&log, &topics::PLAN_PATTERN).expect("plans");
     assert!(
         plans.iter().any(|p| p.msg.contact != [true, true]),

@@ -98,8 +98,12 @@ fn wrong_port(topic: &'static str) -> BusError {
 impl Transport for BusTransport<'_> {
     type Error = BusError;
 
-    fn subscribe<T: TopicMessage>(&mut self, topic: &'static Topic<T>) -> Result<usize, BusError> {
-        let sub = self.bus.subscriber(topic)?;
+    fn subscribe<T: TopicMessage>(
+        &mut self,
+        topic: &'static Topic<T>,
+        buffer: usize,
+    ) -> Result<usize, BusError> {
+        let sub = self.bus.subscriber_with_buffer(topic, buffer)?;
         self.subs.push((topic.spec.name, Box::new(sub)));
         Ok(self.subs.len() - 1)
     }
@@ -218,6 +222,6 @@ pub fn run_node<N: Node>(
         runner.step(&mut transport, tick, lp.missed(), &MonotonicClock)?;
         crate::diagnostics::publish_pending(&mut log, tick)?;
     }
-    runner.deactivate();
+    runner.deactivate(&mut transport)?;
     Ok(runner.into_node())
 }

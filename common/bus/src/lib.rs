@@ -602,7 +602,11 @@ impl Bus {
         self.subscriber_with_buffer(topic, topic.spec.recorder_buffer)
     }
 
-    fn subscriber_with_buffer<T: TopicMessage>(
+    /// A subscriber that buffers `buffer` samples (at most the service's recorder buffer).
+    ///
+    /// # Errors
+    /// [`BusError`]: the service or the port cannot be made.
+    pub fn subscriber_with_buffer<T: TopicMessage>(
         &self,
         topic: &Topic<T>,
         buffer: usize,

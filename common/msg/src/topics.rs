@@ -82,7 +82,7 @@ pub trait TopicVisitor {
 }
 
 macro_rules! topic_table {
-    ( $( $(#[$m:meta])* $konst:ident : $ty:ty = $name:literal, $rate:expr, buffer $buf:expr, history $hist:expr, publishers $pubs:expr ; )* ) => {
+    ( $d:tt $( $(#[$m:meta])* $konst:ident : $ty:ident = $name:literal, $rate:expr, buffer $buf:expr, history $hist:expr, publishers $pubs:expr ; )* ) => {
         $( $(#[$m])* pub const $konst: Topic<$ty> = Topic::new($name, $rate, $buf, $hist, $pubs); )*
 
         /// Every topic's settings, in table order.
@@ -92,10 +92,21 @@ macro_rules! topic_table {
         pub fn visit_all(v: &mut impl TopicVisitor) {
             $( v.visit(&$konst); )*
         }
+
+        /// Expands the macro `m` with the table as `NAME: Type, ...` (the constant of each
+        /// topic in [`topics`](crate::topics) and its payload type), for code that needs a field
+        /// or an item per topic.
+        #[macro_export]
+        macro_rules! with_topics {
+            ($d m:ident) => {
+                $d m! { $( $konst : $crate::$ty ),* }
+            };
+        }
     };
 }
 
 topic_table! {
+    $
     /// Joint encoders and drive feedback (can-io).
     SENSORS_JOINTS: JointState = "sensors/joints", 1000.0, buffer 8, history 0, publishers 2;
     /// Pelvis IMU (can-io).

@@ -21,7 +21,10 @@ pub mod port;
 pub mod runner;
 
 pub use gate::{Gate, ReceiveStats};
-pub use port::{Input, Offered, Output, Port, PortInfo, PortVisitor, Ports, Read, describe};
+pub use port::{
+    EveryTopic, Input, Offered, Output, Port, PortInfo, PortReader, PortVisitor, Ports, Read,
+    describe,
+};
 pub use runner::{Runner, Transport};
 
 /// Length of one bus tick [ns]: the 1 kHz time base of every node.
@@ -102,8 +105,12 @@ pub trait Node {
         outputs: &mut Self::Outputs,
     ) -> Result<(), StepError>;
 
-    /// Called once when the driver stops.
-    fn deactivate(&mut self) {}
+    /// Called once when the driver stops, with the samples that arrived since the last step
+    /// (through the gates as ever): a node that must lose nothing, such as the recorder, takes
+    /// them; the others ignore them.
+    fn deactivate(&mut self, last: &Self::Inputs) {
+        let _ = last;
+    }
 
     /// In a replay, before the step that published `recorded` in the run: a node whose outputs
     /// depend on more than its inputs (a solve its time budget cut short) takes that decision

@@ -15,7 +15,7 @@ use std::collections::VecDeque;
 use std::marker::PhantomData;
 
 use capstep_msg::Header;
-use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
+use capstep_msg::topics::{Topic, TopicMessage};
 
 use crate::gate::Gate;
 use crate::runner::{Runner, Transport};
@@ -38,9 +38,8 @@ pub enum LockstepError {
 }
 
 struct LocalTopic<T> {
-    spec: TopicSpec,
-    queues: Vec<VecDeque<T>>,
-    published: Vec<T>,
+    /// Each subscription's queue and its length.
+    queues: Vec<(VecDeque<T>, usize)>,
 }
 
 impl<T: TopicMessage> LocalTopic<T> {
@@ -52,13 +51,12 @@ impl<T: TopicMessage> LocalTopic<T> {
             stamp_ns: tick * TICK_NS,
             seq,
         };
-        for q in &mut self.queues {
-            if q.len() >= self.spec.buffer {
+        for (q, len) in &mut self.queues {
+            if q.len() >= *len {
                 q.pop_front();
             }
             q.push_back(msg);
         }
-        self.published.push(msg);
         msg
     }
 }
@@ -67,13 +65,6 @@ struct TopicSlot {
     name: &'static str,
     publishers: usize,
     topic: Box<dyn Any>,
-    clear: fn(&mut dyn Any),
-}
-
-fn clear_published<T: TopicMessage>(t: &mut dyn Any) {
-    if let Some(t) = t.downcast_mut::<LocalTopic<T>>() {
-        t.published.clear();
-    }
 }
 
 /// The topics of a lockstep run: the transport of its nodes.
@@ -99,12 +90,7 @@ impl Topics {
         self.topics.push(TopicSlot {
             name: spec.name,
             publishers: 0,
-            topic: Box::new(LocalTopic::<T> {
-                spec,
-                queues: Vec::new(),
-                published: Vec::new(),
-            }),
-            clear: clear_published::<T>,
+            topic: Box::new(LocalTopic::<T> { queues: Vec::new() }),
         });
         Ok(self.topics.len() - 1)
     }
@@ -134,13 +120,14 @@ impl Transport for Topics {
     fn subscribe<T: TopicMessage>(
         &mut self,
         topic: &'static Topic<T>,
+        buffer: usize,
     ) -> Result<usize, LockstepError> {
         let i = self.index(topic)?;
         let t = self
             .get::<T>(i)
             .ok_or(LockstepError::TypeMismatch(topic.spec.name))?;
-        t.queues
-            .push(VecDeque::with_capacity(topic.spec.buffer.max(1)));
+        let buffer = buffer.max(1);
+        t.queues.push((VecDeque::with_capacity(buffer), buffer));
         let q = t.queues.len() - 1;
         self.subs.push((i, q));
         Ok(self.subs.len() - 1)
@@ -167,7 +154,7 @@ impl Transport for Topics {
         let Some(&(t, q)) = self.subs.get(sub) else {
             return Ok(None);
         };
-        Ok(self.get::<T>(t).and_then(|t| t.queues[q].pop_front()))
+        Ok(self.get::<T>(t).and_then(|t| t.queues[q].0.pop_front()))
     }
 
     fn publish<T: TopicMessage>(
@@ -184,9 +171,10 @@ impl Transport for Topics {
 trait Slot {
     fn step(&mut self, tick: u64, topics: &mut Topics);
     fn period(&self) -> u64;
-    fn deactivate(&mut self);
+    fn deactivate(&mut self, topics: &mut Topics);
     fn times_us(&self) -> &[f64];
     fn as_any(&self) -> &dyn Any;
+    fn as_any_mut(&mut self) -> &mut dyn Any;
 }
 
 struct NodeSlot<N: Node> {
@@ -201,13 +189,17 @@ impl<N: Node + 'static> Slot for NodeSlot<N> {
     fn period(&self) -> u64 {
         self.runner.node().period_ticks().max(1)
     }
-    fn deactivate(&mut self) {
-        self.runner.deactivate();
+    fn deactivate(&mut self, topics: &mut Topics) {
+        // The in-process transport cannot fail once connected.
+        let _ = self.runner.deactivate(topics);
     }
     fn times_us(&self) -> &[f64] {
         self.runner.step_times_us()
     }
     fn as_any(&self) -> &dyn Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn Any {
         self
     }
 }
@@ -322,7 +314,7 @@ impl Lockstep {
         max_age_ticks: Option<u64>,
     ) -> Result<SubscriberId<T>, LockstepError> {
         Ok(SubscriberId {
-            sub: self.topics.subscribe(topic)?,
+            sub: self.topics.subscribe(topic, topic.spec.buffer)?,
             gate: Gate::new(max_age_ticks),
             _payload: PhantomData,
         })
@@ -364,25 +356,21 @@ impl Lockstep {
         }
     }
 
-    /// The samples published on `topic` since [`Lockstep::clear_published`], in order.
-    pub fn published<T: TopicMessage>(&mut self, topic: &Topic<T>) -> &[T] {
-        match self.topics.index(topic) {
-            Ok(i) => self.topics.get::<T>(i).map_or(&[], |t| &t.published),
-            Err(_) => &[],
-        }
-    }
-
-    /// Forgets what was published (after it was logged).
-    pub fn clear_published(&mut self) {
-        for t in &mut self.topics.topics {
-            (t.clear)(t.topic.as_mut());
-        }
-    }
-
     /// The node `id`.
     pub fn node<N: Node + 'static>(&self, id: &NodeId<N>) -> &N {
         match self.nodes[id.index].as_any().downcast_ref::<NodeSlot<N>>() {
             Some(s) => s.runner.node(),
+            None => unreachable!("a NodeId names the node it was returned for"),
+        }
+    }
+
+    /// The node `id`, to change (between steps).
+    pub fn node_mut<N: Node + 'static>(&mut self, id: &NodeId<N>) -> &mut N {
+        match self.nodes[id.index]
+            .as_any_mut()
+            .downcast_mut::<NodeSlot<N>>()
+        {
+            Some(s) => s.runner.node_mut(),
             None => unreachable!("a NodeId names the node it was returned for"),
         }
     }
@@ -395,7 +383,7 @@ impl Lockstep {
     /// Deactivates every node.
     pub fn finish(&mut self) {
         for n in &mut self.nodes {
-            n.deactivate();
+            n.deactivate(&mut self.topics);
         }
     }
 }

@@ -27,6 +27,8 @@ pub struct Input<T: TopicMessage> {
     pub trigger: bool,
     /// Every sample or only the newest.
     pub read: Read,
+    /// Samples the transport buffers for the port between two steps.
+    pub buffer: usize,
     gate: Gate,
     samples: Vec<T>,
     offered: Offered,
@@ -51,6 +53,7 @@ impl<T: TopicMessage> Input<T> {
             topic,
             trigger: false,
             read: Read::All,
+            buffer: topic.spec.buffer,
             gate: Gate::default(),
             samples: Vec::with_capacity(topic.spec.buffer),
             offered: Offered::default(),
@@ -67,6 +70,13 @@ impl<T: TopicMessage> Input<T> {
     /// Keeps only the newest sample of each step.
     pub fn latest_only(mut self) -> Self {
         self.read = Read::Latest;
+        self
+    }
+
+    /// Buffers as many samples as the topic's recorder buffer (a node that must lose nothing
+    /// though it steps rarely, such as the recorder).
+    pub fn recording(mut self) -> Self {
+        self.buffer = self.topic.spec.recorder_buffer;
         self
     }
 
@@ -181,20 +191,41 @@ pub trait PortVisitor {
     }
 }
 
+/// Code that reads each port of a set without changing it (a node that handles every port
+/// alike, such as the recorder).
+pub trait PortReader {
+    /// An input port.
+    fn input<T: TopicMessage>(&mut self, port: &Input<T>) {
+        let _ = port;
+    }
+    /// An output port.
+    fn output<T: TopicMessage>(&mut self, port: &Output<T>) {
+        let _ = port;
+    }
+}
+
 /// One port of either kind.
 pub trait Port {
     /// Calls the visitor's method for this port's kind.
     fn accept<V: PortVisitor>(&mut self, v: &mut V);
+    /// Calls the reader's method for this port's kind.
+    fn show<V: PortReader>(&self, v: &mut V);
 }
 
 impl<T: TopicMessage> Port for Input<T> {
     fn accept<V: PortVisitor>(&mut self, v: &mut V) {
         v.input(self);
     }
+    fn show<V: PortReader>(&self, v: &mut V) {
+        v.input(self);
+    }
 }
 
 impl<T: TopicMessage> Port for Output<T> {
     fn accept<V: PortVisitor>(&mut self, v: &mut V) {
+        v.output(self);
+    }
+    fn show<V: PortReader>(&self, v: &mut V) {
         v.output(self);
     }
 }
@@ -204,10 +235,13 @@ impl<T: TopicMessage> Port for Output<T> {
 pub trait Ports {
     /// Calls `v` for every port, always in the same order.
     fn visit<V: PortVisitor>(&mut self, v: &mut V);
+    /// Calls `v` for every port to read it, in the same order as [`Ports::visit`].
+    fn read<V: PortReader>(&self, v: &mut V);
 }
 
 impl Ports for () {
     fn visit<V: PortVisitor>(&mut self, _: &mut V) {}
+    fn read<V: PortReader>(&self, _: &mut V) {}
 }
 
 /// Declares a struct of ports and its [`Ports`] implementation:
@@ -246,6 +280,9 @@ macro_rules! ports {
         impl $crate::Ports for $name {
             fn visit<V: $crate::PortVisitor>(&mut self, v: &mut V) {
                 $( $crate::Port::accept(&mut self.$field, v); )*
+            }
+            fn read<V: $crate::PortReader>(&self, v: &mut V) {
+                $( $crate::Port::show(&self.$field, v); )*
             }
         }
     };
@@ -290,3 +327,39 @@ pub struct PortInfo {
     /// Whether the input wakes the node.
     pub trigger: bool,
 }
+
+macro_rules! every_topic {
+    ( $( $konst:ident : $ty:ty ),* ) => {
+        /// An input port on every topic of the table, each buffering as much as the topic's
+        /// recorder buffer ([`Input::recording`]): the inputs of a node that takes everything
+        /// (the recorder, a viewer).
+        #[allow(non_snake_case)]
+        #[derive(Debug)]
+        pub struct EveryTopic {
+            $(
+                #[doc = concat!("The topic ", stringify!($konst), ".")]
+                pub $konst: Input<$ty>,
+            )*
+        }
+
+        impl EveryTopic {
+            /// Every topic, read in full.
+            pub fn recording() -> Self {
+                Self {
+                    $( $konst: Input::new(&capstep_msg::topics::$konst).recording(), )*
+                }
+            }
+        }
+
+        impl Ports for EveryTopic {
+            fn visit<V: PortVisitor>(&mut self, v: &mut V) {
+                $( Port::accept(&mut self.$konst, v); )*
+            }
+            fn read<V: PortReader>(&self, v: &mut V) {
+                $( Port::show(&self.$konst, v); )*
+            }
+        }
+    };
+}
+
+capstep_msg::with_topics!(every_topic);

@@ -14,13 +14,14 @@ use crate::{Clock, Context, ErrorCount, Node, PortInfo, describe};
 pub trait Transport {
     /// Why a port could not be created or a sample not carried.
     type Error: std::error::Error;
-    /// A subscription to `topic`, with the topic's ordinary buffer.
+    /// A subscription to `topic` that buffers `buffer` samples (a full buffer loses its oldest).
     ///
     /// # Errors
     /// The subscription cannot be made.
     fn subscribe<T: TopicMessage>(
         &mut self,
         topic: &'static Topic<T>,
+        buffer: usize,
     ) -> Result<usize, Self::Error>;
     /// A publisher on `topic`.
     ///
@@ -57,7 +58,7 @@ struct Connect<'a, X: Transport> {
 
 impl<X: Transport> PortVisitor for Connect<'_, X> {
     fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
-        match self.transport.subscribe(port.topic) {
+        match self.transport.subscribe(port.topic, port.buffer) {
             Ok(s) => self.subs.push(s),
             Err(e) => self.err = self.err.take().or(Some(e)),
         }
@@ -189,6 +190,8 @@ pub struct Runner<N: Node> {
     /// The publisher of the steps' records ([`NODE_STEPS`]).
     steps: usize,
     active: bool,
+    /// The tick of the last step.
+    last_tick: u64,
     errors: ErrorCount,
     /// Wall time of each of the node's steps [us], when timed.
     step_us: Option<Vec<f64>>,
@@ -228,6 +231,7 @@ impl<N: Node> Runner<N> {
             pubs,
             steps,
             active: false,
+            last_tick: 0,
             errors: ErrorCount::default(),
             step_us: None,
         })
@@ -300,6 +304,7 @@ impl<N: Node> Runner<N> {
             self.node.activate(tick);
             self.active = true;
         }
+        self.last_tick = tick;
         let ctx = Context {
             tick,
             missed_periods,
@@ -331,12 +336,19 @@ impl<N: Node> Runner<N> {
         self.node.recall(recorded);
     }
 
-    /// Deactivates the node if it was activated.
-    pub fn deactivate(&mut self) {
-        if self.active {
-            self.node.deactivate();
-            self.active = false;
+    /// Deactivates the node if it was activated, with what arrived since its last step.
+    ///
+    /// # Errors
+    /// The transport's (the node is deactivated all the same).
+    pub fn deactivate<X: Transport>(&mut self, transport: &mut X) -> Result<(), X::Error> {
+        if !self.active {
+            return Ok(());
         }
+        let pulled = self.pull(transport, self.last_tick);
+        self.node.deactivate(&self.inputs);
+        self.inputs.visit(&mut Clear);
+        self.active = false;
+        pulled
     }
 
     /// The node.

@@ -61,7 +61,7 @@ impl Node for Echo {
         }
         Ok(())
     }
-    fn deactivate(&mut self) {
+    fn deactivate(&mut self, _: &EchoIn) {
         self.deactivated = true;
     }
 }

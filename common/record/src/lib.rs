@@ -32,6 +32,9 @@ pub enum RecordError {
         /// What the decoder said.
         source: CdrError,
     },
+    /// The log's output could not be written.
+    #[error("writing the log: {0}")]
+    Io(#[from] std::io::Error),
     /// The log has no channel for a topic that was asked for.
     #[error("no channel for topic {0} in the log")]
     NoChannel(String),

@@ -202,6 +202,7 @@ impl Transport for Replayer<'_> {
     fn subscribe<T: TopicMessage>(
         &mut self,
         topic: &'static Topic<T>,
+        _buffer: usize,
     ) -> Result<usize, ReplayError> {
         let track = self.track(topic)?;
         self.ins.push(Box::new(InSlot {
