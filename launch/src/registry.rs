@@ -112,7 +112,7 @@ pub static NODES: &[NodeEntry] = &[
         about: "every topic of the table to MCAP",
         args: "--out FILE.mcap [--meta KEY=VALUE | KEY=@FILE]...",
         main: capstep_recorder::main_from_args,
-        replay: None,
+        replay: Some(crate::replay::replay_recorder),
         priority: 0,
         stop_order: 9,
         wait_ready: true,
@@ -223,6 +223,9 @@ mod tests {
             .to_string();
         assert!(e.contains("unknown node \"pattern\""), "{e}");
         assert!(e.contains("can-io|estimator"), "{e}");
-        assert_eq!(replayable(), ["estimator", "pattern-gen", "wbik", "servo"]);
+        assert_eq!(
+            replayable(),
+            ["estimator", "pattern-gen", "wbik", "servo", "recorder"]
+        );
     }
 }

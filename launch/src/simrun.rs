@@ -22,7 +22,7 @@ use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, PLAN_WALK, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS,
     SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
 };
-use capstep_node::lockstep::{Lockstep, NodeId, PublisherId};
+use capstep_node::lockstep::{Lockstep, NodeId};
 use capstep_node::{Context, Input, Node, Ports, StepError};
 use capstep_pattern_gen::PatternGenNode;
 use capstep_recorder::RecorderNode;
@@ -31,7 +31,7 @@ use capstep_servo::ServoNode;
 use capstep_sim::node::{SimError, SimNode};
 use capstep_sim::scenario::{Driver, Wire};
 pub use capstep_sim::scenario::{Faults, SimScenario};
-use capstep_sim::script::Script;
+use capstep_sim::script::{Script, ScriptNode};
 use capstep_wbik::WbikNode;
 use serde::{Deserialize, Serialize};
 
@@ -260,7 +260,8 @@ struct Controller {
 }
 
 enum Drive {
-    Script(Box<Script>, PublisherId<ServoCommand>),
+    /// The scenario's script in the servo's place.
+    Script,
     Controller(Controller),
 }
 
@@ -423,16 +424,16 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         scenario.initial.com_height_m,
         scenario.initial.half_width_m,
     )?;
-    let mut driver = match scenario.driver {
-        Driver::Script(config) => Drive::Script(
-            Box::new(Script::new(
+    let driver = match scenario.driver {
+        Driver::Script(config) => {
+            ls.add(ScriptNode::new(Script::new(
                 &model,
                 config,
                 scenario.initial.com_height_m,
                 scenario.initial.half_width_m,
-            )?),
-            ls.publisher(&SERVO_COMMAND)?,
-        ),
+            )?))?;
+            Drive::Script
+        }
         Driver::Walk(walk) => Drive::Controller(Controller {
             pattern: ls.add(PatternGenNode::with_params(&scenario.walking, &walk)?)?,
             wbik: ls.add(WbikNode::from_params(&model, &scenario.walking)?)?,
@@ -538,19 +539,15 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         }
         let t0 = Instant::now();
         let t = tick as f64 * 1e-3;
-        // can-io's command: the script's for this tick, or the servo's of the tick before (the
-        // standing posture until the servo follows or holds).
-        if let Drive::Script(script, p) = &mut driver {
-            let c = script.command(t)?;
-            ls.publish(p, tick, c);
-        }
+        // can-io's command: the newest fresh one, of the tick before (the script's, or the
+        // servo's with the standing posture until the servo follows or holds).
         if let Some(c) = ls.latest(&mut s_command, tick) {
             last_command = Some(c);
         }
         let fresh =
             last_command.filter(|c| tick.saturating_sub(c.header.tick) <= MAX_COMMAND_AGE_TICKS);
         let cmd = match &driver {
-            Drive::Script(..) => fresh,
+            Drive::Script => fresh,
             Drive::Controller(_) => Some(fresh.filter(|m| m.mode != 0).unwrap_or(stand)),
         };
         let commanding = scenario.faults.commands_stop_s.is_none_or(|s| t < s);
@@ -685,7 +682,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         footstep_adjustment_max_m: 0.0,
         mpc_tick_us: match &driver {
             Drive::Controller(c) => Percentiles::of(&mut ls.step_times_us(&c.pattern).to_vec()),
-            Drive::Script(..) => Percentiles::default(),
+            Drive::Script => Percentiles::default(),
         },
         mpc_solver: String::new(),
         mpc_fallback_plans: 0,
@@ -705,7 +702,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                     servo: times(ls.step_times_us(&c.servo)),
                 }
             }
-            Drive::Script(..) => ControllerTiming::default(),
+            Drive::Script => ControllerTiming::default(),
         },
     };
     let mut summary = summary;

@@ -81,9 +81,11 @@ fn stands_ten_seconds_with_weight_on_the_soles_and_every_sample_every_tick() {
         assert_eq!(j.msg.header.tick, k as u64);
         assert_eq!(j.msg.header.seq, k as u64 + 1);
         assert!(j.msg.fresh[..13].iter().all(|&f| f));
+        // The script's first command (tick 0) reaches the drives with the next sync, as the
+        // servo's do.
         assert!(
-            j.msg.drive_state[..13].iter().all(|&d| d == 1),
-            "position mode"
+            k == 0 || j.msg.drive_state[..13].iter().all(|&d| d == 1),
+            "position mode from tick 1: {k}"
         );
     }
     // The F/T sensors carry the weight less the feet below them; the IMU sees gravity.

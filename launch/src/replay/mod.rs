@@ -9,6 +9,7 @@ use capstep_common::params::{ParamError, WalkingParams};
 use capstep_msg::topics::{self, TopicMessage};
 use capstep_pattern_gen::{PatternGenNode, walk_request};
 use capstep_record::{RecordError, read_messages, read_topic};
+use capstep_recorder::RecorderNode;
 use capstep_servo::ServoNode;
 use serde::Serialize;
 
@@ -144,6 +145,15 @@ pub fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let model = capstep_robot::RobotModel::builtin()?;
     driver::replay(log, "wbik", |_| {
         Ok(capstep_wbik::WbikNode::from_params(&model, &params)?)
+    })
+}
+
+/// The recorder on what it was offered: the log must hold every sample it took, and its steps
+/// must come out as recorded.
+pub fn replay_recorder(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    let meta = std::collections::BTreeMap::new();
+    driver::replay(log, "recorder", |_| {
+        Ok(RecorderNode::new(std::io::Cursor::new(Vec::new()), &meta)?)
     })
 }
 

@@ -3,14 +3,14 @@
 //! chooses, per service, the real node or its mock.
 
 use std::process::ExitCode;
-use std::time::Duration;
 
-use capstep_bus::{Bus, BusConfig, BusError, Periodic, Publisher, TICK_NS};
+use capstep_bus::{Bus, BusConfig, BusError, DriverOptions};
 use capstep_msg::topics;
 use capstep_msg::{
     FootWrench, Imu, JointState, JointTargets, PatternPlan, ServoCommand, ServoStatus,
     StateEstimate,
 };
+use capstep_node::{Context, Node, Output, Port, PortReader, PortVisitor, Ports, StepError};
 
 /// The services a mock can stand in for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -61,44 +61,130 @@ impl MockService {
 /// Number of joints the mocks report.
 pub const MOCK_JOINTS: u32 = 12;
 
-/// The publishers of one mock: only its own topics.
-enum Publishers {
-    CanIo(Box<(Publisher<JointState>, Publisher<Imu>, Publisher<FootWrench>)>),
-    Estimator(Publisher<StateEstimate>),
-    PatternGen(Publisher<PatternPlan>),
-    Wbik(Publisher<JointTargets>),
-    Servo(Box<(Publisher<ServoCommand>, Publisher<ServoStatus>)>),
+capstep_node::ports! {
+    /// can-io's topics.
+    pub struct SensorPorts {
+        /// Joints.
+        joints: Output<JointState>,
+        /// IMU.
+        imu: Output<Imu>,
+        /// F/T.
+        ft: Output<FootWrench>,
+    }
 }
 
-impl Publishers {
-    fn new(service: MockService, bus: &Bus) -> Result<Self, BusError> {
-        Ok(match service {
-            MockService::CanIo => Publishers::CanIo(Box::new((
-                bus.publisher(&topics::SENSORS_JOINTS)?,
-                bus.publisher(&topics::SENSORS_IMU)?,
-                bus.publisher(&topics::SENSORS_FT)?,
-            ))),
-            MockService::Estimator => {
-                Publishers::Estimator(bus.publisher(&topics::STATE_ESTIMATE)?)
-            }
-            MockService::PatternGen => {
-                Publishers::PatternGen(bus.publisher(&topics::PLAN_PATTERN)?)
-            }
-            MockService::Wbik => Publishers::Wbik(bus.publisher(&topics::IK_JOINTS)?),
-            MockService::Servo => Publishers::Servo(Box::new((
-                bus.publisher(&topics::SERVO_COMMAND)?,
-                bus.publisher(&topics::SERVO_STATUS)?,
-            ))),
-        })
+capstep_node::ports! {
+    /// The servo's topics.
+    pub struct ServoPorts {
+        /// Drive commands.
+        command: Output<ServoCommand>,
+        /// Status.
+        status: Output<ServoStatus>,
+    }
+}
+
+/// The outputs of one mock: only its service's topics (a mock never takes another service's
+/// publisher).
+#[derive(Debug)]
+pub enum MockOutputs {
+    /// can-io's.
+    CanIo(SensorPorts),
+    /// The estimator's.
+    Estimator(Output<StateEstimate>),
+    /// pattern-gen's.
+    PatternGen(Output<PatternPlan>),
+    /// wbik's.
+    Wbik(Output<JointTargets>),
+    /// The servo's.
+    Servo(ServoPorts),
+}
+
+impl Ports for MockOutputs {
+    fn visit<V: PortVisitor>(&mut self, v: &mut V) {
+        match self {
+            MockOutputs::CanIo(p) => p.visit(v),
+            MockOutputs::Estimator(p) => p.accept(v),
+            MockOutputs::PatternGen(p) => p.accept(v),
+            MockOutputs::Wbik(p) => p.accept(v),
+            MockOutputs::Servo(p) => p.visit(v),
+        }
+    }
+    fn read<V: PortReader>(&self, v: &mut V) {
+        match self {
+            MockOutputs::CanIo(p) => p.read(v),
+            MockOutputs::Estimator(p) => p.show(v),
+            MockOutputs::PatternGen(p) => p.show(v),
+            MockOutputs::Wbik(p) => p.show(v),
+            MockOutputs::Servo(p) => p.read(v),
+        }
+    }
+}
+
+/// A mock: scripted samples of its service's topics, every period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MockNode {
+    service: MockService,
+    published: u64,
+}
+
+impl MockNode {
+    /// The mock of `service`.
+    pub fn new(service: MockService) -> Self {
+        Self {
+            service,
+            published: 0,
+        }
     }
 
-    /// Publishes the scripted samples of `tick`.
-    fn publish(&mut self, tick: u64, missed: u64) -> Result<(), BusError> {
+    /// Periods published so far.
+    pub fn published(&self) -> u64 {
+        self.published
+    }
+}
+
+impl Node for MockNode {
+    type Inputs = ();
+    type Outputs = MockOutputs;
+
+    fn name(&self) -> &'static str {
+        match self.service {
+            MockService::CanIo => "mock-can-io",
+            MockService::Estimator => "mock-estimator",
+            MockService::PatternGen => "mock-pattern-gen",
+            MockService::Wbik => "mock-wbik",
+            MockService::Servo => "mock-servo",
+        }
+    }
+
+    fn ports(&self) -> ((), MockOutputs) {
+        let out = match self.service {
+            MockService::CanIo => MockOutputs::CanIo(SensorPorts {
+                joints: Output::new(&topics::SENSORS_JOINTS),
+                imu: Output::new(&topics::SENSORS_IMU),
+                ft: Output::new(&topics::SENSORS_FT),
+            }),
+            MockService::Estimator => MockOutputs::Estimator(Output::new(&topics::STATE_ESTIMATE)),
+            MockService::PatternGen => MockOutputs::PatternGen(Output::new(&topics::PLAN_PATTERN)),
+            MockService::Wbik => MockOutputs::Wbik(Output::new(&topics::IK_JOINTS)),
+            MockService::Servo => MockOutputs::Servo(ServoPorts {
+                command: Output::new(&topics::SERVO_COMMAND),
+                status: Output::new(&topics::SERVO_STATUS),
+            }),
+        };
+        ((), out)
+    }
+
+    fn period_ticks(&self) -> u64 {
+        self.service.period_ticks()
+    }
+
+    fn step(&mut self, ctx: &Context<'_>, _: &(), out: &mut MockOutputs) -> Result<(), StepError> {
+        let tick = ctx.tick;
         let t = tick as f64 * 1e-3;
         let s = (2.0 * std::f64::consts::PI * 0.5 * t).sin();
-        match self {
-            Publishers::CanIo(ports) => {
-                let (joints, imu, ft) = &mut **ports;
+        self.published += 1;
+        match out {
+            MockOutputs::CanIo(p) => {
                 let mut j = JointState {
                     count: MOCK_JOINTS,
                     ..JointState::default()
@@ -108,38 +194,27 @@ impl Publishers {
                     j.fresh[i] = true;
                     j.drive_state[i] = 1;
                 }
-                joints.publish(tick, j)?;
-                imu.publish(
-                    tick,
-                    Imu {
-                        accel: [0.0, 0.0, 9.81],
-                        ..Imu::default()
-                    },
-                )?;
+                p.joints.push(j);
+                p.imu.push(Imu {
+                    accel: [0.0, 0.0, 9.81],
+                    ..Imu::default()
+                });
                 let half = 83.0 * 9.81 / 2.0;
-                ft.publish(
-                    tick,
-                    FootWrench {
-                        left: [0.0, 0.0, half, 0.0, 0.0, 0.0],
-                        right: [0.0, 0.0, half, 0.0, 0.0, 0.0],
-                        ..FootWrench::default()
-                    },
-                )?;
+                p.ft.push(FootWrench {
+                    left: [0.0, 0.0, half, 0.0, 0.0, 0.0],
+                    right: [0.0, 0.0, half, 0.0, 0.0, 0.0],
+                    ..FootWrench::default()
+                });
             }
-            Publishers::Estimator(est) => {
-                est.publish(
-                    tick,
-                    StateEstimate {
-                        base_orientation: [1.0, 0.0, 0.0, 0.0],
-                        com_pos: [0.0, 0.02 * s, 0.77],
-                        contact: [true, true],
-                        feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
-                        ..StateEstimate::default()
-                    },
-                )?;
-            }
-            Publishers::PatternGen(plan) => {
-                let mut p = PatternPlan {
+            MockOutputs::Estimator(p) => p.push(StateEstimate {
+                base_orientation: [1.0, 0.0, 0.0, 0.0],
+                com_pos: [0.0, 0.02 * s, 0.77],
+                contact: [true, true],
+                feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
+                ..StateEstimate::default()
+            }),
+            MockOutputs::PatternGen(p) => {
+                let mut plan = PatternPlan {
                     valid_from_tick: tick + 5,
                     t0: t,
                     first: 0.1,
@@ -149,64 +224,46 @@ impl Publishers {
                     contact: [true, true],
                     ..PatternPlan::default()
                 };
-                p.state0[1][0] = 0.02 * s;
-                plan.publish(tick, p)?;
+                plan.state0[1][0] = 0.02 * s;
+                p.push(plan);
             }
-            Publishers::Wbik(ik) => {
-                ik.publish(
-                    tick,
-                    JointTargets {
-                        count: MOCK_JOINTS,
-                        ..JointTargets::default()
-                    },
-                )?;
-            }
-            Publishers::Servo(ports) => {
-                let (cmd, status) = &mut **ports;
-                cmd.publish(
-                    tick,
-                    ServoCommand {
-                        count: MOCK_JOINTS,
-                        mode: 1,
-                        ..ServoCommand::default()
-                    },
-                )?;
-                status.publish(
-                    tick,
-                    ServoStatus {
-                        state: 1,
-                        missed_ticks: missed,
-                        ..ServoStatus::default()
-                    },
-                )?;
+            MockOutputs::Wbik(p) => p.push(JointTargets {
+                count: MOCK_JOINTS,
+                ..JointTargets::default()
+            }),
+            MockOutputs::Servo(p) => {
+                p.command.push(ServoCommand {
+                    count: MOCK_JOINTS,
+                    mode: 1,
+                    ..ServoCommand::default()
+                });
+                p.status.push(ServoStatus {
+                    state: 1,
+                    missed_ticks: ctx.missed_periods,
+                    ..ServoStatus::default()
+                });
             }
         }
         Ok(())
     }
 }
 
-/// Runs `service`'s mock on `bus` until the process is asked to stop, or for `max_ticks` ticks.
-/// Returns the number of periods published.
+/// Runs `service`'s mock on `bus` under the process driver until the process is asked to stop,
+/// or for `max_ticks` ticks. Returns the number of periods published.
+///
+/// # Errors
+/// [`BusError`]: a publisher could not be made or a sample not published.
 pub fn run(
     service: MockService,
     bus: &Bus,
     config: &BusConfig,
     max_ticks: Option<u64>,
 ) -> Result<u64, BusError> {
-    let period = Duration::from_nanos(TICK_NS * service.period_ticks());
-    let mut lp = Periodic::aligned(config.epoch_ns(), period);
-    let mut pubs = Publishers::new(service, bus)?;
-    let start = config.tick_now();
-    let mut published = 0;
-    while bus.wait(Duration::ZERO) {
-        let tick = lp.wait() * service.period_ticks();
-        if max_ticks.is_some_and(|m| tick.saturating_sub(start) >= m) {
-            break;
-        }
-        pubs.publish(tick, lp.missed())?;
-        published += 1;
-    }
-    Ok(published)
+    let options = DriverOptions {
+        max_ticks,
+        ..DriverOptions::default()
+    };
+    Ok(capstep_bus::run_node(bus, config, MockNode::new(service), options)?.published())
 }
 
 /// The mock's command line: `--service NAME [--ticks N]`, on the bus named by the environment.

@@ -276,3 +276,59 @@ mod tests {
         }
     }
 }
+
+capstep_node::ports! {
+    /// The script's output.
+    pub struct ScriptOutputs {
+        /// The drives' commands, every tick.
+        command: Output<capstep_msg::ServoCommand>,
+    }
+}
+
+/// The script as a node: each tick, the command of the time since its first step, in the place
+/// of the servo.
+#[derive(Debug)]
+pub struct ScriptNode {
+    script: Script,
+    start: u64,
+}
+
+impl ScriptNode {
+    /// Runs `script`.
+    pub fn new(script: Script) -> Self {
+        Self { script, start: 0 }
+    }
+}
+
+impl capstep_node::Node for ScriptNode {
+    type Inputs = ();
+    type Outputs = ScriptOutputs;
+
+    fn name(&self) -> &'static str {
+        "script"
+    }
+
+    fn ports(&self) -> ((), ScriptOutputs) {
+        (
+            (),
+            ScriptOutputs {
+                command: capstep_node::Output::new(&capstep_msg::topics::SERVO_COMMAND),
+            },
+        )
+    }
+
+    fn activate(&mut self, tick: u64) {
+        self.start = tick;
+    }
+
+    fn step(
+        &mut self,
+        ctx: &capstep_node::Context<'_>,
+        _: &(),
+        out: &mut ScriptOutputs,
+    ) -> Result<(), capstep_node::StepError> {
+        let t = ctx.tick.saturating_sub(self.start) as f64 * 1e-3;
+        out.command.push(self.script.command(t)?);
+        Ok(())
+    }
+}

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use capstep_bus::{Bus, BusConfig, BusError, Periodic, TICK_NS};
+use capstep_bus::{Bus, BusConfig, BusError, DriverOptions};
 use capstep_can::dbc::Dbc;
 use capstep_can::load::Layout;
 use capstep_can::virtual_bus::VirtualCan;
@@ -18,7 +18,7 @@ use capstep_robot::RobotModel;
 
 use crate::node::{SimError, SimNode};
 use crate::scenario::{ScenarioError, SimScenario, Wire};
-use crate::script::Script;
+use crate::script::{Script, ScriptNode};
 
 /// Why a process stopped.
 #[derive(Debug, thiserror::Error)]
@@ -137,7 +137,8 @@ pub fn run_sim(bus: &Bus, scenario: &SimScenario) -> Result<(), RunError> {
     Ok(())
 }
 
-/// Publishes the scenario's script as servo commands at 1 kHz until asked to stop.
+/// Runs the scenario's script (as servo commands at 1 kHz) under the process driver until asked
+/// to stop.
 pub fn run_script(bus: &Bus, config: &BusConfig, scenario: &SimScenario) -> Result<(), RunError> {
     let model = RobotModel::builtin()?;
     let crate::scenario::Driver::Script(script_config) = scenario.driver else {
@@ -149,15 +150,12 @@ pub fn run_script(bus: &Bus, config: &BusConfig, scenario: &SimScenario) -> Resu
         scenario.initial.com_height_m,
         scenario.initial.half_width_m,
     )?;
-    let mut commands = bus.publisher(&topics::SERVO_COMMAND)?;
-    capstep_bus::realtime_setup_from_env();
-    let mut lp = Periodic::aligned(config.epoch_ns(), Duration::from_nanos(TICK_NS));
-    let start = config.tick_now();
-    while bus.wait(Duration::ZERO) {
-        let tick = lp.wait();
-        let cmd = script.command(tick.saturating_sub(start) as f64 * 1e-3)?;
-        commands.publish(tick, cmd)?;
-    }
+    capstep_bus::run_node(
+        bus,
+        config,
+        ScriptNode::new(script),
+        DriverOptions::default(),
+    )?;
     Ok(())
 }
 
