@@ -477,6 +477,11 @@ fn a_walk_stopped_by_a_request_stands_where_the_step_under_way_landed() {
     assert!(plans.iter().all(|p| p.msg.walk_tick == 0), "one time axis");
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact() && r.compared >= 2 * plans.len(), "{r:?}");
+    // So does every node the registry can replay, on this lockstep log.
+    for node in capstep_launch::registry::replayable() {
+        let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+        assert!(r.bit_exact() && r.skipped == 0, "{node}: {r:?}");
+    }
 }
 
 #[test]
