@@ -35,12 +35,16 @@ impl<T: TopicMessage> Track<T> {
             Err(RecordError::NoChannel(_)) => Vec::new(),
             other => other?,
         };
+        Ok(Self::of(msgs))
+    }
+
+    fn of(msgs: Vec<T>) -> Self {
         let mut index: HashMap<_, Vec<usize>> = HashMap::new();
         for (i, m) in msgs.iter().enumerate() {
             let h = m.header();
             index.entry((h.tick, h.seq)).or_default().push(i);
         }
-        Ok(Self { msgs, index })
+        Self { msgs, index }
     }
 
     /// Where the sample `key` is: the first at or after `from`, else the first (two publishers of
@@ -98,6 +102,13 @@ impl<T: TopicMessage> Slot for InSlot<T> {
             .find(o.first, self.cursor)
             .ok_or_else(|| missing(o.first))?;
         let b = self.track.find(o.last, a).ok_or_else(|| missing(o.last))?;
+        if o.count == 2 && b != a + 1 {
+            // Two samples of two publishers, which the recorder may have logged in the other
+            // order or with others between: the first and the last are both.
+            self.queue.extend([self.track.msgs[a], self.track.msgs[b]]);
+            self.cursor = a.max(b) + 1;
+            return Ok(());
+        }
         let range = self.track.msgs.get(a..=b).unwrap_or_default();
         if range.len() != o.count as usize {
             return Err(format!(
@@ -409,4 +420,89 @@ pub fn replay<N: Node>(
         }
     }
     Ok(cmp.report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstep_msg::WalkCommand;
+
+    fn walk(tick: u64, seq: u64, id: u64) -> WalkCommand {
+        let mut w = WalkCommand {
+            id,
+            ..WalkCommand::default()
+        };
+        w.header.tick = tick;
+        w.header.seq = seq;
+        w
+    }
+
+    fn slot(msgs: Vec<WalkCommand>) -> InSlot<WalkCommand> {
+        InSlot {
+            track: Rc::new(Track::of(msgs)),
+            topic: "plan/walk",
+            cursor: 0,
+            queue: VecDeque::new(),
+        }
+    }
+
+    fn ids(s: &InSlot<WalkCommand>) -> Vec<u64> {
+        s.queue.iter().map(|w| w.id).collect()
+    }
+
+    #[test]
+    fn an_input_is_offered_exactly_the_samples_its_record_names() {
+        // Two publishers of one topic (an operator, and pattern-gen announcing its walk): the
+        // recorder logged them in another order than the node took them.
+        let log = vec![
+            walk(10, 1, 7),
+            walk(12, 4, 0),
+            walk(15, 2, 8),
+            walk(20, 5, 0),
+        ];
+        let mut s = slot(log.clone());
+        // The node took the announcement (tick 12) before the request (tick 10).
+        let two = Offered {
+            count: 2,
+            first: (12, 4),
+            last: (10, 1),
+        };
+        s.prepare(two).expect("both found");
+        assert_eq!(ids(&s), [0, 7]);
+        // A contiguous range in log order.
+        let mut s = slot(log.clone());
+        let three = Offered {
+            count: 3,
+            first: (12, 4),
+            last: (20, 5),
+        };
+        s.prepare(three).expect("range");
+        assert_eq!(ids(&s), [0, 8, 0]);
+        // A sample the log lacks, or a count the log cannot hold, is an error, not a guess.
+        let mut s = slot(log.clone());
+        let lacking = Offered {
+            count: 1,
+            first: (11, 1),
+            last: (11, 1),
+        };
+        assert!(
+            s.prepare(lacking)
+                .expect_err("lacks")
+                .contains("tick 11, seq 1")
+        );
+        let mut s = slot(log);
+        let too_many = Offered {
+            count: 4,
+            first: (12, 4),
+            last: (20, 5),
+        };
+        assert!(
+            s.prepare(too_many)
+                .expect_err("count")
+                .contains("offered 4")
+        );
+        // Nothing offered: nothing queued.
+        s.prepare(Offered::default()).expect("nothing");
+        assert!(s.queue.is_empty());
+    }
 }
