@@ -297,14 +297,14 @@ impl PortVisitor for Recall<'_> {
 }
 
 /// Byte-wise comparison of outputs, and the report.
-pub(super) struct Compare {
+struct Compare {
     a: CdrWriter,
     b: CdrWriter,
-    pub(super) report: ReplayReport,
+    report: ReplayReport,
 }
 
 impl Compare {
-    pub(super) fn new(node: &str) -> Self {
+    fn new(node: &str) -> Self {
         Self {
             a: CdrWriter::new(),
             b: CdrWriter::new(),
