@@ -535,7 +535,15 @@ fn node(args: &[String]) -> ExitCode {
         return ExitCode::SUCCESS;
     }
     match args.first().and_then(|n| crate::registry::find(n)) {
-        Some(entry) => (entry.main)(&args[1..]),
+        Some(entry) => {
+            if !crate::launcher::bind_to_launcher() {
+                tracing::error!("the launcher that started this process is gone");
+                return ExitCode::FAILURE;
+            }
+            let code = (entry.main)(&args[1..]);
+            crate::launcher::clean_up_if_orphaned();
+            code
+        }
         None => {
             eprintln!("capstep node: unknown node\n{USAGE}");
             ExitCode::from(2)

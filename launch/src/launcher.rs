@@ -258,7 +258,8 @@ fn spawn(
             a.replace("{out}", &out_s)
                 .replace("{profile_dir}", &profile_dir)
         }))
-        .env("CAPSTEP_PROCESS", &spec.name);
+        .env("CAPSTEP_PROCESS", &spec.name)
+        .env(ENV_LAUNCHER_PID, std::process::id().to_string());
     if spec.wait_ready {
         cmd.env(capstep_bus::ENV_READY_FILE, &ready);
     }
@@ -308,6 +309,64 @@ fn spawn(
         }
     }
     Ok(child)
+}
+
+/// Environment variable with the launcher's pid, set for every process it starts.
+pub const ENV_LAUNCHER_PID: &str = "CAPSTEP_LAUNCHER_PID";
+
+/// In a process the launcher started: asks the kernel for SIGTERM when the launcher dies, so that
+/// the launcher's death (even by SIGKILL) takes its group down and no child keeps running at
+/// real-time priority. Returns false when the launcher is already gone (the process should then
+/// stop at once). Outside a launch it does nothing.
+pub fn bind_to_launcher() -> bool {
+    let Some(launcher) = std::env::var(ENV_LAUNCHER_PID)
+        .ok()
+        .and_then(|p| p.parse::<i32>().ok())
+    else {
+        return true;
+    };
+    if let Err(e) =
+        rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
+    {
+        tracing::warn!("the launcher's death will not stop this process: {e}");
+    }
+    // Set before the check: a launcher that dies after it still sends the signal.
+    rustix::process::getppid().map(|p| p.as_raw_pid()) == Some(launcher)
+}
+
+/// In a process the launcher started, as it ends: if the launcher is gone (so nobody else will),
+/// waits up to a second for the group's other processes to end and removes the bus's files once
+/// none runs. Every process of an orphaned group does this; whichever ends last finds the bus
+/// empty, and removing twice is harmless.
+pub fn clean_up_if_orphaned() {
+    let Some(launcher) = std::env::var(ENV_LAUNCHER_PID)
+        .ok()
+        .and_then(|p| p.parse::<i32>().ok())
+    else {
+        return;
+    };
+    if rustix::process::getppid().map(|p| p.as_raw_pid()) == Some(launcher) {
+        return;
+    }
+    let Some(bus) = BusConfig::from_env() else {
+        return;
+    };
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(1) {
+        match bus.has_live_nodes() {
+            Ok(true) => std::thread::sleep(Duration::from_millis(5)),
+            Ok(false) => {
+                if let Err(e) = bus.remove_files() {
+                    tracing::warn!("the launcher is gone and its bus's files remain: {e}");
+                }
+                return;
+            }
+            Err(e) => {
+                tracing::warn!("the launcher is gone and its bus's files remain: {e}");
+                return;
+            }
+        }
+    }
 }
 
 fn terminate(child: &Child) {

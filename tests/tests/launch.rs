@@ -275,6 +275,68 @@ fn sigterm_shuts_the_group_down_in_order() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Whether process `pid` has ended (gone, or a zombie nobody reaped yet).
+fn ended(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the parenthesised command name.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
+        Err(_) => true,
+    }
+}
+
+#[test]
+fn a_killed_launcher_takes_its_group_down_within_a_second_and_leaves_nothing() {
+    let _alone = alone();
+    let dir = temp_dir("killed");
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("launch")
+        .arg(profile("mock-all.toml"))
+        .args(["--out", dir.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("capstep runs");
+    // Every process of the group started.
+    let t0 = std::time::Instant::now();
+    let pids = loop {
+        let pids: Vec<i32> = std::fs::read_dir(dir.join("pids"))
+            .map(|d| {
+                d.flatten()
+                    .filter_map(|e| std::fs::read_to_string(e.path()).ok()?.trim().parse().ok())
+                    .collect()
+            })
+            .unwrap_or_default();
+        if pids.len() == 6 {
+            break pids;
+        }
+        assert!(
+            t0.elapsed().as_secs() < 20,
+            "the group did not start: {pids:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    assert!(pids.iter().all(|&p| !ended(p)), "the group runs");
+    launcher.kill().expect("SIGKILL");
+    launcher.wait().expect("reaped");
+    let killed = std::time::Instant::now();
+    while !pids.iter().all(|&p| ended(p)) {
+        assert!(
+            killed.elapsed() < std::time::Duration::from_secs(1),
+            "still running 1 s after the launcher died: {:?}",
+            pids.iter().filter(|&&p| !ended(p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // The last of them removed the bus's files, which the launcher could not.
+    let prefix = format!("capstep_mock_all_{}_0_", launcher.id());
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let root = std::env::temp_dir().join(format!("cs-mock_all-{}-0", launcher.id()));
+    assert!(!root.exists(), "{} left", root.display());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_bad_profile_names_the_key_and_exits_2() {
     let dir = temp_dir("badprofile");

@@ -387,6 +387,25 @@ impl BusConfig {
             .collect()
     }
 
+    /// Whether a process of this bus still runs (an iceoryx2 node of it is alive).
+    ///
+    /// # Errors
+    /// [`BusError::Config`]: the nodes cannot be listed.
+    pub fn has_live_nodes(&self) -> Result<bool, BusError> {
+        let cfg = self.iceoryx()?;
+        let mut alive = false;
+        Node::<ipc::Service>::list(&cfg, |state| {
+            alive |= matches!(state, NodeState::Alive(_));
+            if alive {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        })
+        .map_err(|e| BusError::Config(format!("listing the bus's nodes: {e:?}")))?;
+        Ok(alive)
+    }
+
     /// Removes everything this bus left in `/dev/shm` and its root directory. Call it when no
     /// process of the bus runs any more; returns how many shared-memory files were removed.
     pub fn remove_files(&self) -> Result<usize, BusError> {
