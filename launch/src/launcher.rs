@@ -67,6 +67,15 @@ pub struct ProcessSpec {
     /// records from the first sample).
     #[serde(default)]
     pub wait_ready: bool,
+    /// Whether the group stops when the process ends for good (it exited and is not restarted).
+    /// A process the robot's control does not depend on (the recorder) is not essential: the
+    /// group carries on without it.
+    #[serde(default = "essential_default")]
+    pub essential: bool,
+}
+
+fn essential_default() -> bool {
+    true
 }
 
 /// A launch profile file.
@@ -202,6 +211,8 @@ pub struct ProcessReport {
     pub restarts: u32,
     /// Whether it counts as failed.
     pub failed: bool,
+    /// Whether it ended for good while the group ran on (a process that is not essential).
+    pub given_up: bool,
 }
 
 /// How the launch ended.
@@ -227,10 +238,12 @@ struct Running {
     last_status: Option<ExitStatus>,
     killed: bool,
     failed: bool,
+    given_up: bool,
 }
 
 fn spawn(
     spec: &ProcessSpec,
+    restarts: u32,
     bus: &BusConfig,
     out: &Path,
     profile_file: &Path,
@@ -259,7 +272,8 @@ fn spawn(
                 .replace("{profile_dir}", &profile_dir)
         }))
         .env("CAPSTEP_PROCESS", &spec.name)
-        .env(ENV_LAUNCHER_PID, std::process::id().to_string());
+        .env(ENV_LAUNCHER_PID, std::process::id().to_string())
+        .env(capstep_bus::ENV_RESTARTS, restarts.to_string());
     if spec.wait_ready {
         cmd.env(capstep_bus::ENV_READY_FILE, &ready);
     }
@@ -390,7 +404,7 @@ pub fn launch(
         .map_err(|e| LaunchError::Io(e.to_string()))?;
     let mut procs: Vec<Running> = Vec::new();
     for spec in &profile.processes {
-        let mut child = match spawn(spec, &bus, out, &profile.file) {
+        let mut child = match spawn(spec, 0, &bus, out, &profile.file) {
             Ok(c) => c,
             Err(e) => {
                 shutdown(&mut procs);
@@ -426,6 +440,7 @@ pub fn launch(
             last_status: None,
             killed: false,
             failed: false,
+            given_up: false,
         });
     }
     let start = Instant::now();
@@ -440,7 +455,7 @@ pub fn launch(
         for p in &mut procs {
             if p.restart_at.is_some_and(|at| Instant::now() >= at) {
                 p.restart_at = None;
-                match spawn(&p.spec, &bus, out, &profile.file) {
+                match spawn(&p.spec, p.restarts, &bus, out, &profile.file) {
                     Ok(c) => p.child = Some(c),
                     Err(e) => {
                         p.failed = true;
@@ -471,6 +486,13 @@ pub fn launch(
                 );
                 p.restart_at =
                     Some(Instant::now() + Duration::from_secs_f64(p.spec.restart_delay_s));
+            } else if !p.spec.essential {
+                p.failed = !status.success();
+                p.given_up = true;
+                tracing::warn!(
+                    "capstep launch: {} exited ({status}); the group carries on without it",
+                    p.spec.name
+                );
             } else {
                 p.failed = !status.success();
                 end = Some(format!("{} exited ({status})", p.spec.name));
@@ -497,6 +519,7 @@ pub fn launch(
             killed: p.killed,
             restarts: p.restarts,
             failed: p.failed,
+            given_up: p.given_up,
         })
         .collect();
     let failed = processes.iter().any(|p| p.failed);

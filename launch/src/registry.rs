@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+use crate::launcher::RestartPolicy;
 use crate::replay::{ReplayError, ReplayReport};
 
 /// A node's replay: its re-run on a log, compared with what the log recorded.
@@ -31,6 +32,10 @@ pub struct NodeEntry {
     pub stop_order: u32,
     /// The launcher starts the next process only once this one reports it is set up.
     pub wait_ready: bool,
+    /// In a generated process group: what happens when it exits.
+    pub restart: RestartPolicy,
+    /// In a generated process group: whether the group stops when it ends for good.
+    pub essential: bool,
 }
 
 /// Every node, in the order `capstep node` lists them.
@@ -44,6 +49,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 80,
         stop_order: 1,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "estimator",
@@ -54,6 +61,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 75,
         stop_order: 2,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "pattern-gen",
@@ -64,6 +73,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 60,
         stop_order: 3,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "wbik",
@@ -74,6 +85,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 75,
         stop_order: 4,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "servo",
@@ -84,6 +97,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 85,
         stop_order: 0,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "sim",
@@ -96,6 +111,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 90,
         stop_order: 8,
         wait_ready: true,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "script",
@@ -106,6 +123,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 85,
         stop_order: 0,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
     NodeEntry {
         name: "recorder",
@@ -116,6 +135,10 @@ pub static NODES: &[NodeEntry] = &[
         priority: 0,
         stop_order: 9,
         wait_ready: true,
+        // Control does not depend on it: restarted into a new segment, given up without
+        // stopping the group.
+        restart: RestartPolicy::Always,
+        essential: false,
     },
     NodeEntry {
         name: "mock",
@@ -126,6 +149,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 0,
         stop_order: 5,
         wait_ready: false,
+        restart: RestartPolicy::Never,
+        essential: true,
     },
 ];
 

@@ -23,7 +23,7 @@ use capstep_msg::topics;
 use capstep_record::read_topic;
 use capstep_sim::scenario::Driver;
 
-use crate::launcher::{self, ProcessSpec, Profile, RestartPolicy};
+use crate::launcher::{self, ProcessSpec, Profile};
 use crate::outcome::Outcome;
 use crate::registry::NodeName;
 use crate::simrun::{
@@ -110,12 +110,13 @@ fn process(name: &str, node: &str, args: &[String]) -> ProcessSpec {
         name: name.into(),
         node,
         args: args.to_vec(),
-        restart: RestartPolicy::Never,
+        restart: e.restart,
         stop_order: e.stop_order,
         cpus: Vec::new(),
         restart_delay_s: 0.0,
         priority: e.priority,
         wait_ready: e.wait_ready,
+        essential: e.essential,
     }
 }
 
@@ -242,7 +243,7 @@ pub fn run_group(
         ));
     }
     let mcap = out.join("run.mcap");
-    let log = std::fs::read(&mcap).map_err(|e| output_err(&mcap, e))?;
+    let log = read_segments(&mcap)?;
     let summary = summary_from_log(&log, scenario, wall)?;
     if matches!(scenario.driver, Driver::Walk(_)) {
         crate::plot::plot_sim(&log, out).map_err(|e| output_err(out, e))?;
@@ -251,6 +252,30 @@ pub fn run_group(
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
     std::fs::write(&path, json + "\n").map_err(|e| output_err(&path, e))?;
     Ok(SimRun { summary, mcap })
+}
+
+/// The log of a group run: `run.mcap`, or, when the recorder was restarted during the run, its
+/// segments merged into one (each read up to its damage, which is reported).
+///
+/// # Errors
+/// A segment cannot be read, or the merged log cannot be written.
+pub fn read_segments(mcap: &Path) -> Result<Vec<u8>, RunError> {
+    let paths = capstep_record::segments(mcap);
+    let mut logs = Vec::with_capacity(paths.len());
+    for p in &paths {
+        logs.push(std::fs::read(p).map_err(|e| output_err(p, e))?);
+    }
+    match logs.len() {
+        0 => Err(output_err(mcap, "no log was written")),
+        1 => Ok(logs.remove(0)),
+        _ => {
+            let merged = capstep_record::merge_segments(&logs).map_err(|e| output_err(mcap, e))?;
+            for (i, e) in merged.damaged {
+                tracing::warn!("{}: read up to its damage: {e}", paths[i].display());
+            }
+            Ok(merged.log)
+        }
+    }
 }
 
 /// The summary of a process group's run from its log, over the scenario's duration from the

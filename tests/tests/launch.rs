@@ -250,6 +250,30 @@ fn a_process_that_keeps_failing_is_restarted_then_given_up() {
 }
 
 #[test]
+fn a_process_that_is_not_essential_is_given_up_and_the_group_runs_on() {
+    let _alone = alone();
+    let dir = temp_dir("given-up");
+    let text = ONE_BAD_PROCESS.replace("\"RESTART\"", "\"on-failure\"\nessential = false");
+    let p = write_profile(&dir, &text);
+    let res = launch(
+        &p,
+        &["--duration", "1.5", "--out", dir.to_str().expect("utf8")],
+    );
+    let r = report(&dir);
+    // It failed (exit 1 says so), but the group ran its time.
+    assert_eq!(res.status.code(), Some(1), "{r}");
+    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
+    let broken = &r["processes"][1];
+    assert_eq!(broken["restarts"], capstep_launch::launcher::MAX_RESTARTS);
+    assert_eq!(
+        (&broken["given_up"], &broken["failed"]),
+        (&true.into(), &true.into())
+    );
+    assert_eq!(r["processes"][0]["failed"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn sigterm_shuts_the_group_down_in_order() {
     let _alone = alone();
     let dir = temp_dir("term");
@@ -537,5 +561,88 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         assert!(r.bit_exact(), "{node}: {r:?}");
         assert!(r.compared > 4000, "{node}: {r:?}");
     }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The recorder killed (SIGKILL) while the robot walks in place as a process group: the group
+/// carries on, the recorder is restarted into a new segment, at most about half a second of the
+/// log is lost, the servo follows its plans throughout, and the robot does not fall.
+#[test]
+fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
+    let _alone = alone();
+    let out = temp_dir("run-kill-recorder");
+    let scenario =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    let run = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("run")
+        .arg(&scenario)
+        .args(["--out", out.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("capstep run");
+    let pid_file = out.join("pids").join("recorder");
+    let t0 = std::time::Instant::now();
+    let recorder: i32 = loop {
+        if let Some(p) = std::fs::read_to_string(&pid_file)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+        {
+            break p;
+        }
+        assert!(t0.elapsed().as_secs() < 30, "the group did not start");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    // In the walk (it starts after 1 s).
+    std::thread::sleep(std::time::Duration::from_millis(3500));
+    let pid = rustix::process::Pid::from_raw(recorder).expect("pid");
+    rustix::process::kill_process(pid, rustix::process::Signal::KILL).expect("SIGKILL");
+    let res = run.wait_with_output().expect("capstep run ends");
+    assert!(
+        res.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&res.stdout),
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let r = report(&out);
+    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
+    let rec = r["processes"]
+        .as_array()
+        .expect("list")
+        .iter()
+        .find(|p| p["name"] == "recorder")
+        .expect("recorder");
+    assert_eq!(
+        (rec["restarts"].as_u64(), &rec["failed"]),
+        (Some(1), &false.into()),
+        "{r}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["fell"], false, "{summary}");
+    // Two segments; the first ends where the recorder was killed, the second runs to the end.
+    let first = std::fs::read(out.join("run.mcap")).expect("segment 0");
+    let second = std::fs::read(out.join("run.1.mcap")).expect("segment 1");
+    let (before, _) = capstep_record::read_topic_until_damage(&first, &topics::SERVO_STATUS);
+    let after = read_topic(&second, &topics::SERVO_STATUS).expect("segment 1 is whole");
+    let (last, next) = (
+        before.last().expect("status before").msg.header,
+        after.first().expect("status after").msg.header,
+    );
+    // The same servo throughout (its numbering goes on), and what the log lost is short.
+    assert!(next.seq > last.seq, "{last:?} {next:?}");
+    assert!(
+        next.tick - last.tick <= 700,
+        "lost {} ticks",
+        next.tick - last.tick
+    );
+    // The servo followed its plans from when it first did to the end, across the kill.
+    let states: Vec<u8> = before.iter().chain(&after).map(|s| s.msg.state).collect();
+    let following = states.iter().position(|&s| s == 1).expect("it followed");
+    assert!(
+        states[following..].iter().all(|&s| s == 1),
+        "the servo held after it followed"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -147,6 +147,19 @@ pub fn signal_ready() {
     }
 }
 
+/// Environment variable with the number of times the launcher restarted the process before this
+/// start (absent or 0 at the first start).
+pub const ENV_RESTARTS: &str = "CAPSTEP_RESTARTS";
+
+/// How many times the launcher restarted this process before ([`ENV_RESTARTS`]; 0 outside a
+/// launch).
+pub fn restarts_from_env() -> u32 {
+    std::env::var(ENV_RESTARTS)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
 /// Environment variable carrying a process's real-time priority from its launch profile.
 pub const ENV_RT_PRIORITY: &str = "CAPSTEP_RT_PRIORITY";
 

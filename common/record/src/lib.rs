@@ -145,6 +145,30 @@ pub struct Logged<T> {
     pub msg: T,
 }
 
+/// The file of segment `n` of the log `path`: `path` itself for the first (0), then `run.1.mcap`,
+/// `run.2.mcap`, ... beside it for `run.mcap` (a recorder restarted during a run writes a new
+/// segment instead of overwriting what it wrote).
+pub fn segment_path(path: &std::path::Path, n: u32) -> std::path::PathBuf {
+    if n == 0 {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map_or_else(|| "log".to_string(), |s| s.to_string_lossy().into_owned());
+    let ext = path
+        .extension()
+        .map_or_else(String::new, |e| format!(".{}", e.to_string_lossy()));
+    path.with_file_name(format!("{stem}.{n}{ext}"))
+}
+
+/// The segments of the log `path` that exist, in order (see [`segment_path`]).
+pub fn segments(path: &std::path::Path) -> Vec<std::path::PathBuf> {
+    (0..)
+        .map(|n| segment_path(path, n))
+        .take_while(|p| p.exists())
+        .collect()
+}
+
 /// Every message of `topic` in the MCAP bytes `log`, in log order.
 ///
 /// # Errors
@@ -264,6 +288,97 @@ pub fn read_metadata(log: &[u8]) -> Result<BTreeMap<String, String>, RecordError
     Ok(BTreeMap::new())
 }
 
+/// Segments merged into one log ([`merge_segments`]).
+#[derive(Debug)]
+pub struct Merged {
+    /// The log.
+    pub log: Vec<u8>,
+    /// Per damaged segment: its index, and what stopped the reading.
+    pub damaged: Vec<(usize, RecordError)>,
+}
+
+/// One log of the segments of a run ([`segments`]): every topic's messages, segment after
+/// segment, each segment read up to its damage (the segment of a recorder killed while writing
+/// ends early), with the metadata of the first segment that has readable metadata. Returns the
+/// merged log and what was damaged.
+///
+/// # Errors
+/// The merged log cannot be written.
+pub fn merge_segments(segments: &[Vec<u8>]) -> Result<Merged, RecordError> {
+    struct CopyTopics<'a> {
+        from: &'a [u8],
+        to: &'a mut McapLog<std::io::Cursor<Vec<u8>>>,
+        channels: &'a BTreeMap<&'static str, Channel>,
+        damage: Option<RecordError>,
+        err: Option<RecordError>,
+    }
+    impl capstep_msg::topics::TopicVisitor for CopyTopics<'_> {
+        fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
+            let Some(&ch) = self.channels.get(topic.spec.name) else {
+                return;
+            };
+            let (msgs, damage) = read_topic_until_damage(self.from, topic);
+            self.damage = self.damage.take().or(damage);
+            for m in msgs {
+                if let Err(e) = self.to.write(ch, &m.msg, m.log_time_ns) {
+                    self.err = self.err.take().or(Some(e));
+                }
+            }
+        }
+    }
+    struct Channels<'a> {
+        log: &'a mut McapLog<std::io::Cursor<Vec<u8>>>,
+        channels: BTreeMap<&'static str, Channel>,
+        err: Option<RecordError>,
+    }
+    impl capstep_msg::topics::TopicVisitor for Channels<'_> {
+        fn visit<T: TopicMessage>(&mut self, topic: &Topic<T>) {
+            match self.log.add_topic(topic) {
+                Ok(c) => {
+                    self.channels.insert(topic.spec.name, c);
+                }
+                Err(e) => self.err = self.err.take().or(Some(e)),
+            }
+        }
+    }
+    let metadata = segments
+        .iter()
+        .find_map(|s| read_metadata(s).ok())
+        .unwrap_or_default();
+    let mut log = McapLog::create(std::io::Cursor::new(Vec::new()), &metadata)?;
+    let mut add = Channels {
+        log: &mut log,
+        channels: BTreeMap::new(),
+        err: None,
+    };
+    capstep_msg::topics::visit_all(&mut add);
+    if let Some(e) = add.err {
+        return Err(e);
+    }
+    let channels = add.channels;
+    let mut damaged = Vec::new();
+    for (i, s) in segments.iter().enumerate() {
+        let mut copy = CopyTopics {
+            from: s,
+            to: &mut log,
+            channels: &channels,
+            damage: None,
+            err: None,
+        };
+        capstep_msg::topics::visit_all(&mut copy);
+        if let Some(e) = copy.err {
+            return Err(e);
+        }
+        if let Some(d) = copy.damage {
+            damaged.push((i, d));
+        }
+    }
+    Ok(Merged {
+        log: log.finish()?.into_inner(),
+        damaged,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -338,5 +453,45 @@ mod tests {
             read_topic(&bytes, &PLAN_PATTERN),
             Err(RecordError::NoChannel(_))
         ));
+    }
+
+    #[test]
+    fn segments_are_named_beside_the_first_and_merge_up_to_their_damage() {
+        let p = std::path::Path::new("/x/run.mcap");
+        assert_eq!(segment_path(p, 0), p);
+        assert_eq!(segment_path(p, 2), std::path::Path::new("/x/run.2.mcap"));
+        let segment = |from: u64, to: u64, cut: bool| {
+            let mut log =
+                McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+            let ch = log.add_topic(&SERVO_STATUS).expect("channel");
+            for k in from..to {
+                let mut m = capstep_msg::ServoStatus::default();
+                m.header.tick = k;
+                m.header.seq = k;
+                log.write(ch, &m, k).expect("write");
+                if k % 100 == 0 {
+                    log.flush_chunk().expect("chunk");
+                }
+            }
+            let mut bytes = log.finish().expect("finish").into_inner();
+            if cut {
+                // Killed while writing: the summary and the last chunk are gone.
+                bytes.truncate(bytes.len() * 3 / 4);
+            }
+            bytes
+        };
+        let merged =
+            merge_segments(&[segment(1, 500, true), segment(700, 900, false)]).expect("merged");
+        assert_eq!(merged.damaged.len(), 1);
+        assert_eq!(merged.damaged[0].0, 0);
+        let got = read_messages(&merged.log, &SERVO_STATUS).expect("read");
+        let ticks: Vec<u64> = got.iter().map(|m| m.header.tick).collect();
+        let cut = ticks
+            .iter()
+            .position(|&t| t >= 700)
+            .expect("the second segment");
+        assert!(cut >= 100, "the first segment up to its damage: {cut}");
+        assert_eq!(ticks[..cut], (1..=cut as u64).collect::<Vec<_>>()[..]);
+        assert_eq!(ticks[cut..], (700..900).collect::<Vec<_>>()[..]);
     }
 }

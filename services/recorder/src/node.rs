@@ -29,8 +29,8 @@ pub struct TopicReport {
 
 /// How often the recorder writes what arrived [ticks].
 pub const PERIOD_TICKS: u64 = 5;
-/// How often it closes an MCAP chunk [ticks]: the most a `kill -9` can lose.
-pub const CHUNK_TICKS: u64 = 1000;
+/// How often it closes an MCAP chunk [ticks]: about the most a `kill -9` can lose.
+pub const CHUNK_TICKS: u64 = 500;
 
 /// The recorder.
 pub struct RecorderNode<W: Write + Seek> {

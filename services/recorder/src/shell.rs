@@ -89,6 +89,13 @@ fn run(cli: &[String]) -> Result<(), RunError> {
         RunError::Usage("no bus in the environment: start it with capstep launch".into())
     })?;
     let bus = Bus::open(&cfg, "recorder")?;
+    // Restarted in a run: a new segment beside the first, which stays as it was.
+    let segment = capstep_bus::restarts_from_env();
+    let out = capstep_record::segment_path(std::path::Path::new(&out), segment)
+        .display()
+        .to_string();
+    let mut meta = meta;
+    meta.insert("segment".into(), segment.to_string());
     let file = std::fs::File::create(&out).map_err(|source| RunError::File {
         path: out.clone(),
         source,
