@@ -77,6 +77,7 @@ mod tests {
                 k_cp,
                 dead_zone_m: 0.0,
                 filter_cutoff_hz: 3.56,
+                ..crate::params::WalkingParams::paper().cp
             });
             let (mut xi, mut xi_ref) = (0.08, 0.0);
             let dt = 1e-5;

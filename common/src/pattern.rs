@@ -462,6 +462,18 @@ impl PatternGenerator {
         })
     }
 
+    /// The CoM of the last plan at time `t` [s], in the plan's frame, if the plan covers `t`: what
+    /// stands in for an estimate that is missing (the CP error is then the plan's own, so no
+    /// measurement feeds back).
+    pub fn planned_com(&self, t: f64) -> Option<ComEstimate> {
+        let p = self.last.as_ref().filter(|p| p.covers(t))?;
+        let [x, y] = Axis::BOTH.map(|a| p.sample(a, t));
+        Some(ComEstimate {
+            pos: [x.pos, y.pos],
+            vel: [x.vel, y.vel],
+        })
+    }
+
     /// One 200 Hz tick at time `t` [s] with the estimated CoM and an injected ZMP offset per axis
     /// (the paper's Figure 7 disturbance, 0 in normal use), the solves bounded by their
     /// iterations only.

@@ -7,8 +7,9 @@
 
 use serde::Serialize;
 
-/// Joint targets older than this many ticks are stale.
-pub const MAX_TARGET_AGE_TICKS: u64 = 5;
+/// Joint targets older than this many ticks are stale: the servo holds at most 2 ticks after the
+/// first tick whose targets are missing.
+pub const MAX_TARGET_AGE_TICKS: u64 = 2;
 /// Plans kept while they are not valid yet.
 pub const PENDING_PLANS: usize = 8;
 
@@ -373,11 +374,9 @@ mod tests {
         s.on_plan(plan(0));
         s.on_targets(10, [1.0]);
         assert_eq!(s.step(10).state, ServoState::Following);
-        assert_eq!(
-            s.step(10 + MAX_TARGET_AGE_TICKS).state,
-            ServoState::Following
-        );
-        let d = s.step(11 + MAX_TARGET_AGE_TICKS);
+        // The targets of tick 11 are the first missing: it holds within 2 ticks of it.
+        assert_eq!(s.step(12).state, ServoState::Following);
+        let d = s.step(13);
         assert_eq!(d.state, ServoState::Holding);
         assert_eq!(d.reason, Some(HoldReason::TargetsStale));
         assert!(!s.on_targets(20, [f64::NAN]));

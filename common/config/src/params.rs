@@ -180,6 +180,9 @@ pub struct CpParams {
     pub dead_zone_m: f64,
     /// Cut-off of the first-order low-pass filter on the CP error [Hz].
     pub filter_cutoff_hz: f64,
+    /// With no state estimate for longer than this [s], pattern-gen plans from its last plan
+    /// without measured CP feedback (and says so in its plans: `estimate_seq` 0).
+    pub max_estimate_age_s: f64,
 }
 
 /// Swing-foot trajectory (section 3.4).
@@ -243,6 +246,9 @@ pub struct EstimatorConfig {
     pub contact_off_n: f64,
     /// Cut-off of the CoM velocity low-pass [Hz].
     pub velocity_cutoff_hz: f64,
+    /// With no joint sample for longer than this [s], the estimator publishes nothing (its
+    /// estimate would describe a robot it no longer measures).
+    pub max_joint_age_s: f64,
 }
 
 /// Every parameter of the walking controller. Build it with [`WalkingParams::paper`],
@@ -488,6 +494,14 @@ impl WalkingParams {
             Open(nyquist),
             "Hz",
         )?;
+        // At least one control period, at most a second.
+        range(
+            "cp.max_estimate_age_s",
+            p.max_estimate_age_s,
+            Closed(t.control_period_s),
+            Closed(1.0),
+            "s",
+        )?;
 
         let w = &self.swing;
         range("swing.rho", w.rho, Open(0.0), Open(1.0), "")?;
@@ -581,6 +595,14 @@ impl WalkingParams {
             Open(0.0),
             Closed(200.0),
             "Hz",
+        )?;
+        // At least one 1 kHz tick, at most a second.
+        range(
+            "estimator.max_joint_age_s",
+            e.max_joint_age_s,
+            Closed(0.001),
+            Closed(1.0),
+            "s",
         )?;
         Ok(())
     }

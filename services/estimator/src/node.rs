@@ -38,6 +38,8 @@ pub struct EstimatorParams {
     pub velocity_cutoff_hz: f64,
     /// Gravity [m/s^2].
     pub gravity: f64,
+    /// With no joint sample for longer than this [ticks], no estimate is published.
+    pub max_joint_age_ticks: u64,
     /// CoM height for the capture point's omega [m].
     pub com_height_m: f64,
 }
@@ -55,6 +57,8 @@ impl EstimatorParams {
             contact_off_n: e.contact_off_n,
             velocity_cutoff_hz: e.velocity_cutoff_hz,
             gravity: walking.model.gravity_mps2,
+            max_joint_age_ticks: (e.max_joint_age_s * 1e9 / capstep_node::TICK_NS as f64).round()
+                as u64,
             com_height_m: walking.model.com_height_m,
         }
     }
@@ -116,6 +120,8 @@ pub struct EstimatorNode {
     has_joints: bool,
     /// Ticks whose joint sample had a joint that was not fresh (the last good value was used).
     pub stale_joint_ticks: u64,
+    /// Steps that published nothing: the newest joint sample was too old.
+    pub silent_steps: u64,
 }
 
 impl EstimatorNode {
@@ -162,6 +168,7 @@ impl EstimatorNode {
             joints_tick: 0,
             joints_fresh: true,
             stale_joint_ticks: 0,
+            silent_steps: 0,
         })
     }
 
@@ -394,7 +401,7 @@ impl Node for EstimatorNode {
 
     fn step(
         &mut self,
-        _: &Context<'_>,
+        ctx: &Context<'_>,
         inputs: &EstimatorInputs,
         out: &mut EstimatorOutputs,
     ) -> Result<(), StepError> {
@@ -407,9 +414,23 @@ impl Node for EstimatorNode {
         for m in inputs.ft.samples() {
             self.on_ft(m);
         }
-        if self.has_joints {
-            out.estimate.push(self.estimate());
+        if !self.has_joints {
+            return Ok(());
         }
+        let age = ctx.tick.saturating_sub(self.joints_tick);
+        if age > self.params.max_joint_age_ticks {
+            // Its consumers then see no estimate, not a frozen one.
+            self.silent_steps += 1;
+            if self.silent_steps.is_power_of_two() {
+                tracing::warn!(
+                    tick = ctx.tick,
+                    silent = self.silent_steps,
+                    "no joint sample for {age} ticks: no estimate"
+                );
+            }
+            return Ok(());
+        }
+        out.estimate.push(self.estimate());
         Ok(())
     }
 }
@@ -609,6 +630,38 @@ mod tests {
             }
         }
         assert_eq!(first, Some(3));
+    }
+
+    #[test]
+    fn with_its_joint_samples_stale_it_publishes_nothing_until_they_return() {
+        use capstep_msg::topics::{SENSORS_JOINTS, STATE_ESTIMATE};
+        let model = RobotModel::builtin().expect("model");
+        let params = EstimatorParams::for_walking(&capstep_common::params::WalkingParams::paper());
+        assert_eq!(
+            params.max_joint_age_ticks, 3,
+            "estimator.max_joint_age_s = 0.003"
+        );
+        let mut ls = capstep_node::lockstep::Lockstep::new(false);
+        ls.add(EstimatorNode::new(&model, params).expect("node"))
+            .expect("add");
+        let joints = ls.publisher(&SENSORS_JOINTS).expect("joints");
+        let mut out = ls.subscriber(&STATE_ESTIMATE, None).expect("estimates");
+        let mut published = Vec::new();
+        // Joints until tick 9, none from 10 to 19 (can-io died), again from 20.
+        for tick in 0..30 {
+            if !(10..20).contains(&tick) {
+                ls.publish(&joints, tick, standing_joints(&model));
+            }
+            ls.step(tick);
+            while let Some(e) = ls.receive(&mut out, tick) {
+                published.push(e.header.tick);
+            }
+        }
+        let expected: Vec<u64> = (0..=12).chain(20..30).collect();
+        assert_eq!(
+            published, expected,
+            "silent from the 4th tick without joints"
+        );
     }
 
     #[test]

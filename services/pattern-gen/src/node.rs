@@ -106,6 +106,10 @@ pub struct PatternGenNode {
     refused: u64,
     /// In a replay, the next step's solve budget as the run spent it.
     recalled: Option<LoggedBudget>,
+    /// Tick of the newest state estimate.
+    estimate_tick: Option<u64>,
+    /// Plans made without an estimate young enough (`cp.max_estimate_age_s`).
+    pub plans_without_estimate: u64,
 }
 
 /// What became of a walk request.
@@ -173,6 +177,8 @@ impl PatternGenNode {
             announced: None,
             refused: 0,
             recalled: None,
+            estimate_tick: None,
+            plans_without_estimate: 0,
         })
     }
 
@@ -286,6 +292,7 @@ impl PatternGenNode {
         self.measured_feet = e.feet;
         self.measured_contact = e.contact;
         self.estimate_seq = e.header.seq;
+        self.estimate_tick = Some(e.header.tick);
     }
 
     /// The plan of tick `tick` (header left for the publisher), or why there is none; the solves
@@ -314,15 +321,33 @@ impl PatternGenNode {
             self.support
                 .update(&self.measured_feet, self.measured_contact, feet, *contact);
         }
-        let out =
-            self.pg
-                .tick_with_budget(t, &self.support.to_plan(&self.com), [0.0; 2], budget)?;
+        // An estimate too old (or none yet) describes no robot: the last plan's own state stands
+        // in for it, so the plan goes on from itself without measured CP feedback.
+        let max_age = (self.params.cp.max_estimate_age_s * 1e9 / TICK_NS as f64).round() as u64;
+        let fresh = self
+            .estimate_tick
+            .is_some_and(|e| tick.saturating_sub(e) <= max_age);
+        let planned = (!fresh).then(|| self.pg.planned_com(t)).flatten();
+        let com = planned.unwrap_or_else(|| self.support.to_plan(&self.com));
+        let out = self.pg.tick_with_budget(t, &com, [0.0; 2], budget)?;
         self.planned = Some((out.feet, out.contact));
         let offset = start_tick as f64 * TICK_NS as f64 * 1e-9;
         // Logical execution time: one control period (the plan of tick k is used from tick k + 5).
         let mut m = plan_message(&out, offset, tick, self.period_ticks());
         m.support_offset = self.support.offset();
-        m.estimate_seq = self.estimate_seq;
+        m.estimate_seq = if planned.is_some() {
+            self.plans_without_estimate += 1;
+            if self.plans_without_estimate.is_power_of_two() {
+                tracing::warn!(
+                    tick,
+                    plans = self.plans_without_estimate,
+                    "no state estimate young enough: planning from the last plan"
+                );
+            }
+            0
+        } else {
+            self.estimate_seq
+        };
         m.walk_tick = self.walk_tick;
         m.walk_id = self.walk_id;
         m.foothold_shift = self.pg.variation(out.next_foothold);
@@ -592,7 +617,9 @@ mod tests {
             };
             let mut last = None;
             for k in 1..400u64 {
-                node.on_estimate(&standing_estimate(k, d, feet));
+                let mut e = standing_estimate(k, d, feet);
+                e.header.tick = 5 * k;
+                node.on_estimate(&e);
                 last = Some(node.plan(5 * k).expect("plan"));
             }
             let p = last.expect("plans");
@@ -765,5 +792,55 @@ mod tests {
             }
         }
         assert_eq!(ticks, [0, 1000, 2000]);
+    }
+
+    #[test]
+    fn with_its_estimate_stale_it_plans_from_its_last_plan_without_cp_feedback() {
+        let mut ls = capstep_node::lockstep::Lockstep::new(false);
+        let node = ls
+            .add(PatternGenNode::new(&standing()).expect("node"))
+            .expect("add");
+        let mut plans = ls.subscriber(&PLAN_PATTERN, None).expect("plans");
+        let estimate = ls.publisher(&STATE_ESTIMATE).expect("estimate");
+        let feet = [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]];
+        let mut got = Vec::new();
+        // The truth until 1000; then an estimate 10 cm off (the estimator going wrong) until
+        // 1200; then none (it died) until 2300; then the truth again.
+        for tick in 0..2500u64 {
+            let com = match tick {
+                0..1000 | 2300.. => Some([0.0; 2]),
+                1000..1200 => Some([0.1, 0.0]),
+                _ => None,
+            };
+            if let Some(com) = com {
+                ls.publish(&estimate, tick, standing_estimate(0, com, feet));
+            }
+            ls.step(tick);
+            while let Some(p) = ls.receive(&mut plans, tick) {
+                got.push(p);
+            }
+        }
+        let at = |tick: u64| {
+            got.iter()
+                .find(|p| p.header.tick == tick)
+                .copied()
+                .expect("a plan")
+        };
+        // The wrong estimate fed back while it was young ...
+        assert!(at(1200).cp_error[0] > 0.05, "{:?}", at(1200).cp_error);
+        assert_ne!(at(1215).estimate_seq, 0, "16 ms old: still used");
+        // ... and not once it was too old: the plans say so, and the filtered CP error decays
+        // from the plan's own state (a frozen estimate would hold it at 10 cm).
+        let stale: Vec<_> = got.iter().filter(|p| p.estimate_seq == 0).collect();
+        assert_eq!(stale.first().map(|p| p.header.tick), Some(1220));
+        assert_eq!(stale.last().map(|p| p.header.tick), Some(2295));
+        assert!(
+            at(2295).cp_error[0].abs() < 0.005,
+            "{:?}",
+            at(2295).cp_error
+        );
+        assert_eq!(ls.node(&node).plans_without_estimate, stale.len() as u64);
+        // With the estimates back, they are used again.
+        assert_ne!(at(2300).estimate_seq, 0);
     }
 }
