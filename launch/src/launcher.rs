@@ -399,6 +399,13 @@ pub fn launch(
     std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
     let bus = BusConfig::isolated(&profile.name);
     let _files = BusFilesGuard::new(&bus);
+    // The bus is the launch's own: a private root, and the shared-memory segment every node
+    // opens created here and closed to other users before any process starts.
+    let private = bus
+        .create_private_root()
+        .and_then(|()| capstep_bus::Bus::open(&bus, "launcher").map(drop))
+        .and_then(|()| bus.restrict_shm_files());
+    private.map_err(|e| LaunchError::Io(e.to_string()))?;
     // `cd OUT && iox2 service list` inspects the running group.
     bus.write_iox2_config(out)
         .map_err(|e| LaunchError::Io(e.to_string()))?;

@@ -311,7 +311,7 @@ fn ended(pid: i32) -> bool {
 }
 
 #[test]
-fn a_killed_launcher_takes_its_group_down_within_a_second_and_leaves_nothing() {
+fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_second() {
     let _alone = alone();
     let dir = temp_dir("killed");
     let mut launcher = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
@@ -342,6 +342,48 @@ fn a_killed_launcher_takes_its_group_down_within_a_second_and_leaves_nothing() {
     };
     std::thread::sleep(std::time::Duration::from_millis(500));
     assert!(pids.iter().all(|&p| !ended(p)), "the group runs");
+    // While it runs: a private bus root, and no file of the launch that another user may write
+    // (or, in /dev/shm and the root, read).
+    let prefix = format!("capstep_mock_all_{}_0_", launcher.id());
+    let roots: Vec<PathBuf> = std::fs::read_dir(std::env::temp_dir())
+        .expect("tmp")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name().is_some_and(|n| {
+                n.to_string_lossy()
+                    .starts_with(&format!("cs-mock_all-{}-0-", launcher.id()))
+            })
+        })
+        .collect();
+    assert_eq!(roots.len(), 1, "{roots:?}");
+    let root = roots[0].clone();
+    use std::os::unix::fs::PermissionsExt;
+    let mode = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.permissions().mode() & 0o777);
+    assert_eq!(mode(&root), 0o700, "{}", root.display());
+    let mut files = leftovers(&prefix)
+        .into_iter()
+        .map(|n| Path::new("/dev/shm").join(n))
+        .collect::<Vec<_>>();
+    assert!(!files.is_empty());
+    for f in &files {
+        assert_eq!(mode(f) & 0o077, 0, "{} is {:o}", f.display(), mode(f));
+    }
+    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, out);
+            }
+            out.push(p);
+        }
+    }
+    files.clear();
+    walk(&root, &mut files);
+    walk(&dir, &mut files);
+    for f in &files {
+        assert_eq!(mode(f) & 0o022, 0, "{} is {:o}", f.display(), mode(f));
+    }
     launcher.kill().expect("SIGKILL");
     launcher.wait().expect("reaped");
     let killed = std::time::Instant::now();
@@ -354,9 +396,7 @@ fn a_killed_launcher_takes_its_group_down_within_a_second_and_leaves_nothing() {
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
     // The last of them removed the bus's files, which the launcher could not.
-    let prefix = format!("capstep_mock_all_{}_0_", launcher.id());
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
-    let root = std::env::temp_dir().join(format!("cs-mock_all-{}-0", launcher.id()));
     assert!(!root.exists(), "{} left", root.display());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -300,9 +300,17 @@ impl BusConfig {
             .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
             .take(12)
             .collect();
+        // The root's name is not predictable (another user cannot prepare it beforehand), and
+        // `create_private_root` makes it with no access for others.
+        let unguessable = {
+            use std::hash::{BuildHasher, Hasher};
+            let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+            h.write_u64(monotonic_ns());
+            h.finish() as u32
+        };
         Self {
             prefix: format!("capstep_{tag}_{pid}_{n}_"),
-            root: std::env::temp_dir().join(format!("cs-{tag}-{pid}-{n}")),
+            root: std::env::temp_dir().join(format!("cs-{tag}-{pid}-{n}-{unguessable:08x}")),
             epoch_ns: monotonic_ns(),
         }
     }
@@ -398,6 +406,42 @@ impl BusConfig {
             .filter(|e| e.file_name().to_string_lossy().starts_with(&self.prefix))
             .map(|e| e.path())
             .collect()
+    }
+
+    /// Creates the bus's root directory, readable and writable by this user only (0700); fails if
+    /// it exists already (it must be this launch's own).
+    ///
+    /// # Errors
+    /// [`BusError::Config`]: the directory exists or cannot be made.
+    pub fn create_private_root(&self) -> Result<(), BusError> {
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&self.root)
+            .map_err(|e| BusError::Config(format!("bus root {}: {e}", self.root.display())))
+    }
+
+    /// Takes group and world access away from this bus's shared-memory files. iceoryx2 0.10
+    /// creates its global management segment (a node counter) readable and writable by everyone;
+    /// the processes of a launch all run as one user and need no more than the owner's access.
+    ///
+    /// # Errors
+    /// [`BusError::Config`]: a file's mode cannot be changed.
+    pub fn restrict_shm_files(&self) -> Result<(), BusError> {
+        use std::os::unix::fs::PermissionsExt;
+        for f in self.shm_files() {
+            let meta = match std::fs::metadata(&f) {
+                Ok(m) => m,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                Err(e) => return Err(BusError::Config(format!("{}: {e}", f.display()))),
+            };
+            let mode = meta.permissions().mode();
+            if mode & 0o077 != 0 {
+                std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode & 0o700))
+                    .map_err(|e| BusError::Config(format!("{}: {e}", f.display())))?;
+            }
+        }
+        Ok(())
     }
 
     /// Whether a process of this bus still runs (an iceoryx2 node of it is alive).
