@@ -477,10 +477,24 @@ fn a_walk_stopped_by_a_request_stands_where_the_step_under_way_landed() {
     assert!(plans.iter().all(|p| p.msg.walk_tick == 0), "one time axis");
     let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact() && r.compared >= 2 * plans.len(), "{r:?}");
-    // So does every node the registry can replay, on this lockstep log.
+    // So does every node the registry can replay, on this lockstep log, and on the log cut
+    // short as a recorder killed while writing leaves it: up to the damage, which it reports.
+    let cut = &log[..log.len() * 2 / 3];
     for node in capstep_launch::registry::replayable() {
         let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
-        assert!(r.bit_exact() && r.skipped == 0, "{node}: {r:?}");
+        assert!(
+            r.bit_exact() && r.skipped == 0 && r.damaged.is_none(),
+            "{node}: {r:?}"
+        );
+        let whole = r.compared;
+        let r = capstep_launch::replay::replay_node(node, cut).expect("replay of the cut log");
+        assert!(r.bit_exact(), "{node}: {r:?}");
+        assert!(
+            r.compared > whole / 3 && r.compared < whole,
+            "{node}: {r:?}"
+        );
+        let why = r.damaged.expect("the damage is reported");
+        assert!(why.starts_with("the log is damaged after tick "), "{why}");
     }
 }
 

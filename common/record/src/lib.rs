@@ -273,9 +273,32 @@ fn has_channel(log: &[u8], topic: &str) -> Result<bool, RecordError> {
         .unwrap_or(false))
 }
 
+/// The metadata record `capstep` of a log damaged at its end, read from the start up to the
+/// damage.
+fn metadata_before_damage(log: &[u8]) -> Option<BTreeMap<String, String>> {
+    let reader =
+        mcap::read::LinearReader::new_with_options(log, mcap::read::Options::IgnoreEndMagic.into())
+            .ok()?;
+    for record in reader {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "capstep" => {
+                return Some(m.metadata);
+            }
+            Ok(_) => {}
+            Err(_) => return None,
+        }
+    }
+    None
+}
+
 /// The metadata record `capstep` of a log.
 pub fn read_metadata(log: &[u8]) -> Result<BTreeMap<String, String>, RecordError> {
-    let summary = mcap::Summary::read(log)?;
+    let summary = match mcap::Summary::read(log) {
+        Ok(s) => s,
+        // A log damaged at its end has no summary: the record is found by reading from the
+        // start (it is written first).
+        Err(e) => return metadata_before_damage(log).ok_or(e.into()),
+    };
     let Some(summary) = summary else {
         return Ok(BTreeMap::new());
     };

@@ -19,7 +19,7 @@ use capstep_msg::{CdrWriter, Header, NodeStep, without_measurements};
 use capstep_node::{
     Node, Offered, Output, PortVisitor, Ports, Runner, TICK_NS, TickClock, Transport,
 };
-use capstep_record::{RecordError, read_messages};
+use capstep_record::{RecordError, read_messages, read_topic_until_damage};
 
 use super::{ReplayError, ReplayReport};
 
@@ -29,13 +29,30 @@ struct Track<T> {
     index: HashMap<(u64, u64), Vec<usize>>,
 }
 
+/// The messages of `topic` in `log`; in a log damaged at its end (a recorder killed while
+/// writing), those before the damage, and the damage.
+pub(super) fn read_up_to_damage<T: TopicMessage>(
+    log: &[u8],
+    topic: &Topic<T>,
+) -> Result<(Vec<T>, Option<RecordError>), RecordError> {
+    match read_messages(log, topic) {
+        Ok(msgs) => Ok((msgs, None)),
+        Err(RecordError::NoChannel(_)) => Ok((Vec::new(), None)),
+        Err(e @ RecordError::SchemaMismatch { .. }) => Err(e),
+        Err(e) => {
+            let (msgs, damage) = read_topic_until_damage(log, topic);
+            Ok((
+                msgs.into_iter().map(|m| m.msg).collect(),
+                damage.or(Some(e)),
+            ))
+        }
+    }
+}
+
 impl<T: TopicMessage> Track<T> {
-    fn read(log: &[u8], topic: &Topic<T>) -> Result<Self, RecordError> {
-        let msgs = match read_messages(log, topic) {
-            Err(RecordError::NoChannel(_)) => Vec::new(),
-            other => other?,
-        };
-        Ok(Self::of(msgs))
+    fn read(log: &[u8], topic: &Topic<T>) -> Result<(Self, Option<RecordError>), RecordError> {
+        let (msgs, damage) = read_up_to_damage(log, topic)?;
+        Ok((Self::of(msgs), damage))
     }
 
     fn of(msgs: Vec<T>) -> Self {
@@ -188,6 +205,8 @@ struct Replayer<'a> {
     tracks: HashMap<&'static str, Rc<dyn Any>>,
     ins: Vec<Box<dyn Slot>>,
     outs: Vec<Box<dyn Slot>>,
+    /// Where the log is damaged, first found.
+    damage: Option<RecordError>,
 }
 
 impl Replayer<'_> {
@@ -197,7 +216,9 @@ impl Replayer<'_> {
     ) -> Result<Rc<Track<T>>, ReplayError> {
         let name = topic.spec.name;
         if !self.tracks.contains_key(name) {
-            let t: Rc<dyn Any> = Rc::new(Track::read(self.log, topic)?);
+            let (track, damage) = Track::read(self.log, topic)?;
+            self.damage = self.damage.take().or(damage);
+            let t: Rc<dyn Any> = Rc::new(track);
             self.tracks.insert(name, t);
         }
         self.tracks[name]
@@ -315,6 +336,7 @@ impl Compare {
                 first_mismatch: None,
                 restarts: 0,
                 skipped: 0,
+                damaged: None,
             },
         }
     }
@@ -345,6 +367,10 @@ impl Compare {
     }
 }
 
+/// How far before the last readable record of a damaged log the replay stops [ticks]: a few of
+/// the recorder's periods.
+const DAMAGE_MARGIN_TICKS: u64 = 4 * capstep_recorder::node::PERIOD_TICKS;
+
 /// Re-runs the node `name` on `log`: `make(tick)` builds it as the run built the life that began
 /// at bus tick `tick`.
 ///
@@ -355,13 +381,15 @@ pub fn replay<N: Node>(
     name: &str,
     mut make: impl FnMut(u64) -> Result<N, ReplayError>,
 ) -> Result<ReplayReport, ReplayError> {
-    let records: Vec<NodeStep> = match read_messages(log, &topics::NODE_STEPS) {
-        Err(RecordError::NoChannel(_)) => Vec::new(),
-        other => other?,
+    // A damaged log is replayed up to its damage. The recorder drains the topics one after the
+    // other, so a record may be written one drain before a sample it names: the records of the
+    // last recorder periods before the damage are left out.
+    let (records, damage) = read_up_to_damage(log, &topics::NODE_STEPS)?;
+    let mut records: Vec<NodeStep> = records.into_iter().filter(|r| r.node() == name).collect();
+    if damage.is_some() {
+        let end = records.last().map_or(0, |r| r.header.tick);
+        records.retain(|r| r.header.tick + DAMAGE_MARGIN_TICKS <= end);
     }
-    .into_iter()
-    .filter(|r| r.node() == name)
-    .collect();
     // Steps before the first recorded start of the node cannot be re-created.
     let start = records
         .iter()
@@ -372,6 +400,7 @@ pub fn replay<N: Node>(
         tracks: HashMap::new(),
         ins: Vec::new(),
         outs: Vec::new(),
+        damage,
     };
     let mut cmp = Compare::new(name);
     cmp.report.skipped = start;
@@ -419,6 +448,10 @@ pub fn replay<N: Node>(
             }
         }
     }
+    cmp.report.damaged = x.damage.map(|e| {
+        let last = records.last().map_or(0, |r| r.header.tick);
+        format!("the log is damaged after tick {last}: {e}")
+    });
     Ok(cmp.report)
 }
 

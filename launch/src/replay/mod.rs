@@ -8,7 +8,7 @@ pub mod driver;
 use capstep_common::params::{ParamError, WalkingParams};
 use capstep_msg::topics::{self, TopicMessage};
 use capstep_pattern_gen::{PatternGenNode, walk_request};
-use capstep_record::{RecordError, read_messages, read_topic};
+use capstep_record::{RecordError, read_topic};
 use capstep_recorder::RecorderNode;
 use capstep_servo::ServoNode;
 use serde::Serialize;
@@ -87,6 +87,8 @@ pub struct ReplayReport {
     pub restarts: usize,
     /// Steps recorded before the node's first recorded start, which cannot be re-created.
     pub skipped: usize,
+    /// Where a damaged log (a recorder killed while writing) stopped the replay, and why.
+    pub damaged: Option<String>,
 }
 
 impl ReplayReport {
@@ -162,7 +164,7 @@ pub fn replay_recorder(log: &[u8]) -> Result<ReplayReport, ReplayError> {
 /// instead started standing where that walk stands.
 pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let params = walking_params(log)?;
-    let walks = read_messages(log, &topics::PLAN_WALK)?;
+    let (walks, _) = driver::read_up_to_damage(log, &topics::PLAN_WALK)?;
     driver::replay(log, "pattern-gen", |tick| {
         let first = walks
             .iter()
