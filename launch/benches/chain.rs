@@ -6,8 +6,7 @@
 //! two so that the machine's load affects both alike. Run with
 //! `cargo bench -p capstep-launch --bench chain`; it prints median, p99 and max and the machine.
 
-use std::path::PathBuf;
-use std::process::Command;
+mod support;
 
 use capstep_common::stats::Percentiles;
 
@@ -22,20 +21,11 @@ struct Measured {
 }
 
 fn run(wake: &str, round: usize) -> Measured {
-    let dir = std::env::temp_dir().join(format!(
-        "capstep-bench-chain-{wake}-{round}-{}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    let scenario = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios/walk-in-place.toml");
-    let out = Command::new(env!("CARGO_BIN_EXE_capstep"))
-        .arg("run")
-        .arg(&scenario)
-        .arg("--out")
-        .arg(&dir)
-        .env(capstep_bus::ENV_WAKE, wake)
-        .output()
-        .expect("capstep runs");
+    let (dir, out) = support::capstep_run(
+        "walk-in-place.toml",
+        &format!("chain-{wake}-{round}"),
+        &[(capstep_bus::ENV_WAKE, wake)],
+    );
     assert!(
         out.status.success(),
         "{}",

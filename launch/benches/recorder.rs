@@ -156,16 +156,10 @@ fn run(factor: u64) -> Measured {
 }
 
 fn main() {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|c| {
-            c.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_default();
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    println!("capstep recorder under load; machine: {cpu}, {cores} cores; {SECONDS} s per rate");
+    println!(
+        "capstep recorder under load; machine: {}; {SECONDS} s per rate",
+        capstep_launch::machine_description()
+    );
     println!(
         "{:<24} {:>12} {:>12} {:>8} {:>16}",
         "rate", "published", "recorded", "lost", "recorder CPU [%]"

@@ -273,17 +273,22 @@ fn a_process_that_is_not_essential_is_given_up_and_the_group_runs_on() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn sigterm_shuts_the_group_down_in_order() {
-    let _alone = alone();
-    let dir = temp_dir("term");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+/// `capstep launch mock-all.toml` into `dir` with no duration, in the background.
+fn spawn_mock_all(dir: &Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("launch")
         .arg(profile("mock-all.toml"))
         .args(["--out", dir.to_str().expect("utf8")])
         .stdout(std::process::Stdio::null())
         .spawn()
-        .expect("capstep runs");
+        .expect("capstep runs")
+}
+
+#[test]
+fn sigterm_shuts_the_group_down_in_order() {
+    let _alone = alone();
+    let dir = temp_dir("term");
+    let mut child = spawn_mock_all(&dir);
     std::thread::sleep(std::time::Duration::from_millis(1500));
     let pid = rustix::process::Pid::from_child(&child);
     rustix::process::kill_process(pid, rustix::process::Signal::TERM).expect("SIGTERM");
@@ -314,13 +319,7 @@ fn ended(pid: i32) -> bool {
 fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_second() {
     let _alone = alone();
     let dir = temp_dir("killed");
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-        .arg("launch")
-        .arg(profile("mock-all.toml"))
-        .args(["--out", dir.to_str().expect("utf8")])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .expect("capstep runs");
+    let mut launcher = spawn_mock_all(&dir);
     // Every process of the group started.
     let t0 = std::time::Instant::now();
     let pids = loop {

@@ -1,0 +1,102 @@
+//! The walking group with a CPU hog (a benchmark, not a timed test): `capstep run
+//! walk-in-place.toml` as a process group, alternately alone and with a thread busy-looping at
+//! normal priority on one of the cores, two rounds each; the servo's period (median, p99, max)
+//! and missed ticks of both in one run, then paper-push with the hog. Run with
+//! `cargo bench -p capstep-launch --bench cpu_hog`.
+
+mod support;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use capstep_common::stats::Percentiles;
+
+const ROUNDS: usize = 2;
+
+/// A thread spinning at normal priority on the last core until `stop`.
+fn hog(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
+    std::thread::spawn(move || {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let mut set = rustix::thread::CpuSet::new();
+        set.set(cores - 1);
+        if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
+            eprintln!("the hog runs unpinned: {e}");
+        }
+        let mut n = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            n = std::hint::black_box(n.wrapping_add(1));
+        }
+        n
+    })
+}
+
+/// Runs `scenario` as a group; returns the servo's periods [us] after its first second, its
+/// missed ticks and whether the robot fell.
+fn run(scenario: &str, tag: &str, round: usize) -> (Vec<f64>, u64, bool) {
+    let (dir, out) = support::capstep_run(scenario, &format!("hog-{tag}-{round}"), &[]);
+    let summary = support::summary(&dir);
+    let fell = !out.status.success() || summary["fell"] != false;
+    let log = std::fs::read(dir.join("run.mcap")).unwrap_or_default();
+    let periods = capstep_record::read_topic(&log, &capstep_msg::topics::SERVO_STATUS)
+        .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
+        .unwrap_or_default();
+    let missed = summary["servo_missed_ticks"].as_u64().unwrap_or(0);
+    let _ = std::fs::remove_dir_all(&dir);
+    (periods, missed, fell)
+}
+
+fn main() {
+    println!(
+        "capstep walking group with a CPU hog; machine: {}",
+        capstep_launch::machine_description()
+    );
+    let mut alone = (Vec::new(), 0, 0);
+    let mut hogged = (Vec::new(), 0, 0);
+    for round in 0..ROUNDS {
+        for (with_hog, acc) in [(false, &mut alone), (true, &mut hogged)] {
+            let stop = Arc::new(AtomicBool::new(false));
+            let h = with_hog.then(|| hog(stop.clone()));
+            let (p, missed, fell) = run(
+                "walk-in-place.toml",
+                if with_hog { "hog" } else { "alone" },
+                round,
+            );
+            stop.store(true, Ordering::Relaxed);
+            if let Some(h) = h {
+                let _ = h.join();
+            }
+            acc.0.extend(p);
+            acc.1 += missed;
+            acc.2 += usize::from(fell);
+        }
+    }
+    println!(
+        "{:<34} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",
+        "servo period [us]", "samples", "median", "p99", "max", "missed", "fell"
+    );
+    let mut p99 = [0.0; 2];
+    for (i, (name, acc)) in [
+        ("walk in place, alone", &mut alone),
+        ("walk in place, with the hog", &mut hogged),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let p = Percentiles::of(&mut acc.0);
+        p99[i] = p.p99;
+        println!(
+            "{name:<34} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>5}",
+            p.count, p.median, p.p99, p.max, acc.1, acc.2
+        );
+    }
+    println!("p99 with the hog / alone: {:.3}", p99[1] / p99[0].max(1e-9));
+    let stop = Arc::new(AtomicBool::new(false));
+    let h = hog(stop.clone());
+    let (_, missed, fell) = run("paper-push.toml", "paper-push", 0);
+    stop.store(true, Ordering::Relaxed);
+    let _ = h.join();
+    println!(
+        "paper-push with the hog: {} (servo missed {missed} ticks)",
+        if fell { "FELL" } else { "recovered" }
+    );
+}
