@@ -123,21 +123,37 @@ pub enum LaunchError {
 
 impl Profile {
     /// Reads and validates a profile.
+    ///
+    /// # Errors
+    /// [`LaunchError::Profile`]: the file cannot be read, or [`Profile::parse`] refuses it.
     pub fn load(path: &Path) -> Result<Self, LaunchError> {
+        let text = std::fs::read_to_string(path).map_err(|e| LaunchError::Profile {
+            file: path.display().to_string(),
+            key: "file".into(),
+            message: e.to_string(),
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Validates the profile `text` of the file `path`.
+    ///
+    /// # Errors
+    /// [`LaunchError::Profile`] naming the key and what is wrong with it.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, LaunchError> {
         let file = path.display().to_string();
         let err = |key: String, message: String| LaunchError::Profile {
             file: file.clone(),
             key,
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| err("file".into(), e.to_string()))?;
         use capstep_common::params::{ParamError, deserialize_table, parse_toml_table};
-        let mut p: Profile = parse_toml_table(&text)
-            .and_then(deserialize_table)
-            .map_err(|e| match e {
-                ParamError::Parse { key, message } => err(key, message),
-                other => err(String::new(), other.to_string()),
-            })?;
+        let mut p: Profile =
+            parse_toml_table(text)
+                .and_then(deserialize_table)
+                .map_err(|e| match e {
+                    ParamError::Parse { key, message } => err(key, message),
+                    other => err(String::new(), other.to_string()),
+                })?;
         let name_ok = |s: &str| {
             !s.is_empty()
                 && s.len() <= 32

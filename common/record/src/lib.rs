@@ -35,6 +35,14 @@ pub enum RecordError {
     /// The log's output could not be written.
     #[error("writing the log: {0}")]
     Io(#[from] std::io::Error),
+    /// The summary indexes a metadata record where there is none.
+    #[error("the metadata index points at byte {offset} ({length} bytes), where no metadata is")]
+    BadMetadataIndex {
+        /// Where it points.
+        offset: u64,
+        /// How long it says the record is.
+        length: u64,
+    },
     /// The log has no channel for a topic that was asked for.
     #[error("no channel for topic {0} in the log")]
     NoChannel(String),
@@ -169,6 +177,56 @@ pub fn segments(path: &std::path::Path) -> Vec<std::path::PathBuf> {
         .collect()
 }
 
+/// Largest record a log may hold, inside a chunk or not [bytes]. The recorder closes a chunk at
+/// least every half second, a few megabytes at most; the MCAP reader allocates what a record
+/// declares, so a larger declaration (a damaged or crafted file) is refused first.
+pub const MAX_RECORD_BYTES: usize = 64 << 20;
+
+/// Calls `f(topic, schema, log_time, data)` for every message of `log`, in log order, with the
+/// sizes bounded by [`MAX_RECORD_BYTES`]; stops at the first unreadable record, whose error it
+/// returns. (The `mcap` crate's message stream sets no bound inside chunks, so a crafted length
+/// there would make it allocate without limit.)
+fn for_each_message(
+    log: &[u8],
+    mut f: impl FnMut(&str, &str, u64, &[u8]) -> Result<(), RecordError>,
+) -> Result<(), RecordError> {
+    use mcap::records::Record;
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
+    let mut pos = 0;
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(n) => {
+                let take = n.min(log.len() - pos);
+                reader.insert(take).copy_from_slice(&log[pos..pos + take]);
+                reader.notify_read(take);
+                pos += take;
+            }
+            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data)? {
+                Record::Schema { header, .. } => {
+                    schemas.insert(header.id, header.name);
+                }
+                Record::Channel(c) => {
+                    channels.insert(c.id, (c.topic, c.schema_id));
+                }
+                Record::Message { header, data } => {
+                    let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                        continue;
+                    };
+                    let schema = schemas.get(schema).map_or("", String::as_str);
+                    f(topic, schema, header.log_time, &data)?;
+                }
+                _ => {}
+            },
+        }
+    }
+    Ok(())
+}
+
 /// Every message of `topic` in the MCAP bytes `log`, in log order.
 ///
 /// # Errors
@@ -187,23 +245,20 @@ pub fn read_topic<T: TopicMessage>(
 ) -> Result<Vec<Logged<T>>, RecordError> {
     let mut out = Vec::new();
     let mut seen_channel = false;
-    for m in mcap::MessageStream::new(log)? {
-        let m = m?;
-        if m.channel.topic != topic.spec.name {
-            continue;
+    for_each_message(log, |name, schema, log_time_ns, data| {
+        if name != topic.spec.name {
+            return Ok(());
         }
         seen_channel = true;
-        check_schema(&m.channel, &topic.spec)?;
-        let msg = T::decode(&m.data).map_err(|source| RecordError::Decode {
+        check_schema(name, schema, &topic.spec)?;
+        let msg = T::decode(data).map_err(|source| RecordError::Decode {
             topic: topic.spec.name.to_string(),
             index: out.len(),
             source,
         })?;
-        out.push(Logged {
-            log_time_ns: m.log_time,
-            msg,
-        });
-    }
+        out.push(Logged { log_time_ns, msg });
+        Ok(())
+    })?;
     if !seen_channel && !has_channel(log, topic.spec.name)? {
         return Err(RecordError::NoChannel(topic.spec.name.to_string()));
     }
@@ -217,49 +272,26 @@ pub fn read_topic_until_damage<T: TopicMessage>(
     topic: &Topic<T>,
 ) -> (Vec<Logged<T>>, Option<RecordError>) {
     let mut out = Vec::new();
-    let stream = match mcap::MessageStream::new(log) {
-        Ok(s) => s,
-        Err(e) => return (out, Some(e.into())),
-    };
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => return (out, Some(e.into())),
-        };
-        if m.channel.topic != topic.spec.name {
-            continue;
+    let read = for_each_message(log, |name, _, log_time_ns, data| {
+        if name != topic.spec.name {
+            return Ok(());
         }
-        match T::decode(&m.data) {
-            Ok(msg) => out.push(Logged {
-                log_time_ns: m.log_time,
-                msg,
-            }),
-            Err(source) => {
-                let index = out.len();
-                return (
-                    out,
-                    Some(RecordError::Decode {
-                        topic: topic.spec.name.to_string(),
-                        index,
-                        source,
-                    }),
-                );
-            }
-        }
-    }
-    (out, None)
+        let msg = T::decode(data).map_err(|source| RecordError::Decode {
+            topic: topic.spec.name.to_string(),
+            index: out.len(),
+            source,
+        })?;
+        out.push(Logged { log_time_ns, msg });
+        Ok(())
+    });
+    (out, read.err())
 }
 
-fn check_schema(channel: &mcap::Channel<'_>, spec: &TopicSpec) -> Result<(), RecordError> {
-    let found = channel
-        .schema
-        .as_ref()
-        .map(|s| s.name.clone())
-        .unwrap_or_default();
-    if found != spec.ros_name {
+fn check_schema(topic: &str, schema: &str, spec: &TopicSpec) -> Result<(), RecordError> {
+    if schema != spec.ros_name {
         return Err(RecordError::SchemaMismatch {
-            topic: spec.name.to_string(),
-            found,
+            topic: topic.to_string(),
+            found: schema.to_string(),
             expected: spec.ros_name,
         });
     }
@@ -304,11 +336,29 @@ pub fn read_metadata(log: &[u8]) -> Result<BTreeMap<String, String>, RecordError
     };
     for idx in &summary.metadata_indexes {
         if idx.name == "capstep" {
-            let m = mcap::read::metadata(log, idx)?;
-            return Ok(m.metadata);
+            // Read where the index points, checked (the `mcap` crate's own reader slices the
+            // file unchecked, and a crafted index made it panic); else from the start.
+            return indexed_metadata(log, idx.offset, idx.length)
+                .or_else(|| metadata_before_damage(log))
+                .ok_or(RecordError::BadMetadataIndex {
+                    offset: idx.offset,
+                    length: idx.length,
+                });
         }
     }
     Ok(BTreeMap::new())
+}
+
+/// The metadata record at `offset` (`length` bytes, opcode and length prefix included), if it is
+/// one, within the file.
+fn indexed_metadata(log: &[u8], offset: u64, length: u64) -> Option<BTreeMap<String, String>> {
+    let start = usize::try_from(offset).ok()?;
+    let end = start.checked_add(usize::try_from(length).ok()?)?;
+    let (&opcode, rest) = log.get(start..end)?.split_first()?;
+    match mcap::parse_record(opcode, rest.get(8..)?).ok()? {
+        mcap::records::Record::Metadata(m) if m.name == "capstep" => Some(m.metadata),
+        _ => None,
+    }
 }
 
 /// Segments merged into one log ([`merge_segments`]).
@@ -516,5 +566,74 @@ mod tests {
         assert!(cut >= 100, "the first segment up to its damage: {cut}");
         assert_eq!(ticks[..cut], (1..=cut as u64).collect::<Vec<_>>()[..]);
         assert_eq!(ticks[cut..], (700..900).collect::<Vec<_>>()[..]);
+    }
+
+    #[test]
+    fn a_crafted_record_length_inside_a_chunk_is_refused_not_allocated() {
+        // Found by `capstep-fuzz mcap`: a zstd chunk whose first record claims 2^60 bytes made
+        // the `mcap` crate's message stream try to allocate them (and abort the process).
+        let mut log = mcap::MAGIC.to_vec();
+        let record = |log: &mut Vec<u8>, op: u8, body: &[u8]| {
+            log.push(op);
+            log.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            log.extend_from_slice(body);
+        };
+        let mut header = Vec::new();
+        for text in ["ros2", "fuzz"] {
+            header.extend_from_slice(&(text.len() as u32).to_le_bytes());
+            header.extend_from_slice(text.as_bytes());
+        }
+        record(&mut log, 0x01, &header);
+        let mut inner = vec![0x05];
+        inner.extend_from_slice(&(1u64 << 60).to_le_bytes());
+        let packed = zstd::encode_all(&inner[..], 3).expect("zstd");
+        let mut chunk = Vec::new();
+        chunk.extend_from_slice(&0u64.to_le_bytes()); // start time
+        chunk.extend_from_slice(&0u64.to_le_bytes()); // end time
+        chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes()); // uncompressed size
+        chunk.extend_from_slice(&0u32.to_le_bytes()); // crc
+        chunk.extend_from_slice(&4u32.to_le_bytes());
+        chunk.extend_from_slice(b"zstd");
+        chunk.extend_from_slice(&(packed.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&packed);
+        record(&mut log, 0x06, &chunk);
+        log.extend_from_slice(mcap::MAGIC);
+        assert!(read_messages(&log, &SERVO_STATUS).is_err());
+        let (msgs, damage) = read_topic_until_damage(&log, &SERVO_STATUS);
+        assert!(msgs.is_empty());
+        assert!(damage.is_some());
+    }
+
+    #[test]
+    fn a_metadata_index_pointing_anywhere_is_checked() {
+        // Found by `capstep-fuzz mcap`: a summary whose metadata index pointed at a record cut
+        // short made the `mcap` crate's metadata reader panic on a slice.
+        let mut meta = BTreeMap::new();
+        meta.insert("k".to_string(), "v".to_string());
+        let log = McapLog::create(Cursor::new(Vec::new()), &meta)
+            .expect("log")
+            .finish()
+            .expect("finish")
+            .into_inner();
+        assert_eq!(
+            read_metadata(&log)
+                .expect("metadata")
+                .get("k")
+                .map(String::as_str),
+            Some("v")
+        );
+        let idx = mcap::Summary::read(&log)
+            .expect("summary")
+            .expect("a summary")
+            .metadata_indexes[0]
+            .clone();
+        for (offset, length) in [
+            (idx.offset, 3),
+            (idx.offset, 1 << 40),
+            (u64::MAX, idx.length),
+        ] {
+            assert_eq!(indexed_metadata(&log, offset, length), None);
+        }
+        assert!(indexed_metadata(&log, idx.offset, idx.length).is_some());
     }
 }
