@@ -243,22 +243,10 @@ pub fn read_topic<T: TopicMessage>(
     log: &[u8],
     topic: &Topic<T>,
 ) -> Result<Vec<Logged<T>>, RecordError> {
-    let mut out = Vec::new();
-    let mut seen_channel = false;
-    for_each_message(log, |name, schema, log_time_ns, data| {
-        if name != topic.spec.name {
-            return Ok(());
-        }
-        seen_channel = true;
-        check_schema(name, schema, &topic.spec)?;
-        let msg = T::decode(data).map_err(|source| RecordError::Decode {
-            topic: topic.spec.name.to_string(),
-            index: out.len(),
-            source,
-        })?;
-        out.push(Logged { log_time_ns, msg });
-        Ok(())
-    })?;
+    let (out, seen_channel, stopped) = collect(log, topic, true);
+    if let Some(e) = stopped {
+        return Err(e);
+    }
     if !seen_channel && !has_channel(log, topic.spec.name)? {
         return Err(RecordError::NoChannel(topic.spec.name.to_string()));
     }
@@ -271,10 +259,26 @@ pub fn read_topic_until_damage<T: TopicMessage>(
     log: &[u8],
     topic: &Topic<T>,
 ) -> (Vec<Logged<T>>, Option<RecordError>) {
+    let (out, _, stopped) = collect(log, topic, false);
+    (out, stopped)
+}
+
+/// The messages of `topic` in `log` up to the first unreadable one (or, with `check_schema`, the
+/// first of another schema); whether the topic's channel was met; what stopped the reading.
+fn collect<T: TopicMessage>(
+    log: &[u8],
+    topic: &Topic<T>,
+    check_schemas: bool,
+) -> (Vec<Logged<T>>, bool, Option<RecordError>) {
     let mut out = Vec::new();
-    let read = for_each_message(log, |name, _, log_time_ns, data| {
+    let mut seen_channel = false;
+    let read = for_each_message(log, |name, schema, log_time_ns, data| {
         if name != topic.spec.name {
             return Ok(());
+        }
+        seen_channel = true;
+        if check_schemas {
+            check_schema(name, schema, &topic.spec)?;
         }
         let msg = T::decode(data).map_err(|source| RecordError::Decode {
             topic: topic.spec.name.to_string(),
@@ -284,7 +288,7 @@ pub fn read_topic_until_damage<T: TopicMessage>(
         out.push(Logged { log_time_ns, msg });
         Ok(())
     });
-    (out, read.err())
+    (out, seen_channel, read.err())
 }
 
 fn check_schema(topic: &str, schema: &str, spec: &TopicSpec) -> Result<(), RecordError> {
