@@ -349,10 +349,7 @@ pub const ENV_LAUNCHER_PID: &str = "CAPSTEP_LAUNCHER_PID";
 /// real-time priority. Returns false when the launcher is already gone (the process should then
 /// stop at once). Outside a launch it does nothing.
 pub fn bind_to_launcher() -> bool {
-    let Some(launcher) = std::env::var(ENV_LAUNCHER_PID)
-        .ok()
-        .and_then(|p| p.parse::<i32>().ok())
-    else {
+    let Some(launcher) = launcher_pid() else {
         return true;
     };
     if let Err(e) =
@@ -361,7 +358,17 @@ pub fn bind_to_launcher() -> bool {
         tracing::warn!("the launcher's death will not stop this process: {e}");
     }
     // Set before the check: a launcher that dies after it still sends the signal.
-    rustix::process::getppid().map(|p| p.as_raw_pid()) == Some(launcher)
+    is_parent(launcher)
+}
+
+/// The pid of the launcher that started this process ([`ENV_LAUNCHER_PID`]), if one did.
+fn launcher_pid() -> Option<i32> {
+    std::env::var(ENV_LAUNCHER_PID).ok()?.parse().ok()
+}
+
+/// Whether `pid` is this process's parent (an orphan's parent is another process).
+fn is_parent(pid: i32) -> bool {
+    rustix::process::getppid().map(|p| p.as_raw_pid()) == Some(pid)
 }
 
 /// In a process the launcher started, as it ends: if the launcher is gone (so nobody else will),
@@ -369,13 +376,7 @@ pub fn bind_to_launcher() -> bool {
 /// none runs. Every process of an orphaned group does this; whichever ends last finds the bus
 /// empty, and removing twice is harmless.
 pub fn clean_up_if_orphaned() {
-    let Some(launcher) = std::env::var(ENV_LAUNCHER_PID)
-        .ok()
-        .and_then(|p| p.parse::<i32>().ok())
-    else {
-        return;
-    };
-    if rustix::process::getppid().map(|p| p.as_raw_pid()) == Some(launcher) {
+    if launcher_pid().is_none_or(is_parent) {
         return;
     }
     let Some(bus) = BusConfig::from_env() else {

@@ -30,6 +30,12 @@ pub use runner::{Runner, Transport};
 /// Length of one bus tick [ns]: the 1 kHz time base of every node.
 pub const TICK_NS: u64 = 1_000_000;
 
+/// A duration of `seconds` in whole bus ticks, rounded (a period or age limit from the
+/// parameters).
+pub fn ticks(seconds: f64) -> u64 {
+    (seconds * 1e9 / TICK_NS as f64).round() as u64
+}
+
 /// A monotonic clock a driver hands its nodes: the system's in a process, simulated time in
 /// lockstep (so that lockstep runs are the same bit for bit).
 pub trait Clock {

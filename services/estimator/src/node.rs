@@ -57,8 +57,7 @@ impl EstimatorParams {
             contact_off_n: e.contact_off_n,
             velocity_cutoff_hz: e.velocity_cutoff_hz,
             gravity: walking.model.gravity_mps2,
-            max_joint_age_ticks: (e.max_joint_age_s * 1e9 / capstep_node::TICK_NS as f64).round()
-                as u64,
+            max_joint_age_ticks: capstep_node::ticks(e.max_joint_age_s),
             com_height_m: walking.model.com_height_m,
         }
     }

@@ -184,7 +184,7 @@ impl PatternGenNode {
 
     /// Ticks between two plans.
     pub fn period_ticks(&self) -> u64 {
-        (self.pg.params().timing.control_period_s * 1e9 / TICK_NS as f64).round() as u64
+        capstep_node::ticks(self.pg.params().timing.control_period_s)
     }
 
     /// The walk being planned.
@@ -323,7 +323,7 @@ impl PatternGenNode {
         }
         // An estimate too old (or none yet) describes no robot: the last plan's own state stands
         // in for it, so the plan goes on from itself without measured CP feedback.
-        let max_age = (self.params.cp.max_estimate_age_s * 1e9 / TICK_NS as f64).round() as u64;
+        let max_age = capstep_node::ticks(self.params.cp.max_estimate_age_s);
         let fresh = self
             .estimate_tick
             .is_some_and(|e| tick.saturating_sub(e) <= max_age);
