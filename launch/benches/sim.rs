@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, monotonic_ns};
 use capstep_can::virtual_bus::VirtualCan;
 use capstep_can::{CanBus, Frame};
-use capstep_can_io::CanIoNode;
+use capstep_can_io::CanIo;
 use capstep_common::stats::Percentiles;
 use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_msg::topics::CAN_FRAMES;
@@ -129,7 +129,7 @@ fn main() {
     }
     let names = capstep_robot::RobotModel::builtin().expect("model");
     let names: Vec<&str> = names.joints().map(|j| j.name.as_str()).collect();
-    let mut node = CanIoNode::new(&names).expect("can-io");
+    let mut node = CanIo::new(&names).expect("can-io");
     let per_tick = frames.len() / 2000;
     let mut rates = Vec::new();
     let mut cycles = Vec::new();

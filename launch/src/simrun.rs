@@ -12,15 +12,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use capstep_bus::Periodic;
+use capstep_can::CanError;
 use capstep_can::local_bus::{LocalCan, LocalChannel};
-use capstep_can::{CanBus, CanError};
 use capstep_can_io::CanIoNode;
-use capstep_can_io::shell::MAX_COMMAND_AGE_TICKS;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
-use capstep_msg::ServoCommand;
 use capstep_msg::topics::{
-    CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, PLAN_WALK, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS,
-    SERVO_COMMAND, SIM_TRUTH, STATE_ESTIMATE,
+    CAN_STATUS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH, STATE_ESTIMATE,
 };
 use capstep_node::lockstep::{Lockstep, NodeId};
 use capstep_node::{Context, Input, Node, Ports, StepError};
@@ -29,7 +26,7 @@ use capstep_recorder::RecorderNode;
 use capstep_robot::RobotModel;
 use capstep_servo::ServoNode;
 use capstep_sim::node::{SimError, SimNode};
-use capstep_sim::scenario::{Driver, Wire};
+use capstep_sim::scenario::Driver;
 pub use capstep_sim::scenario::{Faults, SimScenario};
 use capstep_sim::script::{Script, ScriptNode};
 use capstep_wbik::WbikNode;
@@ -127,7 +124,7 @@ pub struct SimSummary {
     pub max_sole_height_m: [f64; 2],
     /// Impulse of each push [N s].
     pub push_impulses_ns: Vec<f64>,
-    /// Physics + bus time per tick [us].
+    /// Time of one tick in one process, every node's read phase and step [us].
     pub tick_us: Percentiles,
     /// Load of each CAN channel at the DBC's cycle times.
     pub bus_load: BTreeMap<String, f64>,
@@ -388,21 +385,27 @@ impl Node for IdealEstimator {
 pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, SimRunError> {
     let model = RobotModel::builtin()?;
     let names: Vec<&str> = model.joints().map(|j| j.name.as_str()).collect();
-    let mut sim = SimNode::new(
-        &model,
-        scenario.params,
-        &scenario.initial,
-        scenario.events.clone(),
-    )?;
-    let mut canio = CanIoNode::new(&names)?;
+    // Both ends of the CAN bus in this process: each channel an in-process one, with the
+    // shared-memory bus's semantics (what one node sends the other receives, in order; a full
+    // queue drops its oldest frame) and no iceoryx2 sample per frame.
+    let layout = bus_layout()?;
+    let mut sim_side: Vec<LocalCan> = Vec::new();
+    let mut io_side: Vec<LocalCan> = Vec::new();
+    for c in &layout.channels {
+        let channel = LocalChannel::new(&c.name);
+        sim_side.push(channel.join());
+        io_side.push(channel.join());
+    }
     let weight = model.total_mass() * 9.81;
     let estimator = EstimatorNode::new(&model, EstimatorParams::for_walking(&scenario.walking))
         .map_err(|e| SimRunError::Output {
             path: "estimator".into(),
             message: e.to_string(),
         })?;
-    // The nodes run by the lockstep driver, in data-flow order; the plant (the simulated robot and
-    // can-io on their CAN channels) publishes the sensors' topics before they step.
+    // The nodes run by the lockstep driver, in data-flow order. can-io and the simulated robot
+    // read their channels first in each tick (the sync, the devices' answers: the sensors'
+    // topics), then every node steps; can-io's step sends the servo's (or the script's) command,
+    // which the drives latch for the next tick.
     let mut ls = Lockstep::new(true);
     let walking = matches!(scenario.driver, Driver::Walk(_));
     let estimation = if walking && scenario.ideal.state {
@@ -417,13 +420,6 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     } else {
         Estimation::Real(ls.add(estimator)?)
     };
-    // The standing posture: the script's start, and what the controller holds until its servo
-    // follows a plan.
-    let (_, stand_q) = capstep_robot::stand(
-        &model,
-        scenario.initial.com_height_m,
-        scenario.initial.half_width_m,
-    )?;
     let driver = match scenario.driver {
         Driver::Script(config) => {
             ls.add(ScriptNode::new(Script::new(
@@ -443,38 +439,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             )))?,
         }),
     };
-    let p_joints = ls.publisher(&SENSORS_JOINTS)?;
-    let p_imu = ls.publisher(&SENSORS_IMU)?;
-    let p_ft = ls.publisher(&SENSORS_FT)?;
-    let p_frames = ls.publisher(&CAN_FRAMES)?;
-    let p_status = ls.publisher(&CAN_STATUS)?;
-    let p_truth = ls.publisher(&SIM_TRUTH)?;
-    let p_walk = ls.publisher(&PLAN_WALK)?;
-    // can-io's command input, with the process's freshness limit.
-    let mut s_command = ls.subscriber(&SERVO_COMMAND, Some(MAX_COMMAND_AGE_TICKS))?;
-    if let Some(name) = &scenario.faults.silent_drive {
-        model.dof(name).ok_or_else(|| SimRunError::Output {
-            path: "faults.silent_drive".into(),
-            message: format!("{name} is not a joint of the robot"),
-        })?;
-    }
-    let silent_drive = scenario
-        .faults
-        .silent_drive
-        .as_deref()
-        .and_then(|n| model.dof(n));
-
-    // Both ends in this process: each CAN channel is an in-process one, with the shared-memory
-    // bus's semantics (what one node sends the other receives, in order; a full queue drops its
-    // oldest frame) and no iceoryx2 sample per frame.
-    let layout = bus_layout()?;
-    let mut sim_side: Vec<LocalCan> = Vec::new();
-    let mut io_side: Vec<LocalCan> = Vec::new();
-    for c in &layout.channels {
-        let channel = LocalChannel::new(&c.name);
-        sim_side.push(channel.join());
-        io_side.push(channel.join());
-    }
+    ls.add(CanIoNode::new(&names, Box::new(io_side))?)?;
+    ls.add(SimNode::new(&model, scenario, Box::new(sim_side))?)?;
 
     std::fs::create_dir_all(&options.out).map_err(|e| output_err(&options.out, e))?;
     let mut dump = match &options.dump_qp {
@@ -510,100 +476,41 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     )?;
     let mut s_estimate = ls.subscriber(&STATE_ESTIMATE, None)?;
     let mut s_plan = ls.subscriber(&PLAN_PATTERN, None)?;
+    let mut s_truth = ls.subscriber(&SIM_TRUTH, None)?;
+    let mut s_joints = ls.subscriber(&SENSORS_JOINTS, None)?;
+    let mut s_imu = ls.subscriber(&SENSORS_IMU, None)?;
+    let mut s_ft = ls.subscriber(&SENSORS_FT, None)?;
+    let mut s_status = ls.subscriber(&CAN_STATUS, None)?;
 
     let ticks = (scenario.duration_s * 1000.0).round() as u64;
-    let mut wire = Wire::new(scenario.faults.clone());
-    let commands = scenario.walk_commands();
-    let mut requests = commands.iter().peekable();
-    let mut out = Vec::new();
     let mut tick_us = Vec::with_capacity(ticks as usize);
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
     let mut outcome = Outcome::new(weight, scenario.initial.com_height_m);
     let mut last_status = capstep_msg::CanStatus::default();
-    let mut last_command: Option<ServoCommand> = None;
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
-    let stand = {
-        let mut cmd = ServoCommand {
-            count: stand_q.len() as u32,
-            mode: 2,
-            ..ServoCommand::default()
-        };
-        cmd.position[..stand_q.len()].copy_from_slice(&stand_q);
-        cmd
-    };
     let started = Instant::now();
+    let n = names.len();
     for tick in 0..ticks {
         if let Some(p) = periodic.as_mut() {
             p.wait();
         }
         let t0 = Instant::now();
-        let t = tick as f64 * 1e-3;
-        // can-io's command: the newest fresh one, of the tick before (the script's, or the
-        // servo's with the standing posture until the servo follows or holds).
-        if let Some(c) = ls.latest(&mut s_command, tick) {
-            last_command = Some(c);
-        }
-        let fresh =
-            last_command.filter(|c| tick.saturating_sub(c.header.tick) <= MAX_COMMAND_AGE_TICKS);
-        let cmd = match &driver {
-            Drive::Script => fresh,
-            Drive::Controller(_) => Some(fresh.filter(|m| m.mode != 0).unwrap_or(stand)),
-        };
-        let commanding = scenario.faults.commands_stop_s.is_none_or(|s| t < s);
-        out.clear();
-        canio.start_cycle(tick, cmd.as_ref().filter(|_| commanding), &mut out);
-        for (c, f) in &out {
-            io_side[*c].send(f)?;
-        }
-        sim.silenced.drives = silent_drive
-            .filter(|_| t >= scenario.faults.silent_from_s)
-            .into_iter()
-            .collect();
-        let mut sync = None;
-        for bus in sim_side.iter_mut() {
-            while let Some(f) = bus.try_recv()? {
-                if let Some(k) = sim.handle(&f) {
-                    sync = Some(k);
-                }
-            }
-        }
-        out.clear();
-        if let Some(k) = sync {
-            sim.cycle(k, &mut out);
-        }
-        for (c, f) in &out {
-            if let Some(f) = wire.pass(*f) {
-                sim_side[*c].send(&f)?;
-            }
-        }
-        for (c, bus) in io_side.iter_mut().enumerate() {
-            while let Some(f) = bus.try_recv()? {
-                canio.receive(c, &f);
-            }
-        }
-        let o = canio.finish_cycle();
-        tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        // The plant's samples of this tick, stamped and numbered as the bus does, then the
-        // operator's walk requests as they fall due; then the nodes step on them.
-        let truth = ls.publish(&p_truth, tick, sim.truth());
-        ls.publish(&p_joints, tick, o.joints);
-        if let Some(m) = o.imu {
-            ls.publish(&p_imu, tick, m);
-        }
-        if let Some(m) = o.ft {
-            ls.publish(&p_ft, tick, m);
-        }
-        for f in o.frames {
-            ls.publish(&p_frames, tick, f);
-        }
-        ls.publish(&p_status, tick, o.status);
-        while let Some((_, m)) =
-            requests.next_if(|(at_s, _)| (at_s * 1000.0).round() as u64 <= tick)
-        {
-            ls.publish(&p_walk, tick, *m);
-        }
         ls.step(tick);
+        tick_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        let Some(truth) = ls.latest(&mut s_truth, tick) else {
+            return Err(output_err(
+                Path::new("sim/truth"),
+                format!("the simulated robot did not run tick {tick}"),
+            ));
+        };
+        let joints = ls.latest(&mut s_joints, tick);
+        gaps[0] += u64::from(!joints.is_some_and(|j| j.fresh[..n].iter().all(|&f| f)));
+        gaps[1] += u64::from(ls.latest(&mut s_imu, tick).is_none());
+        gaps[2] += u64::from(ls.latest(&mut s_ft, tick).is_none());
+        if let Some(s) = ls.latest(&mut s_status, tick) {
+            last_status = s;
+        }
         let estimate = match &estimation {
             Estimation::Real(_) => ls.latest(&mut s_estimate, tick),
             Estimation::Ideal(id) => ls.node(id).real,
@@ -624,11 +531,6 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             )
             .map_err(|e| output_err(path, e))?;
         }
-        let n = names.len();
-        gaps[0] += u64::from(!o.joints.fresh[..n].iter().all(|&f| f));
-        gaps[1] += u64::from(o.imu.is_none());
-        gaps[2] += u64::from(o.ft.is_none());
-        last_status = o.status;
         outcome.add_truth(&truth);
         if tick + 1000 >= ticks {
             load.push(truth.sole_force[2] + truth.sole_force[5]);

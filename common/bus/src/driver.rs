@@ -136,8 +136,9 @@ impl Transport for BusTransport<'_> {
 }
 
 /// Runs `node` on `bus` until the process is asked to stop (or for `options.max_ticks`): each of
-/// its periods on the bus's tick grid, one [`Runner::step`] on the [`BusTransport`] with the
-/// system's clock. A node with trigger inputs steps as soon as one of them brings a sample after
+/// its periods on the bus's tick grid, its device's read phase if it has one
+/// ([`Runner::sense_until`], up to [`Node::sense_window_ns`] into the period), then one
+/// [`Runner::step`] on the [`BusTransport`] with the system's clock. A node with trigger inputs steps as soon as one of them brings a sample after
 /// the period's deadline (an iceoryx2 wait set over the topics' events), at the latest
 /// [`TRIGGER_WAIT_NS`] after it: the 1 kHz chain runs within the tick it starts in, and a late
 /// input never holds a node up past its tick.
@@ -187,6 +188,10 @@ pub fn run_node<N: Node>(
             .is_some_and(|m| tick.saturating_sub(start) >= m)
         {
             break;
+        }
+        if runner.node().senses() {
+            let window_end = lp.deadline_ns(k) + runner.node().sense_window_ns();
+            runner.sense_until(&mut transport, tick, window_end, &MonotonicClock)?;
         }
         if !listeners.is_empty() {
             // The announcements only wake the loop; what it waits for is a trigger sample

@@ -10,6 +10,7 @@
 //!   one bus: the simulator's and can-io's processes, and the tests), [`local_bus::LocalCan`]
 //!   (the same within one process) and [`socketcan_bus::SocketCan`] (the robot).
 
+pub mod channels;
 pub mod dbc;
 pub mod load;
 pub mod local_bus;

@@ -76,7 +76,20 @@ impl std::fmt::Debug for Context<'_> {
 /// limited), and the node runs on.
 pub type StepError = Box<dyn std::error::Error + Send + Sync + 'static>;
 
+/// Where a node at a device stands in its read phase ([`Node::sense`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sensed {
+    /// The period's reading is done (or the node has no device).
+    Done,
+    /// The device has not answered everything yet: read again when it may have.
+    Waiting,
+}
+
 /// A node: ports, lifecycle and a pure step.
+///
+/// A node handed a device at construction (the CAN channels of can-io and of the simulated
+/// robot) also has a read phase: [`Node::sense`] runs at the start of each period, before the
+/// step, and is repeated while the device may still bring what the period needs.
 pub trait Node {
     /// The input ports (a struct declared with [`ports!`], or `()`).
     type Inputs: Ports;
@@ -110,6 +123,43 @@ pub trait Node {
         inputs: &Self::Inputs,
         outputs: &mut Self::Outputs,
     ) -> Result<(), StepError>;
+
+    /// Whether the node has a device read phase ([`Node::sense`]).
+    fn senses(&self) -> bool {
+        false
+    }
+
+    /// How long into its period the read phase may last [ns]: the process driver reads until
+    /// [`Sensed::Done`] or this long, waiting on the device ([`Node::wait_device`]) between reads.
+    fn sense_window_ns(&self) -> u64 {
+        0
+    }
+
+    /// The read phase of the period at `ctx.tick`: takes what the device brought and publishes
+    /// what it makes of it (pushed to `outputs`, published at once). `last` says the window is
+    /// over (or, in lockstep, that no other node will bring anything more this tick): the node
+    /// then finishes with what it has.
+    ///
+    /// # Errors
+    /// What kept the read from producing its outputs (counted; the node runs on).
+    fn sense(
+        &mut self,
+        ctx: &Context<'_>,
+        last: bool,
+        outputs: &mut Self::Outputs,
+    ) -> Result<Sensed, StepError> {
+        let _ = (ctx, last, outputs);
+        Ok(Sensed::Done)
+    }
+
+    /// Sleeps until the device may have brought something, at most `timeout`.
+    ///
+    /// # Errors
+    /// The device's wait failed.
+    fn wait_device(&mut self, timeout: std::time::Duration) -> Result<(), StepError> {
+        let _ = timeout;
+        Ok(())
+    }
 
     /// Called once when the driver stops, with the samples that arrived since the last step
     /// (through the gates as ever): a node that must lose nothing, such as the recorder, takes

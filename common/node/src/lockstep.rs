@@ -19,7 +19,7 @@ use capstep_msg::topics::{Topic, TopicMessage};
 
 use crate::gate::Gate;
 use crate::runner::{Runner, Transport};
-use crate::{Node, TICK_NS, TickClock};
+use crate::{Node, Sensed, TICK_NS, TickClock};
 
 /// Why a node or port could not be connected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -169,6 +169,8 @@ impl Transport for Topics {
 }
 
 trait Slot {
+    fn senses(&self) -> bool;
+    fn sense(&mut self, tick: u64, last: bool, topics: &mut Topics) -> Sensed;
     fn step(&mut self, tick: u64, topics: &mut Topics);
     fn period(&self) -> u64;
     fn deactivate(&mut self, topics: &mut Topics);
@@ -182,6 +184,15 @@ struct NodeSlot<N: Node> {
 }
 
 impl<N: Node + 'static> Slot for NodeSlot<N> {
+    fn senses(&self) -> bool {
+        self.runner.node().senses()
+    }
+    fn sense(&mut self, tick: u64, last: bool, topics: &mut Topics) -> Sensed {
+        // The in-process transport cannot fail once connected.
+        self.runner
+            .sense(topics, tick, last, &TickClock(tick))
+            .unwrap_or(Sensed::Done)
+    }
     fn step(&mut self, tick: u64, topics: &mut Topics) {
         // The in-process transport cannot fail once connected.
         let _ = self.runner.step(topics, tick, 0, &TickClock(tick));
@@ -347,8 +358,27 @@ impl Lockstep {
         last
     }
 
-    /// Steps every node whose period divides `tick`, in the order they were added.
+    /// Runs the tick: first the read phase of the nodes at a device ([`Node::sense`]), in the
+    /// order they were added, round after round while a round finishes one of them (what one
+    /// node's device sends, another's reads in the next round: can-io's sync, the simulated
+    /// robot's answers); those still waiting then finish with what they have. Then steps every
+    /// node whose period divides `tick`, in the order they were added.
     pub fn step(&mut self, tick: u64) {
+        let due = |n: &dyn Slot| tick.is_multiple_of(n.period());
+        let mut waiting: Vec<usize> = (0..self.nodes.len())
+            .filter(|&i| self.nodes[i].senses() && due(&*self.nodes[i]))
+            .collect();
+        while !waiting.is_empty() {
+            let before = waiting.len();
+            waiting
+                .retain(|&i| self.nodes[i].sense(tick, false, &mut self.topics) == Sensed::Waiting);
+            if waiting.len() == before {
+                break;
+            }
+        }
+        for i in waiting {
+            self.nodes[i].sense(tick, true, &mut self.topics);
+        }
         for n in &mut self.nodes {
             if tick.is_multiple_of(n.period()) {
                 n.step(tick, &mut self.topics);

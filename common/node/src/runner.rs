@@ -7,7 +7,7 @@ use capstep_msg::topics::{NODE_STEPS, Topic, TopicMessage};
 use capstep_msg::{MAX_PORTS, NodeStep, name_bytes};
 
 use crate::port::{Input, Offered, Output, PortVisitor, Ports};
-use crate::{Clock, Context, ErrorCount, Node, PortInfo, describe};
+use crate::{Clock, Context, ErrorCount, Node, PortInfo, Sensed, describe};
 
 /// What carries samples between nodes. Ports are numbered by the transport when they are
 /// created.
@@ -195,6 +195,9 @@ pub struct Runner<N: Node> {
     errors: ErrorCount,
     /// Wall time of each of the node's steps [us], when timed.
     step_us: Option<Vec<f64>>,
+    /// What the read phases since the last step published, per output: part of the next step's
+    /// record.
+    sensed: [u32; MAX_PORTS],
 }
 
 impl<N: Node> Runner<N> {
@@ -234,6 +237,7 @@ impl<N: Node> Runner<N> {
             last_tick: 0,
             errors: ErrorCount::default(),
             step_us: None,
+            sensed: [0; MAX_PORTS],
         })
     }
 
@@ -287,6 +291,72 @@ impl<N: Node> Runner<N> {
         v.1
     }
 
+    /// One read of the node's device phase at bus tick `tick` ([`Node::sense`]; the node is
+    /// activated at its first read or step); what it pushed is published at once and counted in
+    /// the next step's record. A read error is counted and reported and ends the phase.
+    ///
+    /// # Errors
+    /// The transport's.
+    pub fn sense<X: Transport>(
+        &mut self,
+        transport: &mut X,
+        tick: u64,
+        last: bool,
+        clock: &dyn Clock,
+    ) -> Result<Sensed, X::Error> {
+        self.activate(tick);
+        let ctx = Context {
+            tick,
+            missed_periods: 0,
+            clock,
+        };
+        let sensed = match self.node.sense(&ctx, last, &mut self.outputs) {
+            Ok(s) => s,
+            Err(e) => {
+                self.errors.report(self.node.name(), tick, &e);
+                Sensed::Done
+            }
+        };
+        let published = carry(transport, &self.pubs, &mut self.outputs, tick)?;
+        for (total, n) in self.sensed.iter_mut().zip(published) {
+            *total += n;
+        }
+        Ok(sensed)
+    }
+
+    /// The node's whole read phase as the process driver runs it: reads until the node is done
+    /// or `window_end_ns` (on `clock`) has passed, waiting on the device in between.
+    ///
+    /// # Errors
+    /// The transport's.
+    pub fn sense_until<X: Transport>(
+        &mut self,
+        transport: &mut X,
+        tick: u64,
+        window_end_ns: u64,
+        clock: &dyn Clock,
+    ) -> Result<(), X::Error> {
+        loop {
+            let now = clock.now_ns();
+            let last = now >= window_end_ns;
+            if self.sense(transport, tick, last, clock)? == Sensed::Done || last {
+                return Ok(());
+            }
+            let wait = std::time::Duration::from_nanos(window_end_ns.saturating_sub(now));
+            if let Err(e) = self.node.wait_device(wait) {
+                self.errors.report(self.node.name(), tick, &e);
+                return Ok(());
+            }
+        }
+    }
+
+    fn activate(&mut self, tick: u64) {
+        if !self.active {
+            self.node.activate(tick);
+            self.active = true;
+        }
+    }
+
     /// Steps the node at bus tick `tick` on the samples pulled since the last step (the node is
     /// activated at its first step) and publishes its outputs, then the step's record
     /// ([`NodeStep`] on [`NODE_STEPS`]). A step error is counted and reported; the node runs on.
@@ -300,10 +370,7 @@ impl<N: Node> Runner<N> {
         missed_periods: u64,
         clock: &dyn Clock,
     ) -> Result<(), X::Error> {
-        if !self.active {
-            self.node.activate(tick);
-            self.active = true;
-        }
+        self.activate(tick);
         self.last_tick = tick;
         let ctx = Context {
             tick,
@@ -328,6 +395,13 @@ impl<N: Node> Runner<N> {
         self.inputs.visit(&mut Account(&mut record));
         self.inputs.visit(&mut Clear);
         record.published = carry(transport, &self.pubs, &mut self.outputs, tick)?;
+        for (n, sensed) in record
+            .published
+            .iter_mut()
+            .zip(std::mem::take(&mut self.sensed))
+        {
+            *n += sensed;
+        }
         transport.publish(self.steps, tick, record)
     }
 

@@ -1,8 +1,8 @@
 //! capstep's can-io service: the bridge between the robot's CAN channels and the bus topics.
-//! [`node::CanIoNode`] is the logic (no I/O); [`shell`] runs it at 1 kHz on its buses.
+//! [`node::CanIoNode`] is the node (its channels handed to it); [`shell`] runs it at 1 kHz.
 
 pub mod node;
 pub mod shell;
 
-pub use node::{CanIoError, CanIoNode, CycleOutput};
+pub use node::{ANSWER_WAIT_NS, CanIo, CanIoError, CanIoNode, CycleOutput, MAX_COMMAND_AGE_TICKS};
 pub use shell::{Backend, main_from_args, run};

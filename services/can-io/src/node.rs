@@ -1,14 +1,26 @@
 //! The can-io node: servo commands to drive frames, and device frames to typed samples, once per
 //! 1 kHz cycle. Every frame is checked against the DBC; anything unknown, mis-sized, out of range
 //! or missing is counted and never reaches the estimator as valid data.
+//!
+//! [`CanIo`] is the cycle's codec (frames in and out, no device); [`CanIoNode`] is the node, handed
+//! the robot's channels at construction. Its read phase ([`Node::sense`]) sends the tick's sync
+//! frame and publishes the devices' answers as soon as all have arrived (at the latest
+//! [`ANSWER_WAIT_NS`] into the tick); its step, triggered by the servo's command, sends that
+//! command, so that the drives latch it before the next sync: the sensor frames are answered
+//! within their tick.
 
-use capstep_can::Frame;
+use capstep_can::channels::CanChannels;
 use capstep_can::dbc::{CodecError, Dbc, DbcError};
 use capstep_can::load::{Layout, LayoutError};
 use capstep_can::protocol::{Decoded, DriveCommand, DriveMode, Protocol, ProtocolError, RIGHT};
+use capstep_can::{CanError, Frame};
+use capstep_msg::topics::{
+    CAN_FRAMES, CAN_STATUS, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SERVO_COMMAND,
+};
 use capstep_msg::{
     CanFrames, CanStatus, FootWrench, Imu, JointState, MAX_FRAMES, MAX_JOINTS, ServoCommand,
 };
+use capstep_node::{Context, Input, Node, Output, Sensed, StepError, TICK_NS};
 
 /// Why can-io cannot start.
 #[derive(Debug, thiserror::Error)]
@@ -46,9 +58,16 @@ pub struct CycleOutput {
 const RECEIVED: u8 = 0;
 const SENT: u8 = 1;
 
-/// can-io's state.
+/// A servo command older than this is not forwarded: the drives' watchdogs then take over.
+pub const MAX_COMMAND_AGE_TICKS: u64 = 5;
+
+/// How long into its tick can-io waits for the devices' answers to the tick's sync before it
+/// publishes what arrived [ns].
+pub const ANSWER_WAIT_NS: u64 = TICK_NS * 7 / 10;
+
+/// can-io's cycle: the codec between the servo's commands, the frames and the samples.
 #[derive(Debug)]
-pub struct CanIoNode {
+pub struct CanIo {
     protocol: Protocol,
     routes: Vec<Vec<usize>>,
     joints: JointState,
@@ -68,7 +87,7 @@ fn gap(last: &mut Option<u8>, now: u8, modulo: u16) -> u64 {
     u64::from(g)
 }
 
-impl CanIoNode {
+impl CanIo {
     /// can-io for a robot with these joints (URDF names, dof order), on the shipped DBC and
     /// channel layout.
     ///
@@ -299,6 +318,172 @@ impl CanIoNode {
     }
 }
 
+capstep_node::ports! {
+    /// can-io's inputs.
+    pub struct CanIoInputs {
+        /// The servo's command (its trigger).
+        command: Input<ServoCommand>,
+    }
+}
+
+capstep_node::ports! {
+    /// can-io's outputs: the devices' samples, every frame, the counters.
+    pub struct CanIoOutputs {
+        /// Joint feedback, every tick.
+        joints: Output<JointState>,
+        /// The IMU, when both its frames arrived.
+        imu: Output<Imu>,
+        /// Both F/T sensors, when all four frames arrived.
+        ft: Output<FootWrench>,
+        /// The cycle's raw frames, both directions.
+        frames: Output<CanFrames>,
+        /// Counters, every tick.
+        status: Output<CanStatus>,
+    }
+}
+
+/// The can-io node on its channels.
+pub struct CanIoNode {
+    io: CanIo,
+    channels: Box<dyn CanChannels>,
+    /// The tick whose sync went out.
+    synced: Option<u64>,
+    /// The newest command received.
+    last_command: Option<ServoCommand>,
+    out: Vec<(usize, Frame)>,
+}
+
+impl std::fmt::Debug for CanIoNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CanIoNode")
+            .field("io", &self.io)
+            .field("synced", &self.synced)
+            .finish_non_exhaustive()
+    }
+}
+
+impl CanIoNode {
+    /// can-io for a robot with these joints (URDF names, dof order) on `channels` (numbered as
+    /// in the shipped layout).
+    ///
+    /// # Errors
+    /// [`CanIoError`] when the bus description does not fit.
+    pub fn new(joints: &[&str], channels: Box<dyn CanChannels>) -> Result<Self, CanIoError> {
+        Ok(Self {
+            io: CanIo::new(joints)?,
+            channels,
+            synced: None,
+            last_command: None,
+            out: Vec::new(),
+        })
+    }
+
+    /// The cycle's codec.
+    pub fn io(&self) -> &CanIo {
+        &self.io
+    }
+
+    fn send_out(&mut self) -> Result<(), CanError> {
+        for (c, f) in self.out.drain(..) {
+            self.channels.send(c, &f)?;
+        }
+        Ok(())
+    }
+}
+
+impl Node for CanIoNode {
+    type Inputs = CanIoInputs;
+    type Outputs = CanIoOutputs;
+
+    fn name(&self) -> &'static str {
+        "can-io"
+    }
+
+    fn ports(&self) -> (CanIoInputs, CanIoOutputs) {
+        (
+            CanIoInputs {
+                command: Input::new(&SERVO_COMMAND)
+                    .max_age(MAX_COMMAND_AGE_TICKS)
+                    .latest_only()
+                    .trigger(),
+            },
+            CanIoOutputs {
+                joints: Output::new(&SENSORS_JOINTS),
+                imu: Output::new(&SENSORS_IMU),
+                ft: Output::new(&SENSORS_FT),
+                frames: Output::new(&CAN_FRAMES),
+                status: Output::new(&CAN_STATUS),
+            },
+        )
+    }
+
+    fn senses(&self) -> bool {
+        true
+    }
+
+    fn sense_window_ns(&self) -> u64 {
+        ANSWER_WAIT_NS
+    }
+
+    fn sense(
+        &mut self,
+        ctx: &Context<'_>,
+        last: bool,
+        out: &mut CanIoOutputs,
+    ) -> Result<Sensed, StepError> {
+        if self.synced != Some(ctx.tick) {
+            self.synced = Some(ctx.tick);
+            self.io.send_sync(ctx.tick, &mut self.out);
+            self.send_out()?;
+        }
+        while let Some((c, f)) = self.channels.try_recv()? {
+            self.io.receive(c, &f);
+        }
+        if !(last || self.io.cycle_complete()) {
+            return Ok(Sensed::Waiting);
+        }
+        let o = self.io.finish_cycle();
+        out.joints.push(o.joints);
+        if let Some(m) = o.imu {
+            out.imu.push(m);
+        }
+        if let Some(m) = o.ft {
+            out.ft.push(m);
+        }
+        for f in o.frames {
+            out.frames.push(f);
+        }
+        out.status.push(o.status);
+        Ok(Sensed::Done)
+    }
+
+    fn wait_device(&mut self, timeout: std::time::Duration) -> Result<(), StepError> {
+        Ok(self.channels.wait(timeout)?)
+    }
+
+    /// Sends the newest fresh command (none: the drives' watchdogs take over); its frames are
+    /// logged with the next tick's.
+    fn step(
+        &mut self,
+        ctx: &Context<'_>,
+        inputs: &CanIoInputs,
+        _: &mut CanIoOutputs,
+    ) -> Result<(), StepError> {
+        if let Some(c) = inputs.command.latest() {
+            self.last_command = Some(*c);
+        }
+        let fresh = self
+            .last_command
+            .filter(|c| ctx.tick.saturating_sub(c.header.tick) <= MAX_COMMAND_AGE_TICKS);
+        if let Some(c) = &fresh {
+            self.io.count_command(c.header.tick >= ctx.tick);
+            self.io.send_command(Some(c), &mut self.out);
+            self.send_out()?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -310,10 +495,10 @@ mod tests {
         model.joints().map(|j| j.name.clone()).collect()
     }
 
-    fn node() -> CanIoNode {
+    fn node() -> CanIo {
         let names = joint_names();
         let names: Vec<&str> = names.iter().map(String::as_str).collect();
-        CanIoNode::new(&names).expect("can-io")
+        CanIo::new(&names).expect("can-io")
     }
 
     /// Every device's frames of one cycle, with counters `k`.

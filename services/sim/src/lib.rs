@@ -3,7 +3,7 @@
 //!
 //! - [`World`]: the physics, sensors and ground truth.
 //! - [`drive::Drive`]: a joint drive (PD position loop, torque mode, watchdog, safe mode).
-//! - [`node::SimNode`]: the robot as a node on its bus (frames in, frames out).
+//! - [`node::SimRobot`]: the robot on its bus (frames in, frames out); [`node::SimNode`]: the node.
 //! - [`scenario`]: initial state, pushes, debris; [`params`]: the documented defaults.
 //! - [`script::Script`]: open-loop joint targets (stand, step in place).
 //! - [`shell`]: the `sim` and `script` processes.

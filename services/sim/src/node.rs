@@ -1,16 +1,23 @@
-//! The simulated robot as a node on its CAN bus: drives that latch commands and answer the sync
-//! frame, an IMU and two F/T sensors with noise and latency, and the world's pushes and debris.
-//! Bus-agnostic: frames in, frames out; the shells put it on a real or virtual bus.
+//! The simulated robot on its CAN bus: drives that latch commands and answer the sync frame, an
+//! IMU and two F/T sensors with noise and latency, and the world's pushes and debris.
+//!
+//! [`SimRobot`] is the robot, frames in and frames out; [`SimNode`] is the node, handed the CAN
+//! channels at construction: its read phase ([`Node::sense`]) takes the frames, runs the physics
+//! for each tick synced (and for ticks can-io skipped, so that simulated time keeps to the bus's),
+//! answers, and publishes the ground truth and the scenario's walk requests as they fall due.
 
 use crate::drive::Drive;
 use crate::params::SimParams;
-use crate::scenario::{Foot, Initial, Phase, WorldEvents};
+use crate::scenario::{Faults, Foot, Initial, Phase, SimScenario, Wire, WorldEvents};
 use crate::world::{Obstacle, SensorReadout, Truth, World, WorldError, WorldOptions};
 use capstep_can::Frame;
+use capstep_can::channels::CanChannels;
 use capstep_can::dbc::Dbc;
 use capstep_can::load::{Layout, LayoutError};
 use capstep_can::protocol::{Decoded, LEFT, Protocol, ProtocolError, RIGHT};
-use capstep_msg::{MAX_OBSTACLES, SimTruth};
+use capstep_msg::topics::{PLAN_WALK, SIM_TRUTH};
+use capstep_msg::{MAX_OBSTACLES, SimTruth, WalkCommand};
+use capstep_node::{Context, Node, Output, Sensed, StepError};
 use capstep_robot::{LegIkError, RobotModel};
 use std::collections::VecDeque;
 
@@ -32,6 +39,9 @@ pub enum SimError {
     /// The channel layout is refused.
     #[error(transparent)]
     Layout(#[from] LayoutError),
+    /// `faults.silent_drive` names no joint of the robot.
+    #[error("faults.silent_drive: {0} is not a joint of the robot")]
+    UnknownJoint(String),
 }
 
 /// Deterministic Gaussian noise (xorshift64* and Box-Muller): the same seed, the same log.
@@ -65,8 +75,8 @@ pub struct Silenced {
     pub imu: bool,
 }
 
-/// The simulated robot on its bus.
-pub struct SimNode {
+/// The simulated robot, frames in and frames out.
+pub struct SimRobot {
     world: World,
     drives: Vec<Drive>,
     protocol: Protocol,
@@ -91,15 +101,15 @@ pub struct SimNode {
     pub bad_frames: u64,
 }
 
-impl std::fmt::Debug for SimNode {
+impl std::fmt::Debug for SimRobot {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SimNode")
+        f.debug_struct("SimRobot")
             .field("last_tick", &self.last_tick)
             .finish_non_exhaustive()
     }
 }
 
-impl SimNode {
+impl SimRobot {
     /// The robot standing in its initial posture, drives damped until commanded.
     ///
     /// # Errors
@@ -193,6 +203,11 @@ impl SimNode {
                 None
             }
         }
+    }
+
+    /// Whether `frame` is a drive command.
+    pub fn is_command(&self, frame: &Frame) -> bool {
+        matches!(self.protocol.decode(frame), Ok(Decoded::Command { .. }))
     }
 
     fn phase(&self, truth: &Truth) -> Phase {
@@ -383,5 +398,204 @@ impl SimNode {
     /// Frames that failed to decode.
     pub fn codec_errors(&self) -> u64 {
         self.bad_frames
+    }
+}
+
+/// Largest number of ticks the simulator steps without a sync to catch up with the bus (1 s).
+pub const MAX_COAST_TICKS: u64 = 1000;
+
+/// How long into its tick the simulated robot waits for can-io's sync [ns]: all of it but a
+/// margin, so that a late sync is answered as soon as it arrives.
+pub const SYNC_WAIT_NS: u64 = capstep_node::TICK_NS * 19 / 20;
+
+capstep_node::ports! {
+    /// The simulated robot's outputs.
+    pub struct SimOutputs {
+        /// Ground truth, every tick stepped.
+        truth: Output<SimTruth>,
+        /// The scenario's walk requests, sent as an operator would when their time comes.
+        walk: Output<WalkCommand>,
+    }
+}
+
+/// The simulated robot as a node on its CAN channels.
+pub struct SimNode {
+    robot: SimRobot,
+    channels: Box<dyn CanChannels>,
+    wire: Wire,
+    faults: Faults,
+    silent: Option<usize>,
+    /// The walk requests and the ticks they fall due at.
+    requests: Vec<(u64, WalkCommand)>,
+    next_request: usize,
+    syncs: Vec<u64>,
+    out: Vec<(usize, Frame)>,
+}
+
+impl std::fmt::Debug for SimNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimNode")
+            .field("robot", &self.robot)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimNode {
+    /// The robot of `scenario` (its parameters, stance, world events, faults and walk requests)
+    /// on `channels`.
+    ///
+    /// # Errors
+    /// [`SimError`] when the world, the posture, the bus description or a fault is unusable.
+    pub fn new(
+        model: &RobotModel,
+        scenario: &SimScenario,
+        channels: Box<dyn CanChannels>,
+    ) -> Result<Self, SimError> {
+        let silent = match &scenario.faults.silent_drive {
+            Some(name) => Some(
+                model
+                    .dof(name)
+                    .ok_or_else(|| SimError::UnknownJoint(name.clone()))?,
+            ),
+            None => None,
+        };
+        Ok(Self {
+            robot: SimRobot::new(
+                model,
+                scenario.params,
+                &scenario.initial,
+                scenario.events.clone(),
+            )?,
+            channels,
+            wire: Wire::new(scenario.faults.clone()),
+            faults: scenario.faults.clone(),
+            silent,
+            requests: scenario
+                .walk_commands()
+                .into_iter()
+                .map(|(at_s, m)| ((at_s * 1000.0).round() as u64, m))
+                .collect(),
+            next_request: 0,
+            syncs: Vec::new(),
+            out: Vec::new(),
+        })
+    }
+
+    /// The robot.
+    pub fn robot(&self) -> &SimRobot {
+        &self.robot
+    }
+
+    /// Runs `tick` (answering if it was synced), publishes its truth and the requests due.
+    fn run_tick(
+        &mut self,
+        tick: u64,
+        answered: bool,
+        out: &mut SimOutputs,
+    ) -> Result<(), StepError> {
+        let t = self.robot.world().time();
+        self.robot.silenced.drives = self
+            .silent
+            .filter(|_| t >= self.faults.silent_from_s)
+            .into_iter()
+            .collect();
+        self.out.clear();
+        if answered {
+            self.robot.cycle(tick, &mut self.out);
+        } else {
+            self.robot.coast(tick);
+        }
+        for (c, f) in &self.out {
+            if let Some(f) = self.wire.pass(*f) {
+                self.channels.send(*c, &f)?;
+            }
+        }
+        out.truth.push_for_tick(tick, self.robot.truth());
+        while let Some((_, m)) = self
+            .requests
+            .get(self.next_request)
+            .filter(|(at, _)| *at <= tick)
+        {
+            out.walk.push_for_tick(tick, *m);
+            self.next_request += 1;
+        }
+        Ok(())
+    }
+}
+
+impl Node for SimNode {
+    type Inputs = ();
+    type Outputs = SimOutputs;
+
+    fn name(&self) -> &'static str {
+        "sim"
+    }
+
+    fn ports(&self) -> ((), SimOutputs) {
+        (
+            (),
+            SimOutputs {
+                truth: Output::new(&SIM_TRUTH),
+                walk: Output::new(&PLAN_WALK),
+            },
+        )
+    }
+
+    fn senses(&self) -> bool {
+        true
+    }
+
+    fn sense_window_ns(&self) -> u64 {
+        SYNC_WAIT_NS
+    }
+
+    fn sense(
+        &mut self,
+        _: &Context<'_>,
+        last: bool,
+        out: &mut SimOutputs,
+    ) -> Result<Sensed, StepError> {
+        // Commands stop reaching the drives at `faults.commands_stop_s` (their watchdogs fire).
+        let cut = self
+            .faults
+            .commands_stop_s
+            .is_some_and(|s| self.robot.world().time() >= s);
+        while let Some((_, f)) = self.channels.try_recv()? {
+            if cut && self.robot.is_command(&f) {
+                continue;
+            }
+            // The sync frame arrives on every channel; a late simulator may find several ticks.
+            if let Some(t) = self.robot.handle(&f)
+                && !self.syncs.contains(&t)
+            {
+                self.syncs.push(t);
+            }
+        }
+        if self.syncs.is_empty() {
+            return Ok(if last { Sensed::Done } else { Sensed::Waiting });
+        }
+        self.syncs.sort_unstable();
+        // Physics does not wait for the controller: ticks for which can-io sent no sync (it was
+        // late and skipped them) are stepped too, on the drives' latched commands, as a real
+        // robot's are. Only synced ticks are answered.
+        let newest = self.syncs[self.syncs.len() - 1];
+        let from = self.robot.last_tick().map_or(self.syncs[0], |t| {
+            (t + 1).max(newest.saturating_sub(MAX_COAST_TICKS))
+        });
+        let syncs = std::mem::take(&mut self.syncs);
+        for tick in from..=newest {
+            self.run_tick(tick, syncs.binary_search(&tick).is_ok(), out)?;
+        }
+        self.syncs = syncs;
+        self.syncs.clear();
+        Ok(Sensed::Done)
+    }
+
+    fn wait_device(&mut self, timeout: std::time::Duration) -> Result<(), StepError> {
+        Ok(self.channels.wait(timeout)?)
+    }
+
+    fn step(&mut self, _: &Context<'_>, _: &(), _: &mut SimOutputs) -> Result<(), StepError> {
+        Ok(())
     }
 }

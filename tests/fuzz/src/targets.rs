@@ -67,7 +67,7 @@ fn can_run(input: &[u8]) {
     }
     let names = NAMES.with(Clone::clone);
     let names: Vec<&str> = names.iter().map(String::as_str).collect();
-    let Ok(mut node) = capstep_can_io::CanIoNode::new(&names) else {
+    let Ok(mut node) = capstep_can_io::CanIo::new(&names) else {
         return;
     };
     for f in input.chunks(FRAME_BYTES) {
