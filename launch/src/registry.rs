@@ -45,7 +45,7 @@ pub static NODES: &[NodeEntry] = &[
         about: "drive commands to CAN frames, device frames to typed samples, at 1 kHz",
         args: "[--socketcan]",
         main: capstep_can_io::main_from_args,
-        replay: None,
+        replay: Some(crate::replay::replay_can_io),
         priority: 80,
         stop_order: 1,
         wait_ready: false,
@@ -250,7 +250,14 @@ mod tests {
         assert!(e.contains("can-io|estimator"), "{e}");
         assert_eq!(
             replayable(),
-            ["estimator", "pattern-gen", "wbik", "servo", "recorder"]
+            [
+                "can-io",
+                "estimator",
+                "pattern-gen",
+                "wbik",
+                "servo",
+                "recorder"
+            ]
         );
     }
 }

@@ -1,11 +1,12 @@
-//! `capstep sim`: the simulated robot and can-io on an in-process CAN bus, driven by
-//! scripted joint targets (no walking controller), recorded to MCAP.
+//! `capstep run --lockstep` / `--single-process`: the whole stack in one process, as nodes under
+//! the lockstep driver, recorded to MCAP.
 //!
-//! Each 1 ms tick: the script's command goes to can-io, which sends the drive commands and the
-//! sync frame; the simulator takes them off the bus, steps the physics and answers with the
-//! devices' frames; can-io decodes them into the tick's samples. In lockstep mode the ticks run
-//! back to back in one thread, so a scenario gives the same log bit for bit on every run; in
-//! realtime mode each tick starts at its deadline on the wall clock.
+//! Each 1 ms tick: can-io and the simulated robot read their in-process CAN channels (can-io sends
+//! the sync; the robot latches the commands, steps the physics and answers with the devices'
+//! frames; can-io publishes the samples), then the estimator, the controller (pattern-gen, wbik,
+//! servo) or the script, can-io (which sends the command) and the recorder step. In lockstep mode
+//! the ticks run back to back in one thread, so a scenario gives the same log bit for bit on
+//! every run; in realtime mode each tick starts at its deadline on the wall clock.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

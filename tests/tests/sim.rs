@@ -620,3 +620,57 @@ fn an_ideal_servo_moves_joints_faster_than_their_speed_limit() {
     assert!(limited <= 1.0 + 1e-9, "{limited}");
     assert!(ideal > 1.0, "{ideal}");
 }
+
+/// can-io replays on the frames it received: a lockstep log rewritten as it is replays bit for
+/// bit, and with one bit of one received joint-feedback frame flipped the replay decodes another
+/// joint sample than the log holds (the frames it logs are the ones it received, altered alike).
+#[test]
+fn can_io_replays_on_its_received_frames_and_an_altered_frame_is_caught() {
+    use capstep_msg::topics::{NODE_STEPS, SERVO_COMMAND};
+    use capstep_record::McapLog;
+    use std::collections::BTreeMap;
+
+    let (_, log) = run(&stand_with(0.5, ""), "can-io-replay");
+    let rewrite = |flip: bool| -> Vec<u8> {
+        let mut frames = read_topic(&log, &CAN_FRAMES).expect("frames");
+        if flip {
+            // A received frame of a tick in the middle: a drive's feedback.
+            let mid = frames.len() / 2;
+            let m = &mut frames[mid].msg;
+            let k = (0..m.count as usize)
+                .find(|&k| m.direction[k] == capstep_can_io::node::RECEIVED && m.len[k] == 8)
+                .expect("a received frame");
+            m.data[k][1] ^= 1;
+        }
+        let mut out =
+            McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+        macro_rules! copy {
+            ($topic:expr, $msgs:expr) => {{
+                let c = out.add_topic(&$topic).expect("topic");
+                for m in $msgs {
+                    out.write(c, &m.msg, m.log_time_ns).expect("write");
+                }
+            }};
+        }
+        copy!(NODE_STEPS, read_topic(&log, &NODE_STEPS).expect("steps"));
+        copy!(
+            SERVO_COMMAND,
+            read_topic(&log, &SERVO_COMMAND).expect("commands")
+        );
+        copy!(
+            SENSORS_JOINTS,
+            read_topic(&log, &SENSORS_JOINTS).expect("joints")
+        );
+        copy!(SENSORS_IMU, read_topic(&log, &SENSORS_IMU).expect("imu"));
+        copy!(SENSORS_FT, read_topic(&log, &SENSORS_FT).expect("ft"));
+        copy!(CAN_STATUS, read_topic(&log, &CAN_STATUS).expect("status"));
+        copy!(CAN_FRAMES, frames);
+        out.finish().expect("finish").into_inner()
+    };
+    let r = capstep_launch::replay::replay_node("can-io", &rewrite(false)).expect("replay");
+    assert!(r.bit_exact() && r.compared > 500 * 5, "{r:?}");
+    let r = capstep_launch::replay::replay_node("can-io", &rewrite(true)).expect("replay");
+    assert_eq!(r.mismatches, 1, "{r:?}");
+    let first = r.first_mismatch.expect("the mismatch");
+    assert!(first.contains("JointState"), "{first}");
+}

@@ -433,6 +433,11 @@ pub fn replay<N: Node>(
             next: 0,
         });
         runner.recall(&recorded);
+        // A node at a device reads it first, as in the run: the device (built by `make`) holds
+        // what it received then, so one read finishes.
+        if runner.node().senses() {
+            runner.sense(&mut x, tick, true, &TickClock(tick))?;
+        }
         runner.step(&mut x, tick, r.missed_periods, &TickClock(tick))?;
         // The node's outputs, then its own record (the last port the runner made).
         let outs = &mut x.outs[*o0..];

@@ -28,6 +28,9 @@ pub enum ReplayError {
     /// The estimator could not be built as the run built it.
     #[error("estimator: {0}")]
     Estimator(#[from] capstep_common::filter::FilterError),
+    /// can-io could not be built as the run built it.
+    #[error("can-io: {0}")]
+    CanIo(#[from] capstep_can_io::CanIoError),
     /// wbik could not be built as the run built it.
     #[error("wbik: {0}")]
     Wbik(#[from] capstep_wbik::WbikError),
@@ -122,6 +125,70 @@ pub fn walking_params(log: &[u8]) -> Result<WalkingParams, ReplayError> {
         Some(text) => WalkingParams::with_overrides_str(text).map_err(ReplayError::Params),
         None => Ok(WalkingParams::paper()),
     }
+}
+
+/// The CAN channels of a replayed can-io: in each tick (from the sync it sends), the frames it
+/// received in that tick of the run, in their order, from the log's `can/frames`; what it sends
+/// goes nowhere (its frames are compared as its outputs).
+struct LoggedChannels {
+    received:
+        std::collections::HashMap<u32, std::collections::VecDeque<(usize, capstep_can::Frame)>>,
+    now: std::collections::VecDeque<(usize, capstep_can::Frame)>,
+    protocol: capstep_can::protocol::Protocol,
+}
+
+impl LoggedChannels {
+    fn new(frames: &[capstep_msg::CanFrames], protocol: capstep_can::protocol::Protocol) -> Self {
+        let mut received: std::collections::HashMap<u32, std::collections::VecDeque<_>> =
+            std::collections::HashMap::new();
+        for m in frames {
+            let n = (m.count as usize).min(capstep_msg::MAX_FRAMES);
+            for k in (0..n).filter(|&k| m.direction[k] == capstep_can_io::node::RECEIVED) {
+                let mut f = capstep_can::Frame::new(m.id[k], usize::from(m.len[k]));
+                let len = f.len();
+                f.data_mut().copy_from_slice(&m.data[k][..len]);
+                // The sync carries the tick's low 32 bits.
+                received
+                    .entry(m.header.tick as u32)
+                    .or_default()
+                    .push_back((usize::from(m.channel[k]), f));
+            }
+        }
+        Self {
+            received,
+            now: std::collections::VecDeque::new(),
+            protocol,
+        }
+    }
+}
+
+impl capstep_can::channels::CanChannels for LoggedChannels {
+    fn send(&mut self, _: usize, frame: &capstep_can::Frame) -> Result<(), capstep_can::CanError> {
+        if let Ok(capstep_can::protocol::Decoded::Sync { tick }) = self.protocol.decode(frame)
+            && let Some(q) = self.received.remove(&tick)
+        {
+            self.now = q;
+        }
+        Ok(())
+    }
+    fn try_recv(&mut self) -> Result<Option<(usize, capstep_can::Frame)>, capstep_can::CanError> {
+        Ok(self.now.pop_front())
+    }
+    fn wait(&mut self, _: std::time::Duration) -> Result<(), capstep_can::CanError> {
+        Ok(())
+    }
+}
+
+/// can-io on the frames it received in the run (its registry entry's replay).
+pub fn replay_can_io(log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    let model = capstep_robot::RobotModel::builtin()?;
+    let names: Vec<&str> = model.joints().map(|j| j.name.as_str()).collect();
+    let (frames, _) = driver::read_up_to_damage(log, &topics::CAN_FRAMES)?;
+    driver::replay(log, "can-io", |_| {
+        let io = capstep_can_io::CanIo::new(&names)?;
+        let channels = LoggedChannels::new(&frames, io.protocol().clone());
+        Ok(capstep_can_io::CanIoNode::new(&names, Box::new(channels))?)
+    })
 }
 
 /// The servo as the run built it (its registry entry's replay).

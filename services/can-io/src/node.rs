@@ -54,9 +54,10 @@ pub struct CycleOutput {
     pub frames: Vec<CanFrames>,
 }
 
-/// Direction of a raw frame in [`CanFrames`].
-const RECEIVED: u8 = 0;
-const SENT: u8 = 1;
+/// Direction of a raw frame in [`CanFrames`]: received by can-io.
+pub const RECEIVED: u8 = 0;
+/// Sent by can-io.
+pub const SENT: u8 = 1;
 
 /// A servo command older than this is not forwarded: the drives' watchdogs then take over.
 pub const MAX_COMMAND_AGE_TICKS: u64 = 5;

@@ -344,7 +344,7 @@ pub struct Faults {
     /// ... from this time on [s].
     #[serde(default)]
     pub silent_from_s: f64,
-    /// can-io stops sending drive commands at this time [s] (the drives' watchdogs fire).
+    /// The drive commands stop reaching the drives at this time [s] (their watchdogs fire).
     #[serde(default)]
     pub commands_stop_s: Option<f64>,
 }
