@@ -104,7 +104,7 @@ fn main() {
         "x",
         factors,
     );
-    row("lockstep tick, physics + bus (run medians)", "us", ticks);
+    row("lockstep tick, every node (run medians)", "us", ticks);
 
     // can-io's decoding of a recorded run's device frames.
     let run = run_sim(
