@@ -31,60 +31,58 @@ pub trait CanChannels {
     fn wait(&mut self, timeout: Duration) -> Result<(), CanError>;
 }
 
-fn first<B: CanBus>(channels: &mut [B]) -> Result<Option<(usize, Frame)>, CanError> {
-    for (c, ch) in channels.iter_mut().enumerate() {
-        if let Some(f) = ch.try_recv()? {
-            return Ok(Some((c, f)));
-        }
-    }
-    Ok(None)
+/// How a node waits on a set of channels of one kind.
+pub trait WaitAny: Sized {
+    /// Sleeps until a frame may have arrived on one of `channels`, at most `timeout`.
+    ///
+    /// # Errors
+    /// [`CanError`] when the wait fails.
+    fn wait_any(channels: &mut [Self], timeout: Duration) -> Result<(), CanError>;
 }
 
-fn send_on<B: CanBus>(channels: &mut [B], channel: usize, frame: &Frame) -> Result<(), CanError> {
-    match channels.get_mut(channel) {
-        Some(ch) => ch.send(frame),
-        None => Ok(()),
-    }
-}
-
-/// The launch's shared-memory channels (the simulator and can-io as processes).
-impl CanChannels for Vec<VirtualCan> {
-    fn send(&mut self, channel: usize, frame: &Frame) -> Result<(), CanError> {
-        send_on(self, channel, frame)
-    }
-    fn try_recv(&mut self) -> Result<Option<(usize, Frame)>, CanError> {
-        first(self)
-    }
-    fn wait(&mut self, timeout: Duration) -> Result<(), CanError> {
-        let refs: Vec<&VirtualCan> = self.iter().collect();
+/// The launch's shared-memory channels (the simulator and can-io as processes): an iceoryx2 wait
+/// set over them.
+impl WaitAny for VirtualCan {
+    fn wait_any(channels: &mut [Self], timeout: Duration) -> Result<(), CanError> {
+        let refs: Vec<&VirtualCan> = channels.iter().collect();
         VirtualCan::wait_any(&refs, timeout).map(|_| ())
     }
 }
 
-/// The in-process channels of one process (lockstep): a lockstep driver never waits.
-impl CanChannels for Vec<LocalCan> {
-    fn send(&mut self, channel: usize, frame: &Frame) -> Result<(), CanError> {
-        send_on(self, channel, frame)
-    }
-    fn try_recv(&mut self) -> Result<Option<(usize, Frame)>, CanError> {
-        first(self)
-    }
-    fn wait(&mut self, _: Duration) -> Result<(), CanError> {
+/// The in-process channels of one process: a lockstep driver never waits.
+impl WaitAny for LocalCan {
+    fn wait_any(_: &mut [Self], _: Duration) -> Result<(), CanError> {
         Ok(())
     }
 }
 
-/// The kernel's interfaces (the robot).
-impl CanChannels for Vec<SocketCan> {
-    fn send(&mut self, channel: usize, frame: &Frame) -> Result<(), CanError> {
-        send_on(self, channel, frame)
-    }
-    fn try_recv(&mut self) -> Result<Option<(usize, Frame)>, CanError> {
-        first(self)
-    }
-    fn wait(&mut self, timeout: Duration) -> Result<(), CanError> {
-        // The sockets are polled: a frame takes a few tens of microseconds on the wire.
+/// The kernel's interfaces (the robot): polled, as a frame takes a few tens of microseconds on
+/// the wire.
+impl WaitAny for SocketCan {
+    fn wait_any(_: &mut [Self], timeout: Duration) -> Result<(), CanError> {
         std::thread::sleep(timeout.min(Duration::from_micros(20)));
         Ok(())
+    }
+}
+
+impl<B: CanBus + WaitAny> CanChannels for Vec<B> {
+    fn send(&mut self, channel: usize, frame: &Frame) -> Result<(), CanError> {
+        match self.get_mut(channel) {
+            Some(ch) => ch.send(frame),
+            None => Ok(()),
+        }
+    }
+
+    fn try_recv(&mut self) -> Result<Option<(usize, Frame)>, CanError> {
+        for (c, ch) in self.iter_mut().enumerate() {
+            if let Some(f) = ch.try_recv()? {
+                return Ok(Some((c, f)));
+            }
+        }
+        Ok(None)
+    }
+
+    fn wait(&mut self, timeout: Duration) -> Result<(), CanError> {
+        B::wait_any(self, timeout)
     }
 }

@@ -180,3 +180,126 @@ fn nodes_step_in_data_flow_order_on_their_periods_and_live_through_their_lifecyc
     ls.finish();
     assert!(ls.node(&fast).deactivated && ls.node(&slow).deactivated);
 }
+
+/// A device both toy nodes share: what the master asked in a tick, and what the answerer said.
+#[derive(Default)]
+struct Wire {
+    asked: Option<u64>,
+    answered: Option<u64>,
+}
+
+capstep_node::ports! {
+    struct MasterOut {
+        imu: Output<Imu>,
+    }
+}
+
+/// Asks at the start of its read phase and publishes the answer (gyro x = the tick answered,
+/// or -1 when the phase ended without one).
+struct Master(std::rc::Rc<std::cell::RefCell<Wire>>);
+
+impl Node for Master {
+    type Inputs = ();
+    type Outputs = MasterOut;
+    fn name(&self) -> &'static str {
+        "master"
+    }
+    fn ports(&self) -> ((), MasterOut) {
+        (
+            (),
+            MasterOut {
+                imu: Output::new(&SENSORS_IMU),
+            },
+        )
+    }
+    fn senses(&self) -> bool {
+        true
+    }
+    fn sense(
+        &mut self,
+        ctx: &Context<'_>,
+        last: bool,
+        o: &mut MasterOut,
+    ) -> Result<capstep_node::Sensed, StepError> {
+        let mut w = self.0.borrow_mut();
+        if w.asked != Some(ctx.tick) {
+            w.asked = Some(ctx.tick);
+            return Ok(capstep_node::Sensed::Waiting);
+        }
+        match w.answered.take() {
+            Some(t) => o.imu.push(imu(t as f64)),
+            None if last => o.imu.push(imu(-1.0)),
+            None => return Ok(capstep_node::Sensed::Waiting),
+        }
+        Ok(capstep_node::Sensed::Done)
+    }
+    fn step(&mut self, _: &Context<'_>, _: &(), _: &mut MasterOut) -> Result<(), StepError> {
+        Ok(())
+    }
+}
+
+/// Answers what was asked, except at the ticks it is told to stay silent.
+struct Answerer(std::rc::Rc<std::cell::RefCell<Wire>>, u64);
+
+impl Node for Answerer {
+    type Inputs = ();
+    type Outputs = ();
+    fn name(&self) -> &'static str {
+        "answerer"
+    }
+    fn ports(&self) -> ((), ()) {
+        ((), ())
+    }
+    fn senses(&self) -> bool {
+        true
+    }
+    fn sense(
+        &mut self,
+        ctx: &Context<'_>,
+        last: bool,
+        _: &mut (),
+    ) -> Result<capstep_node::Sensed, StepError> {
+        let mut w = self.0.borrow_mut();
+        if w.asked == Some(ctx.tick) {
+            if !ctx.tick.is_multiple_of(self.1) {
+                w.answered = Some(ctx.tick);
+            }
+            return Ok(capstep_node::Sensed::Done);
+        }
+        Ok(if last {
+            capstep_node::Sensed::Done
+        } else {
+            capstep_node::Sensed::Waiting
+        })
+    }
+    fn step(&mut self, _: &Context<'_>, _: &(), _: &mut ()) -> Result<(), StepError> {
+        Ok(())
+    }
+}
+
+#[test]
+fn read_phases_run_round_after_round_before_the_steps_in_either_order() {
+    for master_first in [true, false] {
+        let wire = std::rc::Rc::new(std::cell::RefCell::new(Wire::default()));
+        let mut ls = Lockstep::new(false);
+        // Silent every third tick: the master then ends its phase without an answer.
+        if master_first {
+            ls.add(Master(wire.clone())).expect("master");
+            ls.add(Answerer(wire.clone(), 3)).expect("answerer");
+        } else {
+            ls.add(Answerer(wire.clone(), 3)).expect("answerer");
+            ls.add(Master(wire.clone())).expect("master");
+        }
+        // A node that steps after them sees the master's sample of the same tick.
+        let echo = ls.add(Echo::default()).expect("echo");
+        for tick in 1..=6 {
+            ls.step(tick);
+        }
+        let seen: Vec<(u64, f64)> = ls.node(&echo).seen.clone();
+        assert_eq!(
+            seen,
+            [(1, 1.0), (2, 2.0), (3, -1.0), (4, 4.0), (5, 5.0), (6, -1.0)],
+            "master first: {master_first}"
+        );
+    }
+}
