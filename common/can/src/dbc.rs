@@ -56,11 +56,11 @@ pub enum CodecError {
     },
 }
 
-/// One signal of a message.
+/// One signal of a message (names borrow from the DBC text).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Signal {
+pub struct Signal<'a> {
     /// Name.
-    pub name: &'static str,
+    pub name: &'a str,
     /// Position of the least significant bit (little-endian numbering).
     pub start: u32,
     /// Width in bits.
@@ -76,38 +76,40 @@ pub struct Signal {
     /// Physical range.
     pub max: f64,
     /// Unit.
-    pub unit: &'static str,
+    pub unit: &'a str,
     /// Receiving nodes.
-    pub receivers: Vec<&'static str>,
+    pub receivers: Vec<&'a str>,
 }
 
 /// One message of the DBC.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Message {
+pub struct Message<'a> {
     /// 11-bit identifier.
     pub id: u32,
     /// Name.
-    pub name: &'static str,
+    pub name: &'a str,
     /// Data bytes.
     pub size: usize,
     /// Sending node.
-    pub sender: &'static str,
+    pub sender: &'a str,
     /// Cycle time [ms] (`GenMsgCycleTime`; 0 for event-driven).
     pub cycle_ms: u32,
     /// Signals in DBC order.
-    pub signals: Vec<Signal>,
+    pub signals: Vec<Signal<'a>>,
 }
 
-/// A parsed DBC.
+/// A parsed DBC. Its names borrow from the text: the robot's is compiled in
+/// ([`crate::ROBOT_DBC`]), so its frames are encoded and decoded by a `Dbc<'static>`, whose errors
+/// name messages and signals without copying them.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Dbc {
+pub struct Dbc<'a> {
     /// Node names (`BU_`).
-    pub nodes: Vec<&'static str>,
+    pub nodes: Vec<&'a str>,
     /// Messages in DBC order.
-    pub messages: Vec<Message>,
+    pub messages: Vec<Message<'a>>,
 }
 
-fn parse_signal(rest: &'static str, line: usize) -> Result<Signal, DbcError> {
+fn parse_signal(rest: &str, line: usize) -> Result<Signal<'_>, DbcError> {
     let err = |what: &str| DbcError {
         line,
         what: format!("{what} in signal `{}`", rest.trim()),
@@ -177,12 +179,12 @@ fn parse_signal(rest: &'static str, line: usize) -> Result<Signal, DbcError> {
     })
 }
 
-impl Dbc {
-    /// Parses DBC text. Names borrow from the text, which is compiled in (`include_str!`).
+impl<'a> Dbc<'a> {
+    /// Parses DBC text; names borrow from it.
     ///
     /// # Errors
     /// [`DbcError`] with the line of the first construct it cannot use.
-    pub fn parse(text: &'static str) -> Result<Self, DbcError> {
+    pub fn parse(text: &'a str) -> Result<Self, DbcError> {
         let mut nodes = Vec::new();
         let mut messages: Vec<Message> = Vec::new();
         for (i, raw) in text.lines().enumerate() {
@@ -268,17 +270,17 @@ impl Dbc {
     }
 
     /// The message with identifier `id`.
-    pub fn by_id(&self, id: u32) -> Option<&Message> {
+    pub fn by_id(&self, id: u32) -> Option<&Message<'a>> {
         self.messages.iter().find(|m| m.id == id)
     }
 
     /// The message called `name`.
-    pub fn by_name(&self, name: &str) -> Option<&Message> {
+    pub fn by_name(&self, name: &str) -> Option<&Message<'a>> {
         self.messages.iter().find(|m| m.name == name)
     }
 }
 
-impl Signal {
+impl Signal<'_> {
     fn raw_bounds(&self) -> (i64, i64) {
         if self.signed {
             (-(1i64 << (self.len - 1)), (1i64 << (self.len - 1)) - 1)
@@ -351,7 +353,7 @@ impl Signal {
     }
 }
 
-impl Message {
+impl Message<'static> {
     /// Packs one value per signal (DBC order) into a frame.
     ///
     /// # Errors

@@ -107,7 +107,7 @@ impl Layout {
     ///
     /// # Errors
     /// [`LayoutError`] naming the key or the channel.
-    pub fn parse(text: &str, dbc: &Dbc) -> Result<Self, LayoutError> {
+    pub fn parse(text: &str, dbc: &Dbc<'_>) -> Result<Self, LayoutError> {
         let file: File = deserialize_table(parse_toml_table(text)?)?;
         let channels = file.channel;
         if channels.is_empty() {
@@ -198,12 +198,12 @@ impl Layout {
     ///
     /// # Errors
     /// Only if the shipped files disagree, which the crate's tests rule out.
-    pub fn robot(dbc: &Dbc) -> Result<Self, LayoutError> {
+    pub fn robot(dbc: &Dbc<'_>) -> Result<Self, LayoutError> {
         Self::parse(crate::BUSES_TOML, dbc)
     }
 }
 
-fn route(m: &Message, channels: &[ChannelConfig]) -> Vec<usize> {
+fn route(m: &Message<'_>, channels: &[ChannelConfig]) -> Vec<usize> {
     let on = |c: &ChannelConfig, node: &str| c.nodes.iter().any(|n| n == node);
     channels
         .iter()
@@ -226,7 +226,7 @@ fn route(m: &Message, channels: &[ChannelConfig]) -> Vec<usize> {
 mod tests {
     use super::*;
 
-    fn dbc() -> Dbc {
+    fn dbc() -> Dbc<'static> {
         Dbc::parse(crate::ROBOT_DBC).expect("robot.dbc")
     }
 

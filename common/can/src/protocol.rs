@@ -175,7 +175,7 @@ enum Kind {
 /// The protocol bound to a robot's joints.
 #[derive(Debug, Clone)]
 pub struct Protocol {
-    dbc: Dbc,
+    dbc: Dbc<'static>,
     /// By 11-bit id: the message's index in the DBC and what it is.
     by_id: Vec<Option<(usize, Kind)>>,
     command: Vec<usize>,
@@ -213,7 +213,7 @@ impl Protocol {
     ///
     /// # Errors
     /// [`ProtocolError`] naming the missing message or the signal that is not where expected.
-    pub fn new(dbc: Dbc, joints: &[&str]) -> Result<Self, ProtocolError> {
+    pub fn new(dbc: Dbc<'static>, joints: &[&str]) -> Result<Self, ProtocolError> {
         let find = |name: &str| -> Result<usize, ProtocolError> {
             let i = dbc
                 .messages
@@ -274,7 +274,7 @@ impl Protocol {
     }
 
     /// The DBC.
-    pub fn dbc(&self) -> &Dbc {
+    pub fn dbc(&self) -> &Dbc<'static> {
         &self.dbc
     }
 
@@ -292,7 +292,7 @@ impl Protocol {
             .map(|(i, _)| i)
     }
 
-    fn msg(&self, i: usize) -> &Message {
+    fn msg(&self, i: usize) -> &Message<'static> {
         &self.dbc.messages[i]
     }
 

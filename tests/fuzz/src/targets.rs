@@ -16,6 +16,18 @@ pub static TARGETS: &[Target] = &[
         run: can_run,
     },
     Target {
+        name: "sim-frames",
+        about: "CAN frames of any id, length and content into the simulated robot, a sync among them",
+        seeds: can_seeds,
+        run: sim_run,
+    },
+    Target {
+        name: "dbc",
+        about: "text as the bus description (a DBC), with the channel layout over it, and as the layout",
+        seeds: dbc_seeds,
+        run: dbc_run,
+    },
+    Target {
         name: "cdr",
         about: "CDR bytes decoded as every message type of the topic table, then range-checked",
         seeds: cdr_seeds,
@@ -70,19 +82,74 @@ fn can_run(input: &[u8]) {
     let Ok(mut node) = capstep_can_io::CanIo::new(&names) else {
         return;
     };
-    for f in input.chunks(FRAME_BYTES) {
-        if f.len() < 6 {
-            break;
-        }
-        let id = u32::from_le_bytes([f[1], f[2], f[3], f[4]]);
-        let len = usize::from(f[5]);
-        let data = &f[6..];
-        if let Some(frame) = capstep_can::Frame::from_bytes(id, &data[..len.min(data.len())]) {
-            node.receive(usize::from(f[0]), &frame);
-        }
+    for (c, frame) in frames(input) {
+        node.receive(c, &frame);
     }
     let out = node.finish_cycle();
     std::hint::black_box(out);
+}
+
+/// The frames of a `can-frames` input.
+fn frames(input: &[u8]) -> impl Iterator<Item = (usize, capstep_can::Frame)> + '_ {
+    input
+        .chunks(FRAME_BYTES)
+        .take_while(|f| f.len() >= 6)
+        .filter_map(|f| {
+            let id = u32::from_le_bytes([f[1], f[2], f[3], f[4]]);
+            let len = usize::from(f[5]);
+            let data = &f[6..];
+            capstep_can::Frame::from_bytes(id, &data[..len.min(data.len())])
+                .map(|frame| (usize::from(f[0]), frame))
+        })
+}
+
+fn sim_run(input: &[u8]) {
+    thread_local! {
+        static BUILT: Option<(capstep_robot::RobotModel, capstep_sim::scenario::SimScenario)> = {
+            let text = include_str!("../../../launch/scenarios/stand.toml");
+            let model = capstep_robot::RobotModel::builtin().ok();
+            let scenario = capstep_sim::scenario::SimScenario::parse(text, "stand.toml").ok();
+            model.zip(scenario)
+        };
+    }
+    BUILT.with(|b| {
+        let Some((model, scenario)) = b else { return };
+        let Ok(mut robot) = capstep_sim::node::SimRobot::new(
+            model,
+            scenario.params,
+            &scenario.initial,
+            scenario.events.clone(),
+        ) else {
+            return;
+        };
+        // Commands (of any value) latched, then each sync run: the physics and the answers.
+        let mut out = Vec::new();
+        for (_, f) in frames(input) {
+            if let Some(tick) = robot.handle(&f) {
+                out.clear();
+                robot.cycle(tick, &mut out);
+                std::hint::black_box((&out, robot.truth()));
+            }
+        }
+    });
+}
+
+fn dbc_seeds() -> Vec<Vec<u8>> {
+    vec![
+        capstep_can::ROBOT_DBC.as_bytes().to_vec(),
+        capstep_can::BUSES_TOML.as_bytes().to_vec(),
+    ]
+}
+
+fn dbc_run(input: &[u8]) {
+    let text = String::from_utf8_lossy(input);
+    if let Ok(dbc) = capstep_can::dbc::Dbc::parse(&text) {
+        let _ = capstep_can::load::Layout::parse(capstep_can::BUSES_TOML, &dbc);
+        let _ = capstep_can::load::Layout::robot(&dbc);
+    }
+    if let Ok(robot) = capstep_can::dbc::Dbc::parse(capstep_can::ROBOT_DBC) {
+        let _ = capstep_can::load::Layout::parse(&text, &robot);
+    }
 }
 
 struct Encode(Vec<Vec<u8>>);

@@ -4,7 +4,12 @@
 #[test]
 fn every_target_survives_a_short_run() {
     for t in capstep_fuzz::TARGETS {
-        let n = if t.name == "replay" { 300 } else { 2000 };
+        // A replay and a simulated robot cost milliseconds an input.
+        let n = if matches!(t.name, "replay" | "sim-frames") {
+            300
+        } else {
+            2000
+        };
         let r = capstep_fuzz::fuzz(t, n, 7);
         assert_eq!(r.inputs, n);
         assert_eq!(r.crashes, 0, "{}: {:?}", t.name, r.first_crash);
