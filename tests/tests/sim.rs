@@ -674,3 +674,67 @@ fn can_io_replays_on_its_received_frames_and_an_altered_frame_is_caught() {
     let first = r.first_mismatch.expect("the mismatch");
     assert!(first.contains("JointState"), "{first}");
 }
+
+/// Drives that tripped their watchdog (the commands cut for 150 ms, as while can-io or the servo
+/// is restarted) are re-enabled by the servo through its one sequence: their power stage off for
+/// a tick, then held at the posture measured then, until the servo follows again; the standing
+/// robot does not fall and walks afterwards.
+#[test]
+fn the_servo_re_enables_drives_that_tripped_their_watchdog_and_the_robot_walks_on() {
+    use capstep_msg::topics::SERVO_COMMAND;
+    let text = std::fs::read_to_string(scenario_file("walk-in-place.toml"))
+        .expect("scenario")
+        .replace("duration_s = 8.0", "duration_s = 8.5")
+        .replace("start_delay_s = 1.0", "start_delay_s = 2.5")
+        .replace("watchdog_ms = 300", "watchdog_ms = 50");
+    let text = format!("{text}\n[faults]\ncommands_stop_s = 1.0\ncommands_resume_s = 1.15\n");
+    let scenario = SimScenario::parse(&text, "walk-in-place.toml").expect("scenario");
+    let (run, log) = run(&scenario, "re-enable");
+    assert!(!run.summary.fell, "{:?}", run.summary);
+    // The drives reported their fault while the commands were cut, and position control after.
+    let joints = read_topic(&log, &SENSORS_JOINTS).expect("joints");
+    let state_at = |tick: u64| {
+        joints
+            .iter()
+            .find(|j| j.msg.header.tick == tick)
+            .map(|j| j.msg.drive_state[0])
+            .expect("sample")
+    };
+    assert_eq!(state_at(1100), 4, "faulted");
+    assert_eq!(state_at(2000), 1, "position control again");
+    // The sequence: one reset (mode 3), from the first sample after the commands came back
+    // that still showed the fault, then holding (2) at the measured posture, then following (1).
+    let commands = read_topic(&log, &SERVO_COMMAND).expect("commands");
+    let resets: Vec<u64> = commands
+        .iter()
+        .filter(|c| c.msg.mode == 3)
+        .map(|c| c.msg.header.tick)
+        .collect();
+    assert!(!resets.is_empty(), "no reset");
+    assert!(
+        resets.iter().all(|&t| (1050..1200).contains(&t)),
+        "{resets:?}"
+    );
+    let after = resets[resets.len() - 1];
+    let next = commands
+        .iter()
+        .find(|c| c.msg.header.tick == after + 1)
+        .expect("next");
+    let reset = commands
+        .iter()
+        .find(|c| c.msg.header.tick == after)
+        .expect("reset");
+    assert_eq!(next.msg.mode, 2, "held");
+    assert_eq!(
+        next.msg.position, reset.msg.position,
+        "at the posture measured"
+    );
+    assert!(
+        commands
+            .iter()
+            .any(|c| c.msg.header.tick > after && c.msg.mode == 1),
+        "following again"
+    );
+    // And it walked its six steps afterwards.
+    assert!(run.summary.steps_taken >= 6, "{:?}", run.summary);
+}

@@ -267,7 +267,9 @@ message! {
         /// Number of valid joints.
         count: u32,
         /// 0: disabled (drives damped), 1: following the targets, 2: holding the last command
-        /// or, before the first targets, the posture measured at start (both position control).
+        /// or, before the first targets, the posture measured at start (both position control),
+        /// 3: re-enabling drives that tripped their watchdog (their power stage off for a tick,
+        /// which clears the fault; then held at the posture measured then).
         mode: u8,
         /// Positions [rad].
         position: [f64; MAX_JOINTS],
@@ -407,7 +409,7 @@ impl InRange for ServoCommand {
     fn out_of_range(&self) -> Option<&'static str> {
         if !joints_ok(self.count) {
             Some("joint count above MAX_JOINTS")
-        } else if self.mode > 2 {
+        } else if self.mode > 3 {
             Some("unknown servo mode")
         } else {
             None

@@ -162,9 +162,11 @@ impl CanIo {
             return;
         }
         self.command_counter = (self.command_counter + 1) & 0xf;
-        // Following (1) and holding (2) are both position control; disabled (0) damps.
+        // Following (1) and holding (2) are both position control; re-enabling (3) switches the
+        // power stage off, which clears a tripped watchdog; disabled (0) damps.
         let mode = match c.mode {
             1 | 2 => DriveMode::Position,
+            3 => DriveMode::Off,
             _ => DriveMode::Damped,
         };
         for j in 0..n {

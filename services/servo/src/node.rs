@@ -41,7 +41,20 @@ pub struct ServoNode {
     torque: [Option<f64>; MAX_JOINTS],
     /// Clock reading of the last step [ns], for the period in the status.
     last_step_ns: Option<u64>,
+    /// The newest joint sample reports a drive in its watchdog fault.
+    faulted: bool,
+    /// The newest joint sample, where every joint was fresh.
+    measured: Option<JointState>,
+    /// After a re-enable: the posture measured then, held until the servo follows again.
+    reenabled: Option<[f64; MAX_JOINTS]>,
+    /// Re-enable sequences run.
+    reenables: u64,
+    /// The mode of the last command.
+    last_mode: u8,
 }
+
+/// The drives' state code of a watchdog fault in [`JointState::drive_state`].
+const DRIVE_FAULT: u8 = 4;
 
 impl ServoNode {
     /// A node in `Inactive` for joints with `limits` (in the robot's joint order).
@@ -58,7 +71,18 @@ impl ServoNode {
             joints_seq: 0,
             torque: [None; MAX_JOINTS],
             last_step_ns: None,
+            faulted: false,
+            measured: None,
+            reenabled: None,
+            reenables: 0,
+            last_mode: 0,
         }
+    }
+
+    /// Re-enable sequences run so far (drives that tripped their watchdog switched off, then
+    /// held at the measured posture).
+    pub fn reenables(&self) -> u64 {
+        self.reenables
     }
 
     /// Joint-ticks at which the position, speed or torque limit changed the command.
@@ -98,6 +122,10 @@ impl ServoNode {
         for k in 0..MAX_JOINTS {
             self.torque[k] = (k < n && j.fresh[k]).then_some(j.effort[k]);
         }
+        self.faulted = (0..n).any(|k| j.fresh[k] && j.drive_state[k] == DRIVE_FAULT);
+        if n > 0 && j.fresh[..n].iter().all(|&f| f) {
+            self.measured = Some(*j);
+        }
     }
 
     /// Whether the power-on posture is known.
@@ -128,17 +156,57 @@ impl ServoNode {
             position: d.command,
             ..ServoCommand::default()
         };
-        match (d.state, &self.power_on) {
-            (ServoState::Inactive, Some(j)) => {
+        // Drives that tripped their watchdog (commands missing while can-io or the servo was
+        // down) stay damped until re-enabled, and only this way: their power stage off for a
+        // tick, which clears the fault, then position control at the posture measured then, held
+        // until the servo follows again (the command shaper takes it from there to the targets).
+        if self.faulted
+            && let Some(j) = self.measured
+        {
+            // Once per sequence, however many ticks the drives take to answer it.
+            if self.reenabled.is_none() {
+                self.reenables += 1;
+                tracing::warn!(
+                    tick,
+                    reenables = self.reenables,
+                    "drives in their watchdog fault: switched off, then held at the measured posture"
+                );
+            }
+            self.faulted = false;
+            self.reenabled = Some(j.position);
+            self.shaper.reset(&j.position);
+            cmd.mode = 3;
+            cmd.count = j.count;
+            cmd.position = j.position;
+            cmd.hold_joints_seq = j.header.seq;
+            self.last_mode = cmd.mode;
+            return (cmd, d);
+        }
+        // The first command after a re-enable is the posture measured then, whatever follows.
+        let first_after_reset = self.reenabled.is_some() && self.last_mode == 3;
+        match (d.state, &self.power_on, self.reenabled) {
+            (ServoState::Following, _, _) if !first_after_reset => {
+                self.reenabled = None;
+                cmd.position = self.shaper.shape(&d.command, &self.torque);
+            }
+            (_, _, Some(p)) => {
+                cmd.mode = 2;
+                cmd.count = self.measured.map_or(cmd.count, |j| j.count);
+                cmd.position = p;
+            }
+            (ServoState::Inactive, Some(j), None) => {
                 cmd.mode = 2;
                 cmd.count = j.count;
                 cmd.position = j.position;
                 cmd.hold_joints_seq = j.header.seq;
                 self.shaper.reset(&j.position);
             }
-            (ServoState::Inactive, None) => {}
-            _ => cmd.position = self.shaper.shape(&d.command, &self.torque),
+            (ServoState::Inactive, None, None) => {}
+            (ServoState::Holding | ServoState::Following, _, None) => {
+                cmd.position = self.shaper.shape(&d.command, &self.torque);
+            }
         }
+        self.last_mode = cmd.mode;
         (cmd, d)
     }
 }

@@ -555,11 +555,11 @@ impl Node for SimNode {
         last: bool,
         out: &mut SimOutputs,
     ) -> Result<Sensed, StepError> {
-        // Commands stop reaching the drives at `faults.commands_stop_s` (their watchdogs fire).
-        let cut = self
-            .faults
-            .commands_stop_s
-            .is_some_and(|s| self.robot.world().time() >= s);
+        // Commands stop reaching the drives from `faults.commands_stop_s` (their watchdogs fire)
+        // until `faults.commands_resume_s`.
+        let t = self.robot.world().time();
+        let cut = self.faults.commands_stop_s.is_some_and(|s| t >= s)
+            && self.faults.commands_resume_s.is_none_or(|r| t < r);
         while let Some((_, f)) = self.channels.try_recv()? {
             if cut && self.robot.is_command(&f) {
                 continue;

@@ -178,6 +178,46 @@ pub fn validate_initial(i: &Initial) -> Result<(), ParamError> {
     Ok(())
 }
 
+/// Checks the injected faults' times against a scenario of `duration_s`.
+///
+/// # Errors
+/// [`ParamError`] naming the key (`faults.KEY`) and its range.
+pub fn validate_faults(f: &Faults, duration_s: f64) -> Result<(), ParamError> {
+    use Bound::{Closed, Open};
+    range(
+        "faults.silent_from_s",
+        f.silent_from_s,
+        Closed(0.0),
+        Closed(duration_s),
+        "s",
+    )?;
+    if let Some(stop) = f.commands_stop_s {
+        range(
+            "faults.commands_stop_s",
+            stop,
+            Closed(0.0),
+            Closed(duration_s),
+            "s",
+        )?;
+    }
+    if let Some(resume) = f.commands_resume_s {
+        let Some(stop) = f.commands_stop_s else {
+            return Err(ParamError::Parse {
+                key: "faults.commands_resume_s".into(),
+                message: "needs faults.commands_stop_s".into(),
+            });
+        };
+        range(
+            "faults.commands_resume_s",
+            resume,
+            Open(stop),
+            Closed(duration_s),
+            "s",
+        )?;
+    }
+    Ok(())
+}
+
 /// Checks pushes and debris against a scenario of `duration_s`.
 ///
 /// # Errors
@@ -344,9 +384,12 @@ pub struct Faults {
     /// ... from this time on [s].
     #[serde(default)]
     pub silent_from_s: f64,
-    /// The drive commands stop reaching the drives at this time [s] (their watchdogs fire).
+    /// The drive commands stop reaching the drives at this time [s] (their watchdogs fire) ...
     #[serde(default)]
     pub commands_stop_s: Option<f64>,
+    /// ... until this time [s] (none: for good), as when can-io or the servo is restarted.
+    #[serde(default)]
+    pub commands_resume_s: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -563,6 +606,7 @@ impl SimScenario {
             debris: raw.debris,
         };
         validate_events(&events, raw.duration_s).map_err(err)?;
+        validate_faults(&raw.faults, raw.duration_s).map_err(err)?;
         Ok(Self {
             name: raw.name,
             description: raw.description,
@@ -638,6 +682,26 @@ start_delay_s = 1.0
             "[[walk_request]]\nat_s = {at_s:?}\nwalk = {{ steps = {steps}, step_length_m = {length:?}, \
              step_width_m = 0.22, first_swing = \"left\", start_delay_s = 0.0 }}\n"
         )
+    }
+
+    #[test]
+    fn fault_times_are_checked_and_named() {
+        let with = |f: &str| SimScenario::parse(&format!("{WALKING}[faults]\n{f}\n"), "w.toml");
+        let s = with("commands_stop_s = 1.0\ncommands_resume_s = 1.5").expect("valid");
+        assert_eq!(s.faults.commands_resume_s, Some(1.5));
+        for (bad, key) in [
+            ("commands_resume_s = 1.5", "faults.commands_resume_s"),
+            (
+                "commands_stop_s = 2.0\ncommands_resume_s = 1.5",
+                "faults.commands_resume_s",
+            ),
+            ("commands_stop_s = -1.0", "faults.commands_stop_s"),
+            ("commands_stop_s = nan", "faults.commands_stop_s"),
+            ("silent_from_s = 9.0", "faults.silent_from_s"),
+        ] {
+            let e = with(bad).expect_err(bad);
+            assert!(e.to_string().contains(key), "{bad}: {e}");
+        }
     }
 
     #[test]
