@@ -540,6 +540,9 @@ fn node(args: &[String]) -> ExitCode {
                 tracing::error!("the launcher that started this process is gone");
                 return ExitCode::FAILURE;
             }
+            // At its real-time priority from the start, so that a process (restarted, taking
+            // over) sets up without competing with the normal ones; its driver asks again.
+            capstep_bus::realtime_setup_from_env();
             let code = (entry.main)(&args[1..]);
             crate::launcher::clean_up_if_orphaned();
             code

@@ -49,7 +49,9 @@ pub static NODES: &[NodeEntry] = &[
         priority: 80,
         stop_order: 1,
         wait_ready: false,
-        restart: RestartPolicy::Never,
+        // Restarted: the drives latch the last command (their watchdog damps them after
+        // watchdog_ms), and the servo re-enables tripped ones.
+        restart: RestartPolicy::Always,
         essential: true,
     },
     NodeEntry {
@@ -61,7 +63,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 75,
         stop_order: 2,
         wait_ready: false,
-        restart: RestartPolicy::Never,
+        // Restarted: pattern-gen plans from its own plan while no estimate is fresh.
+        restart: RestartPolicy::Always,
         essential: true,
     },
     NodeEntry {
@@ -73,6 +76,9 @@ pub static NODES: &[NodeEntry] = &[
         priority: 60,
         stop_order: 3,
         wait_ready: false,
+        // Not restarted: a new pattern-gen would start its walk over from the command line
+        // (resuming the walk from the last plan is not built); its end stops the group, the
+        // servo first, holding.
         restart: RestartPolicy::Never,
         essential: true,
     },
@@ -85,7 +91,8 @@ pub static NODES: &[NodeEntry] = &[
         priority: 75,
         stop_order: 4,
         wait_ready: false,
-        restart: RestartPolicy::Never,
+        // Restarted: the servo holds within two ticks of missing targets.
+        restart: RestartPolicy::Always,
         essential: true,
     },
     NodeEntry {
@@ -97,7 +104,9 @@ pub static NODES: &[NodeEntry] = &[
         priority: 85,
         stop_order: 0,
         wait_ready: false,
-        restart: RestartPolicy::Never,
+        // Restarted: it holds the posture measured at its start, then follows; tripped drives
+        // are re-enabled by its sequence.
+        restart: RestartPolicy::Always,
         essential: true,
     },
     NodeEntry {

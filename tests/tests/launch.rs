@@ -603,27 +603,22 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// The recorder killed (SIGKILL) while the robot walks in place as a process group: the group
-/// carries on, the recorder is restarted into a new segment that loses nothing, at most about
-/// half a second of the log is lost, the same servo goes on following, and the robot does not
-/// fall.
-#[test]
-fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
-    let _alone = alone();
-    let out = temp_dir("run-kill-recorder");
-    let scenario =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+/// Runs `scenario` as a process group (`capstep run`) into a fresh `out_name`, SIGKILLs the
+/// process `victim` `after_ms` after the group is up, and returns the output directory once the
+/// run ended successfully.
+fn run_group_and_kill(scenario: &Path, out_name: &str, victim: &str, after_ms: u64) -> PathBuf {
+    let out = temp_dir(out_name);
     let run = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("run")
-        .arg(&scenario)
+        .arg(scenario)
         .args(["--out", out.to_str().expect("utf8")])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("capstep run");
-    let pid_file = out.join("pids").join("recorder");
+    let pid_file = out.join("pids").join(victim);
     let t0 = std::time::Instant::now();
-    let recorder: i32 = loop {
+    let pid: i32 = loop {
         if let Some(p) = std::fs::read_to_string(&pid_file)
             .ok()
             .and_then(|t| t.trim().parse().ok())
@@ -633,9 +628,8 @@ fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
         assert!(t0.elapsed().as_secs() < 30, "the group did not start");
         std::thread::sleep(std::time::Duration::from_millis(20));
     };
-    // In the walk (it starts after 1 s).
-    std::thread::sleep(std::time::Duration::from_millis(3500));
-    let pid = rustix::process::Pid::from_raw(recorder).expect("pid");
+    std::thread::sleep(std::time::Duration::from_millis(after_ms));
+    let pid = rustix::process::Pid::from_raw(pid).expect("pid");
     rustix::process::kill_process(pid, rustix::process::Signal::KILL).expect("SIGKILL");
     let res = run.wait_with_output().expect("capstep run ends");
     assert!(
@@ -644,6 +638,89 @@ fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
         String::from_utf8_lossy(&res.stdout),
         String::from_utf8_lossy(&res.stderr)
     );
+    out
+}
+
+/// The servo killed (SIGKILL) while the robot stands under the whole controller as a process
+/// group: restarted within 100 ms, the drives latch its last command meanwhile (none trips its
+/// watchdog), the new servo takes over from the posture it measures at its start and follows
+/// again, and the robot does not fall.
+#[test]
+fn a_killed_servo_is_restarted_within_100_ms_and_the_standing_robot_stays_up() {
+    let _alone = alone();
+    let dir = temp_dir("run-kill-servo-scenario");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let text = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml"),
+    )
+    .expect("scenario")
+    .replace("steps = 6", "steps = 0")
+    .replace("duration_s = 8.0", "duration_s = 5.0");
+    let scenario = dir.join("stand-controlled.toml");
+    std::fs::write(&scenario, text).expect("write");
+    let out = run_group_and_kill(&scenario, "run-kill-servo", "servo", 2500);
+    let r = report(&out);
+    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
+    let servo = r["processes"]
+        .as_array()
+        .expect("list")
+        .iter()
+        .find(|p| p["name"] == "servo")
+        .expect("servo");
+    assert_eq!(servo["restarts"].as_u64(), Some(1), "{r}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["fell"], false, "{summary}");
+    let log = capstep_launch::run::read_segments(&out.join("run.mcap")).expect("log");
+    let commands = read_topic(&log, &topics::SERVO_COMMAND).expect("commands");
+    // The new life numbers its commands from 1 again.
+    let k = commands
+        .iter()
+        .rposition(|c| c.msg.header.seq == 1)
+        .expect("a second life");
+    assert!(k > 0, "the first life's commands are logged");
+    let (last, first) = (&commands[k - 1].msg, &commands[k].msg);
+    assert!(
+        first.header.tick - last.header.tick <= 100,
+        "restarted {} ticks after its last command",
+        first.header.tick - last.header.tick
+    );
+    // It takes over from the posture it measured: holding it, or following from it (its
+    // targets are already coming) at most one tick's speed limit away.
+    let joints = read_topic(&log, &topics::SENSORS_JOINTS).expect("joints");
+    let measured = joints
+        .iter()
+        .find(|j| j.msg.header.seq == first.joints_seq)
+        .expect("the joint sample it used");
+    let off = (0..13)
+        .map(|k| (first.position[k] - measured.msg.position[k]).abs())
+        .fold(0.0, f64::max);
+    assert!(matches!(first.mode, 1 | 2), "{first:?}");
+    assert!(off < 0.01, "{off} rad from the posture measured");
+    assert!(
+        commands[k..].iter().any(|c| c.msg.mode == 1),
+        "following again"
+    );
+    assert!(
+        joints.iter().all(|j| !j.msg.drive_state[..13].contains(&4)),
+        "a drive tripped its watchdog"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The recorder killed (SIGKILL) while the robot walks in place as a process group: the group
+/// carries on, the recorder is restarted into a new segment that loses nothing, at most about
+/// half a second of the log is lost, the same servo goes on following, and the robot does not
+/// fall.
+#[test]
+fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
+    let _alone = alone();
+    let scenario =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    // In the walk (it starts after 1 s).
+    let out = run_group_and_kill(&scenario, "run-kill-recorder", "recorder", 3500);
     let r = report(&out);
     assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
     let rec = r["processes"]

@@ -184,7 +184,10 @@ pub fn realtime_setup(priority: u8) -> RealtimeReport {
         return report;
     }
     use rustix::mm::{MlockAllFlags, mlockall};
-    match mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE) {
+    // Pages are locked as they are touched (ONFAULT) rather than all at once: populating every
+    // mapping of the one executable (the simulator's library included) and of the bus held a
+    // restarted process up for about 250 ms before its first step.
+    match mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE | MlockAllFlags::ONFAULT) {
         Ok(()) => report.memory_locked = true,
         Err(e) => tracing::warn!("capstep: memory not locked: {e}"),
     }

@@ -266,7 +266,8 @@ message! {
         joints_seq: u64,
         /// Number of valid joints.
         count: u32,
-        /// 0: disabled (drives damped), 1: following the targets, 2: holding the last command
+        /// 0: inactive (nothing measured yet: can-io commands nothing, the drives keep what they
+        /// latched and their watchdogs damp them), 1: following the targets, 2: holding the last command
         /// or, before the first targets, the posture measured at start (both position control),
         /// 3: re-enabling drives that tripped their watchdog (their power stage off for a tick,
         /// which clears the fault; then held at the posture measured then).

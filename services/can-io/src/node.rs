@@ -156,18 +156,21 @@ impl CanIo {
     /// sync). Appends (channel, frame) to `out`.
     pub fn send_command(&mut self, command: Option<&ServoCommand>, out: &mut Vec<(usize, Frame)>) {
         let n = self.protocol.joints();
-        let Some(c) = command else { return };
+        // An inactive servo (mode 0: nothing measured yet, as a restarted one at its start)
+        // commands nothing: the drives keep what they latched, and their watchdogs damp them.
+        let Some(c) = command.filter(|c| c.mode != 0) else {
+            return;
+        };
         if c.count as usize != n {
             self.status.unsendable += n as u64;
             return;
         }
         self.command_counter = (self.command_counter + 1) & 0xf;
         // Following (1) and holding (2) are both position control; re-enabling (3) switches the
-        // power stage off, which clears a tripped watchdog; disabled (0) damps.
+        // power stage off, which clears a tripped watchdog.
         let mode = match c.mode {
             1 | 2 => DriveMode::Position,
-            3 => DriveMode::Off,
-            _ => DriveMode::Damped,
+            _ => DriveMode::Off,
         };
         for j in 0..n {
             let dc = DriveCommand {

@@ -117,6 +117,9 @@ impl ServoNode {
         let n = (j.count as usize).min(MAX_JOINTS);
         if self.power_on.is_none() && n > 0 && j.fresh[..n].iter().all(|&f| f) {
             self.power_on = Some(*j);
+            // Whatever it commands first is shaped from there (a restarted servo may follow at
+            // once: its targets are already coming).
+            self.shaper.reset(&j.position);
         }
         self.joints_seq = j.header.seq;
         for k in 0..MAX_JOINTS {
