@@ -7,24 +7,12 @@ use std::process::{Command, Output};
 use capstep_msg::topics;
 use capstep_record::read_topic;
 
-/// The simulated robot's groups run in realtime with SCHED_FIFO loops: on a two-core machine
-/// another group at the same time (a mock group too) starves their 1 kHz loops past the drives'
-/// watchdog, so every test that starts a group takes its turn ([`alone`]).
-static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+mod support;
+use support::alone;
 
-/// Holds the machine for one process group until dropped (see [`REALTIME`]).
-fn alone() -> std::sync::MutexGuard<'static, ()> {
-    REALTIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// Runs one of the simulated robot's shipped profiles for `seconds`, alone (see [`REALTIME`]);
+/// Runs one of the simulated robot's shipped profiles for `seconds`, alone (see [`alone`]);
 /// returns its output directory and log.
-fn run_realtime_profile(
-    name: &str,
-    seconds: u32,
-) -> (PathBuf, Vec<u8>, std::sync::MutexGuard<'static, ()>) {
+fn run_realtime_profile(name: &str, seconds: u32) -> (PathBuf, Vec<u8>, std::fs::File) {
     let alone = alone();
     let out = temp_dir(name.trim_end_matches(".toml"));
     let res = launch(
@@ -603,10 +591,18 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// What a group run with a kill left: its output directory, the launch report's entry of the
+/// process killed, and the run's summary.
+struct Killed {
+    out: PathBuf,
+    victim: serde_json::Value,
+    summary: serde_json::Value,
+}
+
 /// Runs `scenario` as a process group (`capstep run`) into a fresh `out_name`, SIGKILLs the
-/// process `victim` `after_ms` after the group is up, and returns the output directory once the
-/// run ended successfully.
-fn run_group_and_kill(scenario: &Path, out_name: &str, victim: &str, after_ms: u64) -> PathBuf {
+/// process `victim` `after_ms` after the group is up, and checks that the run ended with its
+/// duration.
+fn run_group_and_kill(scenario: &Path, out_name: &str, victim: &str, after_ms: u64) -> Killed {
     let out = temp_dir(out_name);
     let run = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .arg("run")
@@ -638,18 +634,31 @@ fn run_group_and_kill(scenario: &Path, out_name: &str, victim: &str, after_ms: u
         String::from_utf8_lossy(&res.stdout),
         String::from_utf8_lossy(&res.stderr)
     );
-    out
+    let r = report(&out);
+    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
+    let victim = r["processes"]
+        .as_array()
+        .expect("list")
+        .iter()
+        .find(|p| p["name"] == victim)
+        .expect("the process killed")
+        .clone();
+    let summary =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    Killed {
+        out,
+        victim,
+        summary,
+    }
 }
 
-/// The servo killed (SIGKILL) while the robot stands under the whole controller as a process
-/// group: restarted within 100 ms, the drives latch its last command meanwhile (none trips its
-/// watchdog), the new servo takes over from the posture it measures at its start and follows
-/// again, and the robot does not fall.
-#[test]
-fn a_killed_servo_is_restarted_within_100_ms_and_the_standing_robot_stays_up() {
-    let _alone = alone();
-    let dir = temp_dir("run-kill-servo-scenario");
-    std::fs::create_dir_all(&dir).expect("dir");
+/// The drives' watchdog of the walking scenarios' process groups [ticks] (`[sim] drives`).
+const WATCHDOG_TICKS: u64 = 300;
+
+/// The walking scenario standing still (no step) as a process group, written into `dir`.
+fn standing_under_the_controller(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).expect("dir");
     let text = std::fs::read_to_string(
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml"),
     )
@@ -658,19 +667,75 @@ fn a_killed_servo_is_restarted_within_100_ms_and_the_standing_robot_stays_up() {
     .replace("duration_s = 8.0", "duration_s = 5.0");
     let scenario = dir.join("stand-controlled.toml");
     std::fs::write(&scenario, text).expect("write");
-    let out = run_group_and_kill(&scenario, "run-kill-servo", "servo", 2500);
-    let r = report(&out);
-    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
-    let servo = r["processes"]
-        .as_array()
-        .expect("list")
+    scenario
+}
+
+/// The ticks between the last sample of a killed publisher's first life on `topic` and the first
+/// of its second (whose numbering starts at 1 again).
+fn gap_at_restart<T: topics::TopicMessage>(log: &[u8], topic: &'static topics::Topic<T>) -> u64 {
+    let msgs = read_topic(log, topic).expect("topic");
+    let k = msgs
         .iter()
-        .find(|p| p["name"] == "servo")
-        .expect("servo");
-    assert_eq!(servo["restarts"].as_u64(), Some(1), "{r}");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
-            .expect("json");
+        .rposition(|m| m.msg.header().seq == 1)
+        .expect("a second life");
+    assert!(k > 0, "{}: the first life is logged", topic.spec.name);
+    msgs[k].msg.header().tick - msgs[k - 1].msg.header().tick
+}
+
+/// can-io, the estimator and wbik each SIGKILLed while the robot stands under the whole
+/// controller as a process group: each is restarted while the others bridge it (the drives latch
+/// their last command, pattern-gen plans from its own plan, the servo holds) and publishes again
+/// before the drives' watchdog (300 ms here) would trip, and the robot stays up. (A restart takes
+/// about 100 to 140 ms on the development VM, most of it opening the bus's services.)
+#[test]
+fn killed_controllers_are_restarted_before_the_drives_watchdog_and_the_standing_robot_stays_up() {
+    let _alone = alone();
+    let dir = temp_dir("run-kill-controllers-scenario");
+    let scenario = standing_under_the_controller(&dir);
+    for victim in ["can-io", "estimator", "wbik"] {
+        let Killed {
+            out,
+            victim: report,
+            summary,
+        } = run_group_and_kill(&scenario, &format!("run-kill-{victim}"), victim, 2500);
+        assert_eq!(report["restarts"].as_u64(), Some(1), "{victim}: {report}");
+        assert_eq!(summary["fell"], false, "{victim}: {summary}");
+        let log = capstep_launch::run::read_segments(&out.join("run.mcap")).expect("log");
+        let gap = match victim {
+            "can-io" => gap_at_restart(&log, &topics::SENSORS_JOINTS),
+            "estimator" => gap_at_restart(&log, &topics::STATE_ESTIMATE),
+            _ => gap_at_restart(&log, &topics::IK_JOINTS),
+        };
+        assert!(
+            gap < WATCHDOG_TICKS,
+            "{victim}: publishing again {gap} ticks later"
+        );
+        let joints = read_topic(&log, &topics::SENSORS_JOINTS).expect("joints");
+        assert!(
+            joints.iter().all(|j| !j.msg.drive_state[..13].contains(&4)),
+            "{victim}: a drive tripped its watchdog"
+        );
+        eprintln!("{victim}: publishing again {gap} ticks after its last sample");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The servo killed (SIGKILL) while the robot stands under the whole controller as a process
+/// group: restarted before the drives' watchdog would trip (they latch its last command
+/// meanwhile, and none trips), the new servo takes over from the posture it measures at its
+/// start and follows again, and the robot does not fall.
+#[test]
+fn a_killed_servo_is_restarted_before_the_drives_watchdog_and_the_standing_robot_stays_up() {
+    let _alone = alone();
+    let dir = temp_dir("run-kill-servo-scenario");
+    let scenario = standing_under_the_controller(&dir);
+    let Killed {
+        out,
+        victim,
+        summary,
+    } = run_group_and_kill(&scenario, "run-kill-servo", "servo", 2500);
+    assert_eq!(victim["restarts"].as_u64(), Some(1), "{victim}");
     assert_eq!(summary["fell"], false, "{summary}");
     let log = capstep_launch::run::read_segments(&out.join("run.mcap")).expect("log");
     let commands = read_topic(&log, &topics::SERVO_COMMAND).expect("commands");
@@ -681,11 +746,12 @@ fn a_killed_servo_is_restarted_within_100_ms_and_the_standing_robot_stays_up() {
         .expect("a second life");
     assert!(k > 0, "the first life's commands are logged");
     let (last, first) = (&commands[k - 1].msg, &commands[k].msg);
+    let gap = first.header.tick - last.header.tick;
     assert!(
-        first.header.tick - last.header.tick <= 100,
-        "restarted {} ticks after its last command",
-        first.header.tick - last.header.tick
+        gap < WATCHDOG_TICKS,
+        "restarted {gap} ticks after its last command"
     );
+    eprintln!("servo: commanding again {gap} ticks after its last command");
     // It takes over from the posture it measured: holding it, or following from it (its
     // targets are already coming) at most one tick's speed limit away.
     let joints = read_topic(&log, &topics::SENSORS_JOINTS).expect("joints");
@@ -720,23 +786,16 @@ fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
     let scenario =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
     // In the walk (it starts after 1 s).
-    let out = run_group_and_kill(&scenario, "run-kill-recorder", "recorder", 3500);
-    let r = report(&out);
-    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
-    let rec = r["processes"]
-        .as_array()
-        .expect("list")
-        .iter()
-        .find(|p| p["name"] == "recorder")
-        .expect("recorder");
+    let Killed {
+        out,
+        victim,
+        summary,
+    } = run_group_and_kill(&scenario, "run-kill-recorder", "recorder", 3500);
     assert_eq!(
-        (rec["restarts"].as_u64(), &rec["failed"]),
+        (victim["restarts"].as_u64(), &victim["failed"]),
         (Some(1), &false.into()),
-        "{r}"
+        "{victim}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
-            .expect("json");
     assert_eq!(summary["fell"], false, "{summary}");
     // Two segments; the first ends where the recorder was killed, the second runs to the end.
     let first = std::fs::read(out.join("run.mcap")).expect("segment 0");

@@ -48,6 +48,7 @@ fn replay(node: &str, log: &Path) -> (Option<i32>, serde_json::Value) {
 
 #[test]
 fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
+    let _alone = support::alone();
     let dir = std::env::temp_dir().join(format!("capstep-replay-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");
@@ -116,6 +117,7 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
 /// the replay took.
 fn live_servo_against(extra: &[&str], name: &str) -> (bool, std::time::Duration) {
     use std::io::{BufRead, BufReader};
+    let _alone = support::alone();
     let dir = std::env::temp_dir().join(format!("capstep-live-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");

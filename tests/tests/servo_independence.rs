@@ -20,6 +20,7 @@ struct Run {
 }
 
 fn run_group(name: &str, stall: &str, seconds: f64, kill_after: Option<f64>) -> Run {
+    let _alone = support::alone();
     let dir = std::env::temp_dir().join(format!("capstep-servo-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");

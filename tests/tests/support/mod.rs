@@ -114,3 +114,21 @@ pub fn lockstep_log(
     let log = std::fs::read(&run.mcap).expect("log");
     (run, log)
 }
+
+/// The machine held for one process group: the simulated robot's groups run SCHED_FIFO loops, and
+/// on a two-core machine another group at the same time (a mock group too) starves their 1 kHz
+/// loops past the drives' watchdog. An exclusive lock on one file of the build directory, so that
+/// it holds across the tests of every binary and under any test runner (threads of one process
+/// or a process per test); released when dropped.
+#[allow(dead_code)]
+pub fn alone() -> std::fs::File {
+    let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("process-groups.lock");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .expect("lock file");
+    file.lock().expect("lock");
+    file
+}
