@@ -384,11 +384,6 @@ impl CanIoNode {
         })
     }
 
-    /// The cycle's codec.
-    pub fn io(&self) -> &CanIo {
-        &self.io
-    }
-
     fn send_out(&mut self) -> Result<(), CanError> {
         for (c, f) in self.out.drain(..) {
             self.channels.send(c, &f)?;

@@ -79,12 +79,6 @@ impl ServoNode {
         }
     }
 
-    /// Re-enable sequences run so far (drives that tripped their watchdog switched off, then
-    /// held at the measured posture).
-    pub fn reenables(&self) -> u64 {
-        self.reenables
-    }
-
     /// Joint-ticks at which the position, speed or torque limit changed the command.
     pub fn limited(&self) -> u64 {
         self.shaper.limited

@@ -481,11 +481,6 @@ impl SimNode {
         })
     }
 
-    /// The robot.
-    pub fn robot(&self) -> &SimRobot {
-        &self.robot
-    }
-
     /// Runs `tick` (answering if it was synced), publishes its truth and the requests due.
     fn run_tick(
         &mut self,
@@ -582,12 +577,12 @@ impl Node for SimNode {
         let from = self.robot.last_tick().map_or(self.syncs[0], |t| {
             (t + 1).max(newest.saturating_sub(MAX_COAST_TICKS))
         });
-        let syncs = std::mem::take(&mut self.syncs);
+        let mut syncs = std::mem::take(&mut self.syncs);
         for tick in from..=newest {
             self.run_tick(tick, syncs.binary_search(&tick).is_ok(), out)?;
         }
+        syncs.clear();
         self.syncs = syncs;
-        self.syncs.clear();
         Ok(Sensed::Done)
     }
 
