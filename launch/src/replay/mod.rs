@@ -184,9 +184,9 @@ pub fn replay_can_io(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let model = capstep_robot::RobotModel::builtin()?;
     let names: Vec<&str> = model.joints().map(|j| j.name.as_str()).collect();
     let (frames, _) = driver::read_up_to_damage(log, &topics::CAN_FRAMES)?;
+    let protocol = capstep_can_io::CanIo::new(&names)?.protocol().clone();
     driver::replay(log, "can-io", |_| {
-        let io = capstep_can_io::CanIo::new(&names)?;
-        let channels = LoggedChannels::new(&frames, io.protocol().clone());
+        let channels = LoggedChannels::new(&frames, protocol.clone());
         Ok(capstep_can_io::CanIoNode::new(&names, Box::new(channels))?)
     })
 }

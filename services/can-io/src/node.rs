@@ -139,18 +139,6 @@ impl CanIo {
         }
     }
 
-    /// Starts cycle `tick`: [`Self::send_command`], then [`Self::send_sync`] (what one process does
-    /// in lockstep, where the command of the tick before is ready when the tick starts).
-    pub fn start_cycle(
-        &mut self,
-        tick: u64,
-        command: Option<&ServoCommand>,
-        out: &mut Vec<(usize, Frame)>,
-    ) {
-        self.send_command(command, out);
-        self.send_sync(tick, out);
-    }
-
     /// One command frame per drive from the servo's command (none if there is no command: the
     /// drives' watchdogs then take them to their safe mode; the drives latch it until the next
     /// sync). Appends (channel, frame) to `out`.
@@ -537,7 +525,8 @@ mod tests {
             ..ServoCommand::default()
         };
         let mut out = Vec::new();
-        node.start_cycle(7, Some(&cmd), &mut out);
+        node.send_command(Some(&cmd), &mut out);
+        node.send_sync(7, &mut out);
         // 13 commands on their leg's channel (or can2 for the waist) and the sync on all 3.
         assert_eq!(out.len(), 13 + 3);
         for f in devices(&node.protocol, 1) {
@@ -612,7 +601,8 @@ mod tests {
     fn no_command_no_drive_frames_and_wrong_counts_are_refused() {
         let mut node = node();
         let mut out = Vec::new();
-        node.start_cycle(1, None, &mut out);
+        node.send_command(None, &mut out);
+        node.send_sync(1, &mut out);
         assert_eq!(out.len(), 3, "sync only: the drives' watchdogs take over");
         out.clear();
         let cmd = ServoCommand {
@@ -620,7 +610,8 @@ mod tests {
             mode: 1,
             ..ServoCommand::default()
         };
-        node.start_cycle(2, Some(&cmd), &mut out);
+        node.send_command(Some(&cmd), &mut out);
+        node.send_sync(2, &mut out);
         assert_eq!(out.len(), 3);
         assert_eq!(node.finish_cycle().status.unsendable, 13);
         let mut far = ServoCommand {
@@ -630,7 +621,8 @@ mod tests {
         };
         far.position[0] = 100.0;
         out.clear();
-        node.start_cycle(3, Some(&far), &mut out);
+        node.send_command(Some(&far), &mut out);
+        node.send_sync(3, &mut out);
         assert_eq!(out.len(), 12 + 3, "the unsendable command is not sent");
     }
 }

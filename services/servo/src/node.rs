@@ -54,7 +54,7 @@ pub struct ServoNode {
 }
 
 /// The drives' state code of a watchdog fault in [`JointState::drive_state`].
-const DRIVE_FAULT: u8 = 4;
+const DRIVE_FAULT: u8 = capstep_can::protocol::DriveMode::Fault as u8;
 
 impl ServoNode {
     /// A node in `Inactive` for joints with `limits` (in the robot's joint order).
@@ -109,7 +109,8 @@ impl ServoNode {
     /// are the torque limit's measurement (a joint not fresh in it has none).
     pub fn on_joints(&mut self, j: &JointState) {
         let n = (j.count as usize).min(MAX_JOINTS);
-        if self.power_on.is_none() && n > 0 && j.fresh[..n].iter().all(|&f| f) {
+        let complete = n > 0 && j.fresh[..n].iter().all(|&f| f);
+        if self.power_on.is_none() && complete {
             self.power_on = Some(*j);
             // Whatever it commands first is shaped from there (a restarted servo may follow at
             // once: its targets are already coming).
@@ -120,7 +121,7 @@ impl ServoNode {
             self.torque[k] = (k < n && j.fresh[k]).then_some(j.effort[k]);
         }
         self.faulted = (0..n).any(|k| j.fresh[k] && j.drive_state[k] == DRIVE_FAULT);
-        if n > 0 && j.fresh[..n].iter().all(|&f| f) {
+        if complete {
             self.measured = Some(*j);
         }
     }
