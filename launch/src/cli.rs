@@ -8,6 +8,8 @@
 //! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
 //! capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
+//! capstep envelope SCENARIO.toml --out DIR [...]
+//! capstep kill-matrix SCENARIO.toml --out DIR [--victims NAME,...] [--lift-off N]
 //! ```
 //! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
 
@@ -24,7 +26,8 @@ const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp F
        capstep replay --node NODE FILE.mcap (a node that replays, see capstep node --list)
        capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
        capstep envelope SCENARIO.toml --out DIR [--direction backward|forward|left|right]
-                        [--from S --every S --count N] [--max NS] [--steps K] [--duration S] [--settle S]";
+                        [--from S --every S --count N] [--max NS] [--steps K] [--duration S] [--settle S]
+       capstep kill-matrix SCENARIO.toml --out DIR [--victims NAME,...] [--lift-off N]";
 
 struct PatternArgs {
     scenario: PathBuf,
@@ -523,6 +526,94 @@ fn envelope(args: &[String]) -> ExitCode {
     ExitCode::SUCCESS
 }
 
+/// `capstep kill-matrix SCENARIO.toml --out DIR [--victims NAME,...] [--lift-off N]`: each victim
+/// SIGKILLed once at each gait phase of the `N`-th step (default 2) of a process-group run.
+fn kill_matrix(args: &[String]) -> ExitCode {
+    use crate::killmatrix::{KillAt, Phase, VICTIMS, kill_run, table};
+    let usage = |e: &str| {
+        eprintln!("capstep kill-matrix: {e}\n{USAGE}");
+        ExitCode::from(2)
+    };
+    let (mut scenario, mut out) = (None, None);
+    let mut victims: Vec<String> = VICTIMS.iter().map(|v| v.to_string()).collect();
+    let mut lift_off = 2u32;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => match it.next() {
+                Some(d) => out = Some(PathBuf::from(d)),
+                None => return usage("--out needs a directory"),
+            },
+            "--victims" => {
+                let Some(list) = it.next() else {
+                    return usage("--victims needs a list");
+                };
+                victims = list.split(',').map(str::to_string).collect();
+                if let Some(v) = victims.iter().find(|v| !VICTIMS.contains(&v.as_str())) {
+                    return usage(&format!(
+                        "--victims: {v} is not one of {}",
+                        VICTIMS.join(", ")
+                    ));
+                }
+            }
+            "--lift-off" => match it.next().and_then(|v| v.parse().ok()) {
+                Some(n @ 1..=100) => lift_off = n,
+                _ => return usage("--lift-off needs a step number in 1..=100"),
+            },
+            o if o.starts_with('-') => return usage(&format!("unknown option {o}")),
+            o if scenario.is_none() => scenario = Some(PathBuf::from(o)),
+            o => return usage(&format!("unexpected argument {o}")),
+        }
+    }
+    let (Some(scenario), Some(out)) = (scenario, out) else {
+        return usage("needs SCENARIO.toml and --out DIR");
+    };
+    if let Err(e) = capstep_sim::scenario::SimScenario::load(&scenario) {
+        eprintln!("capstep kill-matrix: {e}");
+        return ExitCode::from(2);
+    }
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("capstep kill-matrix: this executable: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    println!(
+        "kill matrix of {}; machine: {}",
+        scenario.display(),
+        crate::machine_description()
+    );
+    let mut reports = Vec::new();
+    for victim in &victims {
+        for phase in Phase::ALL {
+            let at = KillAt::Gait { phase, lift_off };
+            let dir = out.join(format!("{victim}-{phase:?}").to_lowercase());
+            match kill_run(&exe, &scenario, &dir, victim, at) {
+                Ok(r) => {
+                    println!(
+                        "{}",
+                        table(std::slice::from_ref(&r)).lines().last().unwrap_or("")
+                    );
+                    reports.push(r);
+                }
+                Err(e) => {
+                    eprintln!("capstep kill-matrix: {victim} at {}: {e}", phase.name());
+                    return ExitCode::from(1);
+                }
+            }
+        }
+    }
+    let path = out.join("kill-matrix.json");
+    let json = serde_json::to_string_pretty(&reports).unwrap_or_default();
+    if let Err(err) = std::fs::write(&path, json + "\n") {
+        eprintln!("capstep kill-matrix: {}: {err}", path.display());
+        return ExitCode::from(1);
+    }
+    println!("{}", table(&reports));
+    ExitCode::SUCCESS
+}
+
 fn node(args: &[String]) -> ExitCode {
     if args.first().is_some_and(|a| a == "--list") {
         for n in crate::registry::NODES {
@@ -569,6 +660,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         Some("node") => node(&args[1..]),
         Some("replay") => replay(&args[1..]),
         Some("envelope") => envelope(&args[1..]),
+        Some("kill-matrix") => kill_matrix(&args[1..]),
         Some("--help") | Some("-h") | Some("help") => {
             println!("{USAGE}");
             ExitCode::SUCCESS

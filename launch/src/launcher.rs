@@ -257,6 +257,63 @@ struct Running {
     given_up: bool,
 }
 
+/// What a process's exit means: a restart scheduled, the process given up, or the group's end
+/// (the reason returned).
+fn on_exit(p: &mut Running, status: ExitStatus) -> Option<String> {
+    p.last_status = Some(status);
+    let restart = match p.spec.restart {
+        RestartPolicy::Never => false,
+        RestartPolicy::OnFailure => !status.success(),
+        RestartPolicy::Always => true,
+    };
+    if restart && p.restarts < MAX_RESTARTS {
+        p.restarts += 1;
+        tracing::warn!(
+            "capstep launch: {} exited ({status}); restart {} of {MAX_RESTARTS}",
+            p.spec.name,
+            p.restarts
+        );
+        p.restart_at = Some(Instant::now() + Duration::from_secs_f64(p.spec.restart_delay_s));
+        None
+    } else if !p.spec.essential {
+        p.failed = !status.success();
+        p.given_up = true;
+        tracing::warn!(
+            "capstep launch: {} exited ({status}); the group carries on without it",
+            p.spec.name
+        );
+        None
+    } else {
+        p.failed = !status.success();
+        Some(format!("{} exited ({status})", p.spec.name))
+    }
+}
+
+/// Waits up to `timeout`, or until a process exits: a restart starts at once, not at the next
+/// look (each process's pidfd becomes readable when it exits).
+fn wait_for_an_exit(procs: &[Running], timeout: Duration) {
+    let pidfds: Vec<rustix::fd::OwnedFd> = procs
+        .iter()
+        .filter_map(|p| p.child.as_ref())
+        .filter_map(|c| rustix::process::Pid::from_raw(c.id() as i32))
+        .filter_map(|pid| {
+            rustix::process::pidfd_open(pid, rustix::process::PidfdFlags::empty()).ok()
+        })
+        .collect();
+    let mut fds: Vec<rustix::event::PollFd<'_>> = pidfds
+        .iter()
+        .map(|fd| rustix::event::PollFd::new(fd, rustix::event::PollFlags::IN))
+        .collect();
+    let ts = rustix::time::Timespec {
+        tv_sec: timeout.as_secs() as _,
+        tv_nsec: timeout.subsec_nanos() as _,
+    };
+    // Without a pidfd (an old kernel), or interrupted: the timeout's sleep, as a poll would.
+    if fds.is_empty() || rustix::event::poll(&mut fds, Some(&ts)).is_err() {
+        std::thread::sleep(timeout);
+    }
+}
+
 fn spawn(
     spec: &ProcessSpec,
     restarts: u32,
@@ -477,6 +534,14 @@ pub fn launch(
         }
         let mut end = None;
         for p in &mut procs {
+            // An exit first, so that a restart without delay follows in the same pass.
+            if let Some(Ok(Some(status))) = p.child.as_mut().map(Child::try_wait) {
+                p.child = None;
+                if let Some(r) = on_exit(p, status) {
+                    end = Some(r);
+                    break;
+                }
+            }
             if p.restart_at.is_some_and(|at| Instant::now() >= at) {
                 p.restart_at = None;
                 match spawn(&p.spec, p.restarts, &bus, out, &profile.file) {
@@ -488,47 +553,11 @@ pub fn launch(
                     }
                 }
             }
-            let Some(child) = p.child.as_mut() else {
-                continue;
-            };
-            let Ok(Some(status)) = child.try_wait() else {
-                continue;
-            };
-            p.child = None;
-            p.last_status = Some(status);
-            let restart = match p.spec.restart {
-                RestartPolicy::Never => false,
-                RestartPolicy::OnFailure => !status.success(),
-                RestartPolicy::Always => true,
-            };
-            if restart && p.restarts < MAX_RESTARTS {
-                p.restarts += 1;
-                tracing::warn!(
-                    "capstep launch: {} exited ({status}); restart {} of {MAX_RESTARTS}",
-                    p.spec.name,
-                    p.restarts
-                );
-                p.restart_at =
-                    Some(Instant::now() + Duration::from_secs_f64(p.spec.restart_delay_s));
-            } else if !p.spec.essential {
-                p.failed = !status.success();
-                p.given_up = true;
-                tracing::warn!(
-                    "capstep launch: {} exited ({status}); the group carries on without it",
-                    p.spec.name
-                );
-            } else {
-                p.failed = !status.success();
-                end = Some(format!("{} exited ({status})", p.spec.name));
-            }
-            if end.is_some() {
-                break;
-            }
         }
         if let Some(r) = end {
             break r;
         }
-        std::thread::sleep(SUPERVISE);
+        wait_for_an_exit(&procs, SUPERVISE);
     };
     shutdown(&mut procs);
     let processes: Vec<ProcessReport> = procs

@@ -3,6 +3,7 @@
 
 pub mod cli;
 pub mod envelope;
+pub mod killmatrix;
 pub mod launcher;
 pub mod offline;
 pub mod outcome;

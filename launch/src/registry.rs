@@ -70,16 +70,15 @@ pub static NODES: &[NodeEntry] = &[
     NodeEntry {
         name: "pattern-gen",
         about: "capture-point control and the footstep-adjusting MPC at 200 Hz",
-        args: "[--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]",
+        args: "[--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--walk-origin-tick T] [--stall-ms X --stall-every N]",
         main: capstep_pattern_gen::main_from_args,
         replay: Some(crate::replay::replay_pattern_gen),
         priority: 60,
         stop_order: 3,
         wait_ready: false,
-        // Not restarted: a new pattern-gen would start its walk over from the command line
-        // (resuming the walk from the last plan is not built); its end stops the group, the
-        // servo first, holding.
-        restart: RestartPolicy::Never,
+        // Restarted: with its walk's time on the bus clock (`--walk-origin-tick`), a new life
+        // takes the walk up where the clock has it, from the robot it measures.
+        restart: RestartPolicy::Always,
         essential: true,
     },
     NodeEntry {

@@ -70,6 +70,11 @@ pub enum RunError {
 /// Time the group runs beyond the scenario's duration, for its processes to come up [s].
 const STARTUP_S: f64 = 1.0;
 
+/// The bus tick at which a group's walk counts its time from (`--walk-origin-tick`): after the
+/// processes are up (within 0.2 s of the launcher's epoch as a rule), and fixed, so that a
+/// restarted pattern-gen takes the walk up where the clock has it.
+pub const WALK_ORIGIN_TICK: u64 = 200;
+
 /// Runs `scenario` in `mode`, writing into `out` (and, in one process, every QP into `dump_qp`).
 ///
 /// # Errors
@@ -167,6 +172,8 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
                 }),
                 s("--start-delay"),
                 w.start_delay_s.to_string(),
+                s("--walk-origin-tick"),
+                WALK_ORIGIN_TICK.to_string(),
             ]);
             processes.extend([
                 process("estimator", "estimator", &params_arg),

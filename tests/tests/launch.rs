@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use capstep_launch::killmatrix::{KillAt, KillReport, Phase, ended, kill_run};
 use capstep_msg::topics;
 use capstep_record::read_topic;
 
@@ -292,17 +293,6 @@ fn sigterm_shuts_the_group_down_in_order() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Whether process `pid` has ended (gone, or a zombie nobody reaped yet).
-fn ended(pid: i32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        // The state follows the parenthesised command name.
-        Ok(stat) => stat
-            .rsplit_once(')')
-            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
-        Err(_) => true,
-    }
-}
-
 #[test]
 fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_second() {
     let _alone = alone();
@@ -332,7 +322,7 @@ fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_sec
     // While it runs: a private bus root, and no file of the launch that another user may write
     // (or, in /dev/shm and the root, read).
     let prefix = format!("capstep_mock_all_{}_0_", launcher.id());
-    let roots: Vec<PathBuf> = std::fs::read_dir(std::env::temp_dir())
+    let roots: Vec<PathBuf> = std::fs::read_dir(capstep_bus::SHM_DIR)
         .expect("tmp")
         .flatten()
         .map(|e| e.path())
@@ -591,66 +581,25 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// What a group run with a kill left: its output directory, the launch report's entry of the
-/// process killed, and the run's summary.
-struct Killed {
-    out: PathBuf,
-    victim: serde_json::Value,
-    summary: serde_json::Value,
-}
-
-/// Runs `scenario` as a process group (`capstep run`) into a fresh `out_name`, SIGKILLs the
-/// process `victim` `after_ms` after the group is up, and checks that the run ended with its
-/// duration.
-fn run_group_and_kill(scenario: &Path, out_name: &str, victim: &str, after_ms: u64) -> Killed {
+/// Runs `scenario` as a process group (`capstep run`) into a fresh `out_name` and SIGKILLs
+/// `victim` `at` the moment asked (`capstep kill-matrix`'s run, [`kill_run`]); checks that the
+/// group ran its whole duration. Returns the run's directory and what the kill showed.
+fn run_group_and_kill(
+    scenario: &Path,
+    out_name: &str,
+    victim: &str,
+    at: KillAt,
+) -> (PathBuf, KillReport) {
     let out = temp_dir(out_name);
-    let run = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-        .arg("run")
-        .arg(scenario)
-        .args(["--out", out.to_str().expect("utf8")])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("capstep run");
-    let pid_file = out.join("pids").join(victim);
-    let t0 = std::time::Instant::now();
-    let pid: i32 = loop {
-        if let Some(p) = std::fs::read_to_string(&pid_file)
-            .ok()
-            .and_then(|t| t.trim().parse().ok())
-        {
-            break p;
-        }
-        assert!(t0.elapsed().as_secs() < 30, "the group did not start");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    };
-    std::thread::sleep(std::time::Duration::from_millis(after_ms));
-    let pid = rustix::process::Pid::from_raw(pid).expect("pid");
-    rustix::process::kill_process(pid, rustix::process::Signal::KILL).expect("SIGKILL");
-    let res = run.wait_with_output().expect("capstep run ends");
-    assert!(
-        res.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&res.stdout),
-        String::from_utf8_lossy(&res.stderr)
+    let exe = Path::new(env!("CARGO_BIN_EXE_capstep-it"));
+    let r = kill_run(exe, scenario, &out, victim, at).expect("the kill run");
+    assert_eq!(
+        r.stopped_because.as_deref(),
+        Some("duration elapsed"),
+        "{r:?}\n{}",
+        process_logs(&out)
     );
-    let r = report(&out);
-    assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
-    let victim = r["processes"]
-        .as_array()
-        .expect("list")
-        .iter()
-        .find(|p| p["name"] == victim)
-        .expect("the process killed")
-        .clone();
-    let summary =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
-            .expect("json");
-    Killed {
-        out,
-        victim,
-        summary,
-    }
+    (out, r)
 }
 
 /// The drives' watchdog of the walking scenarios' process groups [ticks] (`[sim] drives`).
@@ -670,55 +619,52 @@ fn standing_under_the_controller(dir: &Path) -> PathBuf {
     scenario
 }
 
-/// The ticks between the last sample of a killed publisher's first life on `topic` and the first
-/// of its second (whose numbering starts at 1 again).
-fn gap_at_restart<T: topics::TopicMessage>(log: &[u8], topic: &'static topics::Topic<T>) -> u64 {
-    let msgs = read_topic(log, topic).expect("topic");
-    let k = msgs
-        .iter()
-        .rposition(|m| m.msg.header().seq == 1)
-        .expect("a second life");
-    assert!(k > 0, "{}: the first life is logged", topic.spec.name);
-    msgs[k].msg.header().tick - msgs[k - 1].msg.header().tick
-}
-
 /// can-io, the estimator and wbik each SIGKILLed while the robot stands under the whole
 /// controller as a process group: each is restarted while the others bridge it (the drives latch
-/// their last command, pattern-gen plans from its own plan, the servo holds) and publishes again
-/// before the drives' watchdog (300 ms here) would trip, and the robot stays up. (A restart takes
-/// about 100 to 140 ms on the development VM, most of it opening the bus's services.)
+/// their last command, pattern-gen plans from its own plan, the servo holds) and steps again
+/// before the drives' watchdog (300 ms here) would trip, no drive trips, and the robot stays up.
+/// (A restart takes about 50 to 120 ms on the development VM.)
 #[test]
 fn killed_controllers_are_restarted_before_the_drives_watchdog_and_the_standing_robot_stays_up() {
     let _alone = alone();
     let dir = temp_dir("run-kill-controllers-scenario");
     let scenario = standing_under_the_controller(&dir);
     for victim in ["can-io", "estimator", "wbik"] {
-        let Killed {
-            out,
-            victim: report,
-            summary,
-        } = run_group_and_kill(&scenario, &format!("run-kill-{victim}"), victim, 2500);
-        assert_eq!(report["restarts"].as_u64(), Some(1), "{victim}: {report}");
-        assert_eq!(summary["fell"], false, "{victim}: {summary}");
-        let log = capstep_launch::run::read_segments(&out.join("run.mcap")).expect("log");
-        let gap = match victim {
-            "can-io" => gap_at_restart(&log, &topics::SENSORS_JOINTS),
-            "estimator" => gap_at_restart(&log, &topics::STATE_ESTIMATE),
-            _ => gap_at_restart(&log, &topics::IK_JOINTS),
-        };
+        let out_name = format!("run-kill-{victim}");
+        let (out, r) = run_group_and_kill(&scenario, &out_name, victim, KillAt::AfterStart(2500));
+        assert_eq!(r.restarts, 1, "{r:?}");
+        assert_eq!(r.fell, Some(false), "{r:?}");
+        let back = r.back_after_ms.expect("a second life");
         assert!(
-            gap < WATCHDOG_TICKS,
-            "{victim}: publishing again {gap} ticks later"
+            back < WATCHDOG_TICKS as f64,
+            "{victim}: back after {back} ms"
         );
-        let joints = read_topic(&log, &topics::SENSORS_JOINTS).expect("joints");
-        assert!(
-            joints.iter().all(|j| !j.msg.drive_state[..13].contains(&4)),
-            "{victim}: a drive tripped its watchdog"
-        );
-        eprintln!("{victim}: publishing again {gap} ticks after its last sample");
+        assert!(!r.drive_tripped, "{victim}: a drive tripped its watchdog");
+        eprintln!("{victim}: stepping again {back} ms after the kill");
         let _ = std::fs::remove_dir_all(&out);
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// pattern-gen SIGKILLed late in a single support while the robot walks in place as a process
+/// group: restarted, it takes the walk up where the bus clock has it (its walk's time counts
+/// from a bus tick, `--walk-origin-tick`), from the robot it measures; meanwhile the servo follows
+/// the last plan. The robot walks its six steps and does not fall.
+#[test]
+fn a_killed_pattern_gen_takes_the_walk_up_where_the_clock_has_it() {
+    let _alone = alone();
+    let scenario =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    let at = KillAt::Gait {
+        phase: Phase::LateSingle,
+        lift_off: 2,
+    };
+    let (out, r) = run_group_and_kill(&scenario, "run-kill-pattern-gen", "pattern-gen", at);
+    assert_eq!(r.restarts, 1, "{r:?}");
+    assert!(r.back_after_ms.is_some(), "{r:?}");
+    assert_eq!((r.fell, r.steps_taken), (Some(false), Some(6)), "{r:?}");
+    assert!(!r.drive_tripped, "{r:?}");
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// The servo killed (SIGKILL) while the robot stands under the whole controller as a process
@@ -730,13 +676,10 @@ fn a_killed_servo_is_restarted_before_the_drives_watchdog_and_the_standing_robot
     let _alone = alone();
     let dir = temp_dir("run-kill-servo-scenario");
     let scenario = standing_under_the_controller(&dir);
-    let Killed {
-        out,
-        victim,
-        summary,
-    } = run_group_and_kill(&scenario, "run-kill-servo", "servo", 2500);
-    assert_eq!(victim["restarts"].as_u64(), Some(1), "{victim}");
-    assert_eq!(summary["fell"], false, "{summary}");
+    let at = KillAt::AfterStart(2500);
+    let (out, r) = run_group_and_kill(&scenario, "run-kill-servo", "servo", at);
+    assert_eq!((r.restarts, r.fell), (1, Some(false)), "{r:?}");
+    assert!(!r.drive_tripped, "a drive tripped its watchdog");
     let log = capstep_launch::run::read_segments(&out.join("run.mcap")).expect("log");
     let commands = read_topic(&log, &topics::SERVO_COMMAND).expect("commands");
     // The new life numbers its commands from 1 again.
@@ -768,10 +711,6 @@ fn a_killed_servo_is_restarted_before_the_drives_watchdog_and_the_standing_robot
         commands[k..].iter().any(|c| c.msg.mode == 1),
         "following again"
     );
-    assert!(
-        joints.iter().all(|j| !j.msg.drive_state[..13].contains(&4)),
-        "a drive tripped its watchdog"
-    );
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -785,18 +724,12 @@ fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
     let _alone = alone();
     let scenario =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
-    // In the walk (it starts after 1 s).
-    let Killed {
-        out,
-        victim,
-        summary,
-    } = run_group_and_kill(&scenario, "run-kill-recorder", "recorder", 3500);
-    assert_eq!(
-        (victim["restarts"].as_u64(), &victim["failed"]),
-        (Some(1), &false.into()),
-        "{victim}"
-    );
-    assert_eq!(summary["fell"], false, "{summary}");
+    let at = KillAt::Gait {
+        phase: Phase::EarlySingle,
+        lift_off: 2,
+    };
+    let (out, r) = run_group_and_kill(&scenario, "run-kill-recorder", "recorder", at);
+    assert_eq!((r.restarts, r.fell), (1, Some(false)), "{r:?}");
     // Two segments; the first ends where the recorder was killed, the second runs to the end.
     let first = std::fs::read(out.join("run.mcap")).expect("segment 0");
     let second = std::fs::read(out.join("run.1.mcap")).expect("segment 1");

@@ -21,7 +21,7 @@ pub use driver::{
 };
 
 use std::fmt::Debug;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -313,7 +313,11 @@ impl BusConfig {
         };
         Self {
             prefix: format!("capstep_{tag}_{pid}_{n}_"),
-            root: std::env::temp_dir().join(format!("cs-{tag}-{pid}-{n}-{unguessable:08x}")),
+            // In memory (tmpfs), as the shared memory is: iceoryx2 fsyncs each file it writes
+            // into the root (a port, a service), which on a disk costs milliseconds each, while
+            // the recorder fills the disk's journal, and held a restarted process up by most of
+            // its 100 ms.
+            root: Path::new(SHM_DIR).join(format!("cs-{tag}-{pid}-{n}-{unguessable:08x}")),
             epoch_ns: monotonic_ns(),
         }
     }

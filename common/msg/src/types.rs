@@ -113,7 +113,7 @@ message! {
 
 message! {
     /// A walk request for the footstep planner.
-    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v2" {
+    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v3" {
         /// Stamp.
         header: Header,
         /// Request number, chosen by the requester from 1 (0: the walk pattern-gen was started
@@ -130,6 +130,10 @@ message! {
         step_width: f64,
         /// Standing time before the first weight shift [s].
         start_delay: f64,
+        /// The bus tick at which the walk's time is 0: in pattern-gen's announcements, so that a
+        /// restarted pattern-gen (or a replay) takes the walk up where the clock has it; 0 in a
+        /// request (taken at once).
+        origin_tick: u64,
     }
 }
 

@@ -227,8 +227,8 @@ pub fn replay_recorder(log: &[u8]) -> Result<ReplayReport, ReplayError> {
 }
 
 /// pattern-gen as the run built it: the log's walking parameters, and the walk of its command
-/// line, which it announces (walk 0) at its first step. A life whose first step took a request
-/// instead started standing where that walk stands.
+/// line, which it announces (walk 0, with the bus tick of its time 0) at its first step. A life
+/// whose first step took a request instead started standing where that walk stands.
 pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let params = walking_params(log)?;
     let (walks, _) = driver::read_up_to_damage(log, &topics::PLAN_WALK)?;
@@ -236,10 +236,12 @@ pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
         let first = walks
             .iter()
             .filter(|w| w.header.tick == tick)
-            .find(|w| w.id == 0)
-            .map(walk_request);
+            .find(|w| w.id == 0);
         let walk = match first {
-            Some(w) => w,
+            Some(w) => {
+                let node = PatternGenNode::with_params(&params, &walk_request(w))?;
+                return Ok(node.with_origin(w.origin_tick));
+            }
             None => {
                 let taken = walks
                     .iter()

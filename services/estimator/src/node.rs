@@ -115,8 +115,10 @@ pub struct EstimatorNode {
     imu_seq: u64,
     ft_seq: u64,
     initialized: bool,
-    /// Whether a joint sample arrived: there is nothing to estimate from before.
+    /// Whether every joint has been measured: there is nothing to estimate from before.
     has_joints: bool,
+    /// The joints measured so far (a first sample may lack some joints' frames).
+    measured: Vec<bool>,
     /// Ticks whose joint sample had a joint that was not fresh (the last good value was used).
     pub stale_joint_ticks: u64,
     /// Steps that published nothing: the newest joint sample was too old.
@@ -159,6 +161,7 @@ impl EstimatorNode {
             ft_seq: 0,
             initialized: false,
             has_joints: false,
+            measured: vec![false; model.dof_count()],
             stance,
             imu_tick: None,
             last_gyro: Vector3::zeros(),
@@ -173,7 +176,6 @@ impl EstimatorNode {
 
     /// A joint sample arrived.
     pub fn on_joints(&mut self, j: &JointState) {
-        self.has_joints = true;
         self.joints_seq = j.header.seq;
         self.joints_tick = j.header.tick;
         self.joints_from_seq.get_or_insert(j.header.seq);
@@ -183,8 +185,10 @@ impl EstimatorNode {
             // A joint without this tick's frame keeps its last good value.
             if j.fresh[k] {
                 self.q[k] = j.position[k];
+                self.measured[k] = true;
             }
         }
+        self.has_joints = n > 0 && self.measured[..n].iter().all(|&m| m);
     }
 
     /// An IMU sample arrived (integrated at the next step, over the ticks since the one before).
@@ -413,7 +417,10 @@ impl Node for EstimatorNode {
         for m in inputs.ft.samples() {
             self.on_ft(m);
         }
-        if !self.has_joints {
+        // Nothing to start from before every joint is measured, and the tilt the estimate
+        // starts from needs an accelerometer sample: an estimate made without would jump at the
+        // next sample, and its velocity with it.
+        if !self.has_joints || (!self.initialized && self.imu_pending.is_empty()) {
             return Ok(());
         }
         let age = ctx.tick.saturating_sub(self.joints_tick);
@@ -594,41 +601,45 @@ mod tests {
         assert!(r1 > 0.099 && r2 < 0.05 && r2 > 0.02, "{r1} -> {r2}");
     }
 
+    /// Under the lockstep driver as in a process: the first estimate comes with the first tick
+    /// that has every joint measured and an accelerometer sample for the tilt (a start without
+    /// them put the CoM 8 mm off, and the jump at the next sample into its velocity).
     #[test]
-    fn under_the_lockstep_driver_it_publishes_from_its_first_joint_sample_on_as_in_a_process() {
+    fn it_publishes_from_its_first_tick_with_every_joint_and_an_imu_sample_on() {
         use capstep_msg::topics::{SENSORS_IMU, SENSORS_JOINTS, STATE_ESTIMATE};
         let model = RobotModel::builtin().expect("model");
         let params = EstimatorParams::for_walking(&capstep_common::params::WalkingParams::paper());
-        let mut ls = capstep_node::lockstep::Lockstep::new(false);
-        ls.add(EstimatorNode::new(&model, params).expect("node"))
-            .expect("add");
-        let imu = ls.publisher(&SENSORS_IMU).expect("imu");
-        let joints = ls.publisher(&SENSORS_JOINTS).expect("joints");
-        let mut out = ls.subscriber(&STATE_ESTIMATE, None).expect("estimates");
-        let mut first = None;
-        for tick in 0..10 {
-            ls.publish(
-                &imu,
-                tick,
-                Imu {
-                    accel: [0.0, 0.0, 9.81],
-                    ..Imu::default()
-                },
-            );
-            if tick >= 3 {
-                let mut j = JointState {
-                    count: model.dof_count() as u32,
-                    ..JointState::default()
-                };
-                j.fresh = [true; capstep_msg::MAX_JOINTS];
-                ls.publish(&joints, tick, j);
+        // Joints from tick 3 (half of them until tick 5), the IMU from tick 7; or the IMU first.
+        for (imu_from, expected) in [(7, 7), (0, 5)] {
+            let mut ls = capstep_node::lockstep::Lockstep::new(false);
+            ls.add(EstimatorNode::new(&model, params).expect("node"))
+                .expect("add");
+            let imu = ls.publisher(&SENSORS_IMU).expect("imu");
+            let joints = ls.publisher(&SENSORS_JOINTS).expect("joints");
+            let mut out = ls.subscriber(&STATE_ESTIMATE, None).expect("estimates");
+            let mut first = None;
+            for tick in 0..10 {
+                if tick >= imu_from {
+                    let still = Imu {
+                        accel: [0.0, 0.0, 9.81],
+                        ..Imu::default()
+                    };
+                    ls.publish(&imu, tick, still);
+                }
+                if tick >= 3 {
+                    let mut j = standing_joints(&model);
+                    if tick < 5 {
+                        j.fresh[..6].iter_mut().for_each(|f| *f = false);
+                    }
+                    ls.publish(&joints, tick, j);
+                }
+                ls.step(tick);
+                while let Some(e) = ls.receive(&mut out, tick) {
+                    first.get_or_insert(e.header.tick);
+                }
             }
-            ls.step(tick);
-            while let Some(e) = ls.receive(&mut out, tick) {
-                first.get_or_insert(e.header.tick);
-            }
+            assert_eq!(first, Some(expected), "IMU from tick {imu_from}");
         }
-        assert_eq!(first, Some(3));
     }
 
     #[test]
@@ -644,12 +655,20 @@ mod tests {
         ls.add(EstimatorNode::new(&model, params).expect("node"))
             .expect("add");
         let joints = ls.publisher(&SENSORS_JOINTS).expect("joints");
+        let imu = ls
+            .publisher(&capstep_msg::topics::SENSORS_IMU)
+            .expect("imu");
         let mut out = ls.subscriber(&STATE_ESTIMATE, None).expect("estimates");
         let mut published = Vec::new();
         // Joints until tick 9, none from 10 to 19 (can-io died), again from 20.
         for tick in 0..30 {
             if !(10..20).contains(&tick) {
                 ls.publish(&joints, tick, standing_joints(&model));
+                let still = Imu {
+                    accel: [0.0, 0.0, 9.81],
+                    ..Imu::default()
+                };
+                ls.publish(&imu, tick, still);
             }
             ls.step(tick);
             while let Some(e) = ls.receive(&mut out, tick) {

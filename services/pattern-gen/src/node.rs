@@ -99,7 +99,11 @@ pub struct PatternGenNode {
     planned: Option<([FootState; 2], [bool; 2])>,
     support: SupportFrame,
     estimate_seq: u64,
+    /// Bus tick of the walk's time 0, once known.
     start_tick: Option<u64>,
+    /// Where the first walk's time 0 lies on the bus clock, if it is fixed there
+    /// ([`PatternGenNode::with_origin`]); else it is the first step's tick.
+    origin: Option<u64>,
     /// Tick of the last announcement of the walk on `plan/walk`.
     announced: Option<u64>,
     /// Walk requests refused.
@@ -174,12 +178,22 @@ impl PatternGenNode {
             support: SupportFrame::default(),
             estimate_seq: 0,
             start_tick: None,
+            origin: None,
             announced: None,
             refused: 0,
             recalled: None,
             estimate_tick: None,
             plans_without_estimate: 0,
         })
+    }
+
+    /// The same node with its walk's time 0 at bus tick `origin` rather than at its first step:
+    /// a node started (or restarted) after it takes the walk up where the clock has it, its
+    /// footholds where the plan puts them by then and its CoM as measured; before it, the robot
+    /// stands.
+    pub fn with_origin(mut self, origin: u64) -> Self {
+        self.origin = Some(origin);
+        self
     }
 
     /// Ticks between two plans.
@@ -261,16 +275,17 @@ impl PatternGenNode {
         self.walk_id = id;
         self.walk_tick = tick;
         self.start_tick = None;
+        self.origin = None;
         // The feet stay where they are: the support frame carries on.
         self.planned = None;
         Ok(true)
     }
 
-    /// The generator's time at `tick` [s] (0 before its first tick).
+    /// The generator's time at `tick` [s] (0 before its first tick); negative before the walk's
+    /// origin (the robot stands until its time comes).
     fn time(&self, tick: u64) -> f64 {
-        self.start_tick.map_or(0.0, |s| {
-            tick.saturating_sub(s) as f64 * TICK_NS as f64 * 1e-9
-        })
+        self.start_tick
+            .map_or(0.0, |s| (tick as f64 - s as f64) * TICK_NS as f64 * 1e-9)
     }
 
     /// The generator (its last QPs, for dumps).
@@ -315,7 +330,7 @@ impl PatternGenNode {
         budget: &mut dyn SolveBudget,
     ) -> Result<PatternPlan, PatternError> {
         self.start_next(tick)?;
-        let start_tick = *self.start_tick.get_or_insert(tick);
+        let start_tick = *self.start_tick.get_or_insert(self.origin.unwrap_or(tick));
         let t = self.time(tick);
         if let Some((feet, contact)) = &self.planned {
             self.support
@@ -510,7 +525,10 @@ impl Node for PatternGenNode {
             })
         });
         if self.announced.is_none_or(|a| tick >= a + ANNOUNCE_TICKS) {
-            out.walk.push(walk_message(self.walk_id(), self.walk()));
+            out.walk.push(WalkCommand {
+                origin_tick: self.start_tick.unwrap_or(tick),
+                ..walk_message(self.walk_id(), self.walk())
+            });
             self.announced = Some(tick);
         }
         Ok(plan?)

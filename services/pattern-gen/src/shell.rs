@@ -22,6 +22,8 @@ pub struct Options {
     pub stall_ms: u64,
     /// Stall every this many 200 Hz ticks.
     pub stall_every: u64,
+    /// The bus tick of the walk's time 0 (`None`: its first step).
+    pub walk_origin_tick: Option<u64>,
 }
 
 /// Why the pattern-gen process stopped.
@@ -40,7 +42,10 @@ pub enum RunError {
 /// # Errors
 /// [`RunError`]: the walk is refused, or the bus failed.
 pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), RunError> {
-    let node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
+    let mut node = PatternGenNode::with_params(&opts.params, &opts.walk)?;
+    if let Some(origin) = opts.walk_origin_tick {
+        node = node.with_origin(origin);
+    }
     let options = DriverOptions {
         stall_ms: opts.stall_ms,
         stall_every: opts.stall_every,
@@ -50,11 +55,13 @@ pub fn run(bus: &Bus, config: &BusConfig, opts: &Options) -> Result<(), RunError
     Ok(())
 }
 
-const USAGE: &str = "usage: [--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]";
+const USAGE: &str = "usage: [--params FILE.toml] [--steps N] [--step-length M] [--step-width M] [--first-swing left|right] [--start-delay S] [--walk-origin-tick T] [--stall-ms X --stall-every N]";
 
 /// The command line: `[--params FILE.toml] [--steps N] [--step-length M] [--step-width M]
-/// [--first-swing left|right] [--start-delay S] [--stall-ms X --stall-every N]`. `--params` names
-/// a walking-parameter file: keys it does not give keep the values of `common/config/walking.toml`.
+/// [--first-swing left|right] [--start-delay S] [--walk-origin-tick T] [--stall-ms X
+/// --stall-every N]`. `--params` names a walking-parameter file: keys it does not give keep the
+/// values of `common/config/walking.toml`. `--walk-origin-tick` puts the walk's time 0 at a bus
+/// tick (by default it is the first step's), so that a restarted process resumes the walk.
 pub fn main_from_args(args: &[String]) -> ExitCode {
     let mut opts = Options {
         walk: WalkRequest {
@@ -67,6 +74,7 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         params: WalkingParams::paper(),
         stall_ms: 0,
         stall_every: 0,
+        walk_origin_tick: None,
     };
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -99,6 +107,9 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
             },
             ("--stall-ms", Some(v)) => v.parse().map(|x| opts.stall_ms = x).is_ok(),
             ("--stall-every", Some(v)) => v.parse().map(|x| opts.stall_every = x).is_ok(),
+            ("--walk-origin-tick", Some(v)) => {
+                v.parse().map(|x| opts.walk_origin_tick = Some(x)).is_ok()
+            }
             _ => false,
         };
         if !ok {
