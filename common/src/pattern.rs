@@ -562,6 +562,23 @@ impl PatternGenerator {
                     let s = p.sample(axis, t);
                     Some(Vector3::new(s.pos, s.vel, s.acc))
                 }
+                // A first plan (a start, or a restart in the middle of a walk) has no plan of its
+                // own to go on from: the measured CoM, accelerated by the reference ZMP (eq. 1),
+                // with its capture point (eq. 15-17) the measured one as far as the ZMP region can
+                // hold it: a capture point e off the reference stays put with the ZMP e off its
+                // own, so |e| is kept within half the region (the other half left for the plan
+                // to move in), and the rest enters through dz as in every tick. (At a start the
+                // measured velocity carries whatever the robot's settling put in it, and in a
+                // restart the tracking lag; a plan whose capture point began beyond the region's
+                // reach diverged at its edge.)
+                (None, InitialState::Plan) => {
+                    let e = (xi - xi_ref).clamp(-0.5 * half, 0.5 * half);
+                    Some(Vector3::new(
+                        pos,
+                        omega * (xi_ref + e - pos),
+                        omega * omega * (pos - zr),
+                    ))
+                }
                 _ => None,
             };
             let inp = &mut self.inputs[a];

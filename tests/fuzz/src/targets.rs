@@ -147,9 +147,16 @@ fn dbc_run(input: &[u8]) {
         let _ = capstep_can::load::Layout::parse(capstep_can::BUSES_TOML, &dbc);
         let _ = capstep_can::load::Layout::robot(&dbc);
     }
-    if let Ok(robot) = capstep_can::dbc::Dbc::parse(capstep_can::ROBOT_DBC) {
-        let _ = capstep_can::load::Layout::parse(&text, &robot);
+    thread_local! {
+        // Parsed once: the input is the layout here, the bus description the shipped one.
+        static ROBOT: Option<capstep_can::dbc::Dbc<'static>> =
+            capstep_can::dbc::Dbc::parse(capstep_can::ROBOT_DBC).ok();
     }
+    ROBOT.with(|robot| {
+        if let Some(robot) = robot {
+            let _ = capstep_can::load::Layout::parse(&text, robot);
+        }
+    });
 }
 
 struct Encode(Vec<Vec<u8>>);
