@@ -160,6 +160,75 @@ pub enum Decoded {
 #[error("robot.dbc: {0}")]
 pub struct ProtocolError(pub String);
 
+/// The physical range of each sensor signal (x, y, z; low, high) as the DBC declares it: what a
+/// sensor sample can hold, so what a consumer of samples from shared memory may take.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorRanges {
+    /// Angular velocity [rad/s].
+    pub gyro: [[f64; 2]; 3],
+    /// Specific force [m/s^2].
+    pub accel: [[f64; 2]; 3],
+    /// Ankle force, [`RIGHT`] and [`LEFT`] [N].
+    pub force: [[[f64; 2]; 3]; 2],
+    /// Ankle torque, [`RIGHT`] and [`LEFT`] [N m].
+    pub torque: [[[f64; 2]; 3]; 2],
+}
+
+impl SensorRanges {
+    /// The ranges of the sensor messages of `dbc` (`IMU_GYRO`, `IMU_ACCEL`, `FT_{R,L}_FORCE`,
+    /// `FT_{R,L}_TORQUE`; signals `X`, `Y`, `Z`).
+    ///
+    /// # Errors
+    /// [`ProtocolError`] naming the message or signal missing.
+    pub fn of(dbc: &Dbc<'_>) -> Result<Self, ProtocolError> {
+        let ranges = |name: &str| -> Result<[[f64; 2]; 3], ProtocolError> {
+            let m = dbc
+                .messages
+                .iter()
+                .find(|m| m.name == name)
+                .ok_or_else(|| ProtocolError(format!("no message {name}")))?;
+            let mut r = [[0.0; 2]; 3];
+            for (axis, s) in ["X", "Y", "Z"].iter().enumerate() {
+                let sig = m
+                    .signals
+                    .iter()
+                    .find(|g| g.name == *s)
+                    .ok_or_else(|| ProtocolError(format!("{name}: no signal {s}")))?;
+                r[axis] = [sig.min, sig.max];
+            }
+            Ok(r)
+        };
+        let mut force = [[[0.0; 2]; 3]; 2];
+        let mut torque = [[[0.0; 2]; 3]; 2];
+        for (side, s) in [(RIGHT, "R"), (LEFT, "L")] {
+            force[side] = ranges(&format!("FT_{s}_FORCE"))?;
+            torque[side] = ranges(&format!("FT_{s}_TORQUE"))?;
+        }
+        Ok(Self {
+            gyro: ranges("IMU_GYRO")?,
+            accel: ranges("IMU_ACCEL")?,
+            force,
+            torque,
+        })
+    }
+
+    /// The ranges of the robot's bus description ([`crate::ROBOT_DBC`]).
+    ///
+    /// # Errors
+    /// [`ProtocolError`]: the description does not parse or lacks a sensor signal.
+    pub fn robot() -> Result<Self, ProtocolError> {
+        let dbc = Dbc::parse(crate::ROBOT_DBC).map_err(|e| ProtocolError(e.to_string()))?;
+        Self::of(&dbc)
+    }
+
+    /// Whether every component of `v` lies in its range (a NaN does not).
+    pub fn holds(ranges: &[[f64; 2]; 3], v: &[f64; 3]) -> bool {
+        v.iter()
+            .zip(ranges)
+            .all(|(x, [lo, hi])| (*lo..=*hi).contains(x))
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 enum Kind {
     Sync,

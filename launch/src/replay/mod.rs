@@ -27,7 +27,7 @@ pub enum ReplayError {
     Model(#[from] capstep_robot::ModelError),
     /// The estimator could not be built as the run built it.
     #[error("estimator: {0}")]
-    Estimator(#[from] capstep_common::filter::FilterError),
+    Estimator(#[from] capstep_estimator::EstimatorError),
     /// can-io could not be built as the run built it.
     #[error("can-io: {0}")]
     CanIo(#[from] capstep_can_io::CanIoError),

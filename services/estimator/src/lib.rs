@@ -4,5 +4,5 @@
 pub mod node;
 pub mod shell;
 
-pub use node::{EstimatorNode, EstimatorParams, orientation};
+pub use node::{EstimatorError, EstimatorNode, EstimatorParams, orientation};
 pub use shell::main_from_args;

@@ -16,6 +16,7 @@
 //!   first-order difference of the position (paper 3.6) over the ticks between the joint samples
 //!   it comes from, low-pass filtered at 1 kHz (held over a gap).
 
+use capstep_can::protocol::{LEFT as LEFT_FT, RIGHT as RIGHT_FT, SensorRanges};
 use capstep_common::filter::{FilterError, LowPass};
 use capstep_msg::topics::{SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, STATE_ESTIMATE};
 use capstep_msg::{FootWrench, Imu, JointState, StateEstimate};
@@ -123,6 +124,21 @@ pub struct EstimatorNode {
     pub stale_joint_ticks: u64,
     /// Steps that published nothing: the newest joint sample was too old.
     pub silent_steps: u64,
+    /// What the sensors can measure (the bus description's ranges).
+    ranges: SensorRanges,
+    /// IMU and F/T samples refused as outside those ranges.
+    pub out_of_range: u64,
+}
+
+/// Why an estimator cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EstimatorError {
+    /// The velocity filter does not fit the sample rate.
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+    /// The sensors' ranges are not in the bus description.
+    #[error(transparent)]
+    Sensors(#[from] capstep_can::protocol::ProtocolError),
 }
 
 impl EstimatorNode {
@@ -131,8 +147,10 @@ impl EstimatorNode {
     /// sole is on the ground (z = 0) with the soles' mid-point at x = y = 0, the world origin.
     ///
     /// # Errors
-    /// [`FilterError`] when the velocity cut-off does not fit the sample rate.
-    pub fn new(model: &RobotModel, params: EstimatorParams) -> Result<Self, FilterError> {
+    /// [`EstimatorError`]: the velocity cut-off does not fit the sample rate, or the bus
+    /// description lacks a sensor's range.
+    pub fn new(model: &RobotModel, params: EstimatorParams) -> Result<Self, EstimatorError> {
+        let ranges = SensorRanges::robot()?;
         let soles = [
             model.link("l_sole").unwrap_or(0),
             model.link("r_sole").unwrap_or(0),
@@ -170,6 +188,8 @@ impl EstimatorNode {
             joints_tick: 0,
             joints_fresh: true,
             stale_joint_ticks: 0,
+            ranges,
+            out_of_range: 0,
             silent_steps: 0,
         })
     }
@@ -191,8 +211,14 @@ impl EstimatorNode {
         self.has_joints = n > 0 && self.measured[..n].iter().all(|&m| m);
     }
 
-    /// An IMU sample arrived (integrated at the next step, over the ticks since the one before).
+    /// An IMU sample arrived (integrated at the next step, over the ticks since the one before);
+    /// one outside the sensor's range is refused and counted.
     pub fn on_imu(&mut self, m: &Imu) {
+        let r = &self.ranges;
+        if !(SensorRanges::holds(&r.gyro, &m.gyro) && SensorRanges::holds(&r.accel, &m.accel)) {
+            self.refuse(m.header.tick, "IMU");
+            return;
+        }
         self.imu_seq = m.header.seq;
         self.imu_from_seq.get_or_insert(m.header.seq);
         if self.imu_pending.len() >= MAX_GAP_TICKS as usize {
@@ -203,8 +229,32 @@ impl EstimatorNode {
         self.imu_pending.push(*m);
     }
 
-    /// An F/T sample arrived.
+    /// A sample outside its sensor's range, which no sensor can have sent.
+    fn refuse(&mut self, tick: u64, what: &str) {
+        self.out_of_range += 1;
+        if self.out_of_range.is_power_of_two() {
+            tracing::warn!(
+                tick,
+                refused = self.out_of_range,
+                "{what} sample outside the sensor's range (robot.dbc): refused"
+            );
+        }
+    }
+
+    /// An F/T sample arrived; one outside the sensors' ranges is refused and counted.
     pub fn on_ft(&mut self, m: &FootWrench) {
+        let r = &self.ranges;
+        let within = [(RIGHT_FT, &m.right), (LEFT_FT, &m.left)]
+            .iter()
+            .all(|(side, w)| {
+                let (f, t) = ([w[0], w[1], w[2]], [w[3], w[4], w[5]]);
+                SensorRanges::holds(&r.force[*side], &f)
+                    && SensorRanges::holds(&r.torque[*side], &t)
+            });
+        if !within {
+            self.refuse(m.header.tick, "F/T");
+            return;
+        }
         self.ft_seq = m.header.seq;
         self.ft = Some(*m);
     }
@@ -460,6 +510,45 @@ mod tests {
         j.position[..q.len()].copy_from_slice(&q);
         j.fresh[..q.len()].iter_mut().for_each(|f| *f = true);
         j
+    }
+
+    /// A sample no sensor can have sent (outside the ranges of robot.dbc, as a faulty or hostile
+    /// publisher on the shared memory could write) is refused and counted, not integrated.
+    #[test]
+    fn samples_outside_the_sensors_ranges_are_refused() {
+        let model = RobotModel::builtin().expect("model");
+        let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        e.on_joints(&standing_joints(&model));
+        let still = Imu {
+            accel: [0.0, 0.0, 9.81],
+            ..Imu::default()
+        };
+        e.on_imu(&still);
+        e.estimate();
+        // The gyro's range is +-32.768 rad/s; the F/T's force +-3276.8 N.
+        let spinning = Imu {
+            gyro: [0.0, 0.0, 40.0],
+            ..still
+        };
+        let mut est = StateEstimate::default();
+        for _ in 0..100 {
+            e.on_imu(&spinning);
+            est = e.estimate();
+        }
+        let (_, _, yaw) = orientation(&est).euler_angles();
+        assert!(yaw.abs() < 1e-9, "integrated {yaw} rad");
+        let mut crushing = FootWrench::default();
+        crushing.left[2] = 4000.0;
+        e.on_ft(&crushing);
+        assert_eq!(e.out_of_range, 101);
+        // In range, both are taken.
+        e.on_imu(&Imu {
+            gyro: [0.0, 0.0, 30.0],
+            ..still
+        });
+        crushing.left[2] = 3000.0;
+        e.on_ft(&crushing);
+        assert_eq!(e.out_of_range, 101);
     }
 
     #[test]

@@ -13,9 +13,9 @@ pub enum RunError {
     /// The robot model.
     #[error(transparent)]
     Model(#[from] capstep_robot::ModelError),
-    /// The velocity filter does not fit the sample rate.
+    /// The node cannot be built.
     #[error(transparent)]
-    Filter(#[from] capstep_common::filter::FilterError),
+    Node(#[from] crate::node::EstimatorError),
     /// The bus.
     #[error(transparent)]
     Bus(#[from] capstep_bus::BusError),
