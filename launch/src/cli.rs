@@ -254,11 +254,8 @@ fn launch(args: &[String]) -> ExitCode {
     };
     match launcher::launch(&profile, duration, &out, stop) {
         Ok(report) => {
-            let path = out.join("launch.json");
-            let text = serde_json::to_string_pretty(&report).unwrap_or_default();
-            if let Err(e) = std::fs::write(&path, text + "\n") {
-                eprintln!("capstep launch: {}: {e}", path.display());
-            }
+            // Reported, and the launch's outcome stands.
+            let _ = write_json("launch", &out.join("launch.json"), &report);
             println!(
                 "profile {}: stopped ({}); {}",
                 report.profile,
@@ -515,11 +512,8 @@ fn envelope(args: &[String]) -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let path = out.join("envelope.json");
-    let json = serde_json::to_string_pretty(&e).unwrap_or_default();
-    if let Err(err) = std::fs::write(&path, json + "\n") {
-        eprintln!("capstep envelope: {}: {err}", path.display());
-        return ExitCode::from(1);
+    if let Err(code) = write_json("envelope", &out.join("envelope.json"), &e) {
+        return code;
     }
     let _ = std::fs::remove_dir_all(out.join("runs"));
     println!("{}", table(&e));
@@ -604,14 +598,24 @@ fn kill_matrix(args: &[String]) -> ExitCode {
             }
         }
     }
-    let path = out.join("kill-matrix.json");
-    let json = serde_json::to_string_pretty(&reports).unwrap_or_default();
-    if let Err(err) = std::fs::write(&path, json + "\n") {
-        eprintln!("capstep kill-matrix: {}: {err}", path.display());
-        return ExitCode::from(1);
+    if let Err(code) = write_json("kill-matrix", &out.join("kill-matrix.json"), &reports) {
+        return code;
     }
     println!("{}", table(&reports));
     ExitCode::SUCCESS
+}
+
+/// Writes `value` as pretty JSON to `path`; a failure is said in one line and is exit status 1.
+fn write_json(
+    cmd: &str,
+    path: &std::path::Path,
+    value: &impl serde::Serialize,
+) -> Result<(), ExitCode> {
+    let json = serde_json::to_string_pretty(value).unwrap_or_default();
+    std::fs::write(path, json + "\n").map_err(|err| {
+        eprintln!("capstep {cmd}: {}: {err}", path.display());
+        ExitCode::from(1)
+    })
 }
 
 fn node(args: &[String]) -> ExitCode {

@@ -18,6 +18,8 @@ use capstep_msg::topics;
 use capstep_record::read_topic;
 use serde::Serialize;
 
+use crate::launcher::{group_pids, pid_of};
+
 /// The processes of a walking group that can be killed, and the launcher (`launcher`); `none`
 /// kills nothing, for the same figures of an undisturbed run.
 pub const VICTIMS: [&str; 8] = [
@@ -301,13 +303,8 @@ fn kill_when_due(
 ) -> Result<Kill, KillError> {
     let t0 = Instant::now();
     // The servo is the last process of the group: once it runs, all do.
-    let pid_of = |name: &str| -> Option<i32> {
-        std::fs::read_to_string(out.join("pids").join(name))
-            .ok()
-            .and_then(|t| t.trim().parse().ok())
-    };
     let servo = loop {
-        if let Some(p) = pid_of("servo") {
+        if let Some(p) = pid_of(out, "servo") {
             break p;
         }
         if let Ok(Some(status)) = run.try_wait() {
@@ -348,13 +345,7 @@ fn kill_when_due(
         let left = (due_tick - bus.tick_now()) * TICK_NS;
         std::thread::sleep(Duration::from_nanos(left.min(1_000_000)));
     }
-    let children: Vec<i32> = std::fs::read_dir(out.join("pids"))
-        .map(|d| {
-            d.flatten()
-                .filter_map(|e| std::fs::read_to_string(e.path()).ok()?.trim().parse().ok())
-                .collect()
-        })
-        .unwrap_or_default();
+    let children = group_pids(out);
     let tick = bus.tick_now();
     if victim == "none" {
         return Ok(Kill {
@@ -366,7 +357,7 @@ fn kill_when_due(
     let pid = if victim == "launcher" {
         run.id() as i32
     } else {
-        pid_of(victim)
+        pid_of(out, victim)
             .ok_or_else(|| KillError::Start(format!("no process {victim} in the group")))?
     };
     let pid = rustix::process::Pid::from_raw(pid)

@@ -314,6 +314,26 @@ fn wait_for_an_exit(procs: &[Running], timeout: Duration) {
     }
 }
 
+/// The current pid of the group's process `name` (`{out}/pids/NAME`), once it has started.
+pub fn pid_of(out: &Path, name: &str) -> Option<i32> {
+    std::fs::read_to_string(out.join("pids").join(name))
+        .ok()?
+        .trim()
+        .parse()
+        .ok()
+}
+
+/// The current pids of the group's processes started so far.
+pub fn group_pids(out: &Path) -> Vec<i32> {
+    std::fs::read_dir(out.join("pids"))
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| std::fs::read_to_string(e.path()).ok()?.trim().parse().ok())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 fn spawn(
     spec: &ProcessSpec,
     restarts: u32,

@@ -301,13 +301,7 @@ fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_sec
     // Every process of the group started.
     let t0 = std::time::Instant::now();
     let pids = loop {
-        let pids: Vec<i32> = std::fs::read_dir(dir.join("pids"))
-            .map(|d| {
-                d.flatten()
-                    .filter_map(|e| std::fs::read_to_string(e.path()).ok()?.trim().parse().ok())
-                    .collect()
-            })
-            .unwrap_or_default();
+        let pids = capstep_launch::launcher::group_pids(&dir);
         if pids.len() == 6 {
             break pids;
         }
