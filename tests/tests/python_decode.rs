@@ -74,9 +74,16 @@ fn python_reader_decodes_the_same_values() {
     );
     let msgs: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     let msgs = msgs.as_array().expect("list");
-    assert_eq!(msgs.len(), 2);
+    assert_eq!(msgs.len(), 3);
 
-    let m = &msgs[0];
+    // First, with the first message's time: the robot's URDF, for a viewer's 3-D panel.
+    let d = &msgs[0];
+    assert_eq!(d["topic"], capstep_record::ROBOT_DESCRIPTION_TOPIC);
+    assert_eq!(d["schema"], "std_msgs/msg/String");
+    assert_eq!(d["log_time"], 1_000);
+    assert_eq!(d["msg"]["data"], capstep_robot::URDF);
+
+    let m = &msgs[1];
     assert_eq!(m["profile"], "ros2");
     assert_eq!(m["topic"], "sensors/imu");
     assert_eq!(m["encoding"], "cdr");
@@ -89,7 +96,7 @@ fn python_reader_decodes_the_same_values() {
     assert_eq!(m["msg"]["gyro"], serde_json::json!([0.125, -2.5, 1e-3]));
     assert_eq!(m["msg"]["accel"][2], 9.81);
 
-    let p = &msgs[1]["msg"];
+    let p = &msgs[2]["msg"];
     assert_eq!(p["valid_from_tick"], 45);
     assert_eq!(p["n"], 15);
     assert_eq!(p["source"], 1);

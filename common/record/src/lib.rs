@@ -62,11 +62,17 @@ pub enum RecordError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Channel(u16);
 
+/// The channel that carries the robot's URDF ([`capstep_robot::URDF`]) once, at the log's first
+/// message, as ROS 2 `std_msgs/msg/String`: a viewer (Foxglove's 3-D panel) builds the robot from it.
+pub const ROBOT_DESCRIPTION_TOPIC: &str = "robot_description";
+
 /// An MCAP log being written.
 pub struct McapLog<W: Write + Seek> {
     writer: mcap::Writer<W>,
     cdr: CdrWriter,
     sequence: u32,
+    /// Whether the robot description is written (with the first message, at its time).
+    described: bool,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for McapLog<W> {
@@ -93,7 +99,38 @@ impl<W: Write + Seek> McapLog<W> {
             writer,
             cdr: CdrWriter::new(),
             sequence: 0,
+            described: false,
         })
+    }
+
+    /// The robot description, at `log_time_ns`.
+    fn describe_robot(&mut self, log_time_ns: u64) -> Result<(), RecordError> {
+        let schema = self
+            .writer
+            .add_schema("std_msgs/msg/String", "ros2msg", b"string data")?;
+        let channel =
+            self.writer
+                .add_channel(schema, ROBOT_DESCRIPTION_TOPIC, "cdr", &BTreeMap::new())?;
+        // CDR, little-endian: the encapsulation header, then the string with its terminating
+        // zero, counted in its length.
+        let text = capstep_robot::URDF.as_bytes();
+        let mut data = Vec::with_capacity(text.len() + 9);
+        data.extend_from_slice(&[0, 1, 0, 0]);
+        data.extend_from_slice(&(text.len() as u32 + 1).to_le_bytes());
+        data.extend_from_slice(text);
+        data.push(0);
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: self.sequence,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            &data,
+        )?;
+        self.described = true;
+        Ok(())
     }
 
     /// Adds the channel of `topic` (and its schema, once per type).
@@ -117,6 +154,9 @@ impl<W: Write + Seek> McapLog<W> {
         msg: &T,
         log_time_ns: u64,
     ) -> Result<(), RecordError> {
+        if !self.described {
+            self.describe_robot(log_time_ns)?;
+        }
         msg.encode(&mut self.cdr);
         self.sequence = self.sequence.wrapping_add(1);
         self.writer.write_to_known_channel(
