@@ -18,7 +18,11 @@ use capstep_msg::topics;
 use capstep_record::read_topic;
 use serde::Serialize;
 
-use crate::launcher::{group_pids, pid_of};
+use capstep_can::protocol::DriveMode;
+use capstep_common::servo::ServoState;
+
+use crate::launcher::{LaunchReport, group_pids, pid_of};
+use crate::simrun::SimSummary;
 
 /// The processes of a walking group that can be killed, and the launcher (`launcher`); `none`
 /// kills nothing, for the same figures of an undisturbed run.
@@ -37,10 +41,6 @@ pub const VICTIMS: [&str; 8] = [
 const START_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long after the servo started (the last process of the group) the matrix joins the bus.
 const SETTLE: Duration = Duration::from_millis(500);
-/// The drives' `drive_state` code of a watchdog trip.
-const DRIVE_WATCHDOG_FAULT: u8 = 4;
-/// `ServoStatus.state` while holding.
-const SERVO_HOLDING: u8 = 2;
 
 /// A moment of the gait, counted from a foot's lift-off.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -208,19 +208,20 @@ pub fn kill_run(
     }
     run.wait().map_err(|e| KillError::Start(e.to_string()))?;
     let report_path = out.join("launch.json");
-    let report: serde_json::Value = std::fs::read_to_string(&report_path)
+    let report: LaunchReport = std::fs::read_to_string(&report_path)
         .map_err(|e| file_err(&report_path, e))
         .and_then(|t| serde_json::from_str(&t).map_err(|e| file_err(&report_path, e)))
         .map_err(|e| {
             let said = std::fs::read_to_string(&output_path).unwrap_or_default();
             KillError::Start(format!("{e}; capstep run: {}", said.trim()))
         })?;
-    let restarts = report["processes"]
-        .as_array()
-        .and_then(|ps| ps.iter().find(|p| p["name"] == victim))
-        .and_then(|p| p["restarts"].as_u64())
-        .unwrap_or(0) as u32;
-    let summary: Option<serde_json::Value> = std::fs::read_to_string(out.join("summary.json"))
+    let restarts = report
+        .processes
+        .iter()
+        .find(|p| p.name == victim)
+        .map_or(0, |p| p.restarts);
+    // None when the run did not get as far as its summary.
+    let summary: Option<SimSummary> = std::fs::read_to_string(out.join("summary.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let log = crate::run::read_segments(&out.join("run.mcap"))?;
@@ -236,7 +237,7 @@ pub fn kill_run(
         .collect();
     let servo_held_ticks = after
         .iter()
-        .filter(|s| s.msg.state == SERVO_HOLDING)
+        .filter(|s| s.msg.state == ServoState::Holding.code())
         .count() as u64;
     // The loop's count of missed ticks grows within a life and starts again with the next.
     let servo_missed_ticks = after
@@ -263,23 +264,23 @@ pub fn kill_run(
         .map(|t| t.msg.time);
     let drive_tripped = read_topic(&log, &topics::SENSORS_JOINTS)?.iter().any(|j| {
         let n = (j.msg.count as usize).min(capstep_msg::MAX_JOINTS);
-        j.msg.drive_state[..n].contains(&DRIVE_WATCHDOG_FAULT)
+        j.msg.drive_state[..n].contains(&(DriveMode::Fault as u8))
     });
     Ok(KillReport {
         victim: victim.to_string(),
         at,
         killed_at_tick: killed.tick,
         killed_at_s,
-        stopped_because: report["stopped_because"].as_str().map(str::to_string),
+        stopped_because: Some(report.stopped_because),
         restarts,
         back_after_ms,
         servo_held_ticks,
         servo_missed_ticks,
         lost_ticks,
         drive_tripped,
-        fell: summary.as_ref().and_then(|s| s["fell"].as_bool()),
-        fell_at_s: summary.as_ref().and_then(|s| s["fell_at_s"].as_f64()),
-        steps_taken: summary.as_ref().and_then(|s| s["steps_taken"].as_u64()),
+        fell: summary.as_ref().map(|s| s.fell),
+        fell_at_s: summary.as_ref().and_then(|s| s.fell_at_s),
+        steps_taken: summary.as_ref().map(|s| s.steps_taken),
         children_gone_ms: None,
         left_on_bus: None,
     })

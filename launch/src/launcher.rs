@@ -213,7 +213,7 @@ impl Profile {
 }
 
 /// How one process ended.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ProcessReport {
     /// Name.
     pub name: String,
@@ -232,7 +232,7 @@ pub struct ProcessReport {
 }
 
 /// How the launch ended.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LaunchReport {
     /// Profile.
     pub profile: String,
