@@ -249,6 +249,8 @@ pub struct LaunchReport {
 struct Running {
     spec: ProcessSpec,
     child: Option<Child>,
+    /// The child's pidfd, readable once it exits (none on a kernel without pidfds).
+    pidfd: Option<rustix::fd::OwnedFd>,
     restart_at: Option<Instant>,
     restarts: u32,
     last_status: Option<ExitStatus>,
@@ -289,19 +291,18 @@ fn on_exit(p: &mut Running, status: ExitStatus) -> Option<String> {
     }
 }
 
+/// A pidfd of `child`, if the kernel has them.
+fn pidfd_of(child: &Child) -> Option<rustix::fd::OwnedFd> {
+    let pid = rustix::process::Pid::from_raw(child.id() as i32)?;
+    rustix::process::pidfd_open(pid, rustix::process::PidfdFlags::empty()).ok()
+}
+
 /// Waits up to `timeout`, or until a process exits: a restart starts at once, not at the next
 /// look (each process's pidfd becomes readable when it exits).
 fn wait_for_an_exit(procs: &[Running], timeout: Duration) {
-    let pidfds: Vec<rustix::fd::OwnedFd> = procs
+    let mut fds: Vec<rustix::event::PollFd<'_>> = procs
         .iter()
-        .filter_map(|p| p.child.as_ref())
-        .filter_map(|c| rustix::process::Pid::from_raw(c.id() as i32))
-        .filter_map(|pid| {
-            rustix::process::pidfd_open(pid, rustix::process::PidfdFlags::empty()).ok()
-        })
-        .collect();
-    let mut fds: Vec<rustix::event::PollFd<'_>> = pidfds
-        .iter()
+        .filter_map(|p| p.pidfd.as_ref())
         .map(|fd| rustix::event::PollFd::new(fd, rustix::event::PollFlags::IN))
         .collect();
     let ts = rustix::time::Timespec {
@@ -535,6 +536,7 @@ pub fn launch(
         }
         procs.push(Running {
             spec: spec.clone(),
+            pidfd: pidfd_of(&child),
             child: Some(child),
             restart_at: None,
             restarts: 0,
@@ -557,6 +559,7 @@ pub fn launch(
             // An exit first, so that a restart without delay follows in the same pass.
             if let Some(Ok(Some(status))) = p.child.as_mut().map(Child::try_wait) {
                 p.child = None;
+                p.pidfd = None;
                 if let Some(r) = on_exit(p, status) {
                     end = Some(r);
                     break;
@@ -565,7 +568,10 @@ pub fn launch(
             if p.restart_at.is_some_and(|at| Instant::now() >= at) {
                 p.restart_at = None;
                 match spawn(&p.spec, p.restarts, &bus, out, &profile.file) {
-                    Ok(c) => p.child = Some(c),
+                    Ok(c) => {
+                        p.pidfd = pidfd_of(&c);
+                        p.child = Some(c);
+                    }
                     Err(e) => {
                         p.failed = true;
                         end = Some(e.to_string());
