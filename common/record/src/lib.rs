@@ -90,6 +90,9 @@ impl<W: Write + Seek> McapLog<W> {
             .profile("ros2")
             .library(LIBRARY)
             .compression(Some(mcap::Compression::Zstd))
+            // In the caller's thread: the crate's default, a pool of one worker per core, would
+            // compete with the control processes for the cores and buys nothing on small chunks.
+            .compression_threads(0)
             .create(out)?;
         writer.write_metadata(&mcap::records::Metadata {
             name: "capstep".into(),

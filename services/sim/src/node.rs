@@ -19,6 +19,7 @@ use capstep_msg::topics::{PLAN_WALK, SIM_TRUTH};
 use capstep_msg::{MAX_OBSTACLES, SimTruth, WalkCommand};
 use capstep_node::{Context, Node, Output, Sensed, StepError};
 use capstep_robot::{LegIkError, RobotModel};
+use nalgebra::Isometry3;
 use std::collections::VecDeque;
 
 /// Why the simulated robot cannot be built.
@@ -93,6 +94,8 @@ pub struct SimRobot {
     last_tick: Option<u64>,
     push: [f64; 3],
     mass: f64,
+    /// The state [`Self::reset`] returns to: pelvis pose, joint positions, drives.
+    start: (Isometry3<f64>, Vec<f64>, Vec<Drive>),
     /// Faults injected by tests.
     pub silenced: Silenced,
     /// Frames that decoded but are not for a device of the robot (feedback of another robot).
@@ -145,12 +148,12 @@ impl SimRobot {
         let (pelvis, q) = capstep_robot::stand(robot, initial.com_height_m, initial.half_width_m)?;
         let mut node = Self {
             world,
-            drives,
+            drives: Vec::new(),
             protocol,
             routes: layout.routes,
-            push_started: vec![None; events.pushes.len()],
-            debris_placed: vec![false; events.debris.len()],
-            noise: Noise(params.sensors.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1),
+            push_started: Vec::new(),
+            debris_placed: Vec::new(),
+            noise: Noise(0),
             params,
             events,
             history: VecDeque::new(),
@@ -160,12 +163,36 @@ impl SimRobot {
             last_tick: None,
             push: [0.0; 3],
             mass: robot.total_mass(),
+            start: (pelvis, q, drives),
             silenced: Silenced::default(),
             ignored_frames: 0,
             bad_frames: 0,
         };
-        node.world.set_configuration(&pelvis, &q);
+        node.reset();
         Ok(node)
+    }
+
+    /// Back to the state [`Self::new`] made: the robot standing in its initial posture at time
+    /// 0, drives damped, the scenario's events not yet happened, sensors' noise from its seed,
+    /// counters and injected faults cleared. Cheaper than a new robot: the MuJoCo model, the bus
+    /// description and the posture's IK are kept.
+    pub fn reset(&mut self) {
+        let (pelvis, q, drives) = &self.start;
+        self.world.reset();
+        self.world.set_configuration(pelvis, q);
+        self.drives.clone_from(drives);
+        self.push_started = vec![None; self.events.pushes.len()];
+        self.debris_placed = vec![false; self.events.debris.len()];
+        self.noise = Noise(self.params.sensors.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+        self.history.clear();
+        self.readout = SensorReadout::default();
+        self.counter_imu = 0;
+        self.counter_ft = 0;
+        self.last_tick = None;
+        self.push = [0.0; 3];
+        self.silenced = Silenced::default();
+        self.ignored_frames = 0;
+        self.bad_frames = 0;
     }
 
     /// The MuJoCo world (for tests and the truth topic).

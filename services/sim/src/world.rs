@@ -259,6 +259,14 @@ impl World {
         self.dofs
     }
 
+    /// Back to MuJoCo's defaults: time 0, the model's reference configuration at rest, no
+    /// torques or push, the obstacles parked.
+    pub fn reset(&mut self) {
+        self.data.reset();
+        self.data.forward();
+        self.contacts = self.contact_forces();
+    }
+
     /// Puts the robot at rest in this configuration and recomputes everything derived from it.
     pub fn set_configuration(&mut self, pelvis: &Isometry3<f64>, q: &[f64]) {
         let t = pelvis.translation.vector;

@@ -161,6 +161,37 @@ pub fn fuzz(target: &Target, inputs: u64, seed: u64) -> Report {
     report
 }
 
+/// [`fuzz`] on `jobs` threads: thread `j` runs its share of the `inputs` from seed `seed + j`,
+/// so a run is the union of `jobs` single-threaded runs, each repeatable on its own. The report
+/// sums them and keeps the first crash of the lowest seed.
+pub fn fuzz_jobs(target: &Target, inputs: u64, seed: u64, jobs: u64) -> Report {
+    let jobs = jobs.clamp(1, inputs.max(1));
+    let reports: Vec<Report> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..jobs)
+            .map(|j| {
+                let share = inputs / jobs + u64::from(j < inputs % jobs);
+                s.spawn(move || fuzz(target, share, seed.wrapping_add(j)))
+            })
+            .collect();
+        // `fuzz` catches every panic of the target, so a job thread cannot panic.
+        handles.into_iter().filter_map(|h| h.join().ok()).collect()
+    });
+    let mut total = Report {
+        target: target.name,
+        inputs: 0,
+        crashes: 0,
+        first_crash: None,
+    };
+    for r in reports {
+        total.inputs += r.inputs;
+        total.crashes += r.crashes;
+        if total.first_crash.is_none() {
+            total.first_crash = r.first_crash;
+        }
+    }
+    total
+}
+
 /// The target named `name`.
 pub fn target(name: &str) -> Option<&'static Target> {
     TARGETS.iter().find(|t| t.name == name)

@@ -1,5 +1,6 @@
 //! The targets: every parser of data that comes from outside a process.
 
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 
 use capstep_msg::CdrWriter;
@@ -105,23 +106,25 @@ fn frames(input: &[u8]) -> impl Iterator<Item = (usize, capstep_can::Frame)> + '
 
 fn sim_run(input: &[u8]) {
     thread_local! {
-        static BUILT: Option<(capstep_robot::RobotModel, capstep_sim::scenario::SimScenario)> = {
+        // Built once and reset per input: a new robot's MuJoCo model and standing IK cost 3 ms.
+        static ROBOT: RefCell<Option<capstep_sim::node::SimRobot>> = RefCell::new({
             let text = include_str!("../../../launch/scenarios/stand.toml");
             let model = capstep_robot::RobotModel::builtin().ok();
             let scenario = capstep_sim::scenario::SimScenario::parse(text, "stand.toml").ok();
-            model.zip(scenario)
-        };
+            model.zip(scenario).and_then(|(model, scenario)| {
+                capstep_sim::node::SimRobot::new(
+                    &model,
+                    scenario.params,
+                    &scenario.initial,
+                    scenario.events,
+                )
+                .ok()
+            })
+        });
     }
-    BUILT.with(|b| {
-        let Some((model, scenario)) = b else { return };
-        let Ok(mut robot) = capstep_sim::node::SimRobot::new(
-            model,
-            scenario.params,
-            &scenario.initial,
-            scenario.events.clone(),
-        ) else {
-            return;
-        };
+    ROBOT.with_borrow_mut(|robot| {
+        let Some(robot) = robot else { return };
+        robot.reset();
         // Commands (of any value) latched, then each sync run: the physics and the answers.
         let mut out = Vec::new();
         for (_, f) in frames(input) {

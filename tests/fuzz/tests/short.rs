@@ -4,12 +4,8 @@
 #[test]
 fn every_target_survives_a_short_run() {
     for t in capstep_fuzz::TARGETS {
-        // A replay and a simulated robot cost milliseconds an input.
-        let n = if matches!(t.name, "replay" | "sim-frames") {
-            300
-        } else {
-            2000
-        };
+        // A replay costs a millisecond an input in a debug build.
+        let n = if t.name == "replay" { 300 } else { 2000 };
         let r = capstep_fuzz::fuzz(t, n, 7);
         assert_eq!(r.inputs, n);
         assert_eq!(r.crashes, 0, "{}: {:?}", t.name, r.first_crash);
@@ -44,4 +40,23 @@ fn a_panicking_input_is_counted_and_kept() {
     assert!(r.crashes > 0);
     let (input, msg) = r.first_crash.expect("kept");
     assert!(input.contains(&b'x') && msg.contains("found an x"), "{msg}");
+}
+
+#[test]
+fn jobs_share_the_inputs_as_runs_from_successive_seeds() {
+    let t = capstep_fuzz::Target {
+        name: "panics-on-x",
+        about: "test",
+        seeds: || vec![b"abc".to_vec()],
+        run: |input| assert!(!input.contains(&b'x'), "found an x"),
+    };
+    let r = capstep_fuzz::fuzz_jobs(&t, 3001, 5, 3);
+    let alone: Vec<_> = [(1001, 5), (1000, 6), (1000, 7)]
+        .iter()
+        .map(|&(n, seed)| capstep_fuzz::fuzz(&t, n, seed))
+        .collect();
+    assert_eq!(r.inputs, 3001);
+    assert_eq!(r.crashes, alone.iter().map(|a| a.crashes).sum::<u64>());
+    assert!(r.crashes > 0);
+    assert_eq!(r.first_crash, alone[0].first_crash);
 }

@@ -1,5 +1,6 @@
-//! `capstep-fuzz TARGET|all [--inputs N] [--seed S]`: runs fuzz targets and reports, per target,
-//! the inputs run, the crashes and the first crashing input; exits 1 if one crashed.
+//! `capstep-fuzz TARGET|all [--inputs N] [--seed S] [--jobs J]`: runs fuzz targets and reports,
+//! per target, the inputs run, the crashes and the first crashing input; exits 1 if one crashed.
+//! With `--jobs J`, J threads share the inputs, thread j from seed S + j.
 
 use std::process::ExitCode;
 
@@ -8,7 +9,7 @@ fn main() -> ExitCode {
     let usage = || {
         let names: Vec<&str> = capstep_fuzz::TARGETS.iter().map(|t| t.name).collect();
         eprintln!(
-            "usage: capstep-fuzz {}|all [--inputs N] [--seed S]",
+            "usage: capstep-fuzz {}|all [--inputs N] [--seed S] [--jobs J]",
             names.join("|")
         );
         ExitCode::from(2)
@@ -16,13 +17,16 @@ fn main() -> ExitCode {
     let Some(which) = args.first() else {
         return usage();
     };
-    let (mut inputs, mut seed) = (100_000u64, 1u64);
+    let (mut inputs, mut seed, mut jobs) = (100_000u64, 1u64, 1u64);
     let mut it = args[1..].iter();
     while let Some(a) = it.next() {
         let v = it.next().and_then(|v| v.parse::<f64>().ok());
         match (a.as_str(), v) {
             ("--inputs", Some(n)) if (1.0..=1e12).contains(&n) => inputs = n as u64,
             ("--seed", Some(s)) if (0.0..1.8e19).contains(&s) => seed = s as u64,
+            ("--jobs", Some(j)) if (1.0..=256.0).contains(&j) && j.fract() == 0.0 => {
+                jobs = j as u64;
+            }
             _ => return usage(),
         }
     }
@@ -43,7 +47,7 @@ fn main() -> ExitCode {
     );
     for t in targets {
         let t0 = std::time::Instant::now();
-        let r = capstep_fuzz::fuzz(t, inputs, seed);
+        let r = capstep_fuzz::fuzz_jobs(t, inputs, seed, jobs);
         println!(
             "{:<12} {:>12} {:>8} {:>9.1}  {}",
             r.target,
