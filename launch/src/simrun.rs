@@ -472,8 +472,12 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
     // Last, so that it records each tick after every node stepped.
     let recorder = ls.add(
-        RecorderNode::new(std::io::BufWriter::new(file), &meta)
-            .map_err(|e| output_err(&mcap_path, e))?,
+        RecorderNode::new(
+            std::io::BufWriter::new(file),
+            &meta,
+            capstep_record::TimeBase::LOCKSTEP,
+        )
+        .map_err(|e| output_err(&mcap_path, e))?,
     )?;
     let mut s_estimate = ls.subscriber(&STATE_ESTIMATE, None)?;
     let mut s_plan = ls.subscriber(&PLAN_PATTERN, None)?;

@@ -8,7 +8,7 @@ use std::process::Command;
 
 use capstep_msg::topics::{PLAN_PATTERN, SENSORS_IMU};
 use capstep_msg::{Header, Imu, PatternPlan};
-use capstep_record::McapLog;
+use capstep_record::{McapLog, TimeBase};
 
 mod support;
 
@@ -25,7 +25,13 @@ fn python_reader_decodes_the_same_values() {
     let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
         .join(format!("decode-{}.mcap", std::process::id()));
     let file = std::fs::File::create(&path).expect("create");
-    let mut log = McapLog::create(std::io::BufWriter::new(file), &BTreeMap::new()).expect("log");
+    let base = TimeBase::LOCKSTEP.unix_ns_at_zero;
+    let mut log = McapLog::create(
+        std::io::BufWriter::new(file),
+        &BTreeMap::new(),
+        TimeBase::LOCKSTEP,
+    )
+    .expect("log");
     let imu_ch = log.add_topic(&SENSORS_IMU).expect("imu");
     let plan_ch = log.add_topic(&PLAN_PATTERN).expect("plan");
     let imu = Imu {
@@ -80,7 +86,8 @@ fn python_reader_decodes_the_same_values() {
     let d = &msgs[0];
     assert_eq!(d["topic"], capstep_record::ROBOT_DESCRIPTION_TOPIC);
     assert_eq!(d["schema"], "std_msgs/msg/String");
-    assert_eq!(d["log_time"], 1_000);
+    // Times on the Unix epoch, as rosbag2 writes them.
+    assert_eq!(d["log_time"], base + 1_000);
     assert_eq!(d["msg"]["data"], capstep_robot::URDF);
 
     let m = &msgs[1];
@@ -89,8 +96,8 @@ fn python_reader_decodes_the_same_values() {
     assert_eq!(m["encoding"], "cdr");
     assert_eq!(m["schema"], "capstep_msgs/msg/Imu");
     assert_eq!(m["schema_encoding"], "ros2msg");
-    assert_eq!(m["log_time"], 1_000);
-    assert_eq!(m["publish_time"], 123_456_789);
+    assert_eq!(m["log_time"], base + 1_000);
+    assert_eq!(m["publish_time"], base + 123_456_789);
     assert_eq!(m["msg"]["header"]["tick"], 42);
     assert_eq!(m["msg"]["header"]["seq"], 7);
     assert_eq!(m["msg"]["gyro"], serde_json::json!([0.125, -2.5, 1e-3]));

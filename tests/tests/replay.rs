@@ -76,7 +76,9 @@ fn recorded_nodes_replay_bit_for_bit_and_an_altered_log_is_caught() {
     let status = read_topic(&bytes, &topics::SERVO_STATUS).expect("status");
     let altered = dir.join("altered.mcap");
     let file = std::fs::File::create(&altered).expect("create");
-    let mut out = McapLog::create(std::io::BufWriter::new(file), &BTreeMap::new()).expect("log");
+    let base = capstep_record::read_time_base(&bytes).expect("base");
+    let mut out =
+        McapLog::create(std::io::BufWriter::new(file), &BTreeMap::new(), base).expect("log");
     let cp = out.add_topic(&topics::PLAN_PATTERN).expect("plan");
     let ct = out.add_topic(&topics::IK_JOINTS).expect("ik");
     let cc = out.add_topic(&topics::SERVO_COMMAND).expect("cmd");
@@ -228,7 +230,14 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         .expect("add");
     let operator = ls.publisher(&topics::PLAN_WALK).expect("operator");
     let recorder = ls
-        .add(RecorderNode::new(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log"))
+        .add(
+            RecorderNode::new(
+                std::io::Cursor::new(Vec::new()),
+                &BTreeMap::new(),
+                capstep_record::TimeBase::LOCKSTEP,
+            )
+            .expect("log"),
+        )
         .expect("recorder");
     // No estimates: the generator plans from its own previous plans.
     let schedule = [(1100, &walk), (2100, &second), (4700, &third)];
@@ -267,8 +276,9 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     );
 
     // The same log without the operator's second request.
+    let base = capstep_record::read_time_base(&log).expect("base");
     let mut altered =
-        McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+        McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new(), base).expect("log");
     let cw = altered.add_topic(&topics::PLAN_WALK).expect("walk");
     let mut dropped = false;
     for w in read_topic(&log, &topics::PLAN_WALK).expect("walks") {

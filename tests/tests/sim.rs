@@ -8,7 +8,7 @@ use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH,
     STATE_ESTIMATE,
 };
-use capstep_record::read_topic;
+use capstep_record::{read_time_base, read_topic};
 
 fn scenario_file(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -642,8 +642,12 @@ fn can_io_replays_on_its_received_frames_and_an_altered_frame_is_caught() {
                 .expect("a received frame");
             m.data[k][1] ^= 1;
         }
-        let mut out =
-            McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+        let mut out = McapLog::create(
+            std::io::Cursor::new(Vec::new()),
+            &BTreeMap::new(),
+            read_time_base(&log).expect("base"),
+        )
+        .expect("log");
         macro_rules! copy {
             ($topic:expr, $msgs:expr) => {{
                 let c = out.add_topic(&$topic).expect("topic");

@@ -43,6 +43,11 @@ pub enum RecordError {
         /// How long it says the record is.
         length: u64,
     },
+    /// The time base record has no valid base.
+    #[error(
+        "metadata {TIME_BASE_RECORD}: {TIME_BASE_KEY} is {0:?}, not nanoseconds since the Unix epoch"
+    )]
+    BadTimeBase(Option<String>),
     /// The log has no channel for a topic that was asked for.
     #[error("no channel for topic {0} in the log")]
     NoChannel(String),
@@ -62,6 +67,43 @@ pub enum RecordError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Channel(u16);
 
+/// Where a log's times stand on the Unix epoch. The stack's clock (every sample's stamp, the
+/// bus ticks) is monotonic and counts from an arbitrary zero, the machine's boot in a process and
+/// the simulation's start in lockstep; the MCAP convention of rosbag2, which viewers follow, is
+/// nanoseconds since the Unix epoch. A log writes `log_time` and `publish_time` as the stack's
+/// time plus [`TimeBase::unix_ns_at_zero`], records the base ([`TIME_BASE_RECORD`]), and its
+/// readers subtract it again, so what they return ([`Logged::log_time_ns`]) is the stack's time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimeBase {
+    /// The Unix time of the stack clock's zero [ns].
+    pub unix_ns_at_zero: u64,
+}
+
+impl TimeBase {
+    /// The base of lockstep runs, fixed so that their logs stay identical from run to run:
+    /// 2026-01-01T00:00:00Z, with simulated time from there.
+    pub const LOCKSTEP: Self = Self {
+        unix_ns_at_zero: 1_767_225_600_000_000_000,
+    };
+
+    /// The base of a clock that reads `monotonic_ns` when the realtime clock reads `unix_ns`.
+    pub fn of_clocks(unix_ns: u64, monotonic_ns: u64) -> Self {
+        Self {
+            unix_ns_at_zero: unix_ns.saturating_sub(monotonic_ns),
+        }
+    }
+
+    fn to_unix(self, ns: u64) -> u64 {
+        ns.saturating_add(self.unix_ns_at_zero)
+    }
+}
+
+/// The metadata record that holds a log's [`TimeBase`], key [`TIME_BASE_KEY`], written before
+/// any message. A log without it (older ones) has its times on the stack's clock (base 0).
+pub const TIME_BASE_RECORD: &str = "capstep.time";
+/// See [`TIME_BASE_RECORD`].
+pub const TIME_BASE_KEY: &str = "unix_ns_at_clock_zero";
+
 /// The channel that carries the robot's URDF ([`capstep_robot::URDF`]) once, at the log's first
 /// message, as ROS 2 `std_msgs/msg/String`: a viewer (Foxglove's 3-D panel) builds the robot from it.
 pub const ROBOT_DESCRIPTION_TOPIC: &str = "robot_description";
@@ -73,6 +115,7 @@ pub struct McapLog<W: Write + Seek> {
     sequence: u32,
     /// Whether the robot description is written (with the first message, at its time).
     described: bool,
+    base: TimeBase,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for McapLog<W> {
@@ -84,8 +127,13 @@ impl<W: Write + Seek> std::fmt::Debug for McapLog<W> {
 }
 
 impl<W: Write + Seek> McapLog<W> {
-    /// Starts a log on `out` and writes `metadata` as the record `capstep`.
-    pub fn create(out: W, metadata: &BTreeMap<String, String>) -> Result<Self, RecordError> {
+    /// Starts a log on `out` whose times stand on the epoch at `base`, and writes `metadata` as
+    /// the record `capstep`.
+    pub fn create(
+        out: W,
+        metadata: &BTreeMap<String, String>,
+        base: TimeBase,
+    ) -> Result<Self, RecordError> {
         let mut writer = mcap::WriteOptions::new()
             .profile("ros2")
             .library(LIBRARY)
@@ -98,15 +146,28 @@ impl<W: Write + Seek> McapLog<W> {
             name: "capstep".into(),
             metadata: metadata.clone(),
         })?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: TIME_BASE_RECORD.into(),
+            metadata: BTreeMap::from([(
+                TIME_BASE_KEY.to_string(),
+                base.unix_ns_at_zero.to_string(),
+            )]),
+        })?;
         Ok(Self {
             writer,
             cdr: CdrWriter::new(),
             sequence: 0,
             described: false,
+            base,
         })
     }
 
-    /// The robot description, at `log_time_ns`.
+    /// The log's time base.
+    pub fn time_base(&self) -> TimeBase {
+        self.base
+    }
+
+    /// The robot description, at `log_time_ns` (on the epoch).
     fn describe_robot(&mut self, log_time_ns: u64) -> Result<(), RecordError> {
         let schema = self
             .writer
@@ -150,15 +211,16 @@ impl<W: Write + Seek> McapLog<W> {
     }
 
     /// Writes one message; `log_time_ns` is when the recorder got it, the publish time is the
-    /// sample's own stamp.
+    /// sample's own stamp, both on the stack's clock (the log adds its [`TimeBase`]).
     pub fn write<T: TopicMessage>(
         &mut self,
         channel: Channel,
         msg: &T,
         log_time_ns: u64,
     ) -> Result<(), RecordError> {
+        let log_time = self.base.to_unix(log_time_ns);
         if !self.described {
-            self.describe_robot(log_time_ns)?;
+            self.describe_robot(log_time)?;
         }
         msg.encode(&mut self.cdr);
         self.sequence = self.sequence.wrapping_add(1);
@@ -166,8 +228,8 @@ impl<W: Write + Seek> McapLog<W> {
             &mcap::records::MessageHeader {
                 channel_id: channel.0,
                 sequence: self.sequence,
-                log_time: log_time_ns,
-                publish_time: msg.header().stamp_ns,
+                log_time,
+                publish_time: self.base.to_unix(msg.header().stamp_ns),
             },
             self.cdr.bytes(),
         )?;
@@ -190,7 +252,7 @@ impl<W: Write + Seek> McapLog<W> {
 /// A message of a log, decoded.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Logged<T> {
-    /// When the recorder got it [ns].
+    /// When the recorder got it, on the stack's clock (the log's [`TimeBase`] taken off) [ns].
     pub log_time_ns: u64,
     /// The sample.
     pub msg: T,
@@ -240,6 +302,7 @@ fn for_each_message(
     );
     let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
     let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
+    let mut base = TimeBase { unix_ns_at_zero: 0 };
     let mut pos = 0;
     while let Some(event) = reader.next_event() {
         match event? {
@@ -256,18 +319,53 @@ fn for_each_message(
                 Record::Channel(c) => {
                     channels.insert(c.id, (c.topic, c.schema_id));
                 }
+                Record::Metadata(m) if m.name == TIME_BASE_RECORD => {
+                    base = time_base_of(&m.metadata)?;
+                }
                 Record::Message { header, data } => {
                     let Some((topic, schema)) = channels.get(&header.channel_id) else {
                         continue;
                     };
                     let schema = schemas.get(schema).map_or("", String::as_str);
-                    f(topic, schema, header.log_time, &data)?;
+                    let log_time = header.log_time.saturating_sub(base.unix_ns_at_zero);
+                    f(topic, schema, log_time, &data)?;
                 }
                 _ => {}
             },
         }
     }
     Ok(())
+}
+
+fn time_base_of(metadata: &BTreeMap<String, String>) -> Result<TimeBase, RecordError> {
+    metadata
+        .get(TIME_BASE_KEY)
+        .and_then(|v| v.parse().ok())
+        .map(|unix_ns_at_zero| TimeBase { unix_ns_at_zero })
+        .ok_or_else(|| RecordError::BadTimeBase(metadata.get(TIME_BASE_KEY).cloned()))
+}
+
+/// The time base of a log, read from its start (so also of a log damaged at its end): base 0 if
+/// the log has none.
+///
+/// # Errors
+/// The log's start cannot be read, or its time base record is malformed.
+pub fn read_time_base(log: &[u8]) -> Result<TimeBase, RecordError> {
+    let reader = mcap::read::LinearReader::new_with_options(
+        log,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )?;
+    for record in reader {
+        match record? {
+            mcap::records::Record::Metadata(m) if m.name == TIME_BASE_RECORD => {
+                return time_base_of(&m.metadata);
+            }
+            // Written before any message: a log whose messages begin has none.
+            mcap::records::Record::Message { .. } | mcap::records::Record::Chunk { .. } => break,
+            _ => {}
+        }
+    }
+    Ok(TimeBase { unix_ns_at_zero: 0 })
 }
 
 /// Every message of `topic` in the MCAP bytes `log`, in log order.
@@ -465,7 +563,13 @@ pub fn merge_segments(segments: &[Vec<u8>]) -> Result<Merged, RecordError> {
         .iter()
         .find_map(|s| read_metadata(s).ok())
         .unwrap_or_default();
-    let mut log = McapLog::create(std::io::Cursor::new(Vec::new()), &metadata)?;
+    // Each segment's times come back on the stack's clock, whatever its own base (a restarted
+    // recorder takes the realtime clock anew); the merged log has the first readable one.
+    let base = segments
+        .iter()
+        .find_map(|s| read_time_base(s).ok())
+        .unwrap_or(TimeBase { unix_ns_at_zero: 0 });
+    let mut log = McapLog::create(std::io::Cursor::new(Vec::new()), &metadata, base)?;
     let mut add = Channels {
         log: &mut log,
         channels: BTreeMap::new(),
@@ -522,7 +626,8 @@ mod tests {
     fn written_messages_read_back_with_their_times_and_metadata() {
         let mut meta = BTreeMap::new();
         meta.insert("profile".to_string(), "test".to_string());
-        let mut log = McapLog::create(Cursor::new(Vec::new()), &meta).expect("create");
+        let base = TimeBase::LOCKSTEP;
+        let mut log = McapLog::create(Cursor::new(Vec::new()), &meta, base).expect("create");
         let ch_imu = log.add_topic(&SENSORS_IMU).expect("imu");
         let ch_plan = log.add_topic(&PLAN_PATTERN).expect("plan");
         let _status = log.add_topic(&SERVO_STATUS).expect("status");
@@ -546,6 +651,16 @@ mod tests {
             assert_eq!(l.msg, imu(s));
             assert_eq!(l.log_time_ns, 5_000 + s);
         }
+        // In the file, both times are on the Unix epoch; the reader takes the base off again.
+        assert_eq!(read_time_base(&bytes).expect("base"), base);
+        let raw: Vec<_> = mcap::MessageStream::new(&bytes)
+            .expect("stream")
+            .map(|m| m.expect("message"))
+            .filter(|m| m.channel.topic == SENSORS_IMU.spec.name)
+            .collect();
+        assert_eq!(raw.len(), 50);
+        assert_eq!(raw[0].log_time, base.unix_ns_at_zero + 5_001);
+        assert_eq!(raw[0].publish_time, base.unix_ns_at_zero + 1_001);
         let plans = read_topic(&bytes, &PLAN_PATTERN).expect("read plans");
         assert_eq!(plans.len(), 10);
         assert_eq!(plans[9].msg.jerk[0][3], 50.0);
@@ -566,7 +681,12 @@ mod tests {
 
     #[test]
     fn a_topic_missing_from_the_log_is_an_error() {
-        let mut log = McapLog::create(Cursor::new(Vec::new()), &BTreeMap::new()).expect("create");
+        let mut log = McapLog::create(
+            Cursor::new(Vec::new()),
+            &BTreeMap::new(),
+            TimeBase::LOCKSTEP,
+        )
+        .expect("create");
         log.add_topic(&SENSORS_IMU).expect("imu");
         let bytes = log.finish().expect("finish").into_inner();
         assert!(matches!(
@@ -580,9 +700,11 @@ mod tests {
         let p = std::path::Path::new("/x/run.mcap");
         assert_eq!(segment_path(p, 0), p);
         assert_eq!(segment_path(p, 2), std::path::Path::new("/x/run.2.mcap"));
+        // A restarted recorder reads the realtime clock anew: each segment has its own base.
         let segment = |from: u64, to: u64, cut: bool| {
-            let mut log =
-                McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new()).expect("log");
+            let base = TimeBase::of_clocks(1_800_000_000_000_000_000 + from, 5_000);
+            let mut log = McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new(), base)
+                .expect("log");
             let ch = log.add_topic(&SERVO_STATUS).expect("channel");
             for k in from..to {
                 let mut m = capstep_msg::ServoStatus::default();
@@ -604,8 +726,12 @@ mod tests {
             merge_segments(&[segment(1, 500, true), segment(700, 900, false)]).expect("merged");
         assert_eq!(merged.damaged.len(), 1);
         assert_eq!(merged.damaged[0].0, 0);
-        let got = read_messages(&merged.log, &SERVO_STATUS).expect("read");
-        let ticks: Vec<u64> = got.iter().map(|m| m.header.tick).collect();
+        let got = read_topic(&merged.log, &SERVO_STATUS).expect("read");
+        assert!(
+            got.iter().all(|m| m.log_time_ns == m.msg.header.tick),
+            "times kept"
+        );
+        let ticks: Vec<u64> = got.iter().map(|m| m.msg.header.tick).collect();
         let cut = ticks
             .iter()
             .position(|&t| t >= 700)
@@ -657,7 +783,7 @@ mod tests {
         // short made the `mcap` crate's metadata reader panic on a slice.
         let mut meta = BTreeMap::new();
         meta.insert("k".to_string(), "v".to_string());
-        let log = McapLog::create(Cursor::new(Vec::new()), &meta)
+        let log = McapLog::create(Cursor::new(Vec::new()), &meta, TimeBase::LOCKSTEP)
             .expect("log")
             .finish()
             .expect("finish")

@@ -221,8 +221,13 @@ pub fn replay_wbik(log: &[u8]) -> Result<ReplayReport, ReplayError> {
 /// must come out as recorded.
 pub fn replay_recorder(log: &[u8]) -> Result<ReplayReport, ReplayError> {
     let meta = std::collections::BTreeMap::new();
+    let base = capstep_record::read_time_base(log)?;
     driver::replay(log, "recorder", |_| {
-        Ok(RecorderNode::new(std::io::Cursor::new(Vec::new()), &meta)?)
+        Ok(RecorderNode::new(
+            std::io::Cursor::new(Vec::new()),
+            &meta,
+            base,
+        )?)
     })
 }
 

@@ -11,7 +11,7 @@ use std::io::{Seek, Write};
 
 use capstep_msg::topics::{self, Topic, TopicMessage, TopicVisitor};
 use capstep_node::{Context, EveryTopic, Input, Node, PortReader, Ports, ReceiveStats, StepError};
-use capstep_record::{Channel, McapLog, RecordError};
+use capstep_record::{Channel, McapLog, RecordError, TimeBase};
 use serde::Serialize;
 
 /// What was recorded of one topic.
@@ -57,11 +57,16 @@ impl<W: Write + Seek> std::fmt::Debug for RecorderNode<W> {
 }
 
 impl<W: Write + Seek> RecorderNode<W> {
-    /// Starts the log on `out` with `metadata`, a channel per topic of the table.
+    /// Starts the log on `out` with `metadata`, its times on the epoch at `base`, a channel per
+    /// topic of the table.
     ///
     /// # Errors
     /// The log cannot be written.
-    pub fn new(out: W, metadata: &BTreeMap<String, String>) -> Result<Self, RecordError> {
+    pub fn new(
+        out: W,
+        metadata: &BTreeMap<String, String>,
+        base: TimeBase,
+    ) -> Result<Self, RecordError> {
         struct AddChannels<'a, W: Write + Seek> {
             log: &'a mut McapLog<W>,
             channels: Vec<Channel>,
@@ -75,7 +80,7 @@ impl<W: Write + Seek> RecorderNode<W> {
                 }
             }
         }
-        let mut log = McapLog::create(out, metadata)?;
+        let mut log = McapLog::create(out, metadata, base)?;
         let mut add = AddChannels {
             log: &mut log,
             channels: Vec::new(),

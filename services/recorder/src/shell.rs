@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::process::ExitCode;
 
 use capstep_bus::{Bus, BusConfig, BusError, DriverOptions};
-use capstep_record::RecordError;
+use capstep_record::{RecordError, TimeBase};
 
 use crate::node::RecorderNode;
 
@@ -83,6 +83,14 @@ fn parse(cli: &[String]) -> Result<(String, BTreeMap<String, String>), RunError>
     Ok((out, meta))
 }
 
+/// Where the bus clock (the monotonic clock) stands on the Unix epoch, read now.
+fn system_time_base() -> TimeBase {
+    let unix_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+    TimeBase::of_clocks(unix_ns, capstep_bus::monotonic_ns())
+}
+
 fn run(cli: &[String]) -> Result<(), RunError> {
     let (out, meta) = parse(cli)?;
     let cfg = BusConfig::from_env().ok_or_else(|| {
@@ -100,7 +108,7 @@ fn run(cli: &[String]) -> Result<(), RunError> {
         path: out.clone(),
         source,
     })?;
-    let node = RecorderNode::new(std::io::BufWriter::new(file), &meta)?;
+    let node = RecorderNode::new(std::io::BufWriter::new(file), &meta, system_time_base())?;
     let mut node = capstep_bus::run_node(&bus, &cfg, node, DriverOptions::default())?;
     if let Some(closed) = node.take_closed() {
         closed?;

@@ -221,8 +221,11 @@ fn mcap_seeds() -> Vec<Vec<u8>> {
         "walking_params".to_string(),
         "[cp]\nk_cp = 2.5\n".to_string(),
     );
-    let Ok(mut log) = capstep_record::McapLog::create(std::io::Cursor::new(Vec::new()), &meta)
-    else {
+    let Ok(mut log) = capstep_record::McapLog::create(
+        std::io::Cursor::new(Vec::new()),
+        &meta,
+        capstep_record::TimeBase::LOCKSTEP,
+    ) else {
         return vec![Vec::new()];
     };
     let (Ok(cs), Ok(cn)) = (
