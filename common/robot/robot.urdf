@@ -2,6 +2,8 @@
 <!-- capstep's DRC-HUBO+-like biped: the single source of its kinematics and inertia.
      Where each number comes from: common/robot/README.md. -->
 <robot name="capstep_hubo">
+  <!-- Each <visual> repeats its link's <collision>: what a viewer draws is what the simulator
+       collides. -->
   <!-- floating base; the IMU sits at its origin -->
   <link name="pelvis">
     <inertial>
@@ -13,6 +15,11 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.2 0.3 0.15"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.2 0.3 0.15"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <link name="imu">
   </link>
@@ -32,6 +39,11 @@
       <origin xyz="0 0 0.385" rpy="0 0 0"/>
       <geometry><box size="0.3 0.45 0.55"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 0.385" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.45 0.55"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="waist_yaw" type="revolute">
     <origin xyz="0 0 0.1" rpy="0 0 0"/>
@@ -81,6 +93,11 @@
       <origin xyz="0 0 -0.2" rpy="0 0 0"/>
       <geometry><cylinder radius="0.06" length="0.3"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 -0.2" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.3"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="r_hip_pitch" type="revolute">
     <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -100,6 +117,11 @@
       <origin xyz="0 0 -0.19" rpy="0 0 0"/>
       <geometry><cylinder radius="0.05" length="0.26"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 -0.19" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.05" length="0.26"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="r_knee" type="revolute">
     <origin xyz="0 0 -0.4" rpy="0 0 0"/>
@@ -150,6 +172,11 @@
       <origin xyz="0 0 -0.05" rpy="0 0 0"/>
       <geometry><box size="0.19 0.14 0.02"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 -0.05" rpy="0 0 0"/>
+      <geometry><box size="0.19 0.14 0.02"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="r_ft" type="fixed">
     <origin xyz="0 0 -0.04" rpy="0 0 0"/>
@@ -203,6 +230,11 @@
       <origin xyz="0 0 -0.2" rpy="0 0 0"/>
       <geometry><cylinder radius="0.06" length="0.3"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 -0.2" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.3"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="l_hip_pitch" type="revolute">
     <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -222,6 +254,11 @@
       <origin xyz="0 0 -0.19" rpy="0 0 0"/>
       <geometry><cylinder radius="0.05" length="0.26"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 -0.19" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.05" length="0.26"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="l_knee" type="revolute">
     <origin xyz="0 0 -0.4" rpy="0 0 0"/>
@@ -272,6 +309,11 @@
       <origin xyz="0 0 -0.05" rpy="0 0 0"/>
       <geometry><box size="0.19 0.14 0.02"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="0 0 -0.05" rpy="0 0 0"/>
+      <geometry><box size="0.19 0.14 0.02"/></geometry>
+      <material name="capstep_grey"><color rgba="0.6 0.62 0.66 1"/></material>
+    </visual>
   </link>
   <joint name="l_ft" type="fixed">
     <origin xyz="0 0 -0.04" rpy="0 0 0"/>

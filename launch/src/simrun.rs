@@ -308,6 +308,7 @@ fn ideal_estimate(
         // The truth lists the right sole first, an estimate the left.
         contact: [loaded(1), loaded(0)],
         feet: [sole(1), sole(0)],
+        base_pos: truth.base_position,
         ..*estimate
     }
 }

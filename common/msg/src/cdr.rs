@@ -61,6 +61,18 @@ impl CdrWriter {
         self.buf.extend_from_slice(&bytes);
     }
 
+    /// Appends a `string`: its length with the terminating zero (`uint32`), the bytes, the zero.
+    pub fn put_str(&mut self, s: &str) {
+        self.put_len(s.len() + 1);
+        self.buf.extend_from_slice(s.as_bytes());
+        self.buf.push(0);
+    }
+
+    /// Appends the length of a sequence (`uint32`, saturated).
+    pub fn put_len(&mut self, n: usize) {
+        self.put(u32::try_from(n).unwrap_or(u32::MAX).to_le_bytes());
+    }
+
     /// The encoded message.
     pub fn bytes(&self) -> &[u8] {
         &self.buf

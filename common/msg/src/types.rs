@@ -13,6 +13,8 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const MAX_JOINTS: usize = 32;
 /// Largest number of MPC intervals a plan message carries.
 pub const MAX_PLAN_INTERVALS: usize = 32;
+/// Largest number of footholds a plan message shows (the next that can move, and after it).
+pub const MAX_PLAN_FOOTHOLDS: usize = 3;
 /// Largest number of CAN frames one raw-frame sample carries; a tick with more is published as
 /// several samples.
 pub const MAX_FRAMES: usize = 32;
@@ -78,7 +80,7 @@ message! {
 
 message! {
     /// The estimator's state of the robot (paper sections 2.5 and 3.6).
-    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v4" {
+    StateEstimate = "capstep_msgs/msg/StateEstimate", "capstep/StateEstimate/v5" {
         /// Stamp.
         header: Header,
         /// Sequence number of the joint sample it was computed from (0: none), so that the
@@ -108,6 +110,9 @@ message! {
         /// contact is where it touched down (leg odometry), a foot in the air where the
         /// kinematics put it.
         feet: [[f64; 3]; 2],
+        /// Pelvis position, in the frame of `com_pos` [m]: with `base_orientation` and the joint
+        /// sample `joints_seq`, the pose of every link.
+        base_pos: [f64; 3],
     }
 }
 
@@ -172,7 +177,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v6" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v7" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -226,6 +231,17 @@ message! {
         /// 0 where it is not measured (lockstep runs, replays), so that it never makes two logs
         /// of the same inputs differ.
         compute_us: f64,
+        /// Reference capture point now, x and y (eq. 15-17), in the plan's frame [m].
+        cp_ref: [f64; 2],
+        /// How many footholds `foothold_*` hold: the next that can still move, and those after
+        /// it, up to [`MAX_PLAN_FOOTHOLDS`].
+        foothold_count: u32,
+        /// Their reference positions from the footstep planner, in the plan's frame [m].
+        foothold_ref: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
+        /// Where each is meant to be now: the reference plus its variation dF (eq. 11) [m].
+        foothold_target: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
+        /// Whether each is for the left foot.
+        foothold_left: [bool; MAX_PLAN_FOOTHOLDS],
     }
 }
 
@@ -745,6 +761,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v6");
+        assert_eq!(name, "capstep/PatternPlan/v7");
     }
 }

@@ -13,6 +13,8 @@ use std::io::{Seek, Write};
 use capstep_msg::topics::{Topic, TopicMessage, TopicSpec};
 use capstep_msg::{CdrError, CdrWriter};
 
+pub mod scene;
+
 /// The `library` field of the MCAP header.
 pub const LIBRARY: &str = concat!("capstep ", env!("CARGO_PKG_VERSION"));
 
@@ -43,6 +45,9 @@ pub enum RecordError {
         /// How long it says the record is.
         length: u64,
     },
+    /// The viewer's scene cannot be built for the robot.
+    #[error("scene: {0}")]
+    Scene(#[from] scene::SceneError),
     /// The time base record has no valid base.
     #[error(
         "metadata {TIME_BASE_RECORD}: {TIME_BASE_KEY} is {0:?}, not nanoseconds since the Unix epoch"
@@ -167,33 +172,36 @@ impl<W: Write + Seek> McapLog<W> {
         self.base
     }
 
-    /// The robot description, at `log_time_ns` (on the epoch).
-    fn describe_robot(&mut self, log_time_ns: u64) -> Result<(), RecordError> {
-        let schema = self
-            .writer
-            .add_schema("std_msgs/msg/String", "ros2msg", b"string data")?;
-        let channel =
-            self.writer
-                .add_channel(schema, ROBOT_DESCRIPTION_TOPIC, "cdr", &BTreeMap::new())?;
-        // CDR, little-endian: the encapsulation header, then the string with its terminating
-        // zero, counted in its length.
-        let text = capstep_robot::URDF.as_bytes();
-        let mut data = Vec::with_capacity(text.len() + 9);
-        data.extend_from_slice(&[0, 1, 0, 0]);
-        data.extend_from_slice(&(text.len() as u32 + 1).to_le_bytes());
-        data.extend_from_slice(text);
-        data.push(0);
+    /// The robot description, at `log_time` (on the epoch).
+    fn describe_robot(&mut self, log_time: u64) -> Result<(), RecordError> {
+        let channel = self.add_raw_channel(
+            ROBOT_DESCRIPTION_TOPIC,
+            "std_msgs/msg/String",
+            "string data",
+        )?;
+        let mut w = CdrWriter::new();
+        w.put_str(capstep_robot::URDF);
+        self.described = true;
+        self.put(channel, w.bytes(), log_time, log_time)
+    }
+
+    fn put(
+        &mut self,
+        channel: Channel,
+        data: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<(), RecordError> {
         self.sequence = self.sequence.wrapping_add(1);
         self.writer.write_to_known_channel(
             &mcap::records::MessageHeader {
-                channel_id: channel,
+                channel_id: channel.0,
                 sequence: self.sequence,
-                log_time: log_time_ns,
-                publish_time: log_time_ns,
+                log_time,
+                publish_time,
             },
-            &data,
+            data,
         )?;
-        self.described = true;
         Ok(())
     }
 
@@ -210,6 +218,39 @@ impl<W: Write + Seek> McapLog<W> {
         Ok(Channel(id))
     }
 
+    /// Adds a channel that is not a bus topic (what a viewer reads, [`scene`]): CDR messages of
+    /// the ROS 2 type `schema_name`, whose `ros2msg` definition is `schema`.
+    pub fn add_raw_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: &str,
+    ) -> Result<Channel, RecordError> {
+        let schema = self
+            .writer
+            .add_schema(schema_name, "ros2msg", schema.as_bytes())?;
+        let id = self
+            .writer
+            .add_channel(schema, topic, "cdr", &BTreeMap::new())?;
+        Ok(Channel(id))
+    }
+
+    /// Writes one CDR message on a channel of [`Self::add_raw_channel`], times on the stack's
+    /// clock.
+    pub fn write_raw(
+        &mut self,
+        channel: Channel,
+        data: &[u8],
+        log_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<(), RecordError> {
+        let log_time = self.base.to_unix(log_time_ns);
+        if !self.described {
+            self.describe_robot(log_time)?;
+        }
+        self.put(channel, data, log_time, self.base.to_unix(publish_time_ns))
+    }
+
     /// Writes one message; `log_time_ns` is when the recorder got it, the publish time is the
     /// sample's own stamp, both on the stack's clock (the log adds its [`TimeBase`]).
     pub fn write<T: TopicMessage>(
@@ -222,18 +263,16 @@ impl<W: Write + Seek> McapLog<W> {
         if !self.described {
             self.describe_robot(log_time)?;
         }
-        msg.encode(&mut self.cdr);
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: channel.0,
-                sequence: self.sequence,
-                log_time,
-                publish_time: self.base.to_unix(msg.header().stamp_ns),
-            },
-            self.cdr.bytes(),
-        )?;
-        Ok(())
+        let mut cdr = std::mem::take(&mut self.cdr);
+        msg.encode(&mut cdr);
+        let written = self.put(
+            channel,
+            cdr.bytes(),
+            log_time,
+            self.base.to_unix(msg.header().stamp_ns),
+        );
+        self.cdr = cdr;
+        written
     }
 
     /// Closes the current chunk and flushes it to the output.

@@ -442,6 +442,21 @@ mod tests {
     }
 
     #[test]
+    fn what_a_viewer_draws_is_what_the_simulator_collides() {
+        let urdf = urdf_rs::read_from_string(crate::URDF).expect("URDF");
+        for l in &urdf.links {
+            let shapes = |g: Vec<(&urdf_rs::Pose, &urdf_rs::Geometry)>| format!("{g:?}");
+            let visual = l.visual.iter().map(|v| (&v.origin, &v.geometry)).collect();
+            let collision = l
+                .collision
+                .iter()
+                .map(|c| (&c.origin, &c.geometry))
+                .collect();
+            assert_eq!(shapes(visual), shapes(collision), "link {}", l.name);
+        }
+    }
+
+    #[test]
     fn shipped_robot_is_hubo_sized() {
         let m = model();
         assert_relative_eq!(m.total_mass(), 83.0, epsilon = 1e-9);

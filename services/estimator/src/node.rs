@@ -396,6 +396,7 @@ impl EstimatorNode {
             cp: [com.x + vel.x / omega, com.y + vel.y / omega],
             contact: self.contact,
             feet,
+            base_pos: self.pelvis.into(),
             joints_seq: self.joints_seq,
             joints_from_seq: self.joints_from_seq.take().unwrap_or(0),
             imu_from_seq: self.imu_from_seq.take().unwrap_or(0),

@@ -209,6 +209,7 @@ impl Node for MockNode {
             MockOutputs::Estimator(p) => p.push(StateEstimate {
                 base_orientation: [1.0, 0.0, 0.0, 0.0],
                 com_pos: [0.0, 0.02 * s, 0.77],
+                base_pos: [0.0, 0.02 * s, 0.79],
                 contact: [true, true],
                 feet: [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]],
                 ..StateEstimate::default()

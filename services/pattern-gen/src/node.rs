@@ -68,6 +68,7 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) 
         contact: out.contact,
         zmp_des: [out.axes[0].zmp_des, out.axes[1].zmp_des],
         cp_error: [out.axes[0].cp_error, out.axes[1].cp_error],
+        cp_ref: [out.axes[0].cp_ref, out.axes[1].cp_ref],
         ..PatternPlan::default()
     };
     for axis in Axis::BOTH {
@@ -366,6 +367,16 @@ impl PatternGenNode {
         m.walk_tick = self.walk_tick;
         m.walk_id = self.walk_id;
         m.foothold_shift = self.pg.variation(out.next_foothold);
+        let footholds = self.pg.footsteps().footholds();
+        for (k, j) in (out.next_foothold..footholds.len())
+            .take(capstep_msg::MAX_PLAN_FOOTHOLDS)
+            .enumerate()
+        {
+            m.foothold_ref[k] = footholds[j].reference;
+            m.foothold_target[k] = self.pg.target(j);
+            m.foothold_left[k] = footholds[j].side == capstep_common::Side::Left;
+            m.foothold_count = k as u32 + 1;
+        }
         Ok(m)
     }
 }

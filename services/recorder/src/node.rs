@@ -2,6 +2,9 @@
 //! MCAP log, which the driver hands it as its output device (a file in a process, any writer in
 //! lockstep).
 //!
+//! Beside the topics, for viewers, it writes the robot's transforms and the paper's quantities as
+//! markers at 100 Hz ([`capstep_record::scene`]), from the newest samples it has.
+//!
 //! It never slows a publisher: its inputs buffer as much as each topic's recorder buffer
 //! ([`capstep_node::Input::recording`]) and lose their own oldest samples when it falls behind,
 //! and the sequence numbers tell how many ([`TopicReport::missing`]).
@@ -10,7 +13,9 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use capstep_msg::topics::{self, Topic, TopicMessage, TopicVisitor};
+use capstep_msg::{JointState, PatternPlan, SimTruth, StateEstimate};
 use capstep_node::{Context, EveryTopic, Input, Node, PortReader, Ports, ReceiveStats, StepError};
+use capstep_record::scene::{self, Scene, SceneSamples};
 use capstep_record::{Channel, McapLog, RecordError, TimeBase};
 use serde::Serialize;
 
@@ -32,9 +37,83 @@ pub const PERIOD_TICKS: u64 = 5;
 /// How often it closes an MCAP chunk [ticks]: about the most a `kill -9` can lose.
 pub const CHUNK_TICKS: u64 = 500;
 
+/// The newest samples a scene is drawn from, and the scene's channels.
+struct Viewer {
+    scene: Scene,
+    tf: Channel,
+    markers: Channel,
+    joints: Option<JointState>,
+    estimate: Option<StateEstimate>,
+    plan: Option<PatternPlan>,
+    truth: Option<SimTruth>,
+    /// The tick of the last scene written.
+    last: Option<u64>,
+}
+
+impl Viewer {
+    fn new<W: Write + Seek>(log: &mut McapLog<W>) -> Result<Self, RecordError> {
+        Ok(Self {
+            scene: Scene::builtin()?,
+            tf: log.add_raw_channel(scene::TF_TOPIC, scene::TF_SCHEMA_NAME, &scene::tf_schema())?,
+            markers: log.add_raw_channel(
+                scene::MARKERS_TOPIC,
+                scene::MARKERS_SCHEMA_NAME,
+                &scene::markers_schema(),
+            )?,
+            joints: None,
+            estimate: None,
+            plan: None,
+            truth: None,
+            last: None,
+        })
+    }
+
+    /// Takes the newest samples of this step; every [`scene::SCENE_PERIOD_TICKS`], writes the
+    /// transforms and the markers at `at_ns`.
+    fn update<W: Write + Seek>(
+        &mut self,
+        log: &mut McapLog<W>,
+        inputs: &EveryTopic,
+        tick: u64,
+        at_ns: u64,
+    ) -> Result<(), RecordError> {
+        fn newest<T: TopicMessage>(keep: &mut Option<T>, input: &Input<T>) {
+            if let Some(m) = input.latest() {
+                *keep = Some(*m);
+            }
+        }
+        newest(&mut self.joints, &inputs.SENSORS_JOINTS);
+        newest(&mut self.estimate, &inputs.STATE_ESTIMATE);
+        newest(&mut self.plan, &inputs.PLAN_PATTERN);
+        newest(&mut self.truth, &inputs.SIM_TRUTH);
+        if self
+            .last
+            .is_some_and(|t| tick < t + scene::SCENE_PERIOD_TICKS)
+        {
+            return Ok(());
+        }
+        self.last = Some(tick);
+        let base = log.time_base();
+        if let (Some(j), Some(e)) = (&self.joints, &self.estimate)
+            && let Some(tf) = self.scene.transforms(j, e, self.truth.as_ref(), base)
+        {
+            log.write_raw(self.tf, tf, at_ns, at_ns)?;
+        }
+        let samples = SceneSamples {
+            joints: self.joints.as_ref(),
+            estimate: self.estimate.as_ref(),
+            plan: self.plan.as_ref(),
+            truth: self.truth.as_ref(),
+        };
+        let markers = self.scene.markers(&samples, at_ns, base);
+        log.write_raw(self.markers, markers, at_ns, at_ns)
+    }
+}
+
 /// The recorder.
 pub struct RecorderNode<W: Write + Seek> {
     log: Option<McapLog<W>>,
+    viewer: Viewer,
     /// Each topic's channel, in table order (the order [`EveryTopic`] visits its ports).
     channels: Vec<Channel>,
     report: Vec<TopicReport>,
@@ -91,8 +170,10 @@ impl<W: Write + Seek> RecorderNode<W> {
             return Err(e);
         }
         let channels = add.channels;
+        let viewer = Viewer::new(&mut log)?;
         Ok(Self {
             log: Some(log),
+            viewer,
             channels,
             report: Vec::new(),
             last_chunk: None,
@@ -188,6 +269,9 @@ impl<W: Write + Seek> Node for RecorderNode<W> {
         let now = ctx.clock.now_ns();
         self.last_ns = now;
         let mut written = self.write(inputs, now);
+        if let (Ok(()), Some(log)) = (&written, self.log.as_mut()) {
+            written = self.viewer.update(log, inputs, ctx.tick, now);
+        }
         let chunk = *self.last_chunk.get_or_insert(ctx.tick);
         if written.is_ok() && ctx.tick >= chunk + CHUNK_TICKS {
             self.last_chunk = Some(ctx.tick);
