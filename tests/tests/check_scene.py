@@ -103,7 +103,7 @@ def main():
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         base = 0
         for schema, channel, message, decoded in reader.iter_decoded_messages():
-            if channel.topic == "robot_description":
+            if channel.topic == "/robot_description":
                 urdf = decoded.data
             elif channel.topic in topics:
                 topics[channel.topic].add(message.publish_time, decoded)

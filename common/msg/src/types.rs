@@ -233,6 +233,11 @@ message! {
         compute_us: f64,
         /// Reference capture point now, x and y (eq. 15-17), in the plan's frame [m].
         cp_ref: [f64; 2],
+        /// ZMP shift of the capture-point control now, x and y (eq. 20: `dz = k_cp dxi`, plus
+        /// any injected offset) [m].
+        dz: [f64; 2],
+        /// The ZMP the plan commands now, x and y (eq. 1) [m].
+        zmp_cmd: [f64; 2],
         /// How many footholds `foothold_*` hold: the next that can still move, and those after
         /// it, up to [`MAX_PLAN_FOOTHOLDS`].
         foothold_count: u32,

@@ -111,7 +111,7 @@ pub const TIME_BASE_KEY: &str = "unix_ns_at_clock_zero";
 
 /// The channel that carries the robot's URDF ([`capstep_robot::URDF`]) once, at the log's first
 /// message, as ROS 2 `std_msgs/msg/String`: a viewer (Foxglove's 3-D panel) builds the robot from it.
-pub const ROBOT_DESCRIPTION_TOPIC: &str = "robot_description";
+pub const ROBOT_DESCRIPTION_TOPIC: &str = "/robot_description";
 
 /// An MCAP log being written.
 pub struct McapLog<W: Write + Seek> {

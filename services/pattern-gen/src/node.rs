@@ -69,6 +69,8 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) 
         zmp_des: [out.axes[0].zmp_des, out.axes[1].zmp_des],
         cp_error: [out.axes[0].cp_error, out.axes[1].cp_error],
         cp_ref: [out.axes[0].cp_ref, out.axes[1].cp_ref],
+        dz: [out.axes[0].dz, out.axes[1].dz],
+        zmp_cmd: [out.axes[0].zmp_cmd, out.axes[1].zmp_cmd],
         ..PatternPlan::default()
     };
     for axis in Axis::BOTH {
