@@ -84,7 +84,7 @@ fn python_reader_decodes_the_same_values() {
 
     // First, with the first message's time: the robot's URDF, for a viewer's 3-D panel.
     let d = &msgs[0];
-    assert_eq!(d["topic"], capstep_record::ROBOT_DESCRIPTION_TOPIC);
+    assert_eq!(d["topic"], capstep_record::scene::ROBOT_DESCRIPTION_TOPIC);
     assert_eq!(d["schema"], "std_msgs/msg/String");
     // Times on the Unix epoch, as rosbag2 writes them.
     assert_eq!(d["log_time"], base + 1_000);

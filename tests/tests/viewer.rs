@@ -213,7 +213,7 @@ fn the_layout_names_what_the_log_holds(log: &[u8], model: &capstep_robot::RobotM
                 match layer["layerId"].as_str() {
                     Some("foxglove.Urdf") => {
                         let c = channel(layer["topic"].as_str().expect("topic"));
-                        assert_eq!(c.topic, capstep_record::ROBOT_DESCRIPTION_TOPIC);
+                        assert_eq!(c.topic, capstep_record::scene::ROBOT_DESCRIPTION_TOPIC);
                     }
                     Some("foxglove.Grid") => {
                         assert_eq!(layer["frameId"], capstep_record::scene::WORLD_FRAME);

@@ -518,6 +518,14 @@ pub fn monotonic_ns() -> u64 {
     (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
 }
 
+/// The Unix time at which [`monotonic_ns`] read zero [ns], from the realtime clock now: what turns
+/// a stamp into wall time for viewers (a log's time base).
+pub fn unix_ns_at_monotonic_zero() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Realtime);
+    let unix = (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64;
+    unix.saturating_sub(monotonic_ns())
+}
+
 /// Whether this process was asked to stop (SIGINT or SIGTERM), as seen by any of the bus's waits.
 static TERMINATION_REQUESTED: AtomicBool = AtomicBool::new(false);
 

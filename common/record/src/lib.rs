@@ -91,13 +91,6 @@ impl TimeBase {
         unix_ns_at_zero: 1_767_225_600_000_000_000,
     };
 
-    /// The base of a clock that reads `monotonic_ns` when the realtime clock reads `unix_ns`.
-    pub fn of_clocks(unix_ns: u64, monotonic_ns: u64) -> Self {
-        Self {
-            unix_ns_at_zero: unix_ns.saturating_sub(monotonic_ns),
-        }
-    }
-
     fn to_unix(self, ns: u64) -> u64 {
         ns.saturating_add(self.unix_ns_at_zero)
     }
@@ -108,10 +101,6 @@ impl TimeBase {
 pub const TIME_BASE_RECORD: &str = "capstep.time";
 /// See [`TIME_BASE_RECORD`].
 pub const TIME_BASE_KEY: &str = "unix_ns_at_clock_zero";
-
-/// The channel that carries the robot's URDF ([`capstep_robot::URDF`]) once, at the log's first
-/// message, as ROS 2 `std_msgs/msg/String`: a viewer (Foxglove's 3-D panel) builds the robot from it.
-pub const ROBOT_DESCRIPTION_TOPIC: &str = "/robot_description";
 
 /// An MCAP log being written.
 pub struct McapLog<W: Write + Seek> {
@@ -175,14 +164,12 @@ impl<W: Write + Seek> McapLog<W> {
     /// The robot description, at `log_time` (on the epoch).
     fn describe_robot(&mut self, log_time: u64) -> Result<(), RecordError> {
         let channel = self.add_raw_channel(
-            ROBOT_DESCRIPTION_TOPIC,
-            "std_msgs/msg/String",
-            "string data",
+            scene::ROBOT_DESCRIPTION_TOPIC,
+            scene::ROBOT_DESCRIPTION_SCHEMA_NAME,
+            scene::ROBOT_DESCRIPTION_SCHEMA,
         )?;
-        let mut w = CdrWriter::new();
-        w.put_str(capstep_robot::URDF);
         self.described = true;
-        self.put(channel, w.bytes(), log_time, log_time)
+        self.put(channel, &scene::robot_description(), log_time, log_time)
     }
 
     fn put(
@@ -741,7 +728,9 @@ mod tests {
         assert_eq!(segment_path(p, 2), std::path::Path::new("/x/run.2.mcap"));
         // A restarted recorder reads the realtime clock anew: each segment has its own base.
         let segment = |from: u64, to: u64, cut: bool| {
-            let base = TimeBase::of_clocks(1_800_000_000_000_000_000 + from, 5_000);
+            let base = TimeBase {
+                unix_ns_at_zero: 1_800_000_000_000_000_000 + from,
+            };
             let mut log = McapLog::create(std::io::Cursor::new(Vec::new()), &BTreeMap::new(), base)
                 .expect("log");
             let ch = log.add_topic(&SERVO_STATUS).expect("channel");

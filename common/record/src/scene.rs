@@ -1,7 +1,7 @@
 //! What a viewer draws, derived from the stack's samples in the ROS 2 types that viewers read: the
 //! robot's transform tree (`tf2_msgs/msg/TFMessage`) and the paper's quantities as markers
 //! (`visualization_msgs/msg/MarkerArray`). Foxglove's 3-D panel builds the robot from the log's
-//! URDF ([`crate::ROBOT_DESCRIPTION_TOPIC`]) and places its links with these transforms.
+//! URDF ([`ROBOT_DESCRIPTION_TOPIC`]) and places its links with these transforms.
 //!
 //! Frames: [`WORLD_FRAME`] is the estimator's (leg odometry; the simulator's world in a
 //! simulated run, up to the estimate's drift); each URDF link is a frame of its own name, below
@@ -14,6 +14,22 @@ use capstep_robot::{RobotModel, Shape, Stance};
 use nalgebra::{Isometry3, Point3, Quaternion, UnitQuaternion, Vector3};
 
 use crate::TimeBase;
+
+/// The channel that carries the robot's URDF ([`capstep_robot::URDF`]) as ROS 2
+/// `std_msgs/msg/String`: a viewer (Foxglove's 3-D panel) builds the robot from it. A log has it
+/// once, with its first message.
+pub const ROBOT_DESCRIPTION_TOPIC: &str = "/robot_description";
+/// MCAP schema name of [`ROBOT_DESCRIPTION_TOPIC`].
+pub const ROBOT_DESCRIPTION_SCHEMA_NAME: &str = "std_msgs/msg/String";
+/// Its `ros2msg` schema.
+pub const ROBOT_DESCRIPTION_SCHEMA: &str = "string data";
+
+/// The robot's URDF as the CDR of a `std_msgs/msg/String`.
+pub fn robot_description() -> Vec<u8> {
+    let mut w = CdrWriter::new();
+    w.put_str(capstep_robot::URDF);
+    w.bytes().to_vec()
+}
 
 /// Topic of the transforms.
 pub const TF_TOPIC: &str = "/tf";
@@ -182,7 +198,18 @@ pub struct Scene {
     soles: [usize; 2],
     /// Sole length and width [m].
     sole: [f64; 2],
+    /// The newest samples offered ([`Self::offer`]).
+    newest: Newest,
     cdr: CdrWriter,
+}
+
+/// The newest sample of each topic a scene is drawn from, where there is one.
+#[derive(Debug, Clone, Copy, Default)]
+struct Newest {
+    joints: Option<JointState>,
+    estimate: Option<StateEstimate>,
+    plan: Option<PatternPlan>,
+    truth: Option<SimTruth>,
 }
 
 impl std::fmt::Debug for Scene {
@@ -222,8 +249,25 @@ impl Scene {
             model,
             soles,
             sole: [length, width],
+            newest: Newest::default(),
             cdr: CdrWriter::new(),
         })
+    }
+
+    /// Takes the newest sample of each topic a step brought (`None`: none came, the one held
+    /// stays).
+    pub fn offer(
+        &mut self,
+        joints: Option<&JointState>,
+        estimate: Option<&StateEstimate>,
+        plan: Option<&PatternPlan>,
+        truth: Option<&SimTruth>,
+    ) {
+        let n = &mut self.newest;
+        n.joints = joints.copied().or(n.joints);
+        n.estimate = estimate.copied().or(n.estimate);
+        n.plan = plan.copied().or(n.plan);
+        n.truth = truth.copied().or(n.truth);
     }
 
     /// Places every link at the estimated pelvis pose with the measured joints; false (and
@@ -239,19 +283,24 @@ impl Scene {
         true
     }
 
-    /// The `tf2_msgs/msg/TFMessage` of a moment, CDR: [`WORLD_FRAME`] to the pelvis from the
-    /// estimate, each link from its parent through its joint (fixed joints included) from the
-    /// joint sample, [`WORLD_FRAME`] to [`TRUTH_FRAME`] from the simulator's truth if there is
-    /// one. Each transform is stamped with its source sample's stamp on the epoch of `base`.
-    /// `None` when the joint sample does not hold every joint of the model.
-    pub fn transforms(
-        &mut self,
-        joints: &JointState,
-        estimate: &StateEstimate,
-        truth: Option<&SimTruth>,
-        base: TimeBase,
-    ) -> Option<&[u8]> {
-        if !self.place(joints, estimate) {
+    /// The `tf2_msgs/msg/TFMessage` of the newest samples, CDR: [`WORLD_FRAME`] to the pelvis
+    /// from the estimate, each link from its parent through its joint (fixed joints included)
+    /// from the joint sample, [`WORLD_FRAME`] to [`TRUTH_FRAME`] from the simulator's truth if
+    /// there is one. Each transform is stamped with its source sample's stamp on the epoch of
+    /// `base`. `None` before a joint sample and an estimate, or when the joint sample does not
+    /// hold every joint of the model.
+    pub fn transforms(&mut self, base: TimeBase) -> Option<&[u8]> {
+        let Newest {
+            joints: Some(joints),
+            estimate: Some(estimate),
+            truth,
+            ..
+        } = self.newest
+        else {
+            return None;
+        };
+        let truth = truth.as_ref();
+        if !self.place(&joints, &estimate) {
             return None;
         }
         let links = self.model.links();
@@ -289,7 +338,7 @@ impl Scene {
         Some(self.cdr.bytes())
     }
 
-    /// The `visualization_msgs/msg/MarkerArray` of a moment, CDR, every marker in
+    /// The `visualization_msgs/msg/MarkerArray` of the newest samples, CDR, every marker in
     /// [`WORLD_FRAME`] and stamped `stamp_ns` (the stack's clock, on the epoch of `base`):
     ///
     /// | namespace | what | from |
@@ -307,10 +356,11 @@ impl Scene {
     ///
     /// The plan's quantities are moved into the estimator's frame by the plan's
     /// `support_offset`; a foothold or a push that is gone is deleted.
-    pub fn markers(&mut self, view: &SceneSamples<'_>, stamp_ns: u64, base: TimeBase) -> &[u8] {
+    pub fn markers(&mut self, stamp_ns: u64, base: TimeBase) -> &[u8] {
+        let view = self.newest;
         let mut markers = Vec::new();
         let mut ground = 0.0;
-        if let (Some(e), Some(j)) = (view.estimate, view.joints) {
+        if let (Some(e), Some(j)) = (&view.estimate, &view.joints) {
             markers.push(Marker::at(
                 "com",
                 0,
@@ -326,7 +376,7 @@ impl Scene {
             }
             markers.push(flat("cp", [e.cp[0], e.cp[1], ground], 0.04, CP));
         }
-        if let Some(p) = view.plan {
+        if let Some(p) = &view.plan {
             let o = p.support_offset;
             let moved = |v: [f64; 2]| [v[0] + o[0], v[1] + o[1], ground];
             markers.push(flat("cp_ref", moved(p.cp_ref), 0.035, CP_REF));
@@ -354,7 +404,7 @@ impl Scene {
                 }
             }
         }
-        if let Some(t) = view.truth {
+        if let Some(t) = &view.truth {
             let f = Vector3::from(t.push_force);
             if f.norm() > 0.0 {
                 let end = Point3::from(t.base_position);
@@ -420,19 +470,6 @@ impl Scene {
             z,
         )
     }
-}
-
-/// The samples a scene's markers are drawn from: the latest of each, where there is one.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct SceneSamples<'a> {
-    /// The joint sample.
-    pub joints: Option<&'a JointState>,
-    /// The state estimate.
-    pub estimate: Option<&'a StateEstimate>,
-    /// The plan.
-    pub plan: Option<&'a PatternPlan>,
-    /// The simulator's truth.
-    pub truth: Option<&'a SimTruth>,
 }
 
 /// A disc on the ground at `p`.

@@ -13,9 +13,8 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use capstep_msg::topics::{self, Topic, TopicMessage, TopicVisitor};
-use capstep_msg::{JointState, PatternPlan, SimTruth, StateEstimate};
 use capstep_node::{Context, EveryTopic, Input, Node, PortReader, Ports, ReceiveStats, StepError};
-use capstep_record::scene::{self, Scene, SceneSamples};
+use capstep_record::scene::{self, Scene};
 use capstep_record::{Channel, McapLog, RecordError, TimeBase};
 use serde::Serialize;
 
@@ -37,15 +36,11 @@ pub const PERIOD_TICKS: u64 = 5;
 /// How often it closes an MCAP chunk [ticks]: about the most a `kill -9` can lose.
 pub const CHUNK_TICKS: u64 = 500;
 
-/// The newest samples a scene is drawn from, and the scene's channels.
+/// The viewer's scene and its channels.
 struct Viewer {
     scene: Scene,
     tf: Channel,
     markers: Channel,
-    joints: Option<JointState>,
-    estimate: Option<StateEstimate>,
-    plan: Option<PatternPlan>,
-    truth: Option<SimTruth>,
     /// The tick of the last scene written.
     last: Option<u64>,
 }
@@ -60,15 +55,11 @@ impl Viewer {
                 scene::MARKERS_SCHEMA_NAME,
                 &scene::markers_schema(),
             )?,
-            joints: None,
-            estimate: None,
-            plan: None,
-            truth: None,
             last: None,
         })
     }
 
-    /// Takes the newest samples of this step; every [`scene::SCENE_PERIOD_TICKS`], writes the
+    /// Offers the scene this step's samples; every [`scene::SCENE_PERIOD_TICKS`], writes the
     /// transforms and the markers at `at_ns`.
     fn update<W: Write + Seek>(
         &mut self,
@@ -77,15 +68,12 @@ impl Viewer {
         tick: u64,
         at_ns: u64,
     ) -> Result<(), RecordError> {
-        fn newest<T: TopicMessage>(keep: &mut Option<T>, input: &Input<T>) {
-            if let Some(m) = input.latest() {
-                *keep = Some(*m);
-            }
-        }
-        newest(&mut self.joints, &inputs.SENSORS_JOINTS);
-        newest(&mut self.estimate, &inputs.STATE_ESTIMATE);
-        newest(&mut self.plan, &inputs.PLAN_PATTERN);
-        newest(&mut self.truth, &inputs.SIM_TRUTH);
+        self.scene.offer(
+            inputs.SENSORS_JOINTS.latest(),
+            inputs.STATE_ESTIMATE.latest(),
+            inputs.PLAN_PATTERN.latest(),
+            inputs.SIM_TRUTH.latest(),
+        );
         if self
             .last
             .is_some_and(|t| tick < t + scene::SCENE_PERIOD_TICKS)
@@ -94,18 +82,10 @@ impl Viewer {
         }
         self.last = Some(tick);
         let base = log.time_base();
-        if let (Some(j), Some(e)) = (&self.joints, &self.estimate)
-            && let Some(tf) = self.scene.transforms(j, e, self.truth.as_ref(), base)
-        {
+        if let Some(tf) = self.scene.transforms(base) {
             log.write_raw(self.tf, tf, at_ns, at_ns)?;
         }
-        let samples = SceneSamples {
-            joints: self.joints.as_ref(),
-            estimate: self.estimate.as_ref(),
-            plan: self.plan.as_ref(),
-            truth: self.truth.as_ref(),
-        };
-        let markers = self.scene.markers(&samples, at_ns, base);
+        let markers = self.scene.markers(at_ns, base);
         log.write_raw(self.markers, markers, at_ns, at_ns)
     }
 }

@@ -83,14 +83,6 @@ fn parse(cli: &[String]) -> Result<(String, BTreeMap<String, String>), RunError>
     Ok((out, meta))
 }
 
-/// Where the bus clock (the monotonic clock) stands on the Unix epoch, read now.
-fn system_time_base() -> TimeBase {
-    let unix_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-    TimeBase::of_clocks(unix_ns, capstep_bus::monotonic_ns())
-}
-
 fn run(cli: &[String]) -> Result<(), RunError> {
     let (out, meta) = parse(cli)?;
     let cfg = BusConfig::from_env().ok_or_else(|| {
@@ -108,7 +100,13 @@ fn run(cli: &[String]) -> Result<(), RunError> {
         path: out.clone(),
         source,
     })?;
-    let node = RecorderNode::new(std::io::BufWriter::new(file), &meta, system_time_base())?;
+    let node = RecorderNode::new(
+        std::io::BufWriter::new(file),
+        &meta,
+        TimeBase {
+            unix_ns_at_zero: capstep_bus::unix_ns_at_monotonic_zero(),
+        },
+    )?;
     let mut node = capstep_bus::run_node(&bus, &cfg, node, DriverOptions::default())?;
     if let Some(closed) = node.take_closed() {
         closed?;
