@@ -2,9 +2,9 @@
 //!
 //! ```text
 //! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-//! capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE]
+//! capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE] [--viz PORT]
 //! capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]          (capstep run --single-process)
-//! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
+//! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR] [--viz PORT]
 //! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
 //! capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
 //! capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
@@ -19,9 +19,9 @@ use std::process::ExitCode;
 use crate::scenario::Scenario;
 
 const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-       capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE]
+       capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE] [--viz PORT]
        capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]
-       capstep launch PROFILE.toml [--duration SECONDS] [--out DIR]
+       capstep launch PROFILE.toml [--duration SECONDS] [--out DIR] [--viz PORT]
        capstep node NODE ARGS...            (capstep node --list: the nodes and their arguments)
        capstep replay --node NODE FILE.mcap (a node that replays, see capstep node --list)
        capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
@@ -132,6 +132,7 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
     let mut out = None;
     let (mut lockstep, mut single) = (false, cmd == "sim");
     let mut dump = None;
+    let mut viz = None;
     let mut it = args.iter();
     let usage = |e: &str| {
         eprintln!("capstep {cmd}: {e}\n{USAGE}");
@@ -148,6 +149,10 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
             "--dump-qp" => match it.next() {
                 Some(f) => dump = Some(PathBuf::from(f)),
                 None => return usage("--dump-qp needs a file"),
+            },
+            "--viz" => match it.next().and_then(|p| p.parse::<u16>().ok()) {
+                Some(p) => viz = Some(p),
+                None => return usage("--viz needs a port in [0, 65535]"),
             },
             s if s.starts_with('-') => return usage(&format!("unknown option {s}")),
             s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
@@ -174,6 +179,9 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
             "[ideal] needs --lockstep or --single-process (the whole stack in one process)",
         );
     }
+    if viz.is_some() && mode != RunMode::ProcessGroup {
+        return usage("--viz needs the process group (not --lockstep or --single-process)");
+    }
     if dump.is_some() && mode == RunMode::ProcessGroup {
         return usage(
             "--dump-qp needs --lockstep or --single-process (the MPC runs in this process)",
@@ -184,7 +192,7 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
         let Some(stop) = stop_on_signal(cmd) else {
             return ExitCode::from(1);
         };
-        run_group(&scenario, &out, stop)
+        run_group(&scenario, &out, viz, stop)
     } else {
         run(&scenario, mode, &out, dump.as_deref())
     };
@@ -209,9 +217,17 @@ fn launch(args: &[String]) -> ExitCode {
     let mut profile = None;
     let mut duration = None;
     let mut out = None;
+    let mut viz = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
+            "--viz" => match it.next().and_then(|p| p.parse::<u16>().ok()) {
+                Some(p) => viz = Some(p),
+                None => {
+                    eprintln!("capstep launch: --viz needs a port in [0, 65535]\n{USAGE}");
+                    return ExitCode::from(2);
+                }
+            },
             "--duration" => match it.next().and_then(|d| d.parse::<f64>().ok()) {
                 Some(d) if d > 0.0 && d <= MAX_LAUNCH_S => {
                     duration = Some(std::time::Duration::from_secs_f64(d))
@@ -241,13 +257,25 @@ fn launch(args: &[String]) -> ExitCode {
         eprintln!("capstep launch: missing PROFILE.toml\n{USAGE}");
         return ExitCode::from(2);
     };
-    let profile = match Profile::load(&path) {
+    let mut profile = match Profile::load(&path) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("capstep launch: {e}");
             return ExitCode::from(2);
         }
     };
+    if let Some(port) = viz {
+        let p = crate::run::viz_process(port);
+        if profile.processes.iter().any(|q| q.name == p.name) {
+            eprintln!(
+                "capstep launch: --viz: {} already has a process named {}",
+                path.display(),
+                p.name
+            );
+            return ExitCode::from(2);
+        }
+        profile.processes.push(p);
+    }
     let out = out.unwrap_or_else(|| launcher::default_out(&profile));
     let Some(stop) = stop_on_signal("launch") else {
         return ExitCode::from(1);

@@ -149,6 +149,20 @@ pub static NODES: &[NodeEntry] = &[
         essential: false,
     },
     NodeEntry {
+        name: "viz",
+        about: "the topics, the robot's transforms and the paper's markers, live over the Foxglove WebSocket protocol",
+        args: "[--port P] [--host H] [--max-rate-hz R]",
+        main: capstep_viz::main_from_args,
+        replay: None,
+        priority: 0,
+        stop_order: 9,
+        wait_ready: false,
+        // Control does not depend on it: restarted (a viewer reconnects), given up without
+        // stopping the group.
+        restart: RestartPolicy::Always,
+        essential: false,
+    },
+    NodeEntry {
         name: "mock",
         about: "publishes a service's topics at their rates, to isolate the others in tests",
         args: "--service NAME",

@@ -94,7 +94,7 @@ pub fn run(
                 dump_qp: dump_qp.map(Path::to_path_buf),
             },
         )?),
-        RunMode::ProcessGroup => run_group(scenario, out, Arc::new(AtomicBool::new(false))),
+        RunMode::ProcessGroup => run_group(scenario, out, None, Arc::new(AtomicBool::new(false))),
     }
 }
 
@@ -125,9 +125,14 @@ fn process(name: &str, node: &str, args: &[String]) -> ProcessSpec {
     }
 }
 
+/// The live viewer (the `viz` node) serving on `port` of the local host.
+pub fn viz_process(port: u16) -> ProcessSpec {
+    process("viz", "viz", &["--port".to_string(), port.to_string()])
+}
+
 /// The process group of `scenario`, whose files (`scenario.toml`, `walking-params.toml`) are in
-/// the profile's directory.
-pub fn group_profile(scenario: &SimScenario) -> Profile {
+/// the profile's directory; with `viz`, the live viewer on that port.
+pub fn group_profile(scenario: &SimScenario, viz: Option<u16>) -> Profile {
     let s = |v: &str| v.to_string();
     let scenario_arg = [s("--scenario"), s("{profile_dir}/scenario.toml")];
     let params_arg = [s("--params"), s("{profile_dir}/walking-params.toml")];
@@ -183,6 +188,7 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
             ]);
         }
     }
+    processes.extend(viz.map(viz_process));
     Profile {
         name: format!("run-{}", scenario.name)
             .chars()
@@ -195,7 +201,8 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
     }
 }
 
-/// Runs the process group of `scenario` for its duration (or until `stop`), then summarises its
+/// Runs the process group of `scenario` (with `viz`, the live viewer on that port) for its
+/// duration (or until `stop`), then summarises its
 /// log. Its processes are `capstep node ...` of the running executable (as for
 /// [`launcher::launch`]): call it from the `capstep` command, not from another program.
 ///
@@ -204,6 +211,7 @@ pub fn group_profile(scenario: &SimScenario) -> Profile {
 pub fn run_group(
     scenario: &SimScenario,
     out: &Path,
+    viz: Option<u16>,
     stop: Arc<AtomicBool>,
 ) -> Result<SimRun, RunError> {
     if scenario.ideal.any() {
@@ -218,7 +226,7 @@ pub fn run_group(
     };
     write("scenario.toml", &scenario.text)?;
     write("walking-params.toml", &scenario.walking.to_toml_string())?;
-    let profile = group_profile(scenario);
+    let profile = group_profile(scenario, viz);
     let text = toml::to_string(&profile).map_err(|e| output_err(out, e))?;
     write("profile.toml", &text)?;
     let profile = Profile::load(&out.join("profile.toml"))?;

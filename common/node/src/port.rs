@@ -349,6 +349,13 @@ macro_rules! every_topic {
                     $( $konst: Input::new(&capstep_msg::topics::$konst).recording(), )*
                 }
             }
+
+            /// Every topic, only the newest sample of each step (a viewer's).
+            pub fn newest() -> Self {
+                Self {
+                    $( $konst: Input::new(&capstep_msg::topics::$konst).latest_only(), )*
+                }
+            }
         }
 
         impl Ports for EveryTopic {

@@ -91,7 +91,8 @@ impl TimeBase {
         unix_ns_at_zero: 1_767_225_600_000_000_000,
     };
 
-    fn to_unix(self, ns: u64) -> u64 {
+    /// The Unix time of `ns` on the stack's clock [ns].
+    pub fn unix(self, ns: u64) -> u64 {
         ns.saturating_add(self.unix_ns_at_zero)
     }
 }
@@ -231,11 +232,11 @@ impl<W: Write + Seek> McapLog<W> {
         log_time_ns: u64,
         publish_time_ns: u64,
     ) -> Result<(), RecordError> {
-        let log_time = self.base.to_unix(log_time_ns);
+        let log_time = self.base.unix(log_time_ns);
         if !self.described {
             self.describe_robot(log_time)?;
         }
-        self.put(channel, data, log_time, self.base.to_unix(publish_time_ns))
+        self.put(channel, data, log_time, self.base.unix(publish_time_ns))
     }
 
     /// Writes one message; `log_time_ns` is when the recorder got it, the publish time is the
@@ -246,7 +247,7 @@ impl<W: Write + Seek> McapLog<W> {
         msg: &T,
         log_time_ns: u64,
     ) -> Result<(), RecordError> {
-        let log_time = self.base.to_unix(log_time_ns);
+        let log_time = self.base.unix(log_time_ns);
         if !self.described {
             self.describe_robot(log_time)?;
         }
@@ -256,7 +257,7 @@ impl<W: Write + Seek> McapLog<W> {
             channel,
             cdr.bytes(),
             log_time,
-            self.base.to_unix(msg.header().stamp_ns),
+            self.base.unix(msg.header().stamp_ns),
         );
         self.cdr = cdr;
         written

@@ -304,13 +304,13 @@ impl Scene {
             return None;
         }
         let links = self.model.links();
-        let joints_stamp = base.to_unix(joints.header.stamp_ns);
+        let joints_stamp = base.unix(joints.header.stamp_ns);
         let w = &mut self.cdr;
         w.reset();
         w.put_len(1 + self.model.all_joints().len() + usize::from(truth.is_some()));
         put_transform(
             w,
-            base.to_unix(estimate.header.stamp_ns),
+            base.unix(estimate.header.stamp_ns),
             WORLD_FRAME,
             &links[0].name,
             &self.stance[0],
@@ -329,7 +329,7 @@ impl Scene {
             let p = pose(t.base_position, t.base_orientation);
             put_transform(
                 w,
-                base.to_unix(t.header.stamp_ns),
+                base.unix(t.header.stamp_ns),
                 WORLD_FRAME,
                 TRUTH_FRAME,
                 &p,
@@ -436,7 +436,7 @@ impl Scene {
         let w = &mut self.cdr;
         w.reset();
         w.put_len(markers.len());
-        let stamp = base.to_unix(stamp_ns);
+        let stamp = base.unix(stamp_ns);
         for m in &markers {
             put_marker(w, stamp, m);
         }
