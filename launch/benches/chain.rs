@@ -25,6 +25,7 @@ fn run(wake: &str, round: usize) -> Measured {
         "walk-in-place.toml",
         &format!("chain-{wake}-{round}"),
         &[(capstep_bus::ENV_WAKE, wake)],
+        &[],
     );
     assert!(
         out.status.success(),

@@ -16,7 +16,8 @@ fn main() {
     );
     let mut recovered = 0;
     for k in 0..runs {
-        let (dir, out) = support::capstep_run("paper-push.toml", &format!("reliability-{k}"), &[]);
+        let (dir, out) =
+            support::capstep_run("paper-push.toml", &format!("reliability-{k}"), &[], &[]);
         let s = support::summary(&dir);
         let line = match (s.is_null(), out.status.success()) {
             (false, true) if s["fell"] == false => {

@@ -3,9 +3,14 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-/// `capstep run SCENARIO` (a file of `launch/scenarios/`) as a process group into a fresh
+/// `capstep run SCENARIO [ARGS]` (a file of `launch/scenarios/`) as a process group into a fresh
 /// directory named after `tag`, with `env` set; returns the directory and the command's output.
-pub fn capstep_run(scenario: &str, tag: &str, env: &[(&str, &str)]) -> (PathBuf, Output) {
+pub fn capstep_run(
+    scenario: &str,
+    tag: &str,
+    env: &[(&str, &str)],
+    args: &[&str],
+) -> (PathBuf, Output) {
     let dir = std::env::temp_dir().join(format!("capstep-bench-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -16,6 +21,7 @@ pub fn capstep_run(scenario: &str, tag: &str, env: &[(&str, &str)]) -> (PathBuf,
         .arg(&path)
         .arg("--out")
         .arg(&dir)
+        .args(args)
         .envs(env.iter().copied())
         .output()
         .expect("capstep runs");

@@ -1,0 +1,121 @@
+//! The live viewer's cost to the servo (a benchmark, not a timed test): `capstep run
+//! walk-in-place.toml` as a process group, alternately without the viz node and with it serving a
+//! connected client of the protocol (`tests/tests/viz_client.py`, subscribed to the transforms,
+//! the markers, the robot description and the estimate for the whole walk), two rounds each; the
+//! servo's period (median, p99, max) and missed ticks of both in one run, and their p99 ratio. Run
+//! with `cargo bench -p capstep-tests --bench viz`.
+
+#[path = "../tests/support/mod.rs"]
+mod support;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use capstep_common::stats::Percentiles;
+
+const ROUNDS: usize = 2;
+const PORT: u16 = 18766;
+
+/// One group run; returns the servo's periods [us] after its first second, its missed ticks,
+/// whether the robot fell, and what the client received (none without the viewer).
+fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde_json::Value) {
+    let dir = std::env::temp_dir().join(format!(
+        "capstep-bench-viz-{viz}-{round}-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    let scenario =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_capstep-it"));
+    cmd.arg("run").arg(&scenario).arg("--out").arg(&dir);
+    if viz {
+        cmd.args(["--viz", &PORT.to_string()]);
+    }
+    let group = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("capstep runs");
+    let client = viz.then(|| {
+        let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/viz_client.py");
+        // Listens for the walk's 8 s from its first transform.
+        let out = Command::new("python3")
+            .arg(&script)
+            .args([&PORT.to_string(), "20", "8"])
+            .env("PYTHONPATH", pythonpath)
+            .output()
+            .expect("python3 runs");
+        serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+    });
+    let out = group.wait_with_output().expect("capstep run ends");
+    let summary: serde_json::Value = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    let fell = !out.status.success() || summary["fell"] != false;
+    let log = std::fs::read(dir.join("run.mcap")).unwrap_or_default();
+    let periods = capstep_record::read_topic(&log, &capstep_msg::topics::SERVO_STATUS)
+        .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
+        .unwrap_or_default();
+    let missed = summary["servo_missed_ticks"].as_u64().unwrap_or(0);
+    let _ = std::fs::remove_dir_all(&dir);
+    (
+        periods,
+        missed,
+        fell,
+        client.unwrap_or(serde_json::Value::Null),
+    )
+}
+
+fn main() {
+    println!(
+        "capstep walking group with the live viewer; machine: {}",
+        capstep_launch::machine_description()
+    );
+    let pythonpath = support::python_packages(
+        "pydeps-viz",
+        "import mcap, mcap_ros2, websockets",
+        &["mcap", "mcap-ros2-support", "websockets"],
+    );
+    let mut without = (Vec::new(), 0, 0);
+    let mut with = (Vec::new(), 0, 0);
+    let mut received = Vec::new();
+    for round in 0..ROUNDS {
+        for (viz, acc) in [(false, &mut without), (true, &mut with)] {
+            let _alone = support::alone();
+            let (p, missed, fell, client) = run(viz, round, &pythonpath);
+            acc.0.extend(p);
+            acc.1 += missed;
+            acc.2 += usize::from(fell);
+            if viz {
+                received.push(client["received"].clone());
+            }
+        }
+    }
+    println!(
+        "{:<40} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",
+        "servo period [us]", "samples", "median", "p99", "max", "missed", "fell"
+    );
+    let mut p99 = [0.0; 2];
+    for (i, (name, acc)) in [
+        ("walk in place, no viewer", &mut without),
+        ("walk in place, viewer with a client", &mut with),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let p = Percentiles::of(&mut acc.0);
+        p99[i] = p.p99;
+        println!(
+            "{name:<40} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>5}",
+            p.count, p.median, p.p99, p.max, acc.1, acc.2
+        );
+    }
+    println!(
+        "p99 with the viewer / without: {:.3}",
+        p99[1] / p99[0].max(1e-9)
+    );
+    for (round, r) in received.iter().enumerate() {
+        println!("client, round {round}: received {r}");
+    }
+}
