@@ -1,69 +1,231 @@
-//! `capstep`: the project's command line (the binary is a thin shell around [`main_from_args`]).
+//! `capstep`: the project's command line (the binary is a thin shell around [`main_from_args`]),
+//! on `clap`: `capstep --help` lists the commands, `capstep COMMAND --help` describes each option.
 //!
-//! ```text
-//! capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-//! capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE] [--viz PORT]
-//! capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]          (capstep run --single-process)
-//! capstep launch PROFILE.toml [--duration SECONDS] [--out DIR] [--viz PORT]
-//! capstep node mock|recorder|servo|pattern-gen|can-io|sim|script|estimator|wbik ARGS...      (what a launch runs in each process)
-//! capstep replay --node servo|pattern-gen|estimator|wbik FILE.mcap
-//! capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
-//! capstep envelope SCENARIO.toml --out DIR [...]
-//! capstep kill-matrix SCENARIO.toml --out DIR [--victims NAME,...] [--lift-off N]
-//! ```
-//! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or scenario file.
+//! Exit status: 0 on success, 1 when the run failed, 2 for a bad command line or file (one line
+//! naming the key for a file).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
 use crate::scenario::Scenario;
 
-const USAGE: &str = "usage: capstep pattern SCENARIO.toml --out DIR [--dump-qp FILE]
-       capstep run SCENARIO.toml --out DIR [--lockstep] [--single-process] [--dump-qp FILE] [--viz PORT]
-       capstep sim SCENARIO.toml --out DIR [--lockstep] [--dump-qp FILE]
-       capstep launch PROFILE.toml [--duration SECONDS] [--out DIR] [--viz PORT]
-       capstep node NODE ARGS...            (capstep node --list: the nodes and their arguments)
-       capstep replay --node NODE FILE.mcap (a node that replays, see capstep node --list)
-       capstep replay FILE.mcap --topics TOPIC,... [--speed X | --lockstep ACK_TOPIC]
-       capstep envelope SCENARIO.toml --out DIR [--direction backward|forward|left|right]
-                        [--from S --every S --count N] [--max NS] [--steps K] [--duration S] [--settle S]
-       capstep kill-matrix SCENARIO.toml --out DIR [--victims NAME,...] [--lift-off N]";
+/// capstep: the balance-recovery walking-pattern generator of Joe & Oh (2018) and the control
+/// stack around it.
+#[derive(Debug, Parser)]
+#[command(name = "capstep", version, disable_help_subcommand = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
 
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// The pattern generator in closed loop on the LIPM plant (offline): outputs, summary, plots.
+    Pattern(PatternArgs),
+    /// The simulated robot with the whole stack: a process group (default) or in one process.
+    Run(RunArgs),
+    /// `capstep run --single-process`.
+    Sim(SimArgs),
+    /// Runs a launch profile's process group under the supervisor.
+    Launch(LaunchArgs),
+    /// Runs one node of the registry as this process (what a launch runs in each process).
+    Node(NodeArgs),
+    /// Re-runs a node on a log and compares its outputs, or re-publishes recorded topics on a bus.
+    Replay(ReplayArgs),
+    /// Sweeps push impulses over moments of the gait: the largest recovered at each.
+    Envelope(EnvelopeArgs),
+    /// SIGKILLs each process of a walking group once at each of three gait phases.
+    KillMatrix(KillMatrixArgs),
+}
+
+#[derive(Debug, Args)]
 struct PatternArgs {
+    /// The scenario (TOML, `launch/scenarios/`).
     scenario: PathBuf,
+    /// Output directory.
+    #[arg(long)]
     out: PathBuf,
+    /// Writes every MPC QP of the run to this file (JSON lines).
+    #[arg(long = "dump-qp", value_name = "FILE")]
     dump: Option<PathBuf>,
 }
 
-fn parse_pattern(args: &[String]) -> Result<PatternArgs, String> {
-    let mut scenario = None;
-    let mut out = None;
-    let mut dump = None;
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--out" => out = Some(PathBuf::from(it.next().ok_or("--out needs a directory")?)),
-            "--dump-qp" => dump = Some(PathBuf::from(it.next().ok_or("--dump-qp needs a file")?)),
-            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
-            s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
-            s => return Err(format!("unexpected argument {s}")),
-        }
-    }
-    Ok(PatternArgs {
-        scenario: scenario.ok_or("missing SCENARIO.toml")?,
-        out: out.ok_or("missing --out DIR")?,
-        dump,
-    })
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// The scenario (TOML, `launch/scenarios/`).
+    scenario: PathBuf,
+    /// Output directory (log, summary, plots, the group's profile).
+    #[arg(long)]
+    out: PathBuf,
+    /// In one process, every node once per tick in a fixed order, bit for bit repeatable.
+    #[arg(long)]
+    lockstep: bool,
+    /// In one process at the wall clock.
+    #[arg(long = "single-process")]
+    single: bool,
+    /// Writes every MPC QP of the run to this file (one process only).
+    #[arg(long = "dump-qp", value_name = "FILE")]
+    dump: Option<PathBuf>,
+    /// Adds the live viewer to the group, serving the Foxglove WebSocket protocol on this port.
+    #[arg(long, value_name = "PORT")]
+    viz: Option<u16>,
 }
 
-fn pattern(args: &[String]) -> ExitCode {
-    let args = match parse_pattern(args) {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("capstep pattern: {e}\n{USAGE}");
-            return ExitCode::from(2);
-        }
-    };
+#[derive(Debug, Args)]
+struct SimArgs {
+    /// The scenario (TOML, `launch/scenarios/`).
+    scenario: PathBuf,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Every node once per tick in a fixed order, bit for bit repeatable.
+    #[arg(long)]
+    lockstep: bool,
+    /// Writes every MPC QP of the run to this file.
+    #[arg(long = "dump-qp", value_name = "FILE")]
+    dump: Option<PathBuf>,
+}
+
+/// Longest `capstep launch --duration` [s]: a year; without `--duration` a group runs until it is
+/// stopped.
+const MAX_LAUNCH_S: f64 = 365.0 * 24.0 * 3600.0;
+
+/// A number of seconds in (0, [`MAX_LAUNCH_S`]].
+fn launch_seconds(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(d) if d > 0.0 && d <= MAX_LAUNCH_S => Ok(d),
+        _ => Err(format!("a number of seconds in (0, {MAX_LAUNCH_S}]")),
+    }
+}
+
+#[derive(Debug, Args)]
+struct LaunchArgs {
+    /// The launch profile (TOML, `launch/profiles/`).
+    profile: PathBuf,
+    /// Stops the group after this many seconds (default: when it is stopped).
+    #[arg(long, value_name = "SECONDS", value_parser = launch_seconds, allow_negative_numbers = true)]
+    duration: Option<f64>,
+    /// Output directory (default: one named after the profile).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Adds the live viewer to the group, serving the Foxglove WebSocket protocol on this port.
+    #[arg(long, value_name = "PORT")]
+    viz: Option<u16>,
+}
+
+#[derive(Debug, Args)]
+struct NodeArgs {
+    /// Lists the nodes and their arguments.
+    #[arg(long, exclusive = true)]
+    list: bool,
+    /// The node (`capstep node --list`).
+    #[arg(required_unless_present = "list")]
+    name: Option<String>,
+    /// The node's own arguments.
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    args: Vec<String>,
+}
+
+/// A replay speed in (0, 100].
+fn speed(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 && s <= 100.0 => Ok(s),
+        _ => Err("a speed in (0, 100]".into()),
+    }
+}
+
+#[derive(Debug, Args)]
+struct ReplayArgs {
+    /// The log.
+    file: PathBuf,
+    /// Re-runs this node on the inputs it recorded consuming and compares its outputs.
+    #[arg(long, conflicts_with_all = ["topics", "speed", "lockstep"])]
+    node: Option<String>,
+    /// Re-publishes these recorded topics on a bus whose ticks continue the log's.
+    #[arg(long, value_delimiter = ',', required_unless_present = "node")]
+    topics: Vec<String>,
+    /// Re-publishing speed, times real time.
+    #[arg(long, value_parser = speed, conflicts_with = "lockstep", allow_negative_numbers = true)]
+    speed: Option<f64>,
+    /// Publishes each tick once this topic acknowledges the last (a node under test in lockstep).
+    #[arg(long, value_name = "ACK_TOPIC")]
+    lockstep: Option<String>,
+}
+
+/// A push direction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Direction {
+    /// -x.
+    Backward,
+    /// +x.
+    Forward,
+    /// +y.
+    Left,
+    /// -y.
+    Right,
+}
+
+#[derive(Debug, Args)]
+struct EnvelopeArgs {
+    /// The scenario (TOML): a LIPM (`capstep pattern`) or simulated-robot one.
+    scenario: PathBuf,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// The push's direction.
+    #[arg(long, value_enum, default_value = "backward")]
+    direction: Direction,
+    /// The first push's start [s].
+    #[arg(long, default_value_t = 4.0, allow_negative_numbers = true)]
+    from: f64,
+    /// Between two push starts [s].
+    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
+    every: f64,
+    /// Push starts, in 1..=100.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=100))]
+    count: u32,
+    /// Largest impulse tried [N s].
+    #[arg(long = "max", default_value_t = 120.0, allow_negative_numbers = true)]
+    max_ns: f64,
+    /// Steps of the walk.
+    #[arg(long, default_value_t = 6)]
+    steps: u32,
+    /// The push's duration [s].
+    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
+    duration: f64,
+    /// Time after the push to judge the recovery [s].
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
+    settle: f64,
+}
+
+#[derive(Debug, Args)]
+struct KillMatrixArgs {
+    /// The scenario (TOML) of the walking group.
+    scenario: PathBuf,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// The processes to kill (default: every one, and the launcher).
+    #[arg(long, value_delimiter = ',', value_parser = victim)]
+    victims: Vec<String>,
+    /// The step whose lift-off the phases are taken from, in 1..=100.
+    #[arg(long = "lift-off", default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=100))]
+    lift_off: u32,
+}
+
+/// A process the kill matrix can kill.
+fn victim(v: &str) -> Result<String, String> {
+    use crate::killmatrix::VICTIMS;
+    if VICTIMS.contains(&v) {
+        Ok(v.to_string())
+    } else {
+        Err(format!("one of {}", VICTIMS.join(", ")))
+    }
+}
+
+fn pattern(args: &PatternArgs) -> ExitCode {
     let scenario = match Scenario::load(&args.scenario) {
         Ok(s) => s,
         Err(e) => {
@@ -125,54 +287,25 @@ fn stop_on_signal(cmd: &str) -> Option<std::sync::Arc<std::sync::atomic::AtomicB
 
 /// `capstep run` (a process group unless `--single-process` or `--lockstep`) and `capstep sim`
 /// (one process: `capstep run --single-process`).
-fn run(cmd: &str, args: &[String]) -> ExitCode {
+fn run(cmd: &str, a: &RunArgs) -> ExitCode {
     use crate::run::{RunMode, run, run_group, screen};
     use crate::simrun::SimScenario;
-    let mut scenario = None;
-    let mut out = None;
-    let (mut lockstep, mut single) = (false, cmd == "sim");
-    let mut dump = None;
-    let mut viz = None;
-    let mut it = args.iter();
     let usage = |e: &str| {
-        eprintln!("capstep {cmd}: {e}\n{USAGE}");
+        eprintln!("capstep {cmd}: {e}");
         ExitCode::from(2)
     };
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--out" => match it.next() {
-                Some(d) => out = Some(PathBuf::from(d)),
-                None => return usage("--out needs a directory"),
-            },
-            "--lockstep" => lockstep = true,
-            "--single-process" if cmd == "run" => single = true,
-            "--dump-qp" => match it.next() {
-                Some(f) => dump = Some(PathBuf::from(f)),
-                None => return usage("--dump-qp needs a file"),
-            },
-            "--viz" => match it.next().and_then(|p| p.parse::<u16>().ok()) {
-                Some(p) => viz = Some(p),
-                None => return usage("--viz needs a port in [0, 65535]"),
-            },
-            s if s.starts_with('-') => return usage(&format!("unknown option {s}")),
-            s if scenario.is_none() => scenario = Some(PathBuf::from(s)),
-            s => return usage(&format!("unexpected argument {s}")),
-        }
-    }
-    let (Some(scenario), Some(out)) = (scenario, out) else {
-        return usage("needs SCENARIO.toml and --out DIR");
+    let (out, dump, viz) = (&a.out, &a.dump, a.viz);
+    let mode = match (a.lockstep, a.single) {
+        (true, _) => RunMode::Lockstep,
+        (false, true) => RunMode::SingleProcess,
+        (false, false) => RunMode::ProcessGroup,
     };
-    let scenario = match SimScenario::load(&scenario) {
+    let scenario = match SimScenario::load(&a.scenario) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("capstep {cmd}: {e}");
             return ExitCode::from(2);
         }
-    };
-    let mode = match (lockstep, single) {
-        (true, _) => RunMode::Lockstep,
-        (false, true) => RunMode::SingleProcess,
-        (false, false) => RunMode::ProcessGroup,
     };
     if scenario.ideal.any() && mode == RunMode::ProcessGroup {
         return usage(
@@ -192,9 +325,9 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
         let Some(stop) = stop_on_signal(cmd) else {
             return ExitCode::from(1);
         };
-        run_group(&scenario, &out, viz, stop)
+        run_group(&scenario, out, viz, stop)
     } else {
-        run(&scenario, mode, &out, dump.as_deref())
+        run(&scenario, mode, out, dump.as_deref())
     };
     match result {
         Ok(r) => {
@@ -208,63 +341,18 @@ fn run(cmd: &str, args: &[String]) -> ExitCode {
     }
 }
 
-/// Longest `capstep launch --duration` [s]: a year; without `--duration` a group runs until it is
-/// stopped.
-const MAX_LAUNCH_S: f64 = 365.0 * 24.0 * 3600.0;
-
-fn launch(args: &[String]) -> ExitCode {
+fn launch(a: &LaunchArgs) -> ExitCode {
     use crate::launcher::{self, Profile};
-    let mut profile = None;
-    let mut duration = None;
-    let mut out = None;
-    let mut viz = None;
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--viz" => match it.next().and_then(|p| p.parse::<u16>().ok()) {
-                Some(p) => viz = Some(p),
-                None => {
-                    eprintln!("capstep launch: --viz needs a port in [0, 65535]\n{USAGE}");
-                    return ExitCode::from(2);
-                }
-            },
-            "--duration" => match it.next().and_then(|d| d.parse::<f64>().ok()) {
-                Some(d) if d > 0.0 && d <= MAX_LAUNCH_S => {
-                    duration = Some(std::time::Duration::from_secs_f64(d))
-                }
-                _ => {
-                    eprintln!(
-                        "capstep launch: --duration needs a number of seconds in (0, {MAX_LAUNCH_S}]\n{USAGE}"
-                    );
-                    return ExitCode::from(2);
-                }
-            },
-            "--out" => match it.next() {
-                Some(d) => out = Some(PathBuf::from(d)),
-                None => {
-                    eprintln!("capstep launch: --out needs a directory\n{USAGE}");
-                    return ExitCode::from(2);
-                }
-            },
-            s if profile.is_none() && !s.starts_with('-') => profile = Some(PathBuf::from(s)),
-            s => {
-                eprintln!("capstep launch: unexpected argument {s}\n{USAGE}");
-                return ExitCode::from(2);
-            }
-        }
-    }
-    let Some(path) = profile else {
-        eprintln!("capstep launch: missing PROFILE.toml\n{USAGE}");
-        return ExitCode::from(2);
-    };
-    let mut profile = match Profile::load(&path) {
+    let path = &a.profile;
+    let duration = a.duration.map(std::time::Duration::from_secs_f64);
+    let mut profile = match Profile::load(path) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("capstep launch: {e}");
             return ExitCode::from(2);
         }
     };
-    if let Some(port) = viz {
+    if let Some(port) = a.viz {
         let p = crate::run::viz_process(port);
         if profile.processes.iter().any(|q| q.name == p.name) {
             eprintln!(
@@ -276,7 +364,10 @@ fn launch(args: &[String]) -> ExitCode {
         }
         profile.processes.push(p);
     }
-    let out = out.unwrap_or_else(|| launcher::default_out(&profile));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| launcher::default_out(&profile));
     let Some(stop) = stop_on_signal("launch") else {
         return ExitCode::from(1);
     };
@@ -328,28 +419,10 @@ fn launch(args: &[String]) -> ExitCode {
 
 /// `capstep replay FILE.mcap --topics a,b [--speed X]`: re-publishes recorded topics on a new
 /// bus whose ticks continue the log's, and prints the environment that lets live services join.
-fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
-    let mut topics = Vec::new();
-    let mut speed = 1.0;
-    let mut lockstep = None;
-    let mut it = rest.iter();
-    while let Some(a) = it.next() {
-        match (a.as_str(), it.next()) {
-            ("--topics", Some(t)) => topics = t.split(',').map(str::to_string).collect(),
-            ("--lockstep", Some(t)) => lockstep = Some(t.clone()),
-            ("--speed", Some(s)) => match s.parse::<f64>() {
-                Ok(v) if v.is_finite() && v > 0.0 && v <= 100.0 => speed = v,
-                _ => {
-                    eprintln!("capstep replay: --speed must be in (0, 100]");
-                    return ExitCode::from(2);
-                }
-            },
-            _ => {
-                eprintln!("capstep replay: {USAGE}");
-                return ExitCode::from(2);
-            }
-        }
-    }
+fn republish(file: &str, log: &[u8], a: &ReplayArgs) -> ExitCode {
+    let topics = &a.topics;
+    let speed = a.speed.unwrap_or(1.0);
+    let lockstep = a.lockstep.clone();
     let from_launch = capstep_bus::BusConfig::from_env();
     let cfg = from_launch
         .clone()
@@ -364,7 +437,7 @@ fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let republisher = match crate::replay::Republisher::new(log, &bus, &topics) {
+    let republisher = match crate::replay::Republisher::new(log, &bus, topics) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("capstep replay: {file}: {e}");
@@ -404,15 +477,8 @@ fn republish(file: &str, log: &[u8], rest: &[String]) -> ExitCode {
     }
 }
 
-fn replay(args: &[String]) -> ExitCode {
-    let (node, file, rest) = match args {
-        [flag, node, file] if flag == "--node" => (Some(node), file, &[][..]),
-        [file, rest @ ..] if !file.starts_with('-') => (None, file, rest),
-        _ => {
-            eprintln!("capstep replay: {USAGE}");
-            return ExitCode::from(2);
-        }
-    };
+fn replay(a: &ReplayArgs) -> ExitCode {
+    let file = &a.file.display().to_string();
     let log = match std::fs::read(file) {
         Ok(b) => b,
         Err(e) => {
@@ -420,8 +486,8 @@ fn replay(args: &[String]) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let Some(node) = node else {
-        return republish(file, &log, rest);
+    let Some(node) = &a.node else {
+        return republish(file, &log, a);
     };
     match crate::replay::replay_node(node, &log) {
         Ok(report) => {
@@ -449,86 +515,40 @@ fn replay(args: &[String]) -> ExitCode {
     }
 }
 
-/// `capstep envelope SCENARIO.toml --out DIR [--direction D] [--from S --every S --count N]
-/// [--max NS] [--steps K] [--duration S] [--settle S]`.
-fn envelope(args: &[String]) -> ExitCode {
+/// `capstep envelope`: the largest impulse recovered at each push start.
+fn envelope(a: &EnvelopeArgs) -> ExitCode {
     use crate::envelope::{Plant, Sweep, sweep, table};
     let usage = |e: &str| {
-        eprintln!("capstep envelope: {e}\n{USAGE}");
+        eprintln!("capstep envelope: {e}");
         ExitCode::from(2)
     };
-    let mut scenario = None;
-    let mut out = None;
-    let mut direction = [-1.0, 0.0];
-    let (mut from, mut every, mut count) = (4.0, 0.2, 8usize);
-    let mut s = Sweep {
-        starts_s: Vec::new(),
-        direction,
-        duration_s: 0.2,
-        max_impulse_ns: 120.0,
-        steps: 6,
-        settle_s: 3.0,
-    };
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        let flag = a.as_str();
-        if matches!(
-            flag,
-            "--from" | "--every" | "--count" | "--max" | "--steps" | "--duration" | "--settle"
-        ) {
-            let Some(v) = it
-                .next()
-                .and_then(|v| v.parse::<f64>().ok())
-                .filter(|v| v.is_finite())
-            else {
-                return usage(&format!("{flag} needs a number"));
-            };
-            match flag {
-                "--from" => from = v,
-                "--every" => every = v,
-                "--count" => count = v.max(0.0) as usize,
-                "--max" => s.max_impulse_ns = v,
-                "--steps" => s.steps = v.clamp(0.0, 64.0) as u32,
-                "--duration" => s.duration_s = v,
-                _ => s.settle_s = v,
-            }
-            continue;
-        }
-        match flag {
-            "--out" => match it.next() {
-                Some(d) => out = Some(PathBuf::from(d)),
-                None => return usage("--out needs a directory"),
-            },
-            "--direction" => {
-                direction = match it.next().map(String::as_str) {
-                    Some("backward") => [-1.0, 0.0],
-                    Some("forward") => [1.0, 0.0],
-                    Some("left") => [0.0, 1.0],
-                    Some("right") => [0.0, -1.0],
-                    _ => return usage("--direction is backward, forward, left or right"),
-                };
-            }
-            o if o.starts_with('-') => return usage(&format!("unknown option {o}")),
-            o if scenario.is_none() => scenario = Some(PathBuf::from(o)),
-            o => return usage(&format!("unexpected argument {o}")),
-        }
+    if !(a.every > 0.0 && a.every.is_finite() && a.from.is_finite()) {
+        return usage("--every must be positive and --from a number");
     }
-    let (Some(scenario), Some(out)) = (scenario, out) else {
-        return usage("needs SCENARIO.toml and --out DIR");
+    let s = Sweep {
+        starts_s: (0..a.count)
+            .map(|k| a.from + f64::from(k) * a.every)
+            .collect(),
+        direction: match a.direction {
+            Direction::Backward => [-1.0, 0.0],
+            Direction::Forward => [1.0, 0.0],
+            Direction::Left => [0.0, 1.0],
+            Direction::Right => [0.0, -1.0],
+        },
+        duration_s: a.duration,
+        max_impulse_ns: a.max_ns,
+        steps: a.steps,
+        settle_s: a.settle,
     };
-    if !(1..=100).contains(&count) || every.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
-        return usage("--count must lie in 1..=100 and --every be positive");
-    }
-    s.direction = direction;
-    s.starts_s = (0..count).map(|k| from + k as f64 * every).collect();
-    let plant = match Plant::load(&scenario) {
+    let (scenario, out) = (&a.scenario, &a.out);
+    let plant = match Plant::load(scenario) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("capstep envelope: {e}");
             return ExitCode::from(2);
         }
     };
-    if let Err(e) = std::fs::create_dir_all(&out) {
+    if let Err(e) = std::fs::create_dir_all(out) {
         eprintln!("capstep envelope: {}: {e}", out.display());
         return ExitCode::from(1);
     }
@@ -548,49 +568,17 @@ fn envelope(args: &[String]) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-/// `capstep kill-matrix SCENARIO.toml --out DIR [--victims NAME,...] [--lift-off N]`: each victim
-/// SIGKILLed once at each gait phase of the `N`-th step (default 2) of a process-group run.
-fn kill_matrix(args: &[String]) -> ExitCode {
+/// `capstep kill-matrix`: each victim SIGKILLed once at each gait phase of the `--lift-off`-th
+/// step of a process-group run.
+fn kill_matrix(a: &KillMatrixArgs) -> ExitCode {
     use crate::killmatrix::{KillAt, Phase, VICTIMS, kill_run, table};
-    let usage = |e: &str| {
-        eprintln!("capstep kill-matrix: {e}\n{USAGE}");
-        ExitCode::from(2)
+    let victims: Vec<String> = if a.victims.is_empty() {
+        VICTIMS.iter().map(|v| v.to_string()).collect()
+    } else {
+        a.victims.clone()
     };
-    let (mut scenario, mut out) = (None, None);
-    let mut victims: Vec<String> = VICTIMS.iter().map(|v| v.to_string()).collect();
-    let mut lift_off = 2u32;
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--out" => match it.next() {
-                Some(d) => out = Some(PathBuf::from(d)),
-                None => return usage("--out needs a directory"),
-            },
-            "--victims" => {
-                let Some(list) = it.next() else {
-                    return usage("--victims needs a list");
-                };
-                victims = list.split(',').map(str::to_string).collect();
-                if let Some(v) = victims.iter().find(|v| !VICTIMS.contains(&v.as_str())) {
-                    return usage(&format!(
-                        "--victims: {v} is not one of {}",
-                        VICTIMS.join(", ")
-                    ));
-                }
-            }
-            "--lift-off" => match it.next().and_then(|v| v.parse().ok()) {
-                Some(n @ 1..=100) => lift_off = n,
-                _ => return usage("--lift-off needs a step number in 1..=100"),
-            },
-            o if o.starts_with('-') => return usage(&format!("unknown option {o}")),
-            o if scenario.is_none() => scenario = Some(PathBuf::from(o)),
-            o => return usage(&format!("unexpected argument {o}")),
-        }
-    }
-    let (Some(scenario), Some(out)) = (scenario, out) else {
-        return usage("needs SCENARIO.toml and --out DIR");
-    };
-    if let Err(e) = capstep_sim::scenario::SimScenario::load(&scenario) {
+    let (scenario, out, lift_off) = (&a.scenario, &a.out, a.lift_off);
+    if let Err(e) = capstep_sim::scenario::SimScenario::load(scenario) {
         eprintln!("capstep kill-matrix: {e}");
         return ExitCode::from(2);
     }
@@ -611,7 +599,7 @@ fn kill_matrix(args: &[String]) -> ExitCode {
         for phase in Phase::ALL {
             let at = KillAt::Gait { phase, lift_off };
             let dir = out.join(format!("{victim}-{phase:?}").to_lowercase());
-            match kill_run(&exe, &scenario, &dir, victim, at) {
+            match kill_run(&exe, scenario, &dir, victim, at) {
                 Ok(r) => {
                     println!(
                         "{}",
@@ -646,8 +634,8 @@ fn write_json(
     })
 }
 
-fn node(args: &[String]) -> ExitCode {
-    if args.first().is_some_and(|a| a == "--list") {
+fn node(a: &NodeArgs) -> ExitCode {
+    if a.list {
         for n in crate::registry::NODES {
             let replays = if n.replay.is_some() { " (replays)" } else { "" };
             println!(
@@ -657,7 +645,7 @@ fn node(args: &[String]) -> ExitCode {
         }
         return ExitCode::SUCCESS;
     }
-    match args.first().and_then(|n| crate::registry::find(n)) {
+    match a.name.as_deref().and_then(crate::registry::find) {
         Some(entry) => {
             if !crate::launcher::bind_to_launcher() {
                 tracing::error!("the launcher that started this process is gone");
@@ -666,12 +654,16 @@ fn node(args: &[String]) -> ExitCode {
             // At its real-time priority from the start, so that a process (restarted, taking
             // over) sets up without competing with the normal ones; its driver asks again.
             capstep_bus::realtime_setup_from_env();
-            let code = (entry.main)(&args[1..]);
+            let code = (entry.main)(&a.args);
             crate::launcher::clean_up_if_orphaned();
             code
         }
         None => {
-            eprintln!("capstep node: unknown node\n{USAGE}");
+            eprintln!(
+                "capstep node: unknown node {} (one of {})",
+                a.name.as_deref().unwrap_or(""),
+                crate::registry::names()
+            );
             ExitCode::from(2)
         }
     }
@@ -685,25 +677,39 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         _ => "capstep",
     };
     capstep_bus::diagnostics::init(process);
-    match args.first().map(String::as_str) {
-        Some("pattern") => pattern(&args[1..]),
-        Some("launch") => launch(&args[1..]),
-        Some(cmd @ ("run" | "sim")) => run(cmd, &args[1..]),
-        Some("node") => node(&args[1..]),
-        Some("replay") => replay(&args[1..]),
-        Some("envelope") => envelope(&args[1..]),
-        Some("kill-matrix") => kill_matrix(&args[1..]),
-        Some("--help") | Some("-h") | Some("help") => {
-            println!("{USAGE}");
-            ExitCode::SUCCESS
+    let cli = match Cli::try_parse_from(
+        std::iter::once("capstep".to_string()).chain(args.iter().cloned()),
+    ) {
+        Ok(c) => c,
+        Err(e) => {
+            // Help and the version go to stdout with status 0; a bad command line to stderr
+            // with status 2.
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
         }
-        Some(other) => {
-            eprintln!("capstep: unknown command {other}\n{USAGE}");
-            ExitCode::from(2)
-        }
-        None => {
-            eprintln!("{USAGE}");
-            ExitCode::from(2)
-        }
+    };
+    match &cli.command {
+        Command::Pattern(a) => pattern(a),
+        Command::Run(a) => run("run", a),
+        Command::Sim(a) => run(
+            "sim",
+            &RunArgs {
+                scenario: a.scenario.clone(),
+                out: a.out.clone(),
+                lockstep: a.lockstep,
+                single: true,
+                dump: a.dump.clone(),
+                viz: None,
+            },
+        ),
+        Command::Launch(a) => launch(a),
+        Command::Node(a) => node(a),
+        Command::Replay(a) => replay(a),
+        Command::Envelope(a) => envelope(a),
+        Command::KillMatrix(a) => kill_matrix(a),
     }
 }
