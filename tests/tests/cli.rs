@@ -80,3 +80,26 @@ fn a_bad_command_line_exits_2_with_the_reason() {
         );
     }
 }
+
+#[test]
+fn the_readme_lists_every_topic_with_its_type() {
+    let readme = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"),
+    )
+    .expect("README");
+    struct Check<'a>(&'a str, Vec<String>);
+    impl capstep_msg::topics::TopicVisitor for Check<'_> {
+        fn visit<T: capstep_msg::topics::TopicMessage>(
+            &mut self,
+            topic: &capstep_msg::topics::Topic<T>,
+        ) {
+            let row = format!("| `{}` | `{}` |", topic.spec.name, T::ROS_NAME);
+            if !self.0.contains(&row) {
+                self.1.push(row);
+            }
+        }
+    }
+    let mut check = Check(&readme, Vec::new());
+    capstep_msg::topics::visit_all(&mut check);
+    assert!(check.1.is_empty(), "missing from the README: {:?}", check.1);
+}
