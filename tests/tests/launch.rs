@@ -567,6 +567,19 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         .events
         .pushes;
     capstep_tests::assert_pushes_as_scheduled(truth.iter().map(|m| &m.msg), &pushes, weight);
+    // The log opens in Foxglove with the shipped layout, its times on the Unix epoch (the
+    // realtime clock of this run, not the machine's boot).
+    support::the_layout_names_what_the_log_holds(&log);
+    let base = capstep_record::read_time_base(&log).expect("time base");
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_nanos() as f64;
+    let first = truth.first().expect("truth").msg.header.stamp_ns;
+    assert!(
+        (now - base.unix(first) as f64).abs() < 600e9,
+        "the run began within the last ten minutes: {base:?}"
+    );
     for node in capstep_launch::registry::replayable() {
         let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
         assert!(r.bit_exact(), "{node}: {r:?}");

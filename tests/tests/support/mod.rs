@@ -132,3 +132,100 @@ pub fn alone() -> std::fs::File {
     file.lock().expect("lock");
     file
 }
+
+/// The shipped Foxglove layout names only channels of the log, fields of their schemas (with
+/// their indices in range), the URDF's links and the scene's frames, and places every panel.
+#[allow(dead_code)]
+pub fn the_layout_names_what_the_log_holds(log: &[u8]) {
+    let model = capstep_robot::RobotModel::builtin().expect("model");
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/foxglove/capstep.json");
+    let layout: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("layout")).expect("JSON");
+    let summary = mcap::Summary::read(log)
+        .expect("summary")
+        .expect("a summary");
+    let channel = |topic: &str| {
+        summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .unwrap_or_else(|| panic!("the layout names {topic}, which the log lacks"))
+            .clone()
+    };
+    // `type name` lines of a ros2msg definition, up to its first nested type.
+    let fields = |c: &mcap::Channel| -> Vec<(String, String)> {
+        let schema = c.schema.as_ref().expect("schema");
+        let text = String::from_utf8_lossy(&schema.data).into_owned();
+        text.lines()
+            .take_while(|l| !l.starts_with("==="))
+            .filter_map(|l| {
+                let mut w = l.split_whitespace();
+                Some((w.next()?.to_string(), w.next()?.to_string()))
+            })
+            .collect()
+    };
+    let panels = layout["configById"].as_object().expect("panels");
+    let mut plotted = 0;
+    for (id, config) in panels {
+        if id.starts_with("Plot!") {
+            for p in config["paths"].as_array().expect("paths") {
+                let value = p["value"].as_str().expect("path");
+                let (topic, rest) = value.split_once('.').expect("topic.field");
+                let (field, index) = rest
+                    .strip_suffix(']')
+                    .and_then(|r| r.split_once('['))
+                    .expect("field[i]");
+                let index: usize = index.parse().expect("index");
+                let c = channel(topic);
+                let (ty, _) = fields(&c)
+                    .into_iter()
+                    .find(|(_, n)| n == field)
+                    .unwrap_or_else(|| panic!("{value}: no field {field} in {topic}"));
+                let len: usize = ty
+                    .split_once('[')
+                    .and_then(|(_, n)| n.strip_suffix(']')?.parse().ok())
+                    .unwrap_or_else(|| panic!("{value}: {ty} is not a fixed array"));
+                assert!(index < len, "{value}: {ty}");
+                plotted += 1;
+            }
+        } else if id.starts_with("3D!") {
+            for topic in config["topics"].as_object().expect("topics").keys() {
+                channel(topic);
+            }
+            let links: Vec<&str> = model.links().iter().map(|l| l.name.as_str()).collect();
+            assert!(links.contains(&config["followTf"].as_str().expect("followTf")));
+            for layer in config["layers"].as_object().expect("layers").values() {
+                match layer["layerId"].as_str() {
+                    Some("foxglove.Urdf") => {
+                        let c = channel(layer["topic"].as_str().expect("topic"));
+                        assert_eq!(c.topic, capstep_record::scene::ROBOT_DESCRIPTION_TOPIC);
+                    }
+                    Some("foxglove.Grid") => {
+                        assert_eq!(layer["frameId"], capstep_record::scene::WORLD_FRAME);
+                    }
+                    other => panic!("layer {other:?}"),
+                }
+            }
+        } else {
+            panic!("panel {id}");
+        }
+    }
+    assert!(plotted >= 8, "{plotted} paths");
+    // The arrangement places every panel once, and only those.
+    fn leaves<'a>(node: &'a serde_json::Value, out: &mut Vec<&'a str>) {
+        match node {
+            serde_json::Value::String(id) => out.push(id),
+            n => {
+                leaves(&n["first"], out);
+                leaves(&n["second"], out);
+            }
+        }
+    }
+    let mut placed = Vec::new();
+    leaves(&layout["layout"], &mut placed);
+    placed.sort_unstable();
+    let mut ids: Vec<&str> = panels.keys().map(String::as_str).collect();
+    ids.sort_unstable();
+    assert_eq!(placed, ids);
+}
