@@ -44,6 +44,26 @@ pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
 /// it before starting the next process, when the profile asks).
 pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
 
+/// The exit status of process `name` for what its run gave, a failure said in one line: 0; 2 when
+/// `usage` says the failure is a bad command line, file or environment; 1 otherwise.
+pub fn exit_status<E: std::fmt::Display>(
+    name: &str,
+    result: Result<(), E>,
+    usage: impl Fn(&E) -> bool,
+) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{name}: {e}");
+            if usage(&e) {
+                std::process::ExitCode::from(2)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
+        }
+    }
+}
+
 /// The shell of a node whose only option is `[--params FILE.toml]`: reads the walking parameters
 /// (the defaults without the option), opens the bus named by the environment as `name` and runs
 /// `run` on it. Failures are one line on stderr: exit 2 for a bad command line, parameter file or
@@ -79,13 +99,7 @@ pub fn run_with_walking_params<E: std::fmt::Display>(
             return ExitCode::FAILURE;
         }
     };
-    match run(&bus, &cfg, &walking) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{name}: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    exit_status(name, run(&bus, &cfg, &walking), |_| false)
 }
 
 /// Why a walking-parameter file was refused.

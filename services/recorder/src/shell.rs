@@ -122,15 +122,5 @@ fn run(cli: &[String]) -> Result<(), RunError> {
 
 /// The recorder's command line: `--out FILE.mcap [--meta KEY=VALUE|KEY=@FILE ...]`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e @ RunError::Usage(_)) => {
-            tracing::error!("recorder: {e}");
-            ExitCode::from(2)
-        }
-        Err(e) => {
-            tracing::error!("recorder: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    capstep_bus::exit_status("recorder", run(args), |e| matches!(e, RunError::Usage(_)))
 }

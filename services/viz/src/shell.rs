@@ -143,15 +143,5 @@ fn run(cli: &[String]) -> Result<(), RunError> {
 
 /// The viz process's command line: `[--port P] [--host H] [--max-rate-hz R]`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e @ RunError::Usage(_)) => {
-            tracing::error!("viz: {e}");
-            ExitCode::from(2)
-        }
-        Err(e) => {
-            tracing::error!("viz: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    capstep_bus::exit_status("viz", run(args), |e| matches!(e, RunError::Usage(_)))
 }
