@@ -1,7 +1,7 @@
 //! MCAP logs of capstep's topics: profile `ros2`, one schema per message type (`ros2msg`), one
-//! channel per topic (`cdr`), zstd-compressed chunks, log and publish times, and metadata (launch
-//! profile, configuration, version). Such files open in Foxglove and decode with any ROS 2 MCAP
-//! reader.
+//! channel per topic (`cdr`), zstd-compressed chunks, log and publish times on the Unix epoch
+//! ([`TimeBase`]), and metadata (launch profile, configuration, version); beside the topics, what
+//! a viewer draws ([`scene`]). Such files open in Foxglove and decode with any ROS 2 MCAP reader.
 //!
 //! The writer is generic over the output so that tests can write into memory; the recorder
 //! process writes a file and closes a chunk at least every second ([`McapLog::flush_chunk`]), so a
