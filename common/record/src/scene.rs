@@ -8,7 +8,7 @@
 //! its parent link; [`TRUTH_FRAME`] is the simulator's true pelvis, beside the estimated one.
 
 use capstep_msg::{
-    CdrWriter, JointState, MAX_PLAN_FOOTHOLDS, PatternPlan, SimTruth, StateEstimate,
+    CdrWriter, Header, JointState, MAX_PLAN_FOOTHOLDS, PatternPlan, SimTruth, StateEstimate,
 };
 use capstep_robot::{RobotModel, Shape, Stance};
 use nalgebra::{Isometry3, Point3, Quaternion, UnitQuaternion, Vector3};
@@ -200,6 +200,8 @@ pub struct Scene {
     sole: [f64; 2],
     /// The newest samples offered ([`Self::offer`]).
     newest: Newest,
+    /// The headers of the joint sample and the estimate `stance` was placed from.
+    placed: Option<(Header, Header)>,
     cdr: CdrWriter,
 }
 
@@ -250,6 +252,7 @@ impl Scene {
             soles,
             sole: [length, width],
             newest: Newest::default(),
+            placed: None,
             cdr: CdrWriter::new(),
         })
     }
@@ -277,9 +280,15 @@ impl Scene {
         if joints.count as usize != n || n > joints.position.len() {
             return false;
         }
+        // The transforms and the markers of a moment place the same samples: once.
+        let key = (joints.header, estimate.header);
+        if self.placed == Some(key) {
+            return true;
+        }
         self.q.copy_from_slice(&joints.position[..n]);
         let base = pose(estimate.base_pos, estimate.base_orientation);
         self.model.forward(&base, &self.q, &mut self.stance);
+        self.placed = Some(key);
         true
     }
 
