@@ -286,7 +286,9 @@ impl<S: VizSink> Node for VizNode<S> {
         inputs: &EveryTopic,
         _: &mut (),
     ) -> Result<(), StepError> {
-        let now = self.base.unix(ctx.clock.now_ns());
+        // One reading of the clock: the markers' stamps and every message's time agree.
+        let now_ns = ctx.clock.now_ns();
+        let now = self.base.unix(now_ns);
         if self
             .last_description
             .is_none_or(|t| ctx.tick >= t + DESCRIPTION_PERIOD_TICKS)
@@ -314,7 +316,7 @@ impl<S: VizSink> Node for VizNode<S> {
             self.sink.send(self.tf, tf, now);
             self.scene_report[0].sent += 1;
         }
-        let markers = self.scene.markers(ctx.clock.now_ns(), self.base);
+        let markers = self.scene.markers(now_ns, self.base);
         self.sink.send(self.markers, markers, now);
         self.scene_report[1].sent += 1;
         Ok(())
