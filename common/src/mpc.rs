@@ -113,6 +113,10 @@ pub struct AxisInput {
     pub terminal_cp_df: [f64; MAX_ADJUSTABLE_STEPS],
     /// Step limits of the m adjustable footholds.
     pub steps: [StepBound; MAX_ADJUSTABLE_STEPS],
+    /// S of eq. 12 at the N samples: half the length of the allowed ZMP region around Z_ref
+    /// (`zmp_region_length_m / 2` in [`AxisMpc::blank_input`]; the pattern generator widens it
+    /// where the support is fixed) [m].
+    pub region_half: DVector<f64>,
 }
 
 /// Result of one solve for one axis.
@@ -452,6 +456,7 @@ impl AxisMpc {
             terminal_cp: 0.0,
             terminal_cp_df: [0.0; MAX_ADJUSTABLE_STEPS],
             steps: [StepBound::INACTIVE; MAX_ADJUSTABLE_STEPS],
+            region_half: DVector::from_element(self.n, self.half_region),
         }
     }
 
@@ -462,8 +467,13 @@ impl AxisMpc {
         if input.zmp_ref.len() != self.n
             || input.zmp_des.len() != self.n
             || input.selection.shape() != (self.n, self.m)
+            || input.region_half.len() != self.n
         {
             return Err(MpcError::InvalidInput("dimensions"));
+        }
+        // A region of no width (or less) leaves no ZMP to choose.
+        if !input.region_half.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(MpcError::InvalidInput("region_half"));
         }
         if !input.state.iter().all(|v| v.is_finite()) {
             return Err(MpcError::InvalidInput("state"));
@@ -517,8 +527,9 @@ impl AxisMpc {
         }
         // ZMP region rows (eq. 12): Z - P dF <= Zref + S and -Z + P dF <= -Zref + S.
         for i in 0..n {
-            self.b[i] = input.zmp_ref[i] + self.half_region;
-            self.b[n + i] = -input.zmp_ref[i] + self.half_region;
+            let h = input.region_half[i];
+            self.b[i] = input.zmp_ref[i] + h;
+            self.b[n + i] = -input.zmp_ref[i] + h;
             for j in 0..m {
                 let p = input.selection[(i, j)];
                 self.a[i * nv + n + j] = -p;
@@ -645,7 +656,8 @@ impl AxisMpc {
         for i in 0..n {
             let shift: f64 = (0..m).map(|j| input.selection[(i, j)] * df[j]).sum();
             let c = input.zmp_ref[i] + shift;
-            self.sol.zmp[i] = self.x[i].clamp(c - self.half_region, c + self.half_region);
+            let h = input.region_half[i];
+            self.sol.zmp[i] = self.x[i].clamp(c - h, c + h);
         }
         self.sol.df = df;
         self.recover_jerk(input)?;

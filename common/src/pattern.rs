@@ -8,7 +8,11 @@
 //! 3. the MPC (eq. 9-14, 23) is solved from `x_k = [x, xd, omega^2 (x - z_cmd)]`, where `z_cmd` is
 //!    the ZMP the last plan commands now. Only position and velocity are fed back; the
 //!    acceleration comes from the command, never from a measurement, so the loop has no
-//!    algebraic feedback of the ZMP (the ill-posedness the paper avoids, section 1);
+//!    algebraic feedback of the ZMP (the ill-posedness the paper avoids, section 1). Started
+//!    from the last plan instead (`mpc.initial_state = "plan"`, the robot's), the plan takes the
+//!    measured capture point's excess over a dead zone into its velocity (eq. 15-17), and its
+//!    ZMP may use a fixed support's sole (`mpc.plan_follows_cp`), so that it sees a push's
+//!    divergence;
 //! 4. the swing foot is re-targeted to `F_ref + dF_1` (eq. 24).
 //!
 //! The answer is a [`Plan`]: the CoM and ZMP over the next `N Ts` as a trajectory object that a
@@ -23,7 +27,7 @@
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use crate::cp_control::CpController;
+use crate::cp_control::{CpController, dead_zone};
 use crate::filter::{FilterError, LowPass};
 use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest, ZmpWeights};
 use crate::lipm::{advance, capture_point};
@@ -506,6 +510,10 @@ impl PatternGenerator {
         let m = self.mpc[0].adjustable();
         let lim = self.params.step_limits;
         let half = 0.5 * self.params.mpc.zmp_region_length_m;
+        let cp_zone = self.params.mpc.plan_follows_cp_dead_zone_m;
+        let foot = &self.params.foot;
+        let sole_half = [foot.length_m, foot.width_m]
+            .map(|l| (0.5 * l - self.params.mpc.support_sole_margin_m).max(half));
         let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
         let variant = self.mpc[0].grid_variant(t);
         let first = self.mpc[0].first_interval(variant);
@@ -546,6 +554,15 @@ impl PatternGenerator {
             let err = self.filters[a].update(xi - xi_ref);
             let dz = self.cp.delta_zmp(err) + zmp_offset[a];
             let zr = self.plan.zmp_ref(t, axis);
+            // A measured-state MPC has the divergence in its state already.
+            let follows = self.params.mpc.plan_follows_cp[a]
+                && self.params.mpc.initial_state == InitialState::Plan;
+            let now = self.plan.weights_at(t);
+            let half_now = if follows && (0..m).all(|j| now.of(self.next_unfixed + j) == 0.0) {
+                sole_half[a]
+            } else {
+                half
+            };
             reports[a] = AxisReport {
                 zmp_ref: zr,
                 zmp_des: zr + dz,
@@ -554,13 +571,25 @@ impl PatternGenerator {
                 cp_ref: xi_ref,
                 cp_error: err,
                 dz,
-                region: (zr - half, zr + half),
+                region: (zr - half_now, zr + half_now),
             };
 
             let planned = match (&self.last, self.params.mpc.initial_state) {
                 (Some(p), InitialState::Plan) if p.covers(t) => {
                     let s = p.sample(axis, t);
-                    Some(Vector3::new(s.pos, s.vel, s.acc))
+                    // Only the capture point's excess over the dead zone is taken (through the
+                    // velocity, eq. 15): the robot's own tracking lag stays out of its pattern,
+                    // a push's divergence goes in. And only while the CP control acts (the
+                    // filtered error beyond its dead zone, eq. 19-20): a velocity spike, as of
+                    // drives that re-engage, is no divergence, and taken in it walked the plan
+                    // backward with the robot until it fell.
+                    let vel = if follows && err.abs() > self.params.cp.dead_zone_m {
+                        let excess = dead_zone(xi - capture_point(s.pos, s.vel, omega), cp_zone);
+                        s.vel + omega * excess
+                    } else {
+                        s.vel
+                    };
+                    Some(Vector3::new(s.pos, vel, s.acc))
                 }
                 // A first plan (a start, or a restart in the middle of a walk) has no plan of its
                 // own to go on from: the measured CoM, accelerated by the reference ZMP (eq. 1),
@@ -592,9 +621,20 @@ impl PatternGenerator {
                 let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
                 inp.zmp_ref[i] = zr;
                 inp.zmp_des[i] = zr + dz;
+                let mut fixed_support = true;
                 for j in 0..m {
-                    inp.selection[(i, j)] = w.of(self.next_unfixed + j);
+                    let p = w.of(self.next_unfixed + j);
+                    inp.selection[(i, j)] = p;
+                    fixed_support &= p == 0.0;
                 }
+                // A sole that is down (or will be, where the plan has fixed it) may be used up to
+                // the margin; a foothold the MPC still places keeps the narrow region, so that it
+                // is placed with the ZMP near its centre.
+                inp.region_half[i] = if follows && fixed_support {
+                    sole_half[a]
+                } else {
+                    half
+                };
             }
             for j in 0..m {
                 let f = self.next_unfixed + j;

@@ -5,6 +5,7 @@
 use capstep_common::Side;
 use capstep_common::params::InitialState;
 use capstep_launch::offline::{self, FootholdReport, Run};
+use capstep_launch::scenario::Disturbance;
 use capstep_tests::load_scenario;
 
 fn run(name: &str) -> Run {
@@ -263,20 +264,55 @@ fn figure_7_needs_the_measured_state() {
     );
 }
 
-/// Started from its own plan (as on the robot), the MPC recovers the first two paper pushes and
-/// loses the third, the strongest (29.7 N s): plan-started, the footstep adjustment reacts to the
-/// CP error through the desired ZMP only, about 28 N s at any gait phase on this plant
-/// (`capstep envelope`, README), against up to 75 N s from the measured state.
+/// Started from its own plan (as on the robot), the MPC recovers all three paper pushes when the
+/// plan takes the measured capture point's excess and may use a fixed support's sole
+/// (`mpc.plan_follows_cp`, the default); without that, it sees a push only through the desired ZMP
+/// (eq. 19-20) and loses the third, the strongest (29.7 N s).
 #[test]
-fn paper_pushes_from_the_plan_are_recovered_up_to_the_third() {
+fn paper_pushes_from_the_plan_are_recovered_when_the_plan_follows_the_capture_point() {
     let mut scenario = load_scenario("paper-push-lipm.toml");
     scenario.params.mpc.initial_state = InitialState::Plan;
+    assert_eq!(scenario.params.mpc.plan_follows_cp, [true, false]);
     let run = offline::run(&scenario, None).expect("runs");
     let s = &run.summary;
-    assert!(s.fell_at_s.is_some_and(|t| t > 16.1), "{:?}", s.fell_at_s);
+    assert!(!s.fell, "{:?}", s.fell_at_s);
     assert!(
         s.footstep_adjustment_max_m[0] > 0.05,
         "{:?}",
         s.footstep_adjustment_max_m
     );
+    scenario.params.mpc.plan_follows_cp = [false, false];
+    let old = offline::run(&scenario, None).expect("runs");
+    assert!(
+        old.summary.fell_at_s.is_some_and(|t| t > 16.1),
+        "{:?}",
+        old.summary.fell_at_s
+    );
+}
+
+/// A backward push late in single support (4.6 to 4.8 s, the swing foot landing at 4.9 s) of
+/// 42.5 N s, 1.5 times the 28.1 N s that the plan-started MPC recovered at any phase before the
+/// plan followed the capture point (`capstep envelope`, README): recovered now, stepping back with
+/// the foot that was swinging; lost with `mpc.plan_follows_cp` off.
+#[test]
+fn a_late_single_support_push_of_one_and_a_half_times_the_old_limit_is_recovered_from_the_plan() {
+    let mut scenario = load_scenario("push-envelope-lipm.toml");
+    scenario.params.mpc.initial_state = InitialState::Plan;
+    scenario.duration_s = 8.0;
+    scenario.disturbances = vec![Disturbance::Push {
+        force_n: [-42.5 / 0.2, 0.0, 0.0],
+        start_s: 4.6,
+        duration_s: 0.2,
+    }];
+    let run = offline::run(&scenario, None).expect("runs");
+    let s = &run.summary;
+    assert!(!s.fell, "{:?}", s.fell_at_s);
+    let stepped_back = s.footholds.iter().any(|f| {
+        f.touchdown_s.is_some_and(|t| (4.8..5.0).contains(&t))
+            && f.adjusted[0] - f.reference[0] < -0.05
+    });
+    assert!(stepped_back, "{:?}", s.footholds);
+    scenario.params.mpc.plan_follows_cp = [false, false];
+    let old = offline::run(&scenario, None).expect("runs");
+    assert!(old.summary.fell, "the old formulation recovered it");
 }

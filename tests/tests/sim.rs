@@ -535,6 +535,30 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
     assert!(w.max_cp_error_m > 0.06, "{w:?}");
 }
 
+/// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
+/// 33 N s on the robot walking in place: recovered, with the plan taking the measured capture
+/// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
+/// plan saw the push through the desired ZMP only (28.1 N s at this phase, `capstep envelope`,
+/// README).
+#[test]
+fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
+    let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
+    let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
+    let push = "[[push]]\nforce_n = [-165.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
+    let with = SimScenario::parse(&format!("{base}\n{push}"), "late-push").expect("scenario");
+    assert_eq!(with.walking.mpc.plan_follows_cp, [true, false]);
+    let (run_with, _) = run(&with, "late-push");
+    let s = &run_with.summary;
+    assert!(!s.fell, "{s:?}");
+    assert_eq!(s.push_impulses_ns.len(), 1);
+    assert!((s.push_impulses_ns[0] - 33.0).abs() < 1e-9, "{s:?}");
+    assert!(s.footstep_adjustment_max_m > 0.03, "{s:?}");
+    let old = format!("{base}\n{push}\n[params.mpc]\nplan_follows_cp = [false, false]\n");
+    let without = SimScenario::parse(&old, "late-push-old").expect("scenario");
+    let (run_without, _) = run(&without, "late-push-old");
+    assert!(run_without.summary.fell, "{:?}", run_without.summary);
+}
+
 #[test]
 fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
     let path = scenario_file("paper-debris.toml");

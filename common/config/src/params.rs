@@ -121,6 +121,17 @@ pub struct MpcParams {
     /// instant (`plan`), the measured capture-point error then acting through the desired ZMP
     /// only (eq. 19-20), as on a position-controlled robot that follows its pattern.
     pub initial_state: InitialState,
+    /// Per axis (x, y): whether the plan is made to carry the measured divergence. Where the
+    /// plan's capture point and the measured one differ by more than
+    /// `plan_follows_cp_dead_zone_m`, the plan's velocity is moved so that the excess is the
+    /// plan's (eq. 15-17), and the ZMP region of every sample whose support is fixed is the sole
+    /// less `support_sole_margin_m` instead of `zmp_region_length_m`, so that the pattern itself
+    /// uses the ankle against that divergence and the footholds still move are placed for it.
+    pub plan_follows_cp: [bool; 2],
+    /// Dead zone of the plan's capture point against the measured one [m].
+    pub plan_follows_cp_dead_zone_m: f64,
+    /// Margin inside the sole's edge of the ZMP region of a fixed support [m].
+    pub support_sole_margin_m: f64,
 }
 
 /// The QP solver of the MPC.
@@ -417,6 +428,13 @@ impl WalkingParams {
             Closed(1.0),
             "m",
         )?;
+        range(
+            "mpc.plan_follows_cp_dead_zone_m",
+            c.plan_follows_cp_dead_zone_m,
+            Closed(0.0),
+            Closed(1.0),
+            "m",
+        )?;
         let ratio = c.sample_time_s / t.control_period_s;
         if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ParamError::Inconsistent {
@@ -526,6 +544,14 @@ impl WalkingParams {
         let f = &self.foot;
         range("foot.length_m", f.length_m, Open(0.0), Closed(1.0), "m")?;
         range("foot.width_m", f.width_m, Open(0.0), Closed(1.0), "m")?;
+        // A region of a fixed support is the sole less this margin, in both axes.
+        range(
+            "mpc.support_sole_margin_m",
+            self.mpc.support_sole_margin_m,
+            Closed(0.0),
+            Open(0.5 * f.length_m.min(f.width_m)),
+            "m",
+        )?;
 
         let b = &self.stabilizer;
         range(
@@ -778,6 +804,25 @@ mod tests {
         let msg = err.to_string();
         assert!(msg.contains("cp.k_cp"), "{msg}");
         assert!(msg.contains("(1, 20]"), "{msg}");
+    }
+
+    #[test]
+    fn a_sole_margin_that_leaves_no_sole_is_refused_against_the_foot() {
+        // The foot is 0.14 m wide: a margin of 0.07 m or more leaves no region.
+        let msg = WalkingParams::with_overrides_str("[mpc]\nsupport_sole_margin_m = 0.07")
+            .expect_err("no sole left")
+            .to_string();
+        assert!(msg.contains("mpc.support_sole_margin_m"), "{msg}");
+        assert!(msg.contains("[0, 0.07)"), "{msg}");
+        let p = WalkingParams::with_overrides_str(
+            "[mpc]\nsupport_sole_margin_m = 0.1\n[foot]\nwidth_m = 0.3\nlength_m = 0.3",
+        )
+        .expect("a larger foot takes a larger margin");
+        assert_eq!(p.mpc.support_sole_margin_m, 0.1);
+        let msg = WalkingParams::with_overrides_str("[mpc]\nplan_follows_cp_dead_zone_m = -0.01")
+            .expect_err("negative")
+            .to_string();
+        assert!(msg.contains("mpc.plan_follows_cp_dead_zone_m"), "{msg}");
     }
 
     #[test]

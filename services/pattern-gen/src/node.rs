@@ -827,9 +827,15 @@ mod tests {
 
     #[test]
     fn with_its_estimate_stale_it_plans_from_its_last_plan_without_cp_feedback() {
+        // The plan does not follow the capture point here: a 10 cm error is beyond its dead zone,
+        // so the plan would take it in, and the CP error below would be the plan's own drift
+        // from it, not the decay this test looks for.
+        let params =
+            WalkingParams::with_overrides_str("mpc = { plan_follows_cp = [false, false] }")
+                .expect("params");
         let mut ls = capstep_node::lockstep::Lockstep::new(false);
         let node = ls
-            .add(PatternGenNode::new(&standing()).expect("node"))
+            .add(PatternGenNode::with_params(&params, &standing()).expect("node"))
             .expect("add");
         let mut plans = ls.subscriber(&PLAN_PATTERN, None).expect("plans");
         let estimate = ls.publisher(&STATE_ESTIMATE).expect("estimate");
