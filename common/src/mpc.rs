@@ -1000,6 +1000,32 @@ mod tests {
     }
 
     #[test]
+    fn a_wider_region_at_some_samples_lets_the_zmp_go_there_only() {
+        for solver in SOLVERS {
+            let mut mpc = AxisMpc::new(&params_with(false, solver)).expect("setup");
+            let mut inp = lateral_input(&mpc, -0.3);
+            for i in 3..=10 {
+                inp.region_half[i] = 0.05;
+            }
+            let sol = mpc.solve(&inp, &mut Unlimited).expect("solved").clone();
+            for i in 0..mpc.horizon() {
+                let h = inp.region_half[i];
+                assert!((sol.zmp[i] - inp.zmp_ref[i]).abs() <= h + 1e-12, "{i}");
+            }
+            // Where the region is wide, the ZMP goes beyond the narrow one towards Z_des.
+            assert!(sol.zmp[8] < inp.zmp_ref[8] - 0.03, "{}", sol.zmp[8]);
+            assert_relative_eq!(sol.zmp[12], inp.zmp_ref[12] - 0.01, epsilon = 1e-6);
+            assert_kkt(&mpc, 1e-6);
+            // A region of no width is refused.
+            inp.region_half[2] = 0.0;
+            assert_eq!(
+                mpc.solve(&inp, &mut Unlimited).err(),
+                Some(MpcError::InvalidInput("region_half"))
+            );
+        }
+    }
+
+    #[test]
     fn non_finite_input_is_an_error_not_a_panic() {
         for solver in SOLVERS {
             let mut mpc = AxisMpc::new(&params_with(true, solver)).expect("setup");
