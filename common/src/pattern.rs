@@ -532,8 +532,15 @@ impl PatternGenerator {
         // Per tick, not per axis: the blend weights of the samples (eq. 13) and how the terminal
         // reference capture point moves with each adjustable foothold depend on time only.
         let t_end = t + first + (n - 1) as f64 * ts;
+        // A support is fixed where no adjustable foothold has weight (the stance foot, a swing
+        // target already frozen): the sole that is down, or will be where the plan has put it.
+        let next = self.next_unfixed;
+        let fixed_support = |w: &ZmpWeights| (0..m).all(|j| w.of(next + j) == 0.0);
+        let fixed_now = fixed_support(&self.plan.weights_at(t));
+        let mut fixed = [false; MAX_HORIZON_STEPS];
         for i in 0..n {
             self.weights[i] = self.plan.weights_at(t + first + i as f64 * ts);
+            fixed[i] = fixed_support(&self.weights[i]);
         }
         let mut terminal_df = [0.0; MAX_ADJUSTABLE_STEPS];
         for (j, w) in terminal_df.iter_mut().enumerate().take(m) {
@@ -557,8 +564,7 @@ impl PatternGenerator {
             // A measured-state MPC has the divergence in its state already.
             let follows = self.params.mpc.plan_follows_cp[a]
                 && self.params.mpc.initial_state == InitialState::Plan;
-            let now = self.plan.weights_at(t);
-            let half_now = if follows && (0..m).all(|j| now.of(self.next_unfixed + j) == 0.0) {
+            let half_now = if follows && fixed_now {
                 sole_half[a]
             } else {
                 half
@@ -621,16 +627,13 @@ impl PatternGenerator {
                 let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
                 inp.zmp_ref[i] = zr;
                 inp.zmp_des[i] = zr + dz;
-                let mut fixed_support = true;
                 for j in 0..m {
-                    let p = w.of(self.next_unfixed + j);
-                    inp.selection[(i, j)] = p;
-                    fixed_support &= p == 0.0;
+                    inp.selection[(i, j)] = w.of(self.next_unfixed + j);
                 }
-                // A sole that is down (or will be, where the plan has fixed it) may be used up to
-                // the margin; a foothold the MPC still places keeps the narrow region, so that it
-                // is placed with the ZMP near its centre.
-                inp.region_half[i] = if follows && fixed_support {
+                // A fixed support's sole may be used up to the margin; a foothold the MPC still
+                // places keeps the narrow region, so that it is placed with the ZMP near its
+                // centre.
+                inp.region_half[i] = if follows && fixed[i] {
                     sole_half[a]
                 } else {
                     half
