@@ -157,3 +157,169 @@ impl Outcome {
         }
     }
 }
+
+/// How far a true touchdown may lie in time from the planned one it is compared with [s]: a
+/// swing that lands early or late by more than this is not the step the plan meant.
+const TOUCHDOWN_PAIRING_S: f64 = 0.2;
+
+/// Where the feet landed against where the plans put them.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct TouchdownErrors {
+    /// Touchdowns compared: a sole taking its load (above 20 % of m g after it fell below 2 %)
+    /// within 0.2 s of a planned touchdown of the same foot, before any fall.
+    pub count: u64,
+    /// Largest horizontal distance between the step taken (the landing sole from the other one,
+    /// true) and the step planned (the landing foot from the other one, in the plan at its
+    /// planned touchdown) [m]: the swing's tracking, frame-free.
+    pub max_m: f64,
+    /// When the largest one landed [s].
+    pub max_at_s: f64,
+    /// The true touchdown's time less the planned one's, the largest in magnitude [s] (negative:
+    /// the sole took its load early, as a swing foot that meets the ground on its way down).
+    pub max_time_error_s: f64,
+}
+
+/// A bus tick's time [s].
+fn bus_s(tick: u64) -> f64 {
+    tick as f64 * 1e-3
+}
+
+/// The step of foot `k` (0 left, 1 right) from the other one, horizontal.
+fn step_vector(landing: [f64; 3], other: [f64; 3]) -> [f64; 2] {
+    [landing[0] - other[0], landing[1] - other[1]]
+}
+
+/// Compares each true touchdown before `until_s` with the planned touchdown of the same foot
+/// nearest in time, both on the bus clock (a process group's walk starts at an origin tick of its
+/// own); plans and truth each in time order, `weight_n` = m g [N].
+pub fn touchdown_errors(
+    plans: &[capstep_msg::PatternPlan],
+    truth: &[SimTruth],
+    weight_n: f64,
+    until_s: f64,
+) -> TouchdownErrors {
+    // Planned touchdowns: a foot's planned contact turning on. Plans' feet are (left, right).
+    let mut planned: [Vec<(f64, [f64; 2])>; 2] = [Vec::new(), Vec::new()];
+    let mut contact: Option<[bool; 2]> = None;
+    for p in plans {
+        if let Some(prev) = contact {
+            for k in 0..2 {
+                if !prev[k] && p.contact[k] {
+                    let at = bus_s(p.header.tick);
+                    planned[k].push((at, step_vector(p.feet[k], p.feet[1 - k])));
+                }
+            }
+        }
+        contact = Some(p.contact);
+    }
+    let mut out = TouchdownErrors::default();
+    // The truth's soles are (right, left).
+    let sole = |t: &SimTruth, k: usize| {
+        let i = 3 * (1 - k);
+        [
+            t.sole_position[i],
+            t.sole_position[i + 1],
+            t.sole_position[i + 2],
+        ]
+    };
+    let mut loaded = [true; 2];
+    for t in truth.iter().take_while(|t| t.time < until_s) {
+        let now = bus_s(t.header.tick);
+        for (k, loaded) in loaded.iter_mut().enumerate() {
+            let load = t.sole_force[3 * (1 - k) + 2] / weight_n;
+            if *loaded && load < 0.02 {
+                *loaded = false;
+            } else if !*loaded && load > 0.2 {
+                *loaded = true;
+                let nearest = planned[k]
+                    .iter()
+                    .filter(|(tp, _)| (tp - now).abs() <= TOUCHDOWN_PAIRING_S)
+                    .min_by(|a, b| (a.0 - now).abs().total_cmp(&(b.0 - now).abs()));
+                if let Some((tp, plan)) = nearest {
+                    let step = step_vector(sole(t, k), sole(t, 1 - k));
+                    let e = (step[0] - plan[0]).hypot(step[1] - plan[1]);
+                    out.count += 1;
+                    if (now - tp).abs() > out.max_time_error_s.abs() {
+                        out.max_time_error_s = now - tp;
+                    }
+                    if e > out.max_m {
+                        out.max_m = e;
+                        out.max_at_s = t.time;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstep_msg::{Header, PatternPlan};
+
+    const WEIGHT: f64 = 1000.0;
+
+    /// A plan at `t0` with the left foot at the origin, the right one at `right`, right in
+    /// contact or not.
+    fn plan(t0: f64, right: [f64; 3], right_down: bool) -> PatternPlan {
+        PatternPlan {
+            header: Header {
+                tick: (t0 * 1e3).round() as u64,
+                ..Header::default()
+            },
+            // The walk's own time counts from an origin: the comparison is on the bus clock.
+            t0: t0 - 0.2,
+            feet: [[0.0, 0.11, 0.0], right],
+            contact: [true, right_down],
+            ..PatternPlan::default()
+        }
+    }
+
+    /// Truth at `t` with the left sole at (0.01, 0.11), the right one at `right` carrying `load`
+    /// of m g.
+    fn truth(t: f64, right: [f64; 3], load: f64) -> SimTruth {
+        SimTruth {
+            header: Header {
+                tick: (t * 1e3).round() as u64,
+                ..Header::default()
+            },
+            time: t,
+            sole_position: [right[0], right[1], right[2], 0.01, 0.11, 0.0],
+            sole_force: [0.0, 0.0, load * WEIGHT, 0.0, 0.0, (1.0 - load) * WEIGHT],
+            ..SimTruth::default()
+        }
+    }
+
+    #[test]
+    fn a_step_is_compared_with_the_plan_nearest_in_time_and_frame_free() {
+        let plans = [
+            plan(1.0, [0.0, -0.11, 0.0], true),
+            plan(1.1, [-0.1, -0.11, 0.05], false),
+            plan(1.8, [-0.2, -0.11, 0.0], true),
+        ];
+        // The right foot lifts, then lands 0.05 s early, 3 cm short (relative to the left sole,
+        // which stands 1 cm ahead of where the plan has it: that offset is not an error).
+        let truth = [
+            truth(1.0, [0.01, -0.11, 0.0], 0.5),
+            truth(1.2, [-0.05, -0.11, 0.05], 0.0),
+            truth(1.75, [-0.16, -0.11, 0.0], 0.5),
+        ];
+        let e = touchdown_errors(&plans, &truth, WEIGHT, f64::INFINITY);
+        assert_eq!(e.count, 1);
+        assert!((e.max_m - 0.03).abs() < 1e-12, "{e:?}");
+        assert!((e.max_at_s - 1.75).abs() < 1e-12);
+        assert!((e.max_time_error_s + 0.05).abs() < 1e-12, "early");
+        // A landing after the fall, or none within 0.2 s of a planned one, is not compared.
+        assert_eq!(touchdown_errors(&plans, &truth, WEIGHT, 1.7).count, 0);
+        let late = [
+            truth[0],
+            truth[1],
+            self::truth(2.1, [-0.16, -0.11, 0.0], 0.5),
+        ];
+        assert_eq!(
+            touchdown_errors(&plans, &late, WEIGHT, f64::INFINITY).count,
+            0
+        );
+    }
+}

@@ -360,7 +360,7 @@ pub fn summary_from_log(
         .skip(1)
         .map(|s| s.msg.period_us)
         .collect();
-    let plans = PlanMetrics::of(log)?;
+    let plans = PlanMetrics::of(log, weight, outcome.fell_at_s.unwrap_or(f64::INFINITY))?;
     let mut compute: Vec<f64> = read_topic(log, &topics::PLAN_PATTERN)?
         .iter()
         .filter(|p| in_run(p.msg.header.tick))
@@ -401,6 +401,7 @@ pub fn summary_from_log(
         max_cp_offset_m: outcome.max_cp_offset_m,
         max_cp_error_m: plans.max_cp_error_m,
         footstep_adjustment_max_m: plans.footstep_adjustment_max_m,
+        touchdown_error: plans.touchdowns,
         mpc_tick_us: Percentiles::of(&mut compute),
         mpc_solver: plans.solver.into(),
         mpc_fallback_plans: plans.fallback_plans,

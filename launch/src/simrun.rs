@@ -37,7 +37,9 @@ use capstep_common::lipm::capture_point;
 use capstep_common::qp::QpStatus;
 use capstep_common::stats::Percentiles;
 
-pub use crate::outcome::{EstimatorAccuracy, FALL_PELVIS_HEIGHT_M, Outcome};
+pub use crate::outcome::{
+    EstimatorAccuracy, FALL_PELVIS_HEIGHT_M, Outcome, TouchdownErrors, touchdown_errors,
+};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -141,6 +143,8 @@ pub struct SimSummary {
     /// Largest footstep adjustment |dF| (eq. 11) of the next movable foothold over the plans of
     /// the run [m].
     pub footstep_adjustment_max_m: f64,
+    /// Where the feet landed against where the plans put them (walking scenarios).
+    pub touchdown_error: TouchdownErrors,
     /// Compute time of the pattern generator per 200 Hz tick (CP control and both QPs) [us].
     pub mpc_tick_us: Percentiles,
     /// The QP solver named by the plans (`active-set`, `clarabel`; empty without plans).
@@ -178,19 +182,34 @@ pub struct PlanMetrics {
     pub fallback_plans: u64,
     /// Axis solves stopped by the time bound.
     pub time_limits: u64,
+    /// The true touchdowns against the planned ones.
+    pub touchdowns: TouchdownErrors,
 }
 
 impl PlanMetrics {
-    /// From the `plan/pattern` samples of an MCAP log.
+    /// From the `plan/pattern` samples of an MCAP log, and its `sim/truth` for the touchdowns
+    /// before `until_s` (a robot of weight `weight_n`).
     ///
     /// # Errors
     /// The log cannot be read.
-    pub fn of(log: &[u8]) -> Result<Self, capstep_record::RecordError> {
+    pub fn of(
+        log: &[u8],
+        weight_n: f64,
+        until_s: f64,
+    ) -> Result<Self, capstep_record::RecordError> {
         let plans = capstep_record::read_topic(log, &capstep_msg::topics::PLAN_PATTERN)?;
+        let truth = capstep_record::read_topic(log, &SIM_TRUTH)?;
+        let touchdowns = touchdown_errors(
+            &plans.iter().map(|p| p.msg).collect::<Vec<_>>(),
+            &truth.iter().map(|t| t.msg).collect::<Vec<_>>(),
+            weight_n,
+            until_s,
+        );
         let norm = |v: [f64; 2]| v[0].hypot(v[1]);
         Ok(plans.iter().fold(
             Self {
                 plans: plans.len(),
+                touchdowns,
                 ..Self::default()
             },
             |m, p| Self {
@@ -588,6 +607,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         max_cp_offset_m: outcome.max_cp_offset_m,
         max_cp_error_m: 0.0,
         footstep_adjustment_max_m: 0.0,
+        touchdown_error: TouchdownErrors::default(),
         mpc_tick_us: match &driver {
             Drive::Controller(c) => Percentiles::of(&mut ls.step_times_us(&c.pattern).to_vec()),
             Drive::Script => Percentiles::default(),
@@ -616,7 +636,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut summary = summary;
     if matches!(scenario.driver, Driver::Walk(_)) {
         let log = std::fs::read(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
-        let m = PlanMetrics::of(&log).map_err(|e| output_err(&mcap_path, e))?;
+        let until = summary.fell_at_s.unwrap_or(f64::INFINITY);
+        let m = PlanMetrics::of(&log, weight, until).map_err(|e| output_err(&mcap_path, e))?;
+        summary.touchdown_error = m.touchdowns;
         summary.max_cp_error_m = m.max_cp_error_m;
         summary.footstep_adjustment_max_m = m.footstep_adjustment_max_m;
         summary.mpc_solver = m.solver.into();
