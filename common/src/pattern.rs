@@ -589,7 +589,12 @@ impl PatternGenerator {
                     // filtered error beyond its dead zone, eq. 19-20): a velocity spike, as of
                     // drives that re-engage, is no divergence, and taken in it walked the plan
                     // backward with the robot until it fell.
-                    let vel = if follows && err.abs() > self.params.cp.dead_zone_m {
+                    // Without footstep adjustment no step catches the divergence: taken into
+                    // the plan, it ran away at the heel while the robot's ankle had held it.
+                    let vel = if follows
+                        && self.params.mpc.footstep_adjustment
+                        && err.abs() > self.params.cp.dead_zone_m
+                    {
                         let excess = dead_zone(xi - capture_point(s.pos, s.vel, omega), cp_zone);
                         s.vel + omega * excess
                     } else {

@@ -5,7 +5,11 @@
 //! acceleration to the target with zero velocity and acceleration at touchdown, so the motion has
 //! no discontinuity. During the last `freeze_s` of single support the target is no longer
 //! updated. Vertically the foot rises for `rho T_SSP` and comes down for `(1 - rho) T_SSP`, each a
-//! rest-to-rest quintic; `rho < 0.5` makes the landing slower than the lift.
+//! quintic; `rho < 0.5` makes the landing slower than the lift. The landing ends at the ground
+//! with a downward speed, so that the sole meets it at the planned touchdown (a rest-to-rest
+//! landing creeps the last millimetres, and the foot took its load early), and while the foot comes
+//! down it keeps a clearance proportional to its horizontal distance to the target: a target moved
+//! late is approached from above, not dragged along the floor.
 
 use crate::params::SwingParams;
 
@@ -74,6 +78,11 @@ pub struct SwingTrajectory {
     land: Quintic,
     t_apex: f64,
     target: [f64; 2],
+    /// Height of the ground at the target [m].
+    ground: f64,
+    /// Largest clearance above the ground (the apex's) [m].
+    apex_clearance: f64,
+    clearance_slope: f64,
 }
 
 impl SwingTrajectory {
@@ -94,9 +103,16 @@ impl SwingTrajectory {
             freeze_s: params.freeze_s,
             horizontal,
             lift: Quintic::new([from[2], 0.0, 0.0], [apex, 0.0, 0.0], t_apex),
-            land: Quintic::new([apex, 0.0, 0.0], [to[2], 0.0, 0.0], dur - t_apex),
+            land: Quintic::new(
+                [apex, 0.0, 0.0],
+                [to[2], -params.touchdown_speed_mps, 0.0],
+                dur - t_apex,
+            ),
             t_apex,
             target: [to[0], to[1]],
+            ground: to[2],
+            apex_clearance: apex - to[2],
+            clearance_slope: params.clearance_slope,
         }
     }
 
@@ -181,11 +197,36 @@ impl SwingTrajectory {
     pub fn sample(&self, t: f64) -> FootState {
         let h = self.horizontal.map(|(ts, q)| q.eval(t - ts));
         let tau = t - self.t0;
-        let z = if tau < self.t_apex {
+        let mut z = if tau < self.t_apex {
             self.lift.eval(tau)
-        } else {
+        } else if t < self.t1 {
             self.land.eval(tau - self.t_apex)
+        } else {
+            [self.ground, 0.0, 0.0]
         };
+        if tau >= self.t_apex && t < self.t1 {
+            // The clearance over the horizontal distance d still to go: slope * d, at most the
+            // apex's (so it never lifts the foot above where the landing began).
+            let (dx, dy) = (self.target[0] - h[0][0], self.target[1] - h[1][0]);
+            let d = dx.hypot(dy);
+            let rise = self.clearance_slope * d;
+            if d > 0.0 && self.ground + rise.min(self.apex_clearance) > z[0] {
+                let d_rate = -(dx * h[0][1] + dy * h[1][1]) / d;
+                let capped = rise >= self.apex_clearance;
+                z = [
+                    self.ground + rise.min(self.apex_clearance),
+                    if capped {
+                        0.0
+                    } else {
+                        self.clearance_slope * d_rate
+                    },
+                    0.0,
+                ];
+            }
+            if z[0] < self.ground {
+                z = [self.ground, 0.0, 0.0];
+            }
+        }
         FootState {
             pos: [h[0][0], h[1][0], z[0]],
             vel: [h[0][1], h[1][1], z[1]],
@@ -204,6 +245,8 @@ mod tests {
             freeze_s: 0.1,
             height_m: 0.05,
             max_acceleration_mps2: 20.0,
+            touchdown_speed_mps: 0.0,
+            clearance_slope: 0.0,
         }
     }
 
@@ -324,5 +367,56 @@ mod tests {
             .map(|k| s.sample(k as f64 * 0.001).vel[2])
             .fold(0.0, f64::min);
         assert!(up > -down, "{up} vs {down}");
+    }
+
+    #[test]
+    fn the_landing_meets_the_ground_at_touchdown_with_its_speed() {
+        let p = SwingParams {
+            touchdown_speed_mps: 0.3,
+            ..params()
+        };
+        let s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &p);
+        let before = s.sample(0.7 - 1e-9);
+        assert_relative_eq!(before.pos[2], 0.0, epsilon = 1e-9);
+        assert_relative_eq!(before.vel[2], -0.3, epsilon = 1e-6);
+        // Never below the ground on the way, and held there after touchdown.
+        assert!((0..=700).all(|k| s.sample(k as f64 * 1e-3).pos[2] >= 0.0));
+        assert_eq!(s.sample(0.75).pos[2], 0.0);
+        assert_eq!(s.sample(0.75).vel[2], 0.0);
+        // Rest-to-rest, the last 0.1 s stay within 5 mm of the ground; with the speed they do not.
+        let rest = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
+        assert!(rest.sample(0.6).pos[2] < 0.005);
+        assert!(s.sample(0.6).pos[2] > 0.02, "{}", s.sample(0.6).pos[2]);
+    }
+
+    #[test]
+    fn a_target_moved_late_is_approached_from_above() {
+        let p = SwingParams {
+            clearance_slope: 0.6,
+            ..params()
+        };
+        let mut with = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &p);
+        let mut without = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
+        // The foot is low (about 1 cm) when the target moves 0.2 m back.
+        let t_move = 0.58;
+        assert!(without.sample(t_move).pos[2] < 0.01);
+        assert!(with.retarget(t_move, [-0.2, 0.0]) && without.retarget(t_move, [-0.2, 0.0]));
+        let h = 1e-6;
+        for k in 0..=11 {
+            let t = t_move + 0.01 * k as f64;
+            let (a, b) = (with.sample(t), without.sample(t));
+            let d = (a.pos[0] + 0.2).abs();
+            assert!(a.pos[2] >= (0.6 * d).min(0.05) - 1e-12, "t {t}: {a:?}");
+            assert!(a.pos[2] >= b.pos[2]);
+            // The vertical velocity is the derivative of the height.
+            let dz = (with.sample(t + h).pos[2] - with.sample(t - h).pos[2]) / (2.0 * h);
+            assert_relative_eq!(a.vel[2], dz, epsilon = 1e-4);
+        }
+        // Where the target stays put the slope changes nothing.
+        let still = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &p);
+        let plain = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
+        for k in 0..=700 {
+            assert_eq!(still.sample(k as f64 * 1e-3), plain.sample(k as f64 * 1e-3));
+        }
     }
 }

@@ -371,6 +371,12 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
     assert!(s.max_cp_error_m < 0.03, "{s:?}");
     // Undisturbed walking moves no foothold (the dead zone is above that error; section 4.1).
     assert!(s.footstep_adjustment_max_m <= 0.005, "{s:?}");
+    // Each foot lands where and when the plan has it: within 1 cm of the step planned and 30 ms
+    // of the planned touchdown (a rest-to-rest landing took the load 94 ms early).
+    let td = s.touchdown_error;
+    assert!(td.count >= 5, "{td:?}");
+    assert!(td.max_m < 0.01, "{td:?}");
+    assert!(td.max_time_error_s.abs() < 0.03, "{td:?}");
     // The controller's topics are in the log: plans every 5 ms, targets, commands.
     let plans = read_topic(&log, &capstep_msg::topics::PLAN_PATTERN).expect("plans");
     assert!(plans.len() >= 1500, "{} plans", plans.len());
@@ -536,22 +542,21 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
 }
 
 /// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
-/// 33 N s on the robot walking in place: recovered, with the plan taking the measured capture
+/// 42 N s on the robot walking in place: recovered, with the plan taking the measured capture
 /// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
-/// plan saw the push through the desired ZMP only (28.1 N s at this phase, `capstep envelope`,
-/// README).
+/// plan saw the push through the desired ZMP only (`capstep envelope`, README).
 #[test]
 fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
     let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
     let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
-    let push = "[[push]]\nforce_n = [-165.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
+    let push = "[[push]]\nforce_n = [-210.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
     let with = SimScenario::parse(&format!("{base}\n{push}"), "late-push").expect("scenario");
     assert_eq!(with.walking.mpc.plan_follows_cp, [true, false]);
     let (run_with, _) = run(&with, "late-push");
     let s = &run_with.summary;
     assert!(!s.fell, "{s:?}");
     assert_eq!(s.push_impulses_ns.len(), 1);
-    assert!((s.push_impulses_ns[0] - 33.0).abs() < 1e-9, "{s:?}");
+    assert!((s.push_impulses_ns[0] - 42.0).abs() < 1e-9, "{s:?}");
     assert!(s.footstep_adjustment_max_m > 0.03, "{s:?}");
     let old = format!("{base}\n{push}\n[params.mpc]\nplan_follows_cp = [false, false]\n");
     let without = SimScenario::parse(&old, "late-push-old").expect("scenario");

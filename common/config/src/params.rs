@@ -209,6 +209,13 @@ pub struct SwingParams {
     /// Largest horizontal acceleration a re-targeted swing may plan [m/s^2]: bounds where the
     /// MPC may still move the swinging foot's foothold, so a late change is never a jolt.
     pub max_acceleration_mps2: f64,
+    /// Downward speed of the swing foot at its planned touchdown [m/s]: the landing meets the
+    /// ground then, not while it creeps the last millimetres.
+    pub touchdown_speed_mps: f64,
+    /// While coming down, the foot keeps at least this slope times its horizontal distance to
+    /// the target above the ground (at most the apex height): a target moved late is approached
+    /// from above, not dragged along the floor.
+    pub clearance_slope: f64,
 }
 
 /// Sole geometry.
@@ -540,6 +547,20 @@ impl WalkingParams {
             Closed(1000.0),
             "m/s^2",
         )?;
+        range(
+            "swing.touchdown_speed_mps",
+            w.touchdown_speed_mps,
+            Closed(0.0),
+            Closed(1.0),
+            "m/s",
+        )?;
+        range(
+            "swing.clearance_slope",
+            w.clearance_slope,
+            Closed(0.0),
+            Closed(10.0),
+            "",
+        )?;
 
         let f = &self.foot;
         range("foot.length_m", f.length_m, Open(0.0), Closed(1.0), "m")?;
@@ -853,6 +874,11 @@ mod tests {
     fn solver_settings_and_a_zero_freeze_are_refused_naming_the_key() {
         for (text, key) in [
             ("[swing]\nfreeze_s = 0.0", "swing.freeze_s"),
+            (
+                "[swing]\ntouchdown_speed_mps = -0.1",
+                "swing.touchdown_speed_mps",
+            ),
+            ("[swing]\nclearance_slope = 11.0", "swing.clearance_slope"),
             (
                 "[swing]\nmax_acceleration_mps2 = 0.0",
                 "swing.max_acceleration_mps2",
