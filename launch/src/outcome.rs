@@ -29,6 +29,11 @@ pub struct EstimatorAccuracy {
     pub contact_mismatch_ticks: u64,
 }
 
+/// A sole has left its load below this share of m g ...
+const UNLOADED_SHARE: f64 = 0.02;
+/// ... and taken it above this one (hysteresis against the chatter of a landing).
+const LOADED_SHARE: f64 = 0.2;
+
 /// How far a sole rises after leaving its load for that to count as a step [m].
 const STEP_RISE_M: f64 = 0.01;
 
@@ -90,10 +95,10 @@ impl Outcome {
                 self.max_sole_height_m[k].max(truth.sole_position[3 * k + 2]);
             let load = truth.sole_force[3 * k + 2] / self.weight_n;
             let height = truth.sole_position[3 * k + 2];
-            if self.loaded[k] && load < 0.02 {
+            if self.loaded[k] && load < UNLOADED_SHARE {
                 self.loaded[k] = false;
                 self.unloaded_at[k] = Some(height);
-            } else if !self.loaded[k] && load > 0.2 {
+            } else if !self.loaded[k] && load > LOADED_SHARE {
                 self.loaded[k] = true;
                 self.unloaded_at[k] = None;
             }
@@ -179,11 +184,6 @@ pub struct TouchdownErrors {
     pub max_time_error_s: f64,
 }
 
-/// A bus tick's time [s].
-fn bus_s(tick: u64) -> f64 {
-    tick as f64 * 1e-3
-}
-
 /// The step of foot `k` (0 left, 1 right) from the other one, horizontal.
 fn step_vector(landing: [f64; 3], other: [f64; 3]) -> [f64; 2] {
     [landing[0] - other[0], landing[1] - other[1]]
@@ -205,7 +205,7 @@ pub fn touchdown_errors(
         if let Some(prev) = contact {
             for k in 0..2 {
                 if !prev[k] && p.contact[k] {
-                    let at = bus_s(p.header.tick);
+                    let at = capstep_node::tick_s(p.header.tick);
                     planned[k].push((at, step_vector(p.feet[k], p.feet[1 - k])));
                 }
             }
@@ -224,12 +224,12 @@ pub fn touchdown_errors(
     };
     let mut loaded = [true; 2];
     for t in truth.iter().take_while(|t| t.time < until_s) {
-        let now = bus_s(t.header.tick);
+        let now = capstep_node::tick_s(t.header.tick);
         for (k, loaded) in loaded.iter_mut().enumerate() {
             let load = t.sole_force[3 * (1 - k) + 2] / weight_n;
-            if *loaded && load < 0.02 {
+            if *loaded && load < UNLOADED_SHARE {
                 *loaded = false;
-            } else if !*loaded && load > 0.2 {
+            } else if !*loaded && load > LOADED_SHARE {
                 *loaded = true;
                 let nearest = planned[k]
                     .iter()

@@ -30,6 +30,11 @@ pub use runner::{Runner, Transport};
 /// Length of one bus tick [ns]: the 1 kHz time base of every node.
 pub const TICK_NS: u64 = 1_000_000;
 
+/// The time of bus tick `tick` [s] (ticks of [`TICK_NS`], 1 ms).
+pub fn tick_s(tick: u64) -> f64 {
+    tick as f64 * 1e-3
+}
+
 /// A duration of `seconds` in whole bus ticks, rounded (a period or age limit from the
 /// parameters).
 pub fn ticks(seconds: f64) -> u64 {

@@ -83,10 +83,6 @@ pub struct WbikNode {
     pub plan_seq: u64,
 }
 
-fn ticks_to_s(tick: u64) -> f64 {
-    tick as f64 * 1e-3
-}
-
 impl WbikNode {
     /// A node for `model` whose pelvis starts at `pelvis` with joints `q` (the standing posture),
     /// with the sole and stabilizer of `params`.
@@ -240,7 +236,7 @@ impl WbikNode {
         tick: u64,
     ) -> Result<(Vector3<f64>, [Vector3<f64>; 2]), WbikError> {
         self.activate_plan(tick);
-        let t = ticks_to_s(tick);
+        let t = capstep_node::tick_s(tick);
         let Some(c) = &self.current else {
             return Err(WbikError::NoPlan(tick));
         };
