@@ -332,6 +332,7 @@ impl Compare {
             report: ReplayReport {
                 node: node.to_string(),
                 compared: 0,
+                periods: 0,
                 mismatches: 0,
                 first_mismatch: None,
                 restarts: 0,
@@ -439,6 +440,7 @@ pub fn replay<N: Node>(
             runner.sense(&mut x, tick, true, &TickClock(tick))?;
         }
         runner.step(&mut x, tick, r.missed_periods, &TickClock(tick))?;
+        cmp.report.periods += 1 + r.missed_periods;
         // The node's outputs, then its own record (the last port the runner made).
         let outs = &mut x.outs[*o0..];
         let (own, ports) = outs

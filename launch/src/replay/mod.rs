@@ -82,6 +82,10 @@ pub struct ReplayReport {
     pub node: String,
     /// Outputs compared.
     pub compared: usize,
+    /// The node's periods the replayed steps cover: each step and the periods its driver skipped
+    /// before it (a node behind its deadlines, the recorder on a loaded machine, runs fewer
+    /// steps over the same run).
+    pub periods: u64,
     /// Outputs that differ.
     pub mismatches: usize,
     /// The first difference, described.
