@@ -826,6 +826,38 @@ impl PatternGenerator {
         feet
     }
 
+    /// Both feet's positions (left, right) at a time `t` after the last tick, as the plan stands
+    /// now: the swing under way continued to its touchdown, the swings after it from their
+    /// footholds towards their targets (reference plus variation, eq. 11), neither re-targeted.
+    /// What the plan's executor follows while no newer plan comes.
+    pub fn feet_ahead(&self, t: f64) -> [[f64; 3]; 2] {
+        let seg = self.plan.segments()[self.plan.segment_index(t)];
+        let swing = match seg.kind {
+            SegmentKind::Single { from, to, .. } => Some(match &self.swing {
+                Some((k, s)) if *k == to => (to, *s),
+                _ => {
+                    let (a, b) = (self.target(from), self.target(to));
+                    let s = SwingTrajectory::new(
+                        seg.t0,
+                        seg.t1,
+                        [a[0], a[1], 0.0],
+                        [b[0], b[1], 0.0],
+                        &self.params.swing,
+                    );
+                    (to, s)
+                }
+            }),
+            _ => None,
+        };
+        [Side::Left, Side::Right].map(|side| match swing {
+            Some((k, s)) if self.plan.footholds()[k].side == side => s.sample(t).pos,
+            _ => {
+                let p = self.target(self.standing_foothold(side, t));
+                [p[0], p[1], 0.0]
+            }
+        })
+    }
+
     /// The foothold of `side` that the foot stands on at `t` (outside its swings).
     pub fn standing_foothold(&self, side: Side, t: f64) -> usize {
         let f = self.plan.footholds();
@@ -1051,6 +1083,36 @@ mod tests {
             sim.pg.tick(late, &com, [0.0; 2]).err(),
             Some(PatternError::NoPlan)
         );
+    }
+
+    #[test]
+    fn the_feet_ahead_are_where_the_generator_then_puts_them() {
+        let mut sim = Sim::new();
+        let touchdown = sim.pg.footsteps().touchdown_time(2).expect("first step");
+        // Mid-swing: the samples reach through this touchdown, the double support and the next
+        // swing.
+        let now = sim.run_until(touchdown - 0.3);
+        let t = sim.t - sim.pg.params().timing.control_period_s;
+        assert_eq!(sim.pg.feet_ahead(t), now.feet.map(|f| f.pos));
+        let ahead: Vec<_> = (1..=16)
+            .map(|k| (t + 0.05 * k as f64, sim.pg.feet_ahead(t + 0.05 * k as f64)))
+            .collect();
+        let mut lifted = [false; 2];
+        for (tk, predicted) in ahead {
+            let out = sim.run_until(tk - 1e-6);
+            for i in 0..2 {
+                let d: f64 = (0..3)
+                    .map(|a| (out.feet[i].pos[a] - predicted[i][a]).powi(2))
+                    .sum();
+                assert!(
+                    d.sqrt() < 1e-3,
+                    "foot {i} at {tk}: {:?} vs {predicted:?}",
+                    out.feet
+                );
+                lifted[i] |= predicted[i][2] > 0.01;
+            }
+        }
+        assert_eq!(lifted, [true, true], "both feet swing within the samples");
     }
 
     #[test]

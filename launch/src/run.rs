@@ -189,6 +189,9 @@ pub fn group_profile(scenario: &SimScenario, viz: Option<u16>) -> Profile {
         }
     }
     processes.extend(viz.map(viz_process));
+    for p in &mut processes {
+        p.restart_delay_s = scenario.faults.restart_delay_s;
+    }
     Profile {
         name: format!("run-{}", scenario.name)
             .chars()

@@ -660,24 +660,38 @@ fn killed_controllers_are_restarted_before_the_drives_watchdog_and_the_standing_
 }
 
 /// pattern-gen SIGKILLed late in a single support while the robot walks in place as a process
-/// group: restarted, it takes the walk up where the bus clock has it (its walk's time counts
-/// from a bus tick, `--walk-origin-tick`), from the robot it measures; meanwhile the servo follows
-/// the last plan. The robot walks its six steps and does not fall.
+/// group, and restarted only after 0.4 s (`faults.restart_delay_s`, a slow restart on a loaded
+/// machine): meanwhile wbik follows the last plan, the swing foot landing along the plan's feet
+/// ahead; restarted, pattern-gen takes the walk up where the bus clock has it (its walk's time
+/// counts from a bus tick, `--walk-origin-tick`), from the robot it measures. The robot walks its
+/// six steps and does not fall. (With the feet held where the last plan left them, it fell
+/// after restarts 350 ms after the kill.)
 #[test]
 fn a_killed_pattern_gen_takes_the_walk_up_where_the_clock_has_it() {
     let _alone = alone();
-    let scenario =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    let dir = temp_dir("run-kill-pattern-gen-scenario");
+    let text = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml"),
+    )
+    .expect("scenario");
+    let scenario = dir.join("walk-slow-restart.toml");
+    std::fs::write(
+        &scenario,
+        format!("{text}\n[faults]\nrestart_delay_s = 0.4\n"),
+    )
+    .expect("write");
     let at = KillAt::Gait {
         phase: Phase::LateSingle,
         lift_off: 2,
     };
     let (out, r) = run_group_and_kill(&scenario, "run-kill-pattern-gen", "pattern-gen", at);
     assert_eq!(r.restarts, 1, "{r:?}");
-    assert!(r.back_after_ms.is_some(), "{r:?}");
+    let back = r.back_after_ms.expect("a second life");
+    assert!(back >= 400.0, "{r:?}");
     assert_eq!((r.fell, r.steps_taken), (Some(false), Some(6)), "{r:?}");
     assert!(!r.drive_tripped, "{r:?}");
     let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The servo killed (SIGKILL) while the robot stands under the whole controller as a process

@@ -15,6 +15,8 @@ pub const MAX_JOINTS: usize = 32;
 pub const MAX_PLAN_INTERVALS: usize = 32;
 /// Largest number of footholds a plan message shows (the next that can move, and after it).
 pub const MAX_PLAN_FOOTHOLDS: usize = 3;
+/// Samples of the feet ahead that a plan message carries (`PatternPlan::feet_ahead`).
+pub const PLAN_FEET_AHEAD: usize = 16;
 /// Largest number of CAN frames one raw-frame sample carries; a tick with more is published as
 /// several samples.
 pub const MAX_FRAMES: usize = 32;
@@ -177,7 +179,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v7" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v8" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -247,6 +249,13 @@ message! {
         foothold_target: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
         /// Whether each is for the left foot.
         foothold_left: [bool; MAX_PLAN_FOOTHOLDS],
+        /// Spacing of `feet_ahead` [s].
+        feet_ahead_dt: f64,
+        /// Both feet (left x, y, z, right x, y, z) [m] at `t0 + (k + 1) feet_ahead_dt`, as the
+        /// plan stands: the swing under way continued, later swings towards their footholds'
+        /// targets. Whoever executes the plan follows the feet through a pause of the plans (a
+        /// restarting pattern generator) as it follows the CoM.
+        feet_ahead: [[f64; 6]; PLAN_FEET_AHEAD],
     }
 }
 
@@ -458,6 +467,8 @@ impl InRange for PatternPlan {
             Some("plan intervals not positive, or first longer than Ts")
         } else if self.valid_from_tick < self.header.tick {
             Some("plan valid before the tick it was computed from")
+        } else if self.feet_ahead_dt < 0.0 {
+            Some("feet-ahead spacing negative")
         } else {
             None
         }
@@ -757,6 +768,9 @@ mod tests {
         p.first = 0.2;
         assert!(p.out_of_range().is_some());
         p.first = 0.05;
+        p.feet_ahead_dt = -0.05;
+        assert!(p.out_of_range().is_some());
+        p.feet_ahead_dt = 0.05;
         p.n = 0;
         assert!(p.out_of_range().is_some());
     }
@@ -766,6 +780,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v7");
+        assert_eq!(name, "capstep/PatternPlan/v8");
     }
 }

@@ -85,6 +85,10 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) 
     m
 }
 
+/// Spacing of a plan's feet ahead [s]: its 16 samples reach 0.8 s, past the restart of a killed
+/// pattern generator on a loaded machine (up to about 0.4 s) and within the horizon.
+pub const FEET_AHEAD_DT_S: f64 = 0.05;
+
 /// The pattern-generator node: the generator and the estimate it last consumed, as a plain value
 /// with a step. The process feeds it from the bus; a replay feeds it from a log.
 #[derive(Debug)]
@@ -353,6 +357,11 @@ impl PatternGenNode {
         // Logical execution time: one control period (the plan of tick k is used from tick k + 5).
         let mut m = plan_message(&out, offset, tick, self.period_ticks());
         m.support_offset = self.support.offset();
+        m.feet_ahead_dt = FEET_AHEAD_DT_S;
+        for (k, f) in m.feet_ahead.iter_mut().enumerate() {
+            let [l, r] = self.pg.feet_ahead(t + (k + 1) as f64 * FEET_AHEAD_DT_S);
+            *f = [l[0], l[1], l[2], r[0], r[1], r[2]];
+        }
         m.estimate_seq = if planned.is_some() {
             self.plans_without_estimate += 1;
             if self.plans_without_estimate.is_power_of_two() {

@@ -185,6 +185,13 @@ pub fn validate_initial(i: &Initial) -> Result<(), ParamError> {
 pub fn validate_faults(f: &Faults, duration_s: f64) -> Result<(), ParamError> {
     use Bound::{Closed, Open};
     range(
+        "faults.restart_delay_s",
+        f.restart_delay_s,
+        Closed(0.0),
+        Closed(10.0),
+        "s",
+    )?;
+    range(
         "faults.silent_from_s",
         f.silent_from_s,
         Closed(0.0),
@@ -390,6 +397,10 @@ pub struct Faults {
     /// ... until this time [s] (none: for good), as when can-io or the servo is restarted.
     #[serde(default)]
     pub commands_resume_s: Option<f64>,
+    /// The wait before a process of the group that `capstep run` builds is restarted [s], as
+    /// where a restart is slow (a loaded machine); 0 to 10.
+    #[serde(default)]
+    pub restart_delay_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -698,6 +709,8 @@ start_delay_s = 1.0
             ("commands_stop_s = -1.0", "faults.commands_stop_s"),
             ("commands_stop_s = nan", "faults.commands_stop_s"),
             ("silent_from_s = 9.0", "faults.silent_from_s"),
+            ("restart_delay_s = -0.1", "faults.restart_delay_s"),
+            ("restart_delay_s = 11.0", "faults.restart_delay_s"),
         ] {
             let e = with(bad).expect_err(bad);
             assert!(e.to_string().contains(key), "{bad}: {e}");

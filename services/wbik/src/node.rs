@@ -5,8 +5,8 @@
 //! The legs are solved in closed form (`capstep_robot::leg_ik`), so the soles are exact; the
 //! pelvis position is the unknown, found by Newton's method on `com(pelvis) = com_desired` with
 //! a finite-difference 3x3 Jacobian (two or three iterations from the last tick's pelvis).
-//! Plans apply from their `valid_from_tick` (logical execution time); the feet, which a plan
-//! gives at its start, are interpolated between the two newest valid plans.
+//! Plans apply from their `valid_from_tick` (logical execution time); the feet are those a plan
+//! gives at its start, and its feet ahead once a newer plan is overdue.
 //!
 //! The stabilizer of paper section 3.5 (eq. 25, `capstep_common::stabilizer`) then moves the
 //! soles: it distributes the plan's desired ZMP (eq. 20) over the feet and tracks the resulting
@@ -18,7 +18,7 @@ use capstep_common::params::WalkingParams;
 use capstep_common::pattern::Plan;
 use capstep_common::stabilizer::{FootSense, SoleCorrection, Stabilizer, torque_at_sole};
 use capstep_msg::topics::{IK_JOINTS, PLAN_PATTERN, SENSORS_FT};
-use capstep_msg::{FootWrench, JointTargets, MAX_JOINTS, PatternPlan};
+use capstep_msg::{FootWrench, JointTargets, MAX_JOINTS, PLAN_FEET_AHEAD, PatternPlan};
 use capstep_node::{Context, Input, Node, Output, StepError};
 use capstep_robot::{LegIk, LegIkError, RobotModel, Side, Stance};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
@@ -60,7 +60,6 @@ pub struct WbikNode {
     ik: LegIk,
     pending: Vec<PatternPlan>,
     current: Option<Active>,
-    previous: Option<PatternPlan>,
     pelvis: Vector3<f64>,
     q: Vec<f64>,
     stance: Stance,
@@ -105,7 +104,6 @@ impl WbikNode {
             ik: LegIk::new(model)?,
             pending: Vec::new(),
             current: None,
-            previous: None,
             pelvis: pelvis.translation.vector,
             q: q.to_vec(),
             stance,
@@ -193,28 +191,48 @@ impl WbikNode {
             self.seed_from_first_plan = false;
             self.seed(&msg);
         }
-        if let Some(c) = self.current.take() {
-            self.previous = Some(c.msg);
-        }
         self.current = Some(Active { plan, msg });
     }
 
+    /// How far the soles at `t` are past the feet the current plan gives at its start, in its
+    /// feet-ahead samples, once a newer plan is overdue (due one control period after this one
+    /// became valid; the feet ahead are then followed as late as its start's feet were): `None`
+    /// while none is overdue, or for a plan without feet ahead.
+    fn overdue(&self, t: f64) -> Option<f64> {
+        let m = &self.current.as_ref()?.msg;
+        let valid = capstep_node::tick_s(m.valid_from_tick);
+        let due = valid + (valid - m.t0);
+        (t > due && m.feet_ahead_dt > 0.0).then(|| (t - due) / m.feet_ahead_dt)
+    }
+
+    /// The soles at `t`: the current plan's feet at its start, or its feet ahead once a newer
+    /// plan is overdue, so that the feet carry on with the CoM through a pause of the plans (a
+    /// pattern generator restarting).
     fn feet_at(&self, t: f64) -> [Vector3<f64>; 2] {
         let Some(c) = &self.current else {
             return [Vector3::zeros(); 2];
         };
-        let now = c.msg.feet.map(Vector3::from);
-        let Some(prev) = &self.previous else {
-            return now;
+        let m = &c.msg;
+        let start = m.feet.map(Vector3::from);
+        let Some(s) = self.overdue(t) else {
+            return start;
         };
-        // Between the two newest plans' start times, linearly; past the newest, its feet.
-        let span = c.msg.t0 - prev.t0;
-        if span <= 0.0 {
-            return now;
+        let sample = |k: usize| match k.checked_sub(1) {
+            None => start,
+            Some(i) => {
+                let f = m.feet_ahead[i.min(PLAN_FEET_AHEAD - 1)];
+                [
+                    Vector3::new(f[0], f[1], f[2]),
+                    Vector3::new(f[3], f[4], f[5]),
+                ]
+            }
+        };
+        let k = s.floor();
+        if k >= PLAN_FEET_AHEAD as f64 {
+            return sample(PLAN_FEET_AHEAD);
         }
-        let s = ((t - prev.t0) / span).clamp(0.0, 1.0);
-        let before = prev.feet.map(Vector3::from);
-        [before[0].lerp(&now[0], s), before[1].lerp(&now[1], s)]
+        let (a, b, w) = (sample(k as usize), sample(k as usize + 1), s - k);
+        [a[0].lerp(&b[0], w), a[1].lerp(&b[1], w)]
     }
 
     fn solve_legs(
@@ -300,7 +318,16 @@ impl WbikNode {
             return Err(WbikError::NoPlan(tick));
         };
         self.plan_seq = c.msg.header.seq;
-        let (zmp, support) = (c.msg.zmp_des, c.msg.contact);
+        let t = capstep_node::tick_s(tick);
+        let (zmp, support) = match self.overdue(t) {
+            None => (c.msg.zmp_des, c.msg.contact),
+            // No newer plan: the plan's own ZMP now (eq. 1), on the feet it has on the ground
+            // (a standing foot's height is exactly 0 in a plan).
+            Some(_) => (
+                [Axis::X, Axis::Y].map(|a| c.plan.sample(a, t).zmp),
+                [feet[0].z <= 0.0, feet[1].z <= 0.0],
+            ),
+        };
         let wrench = self.wrench.map_or([[0.0; 6]; 2], |w| [w.left, w.right]);
         let sense = [0, 1].map(|k| {
             let (f, tau) = wrench[k].split_at(3);
@@ -320,12 +347,12 @@ impl WbikNode {
                 UnitQuaternion::from_euler_angles(c.roll, c.pitch, 0.0),
             )
         });
-        let mut t = self.solve(&com, &poses)?;
-        t.plan_seq = self.plan_seq;
-        t.plans_received_seq = self.plans_received_seq;
-        t.plans_from_seq = self.plans_from_seq.take().unwrap_or(0);
-        t.ft_seq = self.wrench.map_or(0, |w| w.header.seq);
-        Ok(t)
+        let mut out = self.solve(&com, &poses)?;
+        out.plan_seq = self.plan_seq;
+        out.plans_received_seq = self.plans_received_seq;
+        out.plans_from_seq = self.plans_from_seq.take().unwrap_or(0);
+        out.ft_seq = self.wrench.map_or(0, |w| w.header.seq);
+        Ok(out)
     }
 
     /// The whole-body CoM of the last solution (for tests).
@@ -494,6 +521,37 @@ mod tests {
         assert!((node.com().x - (0.01 + 0.1 * 0.005)).abs() < 1e-4);
         assert!(node.targets(2500).is_ok(), "within 1.5 s");
         assert_eq!(node.targets(2600), Err(WbikError::NoPlan(2600)));
+    }
+
+    #[test]
+    fn the_feet_carry_on_ahead_once_a_newer_plan_is_overdue() {
+        let model = RobotModel::builtin().expect("model");
+        let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
+        let mut node = WbikNode::new(&model, &pelvis, &q, &WalkingParams::paper()).expect("node");
+        let start = [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]];
+        let mut p = plan(1005, start, 0.77, 9.81);
+        p.header.tick = 1000;
+        // The left foot lifting and moving forward: 1 cm ahead, 5 mm up per 50 ms sample.
+        p.feet_ahead_dt = 0.05;
+        for (k, f) in p.feet_ahead.iter_mut().enumerate() {
+            let k = (k + 1) as f64;
+            *f = [0.01 * k, 0.11, 0.005 * k, 0.0, -0.11, 0.0];
+        }
+        node.on_plan(&p);
+        let left = |node: &mut WbikNode, tick| node.targets_at(tick).expect("covered").1[0];
+        // Until the next plan is due (tick 1010), the feet the plan gives at its start.
+        assert_eq!(left(&mut node, 1005), Vector3::from(start[0]));
+        assert_eq!(left(&mut node, 1010), Vector3::from(start[0]));
+        // Then its feet ahead, 10 ms late: half way to the first sample, on it, past the last.
+        assert!((left(&mut node, 1035) - Vector3::new(0.005, 0.11, 0.0025)).norm() < 1e-9);
+        assert!((left(&mut node, 1060) - Vector3::new(0.01, 0.11, 0.005)).norm() < 1e-9);
+        assert!((left(&mut node, 1900) - Vector3::new(0.16, 0.11, 0.08)).norm() < 1e-9);
+        // A plan without feet ahead keeps its feet.
+        let mut q = plan(1905, start, 0.77, 9.81);
+        q.header.tick = 1900;
+        q.t0 = 1.9;
+        node.on_plan(&q);
+        assert_eq!(left(&mut node, 2100), Vector3::from(start[0]));
     }
 
     #[test]
