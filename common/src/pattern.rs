@@ -535,6 +535,7 @@ impl PatternGenerator {
         // A support is fixed where no adjustable foothold has weight (the stance foot, a swing
         // target already frozen): the sole that is down, or will be where the plan has put it.
         let next = self.next_unfixed;
+        let step_ahead = next < self.plan.footholds().len();
         let fixed_support = |w: &ZmpWeights| (0..m).all(|j| w.of(next + j) == 0.0);
         let fixed_now = fixed_support(&self.plan.weights_at(t));
         let mut fixed = [false; MAX_HORIZON_STEPS];
@@ -589,10 +590,13 @@ impl PatternGenerator {
                     // filtered error beyond its dead zone, eq. 19-20): a velocity spike, as of
                     // drives that re-engage, is no divergence, and taken in it walked the plan
                     // backward with the robot until it fell.
-                    // Without footstep adjustment no step catches the divergence: taken into
-                    // the plan, it ran away at the heel while the robot's ankle had held it.
+                    // Without a step that can catch it (no footstep adjustment, or standing
+                    // with none to come) the divergence is not taken in: in the plan it ran away
+                    // at the heel while the robot's ankle had held it, and standing, after an
+                    // estimate's error, with the robot behind it.
                     let vel = if follows
                         && self.params.mpc.footstep_adjustment
+                        && step_ahead
                         && err.abs() > self.params.cp.dead_zone_m
                     {
                         let excess = dead_zone(xi - capture_point(s.pos, s.vel, omega), cp_zone);
@@ -1083,6 +1087,37 @@ mod tests {
             sim.pg.tick(late, &com, [0.0; 2]).err(),
             Some(PatternError::NoPlan)
         );
+    }
+
+    #[test]
+    fn standing_with_no_step_to_come_the_plan_does_not_follow_the_capture_point() {
+        let p = WalkingParams::paper();
+        assert!(p.mpc.plan_follows_cp[0] && p.mpc.footstep_adjustment);
+        let stand = WalkRequest {
+            steps: 0,
+            step_length_m: 0.0,
+            step_width_m: 0.22,
+            first_swing: Side::Left,
+            start_delay_s: 0.5,
+        };
+        let mut pg = PatternGenerator::new(&p, &stand).expect("generator");
+        // An estimate 12 cm ahead of the CoM the plan holds (a tilt error at start), for 1 s:
+        // the CP control shifts the ZMP (dz), and the plan's CoM with it, within the foot; the
+        // plan does not run after the estimate (taken in, it went 0.62 m in that second).
+        let dt = p.timing.control_period_s;
+        let mut x = [0.0; 2];
+        for k in 0..200 {
+            let t = k as f64 * dt;
+            let com = ComEstimate {
+                pos: [x[0] + 0.12, x[1]],
+                vel: [0.0, 0.0],
+            };
+            let out = pg.tick(t, &com, [0.0; 2]).expect("tick");
+            for axis in Axis::BOTH {
+                x[axis.index()] = out.plan.sample(axis, t + dt).pos;
+            }
+        }
+        assert!(x[0].abs() < 0.1, "the plan's CoM ran to {x:?}");
     }
 
     #[test]

@@ -81,6 +81,10 @@ fn gap_ticks(prev: Option<u64>, now: u64) -> u64 {
     prev.map_or(1, |p| now.saturating_sub(p).clamp(1, MAX_GAP_TICKS))
 }
 
+/// IMU samples (at 1 kHz) that must show the robot still for the tilt at start to be taken from
+/// the accelerometer.
+const STILL_SAMPLES: usize = 20;
+
 /// Which foot (the order of the estimate's `contact`: left, then right).
 const LEFT: usize = 0;
 const RIGHT: usize = 1;
@@ -259,16 +263,37 @@ impl EstimatorNode {
         self.ft = Some(*m);
     }
 
+    /// The tilt the IMU samples pending give, if they show the robot still: at least
+    /// [`STILL_SAMPLES`] of them, none turning faster than 0.05 rad/s, each within 2 % of g of
+    /// their mean, which is g within 5 %. One sample is not enough: settling after its drop, the
+    /// simulated robot's pelvis measured gravity's magnitude with 1.3 m/s^2 of it horizontal
+    /// (an 8 deg tilt taken from it put the CoM estimate 12 cm ahead, and the robot, standing,
+    /// ran after it and fell).
+    fn still_tilt(&self) -> Option<UnitQuaternion<f64>> {
+        let samples = &self.imu_pending;
+        if samples.len() < STILL_SAMPLES {
+            return None;
+        }
+        let g = self.params.gravity;
+        let mean = samples
+            .iter()
+            .map(|m| Vector3::from(m.accel))
+            .sum::<Vector3<f64>>()
+            / samples.len() as f64;
+        let still = samples.iter().all(|m| {
+            Vector3::from(m.gyro).norm() < 0.05 && (Vector3::from(m.accel) - mean).norm() < 0.02 * g
+        });
+        if !(still && (mean.norm() - g).abs() < 0.05 * g) {
+            return None;
+        }
+        UnitQuaternion::rotation_between(&mean, &Vector3::z())
+    }
+
     fn initialize(&mut self) {
         // Standing still the specific force is gravity: it gives the tilt; anything else (a
-        // landing, a shake) is not trusted and the robot is taken as upright.
-        if let Some(imu) = self.imu_pending.last() {
-            let a = Vector3::from(imu.accel);
-            if (a.norm() - self.params.gravity).abs() < 0.05 * self.params.gravity
-                && let Some(tilt) = UnitQuaternion::rotation_between(&a, &Vector3::z())
-            {
-                self.orientation = tilt;
-            }
+        // landing, a shake, too short a look) is not trusted and the robot is taken as upright.
+        if let Some(tilt) = self.still_tilt() {
+            self.orientation = tilt;
         }
         let base = Isometry3::from_parts(Translation3::identity(), self.orientation);
         self.model.forward(&base, &self.q, &mut self.stance);
@@ -689,6 +714,44 @@ mod tests {
         let r2 = roll(&mut e);
         // About one time constant (5 s): the error shrinks by about e.
         assert!(r1 > 0.099 && r2 < 0.05 && r2 > 0.02, "{r1} -> {r2}");
+    }
+
+    #[test]
+    fn the_tilt_at_start_is_taken_only_from_a_still_robot() {
+        let model = RobotModel::builtin().expect("model");
+        let tilt = |samples: &[Imu]| {
+            let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+            e.on_joints(&standing_joints(&model));
+            for m in samples {
+                e.on_imu(m);
+            }
+            e.initialize();
+            e.orientation.euler_angles().1
+        };
+        let imu = |ax: f64, az: f64, wy: f64| Imu {
+            gyro: [0.0, wy, 0.0],
+            accel: [ax, 0.0, az],
+            ..Imu::default()
+        };
+        // Leaning 0.1 rad forward, still for 20 ms: the tilt is the accelerometer's.
+        let (s, c) = 0.1f64.sin_cos();
+        let leaning = vec![imu(-9.81 * s, 9.81 * c, 0.0); 20];
+        assert!((tilt(&leaning) - 0.1).abs() < 1e-9, "{}", tilt(&leaning));
+        // As the simulated robot settles after its drop: one sample of gravity's magnitude with
+        // 1.34 m/s^2 of it horizontal (an 8 deg tilt), among others that are not.
+        let settling: Vec<_> = (0..20)
+            .map(|k| {
+                imu(
+                    -1.34 - 0.05 * k as f64,
+                    9.71 + 0.1 * k as f64,
+                    -0.01 * k as f64,
+                )
+            })
+            .collect();
+        assert_eq!(tilt(&settling), 0.0);
+        assert_eq!(tilt(&settling[..1]), 0.0, "one sample is too short a look");
+        // Too short a look at a still robot: upright too.
+        assert_eq!(tilt(&leaning[..19]), 0.0);
     }
 
     /// Under the lockstep driver as in a process: the first estimate comes with the first tick
