@@ -542,21 +542,21 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
 }
 
 /// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
-/// 42 N s on the robot walking in place: recovered, with the plan taking the measured capture
+/// 45 N s on the robot walking in place: recovered, with the plan taking the measured capture
 /// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
 /// plan saw the push through the desired ZMP only (`capstep envelope`, README).
 #[test]
 fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
     let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
     let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
-    let push = "[[push]]\nforce_n = [-210.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
+    let push = "[[push]]\nforce_n = [-225.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
     let with = SimScenario::parse(&format!("{base}\n{push}"), "late-push").expect("scenario");
     assert_eq!(with.walking.mpc.plan_follows_cp, [true, false]);
     let (run_with, _) = run(&with, "late-push");
     let s = &run_with.summary;
     assert!(!s.fell, "{s:?}");
     assert_eq!(s.push_impulses_ns.len(), 1);
-    assert!((s.push_impulses_ns[0] - 42.0).abs() < 1e-9, "{s:?}");
+    assert!((s.push_impulses_ns[0] - 45.0).abs() < 1e-9, "{s:?}");
     assert!(s.footstep_adjustment_max_m > 0.03, "{s:?}");
     let old = format!("{base}\n{push}\n[params.mpc]\nplan_follows_cp = [false, false]\n");
     let without = SimScenario::parse(&old, "late-push-old").expect("scenario");
