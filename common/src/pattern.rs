@@ -29,7 +29,7 @@ use serde::Serialize;
 
 use crate::cp_control::{CpController, dead_zone};
 use crate::filter::{FilterError, LowPass};
-use crate::footstep::{FootstepPlan, PlanError, SegmentKind, WalkRequest, ZmpWeights};
+use crate::footstep::{FootstepPlan, PlanError, Segment, SegmentKind, WalkRequest, ZmpWeights};
 use crate::lipm::{advance, capture_point};
 use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
 use crate::params::{
@@ -786,17 +786,7 @@ impl PatternGenerator {
             let fresh = !matches!(self.swing, Some((k, _)) if k == to);
             if fresh {
                 let a = self.plan.footholds()[from].position();
-                let b = self.target(to);
-                self.swing = Some((
-                    to,
-                    SwingTrajectory::new(
-                        seg.t0,
-                        seg.t1,
-                        [a[0], a[1], 0.0],
-                        [b[0], b[1], 0.0],
-                        &self.params.swing,
-                    ),
-                ));
+                self.swing = Some((to, self.swing_over(&seg, a, to)));
             }
             let target = self.target(to);
             if let Some((_, s)) = &mut self.swing {
@@ -830,6 +820,18 @@ impl PatternGenerator {
         feet
     }
 
+    /// The swing of single support `seg` from `from` (on the ground) to foothold `to`'s target.
+    fn swing_over(&self, seg: &Segment, from: [f64; 2], to: usize) -> SwingTrajectory {
+        let b = self.target(to);
+        SwingTrajectory::new(
+            seg.t0,
+            seg.t1,
+            [from[0], from[1], 0.0],
+            [b[0], b[1], 0.0],
+            &self.params.swing,
+        )
+    }
+
     /// Both feet's positions (left, right) at a time `t` after the last tick, as the plan stands
     /// now: the swing under way continued to its touchdown, the swings after it from their
     /// footholds towards their targets (reference plus variation, eq. 11), neither re-targeted.
@@ -839,17 +841,7 @@ impl PatternGenerator {
         let swing = match seg.kind {
             SegmentKind::Single { from, to, .. } => Some(match &self.swing {
                 Some((k, s)) if *k == to => (to, *s),
-                _ => {
-                    let (a, b) = (self.target(from), self.target(to));
-                    let s = SwingTrajectory::new(
-                        seg.t0,
-                        seg.t1,
-                        [a[0], a[1], 0.0],
-                        [b[0], b[1], 0.0],
-                        &self.params.swing,
-                    );
-                    (to, s)
-                }
+                _ => (to, self.swing_over(&seg, self.target(from), to)),
             }),
             _ => None,
         };
