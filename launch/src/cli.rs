@@ -189,8 +189,11 @@ struct EnvelopeArgs {
     /// Largest impulse tried [N s].
     #[arg(long = "max", default_value_t = 120.0, allow_negative_numbers = true)]
     max_ns: f64,
-    /// Steps of the walk.
-    #[arg(long, default_value_t = 6)]
+    /// Spacing of the rising impulses [N s].
+    #[arg(long = "scan", default_value_t = 3.75, allow_negative_numbers = true)]
+    scan_ns: f64,
+    /// Bisection steps after the scan, in 0..=20 (the answer is within scan / 2^steps).
+    #[arg(long, default_value_t = 1)]
     steps: u32,
     /// The push's duration [s].
     #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
@@ -537,6 +540,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         },
         duration_s: a.duration,
         max_impulse_ns: a.max_ns,
+        scan_ns: a.scan_ns,
         steps: a.steps,
         settle_s: a.settle,
     };

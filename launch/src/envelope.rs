@@ -1,10 +1,12 @@
-//! `capstep envelope`: the largest push the controller recovers from, per gait phase, found by
-//! bisection on the impulse, on either plant (the ideal LIPM of `capstep pattern` or the
-//! simulated robot in lockstep).
+//! `capstep envelope`: the largest push the controller recovers from, per gait phase, on either
+//! plant (the ideal LIPM of `capstep pattern` or the simulated robot in lockstep).
 //!
 //! For each push start time, a run with that one push (of a fixed duration, in a fixed
-//! direction, at the CoM or pelvis) is repeated with the impulse halved towards the boundary
-//! between recovered and fallen. The scenario's own disturbances are dropped; the walk, the
+//! direction, at the CoM or pelvis) is repeated with the impulse rising on a grid until a run
+//! falls, then bisected between the last impulse recovered and that one. So every impulse of the
+//! grid below the answer is recovered. A bisection over the whole range assumes that the outcome
+//! is monotone in the impulse, and late in single support on the robot it is not: it reported the
+//! top of a recovered island above impulses that fall. The scenario's own disturbances are dropped; the walk, the
 //! parameters and the simulator settings are the file's, so a variant of the controller is
 //! measured by a variant of the file (`[params]`). Runs of different phases go on in parallel
 //! threads, one per core.
@@ -58,6 +60,9 @@ impl Plant {
     }
 }
 
+/// Most rising impulses of one start time.
+const MAX_SCAN_RUNS: f64 = 10_000.0;
+
 /// What a sweep measures.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Sweep {
@@ -67,9 +72,11 @@ pub struct Sweep {
     pub direction: [f64; 2],
     /// Push duration [s].
     pub duration_s: f64,
-    /// Upper end of the bisection [N s]; a push this strong that is recovered is reported as it.
+    /// Largest impulse tried [N s]; a push this strong that is recovered is reported as it.
     pub max_impulse_ns: f64,
-    /// Bisection steps: the answer is within `max_impulse_ns / 2^steps`.
+    /// Spacing of the rising impulses [N s].
+    pub scan_ns: f64,
+    /// Bisection steps after the scan: the answer is within `scan_ns / 2^steps`.
     pub steps: u32,
     /// Simulated time after the push ends before a run counts as recovered [s].
     pub settle_s: f64,
@@ -130,8 +137,16 @@ impl Sweep {
                 self.max_impulse_ns
             ));
         }
-        if !(1..=20).contains(&self.steps) {
-            return bad(format!("{} bisection steps must lie in 1..=20", self.steps));
+        let fewest = self.max_impulse_ns / MAX_SCAN_RUNS;
+        if !(self.scan_ns >= fewest && self.scan_ns <= self.max_impulse_ns) {
+            return bad(format!(
+                "impulse spacing {} N s must lie in [{fewest}, {}] N s (the largest impulse, in at \
+                 most {MAX_SCAN_RUNS} steps)",
+                self.scan_ns, self.max_impulse_ns
+            ));
+        }
+        if self.steps > 20 {
+            return bad(format!("{} bisection steps must lie in 0..=20", self.steps));
         }
         if !(self.settle_s > 0.0 && self.settle_s <= 30.0) {
             return bad(format!(
@@ -199,18 +214,28 @@ fn recovers(
     }
 }
 
-/// Bisection at one start time: the largest impulse in `(0, max]` recovered, to
-/// `max / 2^steps`. Returns it and the number of runs.
+/// At one start time: the impulses `scan, 2 scan, ...` (the last at most `max`) until one falls,
+/// then bisection between the last recovered and it, to `scan / 2^steps`. Returns the largest
+/// impulse recovered (0 if the first falls, `max` if it is recovered) and the number of runs.
 fn largest_recovered(
     plant: &Plant,
     sweep: &Sweep,
     start_s: f64,
     scratch: &Path,
 ) -> Result<(f64, usize), EnvelopeError> {
-    let (mut lo, mut hi) = (0.0, sweep.max_impulse_ns);
-    let mut runs = 1;
-    if recovers(plant, sweep, start_s, hi, scratch)? {
-        return Ok((hi, runs));
+    let max = sweep.max_impulse_ns;
+    let (mut lo, mut runs) = (0.0, 0);
+    let mut hi = 0.0;
+    for k in 1u32.. {
+        hi = (f64::from(k) * sweep.scan_ns).min(max);
+        runs += 1;
+        if !recovers(plant, sweep, start_s, hi, scratch)? {
+            break;
+        }
+        lo = hi;
+        if hi >= max {
+            return Ok((max, runs));
+        }
     }
     for _ in 0..sweep.steps {
         let mid = 0.5 * (lo + hi);
@@ -287,6 +312,6 @@ pub fn table(e: &Envelope) -> String {
         e.sweep.duration_s,
         e.sweep.direction[0],
         e.sweep.direction[1],
-        e.sweep.max_impulse_ns / f64::from(1u32 << e.sweep.steps)
+        e.sweep.scan_ns / f64::from(1u32 << e.sweep.steps)
     )
 }

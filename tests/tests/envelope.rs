@@ -1,5 +1,6 @@
-//! `capstep envelope`: the bisection brackets the recovery boundary, checked by independent runs
-//! of the LIPM closed loop, and the command writes its table and refuses bad options.
+//! `capstep envelope`: the rising scan and its bisection bracket the recovery boundary, checked
+//! by independent runs of the LIPM closed loop, and the command writes its table and refuses bad
+//! options.
 
 use std::process::Command;
 
@@ -28,15 +29,25 @@ fn the_envelope_brackets_the_largest_recovered_push() {
         direction: [-1.0, 0.0],
         duration_s: 0.2,
         max_impulse_ns: 120.0,
-        steps: 4,
+        scan_ns: 7.5,
+        steps: 2,
         settle_s: 3.0,
     };
     let dir = std::env::temp_dir().join(format!("capstep-envelope-{}", std::process::id()));
     let e = sweep(&plant, &s, &dir).expect("sweep");
     assert_eq!(e.recovered_ns.len(), 2);
-    let resolution = 120.0 / 16.0;
+    let resolution = 7.5 / 4.0;
     for (&t, &v) in s.starts_s.iter().zip(&e.recovered_ns) {
         assert!(v > 0.0 && v < 120.0, "{t}: {v}");
+        // Every impulse of the rising grid below the answer is recovered, not only the answer.
+        let below: Vec<f64> = (1..)
+            .map(|k| 7.5 * f64::from(k))
+            .take_while(|j| *j <= v)
+            .collect();
+        assert!(!below.is_empty(), "{t}: {v}");
+        for j in below {
+            assert!(!falls_with(j, t), "{j} N s at {t} s is recovered");
+        }
         assert!(!falls_with(v, t), "{v} N s at {t} s is recovered");
         assert!(
             falls_with(v + resolution, t),
@@ -77,7 +88,9 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     assert_eq!(json["sweep"]["direction"][1], 1.0);
     for bad in [
         vec!["--direction", "up"],
-        vec!["--steps", "0"],
+        vec!["--steps", "21"],
+        vec!["--scan", "0"],
+        vec!["--scan", "200"],
         vec!["--max", "-5"],
         vec!["--wobble"],
     ] {
