@@ -6,10 +6,10 @@
 //! falls, then bisected between the last impulse recovered and that one. So every impulse of the
 //! grid below the answer is recovered. A bisection over the whole range assumes that the outcome
 //! is monotone in the impulse, and late in single support on the robot it is not: it reported the
-//! top of a recovered island above impulses that fall. The scenario's own disturbances are dropped; the walk, the
-//! parameters and the simulator settings are the file's, so a variant of the controller is
-//! measured by a variant of the file (`[params]`). Runs of different phases go on in parallel
-//! threads, one per core.
+//! top of a recovered island above impulses that fall. The scenario's own disturbances are
+//! dropped; the walk, the parameters and the simulator settings are the file's, so a variant of
+//! the controller is measured by a variant of the file (`[params]`). Runs of different phases go
+//! on in parallel threads, one per core.
 
 use std::path::{Path, PathBuf};
 
