@@ -333,6 +333,14 @@ impl FootstepPlan {
         }
     }
 
+    /// Moves the reference of every foothold after `j` by `d` [m].
+    pub fn shift_after(&mut self, j: usize, d: [f64; 2]) {
+        for f in self.footholds.iter_mut().skip(j + 1) {
+            f.reference[0] += d[0];
+            f.reference[1] += d[1];
+        }
+    }
+
     /// When foothold `j` is landed on [s] (None for the initial feet, or beyond the plan).
     pub fn touchdown_time(&self, j: usize) -> Option<f64> {
         self.touchdown.get(j).copied().flatten()

@@ -775,6 +775,22 @@ impl PatternGenerator {
             }
             let target = self.target(j);
             self.plan.fix(j, target);
+            // The walk goes on from where the foot was put (`mpc.reanchor_footholds`): the later
+            // footholds keep their targets and their variations are now measured from there.
+            let d = [0, 1].map(|a| {
+                if self.params.mpc.reanchor_footholds[a] {
+                    self.df[j][a]
+                } else {
+                    0.0
+                }
+            });
+            if d != [0.0; 2] {
+                self.plan.shift_after(j, d);
+                for v in self.df.iter_mut().skip(j + 1) {
+                    v[0] -= d[0];
+                    v[1] -= d[1];
+                }
+            }
             self.next_unfixed += 1;
         }
     }
@@ -1140,6 +1156,44 @@ mod tests {
             }
         }
         assert_eq!(lifted, [true, true], "both feet swing within the samples");
+    }
+
+    #[test]
+    fn a_fixed_foothold_moves_the_later_references_on_the_reanchored_axes() {
+        for reanchor in [[true, false], [false, false]] {
+            let mut sim = Sim::new();
+            sim.pg.params.mpc.reanchor_footholds = reanchor;
+            let freeze = sim.pg.params().swing.freeze_s;
+            let touchdown = sim.pg.footsteps().touchdown_time(2).expect("first step");
+            sim.run_until(touchdown - freeze - 0.01);
+            let before: Vec<_> = sim
+                .pg
+                .footsteps()
+                .footholds()
+                .iter()
+                .map(|f| f.reference)
+                .collect();
+            let targets: Vec<_> = (3..before.len()).map(|j| sim.pg.target(j)).collect();
+            // Foothold 2 put 6 cm back and 1 cm out by a push, then frozen.
+            sim.pg.df[2] = [-0.06, 0.01];
+            sim.pg.fix_frozen(touchdown - freeze + 1e-3);
+            assert_eq!(
+                sim.pg.footsteps().footholds()[2].fixed,
+                Some([before[2][0] - 0.06, before[2][1] + 0.01])
+            );
+            let shift = if reanchor[0] { -0.06 } else { 0.0 };
+            for (j, f) in sim.pg.footsteps().footholds().iter().enumerate().skip(3) {
+                assert_relative_eq!(f.reference[0], before[j][0] + shift, epsilon = 1e-12);
+                assert_eq!(f.reference[1], before[j][1], "y is not re-anchored");
+                // Nothing jumps: the later footholds are where they were meant to be.
+                let t = sim.pg.target(j);
+                assert_relative_eq!(t[0], targets[j - 3][0], epsilon = 1e-12);
+                assert_relative_eq!(t[1], targets[j - 3][1], epsilon = 1e-12);
+            }
+            // The walk goes on from there.
+            let out = sim.run_until(touchdown + 1.0);
+            assert_eq!(out.source, PlanSource::Solved);
+        }
     }
 
     #[test]
