@@ -775,10 +775,14 @@ impl PatternGenerator {
             }
             let target = self.target(j);
             self.plan.fix(j, target);
-            // The walk goes on from where the foot was put (`mpc.reanchor_footholds`): the later
-            // footholds keep their targets and their variations are now measured from there.
+            // The walk goes on from where a recovery step put the foot
+            // (`mpc.reanchor_footholds`): the later footholds keep their targets and their
+            // variations are now measured from there. A variation within the CP control's dead
+            // zone is the MPC's own trade-off of undisturbed walking (about -2 mm a step walking
+            // 0.25 m steps): re-anchored, it would add up to a drift of the walk.
+            let zone = self.params.cp.dead_zone_m;
             let d = [0, 1].map(|a| {
-                if self.params.mpc.reanchor_footholds[a] {
+                if self.params.mpc.reanchor_footholds[a] && self.df[j][a].abs() > zone {
                     self.df[j][a]
                 } else {
                     0.0
@@ -1160,7 +1164,14 @@ mod tests {
 
     #[test]
     fn a_fixed_foothold_moves_the_later_references_on_the_reanchored_axes() {
-        for reanchor in [[true, false], [false, false]] {
+        // (axes, variation of foothold 2 in x, shift of the later references): a variation within
+        // the CP control's dead zone (5 cm) is not a recovery step.
+        assert_eq!(WalkingParams::paper().cp.dead_zone_m, 0.05);
+        for (reanchor, dx, shift) in [
+            ([true, false], -0.06, -0.06),
+            ([true, false], -0.04, 0.0),
+            ([false, false], -0.06, 0.0),
+        ] {
             let mut sim = Sim::new();
             sim.pg.params.mpc.reanchor_footholds = reanchor;
             let freeze = sim.pg.params().swing.freeze_s;
@@ -1174,14 +1185,13 @@ mod tests {
                 .map(|f| f.reference)
                 .collect();
             let targets: Vec<_> = (3..before.len()).map(|j| sim.pg.target(j)).collect();
-            // Foothold 2 put 6 cm back and 1 cm out by a push, then frozen.
-            sim.pg.df[2] = [-0.06, 0.01];
+            // Foothold 2 put back and 6 cm out by a push, then frozen.
+            sim.pg.df[2] = [dx, 0.06];
             sim.pg.fix_frozen(touchdown - freeze + 1e-3);
             assert_eq!(
                 sim.pg.footsteps().footholds()[2].fixed,
-                Some([before[2][0] - 0.06, before[2][1] + 0.01])
+                Some([before[2][0] + dx, before[2][1] + 0.06])
             );
-            let shift = if reanchor[0] { -0.06 } else { 0.0 };
             for (j, f) in sim.pg.footsteps().footholds().iter().enumerate().skip(3) {
                 assert_relative_eq!(f.reference[0], before[j][0] + shift, epsilon = 1e-12);
                 assert_eq!(f.reference[1], before[j][1], "y is not re-anchored");
