@@ -179,7 +179,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v9" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v8" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -210,7 +210,7 @@ message! {
         state0: [[f64; 3]; 2],
         /// Jerk of each interval per axis [m/s^3].
         jerk: [[f64; MAX_PLAN_INTERVALS]; 2],
-        /// Left and right foot positions at `t0` (x, y, z) [m].
+        /// Left and right foot positions now (x, y, z) [m].
         feet: [[f64; 3]; 2],
         /// Whether the left and right foot are on the ground.
         contact: [bool; 2],
@@ -251,12 +251,10 @@ message! {
         foothold_left: [bool; MAX_PLAN_FOOTHOLDS],
         /// Spacing of `feet_ahead` [s].
         feet_ahead_dt: f64,
-        /// Both feet (left x, y, z, right x, y, z) [m] at `due + k feet_ahead_dt`, where
-        /// `due = valid + (valid - t0)` with `valid` the time of `valid_from_tick` (when the plan
-        /// after the next one is due), as the plan stands: the swing under way continued, later
-        /// swings towards their footholds' targets. With `feet` at `t0` they are the feet's path
-        /// that whoever executes the plan samples at its own time, as it samples the CoM, and
-        /// follows through a pause of the plans (a restarting pattern generator).
+        /// Both feet (left x, y, z, right x, y, z) [m] at `t0 + (k + 1) feet_ahead_dt`, as the
+        /// plan stands: the swing under way continued, later swings towards their footholds'
+        /// targets. Whoever executes the plan follows the feet through a pause of the plans (a
+        /// restarting pattern generator) as it follows the CoM.
         feet_ahead: [[f64; 6]; PLAN_FEET_AHEAD],
     }
 }
@@ -782,6 +780,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v9");
+        assert_eq!(name, "capstep/PatternPlan/v8");
     }
 }

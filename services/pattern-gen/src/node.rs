@@ -358,11 +358,8 @@ impl PatternGenNode {
         let mut m = plan_message(&out, offset, tick, self.period_ticks());
         m.support_offset = self.support.offset();
         m.feet_ahead_dt = FEET_AHEAD_DT_S;
-        // From when the plan after the next one is due (`PatternPlan::feet_ahead`): the feet
-        // between the plan's start and then are on its path to within a millimetre.
-        let due = t + 2.0 * capstep_node::tick_s(self.period_ticks());
         for (k, f) in m.feet_ahead.iter_mut().enumerate() {
-            let [l, r] = self.pg.feet_ahead(due + k as f64 * FEET_AHEAD_DT_S);
+            let [l, r] = self.pg.feet_ahead(t + (k + 1) as f64 * FEET_AHEAD_DT_S);
             *f = [l[0], l[1], l[2], r[0], r[1], r[2]];
         }
         m.estimate_seq = if planned.is_some() {

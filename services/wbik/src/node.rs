@@ -5,9 +5,8 @@
 //! The legs are solved in closed form (`capstep_robot::leg_ik`), so the soles are exact; the
 //! pelvis position is the unknown, found by Newton's method on `com(pelvis) = com_desired` with
 //! a finite-difference 3x3 Jacobian (two or three iterations from the last tick's pelvis).
-//! Plans apply from their `valid_from_tick` (logical execution time); the feet are sampled on
-//! a plan's path of them (its feet at its start, then its feet ahead) at the tick's time, as the
-//! CoM is on its trajectory.
+//! Plans apply from their `valid_from_tick` (logical execution time); the feet are those a plan
+//! gives at its start, and its feet ahead once a newer plan is overdue.
 //!
 //! The stabilizer of paper section 3.5 (eq. 25, `capstep_common::stabilizer`) then moves the
 //! soles: it distributes the plan's desired ZMP (eq. 20) over the feet and tracks the resulting
@@ -195,57 +194,45 @@ impl WbikNode {
         self.current = Some(Active { plan, msg });
     }
 
-    /// When a newer plan is overdue: one control period after the current one became valid
-    /// (`None` without a plan).
-    fn due(&self) -> Option<f64> {
+    /// How far the soles at `t` are past the feet the current plan gives at its start, in its
+    /// feet-ahead samples, once a newer plan is overdue (due one control period after this one
+    /// became valid; the feet ahead are then followed as late as its start's feet were): `None`
+    /// while none is overdue, or for a plan without feet ahead.
+    fn overdue(&self, t: f64) -> Option<f64> {
         let m = &self.current.as_ref()?.msg;
         let valid = capstep_node::tick_s(m.valid_from_tick);
-        Some(valid + (valid - m.t0))
+        let due = valid + (valid - m.t0);
+        (t > due && m.feet_ahead_dt > 0.0).then(|| (t - due) / m.feet_ahead_dt)
     }
 
-    /// Whether a newer plan is overdue at `t` (a pattern generator paused or restarting).
-    fn overdue(&self, t: f64) -> bool {
-        self.due().is_some_and(|due| t > due)
-    }
-
-    /// The soles at `t`, on the current plan's path of the feet sampled at `t` as the CoM is:
-    /// from its feet at its start to its first feet ahead (when a newer plan is due), then along
-    /// its feet ahead, so that the feet neither lag the CoM by the plan's latency nor stop
-    /// through a pause of the plans. A plan without feet ahead keeps the feet of its start.
+    /// The soles at `t`: the current plan's feet at its start, or its feet ahead once a newer
+    /// plan is overdue, so that the feet carry on with the CoM through a pause of the plans (a
+    /// pattern generator restarting).
     fn feet_at(&self, t: f64) -> [Vector3<f64>; 2] {
-        let (Some(c), Some(due)) = (&self.current, self.due()) else {
+        let Some(c) = &self.current else {
             return [Vector3::zeros(); 2];
         };
         let m = &c.msg;
         let start = m.feet.map(Vector3::from);
-        if m.feet_ahead_dt <= 0.0 {
+        let Some(s) = self.overdue(t) else {
             return start;
-        }
-        let ahead = |k: usize| {
-            let f = m.feet_ahead[k.min(PLAN_FEET_AHEAD - 1)];
-            [
-                Vector3::new(f[0], f[1], f[2]),
-                Vector3::new(f[3], f[4], f[5]),
-            ]
         };
-        let lerp = |a: [Vector3<f64>; 2], b: [Vector3<f64>; 2], w: f64| {
-            [a[0].lerp(&b[0], w), a[1].lerp(&b[1], w)]
+        let sample = |k: usize| match k.checked_sub(1) {
+            None => start,
+            Some(i) => {
+                let f = m.feet_ahead[i.min(PLAN_FEET_AHEAD - 1)];
+                [
+                    Vector3::new(f[0], f[1], f[2]),
+                    Vector3::new(f[3], f[4], f[5]),
+                ]
+            }
         };
-        if t <= due {
-            let span = due - m.t0;
-            let w = if span > 0.0 {
-                ((t - m.t0) / span).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            return lerp(start, ahead(0), w);
-        }
-        let s = (t - due) / m.feet_ahead_dt;
         let k = s.floor();
-        if k >= (PLAN_FEET_AHEAD - 1) as f64 {
-            return ahead(PLAN_FEET_AHEAD - 1);
+        if k >= PLAN_FEET_AHEAD as f64 {
+            return sample(PLAN_FEET_AHEAD);
         }
-        lerp(ahead(k as usize), ahead(k as usize + 1), s - k)
+        let (a, b, w) = (sample(k as usize), sample(k as usize + 1), s - k);
+        [a[0].lerp(&b[0], w), a[1].lerp(&b[1], w)]
     }
 
     fn solve_legs(
@@ -332,15 +319,14 @@ impl WbikNode {
         };
         self.plan_seq = c.msg.header.seq;
         let t = capstep_node::tick_s(tick);
-        let (zmp, support) = if !self.overdue(t) {
-            (c.msg.zmp_des, c.msg.contact)
-        } else {
+        let (zmp, support) = match self.overdue(t) {
+            None => (c.msg.zmp_des, c.msg.contact),
             // No newer plan: the plan's own ZMP now (eq. 1), on the feet it has on the ground
             // (a standing foot's height is exactly 0 in a plan).
-            (
+            Some(_) => (
                 [Axis::X, Axis::Y].map(|a| c.plan.sample(a, t).zmp),
                 [feet[0].z <= 0.0, feet[1].z <= 0.0],
-            )
+            ),
         };
         let wrench = self.wrench.map_or([[0.0; 6]; 2], |w| [w.left, w.right]);
         let sense = [0, 1].map(|k| {
@@ -538,29 +524,28 @@ mod tests {
     }
 
     #[test]
-    fn the_feet_are_sampled_on_the_plans_path_at_the_ticks_time() {
+    fn the_feet_carry_on_ahead_once_a_newer_plan_is_overdue() {
         let model = RobotModel::builtin().expect("model");
         let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
         let mut node = WbikNode::new(&model, &pelvis, &q, &WalkingParams::paper()).expect("node");
         let start = [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]];
         let mut p = plan(1005, start, 0.77, 9.81);
         p.header.tick = 1000;
-        // The left foot lifting and moving forward: from when the next plan is due (1.010 s),
-        // 1 cm ahead and 5 mm up per 50 ms sample, 2 mm and 1 mm at the first.
+        // The left foot lifting and moving forward: 1 cm ahead, 5 mm up per 50 ms sample.
         p.feet_ahead_dt = 0.05;
         for (k, f) in p.feet_ahead.iter_mut().enumerate() {
-            let k = k as f64;
-            *f = [0.002 + 0.01 * k, 0.11, 0.001 + 0.005 * k, 0.0, -0.11, 0.0];
+            let k = (k + 1) as f64;
+            *f = [0.01 * k, 0.11, 0.005 * k, 0.0, -0.11, 0.0];
         }
         node.on_plan(&p);
         let left = |node: &mut WbikNode, tick| node.targets_at(tick).expect("covered").1[0];
-        // From the plan's start to the first sample: at 1.005 s half way, at 1.010 s on it.
-        assert!((left(&mut node, 1005) - Vector3::new(0.001, 0.11, 0.0005)).norm() < 1e-9);
-        assert!((left(&mut node, 1010) - Vector3::new(0.002, 0.11, 0.001)).norm() < 1e-9);
-        // With no newer plan, on along the samples: half way to the second, on it, past the last.
-        assert!((left(&mut node, 1035) - Vector3::new(0.007, 0.11, 0.0035)).norm() < 1e-9);
-        assert!((left(&mut node, 1060) - Vector3::new(0.012, 0.11, 0.006)).norm() < 1e-9);
-        assert!((left(&mut node, 1900) - Vector3::new(0.152, 0.11, 0.076)).norm() < 1e-9);
+        // Until the next plan is due (tick 1010), the feet the plan gives at its start.
+        assert_eq!(left(&mut node, 1005), Vector3::from(start[0]));
+        assert_eq!(left(&mut node, 1010), Vector3::from(start[0]));
+        // Then its feet ahead, 10 ms late: half way to the first sample, on it, past the last.
+        assert!((left(&mut node, 1035) - Vector3::new(0.005, 0.11, 0.0025)).norm() < 1e-9);
+        assert!((left(&mut node, 1060) - Vector3::new(0.01, 0.11, 0.005)).norm() < 1e-9);
+        assert!((left(&mut node, 1900) - Vector3::new(0.16, 0.11, 0.08)).norm() < 1e-9);
         // A plan without feet ahead keeps its feet.
         let mut q = plan(1905, start, 0.77, 9.81);
         q.header.tick = 1900;
