@@ -545,8 +545,8 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
 /// 45 N s on the robot walking in place: recovered, with the plan taking the measured capture
 /// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
 /// plan saw the push through the desired ZMP only (`capstep envelope`, README). 45 N s lies in
-/// the band of 38-48 N s that is recovered above 36 and 37, which fall (the envelope's rising scan
-/// gives 31.9 at this phase): the test pins the mechanism, not the margin.
+/// the band of 37-48.75 N s that is recovered above 36, which falls (the envelope's rising scan
+/// gives 48.8 at this phase): the test pins the mechanism, not the margin.
 #[test]
 fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
     let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
