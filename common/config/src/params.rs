@@ -134,9 +134,9 @@ pub struct MpcParams {
     pub support_sole_margin_m: f64,
     /// Per axis (x, y): whether a foothold's variation beyond `cp.dead_zone_m` (a recovery
     /// step's), once it is fixed, moves the references of the footholds after it by as much, so
-    /// that the walk goes on from where the foot was put
-    /// instead of stepping back to the path it was planned on (whose cost, eq. 23, would pull
-    /// the next footholds, and the terminal capture point, back against the push).
+    /// that the walk goes on from where the foot was put instead of stepping back to the path it
+    /// was planned on (whose cost, eq. 23, would pull the next footholds, and the terminal
+    /// capture point, back against the push).
     pub reanchor_footholds: [bool; 2],
 }
 
