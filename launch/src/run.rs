@@ -117,7 +117,7 @@ fn process(name: &str, node: &str, args: &[String]) -> ProcessSpec {
         args: args.to_vec(),
         restart: e.restart,
         stop_order: e.stop_order,
-        cpus: Vec::new(),
+        cpus: None,
         restart_delay_s: 0.0,
         priority: e.priority,
         wait_ready: e.wait_ready,
@@ -204,6 +204,33 @@ pub fn group_profile(scenario: &SimScenario, viz: Option<u16>) -> Profile {
     }
 }
 
+/// Writes `profile`, a process group of `scenario`, into `out` with the files it names
+/// (`scenario.toml`, `walking-params.toml`) as `profile.toml`; returns it as read back.
+///
+/// # Errors
+/// [`RunError`]: a file cannot be written, or the profile does not read back.
+pub fn write_group(
+    scenario: &SimScenario,
+    out: &Path,
+    profile: &Profile,
+) -> Result<Profile, RunError> {
+    std::fs::create_dir_all(out).map_err(|e| output_err(out, e))?;
+    let write = |name: &str, text: &str| {
+        let path = out.join(name);
+        std::fs::write(&path, text).map_err(|e| output_err(&path, e))
+    };
+    write("scenario.toml", &scenario.text)?;
+    write("walking-params.toml", &scenario.walking.to_toml_string())?;
+    let text = toml::to_string(profile).map_err(|e| output_err(out, e))?;
+    write("profile.toml", &text)?;
+    Ok(Profile::load(&out.join("profile.toml"))?)
+}
+
+/// How long `scenario`'s process group runs: its duration and the processes' start-up.
+pub fn group_duration(scenario: &SimScenario) -> Duration {
+    Duration::from_secs_f64(scenario.duration_s + STARTUP_S)
+}
+
 /// Runs the process group of `scenario` (with `viz`, the live viewer on that port) for its
 /// duration (or until `stop`), then summarises its
 /// log. Its processes are `capstep node ...` of the running executable (as for
@@ -222,24 +249,9 @@ pub fn run_group(
             "[ideal] needs the whole stack in one process (--lockstep or --single-process)",
         ));
     }
-    std::fs::create_dir_all(out).map_err(|e| output_err(out, e))?;
-    let write = |name: &str, text: &str| {
-        let path = out.join(name);
-        std::fs::write(&path, text).map_err(|e| output_err(&path, e))
-    };
-    write("scenario.toml", &scenario.text)?;
-    write("walking-params.toml", &scenario.walking.to_toml_string())?;
-    let profile = group_profile(scenario, viz);
-    let text = toml::to_string(&profile).map_err(|e| output_err(out, e))?;
-    write("profile.toml", &text)?;
-    let profile = Profile::load(&out.join("profile.toml"))?;
+    let profile = write_group(scenario, out, &group_profile(scenario, viz))?;
     let started = Instant::now();
-    let report = launcher::launch(
-        &profile,
-        Some(Duration::from_secs_f64(scenario.duration_s + STARTUP_S)),
-        out,
-        stop,
-    )?;
+    let report = launcher::launch(&profile, Some(group_duration(scenario)), out, stop)?;
     let wall = started.elapsed().as_secs_f64();
     let report_path = out.join("launch.json");
     let json = serde_json::to_string_pretty(&report).map_err(|e| output_err(&report_path, e))?;

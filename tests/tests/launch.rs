@@ -293,6 +293,69 @@ fn sigterm_shuts_the_group_down_in_order() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The CPUs process `name` of the launch writing into `dir` may run on (its pid from
+/// `dir/pids`, its set from `/proc`).
+fn cpus_of(dir: &Path, name: &str) -> Vec<usize> {
+    let pid = std::fs::read_to_string(dir.join("pids").join(name)).expect("pid file");
+    let status =
+        std::fs::read_to_string(format!("/proc/{}/status", pid.trim())).expect("/proc status");
+    let list = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .expect("Cpus_allowed_list")
+        .trim();
+    list.split(',')
+        .flat_map(|r| {
+            let (a, b) = r.split_once('-').unwrap_or((r, r));
+            let (a, b): (usize, usize) = (a.parse().expect("cpu"), b.parse().expect("cpu"));
+            a..=b
+        })
+        .collect()
+}
+
+/// The servo (a node of the 1 kHz chain) runs on the last of the launcher's CPUs, the recorder
+/// and the mocks on the others, and a process whose profile names its CPUs (none: unpinned) on
+/// those; with one CPU nothing is pinned.
+#[test]
+fn each_process_runs_on_the_cores_of_its_node_unless_its_profile_names_them() {
+    use capstep_launch::registry::Placement;
+    let _alone = alone();
+    let dir = temp_dir("placement");
+    let text = support::chain_profile(
+        "placement",
+        "node = \"mock\"\nargs = [\"--service\", \"pattern-gen\"]\nrestart = \"never\"\ncpus = []",
+    )
+    .replace("{out}", dir.to_str().expect("utf8"));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("launch")
+        .arg(write_profile(&dir, &text))
+        .args(["--out", dir.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("capstep runs");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let all: Vec<usize> = (0..rustix::thread::CpuSet::MAX_CPU)
+        .filter(|&c| {
+            rustix::thread::sched_getaffinity(None)
+                .expect("affinity")
+                .is_set(c)
+        })
+        .collect();
+    let placed = |p: Placement| {
+        let c = p.cpus(&all);
+        if c.is_empty() { all.clone() } else { c }
+    };
+    assert_eq!(cpus_of(&dir, "servo"), placed(Placement::ChainCore));
+    for name in ["recorder", "wbik", "estimator", "can-io"] {
+        assert_eq!(cpus_of(&dir, name), placed(Placement::OtherCores), "{name}");
+    }
+    assert_eq!(cpus_of(&dir, "pattern-gen"), all);
+    let pid = rustix::process::Pid::from_child(&child);
+    rustix::process::kill_process(pid, rustix::process::Signal::TERM).expect("SIGTERM");
+    assert!(child.wait().expect("exits").success());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_second() {
     let _alone = alone();

@@ -1,0 +1,173 @@
+//! Where the 1 kHz chain runs (a benchmark, not a timed test). In each round, alternating: three
+//! 1 kHz SCHED_FIFO sleep loops free to move between the cores, the same three on the last core;
+//! `capstep run walk-in-place.toml` as shipped (the chain on the last core, the rest on the
+//! others: `registry::Placement`), the same group with every process unpinned (`cpus = []`). The
+//! period (median, p99, max) and missed ticks of the loops and of the servo, pooled over the
+//! rounds, and the groups' falls. Rounds: `CAPSTEP_ROUNDS` (3). Run with
+//! `cargo bench -p capstep-launch --bench cores`.
+
+mod support;
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use capstep_common::stats::Percentiles;
+use capstep_launch::run::{group_duration, group_profile, read_segments, summary_from_log};
+use capstep_launch::simrun::SimScenario;
+
+const LOOPS: usize = 3;
+const LOOP_S: f64 = 3.0;
+
+/// Periods [us] and missed ticks of `LOOPS` threads sleeping to 1 ms deadlines at SCHED_FIFO 85
+/// (the servo's priority) for `LOOP_S`, all on the last core if `pinned`.
+fn loops(pinned: bool) -> (Vec<f64>, u64) {
+    let threads: Vec<_> = (0..LOOPS)
+        .map(|_| {
+            std::thread::spawn(move || {
+                if pinned {
+                    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+                    let mut set = rustix::thread::CpuSet::new();
+                    set.set(cores - 1);
+                    if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
+                        eprintln!("a loop runs unpinned: {e}");
+                    }
+                }
+                if let Err(e) = capstep_bus::set_thread_fifo(85) {
+                    eprintln!("a loop runs at normal priority: {e}");
+                }
+                let mut periodic = capstep_bus::Periodic::new(Duration::from_millis(1));
+                let end = Instant::now() + Duration::from_secs_f64(LOOP_S);
+                let mut last = Instant::now();
+                let mut periods = Vec::new();
+                while Instant::now() < end {
+                    periodic.wait();
+                    let now = Instant::now();
+                    periods.push((now - last).as_secs_f64() * 1e6);
+                    last = now;
+                }
+                periods.remove(0);
+                (periods, periodic.missed())
+            })
+        })
+        .collect();
+    threads
+        .into_iter()
+        .map(|t| t.join().expect("loop thread"))
+        .fold((Vec::new(), 0), |(mut p, m), (q, n)| {
+            p.extend(q);
+            (p, m + n)
+        })
+}
+
+/// The servo's periods [us] after its first second, its missed ticks and whether the robot fell,
+/// of the group whose log is `log`.
+fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, bool) {
+    let periods = capstep_record::read_topic(log, &capstep_msg::topics::SERVO_STATUS)
+        .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
+        .unwrap_or_default();
+    match summary_from_log(log, scenario, wall_s) {
+        Ok(s) => (periods, s.servo_missed_ticks, s.fell),
+        Err(e) => {
+            eprintln!("no summary: {e}");
+            (periods, 0, true)
+        }
+    }
+}
+
+/// walk-in-place as shipped (`capstep run`).
+fn placed(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
+    let started = Instant::now();
+    let (dir, out) =
+        support::capstep_run("walk-in-place.toml", &format!("placed-{round}"), &[], &[]);
+    let wall = started.elapsed().as_secs_f64();
+    let log = read_segments(&dir.join("run.mcap")).unwrap_or_default();
+    let mut r = servo(&log, scenario, wall);
+    r.2 |= !out.status.success();
+    let _ = std::fs::remove_dir_all(&dir);
+    r
+}
+
+/// The same group with no process pinned (`capstep launch` of its profile with `cpus = []`).
+fn unplaced(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
+    let dir = std::env::temp_dir().join(format!(
+        "capstep-bench-unplaced-{round}-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut profile = group_profile(scenario, None);
+    for p in &mut profile.processes {
+        p.cpus = Some(Vec::new());
+    }
+    capstep_launch::run::write_group(scenario, &dir, &profile).expect("group files");
+    let started = Instant::now();
+    let status = Command::new(env!("CARGO_BIN_EXE_capstep"))
+        .arg("launch")
+        .arg(dir.join("profile.toml"))
+        .arg("--duration")
+        .arg(group_duration(scenario).as_secs_f64().to_string())
+        .arg("--out")
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("capstep runs");
+    let wall = started.elapsed().as_secs_f64();
+    let log = read_segments(&dir.join("run.mcap")).unwrap_or_default();
+    let mut r = servo(&log, scenario, wall);
+    r.2 |= !status.success();
+    let _ = std::fs::remove_dir_all(&dir);
+    r
+}
+
+fn main() {
+    println!(
+        "where the 1 kHz chain runs; machine: {}",
+        capstep_launch::machine_description()
+    );
+    let rounds: usize = std::env::var("CAPSTEP_ROUNDS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(3);
+    let scenario = SimScenario::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/walk-in-place.toml"),
+    )
+    .expect("scenario");
+    // Per row: periods, missed ticks, falls.
+    let mut rows: [(&str, Vec<f64>, u64, usize); 4] = [
+        ("3 loops, free to move", Vec::new(), 0, 0),
+        ("3 loops, on the last core", Vec::new(), 0, 0),
+        ("walking group: servo, chain on one core", Vec::new(), 0, 0),
+        ("walking group: servo, unpinned", Vec::new(), 0, 0),
+    ];
+    for round in 0..rounds {
+        for (i, row) in rows.iter_mut().enumerate() {
+            let (p, missed, fell) = match i {
+                0 | 1 => {
+                    let (p, m) = loops(i == 1);
+                    (p, m, false)
+                }
+                2 => placed(&scenario, round),
+                _ => unplaced(&scenario, round),
+            };
+            println!(
+                "round {round}: {:<42} missed {missed:>6}{}",
+                row.0,
+                if fell { "  FELL" } else { "" }
+            );
+            row.1.extend(p);
+            row.2 += missed;
+            row.3 += usize::from(fell);
+        }
+    }
+    println!(
+        "{:<42} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",
+        "period [us]", "samples", "median", "p99", "max", "missed", "fell"
+    );
+    for (name, periods, missed, fell) in &mut rows {
+        let p = Percentiles::of(periods);
+        println!(
+            "{name:<42} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>5}",
+            p.count, p.median, p.p99, p.max, missed, fell
+        );
+    }
+}
