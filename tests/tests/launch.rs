@@ -161,6 +161,21 @@ fn mock_all_records_every_topic_and_leaves_nothing_behind() {
             .is_some_and(|t| t.contains("beta = 200000.0"))
     );
 
+    // Nothing lost, by the recorder's count, on the topics many nodes publish too (each counted
+    // by its own numbering).
+    let counts = std::fs::read_to_string(out.join("logs/recorder.log")).expect("recorder.log");
+    let counts: Vec<serde_json::Value> = counts
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    for topic in [topics::NODE_STEPS.spec.name, topics::SERVO_STATUS.spec.name] {
+        let c = counts
+            .iter()
+            .find(|c| c["topic"] == topic)
+            .unwrap_or_else(|| panic!("{topic} in the recorder's report"));
+        assert!(c["recorded"].as_u64().expect("recorded") > 1000, "{c}");
+        assert_eq!(c["missing"], 0, "{c}");
+    }
     let prefix = r["bus_prefix"].as_str().expect("prefix");
     assert!(leftovers(prefix).is_empty(), "{:?}", leftovers(prefix));
     let _ = std::fs::remove_dir_all(&out);

@@ -652,16 +652,32 @@ pub trait Stamped {
     fn header(&self) -> &Header;
     /// The stamp, to fill in before publishing.
     fn header_mut(&mut self) -> &mut Header;
+    /// On a topic that many nodes publish (`log`, `node/steps`): the node that published it,
+    /// whose samples the header's sequence number counts.
+    fn publisher_name(&self) -> Option<&[u8; 32]> {
+        None
+    }
 }
 
 macro_rules! stamped {
-    ($($t:ty),* $(,)?) => {
+    ($($t:ty),* ; named $($n:ty),* $(,)?) => {
         $(impl Stamped for $t {
             fn header(&self) -> &Header {
                 &self.header
             }
             fn header_mut(&mut self) -> &mut Header {
                 &mut self.header
+            }
+        })*
+        $(impl Stamped for $n {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+            fn publisher_name(&self) -> Option<&[u8; 32]> {
+                Some(&self.node)
             }
         })*
     };
@@ -679,8 +695,8 @@ stamped!(
     ServoStatus,
     CanFrames,
     CanStatus,
-    SimTruth,
-    LogRecord,
+    SimTruth;
+    named LogRecord,
     NodeStep,
 );
 
