@@ -88,16 +88,18 @@ fn placed(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
     r
 }
 
-/// The same group with no process pinned (`capstep launch` of its profile with `cpus = []`).
-fn unplaced(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
-    let dir = std::env::temp_dir().join(format!(
-        "capstep-bench-unplaced-{round}-{}",
-        std::process::id()
-    ));
+/// The same group with the CPUs of each process set by `cpus` (`capstep launch` of its
+/// profile).
+fn replaced(
+    scenario: &SimScenario,
+    tag: &str,
+    cpus: impl Fn(&str) -> Vec<usize>,
+) -> (Vec<f64>, u64, bool) {
+    let dir = std::env::temp_dir().join(format!("capstep-bench-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut profile = group_profile(scenario, None);
     for p in &mut profile.processes {
-        p.cpus = Some(Vec::new());
+        p.cpus = Some(cpus(p.node.name()));
     }
     capstep_launch::run::write_group(scenario, &dir, &profile).expect("group files");
     let started = Instant::now();
@@ -109,6 +111,7 @@ fn unplaced(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
         .arg("--out")
         .arg(&dir)
         .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
         .status()
         .expect("capstep runs");
     let wall = started.elapsed().as_secs_f64();
@@ -133,12 +136,19 @@ fn main() {
     )
     .expect("scenario");
     // Per row: periods, missed ticks, falls.
-    let mut rows: [(&str, Vec<f64>, u64, usize); 4] = [
+    let mut rows: [(&str, Vec<f64>, u64, usize); 5] = [
         ("3 loops, free to move", Vec::new(), 0, 0),
         ("3 loops, on the last core", Vec::new(), 0, 0),
         ("walking group: servo, chain on one core", Vec::new(), 0, 0),
         ("walking group: servo, unpinned", Vec::new(), 0, 0),
+        (
+            "walking group: servo, sim alone on a core",
+            Vec::new(),
+            0,
+            0,
+        ),
     ];
+    let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
     for round in 0..rounds {
         for (i, row) in rows.iter_mut().enumerate() {
             let (p, missed, fell) = match i {
@@ -147,7 +157,14 @@ fn main() {
                     (p, m, false)
                 }
                 2 => placed(&scenario, round),
-                _ => unplaced(&scenario, round),
+                3 => replaced(&scenario, &format!("unpinned-{round}"), |_| Vec::new()),
+                _ => replaced(&scenario, &format!("sim-alone-{round}"), |node| {
+                    if node == "sim" {
+                        vec![last]
+                    } else {
+                        (0..last).collect()
+                    }
+                }),
             };
             println!(
                 "round {round}: {:<42} missed {missed:>6}{}",

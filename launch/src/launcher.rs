@@ -245,6 +245,37 @@ pub struct LaunchReport {
     pub processes: Vec<ProcessReport>,
     /// Whether any process failed.
     pub failed: bool,
+    /// Share of the machine's CPU time that its hypervisor gave to others while the group ran
+    /// (`steal` of `/proc/stat`; 0 where the kernel reports none): on a virtual machine, how much
+    /// of the time the group's real-time loops could not run at all, whatever their priority.
+    #[serde(default)]
+    pub steal: f64,
+}
+
+/// The CPU time of all CPUs so far and the part of it stolen by the hypervisor [clock ticks], from
+/// the first line of `/proc/stat` (None where it cannot be read).
+fn cpu_times() -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let fields: Vec<u64> = stat
+        .lines()
+        .next()?
+        .strip_prefix("cpu ")?
+        .split_whitespace()
+        .map(|f| f.parse().ok())
+        .collect::<Option<_>>()?;
+    // user nice system idle iowait irq softirq steal [guest guest_nice, counted in user]
+    let total = fields.iter().take(8).sum();
+    Some((total, *fields.get(7)?))
+}
+
+/// The share of the CPU time stolen between two [`cpu_times`] readings.
+fn steal_between(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> f64 {
+    match (before, after) {
+        (Some((t0, s0)), Some((t1, s1))) if t1 > t0 => {
+            s1.saturating_sub(s0) as f64 / (t1 - t0) as f64
+        }
+        _ => 0.0,
+    }
 }
 
 struct Running {
@@ -507,6 +538,7 @@ pub fn launch(
     stop: Arc<AtomicBool>,
 ) -> Result<LaunchReport, LaunchError> {
     std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
+    let cpu_at_start = cpu_times();
     let bus = BusConfig::isolated(&profile.name);
     let _files = BusFilesGuard::new(&bus);
     // The bus is the launch's own: a private root, and the shared-memory segment every node
@@ -617,12 +649,20 @@ pub fn launch(
         })
         .collect();
     let failed = processes.iter().any(|p| p.failed);
+    let steal = steal_between(cpu_at_start, cpu_times());
+    if steal > 0.05 {
+        tracing::warn!(
+            "capstep launch: the hypervisor took {:.0} % of the machine's CPU time while the group ran: its real-time loops lost that much",
+            steal * 100.0
+        );
+    }
     Ok(LaunchReport {
         profile: profile.name.clone(),
         bus_prefix: bus.prefix().to_string(),
         stopped_because: reason,
         processes,
         failed,
+        steal,
     })
 }
 
@@ -663,4 +703,22 @@ fn shutdown(procs: &mut [Running]) {
 /// Where `capstep launch` writes when `--out` is not given.
 pub fn default_out(profile: &Profile) -> PathBuf {
     PathBuf::from("out").join(&profile.name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_steal_is_the_stolen_share_of_the_cpu_time_between_two_readings() {
+        assert_eq!(steal_between(Some((1000, 10)), Some((1400, 110))), 0.25);
+        assert_eq!(steal_between(Some((1000, 10)), Some((1400, 10))), 0.0);
+        // Unreadable, or no time passed: nothing known to be stolen.
+        assert_eq!(steal_between(None, Some((1400, 110))), 0.0);
+        assert_eq!(steal_between(Some((1000, 10)), Some((1000, 10))), 0.0);
+        // This machine's reading, if it has /proc/stat: totals that grow, steal within them.
+        if let Some((total, steal)) = cpu_times() {
+            assert!(steal <= total);
+        }
+    }
 }

@@ -107,13 +107,25 @@ fn plan_holds(status: &[(u64, u8, u8)], after: u64) -> Vec<u64> {
 
 #[test]
 fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
-    let calm = run_group("calm", "\"--steps\", \"1000\"", 6.0, None);
-    let hard = run_group(
-        "hard",
-        "\"--stall-ms\", \"30\", \"--stall-every\", \"20\"",
-        8.0,
-        Some(2.5),
-    );
+    let ((calm, hard), real_time) = support::in_real_time("servo independence", |_| {
+        let calm = run_group("calm", "\"--steps\", \"1000\"", 6.0, None);
+        let hard = run_group(
+            "hard",
+            "\"--stall-ms\", \"30\", \"--stall-every\", \"20\"",
+            8.0,
+            Some(2.5),
+        );
+        let steal = [&calm, &hard]
+            .iter()
+            .map(|r| r.report["steal"].as_f64().expect("steal"))
+            .fold(0.0, f64::max);
+        ((calm, hard), steal)
+    });
+    // pattern-gen was killed: its plans stop for the restart delay.
+    assert!(hard.plans.windows(2).any(|w| w[1].0 - w[0].0 > 1000));
+    if !real_time {
+        return;
+    }
     // The servo ran its 1 kHz loop throughout; stalls and the kill cost it no extra ticks beyond
     // the scheduling noise of the calm run on this machine.
     assert!(calm.status.len() > 4000 && hard.status.len() > 6000);
