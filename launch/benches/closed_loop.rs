@@ -12,9 +12,9 @@
 //! Run with `cargo bench -p capstep-launch --bench closed_loop`; it prints median, p99 and max
 //! and the machine, and writes the two runs' directories under `target/bench-closed-loop/`.
 
-use std::path::{Path, PathBuf};
+mod support;
 
-use std::time::{Duration, Instant};
+use std::path::{Path, PathBuf};
 
 use capstep_common::stats::Percentiles;
 use capstep_launch::run::{RunMode, run};
@@ -31,21 +31,8 @@ fn row(name: &str, p: &Percentiles) {
 /// for `seconds`.
 fn lone_loop(seconds: f64) -> (Percentiles, u64) {
     std::thread::spawn(move || {
-        if let Err(e) = capstep_bus::set_thread_fifo(85) {
-            eprintln!("lone loop: SCHED_FIFO not granted ({e}): normal scheduling");
-        }
-        let mut periodic = capstep_bus::Periodic::new(Duration::from_millis(1));
-        let end = Instant::now() + Duration::from_secs_f64(seconds);
-        let mut last = Instant::now();
-        let mut periods = Vec::new();
-        while Instant::now() < end {
-            periodic.wait();
-            let now = Instant::now();
-            periods.push((now - last).as_secs_f64() * 1e6);
-            last = now;
-        }
-        periods.remove(0);
-        (Percentiles::of(&mut periods), periodic.missed())
+        let (mut periods, missed) = support::sleep_loop(85, seconds, None);
+        (Percentiles::of(&mut periods), missed)
     })
     .join()
     .expect("loop thread")

@@ -10,7 +10,7 @@ mod support;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
 use capstep_launch::run::{group_duration, group_profile, read_segments, summary_from_log};
@@ -22,33 +22,10 @@ const LOOP_S: f64 = 3.0;
 /// Periods [us] and missed ticks of `LOOPS` threads sleeping to 1 ms deadlines at SCHED_FIFO 85
 /// (the servo's priority) for `LOOP_S`, all on the last core if `pinned`.
 fn loops(pinned: bool) -> (Vec<f64>, u64) {
+    let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
     let threads: Vec<_> = (0..LOOPS)
         .map(|_| {
-            std::thread::spawn(move || {
-                if pinned {
-                    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-                    let mut set = rustix::thread::CpuSet::new();
-                    set.set(cores - 1);
-                    if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
-                        eprintln!("a loop runs unpinned: {e}");
-                    }
-                }
-                if let Err(e) = capstep_bus::set_thread_fifo(85) {
-                    eprintln!("a loop runs at normal priority: {e}");
-                }
-                let mut periodic = capstep_bus::Periodic::new(Duration::from_millis(1));
-                let end = Instant::now() + Duration::from_secs_f64(LOOP_S);
-                let mut last = Instant::now();
-                let mut periods = Vec::new();
-                while Instant::now() < end {
-                    periodic.wait();
-                    let now = Instant::now();
-                    periods.push((now - last).as_secs_f64() * 1e6);
-                    last = now;
-                }
-                periods.remove(0);
-                (periods, periodic.missed())
-            })
+            std::thread::spawn(move || support::sleep_loop(85, LOOP_S, pinned.then_some(last)))
         })
         .collect();
     threads

@@ -5,6 +5,7 @@ use std::process::{Command, Output};
 
 /// `capstep run SCENARIO [ARGS]` (a file of `launch/scenarios/`) as a process group into a fresh
 /// directory named after `tag`, with `env` set; returns the directory and the command's output.
+#[allow(dead_code)]
 pub fn capstep_run(
     scenario: &str,
     tag: &str,
@@ -36,4 +37,33 @@ pub fn summary(dir: &std::path::Path) -> serde_json::Value {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or(serde_json::Value::Null)
+}
+
+/// Periods [us] and missed ticks of the calling thread sleeping to 1 ms deadlines at SCHED_FIFO
+/// `priority` for `seconds`, on CPU `cpu` if given (either refused: said, and run without).
+#[allow(dead_code)]
+pub fn sleep_loop(priority: u8, seconds: f64, cpu: Option<usize>) -> (Vec<f64>, u64) {
+    use std::time::{Duration, Instant};
+    if let Some(c) = cpu {
+        let mut set = rustix::thread::CpuSet::new();
+        set.set(c);
+        if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
+            eprintln!("a sleep loop runs unpinned: {e}");
+        }
+    }
+    if let Err(e) = capstep_bus::set_thread_fifo(priority) {
+        eprintln!("a sleep loop runs at normal priority: {e}");
+    }
+    let mut periodic = capstep_bus::Periodic::new(Duration::from_millis(1));
+    let end = Instant::now() + Duration::from_secs_f64(seconds);
+    let mut last = Instant::now();
+    let mut periods = Vec::new();
+    while Instant::now() < end {
+        periodic.wait();
+        let now = Instant::now();
+        periods.push((now - last).as_secs_f64() * 1e6);
+        last = now;
+    }
+    periods.remove(0);
+    (periods, periodic.missed())
 }
