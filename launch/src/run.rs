@@ -274,7 +274,8 @@ pub fn run_group(
     }
     let mcap = out.join("run.mcap");
     let log = read_segments(&mcap)?;
-    let summary = summary_from_log(&log, scenario, wall)?;
+    let mut summary = summary_from_log(&log, scenario, wall)?;
+    summary.machine_steal = report.steal;
     if matches!(scenario.driver, Driver::Walk(_)) {
         crate::plot::plot_sim(&log, out).map_err(|e| output_err(out, e))?;
     }
@@ -423,6 +424,7 @@ pub fn summary_from_log(
         mpc_time_limits: plans.time_limits,
         servo_period_us: Percentiles::of(&mut periods),
         servo_missed_ticks: servo.last().map_or(0, |s| s.msg.missed_ticks),
+        machine_steal: 0.0,
         ft_to_command_us: Percentiles::of(&mut crate::replay::ft_to_command_us(log)?),
         controller_us: ControllerTiming::default(),
     })
@@ -441,8 +443,17 @@ pub fn screen(run: &SimRun) -> String {
             }
         ),
         format!(
-            "simulated     {:.2} s, {:.1}x real time",
-            s.simulated_s, s.sim_realtime_factor
+            "simulated     {:.2} s, {:.1}x real time{}",
+            s.simulated_s,
+            s.sim_realtime_factor,
+            if s.machine_steal >= 0.01 {
+                format!(
+                    "; the hypervisor took {:.0} % of the CPU",
+                    s.machine_steal * 100.0
+                )
+            } else {
+                String::new()
+            }
         ),
     ];
     if s.max_cp_error_m > 0.0 || s.steps_taken > 0 {

@@ -157,6 +157,10 @@ pub struct SimSummary {
     pub servo_period_us: Percentiles,
     /// 1 kHz ticks the servo's loop missed (process groups).
     pub servo_missed_ticks: u64,
+    /// Share of the machine's CPU time its hypervisor took while a process group ran (the
+    /// launch's `steal`; 0 in one process): time in which no real-time loop could run.
+    #[serde(default)]
+    pub machine_steal: f64,
     /// From an ankle F/T sample's stamp to the stamp of the first servo command following
     /// targets computed from it [us] (process groups; zero counts in one process, where no time
     /// passes within a tick): [`crate::replay::ft_to_command_us`].
@@ -617,6 +621,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         mpc_time_limits: 0,
         servo_period_us: Percentiles::default(),
         servo_missed_ticks: 0,
+        machine_steal: 0.0,
         ft_to_command_us: Percentiles::default(),
         controller_us: match &driver {
             Drive::Controller(c) => {

@@ -662,6 +662,8 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
             .unwrap_or_else(|e| panic!("{e}: {screen}{}", String::from_utf8_lossy(&res.stderr)));
     assert_eq!(summary["mode"], "process-group");
+    // The summary carries the launch's account of the CPU the hypervisor took.
+    assert_eq!(summary["machine_steal"].as_f64(), Some(steal(&out)));
     if real_time {
         assert!(
             res.status.success(),
