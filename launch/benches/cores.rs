@@ -1,22 +1,28 @@
 //! Where the 1 kHz chain runs (a benchmark, not a timed test). In each round, alternating: three
 //! 1 kHz SCHED_FIFO sleep loops free to move between the cores, the same three on the last core;
-//! `capstep run walk-in-place.toml` as shipped (the chain on the last core, the rest on the
-//! others: `registry::Placement`), the same group with every process unpinned (`cpus = []`). The
-//! period (median, p99, max) and missed ticks of the loops and of the servo, pooled over the
-//! rounds, and the groups' falls. Rounds: `CAPSTEP_ROUNDS` (3). Run with
-//! `cargo bench -p capstep-launch --bench cores`.
+//! `capstep run walk-in-place.toml` as shipped (no process pinned), the same group with the 1 kHz
+//! chain (simulator, can-io, estimator, wbik, servo) on the last core and the rest on the others,
+//! and with the simulator alone on the last core (profiles' `cpus`). The period (median, p99,
+//! max) and missed ticks of the loops and of the servo, pooled over the rounds, and the groups'
+//! falls. Rounds: `CAPSTEP_ROUNDS` (3). With `CAPSTEP_STEAL=F` (0 to 0.9), a SCHED_FIFO 99 thread
+//! on every CPU spins for a share F of the time in bursts of 1.5-4.5 ms, as a hypervisor that takes
+//! the CPUs away would. Run with `cargo bench -p capstep-launch --bench cores`.
 
 mod support;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::Instant;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use capstep_common::stats::Percentiles;
 use capstep_launch::run::{group_duration, group_profile, read_segments, summary_from_log};
 use capstep_launch::simrun::SimScenario;
 
 const LOOPS: usize = 3;
+/// The nodes of the 1 kHz chain in the walking group.
+const CHAIN: [&str; 5] = ["sim", "can-io", "estimator", "wbik", "servo"];
 const LOOP_S: f64 = 3.0;
 
 /// Periods [us] and missed ticks of `LOOPS` threads sleeping to 1 ms deadlines at SCHED_FIFO 85
@@ -53,10 +59,10 @@ fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, boo
 }
 
 /// walk-in-place as shipped (`capstep run`).
-fn placed(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
+fn shipped(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
     let started = Instant::now();
     let (dir, out) =
-        support::capstep_run("walk-in-place.toml", &format!("placed-{round}"), &[], &[]);
+        support::capstep_run("walk-in-place.toml", &format!("shipped-{round}"), &[], &[]);
     let wall = started.elapsed().as_secs_f64();
     let log = read_segments(&dir.join("run.mcap")).unwrap_or_default();
     let mut r = servo(&log, scenario, wall);
@@ -76,7 +82,7 @@ fn replaced(
     let _ = std::fs::remove_dir_all(&dir);
     let mut profile = group_profile(scenario, None);
     for p in &mut profile.processes {
-        p.cpus = Some(cpus(p.node.name()));
+        p.cpus = cpus(p.node.name());
     }
     capstep_launch::run::write_group(scenario, &dir, &profile).expect("group files");
     let started = Instant::now();
@@ -99,6 +105,41 @@ fn replaced(
     r
 }
 
+/// Threads that take a share `share` of every CPU at the highest real-time priority, in bursts
+/// of 1.5-4.5 ms, until `stop`.
+fn steal(share: f64, stop: Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<()>> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (0..cores)
+        .map(|cpu| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut set = rustix::thread::CpuSet::new();
+                set.set(cpu);
+                if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
+                    eprintln!("a stealing thread runs unpinned: {e}");
+                }
+                if let Err(e) = capstep_bus::set_thread_fifo(99) {
+                    eprintln!("a stealing thread runs at normal priority: {e}");
+                }
+                // Burst lengths vary (a fixed one would beat with the 1 ms ticks), from a cheap
+                // generator seeded per CPU.
+                let mut x = 0x9e37_79b9_u64 + cpu as u64;
+                while !stop.load(Ordering::Relaxed) {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    let busy = Duration::from_micros(1500 + x % 3000);
+                    let t = Instant::now();
+                    while t.elapsed() < busy {
+                        std::hint::spin_loop();
+                    }
+                    std::thread::sleep(busy.mul_f64((1.0 - share) / share));
+                }
+            })
+        })
+        .collect()
+}
+
 fn main() {
     println!(
         "where the 1 kHz chain runs; machine: {}",
@@ -116,8 +157,8 @@ fn main() {
     let mut rows: [(&str, Vec<f64>, u64, usize); 5] = [
         ("3 loops, free to move", Vec::new(), 0, 0),
         ("3 loops, on the last core", Vec::new(), 0, 0),
+        ("walking group: servo, unpinned (shipped)", Vec::new(), 0, 0),
         ("walking group: servo, chain on one core", Vec::new(), 0, 0),
-        ("walking group: servo, unpinned", Vec::new(), 0, 0),
         (
             "walking group: servo, sim alone on a core",
             Vec::new(),
@@ -126,6 +167,18 @@ fn main() {
         ),
     ];
     let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+    let share: f64 = std::env::var("CAPSTEP_STEAL")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(0.0);
+    let stop = Arc::new(AtomicBool::new(false));
+    let stealing = if share > 0.0 {
+        assert!(share <= 0.9, "CAPSTEP_STEAL: {share} is outside [0, 0.9]");
+        println!("emulated steal: {:.0} % of every CPU", share * 100.0);
+        steal(share, stop.clone())
+    } else {
+        Vec::new()
+    };
     for round in 0..rounds {
         for (i, row) in rows.iter_mut().enumerate() {
             let (p, missed, fell) = match i {
@@ -133,8 +186,14 @@ fn main() {
                     let (p, m) = loops(i == 1);
                     (p, m, false)
                 }
-                2 => placed(&scenario, round),
-                3 => replaced(&scenario, &format!("unpinned-{round}"), |_| Vec::new()),
+                2 => shipped(&scenario, round),
+                3 => replaced(&scenario, &format!("chain-{round}"), |node| {
+                    if CHAIN.contains(&node) {
+                        vec![last]
+                    } else {
+                        (0..last).collect()
+                    }
+                }),
                 _ => replaced(&scenario, &format!("sim-alone-{round}"), |node| {
                     if node == "sim" {
                         vec![last]
@@ -152,6 +211,10 @@ fn main() {
             row.2 += missed;
             row.3 += usize::from(fell);
         }
+    }
+    stop.store(true, Ordering::Relaxed);
+    for t in stealing {
+        let _ = t.join();
     }
     println!(
         "{:<42} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",

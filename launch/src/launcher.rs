@@ -54,10 +54,9 @@ pub struct ProcessSpec {
     pub restart: RestartPolicy,
     /// Shutdown rank: lower stops first (the servo first, to its safe state).
     pub stop_order: u32,
-    /// CPUs to pin it to (best effort; empty: no pinning). Absent: its node's
-    /// [`Placement`](crate::registry::Placement) on the launcher's CPUs.
+    /// CPUs to pin it to (best effort; empty: no pinning).
     #[serde(default)]
-    pub cpus: Option<Vec<usize>>,
+    pub cpus: Vec<usize>,
     /// Wait before a restart [s] (0 to 60).
     #[serde(default)]
     pub restart_delay_s: f64,
@@ -202,7 +201,7 @@ impl Profile {
                     format!("{} is outside the allowed range [0, 99]", s.priority),
                 ));
             }
-            if let Some(c) = s.cpus.iter().flatten().find(|&&c| c >= 1024) {
+            if let Some(c) = s.cpus.iter().find(|&&c| c >= 1024) {
                 return Err(err(
                     format!("process[{i}].cpus"),
                     format!("{c} is not a CPU index (0..1023)"),
@@ -434,35 +433,21 @@ fn spawn(
     if let Err(e) = written {
         tracing::warn!("capstep launch: {}: pid file not written: {e}", spec.name);
     }
-    let cpus = spec
-        .cpus
-        .clone()
-        .unwrap_or_else(|| spec.node.entry().placement.cpus(&launcher_cpus()));
-    if !cpus.is_empty() {
+    if !spec.cpus.is_empty() {
         let mut set = rustix::thread::CpuSet::new();
-        for &c in &cpus {
+        for &c in &spec.cpus {
             set.set(c);
         }
         let pid = rustix::process::Pid::from_child(&child);
         if let Err(e) = rustix::thread::sched_setaffinity(Some(pid), &set) {
             tracing::warn!(
-                "capstep launch: {}: CPU affinity {cpus:?} not applied: {e}",
-                spec.name
+                "capstep launch: {}: CPU affinity {:?} not applied: {e}",
+                spec.name,
+                spec.cpus
             );
         }
     }
     Ok(child)
-}
-
-/// The CPUs this process may run on, in increasing order (none if the kernel does not say).
-fn launcher_cpus() -> Vec<usize> {
-    rustix::thread::sched_getaffinity(None)
-        .map(|set| {
-            (0..rustix::thread::CpuSet::MAX_CPU)
-                .filter(|&c| set.is_set(c))
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 /// Environment variable with the launcher's pid, set for every process it starts.

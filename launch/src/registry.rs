@@ -36,35 +36,6 @@ pub struct NodeEntry {
     pub restart: RestartPolicy,
     /// In a generated process group: whether the group stops when it ends for good.
     pub essential: bool,
-    /// The cores it runs on, unless its profile names CPUs.
-    pub placement: Placement,
-}
-
-/// Where a node's process runs ([`Placement::cpus`] maps it onto the CPUs the launcher may use).
-///
-/// The 1 kHz chain (the robot's I/O, the estimator, the stabilizer, the servo) shares one core:
-/// each of its hops then wakes a higher-priority process on the core it runs on, with no
-/// inter-processor interrupt and no migration between cores, and what runs beside it (the MPC's
-/// solves, the recorder's writes) is on the others. What it changes is measured by
-/// `cargo bench -p capstep-launch --bench cores` (README, **Cores**).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Placement {
-    /// The last CPU of the launcher's set (the core a robot computer isolates for real time).
-    ChainCore,
-    /// The launcher's other CPUs.
-    OtherCores,
-}
-
-impl Placement {
-    /// The CPUs of `allowed` (the launcher's own set, in increasing order) for this placement;
-    /// empty (no pinning) with fewer than two.
-    pub fn cpus(self, allowed: &[usize]) -> Vec<usize> {
-        match (allowed.split_last(), self) {
-            (Some((_, [])), _) | (None, _) => Vec::new(),
-            (Some((&last, _)), Placement::ChainCore) => vec![last],
-            (Some((_, rest)), Placement::OtherCores) => rest.to_vec(),
-        }
-    }
 }
 
 /// Every node, in the order `capstep node` lists them.
@@ -82,7 +53,6 @@ pub static NODES: &[NodeEntry] = &[
         // watchdog_ms), and the servo re-enables tripped ones.
         restart: RestartPolicy::Always,
         essential: true,
-        placement: Placement::ChainCore,
     },
     NodeEntry {
         name: "estimator",
@@ -96,7 +66,6 @@ pub static NODES: &[NodeEntry] = &[
         // Restarted: pattern-gen plans from its own plan while no estimate is fresh.
         restart: RestartPolicy::Always,
         essential: true,
-        placement: Placement::ChainCore,
     },
     NodeEntry {
         name: "pattern-gen",
@@ -111,7 +80,6 @@ pub static NODES: &[NodeEntry] = &[
         // takes the walk up where the clock has it, from the robot it measures.
         restart: RestartPolicy::Always,
         essential: true,
-        placement: Placement::OtherCores,
     },
     NodeEntry {
         name: "wbik",
@@ -125,7 +93,6 @@ pub static NODES: &[NodeEntry] = &[
         // Restarted: the servo holds within two ticks of missing targets.
         restart: RestartPolicy::Always,
         essential: true,
-        placement: Placement::ChainCore,
     },
     NodeEntry {
         name: "servo",
@@ -140,7 +107,6 @@ pub static NODES: &[NodeEntry] = &[
         // are re-enabled by its sequence.
         restart: RestartPolicy::Always,
         essential: true,
-        placement: Placement::ChainCore,
     },
     NodeEntry {
         name: "sim",
@@ -155,7 +121,6 @@ pub static NODES: &[NodeEntry] = &[
         wait_ready: true,
         restart: RestartPolicy::Never,
         essential: true,
-        placement: Placement::ChainCore,
     },
     NodeEntry {
         name: "script",
@@ -168,7 +133,6 @@ pub static NODES: &[NodeEntry] = &[
         wait_ready: false,
         restart: RestartPolicy::Never,
         essential: true,
-        placement: Placement::ChainCore,
     },
     NodeEntry {
         name: "recorder",
@@ -183,7 +147,6 @@ pub static NODES: &[NodeEntry] = &[
         // stopping the group.
         restart: RestartPolicy::Always,
         essential: false,
-        placement: Placement::OtherCores,
     },
     NodeEntry {
         name: "viz",
@@ -198,7 +161,6 @@ pub static NODES: &[NodeEntry] = &[
         // stopping the group.
         restart: RestartPolicy::Always,
         essential: false,
-        placement: Placement::OtherCores,
     },
     NodeEntry {
         name: "mock",
@@ -211,7 +173,6 @@ pub static NODES: &[NodeEntry] = &[
         wait_ready: false,
         restart: RestartPolicy::Never,
         essential: true,
-        placement: Placement::OtherCores,
     },
 ];
 
@@ -319,36 +280,6 @@ mod tests {
                 "servo",
                 "recorder"
             ]
-        );
-    }
-
-    #[test]
-    fn the_chain_shares_the_last_core_and_the_rest_run_on_the_others() {
-        assert_eq!(Placement::ChainCore.cpus(&[0, 1]), [1]);
-        assert_eq!(Placement::OtherCores.cpus(&[0, 1]), [0]);
-        assert_eq!(Placement::ChainCore.cpus(&[2, 5, 7]), [7]);
-        assert_eq!(Placement::OtherCores.cpus(&[2, 5, 7]), [2, 5]);
-        // One CPU (or none known): nothing to separate, nothing pinned.
-        for p in [Placement::ChainCore, Placement::OtherCores] {
-            assert!(p.cpus(&[3]).is_empty());
-            assert!(p.cpus(&[]).is_empty());
-        }
-        let on = |p| {
-            NODES
-                .iter()
-                .filter(move |n| n.placement == p)
-                .map(|n| n.name)
-        };
-        assert_eq!(
-            on(Placement::ChainCore).collect::<Vec<_>>(),
-            ["can-io", "estimator", "wbik", "servo", "sim", "script"]
-        );
-        // Every node on the chain's core runs at a real-time priority.
-        assert!(
-            NODES
-                .iter()
-                .filter(|n| n.placement == Placement::ChainCore)
-                .all(|n| n.priority > 0)
         );
     }
 }

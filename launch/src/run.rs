@@ -117,7 +117,7 @@ fn process(name: &str, node: &str, args: &[String]) -> ProcessSpec {
         args: args.to_vec(),
         restart: e.restart,
         stop_order: e.stop_order,
-        cpus: None,
+        cpus: Vec::new(),
         restart_delay_s: 0.0,
         priority: e.priority,
         wait_ready: e.wait_ready,

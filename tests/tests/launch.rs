@@ -333,27 +333,12 @@ fn cpus_of(dir: &Path, name: &str) -> Vec<usize> {
         .collect()
 }
 
-/// The servo (a node of the 1 kHz chain) runs on the last of the launcher's CPUs, the recorder
-/// and the mocks on the others, and a process whose profile names its CPUs (none: unpinned) on
-/// those; with one CPU nothing is pinned.
+/// A process whose profile names CPUs (the servo) runs on them, every other on all of the
+/// launcher's, and so does each new life of it.
 #[test]
-fn each_process_runs_on_the_cores_of_its_node_unless_its_profile_names_them() {
-    use capstep_launch::registry::Placement;
+fn a_process_runs_on_the_cpus_its_profile_names() {
     let _alone = alone();
     let dir = temp_dir("placement");
-    let text = support::chain_profile(
-        "placement",
-        "node = \"mock\"\nargs = [\"--service\", \"pattern-gen\"]\nrestart = \"never\"\ncpus = []",
-    )
-    .replace("{out}", dir.to_str().expect("utf8"));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-        .arg("launch")
-        .arg(write_profile(&dir, &text))
-        .args(["--out", dir.to_str().expect("utf8")])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .expect("capstep runs");
-    std::thread::sleep(std::time::Duration::from_millis(1500));
     let all: Vec<usize> = (0..rustix::thread::CpuSet::MAX_CPU)
         .filter(|&c| {
             rustix::thread::sched_getaffinity(None)
@@ -361,15 +346,50 @@ fn each_process_runs_on_the_cores_of_its_node_unless_its_profile_names_them() {
                 .is_set(c)
         })
         .collect();
-    let placed = |p: Placement| {
-        let c = p.cpus(&all);
-        if c.is_empty() { all.clone() } else { c }
-    };
-    assert_eq!(cpus_of(&dir, "servo"), placed(Placement::ChainCore));
-    for name in ["recorder", "wbik", "estimator", "can-io"] {
-        assert_eq!(cpus_of(&dir, name), placed(Placement::OtherCores), "{name}");
+    let last = *all.last().expect("a CPU");
+    let text = support::chain_profile(
+        "placement",
+        "node = \"mock\"\nargs = [\"--service\", \"pattern-gen\"]\nrestart = \"never\"",
+    )
+    .replace(
+        "name = \"servo\"\nnode = \"servo\"\nrestart = \"never\"",
+        &format!("name = \"servo\"\nnode = \"servo\"\nrestart = \"always\"\ncpus = [{last}]"),
+    );
+    assert!(text.contains("cpus = ["), "{text}");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("launch")
+        .arg(write_profile(
+            &dir,
+            &text.replace("{out}", dir.to_str().expect("utf8")),
+        ))
+        .args(["--out", dir.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("capstep runs");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    assert_eq!(cpus_of(&dir, "servo"), [last]);
+    for name in ["recorder", "wbik", "estimator", "can-io", "pattern-gen"] {
+        assert_eq!(cpus_of(&dir, name), all, "{name}");
     }
-    assert_eq!(cpus_of(&dir, "pattern-gen"), all);
+    // Its next life too.
+    let pid: i32 = std::fs::read_to_string(dir.join("pids/servo"))
+        .expect("pid")
+        .trim()
+        .parse()
+        .expect("pid");
+    rustix::process::kill_process(
+        rustix::process::Pid::from_raw(pid).expect("pid > 0"),
+        rustix::process::Signal::KILL,
+    )
+    .expect("SIGKILL");
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let again: i32 = std::fs::read_to_string(dir.join("pids/servo"))
+        .expect("pid")
+        .trim()
+        .parse()
+        .expect("pid");
+    assert_ne!(again, pid, "the servo was restarted");
+    assert_eq!(cpus_of(&dir, "servo"), [last]);
     let pid = rustix::process::Pid::from_child(&child);
     rustix::process::kill_process(pid, rustix::process::Signal::TERM).expect("SIGTERM");
     assert!(child.wait().expect("exits").success());
