@@ -251,6 +251,11 @@ pub struct LaunchReport {
     pub steal: f64,
 }
 
+/// The share of the CPU time a hypervisor may take during a launch ([`LaunchReport::steal`]) before
+/// the group's real-time figures say more about the host than about the stack: the launcher warns
+/// above it, and the real-time tests run such a group again.
+pub const MAX_REAL_TIME_STEAL: f64 = 0.05;
+
 /// The CPU time of all CPUs so far and the part of it stolen by the hypervisor [clock ticks], from
 /// the first line of `/proc/stat` (None where it cannot be read).
 fn cpu_times() -> Option<(u64, u64)> {
@@ -635,7 +640,7 @@ pub fn launch(
         .collect();
     let failed = processes.iter().any(|p| p.failed);
     let steal = steal_between(cpu_at_start, cpu_times());
-    if steal > 0.05 {
+    if steal > MAX_REAL_TIME_STEAL {
         tracing::warn!(
             "capstep launch: the hypervisor took {:.0} % of the machine's CPU time while the group ran: its real-time loops lost that much",
             steal * 100.0

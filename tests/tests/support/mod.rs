@@ -119,7 +119,7 @@ pub fn lockstep_log(
 /// report) and still count as a run in real time. Measured on the development VM: 0 % under full
 /// load most of the time, 26 to 50 % while its host is busy, when plain 1 kHz SCHED_FIFO loops
 /// miss up to 45 % of their ticks and the walking group as much.
-pub const MAX_STEAL: f64 = 0.05;
+pub const MAX_STEAL: f64 = capstep_launch::launcher::MAX_REAL_TIME_STEAL;
 
 /// Runs of a real-time test before it gives up waiting for the machine.
 pub const REAL_TIME_ATTEMPTS: u32 = 3;
