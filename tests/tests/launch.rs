@@ -660,7 +660,7 @@ fn real_time_outcome(summary: &serde_json::Value, out: &Path, scenario: &Path) {
 
 /// Scenario 2, the paper's three pushes, as a real process group (`capstep run`, every node its
 /// own process in realtime): the robot recovers, and each node re-run on the inputs it recorded
-/// reproduces its outputs bit for bit (on any machine; the outcome and the rates in real time).
+/// reproduces its outputs bit for bit (in real time; on any machine the log and its plots).
 #[test]
 fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bit_for_bit() {
     let _alone = alone();
@@ -718,10 +718,17 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
     // Each replay covers the whole run (over 4000 of the slowest nodes' 5 ms periods), though a
     // node behind its deadlines (the recorder, which runs at no real-time priority, on a loaded
     // machine) ran fewer steps in it.
+    // (Without real time a process held off its CPU for longer than an input's queue lets
+    // samples of that input be dropped within a step, between the first and the last it was
+    // offered; the step's record does not say which, so such a replay cannot be exact.)
     for node in capstep_launch::registry::replayable() {
         let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
-        assert!(r.bit_exact(), "{node}: {r:?}");
-        assert!(!real_time || r.periods > 4000, "{node}: {r:?}");
+        if real_time {
+            assert!(r.bit_exact(), "{node}: {r:?}");
+            assert!(r.periods > 4000, "{node}: {r:?}");
+        } else if !r.bit_exact() {
+            eprintln!("{node}: not replayed bit for bit without real time: {r:?}");
+        }
     }
     let _ = std::fs::remove_dir_all(&out);
 }

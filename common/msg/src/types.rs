@@ -585,7 +585,7 @@ message! {
         header: Header,
         /// The node, UTF-8, zero-padded.
         node: [u8; 32],
-        /// Periods its driver skipped before this step.
+        /// Periods its driver skipped so far in this life of the node, up to this step.
         missed_periods: u64,
         /// Whether the step returned an error.
         failed: bool,

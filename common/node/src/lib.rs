@@ -62,7 +62,8 @@ impl Clock for TickClock {
 pub struct Context<'a> {
     /// The bus tick of this step.
     pub tick: u64,
-    /// Periods the driver skipped because it was late (0 in lockstep).
+    /// Periods the driver skipped because it was late, so far in this life of the node (0 in
+    /// lockstep).
     pub missed_periods: u64,
     /// The driver's clock.
     pub clock: &'a dyn Clock,

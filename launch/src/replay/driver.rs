@@ -406,9 +406,12 @@ pub fn replay<N: Node>(
     let mut cmp = Compare::new(name);
     cmp.report.skipped = start;
     let mut life: Option<(Runner<N>, usize, usize)> = None;
+    // The driver's count of skipped periods runs on within a life.
+    let mut missed_before = 0;
     for r in &records[start..] {
         let tick = r.header.tick;
         if r.header.seq == 1 {
+            missed_before = 0;
             if life.is_some() {
                 cmp.report.restarts += 1;
             }
@@ -440,7 +443,8 @@ pub fn replay<N: Node>(
             runner.sense(&mut x, tick, true, &TickClock(tick))?;
         }
         runner.step(&mut x, tick, r.missed_periods, &TickClock(tick))?;
-        cmp.report.periods += 1 + r.missed_periods;
+        cmp.report.periods += 1 + r.missed_periods.saturating_sub(missed_before);
+        missed_before = r.missed_periods;
         // The node's outputs, then its own record (the last port the runner made).
         let outs = &mut x.outs[*o0..];
         let (own, ports) = outs
