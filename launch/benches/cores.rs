@@ -1,6 +1,6 @@
 //! Where the 1 kHz chain runs (a benchmark, not a timed test). In each round, alternating: three
 //! 1 kHz SCHED_FIFO sleep loops free to move between the cores, the same three on the last core;
-//! `capstep run walk-in-place.toml` as shipped (no process pinned), the same group with the 1 kHz
+//! `capstep run walk-in-place.toml`'s group as shipped (no process pinned), the same with the 1 kHz
 //! chain (simulator, can-io, estimator, wbik, servo) on the last core and the rest on the others,
 //! and with the simulator alone on the last core (profiles' `cpus`). The period (median, p99,
 //! max) and missed ticks of the loops and of the servo, pooled over the rounds, and the groups'
@@ -26,13 +26,10 @@ const CHAIN: [&str; 5] = ["sim", "can-io", "estimator", "wbik", "servo"];
 const LOOP_S: f64 = 3.0;
 
 /// Periods [us] and missed ticks of `LOOPS` threads sleeping to 1 ms deadlines at SCHED_FIFO 85
-/// (the servo's priority) for `LOOP_S`, all on the last core if `pinned`.
-fn loops(pinned: bool) -> (Vec<f64>, u64) {
-    let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+/// (the servo's priority) for `LOOP_S`, all on CPU `on` if given.
+fn loops(on: Option<usize>) -> (Vec<f64>, u64) {
     let threads: Vec<_> = (0..LOOPS)
-        .map(|_| {
-            std::thread::spawn(move || support::sleep_loop(85, LOOP_S, pinned.then_some(last)))
-        })
+        .map(|_| std::thread::spawn(move || support::sleep_loop(85, LOOP_S, on)))
         .collect();
     threads
         .into_iter()
@@ -58,31 +55,26 @@ fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, boo
     }
 }
 
-/// walk-in-place as shipped (`capstep run`).
-fn shipped(scenario: &SimScenario, round: usize) -> (Vec<f64>, u64, bool) {
-    let started = Instant::now();
-    let (dir, out) =
-        support::capstep_run("walk-in-place.toml", &format!("shipped-{round}"), &[], &[]);
-    let wall = started.elapsed().as_secs_f64();
-    let log = read_segments(&dir.join("run.mcap")).unwrap_or_default();
-    let mut r = servo(&log, scenario, wall);
-    r.2 |= !out.status.success();
-    let _ = std::fs::remove_dir_all(&dir);
-    r
-}
-
-/// The same group with the CPUs of each process set by `cpus` (`capstep launch` of its
-/// profile).
-fn replaced(
+/// `capstep run`'s group of `scenario` (`capstep launch` of its profile), with the processes whose
+/// node `on_last` names pinned to CPU `last` and the others to the CPUs below it; `last` None: no
+/// process pinned, as shipped.
+fn group(
     scenario: &SimScenario,
     tag: &str,
-    cpus: impl Fn(&str) -> Vec<usize>,
+    last: Option<usize>,
+    on_last: impl Fn(&str) -> bool,
 ) -> (Vec<f64>, u64, bool) {
     let dir = std::env::temp_dir().join(format!("capstep-bench-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut profile = group_profile(scenario, None);
-    for p in &mut profile.processes {
-        p.cpus = cpus(p.node.name());
+    if let Some(last) = last {
+        for p in &mut profile.processes {
+            p.cpus = if on_last(p.node.name()) {
+                vec![last]
+            } else {
+                (0..last).collect()
+            };
+        }
     }
     capstep_launch::run::write_group(scenario, &dir, &profile).expect("group files");
     let started = Instant::now();
@@ -183,24 +175,19 @@ fn main() {
         for (i, row) in rows.iter_mut().enumerate() {
             let (p, missed, fell) = match i {
                 0 | 1 => {
-                    let (p, m) = loops(i == 1);
+                    let (p, m) = loops((i == 1).then_some(last));
                     (p, m, false)
                 }
-                2 => shipped(&scenario, round),
-                3 => replaced(&scenario, &format!("chain-{round}"), |node| {
-                    if CHAIN.contains(&node) {
-                        vec![last]
-                    } else {
-                        (0..last).collect()
-                    }
+                2 => group(&scenario, &format!("shipped-{round}"), None, |_| false),
+                3 => group(&scenario, &format!("chain-{round}"), Some(last), |node| {
+                    CHAIN.contains(&node)
                 }),
-                _ => replaced(&scenario, &format!("sim-alone-{round}"), |node| {
-                    if node == "sim" {
-                        vec![last]
-                    } else {
-                        (0..last).collect()
-                    }
-                }),
+                _ => group(
+                    &scenario,
+                    &format!("sim-alone-{round}"),
+                    Some(last),
+                    |node| node == "sim",
+                ),
             };
             println!(
                 "round {round}: {:<42} missed {missed:>6}{}",

@@ -115,12 +115,6 @@ pub fn lockstep_log(
     (run, log)
 }
 
-/// Most of the machine's CPU time a run may lose to the hypervisor (`steal` in the launch's
-/// report) and still count as a run in real time. Measured on the development VM: 0 % under full
-/// load most of the time, 26 to 50 % while its host is busy, when plain 1 kHz SCHED_FIFO loops
-/// miss up to 45 % of their ticks and the walking group as much.
-pub const MAX_STEAL: f64 = capstep_launch::launcher::MAX_REAL_TIME_STEAL;
-
 /// Runs of a real-time test before it gives up waiting for the machine.
 pub const REAL_TIME_ATTEMPTS: u32 = 3;
 
@@ -137,22 +131,23 @@ pub fn steal(out: &std::path::Path) -> f64 {
 
 /// A real-time run: `attempt` (its number from 1) runs a process group and returns what it
 /// shows and the share of CPU time stolen meanwhile ([`steal`]). Run again while the machine took
-/// more than [`MAX_STEAL`], at most [`REAL_TIME_ATTEMPTS`] times; returns the last run's result
-/// and whether it ran in real time. What holds on any machine (the data, the replays) the caller
-/// checks on every run; what needs real time (the rates, the robot standing) only on one that
-/// had it, and this says on the test's output, naming the steal, when none had.
+/// more than [`capstep_launch::launcher::MAX_REAL_TIME_STEAL`], at most [`REAL_TIME_ATTEMPTS`]
+/// times; returns the last run's result and whether it ran in real time. What holds on any
+/// machine (the data) the caller checks on every run; what needs real time (the rates, the robot
+/// standing, exact replays) only on one that had it, and this says on the test's output, naming
+/// the steal, when none had.
 #[allow(dead_code)]
 pub fn in_real_time<T>(what: &str, mut attempt: impl FnMut(u32) -> (T, f64)) -> (T, bool) {
     let mut n = 1;
     loop {
         let (r, steal) = attempt(n);
-        if steal <= MAX_STEAL {
+        if steal <= capstep_launch::launcher::MAX_REAL_TIME_STEAL {
             return (r, true);
         }
         eprintln!(
             "{what}: run {n} of {REAL_TIME_ATTEMPTS}: the hypervisor took {:.0} % of the CPU time (more than {:.0} %), so it was not a real-time run",
             steal * 100.0,
-            MAX_STEAL * 100.0
+            capstep_launch::launcher::MAX_REAL_TIME_STEAL * 100.0
         );
         if n == REAL_TIME_ATTEMPTS {
             eprintln!(
