@@ -341,6 +341,31 @@ impl FootstepPlan {
         }
     }
 
+    /// Lands foothold `j` `dt` [s] (>= 0) later: its single support lasts that much longer and
+    /// the rest of the timeline moves with it. Returns false, changing nothing, if `j` is no
+    /// step of the plan or `dt` is not a finite non-negative time.
+    pub fn delay_touchdown(&mut self, j: usize, dt: f64) -> bool {
+        let Some(i) = self
+            .segments
+            .iter()
+            .position(|s| matches!(s.kind, SegmentKind::Single { to, .. } if to == j))
+        else {
+            return false;
+        };
+        if !(dt.is_finite() && dt >= 0.0) {
+            return false;
+        }
+        self.segments[i].t1 += dt;
+        for s in &mut self.segments[i + 1..] {
+            s.t0 += dt;
+            s.t1 += dt;
+        }
+        for t in self.touchdown.iter_mut().skip(j).flatten() {
+            *t += dt;
+        }
+        true
+    }
+
     /// When foothold `j` is landed on [s] (None for the initial feet, or beyond the plan).
     pub fn touchdown_time(&self, j: usize) -> Option<f64> {
         self.touchdown.get(j).copied().flatten()
@@ -768,6 +793,37 @@ mod tests {
         req.step_length_m = f64::NAN;
         let e = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect_err("nan");
         assert!(e.to_string().contains("walk.step_length_m"), "{e}");
+    }
+
+    #[test]
+    fn a_delayed_touchdown_moves_the_rest_of_the_walk_with_it() {
+        let mut p = plan(4, 0.2);
+        let before = p.clone();
+        let t2 = p.touchdown_time(2).expect("step");
+        assert!(p.delay_touchdown(3, 0.05));
+        assert_eq!(
+            p.touchdown_time(2),
+            Some(t2),
+            "an earlier step keeps its time"
+        );
+        for j in 3..p.footholds().len() {
+            let (a, b) = (p.touchdown_time(j), before.touchdown_time(j));
+            assert_relative_eq!(a.expect("step"), b.expect("step") + 0.05, epsilon = 1e-12);
+        }
+        assert_relative_eq!(p.end_time(), before.end_time() + 0.05, epsilon = 1e-12);
+        // The support before the touchdown lasts longer; what follows is shifted, not changed.
+        let t3 = p.touchdown_time(3).expect("step");
+        assert_eq!(p.stance(t3 - 0.01).1, 1, "still in single support");
+        let later = t3 + 0.3;
+        assert_relative_eq!(
+            p.zmp_ref(later, Axis::X),
+            before.zmp_ref(later - 0.05, Axis::X),
+            epsilon = 1e-12
+        );
+        assert!(!p.delay_touchdown(0, 0.05), "an initial foot is no step");
+        assert!(!p.delay_touchdown(3, -0.01));
+        assert!(!p.delay_touchdown(3, f64::NAN));
+        assert_eq!(p.touchdown_time(3), Some(t3));
     }
 
     #[test]

@@ -305,6 +305,8 @@ pub struct PatternCounters {
     pub fallback_last_plan: u64,
     /// Ticks that fell back to the nominal plan.
     pub fallback_nominal: u64,
+    /// Ticks that put a touchdown off (`swing.max_delay_s`).
+    pub delayed_ticks: u64,
 }
 
 /// The pattern generator. Build with [`PatternGenerator::new`], then call [`PatternGenerator::tick`]
@@ -316,12 +318,16 @@ pub struct PatternGenerator {
     mpc: [AxisMpc; 2],
     inputs: [AxisInput; 2],
     filters: [LowPass; 2],
+    /// The measured capture point as the plan takes it in (`mpc.plan_follows_cp_cutoff_hz`).
+    cp_filters: [LowPass; 2],
     cp: CpController,
     omega: f64,
     /// Current variation of every foothold, per axis (0 until the MPC moves it).
     df: Vec<[f64; 2]>,
     next_unfixed: usize,
     swing: Option<(usize, SwingTrajectory)>,
+    /// How long the current swing's touchdown has been put off so far [s].
+    delayed_s: f64,
     last: Option<Plan>,
     counters: PatternCounters,
     /// The samples' blend weights of the current tick.
@@ -366,10 +372,15 @@ impl PatternGenerator {
             mpc,
             inputs,
             filters: [lp, lp],
+            cp_filters: {
+                let f = LowPass::new(params.mpc.plan_follows_cp_cutoff_hz, fs)?;
+                [f, f]
+            },
             cp: CpController::new(&params.cp),
             omega: params.model.omega(),
             next_unfixed,
             swing: None,
+            delayed_s: 0.0,
             last: None,
             counters: PatternCounters::default(),
             weights: [ZmpWeights::default(); MAX_HORIZON_STEPS],
@@ -543,6 +554,12 @@ impl PatternGenerator {
             self.weights[i] = self.plan.weights_at(t + first + i as f64 * ts);
             fixed[i] = fixed_support(&self.weights[i]);
         }
+        // Per axis, the swinging foot's step bound as its reach narrows it: whether the solution
+        // sits on it decides a delay.
+        let mut reach_bound: [Option<ReachBound>; 2] = [None; 2];
+        // Per axis, the measured capture point as the plan takes it in, and the ZMP the last plan
+        // commands now.
+        let mut cp_zmp = [(0.0, 0.0); 2];
         let mut terminal_df = [0.0; MAX_ADJUSTABLE_STEPS];
         for (j, w) in terminal_df.iter_mut().enumerate().take(m) {
             let f = self.next_unfixed + j;
@@ -558,6 +575,8 @@ impl PatternGenerator {
                 _ => pos,
             };
             let xi = capture_point(pos, vel, omega);
+            let xi_taken = self.cp_filters[a].update(xi);
+            cp_zmp[a] = (xi_taken, z_cmd);
             let xi_ref = self.plan.cp_ref(t, axis, omega);
             let err = self.filters[a].update(xi - xi_ref);
             let dz = self.cp.delta_zmp(err) + zmp_offset[a];
@@ -599,7 +618,8 @@ impl PatternGenerator {
                         && step_ahead
                         && err.abs() > self.params.cp.dead_zone_m
                     {
-                        let excess = dead_zone(xi - capture_point(s.pos, s.vel, omega), cp_zone);
+                        let excess =
+                            dead_zone(xi_taken - capture_point(s.pos, s.vel, omega), cp_zone);
                         s.vel + omega * excess
                     } else {
                         s.vel
@@ -669,13 +689,20 @@ impl PatternGenerator {
                             Some((k, sw)) if j == 0 && *k == f => {
                                 let (r_lo, r_hi) =
                                     sw.reachable(t, a, self.params.swing.max_acceleration_mps2);
-                                reach_in_step_bound(
+                                let reach = reach_in_step_bound(
                                     sigma,
                                     d,
                                     foot.reference[a],
                                     (r_lo, r_hi),
                                     (lo, hi),
-                                )
+                                );
+                                reach_bound[a] = Some(ReachBound {
+                                    sigma,
+                                    d,
+                                    reach,
+                                    kinematic: (lo, hi),
+                                });
+                                reach
                             }
                             _ => (lo, hi),
                         };
@@ -746,6 +773,9 @@ impl PatternGenerator {
             }
         };
         self.last = Some(plan);
+        if source == PlanSource::Solved {
+            self.delay_if_out_of_reach(t, &reach_bound, &cp_zmp);
+        }
         let feet = self.update_feet(t);
         let swinging = self.swing.map(|(k, _)| self.plan.footholds()[k].side);
         Ok(TickOutput {
@@ -799,12 +829,55 @@ impl PatternGenerator {
         }
     }
 
+    /// Puts the swinging foot's touchdown off by one control period while the MPC's foothold
+    /// for it lies on the bound its swing can still reach, before the kinematic step limit
+    /// (`reach_bound` per axis, as [`PatternGenerator::tick_with_budget`] built it), up to
+    /// `swing.max_delay_s` per step: with the rest of the swing longer the foot reaches
+    /// further, so a push late in single support is caught by the step under way instead of
+    /// being left to the next one, a whole single support later.
+    fn delay_if_out_of_reach(
+        &mut self,
+        t: f64,
+        reach_bound: &[Option<ReachBound>; 2],
+        cp_zmp: &[(f64, f64); 2],
+    ) {
+        // Well under a millimetre: the solution is projected onto its bounds exactly.
+        const ON_BOUND_M: f64 = 1e-5;
+        let dt = self.params.timing.control_period_s;
+        let Some((k, sw)) = &mut self.swing else {
+            return;
+        };
+        if *k != self.next_unfixed || self.delayed_s + dt > self.params.swing.max_delay_s + 1e-9 {
+            return;
+        }
+        // The capture point at the touchdown as planned, the ZMP held where it is (eq. 15-17).
+        let grow = (self.omega * (sw.end_time() - t).max(0.0)).exp();
+        let held = (0..2).any(|a| {
+            reach_bound[a].is_some_and(|b| {
+                let (sigma, d, (lo, hi), (k_lo, k_hi)) = (b.sigma, b.d, b.reach, b.kinematic);
+                let df = self.mpc[a].last_solution().df[0];
+                let step = sigma * (d + df);
+                let (xi, z) = cp_zmp[a];
+                // The capture point as a step of this bound: where the foot would have to go.
+                let reference = self.plan.footholds()[*k].reference[a];
+                let cp_step = sigma * (d + z + (xi - z) * grow - reference);
+                (step - lo < ON_BOUND_M && lo > k_lo + ON_BOUND_M && cp_step < lo)
+                    || (hi - step < ON_BOUND_M && hi < k_hi - ON_BOUND_M && cp_step > hi)
+            })
+        });
+        if held && sw.delay(t, sw.end_time() + dt) && self.plan.delay_touchdown(*k, dt) {
+            self.delayed_s += dt;
+            self.counters.delayed_ticks += 1;
+        }
+    }
+
     /// Starts, re-targets and ends swings; returns both feet (left, right) at `t`.
     fn update_feet(&mut self, t: f64) -> [FootState; 2] {
         let seg = self.plan.segments()[self.plan.segment_index(t)];
         if let SegmentKind::Single { from, to, .. } = seg.kind {
             let fresh = !matches!(self.swing, Some((k, _)) if k == to);
             if fresh {
+                self.delayed_s = 0.0;
                 let a = self.plan.footholds()[from].position();
                 self.swing = Some((to, self.swing_over(&seg, a, to)));
             }
@@ -885,6 +958,16 @@ impl PatternGenerator {
     }
 }
 
+/// The swinging foothold's step bound `lo <= sigma (d + dF) <= hi` (eq. 14) on one axis: as its
+/// swing's reach narrows it, and the kinematic one.
+#[derive(Debug, Clone, Copy)]
+struct ReachBound {
+    sigma: f64,
+    d: f64,
+    reach: (f64, f64),
+    kinematic: (f64, f64),
+}
+
 /// The step bound `lo <= sigma (d + dF) <= hi` of the swinging foot's foothold (reference
 /// `reference`) narrowed to the targets its swing can still reach, `reach` (world positions):
 /// the MPC then never moves a foothold where the foot cannot get to smoothly. If the two do not
@@ -960,6 +1043,87 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Touchdown times of footholds 2.. as the plan has them now.
+    fn touchdowns(pg: &PatternGenerator) -> Vec<Option<f64>> {
+        (2..pg.footsteps().footholds().len())
+            .map(|j| pg.footsteps().touchdown_time(j))
+            .collect()
+    }
+
+    /// The generator of [`generator`]'s walk with `params`, on the ideal LIPM plant (the planned
+    /// ZMP realised, eq. 1) pushed along x with `force` [N] over `push` (start, end) [s], up to
+    /// `t_end`.
+    fn pushed_lipm(
+        params: &WalkingParams,
+        force: f64,
+        push: (f64, f64),
+        t_end: f64,
+    ) -> PatternGenerator {
+        let req = WalkRequest {
+            steps: 6,
+            step_length_m: 0.1,
+            step_width_m: 0.22,
+            first_swing: Side::Left,
+            start_delay_s: 0.5,
+        };
+        let mut pg = PatternGenerator::new(params, &req).expect("generator");
+        let (w2, m) = (params.model.omega().powi(2), params.model.mass_kg);
+        let dt = params.timing.control_period_s;
+        let mut com = ComEstimate {
+            pos: [0.0; 2],
+            vel: [0.0; 2],
+        };
+        let mut t = 0.0;
+        while t < t_end {
+            let out = pg.tick(t, &com, [0.0; 2]).expect("tick");
+            for _ in 0..5 {
+                for axis in Axis::BOTH {
+                    let a = axis.index();
+                    let f = if a == 0 && (push.0..push.1).contains(&t) {
+                        force
+                    } else {
+                        0.0
+                    };
+                    let acc = w2 * (com.pos[a] - out.plan.sample(axis, t).zmp) + f / m;
+                    com.vel[a] += acc * dt / 5.0;
+                    com.pos[a] += com.vel[a] * dt / 5.0;
+                }
+                t += dt / 5.0;
+            }
+        }
+        pg
+    }
+
+    #[test]
+    fn a_step_waits_only_while_its_swing_cannot_reach_the_capture_point() {
+        let p = WalkingParams::paper();
+        let planned = touchdowns(&generator());
+        let td = planned[0].expect("first step");
+        let quiet = pushed_lipm(&p, 0.0, (0.0, 0.0), td + 2.0);
+        assert_eq!(quiet.counters().delayed_ticks, 0);
+        assert_eq!(
+            touchdowns(&quiet),
+            planned,
+            "undisturbed, every step on time"
+        );
+        // 60 N s backward over 0.2 s, late in the first step's single support: that step lands
+        // later, by at most swing.max_delay_s, and the walk after it moves with it.
+        let push = (td - 0.3, td - 0.1);
+        let pg = pushed_lipm(&p, -300.0, push, td + 0.3);
+        let late = pg.footsteps().touchdown_time(2).expect("first step") - td;
+        assert!(pg.counters().delayed_ticks > 0);
+        assert!(late > 0.0 && late <= p.swing.max_delay_s + 1e-9, "{late}");
+        for (a, b) in touchdowns(&pg).iter().zip(&planned).skip(1) {
+            assert_relative_eq!(a.expect("step") - b.expect("step"), late, epsilon = 1e-9);
+        }
+        // Without a step that can be delayed, the same push leaves it on time.
+        let mut on_time = p;
+        on_time.swing.max_delay_s = 0.0;
+        let pg = pushed_lipm(&on_time, -300.0, push, td + 0.3);
+        assert_eq!(pg.counters().delayed_ticks, 0);
+        assert_eq!(touchdowns(&pg), planned);
     }
 
     #[test]

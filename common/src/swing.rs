@@ -76,6 +76,8 @@ pub struct SwingTrajectory {
     horizontal: [(f64, Quintic); 2],
     lift: Quintic,
     land: Quintic,
+    /// When `land` starts [s]: the apex, or the last delay's time if it came during the landing.
+    land_from: f64,
     t_apex: f64,
     target: [f64; 2],
     /// Height of the ground at the target [m].
@@ -108,6 +110,7 @@ impl SwingTrajectory {
                 [to[2], -params.touchdown_speed_mps, 0.0],
                 dur - t_apex,
             ),
+            land_from: t0 + t_apex,
             t_apex,
             target: [to[0], to[1]],
             ground: to[2],
@@ -193,6 +196,34 @@ impl SwingTrajectory {
         true
     }
 
+    /// Moves the touchdown at time `t` to `t1` (later than the current one): the horizontal
+    /// motion and, if it has begun, the landing are laid anew from the foot's current state over
+    /// the longer rest, so the foot goes on smoothly, lands at the same speed and the freeze
+    /// moves with the touchdown. Returns false, changing nothing, once frozen or for a `t1` that
+    /// is not later.
+    pub fn delay(&mut self, t: f64, t1: f64) -> bool {
+        if self.is_frozen(t) || !(t1.is_finite() && t1 > self.t1) {
+            return false;
+        }
+        let t = t.max(self.t0);
+        for i in 0..2 {
+            let (ts, q) = self.horizontal[i];
+            let now = q.eval(t - ts);
+            self.horizontal[i] = (t, Quintic::new(now, [self.target[i], 0.0, 0.0], t1 - t));
+        }
+        let end = [self.ground, self.land.eval(f64::INFINITY)[1], 0.0];
+        if t - self.t0 < self.t_apex {
+            let apex = self.lift.eval(f64::INFINITY);
+            self.land = Quintic::new(apex, end, t1 - self.t0 - self.t_apex);
+        } else {
+            let now = self.land.eval(t - self.land_from);
+            self.land = Quintic::new(now, end, t1 - t);
+            self.land_from = t;
+        }
+        self.t1 = t1;
+        true
+    }
+
     /// Foot state at `t` (held at the ends outside the swing).
     pub fn sample(&self, t: f64) -> FootState {
         let h = self.horizontal.map(|(ts, q)| q.eval(t - ts));
@@ -200,7 +231,7 @@ impl SwingTrajectory {
         let mut z = if tau < self.t_apex {
             self.lift.eval(tau)
         } else if t < self.t1 {
-            self.land.eval(tau - self.t_apex)
+            self.land.eval(t - self.land_from)
         } else {
             [self.ground, 0.0, 0.0]
         };
@@ -247,6 +278,7 @@ mod tests {
             max_acceleration_mps2: 20.0,
             touchdown_speed_mps: 0.0,
             clearance_slope: 0.0,
+            max_delay_s: 0.1,
         }
     }
 
@@ -387,6 +419,42 @@ mod tests {
         let rest = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
         assert!(rest.sample(0.6).pos[2] < 0.005);
         assert!(s.sample(0.6).pos[2] > 0.02, "{}", s.sample(0.6).pos[2]);
+    }
+
+    #[test]
+    fn a_delayed_swing_goes_on_smoothly_and_lands_at_the_new_time_with_its_speed() {
+        let p = SwingParams {
+            touchdown_speed_mps: 0.3,
+            ..params()
+        };
+        for at in [0.2, 0.5] {
+            // Before the apex (only the landing is stretched) and during the landing.
+            let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], &p);
+            let before = s.sample(at);
+            assert!(s.delay(at, 0.75));
+            assert_eq!(s.end_time(), 0.75);
+            let after = s.sample(at);
+            for i in 0..3 {
+                assert_relative_eq!(after.pos[i], before.pos[i], epsilon = 1e-12);
+                assert_relative_eq!(after.vel[i], before.vel[i], epsilon = 1e-9);
+            }
+            // Still in the air at the old touchdown, on the target at the new one, at its speed.
+            assert!(s.sample(0.7).pos[2] > 0.005, "{:?}", s.sample(0.7));
+            let land = s.sample(0.75 - 1e-9);
+            assert_relative_eq!(land.pos[0], 0.2, epsilon = 1e-6);
+            assert_relative_eq!(land.pos[1], 0.1, epsilon = 1e-6);
+            assert_relative_eq!(land.pos[2], 0.0, epsilon = 1e-6);
+            assert_relative_eq!(land.vel[2], -0.3, epsilon = 1e-4);
+            assert!((0..=750).all(|k| s.sample(k as f64 * 1e-3).pos[2] >= 0.0));
+            // The freeze moves with the touchdown.
+            assert!(!s.is_frozen(0.64));
+            assert!(s.is_frozen(0.65));
+        }
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], &p);
+        assert!(!s.delay(0.3, 0.7), "not later");
+        assert!(!s.delay(0.3, f64::NAN), "not a time");
+        assert!(!s.delay(0.65, 0.8), "frozen");
+        assert_eq!(s.end_time(), 0.7);
     }
 
     #[test]

@@ -544,9 +544,8 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
 /// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
 /// 45 N s on the robot walking in place: recovered, with the plan taking the measured capture
 /// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
-/// plan saw the push through the desired ZMP only (`capstep envelope`, README). 45 N s lies in
-/// the band of 37-48.75 N s that is recovered above 36, which falls (the envelope's rising scan
-/// gives 48.8 at this phase): the test pins the mechanism, not the margin.
+/// plan saw the push through the desired ZMP only (`capstep envelope`, README). The envelope's
+/// rising scan gives 63.8 N s at this phase: the test pins the mechanism, not the margin.
 #[test]
 fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
     let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
@@ -564,6 +563,45 @@ fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_poi
     let without = SimScenario::parse(&old, "late-push-old").expect("scenario");
     let (run_without, _) = run(&without, "late-push-old");
     assert!(run_without.summary.fell, "{:?}", run_without.summary);
+}
+
+/// A backward push of 60 N s at the same phase, 1.2 times the 48.8 N s that the robot recovered
+/// there with steps at their planned times (`capstep envelope`, README): the MPC asks for a
+/// foothold behind what the swing can still reach before its touchdown at 4.9 s, and the step
+/// waits for the foot (`swing.max_delay_s`), which lands the swinging foot more than 0.25 m back
+/// after 4.9 s; with every step at its time (`max_delay_s = 0`) the robot falls.
+#[test]
+fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
+    let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
+    let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
+    let push = "[[push]]\nforce_n = [-300.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
+    let with = SimScenario::parse(&format!("{base}\n{push}"), "late-push-60").expect("scenario");
+    assert!(with.walking.swing.max_delay_s > 0.0);
+    let (run_with, log) = run(&with, "late-push-60");
+    let s = &run_with.summary;
+    assert!(!s.fell, "{s:?}");
+    assert!((s.push_impulses_ns[0] - 60.0).abs() < 1e-9, "{s:?}");
+    // The right foot (plans' feet are left, right) swings from 4.2 s to its planned 4.9 s.
+    let plans = read_topic(&log, &PLAN_PATTERN).expect("plans");
+    let landing = plans
+        .iter()
+        .find(|p| p.msg.header.tick > 4600 && p.msg.contact[1])
+        .expect("the right foot lands");
+    assert!(
+        landing.msg.header.tick > 4900,
+        "{}",
+        landing.msg.header.tick
+    );
+    assert!(
+        landing.msg.header.tick <= 5000,
+        "{}",
+        landing.msg.header.tick
+    );
+    assert!(landing.msg.feet[1][0] < -0.25, "{:?}", landing.msg.feet);
+    let old = format!("{base}\n{push}\n[params.swing]\nmax_delay_s = 0.0\n");
+    let on_time = SimScenario::parse(&old, "late-push-60-on-time").expect("scenario");
+    let (run_on_time, _) = run(&on_time, "late-push-60-on-time");
+    assert!(run_on_time.summary.fell, "{:?}", run_on_time.summary);
 }
 
 #[test]

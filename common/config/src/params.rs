@@ -130,6 +130,9 @@ pub struct MpcParams {
     pub plan_follows_cp: [bool; 2],
     /// Dead zone of the plan's capture point against the measured one [m].
     pub plan_follows_cp_dead_zone_m: f64,
+    /// Cut-off of the low-pass on the measured capture point that the plan takes in [Hz]: a
+    /// spike of the estimate is not a divergence to set a foothold by.
+    pub plan_follows_cp_cutoff_hz: f64,
     /// Margin inside the sole's edge of the ZMP region of a fixed support [m].
     pub support_sole_margin_m: f64,
     /// Per axis (x, y): whether a foothold's variation beyond `cp.dead_zone_m` (a recovery
@@ -222,6 +225,10 @@ pub struct SwingParams {
     /// the target above the ground (at most the apex height): a target moved late is approached
     /// from above, not dragged along the floor.
     pub clearance_slope: f64,
+    /// Longest a touchdown may be put off [s]: while the swing cannot reach the foothold the MPC
+    /// asks for, the step waits, one control period per tick, up to this much in all (0: steps
+    /// at their planned times).
+    pub max_delay_s: f64,
 }
 
 /// Sole geometry.
@@ -448,6 +455,14 @@ impl WalkingParams {
             Closed(1.0),
             "m",
         )?;
+        // Below the tick's Nyquist frequency (LowPass refuses more).
+        range(
+            "mpc.plan_follows_cp_cutoff_hz",
+            c.plan_follows_cp_cutoff_hz,
+            Open(0.0),
+            Open(0.5 / t.control_period_s),
+            "Hz",
+        )?;
         let ratio = c.sample_time_s / t.control_period_s;
         if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ParamError::Inconsistent {
@@ -566,6 +581,13 @@ impl WalkingParams {
             Closed(0.0),
             Closed(10.0),
             "",
+        )?;
+        range(
+            "swing.max_delay_s",
+            w.max_delay_s,
+            Closed(0.0),
+            Closed(t.single_support_s),
+            "s",
         )?;
 
         let f = &self.foot;
@@ -850,6 +872,10 @@ mod tests {
             .expect_err("negative")
             .to_string();
         assert!(msg.contains("mpc.plan_follows_cp_dead_zone_m"), "{msg}");
+        let msg = WalkingParams::with_overrides_str("[mpc]\nplan_follows_cp_cutoff_hz = 100.0")
+            .expect_err("at the tick's Nyquist frequency")
+            .to_string();
+        assert!(msg.contains("mpc.plan_follows_cp_cutoff_hz"), "{msg}");
     }
 
     #[test]
@@ -885,6 +911,7 @@ mod tests {
                 "swing.touchdown_speed_mps",
             ),
             ("[swing]\nclearance_slope = 11.0", "swing.clearance_slope"),
+            ("[swing]\nmax_delay_s = -0.1", "swing.max_delay_s"),
             (
                 "[swing]\nmax_acceleration_mps2 = 0.0",
                 "swing.max_acceleration_mps2",
