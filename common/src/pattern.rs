@@ -995,16 +995,19 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
 
-    fn generator() -> PatternGenerator {
-        let p = WalkingParams::paper();
-        let req = WalkRequest {
+    /// Six 0.1 m steps, the left foot first.
+    fn request() -> WalkRequest {
+        WalkRequest {
             steps: 6,
             step_length_m: 0.1,
             step_width_m: 0.22,
             first_swing: Side::Left,
             start_delay_s: 0.5,
-        };
-        PatternGenerator::new(&p, &req).expect("generator")
+        }
+    }
+
+    fn generator() -> PatternGenerator {
+        PatternGenerator::new(&WalkingParams::paper(), &request()).expect("generator")
     }
 
     /// The generator against a plant that follows its plan exactly.
@@ -1061,14 +1064,7 @@ mod tests {
         push: (f64, f64),
         t_end: f64,
     ) -> PatternGenerator {
-        let req = WalkRequest {
-            steps: 6,
-            step_length_m: 0.1,
-            step_width_m: 0.22,
-            first_swing: Side::Left,
-            start_delay_s: 0.5,
-        };
-        let mut pg = PatternGenerator::new(params, &req).expect("generator");
+        let mut pg = PatternGenerator::new(params, &request()).expect("generator");
         let (w2, m) = (params.model.omega().powi(2), params.model.mass_kg);
         let dt = params.timing.control_period_s;
         let mut com = ComEstimate {

@@ -541,6 +541,14 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
     assert!(w.max_cp_error_m > 0.06, "{w:?}");
 }
 
+/// `push-envelope.toml` for 8 s with one backward push of `impulse` [N s] from 4.6 to 4.8 s.
+fn late_push(impulse: f64) -> String {
+    let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
+    let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
+    let force = -impulse / 0.2;
+    format!("{base}\n[[push]]\nforce_n = [{force:?}, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n")
+}
+
 /// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
 /// 45 N s on the robot walking in place: recovered, with the plan taking the measured capture
 /// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
@@ -548,10 +556,8 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
 /// rising scan gives 63.8 N s at this phase: the test pins the mechanism, not the margin.
 #[test]
 fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
-    let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
-    let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
-    let push = "[[push]]\nforce_n = [-225.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
-    let with = SimScenario::parse(&format!("{base}\n{push}"), "late-push").expect("scenario");
+    let late = late_push(45.0);
+    let with = SimScenario::parse(&late, "late-push").expect("scenario");
     assert_eq!(with.walking.mpc.plan_follows_cp, [true, false]);
     let (run_with, _) = run(&with, "late-push");
     let s = &run_with.summary;
@@ -559,7 +565,7 @@ fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_poi
     assert_eq!(s.push_impulses_ns.len(), 1);
     assert!((s.push_impulses_ns[0] - 45.0).abs() < 1e-9, "{s:?}");
     assert!(s.footstep_adjustment_max_m > 0.03, "{s:?}");
-    let old = format!("{base}\n{push}\n[params.mpc]\nplan_follows_cp = [false, false]\n");
+    let old = format!("{late}\n[params.mpc]\nplan_follows_cp = [false, false]\n");
     let without = SimScenario::parse(&old, "late-push-old").expect("scenario");
     let (run_without, _) = run(&without, "late-push-old");
     assert!(run_without.summary.fell, "{:?}", run_without.summary);
@@ -572,10 +578,8 @@ fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_poi
 /// after 4.9 s; with every step at its time (`max_delay_s = 0`) the robot falls.
 #[test]
 fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
-    let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
-    let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
-    let push = "[[push]]\nforce_n = [-300.0, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n";
-    let with = SimScenario::parse(&format!("{base}\n{push}"), "late-push-60").expect("scenario");
+    let late = late_push(60.0);
+    let with = SimScenario::parse(&late, "late-push-60").expect("scenario");
     assert!(with.walking.swing.max_delay_s > 0.0);
     let (run_with, log) = run(&with, "late-push-60");
     let s = &run_with.summary;
@@ -598,7 +602,7 @@ fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
         landing.msg.header.tick
     );
     assert!(landing.msg.feet[1][0] < -0.25, "{:?}", landing.msg.feet);
-    let old = format!("{base}\n{push}\n[params.swing]\nmax_delay_s = 0.0\n");
+    let old = format!("{late}\n[params.swing]\nmax_delay_s = 0.0\n");
     let on_time = SimScenario::parse(&old, "late-push-60-on-time").expect("scenario");
     let (run_on_time, _) = run(&on_time, "late-push-60-on-time");
     assert!(run_on_time.summary.fell, "{:?}", run_on_time.summary);
