@@ -13,7 +13,9 @@
 //!    measured capture point's excess over a dead zone into its velocity (eq. 15-17), and its
 //!    ZMP may use a fixed support's sole (`mpc.plan_follows_cp`), so that it sees a push's
 //!    divergence;
-//! 4. the swing foot is re-targeted to `F_ref + dF_1` (eq. 24).
+//! 4. the swing foot is re-targeted to `F_ref + dF_1` (eq. 24); while that foothold lies on the
+//!    bound the swing can still reach and the capture point at touchdown beyond it, the touchdown
+//!    is put off by one tick, with the rest of the walk (`swing.max_delay_s`, not in the paper).
 //!
 //! The answer is a [`Plan`]: the CoM and ZMP over the next `N Ts` as a trajectory object that a
 //! faster loop samples without the solver.
