@@ -833,7 +833,9 @@ impl PatternGenerator {
 
     /// Puts the swinging foot's touchdown off by one control period while the MPC's foothold
     /// for it lies on the bound its swing can still reach, before the kinematic step limit
-    /// (`reach_bound` per axis, as [`PatternGenerator::tick_with_budget`] built it), up to
+    /// (`reach_bound` per axis, as [`PatternGenerator::tick_with_budget`] built it), and the
+    /// capture point carried to the touchdown (`cp_zmp`: it and the commanded ZMP) lies beyond
+    /// that bound too (without, forward pushes put the foot beyond the capture point), up to
     /// `swing.max_delay_s` per step: with the rest of the swing longer the foot reaches
     /// further, so a push late in single support is caught by the step under way instead of
     /// being left to the next one, a whole single support later.
