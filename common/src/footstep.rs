@@ -247,7 +247,11 @@ impl FootstepPlan {
         append_steps(&mut footholds, req, req.steps.max(1));
         let segments = self.segments[..i].to_vec();
         let t = self.segments[i].t0;
-        Ok(Self::with_timeline(footholds, segments, t, k, timing))
+        // The step under way keeps its touchdown, put off or not (delay_touchdown).
+        let delay = self.segments[i].t1 - t - timing.single_support_s;
+        let mut plan = Self::with_timeline(footholds, segments, t, k, timing);
+        plan.delay_touchdown(k, delay.max(0.0));
+        Ok(plan)
     }
 
     /// Completes a timeline that reaches `t` with the steps onto footholds `from..` (a single
@@ -820,6 +824,12 @@ mod tests {
             before.zmp_ref(later - 0.05, Axis::X),
             epsilon = 1e-12
         );
+        // A walk continued after the delayed step keeps its touchdown.
+        let w = WalkingParams::paper();
+        let go_on = p
+            .continued_after(3, &request(2, 0.1), &w.timing, &w.step_limits)
+            .expect("continued");
+        assert_eq!(go_on.touchdown_time(3), Some(t3));
         assert!(!p.delay_touchdown(0, 0.05), "an initial foot is no step");
         assert!(!p.delay_touchdown(3, -0.01));
         assert!(!p.delay_touchdown(3, f64::NAN));
