@@ -328,8 +328,6 @@ pub struct PatternGenerator {
     df: Vec<[f64; 2]>,
     next_unfixed: usize,
     swing: Option<(usize, SwingTrajectory)>,
-    /// How long the current swing's touchdown has been put off so far [s].
-    delayed_s: f64,
     last: Option<Plan>,
     counters: PatternCounters,
     /// The samples' blend weights of the current tick.
@@ -382,7 +380,6 @@ impl PatternGenerator {
             omega: params.model.omega(),
             next_unfixed,
             swing: None,
-            delayed_s: 0.0,
             last: None,
             counters: PatternCounters::default(),
             weights: [ZmpWeights::default(); MAX_HORIZON_STEPS],
@@ -851,7 +848,11 @@ impl PatternGenerator {
         let Some((k, sw)) = &mut self.swing else {
             return;
         };
-        if *k != self.next_unfixed || self.delayed_s + dt > self.params.swing.max_delay_s + 1e-9 {
+        // How long this touchdown has been put off so far: every single support is planned
+        // T_SSP long, and only a delay lengthens one.
+        let seg = self.plan.segments()[self.plan.segment_index(t)];
+        let delayed = seg.t1 - seg.t0 - self.params.timing.single_support_s;
+        if *k != self.next_unfixed || delayed + dt > self.params.swing.max_delay_s + 1e-9 {
             return;
         }
         // The capture point at the touchdown as planned, the ZMP held where it is (eq. 15-17).
@@ -870,7 +871,6 @@ impl PatternGenerator {
             })
         });
         if held && sw.delay(t, sw.end_time() + dt) && self.plan.delay_touchdown(*k, dt) {
-            self.delayed_s += dt;
             self.counters.delayed_ticks += 1;
         }
     }
@@ -881,7 +881,6 @@ impl PatternGenerator {
         if let SegmentKind::Single { from, to, .. } = seg.kind {
             let fresh = !matches!(self.swing, Some((k, _)) if k == to);
             if fresh {
-                self.delayed_s = 0.0;
                 let a = self.plan.footholds()[from].position();
                 self.swing = Some((to, self.swing_over(&seg, a, to)));
             }

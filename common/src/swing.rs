@@ -185,15 +185,20 @@ impl SwingTrajectory {
         }
         let t = t.max(self.t0);
         for i in 0..2 {
-            if target[i] == self.target[i] {
-                continue;
+            if target[i] != self.target[i] {
+                self.lay_horizontal(i, t, target[i], self.t1);
             }
-            let (ts, q) = self.horizontal[i];
-            let now = q.eval(t - ts);
-            self.horizontal[i] = (t, Quintic::new(now, [target[i], 0.0, 0.0], self.t1 - t));
         }
         self.target = target;
         true
+    }
+
+    /// Lays axis `i`'s horizontal quintic anew at `t`, from the foot's state then to rest at
+    /// `target` at `t1`.
+    fn lay_horizontal(&mut self, i: usize, t: f64, target: f64, t1: f64) {
+        let (ts, q) = self.horizontal[i];
+        let now = q.eval(t - ts);
+        self.horizontal[i] = (t, Quintic::new(now, [target, 0.0, 0.0], t1 - t));
     }
 
     /// Moves the touchdown at time `t` to `t1` (later than the current one): the horizontal
@@ -207,9 +212,7 @@ impl SwingTrajectory {
         }
         let t = t.max(self.t0);
         for i in 0..2 {
-            let (ts, q) = self.horizontal[i];
-            let now = q.eval(t - ts);
-            self.horizontal[i] = (t, Quintic::new(now, [self.target[i], 0.0, 0.0], t1 - t));
+            self.lay_horizontal(i, t, self.target[i], t1);
         }
         let end = [self.ground, self.land.eval(f64::INFINITY)[1], 0.0];
         if t - self.t0 < self.t_apex {
