@@ -461,6 +461,65 @@ impl PatternGenerator {
         })
     }
 
+    /// How far the pivot that drives the CoM lies from the ZMP at `tau` (planned at `t`), on
+    /// `axis`: `-k a` for the swing foot's horizontal acceleration `a` then (a two-mass model,
+    /// `model.swing_leg_cmp_gain_s2`), as a constant for unmoved footholds and its change per
+    /// metre of each adjustable foothold's variation dF (eq. 11). The swing under way is re-laid
+    /// from the foot's state towards its foothold (eq. 24); a later one goes from rest at the
+    /// foothold it leaves to rest at the one it lands on, over its single support.
+    fn swing_pivot_shift(
+        &self,
+        t: f64,
+        tau: f64,
+        axis: Axis,
+    ) -> (f64, [f64; MAX_ADJUSTABLE_STEPS]) {
+        let k = self.params.model.swing_leg_cmp_gain_s2;
+        let mut per_df = [0.0; MAX_ADJUSTABLE_STEPS];
+        if k == 0.0 {
+            return (0.0, per_df);
+        }
+        let a = axis.index();
+        let seg = self.plan.segments()[self.plan.segment_index(tau)];
+        let SegmentKind::Single { from, to, .. } = seg.kind else {
+            return (0.0, per_df);
+        };
+        let adjustable = |f: usize| {
+            f.checked_sub(self.next_unfixed)
+                .filter(|&j| j < self.mpc[0].adjustable())
+        };
+        let footholds = self.plan.footholds();
+        let acc = match &self.swing {
+            Some((s, sw)) if *s == to => {
+                let target = match adjustable(to) {
+                    Some(_) => footholds[to].reference[a],
+                    None => self.target(to)[a],
+                };
+                let (acc, per_m) = sw.acceleration_if_retargeted(t, tau, a, target);
+                if let Some(j) = adjustable(to) {
+                    per_df[j] = -k * per_m;
+                }
+                acc
+            }
+            _ => {
+                let per_m = crate::swing::target_acceleration(
+                    (tau - seg.t0) / (seg.t1 - seg.t0),
+                    seg.t1 - seg.t0,
+                );
+                for (f, sign) in [(to, 1.0), (from, -1.0)] {
+                    if let Some(j) = adjustable(f) {
+                        per_df[j] = -k * sign * per_m;
+                    }
+                }
+                let at = |f: usize| match adjustable(f) {
+                    Some(_) => footholds[f].reference[a],
+                    None => footholds[f].position()[a],
+                };
+                per_m * (at(to) - at(from))
+            }
+        };
+        (-k * acc, per_df)
+    }
+
     /// The QPs of the last tick as dense data (x, y), for dumps and external checks.
     pub fn dense_problems(&self) -> [crate::mpc::DenseQp; 2] {
         [self.mpc[0].dense_problem(), self.mpc[1].dense_problem()]
@@ -644,6 +703,12 @@ impl PatternGenerator {
                 }
                 _ => None,
             };
+            // The prediction's ZMP drives the CoM: the pivot, off the sole's ZMP by the swing
+            // leg's share (`model.swing_leg_cmp_gain_s2`), which moves with the footholds.
+            let mut pivot = [(0.0, [0.0; MAX_ADJUSTABLE_STEPS]); MAX_HORIZON_STEPS];
+            for (i, p) in pivot.iter_mut().enumerate().take(n) {
+                *p = self.swing_pivot_shift(t, t + first + i as f64 * ts, axis);
+            }
             let inp = &mut self.inputs[a];
             inp.variant = variant;
             inp.state =
@@ -652,11 +717,12 @@ impl PatternGenerator {
             inp.terminal_cp_df = terminal_df;
             for i in 0..n {
                 let w = self.weights[i];
-                let zr = w.blend(axis, |j| self.plan.footholds()[j].position());
+                let (leg, leg_df) = pivot[i];
+                let zr = w.blend(axis, |j| self.plan.footholds()[j].position()) + leg;
                 inp.zmp_ref[i] = zr;
                 inp.zmp_des[i] = zr + dz;
                 for j in 0..m {
-                    inp.selection[(i, j)] = w.of(self.next_unfixed + j);
+                    inp.selection[(i, j)] = w.of(self.next_unfixed + j) + leg_df[j];
                 }
                 // A fixed support's sole may be used up to the margin; a foothold the MPC still
                 // places keeps the narrow region, so that it is placed with the ZMP near its
@@ -683,6 +749,21 @@ impl PatternGenerator {
                             ),
                         };
                         let d = foot.reference[a] - prev[a];
+                        // The next foot may always stay where it stands or lifted off: it stood
+                        // there beside the support it steps from. After a long step that is
+                        // further than the bound allows (0.4 m forward, 0.3 m back), and it is
+                        // where a capture point left behind the new support's heel needs it.
+                        let (lo, hi) = match self.plan.footholds()[..f]
+                            .iter()
+                            .rposition(|h| h.side == foot.side)
+                        {
+                            Some(k) if j == 0 => {
+                                let stay =
+                                    sigma * (self.plan.footholds()[k].position()[a] - prev[a]);
+                                (lo.min(stay), hi.max(stay))
+                            }
+                            _ => (lo, hi),
+                        };
                         let (lo, hi) = match &self.swing {
                             // The swinging foot can still reach only so far (swing.max_acc...).
                             Some((k, sw)) if j == 0 && *k == f => {

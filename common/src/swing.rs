@@ -57,6 +57,13 @@ impl Quintic {
     }
 }
 
+/// Acceleration at `s = tau / duration` of the quintic from rest at 0 to rest at 1 m at
+/// `duration` [s]: how far each metre of end position accelerates a quintic laid over `duration`,
+/// whatever its start state (`(60 s - 180 s^2 + 120 s^3) / duration^2`).
+pub fn target_acceleration(s: f64, duration: f64) -> f64 {
+    s * (60.0 + s * (-180.0 + 120.0 * s)) / (duration * duration)
+}
+
 /// Position [m] and velocity [m/s] of a foot, world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FootState {
@@ -162,7 +169,7 @@ impl SwingTrajectory {
             let s = k as f64 / SAMPLES as f64;
             let a_free = a0 * (1.0 + s * (-9.0 + s * (18.0 - 10.0 * s)))
                 + vr * (s * (-36.0 + s * (96.0 - 60.0 * s)));
-            let unit = s * (60.0 + s * (-180.0 + 120.0 * s));
+            let unit = target_acceleration(s, 1.0);
             if unit.abs() < 1e-9 {
                 continue;
             }
@@ -225,6 +232,30 @@ impl SwingTrajectory {
         }
         self.t1 = t1;
         true
+    }
+
+    /// Axis `i`'s horizontal acceleration at `tau` [m/s^2] if the swing were re-targeted at `t`
+    /// to `target`, and how it changes per metre of target: re-laid from the foot's state at `t`,
+    /// the quintic is affine in its end position. Zero outside the swing; once frozen the swing
+    /// goes on as it is, with no change per metre.
+    pub fn acceleration_if_retargeted(
+        &self,
+        t: f64,
+        tau: f64,
+        i: usize,
+        target: f64,
+    ) -> (f64, f64) {
+        if !(tau > self.t0 && tau < self.t1) || i > 1 {
+            return (0.0, 0.0);
+        }
+        let (ts, q) = self.horizontal[i];
+        let now = q.eval(tau - ts)[2];
+        if self.is_frozen(t) || tau <= t {
+            return (now, 0.0);
+        }
+        let t = t.max(self.t0);
+        let per_m = target_acceleration((tau - t) / (self.t1 - t), self.t1 - t);
+        (now + per_m * (target - self.target[i]), per_m)
     }
 
     /// Foot state at `t` (held at the ends outside the swing).
@@ -489,5 +520,28 @@ mod tests {
         for k in 0..=700 {
             assert_eq!(still.sample(k as f64 * 1e-3), plain.sample(k as f64 * 1e-3));
         }
+    }
+    #[test]
+    fn the_acceleration_of_a_retarget_is_predicted_exactly_and_is_affine_in_the_target() {
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.1, 0.0, 0.0], &params());
+        let t = 0.35;
+        let (now, per_m) = s.acceleration_if_retargeted(t, 0.5, 0, 0.1);
+        let (moved, per_m2) = s.acceleration_if_retargeted(t, 0.5, 0, 0.3);
+        assert_eq!(per_m, per_m2);
+        assert!(per_m.abs() > 1.0);
+        assert_relative_eq!(moved, now + 0.2 * per_m, epsilon = 1e-9);
+        // What the prediction said is what the retargeted swing does.
+        let before = s;
+        assert!(s.retarget(t, [0.3, 0.0]));
+        for tau in [0.36, 0.45, 0.5, 0.6, 0.69] {
+            let predicted = before.acceleration_if_retargeted(t, tau, 0, 0.3).0;
+            let h = 1e-6;
+            let fd = (s.sample(tau + h).vel[0] - s.sample(tau - h).vel[0]) / (2.0 * h);
+            assert_relative_eq!(predicted, fd, epsilon = 1e-3);
+        }
+        // Frozen, outside the swing or before `t`: no change per metre.
+        assert_eq!(s.acceleration_if_retargeted(0.65, 0.68, 0, 0.5).1, 0.0);
+        assert_eq!(s.acceleration_if_retargeted(t, 0.8, 0, 0.5), (0.0, 0.0));
+        assert_eq!(s.acceleration_if_retargeted(t, 0.3, 0, 0.5).1, 0.0);
     }
 }

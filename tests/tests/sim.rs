@@ -543,10 +543,18 @@ fn the_paper_pushes_are_recovered_stepping_back_and_also_by_the_ankle_alone() {
 
 /// `push-envelope.toml` for 8 s with one backward push of `impulse` [N s] from 4.6 to 4.8 s.
 fn late_push(impulse: f64) -> String {
+    push_along_x(4.6, -impulse, 8.0)
+}
+
+/// `push-envelope.toml` for `duration` [s] with one push of `impulse` [N s] along x (negative:
+/// backward) for 0.2 s from `start` [s].
+fn push_along_x(start: f64, impulse: f64, duration: f64) -> String {
     let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
-    let base = base.replace("duration_s = 16.0", "duration_s = 8.0");
-    let force = -impulse / 0.2;
-    format!("{base}\n[[push]]\nforce_n = [{force:?}, 0.0, 0.0]\nstart_s = 4.6\nduration_s = 0.2\n")
+    let base = base.replace("duration_s = 16.0", &format!("duration_s = {duration:?}"));
+    let force = impulse / 0.2;
+    format!(
+        "{base}\n[[push]]\nforce_n = [{force:?}, 0.0, 0.0]\nstart_s = {start:?}\nduration_s = 0.2\n"
+    )
 }
 
 /// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
@@ -606,6 +614,26 @@ fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
     let on_time = SimScenario::parse(&old, "late-push-60-on-time").expect("scenario");
     let (run_on_time, _) = run(&on_time, "late-push-60-on-time");
     assert!(run_on_time.summary.fell, "{:?}", run_on_time.summary);
+}
+
+/// A forward push of 49.4 N s from 5.2 s, late in the left foot's swing: the swing brakes hard
+/// before its touchdown at 5.7 s, and its leg's share of the dynamics stalls the capture point
+/// there. With that share in the prediction (`model.swing_leg_cmp_gain_s2`) the MPC asks for a
+/// step that lands within reach of the capture point, and the robot recovers. With massless legs
+/// it expected the capture point 6-8 cm further, put the foot at its 0.40 m limit and the capture
+/// point at its heel, and fell backward over it 2.7 s later (`capstep envelope`: the forward
+/// row's failing island of 48.2-49.4 N s at this phase, README).
+#[test]
+fn a_forward_push_is_caught_by_a_step_that_expects_the_braking_swing_to_stall_the_capture_point() {
+    let scenario = push_along_x(5.2, 49.4, 9.0);
+    let with = SimScenario::parse(&scenario, "forward-push").expect("scenario");
+    assert!(with.walking.model.swing_leg_cmp_gain_s2 > 0.0);
+    let (run_with, _) = run(&with, "forward-push");
+    assert!(!run_with.summary.fell, "{:?}", run_with.summary);
+    let massless = format!("{scenario}\n[params.model]\nswing_leg_cmp_gain_s2 = 0.0\n");
+    let without = SimScenario::parse(&massless, "forward-push-massless").expect("scenario");
+    let (run_without, _) = run(&without, "forward-push-massless");
+    assert!(run_without.summary.fell, "{:?}", run_without.summary);
 }
 
 #[test]

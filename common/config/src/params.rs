@@ -51,6 +51,11 @@ pub struct ModelParams {
     pub com_height_m: f64,
     /// Gravity g [m/s^2].
     pub gravity_mps2: f64,
+    /// How far the swing foot's horizontal acceleration `a` moves the centroidal moment pivot,
+    /// which drives the CoM, from the ZMP: by `-k a` (not in the paper, whose LIPM has massless
+    /// legs; a two-mass model gives `k = m_leg (h - z_leg) / (M g)`) [s^2]. 0 for a plant without
+    /// legs of its own.
+    pub swing_leg_cmp_gain_s2: f64,
 }
 
 impl ModelParams {
@@ -369,6 +374,13 @@ impl WalkingParams {
             Open(0.0),
             Closed(30.0),
             "m/s^2",
+        )?;
+        range(
+            "model.swing_leg_cmp_gain_s2",
+            m.swing_leg_cmp_gain_s2,
+            Closed(0.0),
+            Closed(0.05),
+            "s^2",
         )?;
 
         let t = &self.timing;
@@ -912,6 +924,10 @@ mod tests {
             ),
             ("[swing]\nclearance_slope = 11.0", "swing.clearance_slope"),
             ("[swing]\nmax_delay_s = -0.1", "swing.max_delay_s"),
+            (
+                "[model]\nswing_leg_cmp_gain_s2 = -0.01",
+                "model.swing_leg_cmp_gain_s2",
+            ),
             (
                 "[swing]\nmax_acceleration_mps2 = 0.0",
                 "swing.max_acceleration_mps2",
