@@ -1469,4 +1469,42 @@ mod tests {
         assert!(left[2].abs() < 1e-9);
         assert!(out.contact[0] && out.contact[1]);
     }
+    /// After a step longer than the backward step limit, the foot behind may stay where it
+    /// stands: the bound of its step (eq. 14) holds its place, the limits elsewhere.
+    #[test]
+    fn the_foot_behind_a_long_step_may_stay_where_it_stands() {
+        let p = WalkingParams::paper();
+        let long = WalkRequest {
+            steps: 5,
+            step_length_m: 0.35,
+            ..request()
+        };
+        let mut sim = Sim::new();
+        sim.pg = PatternGenerator::new(&p, &long).expect("generator");
+        let lim = p.step_limits;
+        let mut checked = 0;
+        while sim.t < 6.0 {
+            let t = sim.t;
+            sim.run_until(t);
+            let pg = &sim.pg;
+            let f = pg.next_unfixed;
+            if pg.swing.is_some() || f < 3 || f >= pg.plan.footholds().len() {
+                continue;
+            }
+            let holds = pg.plan.footholds();
+            let stands = holds[..f]
+                .iter()
+                .rposition(|h| h.side == holds[f].side)
+                .expect("the foot's last foothold");
+            let stay = holds[stands].position()[0] - holds[f - 1].position()[0];
+            let step = pg.inputs[0].steps[0];
+            assert!(step.active);
+            assert_relative_eq!(step.lo, stay.min(lim.sagittal_min_m), epsilon = 1e-12);
+            assert_relative_eq!(step.hi, lim.sagittal_max_m, epsilon = 1e-12);
+            if stay < lim.sagittal_min_m - 0.01 {
+                checked += 1;
+            }
+        }
+        assert!(checked > 0, "no double support after a long step");
+    }
 }
