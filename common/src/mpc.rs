@@ -103,7 +103,8 @@ pub struct AxisInput {
     pub zmp_ref: DVector<f64>,
     /// Z_des at the N samples (eq. 22).
     pub zmp_des: DVector<f64>,
-    /// Selection P (N x m, eq. 13): weight of adjustable foothold j at sample i.
+    /// Selection P (N x m, eq. 13): how far sample i's ZMP region moves per metre of adjustable
+    /// foothold j (its blend weight; for the pattern generator also the swing leg's share).
     pub selection: DMatrix<f64>,
     /// Target of the terminal term for unmoved footholds: the reference capture point at the
     /// last sample [m].

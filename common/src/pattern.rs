@@ -12,7 +12,9 @@
 //!    from the last plan instead (`mpc.initial_state = "plan"`, the robot's), the plan takes the
 //!    measured capture point's excess over a dead zone into its velocity (eq. 15-17), and its
 //!    ZMP may use a fixed support's sole (`mpc.plan_follows_cp`), so that it sees a push's
-//!    divergence;
+//!    divergence. The prediction's ZMP is the pivot that drives the CoM, off the sole's ZMP by
+//!    the swing leg's share (`model.swing_leg_cmp_gain_s2`); the next foot's step bound (eq. 14)
+//!    always holds the place it stands on;
 //! 4. the swing foot is re-targeted to `F_ref + dF_1` (eq. 24); while that foothold lies on the
 //!    bound the swing can still reach and the capture point at touchdown beyond it, the touchdown
 //!    is put off by one tick, with the rest of the walk (`swing.max_delay_s`, not in the paper).
@@ -750,19 +752,23 @@ impl PatternGenerator {
                         };
                         let d = foot.reference[a] - prev[a];
                         // The next foot may always stay where it stands or lifted off: it stood
-                        // there beside the support it steps from. After a long step that is
-                        // further than the bound allows (0.4 m forward, 0.3 m back), and it is
-                        // where a capture point left behind the new support's heel needs it.
-                        let (lo, hi) = match self.plan.footholds()[..f]
-                            .iter()
-                            .rposition(|h| h.side == foot.side)
-                        {
-                            Some(k) if j == 0 => {
+                        // there beside the support it steps from. After a 0.4 m step forward that
+                        // is 0.4 m back, beyond the 0.3 m a step may go back, and it is where a
+                        // capture point left behind the new support's heel needs the foot.
+                        let stands = (j == 0)
+                            .then(|| {
+                                self.plan.footholds()[..f]
+                                    .iter()
+                                    .rposition(|h| h.side == foot.side)
+                            })
+                            .flatten();
+                        let (lo, hi) = match stands {
+                            Some(k) => {
                                 let stay =
                                     sigma * (self.plan.footholds()[k].position()[a] - prev[a]);
                                 (lo.min(stay), hi.max(stay))
                             }
-                            _ => (lo, hi),
+                            None => (lo, hi),
                         };
                         let (lo, hi) = match &self.swing {
                             // The swinging foot can still reach only so far (swing.max_acc...).
@@ -1469,6 +1475,7 @@ mod tests {
         assert!(left[2].abs() < 1e-9);
         assert!(out.contact[0] && out.contact[1]);
     }
+
     /// After a step longer than the backward step limit, the foot behind may stay where it
     /// stands: the bound of its step (eq. 14) holds its place, the limits elsewhere.
     #[test]

@@ -238,7 +238,8 @@ message! {
         /// ZMP shift of the capture-point control now, x and y (eq. 20: `dz = k_cp dxi`, plus
         /// any injected offset) [m].
         dz: [f64; 2],
-        /// The ZMP the plan commands now, x and y (eq. 1) [m].
+        /// The ZMP the plan commands now, x and y (eq. 1) [m]: the pivot that drives its CoM,
+        /// off the sole's ZMP by the swing leg's share (`model.swing_leg_cmp_gain_s2`).
         zmp_cmd: [f64; 2],
         /// How many footholds `foothold_*` hold: the next that can still move, and those after
         /// it, up to [`MAX_PLAN_FOOTHOLDS`].

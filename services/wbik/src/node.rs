@@ -322,7 +322,10 @@ impl WbikNode {
         let (zmp, support) = match self.overdue(t) {
             None => (c.msg.zmp_des, c.msg.contact),
             // No newer plan: the plan's own ZMP now (eq. 1), on the feet it has on the ground
-            // (a standing foot's height is exactly 0 in a plan).
+            // (a standing foot's height is exactly 0 in a plan). That is the pivot driving the
+            // CoM, which during a swing lies `model.swing_leg_cmp_gain_s2` times the swing
+            // foot's acceleration off the sole's ZMP; taken as it is (under 1.5 cm at the
+            // 4 m/s^2 of a 0.15 m step).
             Some(_) => (
                 [Axis::X, Axis::Y].map(|a| c.plan.sample(a, t).zmp),
                 [feet[0].z <= 0.0, feet[1].z <= 0.0],
