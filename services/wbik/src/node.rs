@@ -66,6 +66,9 @@ pub struct WbikNode {
     com_height: f64,
     /// g of the walking parameters [m/s^2]: a plan carries h / g.
     gravity: f64,
+    /// `model.swing_leg_cmp_gain_s2`: how far a plan's ZMP, the pivot that drives its CoM, lies
+    /// from the soles' per m/s^2 of a foot's horizontal acceleration [s^2].
+    swing_leg_cmp_gain: f64,
     stabilizer: Stabilizer,
     /// Height of the ankle F/T sensors above the soles [m].
     sensor_height: f64,
@@ -109,6 +112,7 @@ impl WbikNode {
             stance,
             com_height,
             gravity: params.model.gravity_mps2,
+            swing_leg_cmp_gain: params.model.swing_leg_cmp_gain_s2,
             stabilizer: Stabilizer::new(&params.stabilizer, &params.foot),
             sensor_height,
             wrench: None,
@@ -235,6 +239,24 @@ impl WbikNode {
         [a[0].lerp(&b[0], w), a[1].lerp(&b[1], w)]
     }
 
+    /// The soles' ZMP at `t` under a plan's ZMP `pivot` (x, y): the pivot drives the CoM, and a
+    /// foot accelerating at `a` puts the soles' ZMP `k a` from it (`model.swing_leg_cmp_gain_s2`).
+    /// The feet's acceleration is the second difference of [`WbikNode::feet_at`] over the plan's
+    /// feet-ahead spacing.
+    fn sole_zmp(&self, t: f64, pivot: [f64; 2]) -> [f64; 2] {
+        let dt = self.current.as_ref().map_or(0.0, |c| c.msg.feet_ahead_dt);
+        if self.swing_leg_cmp_gain == 0.0 || dt <= 0.0 {
+            return pivot;
+        }
+        let (before, now, after) = (self.feet_at(t - dt), self.feet_at(t), self.feet_at(t + dt));
+        [0, 1].map(|a| {
+            let acc: f64 = (0..2)
+                .map(|k| (after[k][a] - 2.0 * now[k][a] + before[k][a]) / (dt * dt))
+                .sum();
+            pivot[a] + self.swing_leg_cmp_gain * acc
+        })
+    }
+
     fn solve_legs(
         &mut self,
         pelvis: &Vector3<f64>,
@@ -322,12 +344,9 @@ impl WbikNode {
         let (zmp, support) = match self.overdue(t) {
             None => (c.msg.zmp_des, c.msg.contact),
             // No newer plan: the plan's own ZMP now (eq. 1), on the feet it has on the ground
-            // (a standing foot's height is exactly 0 in a plan). That is the pivot driving the
-            // CoM, which during a swing lies `model.swing_leg_cmp_gain_s2` times the swing
-            // foot's acceleration off the sole's ZMP; taken as it is (under 1.5 cm at the
-            // 4 m/s^2 of a 0.15 m step).
+            // (a standing foot's height is exactly 0 in a plan).
             Some(_) => (
-                [Axis::X, Axis::Y].map(|a| c.plan.sample(a, t).zmp),
+                self.sole_zmp(t, [Axis::X, Axis::Y].map(|a| c.plan.sample(a, t).zmp)),
                 [feet[0].z <= 0.0, feet[1].z <= 0.0],
             ),
         };
@@ -555,6 +574,38 @@ mod tests {
         q.t0 = 1.9;
         node.on_plan(&q);
         assert_eq!(left(&mut node, 2100), Vector3::from(start[0]));
+    }
+
+    #[test]
+    fn overdue_the_soles_zmp_lies_off_the_plans_pivot_by_the_swing_legs_share() {
+        let model = RobotModel::builtin().expect("model");
+        let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
+        let params = WalkingParams::paper();
+        let k = params.model.swing_leg_cmp_gain_s2;
+        assert!(k > 0.0);
+        let mut node = WbikNode::new(&model, &pelvis, &q, &params).expect("node");
+        let start = [[0.0, 0.11, 0.0], [0.0, -0.11, 0.0]];
+        let mut p = plan(1005, start, 0.77, 9.81);
+        p.header.tick = 1000;
+        // The left foot in the air, accelerating forward at 4 m/s^2.
+        p.feet_ahead_dt = 0.05;
+        for (i, f) in p.feet_ahead.iter_mut().enumerate() {
+            let tau = (i + 1) as f64 * 0.05;
+            *f = [2.0 * tau * tau, 0.11, 0.02, 0.0, -0.11, 0.0];
+        }
+        node.on_plan(&p);
+        assert!(node.targets_at(1200).is_ok());
+        let t = capstep_node::tick_s(1200);
+        let z = node.sole_zmp(t, [0.1, -0.02]);
+        assert!((z[0] - (0.1 + 4.0 * k)).abs() < 1e-9, "{z:?}");
+        assert!((z[1] + 0.02).abs() < 1e-12, "{z:?}");
+        // With legs without mass of their own the pivot is the soles' ZMP.
+        let mut massless = params;
+        massless.model.swing_leg_cmp_gain_s2 = 0.0;
+        let mut node = WbikNode::new(&model, &pelvis, &q, &massless).expect("node");
+        node.on_plan(&p);
+        assert!(node.targets_at(1200).is_ok());
+        assert_eq!(node.sole_zmp(t, [0.1, -0.02]), [0.1, -0.02]);
     }
 
     #[test]
