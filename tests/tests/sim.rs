@@ -38,6 +38,12 @@ fn run(scenario: &SimScenario, name: &str) -> (SimRun, Vec<u8>) {
     (run, bytes)
 }
 
+/// The lockstep run of the scenario `text` with the TOML `extra` appended (a parameter changed).
+fn run_changed(text: &str, extra: &str, name: &str) -> SimRun {
+    let changed = SimScenario::parse(&format!("{text}\n{extra}\n"), name).expect("scenario");
+    run(&changed, name).0
+}
+
 /// The stand scenario, shortened, with extra TOML appended.
 fn stand_with(seconds: f64, extra: &str) -> SimScenario {
     let text = std::fs::read_to_string(scenario_file("stand.toml"))
@@ -573,10 +579,12 @@ fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_poi
     assert_eq!(s.push_impulses_ns.len(), 1);
     assert!((s.push_impulses_ns[0] - 45.0).abs() < 1e-9, "{s:?}");
     assert!(s.footstep_adjustment_max_m > 0.03, "{s:?}");
-    let old = format!("{late}\n[params.mpc]\nplan_follows_cp = [false, false]\n");
-    let without = SimScenario::parse(&old, "late-push-old").expect("scenario");
-    let (run_without, _) = run(&without, "late-push-old");
-    assert!(run_without.summary.fell, "{:?}", run_without.summary);
+    let old = run_changed(
+        &late,
+        "[params.mpc]\nplan_follows_cp = [false, false]",
+        "late-push-old",
+    );
+    assert!(old.summary.fell, "{:?}", old.summary);
 }
 
 /// A backward push of 60 N s at the same phase, 1.2 times the 48.8 N s that the robot recovered
@@ -610,10 +618,12 @@ fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
         landing.msg.header.tick
     );
     assert!(landing.msg.feet[1][0] < -0.25, "{:?}", landing.msg.feet);
-    let old = format!("{late}\n[params.swing]\nmax_delay_s = 0.0\n");
-    let on_time = SimScenario::parse(&old, "late-push-60-on-time").expect("scenario");
-    let (run_on_time, _) = run(&on_time, "late-push-60-on-time");
-    assert!(run_on_time.summary.fell, "{:?}", run_on_time.summary);
+    let on_time = run_changed(
+        &late,
+        "[params.swing]\nmax_delay_s = 0.0",
+        "late-push-60-on-time",
+    );
+    assert!(on_time.summary.fell, "{:?}", on_time.summary);
 }
 
 /// A forward push of 49.4 N s from 5.2 s, late in the left foot's swing: the swing brakes hard
@@ -630,10 +640,12 @@ fn a_forward_push_is_caught_by_a_step_that_expects_the_braking_swing_to_stall_th
     assert!(with.walking.model.swing_leg_cmp_gain_s2 > 0.0);
     let (run_with, _) = run(&with, "forward-push");
     assert!(!run_with.summary.fell, "{:?}", run_with.summary);
-    let massless = format!("{scenario}\n[params.model]\nswing_leg_cmp_gain_s2 = 0.0\n");
-    let without = SimScenario::parse(&massless, "forward-push-massless").expect("scenario");
-    let (run_without, _) = run(&without, "forward-push-massless");
-    assert!(run_without.summary.fell, "{:?}", run_without.summary);
+    let massless = run_changed(
+        &scenario,
+        "[params.model]\nswing_leg_cmp_gain_s2 = 0.0",
+        "forward-push-massless",
+    );
+    assert!(massless.summary.fell, "{:?}", massless.summary);
 }
 
 #[test]
