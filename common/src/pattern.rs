@@ -489,14 +489,15 @@ impl PatternGenerator {
             f.checked_sub(self.next_unfixed)
                 .filter(|&j| j < self.mpc[0].adjustable())
         };
-        let footholds = self.plan.footholds();
+        // Where a foothold lies with no variation of this solve: an adjustable one at its
+        // reference, any other where it is fixed or going (eq. 11).
+        let unmoved = |f: usize| match adjustable(f) {
+            Some(_) => self.plan.footholds()[f].reference[a],
+            None => self.target(f)[a],
+        };
         let acc = match &self.swing {
             Some((s, sw)) if *s == to => {
-                let target = match adjustable(to) {
-                    Some(_) => footholds[to].reference[a],
-                    None => self.target(to)[a],
-                };
-                let (acc, per_m) = sw.acceleration_if_retargeted(t, tau, a, target);
+                let (acc, per_m) = sw.acceleration_if_retargeted(t, tau, a, unmoved(to));
                 if let Some(j) = adjustable(to) {
                     per_df[j] = -k * per_m;
                 }
@@ -512,11 +513,7 @@ impl PatternGenerator {
                         per_df[j] = -k * sign * per_m;
                     }
                 }
-                let at = |f: usize| match adjustable(f) {
-                    Some(_) => footholds[f].reference[a],
-                    None => footholds[f].position()[a],
-                };
-                per_m * (at(to) - at(from))
+                per_m * (unmoved(to) - unmoved(from))
             }
         };
         (-k * acc, per_df)
