@@ -10,13 +10,20 @@
 
 use serde::Serialize;
 
-use crate::params::{StepLimitParams, TimingParams};
+use crate::params::{StepLimitParams, WalkingParams};
+use crate::plane::FootPose;
+use crate::walk::{
+    Placed, Start, check_velocity, leading_foot, list_steps, straight_steps, velocity_steps,
+};
 use crate::{Axis, Side};
 
 /// Largest number of steps one request may ask for.
 pub const MAX_STEPS: usize = 2000;
 
-pub use capstep_config::WalkRequest;
+pub use capstep_config::{
+    FootholdFrame, FootholdRequest, FootstepList, MAX_LIST_FOOTHOLDS, VelocityCommand, Walk,
+    WalkRequest,
+};
 
 /// Why a walk request was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -24,7 +31,7 @@ pub enum PlanError {
     /// A field is non-finite or out of its range.
     #[error("walk.{field} = {value}: allowed range is {allowed}")]
     OutOfRange {
-        /// Field of [`WalkRequest`].
+        /// Field of the request.
         field: &'static str,
         /// Refused value.
         value: f64,
@@ -37,6 +44,9 @@ pub enum PlanError {
         /// The foothold asked for.
         foothold: usize,
     },
+    /// A footstep list that cannot be walked.
+    #[error("footstep list: {0}")]
+    BadList(String),
 }
 
 /// One foothold of the plan.
@@ -48,12 +58,35 @@ pub struct Foothold {
     pub reference: [f64; 2],
     /// Position once it can no longer change (landed, or swing target frozen) [m].
     pub fixed: Option<[f64; 2]>,
+    /// Heading of the sole [rad]; the MPC moves the position only.
+    pub yaw: f64,
+    /// The walking speed the step onto it was planned for (forward, leftward [m/s], turning
+    /// [rad/s]): where a velocity command that follows starts its ramp.
+    pub velocity: [f64; 3],
 }
 
 impl Foothold {
     /// The fixed position if there is one, else the reference.
     pub fn position(&self) -> [f64; 2] {
         self.fixed.unwrap_or(self.reference)
+    }
+
+    /// [`Foothold::position`] with the heading.
+    pub fn pose(&self) -> FootPose {
+        FootPose {
+            pos: self.position(),
+            yaw: self.yaw,
+        }
+    }
+
+    fn placed(p: &Placed) -> Self {
+        Self {
+            side: p.side,
+            reference: p.pose.pos,
+            fixed: None,
+            yaw: p.pose.yaw,
+            velocity: p.velocity,
+        }
     }
 }
 
@@ -130,6 +163,24 @@ impl ZmpWeights {
             .map(|i| self.w[i] * pos(self.idx[i])[axis.index()])
             .sum()
     }
+
+    /// The weighted heading of the footholds of headings `yaw`, turned from that of the first
+    /// foothold with weight (so that it never averages across the +-pi seam) [rad].
+    pub fn blend_yaw(&self, yaw: impl Fn(usize) -> f64) -> f64 {
+        let Some(first) = (0..4).find(|&i| self.w[i] != 0.0) else {
+            return 0.0;
+        };
+        let base = yaw(self.idx[first]);
+        let turn: f64 = (0..4)
+            .filter(|&i| self.w[i] != 0.0)
+            .map(|i| self.w[i] * crate::plane::angle_diff(yaw(self.idx[i]), base))
+            .sum();
+        if turn == 0.0 {
+            base
+        } else {
+            crate::plane::wrap_angle(base + turn)
+        }
+    }
 }
 
 /// Reference footholds and the gait timeline.
@@ -141,28 +192,35 @@ pub struct FootstepPlan {
     touchdown: Vec<Option<f64>>,
 }
 
+/// How many steps a velocity command is planned ahead of the step under way: past the MPC's
+/// horizon by three more, so that the stop that ends every planned velocity walk lies beyond
+/// what the horizon and its terminal capture point see (more than 2 s, e^-7, later).
+pub fn velocity_lookahead_steps(params: &WalkingParams) -> usize {
+    let horizon = params.mpc.sample_time_s * params.mpc.horizon_steps as f64;
+    (horizon / params.timing.step_period_s()).ceil() as usize + 3
+}
+
 impl FootstepPlan {
-    /// Plans `req` from the feet side by side around the origin, checking it against the limits.
-    pub fn new(
-        req: &WalkRequest,
-        timing: &TimingParams,
-        limits: &StepLimitParams,
-    ) -> Result<Self, PlanError> {
+    /// Plans `req` from the feet side by side around the origin, heading along x.
+    pub fn new(req: &WalkRequest, params: &WalkingParams) -> Result<Self, PlanError> {
         let half = req.step_width_m / 2.0;
-        Self::from_stance(req, timing, limits, [[0.0, half], [0.0, -half]])
+        let stance = [
+            FootPose::new(0.0, half, 0.0),
+            FootPose::new(0.0, -half, 0.0),
+        ];
+        Self::from_stance(&Walk::Steps(*req), params, stance)
     }
 
-    /// Plans `req` from the feet where they stand, `stance` (left then right sole centre, x and
-    /// y): a walk that follows another starts from the footholds the first one reached. Each new
-    /// foothold is placed from the one before it, as from the origin.
+    /// Plans `walk` from the feet where they stand, `stance` (left then right sole): a walk that
+    /// follows another starts from the footholds the first one reached. Each new foothold is
+    /// placed from the one before it, as from the origin.
     pub fn from_stance(
-        req: &WalkRequest,
-        timing: &TimingParams,
-        limits: &StepLimitParams,
-        stance: [[f64; 2]; 2],
+        walk: &Walk,
+        params: &WalkingParams,
+        stance: [FootPose; 2],
     ) -> Result<Self, PlanError> {
         for (side, p) in stance.iter().enumerate() {
-            for v in p {
+            for v in p.pos.iter().chain([&p.yaw]) {
                 check(
                     if side == 0 {
                         "stance.left"
@@ -176,34 +234,57 @@ impl FootstepPlan {
                 )?;
             }
         }
-        check_request(req, limits)?;
-
-        let first = req.first_swing;
-        let mut footholds = Vec::with_capacity(req.steps + 2);
-        let foot = |side: Side, x: f64, y: f64| Foothold {
-            side,
-            reference: [x, y],
-            fixed: Some([x, y]),
-        };
         let at = |side: Side| match side {
             Side::Left => stance[0],
             Side::Right => stance[1],
         };
+        let (first, start_delay) = match walk {
+            Walk::Steps(req) => {
+                check_request(req, &params.step_limits)?;
+                (req.first_swing, req.start_delay_s)
+            }
+            Walk::Velocity(cmd) => {
+                check_velocity(cmd, params)?;
+                (leading_foot(cmd), params.drive.start_delay_s)
+            }
+            Walk::Footsteps(list) => (
+                list.footholds.first().map_or(Side::Left, |f| f.side),
+                params.drive.start_delay_s,
+            ),
+        };
+        let start = Start {
+            swing: first,
+            lift_off: at(first),
+            support: at(first.other()),
+            velocity: [0.0; 3],
+        };
+        let placed = match walk {
+            Walk::Steps(req) => straight_steps(req, &start, req.steps, params),
+            Walk::Velocity(cmd) => velocity_walk(cmd, &start, params),
+            Walk::Footsteps(list) => list_steps(list, stance, None, params)?,
+        };
+        let mut footholds = Vec::with_capacity(placed.len() + 2);
         for side in [first, first.other()] {
-            let [x, y] = at(side);
-            footholds.push(foot(side, x, y));
+            let p = at(side);
+            footholds.push(Foothold {
+                side,
+                reference: p.pos,
+                fixed: Some(p.pos),
+                yaw: p.yaw,
+                velocity: [0.0; 3],
+            });
         }
-        append_steps(&mut footholds, req, req.steps);
+        footholds.extend(placed.iter().map(Foothold::placed));
 
-        let period = timing.single_support_s + timing.double_support_s;
-        let mut segments = Vec::with_capacity(2 * req.steps + 3);
+        let period = params.timing.step_period_s();
+        let mut segments = Vec::with_capacity(2 * placed.len() + 3);
         let mut t = 0.0;
-        if req.steps > 0 {
+        if !placed.is_empty() {
             push_segment(
                 &mut segments,
                 &mut t,
                 SegmentKind::Stand,
-                req.start_delay_s,
+                start_delay,
                 Anchor::between(0, 1),
                 Anchor::between(0, 1),
             );
@@ -218,38 +299,63 @@ impl FootstepPlan {
                 Anchor::on(1),
             );
         }
-        Ok(Self::with_timeline(footholds, segments, t, 2, timing))
+        Ok(Self::with_timeline(footholds, segments, t, 2, params))
     }
 
-    /// This plan with its steps after foothold `k` replaced by `req`'s: the footholds up to `k`
-    /// and the timeline up to `k`'s landing stay, then `req.steps` new steps (at least one: the
-    /// last brings the feet side by side) go on from `k` and the foothold before it without a
-    /// pause. The gait decides which foot swings, so `req.first_swing` and `req.start_delay_s`
-    /// are not used. Footholds keep their numbers and fixed positions.
+    /// This plan with its steps after foothold `k` replaced by `walk`'s: the footholds up to `k`
+    /// and the timeline up to `k`'s landing stay, then the new steps go on from `k` and the
+    /// foothold before it without a pause (a steps-form request gives at least one: the last
+    /// brings the feet side by side; a velocity command ends in a stop beyond its look-ahead). The
+    /// gait decides which foot swings, so `first_swing` and `start_delay_s` are not used, and a
+    /// footstep list must start with that foot. Footholds keep their numbers and fixed positions.
     ///
     /// # Errors
-    /// [`PlanError::OutOfRange`] for an invalid request, [`PlanError::NotAStep`] when no step
-    /// of this plan lands on `k`.
+    /// [`PlanError::OutOfRange`] or [`PlanError::BadList`] for an invalid request,
+    /// [`PlanError::NotAStep`] when no step of this plan lands on `k`.
     pub fn continued_after(
         &self,
         k: usize,
-        req: &WalkRequest,
-        timing: &TimingParams,
-        limits: &StepLimitParams,
+        walk: &Walk,
+        params: &WalkingParams,
     ) -> Result<Self, PlanError> {
-        check_request(req, limits)?;
         let i = self
             .segments
             .iter()
             .position(|s| matches!(s.kind, SegmentKind::Single { to, .. } if to == k))
             .ok_or(PlanError::NotAStep { foothold: k })?;
+        let (other, support) = (&self.footholds[k - 1], &self.footholds[k]);
+        let pose = |f: &Foothold| FootPose {
+            pos: f.reference,
+            yaw: f.yaw,
+        };
+        let start = Start {
+            swing: other.side,
+            lift_off: pose(other),
+            support: pose(support),
+            velocity: support.velocity,
+        };
+        let placed = match walk {
+            Walk::Steps(req) => {
+                check_request(req, &params.step_limits)?;
+                straight_steps(req, &start, req.steps.max(1), params)
+            }
+            Walk::Velocity(cmd) => {
+                check_velocity(cmd, params)?;
+                velocity_walk(cmd, &start, params)
+            }
+            Walk::Footsteps(list) => {
+                let mut stance = [pose(support); 2];
+                stance[usize::from(other.side == Side::Right)] = pose(other);
+                list_steps(list, stance, Some(support.side), params)?
+            }
+        };
         let mut footholds = self.footholds[..=k].to_vec();
-        append_steps(&mut footholds, req, req.steps.max(1));
+        footholds.extend(placed.iter().map(Foothold::placed));
         let segments = self.segments[..i].to_vec();
         let t = self.segments[i].t0;
         // The step under way keeps its touchdown, put off or not (delay_touchdown).
-        let delay = self.segments[i].t1 - t - timing.single_support_s;
-        let mut plan = Self::with_timeline(footholds, segments, t, k, timing);
+        let delay = self.segments[i].t1 - t - params.timing.single_support_s;
+        let mut plan = Self::with_timeline(footholds, segments, t, k, params);
         plan.delay_touchdown(k, delay.max(0.0));
         Ok(plan)
     }
@@ -262,10 +368,10 @@ impl FootstepPlan {
         mut segments: Vec<Segment>,
         mut t: f64,
         from: usize,
-        timing: &TimingParams,
+        params: &WalkingParams,
     ) -> Self {
-        let ssp = timing.single_support_s;
-        let dsp = timing.double_support_s;
+        let ssp = params.timing.single_support_s;
+        let dsp = params.timing.double_support_s;
         let period = ssp + dsp;
         let n = footholds.len();
         for k in from..n {
@@ -526,23 +632,19 @@ fn check_request(req: &WalkRequest, limits: &StepLimitParams) -> Result<(), Plan
     Ok(())
 }
 
-/// Appends `steps` footholds, each placed from the one before it by the foot two before it; the
-/// last brings the feet side by side.
-fn append_steps(footholds: &mut Vec<Foothold>, req: &WalkRequest, steps: usize) {
-    for k in 0..steps {
-        let prev = footholds[footholds.len() - 1].reference;
-        let side = footholds[footholds.len() - 2].side;
-        let x = if k + 1 == steps {
-            prev[0]
-        } else {
-            prev[0] + req.step_length_m
-        };
-        footholds.push(Foothold {
-            side,
-            reference: [x, prev[1] + side.lateral_sign() * req.step_width_m],
-            fixed: None,
-        });
-    }
+/// A velocity walk from `start`: the look-ahead's steps at the command, then the stop (the
+/// stop alone for a zero command).
+fn velocity_walk(
+    cmd: &capstep_config::VelocityCommand,
+    start: &Start,
+    params: &WalkingParams,
+) -> Vec<Placed> {
+    let count = if cmd.is_stop() {
+        0
+    } else {
+        velocity_lookahead_steps(params)
+    };
+    velocity_steps(cmd, start, count, true, params)
 }
 
 fn push_segment(
@@ -593,7 +695,7 @@ mod tests {
 
     fn plan(steps: usize, length: f64) -> FootstepPlan {
         let p = WalkingParams::paper();
-        FootstepPlan::new(&request(steps, length), &p.timing, &p.step_limits).expect("plan")
+        FootstepPlan::new(&request(steps, length), &p).expect("plan")
     }
 
     #[test]
@@ -603,7 +705,7 @@ mod tests {
         let stop = request(2, 0.0);
         let k = 4;
         let c = walk
-            .continued_after(k, &stop, &p.timing, &p.step_limits)
+            .continued_after(k, &Walk::Steps(stop), &p)
             .expect("continued");
         // Footholds up to k, and the timeline up to k's landing, are the original ones.
         assert_eq!(&c.footholds()[..=k], &walk.footholds()[..=k]);
@@ -649,17 +751,17 @@ mod tests {
         let walk = plan(4, 0.1);
         for k in [0, 1, 6, 60] {
             let e = walk
-                .continued_after(k, &request(2, 0.0), &p.timing, &p.step_limits)
+                .continued_after(k, &Walk::Steps(request(2, 0.0)), &p)
                 .expect_err("not a step");
             assert_eq!(e, PlanError::NotAStep { foothold: k });
         }
         let e = walk
-            .continued_after(3, &request(2, 0.9), &p.timing, &p.step_limits)
+            .continued_after(3, &Walk::Steps(request(2, 0.9)), &p)
             .expect_err("too long");
         assert!(e.to_string().contains("walk.step_length_m"), "{e}");
         // A request of no steps still closes the walk with one step beside the last.
         let c = walk
-            .continued_after(3, &request(0, 0.0), &p.timing, &p.step_limits)
+            .continued_after(3, &Walk::Steps(request(0, 0.0)), &p)
             .expect("continued");
         assert_eq!(c.footholds().len(), 5);
         assert_relative_eq!(c.footholds()[4].reference[0], c.footholds()[3].reference[0]);
@@ -672,11 +774,13 @@ mod tests {
             first_swing: Side::Right,
             ..request(5, 0.15)
         };
-        let origin = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect("plan");
+        let origin = FootstepPlan::new(&req, &p).expect("plan");
         let d = [1.2, -0.4];
-        let stance = [[1.2, -0.29], [1.2, -0.51]];
-        let moved =
-            FootstepPlan::from_stance(&req, &p.timing, &p.step_limits, stance).expect("plan");
+        let stance = [
+            FootPose::new(1.2, -0.29, 0.0),
+            FootPose::new(1.2, -0.51, 0.0),
+        ];
+        let moved = FootstepPlan::from_stance(&Walk::Steps(req), &p, stance).expect("plan");
         assert_eq!(moved.segments(), origin.segments());
         for (a, b) in origin.footholds().iter().zip(moved.footholds()) {
             assert_eq!(a.side, b.side);
@@ -684,8 +788,11 @@ mod tests {
                 assert_relative_eq!(b.reference[k], a.reference[k] + d[k], epsilon = 1e-12);
             }
         }
-        let bad = [[f64::NAN, 0.0], [0.0, 0.0]];
-        assert!(FootstepPlan::from_stance(&req, &p.timing, &p.step_limits, bad).is_err());
+        let bad = [
+            FootPose::new(f64::NAN, 0.0, 0.0),
+            FootPose::new(0.0, 0.0, 0.0),
+        ];
+        assert!(FootstepPlan::from_stance(&Walk::Steps(req), &p, bad).is_err());
     }
 
     #[test]
@@ -791,11 +898,11 @@ mod tests {
             first_swing: Side::Right,
             start_delay_s: 0.0,
         };
-        let e = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect_err("too narrow");
+        let e = FootstepPlan::new(&req, &p).expect_err("too narrow");
         assert!(e.to_string().contains("walk.step_width_m"), "{e}");
         req.step_width_m = 0.2;
         req.step_length_m = f64::NAN;
-        let e = FootstepPlan::new(&req, &p.timing, &p.step_limits).expect_err("nan");
+        let e = FootstepPlan::new(&req, &p).expect_err("nan");
         assert!(e.to_string().contains("walk.step_length_m"), "{e}");
     }
 
@@ -827,7 +934,7 @@ mod tests {
         // A walk continued after the delayed step keeps its touchdown.
         let w = WalkingParams::paper();
         let go_on = p
-            .continued_after(3, &request(2, 0.1), &w.timing, &w.step_limits)
+            .continued_after(3, &Walk::Steps(request(2, 0.1)), &w)
             .expect("continued");
         assert_eq!(go_on.touchdown_time(3), Some(t3));
         assert!(!p.delay_touchdown(0, 0.05), "an initial foot is no step");

@@ -15,10 +15,12 @@ pub mod lipm;
 pub mod mpc;
 pub use capstep_config::params;
 pub mod pattern;
+pub mod plane;
 pub mod qp;
 pub mod servo;
 pub mod stabilizer;
 pub mod stats;
 pub mod swing;
+pub mod walk;
 
 pub use capstep_config::{Axis, Side};

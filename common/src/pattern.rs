@@ -33,15 +33,19 @@ use serde::Serialize;
 
 use crate::cp_control::{CpController, dead_zone};
 use crate::filter::{FilterError, LowPass};
-use crate::footstep::{FootstepPlan, PlanError, Segment, SegmentKind, WalkRequest, ZmpWeights};
+use crate::footstep::{
+    FootstepPlan, PlanError, Segment, SegmentKind, Walk, WalkRequest, ZmpWeights,
+};
 use crate::lipm::{advance, capture_point};
 use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
 use crate::params::{
     InitialState, MAX_ADJUSTABLE_STEPS, MAX_HORIZON_STEPS, QpSolverKind, WalkingParams,
 };
+use crate::plane::{FootPose, angle_diff, inner_box, inner_box_about, rotate, unrotate};
 use crate::qp::{QpStatus, SolveBudget, Unlimited};
-use crate::swing::{FootState, SwingTrajectory};
+use crate::swing::{FootState, SwingTrajectory, along};
 use crate::{Axis, Side};
+use capstep_config::VelocityCommand;
 
 /// Why the pattern generator could not be built or could not produce any plan.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -79,6 +83,13 @@ pub struct ComEstimate {
 /// them, with no disturbance at all. So the estimate is moved onto the plan's footholds: the
 /// offset is the mean of measured minus planned position over the feet that are on the ground in
 /// both, renewed at every tick (a landing error enters at touchdown, once), kept while no foot is.
+///
+/// Only moved, not turned: a turn of the estimate against the plan (the estimator's integrated
+/// yaw, a sole that slipped round) turns the CoM about its support by as much, a millimetre per
+/// degree at the CoM's 0.05 m from the sole. Turned as well, by the soles' measured heading
+/// error, the simulated robot's undisturbed walk moved by 1 mrad a step, and after the 49.4 N s
+/// forward push of `tests/sim.rs` (the robot twisted 0.01-0.03 rad) it fell where moved only it
+/// recovers.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SupportFrame {
     offset: [f64; 2],
@@ -176,6 +187,27 @@ impl Plan {
             let d = if i == 0 { self.first } else { self.ts };
             self.states[a][i + 1] = advance(&self.states[a][i], u, d);
         }
+    }
+
+    /// This plan, solved along the axes of a frame of heading `yaw`, along the world's: the
+    /// rotation is linear, so the states and jerks turn as vectors (unchanged for `yaw = 0`).
+    fn rotated(mut self, yaw: f64) -> Self {
+        if yaw == 0.0 {
+            return self;
+        }
+        for i in 0..=self.n {
+            for k in 0..3 {
+                let v = rotate(yaw, [self.states[0][i][k], self.states[1][i][k]]);
+                self.states[0][i][k] = v[0];
+                self.states[1][i][k] = v[1];
+            }
+        }
+        for i in 0..self.n {
+            let v = rotate(yaw, [self.jerk[0][i], self.jerk[1][i]]);
+            self.jerk[0][i] = v[0];
+            self.jerk[1][i] = v[1];
+        }
+        self
     }
 
     /// The plan of a message's fields (both axes' initial state and jerks), so that a consumer
@@ -296,6 +328,8 @@ pub struct TickOutput {
     pub status: [QpStatus; 2],
     /// The solver that ran.
     pub solver: QpSolverKind,
+    /// Heading of the frame the MPC solved in: the support's [rad].
+    pub frame_yaw: f64,
 }
 
 /// Counters over the generator's life.
@@ -311,6 +345,8 @@ pub struct PatternCounters {
     pub fallback_nominal: u64,
     /// Ticks that put a touchdown off (`swing.max_delay_s`).
     pub delayed_ticks: u64,
+    /// Velocity commands that lapsed (`drive.command_timeout_s`) and so stopped the walk.
+    pub commands_timed_out: u64,
 }
 
 /// The pattern generator. Build with [`PatternGenerator::new`], then call [`PatternGenerator::tick`]
@@ -334,24 +370,40 @@ pub struct PatternGenerator {
     counters: PatternCounters,
     /// The samples' blend weights of the current tick.
     weights: [ZmpWeights; MAX_HORIZON_STEPS],
+    /// The heading of the last tick's MPC frame [rad].
+    frame_yaw: f64,
+    /// The velocity command being followed and the time it lapses [s].
+    drive: Option<(VelocityCommand, f64)>,
+    /// The step the velocity walk was last planned after (its next touchdown then).
+    drive_planned_after: usize,
+    /// Whether the walk ends in a stop that a zero command (or a lapsed one) planned.
+    stopping: bool,
 }
 
 impl PatternGenerator {
     /// A generator for `request` with `params`.
     pub fn new(params: &WalkingParams, request: &WalkRequest) -> Result<Self, PatternError> {
-        let plan = FootstepPlan::new(request, &params.timing, &params.step_limits)?;
+        let plan = FootstepPlan::new(request, params)?;
         Self::with_plan(params, plan)
     }
 
-    /// A generator for `request` from the feet at `stance` (left, right; x, y), as where a
-    /// previous walk ended ([`PatternGenerator::final_stance`]).
+    /// A generator for `walk` from the feet at `stance` (left, right), as where a previous walk
+    /// ended ([`PatternGenerator::final_stance`]). A velocity command is followed from time 0
+    /// until it lapses.
     pub fn from_stance(
         params: &WalkingParams,
-        request: &WalkRequest,
-        stance: [[f64; 2]; 2],
+        walk: &Walk,
+        stance: [FootPose; 2],
     ) -> Result<Self, PatternError> {
-        let plan = FootstepPlan::from_stance(request, &params.timing, &params.step_limits, stance)?;
-        Self::with_plan(params, plan)
+        let plan = FootstepPlan::from_stance(walk, params, stance)?;
+        let mut pg = Self::with_plan(params, plan)?;
+        if let Walk::Velocity(cmd) = walk
+            && !cmd.is_stop()
+        {
+            pg.drive = Some((*cmd, params.drive.command_timeout_s));
+            pg.drive_planned_after = pg.plan.next_touchdown(0.0);
+        }
+        Ok(pg)
     }
 
     fn with_plan(params: &WalkingParams, plan: FootstepPlan) -> Result<Self, PatternError> {
@@ -385,6 +437,10 @@ impl PatternGenerator {
             last: None,
             counters: PatternCounters::default(),
             weights: [ZmpWeights::default(); MAX_HORIZON_STEPS],
+            frame_yaw: 0.0,
+            drive: None,
+            drive_planned_after: 0,
+            stopping: false,
         })
     }
 
@@ -393,17 +449,62 @@ impl PatternGenerator {
         &self.plan
     }
 
-    /// Where the walk leaves the feet (left, right; x, y): each side's last foothold, as fixed.
-    pub fn final_stance(&self) -> [[f64; 2]; 2] {
+    /// Where the walk leaves the feet (left, right): each side's last foothold, as fixed.
+    pub fn final_stance(&self) -> [FootPose; 2] {
         let last = |side: Side| {
             self.plan
                 .footholds()
                 .iter()
                 .rev()
                 .find(|f| f.side == side)
-                .map_or([0.0; 2], |f| f.position())
+                .map_or(FootPose::new(0.0, 0.0, 0.0), |f| f.pose())
         };
         [last(Side::Left), last(Side::Right)]
+    }
+
+    /// Follows velocity command `cmd` from `t` ([`PatternGenerator::continue_with`] of the
+    /// command, planned again at every step) until `drive.command_timeout_s` after `t`, or stops
+    /// for a zero command. A zero command while a stop is under way (one commanded, or a lapsed
+    /// command's) changes nothing: a teleop that repeats it must not add steps to the stop.
+    ///
+    /// # Errors
+    /// [`PatternError::Plan`] for a command beyond `[drive]`; the walk is then unchanged.
+    pub fn command_velocity(
+        &mut self,
+        t: f64,
+        cmd: &VelocityCommand,
+    ) -> Result<Option<usize>, PatternError> {
+        if cmd.is_stop() && self.stopping {
+            return Ok(None);
+        }
+        let k = self.continue_with(t, &Walk::Velocity(*cmd))?;
+        self.drive = (!cmd.is_stop()).then_some((*cmd, t + self.params.drive.command_timeout_s));
+        self.stopping = cmd.is_stop();
+        self.drive_planned_after = self.plan.next_touchdown(t);
+        Ok(k)
+    }
+
+    /// The velocity command being followed, if any.
+    pub fn velocity_command(&self) -> Option<VelocityCommand> {
+        self.drive.map(|(c, _)| c)
+    }
+
+    /// Plans a followed velocity command again once a step has landed (so that the steps planned
+    /// at it stay ahead), and stops when it lapses.
+    fn follow_drive(&mut self, t: f64) {
+        let Some((cmd, lapses)) = self.drive else {
+            return;
+        };
+        if t >= lapses {
+            self.drive = None;
+            self.stopping = true;
+            self.counters.commands_timed_out += 1;
+            // A stop is within every limit: it cannot be refused.
+            let _ = self.continue_with(t, &Walk::Velocity(VelocityCommand::default()));
+        } else if self.plan.next_touchdown(t) != self.drive_planned_after {
+            let _ = self.continue_with(t, &Walk::Velocity(cmd));
+            self.drive_planned_after = self.plan.next_touchdown(t);
+        }
     }
 
     /// Replaces the steps after the one under way at `t` by `request`'s (in double support, after
@@ -415,19 +516,16 @@ impl PatternGenerator {
     ///
     /// # Errors
     /// [`PatternError::Plan`] for an invalid request; the walk is then unchanged.
-    pub fn continue_with(
-        &mut self,
-        t: f64,
-        request: &WalkRequest,
-    ) -> Result<Option<usize>, PatternError> {
+    pub fn continue_with(&mut self, t: f64, walk: &Walk) -> Result<Option<usize>, PatternError> {
         let k = self.plan.next_touchdown(t);
         if k >= self.plan.footholds().len() {
             return Ok(None);
         }
-        let p = &self.params;
-        self.plan = self
-            .plan
-            .continued_after(k, request, &p.timing, &p.step_limits)?;
+        self.plan = self.plan.continued_after(k, walk, &self.params)?;
+        if !matches!(walk, Walk::Velocity(_)) {
+            self.drive = None;
+            self.stopping = false;
+        }
         // The new footholds start from their references; the MPC moves them from the next tick.
         self.df.truncate(k + 1);
         self.df.resize(self.plan.footholds().len(), [0.0; 2]);
@@ -463,8 +561,21 @@ impl PatternGenerator {
         })
     }
 
-    /// How far the pivot that drives the CoM lies from the ZMP at `tau` (planned at `t`), on
-    /// `axis`: `-k a` for the swing foot's horizontal acceleration `a` then (a two-mass model,
+    /// [`PatternGenerator::target`] with the foothold's heading.
+    pub fn target_pose(&self, j: usize) -> FootPose {
+        FootPose {
+            pos: self.target(j),
+            yaw: self.plan.footholds()[j].yaw,
+        }
+    }
+
+    /// Heading of the last tick's MPC frame (the support's) [rad].
+    pub fn frame_yaw(&self) -> f64 {
+        self.frame_yaw
+    }
+
+    /// How far the pivot that drives the CoM lies from the ZMP at `tau` (planned at `t`), along
+    /// the unit vector `dir`: `-k a` for the swing foot's horizontal acceleration `a` then (a two-mass model,
     /// `model.swing_leg_cmp_gain_s2`), as a constant for unmoved footholds and its change per
     /// metre of each adjustable foothold's variation dF (eq. 11). The swing under way is re-laid
     /// from the foot's state towards its foothold (eq. 24); a later one goes from rest at the
@@ -473,14 +584,13 @@ impl PatternGenerator {
         &self,
         t: f64,
         tau: f64,
-        axis: Axis,
+        dir: [f64; 2],
     ) -> (f64, [f64; MAX_ADJUSTABLE_STEPS]) {
         let k = self.params.model.swing_leg_cmp_gain_s2;
         let mut per_df = [0.0; MAX_ADJUSTABLE_STEPS];
         if k == 0.0 {
             return (0.0, per_df);
         }
-        let a = axis.index();
         let seg = self.plan.segments()[self.plan.segment_index(tau)];
         let SegmentKind::Single { from, to, .. } = seg.kind else {
             return (0.0, per_df);
@@ -492,12 +602,12 @@ impl PatternGenerator {
         // Where a foothold lies with no variation of this solve: an adjustable one at its
         // reference, any other where it is fixed or going (eq. 11).
         let unmoved = |f: usize| match adjustable(f) {
-            Some(_) => self.plan.footholds()[f].reference[a],
-            None => self.target(f)[a],
+            Some(_) => along(self.plan.footholds()[f].reference, dir),
+            None => along(self.target(f), dir),
         };
         let acc = match &self.swing {
             Some((s, sw)) if *s == to => {
-                let (acc, per_m) = sw.acceleration_if_retargeted(t, tau, a, unmoved(to));
+                let (acc, per_m) = sw.acceleration_if_retargeted_along(t, tau, dir, unmoved(to));
                 if let Some(j) = adjustable(to) {
                     per_df[j] = -k * per_m;
                 }
@@ -572,6 +682,7 @@ impl PatternGenerator {
             // Refused before anything uses it: fix_frozen would fix every remaining foothold.
             return Err(PatternError::BadTime);
         }
+        self.follow_drive(t);
         self.fix_frozen(t);
         let ts = self.params.mpc.sample_time_s;
         let n = self.params.mpc.horizon_steps;
@@ -585,6 +696,29 @@ impl PatternGenerator {
         let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
         let variant = self.mpc[0].grid_variant(t);
         let first = self.mpc[0].first_interval(variant);
+        let omega = self.omega;
+
+        // The MPC's frame: the support's heading (in double support blended between the feet as
+        // the reference ZMP is). The LIPM is the same along any horizontal direction, so the x
+        // and y problems stay apart in it; what a foot turned from it bounds (its ZMP region,
+        // eq. 12, its step limits, eq. 14) enters as the largest box of that region along the
+        // frame's axes (`plane::inner_box`). In single support the support's own region and the
+        // next step's bound are exact; only later samples and chained bounds are boxed.
+        let frame = self
+            .plan
+            .weights_at(t)
+            .blend_yaw(|j| self.plan.footholds()[j].yaw);
+        self.frame_yaw = frame;
+        let to_f = |v: [f64; 2]| unrotate(frame, v);
+        let dirs = [rotate(frame, [1.0, 0.0]), rotate(frame, [0.0, 1.0])];
+        let turn_of = |j: usize| angle_diff(self.plan.footholds()[j].yaw, frame);
+        // The largest turn from the frame among the footholds a sample's ZMP blends.
+        let sample_turn = |w: &ZmpWeights| {
+            (0..4)
+                .filter(|&k| w.w[k] != 0.0)
+                .map(|k| turn_of(w.idx[k]))
+                .fold(0.0f64, |a, d| if d.abs() > a.abs() { d } else { a })
+        };
 
         let mut reports = [AxisReport {
             zmp_ref: 0.0,
@@ -596,7 +730,6 @@ impl PatternGenerator {
             dz: 0.0,
             region: (0.0, 0.0),
         }; 2];
-        let omega = self.omega;
         // Per tick, not per axis: the blend weights of the samples (eq. 13) and how the terminal
         // reference capture point moves with each adjustable foothold depend on time only.
         let t_end = t + first + (n - 1) as f64 * ts;
@@ -605,18 +738,19 @@ impl PatternGenerator {
         let next = self.next_unfixed;
         let step_ahead = next < self.plan.footholds().len();
         let fixed_support = |w: &ZmpWeights| (0..m).all(|j| w.of(next + j) == 0.0);
-        let fixed_now = fixed_support(&self.plan.weights_at(t));
+        let now_weights = self.plan.weights_at(t);
+        let fixed_now = fixed_support(&now_weights);
+        let turn_now = sample_turn(&now_weights);
         let mut fixed = [false; MAX_HORIZON_STEPS];
+        let mut turns = [0.0; MAX_HORIZON_STEPS];
         for i in 0..n {
             self.weights[i] = self.plan.weights_at(t + first + i as f64 * ts);
             fixed[i] = fixed_support(&self.weights[i]);
+            turns[i] = sample_turn(&self.weights[i]);
         }
         // Per axis, the swinging foot's step bound as its reach narrows it: whether the solution
         // sits on it decides a delay.
         let mut reach_bound: [Option<ReachBound>; 2] = [None; 2];
-        // Per axis, the measured capture point as the plan takes it in, and the ZMP the last plan
-        // commands now.
-        let mut cp_zmp = [(0.0, 0.0); 2];
         let mut terminal_df = [0.0; MAX_ADJUSTABLE_STEPS];
         for (j, w) in terminal_df.iter_mut().enumerate().take(m) {
             let f = self.next_unfixed + j;
@@ -624,28 +758,80 @@ impl PatternGenerator {
                 *w = self.plan.cp_ref_sensitivity(t_end, f, omega);
             }
         }
+
+        // What the axes share, in the world and then in the frame. The CP filters run on the
+        // world's axes, so that a frame that turns does not disturb their state.
+        let pair = |f: &dyn Fn(Axis) -> f64| [f(Axis::X), f(Axis::Y)];
+        let last_now = self.last.as_ref().filter(|p| p.covers(t)).map(|p| {
+            let [x, y] = Axis::BOTH.map(|a| p.sample(a, t));
+            (x, y)
+        });
+        let z_cmd_w = match last_now {
+            Some((x, y)) => [x.zmp, y.zmp],
+            None => com.pos,
+        };
+        let xi_w = [0, 1].map(|a| capture_point(com.pos[a], com.vel[a], omega));
+        let xi_taken_w = [0, 1].map(|a| self.cp_filters[a].update(xi_w[a]));
+        let xi_ref_w = pair(&|a| self.plan.cp_ref(t, a, omega));
+        let err_w = [0, 1].map(|a| self.filters[a].update(xi_w[a] - xi_ref_w[a]));
+        let zr_w = pair(&|a| self.plan.zmp_ref(t, a));
+        let terminal_w = pair(&|a| self.plan.cp_ref(t_end, a, omega));
+        let (pos_f, vel_f) = (to_f(com.pos), to_f(com.vel));
+        let (z_cmd_f, xi_f, xi_taken_f) = (to_f(z_cmd_w), to_f(xi_w), to_f(xi_taken_w));
+        let (xi_ref_f, err_f, zr_f) = (to_f(xi_ref_w), to_f(err_w), to_f(zr_w));
+        let (terminal_f, offset_f) = (to_f(terminal_w), to_f(zmp_offset));
+        let planned_f = last_now.map(|(x, y)| {
+            let [p, v, acc] = [[x.pos, y.pos], [x.vel, y.vel], [x.acc, y.acc]].map(to_f);
+            (p, v, acc)
+        });
+        let region_now = inner_box(
+            [0, 1].map(|a| {
+                let follows = self.params.mpc.plan_follows_cp[a]
+                    && self.params.mpc.initial_state == InitialState::Plan;
+                if follows && fixed_now {
+                    sole_half[a]
+                } else {
+                    half
+                }
+            }),
+            turn_now,
+        );
+        let mut regions = [[0.0; 2]; MAX_HORIZON_STEPS];
+        for i in 0..n {
+            regions[i] = inner_box(
+                [0, 1].map(|a| {
+                    let follows = self.params.mpc.plan_follows_cp[a]
+                        && self.params.mpc.initial_state == InitialState::Plan;
+                    if follows && fixed[i] {
+                        sole_half[a]
+                    } else {
+                        half
+                    }
+                }),
+                turns[i],
+            );
+        }
+        // The samples' reference ZMP on the unmoved footholds, in the frame.
+        let mut zr_samples = [[0.0; 2]; MAX_HORIZON_STEPS];
+        for i in 0..n {
+            let w = self.weights[i];
+            zr_samples[i] = to_f(pair(&|a| {
+                w.blend(a, |j| self.plan.footholds()[j].position())
+            }));
+        }
+
         for axis in Axis::BOTH {
             let a = axis.index();
-            let (pos, vel) = (com.pos[a], com.vel[a]);
-            let z_cmd = match &self.last {
-                Some(p) if p.covers(t) => p.sample(axis, t).zmp,
-                _ => pos,
-            };
-            let xi = capture_point(pos, vel, omega);
-            let xi_taken = self.cp_filters[a].update(xi);
-            cp_zmp[a] = (xi_taken, z_cmd);
-            let xi_ref = self.plan.cp_ref(t, axis, omega);
-            let err = self.filters[a].update(xi - xi_ref);
-            let dz = self.cp.delta_zmp(err) + zmp_offset[a];
-            let zr = self.plan.zmp_ref(t, axis);
+            let dir = dirs[a];
+            let (pos, vel) = (pos_f[a], vel_f[a]);
+            let z_cmd = z_cmd_f[a];
+            let (xi, xi_taken, xi_ref, err) = (xi_f[a], xi_taken_f[a], xi_ref_f[a], err_f[a]);
+            let dz = self.cp.delta_zmp(err) + offset_f[a];
+            let zr = zr_f[a];
             // A measured-state MPC has the divergence in its state already.
             let follows = self.params.mpc.plan_follows_cp[a]
                 && self.params.mpc.initial_state == InitialState::Plan;
-            let half_now = if follows && fixed_now {
-                sole_half[a]
-            } else {
-                half
-            };
+            let half_now = region_now[a];
             reports[a] = AxisReport {
                 zmp_ref: zr,
                 zmp_des: zr + dz,
@@ -657,9 +843,9 @@ impl PatternGenerator {
                 region: (zr - half_now, zr + half_now),
             };
 
-            let planned = match (&self.last, self.params.mpc.initial_state) {
-                (Some(p), InitialState::Plan) if p.covers(t) => {
-                    let s = p.sample(axis, t);
+            let planned = match (planned_f, self.params.mpc.initial_state) {
+                (Some((p, v, acc)), InitialState::Plan) => {
+                    let (s_pos, s_vel, s_acc) = (p[a], v[a], acc[a]);
                     // Only the capture point's excess over the dead zone is taken (through the
                     // velocity, eq. 15): the robot's own tracking lag stays out of its pattern,
                     // a push's divergence goes in. And only while the CP control acts (the
@@ -676,12 +862,12 @@ impl PatternGenerator {
                         && err.abs() > self.params.cp.dead_zone_m
                     {
                         let excess =
-                            dead_zone(xi_taken - capture_point(s.pos, s.vel, omega), cp_zone);
-                        s.vel + omega * excess
+                            dead_zone(xi_taken - capture_point(s_pos, s_vel, omega), cp_zone);
+                        s_vel + omega * excess
                     } else {
-                        s.vel
+                        s_vel
                     };
-                    Some(Vector3::new(s.pos, vel, s.acc))
+                    Some(Vector3::new(s_pos, vel, s_acc))
                 }
                 // A first plan (a start, or a restart in the middle of a walk) has no plan of its
                 // own to go on from: the measured CoM, accelerated by the reference ZMP (eq. 1),
@@ -706,18 +892,18 @@ impl PatternGenerator {
             // leg's share (`model.swing_leg_cmp_gain_s2`), which moves with the footholds.
             let mut pivot = [(0.0, [0.0; MAX_ADJUSTABLE_STEPS]); MAX_HORIZON_STEPS];
             for (i, p) in pivot.iter_mut().enumerate().take(n) {
-                *p = self.swing_pivot_shift(t, t + first + i as f64 * ts, axis);
+                *p = self.swing_pivot_shift(t, t + first + i as f64 * ts, dir);
             }
             let inp = &mut self.inputs[a];
             inp.variant = variant;
             inp.state =
                 planned.unwrap_or_else(|| Vector3::new(pos, vel, omega * omega * (pos - z_cmd)));
-            inp.terminal_cp = self.plan.cp_ref(t_end, axis, omega);
+            inp.terminal_cp = terminal_f[a];
             inp.terminal_cp_df = terminal_df;
             for i in 0..n {
                 let w = self.weights[i];
                 let (leg, leg_df) = pivot[i];
-                let zr = w.blend(axis, |j| self.plan.footholds()[j].position()) + leg;
+                let zr = zr_samples[i][a] + leg;
                 inp.zmp_ref[i] = zr;
                 inp.zmp_des[i] = zr + dz;
                 for j in 0..m {
@@ -726,11 +912,7 @@ impl PatternGenerator {
                 // A fixed support's sole may be used up to the margin; a foothold the MPC still
                 // places keeps the narrow region, so that it is placed with the ZMP near its
                 // centre.
-                inp.region_half[i] = if follows && fixed[i] {
-                    sole_half[a]
-                } else {
-                    half
-                };
+                inp.region_half[i] = regions[i][a];
             }
             for j in 0..m {
                 let f = self.next_unfixed + j;
@@ -738,16 +920,25 @@ impl PatternGenerator {
                     None => StepBound::INACTIVE,
                     Some(_) if j > 0 && !self.params.mpc.chain_step_limits => StepBound::INACTIVE,
                     Some(foot) => {
-                        let prev = self.plan.footholds()[f - 1].position();
-                        let (sigma, lo, hi) = match axis {
-                            Axis::X => (1.0, lim.sagittal_min_m, lim.sagittal_max_m),
-                            Axis::Y => (
-                                foot.side.lateral_sign(),
-                                lim.lateral_min_m,
-                                lim.lateral_max_m,
-                            ),
+                        let pred = &self.plan.footholds()[f - 1];
+                        let prev = pred.position();
+                        let side_sign = foot.side.lateral_sign();
+                        let sigma = match axis {
+                            Axis::X => 1.0,
+                            Axis::Y => side_sign,
                         };
-                        let d = foot.reference[a] - prev[a];
+                        // Eq. 14 in the predecessor's frame: a box along and across its sole,
+                        // seen along this frame's axes.
+                        let rel2 = |p: [f64; 2]| to_f([p[0] - prev[0], p[1] - prev[1]]);
+                        let rel = |p: [f64; 2]| rel2(p)[a];
+                        let d = rel(foot.reference);
+                        let (lo, hi) = step_bound_in_frame(
+                            &lim,
+                            side_sign,
+                            turn_of(f - 1),
+                            a,
+                            rel2(foot.reference),
+                        );
                         // The next foot may always stay where it stands or lifted off: it stood
                         // there beside the support it steps from. After a 0.4 m step forward that
                         // is 0.4 m back, beyond the 0.3 m a step may go back, and it is where a
@@ -761,8 +952,7 @@ impl PatternGenerator {
                             .flatten();
                         let (lo, hi) = match stands {
                             Some(k) => {
-                                let stay =
-                                    sigma * (self.plan.footholds()[k].position()[a] - prev[a]);
+                                let stay = sigma * rel(self.plan.footholds()[k].position());
                                 (lo.min(stay), hi.max(stay))
                             }
                             None => (lo, hi),
@@ -770,20 +960,27 @@ impl PatternGenerator {
                         let (lo, hi) = match &self.swing {
                             // The swinging foot can still reach only so far (swing.max_acc...).
                             Some((k, sw)) if j == 0 && *k == f => {
-                                let (r_lo, r_hi) =
-                                    sw.reachable(t, a, self.params.swing.max_acceleration_mps2);
+                                let (r_lo, r_hi) = sw.reachable_along(
+                                    t,
+                                    dir,
+                                    self.params.swing.max_acceleration_mps2,
+                                );
+                                let reference = along(foot.reference, dir);
                                 let reach = reach_in_step_bound(
                                     sigma,
                                     d,
-                                    foot.reference[a],
+                                    reference,
                                     (r_lo, r_hi),
                                     (lo, hi),
                                 );
                                 reach_bound[a] = Some(ReachBound {
                                     sigma,
                                     d,
+                                    reference,
                                     reach,
                                     kinematic: (lo, hi),
+                                    cp: xi_taken,
+                                    zmp: z_cmd,
                                 });
                                 reach
                             }
@@ -800,6 +997,32 @@ impl PatternGenerator {
                     }
                 };
             }
+        }
+        // The reports in the world; the region stays a box along the frame's axes about its
+        // centre.
+        let world =
+            |f: &dyn Fn(&AxisReport) -> f64| rotate(frame, [f(&reports[0]), f(&reports[1])]);
+        let fields: [[f64; 2]; 7] = [
+            world(&|r| r.zmp_ref),
+            world(&|r| r.zmp_des),
+            world(&|r| r.zmp_cmd),
+            world(&|r| r.cp),
+            world(&|r| r.cp_ref),
+            world(&|r| r.cp_error),
+            world(&|r| r.dz),
+        ];
+        for (a, r) in reports.iter_mut().enumerate() {
+            let h = region_now[a];
+            *r = AxisReport {
+                zmp_ref: fields[0][a],
+                zmp_des: fields[1][a],
+                zmp_cmd: fields[2][a],
+                cp: fields[3][a],
+                cp_ref: fields[4][a],
+                cp_error: fields[5][a],
+                dz: fields[6][a],
+                region: (fields[0][a] - h, fields[0][a] + h),
+            };
         }
 
         let mut iterations = [0u32; 2];
@@ -821,13 +1044,14 @@ impl PatternGenerator {
                 let a = axis.index();
                 let sol = self.mpc[a].last_solution();
                 p.set_axis(axis, self.inputs[a].state, sol.jerk.iter().copied());
-                for j in 0..m {
-                    if let Some(d) = self.df.get_mut(self.next_unfixed + j) {
-                        d[a] = sol.df[j];
-                    }
+            }
+            for j in 0..m {
+                let df = rotate(frame, [0, 1].map(|a| self.mpc[a].last_solution().df[j]));
+                if let Some(d) = self.df.get_mut(self.next_unfixed + j) {
+                    *d = df;
                 }
             }
-            (p, PlanSource::Solved)
+            (p.rotated(frame), PlanSource::Solved)
         } else {
             self.counters.qp_failures += u64::from(finite);
             match self.last {
@@ -838,26 +1062,33 @@ impl PatternGenerator {
                 _ if finite => {
                     self.counters.fallback_nominal += 1;
                     let mut p = Plan::new(t, first, ts, n, h_over_g);
+                    // Centred on the footholds the feet are going to (their last variation).
+                    let mut df = [[0.0; MAX_ADJUSTABLE_STEPS]; 2];
+                    for j in 0..m {
+                        let d = to_f(
+                            self.df
+                                .get(self.next_unfixed + j)
+                                .copied()
+                                .unwrap_or([0.0; 2]),
+                        );
+                        df[0][j] = d[0];
+                        df[1][j] = d[1];
+                    }
                     for axis in Axis::BOTH {
                         let a = axis.index();
-                        // Centred on the footholds the feet are going to (their last variation).
-                        let mut df = [0.0; MAX_ADJUSTABLE_STEPS];
-                        for (j, d) in df.iter_mut().enumerate().take(m) {
-                            *d = self.df.get(self.next_unfixed + j).map_or(0.0, |d| d[a]);
-                        }
                         let sol = self.mpc[a]
-                            .nominal(&self.inputs[a], df)
+                            .nominal(&self.inputs[a], df[a])
                             .map_err(|_| PatternError::NoPlan)?;
                         p.set_axis(axis, self.inputs[a].state, sol.jerk.iter().copied());
                     }
-                    (p, PlanSource::Nominal)
+                    (p.rotated(frame), PlanSource::Nominal)
                 }
                 _ => return Err(PatternError::NoPlan),
             }
         };
         self.last = Some(plan);
         if source == PlanSource::Solved {
-            self.delay_if_out_of_reach(t, &reach_bound, &cp_zmp);
+            self.delay_if_out_of_reach(t, &reach_bound);
         }
         let feet = self.update_feet(t);
         let swinging = self.swing.map(|(k, _)| self.plan.footholds()[k].side);
@@ -871,6 +1102,7 @@ impl PatternGenerator {
             iterations,
             status,
             solver: self.mpc[0].solver_kind(),
+            frame_yaw: frame,
         })
     }
 
@@ -892,15 +1124,21 @@ impl PatternGenerator {
             // (`mpc.reanchor_footholds`): the later footholds keep their targets and their
             // variations are now measured from there. A variation within the CP control's dead
             // zone is the MPC's own trade-off of undisturbed walking (about -2 mm a step walking
-            // 0.25 m steps): re-anchored, it would add up to a drift of the walk.
+            // 0.25 m steps): re-anchored, it would add up to a drift of the walk. Along and
+            // across the foot's own sole.
             let zone = self.params.cp.dead_zone_m;
-            let d = [0, 1].map(|a| {
-                if self.params.mpc.reanchor_footholds[a] && self.df[j][a].abs() > zone {
-                    self.df[j][a]
-                } else {
-                    0.0
-                }
-            });
+            let yaw = self.plan.footholds()[j].yaw;
+            let local = unrotate(yaw, self.df[j]);
+            let d = rotate(
+                yaw,
+                [0, 1].map(|a| {
+                    if self.params.mpc.reanchor_footholds[a] && local[a].abs() > zone {
+                        local[a]
+                    } else {
+                        0.0
+                    }
+                }),
+            );
             if d != [0.0; 2] {
                 self.plan.shift_after(j, d);
                 for v in self.df.iter_mut().skip(j + 1) {
@@ -920,12 +1158,7 @@ impl PatternGenerator {
     /// `swing.max_delay_s` per step: with the rest of the swing longer the foot reaches
     /// further, so a push late in single support is caught by the step under way instead of
     /// being left to the next one, a whole single support later.
-    fn delay_if_out_of_reach(
-        &mut self,
-        t: f64,
-        reach_bound: &[Option<ReachBound>; 2],
-        cp_zmp: &[(f64, f64); 2],
-    ) {
+    fn delay_if_out_of_reach(&mut self, t: f64, reach_bound: &[Option<ReachBound>; 2]) {
         // Well under a millimetre: the solution is projected onto its bounds exactly.
         const ON_BOUND_M: f64 = 1e-5;
         let dt = self.params.timing.control_period_s;
@@ -946,9 +1179,8 @@ impl PatternGenerator {
                 let (sigma, d, (lo, hi), (k_lo, k_hi)) = (b.sigma, b.d, b.reach, b.kinematic);
                 let df = self.mpc[a].last_solution().df[0];
                 let step = sigma * (d + df);
-                let (xi, z) = cp_zmp[a];
+                let (xi, z, reference) = (b.cp, b.zmp, b.reference);
                 // The capture point as a step of this bound: where the foot would have to go.
-                let reference = self.plan.footholds()[*k].reference[a];
                 let cp_step = sigma * (d + z + (xi - z) * grow - reference);
                 (step - lo < ON_BOUND_M && lo > k_lo + ON_BOUND_M && cp_step < lo)
                     || (hi - step < ON_BOUND_M && hi < k_hi - ON_BOUND_M && cp_step > hi)
@@ -965,7 +1197,7 @@ impl PatternGenerator {
         if let SegmentKind::Single { from, to, .. } = seg.kind {
             let fresh = !matches!(self.swing, Some((k, _)) if k == to);
             if fresh {
-                let a = self.plan.footholds()[from].position();
+                let a = self.plan.footholds()[from].pose();
                 self.swing = Some((to, self.swing_over(&seg, a, to)));
             }
             let target = self.target(to);
@@ -975,61 +1207,48 @@ impl PatternGenerator {
         } else {
             self.swing = None;
         }
-        let mut feet = [FootState {
-            pos: [0.0; 3],
-            vel: [0.0; 3],
-        }; 2];
-        for side in [Side::Left, Side::Right] {
-            let i = match side {
-                Side::Left => 0,
-                Side::Right => 1,
-            };
-            feet[i] = match &self.swing {
-                Some((k, s)) if self.plan.footholds()[*k].side == side => s.sample(t),
-                _ => {
-                    // The last foothold of this side that the foot stands on.
-                    let on = self.standing_foothold(side, t);
-                    let p = self.plan.footholds()[on].position();
-                    FootState {
-                        pos: [p[0], p[1], 0.0],
-                        vel: [0.0; 3],
-                    }
-                }
-            };
-        }
-        feet
+        [Side::Left, Side::Right].map(|side| match &self.swing {
+            Some((k, s)) if self.plan.footholds()[*k].side == side => s.sample(t),
+            _ => {
+                // The last foothold of this side that the foot stands on.
+                let on = &self.plan.footholds()[self.standing_foothold(side, t)];
+                let p = on.position();
+                FootState::at_rest([p[0], p[1], 0.0], on.yaw)
+            }
+        })
     }
 
     /// The swing of single support `seg` from `from` (on the ground) to foothold `to`'s target.
-    fn swing_over(&self, seg: &Segment, from: [f64; 2], to: usize) -> SwingTrajectory {
-        let b = self.target(to);
+    fn swing_over(&self, seg: &Segment, from: FootPose, to: usize) -> SwingTrajectory {
+        let b = self.target_pose(to);
         SwingTrajectory::new(
             seg.t0,
             seg.t1,
-            [from[0], from[1], 0.0],
-            [b[0], b[1], 0.0],
+            [from.pos[0], from.pos[1], 0.0],
+            [b.pos[0], b.pos[1], 0.0],
+            [from.yaw, b.yaw],
             &self.params.swing,
         )
     }
 
-    /// Both feet's positions (left, right) at a time `t` after the last tick, as the plan stands
-    /// now: the swing under way continued to its touchdown, the swings after it from their
-    /// footholds towards their targets (reference plus variation, eq. 11), neither re-targeted.
-    /// What the plan's executor follows while no newer plan comes.
-    pub fn feet_ahead(&self, t: f64) -> [[f64; 3]; 2] {
+    /// Both feet (left, right) at a time `t` after the last tick, as the plan stands now: the
+    /// swing under way continued to its touchdown, the swings after it from their footholds
+    /// towards their targets (reference plus variation, eq. 11), neither re-targeted. What the
+    /// plan's executor follows while no newer plan comes.
+    pub fn feet_ahead(&self, t: f64) -> [FootState; 2] {
         let seg = self.plan.segments()[self.plan.segment_index(t)];
         let swing = match seg.kind {
             SegmentKind::Single { from, to, .. } => Some(match &self.swing {
                 Some((k, s)) if *k == to => (to, *s),
-                _ => (to, self.swing_over(&seg, self.target(from), to)),
+                _ => (to, self.swing_over(&seg, self.target_pose(from), to)),
             }),
             _ => None,
         };
         [Side::Left, Side::Right].map(|side| match swing {
-            Some((k, s)) if self.plan.footholds()[k].side == side => s.sample(t).pos,
+            Some((k, s)) if self.plan.footholds()[k].side == side => s.sample(t),
             _ => {
-                let p = self.target(self.standing_foothold(side, t));
-                [p[0], p[1], 0.0]
+                let p = self.target_pose(self.standing_foothold(side, t));
+                FootState::at_rest([p.pos[0], p.pos[1], 0.0], p.yaw)
             }
         })
     }
@@ -1045,14 +1264,49 @@ impl PatternGenerator {
     }
 }
 
-/// The swinging foothold's step bound `lo <= sigma (d + dF) <= hi` (eq. 14) on one axis: as its
-/// swing's reach narrows it, and the kinematic one.
+/// The swinging foothold's step bound `lo <= sigma (d + dF) <= hi` (eq. 14) on one axis of the
+/// MPC's frame: as its swing's reach narrows it, and the kinematic one; with the foothold's
+/// reference, the measured capture point as the plan takes it in and the ZMP the last plan
+/// commands, along that axis.
 #[derive(Debug, Clone, Copy)]
 struct ReachBound {
     sigma: f64,
     d: f64,
+    reference: f64,
     reach: (f64, f64),
     kinematic: (f64, f64),
+    cp: f64,
+    zmp: f64,
+}
+
+/// Eq. 14's limits of a step of a foot with lateral sign `side_sign` (alpha), stated along and
+/// across its predecessor's sole, as `lo <= sigma x_a <= hi` along axis `a` of a frame turned
+/// `-turn` from that sole (`turn`: the predecessor's heading less the frame's), for a foothold
+/// whose reference lies `d` (both axes, in the frame) from the predecessor. Exact for no turn;
+/// otherwise the largest box about the reference (moved into the limits if it is not) that fits
+/// in the limits' rectangle along the frame's axes, so that the reference stays feasible
+/// ([`inner_box_about`]).
+fn step_bound_in_frame(
+    lim: &crate::params::StepLimitParams,
+    side_sign: f64,
+    turn: f64,
+    a: usize,
+    d: [f64; 2],
+) -> (f64, f64) {
+    if turn == 0.0 {
+        return if a == 0 {
+            (lim.sagittal_min_m, lim.sagittal_max_m)
+        } else {
+            (lim.lateral_min_m, lim.lateral_max_m)
+        };
+    }
+    let lateral = [side_sign * lim.lateral_min_m, side_sign * lim.lateral_max_m];
+    let lo = [lim.sagittal_min_m, lateral[0].min(lateral[1])];
+    let hi = [lim.sagittal_max_m, lateral[0].max(lateral[1])];
+    let (centre, half) = inner_box_about(lo, hi, unrotate(turn, d), turn);
+    let c = rotate(turn, centre);
+    let sigma = if a == 0 { 1.0 } else { side_sign };
+    (sigma * c[a] - half[a], sigma * c[a] + half[a])
 }
 
 /// The step bound `lo <= sigma (d + dF) <= hi` of the swinging foot's foothold (reference
@@ -1209,12 +1463,133 @@ mod tests {
         assert_eq!(touchdowns(&pg), planned);
     }
 
+    /// A walk driven by `cmd` (repeated every half second until `until`, then stopped) on the
+    /// ideal LIPM plant, to `t_end`; checks at every tick in single support that the commanded
+    /// ZMP lies on the support sole, along and across it. Returns the generator and the CoM.
+    fn driven_lipm(
+        cmd: VelocityCommand,
+        until: f64,
+        t_end: f64,
+    ) -> (PatternGenerator, ComEstimate) {
+        let mut params = WalkingParams::paper();
+        params.mpc.initial_state = InitialState::Measured;
+        params.model.swing_leg_cmp_gain_s2 = 0.0;
+        params.cp.dead_zone_m = 0.01;
+        let stance = [
+            FootPose::new(0.0, 0.11, 0.0),
+            FootPose::new(0.0, -0.11, 0.0),
+        ];
+        let mut pg =
+            PatternGenerator::from_stance(&params, &Walk::Velocity(cmd), stance).expect("walk");
+        let mut com = ComEstimate {
+            pos: [0.0; 2],
+            vel: [0.0; 2],
+        };
+        let dt = params.timing.control_period_s;
+        let half = [0.5 * params.foot.length_m, 0.5 * params.foot.width_m];
+        let mut k = 0u64;
+        loop {
+            let t = k as f64 * dt;
+            if t > t_end {
+                return (pg, com);
+            }
+            if k.is_multiple_of(100) && t > 0.0 {
+                let c = if t < until {
+                    cmd
+                } else {
+                    VelocityCommand::default()
+                };
+                pg.command_velocity(t, &c).expect("command");
+            }
+            let out = pg.tick(t, &com, [0.0; 2]).expect("tick");
+            if out.contact != [true, true] {
+                let s = usize::from(out.contact[1]);
+                let foot = out.feet[s];
+                let z = [out.axes[0].zmp_cmd, out.axes[1].zmp_cmd];
+                let local = unrotate(foot.yaw, [z[0] - foot.pos[0], z[1] - foot.pos[1]]);
+                assert!(
+                    local[0].abs() <= half[0] && local[1].abs() <= half[1],
+                    "{t:.3}: ZMP {local:?} off the sole turned {:.3}",
+                    foot.yaw
+                );
+            }
+            for axis in Axis::BOTH {
+                let s = out.plan.sample(axis, t + dt);
+                com.pos[axis.index()] = s.pos;
+                com.vel[axis.index()] = s.vel;
+            }
+            k += 1;
+        }
+    }
+
+    #[test]
+    fn a_turning_walk_on_the_lipm_keeps_its_zmp_on_the_turned_soles_and_stops_between_them() {
+        let cmd = VelocityCommand {
+            vx_mps: 0.15,
+            vy_mps: 0.0,
+            yaw_rate_rps: 0.15,
+        };
+        let (pg, com) = driven_lipm(cmd, 10.0, 16.0);
+        assert_eq!(pg.velocity_command(), None, "stopped");
+        let [l, r] = pg.final_stance();
+        assert_eq!(l.yaw, r.yaw, "the feet end parallel");
+        assert!(l.yaw > 1.0, "it turned: {}", l.yaw);
+        // Standing between the feet, where the walk ended.
+        let mid = [0.5 * (l.pos[0] + r.pos[0]), 0.5 * (l.pos[1] + r.pos[1])];
+        assert!(
+            (com.pos[0] - mid[0]).hypot(com.pos[1] - mid[1]) < 0.01,
+            "{com:?} {mid:?}"
+        );
+        // On an arc of radius v / w, as far round as the feet turned.
+        let radius = cmd.vx_mps / cmd.yaw_rate_rps;
+        let on_arc = [radius * l.yaw.sin(), radius * (1.0 - l.yaw.cos())];
+        assert!(
+            (mid[0] - on_arc[0]).hypot(mid[1] - on_arc[1]) < 0.15,
+            "{mid:?} {on_arc:?}"
+        );
+    }
+
+    #[test]
+    fn a_velocity_command_lapses_and_the_robot_stops() {
+        let params = WalkingParams::paper();
+        let cmd = VelocityCommand {
+            vx_mps: 0.1,
+            ..VelocityCommand::default()
+        };
+        let stance = [
+            FootPose::new(0.0, 0.11, 0.0),
+            FootPose::new(0.0, -0.11, 0.0),
+        ];
+        let mut pg =
+            PatternGenerator::from_stance(&params, &Walk::Velocity(cmd), stance).expect("walk");
+        let com = ComEstimate {
+            pos: [0.0; 2],
+            vel: [0.0; 2],
+        };
+        let timeout = params.drive.command_timeout_s;
+        pg.tick(0.0, &com, [0.0; 2]).expect("tick");
+        assert_eq!(pg.velocity_command(), Some(cmd));
+        pg.tick(timeout - 0.005, &com, [0.0; 2]).expect("tick");
+        assert_eq!(pg.velocity_command(), Some(cmd), "held");
+        pg.tick(timeout, &com, [0.0; 2]).expect("tick");
+        assert_eq!(pg.velocity_command(), None, "lapsed");
+        assert_eq!(pg.counters().commands_timed_out, 1);
+        // The walk ends within a few steps, the feet side by side.
+        let f = pg.footsteps().footholds();
+        assert!(f.len() <= 6, "{} footholds", f.len());
+        assert!(pg.walk_ended(pg.footsteps().end_time()));
+        let [l, r] = pg.final_stance();
+        assert_relative_eq!(l.pos[0], r.pos[0], epsilon = 1e-12);
+        // A command beyond the limits is refused and changes nothing.
+        let before = pg.footsteps().clone();
+        let fast = VelocityCommand { vx_mps: 5.0, ..cmd };
+        assert!(pg.command_velocity(0.5, &fast).is_err());
+        assert_eq!(pg.footsteps(), &before);
+    }
+
     #[test]
     fn the_support_frame_follows_the_feet_on_the_ground_in_both() {
-        let foot = |x: f64, y: f64| FootState {
-            pos: [x, y, 0.0],
-            vel: [0.0; 3],
-        };
+        let foot = |x: f64, y: f64| FootState::at_rest([x, y, 0.0], 0.0);
         let planned = [foot(0.0, 0.11), foot(0.0, -0.11)];
         let mut f = SupportFrame::default();
         // Left on the ground in both, right only as measured: the left one counts.
@@ -1387,7 +1762,7 @@ mod tests {
         // swing.
         let now = sim.run_until(touchdown - 0.3);
         let t = sim.t - sim.pg.params().timing.control_period_s;
-        assert_eq!(sim.pg.feet_ahead(t), now.feet.map(|f| f.pos));
+        assert_eq!(sim.pg.feet_ahead(t), now.feet);
         let ahead: Vec<_> = (1..=16)
             .map(|k| (t + 0.05 * k as f64, sim.pg.feet_ahead(t + 0.05 * k as f64)))
             .collect();
@@ -1396,14 +1771,14 @@ mod tests {
             let out = sim.run_until(tk - 1e-6);
             for i in 0..2 {
                 let d: f64 = (0..3)
-                    .map(|a| (out.feet[i].pos[a] - predicted[i][a]).powi(2))
+                    .map(|a| (out.feet[i].pos[a] - predicted[i].pos[a]).powi(2))
                     .sum();
                 assert!(
                     d.sqrt() < 1e-3,
                     "foot {i} at {tk}: {:?} vs {predicted:?}",
                     out.feet
                 );
-                lifted[i] |= predicted[i][2] > 0.01;
+                lifted[i] |= predicted[i].pos[2] > 0.01;
             }
         }
         assert_eq!(lifted, [true, true], "both feet swing within the samples");

@@ -9,6 +9,7 @@
 //! the ground's torque (torque), so that a larger desired than measured load presses harder.
 
 use crate::params::{FootParams, StabilizerParams};
+use crate::plane::{rotate, unrotate};
 
 /// One damping controller (one force or torque channel).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -60,6 +61,8 @@ impl DampingController {
 pub struct FootSense {
     /// Planned sole centre, x and y [m] (world).
     pub sole: [f64; 2],
+    /// Planned heading of the sole [rad]: its F/T sensor measures along and across it.
+    pub yaw: f64,
     /// Whether the plan has the foot on the ground.
     pub support: bool,
     /// Measured vertical force [N] (positive: load).
@@ -92,7 +95,7 @@ pub fn torque_at_sole(force: &[f64; 3], torque: &[f64; 3], height: f64) -> [f64;
 ///
 /// In double support `alpha` is where the ZMP projects onto the segment between the soles; the
 /// rest of the ZMP (across that segment) moves both CoPs alike. In single support the stance
-/// foot takes everything. Every CoP is kept on its sole.
+/// foot takes everything. Every CoP is kept on its sole (along and across it, wherever it points).
 pub fn distribute(zmp: [f64; 2], feet: &[FootSense; 2], foot: &FootParams) -> (f64, [[f64; 2]; 2]) {
     let [l, r] = [feet[0].sole, feet[1].sole];
     let alpha = match (feet[0].support, feet[1].support) {
@@ -110,8 +113,11 @@ pub fn distribute(zmp: [f64; 2], feet: &[FootSense; 2], foot: &FootParams) -> (f
     };
     let on_line = [0, 1].map(|a| l[a] + alpha * (r[a] - l[a]));
     let half = [foot.length_m * 0.5, foot.width_m * 0.5];
-    let cop = [l, r].map(|s| {
-        [0, 1].map(|a| (s[a] + zmp[a] - on_line[a]).clamp(s[a] - half[a], s[a] + half[a]))
+    let cop = [0, 1].map(|k| {
+        let (s, yaw) = (feet[k].sole, feet[k].yaw);
+        let along = unrotate(yaw, [zmp[0] - on_line[0], zmp[1] - on_line[1]]);
+        let d = rotate(yaw, [0, 1].map(|a| along[a].clamp(-half[a], half[a])));
+        [s[0] + d[0], s[1] + d[1]]
     });
     (alpha, cop)
 }
@@ -163,10 +169,9 @@ impl Stabilizer {
             // says (it landed early, on debris): its torque is controlled.
             let on_ground = f.support || f.force_z > LOADED_SHARE * total;
             let (desired, measured) = if on_ground {
-                let d = [
-                    (cop[k][1] - f.sole[1]) * load,
-                    -(cop[k][0] - f.sole[0]) * load,
-                ];
+                // In the sole's frame, where its sensor measures.
+                let o = unrotate(f.yaw, [cop[k][0] - f.sole[0], cop[k][1] - f.sole[1]]);
+                let d = [o[1] * load, -o[0] * load];
                 (d, f.torque)
             } else {
                 ([0.0; 2], [0.0; 2])

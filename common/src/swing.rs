@@ -64,13 +64,40 @@ pub fn target_acceleration(s: f64, duration: f64) -> f64 {
     s * (60.0 + s * (-180.0 + 120.0 * s)) / (duration * duration)
 }
 
-/// Position [m] and velocity [m/s] of a foot, world frame.
+/// Position [m], velocity [m/s] and heading of a foot, world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FootState {
     /// x, y, z.
     pub pos: [f64; 3],
     /// x, y, z.
     pub vel: [f64; 3],
+    /// Heading of the sole, counter-clockwise from x [rad].
+    pub yaw: f64,
+    /// Its rate [rad/s].
+    pub yaw_rate: f64,
+}
+
+impl FootState {
+    /// A foot at rest at `pos` with heading `yaw`.
+    pub fn at_rest(pos: [f64; 3], yaw: f64) -> Self {
+        Self {
+            pos,
+            vel: [0.0; 3],
+            yaw,
+            yaw_rate: 0.0,
+        }
+    }
+}
+
+/// `v` along the unit vector `dir`; exactly a component along an axis.
+pub fn along(v: [f64; 2], dir: [f64; 2]) -> f64 {
+    if dir == [1.0, 0.0] {
+        v[0]
+    } else if dir == [0.0, 1.0] {
+        v[1]
+    } else {
+        v[0] * dir[0] + v[1] * dir[1]
+    }
 }
 
 /// The trajectory of one swing, from lift-off at `t0` to touchdown at `t1`.
@@ -81,6 +108,10 @@ pub struct SwingTrajectory {
     freeze_s: f64,
     /// Start time and polynomial of the current horizontal segment, per axis.
     horizontal: [(f64, Quintic); 2],
+    /// Start time and polynomial of the heading, turned from `yaw0` [rad]: rest to rest over the
+    /// swing (the MPC moves no foothold's heading).
+    yaw: (f64, Quintic),
+    yaw0: f64,
     lift: Quintic,
     land: Quintic,
     /// When `land` starts [s]: the apex, or the last delay's time if it came during the landing.
@@ -95,9 +126,18 @@ pub struct SwingTrajectory {
 }
 
 impl SwingTrajectory {
-    /// A swing from `from` (x, y, z) at `t0` to `to` at `t1`.
-    pub fn new(t0: f64, t1: f64, from: [f64; 3], to: [f64; 3], params: &SwingParams) -> Self {
+    /// A swing from `from` (x, y, z) at `t0` to `to` at `t1`, turning from heading `yaw` (from,
+    /// to) the shorter way.
+    pub fn new(
+        t0: f64,
+        t1: f64,
+        from: [f64; 3],
+        to: [f64; 3],
+        yaw: [f64; 2],
+        params: &SwingParams,
+    ) -> Self {
         let dur = (t1 - t0).max(1e-6);
+        let turn = crate::plane::angle_diff(yaw[1], yaw[0]);
         let t_apex = params.rho * dur;
         let apex = from[2].max(to[2]) + params.height_m;
         let horizontal = [0, 1].map(|i| {
@@ -111,6 +151,8 @@ impl SwingTrajectory {
             t1,
             freeze_s: params.freeze_s,
             horizontal,
+            yaw: (t0, Quintic::new([0.0; 3], [turn, 0.0, 0.0], dur)),
+            yaw0: yaw[0],
             lift: Quintic::new([from[2], 0.0, 0.0], [apex, 0.0, 0.0], t_apex),
             land: Quintic::new(
                 [apex, 0.0, 0.0],
@@ -150,14 +192,33 @@ impl SwingTrajectory {
     /// interval; their intersection over 128 instants of the remaining swing is the answer
     /// (the cubic's peak between two of them exceeds `max_acc` by well under 1 %).
     pub fn reachable(&self, t: f64, i: usize, max_acc: f64) -> (f64, f64) {
-        let held = (self.target[i], self.target[i]);
-        if self.is_frozen(t) || i > 1 || !(t.is_finite() && max_acc > 0.0) {
+        match i {
+            0 => self.reachable_along(t, [1.0, 0.0], max_acc),
+            1 => self.reachable_along(t, [0.0, 1.0], max_acc),
+            _ => (f64::NAN, f64::NAN),
+        }
+    }
+
+    /// The horizontal state (position, velocity, acceleration) at `t` along the unit vector
+    /// `dir`: each axis' quintic is linear in its ends, so the swing seen along any direction is
+    /// a quintic of the same kind.
+    fn state_along(&self, t: f64, dir: [f64; 2]) -> [f64; 3] {
+        let [x, y] = self.horizontal.map(|(ts, q)| q.eval(t - ts));
+        [0, 1, 2].map(|k| along([x[k], y[k]], dir))
+    }
+
+    /// [`SwingTrajectory::reachable`] along the unit vector `dir`: the projections on it of the
+    /// targets reachable with at most `max_acc` along it (a frame turned from the world's, as the
+    /// MPC's support frame).
+    pub fn reachable_along(&self, t: f64, dir: [f64; 2], max_acc: f64) -> (f64, f64) {
+        let target = along(self.target, dir);
+        let held = (target, target);
+        if self.is_frozen(t) || !(t.is_finite() && max_acc > 0.0) {
             return held;
         }
         let t = t.max(self.t0);
         let rest = self.t1 - t;
-        let (ts, q) = self.horizontal[i];
-        let now = q.eval(t - ts);
+        let now = self.state_along(t, dir);
         let (v0, a0) = (now[1], now[2]);
         let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
         let (vr, r2) = (v0 / rest, rest * rest);
@@ -200,6 +261,18 @@ impl SwingTrajectory {
         true
     }
 
+    /// The foot's heading at `t`: angle and rate.
+    fn heading(&self, t: f64) -> (f64, f64) {
+        let (ts, q) = self.yaw;
+        let [turn, rate, _] = q.eval(t - ts);
+        let yaw = if turn == 0.0 {
+            self.yaw0
+        } else {
+            crate::plane::wrap_angle(self.yaw0 + turn)
+        };
+        (yaw, rate)
+    }
+
     /// Lays axis `i`'s horizontal quintic anew at `t`, from the foot's state then to rest at
     /// `target` at `t1`.
     fn lay_horizontal(&mut self, i: usize, t: f64, target: f64, t1: f64) {
@@ -221,6 +294,9 @@ impl SwingTrajectory {
         for i in 0..2 {
             self.lay_horizontal(i, t, self.target[i], t1);
         }
+        let (ts, q) = self.yaw;
+        let turn = q.eval(f64::INFINITY)[0];
+        self.yaw = (t, Quintic::new(q.eval(t - ts), [turn, 0.0, 0.0], t1 - t));
         let end = [self.ground, self.land.eval(f64::INFINITY)[1], 0.0];
         if t - self.t0 < self.t_apex {
             let apex = self.lift.eval(f64::INFINITY);
@@ -245,17 +321,32 @@ impl SwingTrajectory {
         i: usize,
         target: f64,
     ) -> (f64, f64) {
-        if !(tau > self.t0 && tau < self.t1) || i > 1 {
+        match i {
+            0 => self.acceleration_if_retargeted_along(t, tau, [1.0, 0.0], target),
+            1 => self.acceleration_if_retargeted_along(t, tau, [0.0, 1.0], target),
+            _ => (0.0, 0.0),
+        }
+    }
+
+    /// [`SwingTrajectory::acceleration_if_retargeted`] along the unit vector `dir`, for a target
+    /// whose projection on it is `target` (the others unchanged).
+    pub fn acceleration_if_retargeted_along(
+        &self,
+        t: f64,
+        tau: f64,
+        dir: [f64; 2],
+        target: f64,
+    ) -> (f64, f64) {
+        if !(tau > self.t0 && tau < self.t1) {
             return (0.0, 0.0);
         }
-        let (ts, q) = self.horizontal[i];
-        let now = q.eval(tau - ts)[2];
+        let now = self.state_along(tau, dir)[2];
         if self.is_frozen(t) || tau <= t {
             return (now, 0.0);
         }
         let t = t.max(self.t0);
         let per_m = target_acceleration((tau - t) / (self.t1 - t), self.t1 - t);
-        (now + per_m * (target - self.target[i]), per_m)
+        (now + per_m * (target - along(self.target, dir)), per_m)
     }
 
     /// Foot state at `t` (held at the ends outside the swing).
@@ -292,9 +383,12 @@ impl SwingTrajectory {
                 z = [self.ground, 0.0, 0.0];
             }
         }
+        let (yaw, yaw_rate) = self.heading(t);
         FootState {
             pos: [h[0][0], h[1][0], z[0]],
             vel: [h[0][1], h[1][1], z[1]],
+            yaw,
+            yaw_rate,
         }
     }
 }
@@ -348,7 +442,14 @@ mod tests {
 
     #[test]
     fn retargeting_is_smooth_and_lands_on_the_new_target() {
-        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0, 0.1, 0.0], [0.2, 0.1, 0.0], &params());
+        let mut s = SwingTrajectory::new(
+            0.0,
+            0.7,
+            [0.0, 0.1, 0.0],
+            [0.2, 0.1, 0.0],
+            [0.0; 2],
+            &params(),
+        );
         let max_acc = 20.0;
         let mut prev = s.sample(0.0);
         let mut t = 0.0;
@@ -397,12 +498,12 @@ mod tests {
         // 5 cm asked 0.1 s before touchdown, unclamped: about 26 m/s^2 (5.77 D / T^2 at rest).
         let mut p = params();
         p.freeze_s = 0.05;
-        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], &p);
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], [0.0; 2], &p);
         s.retarget(0.6, [0.25, 0.0]);
         let peak = peak_acc(&s, 0.6, 0.7);
         assert!(peak > 25.0 && peak < 30.0, "{peak}");
         // Clamped, the same request keeps within the limit and still moves the target.
-        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], &p);
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], [0.0; 2], &p);
         let (lo, hi) = s.reachable(0.6, 0, 20.0);
         assert!(lo < 0.2 && hi > 0.2 && hi < 0.25, "{lo} {hi}");
         s.retarget(0.6, [0.25f64.clamp(lo, hi), 0.0]);
@@ -414,7 +515,7 @@ mod tests {
 
     #[test]
     fn frozen_target_is_not_changed() {
-        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.1, 0.0, 0.0], &params());
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.1, 0.0, 0.0], [0.0; 2], &params());
         assert!(!s.retarget(0.65, [0.5, 0.0]));
         assert_eq!(s.target(), [0.1, 0.0]);
         assert!(s.retarget(0.5, [0.12, 0.0]));
@@ -422,7 +523,7 @@ mod tests {
 
     #[test]
     fn vertical_profile_lifts_fast_and_lands_slowly() {
-        let s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], &params());
+        let s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], [0.0; 2], &params());
         let apex = s.sample(0.4 * 0.7);
         assert_relative_eq!(apex.pos[2], 0.05, epsilon = 1e-12);
         // Peak vertical speed when lifting exceeds the one when landing.
@@ -441,7 +542,7 @@ mod tests {
             touchdown_speed_mps: 0.3,
             ..params()
         };
-        let s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &p);
+        let s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], [0.0; 2], &p);
         let before = s.sample(0.7 - 1e-9);
         assert_relative_eq!(before.pos[2], 0.0, epsilon = 1e-9);
         assert_relative_eq!(before.vel[2], -0.3, epsilon = 1e-6);
@@ -450,7 +551,7 @@ mod tests {
         assert_eq!(s.sample(0.75).pos[2], 0.0);
         assert_eq!(s.sample(0.75).vel[2], 0.0);
         // Rest-to-rest, the last 0.1 s stay within 5 mm of the ground; with the speed they do not.
-        let rest = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
+        let rest = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], [0.0; 2], &params());
         assert!(rest.sample(0.6).pos[2] < 0.005);
         assert!(s.sample(0.6).pos[2] > 0.02, "{}", s.sample(0.6).pos[2]);
     }
@@ -463,7 +564,7 @@ mod tests {
         };
         for at in [0.2, 0.5] {
             // Before the apex (only the landing is stretched) and during the landing.
-            let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], &p);
+            let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], [0.0; 2], &p);
             let before = s.sample(at);
             assert!(s.delay(at, 0.75));
             assert_eq!(s.end_time(), 0.75);
@@ -484,7 +585,7 @@ mod tests {
             assert!(!s.is_frozen(0.64));
             assert!(s.is_frozen(0.65));
         }
-        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], &p);
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], [0.0; 2], &p);
         assert!(!s.delay(0.3, 0.7), "not later");
         assert!(!s.delay(0.3, f64::NAN), "not a time");
         assert!(!s.delay(0.65, 0.8), "frozen");
@@ -497,8 +598,9 @@ mod tests {
             clearance_slope: 0.6,
             ..params()
         };
-        let mut with = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &p);
-        let mut without = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
+        let mut with = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], [0.0; 2], &p);
+        let mut without =
+            SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], [0.0; 2], &params());
         // The foot is low (about 1 cm) when the target moves 0.2 m back.
         let t_move = 0.58;
         assert!(without.sample(t_move).pos[2] < 0.01);
@@ -515,15 +617,15 @@ mod tests {
             assert_relative_eq!(a.vel[2], dz, epsilon = 1e-4);
         }
         // Where the target stays put the slope changes nothing.
-        let still = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &p);
-        let plain = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], &params());
+        let still = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], [0.0; 2], &p);
+        let plain = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.0, 0.0, 0.0], [0.0; 2], &params());
         for k in 0..=700 {
             assert_eq!(still.sample(k as f64 * 1e-3), plain.sample(k as f64 * 1e-3));
         }
     }
     #[test]
     fn the_acceleration_of_a_retarget_is_predicted_exactly_and_is_affine_in_the_target() {
-        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.1, 0.0, 0.0], &params());
+        let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.1, 0.0, 0.0], [0.0; 2], &params());
         let t = 0.35;
         let (now, per_m) = s.acceleration_if_retargeted(t, 0.5, 0, 0.1);
         let (moved, per_m2) = s.acceleration_if_retargeted(t, 0.5, 0, 0.3);

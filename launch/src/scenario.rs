@@ -143,7 +143,7 @@ impl Scenario {
                 ),
             ));
         }
-        capstep_common::footstep::FootstepPlan::new(&raw.walk, &params.timing, &params.step_limits)
+        capstep_common::footstep::FootstepPlan::new(&raw.walk, &params)
             .map_err(|e| invalid("walk".into(), e.to_string()))?;
         for (i, d) in raw.disturbance.iter().enumerate() {
             let key = |k: &str| format!("disturbance[{i}].{k}");

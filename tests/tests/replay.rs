@@ -244,7 +244,7 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     for tick in 0..10_100u64 {
         for (id, (at, w)) in (1u64..).zip(schedule) {
             if tick == at {
-                ls.publish(&operator, tick, walk_message(id, w));
+                ls.publish(&operator, tick, walk_message(id, &(*w).into()));
             }
         }
         ls.step(tick);

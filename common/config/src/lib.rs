@@ -90,3 +90,81 @@ pub struct WalkRequest {
     /// Standing time before the first weight shift [s].
     pub start_delay_s: f64,
 }
+
+/// A velocity command for the walk: held until the next one, and until `drive.command_timeout_s`
+/// after it came, then the robot stops with its feet side by side. In the frame of the support
+/// foot: x forward, y left, yaw counter-clockwise.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VelocityCommand {
+    /// Forward speed [m/s].
+    pub vx_mps: f64,
+    /// Leftward speed [m/s].
+    pub vy_mps: f64,
+    /// Turning rate, counter-clockwise [rad/s].
+    pub yaw_rate_rps: f64,
+}
+
+impl VelocityCommand {
+    /// Whether every component is exactly zero: the command to stop.
+    pub fn is_stop(&self) -> bool {
+        self.vx_mps == 0.0 && self.vy_mps == 0.0 && self.yaw_rate_rps == 0.0
+    }
+}
+
+/// The frame a footstep list's footholds are written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FootholdFrame {
+    /// The world (the plan's frame).
+    #[default]
+    World,
+    /// The foot the robot stands on when the list is taken (the last foot to land): x along
+    /// its sole, y to its left.
+    Support,
+}
+
+/// One foothold of a footstep list.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FootholdRequest {
+    /// Sole centre, x [m].
+    pub x_m: f64,
+    /// Sole centre, y [m].
+    pub y_m: f64,
+    /// Heading of the sole, counter-clockwise from x [rad].
+    pub yaw_rad: f64,
+    /// Which foot lands there.
+    pub side: Side,
+}
+
+/// Largest number of footholds one footstep list may hold (the `plan/walk` message's capacity).
+pub const MAX_LIST_FOOTHOLDS: usize = 32;
+
+/// An explicit list of footholds, stepped on in order; the feet alternate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FootstepList {
+    /// The frame of the footholds.
+    #[serde(default)]
+    pub frame: FootholdFrame,
+    /// The footholds, at most [`MAX_LIST_FOOTHOLDS`].
+    pub footholds: Vec<FootholdRequest>,
+}
+
+/// What a walk request asks for: one of the three forms that `plan/walk` carries.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum Walk {
+    /// A number of straight steps of one length and width ([`WalkRequest`]).
+    Steps(WalkRequest),
+    /// A velocity command.
+    Velocity(VelocityCommand),
+    /// An explicit list of footholds.
+    Footsteps(FootstepList),
+}
+
+impl From<WalkRequest> for Walk {
+    fn from(w: WalkRequest) -> Self {
+        Walk::Steps(w)
+    }
+}

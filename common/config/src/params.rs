@@ -190,6 +190,14 @@ pub struct StepLimitParams {
     pub sagittal_min_m: f64,
     /// Largest forward distance of the next foothold from the support foot [m].
     pub sagittal_max_m: f64,
+    /// Largest change of a foot's yaw from its lift-off to its landing [rad].
+    pub yaw_step_max_rad: f64,
+    /// Largest yaw of the landing foot against the support foot with the toes apart [rad]: the
+    /// left foot turned to the left of the right one, or the right to the right of the left.
+    pub yaw_out_max_rad: f64,
+    /// Largest yaw of the landing foot against the support foot with the toes together [rad],
+    /// where the soles' front ends meet first.
+    pub yaw_in_max_rad: f64,
 }
 
 /// Capture-point control (eq. 18-20) and the CP-error filter (section 3.6).
@@ -310,6 +318,112 @@ pub struct WalkingParams {
     pub stabilizer: StabilizerParams,
     /// State estimator.
     pub estimator: EstimatorConfig,
+    /// Velocity commands and how they become footholds.
+    pub drive: DriveParams,
+}
+
+/// Velocity commands (`plan/walk`, teleop): their limits, how fast the steps may follow a change,
+/// and how long one holds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveParams {
+    /// Largest forward speed [m/s].
+    pub forward_max_mps: f64,
+    /// Largest backward speed [m/s].
+    pub backward_max_mps: f64,
+    /// Largest sideways speed, either way [m/s].
+    pub lateral_max_mps: f64,
+    /// Largest turning rate, either way [rad/s].
+    pub yaw_rate_max_rps: f64,
+    /// How fast the walk's speed may follow a command, per axis [m/s^2].
+    pub acceleration_mps2: f64,
+    /// How fast its turning rate may follow [rad/s^2].
+    pub yaw_acceleration_rps2: f64,
+    /// A command holds this long after it came; then the robot stops [s].
+    pub command_timeout_s: f64,
+    /// The feet's lateral distance while driven [m].
+    pub step_width_m: f64,
+    /// Standing time before the first weight shift of a velocity walk or a footstep list taken
+    /// standing [s].
+    pub start_delay_s: f64,
+}
+
+impl WalkingParams {
+    /// The `[drive]` limits, each within what one step of the step limits can take at the
+    /// gait's period, so that no command the limits accept asks for a step they refuse.
+    fn validate_drive(&self) -> Result<(), ParamError> {
+        use Bound::{Closed, Open};
+        let d = &self.drive;
+        let s = &self.step_limits;
+        let period = self.timing.step_period_s();
+        // Sideways and turning move only the leading foot's step: two periods' worth at once.
+        let speeds = [
+            (
+                "drive.forward_max_mps",
+                d.forward_max_mps,
+                s.sagittal_max_m.max(0.0) / period,
+                "m/s",
+            ),
+            (
+                "drive.backward_max_mps",
+                d.backward_max_mps,
+                (-s.sagittal_min_m).max(0.0) / period,
+                "m/s",
+            ),
+            (
+                "drive.lateral_max_mps",
+                d.lateral_max_mps,
+                (s.lateral_max_m - d.step_width_m).max(0.0) / (2.0 * period),
+                "m/s",
+            ),
+            (
+                "drive.yaw_rate_max_rps",
+                d.yaw_rate_max_rps,
+                s.yaw_out_max_rad.min(s.yaw_step_max_rad) / (2.0 * period),
+                "rad/s",
+            ),
+        ];
+        for (key, v, most, unit) in speeds {
+            // A limit exactly one step's worth is allowed, whatever the rounding of the division.
+            range(key, v, Closed(0.0), Closed(most + 1e-12), unit)?;
+        }
+        range(
+            "drive.step_width_m",
+            d.step_width_m,
+            Closed(s.lateral_min_m),
+            Closed(s.lateral_max_m),
+            "m (step_limits.lateral_min_m..lateral_max_m)",
+        )?;
+        range(
+            "drive.acceleration_mps2",
+            d.acceleration_mps2,
+            Open(0.0),
+            Closed(10.0),
+            "m/s^2",
+        )?;
+        range(
+            "drive.yaw_acceleration_rps2",
+            d.yaw_acceleration_rps2,
+            Open(0.0),
+            Closed(10.0),
+            "rad/s^2",
+        )?;
+        range(
+            "drive.start_delay_s",
+            d.start_delay_s,
+            Closed(0.0),
+            Closed(10.0),
+            "s",
+        )?;
+        range(
+            "drive.command_timeout_s",
+            d.command_timeout_s,
+            Closed(self.timing.control_period_s),
+            Closed(60.0),
+            "s",
+        )?;
+        Ok(())
+    }
 }
 
 /// Largest horizon accepted, in samples: bounds the QP size and so the solve time.
@@ -533,6 +647,15 @@ impl WalkingParams {
                 ),
             });
         }
+
+        for (key, v) in [
+            ("step_limits.yaw_step_max_rad", s.yaw_step_max_rad),
+            ("step_limits.yaw_out_max_rad", s.yaw_out_max_rad),
+            ("step_limits.yaw_in_max_rad", s.yaw_in_max_rad),
+        ] {
+            range(key, v, Closed(0.0), Closed(1.0), "rad")?;
+        }
+        self.validate_drive()?;
 
         let p = &self.cp;
         range("cp.k_cp", p.k_cp, Open(1.0), Closed(20.0), "")?;

@@ -22,6 +22,8 @@ pub const PLAN_FEET_AHEAD: usize = 16;
 pub const MAX_FRAMES: usize = 32;
 /// Largest number of obstacles the simulator reports.
 pub const MAX_OBSTACLES: usize = 8;
+/// Largest number of footholds a footstep-list walk request carries.
+pub const MAX_LIST_FOOTHOLDS: usize = capstep_config::MAX_LIST_FOOTHOLDS;
 
 message! {
     /// The stamp every sample carries.
@@ -119,14 +121,19 @@ message! {
 }
 
 message! {
-    /// A walk request for the footstep planner.
-    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v3" {
+    /// A walk request for the footstep planner, in one of three forms (`kind`): straight steps,
+    /// a velocity command, or a list of footholds.
+    WalkCommand = "capstep_msgs/msg/WalkCommand", "capstep/WalkCommand/v4" {
         /// Stamp.
         header: Header,
         /// Request number, chosen by the requester from 1 (0: the walk pattern-gen was started
         /// with). pattern-gen's announcements carry the number of the walk they announce, so a
-        /// message with the number of the walk it plans or holds pending is not a new request.
+        /// message with the number of the walk it plans or holds pending is not a new request. A
+        /// velocity command is repeated under new numbers to hold it.
         id: u64,
+        /// 0: steps (`steps`, `first_swing`, `step_length`, `step_width`, `start_delay`), 1: a
+        /// velocity command (`velocity`), 2: a footstep list (`frame`, `foothold_*`).
+        kind: u8,
         /// Number of steps.
         steps: u32,
         /// 0: left swings first, 1: right.
@@ -141,37 +148,112 @@ message! {
         /// restarted pattern-gen (or a replay) takes the walk up where the clock has it; 0 in a
         /// request (taken at once).
         origin_tick: u64,
+        /// Forward [m/s], leftward [m/s] and turning [rad/s] speed, in the support foot's frame.
+        velocity: [f64; 3],
+        /// The footholds' frame: 0 the world, 1 the support foot's.
+        frame: u8,
+        /// How many footholds the list holds.
+        foothold_count: u32,
+        /// Each foothold's sole centre x, y [m] and heading [rad].
+        footholds: [[f64; 3]; MAX_LIST_FOOTHOLDS],
+        /// Whether each is for the left foot.
+        foothold_left: [bool; MAX_LIST_FOOTHOLDS],
     }
 }
 
-/// Walk `w` as request (or announcement) number `id`.
-pub fn walk_message(id: u64, w: &capstep_config::WalkRequest) -> WalkCommand {
-    WalkCommand {
+/// Walk `w` as request (or announcement) number `id`. A list longer than the message holds is
+/// cut at [`MAX_LIST_FOOTHOLDS`] (the planner refuses such a list before it is sent).
+pub fn walk_message(id: u64, w: &capstep_config::Walk) -> WalkCommand {
+    use capstep_config::{FootholdFrame, Side, Walk};
+    let mut m = WalkCommand {
         id,
-        steps: w.steps as u32,
-        first_swing: match w.first_swing {
-            capstep_config::Side::Left => 0,
-            capstep_config::Side::Right => 1,
-        },
-        step_length: w.step_length_m,
-        step_width: w.step_width_m,
-        start_delay: w.start_delay_s,
         ..WalkCommand::default()
+    };
+    match w {
+        Walk::Steps(w) => {
+            m.steps = w.steps as u32;
+            m.first_swing = match w.first_swing {
+                Side::Left => 0,
+                Side::Right => 1,
+            };
+            m.step_length = w.step_length_m;
+            m.step_width = w.step_width_m;
+            m.start_delay = w.start_delay_s;
+        }
+        Walk::Velocity(v) => {
+            m.kind = 1;
+            m.velocity = [v.vx_mps, v.vy_mps, v.yaw_rate_rps];
+        }
+        Walk::Footsteps(list) => {
+            m.kind = 2;
+            m.frame = u8::from(list.frame == FootholdFrame::Support);
+            for (k, f) in list.footholds.iter().take(MAX_LIST_FOOTHOLDS).enumerate() {
+                m.footholds[k] = [f.x_m, f.y_m, f.yaw_rad];
+                m.foothold_left[k] = f.side == Side::Left;
+                m.foothold_count = k as u32 + 1;
+            }
+        }
     }
+    m
 }
 
-/// The walk a message announces.
-pub fn walk_request(m: &WalkCommand) -> capstep_config::WalkRequest {
-    capstep_config::WalkRequest {
-        steps: m.steps as usize,
-        step_length_m: m.step_length,
-        step_width_m: m.step_width,
-        first_swing: if m.first_swing == 0 {
-            capstep_config::Side::Left
-        } else {
-            capstep_config::Side::Right
-        },
-        start_delay_s: m.start_delay,
+/// Why a `plan/walk` message names no walk.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WalkMessageError {
+    /// `kind` is none of the three forms.
+    #[error("kind {0} is not a walk request's form (0 steps, 1 velocity, 2 footstep list)")]
+    Kind(u8),
+    /// `frame` is neither frame.
+    #[error("frame {0} is not a footstep list's frame (0 world, 1 support)")]
+    Frame(u8),
+    /// More footholds than the message holds.
+    #[error("foothold_count {0} exceeds the {MAX_LIST_FOOTHOLDS} the message holds")]
+    Count(u32),
+}
+
+/// The walk a message asks for (or announces).
+///
+/// # Errors
+/// [`WalkMessageError`] for a form, frame or count the message cannot mean.
+pub fn walk_request(m: &WalkCommand) -> Result<capstep_config::Walk, WalkMessageError> {
+    use capstep_config::{
+        FootholdFrame, FootholdRequest, FootstepList, Side, VelocityCommand, Walk, WalkRequest,
+    };
+    let side = |left: bool| if left { Side::Left } else { Side::Right };
+    match m.kind {
+        0 => Ok(Walk::Steps(WalkRequest {
+            steps: m.steps as usize,
+            step_length_m: m.step_length,
+            step_width_m: m.step_width,
+            first_swing: side(m.first_swing == 0),
+            start_delay_s: m.start_delay,
+        })),
+        1 => Ok(Walk::Velocity(VelocityCommand {
+            vx_mps: m.velocity[0],
+            vy_mps: m.velocity[1],
+            yaw_rate_rps: m.velocity[2],
+        })),
+        2 => {
+            let frame = match m.frame {
+                0 => FootholdFrame::World,
+                1 => FootholdFrame::Support,
+                f => return Err(WalkMessageError::Frame(f)),
+            };
+            let n = m.foothold_count as usize;
+            if n > MAX_LIST_FOOTHOLDS {
+                return Err(WalkMessageError::Count(m.foothold_count));
+            }
+            let footholds = (0..n)
+                .map(|k| FootholdRequest {
+                    x_m: m.footholds[k][0],
+                    y_m: m.footholds[k][1],
+                    yaw_rad: m.footholds[k][2],
+                    side: side(m.foothold_left[k]),
+                })
+                .collect();
+            Ok(Walk::Footsteps(FootstepList { frame, footholds }))
+        }
+        k => Err(WalkMessageError::Kind(k)),
     }
 }
 
@@ -179,7 +261,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v8" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v9" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -212,6 +294,11 @@ message! {
         jerk: [[f64; MAX_PLAN_INTERVALS]; 2],
         /// Left and right foot positions now (x, y, z) [m].
         feet: [[f64; 3]; 2],
+        /// Left and right sole headings now [rad].
+        feet_yaw: [f64; 2],
+        /// Heading of the frame the MPC solved in, the support's [rad]: `jerk`, `state0` and
+        /// every other x, y pair are in the world's axes.
+        frame_yaw: f64,
         /// Whether the left and right foot are on the ground.
         contact: [bool; 2],
         /// Desired ZMP now, x and y (eq. 20) [m].
@@ -223,6 +310,9 @@ message! {
         /// Where the plan's footholds lie in the estimator's frame: measured minus planned
         /// position of the support, x and y [m]; the estimate is moved by it before use.
         support_offset: [f64; 2],
+        /// The velocity command being followed (forward, leftward [m/s], turning [rad/s]), zero
+        /// when none is.
+        velocity_command: [f64; 3],
         /// Tick at which the walk being planned was accepted from `plan/walk` (0: the walk the
         /// process was started with); a walk that continues another keeps its time, and tick.
         walk_tick: u64,
@@ -246,17 +336,19 @@ message! {
         foothold_count: u32,
         /// Their reference positions from the footstep planner, in the plan's frame [m].
         foothold_ref: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
+        /// Their headings [rad].
+        foothold_yaw: [f64; MAX_PLAN_FOOTHOLDS],
         /// Where each is meant to be now: the reference plus its variation dF (eq. 11) [m].
         foothold_target: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
         /// Whether each is for the left foot.
         foothold_left: [bool; MAX_PLAN_FOOTHOLDS],
         /// Spacing of `feet_ahead` [s].
         feet_ahead_dt: f64,
-        /// Both feet (left x, y, z, right x, y, z) [m] at `t0 + (k + 1) feet_ahead_dt`, as the
-        /// plan stands: the swing under way continued, later swings towards their footholds'
-        /// targets. Whoever executes the plan follows the feet through a pause of the plans (a
-        /// restarting pattern generator) as it follows the CoM.
-        feet_ahead: [[f64; 6]; PLAN_FEET_AHEAD],
+        /// Both feet (left x, y, z [m], yaw [rad], right x, y, z, yaw) at
+        /// `t0 + (k + 1) feet_ahead_dt`, as the plan stands: the swing under way continued, later
+        /// swings towards their footholds' targets. Whoever executes the plan follows the feet
+        /// through a pause of the plans (a restarting pattern generator) as it follows the CoM.
+        feet_ahead: [[f64; 8]; PLAN_FEET_AHEAD],
     }
 }
 
@@ -477,7 +569,17 @@ impl InRange for PatternPlan {
 }
 impl InRange for WalkCommand {
     fn out_of_range(&self) -> Option<&'static str> {
-        (self.first_swing > 1).then_some("first swing is neither left (0) nor right (1)")
+        if self.first_swing > 1 {
+            Some("first swing is neither left (0) nor right (1)")
+        } else if self.kind > 2 {
+            Some("kind is none of steps (0), velocity (1), footstep list (2)")
+        } else if self.frame > 1 {
+            Some("frame is neither the world (0) nor the support (1)")
+        } else if self.foothold_count as usize > MAX_LIST_FOOTHOLDS {
+            Some("foothold count above MAX_LIST_FOOTHOLDS")
+        } else {
+            None
+        }
     }
 }
 impl InRange for CanFrames {
@@ -797,6 +899,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v8");
+        assert_eq!(name, "capstep/PatternPlan/v9");
     }
 }

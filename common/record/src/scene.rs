@@ -174,6 +174,12 @@ impl Marker {
         }
     }
 
+    /// The same marker turned by `yaw` about z.
+    fn turned(mut self, yaw: f64) -> Self {
+        self.pose.rotation = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+        self
+    }
+
     fn line(ns: &'static str, points: Vec<[f64; 3]>, width: f64, color: Rgba) -> Self {
         Self {
             points,
@@ -364,7 +370,8 @@ impl Scene {
     /// | `debris` | the obstacles on the ground | truth |
     ///
     /// The plan's quantities are moved into the estimator's frame by the plan's
-    /// `support_offset`; a foothold or a push that is gone is deleted.
+    /// `support_offset`; a foothold or a push that is gone is deleted. Footholds are drawn along
+    /// their soles.
     pub fn markers(&mut self, stamp_ns: u64, base: TimeBase) -> &[u8] {
         let view = self.newest;
         let mut markers = Vec::new();
@@ -398,15 +405,14 @@ impl Scene {
                 if k < p.foothold_count as usize {
                     let r = moved(p.foothold_ref[k]);
                     let t = moved(p.foothold_target[k]);
-                    markers.push(Marker::at(
-                        "foothold_ref",
-                        id,
-                        Kind::Cube,
-                        r,
-                        sole,
-                        FOOTHOLD_REF,
-                    ));
-                    markers.push(Marker::at("foothold", id, Kind::Cube, t, sole, FOOTHOLD));
+                    let yaw = p.foothold_yaw[k];
+                    markers.push(
+                        Marker::at("foothold_ref", id, Kind::Cube, r, sole, FOOTHOLD_REF)
+                            .turned(yaw),
+                    );
+                    markers.push(
+                        Marker::at("foothold", id, Kind::Cube, t, sole, FOOTHOLD).turned(yaw),
+                    );
                 } else {
                     markers.push(Marker::delete("foothold_ref", id, Kind::Cube));
                     markers.push(Marker::delete("foothold", id, Kind::Cube));

@@ -246,9 +246,23 @@ pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
             .iter()
             .filter(|w| w.header.tick == tick)
             .find(|w| w.id == 0);
+        use capstep_common::footstep::{Walk, WalkRequest};
+        // Where a walk of another form starts, the run stood with the driven step width.
+        let standing = WalkRequest {
+            steps: 0,
+            step_length_m: 0.0,
+            step_width_m: params.drive.step_width_m,
+            first_swing: capstep_common::Side::Left,
+            start_delay_s: 0.0,
+        };
         let walk = match first {
             Some(w) => {
-                let node = PatternGenNode::with_params(&params, &walk_request(w))?;
+                // The walk of the command line is of the steps form.
+                let walk = match walk_request(w) {
+                    Ok(Walk::Steps(w)) => w,
+                    _ => return Err(ReplayError::NoWalk(tick)),
+                };
+                let node = PatternGenNode::with_params(&params, &walk)?;
                 return Ok(node.with_origin(w.origin_tick));
             }
             None => {
@@ -256,9 +270,9 @@ pub fn replay_pattern_gen(log: &[u8]) -> Result<ReplayReport, ReplayError> {
                     .iter()
                     .find(|w| w.header.tick == tick)
                     .ok_or(ReplayError::NoWalk(tick))?;
-                capstep_common::footstep::WalkRequest {
-                    steps: 0,
-                    ..walk_request(taken)
+                match walk_request(taken) {
+                    Ok(Walk::Steps(w)) => WalkRequest { steps: 0, ..w },
+                    _ => standing,
                 }
             }
         };

@@ -3,7 +3,7 @@
 
 use capstep_bus::TICK_NS;
 use capstep_common::Axis;
-use capstep_common::footstep::{FootstepPlan, WalkRequest};
+use capstep_common::footstep::{FootstepPlan, Walk, WalkRequest};
 use capstep_common::params::{QpSolverKind, WalkingParams};
 use capstep_common::pattern::{
     ComEstimate, PatternError, PatternGenerator, PlanSource, SupportFrame, TickOutput,
@@ -81,7 +81,9 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) 
             m.jerk[a][i] = *u;
         }
         m.feet[a] = out.feet[a].pos;
+        m.feet_yaw[a] = out.feet[a].yaw;
     }
+    m.frame_yaw = out.frame_yaw;
     m
 }
 
@@ -95,11 +97,11 @@ pub const FEET_AHEAD_DT_S: f64 = 0.05;
 pub struct PatternGenNode {
     pg: PatternGenerator,
     params: WalkingParams,
-    walk: WalkRequest,
+    walk: Walk,
     walk_id: u64,
     walk_tick: u64,
     /// A request that came while walking, taken when the walk ends.
-    pending: Option<(u64, WalkRequest)>,
+    pending: Option<(u64, Walk)>,
     com: ComEstimate,
     measured_feet: [[f64; 3]; 2],
     measured_contact: [bool; 2],
@@ -171,7 +173,7 @@ impl PatternGenNode {
         Ok(Self {
             pg: PatternGenerator::new(params, walk)?,
             params: *params,
-            walk: *walk,
+            walk: Walk::Steps(*walk),
             walk_id: 0,
             walk_tick: 0,
             pending: None,
@@ -209,7 +211,7 @@ impl PatternGenNode {
     }
 
     /// The walk being planned.
-    pub fn walk(&self) -> &WalkRequest {
+    pub fn walk(&self) -> &Walk {
         &self.walk
     }
 
@@ -229,32 +231,53 @@ impl PatternGenNode {
         m: &WalkCommand,
         tick: u64,
     ) -> Result<WalkRequestOutcome, WalkRequestError> {
-        if m.id == self.walk_id || self.pending.is_some_and(|(id, _)| id == m.id) {
+        if m.id == self.walk_id || self.pending.as_ref().is_some_and(|(id, _)| *id == m.id) {
             return Ok(WalkRequestOutcome::Known);
         }
-        let walk = walk_request(m);
-        let invalid = |e: capstep_common::pattern::PatternError| WalkRequestError::Invalid {
-            id: m.id,
-            reason: e.to_string(),
-        };
-        // Checked now, so that a bad request is refused when it comes, not when it is due. Only
-        // the footstep plan depends on the request (the MPC was set up from the same parameters
-        // at start), so only it is built here, not a whole generator in the 200 Hz loop.
-        let p = &self.params;
-        FootstepPlan::from_stance(&walk, &p.timing, &p.step_limits, self.pg.final_stance())
-            .map_err(|e| invalid(e.into()))?;
+        let invalid = |reason: String| WalkRequestError::Invalid { id: m.id, reason };
+        let walk = walk_request(m).map_err(|e| invalid(e.to_string()))?;
+        // Checked now, so that a bad request is refused when it comes, not when it is due: the
+        // walk it would start from where this one ends. Only the footstep plan depends on the
+        // request (the MPC was set up from the same parameters at start), so only it is built
+        // here, not a whole generator in the 200 Hz loop. A footstep list taken while walking
+        // is checked against the step it follows, below.
+        let p = self.params;
+        let standing = self.pg.walk_ended(self.time(tick));
+        let stop = matches!(&walk, Walk::Velocity(c) if c.is_stop());
+        if standing && stop && self.pending.is_none() {
+            // Nothing to stop.
+            return Ok(WalkRequestOutcome::Known);
+        }
+        if !matches!(walk, Walk::Footsteps(_)) || standing {
+            FootstepPlan::from_stance(&walk, &p, self.pg.final_stance())
+                .map_err(|e| invalid(e.to_string()))?;
+        }
         // A request refused below leaves the one waiting before it waiting.
-        let previous = self.pending.replace((m.id, walk));
+        let previous = self.pending.replace((m.id, walk.clone()));
         match self.start_next(tick) {
             Ok(true) => return Ok(WalkRequestOutcome::Started),
             Ok(false) => {}
             Err(e) => {
                 self.pending = previous;
-                return Err(invalid(e));
+                return Err(invalid(e.to_string()));
             }
         }
-        match self.pg.continue_with(self.time(tick), &walk) {
-            Ok(None) => Ok(WalkRequestOutcome::Pending),
+        let t = self.time(tick);
+        let continued = match &walk {
+            Walk::Velocity(cmd) => self.pg.command_velocity(t, cmd),
+            other => self.pg.continue_with(t, other),
+        };
+        match continued {
+            Ok(None) => {
+                // Waiting for the walk's end: a list then starts from where it ends.
+                if matches!(walk, Walk::Footsteps(_))
+                    && let Err(e) = FootstepPlan::from_stance(&walk, &p, self.pg.final_stance())
+                {
+                    self.pending = previous;
+                    return Err(invalid(e.to_string()));
+                }
+                Ok(WalkRequestOutcome::Pending)
+            }
             Ok(Some(after_foothold)) => {
                 self.pending = None;
                 self.walk = walk;
@@ -263,14 +286,14 @@ impl PatternGenNode {
             }
             Err(e) => {
                 self.pending = previous;
-                Err(invalid(e))
+                Err(invalid(e.to_string()))
             }
         }
     }
 
     /// Starts the pending walk at `tick` if the current one has ended.
     fn start_next(&mut self, tick: u64) -> Result<bool, capstep_common::pattern::PatternError> {
-        let Some((id, walk)) = self.pending else {
+        let Some((id, walk)) = self.pending.clone() else {
             return Ok(false);
         };
         if !self.pg.walk_ended(self.time(tick)) {
@@ -357,10 +380,15 @@ impl PatternGenNode {
         // Logical execution time: one control period (the plan of tick k is used from tick k + 5).
         let mut m = plan_message(&out, offset, tick, self.period_ticks());
         m.support_offset = self.support.offset();
+        if let Some(c) = self.pg.velocity_command() {
+            m.velocity_command = [c.vx_mps, c.vy_mps, c.yaw_rate_rps];
+        }
         m.feet_ahead_dt = FEET_AHEAD_DT_S;
         for (k, f) in m.feet_ahead.iter_mut().enumerate() {
             let [l, r] = self.pg.feet_ahead(t + (k + 1) as f64 * FEET_AHEAD_DT_S);
-            *f = [l[0], l[1], l[2], r[0], r[1], r[2]];
+            *f = [
+                l.pos[0], l.pos[1], l.pos[2], l.yaw, r.pos[0], r.pos[1], r.pos[2], r.yaw,
+            ];
         }
         m.estimate_seq = if planned.is_some() {
             self.plans_without_estimate += 1;
@@ -384,6 +412,7 @@ impl PatternGenNode {
             .enumerate()
         {
             m.foothold_ref[k] = footholds[j].reference;
+            m.foothold_yaw[k] = footholds[j].yaw;
             m.foothold_target[k] = self.pg.target(j);
             m.foothold_left[k] = footholds[j].side == capstep_common::Side::Left;
             m.foothold_count = k as u32 + 1;
@@ -692,7 +721,7 @@ mod tests {
         }
         // Its own announcement is not a request.
         assert_eq!(
-            node.on_walk_request(&walk_message(0, &standing()), 1500),
+            node.on_walk_request(&walk_message(0, &Walk::Steps(standing())), 1500),
             Ok(WalkRequestOutcome::Known)
         );
         let walk = WalkRequest {
@@ -702,10 +731,10 @@ mod tests {
             ..standing()
         };
         assert_eq!(
-            node.on_walk_request(&walk_message(1, &walk), 1500),
+            node.on_walk_request(&walk_message(1, &Walk::Steps(walk)), 1500),
             Ok(WalkRequestOutcome::Started)
         );
-        assert_eq!((node.walk(), node.walk_id()), (&walk, 1));
+        assert_eq!((node.walk(), node.walk_id()), (&Walk::Steps(walk), 1));
         let plans: Vec<PatternPlan> = (0..600)
             .map(|k| node.plan(1500 + 5 * k).expect("plan"))
             .collect();
@@ -746,24 +775,24 @@ mod tests {
                 // 3.0 s into the walk the left foot swings to foothold 4 (x = 0.3): the stop
                 // lets it land there and closes with the right foot beside it.
                 assert_eq!(
-                    node.on_walk_request(&walk_message(2, &stop), tick),
+                    node.on_walk_request(&walk_message(2, &Walk::Steps(stop)), tick),
                     Ok(WalkRequestOutcome::Continued { after_foothold: 4 })
                 );
-                assert_eq!((node.walk(), node.walk_id()), (&stop, 2));
+                assert_eq!((node.walk(), node.walk_id()), (&Walk::Steps(stop), 2));
             }
             if tick == 6300 {
                 // 4.8 s: the closing step has landed, the weight shifts to between the feet;
                 // the next walk waits for the end (5.2 s), and a bad one is refused at once.
                 assert_eq!(
-                    node.on_walk_request(&walk_message(3, &next), tick),
+                    node.on_walk_request(&walk_message(3, &Walk::Steps(next)), tick),
                     Ok(WalkRequestOutcome::Pending)
                 );
                 assert_eq!(
-                    node.on_walk_request(&walk_message(3, &next), tick + 100),
+                    node.on_walk_request(&walk_message(3, &Walk::Steps(next)), tick + 100),
                     Ok(WalkRequestOutcome::Known)
                 );
                 assert!(matches!(
-                    node.on_walk_request(&walk_message(4, &bad), tick),
+                    node.on_walk_request(&walk_message(4, &Walk::Steps(bad)), tick),
                     Err(WalkRequestError::Invalid { id: 4, .. })
                 ));
                 assert_eq!(node.walk_id(), 2);

@@ -415,7 +415,7 @@ struct SimScenarioFile {
     #[serde(default)]
     walk: Option<capstep_common::footstep::WalkRequest>,
     #[serde(default)]
-    walk_request: Vec<TimedWalkRequest>,
+    walk_request: Vec<TimedWalkRequestFile>,
     #[serde(default)]
     params: toml::Table,
     #[serde(default)]
@@ -454,14 +454,28 @@ impl Ideal {
 }
 
 /// A walk request sent to pattern-gen on `plan/walk` while the scenario runs, as an operator
-/// would: `[[walk_request]]` with `at_s` and a `walk` table of the same shape as `[walk]`.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
+/// would: `[[walk_request]]` with `at_s` and one of a `walk` table of the same shape as `[walk]`
+/// (straight steps), a `velocity` table (`vx_mps`, `vy_mps`, `yaw_rate_rps`) or a `footsteps`
+/// table (`frame = "world"` or `"support"`, and `footholds`, each `x_m`, `y_m`, `yaw_rad`,
+/// `side`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TimedWalkRequest {
     /// Simulated time at which it is sent [s].
     pub at_s: f64,
     /// The walk asked for.
-    pub walk: capstep_common::footstep::WalkRequest,
+    pub walk: capstep_common::footstep::Walk,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TimedWalkRequestFile {
+    at_s: f64,
+    #[serde(default)]
+    walk: Option<capstep_common::footstep::WalkRequest>,
+    #[serde(default)]
+    velocity: Option<capstep_common::footstep::VelocityCommand>,
+    #[serde(default)]
+    footsteps: Option<capstep_common::footstep::FootstepList>,
 }
 
 /// What drives the joints in a scenario.
@@ -549,15 +563,12 @@ impl SimScenario {
                 Driver::Script(s)
             }
             (None, Some(w)) => {
-                capstep_common::footstep::FootstepPlan::new(
-                    &w,
-                    &walking.timing,
-                    &walking.step_limits,
-                )
-                .map_err(|e| ScenarioError::Invalid {
-                    file: file.to_string(),
-                    key: "walk".into(),
-                    message: e.to_string(),
+                capstep_common::footstep::FootstepPlan::new(&w, &walking).map_err(|e| {
+                    ScenarioError::Invalid {
+                        file: file.to_string(),
+                        key: "walk".into(),
+                        message: e.to_string(),
+                    }
                 })?;
                 Driver::Walk(w)
             }
@@ -582,7 +593,8 @@ impl SimScenario {
         }
         // After the start: pattern-gen's first plans are of the walk it was started with.
         let mut previous = 0.0;
-        for (k, r) in raw.walk_request.iter().enumerate() {
+        let mut walk_requests = Vec::with_capacity(raw.walk_request.len());
+        for (k, r) in raw.walk_request.into_iter().enumerate() {
             let in_order = if k == 0 {
                 r.at_s > 0.0
             } else {
@@ -604,12 +616,42 @@ impl SimScenario {
                 ));
             }
             previous = r.at_s;
-            capstep_common::footstep::FootstepPlan::new(
-                &r.walk,
-                &walking.timing,
-                &walking.step_limits,
-            )
-            .map_err(|e| invalid(format!("walk_request[{k}]"), e.to_string()))?;
+            use capstep_common::footstep::Walk;
+            let walk = match (r.walk, r.velocity, r.footsteps) {
+                (Some(w), None, None) => {
+                    capstep_common::footstep::FootstepPlan::new(&w, &walking)
+                        .map_err(|e| invalid(format!("walk_request[{k}].walk"), e.to_string()))?;
+                    Walk::Steps(w)
+                }
+                (None, Some(v), None) => {
+                    capstep_common::walk::check_velocity(&v, &walking).map_err(|e| {
+                        invalid(format!("walk_request[{k}].velocity"), e.to_string())
+                    })?;
+                    Walk::Velocity(v)
+                }
+                (None, None, Some(list)) => {
+                    // Where it is taken decides what it is checked against: pattern-gen checks
+                    // it on arrival. Here only what holds anywhere.
+                    let n = list.footholds.len();
+                    if n == 0 || n > capstep_common::footstep::MAX_LIST_FOOTHOLDS {
+                        return Err(invalid(
+                            format!("walk_request[{k}].footsteps.footholds"),
+                            format!(
+                                "{n} footholds: allowed 1 to {}",
+                                capstep_common::footstep::MAX_LIST_FOOTHOLDS
+                            ),
+                        ));
+                    }
+                    Walk::Footsteps(list)
+                }
+                _ => {
+                    return Err(invalid(
+                        format!("walk_request[{k}]"),
+                        "give exactly one of walk (straight steps), velocity and footsteps".into(),
+                    ));
+                }
+            };
+            walk_requests.push(TimedWalkRequest { at_s: r.at_s, walk });
         }
         let params = SimParams::with_overrides(&raw.sim).map_err(err)?;
         let events = WorldEvents {
@@ -629,7 +671,7 @@ impl SimScenario {
             events,
             faults: raw.faults,
             ideal: raw.ideal,
-            walk_requests: raw.walk_request,
+            walk_requests,
             text: text.to_string(),
         })
     }
@@ -722,10 +764,31 @@ start_delay_s = 1.0
         let text = format!("{WALKING}{}{}", request(2.0, 1, 0.0), request(3.0, 2, 0.05));
         let s = SimScenario::parse(&text, "w.toml").expect("valid");
         assert_eq!(s.walk_requests.len(), 2);
-        assert_eq!(
-            (s.walk_requests[1].at_s, s.walk_requests[1].walk.steps),
-            (3.0, 2)
+        assert_eq!(s.walk_requests[1].at_s, 3.0);
+        assert!(
+            matches!(&s.walk_requests[1].walk, capstep_common::footstep::Walk::Steps(w) if w.steps == 2)
         );
+        // The other two forms, and a request of two forms at once.
+        let velocity = "[[walk_request]]\nat_s = 2.0\nvelocity = { vx_mps = 0.1, vy_mps = 0.0, yaw_rate_rps = 0.1 }\n";
+        let s = SimScenario::parse(&format!("{WALKING}{velocity}"), "w.toml").expect("valid");
+        assert!(
+            matches!(s.walk_requests[0].walk, capstep_common::footstep::Walk::Velocity(v) if v.yaw_rate_rps == 0.1)
+        );
+        let list = "[[walk_request]]\nat_s = 2.0\nfootsteps = { frame = \"support\", footholds = [{ x_m = 0.1, y_m = 0.22, yaw_rad = 0.1, side = \"left\" }] }\n";
+        let s = SimScenario::parse(&format!("{WALKING}{list}"), "w.toml").expect("valid");
+        assert!(
+            matches!(&s.walk_requests[0].walk, capstep_common::footstep::Walk::Footsteps(l) if l.footholds.len() == 1)
+        );
+        let fast = velocity.replace("vx_mps = 0.1", "vx_mps = 0.9");
+        let e = SimScenario::parse(&format!("{WALKING}{fast}"), "w.toml").expect_err("too fast");
+        assert!(
+            e.to_string().contains("walk_request[0].velocity")
+                && e.to_string().contains("drive.forward_max_mps"),
+            "{e}"
+        );
+        let both = velocity.replace("\nvelocity", "\nfootsteps = { footholds = [] }\nvelocity");
+        let e = SimScenario::parse(&format!("{WALKING}{both}"), "w.toml").expect_err("two forms");
+        assert!(e.to_string().contains("exactly one of"), "{e}");
         for (bad, key) in [
             (
                 format!("{}{}", request(3.0, 1, 0.0), request(2.0, 1, 0.0)),

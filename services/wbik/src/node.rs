@@ -16,6 +16,7 @@
 use capstep_common::Axis;
 use capstep_common::params::WalkingParams;
 use capstep_common::pattern::Plan;
+use capstep_common::plane::angle_diff;
 use capstep_common::stabilizer::{FootSense, SoleCorrection, Stabilizer, torque_at_sole};
 use capstep_msg::topics::{IK_JOINTS, PLAN_PATTERN, SENSORS_FT};
 use capstep_msg::{FootWrench, JointTargets, MAX_JOINTS, PLAN_FEET_AHEAD, PatternPlan};
@@ -46,6 +47,25 @@ const MAX_ITERATIONS: usize = 10;
 
 /// Pending plans kept until they become valid.
 const PENDING: usize = 8;
+
+/// Where a plan puts a sole: its centre (world) and heading about z.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SoleTarget {
+    /// Sole centre [m].
+    pub pos: Vector3<f64>,
+    /// Heading [rad].
+    pub yaw: f64,
+}
+
+impl SoleTarget {
+    /// `w` of the way from `self` to `b`, the heading the shorter way round.
+    fn lerp(&self, b: &SoleTarget, w: f64) -> SoleTarget {
+        SoleTarget {
+            pos: self.pos.lerp(&b.pos, w),
+            yaw: self.yaw + w * angle_diff(b.yaw, self.yaw),
+        }
+    }
+}
 
 #[derive(Debug, Clone)]
 struct Active {
@@ -162,7 +182,7 @@ impl WbikNode {
     /// its height (when reachable; the last posture otherwise).
     fn seed(&mut self, msg: &PatternPlan) {
         let [l, r] = msg.feet.map(Vector3::from);
-        let half_width = 0.5 * (l.y - r.y);
+        let half_width = 0.5 * (l - r).xy().norm();
         let mid = 0.5 * (l + r);
         if let Ok((pelvis, q)) =
             capstep_robot::stand(&self.model, msg.h_over_g * self.gravity, half_width)
@@ -212,12 +232,18 @@ impl WbikNode {
     /// The soles at `t`: the current plan's feet at its start, or its feet ahead once a newer
     /// plan is overdue, so that the feet carry on with the CoM through a pause of the plans (a
     /// pattern generator restarting).
-    fn feet_at(&self, t: f64) -> [Vector3<f64>; 2] {
+    fn feet_at(&self, t: f64) -> [SoleTarget; 2] {
         let Some(c) = &self.current else {
-            return [Vector3::zeros(); 2];
+            return [SoleTarget {
+                pos: Vector3::zeros(),
+                yaw: 0.0,
+            }; 2];
         };
         let m = &c.msg;
-        let start = m.feet.map(Vector3::from);
+        let start = [0, 1].map(|k| SoleTarget {
+            pos: Vector3::from(m.feet[k]),
+            yaw: m.feet_yaw[k],
+        });
         let Some(s) = self.overdue(t) else {
             return start;
         };
@@ -225,10 +251,10 @@ impl WbikNode {
             None => start,
             Some(i) => {
                 let f = m.feet_ahead[i.min(PLAN_FEET_AHEAD - 1)];
-                [
-                    Vector3::new(f[0], f[1], f[2]),
-                    Vector3::new(f[3], f[4], f[5]),
-                ]
+                [0, 4].map(|o| SoleTarget {
+                    pos: Vector3::new(f[o], f[o + 1], f[o + 2]),
+                    yaw: f[o + 3],
+                })
             }
         };
         let k = s.floor();
@@ -251,7 +277,7 @@ impl WbikNode {
         let (before, now, after) = (self.feet_at(t - dt), self.feet_at(t), self.feet_at(t + dt));
         [0, 1].map(|a| {
             let acc: f64 = (0..2)
-                .map(|k| (after[k][a] - 2.0 * now[k][a] + before[k][a]) / (dt * dt))
+                .map(|k| (after[k].pos[a] - 2.0 * now[k].pos[a] + before[k].pos[a]) / (dt * dt))
                 .sum();
             pivot[a] + self.swing_leg_cmp_gain * acc
         })
@@ -260,9 +286,13 @@ impl WbikNode {
     fn solve_legs(
         &mut self,
         pelvis: &Vector3<f64>,
+        yaw: f64,
         feet: &[Isometry3<f64>; 2],
     ) -> Result<Vector3<f64>, LegIkError> {
-        let base = Isometry3::translation(pelvis.x, pelvis.y, pelvis.z);
+        let base = Isometry3::from_parts(
+            Translation3::from(*pelvis),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        );
         // Feet of the message: left then right.
         self.ik.solve(Side::Left, &base, &feet[0], &mut self.q)?;
         self.ik.solve(Side::Right, &base, &feet[1], &mut self.q)?;
@@ -271,10 +301,7 @@ impl WbikNode {
     }
 
     /// The CoM and both soles for `tick`: (CoM, [left sole, right sole]) from the active plan.
-    pub fn targets_at(
-        &mut self,
-        tick: u64,
-    ) -> Result<(Vector3<f64>, [Vector3<f64>; 2]), WbikError> {
+    pub fn targets_at(&mut self, tick: u64) -> Result<(Vector3<f64>, [SoleTarget; 2]), WbikError> {
         self.activate_plan(tick);
         let t = capstep_node::tick_s(tick);
         let Some(c) = &self.current else {
@@ -292,14 +319,16 @@ impl WbikNode {
     }
 
     /// Joint targets that put the CoM at `com` and the soles at the poses `feet` (left, right),
-    /// pelvis upright. Starts from the last solution.
+    /// pelvis upright and heading midway between the soles. Starts from the last solution.
     pub fn solve(
         &mut self,
         com: &Vector3<f64>,
         feet: &[Isometry3<f64>; 2],
     ) -> Result<JointTargets, WbikError> {
+        let [l, r] = feet.map(|f| f.rotation.euler_angles().2);
+        let yaw = l + 0.5 * angle_diff(r, l);
         let mut p = self.pelvis;
-        let mut c = self.solve_legs(&p, feet)?;
+        let mut c = self.solve_legs(&p, yaw, feet)?;
         let mut err = com - c;
         self.iterations = 0;
         while err.norm() > COM_TOLERANCE_M {
@@ -312,12 +341,12 @@ impl WbikNode {
             for k in 0..3 {
                 let mut pk = p;
                 pk[k] += h;
-                let ck = self.solve_legs(&pk, feet)?;
+                let ck = self.solve_legs(&pk, yaw, feet)?;
                 jac.set_column(k, &((ck - c) / h));
             }
             let step = jac.try_inverse().map_or(err, |inv| inv * err);
             p += step;
-            c = self.solve_legs(&p, feet)?;
+            c = self.solve_legs(&p, yaw, feet)?;
             err = com - c;
         }
         self.pelvis = p;
@@ -347,7 +376,7 @@ impl WbikNode {
             // (a standing foot's height is exactly 0 in a plan).
             Some(_) => (
                 self.sole_zmp(t, [Axis::X, Axis::Y].map(|a| c.plan.sample(a, t).zmp)),
-                [feet[0].z <= 0.0, feet[1].z <= 0.0],
+                [feet[0].pos.z <= 0.0, feet[1].pos.z <= 0.0],
             ),
         };
         let wrench = self.wrench.map_or([[0.0; 6]; 2], |w| [w.left, w.right]);
@@ -355,7 +384,8 @@ impl WbikNode {
             let (f, tau) = wrench[k].split_at(3);
             let (f, tau) = ([f[0], f[1], f[2]], [tau[0], tau[1], tau[2]]);
             FootSense {
-                sole: [feet[k].x, feet[k].y],
+                sole: [feet[k].pos.x, feet[k].pos.y],
+                yaw: feet[k].yaw,
                 support: support[k],
                 force_z: f[2],
                 torque: torque_at_sole(&f, &tau, self.sensor_height),
@@ -364,9 +394,10 @@ impl WbikNode {
         self.correction = self.stabilizer.update(1e-3, zmp, &sense);
         let poses = [0, 1].map(|k| {
             let c = self.correction[k];
+            // Roll and pitch about the sole's own axes (z-y-x: yaw first).
             Isometry3::from_parts(
-                Translation3::from(feet[k] + Vector3::new(0.0, 0.0, c.dz)),
-                UnitQuaternion::from_euler_angles(c.roll, c.pitch, 0.0),
+                Translation3::from(feet[k].pos + Vector3::new(0.0, 0.0, c.dz)),
+                UnitQuaternion::from_euler_angles(c.roll, c.pitch, feet[k].yaw),
             )
         });
         let mut out = self.solve(&com, &poses)?;
@@ -557,10 +588,10 @@ mod tests {
         p.feet_ahead_dt = 0.05;
         for (k, f) in p.feet_ahead.iter_mut().enumerate() {
             let k = (k + 1) as f64;
-            *f = [0.01 * k, 0.11, 0.005 * k, 0.0, -0.11, 0.0];
+            *f = [0.01 * k, 0.11, 0.005 * k, 0.0, 0.0, -0.11, 0.0, 0.0];
         }
         node.on_plan(&p);
-        let left = |node: &mut WbikNode, tick| node.targets_at(tick).expect("covered").1[0];
+        let left = |node: &mut WbikNode, tick| node.targets_at(tick).expect("covered").1[0].pos;
         // Until the next plan is due (tick 1010), the feet the plan gives at its start.
         assert_eq!(left(&mut node, 1005), Vector3::from(start[0]));
         assert_eq!(left(&mut node, 1010), Vector3::from(start[0]));
@@ -591,7 +622,7 @@ mod tests {
         p.feet_ahead_dt = 0.05;
         for (i, f) in p.feet_ahead.iter_mut().enumerate() {
             let tau = (i + 1) as f64 * 0.05;
-            *f = [2.0 * tau * tau, 0.11, 0.02, 0.0, -0.11, 0.0];
+            *f = [2.0 * tau * tau, 0.11, 0.02, 0.0, 0.0, -0.11, 0.0, 0.0];
         }
         node.on_plan(&p);
         assert!(node.targets_at(1200).is_ok());
