@@ -855,3 +855,51 @@ fn the_servo_re_enables_drives_that_tripped_their_watchdog_and_the_robot_walks_o
     // And it walked its six steps afterwards.
     assert!(run.summary.steps_taken >= 6, "{:?}", run.summary);
 }
+
+/// Heading of the simulator's true pelvis [rad].
+fn true_yaw(t: &capstep_msg::SimTruth) -> f64 {
+    let [w, x, y, z] = t.base_orientation;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// walk-turn.toml: a velocity command turns the robot in place; a zero command stops it. On the
+/// simulator's truth, it ends turned 90 degrees (within 5), the pelvis within 10 cm of where it
+/// started, standing on both feet side by side, and the plans name the command they follow.
+#[test]
+fn a_velocity_command_turns_the_robot_90_degrees_in_place() {
+    let scenario = SimScenario::load(&scenario_file("walk-turn.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "walk-turn");
+    let s = &run.summary;
+    assert!(!s.fell, "{s:?}");
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let (start, end) = (&truth[0].msg, &truth[truth.len() - 1].msg);
+    let turned = true_yaw(end) - true_yaw(start);
+    assert!(
+        (turned - std::f64::consts::FRAC_PI_2).abs() < 5f64.to_radians(),
+        "turned {:.1} degrees",
+        turned.to_degrees()
+    );
+    let moved = (end.base_position[0] - start.base_position[0])
+        .hypot(end.base_position[1] - start.base_position[1]);
+    assert!(moved < 0.10, "the pelvis moved {moved:.3} m");
+    // Side by side: the left sole 0.22 m left of the right across the new heading, not ahead of
+    // it (the truth lists the right sole first).
+    let d = [
+        end.sole_position[3] - end.sole_position[0],
+        end.sole_position[4] - end.sole_position[1],
+    ];
+    let (c, sn) = (true_yaw(end).cos(), true_yaw(end).sin());
+    let (along, across) = (c * d[0] + sn * d[1], -sn * d[0] + c * d[1]);
+    assert!(along.abs() < 0.03 && (across - 0.22).abs() < 0.03, "{along} {across}");
+    assert!(
+        end.sole_force[2] > 0.3 * s.weight_n && end.sole_force[5] > 0.3 * s.weight_n,
+        "{end:?}"
+    );
+    let plans = read_topic(&log, &PLAN_PATTERN).expect("plans");
+    let driven = plans
+        .iter()
+        .filter(|p| p.msg.velocity_command[2] > 0.16)
+        .count();
+    assert!(driven > 1500, "{driven} plans follow the command");
+    assert_eq!(plans.last().expect("plans").msg.velocity_command, [0.0; 3]);
+}
