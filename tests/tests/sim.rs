@@ -890,7 +890,10 @@ fn a_velocity_command_turns_the_robot_90_degrees_in_place() {
     ];
     let (c, sn) = (true_yaw(end).cos(), true_yaw(end).sin());
     let (along, across) = (c * d[0] + sn * d[1], -sn * d[0] + c * d[1]);
-    assert!(along.abs() < 0.03 && (across - 0.22).abs() < 0.03, "{along} {across}");
+    assert!(
+        along.abs() < 0.03 && (across - 0.22).abs() < 0.03,
+        "{along} {across}"
+    );
     assert!(
         end.sole_force[2] > 0.3 * s.weight_n && end.sole_force[5] > 0.3 * s.weight_n,
         "{end:?}"
@@ -902,4 +905,118 @@ fn a_velocity_command_turns_the_robot_90_degrees_in_place() {
         .count();
     assert!(driven > 1500, "{driven} plans follow the command");
     assert_eq!(plans.last().expect("plans").msg.velocity_command, [0.0; 3]);
+}
+
+/// The truth sample nearest `t` [s].
+fn truth_at(
+    truth: &[capstep_record::Logged<capstep_msg::SimTruth>],
+    t: f64,
+) -> capstep_msg::SimTruth {
+    truth
+        .iter()
+        .min_by(|a, b| (a.msg.time - t).abs().total_cmp(&(b.msg.time - t).abs()))
+        .expect("truth")
+        .msg
+}
+
+/// walk-circle.toml: one velocity command of 0.225 m/s turning at 0.15 rad/s walks a circle of
+/// 1.5 m radius: from the first step to the stop, the CoM stays within 10 cm of it (on the
+/// simulator's truth), and the robot goes more than half of the way round.
+#[test]
+fn one_velocity_command_walks_a_circle_of_its_radius() {
+    let scenario = SimScenario::load(&scenario_file("walk-circle.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "walk-circle");
+    assert!(!run.summary.fell, "{:?}", run.summary);
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let radius = 0.225 / 0.15;
+    // The CoM averaged over a gait cycle (1.6 s, two steps): the path, without the sway from
+    // foot to foot.
+    let cycle = 1600;
+    let mut worst: f64 = 0.0;
+    for w in truth
+        .windows(cycle)
+        .filter(|w| (3.0..24.0).contains(&w[0].msg.time))
+    {
+        let n = w.len() as f64;
+        let c = [0, 1].map(|a| w.iter().map(|t| t.msg.com[a]).sum::<f64>() / n);
+        worst = worst.max((c[0].hypot(c[1] - radius) - radius).abs());
+    }
+    assert!(
+        worst < 0.10,
+        "the CoM's path left the circle by {worst:.3} m"
+    );
+    // The turn unwrapped sample by sample: it passes half a turn.
+    let round: f64 = truth
+        .windows(2)
+        .map(|w| {
+            let d = true_yaw(&w[1].msg) - true_yaw(&w[0].msg);
+            (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+        })
+        .sum();
+    assert!(round > std::f64::consts::PI, "turned {round:.2} rad");
+}
+
+/// walk-velocity.toml: forward, sideways, turning and backward commands, each measured over two
+/// whole gait cycles (3.2 s, so the sway cancels) once its steps have taken over: the robot moves
+/// at each commanded speed within 10 %, and the zero command stops it, feet side by side.
+#[test]
+fn velocity_commands_reach_their_speeds_and_a_zero_command_stops_the_robot() {
+    let scenario = SimScenario::load(&scenario_file("walk-velocity.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "walk-velocity");
+    assert!(!run.summary.fell, "{:?}", run.summary);
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    // Displacement over [t0, t0 + 3.2 s] in the frame of the heading at t0, and the turn.
+    let over = |t0: f64| {
+        let (a, b) = (truth_at(&truth, t0), truth_at(&truth, t0 + 3.2));
+        let d = [b.com[0] - a.com[0], b.com[1] - a.com[1]];
+        let yaw = true_yaw(&a);
+        let (c, s) = (yaw.cos(), yaw.sin());
+        let along = [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
+        [along[0] / 3.2, along[1] / 3.2, (true_yaw(&b) - yaw) / 3.2]
+    };
+    for (name, t0, axis, want) in [
+        ("forward", 3.4, 0, 0.2),
+        ("sideways", 8.6, 1, -0.04),
+        ("turning", 13.4, 2, 0.15),
+        ("backward", 18.6, 0, -0.1),
+    ] {
+        let got = over(t0);
+        assert!(
+            (got[axis] - want).abs() <= 0.1 * want.abs(),
+            "{name}: {got:?} for {want}"
+        );
+    }
+    let end = &truth[truth.len() - 1].msg;
+    let stopped = over(25.0);
+    assert!(
+        stopped[0].abs() < 0.01 && stopped[1].abs() < 0.01,
+        "{stopped:?}"
+    );
+    assert!(
+        end.sole_force[2] > 0.3 * run.summary.weight_n
+            && end.sole_force[5] > 0.3 * run.summary.weight_n,
+        "{end:?}"
+    );
+}
+
+/// walk-footsteps.toml: an explicit list with a turn is walked as given: the feet end on its last
+/// two footholds (within 5 cm, on the simulator's truth) turned 0.5 rad.
+#[test]
+fn a_footstep_list_with_a_turn_is_walked_as_given() {
+    let scenario = SimScenario::load(&scenario_file("walk-footsteps.toml")).expect("scenario");
+    let (run, log) = run(&scenario, "walk-footsteps");
+    assert!(!run.summary.fell, "{:?}", run.summary);
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let end = &truth[truth.len() - 1].msg;
+    // Each landing may be off by a few centimetres (the sole's compliance, the stabilizer).
+    for (k, want) in [(0, [0.9778, 0.0631]), (3, [0.8723, 0.2561])] {
+        let got = [end.sole_position[k], end.sole_position[k + 1]];
+        let off = (got[0] - want[0]).hypot(got[1] - want[1]);
+        assert!(off < 0.05, "sole {k}: {got:?} for {want:?}");
+    }
+    let turned = true_yaw(end) - true_yaw(&truth[0].msg);
+    assert!(
+        (turned - 0.5).abs() < 5f64.to_radians(),
+        "turned {turned:.3} rad"
+    );
 }
