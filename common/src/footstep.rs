@@ -308,6 +308,8 @@ impl FootstepPlan {
     /// brings the feet side by side; a velocity command ends in a stop beyond its look-ahead). The
     /// gait decides which foot swings, so `first_swing` and `start_delay_s` are not used, and a
     /// footstep list must start with that foot. Footholds keep their numbers and fixed positions.
+    /// The new steps start from `from` (the poses of foothold `k - 1` and `k`) if given, else from
+    /// those footholds' references.
     ///
     /// # Errors
     /// [`PlanError::OutOfRange`] or [`PlanError::BadList`] for an invalid request,
@@ -317,6 +319,7 @@ impl FootstepPlan {
         k: usize,
         walk: &Walk,
         params: &WalkingParams,
+        from: Option<[FootPose; 2]>,
     ) -> Result<Self, PlanError> {
         let i = self
             .segments
@@ -324,14 +327,15 @@ impl FootstepPlan {
             .position(|s| matches!(s.kind, SegmentKind::Single { to, .. } if to == k))
             .ok_or(PlanError::NotAStep { foothold: k })?;
         let (other, support) = (&self.footholds[k - 1], &self.footholds[k]);
-        let pose = |f: &Foothold| FootPose {
+        let reference = |f: &Foothold| FootPose {
             pos: f.reference,
             yaw: f.yaw,
         };
+        let [lift_off, support_pose] = from.unwrap_or([reference(other), reference(support)]);
         let start = Start {
             swing: other.side,
-            lift_off: pose(other),
-            support: pose(support),
+            lift_off,
+            support: support_pose,
             velocity: support.velocity,
         };
         let placed = match walk {
@@ -344,8 +348,8 @@ impl FootstepPlan {
                 velocity_walk(cmd, &start, params)
             }
             Walk::Footsteps(list) => {
-                let mut stance = [pose(support); 2];
-                stance[usize::from(other.side == Side::Right)] = pose(other);
+                let mut stance = [support_pose; 2];
+                stance[usize::from(other.side == Side::Right)] = lift_off;
                 list_steps(list, stance, Some(support.side), params)?
             }
         };
@@ -705,7 +709,7 @@ mod tests {
         let stop = request(2, 0.0);
         let k = 4;
         let c = walk
-            .continued_after(k, &Walk::Steps(stop), &p)
+            .continued_after(k, &Walk::Steps(stop), &p, None)
             .expect("continued");
         // Footholds up to k, and the timeline up to k's landing, are the original ones.
         assert_eq!(&c.footholds()[..=k], &walk.footholds()[..=k]);
@@ -751,17 +755,17 @@ mod tests {
         let walk = plan(4, 0.1);
         for k in [0, 1, 6, 60] {
             let e = walk
-                .continued_after(k, &Walk::Steps(request(2, 0.0)), &p)
+                .continued_after(k, &Walk::Steps(request(2, 0.0)), &p, None)
                 .expect_err("not a step");
             assert_eq!(e, PlanError::NotAStep { foothold: k });
         }
         let e = walk
-            .continued_after(3, &Walk::Steps(request(2, 0.9)), &p)
+            .continued_after(3, &Walk::Steps(request(2, 0.9)), &p, None)
             .expect_err("too long");
         assert!(e.to_string().contains("walk.step_length_m"), "{e}");
         // A request of no steps still closes the walk with one step beside the last.
         let c = walk
-            .continued_after(3, &Walk::Steps(request(0, 0.0)), &p)
+            .continued_after(3, &Walk::Steps(request(0, 0.0)), &p, None)
             .expect("continued");
         assert_eq!(c.footholds().len(), 5);
         assert_relative_eq!(c.footholds()[4].reference[0], c.footholds()[3].reference[0]);
@@ -934,7 +938,7 @@ mod tests {
         // A walk continued after the delayed step keeps its touchdown.
         let w = WalkingParams::paper();
         let go_on = p
-            .continued_after(3, &Walk::Steps(request(2, 0.1)), &w)
+            .continued_after(3, &Walk::Steps(request(2, 0.1)), &w, None)
             .expect("continued");
         assert_eq!(go_on.touchdown_time(3), Some(t3));
         assert!(!p.delay_touchdown(0, 0.05), "an initial foot is no step");

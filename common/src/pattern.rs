@@ -521,7 +521,13 @@ impl PatternGenerator {
         if k >= self.plan.footholds().len() {
             return Ok(None);
         }
-        self.plan = self.plan.continued_after(k, walk, &self.params)?;
+        // A velocity walk has no path of its own to come back to: it goes on from where the feet
+        // are going (reference plus variation), so a push's recovery steps, across the sole as
+        // well as along it, are where the next steps start from. A walk of steps or a list goes
+        // on from the footholds' references (re-anchored along the sole, `mpc.reanchor_footholds`).
+        let from =
+            matches!(walk, Walk::Velocity(_)).then(|| [k - 1, k].map(|j| self.target_pose(j)));
+        self.plan = self.plan.continued_after(k, walk, &self.params, from)?;
         if !matches!(walk, Walk::Velocity(_)) {
             self.drive = None;
             self.stopping = false;
@@ -1578,8 +1584,15 @@ mod tests {
         let f = pg.footsteps().footholds();
         assert!(f.len() <= 6, "{} footholds", f.len());
         assert!(pg.walk_ended(pg.footsteps().end_time()));
+        // Side by side, beside where the support is going (its reference plus the MPC's
+        // variation, under a millimetre here).
         let [l, r] = pg.final_stance();
-        assert_relative_eq!(l.pos[0], r.pos[0], epsilon = 1e-12);
+        assert_relative_eq!(l.pos[0], r.pos[0], epsilon = 1e-3);
+        assert_relative_eq!(
+            l.pos[1] - r.pos[1],
+            params.drive.step_width_m,
+            epsilon = 1e-3
+        );
         // A command beyond the limits is refused and changes nothing.
         let before = pg.footsteps().clone();
         let fast = VelocityCommand { vx_mps: 5.0, ..cmd };

@@ -1020,3 +1020,40 @@ fn a_footstep_list_with_a_turn_is_walked_as_given() {
         "turned {turned:.3} rad"
     );
 }
+
+/// push-turning.toml: a backward push of 42.5 N s in the world's -x while the robot turns in
+/// place (the soles then at about 0.5 rad, so the push is along and across them): recovered by
+/// the MPC's footstep adjustment, and lost without it.
+#[test]
+fn a_push_while_turning_is_recovered_by_a_step_and_lost_without_one() {
+    let text = std::fs::read_to_string(scenario_file("push-turning.toml")).expect("scenario");
+    let scenario = SimScenario::parse(&text, "push-turning").expect("scenario");
+    let (with, log) = run(&scenario, "push-turning");
+    assert!(!with.summary.fell, "{:?}", with.summary);
+    assert!(
+        with.summary.footstep_adjustment_max_m > 0.1,
+        "{:?}",
+        with.summary
+    );
+    assert_turned_during_push(&log);
+    let without = run_changed(
+        &text,
+        "[params.mpc]\nfootstep_adjustment = false",
+        "push-turning-no-adjust",
+    );
+    assert!(without.summary.fell, "{:?}", without.summary);
+}
+
+/// The push of `log` came while the robot was turned (its true heading then beyond 0.3 rad).
+fn assert_turned_during_push(log: &[u8]) {
+    let truth = read_topic(log, &SIM_TRUTH).expect("truth");
+    let pushed = truth
+        .iter()
+        .find(|t| t.msg.push_force[0] != 0.0)
+        .expect("the push is in the truth");
+    assert!(
+        true_yaw(&pushed.msg) > 0.3,
+        "heading {}",
+        true_yaw(&pushed.msg)
+    );
+}
