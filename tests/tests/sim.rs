@@ -905,6 +905,11 @@ fn a_velocity_command_turns_the_robot_90_degrees_in_place() {
         .count();
     assert!(driven > 1500, "{driven} plans follow the command");
     assert_eq!(plans.last().expect("plans").msg.velocity_command, [0.0; 3]);
+    // Every node the registry can replay re-runs on this log bit for bit, the requests included.
+    for node in capstep_launch::registry::replayable() {
+        let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+        assert!(r.bit_exact() && r.skipped == 0, "{node}: {r:?}");
+    }
 }
 
 /// The truth sample nearest `t` [s].
