@@ -234,10 +234,7 @@ impl FootstepPlan {
                 )?;
             }
         }
-        let at = |side: Side| match side {
-            Side::Left => stance[0],
-            Side::Right => stance[1],
-        };
+        let at = |side: Side| stance[side.index()];
         let (first, start_delay) = match walk {
             Walk::Steps(req) => {
                 check_request(req, &params.step_limits)?;
@@ -349,7 +346,7 @@ impl FootstepPlan {
             }
             Walk::Footsteps(list) => {
                 let mut stance = [support_pose; 2];
-                stance[usize::from(other.side == Side::Right)] = lift_off;
+                stance[other.side.index()] = lift_off;
                 list_steps(list, stance, Some(support.side), params)?
             }
         };
@@ -669,7 +666,14 @@ fn push_segment(
     *t += dur;
 }
 
-fn check(field: &'static str, value: f64, lo: f64, hi: f64, unit: String) -> Result<(), PlanError> {
+/// `value` of request field `field` within `[lo, hi]` (in `unit`), or the error that names it.
+pub(crate) fn check(
+    field: &'static str,
+    value: f64,
+    lo: f64,
+    hi: f64,
+    unit: String,
+) -> Result<(), PlanError> {
     if value.is_finite() && value >= lo && value <= hi {
         Ok(())
     } else {

@@ -370,8 +370,6 @@ pub struct PatternGenerator {
     counters: PatternCounters,
     /// The samples' blend weights of the current tick.
     weights: [ZmpWeights; MAX_HORIZON_STEPS],
-    /// The heading of the last tick's MPC frame [rad].
-    frame_yaw: f64,
     /// The velocity command being followed and the time it lapses [s].
     drive: Option<(VelocityCommand, f64)>,
     /// The step the velocity walk was last planned after (its next touchdown then).
@@ -437,7 +435,6 @@ impl PatternGenerator {
             last: None,
             counters: PatternCounters::default(),
             weights: [ZmpWeights::default(); MAX_HORIZON_STEPS],
-            frame_yaw: 0.0,
             drive: None,
             drive_planned_after: 0,
             stopping: false,
@@ -575,14 +572,9 @@ impl PatternGenerator {
         }
     }
 
-    /// Heading of the last tick's MPC frame (the support's) [rad].
-    pub fn frame_yaw(&self) -> f64 {
-        self.frame_yaw
-    }
-
     /// How far the pivot that drives the CoM lies from the ZMP at `tau` (planned at `t`), along
-    /// the unit vector `dir`: `-k a` for the swing foot's horizontal acceleration `a` then (a two-mass model,
-    /// `model.swing_leg_cmp_gain_s2`), as a constant for unmoved footholds and its change per
+    /// the unit vector `dir`: `-k a` for the swing foot's horizontal acceleration `a` then (a
+    /// two-mass model, `model.swing_leg_cmp_gain_s2`), as a constant for unmoved footholds and its change per
     /// metre of each adjustable foothold's variation dF (eq. 11). The swing under way is re-laid
     /// from the foot's state towards its foothold (eq. 24); a later one goes from rest at the
     /// foothold it leaves to rest at the one it lands on, over its single support.
@@ -613,7 +605,7 @@ impl PatternGenerator {
         };
         let acc = match &self.swing {
             Some((s, sw)) if *s == to => {
-                let (acc, per_m) = sw.acceleration_if_retargeted_along(t, tau, dir, unmoved(to));
+                let (acc, per_m) = sw.acceleration_if_retargeted(t, tau, dir, unmoved(to));
                 if let Some(j) = adjustable(to) {
                     per_df[j] = -k * per_m;
                 }
@@ -714,7 +706,6 @@ impl PatternGenerator {
             .plan
             .weights_at(t)
             .blend_yaw(|j| self.plan.footholds()[j].yaw);
-        self.frame_yaw = frame;
         let to_f = |v: [f64; 2]| unrotate(frame, v);
         let dirs = [rotate(frame, [1.0, 0.0]), rotate(frame, [0.0, 1.0])];
         let turn_of = |j: usize| angle_diff(self.plan.footholds()[j].yaw, frame);
@@ -726,16 +717,6 @@ impl PatternGenerator {
                 .fold(0.0f64, |a, d| if d.abs() > a.abs() { d } else { a })
         };
 
-        let mut reports = [AxisReport {
-            zmp_ref: 0.0,
-            zmp_des: 0.0,
-            zmp_cmd: 0.0,
-            cp: 0.0,
-            cp_ref: 0.0,
-            cp_error: 0.0,
-            dz: 0.0,
-            region: (0.0, 0.0),
-        }; 2];
         // Per tick, not per axis: the blend weights of the samples (eq. 13) and how the terminal
         // reference capture point moves with each adjustable foothold depend on time only.
         let t_end = t + first + (n - 1) as f64 * ts;
@@ -790,33 +771,31 @@ impl PatternGenerator {
             let [p, v, acc] = [[x.pos, y.pos], [x.vel, y.vel], [x.acc, y.acc]].map(to_f);
             (p, v, acc)
         });
-        let region_now = inner_box(
-            [0, 1].map(|a| {
-                let follows = self.params.mpc.plan_follows_cp[a]
-                    && self.params.mpc.initial_state == InitialState::Plan;
-                if follows && fixed_now {
-                    sole_half[a]
-                } else {
-                    half
-                }
-            }),
-            turn_now,
-        );
-        let mut regions = [[0.0; 2]; MAX_HORIZON_STEPS];
-        for i in 0..n {
-            regions[i] = inner_box(
+        // A measured-state MPC has the divergence in its state already.
+        let follows = [0, 1].map(|a| {
+            self.params.mpc.plan_follows_cp[a]
+                && self.params.mpc.initial_state == InitialState::Plan
+        });
+        // A fixed support's sole may be used up to the margin; a foothold the MPC still places
+        // keeps the narrow region, so that it is placed with the ZMP near its centre.
+        let region = |fixed: bool, turn: f64| {
+            inner_box(
                 [0, 1].map(|a| {
-                    let follows = self.params.mpc.plan_follows_cp[a]
-                        && self.params.mpc.initial_state == InitialState::Plan;
-                    if follows && fixed[i] {
+                    if follows[a] && fixed {
                         sole_half[a]
                     } else {
                         half
                     }
                 }),
-                turns[i],
-            );
+                turn,
+            )
+        };
+        let region_now = region(fixed_now, turn_now);
+        let mut regions = [[0.0; 2]; MAX_HORIZON_STEPS];
+        for i in 0..n {
+            regions[i] = region(fixed[i], turns[i]);
         }
+        let dz_f = [0, 1].map(|a| self.cp.delta_zmp(err_f[a]) + offset_f[a]);
         // The samples' reference ZMP on the unmoved footholds, in the frame.
         let mut zr_samples = [[0.0; 2]; MAX_HORIZON_STEPS];
         for i in 0..n {
@@ -832,22 +811,7 @@ impl PatternGenerator {
             let (pos, vel) = (pos_f[a], vel_f[a]);
             let z_cmd = z_cmd_f[a];
             let (xi, xi_taken, xi_ref, err) = (xi_f[a], xi_taken_f[a], xi_ref_f[a], err_f[a]);
-            let dz = self.cp.delta_zmp(err) + offset_f[a];
-            let zr = zr_f[a];
-            // A measured-state MPC has the divergence in its state already.
-            let follows = self.params.mpc.plan_follows_cp[a]
-                && self.params.mpc.initial_state == InitialState::Plan;
-            let half_now = region_now[a];
-            reports[a] = AxisReport {
-                zmp_ref: zr,
-                zmp_des: zr + dz,
-                zmp_cmd: z_cmd,
-                cp: xi,
-                cp_ref: xi_ref,
-                cp_error: err,
-                dz,
-                region: (zr - half_now, zr + half_now),
-            };
+            let (dz, zr, follows) = (dz_f[a], zr_f[a], follows[a]);
 
             let planned = match (planned_f, self.params.mpc.initial_state) {
                 (Some((p, v, acc)), InitialState::Plan) => {
@@ -915,9 +879,6 @@ impl PatternGenerator {
                 for j in 0..m {
                     inp.selection[(i, j)] = w.of(self.next_unfixed + j) + leg_df[j];
                 }
-                // A fixed support's sole may be used up to the margin; a foothold the MPC still
-                // places keeps the narrow region, so that it is placed with the ZMP near its
-                // centre.
                 inp.region_half[i] = regions[i][a];
             }
             for j in 0..m {
@@ -966,11 +927,8 @@ impl PatternGenerator {
                         let (lo, hi) = match &self.swing {
                             // The swinging foot can still reach only so far (swing.max_acc...).
                             Some((k, sw)) if j == 0 && *k == f => {
-                                let (r_lo, r_hi) = sw.reachable_along(
-                                    t,
-                                    dir,
-                                    self.params.swing.max_acceleration_mps2,
-                                );
+                                let (r_lo, r_hi) =
+                                    sw.reachable(t, dir, self.params.swing.max_acceleration_mps2);
                                 let reference = along(foot.reference, dir);
                                 let reach = reach_in_step_bound(
                                     sigma,
@@ -1004,32 +962,19 @@ impl PatternGenerator {
                 };
             }
         }
-        // The reports in the world; the region stays a box along the frame's axes about its
-        // centre.
-        let world =
-            |f: &dyn Fn(&AxisReport) -> f64| rotate(frame, [f(&reports[0]), f(&reports[1])]);
-        let fields: [[f64; 2]; 7] = [
-            world(&|r| r.zmp_ref),
-            world(&|r| r.zmp_des),
-            world(&|r| r.zmp_cmd),
-            world(&|r| r.cp),
-            world(&|r| r.cp_ref),
-            world(&|r| r.cp_error),
-            world(&|r| r.dz),
-        ];
-        for (a, r) in reports.iter_mut().enumerate() {
-            let h = region_now[a];
-            *r = AxisReport {
-                zmp_ref: fields[0][a],
-                zmp_des: fields[1][a],
-                zmp_cmd: fields[2][a],
-                cp: fields[3][a],
-                cp_ref: fields[4][a],
-                cp_error: fields[5][a],
-                dz: fields[6][a],
-                region: (fields[0][a] - h, fields[0][a] + h),
-            };
-        }
+        // The reports in the world's axes; the region stays a box along the frame's axes about
+        // its centre.
+        let dz_w = rotate(frame, dz_f);
+        let reports = [0, 1].map(|a| AxisReport {
+            zmp_ref: zr_w[a],
+            zmp_des: zr_w[a] + dz_w[a],
+            zmp_cmd: z_cmd_w[a],
+            cp: xi_w[a],
+            cp_ref: xi_ref_w[a],
+            cp_error: err_w[a],
+            dz: dz_w[a],
+            region: (zr_w[a] - region_now[a], zr_w[a] + region_now[a]),
+        });
 
         let mut iterations = [0u32; 2];
         let mut status = [QpStatus::Unsolved; 2];

@@ -183,22 +183,6 @@ impl SwingTrajectory {
         self.t1
     }
 
-    /// The targets along axis `i` (0: x, 1: y) that a swing re-planned at `t` can still reach
-    /// with at most `max_acc` [m/s^2] of horizontal acceleration, as an interval `(lo, hi)`; the
-    /// current target alone once frozen (or when no target keeps within `max_acc`).
-    ///
-    /// The re-planned quintic's acceleration is affine in the target (`A0(tau) + D A1(tau)`,
-    /// `D` the distance from the foot's position now), so each instant bounds `D` to an
-    /// interval; their intersection over 128 instants of the remaining swing is the answer
-    /// (the cubic's peak between two of them exceeds `max_acc` by well under 1 %).
-    pub fn reachable(&self, t: f64, i: usize, max_acc: f64) -> (f64, f64) {
-        match i {
-            0 => self.reachable_along(t, [1.0, 0.0], max_acc),
-            1 => self.reachable_along(t, [0.0, 1.0], max_acc),
-            _ => (f64::NAN, f64::NAN),
-        }
-    }
-
     /// The horizontal state (position, velocity, acceleration) at `t` along the unit vector
     /// `dir`: each axis' quintic is linear in its ends, so the swing seen along any direction is
     /// a quintic of the same kind.
@@ -207,10 +191,16 @@ impl SwingTrajectory {
         [0, 1, 2].map(|k| along([x[k], y[k]], dir))
     }
 
-    /// [`SwingTrajectory::reachable`] along the unit vector `dir`: the projections on it of the
-    /// targets reachable with at most `max_acc` along it (a frame turned from the world's, as the
-    /// MPC's support frame).
-    pub fn reachable_along(&self, t: f64, dir: [f64; 2], max_acc: f64) -> (f64, f64) {
+    /// The projections on the unit vector `dir` (an axis of the world, or of a frame turned from
+    /// it as the MPC's support frame) of the targets that a swing re-planned at `t` can still
+    /// reach with at most `max_acc` [m/s^2] of acceleration along it, as an interval `(lo, hi)`;
+    /// the current target alone once frozen (or when no target keeps within `max_acc`).
+    ///
+    /// The re-planned quintic's acceleration is affine in the target (`A0(tau) + D A1(tau)`,
+    /// `D` the distance from the foot's position now), so each instant bounds `D` to an
+    /// interval; their intersection over 128 instants of the remaining swing is the answer
+    /// (the cubic's peak between two of them exceeds `max_acc` by well under 1 %).
+    pub fn reachable(&self, t: f64, dir: [f64; 2], max_acc: f64) -> (f64, f64) {
         let target = along(self.target, dir);
         let held = (target, target);
         if self.is_frozen(t) || !(t.is_finite() && max_acc > 0.0) {
@@ -310,27 +300,12 @@ impl SwingTrajectory {
         true
     }
 
-    /// Axis `i`'s horizontal acceleration at `tau` [m/s^2] if the swing were re-targeted at `t`
-    /// to `target`, and how it changes per metre of target: re-laid from the foot's state at `t`,
-    /// the quintic is affine in its end position. Zero outside the swing; once frozen the swing
+    /// The horizontal acceleration along the unit vector `dir` at `tau` [m/s^2] if the swing
+    /// were re-targeted at `t` to a target whose projection on `dir` is `target` (the other
+    /// component unchanged), and how it changes per metre of target: re-laid from the foot's
+    /// state at `t`, the quintic is affine in its end position. Zero outside the swing; once frozen the swing
     /// goes on as it is, with no change per metre.
     pub fn acceleration_if_retargeted(
-        &self,
-        t: f64,
-        tau: f64,
-        i: usize,
-        target: f64,
-    ) -> (f64, f64) {
-        match i {
-            0 => self.acceleration_if_retargeted_along(t, tau, [1.0, 0.0], target),
-            1 => self.acceleration_if_retargeted_along(t, tau, [0.0, 1.0], target),
-            _ => (0.0, 0.0),
-        }
-    }
-
-    /// [`SwingTrajectory::acceleration_if_retargeted`] along the unit vector `dir`, for a target
-    /// whose projection on it is `target` (the others unchanged).
-    pub fn acceleration_if_retargeted_along(
         &self,
         t: f64,
         tau: f64,
@@ -396,6 +371,9 @@ impl SwingTrajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const X: [f64; 2] = [1.0, 0.0];
+    const AXES: [[f64; 2]; 2] = [X, [0.0, 1.0]];
     use approx::assert_relative_eq;
 
     fn params() -> SwingParams {
@@ -463,7 +441,7 @@ mod tests {
                 0.1 - 0.05 * t,
             ];
             let target = [0, 1].map(|i| {
-                let (lo, hi) = s.reachable(t, i, max_acc);
+                let (lo, hi) = s.reachable(t, AXES[i], max_acc);
                 want[i].clamp(lo, hi)
             });
             s.retarget(t, target);
@@ -504,13 +482,13 @@ mod tests {
         assert!(peak > 25.0 && peak < 30.0, "{peak}");
         // Clamped, the same request keeps within the limit and still moves the target.
         let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.0, 0.0], [0.0; 2], &p);
-        let (lo, hi) = s.reachable(0.6, 0, 20.0);
+        let (lo, hi) = s.reachable(0.6, X, 20.0);
         assert!(lo < 0.2 && hi > 0.2 && hi < 0.25, "{lo} {hi}");
         s.retarget(0.6, [0.25f64.clamp(lo, hi), 0.0]);
         let peak = peak_acc(&s, 0.6, 0.7);
         assert!(peak <= 20.0 * 1.005 && peak > 19.0, "{peak}");
         // Frozen: only the current target.
-        assert_eq!(s.reachable(0.66, 0, 20.0), (s.target()[0], s.target()[0]));
+        assert_eq!(s.reachable(0.66, X, 20.0), (s.target()[0], s.target()[0]));
     }
 
     #[test]
@@ -627,8 +605,8 @@ mod tests {
     fn the_acceleration_of_a_retarget_is_predicted_exactly_and_is_affine_in_the_target() {
         let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.1, 0.0, 0.0], [0.0; 2], &params());
         let t = 0.35;
-        let (now, per_m) = s.acceleration_if_retargeted(t, 0.5, 0, 0.1);
-        let (moved, per_m2) = s.acceleration_if_retargeted(t, 0.5, 0, 0.3);
+        let (now, per_m) = s.acceleration_if_retargeted(t, 0.5, X, 0.1);
+        let (moved, per_m2) = s.acceleration_if_retargeted(t, 0.5, X, 0.3);
         assert_eq!(per_m, per_m2);
         assert!(per_m.abs() > 1.0);
         assert_relative_eq!(moved, now + 0.2 * per_m, epsilon = 1e-9);
@@ -636,14 +614,14 @@ mod tests {
         let before = s;
         assert!(s.retarget(t, [0.3, 0.0]));
         for tau in [0.36, 0.45, 0.5, 0.6, 0.69] {
-            let predicted = before.acceleration_if_retargeted(t, tau, 0, 0.3).0;
+            let predicted = before.acceleration_if_retargeted(t, tau, X, 0.3).0;
             let h = 1e-6;
             let fd = (s.sample(tau + h).vel[0] - s.sample(tau - h).vel[0]) / (2.0 * h);
             assert_relative_eq!(predicted, fd, epsilon = 1e-3);
         }
         // Frozen, outside the swing or before `t`: no change per metre.
-        assert_eq!(s.acceleration_if_retargeted(0.65, 0.68, 0, 0.5).1, 0.0);
-        assert_eq!(s.acceleration_if_retargeted(t, 0.8, 0, 0.5), (0.0, 0.0));
-        assert_eq!(s.acceleration_if_retargeted(t, 0.3, 0, 0.5).1, 0.0);
+        assert_eq!(s.acceleration_if_retargeted(0.65, 0.68, X, 0.5).1, 0.0);
+        assert_eq!(s.acceleration_if_retargeted(t, 0.8, X, 0.5), (0.0, 0.0));
+        assert_eq!(s.acceleration_if_retargeted(t, 0.3, X, 0.5).1, 0.0);
     }
 }

@@ -21,9 +21,10 @@
 //! limits is brought onto them. A stop ramps the speed down the same way, then closes the feet
 //! side by side.
 
+use crate::Side;
+use crate::footstep::{PlanError, check};
 use crate::params::WalkingParams;
 use crate::plane::{FootPose, angle_diff, soles_overlap};
-use crate::{Side, footstep::PlanError};
 use capstep_config::{
     FootholdFrame, FootstepList, MAX_LIST_FOOTHOLDS, VelocityCommand, WalkRequest,
 };
@@ -244,37 +245,26 @@ pub fn straight_steps(
 /// [`PlanError::OutOfRange`] naming the component and its allowed range.
 pub fn check_velocity(cmd: &VelocityCommand, params: &WalkingParams) -> Result<(), PlanError> {
     let d = &params.drive;
-    let check = |field: &'static str, v: f64, lo: f64, hi: f64, unit: &str| {
-        if v.is_finite() && v >= lo && v <= hi {
-            Ok(())
-        } else {
-            Err(PlanError::OutOfRange {
-                field,
-                value: v,
-                allowed: format!("[{lo}, {hi}] {unit}"),
-            })
-        }
-    };
     check(
         "vx_mps",
         cmd.vx_mps,
         -d.backward_max_mps,
         d.forward_max_mps,
-        "m/s (drive.backward_max_mps, drive.forward_max_mps)",
+        "m/s (drive.backward_max_mps, drive.forward_max_mps)".into(),
     )?;
     check(
         "vy_mps",
         cmd.vy_mps,
         -d.lateral_max_mps,
         d.lateral_max_mps,
-        "m/s (drive.lateral_max_mps)",
+        "m/s (drive.lateral_max_mps)".into(),
     )?;
     check(
         "yaw_rate_rps",
         cmd.yaw_rate_rps,
         -d.yaw_rate_max_rps,
         d.yaw_rate_max_rps,
-        "rad/s (drive.yaw_rate_max_rps)",
+        "rad/s (drive.yaw_rate_max_rps)".into(),
     )
 }
 
@@ -310,7 +300,6 @@ pub fn velocity_steps(
     let mut side = start.swing;
     let mut support = start.support;
     let mut lift_off = start.lift_off;
-    let mut lift_off_next = start.support;
     // The walking frame: half a step width inside the support.
     let mut body = support.then([0.0, -side.other().lateral_sign() * half_width], 0.0);
     let mut v = start.velocity;
@@ -337,9 +326,7 @@ pub fn velocity_steps(
         } else {
             0.0
         };
-        let dx = v[0] * period;
-        let moved = dx != 0.0 || dy != 0.0 || dyaw != 0.0;
-        body = body.then([dx, dy], dyaw);
+        body = body.then([v[0] * period, dy], dyaw);
         let wanted = body.then([0.0, sigma * half_width], 0.0);
         let pose = clamp_step(side, &support, &lift_off, &wanted, params);
         if pose != wanted {
@@ -347,14 +334,13 @@ pub fn velocity_steps(
             body = pose.then([0.0, -sigma * half_width], 0.0);
         }
         // Standing still, a step that moves nothing closes the feet: they share the walking frame.
-        closed = k >= count && v == [0.0; 3] && !moved && pose == wanted;
+        closed = k >= count && v == [0.0; 3] && pose == wanted;
         out.push(Placed {
             side,
             pose,
             velocity: v,
         });
-        lift_off = lift_off_next;
-        lift_off_next = pose;
+        lift_off = support;
         support = pose;
         side = side.other();
         k += 1;
@@ -394,13 +380,9 @@ pub fn list_steps(
             support_side.other().name()
         ));
     }
-    let at = |s: Side| match s {
-        Side::Left => stance[0],
-        Side::Right => stance[1],
-    };
+    let at = |s: Side| stance[s.index()];
     let frame = at(support_side);
     let mut feet = [at(Side::Left), at(Side::Right)];
-    let index = |s: Side| usize::from(s == Side::Right);
     let mut out = Vec::with_capacity(list.footholds.len());
     let mut prev = support_side;
     for (k, f) in list.footholds.iter().enumerate() {
@@ -420,8 +402,8 @@ pub fn list_steps(
             }
             FootholdFrame::Support => frame.then(given.pos, crate::plane::wrap_angle(f.yaw_rad)),
         };
-        let support_pose = feet[index(f.side.other())];
-        check_step(f.side, &support_pose, &feet[index(f.side)], &pose, params).map_err(|e| {
+        let support_pose = feet[f.side.other().index()];
+        check_step(f.side, &support_pose, &feet[f.side.index()], &pose, params).map_err(|e| {
             PlanError::BadList(format!("foothold {k} ({} foot): {e}", f.side.name()))
         })?;
         out.push(Placed {
@@ -429,7 +411,7 @@ pub fn list_steps(
             pose,
             velocity: [0.0; 3],
         });
-        feet[index(f.side)] = pose;
+        feet[f.side.index()] = pose;
         prev = f.side;
     }
     Ok(out)
@@ -684,7 +666,7 @@ mod tests {
                     let (support, lift_off) = (start.support, start.lift_off);
                     prop_assert_eq!(check_step(s.side, &support, &lift_off, &s.pose, &p), Ok(()));
                     start = Start { swing: s.side.other(), lift_off: support, support: s.pose, velocity: s.velocity };
-                    stance[usize::from(s.side == Side::Right)] = s.pose;
+                    stance[s.side.index()] = s.pose;
                     all.push(*s);
                 }
             }

@@ -57,6 +57,14 @@ impl Side {
         }
     }
 
+    /// 0 for the left foot, 1 for the right: the order of every (left, right) pair.
+    pub fn index(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
+
     /// +1 for the left foot, -1 for the right: the sign of the lateral step this foot takes away
     /// from the other. It is the alpha of eq. 14, written for y pointing left.
     pub fn lateral_sign(self) -> f64 {

@@ -242,6 +242,12 @@ impl PatternGenNode {
         // here, not a whole generator in the 200 Hz loop. A footstep list taken while walking
         // is checked against the step it follows, below.
         let p = self.params;
+        let end = self.pg.final_stance();
+        let check_from_end = |w: &Walk| {
+            FootstepPlan::from_stance(w, &p, end)
+                .map(|_| ())
+                .map_err(|e| invalid(e.to_string()))
+        };
         let standing = self.pg.walk_ended(self.time(tick));
         let stop = matches!(&walk, Walk::Velocity(c) if c.is_stop());
         if standing && stop && self.pending.is_none() {
@@ -249,8 +255,7 @@ impl PatternGenNode {
             return Ok(WalkRequestOutcome::Known);
         }
         if !matches!(walk, Walk::Footsteps(_)) || standing {
-            FootstepPlan::from_stance(&walk, &p, self.pg.final_stance())
-                .map_err(|e| invalid(e.to_string()))?;
+            check_from_end(&walk)?;
         }
         // A request refused below leaves the one waiting before it waiting.
         let previous = self.pending.replace((m.id, walk.clone()));
@@ -271,10 +276,10 @@ impl PatternGenNode {
             Ok(None) => {
                 // Waiting for the walk's end: a list then starts from where it ends.
                 if matches!(walk, Walk::Footsteps(_))
-                    && let Err(e) = FootstepPlan::from_stance(&walk, &p, self.pg.final_stance())
+                    && let Err(e) = check_from_end(&walk)
                 {
                     self.pending = previous;
-                    return Err(invalid(e.to_string()));
+                    return Err(e);
                 }
                 Ok(WalkRequestOutcome::Pending)
             }
