@@ -38,6 +38,62 @@ enum Command {
     Envelope(EnvelopeArgs),
     /// SIGKILLs each process of a walking group once at each of three gait phases.
     KillMatrix(KillMatrixArgs),
+    /// Drives a running group from the terminal with velocity commands.
+    Teleop(TeleopArgs),
+}
+
+#[derive(Debug, Args)]
+struct TeleopArgs {
+    /// The group's output directory (`capstep run --out`, `capstep launch --out`).
+    dir: PathBuf,
+    /// Walking parameters (TOML) whose `[drive]` limits the keys step within; default: the
+    /// group's `walking-params.toml`, else the defaults.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Seconds without a key after which the command drops to a stop.
+    #[arg(long, default_value_t = 5.0, value_parser = quiet_seconds)]
+    quiet: f64,
+}
+
+/// A number of seconds in (0, 3600].
+fn quiet_seconds(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(d) if d > 0.0 && d <= 3600.0 => Ok(d),
+        _ => Err("a number of seconds in (0, 3600]".into()),
+    }
+}
+
+/// `capstep teleop DIR`.
+fn teleop(a: &TeleopArgs) -> ExitCode {
+    let Some(stop) = stop_on_signal("teleop") else {
+        return ExitCode::from(1);
+    };
+    let opts = crate::teleop::TeleopOptions {
+        params: a.params.clone(),
+        quiet: std::time::Duration::from_secs_f64(a.quiet),
+    };
+    match crate::teleop::run(&a.dir, &opts, &stop) {
+        Ok(r) => {
+            println!(
+                "capstep teleop: {} commands sent, {} stops after a quiet terminal{}",
+                r.sent,
+                r.quiet_stops,
+                if r.group_ended {
+                    "; the group ended"
+                } else {
+                    ""
+                }
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("capstep teleop: {}: {e}", a.dir.display());
+            ExitCode::from(match e {
+                crate::teleop::TeleopError::Bus(_) | crate::teleop::TeleopError::Params(_) => 2,
+                crate::teleop::TeleopError::Terminal(_) => 1,
+            })
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -356,7 +412,7 @@ fn launch(a: &LaunchArgs) -> ExitCode {
         }
     };
     if let Some(port) = a.viz {
-        let p = crate::run::viz_process(port);
+        let p = crate::run::viz_process(port, None);
         if profile.processes.iter().any(|q| q.name == p.name) {
             eprintln!(
                 "capstep launch: --viz: {} already has a process named {}",
@@ -715,5 +771,6 @@ pub fn main_from_args(args: &[String]) -> ExitCode {
         Command::Replay(a) => replay(a),
         Command::Envelope(a) => envelope(a),
         Command::KillMatrix(a) => kill_matrix(a),
+        Command::Teleop(a) => teleop(a),
     }
 }

@@ -26,6 +26,17 @@ pub const MAX_RESTARTS: u32 = 5;
 /// How long the launcher waits for a process with `wait_ready` to report.
 pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
 
+/// Removes a file when dropped, whatever ended the scope.
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        // Nothing to report to in a destructor; a file left names a bus that is gone, which
+        // `BusConfig::read_env_file` says.
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// What happens when a process exits by itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -538,9 +549,14 @@ pub fn launch(
         .and_then(|()| capstep_bus::Bus::open(&bus, "launcher").map(drop))
         .and_then(|()| bus.restrict_shm_files());
     private.map_err(|e| LaunchError::Io(e.to_string()))?;
-    // `cd OUT && iox2 service list` inspects the running group.
+    // `cd OUT && iox2 service list` inspects the running group; `capstep teleop OUT` joins it
+    // through `OUT/bus.env`, which goes with the group.
     bus.write_iox2_config(out)
         .map_err(|e| LaunchError::Io(e.to_string()))?;
+    let env_file = bus
+        .write_env_file(out)
+        .map_err(|e| LaunchError::Io(e.to_string()))?;
+    let _env_file = RemoveOnDrop(env_file);
     let mut procs: Vec<Running> = Vec::new();
     for spec in &profile.processes {
         let mut child = match spawn(spec, 0, &bus, out, &profile.file) {

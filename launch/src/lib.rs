@@ -14,6 +14,7 @@ pub mod report;
 pub mod run;
 pub mod scenario;
 pub mod simrun;
+pub mod teleop;
 
 use std::io::Write;
 use std::path::Path;

@@ -125,9 +125,15 @@ fn process(name: &str, node: &str, args: &[String]) -> ProcessSpec {
     }
 }
 
-/// The live viewer (the `viz` node) serving on `port` of the local host.
-pub fn viz_process(port: u16) -> ProcessSpec {
-    process("viz", "viz", &["--port".to_string(), port.to_string()])
+/// The live viewer (the `viz` node) serving on `port` of the local host, checking the velocity
+/// commands of its clients against the walking parameters in `params` (a path of the profile;
+/// `None`: the defaults).
+pub fn viz_process(port: u16, params: Option<&str>) -> ProcessSpec {
+    let mut args = vec!["--port".to_string(), port.to_string()];
+    if let Some(p) = params {
+        args.extend(["--params".to_string(), p.to_string()]);
+    }
+    process("viz", "viz", &args)
 }
 
 /// The process group of `scenario`, whose files (`scenario.toml`, `walking-params.toml`) are in
@@ -188,7 +194,7 @@ pub fn group_profile(scenario: &SimScenario, viz: Option<u16>) -> Profile {
             ]);
         }
     }
-    processes.extend(viz.map(viz_process));
+    processes.extend(viz.map(|port| viz_process(port, Some(&params_arg[1]))));
     for p in &mut processes {
         p.restart_delay_s = scenario.faults.restart_delay_s;
     }

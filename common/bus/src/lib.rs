@@ -40,6 +40,8 @@ pub const ENV_PREFIX: &str = "CAPSTEP_BUS_PREFIX";
 pub const ENV_ROOT: &str = "CAPSTEP_BUS_ROOT";
 /// Environment variable carrying the bus epoch: the monotonic time of tick 0 [ns].
 pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
+/// The file in a group's output directory that names its bus ([`BusConfig::write_env_file`]).
+pub const ENV_FILE: &str = "bus.env";
 /// Environment variable naming the file a node creates once it is set up (the launcher waits for
 /// it before starting the next process, when the profile asks).
 pub const ENV_READY_FILE: &str = "CAPSTEP_READY_FILE";
@@ -360,6 +362,57 @@ impl BusConfig {
             (ENV_ROOT, self.root.display().to_string()),
             (ENV_EPOCH, self.epoch_ns.to_string()),
         ]
+    }
+
+    /// Writes [`BusConfig::to_env`] as `DIR/bus.env` ([`ENV_FILE`]), one `export NAME=VALUE` per
+    /// line: what another process of the user (`capstep teleop DIR`, or a shell that sources it)
+    /// joins a running group with.
+    ///
+    /// # Errors
+    /// [`BusError::Config`]: the file cannot be written.
+    pub fn write_env_file(&self, dir: &std::path::Path) -> Result<PathBuf, BusError> {
+        let text: String = self
+            .to_env()
+            .iter()
+            .map(|(k, v)| format!("export {k}={v}\n"))
+            .collect();
+        let path = dir.join(ENV_FILE);
+        std::fs::write(&path, text)
+            .map_err(|e| BusError::Config(format!("{}: {e}", path.display())))?;
+        Ok(path)
+    }
+
+    /// The bus of the group whose output directory is `dir` ([`BusConfig::write_env_file`]), if
+    /// it still runs: its root directory exists.
+    ///
+    /// # Errors
+    /// [`BusError::Config`]: no such file, a variable is missing, or the group has ended.
+    pub fn read_env_file(dir: &std::path::Path) -> Result<Self, BusError> {
+        let path = dir.join(ENV_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            BusError::Config(format!(
+                "{}: {e} (is a group running there?)",
+                path.display()
+            ))
+        })?;
+        let vars: std::collections::HashMap<&str, &str> = text
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("export ")?.split_once('='))
+            .collect();
+        let cfg = Self::from_lookup(|k| vars.get(k).map(|v| v.to_string())).ok_or_else(|| {
+            BusError::Config(format!(
+                "{}: needs {ENV_PREFIX}, {ENV_ROOT} and {ENV_EPOCH} (an integer)",
+                path.display()
+            ))
+        })?;
+        if !cfg.root.is_dir() {
+            return Err(BusError::Config(format!(
+                "{}: the group has ended (its bus {} is gone)",
+                path.display(),
+                cfg.root.display()
+            )));
+        }
+        Ok(cfg)
     }
 
     /// Monotonic time of tick 0 [ns]: every process of the bus counts ticks from it.

@@ -195,6 +195,30 @@ fn removing_the_files_leaves_nothing_behind() {
     assert!(!cfg.root().exists());
 }
 
+#[test]
+fn a_group_is_found_from_its_env_file_while_its_bus_lives() {
+    let cfg = BusConfig::isolated("envfile");
+    let _cfg_files = BusFilesGuard::new(&cfg);
+    let dir = cfg.root().with_extension("out");
+    std::fs::create_dir_all(&dir).expect("dir");
+    cfg.write_env_file(&dir).expect("write");
+    // No bus yet: its root does not exist.
+    let why = BusConfig::read_env_file(&dir).expect_err("not running");
+    assert!(why.to_string().contains("has ended"), "{why}");
+    cfg.create_private_root().expect("root");
+    assert_eq!(BusConfig::read_env_file(&dir).expect("running"), cfg);
+    std::fs::write(
+        dir.join(capstep_bus::ENV_FILE),
+        "export CAPSTEP_BUS_PREFIX=x\n",
+    )
+    .expect("w");
+    let why = BusConfig::read_env_file(&dir).expect_err("incomplete");
+    assert!(why.to_string().contains("CAPSTEP_BUS_ROOT"), "{why}");
+    let _ = std::fs::remove_dir_all(&dir);
+    let why = BusConfig::read_env_file(&dir).expect_err("no file");
+    assert!(why.to_string().contains("bus.env"), "{why}");
+}
+
 const CHILD: &str = "CAPSTEP_BUS_TEST_CHILD";
 
 /// Helper process for `a_killed_publisher_is_cleaned_up_and_replaced`: publishes IMU samples on

@@ -161,6 +161,19 @@ message! {
     }
 }
 
+/// First request number of `capstep teleop` on `plan/walk` (the scenario's operator numbers from
+/// 1): the requesters' numbers never meet.
+pub const WALK_IDS_TELEOP: u64 = 1 << 48;
+/// First request number of the viz node's `/cmd_vel`.
+pub const WALK_IDS_VIZ: u64 = 2 << 48;
+
+/// The next request number of a requester numbering from `base`, at bus tick `tick`, after its
+/// `last`: increasing, and past the numbers of an earlier run of the requester (they count the
+/// bus's ticks), which pattern-gen would take for requests it knows.
+pub fn next_walk_id(base: u64, tick: u64, last: u64) -> u64 {
+    base.saturating_add(tick).max(last.saturating_add(1))
+}
+
 /// Walk `w` as request (or announcement) number `id`. A list longer than the message holds is
 /// cut at [`MAX_LIST_FOOTHOLDS`] (the planner refuses such a list before it is sent).
 pub fn walk_message(id: u64, w: &capstep_config::Walk) -> WalkCommand {

@@ -2,6 +2,7 @@
 //! ([`node`], the algorithm, behind a [`node::VizSink`]; [`shell`], the process with the `foxglove`
 //! crate's server as the sink).
 
+pub mod cmd_vel;
 pub mod node;
 pub mod shell;
 

@@ -8,10 +8,18 @@
 //! [`SCENE_PERIOD_TICKS`], and the robot description is sent again every
 //! [`DESCRIPTION_PERIOD_TICKS`] so that a viewer connecting late gets it (a live connection keeps
 //! no history).
+//!
+//! The one thing a viewer may send back is a Twist on `/cmd_vel` ([`crate::cmd_vel`]): the
+//! newest accepted of a step goes out on `plan/walk` as a velocity command; what is refused is
+//! counted in the `/cmd_vel` report and logged.
 
-use capstep_msg::CdrWriter;
-use capstep_msg::topics::{self, Topic, TopicMessage, TopicVisitor};
-use capstep_node::{Context, EveryTopic, Input, Node, PortReader, Ports, StepError};
+use capstep_common::footstep::Walk;
+use capstep_common::params::WalkingParams;
+use capstep_msg::topics::{self, PLAN_WALK, Topic, TopicMessage, TopicVisitor};
+use capstep_msg::{CdrWriter, WALK_IDS_VIZ, WalkCommand, next_walk_id, walk_message};
+use capstep_node::{Context, EveryTopic, Input, Node, Output, PortReader, Ports, StepError};
+
+use crate::cmd_vel::ClientMessage;
 use capstep_record::TimeBase;
 use capstep_record::scene::{self, Scene, SceneError};
 use serde::Serialize;
@@ -33,6 +41,20 @@ pub trait VizSink {
     fn open(&mut self, topic: &str, schema_name: &str, schema: &str) -> Result<usize, VizError>;
     /// Sends one message on channel `channel`, at `unix_ns` (nanoseconds since the Unix epoch).
     fn send(&mut self, channel: usize, data: &[u8], unix_ns: u64);
+    /// Moves the messages clients published since the last call into `into`; returns how many
+    /// were lost before they could be (a full queue). A sink without clients has none.
+    fn take_client_messages(&mut self, into: &mut Vec<ClientMessage>) -> u64 {
+        let _ = into;
+        0
+    }
+}
+
+capstep_node::ports! {
+    /// The viz node's outputs.
+    pub struct VizOutputs {
+        /// Velocity commands from the viewers' `/cmd_vel`.
+        walk: Output<WalkCommand>,
+    }
 }
 
 /// Why the viz node could not start.
@@ -86,6 +108,8 @@ pub struct VizReport {
     pub throttled: u64,
     /// Samples lost before they arrived, according to the sequence numbers.
     pub missing: u64,
+    /// Messages from clients refused (`/cmd_vel` only).
+    pub refused: u64,
 }
 
 /// A bus topic's channel.
@@ -110,6 +134,11 @@ pub struct VizNode<S: VizSink> {
     markers: usize,
     description: usize,
     scene_report: [VizReport; 3],
+    /// What came from clients: sent on `plan/walk`, superseded in their step, lost, refused.
+    cmd_vel: VizReport,
+    params: WalkingParams,
+    received: Vec<ClientMessage>,
+    last_walk_id: u64,
     last_scene: Option<u64>,
     last_description: Option<u64>,
     cdr: CdrWriter,
@@ -129,16 +158,23 @@ fn report(topic: &'static str) -> VizReport {
         sent: 0,
         throttled: 0,
         missing: 0,
+        refused: 0,
     }
 }
 
 impl<S: VizSink> VizNode<S> {
     /// A node sending to `sink`, its times on the epoch at `base`: a channel per topic of the
-    /// table, then the transforms, the markers and the robot description.
+    /// table, then the transforms, the markers and the robot description. The clients' velocity
+    /// commands are checked against `params.drive`.
     ///
     /// # Errors
     /// [`VizError`]: an option out of range, a channel the sink refused, the robot model.
-    pub fn new(mut sink: S, base: TimeBase, options: VizOptions) -> Result<Self, VizError> {
+    pub fn new(
+        mut sink: S,
+        base: TimeBase,
+        options: VizOptions,
+        params: &WalkingParams,
+    ) -> Result<Self, VizError> {
         if !(options.max_rate_hz > 0.0 && options.max_rate_hz <= 1000.0) {
             return Err(VizError::Option {
                 key: "max_rate_hz",
@@ -208,14 +244,51 @@ impl<S: VizSink> VizNode<S> {
             last_scene: None,
             last_description: None,
             cdr: CdrWriter::new(),
+            cmd_vel: report(crate::cmd_vel::CMD_VEL_TOPIC),
+            params: *params,
+            received: Vec::new(),
+            last_walk_id: 0,
         })
     }
 
-    /// Per channel: the bus topics in table order, then the scene's.
+    /// Per channel: the bus topics in table order, then the scene's, then what came from
+    /// clients on `/cmd_vel`.
     pub fn report(&self) -> Vec<VizReport> {
         let mut out: Vec<VizReport> = self.topics.iter().map(|t| t.report).collect();
         out.extend(self.scene_report);
+        out.push(self.cmd_vel);
         out
+    }
+
+    /// Takes the clients' messages: the newest velocity command among them goes out on
+    /// `plan/walk`, under a new number so that pattern-gen holds it (each message of the Teleop
+    /// panel renews the command; when the panel falls silent, `drive.command_timeout_s` stops
+    /// the robot).
+    fn take_from_clients(&mut self, tick: u64, out: &mut VizOutputs) {
+        self.received.clear();
+        self.cmd_vel.missing += self.sink.take_client_messages(&mut self.received);
+        let mut newest = None;
+        for m in &self.received {
+            match crate::cmd_vel::velocity_command(m, &self.params) {
+                Ok(c) => {
+                    if newest.replace(c).is_some() {
+                        self.cmd_vel.throttled += 1;
+                    }
+                }
+                Err(e) => {
+                    self.cmd_vel.refused += 1;
+                    if self.cmd_vel.refused.is_power_of_two() {
+                        tracing::warn!(tick, refused = self.cmd_vel.refused, "viz: refused {e}");
+                    }
+                }
+            }
+        }
+        if let Some(c) = newest {
+            self.last_walk_id = next_walk_id(WALK_IDS_VIZ, tick, self.last_walk_id);
+            out.walk
+                .push(walk_message(self.last_walk_id, &Walk::Velocity(c)));
+            self.cmd_vel.sent += 1;
+        }
     }
 
     /// The sink.
@@ -266,14 +339,19 @@ impl<S: VizSink> VizNode<S> {
 
 impl<S: VizSink> Node for VizNode<S> {
     type Inputs = EveryTopic;
-    type Outputs = ();
+    type Outputs = VizOutputs;
 
     fn name(&self) -> &'static str {
         "viz"
     }
 
-    fn ports(&self) -> (EveryTopic, ()) {
-        (EveryTopic::newest(), ())
+    fn ports(&self) -> (EveryTopic, VizOutputs) {
+        (
+            EveryTopic::newest(),
+            VizOutputs {
+                walk: Output::new(&PLAN_WALK),
+            },
+        )
     }
 
     fn period_ticks(&self) -> u64 {
@@ -284,8 +362,9 @@ impl<S: VizSink> Node for VizNode<S> {
         &mut self,
         ctx: &Context<'_>,
         inputs: &EveryTopic,
-        _: &mut (),
+        out: &mut VizOutputs,
     ) -> Result<(), StepError> {
+        self.take_from_clients(ctx.tick, out);
         // One reading of the clock: the markers' stamps and every message's time agree.
         let now_ns = ctx.clock.now_ns();
         let now = self.base.unix(now_ns);
@@ -334,6 +413,8 @@ mod tests {
     struct Collect {
         topics: Vec<String>,
         sent: Vec<(usize, Vec<u8>, u64)>,
+        from_clients: Vec<ClientMessage>,
+        lost: u64,
     }
 
     impl VizSink for Collect {
@@ -344,6 +425,82 @@ mod tests {
         fn send(&mut self, channel: usize, data: &[u8], unix_ns: u64) {
             self.sent.push((channel, data.to_vec(), unix_ns));
         }
+        fn take_client_messages(&mut self, into: &mut Vec<ClientMessage>) -> u64 {
+            into.append(&mut self.from_clients);
+            std::mem::take(&mut self.lost)
+        }
+    }
+
+    fn twist(vx: f64, yaw_rate: f64) -> ClientMessage {
+        ClientMessage {
+            topic: crate::cmd_vel::CMD_VEL_TOPIC.into(),
+            encoding: "json".into(),
+            schema_name: crate::cmd_vel::TWIST_SCHEMAS[0].into(),
+            payload: format!(
+                r#"{{"linear":{{"x":{vx},"y":0,"z":0}},"angular":{{"x":0,"y":0,"z":{yaw_rate}}}}}"#
+            )
+            .into_bytes(),
+        }
+    }
+
+    #[test]
+    fn the_newest_twist_of_a_step_goes_out_as_a_velocity_command_and_the_rest_is_counted() {
+        let mut ls = Lockstep::new(false);
+        let viz = ls
+            .add(
+                VizNode::new(
+                    Collect::default(),
+                    TimeBase::LOCKSTEP,
+                    VizOptions::default(),
+                    &WalkingParams::paper(),
+                )
+                .expect("viz"),
+            )
+            .expect("add");
+        let mut walk = ls.subscriber(&topics::PLAN_WALK, None).expect("walk");
+        let mut sent = Vec::new();
+        for (tick, msgs, lost) in [
+            (0u64, vec![twist(0.1, 0.0), twist(0.2, 0.05)], 0u64),
+            (10, vec![twist(5.0, 0.0), twist(0.1, 0.0)], 3),
+            (
+                20,
+                vec![ClientMessage {
+                    topic: "plan/walk".into(),
+                    ..twist(0.1, 0.0)
+                }],
+                0,
+            ),
+            (30, vec![twist(0.0, 0.0)], 0),
+        ] {
+            let sink = &mut ls.node_mut(&viz).sink;
+            sink.from_clients = msgs;
+            sink.lost = lost;
+            ls.step(tick);
+            while let Some(m) = ls.receive(&mut walk, tick) {
+                sent.push(m);
+            }
+        }
+        let commands: Vec<_> = sent
+            .iter()
+            .map(|m| capstep_msg::walk_request(m).expect("walk"))
+            .collect();
+        let v = |vx_mps, yaw_rate_rps| {
+            Walk::Velocity(capstep_common::footstep::VelocityCommand {
+                vx_mps,
+                vy_mps: 0.0,
+                yaw_rate_rps,
+            })
+        };
+        assert_eq!(commands, [v(0.2, 0.05), v(0.1, 0.0), v(0.0, 0.0)]);
+        // Each under a number of its own, from viz's range.
+        assert!(sent.windows(2).all(|w| w[0].id < w[1].id), "{sent:?}");
+        assert!(sent.iter().all(|m| m.id >= WALK_IDS_VIZ));
+        let r = ls.node(&viz).report();
+        let c = r
+            .iter()
+            .find(|r| r.topic == crate::cmd_vel::CMD_VEL_TOPIC)
+            .expect("cmd_vel report");
+        assert_eq!((c.sent, c.throttled, c.missing, c.refused), (3, 1, 3, 2));
     }
 
     #[test]
@@ -355,6 +512,7 @@ mod tests {
                     Collect::default(),
                     TimeBase::LOCKSTEP,
                     VizOptions { max_rate_hz: 25.0 },
+                    &WalkingParams::paper(),
                 )
                 .expect("viz"),
             )
@@ -417,6 +575,7 @@ mod tests {
                 Collect::default(),
                 TimeBase::LOCKSTEP,
                 VizOptions { max_rate_hz: bad },
+                &WalkingParams::paper(),
             )
             .expect_err("refused");
             assert!(e.to_string().contains("max_rate_hz"), "{e}");

@@ -3,11 +3,16 @@
 
 use std::process::ExitCode;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use capstep_bus::{Bus, BusConfig, BusError, DriverOptions};
+use capstep_common::params::WalkingParams;
 use capstep_record::TimeBase;
+use crossbeam_queue::ArrayQueue;
+use foxglove::websocket::{Capability, Client, ClientChannel, ServerListener};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
 
+use crate::cmd_vel::{ClientMessage, ENCODINGS};
 use crate::node::{VizError, VizNode, VizOptions, VizSink};
 
 /// The default port of the protocol.
@@ -15,6 +20,9 @@ pub const DEFAULT_PORT: u16 = 8765;
 /// Messages queued per client before its oldest are dropped: a slow viewer loses its own
 /// messages, and never holds the node (which sends at most some hundred a second).
 pub const CLIENT_BACKLOG: usize = 256;
+/// Client messages held between two steps of the node (10 ms; the Teleop panel sends some ten a
+/// second): more are lost, and counted.
+pub const CLIENT_QUEUE: usize = 64;
 
 /// Why the viz process stopped.
 #[derive(Debug, thiserror::Error)]
@@ -28,6 +36,9 @@ pub enum RunError {
     /// The node.
     #[error(transparent)]
     Viz(#[from] VizError),
+    /// The walking parameters.
+    #[error("{0}")]
+    Params(String),
     /// The server could not start.
     #[error("the WebSocket server on {host}:{port}: {why}")]
     Server {
@@ -40,13 +51,24 @@ pub enum RunError {
     },
 }
 
-const USAGE: &str = "usage: capstep-viz [--port P] [--host H] [--max-rate-hz R]";
+const USAGE: &str =
+    "usage: capstep-viz [--port P] [--host H] [--max-rate-hz R] [--params FILE.toml]";
 
-/// The server's address and the node's options of a command line.
-fn parse(cli: &[String]) -> Result<(String, u16, VizOptions), RunError> {
+/// The command line's settings.
+struct Settings {
+    host: String,
+    port: u16,
+    options: VizOptions,
+    /// Whose `[drive]` limits the clients' velocity commands are checked against.
+    params: WalkingParams,
+}
+
+/// The settings of a command line.
+fn parse(cli: &[String]) -> Result<Settings, RunError> {
     let usage = |why: &str| RunError::Usage(format!("{why}; {USAGE}"));
     let (mut host, mut port, mut options) =
         ("127.0.0.1".to_string(), DEFAULT_PORT, VizOptions::default());
+    let mut params = WalkingParams::paper();
     let mut args = cli.iter();
     while let Some(a) = args.next() {
         let mut value = |what: &str| {
@@ -66,15 +88,45 @@ fn parse(cli: &[String]) -> Result<(String, u16, VizOptions), RunError> {
                     .parse()
                     .map_err(|_| usage("--max-rate-hz needs a rate in (0, 1000] Hz"))?;
             }
+            "--params" => {
+                params = capstep_bus::walking_params_file(&value("a file")?)
+                    .map_err(|e| RunError::Params(e.to_string()))?;
+            }
             other => return Err(usage(&format!("unexpected argument {other}"))),
         }
     }
-    Ok((host, port, options))
+    Ok(Settings {
+        host,
+        port,
+        options,
+        params,
+    })
+}
+
+/// What clients publish, from the server's threads to the node.
+struct FromClients {
+    queue: ArrayQueue<ClientMessage>,
+    lost: AtomicU64,
+}
+
+impl ServerListener for FromClients {
+    fn on_message_data(&self, _: Client, channel: &ClientChannel, payload: &[u8]) {
+        let m = ClientMessage {
+            topic: channel.topic.clone(),
+            encoding: channel.encoding.clone(),
+            schema_name: channel.schema_name.clone(),
+            payload: payload.to_vec(),
+        };
+        if self.queue.push(m).is_err() {
+            self.lost.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 /// The server's channels.
 struct Server {
     channels: Vec<Arc<RawChannel>>,
+    clients: Arc<FromClients>,
 }
 
 impl VizSink for Server {
@@ -100,16 +152,36 @@ impl VizSink for Server {
             c.log_with_meta(data, PartialMetadata::with_log_time(unix_ns));
         }
     }
+
+    fn take_client_messages(&mut self, into: &mut Vec<ClientMessage>) -> u64 {
+        while let Some(m) = self.clients.queue.pop() {
+            into.push(m);
+        }
+        self.clients.lost.swap(0, Ordering::Relaxed)
+    }
 }
 
 fn run(cli: &[String]) -> Result<(), RunError> {
-    let (host, port, options) = parse(cli)?;
+    let Settings {
+        host,
+        port,
+        options,
+        params,
+    } = parse(cli)?;
     let cfg = BusConfig::from_env().ok_or_else(|| {
         RunError::Usage("no bus in the environment: start it with capstep launch".into())
     })?;
     let bus = Bus::open(&cfg, "viz")?;
+    let clients = Arc::new(FromClients {
+        queue: ArrayQueue::new(CLIENT_QUEUE),
+        lost: AtomicU64::new(0),
+    });
     let server = WebSocketServer::new()
         .name("capstep")
+        // Clients may publish (the Teleop panel's Twist on /cmd_vel, the only topic taken).
+        .capabilities([Capability::ClientPublish])
+        .supported_encodings(ENCODINGS)
+        .listener(clients.clone())
         .bind(host.clone(), port)
         .message_backlog_size(CLIENT_BACKLOG)
         .start_blocking()
@@ -125,9 +197,11 @@ fn run(cli: &[String]) -> Result<(), RunError> {
     let node = VizNode::new(
         Server {
             channels: Vec::new(),
+            clients,
         },
         base,
         options,
+        &params,
     )?;
     let node = capstep_bus::run_node(&bus, &cfg, node, DriverOptions::default())?;
     // The clients are told the server is going (a graceful close), not left hanging.
@@ -141,7 +215,9 @@ fn run(cli: &[String]) -> Result<(), RunError> {
     Ok(())
 }
 
-/// The viz process's command line: `[--port P] [--host H] [--max-rate-hz R]`.
+/// The viz process's command line: `[--port P] [--host H] [--max-rate-hz R] [--params FILE]`.
 pub fn main_from_args(args: &[String]) -> ExitCode {
-    capstep_bus::exit_status("viz", run(args), |e| matches!(e, RunError::Usage(_)))
+    capstep_bus::exit_status("viz", run(args), |e| {
+        matches!(e, RunError::Usage(_) | RunError::Params(_))
+    })
 }
