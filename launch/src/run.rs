@@ -428,6 +428,8 @@ pub fn summary_from_log(
         mpc_solver: plans.solver.into(),
         mpc_fallback_plans: plans.fallback_plans,
         mpc_time_limits: plans.time_limits,
+        walk_requests_refused: plans.walks_refused,
+        velocity_commands_timed_out: plans.commands_timed_out,
         servo_period_us: Percentiles::of(&mut periods),
         servo_missed_ticks: servo.last().map_or(0, |s| s.msg.missed_ticks),
         machine_steal: 0.0,
@@ -475,6 +477,12 @@ pub fn screen(run: &SimRun) -> String {
             .map(|i| format!("{i:.1}"))
             .collect();
         lines.push(format!("pushes        {} N s", p.join(", ")));
+    }
+    if s.walk_requests_refused + s.velocity_commands_timed_out > 0 {
+        lines.push(format!(
+            "walk requests {} refused (said in the log), {} velocity commands lapsed",
+            s.walk_requests_refused, s.velocity_commands_timed_out
+        ));
     }
     let t = |p: &Percentiles| {
         format!(

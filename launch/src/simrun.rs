@@ -153,6 +153,11 @@ pub struct SimSummary {
     pub mpc_fallback_plans: u64,
     /// Solves that ran out of their wall-time bound (`mpc.solver_time_limit_s`).
     pub mpc_time_limits: u64,
+    /// Walk requests pattern-gen refused (each also said in the log).
+    pub walk_requests_refused: u64,
+    /// Velocity commands that lapsed unrenewed after `drive.command_timeout_s`, stopping the
+    /// robot.
+    pub velocity_commands_timed_out: u64,
     /// Period of the servo's 1 kHz loop [us] (process groups; zero counts in one process).
     pub servo_period_us: Percentiles,
     /// 1 kHz ticks the servo's loop missed (process groups).
@@ -188,6 +193,23 @@ pub struct PlanMetrics {
     pub time_limits: u64,
     /// The true touchdowns against the planned ones.
     pub touchdowns: TouchdownErrors,
+    /// Walk requests pattern-gen refused, over its restarts.
+    pub walks_refused: u64,
+    /// Velocity commands that lapsed unrenewed, over its restarts.
+    pub commands_timed_out: u64,
+}
+
+/// The total of a counter that each run of a process starts from 0, from its samples in order:
+/// where it drops, a new run began, and the last run's count is kept.
+fn over_restarts(counts: impl IntoIterator<Item = u64>) -> u64 {
+    let (done, last) = counts.into_iter().fold((0u64, 0u64), |(done, last), c| {
+        if c < last {
+            (done + last, c)
+        } else {
+            (done, c)
+        }
+    });
+    done + last
 }
 
 impl PlanMetrics {
@@ -214,6 +236,8 @@ impl PlanMetrics {
             Self {
                 plans: plans.len(),
                 touchdowns,
+                walks_refused: over_restarts(plans.iter().map(|p| p.msg.walks_refused)),
+                commands_timed_out: over_restarts(plans.iter().map(|p| p.msg.commands_timed_out)),
                 ..Self::default()
             },
             |m, p| Self {
@@ -619,6 +643,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         mpc_solver: String::new(),
         mpc_fallback_plans: 0,
         mpc_time_limits: 0,
+        walk_requests_refused: 0,
+        velocity_commands_timed_out: 0,
         servo_period_us: Percentiles::default(),
         servo_missed_ticks: 0,
         machine_steal: 0.0,
@@ -649,6 +675,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         summary.mpc_solver = m.solver.into();
         summary.mpc_fallback_plans = m.fallback_plans;
         summary.mpc_time_limits = m.time_limits;
+        summary.walk_requests_refused = m.walks_refused;
+        summary.velocity_commands_timed_out = m.commands_timed_out;
         crate::plot::plot_sim(&log, &options.out).map_err(|e| output_err(&options.out, e))?;
     }
     let path = options.out.join("summary.json");
@@ -658,4 +686,17 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         summary,
         mcap: mcap_path,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::over_restarts;
+
+    #[test]
+    fn a_counter_is_totalled_over_the_runs_of_its_process() {
+        assert_eq!(over_restarts([]), 0);
+        assert_eq!(over_restarts([0, 0, 1, 1, 3]), 3);
+        // Restarted after 3, and after 2: 3 + 2 + 1.
+        assert_eq!(over_restarts([1, 3, 0, 0, 2, 0, 1]), 6);
+    }
 }

@@ -332,6 +332,7 @@ pub fn run(
         Ok(())
     };
     let mut quit = false;
+    let mut planning = false;
     while !quit {
         let now = Instant::now();
         let mut changed = false;
@@ -354,15 +355,21 @@ pub fn run(
             report.quiet_stops += 1;
             tracing::info!("teleop: no key for {:?}: stopping", opts.quiet);
         }
-        let c = teleop.command();
-        // A stop is sent once: pattern-gen needs no reminder to stand.
-        let due = !c.is_stop() && last_sent.is_none_or(|t| now.duration_since(t) >= repeat);
-        if changed || quiet || quit || due {
-            send(&c, &mut report)?;
-            last_sent = Some(now);
-        }
         while let Some(p) = plans.receive()? {
             followed = p.velocity_command;
+            if !planning {
+                planning = true;
+                let _ = writeln!(out, "pattern-gen is planning: the keys drive the robot\r");
+                changed = true;
+            }
+        }
+        let c = teleop.command();
+        // Nothing is sent before pattern-gen plans (a request would wait unread); a stop is sent
+        // once: pattern-gen needs no reminder to stand.
+        let due = !c.is_stop() && last_sent.is_none_or(|t| now.duration_since(t) >= repeat);
+        if planning && (changed || quiet || quit || due) {
+            send(&c, &mut report)?;
+            last_sent = Some(now);
         }
         let what = if quiet {
             "quiet"

@@ -1005,12 +1005,25 @@ fn velocity_commands_reach_their_speeds_and_a_zero_command_stops_the_robot() {
 }
 
 /// walk-footsteps.toml: an explicit list with a turn is walked as given: the feet end on its last
-/// two footholds (within 5 cm, on the simulator's truth) turned 0.5 rad.
+/// two footholds (within 5 cm, on the simulator's truth) turned 0.5 rad. A second list sent while
+/// it walks, whose left foot crosses over the right, is refused and counted, and the walk under
+/// way goes on as if it had not come.
 #[test]
 fn a_footstep_list_with_a_turn_is_walked_as_given() {
-    let scenario = SimScenario::load(&scenario_file("walk-footsteps.toml")).expect("scenario");
+    let text = std::fs::read_to_string(scenario_file("walk-footsteps.toml")).expect("scenario");
+    let crossing = "[[walk_request]]\nat_s = 3.0\nfootsteps = { frame = \"support\", footholds = [{ x_m = 0.1, y_m = -0.3, yaw_rad = 0.0, side = \"left\" }] }\n";
+    let scenario =
+        SimScenario::parse(&format!("{text}\n{crossing}"), "walk-footsteps").expect("scenario");
     let (run, log) = run(&scenario, "walk-footsteps");
     assert!(!run.summary.fell, "{:?}", run.summary);
+    assert_eq!(run.summary.walk_requests_refused, 1, "{:?}", run.summary);
+    let plans = read_topic(&log, &capstep_msg::topics::PLAN_PATTERN).expect("plans");
+    assert!(
+        plans
+            .iter()
+            .all(|p| p.msg.walk_id == 1 || p.msg.walk_id == 0),
+        "only the first list was planned"
+    );
     let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
     let end = &truth[truth.len() - 1].msg;
     // Each landing may be off by a few centimetres (the sole's compliance, the stabilizer).

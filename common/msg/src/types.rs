@@ -274,7 +274,7 @@ message! {
     /// The pattern generator's plan: the CoM over the horizon as piecewise-constant jerk per axis
     /// (eq. 5), the footholds, and the swing target. Valid from `valid_from_tick` (logical
     /// execution time) until `t0 + first + (n - 1) ts`.
-    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v9" {
+    PatternPlan = "capstep_msgs/msg/PatternPlan", "capstep/PatternPlan/v10" {
         /// Stamp; `header.tick` is the tick whose state the plan was computed from.
         header: Header,
         /// Sequence number of the state estimate it was computed from (0: none yet), so that a
@@ -332,6 +332,10 @@ message! {
         /// Number of the walk request being planned (`WalkCommand.id`; 0: the walk the process
         /// was started with). It changes, with `walk_tick` kept, when a request continues a walk.
         walk_id: u64,
+        /// Walk requests this process refused since it started (a restarted one counts from 0).
+        walks_refused: u64,
+        /// Velocity commands that lapsed unrenewed (`drive.command_timeout_s`) since it started.
+        commands_timed_out: u64,
         /// Wall time the pattern-gen process spent on this tick (CP control and both QPs) [us];
         /// 0 where it is not measured (lockstep runs, replays), so that it never makes two logs
         /// of the same inputs differ.
@@ -912,6 +916,6 @@ mod tests {
     fn type_names_are_versioned() {
         // SAFETY: type_name only returns the string given to the derive.
         let name = unsafe { PatternPlan::type_name() };
-        assert_eq!(name, "capstep/PatternPlan/v9");
+        assert_eq!(name, "capstep/PatternPlan/v10");
     }
 }

@@ -410,6 +410,8 @@ impl PatternGenNode {
         };
         m.walk_tick = self.walk_tick;
         m.walk_id = self.walk_id;
+        m.walks_refused = self.refused;
+        m.commands_timed_out = self.pg.counters().commands_timed_out;
         m.foothold_shift = self.pg.variation(out.next_foothold);
         let footholds = self.pg.footsteps().footholds();
         for (k, j) in (out.next_foothold..footholds.len())
@@ -550,10 +552,10 @@ impl Node for PatternGenNode {
                     self.announced = None;
                 }
                 Err(err) => {
+                    // Each said: requests come at an operator's pace (teleop and viz check theirs
+                    // before they send), and the plan carries the count.
                     self.refused += 1;
-                    if self.refused.is_power_of_two() {
-                        tracing::warn!(tick, refused = self.refused, "{err}");
-                    }
+                    tracing::warn!(tick, refused = self.refused, "{err}");
                 }
             }
         }

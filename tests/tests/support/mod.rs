@@ -251,6 +251,39 @@ pub fn the_layout_names_what_the_log_holds(log: &[u8]) {
                     other => panic!("layer {other:?}"),
                 }
             }
+        } else if id.starts_with("Teleop!") {
+            // The panel publishes on the one topic viz takes, and each button asks for a speed
+            // within the limits (a Twist viz accepts, of the panel's schema and encoding).
+            assert_eq!(config["topic"], capstep_viz::cmd_vel::CMD_VEL_TOPIC);
+            let rate = config["publishRate"].as_f64().expect("publishRate");
+            let timeout = capstep_common::params::WalkingParams::paper()
+                .drive
+                .command_timeout_s;
+            assert!(rate * timeout >= 2.0, "{rate} Hz holds a command");
+            for button in ["upButton", "downButton", "leftButton", "rightButton"] {
+                let b = &config[button];
+                let (kind, axis) = b["field"]
+                    .as_str()
+                    .and_then(|f| f.split_once('-'))
+                    .expect("field");
+                let mut twist = serde_json::json!({
+                    "linear": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    "angular": {"x": 0.0, "y": 0.0, "z": 0.0}
+                });
+                twist[kind][axis] = b["value"].clone();
+                let m = capstep_viz::cmd_vel::ClientMessage {
+                    topic: capstep_viz::cmd_vel::CMD_VEL_TOPIC.into(),
+                    encoding: "json".into(),
+                    schema_name: "geometry_msgs/Twist".into(),
+                    payload: twist.to_string().into_bytes(),
+                };
+                let v = capstep_viz::cmd_vel::velocity_command(
+                    &m,
+                    &capstep_common::params::WalkingParams::paper(),
+                )
+                .unwrap_or_else(|e| panic!("{button}: {e}"));
+                assert!(!v.is_stop(), "{button} moves the robot");
+            }
         } else {
             panic!("panel {id}");
         }
