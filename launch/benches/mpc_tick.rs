@@ -1,10 +1,12 @@
 //! Benchmark of one 200 Hz pattern-generator tick (both axes' QP build and solve, CP control,
 //! footstep bookkeeping), measured on every tick of the paper's push scenario in closed loop:
 //! the active-set solver and Clarabel, each with footstep adjustment (N = 15, m = 2) and without
-//! (N = 15, m = 0), interleaved in the same run.
+//! (N = 15, m = 0), and the active-set solver on a walk that turns all along (`turn-lipm.toml`:
+//! the MPC in each support's frame, turned regions and step bounds as inner boxes), interleaved
+//! in the same run.
 //!
 //! `cargo bench -p capstep-launch --bench mpc_tick` prints median, p99 and max per configuration,
-//! the ratios Clarabel / active-set, and the machine.
+//! the ratios Clarabel / active-set and turning / straight, and the machine.
 
 use std::path::PathBuf;
 
@@ -26,16 +28,21 @@ fn run_tick_samples(scenario: &Scenario) -> Vec<f64> {
     }
 }
 
-fn main() {
-    // `cargo bench` passes --bench; a filter argument is accepted and ignored.
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper-push-lipm.toml");
-    let scenario = match Scenario::load(&path) {
+fn load(name: &str) -> Scenario {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
+    match Scenario::load(&path) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("mpc_tick: {e}");
             std::process::exit(1);
         }
-    };
+    }
+}
+
+fn main() {
+    // `cargo bench` passes --bench; a filter argument is accepted and ignored.
+    let scenario = load("paper-push-lipm.toml");
+    let turning = load("turn-lipm.toml");
     // Without adjustment the robot falls at the third push; the run stops half a second later.
     let configs: Vec<(String, Scenario)> = [QpSolverKind::ActiveSet, QpSolverKind::Clarabel]
         .into_iter()
@@ -52,6 +59,10 @@ fn main() {
                 (format!("{} ({m})", solver.name()), s)
             })
         })
+        .chain(std::iter::once((
+            "active-set, turning (adjustment, N=15 m=2)".to_string(),
+            turning.clone(),
+        )))
         .collect();
     // Warm up caches and the allocator.
     for (_, s) in &configs {
@@ -65,8 +76,8 @@ fn main() {
     }
     let p: Vec<Percentiles> = samples.iter_mut().map(|v| Percentiles::of(v)).collect();
     println!(
-        "pattern-generator tick (both axes: QP build + solve, CP control), {} s of the push scenario x {ROUNDS}",
-        scenario.duration_s
+        "pattern-generator tick (both axes: QP build + solve, CP control), {} s of the push scenario and {} s of the turning walk x {ROUNDS}",
+        scenario.duration_s, turning.duration_s
     );
     println!("machine: {}", capstep_launch::machine_description());
     println!(
@@ -86,6 +97,11 @@ fn main() {
             p[k + 2].p99 / p[k].p99
         );
     }
+    println!(
+        "turning / straight (active-set, adjustment): median {:.2}x, p99 {:.2}x",
+        p[4].median / p[0].median,
+        p[4].p99 / p[0].p99
+    );
     println!(
         "share of the 5 ms period at p99 (active-set, adjustment): {:.2} %",
         p[0].p99 / 5000.0 * 100.0

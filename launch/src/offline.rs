@@ -18,6 +18,7 @@ use std::time::Instant;
 use capstep_common::capture::{AxisSituation, capturable};
 use capstep_common::footstep::FootstepPlan;
 use capstep_common::lipm::LipmPlant;
+use capstep_common::plane::{angle_diff, rotate, unrotate};
 use capstep_common::pattern::{
     ComEstimate, PatternError, PatternGenerator, PlanSource, TickOutput,
 };
@@ -173,18 +174,26 @@ pub struct Run {
 pub type Observer<'a> =
     dyn FnMut(u64, f64, &PatternGenerator, &TickOutput) -> Result<(), String> + 'a;
 
-/// Support interval of the soles under the robot at `t` along `axis`.
-pub fn support_interval(plan: &FootstepPlan, t: f64, axis: Axis, sole_half: f64) -> (f64, f64) {
+/// The soles under the robot at `t` as one box along the axes of the frame of heading `yaw`
+/// (per axis, lowest and highest): each sole (half extents `half`) by the box of its corners in
+/// that frame, exact for a sole of that heading. With `yaw` the support's, it is the support in
+/// the frame the MPC solves in; with 0, the support's extent in the world's axes (the plots').
+pub fn support_box(plan: &FootstepPlan, t: f64, yaw: f64, half: [f64; 2]) -> [(f64, f64); 2] {
     let (idx, count) = plan.stance(t);
-    let a = axis.index();
-    let mut lo = f64::INFINITY;
-    let mut hi = f64::NEG_INFINITY;
+    let mut b = [(f64::INFINITY, f64::NEG_INFINITY); 2];
     for &j in &idx[..count] {
-        let p = plan.footholds()[j].position()[a];
-        lo = lo.min(p - sole_half);
-        hi = hi.max(p + sole_half);
+        let f = &plan.footholds()[j];
+        let p = unrotate(yaw, f.position());
+        let (sin, cos) = angle_diff(f.yaw, yaw).sin_cos();
+        let extent = [
+            cos.abs() * half[0] + sin.abs() * half[1],
+            sin.abs() * half[0] + cos.abs() * half[1],
+        ];
+        for a in 0..2 {
+            b[a] = (b[a].0.min(p[a] - extent[a]), b[a].1.max(p[a] + extent[a]));
+        }
     }
-    (lo, hi)
+    b
 }
 
 /// Runs `scenario`; `observer` sees every tick.
@@ -196,6 +205,10 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
         return Err(RunError::Period(period));
     }
     let mut pg = PatternGenerator::new(&p, &scenario.walk)?;
+    if let Some(v) = scenario.velocity {
+        let walk = capstep_common::footstep::Walk::Velocity(v);
+        pg = PatternGenerator::from_stance(&p, &walk, pg.final_stance())?;
+    }
     let omega = p.model.omega();
     let start = pg.footsteps().zmp_ref(0.0, Axis::X);
     let start_y = pg.footsteps().zmp_ref(0.0, Axis::Y);
@@ -246,11 +259,17 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
             source: out.source,
             ..Row::default()
         };
+        // The checks and the plant's ZMP limits hold in the support's frame, the MPC's, where
+        // the soles are boxes (the LIPM is the same along any horizontal axes); with no yaw it
+        // is the world's, bit for bit.
+        let yaw = out.frame_yaw;
+        let half = [p.foot.half_extent(Axis::X), p.foot.half_extent(Axis::Y)];
+        let world_box = support_box(plan, t, 0.0, half);
+        let frame_box = support_box(plan, t, yaw, half);
+        let cp = unrotate(yaw, [out.axes[0].cp, out.axes[1].cp]);
         for axis in Axis::BOTH {
             let a = axis.index();
             let r = &out.axes[a];
-            let sole = p.foot.half_extent(axis);
-            let (slo, shi) = support_interval(plan, t, axis, sole);
             row.cp[a] = r.cp;
             row.cp_ref[a] = r.cp_ref;
             row.cp_error[a] = r.cp_error;
@@ -260,50 +279,56 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
             row.zmp[a] = r.zmp_cmd;
             row.region_lo[a] = r.region.0;
             row.region_hi[a] = r.region.1;
-            row.support_lo[a] = slo;
-            row.support_hi[a] = shi;
+            row.support_lo[a] = world_box[a].0;
+            row.support_hi[a] = world_box[a].1;
             max_cp_error[a] = max_cp_error[a].max((r.cp - r.cp_ref).abs());
-            if fell_at.is_none() && !axis_capturable(&pg, t, axis, r.cp, (slo, shi)) {
+            if fell_at.is_none() && !axis_capturable(&pg, t, axis, yaw, cp[a], frame_box[a]) {
                 fell_at = Some(t);
             }
         }
         rows.push(row);
 
+        let both = |f: &dyn Fn(Axis) -> f64| unrotate(yaw, [f(Axis::X), f(Axis::Y)]);
+        // eq. 20's shift, in the frame.
+        let dz = both(&|axis| out.axes[axis.index()].dz);
+        // The ZMP the plant realises at `t`, in the frame: the plan's, moved by what of the
+        // desired ZMP lies beyond the region about the reference, within the soles.
+        let robot = |t: f64| -> [f64; 2] {
+            let z = both(&|axis| out.plan.sample(axis, t).zmp);
+            match scenario.plant.zmp {
+                PlantZmp::Pattern => z,
+                PlantZmp::Stabilizer => {
+                    let c = both(&|axis| plan.zmp_ref(t, axis));
+                    let b = support_box(plan, t, yaw, half);
+                    [0, 1].map(|a| {
+                        let z_des = c[a] + dz[a];
+                        let excess = z_des - z_des.clamp(c[a] - half_region, c[a] + half_region);
+                        (z[a] + excess).clamp(b[a].0, b[a].1)
+                    })
+                }
+            }
+        };
         // The plant runs for one period; the ZMPs are checked every plant step.
         for s in 0..substeps {
             let ts = t + s as f64 * PLANT_STEP_S;
             let force = scenario.push_force(ts);
+            let z = both(&|axis| out.plan.sample(axis, ts).zmp);
+            let c = both(&|axis| plan.zmp_ref(ts, axis));
+            let b = support_box(plan, ts, yaw, half);
+            for a in 0..2 {
+                max_zmp_violation = max_zmp_violation.max((z[a] - c[a]).abs() - half_region);
+                max_support_violation = max_support_violation.max(b[a].0 - z[a]).max(z[a] - b[a].1);
+                let z_des = c[a] + dz[a];
+                max_des_outside = max_des_outside.max(b[a].0 - z_des).max(z_des - b[a].1);
+            }
+            let z_robot = rotate(yaw, robot(ts));
             for axis in Axis::BOTH {
                 let a = axis.index();
-                let z = out.plan.sample(axis, ts).zmp;
-                let c = plan.zmp_ref(ts, axis);
-                max_zmp_violation = max_zmp_violation.max((z - c).abs() - half_region);
-                let sole = p.foot.half_extent(axis);
-                let (slo, shi) = support_interval(plan, ts, axis, sole);
-                max_support_violation = max_support_violation.max(slo - z).max(z - shi);
-                let dz = out.axes[a].dz;
-                let z_des = c + dz;
-                max_des_outside = max_des_outside.max(slo - z_des).max(z_des - shi);
-                let robot = |tau: f64| -> f64 {
-                    let t = ts + tau;
-                    let z = out.plan.sample(axis, t).zmp;
-                    match scenario.plant.zmp {
-                        PlantZmp::Pattern => z,
-                        PlantZmp::Stabilizer => {
-                            let c = plan.zmp_ref(t, axis);
-                            let z_des = c + dz;
-                            let excess = z_des - z_des.clamp(c - half_region, c + half_region);
-                            let (lo, hi) = support_interval(plan, t, axis, sole);
-                            (z + excess).clamp(lo, hi)
-                        }
-                    }
-                };
-                let z_robot = robot(0.0);
-                plant[a].step(PLANT_STEP_S, robot, force[a]);
+                plant[a].step(PLANT_STEP_S, |tau| rotate(yaw, robot(ts + tau))[a], force[a]);
                 if s == 0
                     && let Some(r) = rows.last_mut()
                 {
-                    r.plant_zmp[a] = z_robot;
+                    r.plant_zmp[a] = z_robot[a];
                 }
             }
         }
@@ -372,11 +397,13 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
     })
 }
 
-/// The capturability test of one axis at `t` (see the module documentation).
+/// The capturability test of one axis of the frame of heading `yaw` at `t`, where `cp` and
+/// `support` are given (see the module documentation).
 fn axis_capturable(
     pg: &PatternGenerator,
     t: f64,
     axis: Axis,
+    yaw: f64,
     cp: f64,
     support: (f64, f64),
 ) -> bool {
@@ -394,7 +421,7 @@ fn axis_capturable(
         steps_left: n - next,
         step_period: p.timing.step_period_s(),
         predecessor: if next < n {
-            plan.footholds()[next - 1].position()[a]
+            unrotate(yaw, plan.footholds()[next - 1].position())[a]
         } else {
             0.0
         },

@@ -88,6 +88,8 @@ struct ScenarioFile {
     description: String,
     duration_s: f64,
     walk: WalkRequest,
+    #[serde(default)]
+    velocity: Option<capstep_common::footstep::VelocityCommand>,
     plant: PlantSpec,
     #[serde(default)]
     disturbance: Vec<Disturbance>,
@@ -104,8 +106,11 @@ pub struct Scenario {
     pub description: String,
     /// Simulated time [s].
     pub duration_s: f64,
-    /// The walk.
+    /// The walk: its steps, or where the feet stand for [`Scenario::velocity`].
     pub walk: WalkRequest,
+    /// A velocity command followed from the stance of `walk` instead of its steps (`velocity =
+    /// { vx_mps, vy_mps, yaw_rate_rps }`), held for `drive.command_timeout_s`.
+    pub velocity: Option<capstep_common::footstep::VelocityCommand>,
     /// The plant.
     pub plant: PlantSpec,
     /// Disturbances.
@@ -145,6 +150,10 @@ impl Scenario {
         }
         capstep_common::footstep::FootstepPlan::new(&raw.walk, &params)
             .map_err(|e| invalid("walk".into(), e.to_string()))?;
+        if let Some(v) = &raw.velocity {
+            capstep_common::walk::check_velocity(v, &params)
+                .map_err(|e| invalid("velocity".into(), e.to_string()))?;
+        }
         for (i, d) in raw.disturbance.iter().enumerate() {
             let key = |k: &str| format!("disturbance[{i}].{k}");
             let time_ok = |v: f64| (0.0..=MAX_DURATION_S).contains(&v);
@@ -213,6 +222,7 @@ impl Scenario {
             description: raw.description,
             duration_s: raw.duration_s,
             walk: raw.walk,
+            velocity: raw.velocity,
             plant: raw.plant,
             disturbances: raw.disturbance,
             params,

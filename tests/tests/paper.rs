@@ -316,3 +316,29 @@ fn a_late_single_support_push_of_one_and_a_half_times_the_old_limit_is_recovered
     let old = offline::run(&scenario, None).expect("runs");
     assert!(old.summary.fell, "the old formulation recovered it");
 }
+
+/// turn-lipm.toml: one command of 0.2 m/s and 0.15 rad/s from standing on the LIPM: the CoM
+/// follows the circle of radius v / w (within 10 cm once under way) for more than half a turn, no
+/// fall, and the ZMP stays on the soles and in its region, checked in each support's frame (the
+/// axis-aligned checks of the world would call a turned sole's corner outside).
+#[test]
+fn a_walk_that_turns_all_along_follows_its_circle_with_the_zmp_on_the_turned_soles() {
+    let scenario = load_scenario("turn-lipm.toml");
+    let v = scenario.velocity.expect("a velocity command");
+    let run = offline::run(&scenario, None).expect("runs");
+    let s = &run.summary;
+    assert!(!s.fell, "{s:?}");
+    assert!(s.max_support_violation_m < 1e-9, "{s:?}");
+    assert!(s.max_zmp_violation_m < 1e-9, "{s:?}");
+    assert!(s.max_cp_error_m.iter().all(|&e| e < scenario.params.cp.dead_zone_m), "{s:?}");
+    let radius = v.vx_mps / v.yaw_rate_rps;
+    // The circle about the point `radius` to the left of the start, heading +x.
+    let mut swept: f64 = 0.0;
+    for r in run.rows.iter().filter(|r| r.t > 4.0) {
+        let off = [r.com[0], r.com[1] - radius];
+        let d = off[0].hypot(off[1]);
+        assert!((d - radius).abs() < 0.1, "t {}: {d:.3} m from the centre", r.t);
+        swept = swept.max(off[0].atan2(-off[1]).rem_euclid(std::f64::consts::TAU));
+    }
+    assert!(swept > std::f64::consts::PI, "swept {swept:.2} rad");
+}
