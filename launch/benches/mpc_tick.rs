@@ -29,7 +29,9 @@ fn run_tick_samples(scenario: &Scenario) -> Vec<f64> {
 }
 
 fn load(name: &str) -> Scenario {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name);
     match Scenario::load(&path) {
         Ok(s) => s,
         Err(e) => {
@@ -81,12 +83,12 @@ fn main() {
     );
     println!("machine: {}", capstep_launch::machine_description());
     println!(
-        "{:<40} {:>8} {:>10} {:>10} {:>10}",
+        "{:<44} {:>8} {:>10} {:>10} {:>10}",
         "configuration", "ticks", "median us", "p99 us", "max us"
     );
     for ((name, _), p) in configs.iter().zip(&p) {
         println!(
-            "{:<40} {:>8} {:>10.1} {:>10.1} {:>10.1}",
+            "{:<44} {:>8} {:>10.1} {:>10.1} {:>10.1}",
             name, p.count, p.median, p.p99, p.max
         );
     }

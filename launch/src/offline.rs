@@ -18,10 +18,10 @@ use std::time::Instant;
 use capstep_common::capture::{AxisSituation, capturable};
 use capstep_common::footstep::FootstepPlan;
 use capstep_common::lipm::LipmPlant;
-use capstep_common::plane::{angle_diff, rotate, unrotate};
 use capstep_common::pattern::{
     ComEstimate, PatternError, PatternGenerator, PlanSource, TickOutput,
 };
+use capstep_common::plane::{angle_diff, rotate, unrotate};
 use capstep_common::stats::Percentiles;
 use capstep_common::{Axis, Side};
 use serde::Serialize;
@@ -324,7 +324,11 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
             let z_robot = rotate(yaw, robot(ts));
             for axis in Axis::BOTH {
                 let a = axis.index();
-                plant[a].step(PLANT_STEP_S, |tau| rotate(yaw, robot(ts + tau))[a], force[a]);
+                plant[a].step(
+                    PLANT_STEP_S,
+                    |tau| rotate(yaw, robot(ts + tau))[a],
+                    force[a],
+                );
                 if s == 0
                     && let Some(r) = rows.last_mut()
                 {

@@ -24,6 +24,11 @@ pub struct EstimatorAccuracy {
     pub com_velocity_rms_mps: f64,
     /// Largest tilt error (roll and pitch) [rad].
     pub tilt_max_rad: f64,
+    /// Largest error of the base's heading [rad]: the gyro's integral drifts, and nothing in
+    /// the estimator observes the heading.
+    pub yaw_max_rad: f64,
+    /// The heading's error at the last estimate [rad]: its drift over the run.
+    pub yaw_last_rad: f64,
     /// Ticks in which the estimated contact of a foot differed from the truth (sole load > 5 % of
     /// m g).
     pub contact_mismatch_ticks: u64,
@@ -141,6 +146,10 @@ impl Outcome {
         let up_e = est * nalgebra::Vector3::z();
         let up_t = truth * nalgebra::Vector3::z();
         acc.tilt_max_rad = acc.tilt_max_rad.max(up_e.angle(&up_t));
+        let yaw_error =
+            capstep_common::plane::angle_diff(est.euler_angles().2, truth.euler_angles().2);
+        acc.yaw_last_rad = yaw_error;
+        acc.yaw_max_rad = acc.yaw_max_rad.max(yaw_error.abs());
         // The estimate's contact is (left, right); the truth's sole forces (right, left).
         let truth_contact = [
             t.sole_force[5] > 0.05 * self.weight_n,

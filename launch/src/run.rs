@@ -514,11 +514,13 @@ pub fn screen(run: &SimRun) -> String {
         ));
     }
     lines.push(format!(
-        "estimator     CoM error max {:.3} m, rms {:.3} m (from the feet: rms {:.3} m); tilt max {:.3} rad",
+        "estimator     CoM error max {:.3} m, rms {:.3} m (from the feet: rms {:.3} m); tilt max {:.3} rad; heading max {:.4} rad, at the end {:+.4} rad",
         s.estimator.com_max_m,
         s.estimator.com_rms_m,
         s.estimator.com_from_feet_rms_m,
-        s.estimator.tilt_max_rad
+        s.estimator.tilt_max_rad,
+        s.estimator.yaw_max_rad,
+        s.estimator.yaw_last_rad
     ));
     lines.push(format!(
         "bus           {} frames rejected, {} missing, {} counter gaps; sample gaps joints/imu/ft {:?}",

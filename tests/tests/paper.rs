@@ -330,14 +330,23 @@ fn a_walk_that_turns_all_along_follows_its_circle_with_the_zmp_on_the_turned_sol
     assert!(!s.fell, "{s:?}");
     assert!(s.max_support_violation_m < 1e-9, "{s:?}");
     assert!(s.max_zmp_violation_m < 1e-9, "{s:?}");
-    assert!(s.max_cp_error_m.iter().all(|&e| e < scenario.params.cp.dead_zone_m), "{s:?}");
+    assert!(
+        s.max_cp_error_m
+            .iter()
+            .all(|&e| e < scenario.params.cp.dead_zone_m),
+        "{s:?}"
+    );
     let radius = v.vx_mps / v.yaw_rate_rps;
     // The circle about the point `radius` to the left of the start, heading +x.
     let mut swept: f64 = 0.0;
     for r in run.rows.iter().filter(|r| r.t > 4.0) {
         let off = [r.com[0], r.com[1] - radius];
         let d = off[0].hypot(off[1]);
-        assert!((d - radius).abs() < 0.1, "t {}: {d:.3} m from the centre", r.t);
+        assert!(
+            (d - radius).abs() < 0.1,
+            "t {}: {d:.3} m from the centre",
+            r.t
+        );
         swept = swept.max(off[0].atan2(-off[1]).rem_euclid(std::f64::consts::TAU));
     }
     assert!(swept > std::f64::consts::PI, "swept {swept:.2} rad");

@@ -926,7 +926,8 @@ fn truth_at(
 
 /// walk-circle.toml: one velocity command of 0.225 m/s turning at 0.15 rad/s walks a circle of
 /// 1.5 m radius: from the first step to the stop, the CoM stays within 10 cm of it (on the
-/// simulator's truth), and the robot goes more than half of the way round.
+/// simulator's truth), and the robot goes more than once round. Over the minute, the estimated
+/// heading (the gyro's integral) stays within 0.01 rad of the truth's.
 #[test]
 fn one_velocity_command_walks_a_circle_of_its_radius() {
     let scenario = SimScenario::load(&scenario_file("walk-circle.toml")).expect("scenario");
@@ -940,7 +941,7 @@ fn one_velocity_command_walks_a_circle_of_its_radius() {
     let mut worst: f64 = 0.0;
     for w in truth
         .windows(cycle)
-        .filter(|w| (3.0..24.0).contains(&w[0].msg.time))
+        .filter(|w| (3.0..58.0).contains(&w[0].msg.time))
     {
         let n = w.len() as f64;
         let c = [0, 1].map(|a| w.iter().map(|t| t.msg.com[a]).sum::<f64>() / n);
@@ -958,7 +959,12 @@ fn one_velocity_command_walks_a_circle_of_its_radius() {
             (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
         })
         .sum();
-    assert!(round > std::f64::consts::PI, "turned {round:.2} rad");
+    assert!(round > std::f64::consts::TAU, "turned {round:.2} rad");
+    let e = &run.summary.estimator;
+    assert!(
+        e.yaw_max_rad < 0.01 && e.yaw_last_rad.abs() <= e.yaw_max_rad,
+        "{e:?}"
+    );
 }
 
 /// walk-velocity.toml: forward, sideways, turning and backward commands, each measured over two
