@@ -41,7 +41,9 @@ use crate::mpc::{AxisInput, AxisMpc, MpcError, StepBound};
 use crate::params::{
     InitialState, MAX_ADJUSTABLE_STEPS, MAX_HORIZON_STEPS, QpSolverKind, WalkingParams,
 };
-use crate::plane::{FootPose, angle_diff, inner_box, inner_box_about, rotate, unrotate};
+use crate::plane::{
+    FootPose, angle_diff, inner_box, inner_box_about, inner_box_scale, rotate, unrotate,
+};
 use crate::qp::{QpStatus, SolveBudget, Unlimited};
 use crate::swing::{FootState, SwingTrajectory, along};
 use crate::{Axis, Side};
@@ -330,6 +332,10 @@ pub struct TickOutput {
     pub solver: QpSolverKind,
     /// Heading of the frame the MPC solved in: the support's [rad].
     pub frame_yaw: f64,
+    /// The share of the ZMP regions' area over the horizon that the MPC could use: a region of
+    /// a foot turned from the frame is its inner box there ([`crate::plane::inner_box`]), which
+    /// keeps less of it the more the foot is turned; 1 when none is.
+    pub region_share: f64,
 }
 
 /// Counters over the generator's life.
@@ -354,6 +360,9 @@ pub struct PatternCounters {
 #[derive(Debug)]
 pub struct PatternGenerator {
     params: WalkingParams,
+    /// The share of the ZMP regions' area over the last tick's horizon that their inner boxes
+    /// keep (1 where no region is turned from the frame).
+    region_share: f64,
     plan: FootstepPlan,
     mpc: [AxisMpc; 2],
     inputs: [AxisInput; 2],
@@ -433,6 +442,7 @@ impl PatternGenerator {
             next_unfixed,
             swing: None,
             last: None,
+            region_share: 1.0,
             counters: PatternCounters::default(),
             weights: [ZmpWeights::default(); MAX_HORIZON_STEPS],
             drive: None,
@@ -778,23 +788,25 @@ impl PatternGenerator {
         });
         // A fixed support's sole may be used up to the margin; a foothold the MPC still places
         // keeps the narrow region, so that it is placed with the ZMP near its centre.
-        let region = |fixed: bool, turn: f64| {
-            inner_box(
-                [0, 1].map(|a| {
-                    if follows[a] && fixed {
-                        sole_half[a]
-                    } else {
-                        half
-                    }
-                }),
-                turn,
-            )
+        let halves = |fixed: bool| {
+            [0, 1].map(|a| {
+                if follows[a] && fixed {
+                    sole_half[a]
+                } else {
+                    half
+                }
+            })
         };
+        let region = |fixed: bool, turn: f64| inner_box(halves(fixed), turn);
         let region_now = region(fixed_now, turn_now);
         let mut regions = [[0.0; 2]; MAX_HORIZON_STEPS];
+        let mut share = 0.0;
         for i in 0..n {
             regions[i] = region(fixed[i], turns[i]);
+            // The inner box keeps the square of its scale of the region's area.
+            share += inner_box_scale(halves(fixed[i]), turns[i]).powi(2);
         }
+        self.region_share = if n > 0 { share / n as f64 } else { 1.0 };
         let dz_f = [0, 1].map(|a| self.cp.delta_zmp(err_f[a]) + offset_f[a]);
         // The samples' reference ZMP on the unmoved footholds, in the frame.
         let mut zr_samples = [[0.0; 2]; MAX_HORIZON_STEPS];
@@ -1054,6 +1066,7 @@ impl PatternGenerator {
             status,
             solver: self.mpc[0].solver_kind(),
             frame_yaw: frame,
+            region_share: self.region_share,
         })
     }
 

@@ -320,6 +320,13 @@ fn pattern(args: &PatternArgs) -> ExitCode {
                 "MPC tick      median {:.0} us, p99 {:.0} us, max {:.0} us; QP failures {}",
                 s.mpc_solve_us.median, s.mpc_solve_us.p99, s.mpc_solve_us.max, s.qp_failures
             );
+            if s.region_share_min < 1.0 {
+                println!(
+                    "turned feet   the inner boxes kept {:.1} % of the ZMP regions on average, {:.1} % at least",
+                    100.0 * s.region_share_mean,
+                    100.0 * s.region_share_min
+                );
+            }
             println!("output        {}", args.out.display());
             ExitCode::SUCCESS
         }

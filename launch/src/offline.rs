@@ -157,6 +157,13 @@ pub struct Summary {
     pub fallback_nominal: u64,
     /// Solver iterations per solve (active-set changes or interior-point steps), (median, max).
     pub qp_iterations: (u32, u32),
+    /// What the MPC's inner boxes left of the ZMP regions over the horizon (their share of the
+    /// regions' area, [`capstep_common::pattern::TickOutput::region_share`]), the smallest of a
+    /// tick and the mean over the ticks: the cost of solving in the support's frame while the
+    /// feet turn (1 walking straight).
+    pub region_share_min: f64,
+    /// The mean.
+    pub region_share_mean: f64,
 }
 
 /// What a run produced.
@@ -225,6 +232,7 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
     let mut max_support_violation: f64 = 0.0;
     let mut max_des_outside: f64 = 0.0;
     let mut max_cp_error = [0.0f64; 2];
+    let (mut share_min, mut share_sum) = (1.0f64, 0.0);
     let mut fell_at = None;
     let mut ran = 0;
 
@@ -241,6 +249,8 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
         let clock = Instant::now();
         let out = pg.tick(t, &est, scenario.zmp_offset(t))?;
         solve_us.push(clock.elapsed().as_secs_f64() * 1e6);
+        share_min = share_min.min(out.region_share);
+        share_sum += out.region_share;
         if out.source == PlanSource::Solved {
             iters.extend(out.iterations);
         }
@@ -393,6 +403,8 @@ pub fn run(scenario: &Scenario, mut observer: Option<&mut Observer<'_>>) -> Resu
         fallback_last_plan: c.fallback_last_plan,
         fallback_nominal: c.fallback_nominal,
         qp_iterations: (it.median as u32, it.max as u32),
+        region_share_min: share_min,
+        region_share_mean: share_sum / ran.max(1) as f64,
     };
     Ok(Run {
         rows,

@@ -194,6 +194,8 @@ fn undisturbed_walking_tracks_the_reference() {
         let run = offline::run(&scenario, None).expect("runs");
         let s = &run.summary;
         assert!(!s.fell, "{start:?}");
+        // Walking straight, every region is whole.
+        assert_eq!((s.region_share_min, s.region_share_mean), (1.0, 1.0));
         // From the plan, the drift below moves the footholds by up to about 2 cm sideways.
         let moved = match start {
             InitialState::Measured => 0.005,
@@ -350,4 +352,12 @@ fn a_walk_that_turns_all_along_follows_its_circle_with_the_zmp_on_the_turned_sol
         swept = swept.max(off[0].atan2(-off[1]).rem_euclid(std::f64::consts::TAU));
     }
     assert!(swept > std::f64::consts::PI, "swept {swept:.2} rad");
+    // What solving in the support's frame costs: the inner boxes of the turned regions keep
+    // less than all of them, and more than half (the feet turn at most 0.4 rad apart).
+    assert!(
+        s.region_share_mean < 0.95 && s.region_share_min > 0.5,
+        "{} {}",
+        s.region_share_mean,
+        s.region_share_min
+    );
 }
