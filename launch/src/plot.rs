@@ -209,13 +209,19 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
         let every = |k: usize| k.is_multiple_of(5);
         let sole = |m: &capstep_msg::SimTruth, side: usize| m.sole_position[3 * side + a];
         // The support polygon in the planner's frame (the frame of the desired ZMP): the extent
-        // of the soles the plan has on the ground.
+        // along this axis of the soles the plan has on the ground, each turned by its heading.
         let support = |p: &capstep_msg::PatternPlan, lo: bool| {
             let mut v = f64::NAN;
             for side in 0..2 {
                 if p.contact[side] {
                     let c = p.feet[side][a];
-                    let e = if lo { c - half[a] } else { c + half[a] };
+                    let (sin, cos) = p.feet_yaw[side].sin_cos();
+                    let extent = if a == 0 {
+                        cos.abs() * half[0] + sin.abs() * half[1]
+                    } else {
+                        sin.abs() * half[0] + cos.abs() * half[1]
+                    };
+                    let e = if lo { c - extent } else { c + extent };
                     v = if v.is_nan() {
                         e
                     } else if lo {
@@ -334,5 +340,122 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
             ],
         )?);
     }
+    out.push(top_view(
+        &dir.join("top_view.png"),
+        &truth.iter().map(|m| m.msg).collect::<Vec<_>>(),
+        &plans.iter().map(|m| m.msg).collect::<Vec<_>>(),
+        half,
+    )?);
     Ok(out)
+}
+
+/// The walk seen from above, on equal axes: each sole where the plans put it down, turned by its
+/// heading; the true CoM's path; the desired ZMP.
+fn top_view(
+    path: &Path,
+    truth: &[capstep_msg::SimTruth],
+    plans: &[capstep_msg::PatternPlan],
+    half: [f64; 2],
+) -> Result<PathBuf, ReportError> {
+    register_font();
+    let err = |e: String| ReportError::Plot {
+        path: path.to_path_buf(),
+        message: e,
+    };
+    // A sole's outline at each touchdown of the plans (and where each foot stands at first).
+    let mut soles: Vec<(usize, Vec<(f64, f64)>)> = Vec::new();
+    let mut down = [false; 2];
+    for p in plans {
+        for side in 0..2 {
+            if p.contact[side] && !down[side] {
+                let (sin, cos) = p.feet_yaw[side].sin_cos();
+                let [x, y] = [p.feet[side][0], p.feet[side][1]];
+                let corner = |u: f64, v: f64| (x + cos * u - sin * v, y + sin * u + cos * v);
+                let [a, b] = half;
+                soles.push((
+                    side,
+                    vec![
+                        corner(a, b),
+                        corner(-a, b),
+                        corner(-a, -b),
+                        corner(a, -b),
+                        corner(a, b),
+                    ],
+                ));
+            }
+            down[side] = p.contact[side];
+        }
+    }
+    let com: Vec<(f64, f64)> = truth
+        .iter()
+        .step_by(10)
+        .map(|m| (m.com[0], m.com[1]))
+        .collect();
+    let zmp: Vec<(f64, f64)> = plans
+        .iter()
+        .map(|p| (p.zmp_des[0], p.zmp_des[1]))
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (-0.3f64, 0.3f64, -0.3f64, 0.3f64);
+    for &(x, y) in soles.iter().flat_map(|(_, c)| c).chain(&com) {
+        if x.is_finite() && y.is_finite() {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    // Equal scales: both ranges as wide as the wider, about their centres.
+    let span = 1.1 * (x1 - x0).max(y1 - y0);
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let root = BitMapBackend::new(path, (900, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let mut c = ChartBuilder::on(&root)
+        .caption(
+            "From above: soles (left green, right blue), CoM and desired ZMP",
+            ("sans-serif", 24),
+        )
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(70)
+        .build_cartesian_2d(
+            (cx - 0.5 * span)..(cx + 0.5 * span),
+            (cy - 0.5 * span)..(cy + 0.5 * span),
+        )
+        .map_err(|e| err(e.to_string()))?;
+    c.configure_mesh()
+        .x_desc("X (m)")
+        .y_desc("Y (m)")
+        .label_style(("sans-serif", 16))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    let green = RGBColor(0, 150, 0);
+    for (side, outline) in &soles {
+        let color = if *side == 0 { green } else { BLUE };
+        c.draw_series(std::iter::once(PathElement::new(
+            outline.clone(),
+            color.stroke_width(1),
+        )))
+        .map_err(|e| err(e.to_string()))?;
+    }
+    for (label, color, width, points) in
+        [("desired ZMP", RED, 1, zmp), ("CoM (true)", BLACK, 2, com)]
+    {
+        c.draw_series(LineSeries::new(points, color.stroke_width(width)))
+            .map_err(|e| err(e.to_string()))?
+            .label(label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
+            });
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(path.to_path_buf())
 }

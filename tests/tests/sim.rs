@@ -38,6 +38,14 @@ fn run(scenario: &SimScenario, name: &str) -> (SimRun, Vec<u8>) {
     (run, bytes)
 }
 
+/// The output directory of a run (where its log is).
+fn out_dir_of(run: &SimRun) -> PathBuf {
+    run.mcap
+        .parent()
+        .expect("the log's directory")
+        .to_path_buf()
+}
+
 /// The lockstep run of the scenario `text` with the TOML `extra` appended (a parameter changed).
 fn run_changed(text: &str, extra: &str, name: &str) -> SimRun {
     let changed = SimScenario::parse(&format!("{text}\n{extra}\n"), name).expect("scenario");
@@ -1023,6 +1031,9 @@ fn a_footstep_list_with_a_turn_is_walked_as_given() {
     let (run, log) = run(&scenario, "walk-footsteps");
     assert!(!run.summary.fell, "{:?}", run.summary);
     assert_eq!(run.summary.walk_requests_refused, 1, "{:?}", run.summary);
+    // The walk drawn from above, its turned soles with it.
+    let png = std::fs::read(out_dir_of(&run).join("top_view.png")).expect("top_view.png");
+    assert!(png.starts_with(b"\x89PNG"));
     let plans = read_topic(&log, &capstep_msg::topics::PLAN_PATTERN).expect("plans");
     assert!(
         plans
