@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use crate::offline::{Row, Run};
@@ -97,6 +98,17 @@ pub(crate) fn chart(
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(|e| err(e.to_string()))?;
+    draw_lines(&mut c, lines).map_err(err)?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(path.to_path_buf())
+}
+
+/// Draws `lines` into `c` (points with a non-finite y left out), with a legend of those that have
+/// a label, top right.
+fn draw_lines(
+    c: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    lines: &[Line],
+) -> Result<(), String> {
     for l in lines {
         let style = ShapeStyle::from(&l.color).stroke_width(l.width);
         let color = l.color;
@@ -105,7 +117,7 @@ pub(crate) fn chart(
                 l.points.iter().copied().filter(|p| p.1.is_finite()),
                 style,
             ))
-            .map_err(|e| err(e.to_string()))?;
+            .map_err(|e| e.to_string())?;
         if !l.label.is_empty() {
             series.label(l.label).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
@@ -118,9 +130,7 @@ pub(crate) fn chart(
         .label_font(("sans-serif", 16))
         .position(SeriesLabelPosition::UpperRight)
         .draw()
-        .map_err(|e| err(e.to_string()))?;
-    root.present().map_err(|e| err(e.to_string()))?;
-    Ok(path.to_path_buf())
+        .map_err(|e| e.to_string())
 }
 
 /// Draws every plot of `run` into `dir`; returns the files.
@@ -439,23 +449,21 @@ fn top_view(
         )))
         .map_err(|e| err(e.to_string()))?;
     }
-    for (label, color, width, points) in
-        [("desired ZMP", RED, 1, zmp), ("CoM (true)", BLACK, 2, com)]
-    {
-        c.draw_series(LineSeries::new(points, color.stroke_width(width)))
-            .map_err(|e| err(e.to_string()))?
-            .label(label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
-            });
-    }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
+    let lines = [
+        Line {
+            label: "desired ZMP",
+            color: RED,
+            width: 1,
+            points: zmp,
+        },
+        Line {
+            label: "CoM (true)",
+            color: BLACK,
+            width: 2,
+            points: com,
+        },
+    ];
+    draw_lines(&mut c, &lines).map_err(err)?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(path.to_path_buf())
 }

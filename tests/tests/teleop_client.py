@@ -13,7 +13,7 @@ import struct
 import sys
 import time
 
-from websockets.sync.client import connect
+from foxglove_ws import connect_when_up
 
 TWIST = "geometry_msgs/msg/Twist"
 
@@ -36,20 +36,7 @@ def message(channel, payload):
 def main():
     port, connect_timeout = int(sys.argv[1]), float(sys.argv[2])
     seconds, yaw_rate = float(sys.argv[3]), float(sys.argv[4])
-    deadline = time.monotonic() + connect_timeout
-    while True:
-        try:
-            ws = connect(
-                f"ws://127.0.0.1:{port}",
-                subprotocols=["foxglove.sdk.v1"],
-                open_timeout=2,
-                max_size=None,
-            )
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    ws = connect_when_up(port, connect_timeout)
     out = {"capabilities": None, "encodings": None, "sent": {}}
     with ws:
         while out["capabilities"] is None:

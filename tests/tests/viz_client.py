@@ -14,7 +14,7 @@ import time
 
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
-from websockets.sync.client import connect
+from foxglove_ws import connect_when_up
 
 WANTED = ["/tf", "/markers", "/robot_description", "state/estimate"]
 
@@ -25,20 +25,7 @@ def stamp_ns(t):
 
 def main():
     port, connect_timeout, listen = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
-    deadline = time.monotonic() + connect_timeout
-    while True:
-        try:
-            ws = connect(
-                f"ws://127.0.0.1:{port}",
-                subprotocols=["foxglove.sdk.v1"],
-                open_timeout=2,
-                max_size=None,
-            )
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    ws = connect_when_up(port, connect_timeout)
     out = {"subprotocol": ws.subprotocol, "server": None, "channels": {}, "received": {}}
     decoders, subscribed = {}, {}
     frames, namespaces, stamps = set(), set(), {}

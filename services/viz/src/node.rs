@@ -431,6 +431,17 @@ mod tests {
         }
     }
 
+    /// A node sending to a [`Collect`], with the default walking parameters.
+    fn node(options: VizOptions) -> VizNode<Collect> {
+        VizNode::new(
+            Collect::default(),
+            TimeBase::LOCKSTEP,
+            options,
+            &WalkingParams::paper(),
+        )
+        .expect("viz")
+    }
+
     fn twist(vx: f64, yaw_rate: f64) -> ClientMessage {
         ClientMessage {
             topic: crate::cmd_vel::CMD_VEL_TOPIC.into(),
@@ -446,17 +457,7 @@ mod tests {
     #[test]
     fn the_newest_twist_of_a_step_goes_out_as_a_velocity_command_and_the_rest_is_counted() {
         let mut ls = Lockstep::new(false);
-        let viz = ls
-            .add(
-                VizNode::new(
-                    Collect::default(),
-                    TimeBase::LOCKSTEP,
-                    VizOptions::default(),
-                    &WalkingParams::paper(),
-                )
-                .expect("viz"),
-            )
-            .expect("add");
+        let viz = ls.add(node(VizOptions::default())).expect("add");
         let mut walk = ls.subscriber(&topics::PLAN_WALK, None).expect("walk");
         let mut sent = Vec::new();
         for (tick, msgs, lost) in [
@@ -506,17 +507,7 @@ mod tests {
     #[test]
     fn a_topic_is_throttled_to_the_highest_rate_and_keeps_its_newest_sample() {
         let mut ls = Lockstep::new(false);
-        let viz = ls
-            .add(
-                VizNode::new(
-                    Collect::default(),
-                    TimeBase::LOCKSTEP,
-                    VizOptions { max_rate_hz: 25.0 },
-                    &WalkingParams::paper(),
-                )
-                .expect("viz"),
-            )
-            .expect("add");
+        let viz = ls.add(node(VizOptions { max_rate_hz: 25.0 })).expect("add");
         let imu = ls.publisher(&topics::SENSORS_IMU).expect("publisher");
         for tick in 0..=400u64 {
             let m = Imu {
