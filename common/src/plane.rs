@@ -76,6 +76,13 @@ impl FootPose {
     }
 }
 
+/// The half sizes of the smallest box along a frame's axes that holds the box of half sizes
+/// `half` turned by `delta` from it (the box of its corners): exact at `delta = 0`.
+pub fn outer_box(half: [f64; 2], delta: f64) -> [f64; 2] {
+    let (s, c) = (delta.sin().abs(), delta.cos().abs());
+    [c * half[0] + s * half[1], s * half[0] + c * half[1]]
+}
+
 /// The half sizes of the largest box, of the same proportions as `half` (x, y), that fits inside
 /// the box of half sizes `half` turned by `delta` about the same centre: the conservative region
 /// that a yawed sole (or step range) leaves along the axes of a frame turned `delta` from it. Its

@@ -100,7 +100,7 @@ fn main() {
         );
     }
     println!(
-        "turning / straight (active-set, adjustment): median {:.2}x, p99 {:.2}x",
+        "turning, unpushed / straight with the pushes (active-set, adjustment): median {:.2}x, p99 {:.2}x",
         p[4].median / p[0].median,
         p[4].p99 / p[0].p99
     );

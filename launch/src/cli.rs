@@ -57,10 +57,7 @@ struct TeleopArgs {
 
 /// A number of seconds in (0, 3600].
 fn quiet_seconds(v: &str) -> Result<f64, String> {
-    match v.parse::<f64>() {
-        Ok(d) if d > 0.0 && d <= 3600.0 => Ok(d),
-        _ => Err("a number of seconds in (0, 3600]".into()),
-    }
+    seconds_up_to(v, 3600.0)
 }
 
 /// `capstep teleop DIR`.
@@ -150,9 +147,14 @@ const MAX_LAUNCH_S: f64 = 365.0 * 24.0 * 3600.0;
 
 /// A number of seconds in (0, [`MAX_LAUNCH_S`]].
 fn launch_seconds(v: &str) -> Result<f64, String> {
+    seconds_up_to(v, MAX_LAUNCH_S)
+}
+
+/// A number of seconds in (0, `most`].
+fn seconds_up_to(v: &str, most: f64) -> Result<f64, String> {
     match v.parse::<f64>() {
-        Ok(d) if d > 0.0 && d <= MAX_LAUNCH_S => Ok(d),
-        _ => Err(format!("a number of seconds in (0, {MAX_LAUNCH_S}]")),
+        Ok(d) if d > 0.0 && d <= most => Ok(d),
+        _ => Err(format!("a number of seconds in (0, {most}]")),
     }
 }
 

@@ -21,7 +21,7 @@ use capstep_common::lipm::LipmPlant;
 use capstep_common::pattern::{
     ComEstimate, PatternError, PatternGenerator, PlanSource, TickOutput,
 };
-use capstep_common::plane::{angle_diff, rotate, unrotate};
+use capstep_common::plane::{angle_diff, outer_box, rotate, unrotate};
 use capstep_common::stats::Percentiles;
 use capstep_common::{Axis, Side};
 use serde::Serialize;
@@ -191,11 +191,7 @@ pub fn support_box(plan: &FootstepPlan, t: f64, yaw: f64, half: [f64; 2]) -> [(f
     for &j in &idx[..count] {
         let f = &plan.footholds()[j];
         let p = unrotate(yaw, f.position());
-        let (sin, cos) = angle_diff(f.yaw, yaw).sin_cos();
-        let extent = [
-            cos.abs() * half[0] + sin.abs() * half[1],
-            sin.abs() * half[0] + cos.abs() * half[1],
-        ];
+        let extent = outer_box(half, angle_diff(f.yaw, yaw));
         for a in 0..2 {
             b[a] = (b[a].0.min(p[a] - extent[a]), b[a].1.max(p[a] + extent[a]));
         }

@@ -105,8 +105,8 @@ pub(crate) fn chart(
 
 /// Draws `lines` into `c` (points with a non-finite y left out), with a legend of those that have
 /// a label, top right.
-fn draw_lines(
-    c: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+fn draw_lines<'a, 'b: 'a>(
+    c: &mut ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     lines: &[Line],
 ) -> Result<(), String> {
     for l in lines {
@@ -225,12 +225,7 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
             for side in 0..2 {
                 if p.contact[side] {
                     let c = p.feet[side][a];
-                    let (sin, cos) = p.feet_yaw[side].sin_cos();
-                    let extent = if a == 0 {
-                        cos.abs() * half[0] + sin.abs() * half[1]
-                    } else {
-                        sin.abs() * half[0] + cos.abs() * half[1]
-                    };
+                    let extent = capstep_common::plane::outer_box(half, p.feet_yaw[side])[a];
                     let e = if lo { c - extent } else { c + extent };
                     v = if v.is_nan() {
                         e

@@ -78,8 +78,9 @@ impl KeyReader {
                     key
                 }
                 _ => {
+                    // Not a sequence this reads: the byte after the escape is a key of its own.
                     self.escape.clear();
-                    None
+                    self.push(byte)
                 }
             };
         }
@@ -92,7 +93,7 @@ impl KeyReader {
             b's' | b'S' => Some(Key::Back),
             b'a' | b'A' => Some(Key::Left),
             b'd' | b'D' => Some(Key::Right),
-            b'q' => Some(Key::TurnLeft),
+            b'q' | b'Q' => Some(Key::TurnLeft),
             b'e' | b'E' => Some(Key::TurnRight),
             b' ' | b'x' | b'X' => Some(Key::Stop),
             // Ctrl-C and Ctrl-D, which a raw terminal delivers as bytes.
@@ -435,7 +436,8 @@ mod tests {
             ]
         );
         // An unknown escape sequence and stray bytes give nothing, and do not eat what follows.
-        assert_eq!(keys(b"\x1b[Zz9\x1bxw"), [Key::Forward]);
+        assert_eq!(keys(b"\x1b[Zz9\x1bxw"), [Key::Stop, Key::Forward]);
+        assert_eq!(keys(b"\x1b "), [Key::Stop]);
     }
 
     #[test]

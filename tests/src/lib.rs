@@ -61,3 +61,9 @@ pub fn assert_pushes_as_scheduled<'a>(
         assert!(held, "{:?} held after the push at {} s", p.phase, m.time);
     }
 }
+
+/// Heading of the simulator's true pelvis [rad].
+pub fn true_yaw(t: &capstep_msg::SimTruth) -> f64 {
+    let [w, x, y, z] = t.base_orientation;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}

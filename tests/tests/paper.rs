@@ -194,7 +194,8 @@ fn undisturbed_walking_tracks_the_reference() {
         let run = offline::run(&scenario, None).expect("runs");
         let s = &run.summary;
         assert!(!s.fell, "{start:?}");
-        // Walking straight, every region is whole.
+        // Walking straight no region is turned from the frame (no yaw creeps in), so each is
+        // whole.
         assert_eq!((s.region_share_min, s.region_share_mean), (1.0, 1.0));
         // From the plan, the drift below moves the footholds by up to about 2 cm sideways.
         let moved = match start {
@@ -340,17 +341,21 @@ fn a_walk_that_turns_all_along_follows_its_circle_with_the_zmp_on_the_turned_sol
     );
     let radius = v.vx_mps / v.yaw_rate_rps;
     // The circle about the point `radius` to the left of the start, heading +x.
-    let mut swept: f64 = 0.0;
+    let angle = |r: &offline::Row| r.com[0].atan2(radius - r.com[1]);
     for r in run.rows.iter().filter(|r| r.t > 4.0) {
-        let off = [r.com[0], r.com[1] - radius];
-        let d = off[0].hypot(off[1]);
+        let d = r.com[0].hypot(r.com[1] - radius);
         assert!(
             (d - radius).abs() < 0.1,
             "t {}: {d:.3} m from the centre",
             r.t
         );
-        swept = swept.max(off[0].atan2(-off[1]).rem_euclid(std::f64::consts::TAU));
     }
+    // The angle about the centre, unwrapped tick by tick.
+    let swept: f64 = run
+        .rows
+        .windows(2)
+        .map(|w| capstep_common::plane::angle_diff(angle(&w[1]), angle(&w[0])))
+        .sum();
     assert!(swept > std::f64::consts::PI, "swept {swept:.2} rad");
     // What solving in the support's frame costs: the inner boxes of the turned regions keep
     // less than all of them, and more than half (the feet turn at most 0.4 rad apart).

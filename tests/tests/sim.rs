@@ -864,11 +864,7 @@ fn the_servo_re_enables_drives_that_tripped_their_watchdog_and_the_robot_walks_o
     assert!(run.summary.steps_taken >= 6, "{:?}", run.summary);
 }
 
-/// Heading of the simulator's true pelvis [rad].
-fn true_yaw(t: &capstep_msg::SimTruth) -> f64 {
-    let [w, x, y, z] = t.base_orientation;
-    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-}
+use capstep_tests::true_yaw;
 
 /// walk-turn.toml: a velocity command turns the robot in place; a zero command stops it. On the
 /// simulator's truth, it ends turned 90 degrees (within 5), the pelvis within 10 cm of where it
@@ -969,10 +965,7 @@ fn one_velocity_command_walks_a_circle_of_its_radius() {
         .sum();
     assert!(round > std::f64::consts::TAU, "turned {round:.2} rad");
     let e = &run.summary.estimator;
-    assert!(
-        e.yaw_max_rad < 0.01 && e.yaw_last_rad.abs() <= e.yaw_max_rad,
-        "{e:?}"
-    );
+    assert!(e.yaw_max_rad < 0.01 && e.yaw_last_rad.abs() < 0.01, "{e:?}");
 }
 
 /// walk-velocity.toml: forward, sideways, turning and backward commands, each measured over two

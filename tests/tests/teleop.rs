@@ -156,14 +156,16 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
     });
     assert!(!real_time || d.run_ok, "{}", d.run_screen);
     assert!(d.teleop_status.success(), "{}", d.teleop_screen);
-    // The screen showed the command, and the end of the input stopped it.
+    // The screen showed the command.
     assert!(
         d.teleop_screen.contains("drive: vx +0.150 m/s"),
         "{}",
         d.teleop_screen
     );
-    assert!(
-        d.teleop_screen.contains("stop: vx +0.000"),
+    // Stopped twice: by the space key, and by the end of the input.
+    assert_eq!(
+        d.teleop_screen.matches("stop: vx +0.000").count(),
+        2,
         "{}",
         d.teleop_screen
     );
@@ -218,10 +220,8 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
         &std::fs::read_to_string(d.out.join("summary.json")).expect("summary"),
     )
     .expect("json");
-    assert!(
-        summary["velocity_commands_timed_out"].as_u64() >= Some(1),
-        "{summary}"
-    );
+    // Only the client's command lapsed (teleop's was held by its repeats, then stopped).
+    assert_eq!(summary["velocity_commands_timed_out"], 1, "{summary}");
     // The crossing list was refused, said in the log and counted.
     assert_eq!(summary["walk_requests_refused"], 1, "{summary}");
     let records = read_topic(&log, &topics::LOG).expect("log records");
@@ -261,10 +261,7 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
         };
         let (a, b) = (at(t_fwd), at(t_turn));
         assert!(b.com[0] - a.com[0] > 0.5, "{:?} -> {:?}", a.com, b.com);
-        let yaw = |t: &capstep_msg::SimTruth| {
-            let [w, x, y, z] = t.base_orientation;
-            (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-        };
+        let yaw = capstep_tests::true_yaw;
         let end = &truth.last().expect("truth").msg;
         assert!(yaw(end) - yaw(b) > 0.3, "turned {}", yaw(end) - yaw(b));
         for node in capstep_launch::registry::replayable() {

@@ -377,7 +377,10 @@ impl BusConfig {
             .map(|(k, v)| format!("export {k}={v}\n"))
             .collect();
         let path = dir.join(ENV_FILE);
-        std::fs::write(&path, text)
+        // Written aside and renamed: a reader finds no file or the whole of it.
+        let aside = dir.join(format!(".{ENV_FILE}.{}", std::process::id()));
+        std::fs::write(&aside, text)
+            .and_then(|()| std::fs::rename(&aside, &path))
             .map_err(|e| BusError::Config(format!("{}: {e}", path.display())))?;
         Ok(path)
     }

@@ -117,8 +117,8 @@ topic_table! {
     STATE_ESTIMATE: StateEstimate = "state/estimate", 1000.0, buffer 8, history 0, publishers 2;
     /// Walk requests (the scenario's operator, `capstep teleop`, viz's `/cmd_vel`) and the walk
     /// pattern-gen plans (it announces it on start, when it takes a request, and every second);
-    /// the last one reaches a late subscriber. Up to six writers: those four, and a restarted
-    /// pattern-gen beside the one it replaces.
+    /// the last one reaches a late subscriber. Up to six writers: those four, a restarted
+    /// pattern-gen beside the one it replaces, and a second teleop.
     PLAN_WALK: WalkCommand = "plan/walk", 0.0, buffer 4, history 1, publishers 6;
     /// The pattern generator's plan (pattern-gen, 200 Hz); the last one reaches a late subscriber.
     PLAN_PATTERN: PatternPlan = "plan/pattern", 200.0, buffer 4, history 1, publishers 2;
