@@ -356,30 +356,35 @@ pub fn run(
             report.quiet_stops += 1;
             tracing::info!("teleop: no key for {:?}: stopping", opts.quiet);
         }
+        let mut ready = false;
         while let Some(p) = plans.receive()? {
             followed = p.velocity_command;
             if !planning {
                 planning = true;
+                ready = true;
                 let _ = writeln!(out, "pattern-gen is planning: the keys drive the robot\r");
-                changed = true;
             }
         }
         let c = teleop.command();
         // Nothing is sent before pattern-gen plans (a request would wait unread); a stop is sent
         // once: pattern-gen needs no reminder to stand.
         let due = !c.is_stop() && last_sent.is_none_or(|t| now.duration_since(t) >= repeat);
-        if planning && (changed || quiet || quit || due) {
+        let pressed_before = ready && !c.is_stop();
+        if planning && (changed || quiet || quit || due || pressed_before) {
             send(&c, &mut report)?;
             last_sent = Some(now);
         }
-        let what = if quiet {
+        let what = if ready && c.is_stop() {
+            "ready"
+        } else if quiet {
             "quiet"
         } else if c.is_stop() {
             "stop"
         } else {
             "drive"
         };
-        if changed || quiet || quit {
+        // A key pressed before pattern-gen planned is sent, and shown, once it does.
+        if changed || quiet || quit || ready {
             show(&mut out, on_terminal, what, &c, &followed);
         }
         if now.duration_since(last_bus_check) >= Duration::from_secs(1) {

@@ -930,8 +930,10 @@ fn truth_at(
 
 /// walk-circle.toml: one velocity command of 0.225 m/s turning at 0.15 rad/s walks a circle of
 /// 1.5 m radius: from the first step to the stop, the CoM stays within 10 cm of it (on the
-/// simulator's truth), and the robot goes more than once round. Over the minute, the estimated
-/// heading (the gyro's integral) stays within 0.01 rad of the truth's.
+/// simulator's truth), and the robot goes more than once round. Its gyro's vertical reading is
+/// 0.005 rad/s off, 0.3 rad over the minute if integrated as it comes: the estimator measures the
+/// bias while the robot stands before the command, and its heading stays within 0.02 rad of the
+/// truth's.
 #[test]
 fn one_velocity_command_walks_a_circle_of_its_radius() {
     let scenario = SimScenario::load(&scenario_file("walk-circle.toml")).expect("scenario");
@@ -965,7 +967,7 @@ fn one_velocity_command_walks_a_circle_of_its_radius() {
         .sum();
     assert!(round > std::f64::consts::TAU, "turned {round:.2} rad");
     let e = &run.summary.estimator;
-    assert!(e.yaw_max_rad < 0.01 && e.yaw_last_rad.abs() < 0.01, "{e:?}");
+    assert!(e.yaw_max_rad < 0.02 && e.yaw_last_rad.abs() < 0.02, "{e:?}");
 }
 
 /// walk-velocity.toml: forward, sideways, turning and backward commands, each measured over two

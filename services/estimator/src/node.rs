@@ -4,7 +4,12 @@
 //!
 //! - Orientation: the gyro is integrated (quaternion), and the tilt is pulled toward the
 //!   accelerometer's gravity direction with a time constant of `tilt_time_constant_s` while the
-//!   specific force is close to g (a complementary filter; yaw is not observable and drifts).
+//!   specific force is close to g (a complementary filter). Gravity does not show the heading;
+//!   the legs show the gyro's error about the vertical instead: while both feet are on the ground
+//!   and the CoM stands still (for [`STILL_TICKS`]), the pelvis does not turn, so the gyro's
+//!   vertical reading is its bias, averaged over up to [`BIAS_WINDOW`] such ticks and taken out
+//!   of every reading. Walking, the heading is the integral of the corrected gyro: it drifts
+//!   with what of the bias changed since the robot last stood, not with the bias.
 //!   Every IMU sample is integrated over the ticks since the one before it (at the mean of the
 //!   two rates where samples are missing in between), so that samples the bus lost (a late can-io
 //!   cycle, the robot's time going on) cost as little rotation as they can, and samples that
@@ -71,6 +76,15 @@ impl Default for EstimatorParams {
     }
 }
 
+/// The robot stands still when both feet are on the ground and its CoM moves slower than this
+/// [m/s] (walking, even in place, it sways faster) ...
+pub const STILL_SPEED_MPS: f64 = 0.02;
+/// ... for longer than this [ticks]: then the gyro's reading about its vertical is its bias.
+pub const STILL_TICKS: u64 = 300;
+/// The bias is the mean of the readings of the last still ticks, up to this many (10 s): its
+/// noise averages out, and a bias that creeps (with temperature) is followed.
+pub const BIAS_WINDOW: u64 = 10_000;
+
 /// The longest gap between two samples that is integrated as such [ticks]; a longer one (the
 /// sensors stopped) counts as this long.
 pub const MAX_GAP_TICKS: u64 = 100;
@@ -109,6 +123,12 @@ pub struct EstimatorNode {
     /// Tick of the last IMU sample integrated.
     imu_tick: Option<u64>,
     last_gyro: Vector3<f64>,
+    /// The gyro's bias about its vertical, as measured standing still [rad/s].
+    yaw_bias: f64,
+    /// Readings it was measured from (up to [`BIAS_WINDOW`]).
+    bias_samples: u64,
+    /// Ticks the robot has stood still.
+    still_ticks: u64,
     /// IMU samples not integrated yet (the newest gives the tilt at start).
     imu_pending: Vec<Imu>,
     ft: Option<FootWrench>,
@@ -187,6 +207,9 @@ impl EstimatorNode {
             stance,
             imu_tick: None,
             last_gyro: Vector3::zeros(),
+            yaw_bias: 0.0,
+            bias_samples: 0,
+            still_ticks: 0,
             imu_pending: Vec::with_capacity(MAX_GAP_TICKS as usize),
             ft: None,
             joints_tick: 0,
@@ -313,17 +336,26 @@ impl EstimatorNode {
         if !self.joints_fresh {
             self.stale_joint_ticks += 1;
         }
+        // Standing still by the last estimate: both feet down and the CoM at rest.
+        let still = self.contact == [true, true] && self.vel.x.hypot(self.vel.y) < STILL_SPEED_MPS;
+        self.still_ticks = if still { self.still_ticks + 1 } else { 0 };
+        let calibrating = self.still_ticks > STILL_TICKS;
         for i in 0..self.imu_pending.len() {
             let imu = self.imu_pending[i];
             let gap = gap_ticks(self.imu_tick, imu.header.tick);
             let dt = gap as f64 * p.dt;
             self.imu_tick = Some(imu.header.tick);
-            let mut w = Vector3::from(imu.gyro);
+            if calibrating {
+                self.bias_samples = (self.bias_samples + 1).min(BIAS_WINDOW);
+                self.yaw_bias += (imu.gyro[2] - self.yaw_bias) / self.bias_samples as f64;
+            }
+            let gyro = Vector3::new(imu.gyro[0], imu.gyro[1], imu.gyro[2] - self.yaw_bias);
+            let mut w = gyro;
             if gap > 1 {
                 // Over the lost samples, the mean of the rates at the gap's two ends.
                 w = 0.5 * (w + self.last_gyro);
             }
-            self.last_gyro = Vector3::from(imu.gyro);
+            self.last_gyro = gyro;
             self.orientation *= UnitQuaternion::from_scaled_axis(w * dt);
             let a = Vector3::from(imu.accel);
             let norm = a.norm();
@@ -429,6 +461,11 @@ impl EstimatorNode {
             ft_seq: self.ft_seq,
             ..StateEstimate::default()
         }
+    }
+
+    /// The gyro's bias about its vertical, as measured standing still so far [rad/s].
+    pub fn yaw_bias(&self) -> f64 {
+        self.yaw_bias
     }
 
     /// Estimated pelvis pose.
@@ -587,13 +624,15 @@ mod tests {
             accel: [0.0, 0.0, 9.81],
             ..Imu::default()
         };
+        // Integrated over fewer ticks than standing still takes to be sure of a bias.
         let mut est = StateEstimate::default();
-        for _ in 0..1000 {
+        for _ in 0..STILL_TICKS {
             e.on_imu(&still);
             est = e.estimate();
         }
         let (_, _, yaw) = orientation(&est).euler_angles();
-        assert!((yaw - 1.0).abs() < 1e-6, "yaw {yaw}");
+        let want = STILL_TICKS as f64 * 1e-3;
+        assert!((yaw - want).abs() < 1e-6, "yaw {yaw}");
         // Standing: the CoM at the posture's height above the soles' mid-point.
         assert!(
             (est.com_pos[2] - 0.77).abs() < 1e-6 && est.com_pos[0].abs() < 1e-6,
@@ -614,6 +653,42 @@ mod tests {
             });
             assert_eq!(e.estimate().contact, [expect, true], "Fz {fz}");
         }
+    }
+
+    #[test]
+    fn standing_still_the_gyros_vertical_bias_is_measured_and_the_heading_stops_drifting() {
+        let model = RobotModel::builtin().expect("model");
+        let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        e.on_joints(&standing_joints(&model));
+        let bias = 0.005;
+        let yaw_after = |e: &mut EstimatorNode, ticks: u64, feet: bool| {
+            let mut est = StateEstimate::default();
+            for _ in 0..ticks {
+                e.on_imu(&Imu {
+                    gyro: [0.0, 0.0, bias],
+                    accel: [0.0, 0.0, 9.81],
+                    ..Imu::default()
+                });
+                let fz = if feet { 400.0 } else { 0.0 };
+                e.on_ft(&FootWrench {
+                    left: [0.0, 0.0, fz, 0.0, 0.0, 0.0],
+                    right: [0.0, 0.0, fz, 0.0, 0.0, 0.0],
+                    ..FootWrench::default()
+                });
+                est = e.estimate();
+            }
+            orientation(&est).euler_angles().2
+        };
+        // In the air nothing tells the bias from a turn: it is integrated.
+        let lifted = yaw_after(&mut e, 500, false);
+        assert!((lifted - 0.5 * bias).abs() < 1e-9, "{lifted}");
+        assert_eq!(e.yaw_bias(), 0.0);
+        // On both feet, still: after STILL_TICKS the reading is the bias, and the heading holds.
+        let settled = yaw_after(&mut e, STILL_TICKS + 200, true);
+        assert!((e.yaw_bias() - bias).abs() < 1e-12, "{}", e.yaw_bias());
+        let later = yaw_after(&mut e, 1000, true);
+        assert!((later - settled).abs() < 1e-12, "{settled} -> {later}");
+        assert!(settled - lifted < 0.302 * bias, "{lifted} -> {settled}");
     }
 
     #[test]

@@ -351,6 +351,7 @@ impl SimRobot {
                 g[k] += self.noise.gauss(s.gyro_noise_radps);
                 a[k] += self.noise.gauss(s.accel_noise_mps2);
             }
+            g[2] += s.gyro_yaw_bias_radps;
             for f in [
                 self.protocol.gyro(&g, self.counter_imu),
                 self.protocol.accel(&a, self.counter_imu),

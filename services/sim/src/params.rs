@@ -46,6 +46,8 @@ pub struct Sensors {
     pub joint_velocity_noise_radps: f64,
     /// [rad/s]
     pub gyro_noise_radps: f64,
+    /// A constant error of the gyro about its vertical, which gravity cannot show [rad/s].
+    pub gyro_yaw_bias_radps: f64,
     /// [m/s^2]
     pub accel_noise_mps2: f64,
     /// [N]
@@ -168,6 +170,13 @@ impl SimParams {
         ] {
             range(key, v, Closed(0.0), Closed(10.0), "")?;
         }
+        range(
+            "sim.sensors.gyro_yaw_bias_radps",
+            s.gyro_yaw_bias_radps,
+            Closed(-1.0),
+            Closed(1.0),
+            "rad/s",
+        )?;
         for (key, v) in [
             ("sim.sensors.joint_latency_ticks", s.joint_latency_ticks),
             ("sim.sensors.imu_latency_ticks", s.imu_latency_ticks),
