@@ -932,8 +932,8 @@ fn truth_at(
 /// 1.5 m radius: from the first step to the stop, the CoM stays within 10 cm of it (on the
 /// simulator's truth), and the robot goes more than once round. Its gyro's vertical reading is
 /// 0.005 rad/s off, 0.3 rad over the minute if integrated as it comes: the estimator measures the
-/// bias while the robot stands before the command, and its heading stays within 0.02 rad of the
-/// truth's.
+/// bias while the robot stands before the command (the 2.3 s it takes turn the heading by 0.012
+/// rad, taken back then), and its heading ends within 0.01 rad of the truth's.
 #[test]
 fn one_velocity_command_walks_a_circle_of_its_radius() {
     let scenario = SimScenario::load(&scenario_file("walk-circle.toml")).expect("scenario");
@@ -947,7 +947,7 @@ fn one_velocity_command_walks_a_circle_of_its_radius() {
     let mut worst: f64 = 0.0;
     for w in truth
         .windows(cycle)
-        .filter(|w| (3.0..58.0).contains(&w[0].msg.time))
+        .filter(|w| (5.0..60.0).contains(&w[0].msg.time))
     {
         let n = w.len() as f64;
         let c = [0, 1].map(|a| w.iter().map(|t| t.msg.com[a]).sum::<f64>() / n);
@@ -967,7 +967,7 @@ fn one_velocity_command_walks_a_circle_of_its_radius() {
         .sum();
     assert!(round > std::f64::consts::TAU, "turned {round:.2} rad");
     let e = &run.summary.estimator;
-    assert!(e.yaw_max_rad < 0.02 && e.yaw_last_rad.abs() < 0.02, "{e:?}");
+    assert!(e.yaw_max_rad < 0.02 && e.yaw_last_rad.abs() < 0.01, "{e:?}");
 }
 
 /// walk-velocity.toml: forward, sideways, turning and backward commands, each measured over two

@@ -7,8 +7,8 @@
 //!   specific force is close to g (a complementary filter). Gravity does not show the heading;
 //!   the legs show the gyro's error about the vertical instead: while both feet are on the ground
 //!   and the CoM stands still (for [`STILL_TICKS`]), the pelvis does not turn, so the gyro's
-//!   vertical reading is its bias, averaged over up to [`BIAS_WINDOW`] such ticks and taken out
-//!   of every reading. Walking, the heading is the integral of the corrected gyro: it drifts
+//!   vertical reading is its bias, averaged over up to [`BIAS_WINDOW`] such ticks and, once
+//!   [`BIAS_MIN_SAMPLES`] were, taken out of every reading. Walking, the heading is the integral of the corrected gyro: it drifts
 //!   with what of the bias changed since the robot last stood, not with the bias.
 //!   Every IMU sample is integrated over the ticks since the one before it (at the mean of the
 //!   two rates where samples are missing in between), so that samples the bus lost (a late can-io
@@ -84,6 +84,9 @@ pub const STILL_TICKS: u64 = 300;
 /// The bias is the mean of the readings of the last still ticks, up to this many (10 s): its
 /// noise averages out, and a bias that creeps (with temperature) is followed.
 pub const BIAS_WINDOW: u64 = 10_000;
+/// It is taken out once it is the mean of this many (2 s): of fewer, the gyro's noise would
+/// leave a mean that drifts the heading more than an unbiased gyro does.
+pub const BIAS_MIN_SAMPLES: u64 = 2_000;
 
 /// The longest gap between two samples that is integrated as such [ticks]; a longer one (the
 /// sensors stopped) counts as this long.
@@ -348,8 +351,21 @@ impl EstimatorNode {
             if calibrating {
                 self.bias_samples = (self.bias_samples + 1).min(BIAS_WINDOW);
                 self.yaw_bias += (imu.gyro[2] - self.yaw_bias) / self.bias_samples as f64;
+                if self.bias_samples == BIAS_MIN_SAMPLES {
+                    // The pelvis did not turn while the bias was measured: what the gyro's
+                    // heading turned meanwhile (and in the still ticks before) was the bias.
+                    let ticks = self.still_ticks.min(STILL_TICKS + BIAS_MIN_SAMPLES) - 1;
+                    let turned = self.yaw_bias * ticks as f64 * p.dt;
+                    self.orientation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -turned)
+                        * self.orientation;
+                }
             }
-            let gyro = Vector3::new(imu.gyro[0], imu.gyro[1], imu.gyro[2] - self.yaw_bias);
+            let bias = if self.bias_samples >= BIAS_MIN_SAMPLES {
+                self.yaw_bias
+            } else {
+                0.0
+            };
+            let gyro = Vector3::new(imu.gyro[0], imu.gyro[1], imu.gyro[2] - bias);
             let mut w = gyro;
             if gap > 1 {
                 // Over the lost samples, the mean of the rates at the gap's two ends.
@@ -463,9 +479,10 @@ impl EstimatorNode {
         }
     }
 
-    /// The gyro's bias about its vertical, as measured standing still so far [rad/s].
-    pub fn yaw_bias(&self) -> f64 {
-        self.yaw_bias
+    /// The gyro's bias about its vertical, as measured standing still so far [rad/s], and whether
+    /// it is taken out yet.
+    pub fn yaw_bias(&self) -> (f64, bool) {
+        (self.yaw_bias, self.bias_samples >= BIAS_MIN_SAMPLES)
     }
 
     /// Estimated pelvis pose.
@@ -682,13 +699,23 @@ mod tests {
         // In the air nothing tells the bias from a turn: it is integrated.
         let lifted = yaw_after(&mut e, 500, false);
         assert!((lifted - 0.5 * bias).abs() < 1e-9, "{lifted}");
-        assert_eq!(e.yaw_bias(), 0.0);
-        // On both feet, still: after STILL_TICKS the reading is the bias, and the heading holds.
-        let settled = yaw_after(&mut e, STILL_TICKS + 200, true);
-        assert!((e.yaw_bias() - bias).abs() < 1e-12, "{}", e.yaw_bias());
+        assert_eq!(e.yaw_bias(), (0.0, false));
+        // On both feet, still: after STILL_TICKS the reading is the bias, taken out once it is
+        // the mean of BIAS_MIN_SAMPLES, and the heading holds.
+        let measured = yaw_after(&mut e, STILL_TICKS + 100, true);
+        let (b, used) = e.yaw_bias();
+        assert!((b - bias).abs() < 1e-12 && !used, "{b} {used}");
+        let settled = yaw_after(&mut e, BIAS_MIN_SAMPLES, true);
+        assert_eq!(e.yaw_bias().1, true);
         let later = yaw_after(&mut e, 1000, true);
         assert!((later - settled).abs() < 1e-12, "{settled} -> {later}");
-        assert!(settled - lifted < 0.302 * bias, "{lifted} -> {settled}");
+        // What it turned the heading while the robot stood is taken back: the heading is the
+        // one it had when the feet came down.
+        assert!(measured - lifted > 0.3 * bias, "{lifted} -> {measured}");
+        assert!(
+            (settled - lifted).abs() < 2e-3 * bias,
+            "{lifted} -> {settled}"
+        );
     }
 
     #[test]
