@@ -706,7 +706,7 @@ mod tests {
         let (b, used) = e.yaw_bias();
         assert!((b - bias).abs() < 1e-12 && !used, "{b} {used}");
         let settled = yaw_after(&mut e, BIAS_MIN_SAMPLES, true);
-        assert_eq!(e.yaw_bias().1, true);
+        assert!(e.yaw_bias().1);
         let later = yaw_after(&mut e, 1000, true);
         assert!((later - settled).abs() < 1e-12, "{settled} -> {later}");
         // What it turned the heading while the robot stood is taken back: the heading is the
