@@ -7,9 +7,12 @@
 //!   specific force is close to g (a complementary filter). Gravity does not show the heading;
 //!   the legs show the gyro's error about the vertical instead: while both feet are on the ground
 //!   and the CoM stands still (for [`STILL_TICKS`]), the pelvis does not turn, so the gyro's
-//!   vertical reading is its bias, averaged over up to [`BIAS_WINDOW`] such ticks and, once
-//!   [`BIAS_MIN_SAMPLES`] were, taken out of every reading. Walking, the heading is the integral of the corrected gyro: it drifts
-//!   with what of the bias changed since the robot last stood, not with the bias.
+//!   vertical reading is its bias: a running mean over such ticks (forgetting beyond
+//!   [`BIAS_WINDOW`]), taken out of every reading once it is the mean of [`BIAS_MIN_SAMPLES`],
+//!   and what it turned the heading since the robot stood taken back then. A pelvis that turns on
+//!   its hips (the legs' kinematics show it) is not standing still. Walking, the heading is the
+//!   integral of the corrected gyro: it drifts with the error of the measured bias and what of
+//!   the bias changed since, not with the bias.
 //!   Every IMU sample is integrated over the ticks since the one before it (at the mean of the
 //!   two rates where samples are missing in between), so that samples the bus lost (a late can-io
 //!   cycle, the robot's time going on) cost as little rotation as they can, and samples that
@@ -81,11 +84,15 @@ impl Default for EstimatorParams {
 pub const STILL_SPEED_MPS: f64 = 0.02;
 /// ... for longer than this [ticks]: then the gyro's reading about its vertical is its bias.
 pub const STILL_TICKS: u64 = 300;
-/// The bias is the mean of the readings of the last still ticks, up to this many (10 s): its
-/// noise averages out, and a bias that creeps (with temperature) is followed.
+/// ... and the pelvis has not turned on the legs by more than this since [rad].
+pub const STILL_TURN_RAD: f64 = 0.002;
+/// The bias is the running mean of the still readings, forgetting (exponentially) beyond this
+/// many (10 s of standing): its noise averages out, and a bias that creeps (with temperature) is
+/// followed.
 pub const BIAS_WINDOW: u64 = 10_000;
-/// It is taken out once it is the mean of this many (2 s): of fewer, the gyro's noise would
-/// leave a mean that drifts the heading more than an unbiased gyro does.
+/// It is taken out once it is the mean of this many (2 s): the gyro's noise then leaves an error
+/// of its noise over the square root of this (some 5e-5 rad/s for the simulated gyro, 3 mrad a
+/// minute); before, it would leave more.
 pub const BIAS_MIN_SAMPLES: u64 = 2_000;
 
 /// The longest gap between two samples that is integrated as such [ticks]; a longer one (the
@@ -132,6 +139,9 @@ pub struct EstimatorNode {
     bias_samples: u64,
     /// Ticks the robot has stood still.
     still_ticks: u64,
+    /// The IMU tick at which it began to, and the soles' mean heading against the pelvis then
+    /// (the legs' kinematics): a pelvis that turns on its hips is not standing still.
+    still_since: Option<(u64, f64)>,
     /// IMU samples not integrated yet (the newest gives the tilt at start).
     imu_pending: Vec<Imu>,
     ft: Option<FootWrench>,
@@ -213,6 +223,7 @@ impl EstimatorNode {
             yaw_bias: 0.0,
             bias_samples: 0,
             still_ticks: 0,
+            still_since: None,
             imu_pending: Vec::with_capacity(MAX_GAP_TICKS as usize),
             ft: None,
             joints_tick: 0,
@@ -339,22 +350,37 @@ impl EstimatorNode {
         if !self.joints_fresh {
             self.stale_joint_ticks += 1;
         }
-        // Standing still by the last estimate: both feet down and the CoM at rest.
-        let still = self.contact == [true, true] && self.vel.x.hypot(self.vel.y) < STILL_SPEED_MPS;
+        // Standing still by the last estimate: both feet down, the CoM at rest, and the pelvis not
+        // turned on the legs since it began.
+        let legs_yaw = self.legs_yaw();
+        let turned_on_legs = self.still_since.is_some_and(|(_, y)| {
+            capstep_common::plane::angle_diff(legs_yaw, y).abs() > STILL_TURN_RAD
+        });
+        let still = self.contact == [true, true]
+            && self.vel.x.hypot(self.vel.y) < STILL_SPEED_MPS
+            && !turned_on_legs;
         self.still_ticks = if still { self.still_ticks + 1 } else { 0 };
+        if !still {
+            self.still_since = None;
+        }
         let calibrating = self.still_ticks > STILL_TICKS;
         for i in 0..self.imu_pending.len() {
             let imu = self.imu_pending[i];
             let gap = gap_ticks(self.imu_tick, imu.header.tick);
             let dt = gap as f64 * p.dt;
             self.imu_tick = Some(imu.header.tick);
+            if still && self.still_since.is_none() {
+                self.still_since = Some((imu.header.tick, legs_yaw));
+            }
             if calibrating {
                 self.bias_samples = (self.bias_samples + 1).min(BIAS_WINDOW);
                 self.yaw_bias += (imu.gyro[2] - self.yaw_bias) / self.bias_samples as f64;
                 if self.bias_samples == BIAS_MIN_SAMPLES {
-                    // The pelvis did not turn while the bias was measured: what the gyro's
-                    // heading turned meanwhile (and in the still ticks before) was the bias.
-                    let ticks = self.still_ticks.min(STILL_TICKS + BIAS_MIN_SAMPLES) - 1;
+                    // The pelvis did not turn while the bias was measured: what the bias turned
+                    // the gyro's heading since the robot stood still is taken back (this
+                    // sample's own interval is integrated corrected, below).
+                    let since = self.still_since.map_or(imu.header.tick, |(t, _)| t);
+                    let ticks = imu.header.tick.saturating_sub(since);
                     let turned = self.yaw_bias * ticks as f64 * p.dt;
                     self.orientation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -turned)
                         * self.orientation;
@@ -477,6 +503,18 @@ impl EstimatorNode {
             ft_seq: self.ft_seq,
             ..StateEstimate::default()
         }
+    }
+
+    /// The mean heading of the soles against the pelvis, from the legs' kinematics of the last
+    /// estimate [rad].
+    fn legs_yaw(&self) -> f64 {
+        let yaw = |side: usize| {
+            let r = self.orientation.inverse() * self.stance[self.soles[side]].rotation;
+            let x = r * Vector3::x();
+            x.y.atan2(x.x)
+        };
+        let (l, r) = (yaw(LEFT), yaw(RIGHT));
+        r + 0.5 * capstep_common::plane::angle_diff(l, r)
     }
 
     /// The gyro's bias about its vertical, as measured standing still so far [rad/s], and whether
@@ -678,14 +716,24 @@ mod tests {
         let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
         e.on_joints(&standing_joints(&model));
         let bias = 0.005;
-        let yaw_after = |e: &mut EstimatorNode, ticks: u64, feet: bool| {
+        let mut tick = 0u64;
+        // Readings alternate about the bias (noise): only their mean is the bias.
+        let yaw_after = |e: &mut EstimatorNode, tick: &mut u64, ticks: u64, feet: bool| {
             let mut est = StateEstimate::default();
             for _ in 0..ticks {
-                e.on_imu(&Imu {
-                    gyro: [0.0, 0.0, bias],
+                *tick += 1;
+                let noise = if tick.is_multiple_of(2) {
+                    0.002
+                } else {
+                    -0.002
+                };
+                let mut m = Imu {
+                    gyro: [0.0, 0.0, bias + noise],
                     accel: [0.0, 0.0, 9.81],
                     ..Imu::default()
-                });
+                };
+                m.header.tick = *tick;
+                e.on_imu(&m);
                 let fz = if feet { 400.0 } else { 0.0 };
                 e.on_ft(&FootWrench {
                     left: [0.0, 0.0, fz, 0.0, 0.0, 0.0],
@@ -697,25 +745,64 @@ mod tests {
             orientation(&est).euler_angles().2
         };
         // In the air nothing tells the bias from a turn: it is integrated.
-        let lifted = yaw_after(&mut e, 500, false);
+        let lifted = yaw_after(&mut e, &mut tick, 500, false);
         assert!((lifted - 0.5 * bias).abs() < 1e-9, "{lifted}");
         assert_eq!(e.yaw_bias(), (0.0, false));
-        // On both feet, still: after STILL_TICKS the reading is the bias, taken out once it is
-        // the mean of BIAS_MIN_SAMPLES, and the heading holds.
-        let measured = yaw_after(&mut e, STILL_TICKS + 100, true);
-        let (b, used) = e.yaw_bias();
-        assert!((b - bias).abs() < 1e-12 && !used, "{b} {used}");
-        let settled = yaw_after(&mut e, BIAS_MIN_SAMPLES, true);
-        assert!(e.yaw_bias().1);
-        let later = yaw_after(&mut e, 1000, true);
-        assert!((later - settled).abs() < 1e-12, "{settled} -> {later}");
-        // What it turned the heading while the robot stood is taken back: the heading is the
-        // one it had when the feet came down.
+        // On both feet, still: after STILL_TICKS the mean reading is the bias, taken out once it
+        // is the mean of BIAS_MIN_SAMPLES; what it turned the heading since the feet came down is
+        // taken back, and the heading holds.
+        let measured = yaw_after(&mut e, &mut tick, STILL_TICKS + 100, true);
+        assert!(!e.yaw_bias().1);
         assert!(measured - lifted > 0.3 * bias, "{lifted} -> {measured}");
+        let settled = yaw_after(&mut e, &mut tick, BIAS_MIN_SAMPLES, true);
+        let (b, used) = e.yaw_bias();
+        // The mean of the readings so far: within one reading's noise over their number.
+        assert!(used && (b - bias).abs() < 0.002 / 2000.0, "{b}");
+        // All but the tick between the feet coming down and the stand being seen (the estimate
+        // before tells it).
         assert!(
-            (settled - lifted).abs() < 2e-3 * bias,
+            (settled - lifted).abs() < 1.5 * bias * 1e-3,
             "{lifted} -> {settled}"
         );
+        let later = yaw_after(&mut e, &mut tick, 1000, true);
+        assert!(
+            (later - settled).abs() < 0.003 * 1e-3,
+            "{settled} -> {later}"
+        );
+    }
+
+    #[test]
+    fn a_pelvis_that_turns_on_its_legs_is_not_taken_for_a_bias() {
+        let model = RobotModel::builtin().expect("model");
+        let mut e = EstimatorNode::new(&model, EstimatorParams::default()).expect("estimator");
+        let mut joints = standing_joints(&model);
+        let hip_yaw: Vec<usize> = ["l_hip_yaw", "r_hip_yaw"]
+            .iter()
+            .map(|n| model.dof(n).expect("a hip yaw joint"))
+            .collect();
+        let rate = 0.01;
+        for tick in 1..=(STILL_TICKS + BIAS_MIN_SAMPLES + 500) {
+            // The pelvis turns on both hips (the soles turn the other way against it).
+            for &k in &hip_yaw {
+                joints.position[k] = -rate * tick as f64 * 1e-3;
+            }
+            joints.header.tick = tick;
+            e.on_joints(&joints);
+            let mut m = Imu {
+                gyro: [0.0, 0.0, rate],
+                accel: [0.0, 0.0, 9.81],
+                ..Imu::default()
+            };
+            m.header.tick = tick;
+            e.on_imu(&m);
+            e.on_ft(&FootWrench {
+                left: [0.0, 0.0, 400.0, 0.0, 0.0, 0.0],
+                right: [0.0, 0.0, 400.0, 0.0, 0.0, 0.0],
+                ..FootWrench::default()
+            });
+            e.estimate();
+        }
+        assert!(!e.yaw_bias().1, "{:?}", e.yaw_bias());
     }
 
     #[test]
