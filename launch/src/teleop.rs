@@ -366,11 +366,11 @@ pub fn run(
             }
         }
         let c = teleop.command();
-        // Nothing is sent before pattern-gen plans (a request would wait unread); a stop is sent
-        // once: pattern-gen needs no reminder to stand.
+        // Nothing is sent before pattern-gen plans (a request would wait unread), and a key
+        // pressed before is sent then (nothing was sent yet); a stop is sent once: pattern-gen
+        // needs no reminder to stand.
         let due = !c.is_stop() && last_sent.is_none_or(|t| now.duration_since(t) >= repeat);
-        let pressed_before = ready && !c.is_stop();
-        if planning && (changed || quiet || quit || due || pressed_before) {
+        if planning && (changed || quiet || quit || due) {
             send(&c, &mut report)?;
             last_sent = Some(now);
         }

@@ -67,3 +67,11 @@ pub fn true_yaw(t: &capstep_msg::SimTruth) -> f64 {
     let [w, x, y, z] = t.base_orientation;
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
+
+/// A `[[walk_request]]` at `at_s` whose one foothold puts the left foot 0.3 m to the right of the
+/// support: across the other foot, which pattern-gen must refuse.
+pub fn crossing_footstep_request(at_s: f64) -> String {
+    format!(
+        "[[walk_request]]\nat_s = {at_s}\nfootsteps = {{ frame = \"support\", footholds = [{{ x_m = 0.1, y_m = -0.3, yaw_rad = 0.0, side = \"left\" }}] }}\n"
+    )
+}

@@ -1020,7 +1020,7 @@ fn velocity_commands_reach_their_speeds_and_a_zero_command_stops_the_robot() {
 #[test]
 fn a_footstep_list_with_a_turn_is_walked_as_given() {
     let text = std::fs::read_to_string(scenario_file("walk-footsteps.toml")).expect("scenario");
-    let crossing = "[[walk_request]]\nat_s = 3.0\nfootsteps = { frame = \"support\", footholds = [{ x_m = 0.1, y_m = -0.3, yaw_rad = 0.0, side = \"left\" }] }\n";
+    let crossing = capstep_tests::crossing_footstep_request(3.0);
     let scenario =
         SimScenario::parse(&format!("{text}\n{crossing}"), "walk-footsteps").expect("scenario");
     let (run, log) = run(&scenario, "walk-footsteps");

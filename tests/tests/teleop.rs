@@ -145,7 +145,7 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
     )
     .expect("drive.toml")
     .replace("duration_s = 600.0", "duration_s = 34.0");
-    let crossing = "[[walk_request]]\nat_s = 2.0\nfootsteps = { frame = \"support\", footholds = [{ x_m = 0.1, y_m = -0.3, yaw_rad = 0.0, side = \"left\" }] }\n";
+    let crossing = capstep_tests::crossing_footstep_request(2.0);
     let scenario = dir.join("drive-test.toml");
     std::fs::write(&scenario, format!("{text}\n{crossing}")).expect("scenario");
     let out = dir.join("run");
