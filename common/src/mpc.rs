@@ -163,11 +163,18 @@ impl DenseQp {
 
     /// Largest `a_i'v - b_i` over the rows, 0 when every row holds.
     pub fn max_violation(&self, v: &[f64]) -> f64 {
+        self.tightest_row(v).max(0.0)
+    }
+
+    /// The largest `(A v - b)_i` over the rows, negative infinity without rows: how far `v` lies
+    /// inside (negative) or outside (positive) the tightest constraint; near 0, a constraint is
+    /// active.
+    pub fn tightest_row(&self, v: &[f64]) -> f64 {
         self.a
             .iter()
             .zip(&self.b)
             .map(|(row, b)| row.iter().zip(v).map(|(a, x)| a * x).sum::<f64>() - b)
-            .fold(0.0, f64::max)
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 
     /// Solves the problem as written with Clarabel at tight tolerances (the objective scaled by

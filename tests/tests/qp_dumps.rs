@@ -59,9 +59,8 @@ fn cross_check(dump: &Path) -> (usize, usize) {
             l.tick,
             l.axis
         );
-        // A constraint is active when the unconstrained minimiser would break it.
-        let slack = |v: &[f64]| -l.qp.max_violation(v);
-        constrained += usize::from(slack(&l.solution) < 1e-7);
+        // A constraint is active when the solution lies on it.
+        constrained += usize::from(l.qp.tightest_row(&l.solution) > -1e-7);
         compared += 1;
     }
     (compared, constrained)
