@@ -16,19 +16,19 @@ pub const LOOKAHEAD_STEPS: usize = 4;
 /// The situation of one axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AxisSituation {
-    /// Capture point [m].
+    /// Capture point \[m\].
     pub cp: f64,
-    /// Current support interval (hull of the soles on the ground) [m].
+    /// Current support interval (hull of the soles on the ground) \[m\].
     pub support: (f64, f64),
-    /// Half size of a sole along this axis [m].
+    /// Half size of a sole along this axis \[m\].
     pub sole_half: f64,
-    /// Time until the next touchdown [s], if a step is still planned.
+    /// Time until the next touchdown \[s\], if a step is still planned.
     pub time_to_touchdown: Option<f64>,
     /// Steps still planned.
     pub steps_left: usize,
-    /// Step period for the steps after the next [s].
+    /// Step period for the steps after the next \[s\].
     pub step_period: f64,
-    /// Position of the foothold the next step is measured from [m].
+    /// Position of the foothold the next step is measured from \[m\].
     pub predecessor: f64,
 }
 

@@ -7,11 +7,11 @@ pub enum FilterError {
     /// The cut-off must lie in (0, sample rate / 2).
     #[error("cut-off {cutoff_hz} Hz must lie in (0, {nyquist_hz}) Hz for a {sample_hz} Hz filter")]
     BadCutoff {
-        /// Requested cut-off [Hz].
+        /// Requested cut-off \[Hz\].
         cutoff_hz: f64,
-        /// Sample rate [Hz].
+        /// Sample rate \[Hz\].
         sample_hz: f64,
-        /// Half the sample rate [Hz].
+        /// Half the sample rate \[Hz\].
         nyquist_hz: f64,
     },
 }

@@ -54,11 +54,11 @@ pub enum PlanError {
 pub struct Foothold {
     /// Which foot stands here.
     pub side: Side,
-    /// Position from the planner [m] (x, y).
+    /// Position from the planner \[m\] (x, y).
     pub reference: [f64; 2],
-    /// Position once it can no longer change (landed, or swing target frozen) [m].
+    /// Position once it can no longer change (landed, or swing target frozen) \[m\].
     pub fixed: Option<[f64; 2]>,
-    /// Heading of the sole [rad]; the MPC moves the position only.
+    /// Heading of the sole \[rad\]; the MPC moves the position only.
     pub yaw: f64,
     /// The walking speed the step onto it was planned for (forward, leftward [m/s], turning
     /// [rad/s]): where a velocity command that follows starts its ramp.
@@ -128,9 +128,9 @@ pub enum SegmentKind {
 /// A piece of the timeline.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {
-    /// Start [s].
+    /// Start \[s\].
     pub t0: f64,
-    /// End [s] (infinite for the final stand).
+    /// End \[s\] (infinite for the final stand).
     pub t1: f64,
     /// What the feet do.
     pub kind: SegmentKind,
@@ -165,7 +165,7 @@ impl ZmpWeights {
     }
 
     /// The weighted heading of the footholds of headings `yaw`, turned from that of the first
-    /// foothold with weight (so that it never averages across the +-pi seam) [rad].
+    /// foothold with weight (so that it never averages across the +-pi seam) \[rad\].
     pub fn blend_yaw(&self, yaw: impl Fn(usize) -> f64) -> f64 {
         let Some(first) = (0..4).find(|&i| self.w[i] != 0.0) else {
             return 0.0;
@@ -444,7 +444,7 @@ impl FootstepPlan {
         }
     }
 
-    /// Moves the reference of every foothold after `j` by `d` [m].
+    /// Moves the reference of every foothold after `j` by `d` \[m\].
     pub fn shift_after(&mut self, j: usize, d: [f64; 2]) {
         for f in self.footholds.iter_mut().skip(j + 1) {
             f.reference[0] += d[0];
@@ -452,7 +452,7 @@ impl FootstepPlan {
         }
     }
 
-    /// Lands foothold `j` `dt` [s] (>= 0) later: its single support lasts that much longer and
+    /// Lands foothold `j` `dt` \[s\] (>= 0) later: its single support lasts that much longer and
     /// the rest of the timeline moves with it. Returns false, changing nothing, if `j` is no
     /// step of the plan or `dt` is not a finite non-negative time.
     pub fn delay_touchdown(&mut self, j: usize, dt: f64) -> bool {
@@ -477,7 +477,7 @@ impl FootstepPlan {
         true
     }
 
-    /// When foothold `j` is landed on [s] (None for the initial feet, or beyond the plan).
+    /// When foothold `j` is landed on \[s\] (None for the initial feet, or beyond the plan).
     pub fn touchdown_time(&self, j: usize) -> Option<f64> {
         self.touchdown.get(j).copied().flatten()
     }
@@ -507,7 +507,7 @@ impl FootstepPlan {
         &self.segments
     }
 
-    /// Time at which the walk is over and the robot stands [s].
+    /// Time at which the walk is over and the robot stands \[s\].
     pub fn end_time(&self) -> f64 {
         self.segments.last().map_or(0.0, |s| s.t0)
     }

@@ -1,8 +1,8 @@
 //! Linear inverted pendulum and cart-table model (paper section 2.2-2.5).
 //!
-//! Per horizontal axis the state is `x = [x, xd, xdd]` (CoM position [m], velocity [m/s],
+//! Per horizontal axis the state is `x = [x, xd, xdd]` (CoM position \[m\], velocity [m/s],
 //! acceleration [m/s^2]), the input is the CoM jerk `u` [m/s^3] and the output the ZMP
-//! `z = x - (h/g) xdd` [m] (eq. 2-3).
+//! `z = x - (h/g) xdd` \[m\] (eq. 2-3).
 
 use nalgebra::{DMatrix, Matrix3, RowVector3, Vector3};
 
@@ -10,14 +10,14 @@ use nalgebra::{DMatrix, Matrix3, RowVector3, Vector3};
 /// `x_{k+1} = A x_k + B u_k`, `z_k = C x_k`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CartTable {
-    /// Sampling interval Ts [s].
+    /// Sampling interval Ts \[s\].
     pub ts: f64,
     /// h / g [s^2].
     pub h_over_g: f64,
 }
 
 impl CartTable {
-    /// Model for CoM height `h` [m], gravity `g` [m/s^2] and interval `ts` [s].
+    /// Model for CoM height `h` \[m\], gravity `g` [m/s^2] and interval `ts` \[s\].
     pub fn new(ts: f64, com_height: f64, gravity: f64) -> Self {
         Self {
             ts,
@@ -53,7 +53,7 @@ impl CartTable {
     }
 }
 
-/// State after time `dt` [s] of constant jerk `jerk` from `x`: the exact flow of eq. 3, used to
+/// State after time `dt` \[s\] of constant jerk `jerk` from `x`: the exact flow of eq. 3, used to
 /// sample a plan between the MPC's samples.
 pub fn advance(x: &Vector3<f64>, jerk: f64, dt: f64) -> Vector3<f64> {
     let (p, v, a) = (x[0], x[1], x[2]);
@@ -153,7 +153,7 @@ pub fn cp_velocity(cp: f64, zmp: f64, omega: f64) -> f64 {
 /// external horizontal force F on the CoM), integrated with classical Runge-Kutta.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LipmPlant {
-    /// CoM position [m].
+    /// CoM position \[m\].
     pub pos: f64,
     /// CoM velocity [m/s].
     pub vel: f64,
@@ -172,7 +172,7 @@ impl LipmPlant {
         }
     }
 
-    /// CoM acceleration for ZMP `zmp` and external force `force` [N].
+    /// CoM acceleration for ZMP `zmp` and external force `force` \[N\].
     pub fn acceleration(&self, pos: f64, zmp: f64, force: f64) -> f64 {
         self.omega2 * (pos - zmp) + force / self.mass
     }

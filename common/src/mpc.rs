@@ -70,13 +70,13 @@ pub struct StepBound {
     pub active: bool,
     /// +1 / -1 (lateral: left / right swing foot), +1 sagittal.
     pub sigma: f64,
-    /// Reference distance from the predecessor [m].
+    /// Reference distance from the predecessor \[m\].
     pub d: f64,
     /// Whether the predecessor is adjustable foothold j-1 (its variation enters too).
     pub chained: bool,
-    /// Lower limit [m].
+    /// Lower limit \[m\].
     pub lo: f64,
-    /// Upper limit [m].
+    /// Upper limit \[m\].
     pub hi: f64,
 }
 
@@ -107,7 +107,7 @@ pub struct AxisInput {
     /// foothold j (its blend weight; for the pattern generator also the swing leg's share).
     pub selection: DMatrix<f64>,
     /// Target of the terminal term for unmoved footholds: the reference capture point at the
-    /// last sample [m].
+    /// last sample \[m\].
     pub terminal_cp: f64,
     /// How that target moves with each adjustable foothold: d xi_ref(t_N) / d F_j (eq. 17; 0 for a
     /// target fixed at the unmoved footholds).
@@ -116,18 +116,18 @@ pub struct AxisInput {
     pub steps: [StepBound; MAX_ADJUSTABLE_STEPS],
     /// S of eq. 12 at the N samples: half the length of the allowed ZMP region around Z_ref
     /// (`zmp_region_length_m / 2` in [`AxisMpc::blank_input`]; the pattern generator widens it
-    /// where the support is fixed) [m].
+    /// where the support is fixed) \[m\].
     pub region_half: DVector<f64>,
 }
 
 /// Result of one solve for one axis.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AxisSolution {
-    /// Optimal ZMP at the N samples [m].
+    /// Optimal ZMP at the N samples \[m\].
     pub zmp: DVector<f64>,
     /// CoM jerk over the N intervals [m/s^3] (eq. 8 inverted).
     pub jerk: DVector<f64>,
-    /// Footstep variations dF [m].
+    /// Footstep variations dF \[m\].
     pub df: [f64; MAX_ADJUSTABLE_STEPS],
     /// The solver's status.
     pub status: QpStatus,
@@ -439,7 +439,7 @@ impl AxisMpc {
         self.m
     }
 
-    /// The grid variant for a tick at `t` [s]: the first sample is the first multiple of Ts more
+    /// The grid variant for a tick at `t` \[s\]: the first sample is the first multiple of Ts more
     /// than half a control period after `t`.
     pub fn grid_variant(&self, t: f64) -> usize {
         let next = ((t + 0.5 * self.dt) / self.ts).floor() + 1.0;
@@ -448,7 +448,7 @@ impl AxisMpc {
         k.clamp(1, self.variants.len()) - 1
     }
 
-    /// Length of the first interval of `variant` [s].
+    /// Length of the first interval of `variant` \[s\].
     pub fn first_interval(&self, variant: usize) -> f64 {
         self.variants[variant.min(self.variants.len() - 1)].first
     }

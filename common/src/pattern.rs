@@ -72,7 +72,7 @@ pub enum PatternError {
 /// Estimated CoM state, per axis (x, y).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ComEstimate {
-    /// Position [m].
+    /// Position \[m\].
     pub pos: [f64; 2],
     /// Velocity [m/s].
     pub vel: [f64; 2],
@@ -121,7 +121,7 @@ impl SupportFrame {
         }
     }
 
-    /// Measured minus planned position of the support, x and y [m].
+    /// Measured minus planned position of the support, x and y \[m\].
     pub fn offset(&self) -> [f64; 2] {
         self.offset
     }
@@ -139,11 +139,11 @@ impl SupportFrame {
 /// interval of `first` and then intervals of `ts`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
-    /// Time the plan starts from [s].
+    /// Time the plan starts from \[s\].
     pub t0: f64,
-    /// Length of the first interval [s].
+    /// Length of the first interval \[s\].
     pub first: f64,
-    /// Ts [s].
+    /// Ts \[s\].
     pub ts: f64,
     /// Number of intervals.
     pub n: usize,
@@ -158,13 +158,13 @@ pub struct Plan {
 /// One axis of a plan at an instant.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PlanSample {
-    /// CoM position [m].
+    /// CoM position \[m\].
     pub pos: f64,
     /// CoM velocity [m/s].
     pub vel: f64,
     /// CoM acceleration [m/s^2].
     pub acc: f64,
-    /// ZMP [m].
+    /// ZMP \[m\].
     pub zmp: f64,
 }
 
@@ -245,7 +245,7 @@ impl Plan {
         &self.jerk[axis.index()][..self.n]
     }
 
-    /// End of the horizon [s]: past it the plan says nothing.
+    /// End of the horizon \[s\]: past it the plan says nothing.
     pub fn valid_until(&self) -> f64 {
         self.t0 + self.first + (self.n - 1) as f64 * self.ts
     }
@@ -291,21 +291,21 @@ pub enum PlanSource {
 /// Per-axis diagnostics of one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct AxisReport {
-    /// Reference ZMP now (centre of the allowed region) [m].
+    /// Reference ZMP now (centre of the allowed region) \[m\].
     pub zmp_ref: f64,
-    /// Desired ZMP now, z_ref + dz (eq. 20) [m].
+    /// Desired ZMP now, z_ref + dz (eq. 20) \[m\].
     pub zmp_des: f64,
-    /// ZMP the plan commands now [m].
+    /// ZMP the plan commands now \[m\].
     pub zmp_cmd: f64,
-    /// Measured capture point [m].
+    /// Measured capture point \[m\].
     pub cp: f64,
-    /// Reference capture point [m].
+    /// Reference capture point \[m\].
     pub cp_ref: f64,
-    /// Filtered CP error [m].
+    /// Filtered CP error \[m\].
     pub cp_error: f64,
-    /// dz of eq. 20 plus any injected ZMP offset [m].
+    /// dz of eq. 20 plus any injected ZMP offset \[m\].
     pub dz: f64,
-    /// Lower and upper bound of the allowed ZMP region now [m].
+    /// Lower and upper bound of the allowed ZMP region now \[m\].
     pub region: (f64, f64),
 }
 
@@ -330,7 +330,7 @@ pub struct TickOutput {
     pub status: [QpStatus; 2],
     /// The solver that ran.
     pub solver: QpSolverKind,
-    /// Heading of the frame the MPC solved in: the support's [rad].
+    /// Heading of the frame the MPC solved in: the support's \[rad\].
     pub frame_yaw: f64,
     /// The share of the ZMP regions' area over the horizon that the MPC could use: a region of
     /// a foot turned from the frame is its inner box there ([`crate::plane::inner_box`]), which
@@ -379,7 +379,7 @@ pub struct PatternGenerator {
     counters: PatternCounters,
     /// The samples' blend weights of the current tick.
     weights: [ZmpWeights; MAX_HORIZON_STEPS],
-    /// The velocity command being followed and the time it lapses [s].
+    /// The velocity command being followed and the time it lapses \[s\].
     drive: Option<(VelocityCommand, f64)>,
     /// The step the velocity walk was last planned after (its next touchdown then).
     drive_planned_after: usize,
@@ -550,7 +550,7 @@ impl PatternGenerator {
         t >= self.plan.end_time()
     }
 
-    /// Current variation dF of foothold `j` per axis [m].
+    /// Current variation dF of foothold `j` per axis \[m\].
     pub fn variation(&self, j: usize) -> [f64; 2] {
         self.df.get(j).copied().unwrap_or([0.0; 2])
     }
@@ -652,7 +652,7 @@ impl PatternGenerator {
         })
     }
 
-    /// The CoM of the last plan at time `t` [s], in the plan's frame, if the plan covers `t`: what
+    /// The CoM of the last plan at time `t` \[s\], in the plan's frame, if the plan covers `t`: what
     /// stands in for an estimate that is missing (the CP error is then the plan's own, so no
     /// measurement feeds back).
     pub fn planned_com(&self, t: f64) -> Option<ComEstimate> {
@@ -664,7 +664,7 @@ impl PatternGenerator {
         })
     }
 
-    /// One 200 Hz tick at time `t` [s] with the estimated CoM and an injected ZMP offset per axis
+    /// One 200 Hz tick at time `t` \[s\] with the estimated CoM and an injected ZMP offset per axis
     /// (the paper's Figure 7 disturbance, 0 in normal use), the solves bounded by their
     /// iterations only.
     pub fn tick(
@@ -1361,7 +1361,7 @@ mod tests {
     }
 
     /// The generator of [`generator`]'s walk with `params`, on the ideal LIPM plant (the planned
-    /// ZMP realised, eq. 1) pushed along x with `force` [N] over `push` (start, end) [s], up to
+    /// ZMP realised, eq. 1) pushed along x with `force` \[N\] over `push` (start, end) \[s\], up to
     /// `t_end`.
     fn pushed_lipm(
         params: &WalkingParams,

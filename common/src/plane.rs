@@ -39,9 +39,9 @@ pub fn unrotate(yaw: f64, v: [f64; 2]) -> [f64; 2] {
 /// A sole's place and heading on the ground (world frame).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FootPose {
-    /// Sole centre, x and y [m].
+    /// Sole centre, x and y \[m\].
     pub pos: [f64; 2],
-    /// Heading, counter-clockwise from x [rad].
+    /// Heading, counter-clockwise from x \[rad\].
     pub yaw: f64,
 }
 

@@ -78,7 +78,7 @@ impl PlanWindow {
 pub struct ServoDecision<const J: usize> {
     /// State after this tick.
     pub state: ServoState,
-    /// Joint positions to command (the last command while holding) [rad].
+    /// Joint positions to command (the last command while holding) \[rad\].
     pub command: [f64; J],
     /// Ticks since the plan in use was computed (0 without a plan).
     pub plan_age_ticks: u64,
@@ -200,9 +200,9 @@ impl<const J: usize> ServoSupervisor<J> {
 /// Position, velocity and torque limits of one joint (the robot model's).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimit {
-    /// Lowest position [rad].
+    /// Lowest position \[rad\].
     pub lower: f64,
-    /// Highest position [rad].
+    /// Highest position \[rad\].
     pub upper: f64,
     /// Largest speed [rad/s].
     pub velocity: f64,
@@ -233,7 +233,7 @@ pub struct CommandShaper<const J: usize> {
 }
 
 impl<const J: usize> CommandShaper<J> {
-    /// For joints with `limits` (the first `limits.len()` of `J`), ticks of `dt` [s].
+    /// For joints with `limits` (the first `limits.len()` of `J`), ticks of `dt` \[s\].
     pub fn new(limits: Vec<JointLimit>, dt: f64) -> Self {
         Self {
             limits,

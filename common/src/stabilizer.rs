@@ -32,7 +32,7 @@ impl DampingController {
         }
     }
 
-    /// Advances eq. 25 by `dt` [s] with `desired` and `measured` held over the step; the update
+    /// Advances eq. 25 by `dt` \[s\] with `desired` and `measured` held over the step; the update
     /// is the exact solution of the linear ODE, stable for any `dt`. Non-finite inputs leave the
     /// state unchanged.
     pub fn update(&mut self, dt: f64, desired: f64, measured: f64, swing: bool) -> f64 {
@@ -59,13 +59,13 @@ impl DampingController {
 /// What the stabilizer reads of one foot this tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FootSense {
-    /// Planned sole centre, x and y [m] (world).
+    /// Planned sole centre, x and y \[m\] (world).
     pub sole: [f64; 2],
-    /// Planned heading of the sole [rad]: its F/T sensor measures along and across it.
+    /// Planned heading of the sole \[rad\]: its F/T sensor measures along and across it.
     pub yaw: f64,
     /// Whether the plan has the foot on the ground.
     pub support: bool,
-    /// Measured vertical force [N] (positive: load).
+    /// Measured vertical force \[N\] (positive: load).
     pub force_z: f64,
     /// Measured torque about the sole centre, x and y [N m] (see [`torque_at_sole`]).
     pub torque: [f64; 2],
@@ -74,15 +74,15 @@ pub struct FootSense {
 /// The correction of one sole: added to its planned pose by the whole-body IK.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SoleCorrection {
-    /// Height offset [m] (negative: lower).
+    /// Height offset \[m\] (negative: lower).
     pub dz: f64,
-    /// Roll, about x [rad].
+    /// Roll, about x \[rad\].
     pub roll: f64,
-    /// Pitch, about y [rad].
+    /// Pitch, about y \[rad\].
     pub pitch: f64,
 }
 
-/// The torque about the sole centre, `height` [m] below an ankle F/T sensor that measures
+/// The torque about the sole centre, `height` \[m\] below an ankle F/T sensor that measures
 /// `force` and `torque` (the ground's load, sensor frame): `tau_sole = tau - (0, 0, -h) x f`.
 pub fn torque_at_sole(force: &[f64; 3], torque: &[f64; 3], height: f64) -> [f64; 2] {
     [torque[0] - height * force[1], torque[1] + height * force[0]]
@@ -144,7 +144,7 @@ impl Stabilizer {
         }
     }
 
-    /// Advances the controllers by `dt` [s] towards the desired ZMP `zmp` (eq. 20, world x and
+    /// Advances the controllers by `dt` \[s\] towards the desired ZMP `zmp` (eq. 20, world x and
     /// y) and returns the corrections of the left and right sole.
     ///
     /// The load is split as measured in total (the MPC's CoM acceleration is not re-derived

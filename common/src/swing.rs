@@ -21,7 +21,7 @@ pub struct Quintic {
 }
 
 impl Quintic {
-    /// From `(p0, v0, a0)` at 0 to `(p1, v1, a1)` at `duration` [s] (> 0).
+    /// From `(p0, v0, a0)` at 0 to `(p1, v1, a1)` at `duration` \[s\] (> 0).
     pub fn new(start: [f64; 3], end: [f64; 3], duration: f64) -> Self {
         let [p0, v0, a0] = start;
         let [p1, v1, a1] = end;
@@ -58,20 +58,20 @@ impl Quintic {
 }
 
 /// Acceleration at `s = tau / duration` of the quintic from rest at 0 to rest at 1 m at
-/// `duration` [s]: how far each metre of end position accelerates a quintic laid over `duration`,
+/// `duration` \[s\]: how far each metre of end position accelerates a quintic laid over `duration`,
 /// whatever its start state (`(60 s - 180 s^2 + 120 s^3) / duration^2`).
 pub fn target_acceleration(s: f64, duration: f64) -> f64 {
     s * (60.0 + s * (-180.0 + 120.0 * s)) / (duration * duration)
 }
 
-/// Position [m], velocity [m/s] and heading of a foot, world frame.
+/// Position \[m\], velocity [m/s] and heading of a foot, world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FootState {
     /// x, y, z.
     pub pos: [f64; 3],
     /// x, y, z.
     pub vel: [f64; 3],
-    /// Heading of the sole, counter-clockwise from x [rad].
+    /// Heading of the sole, counter-clockwise from x \[rad\].
     pub yaw: f64,
     /// Its rate [rad/s].
     pub yaw_rate: f64,
@@ -108,19 +108,19 @@ pub struct SwingTrajectory {
     freeze_s: f64,
     /// Start time and polynomial of the current horizontal segment, per axis.
     horizontal: [(f64, Quintic); 2],
-    /// Start time and polynomial of the heading, turned from `yaw0` [rad]: rest to rest over the
+    /// Start time and polynomial of the heading, turned from `yaw0` \[rad\]: rest to rest over the
     /// swing (the MPC moves no foothold's heading).
     yaw: (f64, Quintic),
     yaw0: f64,
     lift: Quintic,
     land: Quintic,
-    /// When `land` starts [s]: the apex, or the last delay's time if it came during the landing.
+    /// When `land` starts \[s\]: the apex, or the last delay's time if it came during the landing.
     land_from: f64,
     t_apex: f64,
     target: [f64; 2],
-    /// Height of the ground at the target [m].
+    /// Height of the ground at the target \[m\].
     ground: f64,
-    /// Largest clearance above the ground (the apex's) [m].
+    /// Largest clearance above the ground (the apex's) \[m\].
     apex_clearance: f64,
     clearance_slope: f64,
 }
@@ -178,7 +178,7 @@ impl SwingTrajectory {
         self.target
     }
 
-    /// Touchdown time [s].
+    /// Touchdown time \[s\].
     pub fn end_time(&self) -> f64 {
         self.t1
     }

@@ -29,7 +29,7 @@ use capstep_config::{
     FootholdFrame, FootstepList, MAX_LIST_FOOTHOLDS, VelocityCommand, WalkRequest,
 };
 
-/// Gap kept between the two soles, on each side of each [m]: what a landing a few millimetres off
+/// Gap kept between the two soles, on each side of each \[m\]: what a landing a few millimetres off
 /// (leg compliance) may not close.
 pub const SOLE_CLEARANCE_M: f64 = 0.005;
 

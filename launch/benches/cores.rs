@@ -12,11 +12,10 @@ mod support;
 
 use std::path::Path;
 use std::process::Command;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::contention::Contention;
 use capstep_launch::run::{group_duration, group_profile, read_segments, summary_from_log};
 use capstep_launch::simrun::SimScenario;
 
@@ -25,7 +24,7 @@ const LOOPS: usize = 3;
 const CHAIN: [&str; 5] = ["sim", "can-io", "estimator", "wbik", "servo"];
 const LOOP_S: f64 = 3.0;
 
-/// Periods [us] and missed ticks of `LOOPS` threads sleeping to 1 ms deadlines at SCHED_FIFO 85
+/// Periods \[us\] and missed ticks of `LOOPS` threads sleeping to 1 ms deadlines at SCHED_FIFO 85
 /// (the servo's priority) for `LOOP_S`, all on CPU `on` if given.
 fn loops(on: Option<usize>) -> (Vec<f64>, u64) {
     let threads: Vec<_> = (0..LOOPS)
@@ -40,7 +39,7 @@ fn loops(on: Option<usize>) -> (Vec<f64>, u64) {
         })
 }
 
-/// The servo's periods [us] after its first second, its missed ticks and whether the robot fell,
+/// The servo's periods \[us\] after its first second, its missed ticks and whether the robot fell,
 /// of the group whose log is `log`.
 fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, bool) {
     let periods = capstep_record::read_topic(log, &capstep_msg::topics::SERVO_STATUS)
@@ -97,41 +96,6 @@ fn group(
     r
 }
 
-/// Threads that take a share `share` of every CPU at the highest real-time priority, in bursts
-/// of 1.5-4.5 ms, until `stop`.
-fn steal(share: f64, stop: Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<()>> {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    (0..cores)
-        .map(|cpu| {
-            let stop = stop.clone();
-            std::thread::spawn(move || {
-                let mut set = rustix::thread::CpuSet::new();
-                set.set(cpu);
-                if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
-                    eprintln!("a stealing thread runs unpinned: {e}");
-                }
-                if let Err(e) = capstep_bus::set_thread_fifo(99) {
-                    eprintln!("a stealing thread runs at normal priority: {e}");
-                }
-                // Burst lengths vary (a fixed one would beat with the 1 ms ticks), from a cheap
-                // generator seeded per CPU.
-                let mut x = 0x9e37_79b9_u64 + cpu as u64;
-                while !stop.load(Ordering::Relaxed) {
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    let busy = Duration::from_micros(1500 + x % 3000);
-                    let t = Instant::now();
-                    while t.elapsed() < busy {
-                        std::hint::spin_loop();
-                    }
-                    std::thread::sleep(busy.mul_f64((1.0 - share) / share));
-                }
-            })
-        })
-        .collect()
-}
-
 fn main() {
     println!(
         "where the 1 kHz chain runs; machine: {}",
@@ -159,22 +123,16 @@ fn main() {
         ),
     ];
     let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
-    let share: f64 = std::env::var("CAPSTEP_STEAL")
-        .ok()
-        .and_then(|r| r.parse().ok())
-        .unwrap_or(0.0);
-    let stop = Arc::new(AtomicBool::new(false));
-    let stealing = if share > 0.0 {
-        assert!(share <= 0.9, "CAPSTEP_STEAL: {share} is outside [0, 0.9]");
-        println!("emulated steal: {:.0} % of every CPU", share * 100.0);
-        steal(share, stop.clone())
-    } else {
-        Vec::new()
-    };
+    if let Ok(share) = std::env::var(capstep_launch::contention::ENV_STEAL) {
+        println!("emulated steal: {share} of every CPU");
+    }
     for round in 0..rounds {
         for (i, row) in rows.iter_mut().enumerate() {
             let (p, missed, fell) = match i {
                 0 | 1 => {
+                    // The launcher takes CAPSTEP_STEAL's share during a group's run; the loops
+                    // alone take it here.
+                    let _contention = Contention::from_env().expect("CAPSTEP_STEAL");
                     let (p, m) = loops((i == 1).then_some(last));
                     (p, m, false)
                 }
@@ -198,10 +156,6 @@ fn main() {
             row.2 += missed;
             row.3 += usize::from(fell);
         }
-    }
-    stop.store(true, Ordering::Relaxed);
-    for t in stealing {
-        let _ = t.join();
     }
     println!(
         "{:<42} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",

@@ -30,7 +30,7 @@ fn hog(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
     })
 }
 
-/// Runs `scenario` as a group; returns the servo's periods [us] after its first second, its
+/// Runs `scenario` as a group; returns the servo's periods \[us\] after its first second, its
 /// missed ticks and whether the robot fell.
 fn run(scenario: &str, tag: &str, round: usize) -> (Vec<f64>, u64, bool) {
     let (dir, out) = support::capstep_run(scenario, &format!("hog-{tag}-{round}"), &[], &[]);

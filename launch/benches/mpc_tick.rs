@@ -17,7 +17,7 @@ use capstep_launch::scenario::Scenario;
 
 const ROUNDS: usize = 5;
 
-/// Per-tick wall times of one closed-loop run [us].
+/// Per-tick wall times of one closed-loop run \[us\].
 fn run_tick_samples(scenario: &Scenario) -> Vec<f64> {
     match offline::run(scenario, None) {
         Ok(run) => run.tick_us,

@@ -72,7 +72,7 @@ impl TopicVisitor for Open<'_> {
     }
 }
 
-/// CPU time of process `pid` so far [s] (user + system, from /proc).
+/// CPU time of process `pid` so far \[s\] (user + system, from /proc).
 fn cpu_s(pid: u32) -> f64 {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("stat");
     let after = stat.rsplit_once(')').expect("comm").1;

@@ -66,11 +66,11 @@ const MAX_SCAN_RUNS: f64 = 10_000.0;
 /// What a sweep measures.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Sweep {
-    /// Push start times [s].
+    /// Push start times \[s\].
     pub starts_s: Vec<f64>,
     /// Horizontal direction of the push (x, y), a unit vector.
     pub direction: [f64; 2],
-    /// Push duration [s].
+    /// Push duration \[s\].
     pub duration_s: f64,
     /// Largest impulse tried [N s]; a push this strong that is recovered is reported as it.
     pub max_impulse_ns: f64,
@@ -78,7 +78,7 @@ pub struct Sweep {
     pub scan_ns: f64,
     /// Bisection steps after the scan: the answer is within `scan_ns / 2^steps`.
     pub steps: u32,
-    /// Simulated time after the push ends before a run counts as recovered [s].
+    /// Simulated time after the push ends before a run counts as recovered \[s\].
     pub settle_s: f64,
 }
 
@@ -103,7 +103,7 @@ pub enum EnvelopeError {
     /// A run could not be carried out.
     #[error("run at {start_s} s with {impulse_ns} N s: {message}")]
     Run {
-        /// Push start [s].
+        /// Push start \[s\].
         start_s: f64,
         /// Impulse [N s].
         impulse_ns: f64,

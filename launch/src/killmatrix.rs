@@ -67,7 +67,7 @@ impl Phase {
         }
     }
 
-    /// Time after lift-off [s], for the walk's timing.
+    /// Time after lift-off \[s\], for the walk's timing.
     fn after_lift_off_s(self, timing: &capstep_common::params::TimingParams) -> f64 {
         let (ss, ds) = (timing.single_support_s, timing.double_support_s);
         match self {
@@ -89,7 +89,7 @@ pub enum KillAt {
         /// Which lift-off it counts from.
         lift_off: u32,
     },
-    /// This long after the victim started [ms] (a robot standing has no gait to time by).
+    /// This long after the victim started \[ms\] (a robot standing has no gait to time by).
     AfterStart(u64),
 }
 
@@ -134,13 +134,13 @@ pub struct KillReport {
     pub at: KillAt,
     /// Bus tick of the kill.
     pub killed_at_tick: u64,
-    /// The simulator's time at the kill [s].
+    /// The simulator's time at the kill \[s\].
     pub killed_at_s: Option<f64>,
     /// Why the group stopped (the launch report), or `None` where the launcher was the victim.
     pub stopped_because: Option<String>,
     /// Times the victim was restarted.
     pub restarts: u32,
-    /// From the kill to the first step of the victim's next life [ms] (the recorder: to the first
+    /// From the kill to the first step of the victim's next life \[ms\] (the recorder: to the first
     /// sample of its next segment).
     pub back_after_ms: Option<f64>,
     /// Ticks in which the servo held (no valid plan or targets), from the kill to the run's end.
@@ -153,13 +153,13 @@ pub struct KillReport {
     pub lost_ticks: u64,
     /// Whether a drive tripped its watchdog.
     pub drive_tripped: bool,
-    /// Whether the robot fell, and when [s] (`None`: no summary, the run did not finish).
+    /// Whether the robot fell, and when \[s\] (`None`: no summary, the run did not finish).
     pub fell: Option<bool>,
-    /// When it fell [s].
+    /// When it fell \[s\].
     pub fell_at_s: Option<f64>,
     /// Steps the robot took.
     pub steps_taken: Option<u64>,
-    /// The launcher: how long its last child outlived it [ms].
+    /// The launcher: how long its last child outlived it \[ms\].
     pub children_gone_ms: Option<f64>,
     /// The launcher: files of the group left in `/dev/shm` and its bus root afterwards.
     pub left_on_bus: Option<usize>,
@@ -420,7 +420,7 @@ fn lift_off_tick(bus: &BusConfig, n: u32, run: &mut Child) -> Result<u64, KillEr
     }
 }
 
-/// From the kill to the first step of `node`'s next life [ms], from its step records.
+/// From the kill to the first step of `node`'s next life \[ms\], from its step records.
 fn node_back_after(log: &[u8], node: &str, killed: u64) -> Result<Option<f64>, KillError> {
     let steps = read_topic(log, &topics::NODE_STEPS)?;
     Ok(steps
@@ -429,7 +429,7 @@ fn node_back_after(log: &[u8], node: &str, killed: u64) -> Result<Option<f64>, K
         .map(|s| (s.msg.header.tick - killed) as f64 * TICK_NS as f64 * 1e-6))
 }
 
-/// From the kill to the first servo status of the recorder's next segment [ms].
+/// From the kill to the first servo status of the recorder's next segment \[ms\].
 fn recorder_back_after(out: &Path, killed: u64) -> Result<Option<f64>, KillError> {
     let path = capstep_record::segment_path(&out.join("run.mcap"), 1);
     let Ok(second) = std::fs::read(&path) else {

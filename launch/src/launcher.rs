@@ -68,7 +68,7 @@ pub struct ProcessSpec {
     /// CPUs to pin it to (best effort; empty: no pinning).
     #[serde(default)]
     pub cpus: Vec<usize>,
-    /// Wait before a restart [s] (0 to 60).
+    /// Wait before a restart \[s\] (0 to 60).
     #[serde(default)]
     pub restart_delay_s: f64,
     /// Real-time priority (SCHED_FIFO, 1 to 99; 0: normal scheduling), best effort.
@@ -240,6 +240,10 @@ pub struct ProcessReport {
     pub failed: bool,
     /// Whether it ended for good while the group ran on (a process that is not essential).
     pub given_up: bool,
+    /// Starts of it that asked for SCHED_FIFO (`priority` above 0) and ran without it, as the
+    /// kernel showed once it was set up ([`fifo_granted`]).
+    #[serde(default)]
+    pub fifo_refused: u32,
 }
 
 /// How the launch ended.
@@ -260,6 +264,47 @@ pub struct LaunchReport {
     /// of the time the group's real-time loops could not run at all, whatever their priority.
     #[serde(default)]
     pub steal: f64,
+    /// The part of `steal` that was emulated ([`crate::contention`], `CAPSTEP_STEAL`).
+    #[serde(default)]
+    pub steal_emulated: f64,
+}
+
+impl LaunchReport {
+    /// Whether the group had real time: the machine gave it its CPUs (no more steal than
+    /// [`MAX_REAL_TIME_STEAL`]) and every process that asked for SCHED_FIFO ran with it. Err says
+    /// why not, in one line.
+    ///
+    /// # Errors
+    /// The reasons the run was not real-time.
+    pub fn real_time(&self) -> Result<(), String> {
+        let mut why = Vec::new();
+        if self.steal > MAX_REAL_TIME_STEAL {
+            why.push(format!(
+                "the CPU was taken away {:.0} % of the time{} (more than {:.0} %)",
+                self.steal * 100.0,
+                if self.steal_emulated > 0.0 {
+                    format!(", {:.0} % emulated", self.steal_emulated * 100.0)
+                } else {
+                    String::new()
+                },
+                MAX_REAL_TIME_STEAL * 100.0
+            ));
+        }
+        let refused: Vec<&str> = self
+            .processes
+            .iter()
+            .filter(|p| p.fifo_refused > 0)
+            .map(|p| p.name.as_str())
+            .collect();
+        if !refused.is_empty() {
+            why.push(format!("SCHED_FIFO refused to {}", refused.join(", ")));
+        }
+        if why.is_empty() {
+            Ok(())
+        } else {
+            Err(why.join("; "))
+        }
+    }
 }
 
 /// The share of the CPU time a hypervisor may take during a launch ([`LaunchReport::steal`]) before
@@ -293,6 +338,26 @@ fn steal_between(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> f64 {
     }
 }
 
+/// `SCHED_FIFO` of sched(7).
+const SCHED_FIFO: u32 = 1;
+
+/// The scheduling policy and real-time priority of a `/proc/PID/stat` line (fields 41 and 40 of
+/// proc(5); the command name, field 2, may hold spaces and parentheses, so fields are counted
+/// from its closing one).
+fn policy_of_stat(stat: &str) -> Option<(u32, u32)> {
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    // `fields[0]` is field 3.
+    Some((fields.get(38)?.parse().ok()?, fields.get(37)?.parse().ok()?))
+}
+
+/// Whether process `pid`'s main thread (where the node's loop runs) has SCHED_FIFO at `priority`;
+/// None when its `/proc` entry cannot be read (it has ended).
+pub fn fifo_granted(pid: u32, priority: u8) -> Option<bool> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let (policy, rt) = policy_of_stat(&stat)?;
+    Some(policy == SCHED_FIFO && rt == u32::from(priority))
+}
+
 struct Running {
     spec: ProcessSpec,
     child: Option<Child>,
@@ -304,6 +369,31 @@ struct Running {
     killed: bool,
     failed: bool,
     given_up: bool,
+    /// The current start asked for SCHED_FIFO and has not been looked at yet.
+    fifo_unchecked: bool,
+    fifo_refused: u32,
+}
+
+impl Running {
+    /// Once the current start is set up (its ready file written), whether the kernel gave it the
+    /// SCHED_FIFO it asked for; a refusal is counted and said.
+    fn check_fifo(&mut self, out: &Path) {
+        let Some(child) = self.child.as_ref().filter(|_| self.fifo_unchecked) else {
+            return;
+        };
+        if !out.join("ready").join(&self.spec.name).exists() {
+            return;
+        }
+        self.fifo_unchecked = false;
+        if fifo_granted(child.id(), self.spec.priority) == Some(false) {
+            self.fifo_refused += 1;
+            tracing::warn!(
+                "capstep launch: {} asked for SCHED_FIFO {} and runs without it (it needs root, CAP_SYS_NICE or an rtprio limit): its loop is not real-time",
+                self.spec.name,
+                self.spec.priority
+            );
+        }
+    }
 }
 
 /// What a process's exit means: a restart scheduled, the process given up, or the group's end
@@ -397,14 +487,14 @@ fn spawn(
     let profile_dir = profile_file
         .parent()
         .map_or_else(|| ".".to_string(), |d| d.display().to_string());
+    // Every process says when it is set up: the launcher waits for those with `wait_ready`,
+    // and looks at the others' scheduling then.
     let ready = out.join("ready").join(&spec.name);
     let _ = std::fs::remove_file(&ready);
-    if spec.wait_ready {
-        std::fs::create_dir_all(out.join("ready")).map_err(|e| LaunchError::Spawn {
-            name: spec.name.clone(),
-            message: format!("ready directory: {e}"),
-        })?;
-    }
+    std::fs::create_dir_all(out.join("ready")).map_err(|e| LaunchError::Spawn {
+        name: spec.name.clone(),
+        message: format!("ready directory: {e}"),
+    })?;
     let mut cmd = Command::new(exe);
     cmd.arg("node")
         .arg(spec.node.name())
@@ -415,9 +505,7 @@ fn spawn(
         .env("CAPSTEP_PROCESS", &spec.name)
         .env(ENV_LAUNCHER_PID, std::process::id().to_string())
         .env(capstep_bus::ENV_RESTARTS, restarts.to_string());
-    if spec.wait_ready {
-        cmd.env(capstep_bus::ENV_READY_FILE, &ready);
-    }
+    cmd.env(capstep_bus::ENV_READY_FILE, &ready);
     cmd.env(capstep_bus::ENV_RT_PRIORITY, spec.priority.to_string());
     cmd.env(capstep_recorder::PROFILE_FILE_ENV, profile_file);
     for (k, v) in bus.to_env() {
@@ -539,6 +627,8 @@ pub fn launch(
     stop: Arc<AtomicBool>,
 ) -> Result<LaunchReport, LaunchError> {
     std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
+    let contention =
+        crate::contention::Contention::from_env().map_err(|e| LaunchError::Io(e.to_string()))?;
     let cpu_at_start = cpu_times();
     let bus = BusConfig::isolated(&profile.name);
     let _files = BusFilesGuard::new(&bus);
@@ -597,6 +687,8 @@ pub fn launch(
             killed: false,
             failed: false,
             given_up: false,
+            fifo_unchecked: spec.priority > 0,
+            fifo_refused: 0,
         });
     }
     let start = Instant::now();
@@ -624,6 +716,7 @@ pub fn launch(
                     Ok(c) => {
                         p.pidfd = pidfd_of(&c);
                         p.child = Some(c);
+                        p.fifo_unchecked = p.spec.priority > 0;
                     }
                     Err(e) => {
                         p.failed = true;
@@ -636,8 +729,14 @@ pub fn launch(
         if let Some(r) = end {
             break r;
         }
+        for p in &mut procs {
+            p.check_fifo(out);
+        }
         wait_for_an_exit(&procs, SUPERVISE);
     };
+    for p in &mut procs {
+        p.check_fifo(out);
+    }
     shutdown(&mut procs);
     let processes: Vec<ProcessReport> = procs
         .iter()
@@ -652,14 +751,18 @@ pub fn launch(
             restarts: p.restarts,
             failed: p.failed,
             given_up: p.given_up,
+            fifo_refused: p.fifo_refused,
         })
         .collect();
     let failed = processes.iter().any(|p| p.failed);
-    let steal = steal_between(cpu_at_start, cpu_times());
+    let steal_emulated = contention.as_ref().map_or(0.0, |c| c.share());
+    drop(contention);
+    let steal = steal_between(cpu_at_start, cpu_times()) + steal_emulated;
     if steal > MAX_REAL_TIME_STEAL {
         tracing::warn!(
-            "capstep launch: the hypervisor took {:.0} % of the machine's CPU time while the group ran: its real-time loops lost that much",
-            steal * 100.0
+            "capstep launch: the CPUs were taken away {:.0} % of the time while the group ran ({:.0} % emulated): its real-time loops lost that much",
+            steal * 100.0,
+            steal_emulated * 100.0
         );
     }
     Ok(LaunchReport {
@@ -669,6 +772,7 @@ pub fn launch(
         processes,
         failed,
         steal,
+        steal_emulated,
     })
 }
 
@@ -726,5 +830,63 @@ mod tests {
         if let Some((total, steal)) = cpu_times() {
             assert!(steal <= total);
         }
+    }
+
+    #[test]
+    fn the_policy_is_read_past_a_command_name_with_spaces_and_parentheses() {
+        // Fields 3 to 52 of proc(5), the policy (41) 1 and the real-time priority (40) 85.
+        let mut fields: Vec<String> = (3..=52).map(|f| (f * 10).to_string()).collect();
+        fields[40 - 3] = "85".into();
+        fields[41 - 3] = "1".into();
+        let line = format!("4242 (a (b) c) {}", fields.join(" "));
+        assert_eq!(policy_of_stat(&line), Some((1, 85)));
+        assert_eq!(policy_of_stat("4242 (short) S 1 2"), None);
+        // This process runs at normal priority (the test harness asks for no other): not
+        // SCHED_FIFO, whatever the priority asked.
+        assert_eq!(fifo_granted(std::process::id(), 85), Some(false));
+        assert_eq!(fifo_granted(u32::MAX, 85), None);
+    }
+
+    #[test]
+    fn a_run_is_real_time_unless_the_cpu_was_taken_or_fifo_refused() {
+        let process = |name: &str, fifo_refused| ProcessReport {
+            name: name.into(),
+            exit_code: Some(0),
+            signal: None,
+            killed: false,
+            restarts: 0,
+            failed: false,
+            given_up: false,
+            fifo_refused,
+        };
+        let mut r = LaunchReport {
+            profile: "p".into(),
+            bus_prefix: "b".into(),
+            stopped_because: "duration elapsed".into(),
+            processes: vec![process("sim", 0), process("servo", 0)],
+            failed: false,
+            steal: 0.02,
+            steal_emulated: 0.0,
+        };
+        assert_eq!(r.real_time(), Ok(()));
+        r.steal = 0.3;
+        r.steal_emulated = 0.25;
+        let why = r.real_time().expect_err("steal");
+        assert!(
+            why.contains("30 %") && why.contains("25 % emulated"),
+            "{why}"
+        );
+        r.steal = 0.0;
+        r.processes[1].fifo_refused = 1;
+        assert_eq!(
+            r.real_time(),
+            Err("SCHED_FIFO refused to servo".to_string())
+        );
+        // An older report without the new fields reads as granted.
+        let old = r#"{"profile":"p","bus_prefix":"b","stopped_because":"x","failed":false,
+            "processes":[{"name":"sim","exit_code":0,"signal":null,"killed":false,"restarts":0,
+            "failed":false,"given_up":false}]}"#;
+        let old: LaunchReport = serde_json::from_str(old).expect("old report");
+        assert_eq!(old.real_time(), Ok(()));
     }
 }

@@ -2,6 +2,7 @@
 //! and the files it writes.
 
 pub mod cli;
+pub mod contention;
 pub mod envelope;
 pub mod killmatrix;
 pub mod launcher;
@@ -43,7 +44,7 @@ pub fn machine_description() -> String {
 pub struct QpDumpLine<'a> {
     /// Tick index.
     pub tick: u64,
-    /// Time [s].
+    /// Time \[s\].
     pub t: f64,
     /// "x" or "y".
     pub axis: &'static str,

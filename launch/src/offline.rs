@@ -28,9 +28,9 @@ use serde::Serialize;
 
 use crate::scenario::{Disturbance, PlantZmp, Scenario};
 
-/// Integration step of the plant [s].
+/// Integration step of the plant \[s\].
 pub const PLANT_STEP_S: f64 = 0.001;
-/// How long a run continues after the fall is detected [s].
+/// How long a run continues after the fall is detected \[s\].
 pub const AFTER_FALL_S: f64 = 0.5;
 
 /// Why a run could not be made.
@@ -52,41 +52,41 @@ pub enum RunError {
 /// One row of the time series, at a pattern tick.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Row {
-    /// Time [s].
+    /// Time \[s\].
     pub t: f64,
-    /// Per axis (x, y): plant CoM [m].
+    /// Per axis (x, y): plant CoM \[m\].
     pub com: [f64; 2],
     /// Plant CoM velocity [m/s].
     pub com_vel: [f64; 2],
-    /// Plant capture point [m].
+    /// Plant capture point \[m\].
     pub cp: [f64; 2],
-    /// Reference capture point [m].
+    /// Reference capture point \[m\].
     pub cp_ref: [f64; 2],
-    /// Filtered CP error fed to the CP controller [m].
+    /// Filtered CP error fed to the CP controller \[m\].
     pub cp_error: [f64; 2],
-    /// dz (CP control plus injected offset) [m].
+    /// dz (CP control plus injected offset) \[m\].
     pub dz: [f64; 2],
-    /// Reference ZMP [m].
+    /// Reference ZMP \[m\].
     pub zmp_ref: [f64; 2],
-    /// Desired ZMP (eq. 20) [m].
+    /// Desired ZMP (eq. 20) \[m\].
     pub zmp_des: [f64; 2],
-    /// Output ZMP: the pattern's (MPC's) ZMP [m].
+    /// Output ZMP: the pattern's (MPC's) ZMP \[m\].
     pub zmp: [f64; 2],
-    /// ZMP the plant realises [m].
+    /// ZMP the plant realises \[m\].
     pub plant_zmp: [f64; 2],
-    /// Allowed ZMP region of the MPC (eq. 12), lower bound [m].
+    /// Allowed ZMP region of the MPC (eq. 12), lower bound \[m\].
     pub region_lo: [f64; 2],
-    /// Upper bound [m].
+    /// Upper bound \[m\].
     pub region_hi: [f64; 2],
-    /// Support polygon of the soles on the ground, lower bound [m].
+    /// Support polygon of the soles on the ground, lower bound \[m\].
     pub support_lo: [f64; 2],
-    /// Upper bound [m].
+    /// Upper bound \[m\].
     pub support_hi: [f64; 2],
-    /// Left foot (x, y, z) [m].
+    /// Left foot (x, y, z) \[m\].
     pub left: [f64; 3],
-    /// Right foot (x, y, z) [m].
+    /// Right foot (x, y, z) \[m\].
     pub right: [f64; 3],
-    /// Push force on the CoM [N].
+    /// Push force on the CoM \[N\].
     pub push: [f64; 2],
     /// Where the plan came from.
     pub source: PlanSource,
@@ -99,20 +99,20 @@ pub struct FootholdReport {
     pub index: usize,
     /// Foot.
     pub side: Side,
-    /// Planner's position (x, y) [m].
+    /// Planner's position (x, y) \[m\].
     pub reference: [f64; 2],
-    /// Where it ended up (x, y) [m]: landed, or the current target if the run ended first.
+    /// Where it ended up (x, y) \[m\]: landed, or the current target if the run ended first.
     pub adjusted: [f64; 2],
-    /// Touchdown time [s] (None for the initial feet).
+    /// Touchdown time \[s\] (None for the initial feet).
     pub touchdown_s: Option<f64>,
 }
 
 /// A push in the summary.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PushReport {
-    /// Start [s].
+    /// Start \[s\].
     pub start_s: f64,
-    /// Duration [s].
+    /// Duration \[s\].
     pub duration_s: f64,
     /// Impulse (x, y) [N s].
     pub impulse_ns: [f64; 2],
@@ -125,29 +125,29 @@ pub struct Summary {
     pub scenario: String,
     /// Whether the capture point became uncapturable (see the module documentation).
     pub fell: bool,
-    /// When [s].
+    /// When \[s\].
     pub fell_at_s: Option<f64>,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub simulated_s: f64,
     /// Pattern ticks.
     pub ticks: u64,
     /// Largest distance of the output ZMP outside the MPC's allowed region (eq. 12), checked
-    /// every plant step [m]; 0 when never outside.
+    /// every plant step \[m\]; 0 when never outside.
     pub max_zmp_violation_m: f64,
-    /// Largest distance of the output ZMP outside the soles on the ground [m].
+    /// Largest distance of the output ZMP outside the soles on the ground \[m\].
     pub max_support_violation_m: f64,
-    /// Largest distance of the desired ZMP outside the soles on the ground [m]: how far the
+    /// Largest distance of the desired ZMP outside the soles on the ground \[m\]: how far the
     /// capture-point controller asked for more than the feet could give.
     pub max_zmp_des_outside_soles_m: f64,
-    /// Largest |xi - xi_ref| per axis [m].
+    /// Largest |xi - xi_ref| per axis \[m\].
     pub max_cp_error_m: [f64; 2],
-    /// Largest |adjusted - reference| of a foothold per axis [m].
+    /// Largest |adjusted - reference| of a foothold per axis \[m\].
     pub footstep_adjustment_max_m: [f64; 2],
     /// Every foothold.
     pub footholds: Vec<FootholdReport>,
     /// Pushes.
     pub pushes: Vec<PushReport>,
-    /// Wall time of `PatternGenerator::tick` (both axes' QP build and solve) [us].
+    /// Wall time of `PatternGenerator::tick` (both axes' QP build and solve) \[us\].
     pub mpc_solve_us: Percentiles,
     /// Ticks whose QP failed.
     pub qp_failures: u64,
@@ -171,7 +171,7 @@ pub struct Summary {
 pub struct Run {
     /// The time series, one row per tick.
     pub rows: Vec<Row>,
-    /// Wall time of each tick's `PatternGenerator::tick` [us].
+    /// Wall time of each tick's `PatternGenerator::tick` \[us\].
     pub tick_us: Vec<f64>,
     /// The summary.
     pub summary: Summary,

@@ -5,29 +5,29 @@
 use capstep_msg::{SimTruth, StateEstimate};
 use serde::{Deserialize, Serialize};
 
-/// The robot has fallen when its pelvis is below this height [m] (standing: about 0.86 m; a
+/// The robot has fallen when its pelvis is below this height \[m\] (standing: about 0.86 m; a
 /// squat within the joint limits stays above 0.6 m) or anything but the soles touches the ground.
 pub const FALL_PELVIS_HEIGHT_M: f64 = 0.55;
 
 /// How far the estimator's output is from the simulator's ground truth over a run.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 pub struct EstimatorAccuracy {
-    /// Largest CoM position error, horizontal [m].
+    /// Largest CoM position error, horizontal \[m\].
     pub com_max_m: f64,
-    /// RMS CoM position error, horizontal [m].
+    /// RMS CoM position error, horizontal \[m\].
     pub com_rms_m: f64,
-    /// RMS error of the CoM's horizontal position from the soles' mid-point [m]: what balance
+    /// RMS error of the CoM's horizontal position from the soles' mid-point \[m\]: what balance
     /// depends on, without the drift of leg odometry that the world position carries (and that
     /// the pattern generator's support frame takes out of the CP error).
     pub com_from_feet_rms_m: f64,
     /// RMS CoM velocity error, horizontal [m/s].
     pub com_velocity_rms_mps: f64,
-    /// Largest tilt error (roll and pitch) [rad].
+    /// Largest tilt error (roll and pitch) \[rad\].
     pub tilt_max_rad: f64,
-    /// Largest error of the base's heading [rad]: the gyro's integral drifts, and nothing in
+    /// Largest error of the base's heading \[rad\]: the gyro's integral drifts, and nothing in
     /// the estimator observes the heading.
     pub yaw_max_rad: f64,
-    /// The heading's error at the last estimate [rad]: its drift over the run.
+    /// The heading's error at the last estimate \[rad\]: its drift over the run.
     pub yaw_last_rad: f64,
     /// Ticks in which the estimated contact of a foot differed from the truth (sole load > 5 % of
     /// m g).
@@ -39,7 +39,7 @@ const UNLOADED_SHARE: f64 = 0.02;
 /// ... and taken it above this one (hysteresis against the chatter of a landing).
 const LOADED_SHARE: f64 = 0.2;
 
-/// How far a sole rises after leaving its load for that to count as a step [m].
+/// How far a sole rises after leaving its load for that to count as a step \[m\].
 const STEP_RISE_M: f64 = 0.01;
 
 /// The accumulator.
@@ -47,19 +47,19 @@ const STEP_RISE_M: f64 = 0.01;
 pub struct Outcome {
     weight_n: f64,
     omega: f64,
-    /// Simulated time of the first fall [s].
+    /// Simulated time of the first fall \[s\].
     pub fell_at_s: Option<f64>,
     /// Steps of either foot: a sole's load falls below 2 % of m g after it carried 20 %
     /// (hysteresis against the chatter of a landing), and the sole then rises 1 cm above where
     /// it left its load (a foot that bounces as it lands is not a step).
     pub steps_taken: u64,
     loaded: [bool; 2],
-    /// Height of each sole when it last left its load, until it has risen as a step [m].
+    /// Height of each sole when it last left its load, until it has risen as a step \[m\].
     unloaded_at: [Option<f64>; 2],
-    /// Highest sole height of the right and left foot [m].
+    /// Highest sole height of the right and left foot \[m\].
     pub max_sole_height_m: [f64; 2],
     /// Largest horizontal distance of the true capture point from the soles' mid-point before a
-    /// fall [m].
+    /// fall \[m\].
     pub max_cp_offset_m: f64,
     n: u64,
     com_sq: f64,
@@ -69,7 +69,7 @@ pub struct Outcome {
 }
 
 impl Outcome {
-    /// For a robot of weight `weight_n` [N] whose CoM stands `com_height_m` [m] high.
+    /// For a robot of weight `weight_n` \[N\] whose CoM stands `com_height_m` \[m\] high.
     pub fn new(weight_n: f64, com_height_m: f64) -> Self {
         Self {
             weight_n,
@@ -172,7 +172,7 @@ impl Outcome {
     }
 }
 
-/// How far a true touchdown may lie in time from the planned one it is compared with [s]: a
+/// How far a true touchdown may lie in time from the planned one it is compared with \[s\]: a
 /// swing that lands early or late by more than this is not the step the plan meant.
 const TOUCHDOWN_PAIRING_S: f64 = 0.2;
 
@@ -184,11 +184,11 @@ pub struct TouchdownErrors {
     pub count: u64,
     /// Largest horizontal distance between the step taken (the landing sole from the other one,
     /// true) and the step planned (the landing foot from the other one, in the plan at its
-    /// planned touchdown) [m]: the swing's tracking, frame-free.
+    /// planned touchdown) \[m\]: the swing's tracking, frame-free.
     pub max_m: f64,
-    /// When the largest one landed [s].
+    /// When the largest one landed \[s\].
     pub max_at_s: f64,
-    /// The true touchdown's time less the planned one's, the largest in magnitude [s] (negative:
+    /// The true touchdown's time less the planned one's, the largest in magnitude \[s\] (negative:
     /// the sole took its load early, as a swing foot that meets the ground on its way down).
     pub max_time_error_s: f64,
 }
@@ -200,7 +200,7 @@ fn step_vector(landing: [f64; 3], other: [f64; 3]) -> [f64; 2] {
 
 /// Compares each true touchdown before `until_s` with the planned touchdown of the same foot
 /// nearest in time, both on the bus clock (a process group's walk starts at an origin tick of its
-/// own); plans and truth each in time order, `weight_n` = m g [N].
+/// own); plans and truth each in time order, `weight_n` = m g \[N\].
 pub fn touchdown_errors(
     plans: &[capstep_msg::PatternPlan],
     truth: &[SimTruth],

@@ -67,7 +67,7 @@ pub enum RunError {
     },
 }
 
-/// Time the group runs beyond the scenario's duration, for its processes to come up [s].
+/// Time the group runs beyond the scenario's duration, for its processes to come up \[s\].
 const STARTUP_S: f64 = 1.0;
 
 /// The bus tick at which a group's walk counts its time from (`--walk-origin-tick`): after the

@@ -20,20 +20,20 @@ pub enum Disturbance {
     ZmpOffset {
         /// Axis.
         axis: Axis,
-        /// Offset [m].
+        /// Offset \[m\].
         offset_m: f64,
-        /// Start [s].
+        /// Start \[s\].
         start_s: f64,
-        /// Duration [s]; absent: until the end.
+        /// Duration \[s\]; absent: until the end.
         duration_s: Option<f64>,
     },
     /// A horizontal force on the CoM, constant over its duration (an impulsive push).
     Push {
-        /// Force (fx, fy, fz) [N]; the LIPM plant has no vertical dynamics, so fz must be 0.
+        /// Force (fx, fy, fz) \[N\]; the LIPM plant has no vertical dynamics, so fz must be 0.
         force_n: [f64; 3],
-        /// Start [s].
+        /// Start \[s\].
         start_s: f64,
-        /// Duration [s].
+        /// Duration \[s\].
         duration_s: f64,
     },
 }
@@ -104,7 +104,7 @@ pub struct Scenario {
     pub name: String,
     /// What it shows.
     pub description: String,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub duration_s: f64,
     /// The walk: its steps, or where the feet stand for [`Scenario::velocity`].
     pub walk: WalkRequest,
@@ -229,7 +229,7 @@ impl Scenario {
         })
     }
 
-    /// Sum of the ZMP offsets acting at `t`, per axis [m].
+    /// Sum of the ZMP offsets acting at `t`, per axis \[m\].
     pub fn zmp_offset(&self, t: f64) -> [f64; 2] {
         let mut o = [0.0; 2];
         for d in &self.disturbances {
@@ -242,7 +242,7 @@ impl Scenario {
         o
     }
 
-    /// Sum of the push forces acting at `t`, per axis [N].
+    /// Sum of the push forces acting at `t`, per axis \[N\].
     pub fn push_force(&self, t: f64) -> [f64; 2] {
         let mut f = [0.0; 2];
         for d in &self.disturbances {

@@ -100,15 +100,15 @@ pub struct SimSummary {
     /// Whether the robot fell (pelvis below [`FALL_PELVIS_HEIGHT_M`], or anything but the
     /// soles touching the ground).
     pub fell: bool,
-    /// When [s].
+    /// When \[s\].
     pub fell_at_s: Option<f64>,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub simulated_s: f64,
     /// Ticks run.
     pub ticks: u64,
-    /// Mean of the vertical ground force on both soles over the last second [N].
+    /// Mean of the vertical ground force on both soles over the last second \[N\].
     pub contact_force_sum_n: f64,
-    /// The robot's weight m g [N].
+    /// The robot's weight m g \[N\].
     pub weight_n: f64,
     /// Simulated time over wall time.
     pub sim_realtime_factor: f64,
@@ -123,11 +123,11 @@ pub struct SimSummary {
     pub can_commands_on_time_late: [u64; 2],
     /// Ticks without a complete joint / IMU / F/T sample.
     pub sample_gaps: [u64; 3],
-    /// Highest sole height of the right and left foot [m].
+    /// Highest sole height of the right and left foot \[m\].
     pub max_sole_height_m: [f64; 2],
     /// Impulse of each push [N s].
     pub push_impulses_ns: Vec<f64>,
-    /// Time of one tick in one process, every node's read phase and step [us].
+    /// Time of one tick in one process, every node's read phase and step \[us\].
     pub tick_us: Percentiles,
     /// Load of each CAN channel at the DBC's cycle times.
     pub bus_load: BTreeMap<String, f64>,
@@ -135,17 +135,17 @@ pub struct SimSummary {
     pub estimator: EstimatorAccuracy,
     /// Lift-offs of either foot (a sole's load falling below 2 % of m g after it carried 20 %).
     pub steps_taken: u64,
-    /// Largest horizontal distance of the true capture point from the soles' mid-point [m].
+    /// Largest horizontal distance of the true capture point from the soles' mid-point \[m\].
     pub max_cp_offset_m: f64,
     /// Largest filtered capture-point error the pattern generator acted on, |measured -
-    /// reference| (eq. 19), over the plans of the run [m] (walking scenarios; 0 otherwise).
+    /// reference| (eq. 19), over the plans of the run \[m\] (walking scenarios; 0 otherwise).
     pub max_cp_error_m: f64,
     /// Largest footstep adjustment |dF| (eq. 11) of the next movable foothold over the plans of
-    /// the run [m].
+    /// the run \[m\].
     pub footstep_adjustment_max_m: f64,
     /// Where the feet landed against where the plans put them (walking scenarios).
     pub touchdown_error: TouchdownErrors,
-    /// Compute time of the pattern generator per 200 Hz tick (CP control and both QPs) [us].
+    /// Compute time of the pattern generator per 200 Hz tick (CP control and both QPs) \[us\].
     pub mpc_tick_us: Percentiles,
     /// The QP solver named by the plans (`active-set`, `clarabel`; empty without plans).
     pub mpc_solver: String,
@@ -158,7 +158,7 @@ pub struct SimSummary {
     /// Velocity commands that lapsed unrenewed after `drive.command_timeout_s`, stopping the
     /// robot.
     pub velocity_commands_timed_out: u64,
-    /// Period of the servo's 1 kHz loop [us] (process groups; zero counts in one process).
+    /// Period of the servo's 1 kHz loop \[us\] (process groups; zero counts in one process).
     pub servo_period_us: Percentiles,
     /// 1 kHz ticks the servo's loop missed (process groups).
     pub servo_missed_ticks: u64,
@@ -167,10 +167,10 @@ pub struct SimSummary {
     #[serde(default)]
     pub machine_steal: f64,
     /// From an ankle F/T sample's stamp to the stamp of the first servo command following
-    /// targets computed from it [us] (process groups; zero counts in one process, where no time
+    /// targets computed from it \[us\] (process groups; zero counts in one process, where no time
     /// passes within a tick): [`crate::replay::ft_to_command_us`].
     pub ft_to_command_us: Percentiles,
-    /// Compute time of the controller's nodes per call [us] (walking scenarios; zero counts
+    /// Compute time of the controller's nodes per call \[us\] (walking scenarios; zero counts
     /// otherwise): the estimator and whole-body IK every tick, the pattern generator (CP control
     /// and both MPC QPs) every 5 ms.
     pub controller_us: ControllerTiming,
@@ -179,9 +179,9 @@ pub struct SimSummary {
 /// What the pattern generator's plans in a log say about a walk.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PlanMetrics {
-    /// Largest |filtered CP error| [m].
+    /// Largest |filtered CP error| \[m\].
     pub max_cp_error_m: f64,
-    /// Largest |dF| of the next movable foothold [m].
+    /// Largest |dF| of the next movable foothold \[m\].
     pub footstep_adjustment_max_m: f64,
     /// Number of plans.
     pub plans: usize,

@@ -16,7 +16,7 @@ use capstep_common::stats::Percentiles;
 const ROUNDS: usize = 2;
 const PORT: u16 = 18766;
 
-/// One group run; returns the servo's periods [us] after its first second, its missed ticks,
+/// One group run; returns the servo's periods \[us\] after its first second, its missed ticks,
 /// whether the robot fell, and what the client received (none without the viewer).
 fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde_json::Value) {
     let dir = std::env::temp_dir().join(format!(

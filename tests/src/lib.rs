@@ -62,7 +62,7 @@ pub fn assert_pushes_as_scheduled<'a>(
     }
 }
 
-/// Heading of the simulator's true pelvis [rad].
+/// Heading of the simulator's true pelvis \[rad\].
 pub fn true_yaw(t: &capstep_msg::SimTruth) -> f64 {
     let [w, x, y, z] = t.base_orientation;
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))

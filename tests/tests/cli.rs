@@ -84,7 +84,7 @@ fn a_bad_command_line_exits_2_with_the_reason() {
 #[test]
 fn the_readme_lists_every_topic_with_its_type() {
     let readme = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/topics.md"),
     )
     .expect("README");
     struct Check<'a>(&'a str, Vec<String>);

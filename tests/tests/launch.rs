@@ -9,7 +9,7 @@ use capstep_msg::topics;
 use capstep_record::read_topic;
 
 mod support;
-use support::{alone, in_real_time, steal};
+use support::{alone, in_real_time, launch_report, steal};
 
 /// Runs one of the simulated robot's shipped profiles for `seconds`, alone (see [`alone`]), in
 /// real time if the machine gives it ([`in_real_time`]); returns its output directory, its log,
@@ -35,8 +35,8 @@ fn run_realtime_profile(name: &str, seconds: u32) -> (PathBuf, Vec<u8>, std::fs:
             process_logs(&out)
         );
         let log = std::fs::read(out.join("run.mcap")).expect("run.mcap");
-        let st = steal(&out);
-        ((out, log), st)
+        let report = launch_report(&out);
+        ((out, log), report)
     });
     (out, log, alone, real_time)
 }
@@ -674,8 +674,8 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
             .args(["--out", out.to_str().expect("utf8")])
             .output()
             .expect("capstep run");
-        let st = steal(&out);
-        ((out, res), st)
+        let report = launch_report(&out);
+        ((out, res), report)
     });
     let screen = String::from_utf8_lossy(&res.stdout);
     let summary: serde_json::Value =
@@ -753,13 +753,13 @@ fn run_group_and_kill(
             "{r:?}\n{}",
             process_logs(&out)
         );
-        let st = steal(&out);
-        ((out, r), st)
+        let report = launch_report(&out);
+        ((out, r), report)
     });
     (out, r, real_time)
 }
 
-/// The drives' watchdog of the walking scenarios' process groups [ticks] (`[sim] drives`).
+/// The drives' watchdog of the walking scenarios' process groups \[ticks\] (`[sim] drives`).
 const WATCHDOG_TICKS: u64 = 300;
 
 /// The walking scenario standing still (no step) as a process group, written into `dir`.

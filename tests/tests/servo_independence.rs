@@ -16,7 +16,7 @@ struct Run {
     status: Vec<(u64, u8, u8)>,
     /// (tick, valid_from, valid_until) of every plan.
     plans: Vec<(u64, u64, u64)>,
-    report: serde_json::Value,
+    report: capstep_launch::launcher::LaunchReport,
 }
 
 fn run_group(name: &str, stall: &str, seconds: f64, kill_after: Option<f64>) -> Run {
@@ -70,9 +70,7 @@ fn run_group(name: &str, stall: &str, seconds: f64, kill_after: Option<f64>) -> 
             (l.msg.header.tick, w.valid_from, w.valid_until)
         })
         .collect();
-    let report =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("launch.json")).expect("report"))
-            .expect("json");
+    let report = support::launch_report(&dir);
     let _ = std::fs::remove_dir_all(&dir);
     Run {
         status,
@@ -115,14 +113,53 @@ fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
             8.0,
             Some(2.5),
         );
-        let steal = [&calm, &hard]
-            .iter()
-            .map(|r| r.report["steal"].as_f64().expect("steal"))
-            .fold(0.0, f64::max);
-        ((calm, hard), steal)
+        // Real time if both runs had it.
+        let report = if calm.report.real_time().is_err() {
+            calm.report.clone()
+        } else {
+            hard.report.clone()
+        };
+        ((calm, hard), report)
     });
-    // pattern-gen was killed: its plans stop for the restart delay.
-    assert!(hard.plans.windows(2).any(|w| w[1].0 - w[0].0 > 1000));
+    // What holds on any machine: pattern-gen was killed once and restarted, the group did not
+    // fail, and the servo, however late its ticks, held once the last plan's horizon was over,
+    // never followed past it, and followed the new plans.
+    let pg = hard
+        .report
+        .processes
+        .iter()
+        .find(|p| p.name == "pattern-gen")
+        .expect("pattern-gen");
+    assert_eq!(pg.restarts, 1);
+    assert!(!hard.report.failed);
+    let gap = hard
+        .plans
+        .windows(2)
+        .find(|w| w[1].0 - w[0].0 > 1000)
+        .expect("a gap in the plans: pattern-gen was killed");
+    let (last_before, _, horizon_end) = gap[0];
+    let (back, back_valid_from, _) = gap[1];
+    let follows = first_tick_after(&hard.status, 0, 1).expect("follows");
+    let holds = plan_holds(&hard.status, follows);
+    let hold = *holds.first().expect("holds once the last plan ran out");
+    assert!(hold > horizon_end, "hold at {hold}, horizon {horizon_end}");
+    // Never following a plan past its horizon (the first hold's status may come late when this
+    // machine stalls the servo's process: then no status at all is recorded in between).
+    assert!(
+        !hard
+            .status
+            .iter()
+            .any(|(t, st, _)| *t > horizon_end && *t < back_valid_from && *st == 1),
+        "followed past the horizon {horizon_end}"
+    );
+    assert!(
+        last_before < hold && back > hold,
+        "pattern-gen was gone when the hold began"
+    );
+    assert!(
+        first_tick_after(&hard.status, back_valid_from, 1).is_some(),
+        "follows again"
+    );
     if !real_time {
         return;
     }
@@ -153,31 +190,6 @@ fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
     let started = first_tick_after(&calm.status, 0, 1).expect("calm run follows");
     assert!(plan_holds(&calm.status, started).is_empty());
 
-    // With stalls it still had a valid plan until the kill: plans cover 1.5 s, the stalls 30 ms.
-    let gap = hard
-        .plans
-        .windows(2)
-        .find(|w| w[1].0 - w[0].0 > 1000)
-        .expect("a gap in the plans: pattern-gen was killed");
-    let (last_before, _, horizon_end) = gap[0];
-    let (back, back_valid_from, _) = gap[1];
-    let follows = first_tick_after(&hard.status, 0, 1).expect("follows");
-    let holds = plan_holds(&hard.status, follows);
-    let hold = *holds.first().expect("holds once the last plan ran out");
-    assert!(hold > horizon_end, "hold at {hold}, horizon {horizon_end}");
-    // Never following a plan past its horizon (the first hold's status may come late when this
-    // machine stalls the servo's process: then no status at all is recorded in between).
-    assert!(
-        !hard
-            .status
-            .iter()
-            .any(|(t, st, _)| *t > horizon_end && *t < back_valid_from && *st == 1),
-        "followed past the horizon {horizon_end}"
-    );
-    assert!(
-        last_before < hold && back > hold,
-        "pattern-gen was gone when the hold began"
-    );
     // It holds for want of a plan until the new plans are valid and have arrived, and not after:
     // the restarted generator's first plans (cold solver, and this machine's stalls of up to
     // ~70 ms) may reach the servo some ticks after their valid tick.
@@ -185,10 +197,6 @@ fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
     assert!(
         last_hold < back_valid_from + 100,
         "still no plan at {last_hold}, plans valid from {back_valid_from}"
-    );
-    assert!(
-        first_tick_after(&hard.status, back_valid_from, 1).is_some(),
-        "follows again"
     );
     // Following at the end: over the last half second (one status may be a brief hold for stale
     // IK targets, when this machine delays the mock, as above).
@@ -199,12 +207,4 @@ fn servo_keeps_ticking_holds_and_resumes_while_pattern_gen_stalls_and_dies() {
         "following at the end: {following} of the last {} statuses",
         tail.len()
     );
-    let pg = hard.report["processes"]
-        .as_array()
-        .expect("processes")
-        .iter()
-        .find(|p| p["name"] == "pattern-gen")
-        .expect("pattern-gen");
-    assert_eq!(pg["restarts"], 1);
-    assert_eq!(hard.report["failed"], false);
 }

@@ -560,8 +560,8 @@ fn late_push(impulse: f64) -> String {
     push_along_x(4.6, -impulse, 8.0)
 }
 
-/// `push-envelope.toml` for `duration` [s] with one push of `impulse` [N s] along x (negative:
-/// backward) for 0.2 s from `start` [s].
+/// `push-envelope.toml` for `duration` \[s\] with one push of `impulse` [N s] along x (negative:
+/// backward) for 0.2 s from `start` \[s\].
 fn push_along_x(start: f64, impulse: f64, duration: f64) -> String {
     let base = std::fs::read_to_string(scenario_file("push-envelope.toml")).expect("scenario");
     let base = base.replace("duration_s = 16.0", &format!("duration_s = {duration:?}"));
@@ -916,7 +916,7 @@ fn a_velocity_command_turns_the_robot_90_degrees_in_place() {
     }
 }
 
-/// The truth sample nearest `t` [s].
+/// The truth sample nearest `t` \[s\].
 fn truth_at(
     truth: &[capstep_record::Logged<capstep_msg::SimTruth>],
     t: f64,

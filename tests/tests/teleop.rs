@@ -15,7 +15,7 @@ use capstep_msg::{WALK_IDS_TELEOP, WALK_IDS_VIZ};
 use capstep_record::read_topic;
 
 mod support;
-use support::{alone, in_real_time, steal};
+use support::{alone, in_real_time, launch_report};
 
 /// A port nothing else of the suite uses (the group is alone while it runs, see [`alone`]).
 const PORT: u16 = 18766;
@@ -151,8 +151,8 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
     let out = dir.join("run");
     let (d, real_time) = in_real_time("teleop", |_| {
         let d = drive_once(&scenario, &out, &deps);
-        let st = steal(&d.out);
-        (d, st)
+        let report = launch_report(&d.out);
+        (d, report)
     });
     assert!(!real_time || d.run_ok, "{}", d.run_screen);
     assert!(d.teleop_status.success(), "{}", d.teleop_screen);

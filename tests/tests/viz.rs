@@ -45,8 +45,7 @@ fn a_client_receives_the_robot_and_its_markers_live_while_the_group_walks() {
             .output()
             .expect("python3 runs");
         let run = run.wait_with_output().expect("capstep run ends");
-        let steal = support::steal(&out);
-        ((run, client), steal)
+        ((run, client), support::launch_report(&out))
     });
     assert!(
         !real_time || run.status.success(),

@@ -26,7 +26,7 @@ impl Clock for MonotonicClock {
 }
 
 /// How long into its tick a node with trigger inputs waits for one of them before it steps
-/// without [ns]: most of the tick (the chain's stages share two cores with the simulator's
+/// without \[ns\]: most of the tick (the chain's stages share two cores with the simulator's
 /// physics), leaving the rest for the step, so that a late input never delays it past the tick.
 pub const TRIGGER_WAIT_NS: u64 = TICK_NS * 17 / 20;
 
@@ -54,7 +54,7 @@ pub fn wake_on_triggers_from_env() -> Result<bool, BusError> {
 pub struct DriverOptions {
     /// Stop after this many ticks of the bus (None: until asked to stop).
     pub max_ticks: Option<u64>,
-    /// Fault injection for tests: sleep this long [ms] before every `stall_every`-th step.
+    /// Fault injection for tests: sleep this long \[ms\] before every `stall_every`-th step.
     pub stall_ms: u64,
     /// See `stall_ms` (0: never).
     pub stall_every: u64,

@@ -38,7 +38,7 @@ use iceoryx2_bb_system_types::path::Path as IoxPath;
 pub const ENV_PREFIX: &str = "CAPSTEP_BUS_PREFIX";
 /// Environment variable carrying the bus root directory.
 pub const ENV_ROOT: &str = "CAPSTEP_BUS_ROOT";
-/// Environment variable carrying the bus epoch: the monotonic time of tick 0 [ns].
+/// Environment variable carrying the bus epoch: the monotonic time of tick 0 \[ns\].
 pub const ENV_EPOCH: &str = "CAPSTEP_BUS_EPOCH_NS";
 /// The file in a group's output directory that names its bus ([`BusConfig::write_env_file`]).
 pub const ENV_FILE: &str = "bus.env";
@@ -418,7 +418,7 @@ impl BusConfig {
         Ok(cfg)
     }
 
-    /// Monotonic time of tick 0 [ns]: every process of the bus counts ticks from it.
+    /// Monotonic time of tick 0 \[ns\]: every process of the bus counts ticks from it.
     pub fn epoch_ns(&self) -> u64 {
         self.epoch_ns
     }
@@ -581,14 +581,14 @@ impl Drop for BusFilesGuard {
     }
 }
 
-/// The system's monotonic clock (CLOCK_MONOTONIC) [ns], the stamp of every sample: one epoch for
+/// The system's monotonic clock (CLOCK_MONOTONIC) \[ns\], the stamp of every sample: one epoch for
 /// all processes of the machine, so stamps of different processes compare.
 pub fn monotonic_ns() -> u64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     (t.tv_sec as u64) * 1_000_000_000 + t.tv_nsec as u64
 }
 
-/// The Unix time at which [`monotonic_ns`] read zero [ns], from the realtime clock now: what turns
+/// The Unix time at which [`monotonic_ns`] read zero \[ns\], from the realtime clock now: what turns
 /// a stamp into wall time for viewers (a log's time base).
 pub fn unix_ns_at_monotonic_zero() -> u64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::Realtime);
@@ -1177,7 +1177,7 @@ impl Periodic {
         k
     }
 
-    /// The deadline of period `k` on the monotonic clock [ns].
+    /// The deadline of period `k` on the monotonic clock \[ns\].
     pub fn deadline_ns(&self, k: u64) -> u64 {
         self.epoch_ns + k * self.period_ns
     }

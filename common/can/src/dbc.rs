@@ -92,7 +92,7 @@ pub struct Message<'a> {
     pub size: usize,
     /// Sending node.
     pub sender: &'a str,
-    /// Cycle time [ms] (`GenMsgCycleTime`; 0 for event-driven).
+    /// Cycle time \[ms\] (`GenMsgCycleTime`; 0 for event-driven).
     pub cycle_ms: u32,
     /// Signals in DBC order.
     pub signals: Vec<Signal<'a>>,

@@ -25,7 +25,7 @@ pub const ROBOT_DBC: &str = include_str!("../robot.dbc");
 /// The robot's CAN channels, compiled in.
 pub const BUSES_TOML: &str = include_str!("../buses.toml");
 
-/// Largest payload of a frame [bytes].
+/// Largest payload of a frame \[bytes\].
 pub const MAX_DATA: usize = 8;
 
 /// One CAN frame.
@@ -65,7 +65,7 @@ impl Frame {
         self.id
     }
 
-    /// Data length [bytes].
+    /// Data length \[bytes\].
     pub fn len(&self) -> usize {
         usize::from(self.len)
     }

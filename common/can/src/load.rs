@@ -63,7 +63,7 @@ pub enum LayoutError {
     },
 }
 
-/// Time one frame of `len` data bytes occupies the bus [s], with worst-case bit stuffing, an
+/// Time one frame of `len` data bytes occupies the bus \[s\], with worst-case bit stuffing, an
 /// 11-bit identifier and the 3-bit interframe space. `data_bitrate` 0 means classic CAN;
 /// otherwise CAN FD with bit-rate switching from the BRS bit to the CRC delimiter.
 pub fn frame_time_s(len: usize, nominal_bitrate: u32, data_bitrate: u32) -> f64 {

@@ -40,7 +40,7 @@ impl DriveMode {
 /// Set-point of one drive.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveCommand {
-    /// Position [rad].
+    /// Position \[rad\].
     pub position: f64,
     /// Velocity [rad/s].
     pub velocity: f64,
@@ -55,7 +55,7 @@ pub struct DriveCommand {
 /// Feedback of one drive.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveFeedback {
-    /// Encoder position [rad].
+    /// Encoder position \[rad\].
     pub position: f64,
     /// Velocity [rad/s].
     pub velocity: f64,
@@ -72,11 +72,11 @@ pub struct DriveFeedback {
 pub struct DriveStatus {
     /// Fault bits ([`FAULT_WATCHDOG`], ...).
     pub faults: u8,
-    /// Temperature [degC].
+    /// Temperature \[degC\].
     pub temperature: f64,
-    /// Bus voltage [V].
+    /// Bus voltage \[V\].
     pub bus_voltage: f64,
-    /// Time since the last command [ms].
+    /// Time since the last command \[ms\].
     pub command_age_ms: f64,
 }
 
@@ -135,7 +135,7 @@ pub enum Decoded {
         /// Rolling 8-bit counter.
         counter: u8,
     },
-    /// Ankle force [N].
+    /// Ankle force \[N\].
     Force {
         /// [`RIGHT`] or [`LEFT`].
         side: usize,
@@ -168,7 +168,7 @@ pub struct SensorRanges {
     pub gyro: [[f64; 2]; 3],
     /// Specific force [m/s^2].
     pub accel: [[f64; 2]; 3],
-    /// Ankle force, [`RIGHT`] and [`LEFT`] [N].
+    /// Ankle force, [`RIGHT`] and [`LEFT`] \[N\].
     pub force: [[[f64; 2]; 3]; 2],
     /// Ankle torque, [`RIGHT`] and [`LEFT`] [N m].
     pub torque: [[[f64; 2]; 3]; 2],

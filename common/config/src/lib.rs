@@ -89,13 +89,13 @@ impl Side {
 pub struct WalkRequest {
     /// Number of steps. The last one brings the feet side by side.
     pub steps: usize,
-    /// Forward distance of each new foothold from the support foot [m] (0: walk in place).
+    /// Forward distance of each new foothold from the support foot \[m\] (0: walk in place).
     pub step_length_m: f64,
-    /// Lateral distance between the feet [m].
+    /// Lateral distance between the feet \[m\].
     pub step_width_m: f64,
     /// The foot that swings first.
     pub first_swing: Side,
-    /// Standing time before the first weight shift [s].
+    /// Standing time before the first weight shift \[s\].
     pub start_delay_s: f64,
 }
 
@@ -136,11 +136,11 @@ pub enum FootholdFrame {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FootholdRequest {
-    /// Sole centre, x [m].
+    /// Sole centre, x \[m\].
     pub x_m: f64,
-    /// Sole centre, y [m].
+    /// Sole centre, y \[m\].
     pub y_m: f64,
-    /// Heading of the sole, counter-clockwise from x [rad].
+    /// Heading of the sole, counter-clockwise from x \[rad\].
     pub yaw_rad: f64,
     /// Which foot lands there.
     pub side: Side,

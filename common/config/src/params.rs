@@ -45,9 +45,9 @@ pub enum ParamError {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelParams {
-    /// Total mass M [kg].
+    /// Total mass M \[kg\].
     pub mass_kg: f64,
-    /// Constant CoM height h [m].
+    /// Constant CoM height h \[m\].
     pub com_height_m: f64,
     /// Gravity g [m/s^2].
     pub gravity_mps2: f64,
@@ -69,16 +69,16 @@ impl ModelParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TimingParams {
-    /// Period of the pattern-generator tick [s] (200 Hz).
+    /// Period of the pattern-generator tick \[s\] (200 Hz).
     pub control_period_s: f64,
-    /// Single-support time T_SSP [s].
+    /// Single-support time T_SSP \[s\].
     pub single_support_s: f64,
-    /// Double-support time T_DSP [s].
+    /// Double-support time T_DSP \[s\].
     pub double_support_s: f64,
 }
 
 impl TimingParams {
-    /// One step: T_SSP + T_DSP [s].
+    /// One step: T_SSP + T_DSP \[s\].
     pub fn step_period_s(&self) -> f64 {
         self.single_support_s + self.double_support_s
     }
@@ -88,7 +88,7 @@ impl TimingParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MpcParams {
-    /// Sampling interval Ts of the prediction model [s] (eq. 5).
+    /// Sampling interval Ts of the prediction model \[s\] (eq. 5).
     pub sample_time_s: f64,
     /// Horizon N, in samples (eq. 6-8).
     pub horizon_steps: usize,
@@ -104,7 +104,7 @@ pub struct MpcParams {
     pub adjustable_steps: usize,
     /// When false the footholds are fixed (dF = 0): the plain ZMP-constrained MPC of Figure 4.
     pub footstep_adjustment: bool,
-    /// Length l of the allowed ZMP region around the reference ZMP [m] (eq. 12, S = l/2).
+    /// Length l of the allowed ZMP region around the reference ZMP \[m\] (eq. 12, S = l/2).
     pub zmp_region_length_m: f64,
     /// Bound consecutive adjustable footholds too, not only support -> next (extends eq. 14).
     pub chain_step_limits: bool,
@@ -118,7 +118,7 @@ pub struct MpcParams {
     pub solver: QpSolverKind,
     /// Iteration bound of one solve (active-set changes, or Clarabel's interior-point steps).
     pub solver_max_iterations: u32,
-    /// Wall-time bound of one solve in the pattern-gen process [s]: a solve still running then
+    /// Wall-time bound of one solve in the pattern-gen process \[s\]: a solve still running then
     /// stops and the tick falls back to the last plan. Runs without a wall clock (lockstep,
     /// replay, `capstep pattern`) bound the iterations only, so they stay deterministic.
     pub solver_time_limit_s: f64,
@@ -133,12 +133,12 @@ pub struct MpcParams {
     /// less `support_sole_margin_m` instead of `zmp_region_length_m`, so that the pattern itself
     /// uses the ankle against that divergence and the footholds still move are placed for it.
     pub plan_follows_cp: [bool; 2],
-    /// Dead zone of the plan's capture point against the measured one [m].
+    /// Dead zone of the plan's capture point against the measured one \[m\].
     pub plan_follows_cp_dead_zone_m: f64,
-    /// Cut-off of the low-pass on the measured capture point that the plan takes in [Hz]: a
+    /// Cut-off of the low-pass on the measured capture point that the plan takes in \[Hz\]: a
     /// spike of the estimate is not a divergence to set a foothold by.
     pub plan_follows_cp_cutoff_hz: f64,
-    /// Margin inside the sole's edge of the ZMP region of a fixed support [m].
+    /// Margin inside the sole's edge of the ZMP region of a fixed support \[m\].
     pub support_sole_margin_m: f64,
     /// Per axis (x, y): whether a foothold's variation beyond `cp.dead_zone_m` (a recovery
     /// step's), once it is fixed, moves the references of the footholds after it by as much, so
@@ -152,7 +152,7 @@ pub struct MpcParams {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum QpSolverKind {
-    /// The warm-started dual active-set method of [`crate::qp`].
+    /// The warm-started dual active-set method of `capstep_common::qp`.
     ActiveSet,
     /// Clarabel's interior-point method (the reference).
     Clarabel,
@@ -182,20 +182,20 @@ pub enum InitialState {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StepLimitParams {
-    /// Lmin: smallest lateral distance between the feet [m].
+    /// Lmin: smallest lateral distance between the feet \[m\].
     pub lateral_min_m: f64,
-    /// Lmax: largest lateral distance between the feet [m].
+    /// Lmax: largest lateral distance between the feet \[m\].
     pub lateral_max_m: f64,
-    /// Smallest forward distance of the next foothold from the support foot [m] (negative: behind).
+    /// Smallest forward distance of the next foothold from the support foot \[m\] (negative: behind).
     pub sagittal_min_m: f64,
-    /// Largest forward distance of the next foothold from the support foot [m].
+    /// Largest forward distance of the next foothold from the support foot \[m\].
     pub sagittal_max_m: f64,
-    /// Largest change of a foot's yaw from its lift-off to its landing [rad].
+    /// Largest change of a foot's yaw from its lift-off to its landing \[rad\].
     pub yaw_step_max_rad: f64,
-    /// Largest yaw of the landing foot against the support foot with the toes apart [rad]: the
+    /// Largest yaw of the landing foot against the support foot with the toes apart \[rad\]: the
     /// left foot turned to the left of the right one, or the right to the right of the left.
     pub yaw_out_max_rad: f64,
-    /// Largest yaw of the landing foot against the support foot with the toes together [rad],
+    /// Largest yaw of the landing foot against the support foot with the toes together \[rad\],
     /// where the soles' front ends meet first.
     pub yaw_in_max_rad: f64,
 }
@@ -209,11 +209,11 @@ pub struct CpParams {
     pub feedback: bool,
     /// Gain k_cp of eq. 19, > 1.
     pub k_cp: f64,
-    /// Half-width of the dead zone on the CP error [m].
+    /// Half-width of the dead zone on the CP error \[m\].
     pub dead_zone_m: f64,
-    /// Cut-off of the first-order low-pass filter on the CP error [Hz].
+    /// Cut-off of the first-order low-pass filter on the CP error \[Hz\].
     pub filter_cutoff_hz: f64,
-    /// With no state estimate for longer than this [s], pattern-gen plans from its last plan
+    /// With no state estimate for longer than this \[s\], pattern-gen plans from its last plan
     /// without measured CP feedback (and says so in its plans: `estimate_seq` 0).
     pub max_estimate_age_s: f64,
 }
@@ -224,9 +224,9 @@ pub struct CpParams {
 pub struct SwingParams {
     /// Share rho of T_SSP spent lifting; landing takes (1 - rho) T_SSP.
     pub rho: f64,
-    /// The horizontal target is frozen for this long before touchdown [s].
+    /// The horizontal target is frozen for this long before touchdown \[s\].
     pub freeze_s: f64,
-    /// Apex height of the swing foot above its start [m].
+    /// Apex height of the swing foot above its start \[m\].
     pub height_m: f64,
     /// Largest horizontal acceleration a re-targeted swing may plan [m/s^2]: bounds where the
     /// MPC may still move the swinging foot's foothold, so a late change is never a jolt.
@@ -238,7 +238,7 @@ pub struct SwingParams {
     /// the target above the ground (at most the apex height): a target moved late is approached
     /// from above, not dragged along the floor.
     pub clearance_slope: f64,
-    /// Longest a touchdown may be put off [s]: while the swing cannot reach the foothold the MPC
+    /// Longest a touchdown may be put off \[s\]: while the swing cannot reach the foothold the MPC
     /// asks for, the step waits, one control period per tick, up to this much in all (0: steps
     /// at their planned times).
     pub max_delay_s: f64,
@@ -248,14 +248,14 @@ pub struct SwingParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FootParams {
-    /// Sole length along x [m].
+    /// Sole length along x \[m\].
     pub length_m: f64,
-    /// Sole width along y [m].
+    /// Sole width along y \[m\].
     pub width_m: f64,
 }
 
 impl FootParams {
-    /// Half size of the sole along an axis [m].
+    /// Half size of the sole along an axis \[m\].
     pub fn half_extent(&self, axis: crate::Axis) -> f64 {
         match axis {
             crate::Axis::X => 0.5 * self.length_m,
@@ -272,9 +272,9 @@ pub struct StabilizerParams {
     pub force_damping_gain: f64,
     /// k_damping of eq. 25 for the ankle torques [rad/(N m s)].
     pub torque_damping_gain: f64,
-    /// T_r of the support leg [s].
+    /// T_r of the support leg \[s\].
     pub recovery_time_support_s: f64,
-    /// T_r of the swing leg [s].
+    /// T_r of the swing leg \[s\].
     pub recovery_time_swing_s: f64,
 }
 
@@ -282,15 +282,15 @@ pub struct StabilizerParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EstimatorConfig {
-    /// Time constant of the accelerometer's tilt correction of the integrated gyro [s].
+    /// Time constant of the accelerometer's tilt correction of the integrated gyro \[s\].
     pub tilt_time_constant_s: f64,
-    /// Vertical force above which a foot is in contact [N] ...
+    /// Vertical force above which a foot is in contact \[N\] ...
     pub contact_on_n: f64,
-    /// ... and below which it is not any more [N] (hysteresis).
+    /// ... and below which it is not any more \[N\] (hysteresis).
     pub contact_off_n: f64,
-    /// Cut-off of the CoM velocity low-pass [Hz].
+    /// Cut-off of the CoM velocity low-pass \[Hz\].
     pub velocity_cutoff_hz: f64,
-    /// With no joint sample for longer than this [s], the estimator publishes nothing (its
+    /// With no joint sample for longer than this \[s\], the estimator publishes nothing (its
     /// estimate would describe a robot it no longer measures).
     pub max_joint_age_s: f64,
 }
@@ -339,12 +339,12 @@ pub struct DriveParams {
     pub acceleration_mps2: f64,
     /// How fast its turning rate may follow [rad/s^2].
     pub yaw_acceleration_rps2: f64,
-    /// A command holds this long after it came; then the robot stops [s].
+    /// A command holds this long after it came; then the robot stops \[s\].
     pub command_timeout_s: f64,
-    /// The feet's lateral distance while driven [m].
+    /// The feet's lateral distance while driven \[m\].
     pub step_width_m: f64,
     /// Standing time before the first weight shift of a velocity walk or a footstep list taken
-    /// standing [s].
+    /// standing \[s\].
     pub start_delay_s: f64,
 }
 

@@ -16,7 +16,7 @@ pub struct TopicSpec {
     pub name: &'static str,
     /// ROS 2 type of the payload (MCAP schema name).
     pub ros_name: &'static str,
-    /// Nominal publish rate [Hz] (0 for topics published on demand).
+    /// Nominal publish rate \[Hz\] (0 for topics published on demand).
     pub rate_hz: f64,
     /// Samples an ordinary subscriber buffers; on overflow its oldest is dropped.
     pub buffer: usize,

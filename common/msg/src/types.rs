@@ -30,7 +30,7 @@ message! {
     Header = "capstep_msgs/msg/Header", "capstep/Header/v1" {
         /// 1 kHz bus tick the sample belongs to.
         tick: u64,
-        /// Monotonic stamp when it was produced [ns].
+        /// Monotonic stamp when it was produced \[ns\].
         stamp_ns: u64,
         /// Per-publisher sequence number, +1 per sample: a jump is a gap.
         seq: u64,
@@ -49,7 +49,7 @@ message! {
         fresh: [bool; MAX_JOINTS],
         /// Drive state per joint (0 damped, 1 position, 2 torque, 3 off, 4 fault).
         drive_state: [u8; MAX_JOINTS],
-        /// Positions [rad].
+        /// Positions \[rad\].
         position: [f64; MAX_JOINTS],
         /// Velocities [rad/s].
         velocity: [f64; MAX_JOINTS],
@@ -71,7 +71,7 @@ message! {
 }
 
 message! {
-    /// Ankle force/torque sensors, sensor frames: force (x, y, z) [N] then torque (x, y, z) [N m].
+    /// Ankle force/torque sensors, sensor frames: force (x, y, z) \[N\] then torque (x, y, z) [N m].
     FootWrench = "capstep_msgs/msg/FootWrench", "capstep/FootWrench/v1" {
         /// Stamp.
         header: Header,
@@ -102,19 +102,19 @@ message! {
         ft_seq: u64,
         /// Base orientation, quaternion (w, x, y, z).
         base_orientation: [f64; 4],
-        /// CoM position [m].
+        /// CoM position \[m\].
         com_pos: [f64; 3],
         /// CoM velocity [m/s].
         com_vel: [f64; 3],
-        /// Capture point, x and y [m] (eq. 15).
+        /// Capture point, x and y \[m\] (eq. 15).
         cp: [f64; 2],
         /// Whether the left and right foot are in contact.
         contact: [bool; 2],
-        /// Sole centres of the left and right foot, in the frame of `com_pos` [m]: a foot in
+        /// Sole centres of the left and right foot, in the frame of `com_pos` \[m\]: a foot in
         /// contact is where it touched down (leg odometry), a foot in the air where the
         /// kinematics put it.
         feet: [[f64; 3]; 2],
-        /// Pelvis position, in the frame of `com_pos` [m]: with `base_orientation` and the joint
+        /// Pelvis position, in the frame of `com_pos` \[m\]: with `base_orientation` and the joint
         /// sample `joints_seq`, the pose of every link.
         base_pos: [f64; 3],
     }
@@ -138,11 +138,11 @@ message! {
         steps: u32,
         /// 0: left swings first, 1: right.
         first_swing: u8,
-        /// Forward distance of each foothold from the support foot [m].
+        /// Forward distance of each foothold from the support foot \[m\].
         step_length: f64,
-        /// Lateral distance between the feet [m].
+        /// Lateral distance between the feet \[m\].
         step_width: f64,
-        /// Standing time before the first weight shift [s].
+        /// Standing time before the first weight shift \[s\].
         start_delay: f64,
         /// The bus tick at which the walk's time is 0: in pattern-gen's announcements, so that a
         /// restarted pattern-gen (or a replay) takes the walk up where the clock has it; 0 in a
@@ -154,7 +154,7 @@ message! {
         frame: u8,
         /// How many footholds the list holds.
         foothold_count: u32,
-        /// Each foothold's sole centre x, y [m] and heading [rad].
+        /// Each foothold's sole centre x, y \[m\] and heading \[rad\].
         footholds: [[f64; 3]; MAX_LIST_FOOTHOLDS],
         /// Whether each is for the left foot.
         foothold_left: [bool; MAX_LIST_FOOTHOLDS],
@@ -282,11 +282,11 @@ message! {
         estimate_seq: u64,
         /// First tick at which the plan may be used.
         valid_from_tick: u64,
-        /// Time the plan starts from [s].
+        /// Time the plan starts from \[s\].
         t0: f64,
-        /// Length of the first interval [s].
+        /// Length of the first interval \[s\].
         first: f64,
-        /// Ts [s].
+        /// Ts \[s\].
         ts: f64,
         /// h / g [s^2].
         h_over_g: f64,
@@ -305,23 +305,23 @@ message! {
         state0: [[f64; 3]; 2],
         /// Jerk of each interval per axis [m/s^3].
         jerk: [[f64; MAX_PLAN_INTERVALS]; 2],
-        /// Left and right foot positions now (x, y, z) [m].
+        /// Left and right foot positions now (x, y, z) \[m\].
         feet: [[f64; 3]; 2],
-        /// Left and right sole headings now [rad].
+        /// Left and right sole headings now \[rad\].
         feet_yaw: [f64; 2],
-        /// Heading of the frame the MPC solved in, the support's [rad]: `jerk`, `state0` and
+        /// Heading of the frame the MPC solved in, the support's \[rad\]: `jerk`, `state0` and
         /// every other x, y pair are in the world's axes.
         frame_yaw: f64,
         /// Whether the left and right foot are on the ground.
         contact: [bool; 2],
-        /// Desired ZMP now, x and y (eq. 20) [m].
+        /// Desired ZMP now, x and y (eq. 20) \[m\].
         zmp_des: [f64; 2],
-        /// Filtered capture-point error now, measured minus reference, x and y (eq. 19) [m].
+        /// Filtered capture-point error now, measured minus reference, x and y (eq. 19) \[m\].
         cp_error: [f64; 2],
-        /// Variation dF of the next foothold that can still move, x and y (eq. 11) [m].
+        /// Variation dF of the next foothold that can still move, x and y (eq. 11) \[m\].
         foothold_shift: [f64; 2],
         /// Where the plan's footholds lie in the estimator's frame: measured minus planned
-        /// position of the support, x and y [m]; the estimate is moved by it before use.
+        /// position of the support, x and y \[m\]; the estimate is moved by it before use.
         support_offset: [f64; 2],
         /// The velocity command being followed (forward, leftward [m/s], turning [rad/s]), zero
         /// when none is.
@@ -336,32 +336,32 @@ message! {
         walks_refused: u64,
         /// Velocity commands that lapsed unrenewed (`drive.command_timeout_s`) since it started.
         commands_timed_out: u64,
-        /// Wall time the pattern-gen process spent on this tick (CP control and both QPs) [us];
+        /// Wall time the pattern-gen process spent on this tick (CP control and both QPs) \[us\];
         /// 0 where it is not measured (lockstep runs, replays), so that it never makes two logs
         /// of the same inputs differ.
         compute_us: f64,
-        /// Reference capture point now, x and y (eq. 15-17), in the plan's frame [m].
+        /// Reference capture point now, x and y (eq. 15-17), in the plan's frame \[m\].
         cp_ref: [f64; 2],
         /// ZMP shift of the capture-point control now, x and y (eq. 20: `dz = k_cp dxi`, plus
-        /// any injected offset) [m].
+        /// any injected offset) \[m\].
         dz: [f64; 2],
-        /// The ZMP the plan commands now, x and y (eq. 1) [m]: the pivot that drives its CoM,
+        /// The ZMP the plan commands now, x and y (eq. 1) \[m\]: the pivot that drives its CoM,
         /// off the sole's ZMP by the swing leg's share (`model.swing_leg_cmp_gain_s2`).
         zmp_cmd: [f64; 2],
         /// How many footholds `foothold_*` hold: the next that can still move, and those after
         /// it, up to [`MAX_PLAN_FOOTHOLDS`].
         foothold_count: u32,
-        /// Their reference positions from the footstep planner, in the plan's frame [m].
+        /// Their reference positions from the footstep planner, in the plan's frame \[m\].
         foothold_ref: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
-        /// Their headings [rad].
+        /// Their headings \[rad\].
         foothold_yaw: [f64; MAX_PLAN_FOOTHOLDS],
-        /// Where each is meant to be now: the reference plus its variation dF (eq. 11) [m].
+        /// Where each is meant to be now: the reference plus its variation dF (eq. 11) \[m\].
         foothold_target: [[f64; 2]; MAX_PLAN_FOOTHOLDS],
         /// Whether each is for the left foot.
         foothold_left: [bool; MAX_PLAN_FOOTHOLDS],
-        /// Spacing of `feet_ahead` [s].
+        /// Spacing of `feet_ahead` \[s\].
         feet_ahead_dt: f64,
-        /// Both feet (left x, y, z [m], yaw [rad], right x, y, z, yaw) at
+        /// Both feet (left x, y, z \[m\], yaw \[rad\], right x, y, z, yaw) at
         /// `t0 + (k + 1) feet_ahead_dt`, as the plan stands: the swing under way continued, later
         /// swings towards their footholds' targets. Whoever executes the plan follows the feet
         /// through a pause of the plans (a restarting pattern generator) as it follows the CoM.
@@ -384,7 +384,7 @@ message! {
         ft_seq: u64,
         /// Number of valid joints.
         count: u32,
-        /// Positions [rad].
+        /// Positions \[rad\].
         position: [f64; MAX_JOINTS],
     }
 }
@@ -416,7 +416,7 @@ message! {
         /// 3: re-enabling drives that tripped their watchdog (their power stage off for a tick,
         /// which clears the fault; then held at the posture measured then).
         mode: u8,
-        /// Positions [rad].
+        /// Positions \[rad\].
         position: [f64; MAX_JOINTS],
         /// Velocity feed-forward [rad/s].
         velocity: [f64; MAX_JOINTS],
@@ -436,7 +436,7 @@ message! {
         plan_age_ticks: u64,
         /// Ticks whose deadline passed before the loop ran.
         missed_ticks: u64,
-        /// Last loop period [us].
+        /// Last loop period \[us\].
         period_us: f64,
     }
 }
@@ -455,7 +455,7 @@ message! {
         direction: [u8; MAX_FRAMES],
         /// 11-bit identifier.
         id: [u32; MAX_FRAMES],
-        /// Data length [bytes].
+        /// Data length \[bytes\].
         len: [u8; MAX_FRAMES],
         /// Data bytes (frame k in bytes 8k..8k+len).
         data: [[u8; 8]; MAX_FRAMES],
@@ -498,9 +498,9 @@ message! {
     SimTruth = "capstep_msgs/msg/SimTruth", "capstep/SimTruth/v1" {
         /// Stamp.
         header: Header,
-        /// Simulated time [s].
+        /// Simulated time \[s\].
         time: f64,
-        /// Pelvis position [m].
+        /// Pelvis position \[m\].
         base_position: [f64; 3],
         /// Pelvis orientation (w, x, y, z).
         base_orientation: [f64; 4],
@@ -508,21 +508,21 @@ message! {
         base_linear_velocity: [f64; 3],
         /// Pelvis angular velocity, world [rad/s].
         base_angular_velocity: [f64; 3],
-        /// Whole-body CoM [m].
+        /// Whole-body CoM \[m\].
         com: [f64; 3],
         /// Whole-body CoM velocity [m/s].
         com_velocity: [f64; 3],
-        /// Ground force on the right sole then the left, world [N].
+        /// Ground force on the right sole then the left, world \[N\].
         sole_force: [f64; 6],
-        /// Sole centre of the right foot then the left, world [m].
+        /// Sole centre of the right foot then the left, world \[m\].
         sole_position: [f64; 6],
         /// Whether anything but the soles touches the ground or an obstacle.
         other_contact: bool,
-        /// External force on the pelvis now (a scenario's push), world [N].
+        /// External force on the pelvis now (a scenario's push), world \[N\].
         push_force: [f64; 3],
         /// Obstacles placed so far.
         obstacle_count: u32,
-        /// Per obstacle: size x, y, z then centre x, y, z [m].
+        /// Per obstacle: size x, y, z then centre x, y, z \[m\].
         obstacles: [[f64; 6]; MAX_OBSTACLES],
     }
 }
@@ -639,7 +639,7 @@ message! {
 }
 
 impl LogRecord {
-    /// Capacity of `text` [bytes].
+    /// Capacity of `text` \[bytes\].
     pub const TEXT_BYTES: usize = 256;
 
     /// A record of `level` from `node` saying `text` (both cut at a character boundary to fit).

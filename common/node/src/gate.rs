@@ -31,7 +31,7 @@ pub struct Gate {
     /// Per named publisher ([`capstep_msg::Stamped::publisher_name`]): a key of its name (0: a
     /// free slot) and its last sequence number.
     named: [(u64, Option<u64>); NAMED_PUBLISHERS],
-    /// The oldest tick age accepted [ticks], when freshness is checked.
+    /// The oldest tick age accepted \[ticks\], when freshness is checked.
     pub max_age_ticks: Option<u64>,
     stats: ReceiveStats,
 }

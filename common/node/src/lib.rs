@@ -27,10 +27,10 @@ pub use port::{
 };
 pub use runner::{Runner, Transport};
 
-/// Length of one bus tick [ns]: the 1 kHz time base of every node.
+/// Length of one bus tick \[ns\]: the 1 kHz time base of every node.
 pub const TICK_NS: u64 = 1_000_000;
 
-/// The time of bus tick `tick` [s] (ticks of [`TICK_NS`], 1 ms).
+/// The time of bus tick `tick` \[s\] (ticks of [`TICK_NS`], 1 ms).
 pub fn tick_s(tick: u64) -> f64 {
     tick as f64 * 1e-3
 }
@@ -44,7 +44,7 @@ pub fn ticks(seconds: f64) -> u64 {
 /// A monotonic clock a driver hands its nodes: the system's in a process, simulated time in
 /// lockstep (so that lockstep runs are the same bit for bit).
 pub trait Clock {
-    /// Now [ns].
+    /// Now \[ns\].
     fn now_ns(&self) -> u64;
 }
 
@@ -108,7 +108,7 @@ pub trait Node {
     /// Its ports, as the driver should connect them.
     fn ports(&self) -> (Self::Inputs, Self::Outputs);
 
-    /// Its period [ticks]; it steps at the ticks that are multiples of it.
+    /// Its period \[ticks\]; it steps at the ticks that are multiples of it.
     fn period_ticks(&self) -> u64 {
         1
     }
@@ -135,7 +135,7 @@ pub trait Node {
         false
     }
 
-    /// How long into its period the read phase may last [ns]: the process driver reads until
+    /// How long into its period the read phase may last \[ns\]: the process driver reads until
     /// [`Sensed::Done`] or this long, waiting on the device ([`Node::wait_device`]) between reads.
     fn sense_window_ns(&self) -> u64 {
         0

@@ -405,7 +405,7 @@ impl Lockstep {
         }
     }
 
-    /// The compute time of each of the node's steps so far [us] (empty unless timed).
+    /// The compute time of each of the node's steps so far \[us\] (empty unless timed).
     pub fn step_times_us<N>(&self, id: &NodeId<N>) -> &[f64] {
         self.nodes[id.index].times_us()
     }

@@ -101,7 +101,7 @@ impl<T: TopicMessage> Input<T> {
         self.gate.stats()
     }
 
-    /// The freshness limit [ticks].
+    /// The freshness limit \[ticks\].
     pub fn max_age_ticks(&self) -> Option<u64> {
         self.gate.max_age_ticks
     }
@@ -322,7 +322,7 @@ pub struct PortInfo {
     pub topic: &'static str,
     /// An input (true) or an output.
     pub input: bool,
-    /// The input's freshness limit [ticks].
+    /// The input's freshness limit \[ticks\].
     pub max_age_ticks: Option<u64>,
     /// Whether the input wakes the node.
     pub trigger: bool,

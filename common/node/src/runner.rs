@@ -193,7 +193,7 @@ pub struct Runner<N: Node> {
     /// The tick of the last step.
     last_tick: u64,
     errors: ErrorCount,
-    /// Wall time of each of the node's steps [us], when timed.
+    /// Wall time of each of the node's steps \[us\], when timed.
     step_us: Option<Vec<f64>>,
     /// What the read phases since the last step published, per output: part of the next step's
     /// record.
@@ -247,7 +247,7 @@ impl<N: Node> Runner<N> {
         self.step_us.get_or_insert_with(Vec::new);
     }
 
-    /// The measured step times so far [us] (empty unless timed).
+    /// The measured step times so far \[us\] (empty unless timed).
     pub fn step_times_us(&self) -> &[f64] {
         self.step_us.as_deref().unwrap_or(&[])
     }

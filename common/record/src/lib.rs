@@ -80,7 +80,7 @@ pub struct Channel(u16);
 /// readers subtract it again, so what they return ([`Logged::log_time_ns`]) is the stack's time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TimeBase {
-    /// The Unix time of the stack clock's zero [ns].
+    /// The Unix time of the stack clock's zero \[ns\].
     pub unix_ns_at_zero: u64,
 }
 
@@ -91,7 +91,7 @@ impl TimeBase {
         unix_ns_at_zero: 1_767_225_600_000_000_000,
     };
 
-    /// The Unix time of `ns` on the stack's clock [ns].
+    /// The Unix time of `ns` on the stack's clock \[ns\].
     pub fn unix(self, ns: u64) -> u64 {
         ns.saturating_add(self.unix_ns_at_zero)
     }
@@ -279,7 +279,7 @@ impl<W: Write + Seek> McapLog<W> {
 /// A message of a log, decoded.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Logged<T> {
-    /// When the recorder got it, on the stack's clock (the log's [`TimeBase`] taken off) [ns].
+    /// When the recorder got it, on the stack's clock (the log's [`TimeBase`] taken off) \[ns\].
     pub log_time_ns: u64,
     /// The sample.
     pub msg: T,
@@ -309,7 +309,7 @@ pub fn segments(path: &std::path::Path) -> Vec<std::path::PathBuf> {
         .collect()
 }
 
-/// Largest record a log may hold, inside a chunk or not [bytes]. The recorder closes a chunk at
+/// Largest record a log may hold, inside a chunk or not \[bytes\]. The recorder closes a chunk at
 /// least every half second, a few megabytes at most; the MCAP reader allocates what a record
 /// declares, so a larger declaration (a damaged or crafted file) is refused first.
 pub const MAX_RECORD_BYTES: usize = 64 << 20;

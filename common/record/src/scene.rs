@@ -202,7 +202,7 @@ pub struct Scene {
     q: Vec<f64>,
     /// Sole frames, left then right (the estimate's order).
     soles: [usize; 2],
-    /// Sole length and width [m].
+    /// Sole length and width \[m\].
     sole: [f64; 2],
     /// The newest samples offered ([`Self::offer`]).
     newest: Newest,

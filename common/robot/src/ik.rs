@@ -86,7 +86,7 @@ const LEG_AXES: [[f64; 3]; 6] = [
 #[derive(Debug, Clone)]
 struct LegGeometry {
     dofs: [usize; 6],
-    /// Each joint's name and range [rad], hip to ankle.
+    /// Each joint's name and range \[rad\], hip to ankle.
     names: [String; 6],
     limits: [(f64, f64); 6],
     hip: Vector3<f64>,

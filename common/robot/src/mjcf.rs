@@ -10,7 +10,7 @@ use std::fmt::Write;
 /// What the MJCF needs beyond the URDF.
 #[derive(Debug, Clone)]
 pub struct MjcfOptions {
-    /// Physics step [s].
+    /// Physics step \[s\].
     pub timestep_s: f64,
     /// Reflected rotor inertia per dof (in the model's dof order) [kg m^2].
     pub armature: Vec<f64>,

@@ -25,9 +25,9 @@ fn invalid(what: impl Into<String>) -> ModelError {
 pub struct Link {
     /// URDF name.
     pub name: String,
-    /// Mass [kg] (0 for a massless frame such as a sensor mount).
+    /// Mass \[kg\] (0 for a massless frame such as a sensor mount).
     pub mass: f64,
-    /// Centre of mass in the link frame [m].
+    /// Centre of mass in the link frame \[m\].
     pub com: Vector3<f64>,
     /// Inertia about the centre of mass, in the link frame [kg m^2].
     pub inertia: Matrix3<f64>,
@@ -49,13 +49,13 @@ pub struct Collision {
 /// Collision shape geometry.
 #[derive(Debug, Clone, Copy)]
 pub enum Shape {
-    /// Box with full side lengths [m].
+    /// Box with full side lengths \[m\].
     Box([f64; 3]),
-    /// Cylinder along the local z axis: radius and length [m].
+    /// Cylinder along the local z axis: radius and length \[m\].
     Cylinder {
-        /// Radius [m].
+        /// Radius \[m\].
         radius: f64,
-        /// Length [m].
+        /// Length \[m\].
         length: f64,
     },
 }
@@ -75,9 +75,9 @@ pub struct Joint {
     pub axis: Unit<Vector3<f64>>,
     /// Index into the joint-position vector, `None` for a fixed joint.
     pub dof: Option<usize>,
-    /// Position limits [rad].
+    /// Position limits \[rad\].
     pub lower: f64,
-    /// Position limits [rad].
+    /// Position limits \[rad\].
     pub upper: f64,
     /// Torque limit [N m].
     pub effort: f64,
@@ -318,7 +318,7 @@ impl RobotModel {
         self.links.iter().position(|l| l.name == name)
     }
 
-    /// Total mass [kg].
+    /// Total mass \[kg\].
     pub fn total_mass(&self) -> f64 {
         self.total_mass
     }

@@ -39,7 +39,7 @@ pub fn summary(dir: &std::path::Path) -> serde_json::Value {
         .unwrap_or(serde_json::Value::Null)
 }
 
-/// Periods [us] and missed ticks of the calling thread sleeping to 1 ms deadlines at SCHED_FIFO
+/// Periods \[us\] and missed ticks of the calling thread sleeping to 1 ms deadlines at SCHED_FIFO
 /// `priority` for `seconds`, on CPU `cpu` if given (either refused: said, and run without).
 #[allow(dead_code)]
 pub fn sleep_loop(priority: u8, seconds: f64, cpu: Option<usize>) -> (Vec<f64>, u64) {

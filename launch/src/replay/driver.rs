@@ -368,7 +368,7 @@ impl Compare {
     }
 }
 
-/// How far before the last readable record of a damaged log the replay stops [ticks]: a few of
+/// How far before the last readable record of a damaged log the replay stops \[ticks\]: a few of
 /// the recorder's periods.
 const DAMAGE_MARGIN_TICKS: u64 = 4 * capstep_recorder::node::PERIOD_TICKS;
 

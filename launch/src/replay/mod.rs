@@ -529,7 +529,7 @@ impl Republisher {
 }
 
 /// Sensor-to-command latency of a recorded run through the chain, for every servo command that
-/// follows targets [us]: from the stamp of the joint sample that the command derives from (command
+/// follows targets \[us\]: from the stamp of the joint sample that the command derives from (command
 /// -> its joint targets -> their plan -> its state estimate -> that estimate's joint sample) to
 /// the command's own stamp. The path includes the plan's logical execution time.
 pub fn chain_latency_us(log: &[u8]) -> Result<Vec<f64>, ReplayError> {
@@ -577,7 +577,7 @@ pub fn chain_latency_us(log: &[u8]) -> Result<Vec<f64>, ReplayError> {
 }
 
 /// For each joint-targets sample of a log (by sequence number), the F/T sample its stabilizer
-/// took: (stamp [ns], tick, sequence number).
+/// took: (stamp \[ns\], tick, sequence number).
 fn ft_of_targets(
     log: &[u8],
 ) -> Result<std::collections::HashMap<u64, (u64, u64, u64)>, RecordError> {
@@ -596,7 +596,7 @@ fn ft_of_targets(
 }
 
 /// The stabilizer's chain in a log, from each ankle F/T sample to the first servo command that
-/// follows targets computed from it [us] (command stamp minus sample stamp; traced through
+/// follows targets computed from it \[us\] (command stamp minus sample stamp; traced through
 /// `ik/joints.ft_seq` and `servo/command.targets_seq`): can-io -> wbik -> servo.
 ///
 /// # Errors

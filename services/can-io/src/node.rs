@@ -63,7 +63,7 @@ pub const SENT: u8 = 1;
 pub const MAX_COMMAND_AGE_TICKS: u64 = 5;
 
 /// How long into its tick can-io waits for the devices' answers to the tick's sync before it
-/// publishes what arrived [ns].
+/// publishes what arrived \[ns\].
 pub const ANSWER_WAIT_NS: u64 = TICK_NS * 7 / 10;
 
 /// can-io's cycle: the codec between the servo's commands, the frames and the samples.

@@ -35,21 +35,21 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 /// Estimator settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EstimatorParams {
-    /// Sample period [s] (1 kHz).
+    /// Sample period \[s\] (1 kHz).
     pub dt: f64,
-    /// Time constant of the accelerometer's tilt correction [s].
+    /// Time constant of the accelerometer's tilt correction \[s\].
     pub tilt_time_constant_s: f64,
-    /// Vertical force above which a foot is in contact [N] ...
+    /// Vertical force above which a foot is in contact \[N\] ...
     pub contact_on_n: f64,
-    /// ... and below which it is not any more [N] (hysteresis).
+    /// ... and below which it is not any more \[N\] (hysteresis).
     pub contact_off_n: f64,
-    /// Cut-off of the CoM velocity low-pass [Hz].
+    /// Cut-off of the CoM velocity low-pass \[Hz\].
     pub velocity_cutoff_hz: f64,
     /// Gravity [m/s^2].
     pub gravity: f64,
-    /// With no joint sample for longer than this [ticks], no estimate is published.
+    /// With no joint sample for longer than this \[ticks\], no estimate is published.
     pub max_joint_age_ticks: u64,
-    /// CoM height for the capture point's omega [m].
+    /// CoM height for the capture point's omega \[m\].
     pub com_height_m: f64,
 }
 
@@ -82,9 +82,9 @@ impl Default for EstimatorParams {
 /// The robot stands still when both feet are on the ground and its CoM moves slower than this
 /// [m/s] (walking, even in place, it sways faster) ...
 pub const STILL_SPEED_MPS: f64 = 0.02;
-/// ... for longer than this [ticks]: then the gyro's reading about its vertical is its bias.
+/// ... for longer than this \[ticks\]: then the gyro's reading about its vertical is its bias.
 pub const STILL_TICKS: u64 = 300;
-/// ... and the pelvis has not turned on the legs by more than this since [rad].
+/// ... and the pelvis has not turned on the legs by more than this since \[rad\].
 pub const STILL_TURN_RAD: f64 = 0.002;
 /// The bias is the running mean of the still readings, forgetting (exponentially) beyond this
 /// many (10 s of standing): its noise averages out, and a bias that creeps (with temperature) is
@@ -95,7 +95,7 @@ pub const BIAS_WINDOW: u64 = 10_000;
 /// minute); before, it would leave more.
 pub const BIAS_MIN_SAMPLES: u64 = 2_000;
 
-/// The longest gap between two samples that is integrated as such [ticks]; a longer one (the
+/// The longest gap between two samples that is integrated as such \[ticks\]; a longer one (the
 /// sensors stopped) counts as this long.
 pub const MAX_GAP_TICKS: u64 = 100;
 
@@ -506,7 +506,7 @@ impl EstimatorNode {
     }
 
     /// The mean heading of the soles against the pelvis, from the legs' kinematics of the last
-    /// estimate [rad].
+    /// estimate \[rad\].
     fn legs_yaw(&self) -> f64 {
         let yaw = |side: usize| {
             let r = self.orientation.inverse() * self.stance[self.soles[side]].rotation;

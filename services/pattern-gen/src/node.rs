@@ -50,7 +50,7 @@ pub fn solver_kind(code: u8) -> QpSolverKind {
     }
 }
 
-/// The plan message of a tick; `t_offset` turns the generator's time into bus time [s]; it is
+/// The plan message of a tick; `t_offset` turns the generator's time into bus time \[s\]; it is
 /// valid `let_ticks` after `tick` (logical execution time).
 pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) -> PatternPlan {
     let p = &out.plan;
@@ -87,7 +87,7 @@ pub fn plan_message(out: &TickOutput, t_offset: f64, tick: u64, let_ticks: u64) 
     m
 }
 
-/// Spacing of a plan's feet ahead [s]: its 16 samples reach 0.8 s, past the restart of a killed
+/// Spacing of a plan's feet ahead \[s\]: its 16 samples reach 0.8 s, past the restart of a killed
 /// pattern generator on a loaded machine (up to about 0.4 s) and within the horizon.
 pub const FEET_AHEAD_DT_S: f64 = 0.05;
 
@@ -316,7 +316,7 @@ impl PatternGenNode {
         Ok(true)
     }
 
-    /// The generator's time at `tick` [s] (0 before its first tick); negative before the walk's
+    /// The generator's time at `tick` \[s\] (0 before its first tick); negative before the walk's
     /// origin (the robot stands until its time comes).
     fn time(&self, tick: u64) -> f64 {
         self.start_tick

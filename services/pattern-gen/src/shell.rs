@@ -18,7 +18,7 @@ pub struct Options {
     pub walk: WalkRequest,
     /// The walking controller's parameters.
     pub params: WalkingParams,
-    /// Stall length [ms] (0: none).
+    /// Stall length \[ms\] (0: none).
     pub stall_ms: u64,
     /// Stall every this many 200 Hz ticks.
     pub stall_every: u64,

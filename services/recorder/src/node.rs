@@ -31,9 +31,9 @@ pub struct TopicReport {
     pub rejected: u64,
 }
 
-/// How often the recorder writes what arrived [ticks].
+/// How often the recorder writes what arrived \[ticks\].
 pub const PERIOD_TICKS: u64 = 5;
-/// How often it closes an MCAP chunk [ticks]: about the most a `kill -9` can lose.
+/// How often it closes an MCAP chunk \[ticks\]: about the most a `kill -9` can lose.
 pub const CHUNK_TICKS: u64 = 500;
 
 /// The viewer's scene and its channels.
@@ -98,7 +98,7 @@ pub struct RecorderNode<W: Write + Seek> {
     channels: Vec<Channel>,
     report: Vec<TopicReport>,
     last_chunk: Option<u64>,
-    /// The clock at the last step [ns].
+    /// The clock at the last step \[ns\].
     last_ns: u64,
     /// The first failure to write: the log is given up (what is in it stays readable up to the
     /// last closed chunk).

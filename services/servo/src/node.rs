@@ -39,7 +39,7 @@ pub struct ServoNode {
     joints_seq: u64,
     /// The drives' torques in it, where fresh.
     torque: [Option<f64>; MAX_JOINTS],
-    /// Clock reading of the last step [ns], for the period in the status.
+    /// Clock reading of the last step \[ns\], for the period in the status.
     last_step_ns: Option<u64>,
     /// The newest joint sample reports a drive in its watchdog fault.
     faulted: bool,

@@ -17,7 +17,7 @@ pub struct DriveParams {
     pub kd: f64,
     /// Damping in the safe mode [N m s/rad].
     pub safe_damping: f64,
-    /// Time without a command after which the drive goes to the safe mode [ms].
+    /// Time without a command after which the drive goes to the safe mode \[ms\].
     pub watchdog_ms: u32,
 }
 

@@ -432,7 +432,7 @@ impl SimRobot {
 /// Largest number of ticks the simulator steps without a sync to catch up with the bus (1 s).
 pub const MAX_COAST_TICKS: u64 = 1000;
 
-/// How long into its tick the simulated robot waits for can-io's sync [ns]: all of it but a
+/// How long into its tick the simulated robot waits for can-io's sync \[ns\]: all of it but a
 /// margin, so that a late sync is answered as soon as it arrives.
 pub const SYNC_WAIT_NS: u64 = capstep_node::TICK_NS * 19 / 20;
 

@@ -12,7 +12,7 @@ pub const DEFAULT_SIM_TOML: &str = include_str!("../config/sim.toml");
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Physics {
-    /// MuJoCo step [s]; must be the bus tick.
+    /// MuJoCo step \[s\]; must be the bus tick.
     pub timestep_s: f64,
     /// Sole-ground friction coefficient.
     pub friction: f64,
@@ -28,7 +28,7 @@ pub struct Drives {
     pub kd: f64,
     /// Safe-mode damping [N m s/rad].
     pub safe_damping: f64,
-    /// Watchdog time [ms].
+    /// Watchdog time \[ms\].
     pub watchdog_ms: u32,
     /// Reflected rotor inertia [kg m^2].
     pub armature_kgm2: f64,
@@ -40,7 +40,7 @@ pub struct Drives {
 pub struct Sensors {
     /// Noise seed.
     pub seed: u64,
-    /// [rad]
+    /// \[rad\]
     pub joint_position_noise_rad: f64,
     /// [rad/s]
     pub joint_velocity_noise_radps: f64,
@@ -50,7 +50,7 @@ pub struct Sensors {
     pub gyro_yaw_bias_radps: f64,
     /// [m/s^2]
     pub accel_noise_mps2: f64,
-    /// [N]
+    /// \[N\]
     pub force_noise_n: f64,
     /// [N m]
     pub torque_noise_nm: f64,

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::params::SimParams;
 use crate::script::ScriptConfig;
 
-/// Longest scenario accepted [s].
+/// Longest scenario accepted \[s\].
 pub const MAX_DURATION_S: f64 = 600.0;
 
 /// Why a scenario file was refused. Displayed as one line naming the file and the key.
@@ -83,9 +83,9 @@ pub fn read_scenario_text(path: &Path) -> Result<(String, String), ScenarioError
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Initial {
-    /// CoM height of the standing posture [m].
+    /// CoM height of the standing posture \[m\].
     pub com_height_m: f64,
-    /// Lateral distance of each sole centre from the mid-line [m].
+    /// Lateral distance of each sole centre from the mid-line \[m\].
     pub half_width_m: f64,
 }
 
@@ -105,11 +105,11 @@ pub enum Phase {
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Push {
-    /// Force, world frame [N].
+    /// Force, world frame \[N\].
     pub force_n: [f64; 3],
-    /// Earliest start [s].
+    /// Earliest start \[s\].
     pub start_s: f64,
-    /// How long it lasts [s].
+    /// How long it lasts \[s\].
     pub duration_s: f64,
     /// If given, the push starts at the first tick at or after `start_s` in this phase.
     #[serde(default)]
@@ -130,18 +130,18 @@ pub enum Foot {
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Debris {
-    /// Side lengths x, y, z [m].
+    /// Side lengths x, y, z \[m\].
     pub size_m: [f64; 3],
-    /// When it appears [s].
+    /// When it appears \[s\].
     pub at_s: f64,
-    /// A fixed place (x, y) [m] ...
+    /// A fixed place (x, y) \[m\] ...
     #[serde(default)]
     pub position_m: Option<[f64; 2]>,
     /// ... or under this foot: where it is at `at_s` (in the air, about to land: the next
     /// footstep when walking in place), shifted by `offset_m`.
     #[serde(default)]
     pub under: Option<Foot>,
-    /// Shift from the foot [m].
+    /// Shift from the foot \[m\].
     #[serde(default)]
     pub offset_m: [f64; 2],
 }
@@ -340,7 +340,7 @@ pub fn validate_events(e: &WorldEvents, duration_s: f64) -> Result<(), ParamErro
 }
 
 impl WorldEvents {
-    /// The push force at time `t` [s] given which soles carry load now; `started` remembers
+    /// The push force at time `t` \[s\] given which soles carry load now; `started` remembers
     /// when each phase-triggered push began.
     pub fn force_at(&self, t: f64, phase: Phase, started: &mut [Option<f64>]) -> [f64; 3] {
         let mut f = [0.0; 3];
@@ -388,16 +388,16 @@ pub struct Faults {
     /// A drive (URDF joint name) that stops answering ...
     #[serde(default)]
     pub silent_drive: Option<String>,
-    /// ... from this time on [s].
+    /// ... from this time on \[s\].
     #[serde(default)]
     pub silent_from_s: f64,
-    /// The drive commands stop reaching the drives at this time [s] (their watchdogs fire) ...
+    /// The drive commands stop reaching the drives at this time \[s\] (their watchdogs fire) ...
     #[serde(default)]
     pub commands_stop_s: Option<f64>,
-    /// ... until this time [s] (none: for good), as when can-io or the servo is restarted.
+    /// ... until this time \[s\] (none: for good), as when can-io or the servo is restarted.
     #[serde(default)]
     pub commands_resume_s: Option<f64>,
-    /// The wait before a process of the group that `capstep run` builds is restarted [s], as
+    /// The wait before a process of the group that `capstep run` builds is restarted \[s\], as
     /// where a restart is slow (a loaded machine); 0 to 10.
     #[serde(default)]
     pub restart_delay_s: f64,
@@ -460,7 +460,7 @@ impl Ideal {
 /// `side`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TimedWalkRequest {
-    /// Simulated time at which it is sent [s].
+    /// Simulated time at which it is sent \[s\].
     pub at_s: f64,
     /// The walk asked for.
     pub walk: capstep_common::footstep::Walk,
@@ -494,7 +494,7 @@ pub struct SimScenario {
     pub name: String,
     /// One line.
     pub description: String,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub duration_s: f64,
     /// Initial stance.
     pub initial: Initial,
@@ -518,7 +518,7 @@ pub struct SimScenario {
 }
 
 impl SimScenario {
-    /// The walk requests as the messages sent on `plan/walk`, with their times [s]: numbered
+    /// The walk requests as the messages sent on `plan/walk`, with their times \[s\]: numbered
     /// from 1 in the file's order.
     pub fn walk_commands(&self) -> Vec<(f64, capstep_msg::WalkCommand)> {
         self.walk_requests

@@ -22,15 +22,15 @@ pub enum ScriptKind {
 pub struct ScriptConfig {
     /// What to do.
     pub kind: ScriptKind,
-    /// Standing still before the first move [s].
+    /// Standing still before the first move \[s\].
     pub start_s: f64,
-    /// Duration of one weight shift [s].
+    /// Duration of one weight shift \[s\].
     pub shift_s: f64,
-    /// Duration of lifting (and of lowering) a foot [s].
+    /// Duration of lifting (and of lowering) a foot \[s\].
     pub lift_s: f64,
-    /// Time the foot stays up [s].
+    /// Time the foot stays up \[s\].
     pub hold_s: f64,
-    /// Sole clearance at the top [m].
+    /// Sole clearance at the top \[m\].
     pub step_height_m: f64,
 }
 
@@ -67,7 +67,7 @@ impl ScriptConfig {
         Ok(())
     }
 
-    /// Time the script takes after its start [s].
+    /// Time the script takes after its start \[s\].
     pub fn length_s(&self) -> f64 {
         match self.kind {
             ScriptKind::Stand => 0.0,

@@ -29,7 +29,7 @@ pub enum WorldError {
 /// A box that can be put on the ground (debris). It waits far away until placed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obstacle {
-    /// Full side lengths [m].
+    /// Full side lengths \[m\].
     pub size: [f64; 3],
 }
 
@@ -39,7 +39,7 @@ const PARKED_X: f64 = 1000.0;
 /// How the world is built.
 #[derive(Debug, Clone)]
 pub struct WorldOptions {
-    /// Physics step [s] (1 ms: one step per bus tick).
+    /// Physics step \[s\] (1 ms: one step per bus tick).
     pub timestep_s: f64,
     /// Reflected rotor inertia per dof [kg m^2].
     pub armature: Vec<f64>,
@@ -52,7 +52,7 @@ pub struct WorldOptions {
 /// What the robot's sensors see at one instant, before noise and latency.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SensorReadout {
-    /// Joint positions [rad], dof order.
+    /// Joint positions \[rad\], dof order.
     pub q: Vec<f64>,
     /// Joint velocities [rad/s].
     pub qd: Vec<f64>,
@@ -62,7 +62,7 @@ pub struct SensorReadout {
     pub gyro: [f64; 3],
     /// Specific force in the IMU frame [m/s^2] (+g upward when still).
     pub accel: [f64; 3],
-    /// Force the foot exerts on the sensor, right then left, in the sensor frame [N].
+    /// Force the foot exerts on the sensor, right then left, in the sensor frame \[N\].
     pub ft_force: [[f64; 3]; 2],
     /// Torque about the sensor origin, right then left, sensor frame [N m].
     pub ft_torque: [[f64; 3]; 2],
@@ -71,9 +71,9 @@ pub struct SensorReadout {
 /// Ground truth, for tests and plots (never for the controller).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Truth {
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub time: f64,
-    /// Pelvis position [m].
+    /// Pelvis position \[m\].
     pub base_position: [f64; 3],
     /// Pelvis orientation quaternion (w, x, y, z).
     pub base_orientation: [f64; 4],
@@ -81,11 +81,11 @@ pub struct Truth {
     pub base_linear_velocity: [f64; 3],
     /// Pelvis angular velocity, world [rad/s].
     pub base_angular_velocity: [f64; 3],
-    /// Whole-body centre of mass [m].
+    /// Whole-body centre of mass \[m\].
     pub com: [f64; 3],
     /// Whole-body CoM velocity [m/s].
     pub com_velocity: [f64; 3],
-    /// Contact force from the ground on each sole, right then left, world [N].
+    /// Contact force from the ground on each sole, right then left, world \[N\].
     pub sole_force: [[f64; 3]; 2],
     /// Whether any part other than the soles touches the ground or an obstacle.
     pub other_contact: bool,
@@ -244,12 +244,12 @@ impl World {
         &self.mjcf
     }
 
-    /// Total mass of the MuJoCo model [kg].
+    /// Total mass of the MuJoCo model \[kg\].
     pub fn mass(&self) -> f64 {
         self.data.model().body_mass().iter().sum()
     }
 
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub fn time(&self) -> f64 {
         self.data.time()
     }
@@ -311,7 +311,7 @@ impl World {
         }
     }
 
-    /// An external force on the pelvis at its origin, world frame [N], held until changed.
+    /// An external force on the pelvis at its origin, world frame \[N\], held until changed.
     pub fn set_pelvis_force(&mut self, force: [f64; 3]) {
         let pelvis = self.pelvis;
         let xfrc = self.data.xfrc_applied_mut();

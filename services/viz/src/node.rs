@@ -24,11 +24,11 @@ use capstep_record::TimeBase;
 use capstep_record::scene::{self, Scene, SceneError};
 use serde::Serialize;
 
-/// How often the node steps [ticks].
+/// How often the node steps \[ticks\].
 pub const PERIOD_TICKS: u64 = 10;
-/// How often it draws the scene [ticks]: 50 Hz.
+/// How often it draws the scene \[ticks\]: 50 Hz.
 pub const SCENE_PERIOD_TICKS: u64 = 20;
-/// How often it sends the robot description again [ticks]: every 2 s.
+/// How often it sends the robot description again \[ticks\]: every 2 s.
 pub const DESCRIPTION_PERIOD_TICKS: u64 = 2000;
 
 /// Where the viz node's messages go.
@@ -86,7 +86,7 @@ pub enum VizError {
 /// The viz node's options.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VizOptions {
-    /// Highest rate of any one channel [Hz].
+    /// Highest rate of any one channel \[Hz\].
     pub max_rate_hz: f64,
 }
 

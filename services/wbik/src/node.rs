@@ -41,7 +41,7 @@ pub enum WbikError {
     MissingLink(&'static str),
 }
 
-/// Tolerance on the CoM [m].
+/// Tolerance on the CoM \[m\].
 pub const COM_TOLERANCE_M: f64 = 1e-5;
 const MAX_ITERATIONS: usize = 10;
 
@@ -51,9 +51,9 @@ const PENDING: usize = 8;
 /// Where a plan puts a sole: its centre (world) and heading about z.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SoleTarget {
-    /// Sole centre [m].
+    /// Sole centre \[m\].
     pub pos: Vector3<f64>,
-    /// Heading [rad].
+    /// Heading \[rad\].
     pub yaw: f64,
 }
 
@@ -90,7 +90,7 @@ pub struct WbikNode {
     /// from the soles' per m/s^2 of a foot's horizontal acceleration [s^2].
     swing_leg_cmp_gain: f64,
     stabilizer: Stabilizer,
-    /// Height of the ankle F/T sensors above the soles [m].
+    /// Height of the ankle F/T sensors above the soles \[m\].
     sensor_height: f64,
     wrench: Option<FootWrench>,
     plans_received_seq: u64,
@@ -147,7 +147,7 @@ impl WbikNode {
 
     /// The node as every driver builds it: standing as the walking parameters say until its
     /// first plan, whose feet and CoM height then give the posture Newton's method starts from
-    /// (see [`WbikNode::activate_plan`]), so that its outputs depend on its inputs only.
+    /// (see `WbikNode::activate_plan`), so that its outputs depend on its inputs only.
     ///
     /// # Errors
     /// The standing posture is out of reach, or the model lacks a link.

@@ -64,7 +64,7 @@ impl Rng {
 }
 
 const INTERESTING: [u8; 10] = [0, 1, 0x7f, 0x80, 0xff, b'=', b'"', b'[', b'\n', b'.'];
-/// Longest input generated [bytes]: memory stays bounded.
+/// Longest input generated \[bytes\]: memory stays bounded.
 const MAX_INPUT: usize = 1 << 16;
 
 /// One mutated input from `seeds`.

@@ -118,41 +118,76 @@ pub fn lockstep_log(
 /// Runs of a real-time test before it gives up waiting for the machine.
 pub const REAL_TIME_ATTEMPTS: u32 = 3;
 
-/// The share of the CPU time the hypervisor took while the launch writing `launch.json` into
-/// `out` ran.
+/// The report of the launch that wrote `launch.json` into `out`.
+#[allow(dead_code)]
+pub fn launch_report(out: &std::path::Path) -> capstep_launch::launcher::LaunchReport {
+    let text = std::fs::read_to_string(out.join("launch.json")).expect("launch.json");
+    serde_json::from_str(&text).expect("launch.json is a launch report")
+}
+
+/// The share of the CPU time taken from the launch that wrote `launch.json` into `out`.
 #[allow(dead_code)]
 pub fn steal(out: &std::path::Path) -> f64 {
-    std::fs::read_to_string(out.join("launch.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|r| r["steal"].as_f64())
-        .expect("launch.json with steal")
+    launch_report(out).steal
+}
+
+/// The file where the real-time tests say whether they could check what needs real time, one
+/// JSON line per test run (`test`, `attempts`, `real_time`, `why`), read by `.ci/run` for the
+/// table it prints at its end: a check that could not be made is never hidden in a pass.
+pub const REAL_TIME_REPORT: &str = "real-time-checks.jsonl";
+
+/// Adds one line to [`REAL_TIME_REPORT`] in the build's directory for tests.
+fn report_real_time(what: &str, attempts: u32, why: Option<&str>) {
+    use std::io::Write;
+    let line = serde_json::json!({
+        "test": what,
+        "attempts": attempts,
+        "real_time": why.is_none(),
+        "why": why,
+    });
+    let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(REAL_TIME_REPORT);
+    // One write of one line to a file opened for appending: tests running at once do not mix.
+    let written = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .and_then(|mut f| f.write_all(format!("{line}\n").as_bytes()));
+    if let Err(e) = written {
+        panic!("{}: {e}", path.display());
+    }
 }
 
 /// A real-time run: `attempt` (its number from 1) runs a process group and returns what it
-/// shows and the share of CPU time stolen meanwhile ([`steal`]). Run again while the machine took
-/// more than [`capstep_launch::launcher::MAX_REAL_TIME_STEAL`], at most [`REAL_TIME_ATTEMPTS`]
-/// times; returns the last run's result and whether it ran in real time. What holds on any
-/// machine (the data) the caller checks on every run; what needs real time (the rates, the robot
-/// standing, exact replays) only on one that had it, and this says on the test's output, naming
-/// the steal, when none had.
+/// shows and the group's launch report ([`launch_report`]). Run again while the CPUs were taken
+/// away (steal above [`capstep_launch::launcher::MAX_REAL_TIME_STEAL`]), at most
+/// [`REAL_TIME_ATTEMPTS`] times; not again when SCHED_FIFO was refused (the machine's setting,
+/// which a rerun does not change). Returns the last run's result and whether it had real time
+/// ([`capstep_launch::launcher::LaunchReport::real_time`]). What holds on any machine (the data)
+/// the caller checks on every run; what needs real time (the rates, the robot standing, exact
+/// replays) only on one that had it. Each call adds its line to [`REAL_TIME_REPORT`], with the
+/// reason when the real-time checks were not made.
 #[allow(dead_code)]
-pub fn in_real_time<T>(what: &str, mut attempt: impl FnMut(u32) -> (T, f64)) -> (T, bool) {
+pub fn in_real_time<T>(
+    what: &str,
+    mut attempt: impl FnMut(u32) -> (T, capstep_launch::launcher::LaunchReport),
+) -> (T, bool) {
     let mut n = 1;
     loop {
-        let (r, steal) = attempt(n);
-        if steal <= capstep_launch::launcher::MAX_REAL_TIME_STEAL {
-            return (r, true);
-        }
-        eprintln!(
-            "{what}: run {n} of {REAL_TIME_ATTEMPTS}: the hypervisor took {:.0} % of the CPU time (more than {:.0} %), so it was not a real-time run",
-            steal * 100.0,
-            capstep_launch::launcher::MAX_REAL_TIME_STEAL * 100.0
-        );
-        if n == REAL_TIME_ATTEMPTS {
+        let (r, report) = attempt(n);
+        let why = match report.real_time() {
+            Ok(()) => {
+                report_real_time(what, n, None);
+                return (r, true);
+            }
+            Err(why) => why,
+        };
+        eprintln!("{what}: run {n} of {REAL_TIME_ATTEMPTS} was not real-time: {why}");
+        let refused = report.processes.iter().any(|p| p.fifo_refused > 0);
+        if n == REAL_TIME_ATTEMPTS || refused {
             eprintln!(
-                "{what}: NOT CHECKED in real time (the machine gave none of {REAL_TIME_ATTEMPTS} runs its CPU); checked: what holds on any machine"
+                "{what}: NOT CHECKED in real time ({why}); checked: what holds on any machine"
             );
+            report_real_time(what, n, Some(&why));
             return (r, false);
         }
         n += 1;
