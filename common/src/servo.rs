@@ -213,6 +213,14 @@ pub struct JointLimit {
 /// Share of a joint's torque limit from which its drive counts as saturated.
 pub const SATURATED_SHARE: f64 = 0.95;
 
+/// The speed at which a servo's first life takes the drives from the posture they hold at power-on
+/// to its first targets \[rad/s\] ([`CommandShaper::start_softly`]). A robot that sagged in its
+/// damped drives while the controller came up late (0.1 rad at the knees after 0.3 s without a
+/// command) is raised in 0.2 s instead of the 17 ms of the knee's 6 rad/s, which threw the
+/// simulated robot off the ground; a robot already in the targets' posture (a start on time: the
+/// first targets within a tick's step of it) is not held back at all.
+pub const SOFT_START_SPEED_RADPS: f64 = 0.5;
+
 /// Shapes what the servo sends to the drives: each joint's command moves towards the decided one by
 /// at most its speed limit per tick (so a command never jumps: not when following starts from the
 /// posture held at power-on, nor when following resumes after a hold, where the targets have moved
@@ -228,6 +236,8 @@ pub struct CommandShaper<const J: usize> {
     limits: Vec<JointLimit>,
     dt: f64,
     last: Option<[f64; J]>,
+    /// Catching up at [`SOFT_START_SPEED_RADPS`] (until the command has first met its targets).
+    catching_up: bool,
     /// Joint-ticks at which a limit changed the command.
     pub limited: u64,
 }
@@ -239,8 +249,17 @@ impl<const J: usize> CommandShaper<J> {
             limits,
             dt,
             last: None,
+            catching_up: false,
             limited: 0,
         }
+    }
+
+    /// At power-on (not when taking over a walking robot, whose targets have moved on and must be
+    /// caught up with at once): from now on the command moves at most at
+    /// [`SOFT_START_SPEED_RADPS`] per joint until every joint has met its target, then within
+    /// the joints' own limits (a later re-enable of the drives catches up at those).
+    pub fn start_softly(&mut self) {
+        self.catching_up = true;
     }
 
     /// Starts from `q` (the posture the drives hold now) without shaping.
@@ -252,11 +271,19 @@ impl<const J: usize> CommandShaper<J> {
     /// joint whose drive did not report this tick).
     pub fn shape(&mut self, target: &[f64; J], torque: &[Option<f64>; J]) -> [f64; J] {
         let mut pos = *target;
+        let mut caught_up = self.last.is_some();
         for (k, l) in self.limits.iter().enumerate().take(J) {
             let mut q = target[k].clamp(l.lower, l.upper);
             if let Some(last) = &self.last {
-                let step = l.velocity * self.dt;
+                let speed = if self.catching_up {
+                    l.velocity.min(SOFT_START_SPEED_RADPS)
+                } else {
+                    l.velocity
+                };
+                let step = speed * self.dt;
+                let free = q;
                 q = q.clamp(last[k] - step, last[k] + step);
+                caught_up &= q == free;
                 match torque[k] {
                     Some(t) if t >= SATURATED_SHARE * l.effort => q = q.min(last[k]),
                     Some(t) if t <= -SATURATED_SHARE * l.effort => q = q.max(last[k]),
@@ -269,6 +296,9 @@ impl<const J: usize> CommandShaper<J> {
             pos[k] = q;
         }
         self.last = Some(pos);
+        if caught_up {
+            self.catching_up = false;
+        }
         pos
     }
 }
@@ -439,5 +469,45 @@ mod tests {
         let q = s.shape(&[0.2, 0.2, 0.0], &[None; 3]);
         assert!((q[0] - 0.1).abs() < 1e-12, "{q:?}");
         assert!((q[1] - 0.104).abs() < 1e-12, "{q:?}");
+    }
+
+    #[test]
+    fn a_soft_start_raises_a_sagged_posture_slowly_once_then_the_joints_limits_hold() {
+        let limit = JointLimit {
+            lower: -2.0,
+            upper: 2.0,
+            velocity: 6.0,
+            effort: 100.0,
+        };
+        let unknown = [None; 2];
+        let mut s = CommandShaper::<2>::new(vec![limit, limit], 1e-3);
+        s.start_softly();
+        // The knee sagged 0.1 rad from the targets: approached at 0.5 rad/s, not at 6.
+        s.reset(&[1.17, 0.0]);
+        let mut last = [1.17, 0.0];
+        let mut ticks = 0;
+        while last != [1.07, 0.0] {
+            let q = s.shape(&[1.07, 0.0], &unknown);
+            assert!((q[0] - last[0]).abs() <= SOFT_START_SPEED_RADPS * 1e-3 + 1e-12);
+            last = q;
+            ticks += 1;
+            assert!(ticks < 1000, "never caught up: {q:?}");
+        }
+        // 0.1 rad at 0.5 rad/s (a last tick for what rounding leaves of the sum of steps).
+        assert!((200..=201).contains(&ticks), "{ticks}");
+        // Caught up: the joints' own speed from then on, and after a later reset too.
+        let q = s.shape(&[1.2, 0.0], &unknown);
+        assert!((q[0] - 1.076).abs() < 1e-12, "{q:?}");
+        s.reset(&[0.0, 0.0]);
+        let q = s.shape(&[1.0, 0.0], &unknown);
+        assert!((q[0] - 0.006).abs() < 1e-12, "{q:?}");
+
+        // A start on time (the targets within a step of the posture) is not held back at all.
+        let mut s = CommandShaper::<2>::new(vec![limit, limit], 1e-3);
+        s.start_softly();
+        s.reset(&[1.07, 0.0]);
+        assert_eq!(s.shape(&[1.0702, 0.0], &unknown), [1.0702, 0.0]);
+        let q = s.shape(&[1.2, 0.0], &unknown);
+        assert!((q[0] - 1.0762).abs() < 1e-12, "{q:?}");
     }
 }

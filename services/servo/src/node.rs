@@ -55,6 +55,8 @@ pub struct ServoNode {
 
 /// The drives' state code of a watchdog fault in [`JointState::drive_state`].
 const DRIVE_FAULT: u8 = capstep_can::protocol::DriveMode::Fault as u8;
+/// The drives' state code of their safe mode, in which they start.
+const DRIVE_DAMPED: u8 = capstep_can::protocol::DriveMode::Damped as u8;
 
 impl ServoNode {
     /// A node in `Inactive` for joints with `limits` (in the robot's joint order).
@@ -115,6 +117,13 @@ impl ServoNode {
             // Whatever it commands first is shaped from there (a restarted servo may follow at
             // once: its targets are already coming).
             self.shaper.reset(&j.position);
+            // Drives still damped were never commanded: this servo powers the robot on, which
+            // may have sagged meanwhile, and raises it softly. Drives in position control hold
+            // what another life of the servo commanded, on a robot under control whose targets
+            // have moved on: taken over at once.
+            if (0..n).all(|k| j.drive_state[k] == DRIVE_DAMPED) {
+                self.shaper.start_softly();
+            }
         }
         self.joints_seq = j.header.seq;
         for k in 0..MAX_JOINTS {
@@ -303,6 +312,7 @@ impl Node for ServoNode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use capstep_common::servo::SOFT_START_SPEED_RADPS;
 
     fn joints(seq: u64, fresh: usize) -> JointState {
         let mut j = JointState {
@@ -338,10 +348,26 @@ mod tests {
             joints(2, 13).position,
             "the first complete sample"
         );
-        // With a valid plan and fresh targets it follows them, from the held posture at no more
-        // than each joint's speed limit, within its range.
+        // With a valid plan and fresh targets it follows them, from the held posture of its
+        // damped drives (a power-on) at no more than the soft start's speed until it has met them
+        // (within each joint's range), then at each joint's speed limit.
+        let reached = follow_from_power_on(&mut node, 3000);
+        assert!(
+            reached
+                .iter()
+                .all(|v| v.abs() <= SOFT_START_SPEED_RADPS + 1e-9),
+            "{reached:?}"
+        );
+        assert!(node.limited() > 0);
+    }
+
+    /// Follows targets 0.53 rad (joint 3) and beyond the range (joint 5) from the posture
+    /// `node` holds, from tick 3 for `ticks`; returns the fastest speed of each joint
+    /// \[rad/s\] until the targets were met, and checks the range and that they were met.
+    fn follow_from_power_on(node: &mut ServoNode, ticks: u64) -> Vec<f64> {
+        let model = capstep_robot::RobotModel::builtin().expect("model");
         node.on_plan(&PatternPlan {
-            n: 10,
+            n: 100,
             ts: 0.1,
             first: 0.1,
             valid_from_tick: 3,
@@ -354,22 +380,43 @@ mod tests {
         };
         t.position[3] = -0.5;
         t.position[5] = 10.0;
+        let goal: Vec<f64> = (0..limits.len())
+            .map(|k| t.position[k].clamp(limits[k].lower, limits[k].upper))
+            .collect();
         let mut last = joints(2, 13).position;
-        for tick in 3..1000 {
+        let mut fastest = vec![0.0_f64; limits.len()];
+        for tick in 3..3 + ticks {
             t.header.tick = tick;
             node.on_targets(&t);
             let (cmd, _) = node.decide(tick);
             assert_eq!((cmd.mode, cmd.hold_joints_seq), (1, 0));
+            let met = (0..limits.len()).all(|k| last[k] == goal[k]);
             for (k, l) in limits.iter().enumerate() {
                 let v = (cmd.position[k] - last[k]).abs() / 1e-3;
                 assert!(v <= l.velocity + 1e-9, "joint {k}: {v} rad/s");
                 assert!((l.lower..=l.upper).contains(&cmd.position[k]));
+                if !met {
+                    fastest[k] = fastest[k].max(v);
+                }
             }
             last = cmd.position;
         }
         assert_eq!(last[3], -0.5, "reached");
         assert_eq!(last[5], limits[5].upper, "clamped to the range");
-        assert!(node.limited() > 0);
+        fastest
+    }
+
+    #[test]
+    fn drives_already_in_position_control_are_taken_over_at_the_joints_speed() {
+        // A restarted servo: its first sample shows the drives holding the last life's command.
+        let model = capstep_robot::RobotModel::builtin().expect("model");
+        let mut node = ServoNode::new(joint_limits(&model));
+        let mut j = joints(2, 13);
+        j.drive_state = [capstep_can::protocol::DriveMode::Position as u8; MAX_JOINTS];
+        node.on_joints(&j);
+        // Met within 0.3 s, where the soft start's 0.5 rad/s would take 2.5 s (joint 5, 1.25 rad).
+        let fastest = follow_from_power_on(&mut node, 300);
+        assert!(fastest[3] > 3.0, "{fastest:?}");
     }
 
     #[test]
