@@ -40,13 +40,15 @@ fn main() {
     let run = run_sim(
         &scenario,
         &SimOptions {
+            log: true,
+            plots: true,
             lockstep: true,
             out: dir.clone(),
             dump_qp: None,
         },
     )
     .expect("run");
-    let log = std::fs::read(&run.mcap).expect("log");
+    let log = std::fs::read(run.mcap.as_ref().expect("a recorded run")).expect("log");
     let _ = std::fs::remove_dir_all(&dir);
     let joints = msgs(&log, &topics::SENSORS_JOINTS);
     let imu = msgs(&log, &topics::SENSORS_IMU);

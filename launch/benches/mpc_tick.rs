@@ -6,7 +6,8 @@
 //! in the same run.
 //!
 //! `cargo bench -p capstep-launch --bench mpc_tick` prints median, p99 and max per configuration,
-//! the ratios Clarabel / active-set and turning / straight, and the machine.
+//! the ratios Clarabel / active-set and turning / straight, and the machine, and writes them to
+//! `docs/results/mpc-tick.md`.
 
 use std::path::PathBuf;
 
@@ -66,6 +67,7 @@ fn main() {
             turning.clone(),
         )))
         .collect();
+    let steal = capstep_launch::launcher::StealMeter::start();
     // Warm up caches and the allocator.
     for (_, s) in &configs {
         let _ = run_tick_samples(s);
@@ -82,30 +84,56 @@ fn main() {
         scenario.duration_s, turning.duration_s
     );
     println!("machine: {}", capstep_launch::machine_description());
-    println!(
-        "{:<44} {:>8} {:>10} {:>10} {:>10}",
-        "configuration", "ticks", "median us", "p99 us", "max us"
+    let mut table = String::from(
+        "| configuration | ticks | median | p99 | max |\n| --- | --- | --- | --- | --- |\n",
     );
     for ((name, _), p) in configs.iter().zip(&p) {
-        println!(
-            "{:<44} {:>8} {:>10.1} {:>10.1} {:>10.1}",
-            name, p.count, p.median, p.p99, p.max
-        );
+        table.push_str(&format!(
+            "| {name} | {} | {:.1} us | {:.1} us | {:.1} us |\n",
+            p.count, p.median, p.p99, p.max
+        ));
     }
+    let mut ratios = Vec::new();
     for (k, what) in [(0, "with adjustment"), (1, "fixed feet")] {
-        println!(
+        ratios.push(format!(
             "Clarabel / active-set, {what}: median {:.1}x, p99 {:.1}x",
             p[k + 2].median / p[k].median,
             p[k + 2].p99 / p[k].p99
-        );
+        ));
     }
-    println!(
+    ratios.push(format!(
         "turning, unpushed / straight with the pushes (active-set, adjustment): median {:.2}x, p99 {:.2}x",
         p[4].median / p[0].median,
         p[4].p99 / p[0].p99
-    );
-    println!(
+    ));
+    ratios.push(format!(
         "share of the 5 ms period at p99 (active-set, adjustment): {:.2} %",
         p[0].p99 / 5000.0 * 100.0
+    ));
+    println!("{table}");
+    for r in &ratios {
+        println!("{r}");
+    }
+    let body = format!(
+        "One 200 Hz pattern-generator tick (both axes: QP build and solve, CP control, footstep \
+         bookkeeping) on every tick of `paper-push-lipm.toml` ({} s) and `turn-lipm.toml` ({} s) in \
+         closed loop, {ROUNDS} rounds, the configurations interleaved.\n\n{table}\n{}\n",
+        scenario.duration_s,
+        turning.duration_s,
+        ratios
+            .iter()
+            .map(|r| format!("- {r}"))
+            .collect::<Vec<_>>()
+            .join("\n")
     );
+    let page = capstep_launch::results::page(
+        "The MPC tick",
+        "cargo bench -p capstep-launch --bench mpc_tick",
+        steal.share(),
+        &body,
+    );
+    match capstep_launch::results::write("mpc-tick", &page) {
+        Ok(path) => println!("written to {}", path.display()),
+        Err(e) => eprintln!("docs/results/mpc-tick.md not written: {e}"),
+    }
 }

@@ -90,6 +90,8 @@ fn main() {
         let run = run_sim(
             &scenario("step-in-place-open-loop.toml", 4.0),
             &SimOptions {
+                log: true,
+                plots: true,
                 lockstep: true,
                 out: tmp.join(format!("rtf-{k}")),
                 dump_qp: None,
@@ -110,13 +112,15 @@ fn main() {
     let run = run_sim(
         &scenario("step-in-place-open-loop.toml", 2.0),
         &SimOptions {
+            log: true,
+            plots: true,
             lockstep: true,
             out: tmp.join("frames"),
             dump_qp: None,
         },
     )
     .expect("run");
-    let log = std::fs::read(&run.mcap).expect("log");
+    let log = std::fs::read(run.mcap.as_ref().expect("a recorded run")).expect("log");
     let mut frames = Vec::new();
     for m in read_topic(&log, &CAN_FRAMES).expect("frames") {
         for k in 0..m.msg.count as usize {

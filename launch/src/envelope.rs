@@ -203,6 +203,9 @@ fn recovers(
             let run = run_sim(
                 &s,
                 &SimOptions {
+                    // Only whether it fell counts: neither a log nor plots.
+                    log: false,
+                    plots: false,
                     lockstep: true,
                     out: scratch.to_path_buf(),
                     dump_qp: None,
@@ -223,13 +226,21 @@ fn largest_recovered(
     start_s: f64,
     scratch: &Path,
 ) -> Result<(f64, usize), EnvelopeError> {
+    search(sweep, |j| recovers(plant, sweep, start_s, j, scratch))
+}
+
+/// The search of [`largest_recovered`] over any test of an impulse (`recovers`).
+fn search<E>(
+    sweep: &Sweep,
+    mut recovers: impl FnMut(f64) -> Result<bool, E>,
+) -> Result<(f64, usize), E> {
     let max = sweep.max_impulse_ns;
     let (mut lo, mut runs) = (0.0, 0);
     let mut hi = 0.0;
     for k in 1u32.. {
         hi = (f64::from(k) * sweep.scan_ns).min(max);
         runs += 1;
-        if !recovers(plant, sweep, start_s, hi, scratch)? {
+        if !recovers(hi)? {
             break;
         }
         lo = hi;
@@ -240,7 +251,7 @@ fn largest_recovered(
     for _ in 0..sweep.steps {
         let mid = 0.5 * (lo + hi);
         runs += 1;
-        if recovers(plant, sweep, start_s, mid, scratch)? {
+        if recovers(mid)? {
             lo = mid;
         } else {
             hi = mid;
@@ -314,4 +325,72 @@ pub fn table(e: &Envelope) -> String {
         e.sweep.direction[1],
         e.sweep.scan_ns / f64::from(1u32 << e.sweep.steps)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sweep_of(max: f64, scan: f64, steps: u32) -> Sweep {
+        Sweep {
+            starts_s: vec![4.0],
+            direction: [-1.0, 0.0],
+            duration_s: 0.2,
+            max_impulse_ns: max,
+            scan_ns: scan,
+            steps,
+            settle_s: 3.0,
+        }
+    }
+
+    /// The search on a plant that recovers every impulse up to `boundary`, and the impulses it
+    /// tried.
+    fn search_up_to(s: &Sweep, boundary: f64) -> ((f64, usize), Vec<f64>) {
+        let mut tried = Vec::new();
+        let r = search(s, |j| {
+            tried.push(j);
+            Ok::<_, ()>(j <= boundary)
+        })
+        .expect("no error");
+        (r, tried)
+    }
+
+    #[test]
+    fn the_search_brackets_the_boundary_to_its_resolution() {
+        let s = sweep_of(120.0, 7.5, 3);
+        let ((v, runs), tried) = search_up_to(&s, 37.3);
+        // Scan 7.5 ... 37.5 (the first to fall), then 3 halvings of [30, 37.5].
+        assert_eq!(&tried[..5], &[7.5, 15.0, 22.5, 30.0, 37.5]);
+        assert_eq!(runs, 8);
+        assert_eq!(runs, tried.len());
+        assert!(v <= 37.3 && v > 37.3 - 7.5 / 8.0, "{v}");
+        assert!(tried.iter().all(|&j| j <= 120.0));
+    }
+
+    #[test]
+    fn the_search_ends_at_its_limits() {
+        // The first impulse falls: the answer lies below the first step of the scan.
+        let s = sweep_of(120.0, 7.5, 4);
+        let ((v, runs), _) = search_up_to(&s, 2.0);
+        assert!(v <= 2.0 && v > 2.0 - 7.5 / 16.0, "{v}");
+        assert_eq!(runs, 5);
+        // Nothing is recovered: 0.
+        assert_eq!(search_up_to(&s, -1.0).0.0, 0.0);
+        // Everything is: the largest impulse tried, the scan's last step cut to it.
+        let ((v, runs), tried) = search_up_to(&sweep_of(20.0, 7.5, 4), 1e9);
+        assert_eq!((v, runs), (20.0, 3));
+        assert_eq!(tried, vec![7.5, 15.0, 20.0]);
+    }
+
+    #[test]
+    fn a_failed_run_ends_the_search_with_its_error() {
+        let s = sweep_of(120.0, 7.5, 3);
+        let mut calls = 0;
+        let r = search(&s, |_| {
+            calls += 1;
+            if calls == 3 { Err("run 3") } else { Ok(true) }
+        });
+        assert_eq!(r, Err("run 3"));
+        assert_eq!(calls, 3);
+    }
 }

@@ -328,6 +328,23 @@ fn cpu_times() -> Option<(u64, u64)> {
     Some((total, *fields.get(7)?))
 }
 
+/// Measures the share of the machine's CPU time its hypervisor takes from its start on (`steal`
+/// of `/proc/stat`; 0 where the kernel reports none).
+#[derive(Debug, Clone, Copy)]
+pub struct StealMeter(Option<(u64, u64)>);
+
+impl StealMeter {
+    /// From now on.
+    pub fn start() -> Self {
+        Self(cpu_times())
+    }
+
+    /// The share stolen since the start.
+    pub fn share(&self) -> f64 {
+        steal_between(self.0, cpu_times())
+    }
+}
+
 /// The share of the CPU time stolen between two [`cpu_times`] readings.
 fn steal_between(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> f64 {
     match (before, after) {
@@ -629,7 +646,7 @@ pub fn launch(
     std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
     let contention =
         crate::contention::Contention::from_env().map_err(|e| LaunchError::Io(e.to_string()))?;
-    let cpu_at_start = cpu_times();
+    let steal_meter = StealMeter::start();
     let bus = BusConfig::isolated(&profile.name);
     let _files = BusFilesGuard::new(&bus);
     // The bus is the launch's own: a private root, and the shared-memory segment every node
@@ -757,7 +774,7 @@ pub fn launch(
     let failed = processes.iter().any(|p| p.failed);
     let steal_emulated = contention.as_ref().map_or(0.0, |c| c.share());
     drop(contention);
-    let steal = steal_between(cpu_at_start, cpu_times()) + steal_emulated;
+    let steal = steal_meter.share() + steal_emulated;
     if steal > MAX_REAL_TIME_STEAL {
         tracing::warn!(
             "capstep launch: the CPUs were taken away {:.0} % of the time while the group ran ({:.0} % emulated): its real-time loops lost that much",

@@ -12,6 +12,7 @@ pub mod plot;
 pub mod registry;
 pub mod replay;
 pub mod report;
+pub mod results;
 pub mod run;
 pub mod scenario;
 pub mod simrun;

@@ -191,27 +191,19 @@ pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
     Ok(out)
 }
 
-/// Plots of a simulated run from its log, like the paper's Figures 9-11 per axis: the plans' desired
+/// Plots of a simulated run from its samples, like the paper's Figures 9-11 per axis: the plans' desired
 /// ZMP within the extent of their feet on the ground (the support polygon, in the planner's frame),
 /// the true feet and CoM, the capture point (estimated and true) from the soles' mid-point and the
 /// capture-point error the pattern generator acted on.
-pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
-    use capstep_msg::topics::{PLAN_PATTERN, SIM_TRUTH, STATE_ESTIMATE};
-    let read_err = |e: capstep_record::RecordError| ReportError::Plot {
-        path: dir.to_path_buf(),
-        message: e.to_string(),
-    };
-    let truth = capstep_record::read_topic(log, &SIM_TRUTH).map_err(read_err)?;
-    let plans = capstep_record::read_topic(log, &PLAN_PATTERN).map_err(read_err)?;
-    let estimates = capstep_record::read_topic(log, &STATE_ESTIMATE).map_err(read_err)?;
-    // The run's own parameters, recorded in the log: the soles' extent and the LIPM's omega.
-    let params = crate::replay::walking_params(log).map_err(|e| ReportError::Plot {
-        path: dir.to_path_buf(),
-        message: e.to_string(),
-    })?;
+pub fn plot_sim(
+    samples: &crate::simrun::RunSamples,
+    params: &capstep_common::params::WalkingParams,
+    dir: &Path,
+) -> Result<Vec<PathBuf>, ReportError> {
+    let (truth, plans, estimates) = (&samples.truth, &samples.plans, &samples.estimates);
     let omega = (params.model.gravity_mps2 / params.model.com_height_m).sqrt();
     let t_of = |tick: u64| tick as f64 * 1e-3;
-    let t_first = truth.first().map_or(0, |m| m.msg.header.tick);
+    let t_first = truth.first().map_or(0, |m| m.header.tick);
     let t = |tick: u64| t_of(tick.saturating_sub(t_first));
     let half = capstep_common::Axis::BOTH.map(|a| params.foot.half_extent(a));
     let mut out = Vec::new();
@@ -239,17 +231,14 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
             v
         };
         let plan_pts = |f: &dyn Fn(&capstep_msg::PatternPlan) -> f64| -> Vec<(f64, f64)> {
-            plans
-                .iter()
-                .map(|p| (t(p.msg.header.tick), f(&p.msg)))
-                .collect()
+            plans.iter().map(|p| (t(p.header.tick), f(p))).collect()
         };
         let pts = |f: &dyn Fn(&capstep_msg::SimTruth) -> f64| -> Vec<(f64, f64)> {
             truth
                 .iter()
                 .enumerate()
                 .filter(|(k, _)| every(*k))
-                .map(|(_, m)| (t(m.msg.header.tick), f(&m.msg)))
+                .map(|(_, m)| (t(m.header.tick), f(m)))
                 .collect()
         };
         let grey = RGBColor(150, 150, 150);
@@ -305,18 +294,16 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
             ],
         )?);
         let mid = |m: &capstep_msg::SimTruth| 0.5 * (sole(m, 0) + sole(m, 1));
-        let by_tick: std::collections::HashMap<u64, f64> = truth
-            .iter()
-            .map(|m| (m.msg.header.tick, mid(&m.msg)))
-            .collect();
+        let by_tick: std::collections::HashMap<u64, f64> =
+            truth.iter().map(|m| (m.header.tick, mid(m))).collect();
         let est: Vec<(f64, f64)> = estimates
             .iter()
             .enumerate()
             .filter(|(k, _)| every(*k))
             .filter_map(|(_, e)| {
                 by_tick
-                    .get(&e.msg.header.tick)
-                    .map(|m| (t(e.msg.header.tick), e.msg.cp[a] - m))
+                    .get(&e.header.tick)
+                    .map(|m| (t(e.header.tick), e.cp[a] - m))
             })
             .collect();
         out.push(chart(
@@ -345,12 +332,7 @@ pub fn plot_sim(log: &[u8], dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
             ],
         )?);
     }
-    out.push(top_view(
-        &dir.join("top_view.png"),
-        &truth.iter().map(|m| m.msg).collect::<Vec<_>>(),
-        &plans.iter().map(|m| m.msg).collect::<Vec<_>>(),
-        half,
-    )?);
+    out.push(top_view(&dir.join("top_view.png"), truth, plans, half)?);
     Ok(out)
 }
 

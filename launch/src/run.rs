@@ -89,6 +89,8 @@ pub fn run(
         RunMode::SingleProcess | RunMode::Lockstep => Ok(run_sim(
             scenario,
             &SimOptions {
+                log: true,
+                plots: true,
                 lockstep: mode == RunMode::Lockstep,
                 out: out.to_path_buf(),
                 dump_qp: dump_qp.map(Path::to_path_buf),
@@ -283,12 +285,18 @@ pub fn run_group(
     let mut summary = summary_from_log(&log, scenario, wall)?;
     summary.machine_steal = report.steal;
     if matches!(scenario.driver, Driver::Walk(_)) {
-        crate::plot::plot_sim(&log, out).map_err(|e| output_err(out, e))?;
+        // The run's own parameters, recorded in its log.
+        let params = crate::replay::walking_params(&log).map_err(|e| output_err(out, e))?;
+        let samples = crate::simrun::RunSamples::of_log(&log)?;
+        crate::plot::plot_sim(&samples, &params, out).map_err(|e| output_err(out, e))?;
     }
     let path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
     std::fs::write(&path, json + "\n").map_err(|e| output_err(&path, e))?;
-    Ok(SimRun { summary, mcap })
+    Ok(SimRun {
+        summary,
+        mcap: Some(mcap),
+    })
 }
 
 /// The log of a group run: `run.mcap`, or, when the recorder was restarted during the run, its
@@ -382,7 +390,11 @@ pub fn summary_from_log(
         .skip(1)
         .map(|s| s.msg.period_us)
         .collect();
-    let plans = PlanMetrics::of(log, weight, outcome.fell_at_s.unwrap_or(f64::INFINITY))?;
+    let plans = PlanMetrics::of(
+        &crate::simrun::RunSamples::of_log(log)?,
+        weight,
+        outcome.fell_at_s.unwrap_or(f64::INFINITY),
+    );
     let mut compute: Vec<f64> = read_topic(log, &topics::PLAN_PATTERN)?
         .iter()
         .filter(|p| in_run(p.msg.header.tick))
@@ -530,6 +542,8 @@ pub fn screen(run: &SimRun) -> String {
         "contact force {:.1} N over the last second (m g = {:.1} N)",
         s.contact_force_sum_n, s.weight_n
     ));
-    lines.push(format!("output        {}", run.mcap.display()));
+    if let Some(mcap) = &run.mcap {
+        lines.push(format!("output        {}", mcap.display()));
+    }
     lines.join("\n")
 }

@@ -46,8 +46,13 @@ pub use crate::outcome::{
 pub struct SimOptions {
     /// Back-to-back ticks, deterministic (true) or paced by the wall clock (false).
     pub lockstep: bool,
-    /// Output directory (`run.mcap`, `summary.json`).
+    /// Output directory (`run.mcap`, `summary.json`, the plots).
     pub out: PathBuf,
+    /// Whether to record the run to `run.mcap` (a sweep that only needs the summary records
+    /// nothing: the summary and the plots come from what the run collects).
+    pub log: bool,
+    /// Whether to draw the plots of a walking run into the output directory.
+    pub plots: bool,
     /// Where to write every QP of the pattern generator (`--dump-qp`, see
     /// [`crate::QpDumpLine`]).
     pub dump_qp: Option<PathBuf>,
@@ -212,50 +217,61 @@ fn over_restarts(counts: impl IntoIterator<Item = u64>) -> u64 {
     done + last
 }
 
-impl PlanMetrics {
-    /// From the `plan/pattern` samples of an MCAP log, and its `sim/truth` for the touchdowns
-    /// before `until_s` (a robot of weight `weight_n`).
+/// What a walking run's summary and plots are made of: every plan, ground-truth sample and
+/// estimate, in order. A lockstep run collects them as it goes; a process group's are read from
+/// its log.
+#[derive(Debug, Clone, Default)]
+pub struct RunSamples {
+    /// `plan/pattern`.
+    pub plans: Vec<capstep_msg::PatternPlan>,
+    /// `sim/truth`.
+    pub truth: Vec<capstep_msg::SimTruth>,
+    /// `state/estimate`.
+    pub estimates: Vec<capstep_msg::StateEstimate>,
+}
+
+impl RunSamples {
+    /// From an MCAP log.
     ///
     /// # Errors
     /// The log cannot be read.
-    pub fn of(
-        log: &[u8],
-        weight_n: f64,
-        until_s: f64,
-    ) -> Result<Self, capstep_record::RecordError> {
-        let plans = capstep_record::read_topic(log, &capstep_msg::topics::PLAN_PATTERN)?;
-        let truth = capstep_record::read_topic(log, &SIM_TRUTH)?;
-        let touchdowns = touchdown_errors(
-            &plans.iter().map(|p| p.msg).collect::<Vec<_>>(),
-            &truth.iter().map(|t| t.msg).collect::<Vec<_>>(),
-            weight_n,
-            until_s,
-        );
+    pub fn of_log(log: &[u8]) -> Result<Self, capstep_record::RecordError> {
+        Ok(Self {
+            plans: capstep_record::read_messages(log, &PLAN_PATTERN)?,
+            truth: capstep_record::read_messages(log, &SIM_TRUTH)?,
+            estimates: capstep_record::read_messages(log, &STATE_ESTIMATE)?,
+        })
+    }
+}
+
+impl PlanMetrics {
+    /// From a run's plans, and its ground truth for the touchdowns before `until_s` (a robot of
+    /// weight `weight_n`).
+    pub fn of(samples: &RunSamples, weight_n: f64, until_s: f64) -> Self {
+        let plans = &samples.plans;
+        let touchdowns = touchdown_errors(plans, &samples.truth, weight_n, until_s);
         let norm = |v: [f64; 2]| v[0].hypot(v[1]);
-        Ok(plans.iter().fold(
+        plans.iter().fold(
             Self {
                 plans: plans.len(),
                 touchdowns,
-                walks_refused: over_restarts(plans.iter().map(|p| p.msg.walks_refused)),
-                commands_timed_out: over_restarts(plans.iter().map(|p| p.msg.commands_timed_out)),
+                walks_refused: over_restarts(plans.iter().map(|p| p.walks_refused)),
+                commands_timed_out: over_restarts(plans.iter().map(|p| p.commands_timed_out)),
                 ..Self::default()
             },
             |m, p| Self {
-                solver: capstep_pattern_gen::solver_kind(p.msg.solver).name(),
-                fallback_plans: m.fallback_plans + u64::from(p.msg.source != 0),
+                solver: capstep_pattern_gen::solver_kind(p.solver).name(),
+                fallback_plans: m.fallback_plans + u64::from(p.source != 0),
                 time_limits: m.time_limits
-                    + p.msg
-                        .qp_status
+                    + p.qp_status
                         .iter()
                         .filter(|&&s| s == QpStatus::TimeLimit.code())
                         .count() as u64,
-                max_cp_error_m: m.max_cp_error_m.max(norm(p.msg.cp_error)),
-                footstep_adjustment_max_m: m
-                    .footstep_adjustment_max_m
-                    .max(norm(p.msg.foothold_shift)),
+                max_cp_error_m: m.max_cp_error_m.max(norm(p.cp_error)),
+                footstep_adjustment_max_m: m.footstep_adjustment_max_m.max(norm(p.foothold_shift)),
                 ..m
             },
-        ))
+        )
     }
 }
 
@@ -285,8 +301,8 @@ pub fn bus_layout() -> Result<capstep_can::load::Layout, SimRunError> {
 pub struct SimRun {
     /// The summary (also written to `summary.json`).
     pub summary: SimSummary,
-    /// The log's path.
-    pub mcap: PathBuf,
+    /// The log's path, if the run was recorded ([`SimOptions::log`]).
+    pub mcap: Option<PathBuf>,
 }
 
 /// The estimator of a run: the node itself, or (`[ideal] state`) the node wrapped so that what
@@ -500,34 +516,42 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         None => None,
     };
     let mcap_path = options.out.join("run.mcap");
-    let file = std::fs::File::create(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
-    let mut meta = BTreeMap::new();
-    meta.insert("scenario".to_string(), scenario.text.clone());
-    meta.insert("sim_params".to_string(), format!("{:?}", scenario.params));
-    meta.insert(
-        "mode".to_string(),
-        if options.lockstep {
-            "lockstep"
-        } else {
-            "realtime"
-        }
-        .into(),
-    );
-    meta.insert(
-        crate::replay::WALKING_PARAMS_KEY.to_string(),
-        scenario.walking.to_toml_string(),
-    );
-    meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
-    // Last, so that it records each tick after every node stepped.
-    let recorder = ls.add(
-        RecorderNode::new(
-            std::io::BufWriter::new(file),
-            &meta,
-            capstep_record::TimeBase::LOCKSTEP,
+    let recorder = if options.log {
+        let file = std::fs::File::create(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
+        let mut meta = BTreeMap::new();
+        meta.insert("scenario".to_string(), scenario.text.clone());
+        meta.insert("sim_params".to_string(), format!("{:?}", scenario.params));
+        meta.insert(
+            "mode".to_string(),
+            if options.lockstep {
+                "lockstep"
+            } else {
+                "realtime"
+            }
+            .into(),
+        );
+        meta.insert(
+            crate::replay::WALKING_PARAMS_KEY.to_string(),
+            scenario.walking.to_toml_string(),
+        );
+        meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").into());
+        // Last, so that it records each tick after every node stepped.
+        Some(
+            ls.add(
+                RecorderNode::new(
+                    std::io::BufWriter::new(file),
+                    &meta,
+                    capstep_record::TimeBase::LOCKSTEP,
+                )
+                .map_err(|e| output_err(&mcap_path, e))?,
+            )?,
         )
-        .map_err(|e| output_err(&mcap_path, e))?,
-    )?;
+    } else {
+        None
+    };
     let mut s_estimate = ls.subscriber(&STATE_ESTIMATE, None)?;
+    // Every estimate published, for the plots (an ideal estimator's run plots what it published).
+    let mut s_estimate_all = ls.subscriber(&STATE_ESTIMATE, None)?;
     let mut s_plan = ls.subscriber(&PLAN_PATTERN, None)?;
     let mut s_truth = ls.subscriber(&SIM_TRUTH, None)?;
     let mut s_joints = ls.subscriber(&SENSORS_JOINTS, None)?;
@@ -540,6 +564,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
     let mut outcome = Outcome::new(weight, scenario.initial.com_height_m);
+    let mut samples = RunSamples::default();
     let mut last_status = capstep_msg::CanStatus::default();
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
     let started = Instant::now();
@@ -571,8 +596,15 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         if let Some(e) = &estimate {
             outcome.add_estimate(e, &truth);
         }
+        if let Some(e) = ls.latest(&mut s_estimate_all, tick) {
+            samples.estimates.push(e);
+        }
+        let plan = ls.latest(&mut s_plan, tick);
+        if let Some(p) = plan {
+            samples.plans.push(p);
+        }
         if let (Drive::Controller(c), Some((w, path))) = (&driver, dump.as_mut())
-            && let Some(p) = ls.latest(&mut s_plan, tick)
+            && let Some(p) = plan
         {
             let pattern = ls.node(&c.pattern);
             crate::dump_qp(
@@ -585,13 +617,16 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             .map_err(|e| output_err(path, e))?;
         }
         outcome.add_truth(&truth);
+        samples.truth.push(truth);
         if tick + 1000 >= ticks {
             load.push(truth.sole_force[2] + truth.sole_force[5]);
         }
     }
     ls.finish();
     let wall = started.elapsed().as_secs_f64();
-    if let Some(Err(e)) = ls.node_mut(&recorder).take_closed() {
+    if let Some(recorder) = &recorder
+        && let Some(Err(e)) = ls.node_mut(recorder).take_closed()
+    {
         return Err(output_err(&mcap_path, e));
     }
     if let Some((mut w, p)) = dump {
@@ -666,9 +701,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     };
     let mut summary = summary;
     if matches!(scenario.driver, Driver::Walk(_)) {
-        let log = std::fs::read(&mcap_path).map_err(|e| output_err(&mcap_path, e))?;
         let until = summary.fell_at_s.unwrap_or(f64::INFINITY);
-        let m = PlanMetrics::of(&log, weight, until).map_err(|e| output_err(&mcap_path, e))?;
+        let m = PlanMetrics::of(&samples, weight, until);
         summary.touchdown_error = m.touchdowns;
         summary.max_cp_error_m = m.max_cp_error_m;
         summary.footstep_adjustment_max_m = m.footstep_adjustment_max_m;
@@ -677,14 +711,17 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         summary.mpc_time_limits = m.time_limits;
         summary.walk_requests_refused = m.walks_refused;
         summary.velocity_commands_timed_out = m.commands_timed_out;
-        crate::plot::plot_sim(&log, &options.out).map_err(|e| output_err(&options.out, e))?;
+        if options.plots {
+            crate::plot::plot_sim(&samples, &scenario.walking, &options.out)
+                .map_err(|e| output_err(&options.out, e))?;
+        }
     }
     let path = options.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
     std::fs::write(&path, json + "\n").map_err(|e| output_err(&path, e))?;
     Ok(SimRun {
         summary,
-        mcap: mcap_path,
+        mcap: recorder.map(|_| mcap_path),
     })
 }
 

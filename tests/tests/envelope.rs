@@ -1,23 +1,50 @@
 //! `capstep envelope`: the rising scan and its bisection bracket the recovery boundary, checked
-//! by independent runs of the LIPM closed loop, and the command writes its table and refuses bad
-//! options.
+//! the way a user would reproduce a cell: a scenario file with the push written out, run by
+//! `capstep pattern` (not the sweep's own construction of its runs); and the command writes its
+//! table and refuses bad options. The search itself is unit-tested in `envelope.rs`.
 
 use std::process::Command;
 
 use capstep_launch::envelope::{Plant, Sweep, sweep};
-use capstep_launch::offline;
-use capstep_launch::scenario::Disturbance;
-use capstep_tests::{load_scenario, scenario_path};
+use capstep_tests::scenario_path;
 
+/// Whether the LIPM walk of `push-envelope-lipm.toml` falls under a backward push of
+/// `impulse_ns` over 0.2 s from `start_s`, run for 3 s after the push, through a scenario file
+/// and the command line.
 fn falls_with(impulse_ns: f64, start_s: f64) -> bool {
-    let mut s = load_scenario("push-envelope-lipm.toml");
-    s.disturbances = vec![Disturbance::Push {
-        force_n: [-impulse_ns / 0.2, 0.0, 0.0],
-        start_s,
-        duration_s: 0.2,
-    }];
-    s.duration_s = start_s + 3.2;
-    offline::run(&s, None).expect("run").summary.fell
+    let base = std::fs::read_to_string(scenario_path("push-envelope-lipm.toml")).expect("scenario");
+    let (before, after) = base
+        .split_once("duration_s = 16.0")
+        .expect("the base's duration");
+    let text = format!(
+        "{before}duration_s = {}{after}\n[[disturbance]]\nkind = \"push\"\nforce_n = [{}, 0.0, 0.0]\nstart_s = {start_s}\nduration_s = 0.2\n",
+        start_s + 3.2,
+        -impulse_ns / 0.2
+    );
+    let dir = std::env::temp_dir().join(format!(
+        "capstep-envelope-cell-{}-{start_s}-{impulse_ns}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("cell.toml");
+    std::fs::write(&file, text).expect("scenario file");
+    let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("pattern")
+        .arg(&file)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("capstep pattern");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
+            .expect("json");
+    let _ = std::fs::remove_dir_all(&dir);
+    summary["fell"].as_bool().expect("fell")
 }
 
 #[test]

@@ -96,6 +96,8 @@ fn every_robot_qp_matches_clarabel() {
         let run = run_sim(
             &scenario,
             &SimOptions {
+                log: true,
+                plots: true,
                 lockstep: true,
                 out: dump_path(&format!("robot-{name}-out")),
                 dump_qp: Some(dump.clone()),

@@ -28,19 +28,23 @@ fn run(scenario: &SimScenario, name: &str) -> (SimRun, Vec<u8>) {
     let run = run_sim(
         scenario,
         &SimOptions {
+            log: true,
+            plots: true,
             lockstep: true,
             out: out_dir(name),
             dump_qp: None,
         },
     )
     .expect("run");
-    let bytes = std::fs::read(&run.mcap).expect("log");
+    let bytes = std::fs::read(run.mcap.as_ref().expect("a recorded run")).expect("log");
     (run, bytes)
 }
 
 /// The output directory of a run (where its log is).
 fn out_dir_of(run: &SimRun) -> PathBuf {
     run.mcap
+        .as_ref()
+        .expect("a recorded run")
         .parent()
         .expect("the log's directory")
         .to_path_buf()
@@ -347,6 +351,8 @@ fn realtime_mode_runs_at_the_wall_clock() {
     let run = run_sim(
         &scenario,
         &SimOptions {
+            log: true,
+            plots: true,
             lockstep: false,
             out: out_dir("realtime"),
             dump_qp: None,
@@ -406,7 +412,13 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
     );
     // The plots of the run.
     for name in ["zmp_x", "zmp_y", "feet_com_x", "feet_com_y", "cp_x", "cp_y"] {
-        let png = std::fs::read(run.mcap.with_file_name(format!("{name}.png"))).expect("png");
+        let png = std::fs::read(
+            run.mcap
+                .as_ref()
+                .expect("a recorded run")
+                .with_file_name(format!("{name}.png")),
+        )
+        .expect("png");
         assert!(
             png.starts_with(b"\x89PNG") && png.len() > 20_000,
             "{name}.png"

@@ -48,6 +48,8 @@ fn transforms_follow_the_urdf_and_markers_their_samples() {
     let run = run_sim(
         &scenario,
         &SimOptions {
+            log: true,
+            plots: true,
             lockstep: true,
             out,
             dump_qp: None,
@@ -78,7 +80,7 @@ fn transforms_follow_the_urdf_and_markers_their_samples() {
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/check_scene.py");
     let py = Command::new("python3")
         .arg(&script)
-        .arg(&run.mcap)
+        .arg(run.mcap.as_ref().expect("a recorded run"))
         .arg(joints.join(","))
         .env("PYTHONPATH", deps)
         .output()
@@ -146,5 +148,7 @@ fn transforms_follow_the_urdf_and_markers_their_samples() {
         "the push moved a foothold: {r}"
     );
 
-    support::the_layout_names_what_the_log_holds(&std::fs::read(&run.mcap).expect("log"));
+    support::the_layout_names_what_the_log_holds(
+        &std::fs::read(run.mcap.as_ref().expect("a recorded run")).expect("log"),
+    );
 }

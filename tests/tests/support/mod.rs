@@ -105,13 +105,15 @@ pub fn lockstep_log(
     let run = run_sim(
         &scenario,
         &SimOptions {
+            log: true,
+            plots: true,
             lockstep: true,
             out: std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(out),
             dump_qp: None,
         },
     )
     .expect("run");
-    let log = std::fs::read(&run.mcap).expect("log");
+    let log = std::fs::read(run.mcap.as_ref().expect("a recorded run")).expect("log");
     (run, log)
 }
 

@@ -1,0 +1,108 @@
+//! The results pages a measuring command writes into `docs/results/`: its table under a header
+//! naming the command, the commit, the date, the machine and the CPU time its hypervisor took
+//! meanwhile, so that no figure of the documentation is typed in by hand.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The directory of the results pages in this source tree.
+pub fn results_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results")
+}
+
+/// The commit of the source tree (`git rev-parse --short HEAD`, with `+changes` when the tree
+/// differs from it), or `unknown` outside a git checkout.
+pub fn commit() -> String {
+    let git = |args: &[&str]| {
+        Command::new("git")
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match git(&["rev-parse", "--short", "HEAD"]) {
+        Some(head) => {
+            let changed = git(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if changed {
+                format!("{head}+changes")
+            } else {
+                head
+            }
+        }
+        None => "unknown".into(),
+    }
+}
+
+/// The civil date (UTC) of `days` since 1970-01-01, as `YYYY-MM-DD` (the proleptic Gregorian
+/// calendar, by eras of 400 years).
+pub fn civil_date(days: i64) -> String {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02}")
+}
+
+/// Today (UTC).
+pub fn today() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    civil_date((secs / 86_400) as i64)
+}
+
+/// A results page: `title`, the header (`command`, commit, date, machine, `steal`), then `body`
+/// (Markdown: the table and what it says).
+pub fn page(title: &str, command: &str, steal: f64, body: &str) -> String {
+    format!(
+        "# {title}\n\nWritten by `{command}` at commit {} on {}; machine: {}; the hypervisor took {:.1} % of the CPU time meanwhile. Rerun the command to regenerate this page.\n\n{}\n",
+        commit(),
+        today(),
+        crate::machine_description(),
+        steal * 100.0,
+        body.trim_end()
+    )
+}
+
+/// Writes `page` as `docs/results/NAME.md` and returns its path.
+///
+/// # Errors
+/// The file cannot be written.
+pub fn write(name: &str, page: &str) -> std::io::Result<PathBuf> {
+    let path = results_dir().join(format!("{name}.md"));
+    std::fs::write(&path, page)?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn civil_dates_of_known_days() {
+        assert_eq!(civil_date(0), "1970-01-01");
+        assert_eq!(civil_date(59), "1970-03-01");
+        // A leap day, the turn of the century that is a leap year, and days before the epoch.
+        assert_eq!(civil_date(11_016), "2000-02-29");
+        assert_eq!(civil_date(11_017), "2000-03-01");
+        assert_eq!(civil_date(20_811), "2026-12-24");
+        assert_eq!(civil_date(-1), "1969-12-31");
+    }
+
+    #[test]
+    fn a_page_names_its_command_and_machine() {
+        let p = page("T", "cargo bench x", 0.012, "| a |\n");
+        assert!(p.starts_with("# T\n\nWritten by `cargo bench x` at commit "));
+        assert!(p.contains(&crate::machine_description()));
+        assert!(p.contains("took 1.2 %"));
+        assert!(p.ends_with("| a |\n"));
+    }
+}
