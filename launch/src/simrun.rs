@@ -543,7 +543,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
                     &meta,
                     capstep_record::TimeBase::LOCKSTEP,
                 )
-                .map_err(|e| output_err(&mcap_path, e))?,
+                .map_err(|e| output_err(&mcap_path, e))?
+                // The compression on the other core, not in the loop's thread.
+                .on_worker(),
             )?,
         )
     } else {

@@ -66,6 +66,9 @@ pub enum RecordError {
         /// Schema name of the table.
         expected: &'static str,
     },
+    /// The thread of a [`LogWorker`] ended without its log (it panicked).
+    #[error("the log's writing thread ended without the log")]
+    WorkerGone,
 }
 
 /// A channel of an open log.
@@ -273,6 +276,154 @@ impl<W: Write + Seek> McapLog<W> {
     pub fn finish(mut self) -> Result<W, RecordError> {
         self.writer.finish()?;
         Ok(self.writer.into_inner())
+    }
+}
+
+/// An [`McapLog`] written by a thread of its own, so that the zstd compression of its chunks
+/// (the largest cost of a lockstep run that records: a fifth of its time) runs beside the caller
+/// instead of in its loop. The caller encodes each message and queues it with its times; at each
+/// [`end_step`](Self::end_step) the step's messages go to the thread in one batch, which writes
+/// them through the same log in the same order, so that the file is byte for byte the one the
+/// log would have written itself. A thread that falls behind holds the caller at the queue's
+/// bound ([`WORKER_QUEUE`] steps): nothing is dropped.
+pub struct LogWorker<W: Write + Seek + Send + 'static> {
+    base: TimeBase,
+    cdr: CdrWriter,
+    batch: Batch,
+    tx: Option<std::sync::mpsc::SyncSender<Job>>,
+    thread: Option<std::thread::JoinHandle<Result<W, RecordError>>>,
+}
+
+/// Steps queued for a [`LogWorker`]'s thread before the caller waits for it.
+pub const WORKER_QUEUE: usize = 64;
+
+/// One step's messages: their bytes back to back, and where each ends with its channel and times.
+#[derive(Default)]
+struct Batch {
+    data: Vec<u8>,
+    entries: Vec<(Channel, usize, u64, u64)>,
+}
+
+enum Job {
+    Batch(Batch),
+    FlushChunk,
+}
+
+impl<W: Write + Seek + Send + 'static> LogWorker<W> {
+    /// Moves `log` to a thread of its own.
+    pub fn spawn(mut log: McapLog<W>) -> Self {
+        let base = log.time_base();
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(WORKER_QUEUE);
+        let thread = std::thread::spawn(move || {
+            for job in rx {
+                match job {
+                    Job::Batch(b) => {
+                        let mut start = 0;
+                        for &(channel, end, log_ns, publish_ns) in &b.entries {
+                            log.write_raw(channel, &b.data[start..end], log_ns, publish_ns)?;
+                            start = end;
+                        }
+                    }
+                    Job::FlushChunk => log.flush_chunk()?,
+                }
+            }
+            log.finish()
+        });
+        Self {
+            base,
+            cdr: CdrWriter::new(),
+            batch: Batch::default(),
+            tx: Some(tx),
+            thread: Some(thread),
+        }
+    }
+
+    /// The log's time base.
+    pub fn time_base(&self) -> TimeBase {
+        self.base
+    }
+
+    /// Queues one message as [`McapLog::write`] writes it.
+    pub fn write<T: TopicMessage>(&mut self, channel: Channel, msg: &T, log_time_ns: u64) {
+        let mut cdr = std::mem::take(&mut self.cdr);
+        msg.encode(&mut cdr);
+        self.write_raw(channel, cdr.bytes(), log_time_ns, msg.header().stamp_ns);
+        self.cdr = cdr;
+    }
+
+    /// Queues one message as [`McapLog::write_raw`] writes it.
+    pub fn write_raw(
+        &mut self,
+        channel: Channel,
+        data: &[u8],
+        log_time_ns: u64,
+        publish_time_ns: u64,
+    ) {
+        self.batch.data.extend_from_slice(data);
+        self.batch
+            .entries
+            .push((channel, self.batch.data.len(), log_time_ns, publish_time_ns));
+    }
+
+    /// Hands the step's messages to the thread.
+    ///
+    /// # Errors
+    /// The thread stopped on an error writing the log: that error.
+    pub fn end_step(&mut self) -> Result<(), RecordError> {
+        if self.batch.entries.is_empty() {
+            return Ok(());
+        }
+        let batch = std::mem::take(&mut self.batch);
+        self.send(Job::Batch(batch))
+    }
+
+    /// As [`McapLog::flush_chunk`], after the messages queued so far.
+    ///
+    /// # Errors
+    /// As [`Self::end_step`].
+    pub fn flush_chunk(&mut self) -> Result<(), RecordError> {
+        self.end_step()?;
+        self.send(Job::FlushChunk)
+    }
+
+    fn send(&mut self, job: Job) -> Result<(), RecordError> {
+        let sent = self.tx.as_ref().is_some_and(|tx| tx.send(job).is_ok());
+        if sent {
+            Ok(())
+        } else {
+            // The thread is gone: it returned its error.
+            self.tx = None;
+            match self.join() {
+                Err(e) => Err(e),
+                Ok(_) => Err(RecordError::WorkerGone),
+            }
+        }
+    }
+
+    fn join(&mut self) -> Result<W, RecordError> {
+        self.thread
+            .take()
+            .map_or(Err(RecordError::WorkerGone), |t| {
+                t.join().unwrap_or(Err(RecordError::WorkerGone))
+            })
+    }
+
+    /// Writes what is queued, the summary, and returns the output.
+    ///
+    /// # Errors
+    /// Writing the log failed.
+    pub fn finish(mut self) -> Result<W, RecordError> {
+        self.end_step()?;
+        self.tx = None;
+        self.join()
+    }
+}
+
+impl<W: Write + Seek + Send + 'static> std::fmt::Debug for LogWorker<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LogWorker")
+            .field("queued", &self.batch.entries.len())
+            .finish_non_exhaustive()
     }
 }
 
@@ -704,6 +855,126 @@ mod tests {
                 .map(String::as_str),
             Some("test")
         );
+    }
+
+    /// The log of 50 IMU samples and 10 plans, a chunk closed after the 25th, written inline or
+    /// by a worker, whose steps end every `step` samples.
+    fn fifty_samples(worker: bool, step: u64) -> Vec<u8> {
+        let base = TimeBase {
+            unix_ns_at_zero: 1_700_000_000_000_000_000,
+        };
+        let mut log =
+            McapLog::create(Cursor::new(Vec::new()), &BTreeMap::new(), base).expect("log");
+        let ch_imu = log.add_topic(&SENSORS_IMU).expect("imu");
+        let ch_plan = log.add_topic(&PLAN_PATTERN).expect("plan");
+        let mut w = worker.then(|| LogWorker::spawn(log));
+        let mut inline = if w.is_none() {
+            Some(McapLog::create(Cursor::new(Vec::new()), &BTreeMap::new(), base).expect("log"))
+        } else {
+            None
+        };
+        if let Some(l) = inline.as_mut() {
+            l.add_topic(&SENSORS_IMU).expect("imu");
+            l.add_topic(&PLAN_PATTERN).expect("plan");
+        }
+        for s in 1..=50 {
+            let mut p = PatternPlan::default();
+            p.header.seq = s / 5;
+            match (w.as_mut(), inline.as_mut()) {
+                (Some(w), _) => {
+                    w.write(ch_imu, &imu(s), 5_000 + s);
+                    if s % 5 == 0 {
+                        w.write(ch_plan, &p, 5_000 + s);
+                    }
+                    w.write_raw(ch_plan, &[1, 2, 3], 5_000 + s, 7);
+                    if s % step == 0 {
+                        w.end_step().expect("step");
+                    }
+                    if s == 25 {
+                        w.flush_chunk().expect("chunk");
+                    }
+                }
+                (None, Some(l)) => {
+                    l.write(ch_imu, &imu(s), 5_000 + s).expect("write");
+                    if s % 5 == 0 {
+                        l.write(ch_plan, &p, 5_000 + s).expect("write");
+                    }
+                    l.write_raw(ch_plan, &[1, 2, 3], 5_000 + s, 7)
+                        .expect("write");
+                    if s == 25 {
+                        l.flush_chunk().expect("chunk");
+                    }
+                }
+                _ => unreachable!(),
+            }
+        }
+        match (w, inline) {
+            (Some(w), _) => w.finish().expect("finish").into_inner(),
+            (None, Some(l)) => l.finish().expect("finish").into_inner(),
+            _ => unreachable!(),
+        }
+    }
+
+    #[test]
+    fn a_worker_writes_the_log_byte_for_byte_as_the_log_itself() {
+        let inline = fifty_samples(false, 1);
+        for step in [1, 3, 50] {
+            assert_eq!(fifty_samples(true, step), inline, "steps of {step}");
+        }
+        assert_eq!(read_topic(&inline, &SENSORS_IMU).expect("imu").len(), 50);
+    }
+
+    /// An output that holds `limit` bytes at most.
+    struct Failing {
+        out: Cursor<Vec<u8>>,
+        limit: u64,
+    }
+
+    impl std::io::Write for Failing {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            if self.out.position() + b.len() as u64 > self.limit {
+                return Err(std::io::Error::other("disk full"));
+            }
+            self.out.write(b)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl std::io::Seek for Failing {
+        fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.out.seek(to)
+        }
+    }
+
+    #[test]
+    fn a_worker_that_cannot_write_says_why_at_the_next_step() {
+        let out = Failing {
+            out: Cursor::new(Vec::new()),
+            limit: 8192,
+        };
+        let mut log = McapLog::create(out, &BTreeMap::new(), TimeBase::LOCKSTEP).expect("header");
+        let ch = log.add_topic(&SENSORS_IMU).expect("imu");
+        let mut w = LogWorker::spawn(log);
+        let mut failed = None;
+        for s in 0..2000 {
+            w.write_raw(ch, &[7; 200], s, s);
+            if let Err(e) = w.flush_chunk() {
+                failed = Some((s, e));
+                break;
+            }
+        }
+        let (s, e) = failed.expect("the full disk is reported");
+        assert!(s < 100, "reported at step {s}");
+        // The output's own error, under the MCAP library's.
+        let mut chain = vec![e.to_string()];
+        let mut source = std::error::Error::source(&e);
+        while let Some(s) = source {
+            chain.push(s.to_string());
+            source = s.source();
+        }
+        assert!(chain.iter().any(|m| m.contains("disk full")), "{chain:?}");
     }
 
     #[test]

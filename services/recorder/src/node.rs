@@ -15,7 +15,7 @@ use std::io::{Seek, Write};
 use capstep_msg::topics::{self, Topic, TopicMessage, TopicVisitor};
 use capstep_node::{Context, EveryTopic, Input, Node, PortReader, Ports, ReceiveStats, StepError};
 use capstep_record::scene::{self, Scene};
-use capstep_record::{Channel, McapLog, RecordError, TimeBase};
+use capstep_record::{Channel, LogWorker, McapLog, RecordError, TimeBase};
 use serde::Serialize;
 
 /// What was recorded of one topic.
@@ -35,6 +35,68 @@ pub struct TopicReport {
 pub const PERIOD_TICKS: u64 = 5;
 /// How often it closes an MCAP chunk \[ticks\]: about the most a `kill -9` can lose.
 pub const CHUNK_TICKS: u64 = 500;
+
+/// Where the recorder's messages go: the log itself, or its writing thread ([`LogWorker`]).
+enum Sink<W: Write + Seek + Send + 'static> {
+    Inline(Box<McapLog<W>>),
+    Worker(LogWorker<W>),
+}
+
+impl<W: Write + Seek + Send + 'static> Sink<W> {
+    fn time_base(&self) -> TimeBase {
+        match self {
+            Sink::Inline(l) => l.time_base(),
+            Sink::Worker(w) => w.time_base(),
+        }
+    }
+
+    fn write<T: TopicMessage>(
+        &mut self,
+        ch: Channel,
+        m: &T,
+        at_ns: u64,
+    ) -> Result<(), RecordError> {
+        match self {
+            Sink::Inline(l) => l.write(ch, m, at_ns),
+            Sink::Worker(w) => {
+                w.write(ch, m, at_ns);
+                Ok(())
+            }
+        }
+    }
+
+    fn write_raw(&mut self, ch: Channel, data: &[u8], at_ns: u64) -> Result<(), RecordError> {
+        match self {
+            Sink::Inline(l) => l.write_raw(ch, data, at_ns, at_ns),
+            Sink::Worker(w) => {
+                w.write_raw(ch, data, at_ns, at_ns);
+                Ok(())
+            }
+        }
+    }
+
+    /// The end of a step: a worker gets the step's messages.
+    fn end_step(&mut self) -> Result<(), RecordError> {
+        match self {
+            Sink::Inline(_) => Ok(()),
+            Sink::Worker(w) => w.end_step(),
+        }
+    }
+
+    fn flush_chunk(&mut self) -> Result<(), RecordError> {
+        match self {
+            Sink::Inline(l) => l.flush_chunk(),
+            Sink::Worker(w) => w.flush_chunk(),
+        }
+    }
+
+    fn finish(self) -> Result<W, RecordError> {
+        match self {
+            Sink::Inline(l) => l.finish(),
+            Sink::Worker(w) => w.finish(),
+        }
+    }
+}
 
 /// The viewer's scene and its channels.
 struct Viewer {
@@ -61,9 +123,9 @@ impl Viewer {
 
     /// Offers the scene this step's samples; every [`scene::SCENE_PERIOD_TICKS`], writes the
     /// transforms and the markers at `at_ns`.
-    fn update<W: Write + Seek>(
+    fn update<W: Write + Seek + Send + 'static>(
         &mut self,
-        log: &mut McapLog<W>,
+        log: &mut Sink<W>,
         inputs: &EveryTopic,
         tick: u64,
         at_ns: u64,
@@ -83,16 +145,16 @@ impl Viewer {
         self.last = Some(tick);
         let base = log.time_base();
         if let Some(tf) = self.scene.transforms(base) {
-            log.write_raw(self.tf, tf, at_ns, at_ns)?;
+            log.write_raw(self.tf, tf, at_ns)?;
         }
         let markers = self.scene.markers(at_ns, base);
-        log.write_raw(self.markers, markers, at_ns, at_ns)
+        log.write_raw(self.markers, markers, at_ns)
     }
 }
 
 /// The recorder.
-pub struct RecorderNode<W: Write + Seek> {
-    log: Option<McapLog<W>>,
+pub struct RecorderNode<W: Write + Seek + Send + 'static> {
+    log: Option<Sink<W>>,
     viewer: Viewer,
     /// Each topic's channel, in table order (the order [`EveryTopic`] visits its ports).
     channels: Vec<Channel>,
@@ -107,7 +169,7 @@ pub struct RecorderNode<W: Write + Seek> {
     closed: Option<Result<W, RecordError>>,
 }
 
-impl<W: Write + Seek> std::fmt::Debug for RecorderNode<W> {
+impl<W: Write + Seek + Send + 'static> std::fmt::Debug for RecorderNode<W> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("RecorderNode")
             .field("topics", &self.channels.len())
@@ -115,7 +177,7 @@ impl<W: Write + Seek> std::fmt::Debug for RecorderNode<W> {
     }
 }
 
-impl<W: Write + Seek> RecorderNode<W> {
+impl<W: Write + Seek + Send + 'static> RecorderNode<W> {
     /// Starts the log on `out` with `metadata`, its times on the epoch at `base`, a channel per
     /// topic of the table.
     ///
@@ -152,7 +214,7 @@ impl<W: Write + Seek> RecorderNode<W> {
         let channels = add.channels;
         let viewer = Viewer::new(&mut log)?;
         Ok(Self {
-            log: Some(log),
+            log: Some(Sink::Inline(Box::new(log))),
             viewer,
             channels,
             report: Vec::new(),
@@ -161,6 +223,16 @@ impl<W: Write + Seek> RecorderNode<W> {
             failed: None,
             closed: None,
         })
+    }
+
+    /// The recorder writing its log from a thread of its own ([`LogWorker`]): for a lockstep
+    /// run, where the recorder steps in the loop's thread; the log is the same byte for byte. In
+    /// a process group the recorder is a process of its own and writes in its own thread.
+    pub fn on_worker(mut self) -> Self {
+        if let Some(Sink::Inline(log)) = self.log.take() {
+            self.log = Some(Sink::Worker(LogWorker::spawn(*log)));
+        }
+        self
     }
 
     /// Per-topic counts, as of the last step.
@@ -175,15 +247,15 @@ impl<W: Write + Seek> RecorderNode<W> {
 
     /// Writes what the inputs hold, logged at `at_ns`, and refreshes the report.
     fn write(&mut self, inputs: &EveryTopic, at_ns: u64) -> Result<(), RecordError> {
-        struct Write<'a, W: std::io::Write + Seek> {
-            log: &'a mut McapLog<W>,
+        struct Write<'a, W: std::io::Write + Seek + Send + 'static> {
+            log: &'a mut Sink<W>,
             channels: &'a [Channel],
             report: &'a mut Vec<TopicReport>,
             at_ns: u64,
             next: usize,
             err: Option<RecordError>,
         }
-        impl<W: std::io::Write + Seek> PortReader for Write<'_, W> {
+        impl<W: std::io::Write + Seek + Send + 'static> PortReader for Write<'_, W> {
             fn input<T: TopicMessage>(&mut self, port: &Input<T>) {
                 let ch = self.channels[self.next];
                 self.next += 1;
@@ -224,7 +296,7 @@ impl<W: Write + Seek> RecorderNode<W> {
     }
 }
 
-impl<W: Write + Seek> Node for RecorderNode<W> {
+impl<W: Write + Seek + Send + 'static> Node for RecorderNode<W> {
     type Inputs = EveryTopic;
     type Outputs = ();
 
@@ -251,6 +323,9 @@ impl<W: Write + Seek> Node for RecorderNode<W> {
         let mut written = self.write(inputs, now);
         if let (Ok(()), Some(log)) = (&written, self.log.as_mut()) {
             written = self.viewer.update(log, inputs, ctx.tick, now);
+        }
+        if let (Ok(()), Some(log)) = (&written, self.log.as_mut()) {
+            written = log.end_step();
         }
         let chunk = *self.last_chunk.get_or_insert(ctx.tick);
         if written.is_ok() && ctx.tick >= chunk + CHUNK_TICKS {
