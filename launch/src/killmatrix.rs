@@ -443,13 +443,10 @@ fn recorder_back_after(out: &Path, killed: u64) -> Result<Option<f64>, KillError
 
 /// Whether process `pid` has ended (gone, or a zombie not yet reaped).
 pub fn ended(pid: i32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        // The state follows the parenthesised command name.
-        Ok(stat) => stat
-            .rsplit_once(')')
-            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
-        Err(_) => true,
-    }
+    u32::try_from(pid)
+        .ok()
+        .and_then(crate::launcher::process_state)
+        .is_none_or(|state| state == 'Z')
 }
 
 /// The files of bus `bus` still in `/dev/shm` and in its root.
@@ -532,4 +529,101 @@ pub fn table(reports: &[KillReport]) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_phases_fall_where_the_walk_s_timing_puts_them() {
+        let timing = capstep_common::params::WalkingParams::paper().timing;
+        let (ss, ds) = (timing.single_support_s, timing.double_support_s);
+        let at: Vec<f64> = Phase::ALL
+            .iter()
+            .map(|p| p.after_lift_off_s(&timing))
+            .collect();
+        assert_eq!(at, vec![0.2 * ss, 0.8 * ss, ss + 0.5 * ds]);
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "in gait order: {at:?}");
+    }
+
+    fn report(victim: &str, killed_at_s: Option<f64>, fell: Option<(bool, f64)>) -> KillReport {
+        KillReport {
+            victim: victim.into(),
+            at: KillAt::Gait {
+                phase: Phase::LateSingle,
+                lift_off: 2,
+            },
+            killed_at_tick: 3000,
+            killed_at_s,
+            stopped_because: Some("duration elapsed".into()),
+            restarts: 1,
+            back_after_ms: Some(312.4),
+            servo_held_ticks: 7,
+            servo_missed_ticks: 2,
+            lost_ticks: 0,
+            drive_tripped: false,
+            fell: fell.map(|f| f.0),
+            fell_at_s: fell.map(|f| f.1),
+            steps_taken: Some(6),
+            children_gone_ms: None,
+            left_on_bus: None,
+        }
+    }
+
+    #[test]
+    fn the_table_says_when_a_fall_came_before_the_kill() {
+        let rows = table(&[
+            report("servo", Some(3.0), Some((false, 0.0))),
+            report("estimator", Some(3.0), Some((true, 2.5))),
+            report("wbik", Some(3.0), Some((true, 4.1))),
+            report("sim", Some(3.0), None),
+        ]);
+        let lines: Vec<&str> = rows.lines().collect();
+        assert_eq!(lines.len(), 6, "{rows}");
+        assert!(lines[2].starts_with("| servo | late single support (3.00 s) | 1 | 312 | 7 | 2 | 0 | no | no | duration elapsed |"), "{}", lines[2]);
+        assert!(
+            lines[3].contains("yes, at 2.50 s, before the kill"),
+            "{}",
+            lines[3]
+        );
+        assert!(lines[4].contains("| yes, at 4.10 s |"), "{}", lines[4]);
+        assert!(lines[5].contains("no summary"), "{}", lines[5]);
+        // Every row has the header's columns.
+        let columns = lines[0].matches('|').count();
+        assert!(
+            lines.iter().all(|l| l.matches('|').count() == columns),
+            "{rows}"
+        );
+    }
+
+    #[test]
+    fn the_launcher_s_row_says_how_long_its_children_outlived_it() {
+        let mut r = report("launcher", None, None);
+        r.at = KillAt::AfterStart(1500);
+        r.children_gone_ms = Some(41.7);
+        r.left_on_bus = Some(0);
+        let rows = table(&[r]);
+        let row = rows.lines().nth(2).expect("row");
+        assert_eq!(
+            row,
+            "| launcher | 1500 ms after start | - | children gone after 42 ms | - | - | - | - | - | 0 files left on the bus |"
+        );
+    }
+
+    #[test]
+    fn a_process_has_ended_when_it_is_gone_or_a_zombie() {
+        assert!(!ended(std::process::id() as i32));
+        assert!(ended(-1));
+        let mut child = std::process::Command::new("true").spawn().expect("true");
+        let pid = child.id() as i32;
+        // Not yet reaped: a zombie once it exits.
+        let t0 = Instant::now();
+        while !ended(pid) && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(crate::launcher::process_state(pid as u32), Some('Z'));
+        child.wait().expect("reaped");
+        assert!(ended(pid));
+    }
 }

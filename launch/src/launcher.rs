@@ -358,21 +358,35 @@ fn steal_between(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> f64 {
 /// `SCHED_FIFO` of sched(7).
 const SCHED_FIFO: u32 = 1;
 
-/// The scheduling policy and real-time priority of a `/proc/PID/stat` line (fields 41 and 40 of
-/// proc(5); the command name, field 2, may hold spaces and parentheses, so fields are counted
-/// from its closing one).
+/// The fields of a `/proc/PID/stat` line from field 3 (the state) on, `[0]` being field 3 of
+/// proc(5): the command name, field 2, may hold spaces and parentheses, so they are counted from
+/// its closing one.
+fn stat_fields(stat: &str) -> Option<Vec<&str>> {
+    Some(stat.rsplit_once(')')?.1.split_whitespace().collect())
+}
+
+/// The `/proc/PID/stat` line of process `pid`, None when it cannot be read (it has ended).
+fn proc_stat(pid: u32) -> Option<String> {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()
+}
+
+/// The scheduling policy and real-time priority of a `/proc/PID/stat` line (fields 41 and 40).
 fn policy_of_stat(stat: &str) -> Option<(u32, u32)> {
-    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
-    // `fields[0]` is field 3.
+    let fields = stat_fields(stat)?;
     Some((fields.get(38)?.parse().ok()?, fields.get(37)?.parse().ok()?))
 }
 
 /// Whether process `pid`'s main thread (where the node's loop runs) has SCHED_FIFO at `priority`;
 /// None when its `/proc` entry cannot be read (it has ended).
 pub fn fifo_granted(pid: u32, priority: u8) -> Option<bool> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let (policy, rt) = policy_of_stat(&stat)?;
+    let (policy, rt) = policy_of_stat(&proc_stat(pid)?)?;
     Some(policy == SCHED_FIFO && rt == u32::from(priority))
+}
+
+/// Process `pid`'s state letter (field 3 of its `/proc/PID/stat`: `R`, `S`, `Z` ...), None when it
+/// is gone.
+pub fn process_state(pid: u32) -> Option<char> {
+    stat_fields(&proc_stat(pid)?)?.first()?.chars().next()
 }
 
 struct Running {

@@ -165,7 +165,8 @@ pub struct SimSummary {
     pub velocity_commands_timed_out: u64,
     /// Period of the servo's 1 kHz loop \[us\] (process groups; zero counts in one process).
     pub servo_period_us: Percentiles,
-    /// 1 kHz ticks the servo's loop missed (process groups).
+    /// 1 kHz ticks the servo's loop missed (process groups; in one process paced by the wall
+    /// clock, the periods its loop skipped; 0 in lockstep).
     pub servo_missed_ticks: u64,
     /// Share of the machine's CPU time its hypervisor took while a process group ran (the
     /// launch's `steal`; 0 in one process): time in which no real-time loop could run.
@@ -683,7 +684,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         walk_requests_refused: 0,
         velocity_commands_timed_out: 0,
         servo_period_us: Percentiles::default(),
-        servo_missed_ticks: 0,
+        // Paced by the wall clock, a period the loop was too late for is skipped, a tick the
+        // servo missed.
+        servo_missed_ticks: periodic.as_ref().map_or(0, Periodic::missed),
         machine_steal: 0.0,
         ft_to_command_us: Percentiles::default(),
         controller_us: match &driver {

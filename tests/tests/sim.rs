@@ -362,11 +362,15 @@ fn realtime_mode_runs_at_the_wall_clock() {
     let s = &run.summary;
     assert_eq!(s.mode, "realtime");
     assert_eq!(s.ticks, 500);
-    // Paced by 1 ms deadlines: about real time, never much faster (this VM may lose a few ms).
+    // Paced by 1 ms deadlines: never faster than the clock, and the wall time is the ticks run
+    // and the periods skipped when the machine held the loop up, counted in the summary (within
+    // a few periods: the first deadline's wait and the last tick's work).
+    let paced = s.ticks as f64 / (s.ticks + s.servo_missed_ticks) as f64;
     assert!(
-        s.sim_realtime_factor > 0.5 && s.sim_realtime_factor < 1.05,
-        "{}",
-        s.sim_realtime_factor
+        s.sim_realtime_factor <= 1.0 + 1e-3 && (s.sim_realtime_factor - paced).abs() < 0.01,
+        "{} x real time, {} periods skipped",
+        s.sim_realtime_factor,
+        s.servo_missed_ticks
     );
     assert!(!s.fell);
 }
