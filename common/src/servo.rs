@@ -213,13 +213,17 @@ pub struct JointLimit {
 /// Share of a joint's torque limit from which its drive counts as saturated.
 pub const SATURATED_SHARE: f64 = 0.95;
 
-/// The speed at which a servo's first life takes the drives from the posture they hold at power-on
-/// to its first targets \[rad/s\] ([`CommandShaper::start_softly`]). A robot that sagged in its
-/// damped drives while the controller came up late (0.1 rad at the knees after 0.3 s without a
-/// command) is raised in 0.2 s instead of the 17 ms of the knee's 6 rad/s, which threw the
-/// simulated robot off the ground; a robot already in the targets' posture (a start on time: the
-/// first targets within a tick's step of it) is not held back at all.
+/// The speed at which a servo at power-on takes the drives from the posture they hold to its
+/// first targets \[rad/s\] ([`CommandShaper::start_softly`]). In a walk-in-place process group
+/// under `CAPSTEP_STEAL=0.5` the controller came up as late as 0.46 s after the bus's epoch; the
+/// robot had sagged in its damped drives meanwhile, and at the knee's 6 rad/s the rise to the
+/// targets threw it off the ground. At this speed a 0.1 rad sag takes 0.2 s; a robot already
+/// in the targets' posture (a start on time: the first targets within a tick's step of it) is
+/// not held back at all.
 pub const SOFT_START_SPEED_RADPS: f64 = 0.5;
+/// The longest a soft start lasts \[s\]: a joint whose targets already move (a controller that
+/// came up after the walk began) is not held to [`SOFT_START_SPEED_RADPS`] for longer.
+pub const SOFT_START_MAX_S: f64 = 0.5;
 
 /// Shapes what the servo sends to the drives: each joint's command moves towards the decided one by
 /// at most its speed limit per tick (so a command never jumps: not when following starts from the
@@ -236,8 +240,10 @@ pub struct CommandShaper<const J: usize> {
     limits: Vec<JointLimit>,
     dt: f64,
     last: Option<[f64; J]>,
-    /// Catching up at [`SOFT_START_SPEED_RADPS`] (until the command has first met its targets).
-    catching_up: bool,
+    /// Per joint, catching up at [`SOFT_START_SPEED_RADPS`] (until it has first met its target).
+    catching_up: [bool; J],
+    /// Shaped ticks left of the soft start ([`SOFT_START_MAX_S`]).
+    soft_ticks_left: u64,
     /// Joint-ticks at which a limit changed the command.
     pub limited: u64,
 }
@@ -249,17 +255,20 @@ impl<const J: usize> CommandShaper<J> {
             limits,
             dt,
             last: None,
-            catching_up: false,
+            catching_up: [false; J],
+            soft_ticks_left: 0,
             limited: 0,
         }
     }
 
     /// At power-on (not when taking over a walking robot, whose targets have moved on and must be
-    /// caught up with at once): from now on the command moves at most at
-    /// [`SOFT_START_SPEED_RADPS`] per joint until every joint has met its target, then within
-    /// the joints' own limits (a later re-enable of the drives catches up at those).
+    /// caught up with at once): from now on each joint's command moves at most at
+    /// [`SOFT_START_SPEED_RADPS`] until it has met its target, for at most [`SOFT_START_MAX_S`],
+    /// then within the joint's own limits (a later re-enable of the drives, on a robot under
+    /// control, catches up at those).
     pub fn start_softly(&mut self) {
-        self.catching_up = true;
+        self.catching_up = [true; J];
+        self.soft_ticks_left = (SOFT_START_MAX_S / self.dt).round() as u64;
     }
 
     /// Starts from `q` (the posture the drives hold now) without shaping.
@@ -271,11 +280,17 @@ impl<const J: usize> CommandShaper<J> {
     /// joint whose drive did not report this tick).
     pub fn shape(&mut self, target: &[f64; J], torque: &[Option<f64>; J]) -> [f64; J] {
         let mut pos = *target;
-        let mut caught_up = self.last.is_some();
+        if self.last.is_some() {
+            if self.soft_ticks_left == 0 {
+                self.catching_up = [false; J];
+            } else {
+                self.soft_ticks_left -= 1;
+            }
+        }
         for (k, l) in self.limits.iter().enumerate().take(J) {
             let mut q = target[k].clamp(l.lower, l.upper);
             if let Some(last) = &self.last {
-                let speed = if self.catching_up {
+                let speed = if self.catching_up[k] {
                     l.velocity.min(SOFT_START_SPEED_RADPS)
                 } else {
                     l.velocity
@@ -283,7 +298,9 @@ impl<const J: usize> CommandShaper<J> {
                 let step = speed * self.dt;
                 let free = q;
                 q = q.clamp(last[k] - step, last[k] + step);
-                caught_up &= q == free;
+                if q == free {
+                    self.catching_up[k] = false;
+                }
                 match torque[k] {
                     Some(t) if t >= SATURATED_SHARE * l.effort => q = q.min(last[k]),
                     Some(t) if t <= -SATURATED_SHARE * l.effort => q = q.max(last[k]),
@@ -296,9 +313,6 @@ impl<const J: usize> CommandShaper<J> {
             pos[k] = q;
         }
         self.last = Some(pos);
-        if caught_up {
-            self.catching_up = false;
-        }
         pos
     }
 }
@@ -501,6 +515,32 @@ mod tests {
         s.reset(&[0.0, 0.0]);
         let q = s.shape(&[1.0, 0.0], &unknown);
         assert!((q[0] - 0.006).abs() < 1e-12, "{q:?}");
+
+        // Each joint on its own: one already met is free while another still catches up; and
+        // targets that run away (a walk already under way) are chased softly for 0.5 s only.
+        let mut s = CommandShaper::<2>::new(vec![limit, limit], 1e-3);
+        s.start_softly();
+        s.reset(&[0.0, 0.0]);
+        let q = s.shape(&[0.0, 1.0], &unknown);
+        assert_eq!(q, [0.0, 0.0005]);
+        let q = s.shape(&[1.0, 1.0], &unknown);
+        assert!(
+            (q[0] - 0.006).abs() < 1e-12 && (q[1] - 0.001).abs() < 1e-12,
+            "{q:?}"
+        );
+        let mut target = 1.0;
+        let mut q = q;
+        for _ in 2..500 {
+            target += 0.002;
+            q = s.shape(&[target, target], &unknown);
+        }
+        assert!(q[1] < 0.26, "still soft in its first 0.5 s: {q:?}");
+        let before = q[1];
+        let q = s.shape(&[target + 0.002, target + 0.002], &unknown);
+        assert!(
+            (q[1] - before - 0.006).abs() < 1e-9,
+            "free after 0.5 s: {q:?}"
+        );
 
         // A start on time (the targets within a step of the posture) is not held back at all.
         let mut s = CommandShaper::<2>::new(vec![limit, limit], 1e-3);

@@ -235,10 +235,10 @@ struct EnvelopeArgs {
     /// The push's direction.
     #[arg(long, value_enum, default_value = "backward")]
     direction: Direction,
-    /// The first push's start \[s\].
+    /// The first push's start (s).
     #[arg(long, default_value_t = 4.0, allow_negative_numbers = true)]
     from: f64,
-    /// Between two push starts \[s\].
+    /// Between two push starts (s).
     #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
     every: f64,
     /// Push starts, in 1..=100.
@@ -253,10 +253,10 @@ struct EnvelopeArgs {
     /// Bisection steps after the scan, in 0..=20 (the answer is within scan / 2^steps).
     #[arg(long, default_value_t = 1)]
     steps: u32,
-    /// The push's duration \[s\].
+    /// The push's duration (s).
     #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
     duration: f64,
-    /// Time after the push to judge the recovery \[s\].
+    /// Time after the push to judge the recovery (s).
     #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
     settle: f64,
 }

@@ -41,6 +41,10 @@ pub enum ContentionError {
         /// What was given.
         value: String,
     },
+    /// A thread could not take its CPU at SCHED_FIFO 99: it would not take the CPU from a
+    /// real-time group, and the steal counted for it would be false.
+    #[error("emulated steal needs SCHED_FIFO 99 and CPU affinity: {0}")]
+    NotGranted(String),
     /// The bursts are empty or the wrong way round.
     #[error(
         "bursts of {shortest:?} to {longest:?}: the shortest must be above 0 and not above the longest"
@@ -64,11 +68,12 @@ pub struct Contention {
 }
 
 impl Contention {
-    /// Takes `share` of every CPU in `bursts`. A thread that cannot be pinned or raised to
-    /// SCHED_FIFO 99 says so through `tracing` and runs as it can (it then takes less).
+    /// Takes `share` of every CPU in `bursts`, once every thread is pinned to its CPU at
+    /// SCHED_FIFO 99.
     ///
     /// # Errors
-    /// [`ContentionError`]: the share or the bursts are out of range.
+    /// [`ContentionError`]: the share or the bursts are out of range, or a thread could not be
+    /// pinned or raised (then none runs).
     pub fn start(share: f64, bursts: Bursts) -> Result<Self, ContentionError> {
         if !(share > 0.0 && share <= MAX_SHARE) {
             return Err(ContentionError::Share {
@@ -85,18 +90,35 @@ impl Contention {
         let stop = Arc::new(AtomicBool::new(false));
         let spent_ns = Arc::new(AtomicU64::new(0));
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let (ready_tx, ready) = std::sync::mpsc::channel();
         let threads = (0..cores)
             .map(|cpu| {
-                let (stop, spent) = (stop.clone(), spent_ns.clone());
-                std::thread::spawn(move || burn(cpu, share, bursts, &stop, &spent))
+                let (stop, spent, ready) = (stop.clone(), spent_ns.clone(), ready_tx.clone());
+                std::thread::spawn(move || {
+                    let set_up = take_cpu(cpu);
+                    let ok = set_up.is_ok();
+                    let _ = ready.send(set_up);
+                    if ok {
+                        burn(cpu, share, bursts, &stop, &spent);
+                    }
+                })
             })
             .collect();
-        Ok(Contention {
+        let contention = Contention {
             share,
             stop,
             spent_ns,
             threads,
-        })
+        };
+        // Dropped on an error: the threads that did start stop.
+        for _ in 0..cores {
+            match ready.recv() {
+                Ok(Ok(())) => {}
+                Ok(Err(why)) => return Err(ContentionError::NotGranted(why)),
+                Err(_) => return Err(ContentionError::NotGranted("a thread ended".into())),
+            }
+        }
+        Ok(contention)
     }
 
     /// The contention [`ENV_STEAL`] asks for, with [`VM_BURSTS`]; None when it is unset or 0.
@@ -137,16 +159,16 @@ impl Drop for Contention {
     }
 }
 
-/// One CPU's thread: a burst, then a sleep that makes the burst `share` of the time.
-fn burn(cpu: usize, share: f64, bursts: Bursts, stop: &AtomicBool, spent_ns: &AtomicU64) {
+/// Pins the calling thread to `cpu` at SCHED_FIFO 99.
+fn take_cpu(cpu: usize) -> Result<(), String> {
     let mut set = rustix::thread::CpuSet::new();
     set.set(cpu);
-    if let Err(e) = rustix::thread::sched_setaffinity(None, &set) {
-        tracing::warn!("contention: the thread of CPU {cpu} runs unpinned: {e}");
-    }
-    if let Err(e) = capstep_bus::set_thread_fifo(99) {
-        tracing::warn!("contention: the thread of CPU {cpu} runs at normal priority: {e}");
-    }
+    rustix::thread::sched_setaffinity(None, &set).map_err(|e| format!("CPU {cpu}: {e}"))?;
+    capstep_bus::set_thread_fifo(99).map_err(|e| format!("CPU {cpu}: {e}"))
+}
+
+/// One CPU's thread: a burst, then a sleep that makes the burst `share` of the time.
+fn burn(cpu: usize, share: f64, bursts: Bursts, stop: &AtomicBool, spent_ns: &AtomicU64) {
     let span = (bursts.longest - bursts.shortest).as_nanos() as u64 + 1;
     // A cheap generator seeded per CPU, so that the CPUs' bursts do not line up.
     let mut x = 0x9e37_79b9_u64 + cpu as u64;
@@ -194,17 +216,34 @@ mod tests {
     }
 
     #[test]
-    fn the_threads_take_about_their_share_and_stop_when_dropped() {
+    fn the_threads_take_their_share_and_stop_when_dropped() {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
         let t0 = Instant::now();
-        let c = Contention::start(0.3, VM_BURSTS).expect("contention");
-        std::thread::sleep(Duration::from_millis(600));
-        let spent = c.cpu_time();
-        let taken = spent.as_secs_f64() / (t0.elapsed().as_secs_f64() * cores);
-        // Other tests running meanwhile delay the sleeps (a thread not granted SCHED_FIFO also
-        // waits for the CPU), so the bounds are wide, but a thread that did not spin or never
-        // slept is outside them.
-        assert!((0.1..0.6).contains(&taken), "took {taken:.2} of the CPUs");
-        drop(c);
+        let c = match Contention::start(0.3, VM_BURSTS) {
+            Ok(c) => c,
+            Err(ContentionError::NotGranted(why)) => {
+                // Refused on a machine without real-time scheduling, as it must be.
+                eprintln!("SKIPPED: no SCHED_FIFO here ({why}); the refusal is what was checked");
+                return;
+            }
+            Err(e) => panic!("{e}"),
+        };
+        std::thread::sleep(Duration::from_millis(900));
+        let taken = c.cpu_time().as_secs_f64() / (t0.elapsed().as_secs_f64() * cores);
+        // At SCHED_FIFO 99 the bursts run as asked; the sleeps may run late by a little (the
+        // share then comes out lower), never early.
+        assert!((0.22..0.33).contains(&taken), "took {taken:.3} of the CPUs");
+        let stopped = {
+            let spent = c.spent_ns.clone();
+            drop(c);
+            spent
+        };
+        let after = stopped.load(Ordering::Relaxed);
+        std::thread::sleep(Duration::from_millis(50));
+        assert_eq!(
+            stopped.load(Ordering::Relaxed),
+            after,
+            "no burst after the drop"
+        );
     }
 }

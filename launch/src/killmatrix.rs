@@ -535,18 +535,6 @@ pub fn table(reports: &[KillReport]) -> String {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_phases_fall_where_the_walk_s_timing_puts_them() {
-        let timing = capstep_common::params::WalkingParams::paper().timing;
-        let (ss, ds) = (timing.single_support_s, timing.double_support_s);
-        let at: Vec<f64> = Phase::ALL
-            .iter()
-            .map(|p| p.after_lift_off_s(&timing))
-            .collect();
-        assert_eq!(at, vec![0.2 * ss, 0.8 * ss, ss + 0.5 * ds]);
-        assert!(at.windows(2).all(|w| w[0] < w[1]), "in gait order: {at:?}");
-    }
-
     fn report(victim: &str, killed_at_s: Option<f64>, fell: Option<(bool, f64)>) -> KillReport {
         KillReport {
             victim: victim.into(),

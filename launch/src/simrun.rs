@@ -625,8 +625,9 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             load.push(truth.sole_force[2] + truth.sole_force[5]);
         }
     }
-    ls.finish();
+    // The loop's time: closing the log (its last chunk, its summary) is not part of it.
     let wall = started.elapsed().as_secs_f64();
+    ls.finish();
     if let Some(recorder) = &recorder
         && let Some(Err(e)) = ls.node_mut(recorder).take_closed()
     {

@@ -381,6 +381,26 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
     let (run, log) = run(&scenario, "walk-in-place");
     let s = &run.summary;
     assert!(!s.fell, "{s:?}");
+    // The summary's plan figures come from the samples the run collected as it went: the same
+    // as from its log, sample for sample.
+    let logged = capstep_launch::simrun::RunSamples::of_log(&log).expect("log");
+    assert_eq!(logged.truth.len() as u64, s.ticks);
+    assert!(logged.plans.len() > 1000 && logged.estimates.len() > 7000);
+    let m = capstep_launch::simrun::PlanMetrics::of(&logged, s.weight_n, f64::INFINITY);
+    assert_eq!(
+        (
+            m.max_cp_error_m,
+            m.footstep_adjustment_max_m,
+            m.touchdowns,
+            m.fallback_plans
+        ),
+        (
+            s.max_cp_error_m,
+            s.footstep_adjustment_max_m,
+            s.touchdown_error,
+            s.mpc_fallback_plans
+        )
+    );
     // Six steps planned: each foot leaves the ground at least three times.
     assert!(s.steps_taken >= 6, "{} lift-offs", s.steps_taken);
     assert!(

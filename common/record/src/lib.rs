@@ -280,7 +280,7 @@ impl<W: Write + Seek> McapLog<W> {
 }
 
 /// An [`McapLog`] written by a thread of its own, so that the zstd compression of its chunks
-/// (the largest cost of a lockstep run that records: a fifth of its time) runs beside the caller
+/// (the largest single cost in a profile of a lockstep run that records) runs beside the caller
 /// instead of in its loop. The caller encodes each message and queues it with its times; at each
 /// [`end_step`](Self::end_step) the step's messages go to the thread in one batch, which writes
 /// them through the same log in the same order, so that the file is byte for byte the one the
@@ -416,6 +416,24 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
         self.end_step()?;
         self.tx = None;
         self.join()
+    }
+}
+
+impl<W: Write + Seek + Send + 'static> Drop for LogWorker<W> {
+    /// A worker dropped without [`LogWorker::finish`] (its caller stopped on an error) still
+    /// writes what was queued and closes the log, as the log itself does when dropped; an error
+    /// doing so can only be reported through `tracing`.
+    fn drop(&mut self) {
+        if self.thread.is_none() {
+            return;
+        }
+        let closed = self.end_step().and_then(|()| {
+            self.tx = None;
+            self.join().map(drop)
+        });
+        if let Err(e) = closed {
+            tracing::warn!("the log was dropped unfinished and could not be closed: {e}");
+        }
     }
 }
 

@@ -350,7 +350,7 @@ mod tests {
         );
         // With a valid plan and fresh targets it follows them, from the held posture of its
         // damped drives (a power-on) at no more than the soft start's speed until it has met them
-        // (within each joint's range), then at each joint's speed limit.
+        // or 0.5 s passed (within each joint's range), then at each joint's speed limit.
         let reached = follow_from_power_on(&mut node, 3000);
         assert!(
             reached
@@ -363,7 +363,8 @@ mod tests {
 
     /// Follows targets 0.53 rad (joint 3) and beyond the range (joint 5) from the posture
     /// `node` holds, from tick 3 for `ticks`; returns the fastest speed of each joint
-    /// \[rad/s\] until the targets were met, and checks the range and that they were met.
+    /// \[rad/s\] in the first 0.5 s (a soft start's longest) until it met its target, and checks
+    /// the range and that they were met.
     fn follow_from_power_on(node: &mut ServoNode, ticks: u64) -> Vec<f64> {
         let model = capstep_robot::RobotModel::builtin().expect("model");
         node.on_plan(&PatternPlan {
@@ -395,7 +396,7 @@ mod tests {
                 let v = (cmd.position[k] - last[k]).abs() / 1e-3;
                 assert!(v <= l.velocity + 1e-9, "joint {k}: {v} rad/s");
                 assert!((l.lower..=l.upper).contains(&cmd.position[k]));
-                if !met {
+                if !met && tick < 3 + 500 {
                     fastest[k] = fastest[k].max(v);
                 }
             }

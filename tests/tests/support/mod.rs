@@ -160,10 +160,10 @@ fn report_real_time(what: &str, attempts: u32, why: Option<&str>) {
 }
 
 /// A real-time run: `attempt` (its number from 1) runs a process group and returns what it
-/// shows and the group's launch report ([`launch_report`]). Run again while the CPUs were taken
-/// away (steal above [`capstep_launch::launcher::MAX_REAL_TIME_STEAL`]), at most
-/// [`REAL_TIME_ATTEMPTS`] times; not again when SCHED_FIFO was refused (the machine's setting,
-/// which a rerun does not change). Returns the last run's result and whether it had real time
+/// shows and the group's launch report ([`launch_report`]). Run again while the hypervisor took
+/// the CPUs away (steal above [`capstep_launch::launcher::MAX_REAL_TIME_STEAL`]), at most
+/// [`REAL_TIME_ATTEMPTS`] times; not again when SCHED_FIFO was refused or the steal was emulated
+/// (`CAPSTEP_STEAL`), which a rerun does not change. Returns the last run's result and whether it had real time
 /// ([`capstep_launch::launcher::LaunchReport::real_time`]). What holds on any machine (the data)
 /// the caller checks on every run; what needs real time (the rates, the robot standing, exact
 /// replays) only on one that had it. Each call adds its line to [`REAL_TIME_REPORT`], with the
@@ -184,8 +184,12 @@ pub fn in_real_time<T>(
             Err(why) => why,
         };
         eprintln!("{what}: run {n} of {REAL_TIME_ATTEMPTS} was not real-time: {why}");
+        // A rerun changes neither a refusal of SCHED_FIFO (the machine's setting) nor the steal
+        // emulated on purpose (`CAPSTEP_STEAL`): only the hypervisor's own.
         let refused = report.processes.iter().any(|p| p.fifo_refused > 0);
-        if n == REAL_TIME_ATTEMPTS || refused {
+        let emulated =
+            report.steal - report.steal_emulated <= capstep_launch::launcher::MAX_REAL_TIME_STEAL;
+        if n == REAL_TIME_ATTEMPTS || refused || emulated {
             eprintln!(
                 "{what}: NOT CHECKED in real time ({why}); checked: what holds on any machine"
             );
