@@ -1,4 +1,4 @@
-//! Scenario files for `capstep pattern` (TOML; the format is documented in the README).
+//! Scenario files for `capstep pattern` (TOML; the format is documented in docs/formats/scenario.md).
 
 use std::path::Path;
 

@@ -82,11 +82,11 @@ fn a_bad_command_line_exits_2_with_the_reason() {
 }
 
 #[test]
-fn the_readme_lists_every_topic_with_its_type() {
-    let readme = std::fs::read_to_string(
+fn the_topic_page_lists_every_topic_with_its_type() {
+    let page = std::fs::read_to_string(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/topics.md"),
     )
-    .expect("README");
+    .expect("docs/topics.md");
     struct Check<'a>(&'a str, Vec<String>);
     impl capstep_msg::topics::TopicVisitor for Check<'_> {
         fn visit<T: capstep_msg::topics::TopicMessage>(
@@ -99,7 +99,7 @@ fn the_readme_lists_every_topic_with_its_type() {
             }
         }
     }
-    let mut check = Check(&readme, Vec::new());
+    let mut check = Check(&page, Vec::new());
     capstep_msg::topics::visit_all(&mut check);
-    assert!(check.1.is_empty(), "missing from the README: {:?}", check.1);
+    assert!(check.1.is_empty(), "missing from docs/topics.md: {:?}", check.1);
 }

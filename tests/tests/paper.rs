@@ -226,7 +226,7 @@ fn undisturbed_walking_tracks_the_reference() {
 fn walking_forward_reaches_the_last_footholds() {
     // From the measured state only: from its own plan on this ideal plant, whose ZMP is the
     // pattern's plus the stabilizer's share, the CoM drifts from the plan walking forward, which
-    // nothing brings back (the robot tracks its plan; see README, initial state).
+    // nothing brings back (the robot tracks its plan; see docs/design/initial-state.md).
     {
         let start = InitialState::Measured;
         let mut scenario = load_scenario("paper-push-lipm.toml");
@@ -295,7 +295,7 @@ fn paper_pushes_from_the_plan_are_recovered_when_the_plan_follows_the_capture_po
 
 /// A backward push late in single support (4.6 to 4.8 s, the swing foot landing at 4.9 s) of
 /// 42.5 N s, 1.5 times the 28.1 N s that the plan-started MPC recovered at any phase before the
-/// plan followed the capture point (`capstep envelope`, README): recovered now, stepping back with
+/// plan followed the capture point (`capstep envelope`, docs/results/envelope.md): recovered now, stepping back with
 /// the foot that was swinging; lost with `mpc.plan_follows_cp` off.
 #[test]
 fn a_late_single_support_push_of_one_and_a_half_times_the_old_limit_is_recovered_from_the_plan() {

@@ -610,7 +610,7 @@ fn push_along_x(start: f64, impulse: f64, duration: f64) -> String {
 /// A backward push late in single support (4.6 to 4.8 s, the swinging foot landing at 4.9 s) of
 /// 45 N s on the robot walking in place: recovered, with the plan taking the measured capture
 /// point's excess and using the support's sole (`mpc.plan_follows_cp`); lost without, where the
-/// plan saw the push through the desired ZMP only (`capstep envelope`, README). The envelope's
+/// plan saw the push through the desired ZMP only (`capstep envelope`, docs/results/envelope.md). The envelope's
 /// rising scan gives 63.8 N s at this phase: the test pins the mechanism, not the margin.
 #[test]
 fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_point() {
@@ -632,7 +632,7 @@ fn a_late_single_support_push_is_recovered_when_the_plan_follows_the_capture_poi
 }
 
 /// A backward push of 60 N s at the same phase, 1.2 times the 48.8 N s that the robot recovered
-/// there with steps at their planned times (`capstep envelope`, README): the MPC asks for a
+/// there with steps at their planned times (`capstep envelope`, docs/results/envelope.md): the MPC asks for a
 /// foothold behind what the swing can still reach before its touchdown at 4.9 s, and the step
 /// waits for the foot (`swing.max_delay_s`), which lands the swinging foot more than 0.25 m back
 /// after 4.9 s; with every step at its time (`max_delay_s = 0`) the robot falls.
@@ -676,7 +676,7 @@ fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
 /// step that lands within reach of the capture point, and the robot recovers. With massless legs
 /// it expected the capture point 6-8 cm further, put the foot at its 0.40 m limit and the capture
 /// point at its heel, and fell backward over it 2.7 s later (`capstep envelope`: the forward
-/// row's failing island of 48.2-49.4 N s at this phase, README).
+/// row's failing island of 48.2-49.4 N s at this phase, docs/results/envelope.md).
 #[test]
 fn a_forward_push_is_caught_by_a_step_that_expects_the_braking_swing_to_stall_the_capture_point() {
     let scenario = push_along_x(5.2, 49.4, 9.0);

@@ -1,4 +1,4 @@
-//! Simulation scenarios (TOML, documented in the README): the initial stance, the joint-target
+//! Simulation scenarios (TOML, documented in docs/formats/scenario.md): the initial stance, the joint-target
 //! script, pushes at the pelvis, debris on the ground, the simulator's parameter overrides and the
 //! faults injected on the wire.
 
