@@ -101,5 +101,9 @@ fn the_topic_page_lists_every_topic_with_its_type() {
     }
     let mut check = Check(&page, Vec::new());
     capstep_msg::topics::visit_all(&mut check);
-    assert!(check.1.is_empty(), "missing from docs/topics.md: {:?}", check.1);
+    assert!(
+        check.1.is_empty(),
+        "missing from docs/topics.md: {:?}",
+        check.1
+    );
 }
