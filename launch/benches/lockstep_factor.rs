@@ -97,14 +97,11 @@ fn main() {
         "Simulated time over wall time of whole lockstep runs (`run_sim`: the loop, the summary, \
          the plots and the log where asked for), {rounds} rounds with the cases interleaved.\n\n{table}"
     );
-    let page = capstep_launch::results::page(
+    capstep_launch::results::publish(
+        "lockstep-factor",
         "Lockstep real-time factor",
         "cargo bench -p capstep-launch --bench lockstep_factor",
         steal.share(),
         &body,
     );
-    match capstep_launch::results::write("lockstep-factor", &page) {
-        Ok(path) => println!("written to {}", path.display()),
-        Err(e) => eprintln!("docs/results/lockstep-factor.md not written: {e}"),
-    }
 }

@@ -126,14 +126,11 @@ fn main() {
             .collect::<Vec<_>>()
             .join("\n")
     );
-    let page = capstep_launch::results::page(
+    capstep_launch::results::publish(
+        "mpc-tick",
         "The MPC tick",
         "cargo bench -p capstep-launch --bench mpc_tick",
         steal.share(),
         &body,
     );
-    match capstep_launch::results::write("mpc-tick", &page) {
-        Ok(path) => println!("written to {}", path.display()),
-        Err(e) => eprintln!("docs/results/mpc-tick.md not written: {e}"),
-    }
 }

@@ -82,6 +82,16 @@ pub fn write(name: &str, page: &str) -> std::io::Result<PathBuf> {
     Ok(path)
 }
 
+/// A measuring command's last act: its page (as [`page`]) written as `docs/results/NAME.md`, and
+/// where on its output; a page that cannot be written is said on standard error (the
+/// measurement itself was printed before).
+pub fn publish(name: &str, title: &str, command: &str, steal: f64, body: &str) {
+    match write(name, &page(title, command, steal, body)) {
+        Ok(path) => println!("written to {}", path.display()),
+        Err(e) => eprintln!("docs/results/{name}.md not written: {e}"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
