@@ -45,7 +45,10 @@ fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, boo
     let periods = capstep_record::read_topic(log, &capstep_msg::topics::SERVO_STATUS)
         .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
         .unwrap_or_default();
-    match summary_from_log(log, scenario, wall_s) {
+    let summary = capstep_launch::simrun::RunSamples::of_log(log)
+        .map_err(capstep_launch::run::RunError::from)
+        .and_then(|samples| summary_from_log(log, &samples, scenario, wall_s));
+    match summary {
         Ok(s) => (periods, s.servo_missed_ticks, s.fell),
         Err(e) => {
             eprintln!("no summary: {e}");

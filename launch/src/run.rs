@@ -282,12 +282,12 @@ pub fn run_group(
     }
     let mcap = out.join("run.mcap");
     let log = read_segments(&mcap)?;
-    let mut summary = summary_from_log(&log, scenario, wall)?;
+    let samples = crate::simrun::RunSamples::of_log(&log)?;
+    let mut summary = summary_from_log(&log, &samples, scenario, wall)?;
     summary.machine_steal = report.steal;
     if matches!(scenario.driver, Driver::Walk(_)) {
         // The run's own parameters, recorded in its log.
         let params = crate::replay::walking_params(&log).map_err(|e| output_err(out, e))?;
-        let samples = crate::simrun::RunSamples::of_log(&log)?;
         crate::plot::plot_sim(&samples, &params, out).map_err(|e| output_err(out, e))?;
     }
     let path = out.join("summary.json");
@@ -323,23 +323,26 @@ pub fn read_segments(mcap: &Path) -> Result<Vec<u8>, RunError> {
     }
 }
 
-/// The summary of a process group's run from its log, over the scenario's duration from the
-/// simulator's first tick. Compute times of the estimator, wbik and servo are not in the log
+/// The summary of a process group's run from its log and the log's `samples`
+/// ([`crate::simrun::RunSamples::of_log`]), over the scenario's duration from the simulator's
+/// first tick. Compute times of the estimator, wbik and servo are not in the log
 /// (zero counts); the pattern generator's are (`compute_us` of its plans).
 ///
 /// # Errors
 /// The log cannot be read.
 pub fn summary_from_log(
     log: &[u8],
+    samples: &crate::simrun::RunSamples,
     scenario: &SimScenario,
     wall_s: f64,
 ) -> Result<SimSummary, RunError> {
     let model = capstep_robot::RobotModel::builtin().map_err(SimRunError::from)?;
     let weight = model.total_mass() * 9.81;
-    let truth: Vec<_> = read_topic(log, &topics::SIM_TRUTH)?
-        .into_iter()
-        .map(|m| m.msg)
+    let truth: Vec<_> = samples
+        .truth
+        .iter()
         .filter(|t| t.time <= scenario.duration_s)
+        .copied()
         .collect();
     let last_tick = truth.last().map_or(0, |t| t.header.tick);
     let first_tick = truth.first().map_or(0, |t| t.header.tick);
@@ -350,9 +353,9 @@ pub fn summary_from_log(
         outcome.add_truth(t);
     }
     let in_run = |tick: u64| (first_tick..=last_tick).contains(&tick);
-    for e in read_topic(log, &topics::STATE_ESTIMATE)? {
-        if let Some(t) = by_tick.get(&e.msg.header.tick) {
-            outcome.add_estimate(&e.msg, t);
+    for e in &samples.estimates {
+        if let Some(t) = by_tick.get(&e.header.tick) {
+            outcome.add_estimate(e, t);
         }
     }
     let joints = read_topic(log, &topics::SENSORS_JOINTS)?;
@@ -390,15 +393,12 @@ pub fn summary_from_log(
         .skip(1)
         .map(|s| s.msg.period_us)
         .collect();
-    let plans = PlanMetrics::of(
-        &crate::simrun::RunSamples::of_log(log)?,
-        weight,
-        outcome.fell_at_s.unwrap_or(f64::INFINITY),
-    );
-    let mut compute: Vec<f64> = read_topic(log, &topics::PLAN_PATTERN)?
+    let plans = PlanMetrics::of(samples, weight, outcome.fell_at_s.unwrap_or(f64::INFINITY));
+    let mut compute: Vec<f64> = samples
+        .plans
         .iter()
-        .filter(|p| in_run(p.msg.header.tick))
-        .map(|p| p.msg.compute_us)
+        .filter(|p| in_run(p.header.tick))
+        .map(|p| p.compute_us)
         .collect();
     // The soles' load over the last second.
     let last_second = &truth[truth.len().saturating_sub(1000)..];
