@@ -63,7 +63,7 @@ fn row(name: &str, mut v: Vec<f64>) -> Percentiles {
 fn main() {
     println!(
         "capstep chain latency; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     let mut all: Vec<(&str, Vec<Measured>)> =
         vec![("trigger", Vec::new()), ("deadline", Vec::new())];

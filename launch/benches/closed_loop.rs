@@ -17,8 +17,8 @@ mod support;
 use std::path::{Path, PathBuf};
 
 use capstep_common::stats::Percentiles;
-use capstep_launch::run::{RunMode, run};
-use capstep_launch::simrun::SimScenario;
+use capstep_launch::runs::group::{RunMode, run};
+use capstep_launch::runs::simrun::SimScenario;
 
 fn row(name: &str, p: &Percentiles) {
     println!(
@@ -46,7 +46,10 @@ fn main() {
         let _ = std::fs::remove_dir_all(&d);
         d
     };
-    println!("machine: {}", capstep_launch::machine_description());
+    println!(
+        "machine: {}",
+        capstep_launch::results::machine_description()
+    );
     println!(
         "scenario: {} ({} s simulated)",
         scenario.name, scenario.duration_s
@@ -88,7 +91,7 @@ fn main() {
         .status()
         .expect("capstep run");
     assert!(status.success(), "capstep run failed");
-    let g: capstep_launch::simrun::SimSummary =
+    let g: capstep_launch::runs::simrun::SimSummary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
             .expect("summary.json");
     let g = &g;

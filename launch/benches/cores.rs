@@ -15,9 +15,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
-use capstep_launch::contention::Contention;
-use capstep_launch::run::{group_duration, group_profile, read_segments, summary_from_log};
-use capstep_launch::simrun::SimScenario;
+use capstep_launch::runs::group::{group_duration, group_profile, read_segments, summary_from_log};
+use capstep_launch::runs::simrun::SimScenario;
+use capstep_launch::supervisor::contention::Contention;
 
 const LOOPS: usize = 3;
 /// The nodes of the 1 kHz chain in the walking group.
@@ -45,8 +45,8 @@ fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, boo
     let periods = capstep_record::read_topic(log, &capstep_msg::topics::SERVO_STATUS)
         .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
         .unwrap_or_default();
-    let summary = capstep_launch::simrun::RunSamples::of_log(log)
-        .map_err(capstep_launch::run::RunError::from)
+    let summary = capstep_launch::runs::outcome::RunSamples::of_log(log)
+        .map_err(capstep_launch::runs::group::RunError::from)
         .and_then(|samples| summary_from_log(log, &samples, scenario, wall_s));
     match summary {
         Ok(s) => (periods, s.servo_missed_ticks, s.fell),
@@ -78,7 +78,7 @@ fn group(
             };
         }
     }
-    capstep_launch::run::write_group(scenario, &dir, &profile).expect("group files");
+    capstep_launch::runs::group::write_group(scenario, &dir, &profile).expect("group files");
     let started = Instant::now();
     let status = Command::new(env!("CARGO_BIN_EXE_capstep"))
         .arg("launch")
@@ -102,7 +102,7 @@ fn group(
 fn main() {
     println!(
         "where the 1 kHz chain runs; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     let rounds: usize = std::env::var("CAPSTEP_ROUNDS")
         .ok()
@@ -126,7 +126,7 @@ fn main() {
         ),
     ];
     let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
-    if let Ok(share) = std::env::var(capstep_launch::contention::ENV_STEAL) {
+    if let Ok(share) = std::env::var(capstep_launch::supervisor::contention::ENV_STEAL) {
         println!("emulated steal: {share} of every CPU");
     }
     for round in 0..rounds {

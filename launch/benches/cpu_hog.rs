@@ -48,7 +48,7 @@ fn run(scenario: &str, tag: &str, round: usize) -> (Vec<f64>, u64, bool) {
 fn main() {
     println!(
         "capstep walking group with a CPU hog; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     let mut alone = (Vec::new(), 0, 0);
     let mut hogged = (Vec::new(), 0, 0);

@@ -12,7 +12,7 @@ fn main() {
         .unwrap_or(10);
     println!(
         "paper-push as a process group, {runs} runs; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     let mut recovered = 0;
     for k in 0..runs {

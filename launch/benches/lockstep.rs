@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_msg::topics::{self, Topic, TopicMessage};
 use capstep_node::lockstep::Lockstep;
 use capstep_pattern_gen::PatternGenNode;
@@ -27,7 +27,7 @@ fn msgs<T: TopicMessage>(log: &[u8], t: &Topic<T>) -> Vec<T> {
 fn main() {
     println!(
         "capstep lockstep driver; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     let dir = std::env::temp_dir().join(format!("capstep-bench-lockstep-{}", std::process::id()));
     let scenario =

@@ -10,8 +10,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
-use capstep_launch::launcher::StealMeter;
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::supervisor::launcher::StealMeter;
 
 const SCENARIOS: [&str; 2] = ["paper-push", "walk"];
 /// (name, log, plots)
@@ -22,7 +22,7 @@ fn main() {
         .ok()
         .and_then(|r| r.parse().ok())
         .unwrap_or(5);
-    let machine = capstep_launch::machine_description();
+    let machine = capstep_launch::results::machine_description();
     println!("lockstep real-time factor, {rounds} rounds; machine: {machine}");
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let scenarios: Vec<SimScenario> = SCENARIOS

@@ -13,8 +13,8 @@ use std::path::PathBuf;
 
 use capstep_common::params::QpSolverKind;
 use capstep_common::stats::Percentiles;
-use capstep_launch::offline;
-use capstep_launch::scenario::Scenario;
+use capstep_launch::runs::offline;
+use capstep_launch::runs::scenario::Scenario;
 
 const ROUNDS: usize = 5;
 
@@ -67,7 +67,7 @@ fn main() {
             turning.clone(),
         )))
         .collect();
-    let steal = capstep_launch::launcher::StealMeter::start();
+    let steal = capstep_launch::supervisor::launcher::StealMeter::start();
     // Warm up caches and the allocator.
     for (_, s) in &configs {
         let _ = run_tick_samples(s);
@@ -83,7 +83,10 @@ fn main() {
         "pattern-generator tick (both axes: QP build + solve, CP control), {} s of the push scenario and {} s of the turning walk x {ROUNDS}",
         scenario.duration_s, turning.duration_s
     );
-    println!("machine: {}", capstep_launch::machine_description());
+    println!(
+        "machine: {}",
+        capstep_launch::results::machine_description()
+    );
     let mut table = String::from(
         "| configuration | ticks | median | p99 | max |\n| --- | --- | --- | --- | --- |\n",
     );

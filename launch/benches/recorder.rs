@@ -158,7 +158,7 @@ fn run(factor: u64) -> Measured {
 fn main() {
     println!(
         "capstep recorder under load; machine: {}; {SECONDS} s per rate",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     println!(
         "{:<24} {:>12} {:>12} {:>8} {:>16}",

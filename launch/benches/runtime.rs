@@ -101,7 +101,7 @@ fn servo_periods(log: &[u8]) -> Vec<f64> {
 fn main() {
     println!(
         "capstep runtime benchmarks; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     println!(
         "{:<46} {:>7} {:>10} {:>10} {:>10}",

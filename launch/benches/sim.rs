@@ -10,7 +10,7 @@ use capstep_can::virtual_bus::VirtualCan;
 use capstep_can::{CanBus, Frame};
 use capstep_can_io::CanIo;
 use capstep_common::stats::Percentiles;
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_msg::topics::CAN_FRAMES;
 use capstep_record::read_topic;
 
@@ -77,7 +77,10 @@ fn frame_latency(samples: usize) -> Vec<f64> {
 }
 
 fn main() {
-    println!("machine: {}", capstep_launch::machine_description());
+    println!(
+        "machine: {}",
+        capstep_launch::results::machine_description()
+    );
     println!(
         "{:<46} {:>7} {:>10} {:>10} {:>10}",
         "", "n", "median", "p99", "max"

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use crate::scenario::Scenario;
+use crate::runs::scenario::Scenario;
 
 /// capstep: the balance-recovery walking-pattern generator of Joe & Oh (2018) and the control
 /// stack around it.
@@ -278,7 +278,7 @@ struct KillMatrixArgs {
 
 /// A process the kill matrix can kill.
 fn victim(v: &str) -> Result<String, String> {
-    use crate::killmatrix::VICTIMS;
+    use crate::experiments::killmatrix::VICTIMS;
     if VICTIMS.contains(&v) {
         Ok(v.to_string())
     } else {
@@ -294,7 +294,7 @@ fn pattern(args: &PatternArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    match crate::run_pattern(&scenario, &args.out, args.dump.as_deref()) {
+    match crate::runs::pattern::run_pattern(&scenario, &args.out, args.dump.as_deref()) {
         Ok(run) => {
             let s = &run.summary;
             println!("scenario      {}", s.scenario);
@@ -356,8 +356,8 @@ fn stop_on_signal(cmd: &str) -> Option<std::sync::Arc<std::sync::atomic::AtomicB
 /// `capstep run` (a process group unless `--single-process` or `--lockstep`) and `capstep sim`
 /// (one process: `capstep run --single-process`).
 fn run(cmd: &str, a: &RunArgs) -> ExitCode {
-    use crate::run::{RunMode, run, run_group, screen};
-    use crate::simrun::SimScenario;
+    use crate::runs::group::{RunMode, run, run_group, screen};
+    use crate::runs::simrun::SimScenario;
     let usage = |e: &str| {
         eprintln!("capstep {cmd}: {e}");
         ExitCode::from(2)
@@ -410,7 +410,7 @@ fn run(cmd: &str, a: &RunArgs) -> ExitCode {
 }
 
 fn launch(a: &LaunchArgs) -> ExitCode {
-    use crate::launcher::{self, Profile};
+    use crate::supervisor::launcher::{self, Profile};
     let path = &a.profile;
     let duration = a.duration.map(std::time::Duration::from_secs_f64);
     let mut profile = match Profile::load(path) {
@@ -421,7 +421,7 @@ fn launch(a: &LaunchArgs) -> ExitCode {
         }
     };
     if let Some(port) = a.viz {
-        let p = crate::run::viz_process(port, None);
+        let p = crate::runs::group::viz_process(port, None);
         if profile.processes.iter().any(|q| q.name == p.name) {
             eprintln!(
                 "capstep launch: --viz: {} already has a process named {}",
@@ -557,7 +557,7 @@ fn replay(a: &ReplayArgs) -> ExitCode {
     let Some(node) = &a.node else {
         return republish(file, &log, a);
     };
-    match crate::replay::replay_node(node, &log) {
+    match crate::registry::replay_node(node, &log) {
         Ok(report) => {
             println!("{}", serde_json::to_string(&report).unwrap_or_default());
             if report.bit_exact() {
@@ -585,7 +585,7 @@ fn replay(a: &ReplayArgs) -> ExitCode {
 
 /// `capstep envelope`: the largest impulse recovered at each push start.
 fn envelope(a: &EnvelopeArgs) -> ExitCode {
-    use crate::envelope::{Plant, Sweep, sweep, table};
+    use crate::experiments::envelope::{Plant, Sweep, sweep, table};
     let usage = |e: &str| {
         eprintln!("capstep envelope: {e}");
         ExitCode::from(2)
@@ -623,7 +623,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
     }
     let e = match sweep(&plant, &s, &out.join("runs")) {
         Ok(e) => e,
-        Err(crate::envelope::EnvelopeError::Settings(m)) => return usage(&m),
+        Err(crate::experiments::envelope::EnvelopeError::Settings(m)) => return usage(&m),
         Err(e) => {
             eprintln!("capstep envelope: {e}");
             return ExitCode::from(1);
@@ -640,7 +640,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
 /// `capstep kill-matrix`: each victim SIGKILLed once at each gait phase of the `--lift-off`-th
 /// step of a process-group run.
 fn kill_matrix(a: &KillMatrixArgs) -> ExitCode {
-    use crate::killmatrix::{KillAt, Phase, VICTIMS, kill_run, table};
+    use crate::experiments::killmatrix::{KillAt, Phase, VICTIMS, kill_run, table};
     let victims: Vec<String> = if a.victims.is_empty() {
         VICTIMS.iter().map(|v| v.to_string()).collect()
     } else {
@@ -661,7 +661,7 @@ fn kill_matrix(a: &KillMatrixArgs) -> ExitCode {
     println!(
         "kill matrix of {}; machine: {}",
         scenario.display(),
-        crate::machine_description()
+        crate::results::machine_description()
     );
     let mut reports = Vec::new();
     for victim in &victims {
@@ -716,7 +716,7 @@ fn node(a: &NodeArgs) -> ExitCode {
     }
     match a.name.as_deref().and_then(crate::registry::find) {
         Some(entry) => {
-            if !crate::launcher::bind_to_launcher() {
+            if !crate::supervisor::launcher::bind_to_launcher() {
                 tracing::error!("the launcher that started this process is gone");
                 return ExitCode::FAILURE;
             }
@@ -724,7 +724,7 @@ fn node(a: &NodeArgs) -> ExitCode {
             // over) sets up without competing with the normal ones; its driver asks again.
             capstep_bus::realtime_setup_from_env();
             let code = (entry.main)(&a.args);
-            crate::launcher::clean_up_if_orphaned();
+            crate::supervisor::launcher::clean_up_if_orphaned();
             code
         }
         None => {

@@ -6,8 +6,19 @@ use std::process::ExitCode;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::launcher::RestartPolicy;
 use crate::replay::{ReplayError, ReplayReport};
+
+/// What happens when a process exits by itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// An exit stops the group; a failed exit fails the launch.
+    Never,
+    /// A failed exit restarts the process (up to [`crate::supervisor::launcher::MAX_RESTARTS`] times).
+    OnFailure,
+    /// Any exit restarts the process (up to [`crate::supervisor::launcher::MAX_RESTARTS`] times).
+    Always,
+}
 
 /// A node's replay: its re-run on a log, compared with what the log recorded.
 pub type ReplayFn = fn(&[u8]) -> Result<ReplayReport, ReplayError>;
@@ -193,6 +204,20 @@ pub fn replayable() -> Vec<&'static str> {
         .filter(|n| n.replay.is_some())
         .map(|n| n.name)
         .collect()
+}
+
+/// Re-runs `node` on the log `log` (`capstep replay --node`).
+///
+/// # Errors
+/// [`ReplayError`]: the node is not one the registry can replay, or the log lacks what it needs.
+pub fn replay_node(node: &str, log: &[u8]) -> Result<ReplayReport, ReplayError> {
+    match find(node).and_then(|n| n.replay) {
+        Some(replay) => replay(log),
+        None => Err(ReplayError::UnknownNode {
+            name: node.to_string(),
+            replayable: replayable().join(", "),
+        }),
+    }
 }
 
 /// A node of the registry, as a profile names it.

@@ -66,7 +66,7 @@ pub fn page(title: &str, command: &str, steal: f64, body: &str) -> String {
         "# {title}\n\nWritten by `{command}` at commit {} on {}; machine: {}; the hypervisor took {:.1} % of the CPU time meanwhile. Rerun the command to regenerate this page.\n\n{}\n",
         commit(),
         today(),
-        crate::machine_description(),
+        machine_description(),
         steal * 100.0,
         body.trim_end()
     )
@@ -92,6 +92,21 @@ pub fn publish(name: &str, title: &str, command: &str, steal: f64, body: &str) {
     }
 }
 
+/// The machine, for benchmark reports: CPU model and number of cores.
+pub fn machine_description() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -111,7 +126,7 @@ mod tests {
     fn a_page_names_its_command_and_machine() {
         let p = page("T", "cargo bench x", 0.012, "| a |\n");
         assert!(p.starts_with("# T\n\nWritten by `cargo bench x` at commit "));
-        assert!(p.contains(&crate::machine_description()));
+        assert!(p.contains(&machine_description()));
         assert!(p.contains("took 1.2 %"));
         assert!(p.ends_with("| a |\n"));
     }

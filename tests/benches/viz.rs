@@ -70,7 +70,7 @@ fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde
 fn main() {
     println!(
         "capstep walking group with the live viewer; machine: {}",
-        capstep_launch::machine_description()
+        capstep_launch::results::machine_description()
     );
     let pythonpath = support::python_packages(
         "pydeps-viz",

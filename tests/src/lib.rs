@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use capstep_launch::scenario::Scenario;
+use capstep_launch::runs::scenario::Scenario;
 use capstep_msg::types::SimTruth;
 use capstep_sim::scenario::{Phase, Push};
 

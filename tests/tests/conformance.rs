@@ -93,7 +93,7 @@ struct Recorded {
     walk: Vec<capstep_msg::WalkCommand>,
     targets: Vec<capstep_msg::JointTargets>,
     command: Vec<capstep_msg::ServoCommand>,
-    scenario: capstep_launch::simrun::SimScenario,
+    scenario: capstep_launch::runs::simrun::SimScenario,
     ticks: u64,
 }
 
@@ -106,8 +106,8 @@ fn recorded(out: &str) -> Recorded {
         out,
     );
     let text = capstep_record::read_metadata(&log).expect("metadata")["scenario"].clone();
-    let scenario =
-        capstep_launch::simrun::SimScenario::parse(&text, "walk-in-place.toml").expect("scenario");
+    let scenario = capstep_launch::runs::simrun::SimScenario::parse(&text, "walk-in-place.toml")
+        .expect("scenario");
     Recorded {
         joints: read_messages(&log, &topics::SENSORS_JOINTS).expect("topic"),
         imu: read_messages(&log, &topics::SENSORS_IMU).expect("topic"),
@@ -203,7 +203,7 @@ fn drive_plant<X: Transport>(
     use capstep_node::Sensed;
     let model = RobotModel::builtin().expect("model");
     let names: Vec<&str> = model.joints().map(|j| j.name.as_str()).collect();
-    let layout = capstep_launch::simrun::bus_layout().expect("layout");
+    let layout = capstep_launch::runs::simrun::bus_layout().expect("layout");
     let (mut io_side, mut sim_side): (Vec<LocalCan>, Vec<LocalCan>) = (Vec::new(), Vec::new());
     for c in &layout.channels {
         let channel = LocalChannel::new(&c.name);

@@ -5,7 +5,7 @@
 
 use std::process::Command;
 
-use capstep_launch::envelope::{Plant, Sweep, sweep};
+use capstep_launch::experiments::envelope::{Plant, Sweep, sweep};
 use capstep_tests::scenario_path;
 
 /// Whether the LIPM walk of `push-envelope-lipm.toml` falls under a backward push of

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use capstep_launch::killmatrix::{KillAt, KillReport, Phase, ended, kill_run};
+use capstep_launch::experiments::killmatrix::{KillAt, KillReport, Phase, ended, kill_run};
 use capstep_msg::topics;
 use capstep_record::read_topic;
 
@@ -253,7 +253,7 @@ fn a_process_that_keeps_failing_is_restarted_then_given_up() {
     let r = report(&dir);
     assert_eq!(
         r["processes"][1]["restarts"],
-        capstep_launch::launcher::MAX_RESTARTS
+        capstep_launch::supervisor::launcher::MAX_RESTARTS
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -273,7 +273,10 @@ fn a_process_that_is_not_essential_is_given_up_and_the_group_runs_on() {
     assert_eq!(res.status.code(), Some(1), "{r}");
     assert_eq!(r["stopped_because"], "duration elapsed", "{r}");
     let broken = &r["processes"][1];
-    assert_eq!(broken["restarts"], capstep_launch::launcher::MAX_RESTARTS);
+    assert_eq!(
+        broken["restarts"],
+        capstep_launch::supervisor::launcher::MAX_RESTARTS
+    );
     assert_eq!(
         (&broken["given_up"], &broken["failed"]),
         (&true.into(), &true.into())
@@ -404,7 +407,7 @@ fn a_launch_is_private_and_its_killed_launcher_takes_the_group_down_within_a_sec
     // Every process of the group started.
     let t0 = std::time::Instant::now();
     let pids = loop {
-        let pids = capstep_launch::launcher::group_pids(&dir);
+        let pids = capstep_launch::supervisor::launcher::group_pids(&dir);
         if pids.len() == 6 {
             break pids;
         }
@@ -651,7 +654,7 @@ fn real_time_outcome(summary: &serde_json::Value, out: &Path, scenario: &Path) {
     // The three pushes reached the robot, each as a foot lifted.
     let truth = read_topic(&log, &topics::SIM_TRUTH).expect("truth");
     let weight = summary["weight_n"].as_f64().expect("weight");
-    let pushes = capstep_launch::simrun::SimScenario::load(scenario)
+    let pushes = capstep_launch::runs::simrun::SimScenario::load(scenario)
         .expect("scenario")
         .events
         .pushes;
@@ -722,7 +725,7 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
     // samples of that input be dropped within a step, between the first and the last it was
     // offered; the step's record does not say which, so such a replay cannot be exact.)
     for node in capstep_launch::registry::replayable() {
-        let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+        let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
         if real_time {
             assert!(r.bit_exact(), "{node}: {r:?}");
             assert!(r.periods > 4000, "{node}: {r:?}");
@@ -865,7 +868,7 @@ fn a_killed_servo_is_restarted_before_the_drives_watchdog_and_the_standing_robot
         assert_eq!(r.fell, Some(false), "{r:?} (steal {:.3})", steal(&out));
         assert!(!r.drive_tripped, "a drive tripped its watchdog");
     }
-    let log = capstep_launch::run::read_segments(&out.join("run.mcap")).expect("log");
+    let log = capstep_launch::runs::group::read_segments(&out.join("run.mcap")).expect("log");
     let commands = read_topic(&log, &topics::SERVO_COMMAND).expect("commands");
     // The new life numbers its commands from 1 again.
     let k = commands

@@ -4,8 +4,8 @@
 
 use capstep_common::Side;
 use capstep_common::params::InitialState;
-use capstep_launch::offline::{self, FootholdReport, Run};
-use capstep_launch::scenario::Disturbance;
+use capstep_launch::runs::offline::{self, FootholdReport, Run};
+use capstep_launch::runs::scenario::Disturbance;
 use capstep_tests::load_scenario;
 
 fn run(name: &str) -> Run {

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use capstep_common::mpc::DenseQp;
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_tests::{load_scenario, scenario_path};
 use serde::Deserialize;
 
@@ -72,7 +72,8 @@ fn every_lipm_qp_matches_clarabel() {
         let scenario = load_scenario(name);
         let dump = dump_path(&format!("{name}.jsonl"));
         let out = dump_path(&format!("{name}-out"));
-        capstep_launch::run_pattern(&scenario, &out, Some(&dump)).expect("pattern run");
+        capstep_launch::runs::pattern::run_pattern(&scenario, &out, Some(&dump))
+            .expect("pattern run");
         let ticks =
             (scenario.duration_s / scenario.params.timing.control_period_s).round() as usize;
         let (compared, constrained) = cross_check(&dump);

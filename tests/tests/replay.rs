@@ -268,7 +268,7 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         3,
         "standing, the first walk continued by the second, the third: {walk_ticks:?}"
     );
-    let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
+    let r = capstep_launch::registry::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact(), "{r:?}");
     assert!(
         r.compared >= 2 * plans.len(),
@@ -297,7 +297,7 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
         altered.write(cs, &s.msg, s.log_time_ns).expect("write");
     }
     let altered = altered.finish().expect("finish").into_inner();
-    let r = capstep_launch::replay::replay_node("pattern-gen", &altered).expect("replay");
+    let r = capstep_launch::registry::replay_node("pattern-gen", &altered).expect("replay");
     assert!(!r.bit_exact(), "{r:?}");
     let why = r.first_mismatch.expect("a mismatch");
     assert!(

@@ -16,7 +16,7 @@ struct Run {
     status: Vec<(u64, u8, u8)>,
     /// (tick, valid_from, valid_until) of every plan.
     plans: Vec<(u64, u64, u64)>,
-    report: capstep_launch::launcher::LaunchReport,
+    report: capstep_launch::supervisor::launcher::LaunchReport,
 }
 
 fn run_group(name: &str, stall: &str, seconds: f64, kill_after: Option<f64>) -> Run {

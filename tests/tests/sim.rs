@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use capstep_launch::simrun::{SimOptions, SimRun, SimScenario, run_sim};
+use capstep_launch::runs::simrun::{SimOptions, SimRun, SimScenario, run_sim};
 use capstep_msg::topics::{
     CAN_FRAMES, CAN_STATUS, PLAN_PATTERN, SENSORS_FT, SENSORS_IMU, SENSORS_JOINTS, SIM_TRUTH,
     STATE_ESTIMATE,
@@ -383,10 +383,10 @@ fn the_whole_stack_walks_in_place_on_the_simulated_robot() {
     assert!(!s.fell, "{s:?}");
     // The summary's plan figures come from the samples the run collected as it went: the same
     // as from its log, sample for sample.
-    let logged = capstep_launch::simrun::RunSamples::of_log(&log).expect("log");
+    let logged = capstep_launch::runs::outcome::RunSamples::of_log(&log).expect("log");
     assert_eq!(logged.truth.len() as u64, s.ticks);
     assert!(logged.plans.len() > 1000 && logged.estimates.len() > 7000);
-    let m = capstep_launch::simrun::PlanMetrics::of(&logged, s.weight_n, f64::INFINITY);
+    let m = capstep_launch::runs::simrun::PlanMetrics::of(&logged, s.weight_n, f64::INFINITY);
     assert_eq!(
         (
             m.max_cp_error_m,
@@ -531,19 +531,19 @@ fn a_walk_stopped_by_a_request_stands_where_the_step_under_way_landed() {
         .expect("walk 1 planned");
     assert_eq!(taken.msg.header.tick, 3000);
     assert!(plans.iter().all(|p| p.msg.walk_tick == 0), "one time axis");
-    let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
+    let r = capstep_launch::registry::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact() && r.compared >= 2 * plans.len(), "{r:?}");
     // So does every node the registry can replay, on this lockstep log, and on the log cut
     // short as a recorder killed while writing leaves it: up to the damage, which it reports.
     let cut = &log[..log.len() * 2 / 3];
     for node in capstep_launch::registry::replayable() {
-        let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+        let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
         assert!(
             r.bit_exact() && r.skipped == 0 && r.damaged.is_none(),
             "{node}: {r:?}"
         );
         let whole = r.compared;
-        let r = capstep_launch::replay::replay_node(node, cut).expect("replay of the cut log");
+        let r = capstep_launch::registry::replay_node(node, cut).expect("replay of the cut log");
         assert!(r.bit_exact(), "{node}: {r:?}");
         assert!(
             r.compared > whole / 3 && r.compared < whole,
@@ -741,7 +741,7 @@ fn an_ideal_state_hands_the_pattern_generator_the_truth_and_still_replays() {
         assert_eq!(e.msg.com_vel, t.msg.com_velocity);
         assert_eq!(e.msg.feet[0][..2], t.msg.sole_position[3..5]);
     }
-    let r = capstep_launch::replay::replay_node("pattern-gen", &log).expect("replay");
+    let r = capstep_launch::registry::replay_node("pattern-gen", &log).expect("replay");
     assert!(r.bit_exact() && r.compared > 500, "{r:?}");
 }
 
@@ -828,9 +828,9 @@ fn can_io_replays_on_its_received_frames_and_an_altered_frame_is_caught() {
         copy!(CAN_FRAMES, frames);
         out.finish().expect("finish").into_inner()
     };
-    let r = capstep_launch::replay::replay_node("can-io", &rewrite(false)).expect("replay");
+    let r = capstep_launch::registry::replay_node("can-io", &rewrite(false)).expect("replay");
     assert!(r.bit_exact() && r.compared > 500 * 5, "{r:?}");
-    let r = capstep_launch::replay::replay_node("can-io", &rewrite(true)).expect("replay");
+    let r = capstep_launch::registry::replay_node("can-io", &rewrite(true)).expect("replay");
     assert_eq!(r.mismatches, 1, "{r:?}");
     let first = r.first_mismatch.expect("the mismatch");
     assert!(first.contains("JointState"), "{first}");
@@ -947,7 +947,7 @@ fn a_velocity_command_turns_the_robot_90_degrees_in_place() {
     assert_eq!(plans.last().expect("plans").msg.velocity_command, [0.0; 3]);
     // Every node the registry can replay re-runs on this log bit for bit, the requests included.
     for node in capstep_launch::registry::replayable() {
-        let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+        let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
         assert!(r.bit_exact() && r.skipped == 0, "{node}: {r:?}");
     }
 }

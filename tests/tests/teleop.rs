@@ -177,7 +177,7 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
         assert!(encodings.iter().any(|x| x == e), "{}", d.client);
     }
 
-    let log = capstep_launch::run::read_segments(&d.out.join("run.mcap")).expect("log");
+    let log = capstep_launch::runs::group::read_segments(&d.out.join("run.mcap")).expect("log");
     let walks: Vec<capstep_msg::WalkCommand> = read_topic(&log, &topics::PLAN_WALK)
         .expect("walks")
         .into_iter()
@@ -265,7 +265,7 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
         let end = &truth.last().expect("truth").msg;
         assert!(yaw(end) - yaw(b) > 0.3, "turned {}", yaw(end) - yaw(b));
         for node in capstep_launch::registry::replayable() {
-            let r = capstep_launch::replay::replay_node(node, &log).expect("replay");
+            let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
             assert!(r.bit_exact(), "{node}: {r:?}");
         }
     }

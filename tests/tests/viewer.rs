@@ -6,7 +6,7 @@
 
 use std::process::Command;
 
-use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_record::TimeBase;
 use capstep_record::scene::{MARKERS_SCHEMA_NAME, SCENE_PERIOD_TICKS, TF_SCHEMA_NAME, TRUTH_FRAME};
 

@@ -417,7 +417,10 @@ pub fn replay<N: Node>(
             }
             let node = make(tick)?;
             if node.name() != name {
-                return Err(ReplayError::UnknownNode(name.to_string()));
+                return Err(ReplayError::NodeMismatch {
+                    expected: name.to_string(),
+                    built: node.name().to_string(),
+                });
             }
             let (i0, o0) = (x.ins.len(), x.outs.len());
             life = Some((Runner::new(node, &mut x)?, i0, o0));

@@ -20,8 +20,21 @@ pub enum ReplayError {
     #[error(transparent)]
     Log(#[from] RecordError),
     /// The node is not one the registry can replay.
-    #[error("unknown node {name} (replayable: {})", crate::registry::replayable().join(", "), name = .0)]
-    UnknownNode(String),
+    #[error("unknown node {name} (replayable: {replayable})")]
+    UnknownNode {
+        /// The name asked for.
+        name: String,
+        /// The nodes that can be replayed, `, `-separated.
+        replayable: String,
+    },
+    /// A replay's factory built a node of another name than the one it replays.
+    #[error("the replay of {expected} built node {built}")]
+    NodeMismatch {
+        /// The node replayed.
+        expected: String,
+        /// The node its factory built.
+        built: String,
+    },
     /// The robot model.
     #[error(transparent)]
     Model(#[from] capstep_robot::ModelError),
@@ -102,17 +115,6 @@ impl ReplayReport {
     /// Whether every output matched.
     pub fn bit_exact(&self) -> bool {
         self.compared > 0 && self.mismatches == 0
-    }
-}
-
-/// Re-runs `node` on the log `log`.
-///
-/// # Errors
-/// [`ReplayError`]: the node is not one the registry can replay, or the log lacks what it needs.
-pub fn replay_node(node: &str, log: &[u8]) -> Result<ReplayReport, ReplayError> {
-    match crate::registry::find(node).and_then(|n| n.replay) {
-        Some(replay) => replay(log),
-        None => Err(ReplayError::UnknownNode(node.to_string())),
     }
 }
 

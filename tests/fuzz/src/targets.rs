@@ -211,8 +211,11 @@ fn toml_run(input: &[u8]) {
     let text = String::from_utf8_lossy(input);
     let _ = capstep_common::params::WalkingParams::with_overrides_str(&text);
     let _ = capstep_sim::scenario::SimScenario::parse(&text, "fuzz.toml");
-    let _ = capstep_launch::scenario::Scenario::parse(&text, "fuzz.toml");
-    let _ = capstep_launch::launcher::Profile::parse(&text, std::path::Path::new("fuzz.toml"));
+    let _ = capstep_launch::runs::scenario::Scenario::parse(&text, "fuzz.toml");
+    let _ = capstep_launch::supervisor::launcher::Profile::parse(
+        &text,
+        std::path::Path::new("fuzz.toml"),
+    );
 }
 
 fn mcap_seeds() -> Vec<Vec<u8>> {
@@ -269,5 +272,5 @@ fn mcap_run(input: &[u8]) {
 }
 
 fn replay_run(input: &[u8]) {
-    let _ = capstep_launch::replay::replay_node("recorder", input);
+    let _ = capstep_launch::registry::replay_node("recorder", input);
 }

@@ -95,8 +95,8 @@ pub fn lockstep_log(
     from: &str,
     to: &str,
     out: &str,
-) -> (capstep_launch::simrun::SimRun, Vec<u8>) {
-    use capstep_launch::simrun::{SimOptions, SimScenario, run_sim};
+) -> (capstep_launch::runs::simrun::SimRun, Vec<u8>) {
+    use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let text = std::fs::read_to_string(root.join("../launch/scenarios").join(file))
         .expect("scenario")
@@ -122,7 +122,7 @@ pub const REAL_TIME_ATTEMPTS: u32 = 3;
 
 /// The report of the launch that wrote `launch.json` into `out`.
 #[allow(dead_code)]
-pub fn launch_report(out: &std::path::Path) -> capstep_launch::launcher::LaunchReport {
+pub fn launch_report(out: &std::path::Path) -> capstep_launch::supervisor::launcher::LaunchReport {
     let text = std::fs::read_to_string(out.join("launch.json")).expect("launch.json");
     serde_json::from_str(&text).expect("launch.json is a launch report")
 }
@@ -161,17 +161,17 @@ fn report_real_time(what: &str, attempts: u32, why: Option<&str>) {
 
 /// A real-time run: `attempt` (its number from 1) runs a process group and returns what it
 /// shows and the group's launch report ([`launch_report`]). Run again while the hypervisor took
-/// the CPUs away (steal above [`capstep_launch::launcher::MAX_REAL_TIME_STEAL`]), at most
+/// the CPUs away (steal above [`capstep_launch::supervisor::launcher::MAX_REAL_TIME_STEAL`]), at most
 /// [`REAL_TIME_ATTEMPTS`] times; not again when SCHED_FIFO was refused or the steal was emulated
 /// (`CAPSTEP_STEAL`), which a rerun does not change. Returns the last run's result and whether it had real time
-/// ([`capstep_launch::launcher::LaunchReport::real_time`]). What holds on any machine (the data)
+/// ([`capstep_launch::supervisor::launcher::LaunchReport::real_time`]). What holds on any machine (the data)
 /// the caller checks on every run; what needs real time (the rates, the robot standing, exact
 /// replays) only on one that had it. Each call adds its line to [`REAL_TIME_REPORT`], with the
 /// reason when the real-time checks were not made.
 #[allow(dead_code)]
 pub fn in_real_time<T>(
     what: &str,
-    mut attempt: impl FnMut(u32) -> (T, capstep_launch::launcher::LaunchReport),
+    mut attempt: impl FnMut(u32) -> (T, capstep_launch::supervisor::launcher::LaunchReport),
 ) -> (T, bool) {
     let mut n = 1;
     loop {
@@ -187,8 +187,8 @@ pub fn in_real_time<T>(
         // A rerun changes neither a refusal of SCHED_FIFO (the machine's setting) nor the steal
         // emulated on purpose (`CAPSTEP_STEAL`): only the hypervisor's own.
         let refused = report.processes.iter().any(|p| p.fifo_refused > 0);
-        let emulated =
-            report.steal - report.steal_emulated <= capstep_launch::launcher::MAX_REAL_TIME_STEAL;
+        let emulated = report.steal - report.steal_emulated
+            <= capstep_launch::supervisor::launcher::MAX_REAL_TIME_STEAL;
         if n == REAL_TIME_ATTEMPTS || refused || emulated {
             eprintln!(
                 "{what}: NOT CHECKED in real time ({why}); checked: what holds on any machine"

@@ -37,9 +37,7 @@ use capstep_common::lipm::capture_point;
 use capstep_common::qp::QpStatus;
 use capstep_common::stats::Percentiles;
 
-pub use crate::outcome::{
-    EstimatorAccuracy, FALL_PELVIS_HEIGHT_M, Outcome, TouchdownErrors, touchdown_errors,
-};
+use super::outcome::{EstimatorAccuracy, Outcome, RunSamples, TouchdownErrors, touchdown_errors};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -54,7 +52,7 @@ pub struct SimOptions {
     /// Whether to draw the plots of a walking run into the output directory.
     pub plots: bool,
     /// Where to write every QP of the pattern generator (`--dump-qp`, see
-    /// [`crate::QpDumpLine`]).
+    /// [`crate::runs::offline::QpDumpLine`]).
     pub dump_qp: Option<PathBuf>,
 }
 
@@ -102,7 +100,7 @@ pub struct SimSummary {
     pub scenario: String,
     /// "lockstep", "realtime" (one process) or "process-group".
     pub mode: String,
-    /// Whether the robot fell (pelvis below [`FALL_PELVIS_HEIGHT_M`], or anything but the
+    /// Whether the robot fell (pelvis below [`super::outcome::FALL_PELVIS_HEIGHT_M`], or anything but the
     /// soles touching the ground).
     pub fell: bool,
     /// When \[s\].
@@ -216,33 +214,6 @@ fn over_restarts(counts: impl IntoIterator<Item = u64>) -> u64 {
         }
     });
     done + last
-}
-
-/// What a walking run's summary and plots are made of: every plan, ground-truth sample and
-/// estimate, in order. A lockstep run collects them as it goes; a process group's are read from
-/// its log.
-#[derive(Debug, Clone, Default)]
-pub struct RunSamples {
-    /// `plan/pattern`.
-    pub plans: Vec<capstep_msg::PatternPlan>,
-    /// `sim/truth`.
-    pub truth: Vec<capstep_msg::SimTruth>,
-    /// `state/estimate`.
-    pub estimates: Vec<capstep_msg::StateEstimate>,
-}
-
-impl RunSamples {
-    /// From an MCAP log.
-    ///
-    /// # Errors
-    /// The log cannot be read.
-    pub fn of_log(log: &[u8]) -> Result<Self, capstep_record::RecordError> {
-        Ok(Self {
-            plans: capstep_record::read_messages(log, &PLAN_PATTERN)?,
-            truth: capstep_record::read_messages(log, &SIM_TRUTH)?,
-            estimates: capstep_record::read_messages(log, &STATE_ESTIMATE)?,
-        })
-    }
 }
 
 impl PlanMetrics {
@@ -511,7 +482,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     std::fs::create_dir_all(&options.out).map_err(|e| output_err(&options.out, e))?;
     let mut dump = match &options.dump_qp {
         Some(p) => Some((
-            crate::report::create(p).map_err(|e| output_err(p, e))?,
+            crate::runs::output::create(p).map_err(|e| output_err(p, e))?,
             p.as_path(),
         )),
         None => None,
@@ -610,7 +581,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
             && let Some(p) = plan
         {
             let pattern = ls.node(&c.pattern);
-            crate::dump_qp(
+            crate::runs::offline::dump_qp(
                 w,
                 tick / pattern.period_ticks(),
                 tick as f64 * 1e-3,
@@ -718,7 +689,7 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
         summary.walk_requests_refused = m.walks_refused;
         summary.velocity_commands_timed_out = m.commands_timed_out;
         if options.plots {
-            crate::plot::plot_sim(&samples, &scenario.walking, &options.out)
+            crate::runs::plot::plot_sim(&samples, &scenario.walking, &options.out)
                 .map_err(|e| output_err(&options.out, e))?;
         }
     }

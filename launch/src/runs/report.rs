@@ -1,48 +1,10 @@
 //! Files a run leaves in its output directory: `summary.json`, `timeseries.csv`, the plots.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::offline::{Row, Run};
-
-/// Why the output could not be written.
-#[derive(Debug, thiserror::Error)]
-pub enum ReportError {
-    /// A file could not be written.
-    #[error("{path}: {source}")]
-    Io {
-        /// File.
-        path: PathBuf,
-        /// OS error.
-        source: std::io::Error,
-    },
-    /// A plot could not be drawn.
-    #[error("{path}: plot failed: {message}")]
-    Plot {
-        /// File.
-        path: PathBuf,
-        /// What plotters said.
-        message: String,
-    },
-}
-
-/// Creates `path` for writing, with the error naming it.
-pub fn create(path: &Path) -> Result<BufWriter<File>, ReportError> {
-    File::create(path)
-        .map(BufWriter::new)
-        .map_err(|source| ReportError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
-}
-
-fn io(path: &Path) -> impl Fn(std::io::Error) -> ReportError + '_ {
-    move |source| ReportError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
+use super::offline::{Row, Run};
+use super::output::{ReportError, create, io};
 
 /// Column names of `timeseries.csv`, in order.
 pub fn csv_header() -> Vec<String> {
@@ -128,7 +90,7 @@ pub fn write_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
     f.flush().map_err(io(&path))?;
     written.push(path);
 
-    written.extend(crate::plot::plot_all(run, dir)?);
+    written.extend(super::plot::plot_all(run, dir)?);
     Ok(written)
 }
 

@@ -1,7 +1,7 @@
 //! Emulated CPU contention: a SCHED_FIFO 99 thread on every CPU that spins for a share of the time
 //! in bursts, as a hypervisor that takes the CPUs away would (no loop of the group, whatever its
 //! priority, runs during a burst). `CAPSTEP_STEAL=F` makes every launch run one for its whole
-//! length and count F in its steal ([`crate::launcher::LaunchReport::steal`]), so that a machine
+//! length and count F in its steal ([`crate::supervisor::launcher::LaunchReport::steal`]), so that a machine
 //! without steal shows what a loaded one does, the real-time tests' judgement included.
 
 use std::sync::Arc;

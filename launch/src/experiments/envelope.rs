@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 use capstep_sim::scenario::Push;
 use serde::Serialize;
 
-use crate::scenario::{Disturbance, Scenario};
-use crate::simrun::{SimOptions, SimScenario, run_sim};
+use crate::runs::scenario::{Disturbance, Scenario};
+use crate::runs::simrun::{SimOptions, SimScenario, run_sim};
 
 /// The plant a sweep runs on.
 #[derive(Debug, Clone)]
@@ -187,7 +187,7 @@ fn recovers(
                 duration_s: sweep.duration_s,
             }];
             s.duration_s = end;
-            let run = crate::offline::run(&s, None).map_err(|e| err(e.to_string()))?;
+            let run = crate::runs::offline::run(&s, None).map_err(|e| err(e.to_string()))?;
             Ok(!run.summary.fell)
         }
         Plant::Robot(s) => {

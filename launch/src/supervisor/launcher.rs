@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use capstep_bus::{BusConfig, BusFilesGuard};
 use serde::{Deserialize, Serialize};
 
-use crate::registry::NodeName;
+use crate::registry::{NodeName, RestartPolicy};
 
 /// How long a process gets to stop after SIGTERM before SIGKILL.
 pub const STOP_GRACE: Duration = Duration::from_secs(3);
@@ -35,18 +35,6 @@ impl Drop for RemoveOnDrop {
         // `BusConfig::read_env_file` says.
         let _ = std::fs::remove_file(&self.0);
     }
-}
-
-/// What happens when a process exits by itself.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum RestartPolicy {
-    /// An exit stops the group; a failed exit fails the launch.
-    Never,
-    /// A failed exit restarts the process (up to [`MAX_RESTARTS`] times).
-    OnFailure,
-    /// Any exit restarts the process (up to [`MAX_RESTARTS`] times).
-    Always,
 }
 
 /// One process of a profile.
@@ -264,7 +252,7 @@ pub struct LaunchReport {
     /// of the time the group's real-time loops could not run at all, whatever their priority.
     #[serde(default)]
     pub steal: f64,
-    /// The part of `steal` that was emulated ([`crate::contention`], `CAPSTEP_STEAL`).
+    /// The part of `steal` that was emulated ([`crate::supervisor::contention`], `CAPSTEP_STEAL`).
     #[serde(default)]
     pub steal_emulated: f64,
 }
@@ -658,8 +646,8 @@ pub fn launch(
     stop: Arc<AtomicBool>,
 ) -> Result<LaunchReport, LaunchError> {
     std::fs::create_dir_all(out).map_err(|e| LaunchError::Io(format!("{}: {e}", out.display())))?;
-    let contention =
-        crate::contention::Contention::from_env().map_err(|e| LaunchError::Io(e.to_string()))?;
+    let contention = crate::supervisor::contention::Contention::from_env()
+        .map_err(|e| LaunchError::Io(e.to_string()))?;
     let steal_meter = StealMeter::start();
     let bus = BusConfig::isolated(&profile.name);
     let _files = BusFilesGuard::new(&bus);

@@ -2,6 +2,7 @@
 //! it took, how far its capture point strayed, how well the estimator followed. One accumulator
 //! serves the single-process run (fed tick by tick) and the process-group run (fed from its log).
 
+use capstep_msg::topics;
 use capstep_msg::{SimTruth, StateEstimate};
 use serde::{Deserialize, Serialize};
 
@@ -260,6 +261,33 @@ pub fn touchdown_errors(
         }
     }
     out
+}
+
+/// What a walking run's summary and plots are made of: every plan, ground-truth sample and
+/// estimate, in order. A lockstep run collects them as it goes; a process group's are read from
+/// its log.
+#[derive(Debug, Clone, Default)]
+pub struct RunSamples {
+    /// `plan/pattern`.
+    pub plans: Vec<capstep_msg::PatternPlan>,
+    /// `sim/truth`.
+    pub truth: Vec<capstep_msg::SimTruth>,
+    /// `state/estimate`.
+    pub estimates: Vec<capstep_msg::StateEstimate>,
+}
+
+impl RunSamples {
+    /// From an MCAP log.
+    ///
+    /// # Errors
+    /// The log cannot be read.
+    pub fn of_log(log: &[u8]) -> Result<Self, capstep_record::RecordError> {
+        Ok(Self {
+            plans: capstep_record::read_messages(log, &topics::PLAN_PATTERN)?,
+            truth: capstep_record::read_messages(log, &topics::SIM_TRUTH)?,
+            estimates: capstep_record::read_messages(log, &topics::STATE_ESTIMATE)?,
+        })
+    }
 }
 
 #[cfg(test)]

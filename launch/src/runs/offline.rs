@@ -13,6 +13,7 @@
 //! could bring the capture point to rest. The plant itself never topples, so this is the
 //! definition; the run stops half a second after it.
 
+use std::io::Write;
 use std::time::Instant;
 
 use capstep_common::capture::{AxisSituation, capturable};
@@ -26,7 +27,7 @@ use capstep_common::stats::Percentiles;
 use capstep_common::{Axis, Side};
 use serde::Serialize;
 
-use crate::scenario::{Disturbance, PlantZmp, Scenario};
+use crate::runs::scenario::{Disturbance, PlantZmp, Scenario};
 
 /// Integration step of the plant \[s\].
 pub const PLANT_STEP_S: f64 = 0.001;
@@ -452,4 +453,58 @@ fn axis_capturable(
         }
     };
     capturable(&situation, p.model.omega(), reach)
+}
+
+/// One line of `--dump-qp`: the QP of one axis at one tick, as dense data.
+#[derive(Debug, Serialize)]
+pub struct QpDumpLine<'a> {
+    /// Tick index.
+    pub tick: u64,
+    /// Time \[s\].
+    pub t: f64,
+    /// "x" or "y".
+    pub axis: &'static str,
+    /// Number of ZMP samples N; the first N variables are Z, the rest dF.
+    pub horizon: usize,
+    /// The problem `min 1/2 v'Hv + f'v  s.t.  A v <= b` (eq. 11-14, 23).
+    #[serde(flatten)]
+    pub qp: &'a capstep_common::mpc::DenseQp,
+    /// The solver that produced `solution` (`active-set` or `clarabel`).
+    pub solver: &'static str,
+    /// The solver's primal solution v.
+    pub solution: &'a [f64],
+    /// The solver's multipliers of the rows of A (for checking the KKT conditions).
+    pub multipliers: &'a [f64],
+    /// How the tick's plan was obtained.
+    pub status: &'a str,
+}
+
+/// Writes the tick's two QPs as JSON lines to `w`.
+pub fn dump_qp(
+    w: &mut impl Write,
+    tick: u64,
+    t: f64,
+    pg: &PatternGenerator,
+    source: PlanSource,
+) -> std::io::Result<()> {
+    let source = format!("{source:?}");
+    let qps = pg.dense_problems();
+    let sols = pg.raw_solutions();
+    for axis in Axis::BOTH {
+        let a = axis.index();
+        let line = QpDumpLine {
+            tick,
+            t,
+            axis: axis.name(),
+            horizon: pg.params().mpc.horizon_steps,
+            qp: &qps[a],
+            solver: pg.params().mpc.solver.name(),
+            solution: &sols[a].0,
+            multipliers: &sols[a].1,
+            status: &source,
+        };
+        serde_json::to_writer(&mut *w, &line)?;
+        writeln!(w)?;
+    }
+    Ok(())
 }

@@ -23,13 +23,13 @@ use capstep_msg::topics;
 use capstep_record::read_topic;
 use capstep_sim::scenario::Driver;
 
-use crate::launcher::{self, ProcessSpec, Profile};
-use crate::outcome::Outcome;
 use crate::registry::NodeName;
-use crate::simrun::{
+use crate::runs::outcome::Outcome;
+use crate::runs::simrun::{
     ControllerTiming, PlanMetrics, SimOptions, SimRun, SimRunError, SimScenario, SimSummary,
     run_sim,
 };
+use crate::supervisor::launcher::{self, ProcessSpec, Profile};
 
 /// How the stack runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -282,13 +282,13 @@ pub fn run_group(
     }
     let mcap = out.join("run.mcap");
     let log = read_segments(&mcap)?;
-    let samples = crate::simrun::RunSamples::of_log(&log)?;
+    let samples = crate::runs::outcome::RunSamples::of_log(&log)?;
     let mut summary = summary_from_log(&log, &samples, scenario, wall)?;
     summary.machine_steal = report.steal;
     if matches!(scenario.driver, Driver::Walk(_)) {
         // The run's own parameters, recorded in its log.
         let params = crate::replay::walking_params(&log).map_err(|e| output_err(out, e))?;
-        crate::plot::plot_sim(&samples, &params, out).map_err(|e| output_err(out, e))?;
+        crate::runs::plot::plot_sim(&samples, &params, out).map_err(|e| output_err(out, e))?;
     }
     let path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| output_err(&path, e))?;
@@ -324,7 +324,7 @@ pub fn read_segments(mcap: &Path) -> Result<Vec<u8>, RunError> {
 }
 
 /// The summary of a process group's run from its log and the log's `samples`
-/// ([`crate::simrun::RunSamples::of_log`]), over the scenario's duration from the simulator's
+/// ([`crate::runs::outcome::RunSamples::of_log`]), over the scenario's duration from the simulator's
 /// first tick. Compute times of the estimator, wbik and servo are not in the log
 /// (zero counts); the pattern generator's are (`compute_us` of its plans).
 ///
@@ -332,7 +332,7 @@ pub fn read_segments(mcap: &Path) -> Result<Vec<u8>, RunError> {
 /// The log cannot be read.
 pub fn summary_from_log(
     log: &[u8],
-    samples: &crate::simrun::RunSamples,
+    samples: &crate::runs::outcome::RunSamples,
     scenario: &SimScenario,
     wall_s: f64,
 ) -> Result<SimSummary, RunError> {
@@ -402,7 +402,7 @@ pub fn summary_from_log(
         .collect();
     // The soles' load over the last second.
     let last_second = &truth[truth.len().saturating_sub(1000)..];
-    let layout = crate::simrun::bus_layout()?;
+    let layout = crate::runs::simrun::bus_layout()?;
     Ok(SimSummary {
         scenario: scenario.name.clone(),
         mode: "process-group".into(),

@@ -7,8 +7,8 @@ use std::sync::Once;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use crate::offline::{Row, Run};
-use crate::report::ReportError;
+use crate::runs::offline::{Row, Run};
+use crate::runs::output::ReportError;
 
 static FONT: Once = Once::new();
 
@@ -196,7 +196,7 @@ pub fn plot_all(run: &Run, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
 /// the true feet and CoM, the capture point (estimated and true) from the soles' mid-point and the
 /// capture-point error the pattern generator acted on.
 pub fn plot_sim(
-    samples: &crate::simrun::RunSamples,
+    samples: &crate::runs::outcome::RunSamples,
     params: &capstep_common::params::WalkingParams,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, ReportError> {

@@ -21,8 +21,8 @@ use serde::Serialize;
 use capstep_can::protocol::DriveMode;
 use capstep_common::servo::ServoState;
 
-use crate::launcher::{LaunchReport, group_pids, pid_of};
-use crate::simrun::SimSummary;
+use crate::runs::simrun::SimSummary;
+use crate::supervisor::launcher::{LaunchReport, group_pids, pid_of};
 
 /// The processes of a walking group that can be killed, and the launcher (`launcher`); `none`
 /// kills nothing, for the same figures of an undisturbed run.
@@ -115,7 +115,7 @@ pub enum KillError {
     Log(#[from] capstep_record::RecordError),
     /// The run's log could not be put together.
     #[error(transparent)]
-    Run(#[from] crate::run::RunError),
+    Run(#[from] crate::runs::group::RunError),
 }
 
 fn file_err(path: &Path, e: impl std::fmt::Display) -> KillError {
@@ -224,7 +224,7 @@ pub fn kill_run(
     let summary: Option<SimSummary> = std::fs::read_to_string(out.join("summary.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
-    let log = crate::run::read_segments(&out.join("run.mcap"))?;
+    let log = crate::runs::group::read_segments(&out.join("run.mcap"))?;
     let back_after_ms = if victim == "recorder" {
         recorder_back_after(out, killed.tick)?
     } else {
@@ -445,7 +445,7 @@ fn recorder_back_after(out: &Path, killed: u64) -> Result<Option<f64>, KillError
 pub fn ended(pid: i32) -> bool {
     u32::try_from(pid)
         .ok()
-        .and_then(crate::launcher::process_state)
+        .and_then(crate::supervisor::launcher::process_state)
         .is_none_or(|state| state == 'Z')
 }
 
@@ -610,7 +610,10 @@ mod tests {
         while !ended(pid) && t0.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(5));
         }
-        assert_eq!(crate::launcher::process_state(pid as u32), Some('Z'));
+        assert_eq!(
+            crate::supervisor::launcher::process_state(pid as u32),
+            Some('Z')
+        );
         child.wait().expect("reaped");
         assert!(ended(pid));
     }
