@@ -4,11 +4,14 @@
 //! its deadline and taking what arrived (`CAPSTEP_WAKE=deadline`), can-io included (on inputs it
 //! sends the servo's command as soon as it is published, before the next sync). Rounds alternate between the
 //! two so that the machine's load affects both alike. Run with
-//! `cargo bench -p capstep-launch --bench chain`; it prints median, p99 and max and the machine.
+//! `cargo bench -p capstep-launch --bench chain`; it prints its table and writes it to
+//! `docs/results/chain.md`.
 
 mod support;
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, bullets, publish};
+use capstep_launch::supervisor::launcher::StealMeter;
 
 const ROUNDS: usize = 2;
 
@@ -51,59 +54,76 @@ fn run(wake: &str, round: usize) -> Measured {
     m
 }
 
-fn row(name: &str, mut v: Vec<f64>) -> Percentiles {
-    let p = Percentiles::of(&mut v);
-    println!(
-        "{name:<58} {:>7} {:>9.0} {:>9.0} {:>9.0}",
-        p.count, p.median, p.p99, p.max
-    );
-    p
-}
-
 fn main() {
-    println!(
-        "capstep chain latency; machine: {}",
-        capstep_launch::results::machine_description()
-    );
+    let steal = StealMeter::start();
     let mut all: Vec<(&str, Vec<Measured>)> =
-        vec![("trigger", Vec::new()), ("deadline", Vec::new())];
+        vec![("inputs", Vec::new()), ("deadlines", Vec::new())];
     for round in 0..ROUNDS {
         for (wake, runs) in &mut all {
-            runs.push(run(wake, round));
+            let env = if *wake == "inputs" {
+                "trigger"
+            } else {
+                "deadline"
+            };
+            runs.push(run(env, round));
         }
     }
-    println!(
-        "{:<58} {:>7} {:>9} {:>9} {:>9}  [us]",
-        "measure", "samples", "median", "p99", "max"
-    );
-    let mut p99 = Vec::new();
+    let mut t = Table::of_percentiles("measure");
+    let mut notes = Vec::new();
+    let mut ft = Vec::new();
     for (wake, runs) in all {
         let cat = |f: fn(&Measured) -> &Vec<f64>| {
-            runs.iter()
-                .flat_map(|m| f(m).iter().copied())
-                .collect::<Vec<_>>()
+            let mut v: Vec<f64> = runs.iter().flat_map(|m| f(m).iter().copied()).collect();
+            Percentiles::of(&mut v)
         };
-        let ft = row(
-            &format!("F/T sample to servo command, wake on {wake}"),
-            cat(|m| &m.ft_to_command),
+        let p = cat(|m| &m.ft_to_command);
+        t.percentiles(
+            &format!(
+                "F/T sample to the servo command using it (can-io, wbik, servo), wake on {wake}"
+            ),
+            &p,
+            0,
+            "us",
+        )
+        .percentiles(
+            &format!("joint sample to servo command through pattern-gen (incl. 5 ms LET), {wake}"),
+            &cat(|m| &m.sensor_to_command),
+            0,
+            "us",
+        )
+        .percentiles(
+            &format!("servo period, {wake}"),
+            &cat(|m| &m.servo_period),
+            0,
+            "us",
         );
-        row(
-            &format!("joint sample to servo command (incl. 5 ms LET), {wake}"),
-            cat(|m| &m.sensor_to_command),
-        );
-        row(&format!("servo period, {wake}"), cat(|m| &m.servo_period));
         let [on_time, late] = runs
             .iter()
             .fold([0, 0], |a, m| [a[0] + m.commands[0], a[1] + m.commands[1]]);
-        println!(
-            "{wake}: commands sent in the tick of the sensor frames they answer: {on_time} of {} ({:.2} %)",
+        notes.push(format!(
+            "waking on {wake}: {on_time} of {} commands ({:.1} %) went out in the tick of the sensor frames they answer",
             on_time + late,
             100.0 * on_time as f64 / (on_time + late).max(1) as f64
-        );
-        p99.push(ft.p99);
+        ));
+        ft.push(p);
     }
-    println!(
-        "F/T to command p99, deadline / trigger: {:.1}",
-        p99[1] / p99[0].max(1.0)
+    notes.push(format!(
+        "F/T to command, deadlines / inputs: median {:.1}x, p99 {:.1}x",
+        ft[1].median / ft[0].median.max(1.0),
+        ft[1].p99 / ft[0].p99.max(1.0)
+    ));
+    let body = format!(
+        "`capstep run walk-in-place.toml`, every node its own process; {ROUNDS} runs waking on \
+         inputs and {ROUNDS} waking at deadlines (`CAPSTEP_WAKE=deadline`), alternating in one \
+         run; traced from the logs, the servo's periods after its first second.\n\n{t}\n{}",
+        bullets(&notes)
+    );
+    println!("{body}");
+    publish(
+        "chain",
+        "The 1 kHz chain in a process group",
+        "cargo bench -p capstep-launch --bench chain",
+        steal.share(),
+        &body,
     );
 }

@@ -9,23 +9,18 @@
 //! 3. for scale, a lone 1 kHz SCHED_FIFO sleep loop measured in the same run: what the machine
 //!    alone does to a periodic thread's period, without any of the stack.
 //!
-//! Run with `cargo bench -p capstep-launch --bench closed_loop`; it prints median, p99 and max
-//! and the machine, and writes the two runs' directories under `target/bench-closed-loop/`.
+//! Run with `cargo bench -p capstep-launch --bench closed_loop`; it prints its table and writes it
+//! to `docs/results/closed-loop.md`, and the two runs' directories under `target/bench-closed-loop/`.
 
 mod support;
 
 use std::path::{Path, PathBuf};
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, bullets, publish};
 use capstep_launch::runs::group::{RunMode, run};
 use capstep_launch::runs::simrun::SimScenario;
-
-fn row(name: &str, p: &Percentiles) {
-    println!(
-        "{name:<52} {:>7} {:>10.1} {:>10.1} {:>10.1}  us",
-        p.count, p.median, p.p99, p.max
-    );
-}
+use capstep_launch::supervisor::launcher::StealMeter;
 
 /// Period of a lone thread sleeping to 1 ms deadlines at SCHED_FIFO 85 (the servo's priority),
 /// for `seconds`.
@@ -46,37 +41,35 @@ fn main() {
         let _ = std::fs::remove_dir_all(&d);
         d
     };
-    println!(
-        "machine: {}",
-        capstep_launch::results::machine_description()
-    );
-    println!(
-        "scenario: {} ({} s simulated)",
-        scenario.name, scenario.duration_s
-    );
-    println!(
-        "{:<52} {:>7} {:>10} {:>10} {:>10}",
-        "", "count", "median", "p99", "max"
-    );
+    let steal = StealMeter::start();
+    let mut t = Table::of_percentiles("measure");
 
     let lockstep = run(&scenario, RunMode::Lockstep, &out("lockstep"), None).expect("lockstep run");
     let s = &lockstep.summary;
     assert!(!s.fell, "the lockstep run fell: {s:?}");
-    row(
+    t.percentiles(
         "lockstep: estimator per 1 kHz tick",
         &s.controller_us.estimator,
-    );
-    row(
-        "lockstep: pattern generator per 200 Hz tick (CP + 2 QPs)",
+        1,
+        "us",
+    )
+    .percentiles(
+        "lockstep: pattern generator per 200 Hz tick (CP control + both QPs)",
         &s.mpc_tick_us,
-    );
-    row(
-        "lockstep: whole-body IK + stabilizer per 1 kHz tick",
+        1,
+        "us",
+    )
+    .percentiles(
+        "lockstep: whole-body IK with the stabilizer per 1 kHz tick",
         &s.controller_us.wbik,
-    );
-    row(
+        1,
+        "us",
+    )
+    .percentiles(
         "lockstep: servo decision per 1 kHz tick",
         &s.controller_us.servo,
+        1,
+        "us",
     );
 
     // The group's processes are `capstep node ...` of the running executable: run the capstep
@@ -94,22 +87,58 @@ fn main() {
     let g: capstep_launch::runs::simrun::SimSummary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
             .expect("summary.json");
-    let g = &g;
-    row(
-        "process group: pattern generator per 200 Hz tick",
+    t.percentiles(
+        "process group: pattern generator per 200 Hz tick, in its process",
         &g.mpc_tick_us,
+        1,
+        "us",
+    )
+    .percentiles(
+        "process group: servo loop period",
+        &g.servo_period_us,
+        1,
+        "us",
     );
-    row("process group: servo loop period", &g.servo_period_us);
-    println!(
-        "process group: servo missed ticks {} of {}; fell: {}; CAN frames missing {}",
-        g.servo_missed_ticks, g.servo_period_us.count, g.fell, g.can_frames_missing
-    );
-
     let (lone, missed) = lone_loop(10.0);
-    row("machine alone: lone 1 kHz SCHED_FIFO loop period", &lone);
-    println!("machine alone: missed ticks {missed} of {}", lone.count);
-    println!(
-        "servo p99 period / lone loop p99 period: {:.2}",
-        g.servo_period_us.p99 / lone.p99.max(1e-9)
+    t.percentiles(
+        "machine alone: lone 1 kHz SCHED_FIFO loop period",
+        &lone,
+        1,
+        "us",
+    );
+    let notes = [
+        format!(
+            "servo p99 period in the group / the lone loop's: {:.2}",
+            g.servo_period_us.p99 / lone.p99.max(1e-9)
+        ),
+        format!(
+            "pattern generator's median in its process / in lockstep: {:.1}x",
+            g.mpc_tick_us.median / s.mpc_tick_us.median.max(1e-9)
+        ),
+        format!(
+            "missed ticks: the servo {} of {}, the lone loop {missed} of {}",
+            g.servo_missed_ticks, g.servo_period_us.count, lone.count
+        ),
+        format!(
+            "the group {} the pushes; CAN frames missing: {}",
+            if g.fell { "fell during" } else { "recovered" },
+            g.can_frames_missing
+        ),
+    ];
+    let body = format!(
+        "`{}` ({} s simulated) in lockstep, then `capstep run` of the same scenario as a process \
+         group, then a lone 1 kHz SCHED_FIFO sleep loop with nothing else running, for scale; one \
+         run.\n\n{t}\n{}",
+        scenario.name,
+        scenario.duration_s,
+        bullets(&notes)
+    );
+    println!("{body}");
+    publish(
+        "closed-loop",
+        "The closed loop on the paper-push scenario",
+        "cargo bench -p capstep-launch --bench closed_loop",
+        steal.share(),
+        &body,
     );
 }

@@ -4,9 +4,10 @@
 //! chain (simulator, can-io, estimator, wbik, servo) on the last core and the rest on the others,
 //! and with the simulator alone on the last core (profiles' `cpus`). The period (median, p99,
 //! max) and missed ticks of the loops and of the servo, pooled over the rounds, and the groups'
-//! falls. Rounds: `CAPSTEP_ROUNDS` (3). With `CAPSTEP_STEAL=F` (0 to 0.9), a SCHED_FIFO 99 thread
-//! on every CPU spins for a share F of the time in bursts of 1.5-4.5 ms, as a hypervisor that takes
-//! the CPUs away would. Run with `cargo bench -p capstep-launch --bench cores`.
+//! falls. Rounds: `CAPSTEP_ROUNDS` (2). Each round runs quiet and under emulated steal of half of
+//! every CPU (a SCHED_FIFO 99 thread per CPU spinning in bursts, as a hypervisor that takes the
+//! CPUs away would). Run with `cargo bench -p capstep-launch --bench cores`; it writes
+//! `docs/results/cores.md`.
 
 mod support;
 
@@ -15,9 +16,11 @@ use std::process::Command;
 use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, publish};
 use capstep_launch::runs::group::{group_duration, group_profile, read_segments, summary_from_log};
 use capstep_launch::runs::simrun::SimScenario;
-use capstep_launch::supervisor::contention::Contention;
+use capstep_launch::supervisor::contention::{Contention, ENV_STEAL};
+use capstep_launch::supervisor::launcher::StealMeter;
 
 const LOOPS: usize = 3;
 /// The nodes of the 1 kHz chain in the walking group.
@@ -62,6 +65,7 @@ fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, boo
 /// process pinned, as shipped.
 fn group(
     scenario: &SimScenario,
+    steal: Option<f64>,
     tag: &str,
     last: Option<usize>,
     on_last: impl Fn(&str) -> bool,
@@ -87,6 +91,7 @@ fn group(
         .arg(group_duration(scenario).as_secs_f64().to_string())
         .arg("--out")
         .arg(&dir)
+        .envs(steal.map(|f| (ENV_STEAL, f.to_string())))
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .status()
@@ -99,76 +104,95 @@ fn group(
     r
 }
 
+/// The emulated steal of the second condition.
+const STEAL: f64 = 0.5;
+
 fn main() {
-    println!(
-        "where the 1 kHz chain runs; machine: {}",
-        capstep_launch::results::machine_description()
-    );
     let rounds: usize = std::env::var("CAPSTEP_ROUNDS")
         .ok()
         .and_then(|r| r.parse().ok())
-        .unwrap_or(3);
+        .unwrap_or(2);
     let scenario = SimScenario::load(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/walk-in-place.toml"),
     )
     .expect("scenario");
-    // Per row: periods, missed ticks, falls.
-    let mut rows: [(&str, Vec<f64>, u64, usize); 5] = [
-        ("3 loops, free to move", Vec::new(), 0, 0),
-        ("3 loops, on the last core", Vec::new(), 0, 0),
-        ("walking group: servo, unpinned (shipped)", Vec::new(), 0, 0),
-        ("walking group: servo, chain on one core", Vec::new(), 0, 0),
-        (
-            "walking group: servo, sim alone on a core",
-            Vec::new(),
-            0,
-            0,
-        ),
+    let columns = [
+        "loops free",
+        "loops on one core",
+        "group unpinned (shipped)",
+        "chain on one core",
+        "simulator alone on one core",
     ];
     let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
-    if let Ok(share) = std::env::var(capstep_launch::supervisor::contention::ENV_STEAL) {
-        println!("emulated steal: {share} of every CPU");
-    }
+    let host = StealMeter::start();
+    // Per condition and column: missed ticks, falls, periods.
+    let mut cells: [[(u64, usize, Vec<f64>); 5]; 2] = Default::default();
     for round in 0..rounds {
-        for (i, row) in rows.iter_mut().enumerate() {
-            let (p, missed, fell) = match i {
-                0 | 1 => {
-                    // The launcher takes CAPSTEP_STEAL's share during a group's run; the loops
-                    // alone take it here.
-                    let _contention = Contention::from_env().expect("CAPSTEP_STEAL");
-                    let (p, m) = loops((i == 1).then_some(last));
-                    (p, m, false)
-                }
-                2 => group(&scenario, &format!("shipped-{round}"), None, |_| false),
-                3 => group(&scenario, &format!("chain-{round}"), Some(last), |node| {
-                    CHAIN.contains(&node)
-                }),
-                _ => group(
-                    &scenario,
-                    &format!("sim-alone-{round}"),
-                    Some(last),
-                    |node| node == "sim",
-                ),
-            };
-            println!(
-                "round {round}: {:<42} missed {missed:>6}{}",
-                row.0,
-                if fell { "  FELL" } else { "" }
-            );
-            row.1.extend(p);
-            row.2 += missed;
-            row.3 += usize::from(fell);
+        for (c, steal) in [None, Some(STEAL)].into_iter().enumerate() {
+            for (i, cell) in cells[c].iter_mut().enumerate() {
+                let tag = format!("{c}-{i}-{round}");
+                let (p, missed, fell) = match i {
+                    0 | 1 => {
+                        // The launcher takes the emulated share during a group's run; the loops
+                        // alone take it here.
+                        let _contention = steal.map(|f| {
+                            Contention::start(f, capstep_launch::supervisor::contention::VM_BURSTS)
+                                .expect("contention")
+                        });
+                        let (p, m) = loops((i == 1).then_some(last));
+                        (p, m, false)
+                    }
+                    2 => group(&scenario, steal, &tag, None, |_| false),
+                    3 => group(&scenario, steal, &tag, Some(last), |node| {
+                        CHAIN.contains(&node)
+                    }),
+                    _ => group(&scenario, steal, &tag, Some(last), |node| node == "sim"),
+                };
+                println!(
+                    "round {round}, steal {:.0} %: {:<28} missed {missed:>6}{}",
+                    steal.unwrap_or(0.0) * 100.0,
+                    columns[i],
+                    if fell { "  FELL" } else { "" }
+                );
+                cell.0 += missed;
+                cell.1 += usize::from(fell);
+                cell.2.extend(p);
+            }
         }
     }
-    println!(
-        "{:<42} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",
-        "period [us]", "samples", "median", "p99", "max", "missed", "fell"
-    );
-    for (name, periods, missed, fell) in &mut rows {
-        let p = Percentiles::of(periods);
-        println!(
-            "{name:<42} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>5}",
-            p.count, p.median, p.p99, p.max, missed, fell
-        );
+    let mut header = vec!["condition"];
+    header.extend(columns);
+    let mut t = Table::new(&header);
+    for (c, name) in ["quiet".to_string(), format!("`CAPSTEP_STEAL={STEAL}`")]
+        .into_iter()
+        .enumerate()
+    {
+        let mut row = vec![name];
+        for (i, (missed, fell, periods)) in cells[c].iter_mut().enumerate() {
+            let p = Percentiles::of(periods);
+            row.push(if i < 2 {
+                format!("{missed} (p99 {:.0} us)", p.p99)
+            } else {
+                format!("{missed} (p99 {:.0} us), {fell} falls", p.p99)
+            });
+        }
+        t.row(row);
     }
+    let body = format!(
+        "Missed ticks of the periodic threads, pooled over {rounds} rounds, alternating in one run: \
+         {LOOPS} 1 kHz SCHED_FIFO sleep loops of {LOOP_S} s free to move and on the last core, \
+         and the servo of `capstep run walk-in-place.toml`'s group unpinned as shipped, with the \
+         1 kHz chain (simulator, can-io, estimator, wbik, servo) on the last core, and with the \
+         simulator alone on it; quiet and under emulated steal (`CAPSTEP_STEAL`, a SCHED_FIFO 99 \
+         spinner per CPU). Each group run has about 16000 servo ticks, the loops {} each.\n\n{t}",
+        (LOOP_S * 1000.0) as usize * LOOPS
+    );
+    println!("{body}");
+    publish(
+        "cores",
+        "Cores",
+        "cargo bench -p capstep-launch --bench cores",
+        host.share(),
+        &body,
+    );
 }

@@ -2,7 +2,8 @@
 //! walk-in-place.toml` as a process group, alternately alone and with a thread busy-looping at
 //! normal priority on one of the cores, two rounds each; the servo's period (median, p99, max)
 //! and missed ticks of both in one run, then paper-push with the hog. Run with
-//! `cargo bench -p capstep-launch --bench cpu_hog`.
+//! `cargo bench -p capstep-launch --bench cpu_hog`; it prints its table and writes it to
+//! `docs/results/cpu-hog.md`.
 
 mod support;
 
@@ -10,6 +11,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, bullets, publish};
+use capstep_launch::supervisor::launcher::StealMeter;
 
 const ROUNDS: usize = 2;
 
@@ -46,10 +49,7 @@ fn run(scenario: &str, tag: &str, round: usize) -> (Vec<f64>, u64, bool) {
 }
 
 fn main() {
-    println!(
-        "capstep walking group with a CPU hog; machine: {}",
-        capstep_launch::results::machine_description()
-    );
+    let steal = StealMeter::start();
     let mut alone = (Vec::new(), 0, 0);
     let mut hogged = (Vec::new(), 0, 0);
     for round in 0..ROUNDS {
@@ -70,33 +70,59 @@ fn main() {
             acc.2 += usize::from(fell);
         }
     }
-    println!(
-        "{:<34} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",
-        "servo period [us]", "samples", "median", "p99", "max", "missed", "fell"
-    );
+    let mut t = Table::new(&[
+        "servo period",
+        "samples",
+        "median",
+        "p99",
+        "max",
+        "missed ticks",
+        "falls",
+    ]);
     let mut p99 = [0.0; 2];
     for (i, (name, acc)) in [
-        ("walk in place, alone", &mut alone),
-        ("walk in place, with the hog", &mut hogged),
+        ("walking in place, alone", &mut alone),
+        ("walking in place, with the hog", &mut hogged),
     ]
     .into_iter()
     .enumerate()
     {
         let p = Percentiles::of(&mut acc.0);
         p99[i] = p.p99;
-        println!(
-            "{name:<34} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>5}",
-            p.count, p.median, p.p99, p.max, acc.1, acc.2
-        );
+        t.row([
+            name.to_string(),
+            p.count.to_string(),
+            format!("{:.1} us", p.median),
+            format!("{:.0} us", p.p99),
+            format!("{:.0} us", p.max),
+            acc.1.to_string(),
+            format!("{} of {ROUNDS}", acc.2),
+        ]);
     }
-    println!("p99 with the hog / alone: {:.3}", p99[1] / p99[0].max(1e-9));
     let stop = Arc::new(AtomicBool::new(false));
     let h = hog(stop.clone());
     let (_, missed, fell) = run("paper-push.toml", "paper-push", 0);
     stop.store(true, Ordering::Relaxed);
     let _ = h.join();
-    println!(
-        "paper-push with the hog: {} (servo missed {missed} ticks)",
-        if fell { "FELL" } else { "recovered" }
+    let notes = [
+        format!("p99 with the hog / alone: {:.2}", p99[1] / p99[0].max(1e-9)),
+        format!(
+            "paper-push with the hog: {} (the servo missed {missed} ticks)",
+            if fell { "fell" } else { "recovered" }
+        ),
+    ];
+    let body = format!(
+        "Walk-in-place as a group, {ROUNDS} rounds alone and {ROUNDS} with a thread busy-looping \
+         at normal priority on the last core, alternating, the servo's periods after its first \
+         second; then paper-push with the hog.\n\n{t}\n{}",
+        bullets(&notes)
+    );
+    println!("{body}");
+    publish(
+        "cpu-hog",
+        "The walking group with a CPU hog",
+        "cargo bench -p capstep-launch --bench cpu_hog",
+        steal.share(),
+        &body,
     );
 }

@@ -3,13 +3,16 @@
 //! lockstep run of the robot walking in place, without MuJoCo and without the log. Per tick: the
 //! whole tick (publishing the plant's samples, delivering them through the gates, stepping the
 //! nodes, publishing their outputs), the nodes' own steps, and the difference, the driver. Run with
-//! `cargo bench -p capstep-launch --bench lockstep`; it prints median, p99 and max and the machine.
+//! `cargo bench -p capstep-launch --bench lockstep`; it prints its table and writes it to
+//! `docs/results/lockstep.md`.
 
 use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
 use capstep_estimator::{EstimatorNode, EstimatorParams};
+use capstep_launch::results::{Table, publish};
 use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::supervisor::launcher::StealMeter;
 use capstep_msg::topics::{self, Topic, TopicMessage};
 use capstep_node::lockstep::Lockstep;
 use capstep_pattern_gen::PatternGenNode;
@@ -25,10 +28,7 @@ fn msgs<T: TopicMessage>(log: &[u8], t: &Topic<T>) -> Vec<T> {
 }
 
 fn main() {
-    println!(
-        "capstep lockstep driver; machine: {}",
-        capstep_launch::results::machine_description()
-    );
+    let steal = StealMeter::start();
     let dir = std::env::temp_dir().join(format!("capstep-bench-lockstep-{}", std::process::id()));
     let scenario =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/walk-in-place.toml");
@@ -113,22 +113,31 @@ fn main() {
             before = after;
         }
     }
-    println!(
-        "{:<58} {:>7} {:>9} {:>9} {:>9}  [us]",
-        "per 1 kHz tick", "samples", "median", "p99", "max"
-    );
+    let mut t = Table::of_percentiles("per 1 kHz tick");
     for (name, mut v) in [
         (
-            "whole tick (4 nodes, their ports, the plant's samples)",
+            "whole tick (the plant's samples published, four nodes with their ports)",
             total,
         ),
         ("the nodes' own steps", nodes),
-        ("the driver: gates, queues, stamping, publishing", driver),
+        (
+            "the driver (gates, queues, stamping, publishing, the steps' records)",
+            driver,
+        ),
     ] {
-        let p = Percentiles::of(&mut v);
-        println!(
-            "{name:<58} {:>7} {:>9.2} {:>9.2} {:>9.1}",
-            p.count, p.median, p.p99, p.max
-        );
+        t.percentiles(name, &Percentiles::of(&mut v), 2, "us");
     }
+    let body = format!(
+        "The estimator, pattern-gen, wbik and the servo on the recorded sensor samples of a {} s \
+         lockstep walk in place, {ROUNDS} rounds, no MuJoCo and no log.\n\n{t}",
+        scenario.duration_s
+    );
+    println!("{body}");
+    publish(
+        "lockstep",
+        "The lockstep driver",
+        "cargo bench -p capstep-launch --bench lockstep",
+        steal.share(),
+        &body,
+    );
 }

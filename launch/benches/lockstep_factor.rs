@@ -10,6 +10,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, publish};
 use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
 use capstep_launch::supervisor::launcher::StealMeter;
 
@@ -69,9 +70,15 @@ fn main() {
             }
         }
     }
-    let mut table = String::from(
-        "| scenario | simulated | outputs | median | min | max | log |\n| --- | --- | --- | --- | --- | --- | --- |\n",
-    );
+    let mut table = Table::new(&[
+        "scenario",
+        "simulated",
+        "outputs",
+        "median",
+        "min",
+        "max",
+        "log",
+    ]);
     for (i, scenario) in scenarios.iter().enumerate() {
         for (j, &(what, log, _)) in OUTPUTS.iter().enumerate() {
             let f = &factors[i][j];
@@ -79,17 +86,19 @@ fn main() {
             let (lo, hi) = f.iter().fold((f64::INFINITY, 0.0_f64), |(lo, hi), &x| {
                 (lo.min(x), hi.max(x))
             });
-            table.push_str(&format!(
-                "| {} | {:.0} s | {what} | {:.1}x | {lo:.1}x | {hi:.1}x | {} |\n",
-                SCENARIOS[i],
-                scenario.duration_s,
-                p.median,
+            table.row([
+                SCENARIOS[i].to_string(),
+                format!("{:.0} s", scenario.duration_s),
+                what.to_string(),
+                format!("{:.1}x", p.median),
+                format!("{lo:.1}x"),
+                format!("{hi:.1}x"),
                 if log {
                     format!("{:.1} MB", log_mb[i])
                 } else {
                     "none".into()
-                }
-            ));
+                },
+            ]);
         }
     }
     println!("\n{table}");
@@ -97,7 +106,7 @@ fn main() {
         "Simulated time over wall time of whole lockstep runs (`run_sim`: the loop, the summary, \
          the plots and the log where asked for), {rounds} rounds with the cases interleaved.\n\n{table}"
     );
-    capstep_launch::results::publish(
+    publish(
         "lockstep-factor",
         "Lockstep real-time factor",
         "cargo bench -p capstep-launch --bench lockstep_factor",

@@ -13,6 +13,7 @@ use std::path::PathBuf;
 
 use capstep_common::params::QpSolverKind;
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, bullets, publish};
 use capstep_launch::runs::offline;
 use capstep_launch::runs::scenario::Scenario;
 
@@ -87,14 +88,9 @@ fn main() {
         "machine: {}",
         capstep_launch::results::machine_description()
     );
-    let mut table = String::from(
-        "| configuration | ticks | median | p99 | max |\n| --- | --- | --- | --- | --- |\n",
-    );
+    let mut table = Table::of_percentiles("configuration");
     for ((name, _), p) in configs.iter().zip(&p) {
-        table.push_str(&format!(
-            "| {name} | {} | {:.1} us | {:.1} us | {:.1} us |\n",
-            p.count, p.median, p.p99, p.max
-        ));
+        table.percentiles(name, p, 1, "us");
     }
     let mut ratios = Vec::new();
     for (k, what) in [(0, "with adjustment"), (1, "fixed feet")] {
@@ -123,13 +119,9 @@ fn main() {
          closed loop, {ROUNDS} rounds, the configurations interleaved.\n\n{table}\n{}\n",
         scenario.duration_s,
         turning.duration_s,
-        ratios
-            .iter()
-            .map(|r| format!("- {r}"))
-            .collect::<Vec<_>>()
-            .join("\n")
+        bullets(&ratios)
     );
-    capstep_launch::results::publish(
+    publish(
         "mpc-tick",
         "The MPC tick",
         "cargo bench -p capstep-launch --bench mpc_tick",

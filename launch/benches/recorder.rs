@@ -3,13 +3,15 @@
 //! records) published at its nominal rate, then at ten times it,
 //! for a few seconds each. Reported: samples published and recorded, samples lost (by the
 //! sequence numbers), and the recorder's CPU time per second of wall time (from `/proc`). Run
-//! with `cargo bench -p capstep-launch --bench recorder`; it names the machine.
+//! with `cargo bench -p capstep-launch --bench recorder`; it writes `docs/results/recorder.md`.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic, Publisher, TICK_NS};
+use capstep_launch::results::{Table, publish};
+use capstep_launch::supervisor::launcher::StealMeter;
 use capstep_msg::topics::{self, Topic, TopicMessage, TopicVisitor};
 
 const SECONDS: u64 = 8;
@@ -156,23 +158,29 @@ fn run(factor: u64) -> Measured {
 }
 
 fn main() {
-    println!(
-        "capstep recorder under load; machine: {}; {SECONDS} s per rate",
-        capstep_launch::results::machine_description()
-    );
-    println!(
-        "{:<24} {:>12} {:>12} {:>8} {:>16}",
-        "rate", "published", "recorded", "lost", "recorder CPU [%]"
-    );
+    let steal = StealMeter::start();
+    let mut t = Table::new(&["rate", "published", "recorded", "lost", "recorder CPU"]);
     for factor in [1, 10] {
         let m = run(factor);
-        println!(
-            "{:<24} {:>12} {:>12} {:>8} {:>16.1}",
-            format!("{factor}x nominal ({}/s)", m.published / SECONDS),
-            m.published,
-            m.recorded,
-            m.missing,
-            100.0 * m.cpu_share
-        );
+        t.row([
+            format!("{factor}x nominal ({} samples/s)", m.published / SECONDS),
+            m.published.to_string(),
+            m.recorded.to_string(),
+            m.missing.to_string(),
+            format!("{:.1} % of a core", 100.0 * m.cpu_share),
+        ]);
     }
+    let body = format!(
+        "The recorder process on a bus of its own, every periodic topic of the table but \
+         `node/steps` published at its nominal rate and at ten times it, {SECONDS} s each; CPU \
+         time from `/proc` while loaded.\n\n{t}"
+    );
+    println!("{body}");
+    publish(
+        "recorder",
+        "The recorder under load",
+        "cargo bench -p capstep-launch --bench recorder",
+        steal.share(),
+        &body,
+    );
 }

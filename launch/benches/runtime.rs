@@ -1,7 +1,8 @@
 //! Benchmarks of the runtime (not timed tests): one-hop latency over the shared-memory bus, the
 //! servo's period jitter with and without the MPC process loading the machine, and the
 //! recorder's throughput at the nominal rates. Run with
-//! `cargo bench -p capstep-launch --bench runtime`; it prints median, p99 and max and the machine.
+//! `cargo bench -p capstep-launch --bench runtime`; it prints its table and writes it to
+//! `docs/results/runtime.md`.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -9,21 +10,14 @@ use std::time::Duration;
 
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic, monotonic_ns};
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, bullets, publish};
+use capstep_launch::supervisor::launcher::StealMeter;
 use capstep_msg::topics;
 use capstep_msg::{Imu, ServoStatus};
 use capstep_record::read_topic;
 
 #[path = "../../tests/tests/support/mod.rs"]
 mod support;
-
-fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {
-    let p = Percentiles::of(&mut v);
-    println!(
-        "{name:<46} {:>7} {:>10.1} {:>10.1} {:>10.1}  {unit}",
-        p.count, p.median, p.p99, p.max
-    );
-    p
-}
 
 /// Publisher in this thread, subscriber busy-polling in another, both on the iceoryx2 IPC
 /// service: stamp to receipt, at 1 kHz.
@@ -99,20 +93,15 @@ fn servo_periods(log: &[u8]) -> Vec<f64> {
 }
 
 fn main() {
-    println!(
-        "capstep runtime benchmarks; machine: {}",
-        capstep_launch::results::machine_description()
-    );
-    println!(
-        "{:<46} {:>7} {:>10} {:>10} {:>10}",
-        "measure", "samples", "median", "p99", "max"
-    );
-    row(
-        "one hop, publish to receive (IPC, 1 kHz)",
+    let steal = StealMeter::start();
+    let mut t = Table::of_percentiles("measure");
+    let p = |mut v: Vec<f64>| Percentiles::of(&mut v);
+    t.percentiles(
+        "one hop, publish to receive (iceoryx2 IPC, 1 kHz)",
+        &p(one_hop(5000)),
+        1,
         "us",
-        one_hop(5000),
     );
-
     const SECONDS: u32 = 10;
     let (calm, calm_dir) = run_group(
         "bench_calm",
@@ -120,40 +109,55 @@ fn main() {
         SECONDS,
     );
     let (loaded, loaded_dir) = run_group("bench_mpc", "node = \"pattern-gen\"", SECONDS);
-    let a = row("servo period, mock pattern-gen", "us", servo_periods(&calm));
-    let b = row(
-        "servo period, real MPC pattern-gen",
-        "us",
-        servo_periods(&loaded),
-    );
-    println!(
-        "p99 jitter ratio MPC / mock: {:.2}",
-        (b.p99 - 1000.0).abs().max(1.0) / (a.p99 - 1000.0).abs().max(1.0)
-    );
-
-    // Recorder: messages written per second and losses at the nominal rates.
+    let a = p(servo_periods(&calm));
+    let b = p(servo_periods(&loaded));
+    t.percentiles("servo period, mock pattern-gen", &a, 0, "us")
+        .percentiles("servo period, real MPC pattern-gen", &b, 0, "us");
     let (total, lost) = recorded(&loaded);
-    println!(
-        "recorder: {total} messages in {SECONDS} s = {:.0} messages/s, {lost} lost (sequence gaps), {} bytes of MCAP",
-        total as f64 / f64::from(SECONDS),
-        loaded.len()
-    );
     let _ = std::fs::remove_dir_all(&calm_dir);
     let _ = std::fs::remove_dir_all(&loaded_dir);
-
     // Sensor to command through the real chain on the simulated robot: can-io -> estimator ->
     // pattern-gen (+5 ticks of logical execution time) -> wbik -> servo.
     let dir = std::env::temp_dir().join(format!("capstep-bench-chain-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let profile = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("profiles/sim-chain.toml");
     let log = launch_profile(&profile, SECONDS, &dir);
-    row(
-        "sensor to command, real chain (incl. 5 ms LET)",
+    t.percentiles(
+        "sensor to command through the real chain on the simulated robot (can-io, estimator, \
+         pattern-gen, wbik, servo; includes the plan's 5 ms of logical execution time)",
+        &p(capstep_launch::replay::chain_latency_us(&log).expect("chain")),
+        0,
         "us",
-        capstep_launch::replay::chain_latency_us(&log).expect("chain"),
     );
-
     let _ = std::fs::remove_dir_all(&dir);
+    let notes = [
+        format!(
+            "p99 of the servo's period deviation with the MPC / with the mock: {:.2}",
+            (b.p99 - 1000.0).abs().max(1.0) / (a.p99 - 1000.0).abs().max(1.0)
+        ),
+        format!(
+            "recorder, in the group with the MPC: {:.0} messages/s, {lost} lost (sequence gaps), \
+             {:.1} MB of MCAP for {SECONDS} s",
+            total as f64 / f64::from(SECONDS),
+            loaded.len() as f64 / 1e6
+        ),
+    ];
+    let body = format!(
+        "{SECONDS} s process groups of servo, wbik, estimator and can-io mocks, recorder, and a \
+         mock or the real pattern-gen; the chain latency on the simulated robot with the \
+         `sim-chain` profile (pattern-gen commanded to take no step), traced from the log: each \
+         servo command names its joint targets, the targets their plan, the plan its state \
+         estimate, the estimate its joint sample.\n\n{t}\n{}",
+        bullets(&notes)
+    );
+    println!("{body}");
+    publish(
+        "runtime",
+        "The runtime",
+        "cargo bench -p capstep-launch --bench runtime",
+        steal.share(),
+        &body,
+    );
 }
 
 /// Messages in the log, and samples lost according to the sequence numbers, over all topics.

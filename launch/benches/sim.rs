@@ -1,7 +1,7 @@
 //! Benchmarks of the simulated robot on its bus (not timed tests): the simulator's real-time
 //! factor in lockstep, can-io's frame throughput, and the virtual CAN bus latency of one frame
-//! between two threads. Run with `cargo bench -p capstep-launch --bench sim`; it prints median,
-//! p99 and max and the machine.
+//! between two threads. Run with `cargo bench -p capstep-launch --bench sim`; it prints its
+//! table and writes it to `docs/results/sim.md`.
 
 use std::time::{Duration, Instant};
 
@@ -10,18 +10,11 @@ use capstep_can::virtual_bus::VirtualCan;
 use capstep_can::{CanBus, Frame};
 use capstep_can_io::CanIo;
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, publish};
 use capstep_launch::runs::simrun::{SimOptions, SimScenario, run_sim};
+use capstep_launch::supervisor::launcher::StealMeter;
 use capstep_msg::topics::CAN_FRAMES;
 use capstep_record::read_topic;
-
-fn row(name: &str, unit: &str, mut v: Vec<f64>) -> Percentiles {
-    let p = Percentiles::of(&mut v);
-    println!(
-        "{name:<46} {:>7} {:>10.1} {:>10.1} {:>10.1}  {unit}",
-        p.count, p.median, p.p99, p.max
-    );
-    p
-}
 
 fn scenario(name: &str, seconds: f64) -> SimScenario {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -77,14 +70,9 @@ fn frame_latency(samples: usize) -> Vec<f64> {
 }
 
 fn main() {
-    println!(
-        "machine: {}",
-        capstep_launch::results::machine_description()
-    );
-    println!(
-        "{:<46} {:>7} {:>10} {:>10} {:>10}",
-        "", "n", "median", "p99", "max"
-    );
+    let steal = StealMeter::start();
+    let mut t = Table::of_percentiles("measure");
+    let p = |mut v: Vec<f64>| Percentiles::of(&mut v);
 
     let tmp = std::env::temp_dir().join(format!("capstep-bench-sim-{}", std::process::id()));
     let mut factors = Vec::new();
@@ -104,12 +92,18 @@ fn main() {
         factors.push(run.summary.sim_realtime_factor);
         ticks.push(run.summary.tick_us.median);
     }
-    row(
-        "lockstep real-time factor (4 s step in place)",
+    t.percentiles(
+        "lockstep real-time factor, 4 s open-loop step in place (runs)",
+        &p(factors),
+        1,
         "x",
-        factors,
+    )
+    .percentiles(
+        "lockstep tick: every node (estimator, script, can-io, the simulated robot, recorder; run medians)",
+        &p(ticks),
+        1,
+        "us",
     );
-    row("lockstep tick, every node (run medians)", "us", ticks);
 
     // can-io's decoding of a recorded run's device frames.
     let run = run_sim(
@@ -152,20 +146,37 @@ fn main() {
         }
         rates.push(frames.len() as f64 / t0.elapsed().as_secs_f64() / 1e6);
     }
-    row(
-        "can-io decode throughput (recorded frames)",
+    t.percentiles(
+        "can-io decode throughput, recorded device frames (passes)",
+        &p(rates),
+        1,
         "Mframe/s",
-        rates,
-    );
-    row(
-        &format!("can-io cycle, {per_tick} frames in to samples out"),
+    )
+    .percentiles(
+        &format!("can-io cycle: {per_tick} device frames in, the tick's samples out"),
+        &p(cycles),
+        1,
         "us",
-        cycles,
-    );
-    row(
+    )
+    .percentiles(
         "virtual CAN frame latency, thread to thread",
+        &p(frame_latency(20_000)),
+        1,
         "us",
-        frame_latency(20_000),
     );
     let _ = std::fs::remove_dir_all(&tmp);
+    let body = format!(
+        "The simulated robot in lockstep (the open-loop step in place, 5 runs), can-io decoding \
+         the device frames a run recorded (20 passes), and one frame over the shared-memory \
+         virtual CAN bus between two threads. For the real-time factor and the throughput, the \
+         samples are the runs or passes, so p99 is the best of them.\n\n{t}"
+    );
+    println!("{body}");
+    publish(
+        "sim",
+        "The simulated robot on its bus",
+        "cargo bench -p capstep-launch --bench sim",
+        steal.share(),
+        &body,
+    );
 }

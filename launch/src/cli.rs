@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use crate::experiments::envelope;
 use crate::runs::scenario::Scenario;
 
 /// capstep: the balance-recovery walking-pattern generator of Joe & Oh (2018) and the control
@@ -236,28 +237,28 @@ struct EnvelopeArgs {
     #[arg(long, value_enum, default_value = "backward")]
     direction: Direction,
     /// The first push's start (s).
-    #[arg(long, default_value_t = 4.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = envelope::FIRST_START_S, allow_negative_numbers = true)]
     from: f64,
     /// Between two push starts (s).
-    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = envelope::EVERY_S, allow_negative_numbers = true)]
     every: f64,
     /// Push starts, in 1..=100.
-    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=100))]
+    #[arg(long, default_value_t = envelope::STARTS, value_parser = clap::value_parser!(u32).range(1..=100))]
     count: u32,
     /// Largest impulse tried [N s].
-    #[arg(long = "max", default_value_t = 120.0, allow_negative_numbers = true)]
+    #[arg(long = "max", default_value_t = envelope::MAX_IMPULSE_NS, allow_negative_numbers = true)]
     max_ns: f64,
     /// Spacing of the rising impulses [N s].
-    #[arg(long = "scan", default_value_t = 3.75, allow_negative_numbers = true)]
+    #[arg(long = "scan", default_value_t = envelope::SCAN_NS, allow_negative_numbers = true)]
     scan_ns: f64,
     /// Bisection steps after the scan, in 0..=20 (the answer is within scan / 2^steps).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = envelope::BISECTIONS)]
     steps: u32,
     /// The push's duration (s).
-    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = envelope::PUSH_S, allow_negative_numbers = true)]
     duration: f64,
     /// Time after the push to judge the recovery (s).
-    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = envelope::SETTLE_S, allow_negative_numbers = true)]
     settle: f64,
 }
 
@@ -640,7 +641,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
 /// `capstep kill-matrix`: each victim SIGKILLed once at each gait phase of the `--lift-off`-th
 /// step of a process-group run.
 fn kill_matrix(a: &KillMatrixArgs) -> ExitCode {
-    use crate::experiments::killmatrix::{KillAt, Phase, VICTIMS, kill_run, table};
+    use crate::experiments::killmatrix::{VICTIMS, matrix, table};
     let victims: Vec<String> = if a.victims.is_empty() {
         VICTIMS.iter().map(|v| v.to_string()).collect()
     } else {
@@ -663,26 +664,19 @@ fn kill_matrix(a: &KillMatrixArgs) -> ExitCode {
         scenario.display(),
         crate::results::machine_description()
     );
-    let mut reports = Vec::new();
-    for victim in &victims {
-        for phase in Phase::ALL {
-            let at = KillAt::Gait { phase, lift_off };
-            let dir = out.join(format!("{victim}-{phase:?}").to_lowercase());
-            match kill_run(&exe, scenario, &dir, victim, at) {
-                Ok(r) => {
-                    println!(
-                        "{}",
-                        table(std::slice::from_ref(&r)).lines().last().unwrap_or("")
-                    );
-                    reports.push(r);
-                }
-                Err(e) => {
-                    eprintln!("capstep kill-matrix: {victim} at {}: {e}", phase.name());
-                    return ExitCode::from(1);
-                }
-            }
+    let each = |r: &crate::experiments::killmatrix::KillReport| {
+        println!(
+            "{}",
+            table(std::slice::from_ref(r)).lines().last().unwrap_or("")
+        );
+    };
+    let reports = match matrix(&exe, scenario, out, &victims, lift_off, each) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("capstep kill-matrix: {e}");
+            return ExitCode::from(1);
         }
-    }
+    };
     if let Err(code) = write_json("kill-matrix", &out.join("kill-matrix.json"), &reports) {
         return code;
     }

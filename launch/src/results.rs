@@ -92,6 +92,88 @@ pub fn publish(name: &str, title: &str, command: &str, steal: f64, body: &str) {
     }
 }
 
+/// A Markdown table, as a results page and the terminal show it: rows of cells, every row as wide
+/// as the header (a short row is padded, a `|` in a cell escaped).
+#[derive(Debug, Clone, Default)]
+pub struct Table {
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    /// A table with these column names.
+    pub fn new(header: &[&str]) -> Self {
+        Self {
+            header: header.iter().map(|h| h.to_string()).collect(),
+            rows: Vec::new(),
+        }
+    }
+
+    /// The columns of a table of timings: `what`, samples, median, p99, max.
+    pub fn of_percentiles(what: &str) -> Self {
+        Self::new(&[what, "samples", "median", "p99", "max"])
+    }
+
+    /// Appends a row.
+    pub fn row<S: ToString>(&mut self, cells: impl IntoIterator<Item = S>) -> &mut Self {
+        let mut r: Vec<String> = cells.into_iter().map(|c| c.to_string()).collect();
+        r.resize(self.header.len().max(r.len()), String::new());
+        self.rows.push(r);
+        self
+    }
+
+    /// Appends `name`'s samples, median, p99 and max, with `decimals` and the `unit`.
+    pub fn percentiles(
+        &mut self,
+        name: &str,
+        p: &capstep_common::stats::Percentiles,
+        decimals: usize,
+        unit: &str,
+    ) -> &mut Self {
+        let v = |x: f64| format!("{x:.decimals$} {unit}").trim_end().to_string();
+        self.row([
+            name.to_string(),
+            p.count.to_string(),
+            v(p.median),
+            v(p.p99),
+            v(p.max),
+        ])
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Whether it has no rows.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+}
+
+impl std::fmt::Display for Table {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let line = |cells: &[String]| {
+            let cells: Vec<String> = cells.iter().map(|c| c.replace('|', "\\|")).collect();
+            format!("| {} |", cells.join(" | "))
+        };
+        writeln!(f, "{}", line(&self.header))?;
+        writeln!(f, "|{}", " --- |".repeat(self.header.len()))?;
+        for r in &self.rows {
+            writeln!(f, "{}", line(r))?;
+        }
+        Ok(())
+    }
+}
+
+/// Lines as a Markdown list.
+pub fn bullets<S: AsRef<str>>(lines: &[S]) -> String {
+    lines
+        .iter()
+        .map(|l| format!("- {}\n", l.as_ref()))
+        .collect()
+}
+
 /// The machine, for benchmark reports: CPU model and number of cores.
 pub fn machine_description() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
@@ -129,5 +211,19 @@ mod tests {
         assert!(p.contains(&machine_description()));
         assert!(p.contains("took 1.2 %"));
         assert!(p.ends_with("| a |\n"));
+    }
+
+    #[test]
+    fn a_table_pads_short_rows_and_escapes_bars() {
+        let mut t = Table::new(&["a", "b"]);
+        t.row(["1"]).row(["x|y", "2"]);
+        let p = capstep_common::stats::Percentiles::of(&mut [1.0, 2.0, 3.0]);
+        t.percentiles("p", &p, 1, "us");
+        assert_eq!(
+            t.to_string(),
+            "| a | b |\n| --- | --- |\n| 1 |  |\n| x\\|y | 2 |\n| p | 3 | 2.0 us | 3.0 us | 3.0 us |\n"
+        );
+        assert_eq!(t.len(), 3);
+        assert_eq!(bullets(&["one", "two"]), "- one\n- two\n");
     }
 }

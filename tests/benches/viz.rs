@@ -3,7 +3,7 @@
 //! connected client of the protocol (`tests/tests/viz_client.py`, subscribed to the transforms,
 //! the markers, the robot description and the estimate for the whole walk), two rounds each; the
 //! servo's period (median, p99, max) and missed ticks of both in one run, and their p99 ratio. Run
-//! with `cargo bench -p capstep-tests --bench viz`.
+//! with `cargo bench -p capstep-tests --bench viz`; it writes `docs/results/viz.md`.
 
 #[path = "../tests/support/mod.rs"]
 mod support;
@@ -12,6 +12,8 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use capstep_common::stats::Percentiles;
+use capstep_launch::results::{Table, bullets, publish};
+use capstep_launch::supervisor::launcher::StealMeter;
 
 const ROUNDS: usize = 2;
 const PORT: u16 = 18766;
@@ -68,10 +70,7 @@ fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde
 }
 
 fn main() {
-    println!(
-        "capstep walking group with the live viewer; machine: {}",
-        capstep_launch::results::machine_description()
-    );
+    let steal = StealMeter::start();
     let pythonpath = support::python_packages(
         "pydeps-viz",
         "import mcap, mcap_ros2, websockets",
@@ -92,30 +91,55 @@ fn main() {
             }
         }
     }
-    println!(
-        "{:<40} {:>7} {:>9} {:>9} {:>9} {:>7} {:>5}",
-        "servo period [us]", "samples", "median", "p99", "max", "missed", "fell"
-    );
+    let mut t = Table::new(&[
+        "servo period",
+        "samples",
+        "median",
+        "p99",
+        "max",
+        "missed ticks",
+        "falls",
+    ]);
     let mut p99 = [0.0; 2];
     for (i, (name, acc)) in [
-        ("walk in place, no viewer", &mut without),
-        ("walk in place, viewer with a client", &mut with),
+        ("walking in place, no viewer", &mut without),
+        ("walking in place, viewer with a client", &mut with),
     ]
     .into_iter()
     .enumerate()
     {
         let p = Percentiles::of(&mut acc.0);
         p99[i] = p.p99;
-        println!(
-            "{name:<40} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>5}",
-            p.count, p.median, p.p99, p.max, acc.1, acc.2
-        );
+        t.row([
+            name.to_string(),
+            p.count.to_string(),
+            format!("{:.1} us", p.median),
+            format!("{:.0} us", p.p99),
+            format!("{:.0} us", p.max),
+            acc.1.to_string(),
+            format!("{} of {ROUNDS}", acc.2),
+        ]);
     }
-    println!(
-        "p99 with the viewer / without: {:.3}",
+    let mut notes = vec![format!(
+        "p99 with the viewer / without: {:.2}",
         p99[1] / p99[0].max(1e-9)
-    );
+    )];
     for (round, r) in received.iter().enumerate() {
-        println!("client, round {round}: received {r}");
+        notes.push(format!("the client received, round {}: `{r}`", round + 1));
     }
+    let body = format!(
+        "Walk in place as a process group, without the viewer and with it serving a client \
+         subscribed to `/tf`, `/markers`, `/robot_description` and `state/estimate` for the whole \
+         walk, {ROUNDS} rounds each, alternating; the servo's periods after its first \
+         second.\n\n{t}\n{}",
+        bullets(&notes)
+    );
+    println!("{body}");
+    publish(
+        "viz",
+        "The servo with a viewer client",
+        "cargo bench -p capstep-tests --bench viz",
+        steal.share(),
+        &body,
+    );
 }

@@ -58,7 +58,33 @@ impl Plant {
             Plant::Robot(s) => &s.name,
         }
     }
+
+    /// The walking parameters its runs use (to measure a variant of the controller).
+    pub fn params_mut(&mut self) -> &mut capstep_common::params::WalkingParams {
+        match self {
+            Plant::Lipm(s) => &mut s.params,
+            Plant::Robot(s) => &mut s.walking,
+        }
+    }
 }
+
+/// The standard sweep's first push start \[s\]: walking in place from 1 s, at 4 s the gait is
+/// periodic.
+pub const FIRST_START_S: f64 = 4.0;
+/// The standard sweep's spacing of push starts \[s\].
+pub const EVERY_S: f64 = 0.2;
+/// The standard sweep's push starts: two gait cycles of 0.8 s.
+pub const STARTS: u32 = 8;
+/// The standard sweep's largest impulse tried [N s].
+pub const MAX_IMPULSE_NS: f64 = 120.0;
+/// The standard sweep's spacing of rising impulses [N s].
+pub const SCAN_NS: f64 = 3.75;
+/// The standard sweep's bisection steps after the scan.
+pub const BISECTIONS: u32 = 1;
+/// The standard sweep's push duration \[s\].
+pub const PUSH_S: f64 = 0.2;
+/// The standard sweep's time after the push to judge the recovery \[s\].
+pub const SETTLE_S: f64 = 3.0;
 
 /// Most rising impulses of one start time.
 const MAX_SCAN_RUNS: f64 = 10_000.0;
@@ -116,6 +142,21 @@ pub enum EnvelopeError {
 }
 
 impl Sweep {
+    /// The standard sweep (`capstep envelope`'s defaults) towards `direction`.
+    pub fn standard(direction: [f64; 2]) -> Self {
+        Self {
+            starts_s: (0..STARTS)
+                .map(|k| FIRST_START_S + f64::from(k) * EVERY_S)
+                .collect(),
+            direction,
+            duration_s: PUSH_S,
+            max_impulse_ns: MAX_IMPULSE_NS,
+            scan_ns: SCAN_NS,
+            steps: BISECTIONS,
+            settle_s: SETTLE_S,
+        }
+    }
+
     fn check(&self) -> Result<(), EnvelopeError> {
         let bad = |m: String| Err(EnvelopeError::Settings(m));
         let norm = self.direction[0].hypot(self.direction[1]);

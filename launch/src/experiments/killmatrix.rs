@@ -165,6 +165,34 @@ pub struct KillReport {
     pub left_on_bus: Option<usize>,
 }
 
+/// The matrix: each of `victims` killed once at each gait phase ([`Phase::ALL`]) of the
+/// `lift_off`-th step of a run of `scenario` (a run per cell, in `out/VICTIM-PHASE`), each
+/// report handed to `each` as it comes.
+///
+/// # Errors
+/// The first cell that failed, with the victim and the phase.
+pub fn matrix(
+    exe: &Path,
+    scenario: &Path,
+    out: &Path,
+    victims: &[String],
+    lift_off: u32,
+    mut each: impl FnMut(&KillReport),
+) -> Result<Vec<KillReport>, String> {
+    let mut reports = Vec::new();
+    for victim in victims {
+        for phase in Phase::ALL {
+            let at = KillAt::Gait { phase, lift_off };
+            let dir = out.join(format!("{victim}-{phase:?}").to_lowercase());
+            let r = kill_run(exe, scenario, &dir, victim, at)
+                .map_err(|e| format!("{victim} at {}: {e}", phase.name()))?;
+            each(&r);
+            reports.push(r);
+        }
+    }
+    Ok(reports)
+}
+
 /// One kill: runs `scenario` as a process group (`exe run SCENARIO --out OUT`, `exe` being the
 /// `capstep` executable) and SIGKILLs `victim` `at` the moment asked.
 ///
@@ -486,11 +514,18 @@ fn launcher_outcome(run: &mut Child, at: KillAt, killed: Kill) -> KillReport {
 
 /// The matrix as a Markdown table.
 pub fn table(reports: &[KillReport]) -> String {
-    let mut s = String::from(
-        "| killed | when (simulated time) | restarts | back after [ms] | servo held [ticks] \
-         | servo missed [ticks] | no servo status [ticks] | drive tripped | fell | group stopped because |\n\
-         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
-    );
+    let mut t = crate::results::Table::new(&[
+        "killed",
+        "when (simulated time)",
+        "restarts",
+        "back after [ms]",
+        "servo held [ticks]",
+        "servo missed [ticks]",
+        "no servo status [ticks]",
+        "drive tripped",
+        "fell",
+        "group stopped because",
+    ]);
     for r in reports {
         let when = match r.at {
             KillAt::Gait { phase, .. } => phase.name().to_string(),
@@ -500,12 +535,18 @@ pub fn table(reports: &[KillReport]) -> String {
             .map_or(String::new(), |t| format!(" ({t:.2} s)"));
         let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
         if r.victim == "launcher" {
-            s += &format!(
-                "| launcher | {when} | - | children gone after {} ms | - | - | - | - | - | \
-                 {} files left on the bus |\n",
-                opt(r.children_gone_ms),
-                r.left_on_bus.unwrap_or(0)
-            );
+            t.row([
+                "launcher".to_string(),
+                when,
+                "-".into(),
+                format!("children gone after {} ms", opt(r.children_gone_ms)),
+                "-".into(),
+                "-".into(),
+                "-".into(),
+                "-".into(),
+                "-".into(),
+                format!("{} files left on the bus", r.left_on_bus.unwrap_or(0)),
+            ]);
             continue;
         }
         let fell = match (r.fell, r.fell_at_s) {
@@ -516,19 +557,20 @@ pub fn table(reports: &[KillReport]) -> String {
             (Some(false), _) => "no".into(),
             _ => "no summary".into(),
         };
-        s += &format!(
-            "| {} | {when} | {} | {} | {} | {} | {} | {} | {fell} | {} |\n",
-            r.victim,
-            r.restarts,
+        t.row([
+            r.victim.clone(),
+            when,
+            r.restarts.to_string(),
             opt(r.back_after_ms),
-            r.servo_held_ticks,
-            r.servo_missed_ticks,
-            r.lost_ticks,
-            if r.drive_tripped { "yes" } else { "no" },
-            r.stopped_because.as_deref().unwrap_or("-"),
-        );
+            r.servo_held_ticks.to_string(),
+            r.servo_missed_ticks.to_string(),
+            r.lost_ticks.to_string(),
+            if r.drive_tripped { "yes" } else { "no" }.to_string(),
+            fell,
+            r.stopped_because.as_deref().unwrap_or("-").to_string(),
+        ]);
     }
-    s
+    t.to_string()
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
-//! `capstep-fuzz TARGET|all [--inputs N] [--seed S] [--jobs J]`: runs fuzz targets and reports,
-//! per target, the inputs run, the crashes and the first crashing input; exits 1 if one crashed.
-//! With `--jobs J`, J threads share the inputs, thread j from seed S + j.
+//! `capstep-fuzz TARGET|all [--inputs N] [--seed S] [--jobs J] [--publish]`: runs fuzz targets
+//! and reports, per target, the inputs run, the crashes, the time, the peak memory and the first
+//! crashing input; exits 1 if one crashed. With `--jobs J`, J threads share the inputs, thread j
+//! from seed S + j. With `--publish`, the table is also written to `docs/results/fuzzing.md`.
 
 use std::process::ExitCode;
 
@@ -9,7 +10,7 @@ fn main() -> ExitCode {
     let usage = || {
         let names: Vec<&str> = capstep_fuzz::TARGETS.iter().map(|t| t.name).collect();
         eprintln!(
-            "usage: capstep-fuzz {}|all [--inputs N] [--seed S] [--jobs J]",
+            "usage: capstep-fuzz {}|all [--inputs N] [--seed S] [--jobs J] [--publish]",
             names.join("|")
         );
         ExitCode::from(2)
@@ -18,7 +19,8 @@ fn main() -> ExitCode {
         return usage();
     };
     let (mut inputs, mut seed, mut jobs) = (100_000u64, 1u64, 1u64);
-    let mut it = args[1..].iter();
+    let publish = args.iter().any(|a| a == "--publish");
+    let mut it = args[1..].iter().filter(|a| *a != "--publish");
     while let Some(a) = it.next() {
         let v = it.next().and_then(|v| v.parse::<f64>().ok());
         match (a.as_str(), v) {
@@ -41,21 +43,32 @@ fn main() -> ExitCode {
     // Crashes are counted and the first one shown: the hook's report of each would drown that.
     std::panic::set_hook(Box::new(|_| {}));
     let mut crashed = false;
-    println!(
-        "{:<12} {:>12} {:>8} {:>9}  about",
-        "target", "inputs", "crashes", "seconds"
-    );
+    let steal = capstep_launch::supervisor::launcher::StealMeter::start();
+    let mut table = capstep_launch::results::Table::new(&[
+        "target",
+        "inputs",
+        "seed",
+        "jobs",
+        "crashes",
+        "time",
+        "peak memory",
+        "about",
+    ]);
     for t in targets {
+        reset_peak_memory();
         let t0 = std::time::Instant::now();
         let r = capstep_fuzz::fuzz_jobs(t, inputs, seed, jobs);
-        println!(
-            "{:<12} {:>12} {:>8} {:>9.1}  {}",
-            r.target,
-            r.inputs,
-            r.crashes,
-            t0.elapsed().as_secs_f64(),
-            t.about
-        );
+        table.row([
+            format!("`{}`", r.target),
+            r.inputs.to_string(),
+            seed.to_string(),
+            jobs.to_string(),
+            r.crashes.to_string(),
+            format!("{:.1} s", t0.elapsed().as_secs_f64()),
+            peak_memory(),
+            t.about.to_string(),
+        ]);
+        println!("{}", table.to_string().lines().last().unwrap_or(""));
         if let Some((input, msg)) = r.first_crash {
             crashed = true;
             println!(
@@ -64,18 +77,44 @@ fn main() -> ExitCode {
             );
         }
     }
-    let peak = std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM"))
-                .map(str::to_string)
-        })
-        .unwrap_or_default();
-    println!("peak memory: {}", peak.trim_start_matches("VmHWM:").trim());
+    println!("{table}");
+    if publish {
+        let body = format!(
+            "Every target of `capstep-fuzz` on {inputs} inputs from seed {seed} on {jobs} \
+             thread(s): each target's seeds, then mutations of them; a crash is a panic. The peak \
+             memory is the process's resident peak during the target.\n\n{table}"
+        );
+        capstep_launch::results::publish(
+            "fuzzing",
+            "Fuzzing",
+            &format!(
+                "cargo run --release -p capstep-fuzz -- {which} --inputs {inputs} --seed {seed} --jobs {jobs} --publish"
+            ),
+            steal.share(),
+            &body,
+        );
+    }
     if crashed {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
     }
+}
+
+/// Resets the process's resident-set peak (`VmHWM`), so that the next reading is one target's;
+/// a kernel that refuses leaves the peak of the whole run, which the reading then is.
+fn reset_peak_memory() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// The process's resident-set peak since the last reset, as `/proc` gives it (`12345 kB`).
+fn peak_memory() -> String {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmHWM:"))
+                .map(|v| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "-".into())
 }

@@ -1,0 +1,175 @@
+//! The push envelope of the shipped configuration (a measurement, deterministic: any machine gives
+//! the same figures, only the run time differs): `capstep envelope`'s standard sweep backward,
+//! forward and to the left, on the simulated robot in lockstep (`push-envelope.toml`) and on the
+//! ideal LIPM (`push-envelope-lipm.toml`), with the variants of the controller that its design
+//! notes compare, and each robot cell against the LIPM with the robot's dead zone. Run with
+//! `cargo bench -p capstep-launch --bench envelope`; it writes `docs/results/envelope.md`.
+
+use std::path::Path;
+use std::time::Instant;
+
+use capstep_common::params::{InitialState, WalkingParams};
+use capstep_launch::experiments::envelope::{Envelope, Plant, Sweep, sweep};
+use capstep_launch::results::{Table, bullets, publish};
+use capstep_launch::supervisor::launcher::StealMeter;
+
+/// A row: its label, the scenario file, and the change to the file's parameters.
+struct Row {
+    label: &'static str,
+    file: &'static str,
+    change: fn(&mut WalkingParams),
+    /// Measured sideways too (the variants of the fore-aft mechanisms are not).
+    sideways: bool,
+}
+
+const ROWS: &[Row] = &[
+    Row {
+        label: "LIPM, `measured`",
+        file: "push-envelope-lipm.toml",
+        change: |_| {},
+        sideways: true,
+    },
+    Row {
+        label: "LIPM, `measured`, robot's 5 cm dead zone",
+        file: "push-envelope-lipm.toml",
+        change: |p| p.cp.dead_zone_m = 0.05,
+        sideways: true,
+    },
+    Row {
+        label: "LIPM, plan",
+        file: "push-envelope-lipm.toml",
+        change: |p| p.mpc.initial_state = InitialState::Plan,
+        sideways: true,
+    },
+    Row {
+        label: "robot, as shipped",
+        file: "push-envelope.toml",
+        change: |_| {},
+        sideways: true,
+    },
+    Row {
+        label: "robot, massless legs (`model.swing_leg_cmp_gain_s2 = 0`)",
+        file: "push-envelope.toml",
+        change: |p| p.model.swing_leg_cmp_gain_s2 = 0.0,
+        sideways: false,
+    },
+    Row {
+        label: "robot, the fitted leg share (`model.swing_leg_cmp_gain_s2 = 0.007`)",
+        file: "push-envelope.toml",
+        change: |p| p.model.swing_leg_cmp_gain_s2 = 0.007,
+        sideways: false,
+    },
+    Row {
+        label: "robot, steps on time (`swing.max_delay_s = 0`)",
+        file: "push-envelope.toml",
+        change: |p| p.swing.max_delay_s = 0.0,
+        sideways: false,
+    },
+];
+
+/// The LIPM row each robot cell is compared with: the same dead zone.
+const REFERENCE: usize = 1;
+/// The robot as shipped.
+const SHIPPED: usize = 3;
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let scratch =
+        std::env::temp_dir().join(format!("capstep-bench-envelope-{}", std::process::id()));
+    let steal = StealMeter::start();
+    let started = Instant::now();
+    let mut sections = Vec::new();
+    let mut summary = Vec::new();
+    for (name, direction) in [
+        ("Backward", [-1.0, 0.0]),
+        ("Forward", [1.0, 0.0]),
+        ("To the left", [0.0, 1.0]),
+    ] {
+        let s = Sweep::standard(direction);
+        let mut header = vec!["plant, MPC start".to_string()];
+        header.extend(s.starts_s.iter().map(|t| format!("{t:.1}")));
+        let header: Vec<&str> = header.iter().map(String::as_str).collect();
+        let mut t = Table::new(&header);
+        let mut measured: Vec<Option<Envelope>> = Vec::new();
+        for row in ROWS {
+            if direction[1] != 0.0 && !row.sideways {
+                measured.push(None);
+                continue;
+            }
+            let mut plant = Plant::load(&root.join(row.file)).expect("scenario");
+            (row.change)(plant.params_mut());
+            let e = sweep(&plant, &s, &scratch).unwrap_or_else(|e| panic!("{}: {e}", row.label));
+            let mut cells = vec![row.label.to_string()];
+            cells.extend(e.recovered_ns.iter().map(|v| format!("{v:.1}")));
+            t.row(cells);
+            println!(
+                "{name}, {}: {:?} ({} runs, {:.0} s so far)",
+                row.label,
+                e.recovered_ns,
+                e.runs,
+                started.elapsed().as_secs_f64()
+            );
+            measured.push(Some(e));
+        }
+        let (robot, lipm) = (
+            measured[SHIPPED].as_ref().expect("shipped row"),
+            measured[REFERENCE].as_ref().expect("reference row"),
+        );
+        let ratios: Vec<f64> = robot
+            .recovered_ns
+            .iter()
+            .zip(&lipm.recovered_ns)
+            .map(|(r, l)| r / l.max(1e-9))
+            .collect();
+        let (lo, hi) = ratios
+            .iter()
+            .fold((f64::INFINITY, 0.0_f64), |(lo, hi), &r| {
+                (lo.min(r), hi.max(r))
+            });
+        let weakest =
+            robot
+                .recovered_ns
+                .iter()
+                .zip(&s.starts_s)
+                .fold(
+                    (f64::INFINITY, 0.0),
+                    |m, (&v, &t)| if v < m.0 { (v, t) } else { m },
+                );
+        summary.push(format!(
+            "{name}: the robot as shipped recovers at least {:.1} N s (at {:.1} s), {:.0} to {:.0} % \
+             of the LIPM with the robot's dead zone",
+            weakest.0,
+            weakest.1,
+            lo * 100.0,
+            hi * 100.0
+        ));
+        sections.push(format!("## {name}\n\n{t}"));
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    let s = Sweep::standard([1.0, 0.0]);
+    let body = format!(
+        "The largest impulse recovered [N s] per push start [s], `capstep envelope`'s standard \
+         sweep: a push of {} s at the pelvis (the robot) or the CoM (the LIPM), impulses rising by \
+         {} N s to {} N s with {} bisection, judged {} s after the push. The robot rows on \
+         `push-envelope.toml` (the simulated robot, in lockstep), the LIPM rows on \
+         `push-envelope-lipm.toml` (the ideal plant, its own 1 cm dead zone, legs without mass); \
+         a variant row changes the one parameter it names. The sweep is deterministic; it took \
+         {:.0} s on this machine.\n\n{}\n{}",
+        s.duration_s,
+        s.scan_ns,
+        s.max_impulse_ns,
+        s.steps,
+        s.settle_s,
+        started.elapsed().as_secs_f64(),
+        bullets(&summary),
+        sections.join("\n")
+    );
+    println!("{body}");
+    publish(
+        "envelope",
+        "Push envelope",
+        "cargo bench -p capstep-launch --bench envelope",
+        steal.share(),
+        &body,
+    );
+}
