@@ -10,8 +10,9 @@ pub fn results_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results")
 }
 
-/// The commit of the source tree (`git rev-parse --short HEAD`, with `+changes` when the tree
-/// differs from it), or `unknown` outside a git checkout.
+/// The commit of the source tree (`git rev-parse --short HEAD`, with `+changes` when a tracked
+/// file other than the results pages differs from it: the pages a sitting writes one after the
+/// other are its output, not what it measures), or `unknown` outside a git checkout.
 pub fn commit() -> String {
     let git = |args: &[&str]| {
         Command::new("git")
@@ -24,8 +25,15 @@ pub fn commit() -> String {
     };
     match git(&["rev-parse", "--short", "HEAD"]) {
         Some(head) => {
-            let changed = git(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
+            let changed = git(&[
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ":/",
+                ":(top,exclude)docs/results",
+            ])
+            .is_some_and(|s| !s.is_empty());
             if changed {
                 format!("{head}+changes")
             } else {

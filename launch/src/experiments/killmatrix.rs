@@ -165,6 +165,18 @@ pub struct KillReport {
     pub left_on_bus: Option<usize>,
 }
 
+/// A cell of the matrix that could not be run.
+#[derive(Debug, thiserror::Error)]
+#[error("{victim} at {phase}: {source}")]
+pub struct CellError {
+    /// The process to be killed.
+    pub victim: String,
+    /// The gait phase.
+    pub phase: &'static str,
+    /// Why.
+    pub source: KillError,
+}
+
 /// The matrix: each of `victims` killed once at each gait phase ([`Phase::ALL`]) of the
 /// `lift_off`-th step of a run of `scenario` (a run per cell, in `out/VICTIM-PHASE`), each
 /// report handed to `each` as it comes.
@@ -178,14 +190,17 @@ pub fn matrix(
     victims: &[String],
     lift_off: u32,
     mut each: impl FnMut(&KillReport),
-) -> Result<Vec<KillReport>, String> {
+) -> Result<Vec<KillReport>, CellError> {
     let mut reports = Vec::new();
     for victim in victims {
         for phase in Phase::ALL {
             let at = KillAt::Gait { phase, lift_off };
             let dir = out.join(format!("{victim}-{phase:?}").to_lowercase());
-            let r = kill_run(exe, scenario, &dir, victim, at)
-                .map_err(|e| format!("{victim} at {}: {e}", phase.name()))?;
+            let r = kill_run(exe, scenario, &dir, victim, at).map_err(|source| CellError {
+                victim: victim.clone(),
+                phase: phase.name(),
+                source,
+            })?;
             each(&r);
             reports.push(r);
         }

@@ -232,6 +232,11 @@ pub struct ProcessReport {
     /// kernel showed once it was set up ([`fifo_granted`]).
     #[serde(default)]
     pub fifo_refused: u32,
+    /// Starts of it that asked for SCHED_FIFO and ended, or were stopped with the group, before
+    /// they were set up: whether the kernel granted it was never seen, so it is not counted as
+    /// granted.
+    #[serde(default)]
+    pub fifo_unverified: u32,
 }
 
 /// How the launch ended.
@@ -286,6 +291,18 @@ impl LaunchReport {
             .collect();
         if !refused.is_empty() {
             why.push(format!("SCHED_FIFO refused to {}", refused.join(", ")));
+        }
+        let unverified: Vec<&str> = self
+            .processes
+            .iter()
+            .filter(|p| p.fifo_unverified > 0)
+            .map(|p| p.name.as_str())
+            .collect();
+        if !unverified.is_empty() {
+            why.push(format!(
+                "SCHED_FIFO not verified for {} (a start ended before it was set up)",
+                unverified.join(", ")
+            ));
         }
         if why.is_empty() {
             Ok(())
@@ -391,6 +408,7 @@ struct Running {
     /// The current start asked for SCHED_FIFO and has not been looked at yet.
     fifo_unchecked: bool,
     fifo_refused: u32,
+    fifo_unverified: u32,
 }
 
 impl Running {
@@ -404,13 +422,26 @@ impl Running {
             return;
         }
         self.fifo_unchecked = false;
-        if fifo_granted(child.id(), self.spec.priority) == Some(false) {
-            self.fifo_refused += 1;
-            tracing::warn!(
-                "capstep launch: {} asked for SCHED_FIFO {} and runs without it (it needs root, CAP_SYS_NICE or an rtprio limit): its loop is not real-time",
-                self.spec.name,
-                self.spec.priority
-            );
+        match fifo_granted(child.id(), self.spec.priority) {
+            Some(true) => {}
+            Some(false) => {
+                self.fifo_refused += 1;
+                tracing::warn!(
+                    "capstep launch: {} asked for SCHED_FIFO {} and runs without it (it needs root, CAP_SYS_NICE or an rtprio limit): its loop is not real-time",
+                    self.spec.name,
+                    self.spec.priority
+                );
+            }
+            // Gone between its ready file and the look.
+            None => self.fifo_unverified += 1,
+        }
+    }
+
+    /// The current start is over (it exited, or the group stops): if its grant was never looked
+    /// at, it is counted as unverified.
+    fn close_fifo(&mut self) {
+        if std::mem::take(&mut self.fifo_unchecked) {
+            self.fifo_unverified += 1;
         }
     }
 }
@@ -708,6 +739,7 @@ pub fn launch(
             given_up: false,
             fifo_unchecked: spec.priority > 0,
             fifo_refused: 0,
+            fifo_unverified: 0,
         });
     }
     let start = Instant::now();
@@ -722,6 +754,7 @@ pub fn launch(
         for p in &mut procs {
             // An exit first, so that a restart without delay follows in the same pass.
             if let Some(Ok(Some(status))) = p.child.as_mut().map(Child::try_wait) {
+                p.close_fifo();
                 p.child = None;
                 p.pidfd = None;
                 if let Some(r) = on_exit(p, status) {
@@ -755,6 +788,7 @@ pub fn launch(
     };
     for p in &mut procs {
         p.check_fifo(out);
+        p.close_fifo();
     }
     shutdown(&mut procs);
     let processes: Vec<ProcessReport> = procs
@@ -771,6 +805,7 @@ pub fn launch(
             failed: p.failed,
             given_up: p.given_up,
             fifo_refused: p.fifo_refused,
+            fifo_unverified: p.fifo_unverified,
         })
         .collect();
     let failed = processes.iter().any(|p| p.failed);
@@ -877,6 +912,7 @@ mod tests {
             failed: false,
             given_up: false,
             fifo_refused,
+            fifo_unverified: 0,
         };
         let mut r = LaunchReport {
             profile: "p".into(),
@@ -900,6 +936,12 @@ mod tests {
         assert_eq!(
             r.real_time(),
             Err("SCHED_FIFO refused to servo".to_string())
+        );
+        r.processes[1].fifo_refused = 0;
+        r.processes[0].fifo_unverified = 1;
+        assert_eq!(
+            r.real_time(),
+            Err("SCHED_FIFO not verified for sim (a start ended before it was set up)".to_string())
         );
         // An older report without the new fields reads as granted.
         let old = r#"{"profile":"p","bus_prefix":"b","stopped_because":"x","failed":false,
