@@ -11,7 +11,7 @@ mod support;
 
 use capstep_common::stats::Percentiles;
 use capstep_launch::results::{Table, bullets, publish};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 
 const ROUNDS: usize = 2;
 
@@ -23,7 +23,7 @@ struct Measured {
     servo_period: Vec<f64>,
 }
 
-fn run(wake: &str, round: usize) -> Measured {
+fn run(wake: &str, round: usize, rt: &mut RealTimeTally) -> Measured {
     let (dir, out) = support::capstep_run(
         "walk-in-place.toml",
         &format!("chain-{wake}-{round}"),
@@ -36,8 +36,6 @@ fn run(wake: &str, round: usize) -> Measured {
         String::from_utf8_lossy(&out.stderr)
     );
     let log = std::fs::read(dir.join("run.mcap")).expect("log");
-    let servo =
-        capstep_record::read_topic(&log, &capstep_msg::topics::SERVO_STATUS).expect("servo status");
     let status = capstep_record::read_topic(&log, &capstep_msg::topics::CAN_STATUS)
         .expect("can status")
         .last()
@@ -47,15 +45,16 @@ fn run(wake: &str, round: usize) -> Measured {
         commands: [status.commands_on_time, status.commands_late],
         ft_to_command: capstep_launch::replay::ft_to_command_us(&log).expect("log"),
         sensor_to_command: capstep_launch::replay::chain_latency_us(&log).expect("log"),
-        // The first second: processes are still starting.
-        servo_period: servo.iter().skip(1000).map(|s| s.msg.period_us).collect(),
+        servo_period: support::servo_periods(&log),
     };
+    rt.add(&format!("{wake} {}", round + 1), &dir);
     let _ = std::fs::remove_dir_all(&dir);
     m
 }
 
 fn main() {
     let steal = StealMeter::start();
+    let mut rt = RealTimeTally::default();
     let mut all: Vec<(&str, Vec<Measured>)> =
         vec![("inputs", Vec::new()), ("deadlines", Vec::new())];
     for round in 0..ROUNDS {
@@ -65,7 +64,7 @@ fn main() {
             } else {
                 "deadline"
             };
-            runs.push(run(env, round));
+            runs.push(run(env, round, &mut rt));
         }
     }
     let mut t = Table::of_percentiles("measure");
@@ -107,6 +106,7 @@ fn main() {
         ));
         ft.push(p);
     }
+    notes.push(rt.note());
     notes.push(format!(
         "F/T to command, deadlines / inputs: median {:.1}x, p99 {:.1}x",
         ft[1].median / ft[0].median.max(1.0),
@@ -125,5 +125,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench chain",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

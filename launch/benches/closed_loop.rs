@@ -20,7 +20,7 @@ use capstep_common::stats::Percentiles;
 use capstep_launch::results::{Table, bullets, publish};
 use capstep_launch::runs::group::{RunMode, run};
 use capstep_launch::runs::simrun::SimScenario;
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 
 /// Period of a lone thread sleeping to 1 ms deadlines at SCHED_FIFO 85 (the servo's priority),
 /// for `seconds`.
@@ -119,6 +119,11 @@ fn main() {
             "missed ticks: the servo {} of {}, the lone loop {missed} of {}",
             g.servo_missed_ticks, g.servo_period_us.count, lone.count
         ),
+        {
+            let mut rt = RealTimeTally::default();
+            rt.add("the group", &dir);
+            rt.note()
+        },
         format!(
             "the group {} the pushes; CAN frames missing: {}",
             if g.fell { "fell during" } else { "recovered" },
@@ -140,5 +145,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench closed_loop",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -2,9 +2,8 @@
 //! 1 kHz SCHED_FIFO sleep loops free to move between the cores, the same three on the last core;
 //! `capstep run walk-in-place.toml`'s group as shipped (no process pinned), the same with the 1 kHz
 //! chain (simulator, can-io, estimator, wbik, servo) on the last core and the rest on the others,
-//! and with the simulator alone on the last core (profiles' `cpus`). The period (median, p99,
-//! max) and missed ticks of the loops and of the servo, pooled over the rounds, and the groups'
-//! falls. Rounds: `CAPSTEP_ROUNDS` (2). Each round runs quiet and under emulated steal of half of
+//! and with the simulator alone on the last core (profiles' `cpus`). The missed ticks and the
+//! p99 period of the loops and of the servo, pooled over the rounds, and the groups' falls. Rounds: `CAPSTEP_ROUNDS` (2). Each round runs quiet and under emulated steal of half of
 //! every CPU (a SCHED_FIFO 99 thread per CPU spinning in bursts, as a hypervisor that takes the
 //! CPUs away would). Run with `cargo bench -p capstep-launch --bench cores`; it writes
 //! `docs/results/cores.md`.
@@ -20,7 +19,7 @@ use capstep_launch::results::{Table, publish};
 use capstep_launch::runs::group::{group_duration, group_profile, read_segments, summary_from_log};
 use capstep_launch::runs::simrun::SimScenario;
 use capstep_launch::supervisor::contention::{Contention, ENV_STEAL};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 
 const LOOPS: usize = 3;
 /// The nodes of the 1 kHz chain in the walking group.
@@ -45,9 +44,7 @@ fn loops(on: Option<usize>) -> (Vec<f64>, u64) {
 /// The servo's periods \[us\] after its first second, its missed ticks and whether the robot fell,
 /// of the group whose log is `log`.
 fn servo(log: &[u8], scenario: &SimScenario, wall_s: f64) -> (Vec<f64>, u64, bool) {
-    let periods = capstep_record::read_topic(log, &capstep_msg::topics::SERVO_STATUS)
-        .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
-        .unwrap_or_default();
+    let periods = support::servo_periods(log);
     let summary = capstep_launch::runs::outcome::RunSamples::of_log(log)
         .map_err(capstep_launch::runs::group::RunError::from)
         .and_then(|samples| summary_from_log(log, &samples, scenario, wall_s));
@@ -69,6 +66,7 @@ fn group(
     tag: &str,
     last: Option<usize>,
     on_last: impl Fn(&str) -> bool,
+    rt: &mut RealTimeTally,
 ) -> (Vec<f64>, u64, bool) {
     let dir = std::env::temp_dir().join(format!("capstep-bench-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -100,6 +98,9 @@ fn group(
     let log = read_segments(&dir.join("run.mcap")).unwrap_or_default();
     let mut r = servo(&log, scenario, wall);
     r.2 |= !status.success();
+    if steal.is_none() {
+        rt.add(tag, &dir);
+    }
     let _ = std::fs::remove_dir_all(&dir);
     r
 }
@@ -125,6 +126,7 @@ fn main() {
     ];
     let last = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
     let host = StealMeter::start();
+    let mut rt = RealTimeTally::default();
     // Per condition and column: missed ticks, falls, periods.
     let mut cells: [[(u64, usize, Vec<f64>); 5]; 2] = Default::default();
     for round in 0..rounds {
@@ -142,11 +144,23 @@ fn main() {
                         let (p, m) = loops((i == 1).then_some(last));
                         (p, m, false)
                     }
-                    2 => group(&scenario, steal, &tag, None, |_| false),
-                    3 => group(&scenario, steal, &tag, Some(last), |node| {
-                        CHAIN.contains(&node)
-                    }),
-                    _ => group(&scenario, steal, &tag, Some(last), |node| node == "sim"),
+                    2 => group(&scenario, steal, &tag, None, |_| false, &mut rt),
+                    3 => group(
+                        &scenario,
+                        steal,
+                        &tag,
+                        Some(last),
+                        |node| CHAIN.contains(&node),
+                        &mut rt,
+                    ),
+                    _ => group(
+                        &scenario,
+                        steal,
+                        &tag,
+                        Some(last),
+                        |node| node == "sim",
+                        &mut rt,
+                    ),
                 };
                 println!(
                     "round {round}, steal {:.0} %: {:<28} missed {missed:>6}{}",
@@ -170,10 +184,11 @@ fn main() {
         let mut row = vec![name];
         for (i, (missed, fell, periods)) in cells[c].iter_mut().enumerate() {
             let p = Percentiles::of(periods);
+            let ticks = p.count + *missed as usize;
             row.push(if i < 2 {
-                format!("{missed} (p99 {:.0} us)", p.p99)
+                format!("{missed} of {ticks} (p99 {:.0} us)", p.p99)
             } else {
-                format!("{missed} (p99 {:.0} us), {fell} falls", p.p99)
+                format!("{missed} of {ticks} (p99 {:.0} us), {fell} falls", p.p99)
             });
         }
         t.row(row);
@@ -184,8 +199,9 @@ fn main() {
          and the servo of `capstep run walk-in-place.toml`'s group unpinned as shipped, with the \
          1 kHz chain (simulator, can-io, estimator, wbik, servo) on the last core, and with the \
          simulator alone on it; quiet and under emulated steal (`CAPSTEP_STEAL`, a SCHED_FIFO 99 \
-         spinner per CPU). Each group run has about 16000 servo ticks, the loops {} each.\n\n{t}",
-        (LOOP_S * 1000.0) as usize * LOOPS
+         spinner per CPU). A cell: the missed ticks of all the ticks (the servo's after its \
+         first second).\n\n{t}\n- quiet, {}\n",
+        rt.note()
     );
     println!("{body}");
     publish(
@@ -194,5 +210,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench cores",
         host.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use capstep_common::stats::Percentiles;
 use capstep_launch::results::{Table, bullets, publish};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 
 const ROUNDS: usize = 2;
 
@@ -35,21 +35,21 @@ fn hog(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
 
 /// Runs `scenario` as a group; returns the servo's periods \[us\] after its first second, its
 /// missed ticks and whether the robot fell.
-fn run(scenario: &str, tag: &str, round: usize) -> (Vec<f64>, u64, bool) {
+fn run(scenario: &str, tag: &str, round: usize, rt: &mut RealTimeTally) -> (Vec<f64>, u64, bool) {
     let (dir, out) = support::capstep_run(scenario, &format!("hog-{tag}-{round}"), &[], &[]);
     let summary = support::summary(&dir);
     let fell = !out.status.success() || summary["fell"] != false;
     let log = std::fs::read(dir.join("run.mcap")).unwrap_or_default();
-    let periods = capstep_record::read_topic(&log, &capstep_msg::topics::SERVO_STATUS)
-        .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
-        .unwrap_or_default();
+    let periods = support::servo_periods(&log);
     let missed = summary["servo_missed_ticks"].as_u64().unwrap_or(0);
+    rt.add(&format!("{tag} {}", round + 1), &dir);
     let _ = std::fs::remove_dir_all(&dir);
     (periods, missed, fell)
 }
 
 fn main() {
     let steal = StealMeter::start();
+    let mut rt = RealTimeTally::default();
     let mut alone = (Vec::new(), 0, 0);
     let mut hogged = (Vec::new(), 0, 0);
     for round in 0..ROUNDS {
@@ -60,6 +60,7 @@ fn main() {
                 "walk-in-place.toml",
                 if with_hog { "hog" } else { "alone" },
                 round,
+                &mut rt,
             );
             stop.store(true, Ordering::Relaxed);
             if let Some(h) = h {
@@ -77,7 +78,7 @@ fn main() {
         "p99",
         "max",
         "missed ticks",
-        "falls",
+        "falls or failed runs",
     ]);
     let mut p99 = [0.0; 2];
     for (i, (name, acc)) in [
@@ -101,7 +102,7 @@ fn main() {
     }
     let stop = Arc::new(AtomicBool::new(false));
     let h = hog(stop.clone());
-    let (_, missed, fell) = run("paper-push.toml", "paper-push", 0);
+    let (_, missed, fell) = run("paper-push.toml", "paper-push", 0, &mut rt);
     stop.store(true, Ordering::Relaxed);
     let _ = h.join();
     let notes = [
@@ -110,6 +111,7 @@ fn main() {
             "paper-push with the hog: {} (the servo missed {missed} ticks)",
             if fell { "fell" } else { "recovered" }
         ),
+        rt.note(),
     ];
     let body = format!(
         "Walk-in-place as a group, {ROUNDS} rounds alone and {ROUNDS} with a thread busy-looping \
@@ -124,5 +126,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench cpu_hog",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -13,11 +13,12 @@ use capstep_launch::experiments::envelope::{Envelope, Plant, Sweep, sweep};
 use capstep_launch::results::{Table, bullets, publish};
 use capstep_launch::supervisor::launcher::StealMeter;
 
-/// A row: its label, the scenario file, and the change to the file's parameters.
+/// A row: its label, the scenario file, and the change to the file's parameters (given the robot
+/// scenario's, for a LIPM row that takes one of the robot's values).
 struct Row {
     label: &'static str,
     file: &'static str,
-    change: fn(&mut WalkingParams),
+    change: fn(&mut WalkingParams, &WalkingParams),
     /// Measured sideways too (the variants of the fore-aft mechanisms are not).
     sideways: bool,
 }
@@ -26,43 +27,43 @@ const ROWS: &[Row] = &[
     Row {
         label: "LIPM, `measured`",
         file: "push-envelope-lipm.toml",
-        change: |_| {},
+        change: |_, _| {},
         sideways: true,
     },
     Row {
-        label: "LIPM, `measured`, robot's 5 cm dead zone",
+        label: "LIPM, `measured`, the robot's dead zone",
         file: "push-envelope-lipm.toml",
-        change: |p| p.cp.dead_zone_m = 0.05,
+        change: |p, robot| p.cp.dead_zone_m = robot.cp.dead_zone_m,
         sideways: true,
     },
     Row {
         label: "LIPM, plan",
         file: "push-envelope-lipm.toml",
-        change: |p| p.mpc.initial_state = InitialState::Plan,
+        change: |p, _| p.mpc.initial_state = InitialState::Plan,
         sideways: true,
     },
     Row {
         label: "robot, as shipped",
         file: "push-envelope.toml",
-        change: |_| {},
+        change: |_, _| {},
         sideways: true,
     },
     Row {
         label: "robot, massless legs (`model.swing_leg_cmp_gain_s2 = 0`)",
         file: "push-envelope.toml",
-        change: |p| p.model.swing_leg_cmp_gain_s2 = 0.0,
+        change: |p, _| p.model.swing_leg_cmp_gain_s2 = 0.0,
         sideways: false,
     },
     Row {
         label: "robot, the fitted leg share (`model.swing_leg_cmp_gain_s2 = 0.007`)",
         file: "push-envelope.toml",
-        change: |p| p.model.swing_leg_cmp_gain_s2 = 0.007,
+        change: |p, _| p.model.swing_leg_cmp_gain_s2 = 0.007,
         sideways: false,
     },
     Row {
         label: "robot, steps on time (`swing.max_delay_s = 0`)",
         file: "push-envelope.toml",
-        change: |p| p.swing.max_delay_s = 0.0,
+        change: |p, _| p.swing.max_delay_s = 0.0,
         sideways: false,
     },
 ];
@@ -76,6 +77,9 @@ fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
     let scratch =
         std::env::temp_dir().join(format!("capstep-bench-envelope-{}", std::process::id()));
+    let load = |file: &str| Plant::load(&root.join(file)).expect("scenario");
+    let robot = load("push-envelope.toml").params_mut().clone();
+    let lipm = load("push-envelope-lipm.toml").params_mut().clone();
     let steal = StealMeter::start();
     let started = Instant::now();
     let mut sections = Vec::new();
@@ -96,8 +100,8 @@ fn main() {
                 measured.push(None);
                 continue;
             }
-            let mut plant = Plant::load(&root.join(row.file)).expect("scenario");
-            (row.change)(plant.params_mut());
+            let mut plant = load(row.file);
+            (row.change)(plant.params_mut(), &robot);
             let e = sweep(&plant, &s, &scratch).unwrap_or_else(|e| panic!("{}: {e}", row.label));
             let mut cells = vec![row.label.to_string()];
             cells.extend(e.recovered_ns.iter().map(|v| format!("{v:.1}")));
@@ -137,7 +141,7 @@ fn main() {
                 );
         summary.push(format!(
             "{name}: the robot as shipped recovers at least {:.1} N s (at {:.1} s), {:.0} to {:.0} % \
-             of the LIPM with the robot's dead zone",
+             of the LIPM with the robot's dead zone, cell by cell",
             weakest.0,
             weakest.1,
             lo * 100.0,
@@ -152,14 +156,17 @@ fn main() {
          sweep: a push of {} s at the pelvis (the robot) or the CoM (the LIPM), impulses rising by \
          {} N s to {} N s with {} bisection, judged {} s after the push. The robot rows on \
          `push-envelope.toml` (the simulated robot, in lockstep), the LIPM rows on \
-         `push-envelope-lipm.toml` (the ideal plant, its own 1 cm dead zone, legs without mass); \
-         a variant row changes the one parameter it names. The sweep is deterministic; it took \
-         {:.0} s on this machine.\n\n{}\n{}",
+         `push-envelope-lipm.toml` (the ideal plant, legs without mass); a variant row changes \
+         the one parameter it names. The CP dead zone (`cp.dead_zone_m`) is {} m on the robot, \
+         {} m on the LIPM. The sweep is deterministic; it took {:.0} s on this \
+         machine.\n\n{}\n{}",
         s.duration_s,
         s.scan_ns,
         s.max_impulse_ns,
         s.steps,
         s.settle_s,
+        robot.cp.dead_zone_m,
+        lipm.cp.dead_zone_m,
         started.elapsed().as_secs_f64(),
         bullets(&summary),
         sections.join("\n")
@@ -171,5 +178,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench envelope",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

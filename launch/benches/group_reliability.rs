@@ -7,7 +7,7 @@
 mod support;
 
 use capstep_launch::results::{Table, publish};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{LaunchReport, StealMeter};
 
 fn main() {
     let runs: usize = std::env::var("CAPSTEP_RUNS")
@@ -15,7 +15,13 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
     let steal = StealMeter::start();
-    let mut t = Table::new(&["run", "outcome", "servo missed ticks", "servo ticks"]);
+    let mut t = Table::new(&[
+        "run",
+        "outcome",
+        "servo missed ticks",
+        "servo periods",
+        "real time",
+    ]);
     let mut recovered = 0;
     for k in 0..runs {
         let (dir, out) =
@@ -26,7 +32,10 @@ fn main() {
                 recovered += 1;
                 "recovered".to_string()
             }
-            (false, _) => format!("fell at {} s", s["fell_at_s"]),
+            (false, _) => match s["fell_at_s"].as_f64() {
+                Some(at) => format!("fell at {at:.2} s"),
+                None => format!("no fall, but the run failed ({})", out.status),
+            },
             (true, _) => format!(
                 "no summary: {}",
                 String::from_utf8_lossy(&out.stderr)
@@ -35,11 +44,17 @@ fn main() {
                     .unwrap_or("")
             ),
         };
+        let number = |v: &serde_json::Value| v.as_u64().map_or("-".to_string(), |n| n.to_string());
         t.row([
             (k + 1).to_string(),
             outcome,
-            s["servo_missed_ticks"].to_string(),
-            s["servo_period_us"]["count"].to_string(),
+            number(&s["servo_missed_ticks"]),
+            number(&s["servo_period_us"]["count"]),
+            match LaunchReport::read(&dir).map(|r| r.real_time()) {
+                Ok(Ok(())) => "yes".to_string(),
+                Ok(Err(why)) => format!("no: {why}"),
+                Err(e) => format!("no report: {e}"),
+            },
         ]);
         println!("{}", t.to_string().lines().last().unwrap_or(""));
         let _ = std::fs::remove_dir_all(&dir);
@@ -56,5 +71,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench group_reliability",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

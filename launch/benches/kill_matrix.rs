@@ -5,9 +5,9 @@
 
 use std::path::Path;
 
-use capstep_launch::experiments::killmatrix::{VICTIMS, matrix, table};
+use capstep_launch::experiments::killmatrix::{Phase, VICTIMS, cell_dir, matrix, table};
 use capstep_launch::results::{bullets, publish};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 
 /// The step whose lift-off the phases are taken from (`capstep kill-matrix --lift-off`).
 const LIFT_OFF: u32 = 2;
@@ -31,6 +31,15 @@ fn main() {
         },
     )
     .unwrap_or_else(|e| panic!("kill matrix: {e}"));
+    let mut rt = RealTimeTally::default();
+    for victim in victims.iter().filter(|v| *v != "launcher") {
+        for phase in Phase::ALL {
+            rt.add(
+                &format!("{victim} at {}", phase.name()),
+                &cell_dir(&out, victim, phase),
+            );
+        }
+    }
     let _ = std::fs::remove_dir_all(&out);
     let nodes: Vec<_> = reports.iter().filter(|r| r.victim != "launcher").collect();
     let falls = nodes.iter().filter(|r| r.fell != Some(false)).count();
@@ -43,6 +52,7 @@ fn main() {
             |m, (ms, v)| if ms > m.0 { (ms, Some(v)) } else { m },
         );
     let notes = [
+        rt.note(),
         format!(
             "{falls} of {} runs fell (or left no summary); a drive tripped in {tripped}",
             nodes.len()
@@ -77,5 +87,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench kill_matrix",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

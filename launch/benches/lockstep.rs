@@ -139,5 +139,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench lockstep",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -112,5 +112,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench lockstep_factor",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -127,5 +127,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench mpc_tick",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -182,5 +182,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench recorder",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

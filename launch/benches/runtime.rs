@@ -11,7 +11,7 @@ use std::time::Duration;
 use capstep_bus::{Bus, BusConfig, BusFilesGuard, Periodic, monotonic_ns};
 use capstep_common::stats::Percentiles;
 use capstep_launch::results::{Table, bullets, publish};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 use capstep_msg::topics;
 use capstep_msg::{Imu, ServoStatus};
 use capstep_record::read_topic;
@@ -114,6 +114,9 @@ fn main() {
     t.percentiles("servo period, mock pattern-gen", &a, 0, "us")
         .percentiles("servo period, real MPC pattern-gen", &b, 0, "us");
     let (total, lost) = recorded(&loaded);
+    let mut rt = RealTimeTally::default();
+    rt.add("the mock group", &calm_dir);
+    rt.add("the MPC group", &loaded_dir);
     let _ = std::fs::remove_dir_all(&calm_dir);
     let _ = std::fs::remove_dir_all(&loaded_dir);
     // Sensor to command through the real chain on the simulated robot: can-io -> estimator ->
@@ -129,8 +132,10 @@ fn main() {
         0,
         "us",
     );
+    rt.add("the sim-chain group", &dir);
     let _ = std::fs::remove_dir_all(&dir);
     let notes = [
+        rt.note(),
         format!(
             "p99 of the servo's period deviation with the MPC / with the mock: {:.2}",
             (b.p99 - 1000.0).abs().max(1.0) / (a.p99 - 1000.0).abs().max(1.0)
@@ -157,7 +162,8 @@ fn main() {
         "cargo bench -p capstep-launch --bench runtime",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }
 
 /// Messages in the log, and samples lost according to the sequence numbers, over all topics.

@@ -101,7 +101,8 @@ fn main() {
     }
     let _ = std::fs::remove_dir_all(&scratch);
     let body = format!(
-        "Each scenario of `launch/scenarios/` that walks, as `capstep run --lockstep` runs it, \
+        "The walking scenarios of `launch/scenarios/` (the bench's list), as \
+         `capstep run --lockstep` runs them, \
          from its summary (`fell_at_s`, `steps_taken`, `max_cp_error_m`, \
          `footstep_adjustment_max_m`, `touchdown_error`). The CP error is the filtered error the \
          MPC acted on, taken against the support; a touchdown's miss is the step taken against \
@@ -114,5 +115,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench scenarios",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

@@ -178,5 +178,6 @@ fn main() {
         "cargo bench -p capstep-launch --bench sim",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

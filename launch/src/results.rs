@@ -91,17 +91,26 @@ pub fn write(name: &str, page: &str) -> std::io::Result<PathBuf> {
 }
 
 /// A measuring command's last act: its page (as [`page`]) written as `docs/results/NAME.md`, and
-/// where on its output; a page that cannot be written is said on standard error (the
-/// measurement itself was printed before).
-pub fn publish(name: &str, title: &str, command: &str, steal: f64, body: &str) {
-    match write(name, &page(title, command, steal, body)) {
-        Ok(path) => println!("written to {}", path.display()),
-        Err(e) => eprintln!("docs/results/{name}.md not written: {e}"),
-    }
+/// where said on its output.
+///
+/// # Errors
+/// The page cannot be written (the message names it; the measurement was printed before).
+pub fn publish(
+    name: &str,
+    title: &str,
+    command: &str,
+    steal: f64,
+    body: &str,
+) -> Result<PathBuf, String> {
+    let path = write(name, &page(title, command, steal, body))
+        .map_err(|e| format!("docs/results/{name}.md not written: {e}"))?;
+    println!("written to {}", path.display());
+    Ok(path)
 }
 
 /// A Markdown table, as a results page and the terminal show it: rows of cells, every row as wide
-/// as the header (a short row is padded, a `|` in a cell escaped).
+/// as the header (a short row is padded, a `|` in a cell escaped; a row wider than the header is
+/// a mistake of the measuring code, whose cells a Markdown reader would drop, and panics).
 #[derive(Debug, Clone, Default)]
 pub struct Table {
     header: Vec<String>,
@@ -123,9 +132,19 @@ impl Table {
     }
 
     /// Appends a row.
+    ///
+    /// # Panics
+    /// The row has more cells than the header.
     pub fn row<S: ToString>(&mut self, cells: impl IntoIterator<Item = S>) -> &mut Self {
         let mut r: Vec<String> = cells.into_iter().map(|c| c.to_string()).collect();
-        r.resize(self.header.len().max(r.len()), String::new());
+        assert!(
+            r.len() <= self.header.len(),
+            "a row of {} cells in a table of {} columns ({:?})",
+            r.len(),
+            self.header.len(),
+            self.header
+        );
+        r.resize(self.header.len(), String::new());
         self.rows.push(r);
         self
     }
@@ -225,13 +244,14 @@ mod tests {
     fn a_table_pads_short_rows_and_escapes_bars() {
         let mut t = Table::new(&["a", "b"]);
         t.row(["1"]).row(["x|y", "2"]);
+        assert_eq!(t.to_string(), "| a | b |\n| --- | --- |\n| 1 |  |\n| x\\|y | 2 |\n");
+        assert_eq!(t.len(), 2);
         let p = capstep_common::stats::Percentiles::of(&mut [1.0, 2.0, 3.0]);
+        let mut t = Table::of_percentiles("what");
         t.percentiles("p", &p, 1, "us");
-        assert_eq!(
-            t.to_string(),
-            "| a | b |\n| --- | --- |\n| 1 |  |\n| x\\|y | 2 |\n| p | 3 | 2.0 us | 3.0 us | 3.0 us |\n"
-        );
-        assert_eq!(t.len(), 3);
+        assert!(t.to_string().ends_with("| p | 3 | 2.0 us | 3.0 us | 3.0 us |\n"));
+        let wide = std::panic::catch_unwind(|| Table::new(&["a"]).row(["1", "2"]).len());
+        assert!(wide.is_err(), "a row wider than the header is refused");
         assert_eq!(bullets(&["one", "two"]), "- one\n- two\n");
     }
 }

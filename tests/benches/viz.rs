@@ -13,14 +13,19 @@ use std::process::Command;
 
 use capstep_common::stats::Percentiles;
 use capstep_launch::results::{Table, bullets, publish};
-use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_launch::supervisor::launcher::{RealTimeTally, StealMeter};
 
 const ROUNDS: usize = 2;
 const PORT: u16 = 18766;
 
 /// One group run; returns the servo's periods \[us\] after its first second, its missed ticks,
 /// whether the robot fell, and what the client received (none without the viewer).
-fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde_json::Value) {
+fn run(
+    viz: bool,
+    round: usize,
+    pythonpath: &str,
+    rt: &mut RealTimeTally,
+) -> (Vec<f64>, u64, bool, serde_json::Value) {
     let dir = std::env::temp_dir().join(format!(
         "capstep-bench-viz-{viz}-{round}-{}",
         std::process::id()
@@ -60,6 +65,10 @@ fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde
         .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
         .unwrap_or_default();
     let missed = summary["servo_missed_ticks"].as_u64().unwrap_or(0);
+    rt.add(
+        &format!("{} {}", if viz { "viewer" } else { "no viewer" }, round + 1),
+        &dir,
+    );
     let _ = std::fs::remove_dir_all(&dir);
     (
         periods,
@@ -71,6 +80,7 @@ fn run(viz: bool, round: usize, pythonpath: &str) -> (Vec<f64>, u64, bool, serde
 
 fn main() {
     let steal = StealMeter::start();
+    let mut rt = RealTimeTally::default();
     let pythonpath = support::python_packages(
         "pydeps-viz",
         "import mcap, mcap_ros2, websockets",
@@ -82,7 +92,7 @@ fn main() {
     for round in 0..ROUNDS {
         for (viz, acc) in [(false, &mut without), (true, &mut with)] {
             let _alone = support::alone();
-            let (p, missed, fell, client) = run(viz, round, &pythonpath);
+            let (p, missed, fell, client) = run(viz, round, &pythonpath, &mut rt);
             acc.0.extend(p);
             acc.1 += missed;
             acc.2 += usize::from(fell);
@@ -98,7 +108,7 @@ fn main() {
         "p99",
         "max",
         "missed ticks",
-        "falls",
+        "falls or failed runs",
     ]);
     let mut p99 = [0.0; 2];
     for (i, (name, acc)) in [
@@ -120,10 +130,13 @@ fn main() {
             format!("{} of {ROUNDS}", acc.2),
         ]);
     }
-    let mut notes = vec![format!(
-        "p99 with the viewer / without: {:.2}",
-        p99[1] / p99[0].max(1e-9)
-    )];
+    let mut notes = vec![
+        format!(
+            "p99 with the viewer / without: {:.2}",
+            p99[1] / p99[0].max(1e-9)
+        ),
+        rt.note(),
+    ];
     for (round, r) in received.iter().enumerate() {
         notes.push(format!("the client received, round {}: `{r}`", round + 1));
     }
@@ -141,5 +154,6 @@ fn main() {
         "cargo bench -p capstep-tests --bench viz",
         steal.share(),
         &body,
-    );
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
 }

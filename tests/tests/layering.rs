@@ -40,52 +40,206 @@ fn module_of(rel: &Path) -> ModPath {
     parts
 }
 
-/// The code of a file without its comments (doc links are no dependency).
+/// The code of a file without its comments and string literals (doc links and text are no
+/// dependency).
 fn code(text: &str) -> String {
-    text.lines()
-        .map(|l| l.split_once("//").map_or(l, |(c, _)| c))
-        .collect::<Vec<_>>()
-        .join("\n")
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars().peekable();
+    while let Some(c) = chars.next() {
+        match c {
+            '/' if chars.peek() == Some(&'/') => {
+                for c in chars.by_ref() {
+                    if c == '\n' {
+                        out.push('\n');
+                        break;
+                    }
+                }
+            }
+            '/' if chars.peek() == Some(&'*') => {
+                let mut last = ' ';
+                for c in chars.by_ref() {
+                    if last == '*' && c == '/' {
+                        break;
+                    }
+                    last = c;
+                }
+                out.push(' ');
+            }
+            '"' => {
+                let mut escaped = false;
+                for c in chars.by_ref() {
+                    match (escaped, c) {
+                        (false, '\\') => escaped = true,
+                        (false, '"') => break,
+                        _ => escaped = false,
+                    }
+                }
+                out.push_str("\"\"");
+            }
+            // A char literal that is a quote or a brace would unbalance what follows.
+            '\'' => {
+                let rest: String = chars.clone().take(3).collect();
+                if rest.starts_with("\\'") || rest.starts_with("\\\\") {
+                    chars.nth(2);
+                } else if rest.chars().nth(1) == Some('\'') {
+                    chars.nth(1);
+                } else {
+                    out.push(c);
+                    continue;
+                }
+                out.push_str("' '");
+            }
+            c => out.push(c),
+        }
+    }
+    out
 }
 
-/// Every path a file's code names after `crate::` or `super::`, resolved from `module`, with the
-/// braces of `use crate::{a, b::c}` expanded (one level).
+/// The inline modules (`mod NAME { ... }`) of a file's code: each one's name and its byte range.
+fn inline_modules(code: &str) -> Vec<(String, std::ops::Range<usize>)> {
+    let bytes = code.as_bytes();
+    let mut found = Vec::new();
+    let mut at = 0;
+    while let Some(k) = code[at..].find("mod ") {
+        let start = at + k;
+        at = start + 4;
+        if start > 0 && (bytes[start - 1].is_ascii_alphanumeric() || bytes[start - 1] == b'_') {
+            continue;
+        }
+        let name: String = code[at..]
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect();
+        let after = code[at + name.len()..].trim_start();
+        if name.is_empty() || !after.starts_with('{') {
+            continue;
+        }
+        let open = code.len() - after.len();
+        let mut depth = 0;
+        let mut end = code.len();
+        for (i, b) in bytes.iter().enumerate().skip(open) {
+            match b {
+                b'{' => depth += 1,
+                b'}' => {
+                    depth -= 1;
+                    if depth == 0 {
+                        end = i;
+                        break;
+                    }
+                }
+                _ => {}
+            }
+        }
+        found.push((name, open..end));
+    }
+    found
+}
+
+/// The paths of a use tree at the start of `rest` (`a::b`, `a::{b, c::{d, e}}`), each as
+/// segments; `self` and globs name the module before them.
+fn use_tree(rest: &str) -> Vec<Vec<String>> {
+    let rest = rest.trim_start();
+    let head: String = rest
+        .chars()
+        .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':' || c.is_whitespace())
+        .collect();
+    let mut prefix: Vec<String> = head
+        .split("::")
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(str::to_string)
+        .collect();
+    // An identifier followed by something else than `::` ends the path.
+    if let Some(last) = head.split("::").last()
+        && last.trim().contains(char::is_whitespace)
+    {
+        let first_word = last.split_whitespace().next().unwrap_or("").to_string();
+        prefix.pop();
+        prefix.push(first_word);
+        return vec![clean(prefix)];
+    }
+    let after = &rest[head.len()..];
+    if !head.trim_end().ends_with("::") || !after.starts_with('{') {
+        return vec![clean(prefix)];
+    }
+    // The group: split at the commas of its own level.
+    let mut depth = 0;
+    let mut items = Vec::new();
+    let mut from = 1;
+    for (i, c) in after.char_indices() {
+        match c {
+            '{' => depth += 1,
+            '}' => {
+                depth -= 1;
+                if depth == 0 {
+                    items.push(&after[from..i]);
+                    break;
+                }
+            }
+            ',' if depth == 1 => {
+                items.push(&after[from..i]);
+                from = i + 1;
+            }
+            _ => {}
+        }
+    }
+    items
+        .into_iter()
+        .filter(|item| !item.trim().is_empty())
+        .flat_map(|item| {
+            use_tree(item).into_iter().map(|tail| {
+                let mut p = prefix.clone();
+                p.extend(tail);
+                clean(p)
+            })
+        })
+        .collect()
+}
+
+fn clean(p: Vec<String>) -> Vec<String> {
+    p.into_iter()
+        .filter(|s| !s.is_empty() && s != "self" && s != "*")
+        .collect()
+}
+
+/// Every path a file's code names after `crate::` or `super::` (`super::super::` ...), resolved
+/// from the module it is in (the file's, or an inline module's within it), use groups expanded.
 fn referenced_paths(module: &[String], text: &str) -> Vec<ModPath> {
     let code = code(text);
+    let inline = inline_modules(&code);
     let mut out = Vec::new();
-    for (prefix, base) in [
-        ("crate::", Vec::new()),
-        ("super::", module[..module.len().saturating_sub(1)].to_vec()),
-    ] {
-        let mut rest = code.as_str();
-        while let Some(i) = rest.find(prefix) {
-            let before = rest[..i].chars().next_back();
-            rest = &rest[i + prefix.len()..];
-            if before.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == ':') {
-                continue;
+    let mut at = 0;
+    while let Some(k) = code[at..].find(['c', 's']) {
+        let start = at + k;
+        at = start + 1;
+        let before = code[..start].chars().next_back();
+        if before.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == ':') {
+            continue;
+        }
+        let rest = &code[start..];
+        let (base, tail) = if let Some(t) = rest.strip_prefix("crate::") {
+            (Vec::new(), t)
+        } else if rest.starts_with("super::") {
+            let mut here: Vec<String> = module.to_vec();
+            here.extend(
+                inline
+                    .iter()
+                    .filter(|(_, r)| r.contains(&start))
+                    .map(|(n, _)| n.clone()),
+            );
+            let mut t = rest;
+            while let Some(next) = t.strip_prefix("super::") {
+                here.pop();
+                t = next;
             }
-            let tail: String = rest
-                .chars()
-                .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':' || *c == '{')
-                .collect();
-            let (head, grouped) = match tail.split_once('{') {
-                Some((h, _)) => {
-                    let close = rest.find('}').unwrap_or(rest.len());
-                    let inner = &rest[rest.find('{').unwrap_or(0) + 1..close];
-                    (h.to_string(), inner.split(',').map(str::trim).collect())
-                }
-                None => (tail, vec![""]),
-            };
-            for g in grouped {
-                let mut p = base.clone();
-                p.extend(
-                    head.split("::")
-                        .chain(g.split("::"))
-                        .filter(|s| !s.is_empty() && *s != "self" && *s != "*")
-                        .map(str::to_string),
-                );
-                out.push(p);
-            }
+            (here, t)
+        } else {
+            continue;
+        };
+        for p in use_tree(tail) {
+            let mut full = base.clone();
+            full.extend(p);
+            out.push(full);
         }
     }
     out
@@ -123,7 +277,7 @@ fn layers(root_text: &str) -> Vec<String> {
 fn violations(files: &BTreeMap<ModPath, String>) -> Vec<String> {
     let order = layers(files.get(&Vec::new()).map_or("", String::as_str));
     let mut bad = Vec::new();
-    let rank = |m: &ModPath| order.iter().position(|n| *n == m[0]);
+    let rank = |m: &ModPath| m.first().and_then(|top| order.iter().position(|n| n == top));
     for m in files.keys().filter(|m| m.len() == 1) {
         if rank(m).is_none() {
             bad.push(format!(

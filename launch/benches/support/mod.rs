@@ -39,6 +39,15 @@ pub fn summary(dir: &std::path::Path) -> serde_json::Value {
         .unwrap_or(serde_json::Value::Null)
 }
 
+/// The servo's periods \[us\] in a group's log, after its first second (the processes are still
+/// starting then); none from a log that cannot be read.
+#[allow(dead_code)]
+pub fn servo_periods(log: &[u8]) -> Vec<f64> {
+    capstep_record::read_topic(log, &capstep_msg::topics::SERVO_STATUS)
+        .map(|s| s.iter().skip(1000).map(|m| m.msg.period_us).collect())
+        .unwrap_or_default()
+}
+
 /// Periods \[us\] and missed ticks of the calling thread sleeping to 1 ms deadlines at SCHED_FIFO
 /// `priority` for `seconds`, on CPU `cpu` if given (either refused: said, and run without).
 #[allow(dead_code)]

@@ -165,6 +165,11 @@ pub struct KillReport {
     pub left_on_bus: Option<usize>,
 }
 
+/// The output directory of the matrix's cell of `victim` at `phase`, under `out`.
+pub fn cell_dir(out: &Path, victim: &str, phase: Phase) -> PathBuf {
+    out.join(format!("{victim}-{phase:?}").to_lowercase())
+}
+
 /// A cell of the matrix that could not be run.
 #[derive(Debug, thiserror::Error)]
 #[error("{victim} at {phase}: {source}")]
@@ -195,8 +200,7 @@ pub fn matrix(
     for victim in victims {
         for phase in Phase::ALL {
             let at = KillAt::Gait { phase, lift_off };
-            let dir = out.join(format!("{victim}-{phase:?}").to_lowercase());
-            let r = kill_run(exe, scenario, &dir, victim, at).map_err(|source| CellError {
+            let r = kill_run(exe, scenario, &cell_dir(out, victim, phase), victim, at).map_err(|source| CellError {
                 victim: victim.clone(),
                 phase: phase.name(),
                 source,
@@ -250,7 +254,7 @@ pub fn kill_run(
         return Ok(launcher_outcome(&mut run, at, killed));
     }
     run.wait().map_err(|e| KillError::Start(e.to_string()))?;
-    let report_path = out.join("launch.json");
+    let report_path = out.join(crate::supervisor::launcher::REPORT_FILE);
     let report: LaunchReport = std::fs::read_to_string(&report_path)
         .map_err(|e| file_err(&report_path, e))
         .and_then(|t| serde_json::from_str(&t).map_err(|e| file_err(&report_path, e)))

@@ -261,7 +261,7 @@ pub fn run_group(
     let started = Instant::now();
     let report = launcher::launch(&profile, Some(group_duration(scenario)), out, stop)?;
     let wall = started.elapsed().as_secs_f64();
-    let report_path = out.join("launch.json");
+    let report_path = out.join(launcher::REPORT_FILE);
     let json = serde_json::to_string_pretty(&report).map_err(|e| output_err(&report_path, e))?;
     std::fs::write(&report_path, json + "\n").map_err(|e| output_err(&report_path, e))?;
     if report.failed {

@@ -239,6 +239,10 @@ pub struct ProcessReport {
     pub fifo_unverified: u32,
 }
 
+/// The file a launch's report is written to in its output directory (`capstep launch`,
+/// `capstep run`'s group).
+pub const REPORT_FILE: &str = "launch.json";
+
 /// How the launch ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LaunchReport {
@@ -263,6 +267,17 @@ pub struct LaunchReport {
 }
 
 impl LaunchReport {
+    /// The report a launch wrote into its output directory `out` ([`REPORT_FILE`]).
+    ///
+    /// # Errors
+    /// [`LaunchError::Io`]: the file is missing or is no launch report (the message names it).
+    pub fn read(out: &Path) -> Result<Self, LaunchError> {
+        let path = out.join(REPORT_FILE);
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| LaunchError::Io(format!("{}: {e}", path.display())))?;
+        serde_json::from_str(&text).map_err(|e| LaunchError::Io(format!("{}: {e}", path.display())))
+    }
+
     /// Whether the group had real time: the machine gave it its CPUs (no more steal than
     /// [`MAX_REAL_TIME_STEAL`]) and every process that asked for SCHED_FIFO ran with it. Err says
     /// why not, in one line.
@@ -309,6 +324,46 @@ impl LaunchReport {
         } else {
             Err(why.join("; "))
         }
+    }
+}
+
+/// Whether the launches a measurement pools had real time ([`LaunchReport::real_time`]), for the
+/// notes of its results page: a figure of a loop's timing from a launch without it says more
+/// about the machine than about the stack.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RealTimeTally {
+    /// Launches counted.
+    pub launches: usize,
+    /// The launches without real time: which (its label) and why.
+    pub without: Vec<(String, String)>,
+}
+
+impl RealTimeTally {
+    /// Counts the launch whose output directory is `out`, labelled `label`; one without a
+    /// readable report counts as without real time.
+    pub fn add(&mut self, label: &str, out: &Path) {
+        self.launches += 1;
+        let why = match LaunchReport::read(out) {
+            Ok(r) => r.real_time().err(),
+            Err(e) => Some(e.to_string()),
+        };
+        if let Some(why) = why {
+            self.without.push((label.to_string(), why));
+        }
+    }
+
+    /// One line: how many of the launches had real time, and why the others had not.
+    pub fn note(&self) -> String {
+        let had = self.launches - self.without.len();
+        let mut s = format!(
+            "real time (steal within {:.0} %, SCHED_FIFO granted and verified): {had} of {} launches",
+            MAX_REAL_TIME_STEAL * 100.0,
+            self.launches
+        );
+        for (label, why) in &self.without {
+            s.push_str(&format!("; not {label}: {why}"));
+        }
+        s
     }
 }
 
@@ -753,6 +808,9 @@ pub fn launch(
         let mut end = None;
         for p in &mut procs {
             // An exit first, so that a restart without delay follows in the same pass.
+            // Its ready file may have come since the last look: look while it can be seen
+            // (`/proc` keeps an exited child until it is reaped).
+            p.check_fifo(out);
             if let Some(Ok(Some(status))) = p.child.as_mut().map(Child::try_wait) {
                 p.close_fifo();
                 p.child = None;
@@ -872,6 +930,97 @@ pub fn default_out(profile: &Profile) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A supervised process `name` asking for SCHED_FIFO 85, running `sh -c SCRIPT`.
+    fn running(name: &str, script: &str) -> Running {
+        let child = Command::new("sh").args(["-c", script]).spawn().expect("sh");
+        Running {
+            spec: ProcessSpec {
+                name: name.into(),
+                node: NodeName::of("servo").expect("servo"),
+                args: Vec::new(),
+                restart: RestartPolicy::Never,
+                stop_order: 0,
+                cpus: Vec::new(),
+                restart_delay_s: 0.0,
+                priority: 85,
+                wait_ready: false,
+                essential: true,
+            },
+            pidfd: pidfd_of(&child),
+            child: Some(child),
+            restart_at: None,
+            restarts: 0,
+            last_status: None,
+            killed: false,
+            failed: false,
+            given_up: false,
+            fifo_unchecked: true,
+            fifo_refused: 0,
+            fifo_unverified: 0,
+        }
+    }
+
+    #[test]
+    fn a_grant_is_counted_refused_once_seen_and_unverified_when_never_seen() {
+        let out = std::env::temp_dir().join(format!("capstep-fifo-{}", std::process::id()));
+        std::fs::create_dir_all(out.join("ready")).expect("ready directory");
+        // Set up (its ready file written) at normal priority: refused, and counted once.
+        let mut set_up = running("set-up", "sleep 5");
+        std::fs::write(out.join("ready/set-up"), "").expect("ready file");
+        set_up.check_fifo(&out);
+        set_up.check_fifo(&out);
+        set_up.close_fifo();
+        assert_eq!((set_up.fifo_refused, set_up.fifo_unverified), (1, 0));
+        // Ended before its ready file: never seen, so not verified (and not refused).
+        let mut early = running("early", "exit 3");
+        let status = early.child.as_mut().expect("child").wait().expect("exit");
+        assert_eq!(status.code(), Some(3));
+        early.check_fifo(&out);
+        early.close_fifo();
+        assert_eq!((early.fifo_refused, early.fifo_unverified), (0, 1));
+        // A start of a process that asks for nothing is never counted.
+        let mut plain = running("plain", "exit 0");
+        plain.fifo_unchecked = false;
+        plain.close_fifo();
+        assert_eq!((plain.fifo_refused, plain.fifo_unverified), (0, 0));
+        if let Some(c) = set_up.child.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn a_tally_says_which_launches_had_no_real_time() {
+        let out = std::env::temp_dir().join(format!("capstep-tally-{}", std::process::id()));
+        let (good, bad) = (out.join("good"), out.join("bad"));
+        for d in [&good, &bad] {
+            std::fs::create_dir_all(d).expect("dir");
+        }
+        let report = |steal: f64| LaunchReport {
+            profile: "p".into(),
+            bus_prefix: "b".into(),
+            stopped_because: "duration elapsed".into(),
+            processes: Vec::new(),
+            failed: false,
+            steal,
+            steal_emulated: 0.0,
+        };
+        for (d, steal) in [(&good, 0.0), (&bad, 0.5)] {
+            let json = serde_json::to_string(&report(steal)).expect("json");
+            std::fs::write(d.join(REPORT_FILE), json).expect("report");
+        }
+        let mut t = RealTimeTally::default();
+        t.add("round 1", &good);
+        t.add("round 2", &bad);
+        t.add("round 3", &out.join("missing"));
+        assert_eq!(t.launches, 3);
+        let labels: Vec<&str> = t.without.iter().map(|(l, _)| l.as_str()).collect();
+        assert_eq!(labels, ["round 2", "round 3"]);
+        assert!(t.note().starts_with("real time (steal within 5 %, SCHED_FIFO granted and verified): 1 of 3 launches; not round 2: the CPU was taken away 50 %"), "{}", t.note());
+        let _ = std::fs::remove_dir_all(&out);
+    }
 
     #[test]
     fn the_steal_is_the_stolen_share_of_the_cpu_time_between_two_readings() {

@@ -123,8 +123,7 @@ pub const REAL_TIME_ATTEMPTS: u32 = 3;
 /// The report of the launch that wrote `launch.json` into `out`.
 #[allow(dead_code)]
 pub fn launch_report(out: &std::path::Path) -> capstep_launch::supervisor::launcher::LaunchReport {
-    let text = std::fs::read_to_string(out.join("launch.json")).expect("launch.json");
-    serde_json::from_str(&text).expect("launch.json is a launch report")
+    capstep_launch::supervisor::launcher::LaunchReport::read(out).expect("launch report")
 }
 
 /// The share of the CPU time taken from the launch that wrote `launch.json` into `out`.

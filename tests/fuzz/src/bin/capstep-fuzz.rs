@@ -32,6 +32,11 @@ fn main() -> ExitCode {
             _ => return usage(),
         }
     }
+    if publish && which != "all" {
+        // The page is the table of every target.
+        eprintln!("capstep-fuzz: --publish needs all targets (`capstep-fuzz all ... --publish`)");
+        return ExitCode::from(2);
+    }
     let targets: Vec<_> = if which == "all" {
         capstep_fuzz::TARGETS.iter().collect()
     } else {
@@ -84,15 +89,18 @@ fn main() -> ExitCode {
              thread(s): each target's seeds, then mutations of them; a crash is a panic. The peak \
              memory is the process's resident peak during the target.\n\n{table}"
         );
-        capstep_launch::results::publish(
+        if let Err(e) = capstep_launch::results::publish(
             "fuzzing",
             "Fuzzing",
             &format!(
-                "cargo run --release -p capstep-fuzz -- {which} --inputs {inputs} --seed {seed} --jobs {jobs} --publish"
+                "cargo run --release -p capstep-fuzz -- all --inputs {inputs} --seed {seed} --jobs {jobs} --publish"
             ),
             steal.share(),
             &body,
-        );
+        ) {
+            eprintln!("capstep-fuzz: {e}");
+            return ExitCode::FAILURE;
+        }
     }
     if crashed {
         ExitCode::FAILURE
