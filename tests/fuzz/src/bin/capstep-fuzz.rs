@@ -87,7 +87,9 @@ fn main() -> ExitCode {
         let body = format!(
             "Every target of `capstep-fuzz` on {inputs} inputs from seed {seed} on {jobs} \
              thread(s): each target's seeds, then mutations of them; a crash is a panic. The peak \
-             memory is the process's resident peak during the target.\n\n{table}"
+             memory is the process's resident peak while the target ran, counted from its \
+             resident size when the target began (what the allocator kept of the targets before \
+             counts too).\n\n{table}"
         );
         if let Err(e) = capstep_launch::results::publish(
             "fuzzing",
