@@ -78,8 +78,8 @@ fn main() {
     let scratch =
         std::env::temp_dir().join(format!("capstep-bench-envelope-{}", std::process::id()));
     let load = |file: &str| Plant::load(&root.join(file)).expect("scenario");
-    let robot = load("push-envelope.toml").params_mut().clone();
-    let lipm = load("push-envelope-lipm.toml").params_mut().clone();
+    let robot = *load("push-envelope.toml").params_mut();
+    let lipm = *load("push-envelope-lipm.toml").params_mut();
     let steal = StealMeter::start();
     let started = Instant::now();
     let mut sections = Vec::new();

@@ -443,7 +443,11 @@ fn launch(a: &LaunchArgs) -> ExitCode {
     match launcher::launch(&profile, duration, &out, stop) {
         Ok(report) => {
             // Reported, and the launch's outcome stands.
-            let _ = write_json("launch", &out.join(crate::supervisor::launcher::REPORT_FILE), &report);
+            let _ = write_json(
+                "launch",
+                &out.join(crate::supervisor::launcher::REPORT_FILE),
+                &report,
+            );
             println!(
                 "profile {}: stopped ({}); {}",
                 report.profile,

@@ -244,12 +244,18 @@ mod tests {
     fn a_table_pads_short_rows_and_escapes_bars() {
         let mut t = Table::new(&["a", "b"]);
         t.row(["1"]).row(["x|y", "2"]);
-        assert_eq!(t.to_string(), "| a | b |\n| --- | --- |\n| 1 |  |\n| x\\|y | 2 |\n");
+        assert_eq!(
+            t.to_string(),
+            "| a | b |\n| --- | --- |\n| 1 |  |\n| x\\|y | 2 |\n"
+        );
         assert_eq!(t.len(), 2);
         let p = capstep_common::stats::Percentiles::of(&mut [1.0, 2.0, 3.0]);
         let mut t = Table::of_percentiles("what");
         t.percentiles("p", &p, 1, "us");
-        assert!(t.to_string().ends_with("| p | 3 | 2.0 us | 3.0 us | 3.0 us |\n"));
+        assert!(
+            t.to_string()
+                .ends_with("| p | 3 | 2.0 us | 3.0 us | 3.0 us |\n")
+        );
         let wide = std::panic::catch_unwind(|| Table::new(&["a"]).row(["1", "2"]).len());
         assert!(wide.is_err(), "a row wider than the header is refused");
         assert_eq!(bullets(&["one", "two"]), "- one\n- two\n");

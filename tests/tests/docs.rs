@@ -127,7 +127,11 @@ fn every_link_of_the_documentation_holds_and_every_page_is_in_the_book() {
     let summary = std::fs::read_to_string(docs.join("SUMMARY.md")).expect("SUMMARY.md");
     let listed: BTreeSet<String> = links(&summary).into_iter().collect();
     for f in files.iter().filter(|f| f.starts_with(&docs)) {
-        let rel = f.strip_prefix(&docs).expect("in docs").to_string_lossy().into_owned();
+        let rel = f
+            .strip_prefix(&docs)
+            .expect("in docs")
+            .to_string_lossy()
+            .into_owned();
         if rel != "SUMMARY.md" && !listed.contains(&rel) {
             bad.push(format!("docs/{rel} is not in docs/SUMMARY.md"));
         }

@@ -159,7 +159,8 @@ fn use_tree(rest: &str) -> Vec<Vec<String>> {
         return vec![clean(prefix)];
     }
     let after = &rest[head.len()..];
-    if !head.trim_end().ends_with("::") || !after.starts_with('{') {
+    let opens_group = head.trim().is_empty() || head.trim_end().ends_with("::");
+    if !opens_group || !after.starts_with('{') {
         return vec![clean(prefix)];
     }
     // The group: split at the commas of its own level.
@@ -277,7 +278,10 @@ fn layers(root_text: &str) -> Vec<String> {
 fn violations(files: &BTreeMap<ModPath, String>) -> Vec<String> {
     let order = layers(files.get(&Vec::new()).map_or("", String::as_str));
     let mut bad = Vec::new();
-    let rank = |m: &ModPath| m.first().and_then(|top| order.iter().position(|n| n == top));
+    let rank = |m: &ModPath| {
+        m.first()
+            .and_then(|top| order.iter().position(|n| n == top))
+    };
     for m in files.keys().filter(|m| m.len() == 1) {
         if rank(m).is_none() {
             bad.push(format!(

@@ -200,11 +200,13 @@ pub fn matrix(
     for victim in victims {
         for phase in Phase::ALL {
             let at = KillAt::Gait { phase, lift_off };
-            let r = kill_run(exe, scenario, &cell_dir(out, victim, phase), victim, at).map_err(|source| CellError {
-                victim: victim.clone(),
-                phase: phase.name(),
-                source,
-            })?;
+            let r = kill_run(exe, scenario, &cell_dir(out, victim, phase), victim, at).map_err(
+                |source| CellError {
+                    victim: victim.clone(),
+                    phase: phase.name(),
+                    source,
+                },
+            )?;
             each(&r);
             reports.push(r);
         }

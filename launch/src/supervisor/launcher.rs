@@ -933,7 +933,12 @@ mod tests {
 
     /// A supervised process `name` asking for SCHED_FIFO 85, running `sh -c SCRIPT`.
     fn running(name: &str, script: &str) -> Running {
-        let child = Command::new("sh").args(["-c", script]).spawn().expect("sh");
+        let child = Command::new("sh")
+            .args(["-c", script])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("sh");
         Running {
             spec: ProcessSpec {
                 name: name.into(),
@@ -966,7 +971,7 @@ mod tests {
         let out = std::env::temp_dir().join(format!("capstep-fifo-{}", std::process::id()));
         std::fs::create_dir_all(out.join("ready")).expect("ready directory");
         // Set up (its ready file written) at normal priority: refused, and counted once.
-        let mut set_up = running("set-up", "sleep 5");
+        let mut set_up = running("set-up", "exec sleep 5");
         std::fs::write(out.join("ready/set-up"), "").expect("ready file");
         set_up.check_fifo(&out);
         set_up.check_fifo(&out);
@@ -984,6 +989,7 @@ mod tests {
         plain.fifo_unchecked = false;
         plain.close_fifo();
         assert_eq!((plain.fifo_refused, plain.fifo_unverified), (0, 0));
+        let _ = plain.child.as_mut().expect("child").wait();
         if let Some(c) = set_up.child.as_mut() {
             let _ = c.kill();
             let _ = c.wait();
