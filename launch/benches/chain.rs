@@ -96,14 +96,18 @@ fn main() {
             0,
             "us",
         );
-        let [on_time, late] = runs
-            .iter()
-            .fold([0, 0], |a, m| [a[0] + m.commands[0], a[1] + m.commands[1]]);
-        notes.push(format!(
-            "waking on {wake}: {on_time} of {} commands ({:.1} %) went out in the tick of the sensor frames they answer",
-            on_time + late,
-            100.0 * on_time as f64 / (on_time + late).max(1) as f64
-        ));
+        // Waking at deadlines, a command "on time" answers older frames: the count says
+        // something only waking on inputs.
+        if wake == "inputs" {
+            let [on_time, late] = runs
+                .iter()
+                .fold([0, 0], |a, m| [a[0] + m.commands[0], a[1] + m.commands[1]]);
+            notes.push(format!(
+                "waking on inputs: {on_time} of {} commands ({:.1} %) went out in the tick of the sensor frames they answer",
+                on_time + late,
+                100.0 * on_time as f64 / (on_time + late).max(1) as f64
+            ));
+        }
         ft.push(p);
     }
     notes.push(rt.note());

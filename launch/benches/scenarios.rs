@@ -76,8 +76,10 @@ fn main() {
         no_stabilizer,
         "the same, the stabilizer's gains at 0".to_string(),
     ));
+    let mut bus_loads = std::collections::BTreeMap::new();
     for (k, (scenario, what)) in runs.iter().enumerate() {
         let s = summary(scenario, &scratch.join(k.to_string()));
+        bus_loads.clone_from(&s.bus_load);
         let outcome = match s.fell_at_s {
             Some(at) => format!("fell at {at:.1} s"),
             None => "no fall".to_string(),
@@ -100,13 +102,21 @@ fn main() {
         println!("{}", t.to_string().lines().last().unwrap_or(""));
     }
     let _ = std::fs::remove_dir_all(&scratch);
+    // The same in every run: the channels' loads at the DBC's cycle times.
+    let loads = bus_loads
+        .iter()
+        .map(|(c, l)| format!("{c} {:.1} %", l * 100.0))
+        .collect::<Vec<_>>()
+        .join(", ");
     let body = format!(
         "The walking scenarios of `launch/scenarios/` (the bench's list), as \
          `capstep run --lockstep` runs them, \
          from its summary (`fell_at_s`, `steps_taken`, `max_cp_error_m`, \
          `footstep_adjustment_max_m`, `touchdown_error`). The CP error is the filtered error the \
          MPC acted on, taken against the support; a touchdown's miss is the step taken against \
-         the step planned, its time error the true touchdown less the planned one.\n\n{t}"
+         the step planned, its time error the true touchdown less the planned one.\n\n{t}\n\
+         - the CAN channels' loads at the DBC's cycle times, worst-case bit stuffing (`bus_load`): \
+         {loads}\n"
     );
     println!("{body}");
     publish(
