@@ -467,6 +467,24 @@ struct Running {
 }
 
 impl Running {
+    /// A process of `spec` just started as `child`.
+    fn started(spec: ProcessSpec, child: Child) -> Self {
+        Running {
+            fifo_unchecked: spec.priority > 0,
+            spec,
+            pidfd: pidfd_of(&child),
+            child: Some(child),
+            restart_at: None,
+            restarts: 0,
+            last_status: None,
+            killed: false,
+            failed: false,
+            given_up: false,
+            fifo_refused: 0,
+            fifo_unverified: 0,
+        }
+    }
+
     /// Once the current start is set up (its ready file written), whether the kernel gave it the
     /// SCHED_FIFO it asked for; a refusal is counted and said.
     fn check_fifo(&mut self, out: &Path) {
@@ -782,20 +800,7 @@ pub fn launch(
                 std::thread::sleep(SUPERVISE);
             }
         }
-        procs.push(Running {
-            spec: spec.clone(),
-            pidfd: pidfd_of(&child),
-            child: Some(child),
-            restart_at: None,
-            restarts: 0,
-            last_status: None,
-            killed: false,
-            failed: false,
-            given_up: false,
-            fifo_unchecked: spec.priority > 0,
-            fifo_refused: 0,
-            fifo_unverified: 0,
-        });
+        procs.push(Running::started(spec.clone(), child));
     }
     let start = Instant::now();
     let reason = loop {
@@ -939,31 +944,19 @@ mod tests {
             .stderr(std::process::Stdio::null())
             .spawn()
             .expect("sh");
-        Running {
-            spec: ProcessSpec {
-                name: name.into(),
-                node: NodeName::of("servo").expect("servo"),
-                args: Vec::new(),
-                restart: RestartPolicy::Never,
-                stop_order: 0,
-                cpus: Vec::new(),
-                restart_delay_s: 0.0,
-                priority: 85,
-                wait_ready: false,
-                essential: true,
-            },
-            pidfd: pidfd_of(&child),
-            child: Some(child),
-            restart_at: None,
-            restarts: 0,
-            last_status: None,
-            killed: false,
-            failed: false,
-            given_up: false,
-            fifo_unchecked: true,
-            fifo_refused: 0,
-            fifo_unverified: 0,
-        }
+        let spec = ProcessSpec {
+            name: name.into(),
+            node: NodeName::of("servo").expect("servo"),
+            args: Vec::new(),
+            restart: RestartPolicy::Never,
+            stop_order: 0,
+            cpus: Vec::new(),
+            restart_delay_s: 0.0,
+            priority: 85,
+            wait_ready: false,
+            essential: true,
+        };
+        Running::started(spec, child)
     }
 
     #[test]
