@@ -184,11 +184,10 @@ fn main() {
         let mut row = vec![name];
         for (i, (missed, fell, periods)) in cells[c].iter_mut().enumerate() {
             let p = Percentiles::of(periods);
-            let ticks = p.count + *missed as usize;
             row.push(if i < 2 {
-                format!("{missed} of {ticks} (p99 {:.0} us)", p.p99)
+                format!("{missed} (p99 {:.0} us)", p.p99)
             } else {
-                format!("{missed} of {ticks} (p99 {:.0} us), {fell} falls", p.p99)
+                format!("{missed} (p99 {:.0} us), {fell} falls", p.p99)
             });
         }
         t.row(row);
@@ -199,8 +198,10 @@ fn main() {
          and the servo of `capstep run walk-in-place.toml`'s group unpinned as shipped, with the \
          1 kHz chain (simulator, can-io, estimator, wbik, servo) on the last core, and with the \
          simulator alone on it; quiet and under emulated steal (`CAPSTEP_STEAL`, a SCHED_FIFO 99 \
-         spinner per CPU). A cell: the missed ticks of all the ticks (the servo's after its \
-         first second).\n\n{t}\n- quiet, {}\n",
+         spinner per CPU). A cell: the missed ticks over the rounds (the {LOOPS} loops have {} ticks a round \
+         together, a group's servo one a millisecond of its run), and the p99 of the periods (the \
+         servo's after its first second).\n\n{t}\n- quiet, {}\n",
+        (LOOP_S * 1000.0) as usize * LOOPS,
         rt.note()
     );
     println!("{body}");

@@ -79,6 +79,13 @@ fn main() {
     let mut bus_loads = std::collections::BTreeMap::new();
     for (k, (scenario, what)) in runs.iter().enumerate() {
         let s = summary(scenario, &scratch.join(k.to_string()));
+        // The channels' loads come from the DBC and the layout, not from the run.
+        assert!(
+            bus_loads.is_empty() || bus_loads == s.bus_load,
+            "{}: bus loads {:?} differ from {bus_loads:?}",
+            scenario.name,
+            s.bus_load
+        );
         bus_loads.clone_from(&s.bus_load);
         let outcome = match s.fell_at_s {
             Some(at) => format!("fell at {at:.1} s"),
@@ -102,7 +109,6 @@ fn main() {
         println!("{}", t.to_string().lines().last().unwrap_or(""));
     }
     let _ = std::fs::remove_dir_all(&scratch);
-    // The same in every run: the channels' loads at the DBC's cycle times.
     let loads = bus_loads
         .iter()
         .map(|(c, l)| format!("{c} {:.1} %", l * 100.0))

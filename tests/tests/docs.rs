@@ -125,18 +125,36 @@ fn every_link_of_the_documentation_holds_and_every_page_is_in_the_book() {
         bad.extend(broken_links(f, &text));
     }
     let summary = std::fs::read_to_string(docs.join("SUMMARY.md")).expect("SUMMARY.md");
-    let listed: BTreeSet<String> = links(&summary).into_iter().collect();
-    for f in files.iter().filter(|f| f.starts_with(&docs)) {
-        let rel = f
-            .strip_prefix(&docs)
-            .expect("in docs")
-            .to_string_lossy()
-            .into_owned();
-        if rel != "SUMMARY.md" && !listed.contains(&rel) {
-            bad.push(format!("docs/{rel} is not in docs/SUMMARY.md"));
-        }
-    }
+    bad.extend(unlisted(&docs, &files, &summary));
     assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
+
+/// The pages of `docs` among `files` that the book's `summary` does not list.
+fn unlisted(docs: &Path, files: &[PathBuf], summary: &str) -> Vec<String> {
+    let listed: BTreeSet<String> = links(summary).into_iter().collect();
+    files
+        .iter()
+        .filter_map(|f| f.strip_prefix(docs).ok())
+        .map(|rel| rel.to_string_lossy().into_owned())
+        .filter(|rel| rel != "SUMMARY.md" && !listed.contains(rel))
+        .map(|rel| format!("docs/{rel} is not in docs/SUMMARY.md"))
+        .collect()
+}
+
+#[test]
+fn a_page_missing_from_the_summary_is_found() {
+    let docs = Path::new("/d");
+    let files = [
+        docs.join("a.md"),
+        docs.join("b/c.md"),
+        docs.join("SUMMARY.md"),
+    ];
+    let summary = "# Summary\n\n- [A](a.md)\n    - [C](b/c.md)\n";
+    assert!(unlisted(docs, &files, summary).is_empty());
+    assert_eq!(
+        unlisted(docs, &files, "- [A](a.md)\n"),
+        ["docs/b/c.md is not in docs/SUMMARY.md"]
+    );
 }
 
 #[test]

@@ -400,7 +400,9 @@ fn a_use_of_a_higher_layer_and_a_circle_are_found() {
         ),
         (
             "top/b.rs",
-            "// crate::top::a in a comment is no use\nfn f() {}",
+            "// crate::top::a in a comment is no use\n/* nor crate::top::a here */\n\
+             fn f() { let s = \"crate::top::a\"; let c = '\"'; }\n\
+             #[cfg(test)]\nmod tests {\n    use super::f;\n    use super::super::super::low::g;\n}",
         ),
         ("low.rs", "fn g() {}"),
     ]);
@@ -418,6 +420,32 @@ fn a_use_of_a_higher_layer_and_a_circle_are_found() {
     assert_eq!(
         violations(&circle),
         ["import circle: top::a -> top::b -> top::a"]
+    );
+
+    // Within `mod tests` of top::b, `super::` is top::b itself and `super::super::super::` the
+    // crate root: a use of low, none of the folder top.
+    let e = edges(&clean);
+    assert!(e.contains(&(vec!["top".into(), "b".into()], vec!["low".into()])));
+    assert!(!e.iter().any(|(_, to)| to == &vec!["top".to_string()]));
+
+    let mut nested = clean.clone();
+    nested.insert(
+        vec!["top".into(), "b".into()],
+        "use crate::{low::{x, y}, top::{c, a::f}};".into(),
+    );
+    assert_eq!(
+        violations(&nested),
+        ["import circle: top::a -> top::b -> top::a"]
+    );
+
+    let mut inner_upward = clean.clone();
+    inner_upward.insert(
+        vec!["low".into()],
+        "mod inner {\n    use super::super::top::a::Thing;\n}".into(),
+    );
+    assert_eq!(
+        violations(&inner_upward),
+        ["low uses top::a, a layer above it"]
     );
 
     let mut unlisted = clean;

@@ -936,8 +936,9 @@ pub fn default_out(profile: &Profile) -> PathBuf {
 mod tests {
     use super::*;
 
-    /// A supervised process `name` asking for SCHED_FIFO 85, running `sh -c SCRIPT`.
-    fn running(name: &str, script: &str) -> Running {
+    /// A supervised process `name` asking for SCHED_FIFO `priority` (0: nothing), running
+    /// `sh -c SCRIPT`.
+    fn running(name: &str, script: &str, priority: u8) -> Running {
         let child = Command::new("sh")
             .args(["-c", script])
             .stdout(std::process::Stdio::null())
@@ -952,7 +953,7 @@ mod tests {
             stop_order: 0,
             cpus: Vec::new(),
             restart_delay_s: 0.0,
-            priority: 85,
+            priority,
             wait_ready: false,
             essential: true,
         };
@@ -964,25 +965,32 @@ mod tests {
         let out = std::env::temp_dir().join(format!("capstep-fifo-{}", std::process::id()));
         std::fs::create_dir_all(out.join("ready")).expect("ready directory");
         // Set up (its ready file written) at normal priority: refused, and counted once.
-        let mut set_up = running("set-up", "exec sleep 5");
+        let mut set_up = running("set-up", "exec sleep 5", 85);
         std::fs::write(out.join("ready/set-up"), "").expect("ready file");
         set_up.check_fifo(&out);
         set_up.check_fifo(&out);
         set_up.close_fifo();
         assert_eq!((set_up.fifo_refused, set_up.fifo_unverified), (1, 0));
         // Ended before its ready file: never seen, so not verified (and not refused).
-        let mut early = running("early", "exit 3");
+        let mut early = running("early", "exit 3", 85);
         let status = early.child.as_mut().expect("child").wait().expect("exit");
         assert_eq!(status.code(), Some(3));
         early.check_fifo(&out);
         early.close_fifo();
         assert_eq!((early.fifo_refused, early.fifo_unverified), (0, 1));
-        // A start of a process that asks for nothing is never counted.
-        let mut plain = running("plain", "exit 0");
-        plain.fifo_unchecked = false;
+        // Set up, then gone (reaped) before the look: its grant was never seen.
+        let mut gone = running("gone", "exit 0", 85);
+        std::fs::write(out.join("ready/gone"), "").expect("ready file");
+        let _ = gone.child.as_mut().expect("child").wait();
+        gone.check_fifo(&out);
+        gone.close_fifo();
+        assert_eq!((gone.fifo_refused, gone.fifo_unverified), (0, 1));
+        // A process that asks for nothing is never counted.
+        let mut plain = running("plain", "exit 0", 0);
+        let _ = plain.child.as_mut().expect("child").wait();
+        plain.check_fifo(&out);
         plain.close_fifo();
         assert_eq!((plain.fifo_refused, plain.fifo_unverified), (0, 0));
-        let _ = plain.child.as_mut().expect("child").wait();
         if let Some(c) = set_up.child.as_mut() {
             let _ = c.kill();
             let _ = c.wait();
