@@ -256,14 +256,10 @@ pub fn kill_run(
         return Ok(launcher_outcome(&mut run, at, killed));
     }
     run.wait().map_err(|e| KillError::Start(e.to_string()))?;
-    let report_path = out.join(crate::supervisor::launcher::REPORT_FILE);
-    let report: LaunchReport = std::fs::read_to_string(&report_path)
-        .map_err(|e| file_err(&report_path, e))
-        .and_then(|t| serde_json::from_str(&t).map_err(|e| file_err(&report_path, e)))
-        .map_err(|e| {
-            let said = std::fs::read_to_string(&output_path).unwrap_or_default();
-            KillError::Start(format!("{e}; capstep run: {}", said.trim()))
-        })?;
+    let report = LaunchReport::read(out).map_err(|e| {
+        let said = std::fs::read_to_string(&output_path).unwrap_or_default();
+        KillError::Start(format!("{e}; capstep run: {}", said.trim()))
+    })?;
     let restarts = report
         .processes
         .iter()
