@@ -568,16 +568,25 @@ fn replay(a: &ReplayArgs) -> ExitCode {
             if report.bit_exact() {
                 ExitCode::SUCCESS
             } else {
-                eprintln!(
-                    "capstep replay: {node}: {} of {} outputs differ{}",
-                    report.mismatches,
-                    report.compared,
-                    report
-                        .first_mismatch
-                        .as_deref()
-                        .map(|m| format!("; first at {m}"))
-                        .unwrap_or_default()
-                );
+                if report.mismatches > 0 || report.not_replayed == 0 {
+                    eprintln!(
+                        "capstep replay: {node}: {} of {} outputs differ{}",
+                        report.mismatches,
+                        report.compared,
+                        report
+                            .first_mismatch
+                            .as_deref()
+                            .map(|m| format!("; first at {m}"))
+                            .unwrap_or_default()
+                    );
+                }
+                if let Some(why) = &report.first_not_replayed {
+                    eprintln!(
+                        "capstep replay: {node}: {} steps not replayed, the log cannot give their \
+                         inputs as offered; first at {why}",
+                        report.not_replayed
+                    );
+                }
                 ExitCode::from(1)
             }
         }

@@ -198,8 +198,8 @@ fn a_lockstep_replay_goes_at_the_pace_of_the_live_node() {
 /// A walk requested on `plan/walk` while pattern-gen stands, a second one while it walks (taken
 /// after the step under way), and a third in the second's last weight shift (taken when it ends,
 /// from its last footholds), under the lockstep driver: the replay offers each request at the
-/// step that took it and reproduces every plan and announcement bit for bit; a log that lacks
-/// one of the requests is caught.
+/// step that took it and reproduces every plan and announcement bit for bit; on a log that lacks
+/// one of the requests the replay says from which step it cannot go on.
 #[test]
 fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     use capstep_common::Side;
@@ -298,10 +298,22 @@ fn a_walk_taken_from_the_topic_replays_bit_for_bit() {
     }
     let altered = altered.finish().expect("finish").into_inner();
     let r = capstep_launch::registry::replay_node("pattern-gen", &altered).expect("replay");
+    // The step that took it is not replayed, nor the rest of the node's life, and the report
+    // says where and why instead of counting mismatches that would follow from it.
     assert!(!r.bit_exact(), "{r:?}");
-    let why = r.first_mismatch.expect("a mismatch");
+    assert_eq!(r.mismatches, 0, "{r:?}");
+    let why = r
+        .first_not_replayed
+        .as_deref()
+        .expect("a step not replayed");
     assert!(
-        why.contains("tick 2100") && why.contains("plan/walk"),
+        why.contains("tick 2100") && why.contains("plan/walk") && why.contains("lacks"),
         "{why}"
     );
+    let after: usize = read_topic(&log, &topics::NODE_STEPS)
+        .expect("steps")
+        .iter()
+        .filter(|s| s.msg.node() == "pattern-gen" && s.msg.header.tick >= 2100)
+        .count();
+    assert_eq!(r.not_replayed, after, "{r:?}");
 }

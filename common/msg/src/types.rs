@@ -696,11 +696,19 @@ pub fn name_str(bytes: &[u8; 32]) -> String {
 /// Largest number of input (or output) ports a [`NodeStep`] accounts for.
 pub const MAX_PORTS: usize = 8;
 
+/// Largest number of runs of input samples a [`NodeStep`] names: one per input, and room for a
+/// few more where a queue dropped samples between two reads of one step or two publishers took
+/// turns.
+pub const MAX_RUNS: usize = MAX_PORTS + 4;
+
 message! {
     /// What one step of a node consumed and produced, so that a replay can feed the node exactly
-    /// the samples it was given and find what it published. Samples are named by the tick and
-    /// sequence number in their header.
-    NodeStep = "capstep_msgs/msg/NodeStep", "capstep/NodeStep/v1" {
+    /// the samples it was given and find what it published. Input samples are named in runs: a
+    /// run is a stretch of the samples one input was offered, in the order offered, that one
+    /// publisher numbered one after the other (the first named by the tick and sequence number
+    /// in its header). However many samples a queue dropped within the step, the samples before
+    /// and after the drop are two runs.
+    NodeStep = "capstep_msgs/msg/NodeStep", "capstep/NodeStep/v2" {
         /// Stamp: the step's tick; its sequence number begins at 1 with each life of the node.
         header: Header,
         /// The node, UTF-8, zero-padded.
@@ -713,14 +721,20 @@ message! {
         inputs: u32,
         /// Samples each input was offered for the step (through its gate, admitted or not).
         offered: [u32; MAX_PORTS],
-        /// Tick of the first of them.
-        first_tick: [u64; MAX_PORTS],
-        /// Sequence number of the first of them.
-        first_seq: [u64; MAX_PORTS],
-        /// Tick of the last of them.
-        last_tick: [u64; MAX_PORTS],
-        /// Sequence number of the last of them.
-        last_seq: [u64; MAX_PORTS],
+        /// Runs named below, in input order and, within an input, in the order offered.
+        runs: u32,
+        /// Runs of the step that did not fit in the record (0: it names every sample offered).
+        runs_lost: u32,
+        /// The input port of each run.
+        run_port: [u32; MAX_RUNS],
+        /// Samples in each run.
+        run_count: [u32; MAX_RUNS],
+        /// Tick of each run's first sample.
+        run_first_tick: [u64; MAX_RUNS],
+        /// Sequence number of each run's first sample (the next ones follow it by one).
+        run_first_seq: [u64; MAX_RUNS],
+        /// Tick of each run's last sample.
+        run_last_tick: [u64; MAX_RUNS],
         /// Output ports, in the order the node declares them.
         outputs: u32,
         /// Samples each output published in the step.
@@ -737,8 +751,13 @@ impl NodeStep {
 
 impl InRange for NodeStep {
     fn out_of_range(&self) -> Option<&'static str> {
-        (self.inputs as usize > MAX_PORTS || self.outputs as usize > MAX_PORTS)
-            .then_some("port count above MAX_PORTS")
+        if self.inputs as usize > MAX_PORTS || self.outputs as usize > MAX_PORTS {
+            Some("port count above MAX_PORTS")
+        } else if self.runs as usize > MAX_RUNS {
+            Some("run count above MAX_RUNS")
+        } else {
+            None
+        }
     }
 }
 

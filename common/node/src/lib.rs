@@ -22,7 +22,7 @@ pub mod runner;
 
 pub use gate::{Gate, ReceiveStats};
 pub use port::{
-    EveryTopic, Input, Offered, Output, Port, PortInfo, PortReader, PortVisitor, Ports, Read,
+    EveryTopic, Input, Offered, Output, Port, PortInfo, PortReader, PortVisitor, Ports, Read, Run,
     describe,
 };
 pub use runner::{Runner, Transport};

@@ -5,6 +5,8 @@
 
 use capstep_msg::topics::{Topic, TopicMessage};
 
+use capstep_msg::MAX_RUNS;
+
 use crate::gate::{Gate, ReceiveStats};
 
 /// How a node reads an input.
@@ -32,18 +34,95 @@ pub struct Input<T: TopicMessage> {
     gate: Gate,
     samples: Vec<T>,
     offered: Offered,
+    /// The last sample offered in this step: (tick, seq, publisher).
+    previous: Option<(u64, u64, Option<[u8; 32]>)>,
 }
 
-/// The samples an input was offered for one step, named by (tick, sequence number): what a
-/// replay needs to offer it the same ones.
+/// A run of the samples an input was offered in one step: consecutive in the order offered, and
+/// numbered one after the other by one publisher.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Offered {
+pub struct Run {
     /// How many.
     pub count: u32,
     /// The first one's (tick, seq).
     pub first: (u64, u64),
-    /// The last one's (tick, seq).
-    pub last: (u64, u64),
+    /// The last one's tick.
+    pub last_tick: u64,
+}
+
+impl Run {
+    /// The last one's (tick, seq): its sequence number follows the first's by `count - 1`.
+    pub fn last(&self) -> (u64, u64) {
+        (
+            self.last_tick,
+            self.first.1 + u64::from(self.count.saturating_sub(1)),
+        )
+    }
+}
+
+/// The samples an input was offered for one step, named in runs ([`Run`]): what a replay needs
+/// to offer it the same ones. However many samples its queue dropped between two reads of the
+/// step, the ones offered form one run before the drop and one after; a publisher that
+/// restarted, or two taking turns, start new runs. At most [`MAX_RUNS`] runs are named, and
+/// those beyond are counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Offered {
+    /// How many.
+    pub count: u32,
+    runs: [Run; MAX_RUNS],
+    len: usize,
+    /// Runs beyond [`MAX_RUNS`], not named.
+    pub lost: u32,
+    /// Whether the latest run is one of the lost.
+    in_lost: bool,
+}
+
+impl Offered {
+    /// The named runs, in the order offered.
+    pub fn runs(&self) -> &[Run] {
+        &self.runs[..self.len]
+    }
+
+    /// `count` samples in `runs` (as a step's record names them); runs beyond [`MAX_RUNS`] are
+    /// counted as lost.
+    pub fn of_runs(count: u32, runs: &[Run]) -> Self {
+        let mut o = Self {
+            count,
+            ..Self::default()
+        };
+        for r in runs {
+            if o.len < MAX_RUNS {
+                o.runs[o.len] = *r;
+                o.len += 1;
+            } else {
+                o.lost += 1;
+            }
+        }
+        o
+    }
+
+    /// Counts the sample `id` (tick, seq), which `continues` the latest run or begins a new one.
+    fn add(&mut self, id: (u64, u64), continues: bool) {
+        self.count += 1;
+        if continues && (self.in_lost || self.len > 0) {
+            if !self.in_lost {
+                let r = &mut self.runs[self.len - 1];
+                r.count += 1;
+                r.last_tick = id.0;
+            }
+        } else if self.len < MAX_RUNS {
+            self.runs[self.len] = Run {
+                count: 1,
+                first: id,
+                last_tick: id.0,
+            };
+            self.len += 1;
+            self.in_lost = false;
+        } else {
+            self.lost += 1;
+            self.in_lost = true;
+        }
+    }
 }
 
 impl<T: TopicMessage> Input<T> {
@@ -57,6 +136,7 @@ impl<T: TopicMessage> Input<T> {
             gate: Gate::default(),
             samples: Vec::with_capacity(topic.spec.buffer),
             offered: Offered::default(),
+            previous: None,
         }
     }
 
@@ -111,11 +191,12 @@ impl<T: TopicMessage> Input<T> {
     pub fn offer(&mut self, msg: T, now_tick: u64) {
         let h = msg.header();
         let id = (h.tick, h.seq);
-        if self.offered.count == 0 {
-            self.offered.first = id;
-        }
-        self.offered.last = id;
-        self.offered.count += 1;
+        let publisher = msg.publisher_name().copied();
+        let continues = self.previous.is_some_and(|(tick, seq, p)| {
+            h.seq == seq.wrapping_add(1) && h.tick >= tick && p == publisher
+        });
+        self.offered.add(id, continues);
+        self.previous = Some((h.tick, h.seq, publisher));
         if !self.gate.admit(&msg, now_tick) {
             return;
         }
@@ -134,6 +215,7 @@ impl<T: TopicMessage> Input<T> {
     pub fn clear(&mut self) {
         self.samples.clear();
         self.offered = Offered::default();
+        self.previous = None;
     }
 }
 
@@ -370,3 +452,78 @@ macro_rules! every_topic {
 }
 
 capstep_msg::with_topics!(every_topic);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstep_msg::topics::{LOG, SENSORS_JOINTS};
+    use capstep_msg::{JointState, LogRecord, name_bytes};
+
+    fn joints(tick: u64, seq: u64) -> JointState {
+        let mut m = JointState::default();
+        m.header.tick = tick;
+        m.header.seq = seq;
+        m
+    }
+
+    #[test]
+    fn an_input_names_what_it_was_offered_in_runs_of_one_publisher() {
+        let mut p = Input::new(&SENSORS_JOINTS);
+        for (tick, seq) in [(1, 1), (2, 2), (3, 3), (40, 40), (41, 41), (41, 1), (42, 2)] {
+            p.offer(joints(tick, seq), 42);
+        }
+        let o = p.offered();
+        assert_eq!(o.count, 7);
+        let runs: Vec<_> = o
+            .runs()
+            .iter()
+            .map(|r| (r.count, r.first, r.last()))
+            .collect();
+        // A drop, then a publisher that restarted numbering from 1.
+        assert_eq!(
+            runs,
+            [
+                (3, (1, 1), (3, 3)),
+                (2, (40, 40), (41, 41)),
+                (2, (41, 1), (42, 2))
+            ]
+        );
+        p.clear();
+        assert_eq!(p.offered(), Offered::default());
+        // On a topic many nodes publish, each node's samples are its own runs, though their
+        // numbers follow one another.
+        let mut p = Input::new(&LOG);
+        for (node, seq) in [("servo", 7), ("wbik", 8), ("wbik", 9)] {
+            let mut m = LogRecord {
+                node: name_bytes(node),
+                level: 3,
+                ..LogRecord::default()
+            };
+            m.header.seq = seq;
+            p.offer(m, 0);
+        }
+        let counts: Vec<u32> = p.offered().runs().iter().map(|r| r.count).collect();
+        assert_eq!(counts, [1, 2]);
+    }
+
+    #[test]
+    fn runs_past_the_bound_are_counted_and_their_samples_too() {
+        let mut p = Input::new(&SENSORS_JOINTS);
+        // Every sample its own run (each a gap after the one before).
+        let n = MAX_RUNS as u64 + 5;
+        for k in 0..n {
+            p.offer(joints(k * 10, k * 10), k * 10);
+            // The sample after a lost run's first continues the lost run.
+            if k == n - 1 {
+                p.offer(joints(k * 10 + 1, k * 10 + 1), k * 10 + 1);
+            }
+        }
+        let o = p.offered();
+        assert_eq!(o.count as u64, n + 1);
+        assert_eq!(o.runs().len(), MAX_RUNS);
+        assert_eq!(o.lost as u64, n - MAX_RUNS as u64);
+        assert!(o.runs().iter().all(|r| r.count == 1));
+        let again = Offered::of_runs(o.count, o.runs());
+        assert_eq!((again.runs(), again.lost), (o.runs(), 0));
+    }
+}

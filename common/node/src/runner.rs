@@ -4,9 +4,9 @@
 //! publishes what it pushed.
 
 use capstep_msg::topics::{NODE_STEPS, Topic, TopicMessage};
-use capstep_msg::{MAX_PORTS, NodeStep, name_bytes};
+use capstep_msg::{MAX_PORTS, MAX_RUNS, NodeStep, name_bytes};
 
-use crate::port::{Input, Offered, Output, PortVisitor, Ports};
+use crate::port::{Input, Offered, Output, PortVisitor, Ports, Run};
 use crate::{Clock, Context, ErrorCount, Node, PortInfo, Sensed, describe};
 
 /// What carries samples between nodes. Ports are numbered by the transport when they are
@@ -142,32 +142,50 @@ fn carry<X: Transport, P: Ports>(
 
 impl Offered {
     /// What input `port` was offered at the step `record` describes (nothing for a port beyond
-    /// [`MAX_PORTS`]).
+    /// [`MAX_PORTS`]); runs the record could not hold are in its `runs_lost`, not here.
     pub fn of(record: &NodeStep, port: usize) -> Self {
         if port >= MAX_PORTS {
             return Self::default();
         }
-        Self {
-            count: record.offered[port],
-            first: (record.first_tick[port], record.first_seq[port]),
-            last: (record.last_tick[port], record.last_seq[port]),
-        }
+        let n = (record.runs as usize).min(MAX_RUNS);
+        let runs: Vec<Run> = (0..n)
+            .filter(|&k| record.run_port[k] as usize == port)
+            .map(|k| Run {
+                count: record.run_count[k],
+                first: (record.run_first_tick[k], record.run_first_seq[k]),
+                last_tick: record.run_last_tick[k],
+            })
+            .collect();
+        Self::of_runs(record.offered[port], &runs)
     }
 }
 
-/// Writes what each input was offered into a step's record.
+/// Writes what each input was offered into a step's record: its count, and its runs while the
+/// record has room (the others counted in `runs_lost`).
 struct Account<'a>(&'a mut NodeStep);
 
 impl PortVisitor for Account<'_> {
     fn input<T: TopicMessage>(&mut self, port: &mut Input<T>) {
         let i = self.0.inputs as usize;
-        if i < MAX_PORTS {
-            let o = port.offered();
-            self.0.offered[i] = o.count;
-            (self.0.first_tick[i], self.0.first_seq[i]) = o.first;
-            (self.0.last_tick[i], self.0.last_seq[i]) = o.last;
-            self.0.inputs += 1;
+        if i >= MAX_PORTS {
+            return;
         }
+        let o = port.offered();
+        self.0.offered[i] = o.count;
+        self.0.runs_lost += o.lost;
+        for r in o.runs() {
+            let k = self.0.runs as usize;
+            if k < MAX_RUNS {
+                self.0.run_port[k] = i as u32;
+                self.0.run_count[k] = r.count;
+                (self.0.run_first_tick[k], self.0.run_first_seq[k]) = r.first;
+                self.0.run_last_tick[k] = r.last_tick;
+                self.0.runs += 1;
+            } else {
+                self.0.runs_lost += 1;
+            }
+        }
+        self.0.inputs += 1;
     }
 }
 
@@ -448,5 +466,120 @@ impl<N: Node> Runner<N> {
     /// The node's input ports as connected (topic, freshness limit, trigger).
     pub fn inputs(&mut self) -> Vec<PortInfo> {
         describe(&mut self.inputs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::TickClock;
+    use crate::lockstep::Topics;
+    use capstep_msg::JointState;
+    use capstep_msg::topics::SENSORS_JOINTS;
+
+    crate::ports! {
+        struct In {
+            joints: Input<JointState>,
+        }
+    }
+
+    /// A node that takes every joint sample.
+    struct Taker;
+
+    impl Node for Taker {
+        type Inputs = In;
+        type Outputs = ();
+        fn name(&self) -> &'static str {
+            "taker"
+        }
+        fn ports(&self) -> (In, ()) {
+            (
+                In {
+                    joints: Input::new(&SENSORS_JOINTS),
+                },
+                (),
+            )
+        }
+        fn step(&mut self, _: &Context<'_>, _: &In, _: &mut ()) -> Result<(), crate::StepError> {
+            Ok(())
+        }
+    }
+
+    fn publish(t: &mut Topics, port: usize, ticks: std::ops::Range<u64>) {
+        for tick in ticks {
+            t.publish(port, tick, JointState::default())
+                .expect("publish");
+        }
+    }
+
+    #[test]
+    fn a_step_whose_queue_dropped_many_samples_between_two_reads_names_them_in_two_runs() {
+        let mut t = Topics::default();
+        let records = t.subscribe(&NODE_STEPS, 8).expect("records");
+        let sensor = t.advertise(&SENSORS_JOINTS).expect("sensor");
+        let mut runner = Runner::new(Taker, &mut t).expect("runner");
+        let buffer = SENSORS_JOINTS.spec.buffer as u64;
+        // Three samples read early in the step, then a stall: a thousand more arrive, of which
+        // the queue keeps its newest.
+        publish(&mut t, sensor, 0..3);
+        runner.pull(&mut t, 3).expect("pull");
+        publish(&mut t, sensor, 3..1003);
+        runner
+            .step(&mut t, 1003, 0, &TickClock(1003))
+            .expect("step");
+        let r: NodeStep = t.receive(records).expect("rx").expect("a record");
+        assert_eq!(r.offered[0] as u64, 3 + buffer);
+        assert_eq!((r.runs, r.runs_lost), (2, 0), "{r:?}");
+        let o = Offered::of(&r, 0);
+        let first = o.runs()[0];
+        assert_eq!(
+            (first.count, first.first, first.last()),
+            (3, (0, 1), (2, 3))
+        );
+        let second = o.runs()[1];
+        let from = 1003 - buffer;
+        assert_eq!(second.count as u64, buffer);
+        assert_eq!(second.first, (from, from + 1));
+        assert_eq!(second.last(), (1002, 1003));
+        // The gate counted the dropped ones.
+        assert_eq!(
+            runner.inputs.joints.stats().missing,
+            1000 - buffer,
+            "{:?}",
+            runner.inputs.joints.stats()
+        );
+    }
+
+    #[test]
+    fn runs_beyond_the_record_are_counted_not_named() {
+        let mut t = Topics::default();
+        let records = t.subscribe(&NODE_STEPS, 8).expect("records");
+        let sensor = t.advertise(&SENSORS_JOINTS).expect("sensor");
+        let mut runner = Runner::new(Taker, &mut t).expect("runner");
+        // A run per read, the queue overflowing between every two reads.
+        let reads = MAX_RUNS as u64 + 3;
+        let mut tick = 0;
+        for _ in 0..reads {
+            publish(&mut t, sensor, tick..tick + 20);
+            tick += 20;
+            runner.pull(&mut t, tick).expect("pull");
+        }
+        runner
+            .step(&mut t, tick, 0, &TickClock(tick))
+            .expect("step");
+        let r: NodeStep = t.receive(records).expect("rx").expect("a record");
+        assert_eq!(r.runs as usize, MAX_RUNS);
+        assert_eq!(r.runs_lost as u64, reads - MAX_RUNS as u64);
+        assert_eq!(
+            r.offered[0] as u64,
+            reads * SENSORS_JOINTS.spec.buffer as u64
+        );
+        // The next step starts afresh.
+        publish(&mut t, sensor, tick..tick + 2);
+        runner
+            .step(&mut t, tick + 2, 0, &TickClock(tick + 2))
+            .expect("step");
+        let r: NodeStep = t.receive(records).expect("rx").expect("a record");
+        assert_eq!((r.runs, r.runs_lost, r.offered[0]), (1, 0, 2));
     }
 }

@@ -17,7 +17,7 @@ use std::rc::Rc;
 use capstep_msg::topics::{self, Topic, TopicMessage};
 use capstep_msg::{CdrWriter, Header, NodeStep, without_measurements};
 use capstep_node::{
-    Node, Offered, Output, PortVisitor, Ports, Runner, TICK_NS, TickClock, Transport,
+    Node, Offered, Output, PortVisitor, Ports, Run, Runner, TICK_NS, TickClock, Transport,
 };
 use capstep_record::{RecordError, read_messages, read_topic_until_damage};
 
@@ -94,7 +94,8 @@ struct OutSlot<T> {
 
 /// What the driver does with a port of either kind, whatever its payload type.
 trait Slot {
-    /// Input: queues the samples the record says the port was offered.
+    /// Input: queues the samples the record says the port was offered, or says why the log
+    /// cannot give them.
     fn prepare(&mut self, offered: Offered) -> Result<(), String>;
     /// Output: compares what the node published with the log (the record says how many there
     /// were), and forgets it.
@@ -102,45 +103,89 @@ trait Slot {
     fn any(&mut self) -> &mut dyn Any;
 }
 
-impl<T: TopicMessage> Slot for InSlot<T> {
-    fn prepare(&mut self, o: Offered) -> Result<(), String> {
-        self.queue.clear();
-        if o.count == 0 {
-            return Ok(());
-        }
+impl<T: TopicMessage> InSlot<T> {
+    /// Queues the log's samples of `run`: the first at its (tick, seq), the next ones of the same
+    /// publisher numbered one after the other, up to the last at its (tick, seq).
+    fn queue_run(&mut self, run: &Run) -> Result<(), String> {
         let missing = |(tick, seq): (u64, u64)| {
             format!(
                 "{}: the log lacks the sample of tick {tick}, seq {seq} it was offered",
                 self.topic
             )
         };
+        let msgs = &self.track.msgs;
         let a = self
             .track
-            .find(o.first, self.cursor)
-            .ok_or_else(|| missing(o.first))?;
-        let b = self.track.find(o.last, a).ok_or_else(|| missing(o.last))?;
-        if o.count == 2 && b != a + 1 {
-            // Two samples of two publishers, which the recorder may have logged in the other
-            // order or with others between: the first and the last are both.
-            self.queue.extend([self.track.msgs[a], self.track.msgs[b]]);
-            self.cursor = a.max(b) + 1;
-            return Ok(());
+            .find(run.first, self.cursor)
+            .ok_or_else(|| missing(run.first))?;
+        let b = match run.count {
+            0 | 1 => a,
+            _ => self
+                .track
+                .find(run.last(), a)
+                .ok_or_else(|| missing(run.last()))?,
+        };
+        let publisher = msgs[a].publisher_name().copied();
+        let follows = |prev: &T, next: &T| {
+            next.header().seq == prev.header().seq.wrapping_add(1)
+                && next.header().tick >= prev.header().tick
+                && next.publisher_name().copied() == publisher
+        };
+        let n = run.count.max(1) as usize;
+        // Usually the run is the log's samples from the first to the last; another publisher's
+        // samples may lie between them, which are passed over.
+        let contiguous =
+            b >= a && b - a + 1 == n && msgs[a..=b].windows(2).all(|w| follows(&w[0], &w[1]));
+        if contiguous {
+            self.queue.extend(msgs[a..=b].iter().copied());
+        } else {
+            let mut at = a;
+            self.queue.push_back(msgs[a]);
+            for _ in 1..n {
+                let next = (at + 1..=b.max(at))
+                    .find(|&j| follows(&msgs[at], &msgs[j]))
+                    .ok_or_else(|| {
+                        let h = msgs[at].header();
+                        format!(
+                            "{}: the log lacks the sample seq {} after tick {} it was offered",
+                            self.topic,
+                            h.seq.wrapping_add(1),
+                            h.tick
+                        )
+                    })?;
+                self.queue.push_back(msgs[next]);
+                at = next;
+            }
+            if at != b {
+                return Err(format!(
+                    "{}: the log's samples from tick {} seq {} do not end at tick {} seq {} \
+                     after {n} samples",
+                    self.topic,
+                    run.first.0,
+                    run.first.1,
+                    run.last_tick,
+                    run.last().1
+                ));
+            }
         }
-        let range = self.track.msgs.get(a..=b).unwrap_or_default();
-        if range.len() != o.count as usize {
+        self.cursor = b + 1;
+        Ok(())
+    }
+}
+
+impl<T: TopicMessage> Slot for InSlot<T> {
+    fn prepare(&mut self, o: Offered) -> Result<(), String> {
+        self.queue.clear();
+        let named: u32 = o.runs().iter().map(|r| r.count).sum();
+        if named != o.count {
             return Err(format!(
-                "{}: offered {} samples, the log holds {} from tick {} seq {} to tick {} seq {}",
-                self.topic,
-                o.count,
-                range.len(),
-                o.first.0,
-                o.first.1,
-                o.last.0,
-                o.last.1
+                "{}: offered {} samples, its runs name {named}",
+                self.topic, o.count
             ));
         }
-        self.queue.extend(range.iter().copied());
-        self.cursor = b + 1;
+        for run in o.runs() {
+            self.queue_run(run)?;
+        }
         Ok(())
     }
 
@@ -338,8 +383,18 @@ impl Compare {
                 restarts: 0,
                 skipped: 0,
                 damaged: None,
+                not_replayed: 0,
+                first_not_replayed: None,
             },
         }
+    }
+
+    /// A step whose inputs the log cannot give as they were offered: it and the rest of its life
+    /// are not replayed.
+    fn not_replayed(&mut self, tick: u64, why: &str) {
+        self.report
+            .first_not_replayed
+            .get_or_insert_with(|| format!("tick {tick}: {why}"));
     }
 
     /// A difference that is not between two samples (a count, a sample the log lacks).
@@ -408,10 +463,13 @@ pub fn replay<N: Node>(
     let mut life: Option<(Runner<N>, usize, usize)> = None;
     // The driver's count of skipped periods runs on within a life.
     let mut missed_before = 0;
+    // Whether this life met a step the log cannot give exactly.
+    let mut lost_life = false;
     for r in &records[start..] {
         let tick = r.header.tick;
         if r.header.seq == 1 {
             missed_before = 0;
+            lost_life = false;
             if life.is_some() {
                 cmp.report.restarts += 1;
             }
@@ -428,10 +486,28 @@ pub fn replay<N: Node>(
         let Some((runner, i0, o0)) = life.as_mut() else {
             continue;
         };
-        for (k, slot) in x.ins[*i0..].iter_mut().enumerate() {
-            if let Err(e) = slot.prepare(Offered::of(r, k)) {
-                cmp.differs(tick, &e);
+        if !lost_life {
+            let mut named = if r.runs_lost > 0 {
+                Err(format!(
+                    "its record names {} runs of the samples it was offered, {} more did not fit",
+                    r.runs, r.runs_lost
+                ))
+            } else {
+                Ok(())
+            };
+            for (k, slot) in x.ins[*i0..].iter_mut().enumerate() {
+                if named.is_ok() {
+                    named = slot.prepare(Offered::of(r, k));
+                }
             }
+            if let Err(why) = named {
+                cmp.not_replayed(tick, &why);
+                lost_life = true;
+            }
+        }
+        if lost_life {
+            cmp.report.not_replayed += 1;
+            continue;
         }
         let mut recorded = runner.node().ports().1;
         recorded.visit(&mut Recall {
@@ -497,52 +573,45 @@ mod tests {
         s.queue.iter().map(|w| w.id).collect()
     }
 
+    fn run(count: u32, first: (u64, u64), last_tick: u64) -> Run {
+        Run {
+            count,
+            first,
+            last_tick,
+        }
+    }
+
     #[test]
     fn an_input_is_offered_exactly_the_samples_its_record_names() {
-        // Two publishers of one topic (an operator, and pattern-gen announcing its walk): the
-        // recorder logged them in another order than the node took them.
+        // Two publishers of one topic (an operator numbering 1, 2, and pattern-gen announcing
+        // its walks numbering 4, 5): the recorder logged them in another order than the node
+        // took them.
         let log = vec![
             walk(10, 1, 7),
-            walk(12, 4, 0),
+            walk(12, 4, 10),
             walk(15, 2, 8),
-            walk(20, 5, 0),
+            walk(20, 5, 11),
         ];
-        let mut s = slot(log.clone());
         // The node took the announcement (tick 12) before the request (tick 10).
-        let two = Offered {
-            count: 2,
-            first: (12, 4),
-            last: (10, 1),
-        };
+        let mut s = slot(log.clone());
+        let two = Offered::of_runs(2, &[run(1, (12, 4), 12), run(1, (10, 1), 10)]);
         s.prepare(two).expect("both found");
-        assert_eq!(ids(&s), [0, 7]);
-        // A contiguous range in log order.
+        assert_eq!(ids(&s), [10, 7]);
+        // One publisher's run, with the other's sample between its two in the log.
         let mut s = slot(log.clone());
-        let three = Offered {
-            count: 3,
-            first: (12, 4),
-            last: (20, 5),
-        };
-        s.prepare(three).expect("range");
-        assert_eq!(ids(&s), [0, 8, 0]);
-        // A sample the log lacks, or a count the log cannot hold, is an error, not a guess.
+        s.prepare(Offered::of_runs(2, &[run(2, (12, 4), 20)]))
+            .expect("the run");
+        assert_eq!(ids(&s), [10, 11]);
+        // A sample the log lacks, or a count the runs do not make, is an error, not a guess.
         let mut s = slot(log.clone());
-        let lacking = Offered {
-            count: 1,
-            first: (11, 1),
-            last: (11, 1),
-        };
+        let lacking = Offered::of_runs(1, &[run(1, (11, 1), 11)]);
         assert!(
             s.prepare(lacking)
                 .expect_err("lacks")
                 .contains("tick 11, seq 1")
         );
-        let mut s = slot(log);
-        let too_many = Offered {
-            count: 4,
-            first: (12, 4),
-            last: (20, 5),
-        };
+        let mut s = slot(log.clone());
+        let too_many = Offered::of_runs(4, &[run(2, (12, 4), 20)]);
         assert!(
             s.prepare(too_many)
                 .expect_err("count")
@@ -551,5 +620,24 @@ mod tests {
         // Nothing offered: nothing queued.
         s.prepare(Offered::default()).expect("nothing");
         assert!(s.queue.is_empty());
+    }
+
+    #[test]
+    fn a_queue_that_dropped_many_samples_within_a_step_is_replayed_from_its_two_runs() {
+        // One publisher, a thousand samples in the log; the step took three, then its queue
+        // dropped most of the rest and it took the newest four.
+        let log: Vec<WalkCommand> = (1..=1000).map(|k| walk(k, k, k)).collect();
+        let mut s = slot(log.clone());
+        let o = Offered::of_runs(7, &[run(3, (1, 1), 3), run(4, (997, 997), 1000)]);
+        s.prepare(o).expect("both runs");
+        assert_eq!(ids(&s), [1, 2, 3, 997, 998, 999, 1000]);
+        // The recorder lost a sample inside a run: said, not bridged.
+        let mut holed = log;
+        holed.remove(998);
+        let mut s = slot(holed);
+        let why = s
+            .prepare(Offered::of_runs(4, &[run(4, (997, 997), 1000)]))
+            .expect_err("a hole");
+        assert!(why.contains("seq 999 after tick 998"), "{why}");
     }
 }

@@ -109,12 +109,18 @@ pub struct ReplayReport {
     pub skipped: usize,
     /// Where a damaged log (a recorder killed while writing) stopped the replay, and why.
     pub damaged: Option<String>,
+    /// Steps not replayed: from a step whose inputs the log cannot give exactly as they were
+    /// offered (a sample the log lacks, a record that could not name them all) to the end of
+    /// that life of the node, whose state from there on the replay cannot know.
+    pub not_replayed: usize,
+    /// The first such step and why, described.
+    pub first_not_replayed: Option<String>,
 }
 
 impl ReplayReport {
-    /// Whether every output matched.
+    /// Whether every step was replayed and every output matched.
     pub fn bit_exact(&self) -> bool {
-        self.compared > 0 && self.mismatches == 0
+        self.compared > 0 && self.mismatches == 0 && self.not_replayed == 0
     }
 }
 
