@@ -663,7 +663,7 @@ fn real_time_outcome(summary: &serde_json::Value, out: &Path, scenario: &Path) {
 
 /// Scenario 2, the paper's three pushes, as a real process group (`capstep run`, every node its
 /// own process in realtime): the robot recovers, and each node re-run on the inputs it recorded
-/// reproduces its outputs bit for bit (in real time; on any machine the log and its plots).
+/// reproduces its outputs bit for bit (on any run; the recovery in real time).
 #[test]
 fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bit_for_bit() {
     let _alone = alone();
@@ -718,19 +718,15 @@ fn the_paper_pushes_are_recovered_by_the_process_group_and_every_node_replays_bi
         (now - base.unix(first) as f64).abs() < 600e9,
         "the run began within the last ten minutes: {base:?}"
     );
-    // Each replay covers the whole run (over 4000 of the slowest nodes' 5 ms periods), though a
-    // node behind its deadlines (the recorder, which runs at no real-time priority, on a loaded
-    // machine) ran fewer steps in it.
-    // (Without real time a process held off its CPU for longer than an input's queue lets
-    // samples of that input be dropped within a step, between the first and the last it was
-    // offered; the step's record does not say which, so such a replay cannot be exact.)
+    // Each replay is exact on any run, real time or not (the step records name the samples
+    // each input took, dropped ones around them or not); in real time it covers the whole run
+    // (over 4000 of the slowest nodes' 5 ms periods), though a node behind its deadlines (the
+    // recorder, which runs at no real-time priority, on a loaded machine) ran fewer steps in it.
     for node in capstep_launch::registry::replayable() {
         let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
+        assert!(r.bit_exact(), "{node}: {r:?}");
         if real_time {
-            assert!(r.bit_exact(), "{node}: {r:?}");
             assert!(r.periods > 4000, "{node}: {r:?}");
-        } else if !r.bit_exact() {
-            eprintln!("{node}: not replayed bit for bit without real time: {r:?}");
         }
     }
     let _ = std::fs::remove_dir_all(&out);
@@ -960,5 +956,133 @@ fn a_killed_recorder_is_restarted_into_a_new_segment_and_control_carries_on() {
         !real_time || after.iter().any(|s| s.msg.state == 1),
         "the servo follows its plans after the kill"
     );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// What a group log's step records show of the queues of `nodes`: samples dropped between two
+/// steps (a step's first sample of an input more than one after the step before's last), and
+/// steps whose queue dropped samples between two of its reads (an input offered in two runs of
+/// one publisher).
+fn queue_drops(log: &[u8], nodes: &[&str]) -> (u64, u64) {
+    use std::collections::HashMap;
+    let records = read_topic(log, &topics::NODE_STEPS).expect("records");
+    let mut last: HashMap<(String, u32), u64> = HashMap::new();
+    let (mut between, mut within) = (0, 0);
+    for r in records.iter().map(|r| &r.msg) {
+        let node = r.node();
+        if !nodes.contains(&node.as_str()) {
+            continue;
+        }
+        let runs = (0..r.runs as usize).map(|k| {
+            let seq = r.run_first_seq[k];
+            (r.run_port[k], seq, seq + u64::from(r.run_count[k]) - 1)
+        });
+        let mut in_step: HashMap<u32, u64> = HashMap::new();
+        for (port, first, end) in runs {
+            // A publisher that restarted numbers from 1: not a drop.
+            if let Some(&prev) = in_step.get(&port) {
+                within += u64::from(first > prev + 1);
+            } else if let Some(&prev) = last.get(&(node.clone(), port))
+                && first > prev + 1
+                && r.header.seq > 1
+            {
+                between += first - prev - 1;
+            }
+            in_step.insert(port, end);
+            last.insert((node.clone(), port), end);
+        }
+    }
+    (between, within)
+}
+
+/// A walk in place as a process group under heavy load, and every replayable node replays bit
+/// for bit on its log, on every run of the test, real time or not: emulated contention takes
+/// 30 % of every CPU in SCHED_FIFO 99 bursts longer than a 1 kHz input's queue lasts, and the
+/// estimator, wbik and the servo in turn are held off their CPU (SIGSTOP) for longer than that
+/// again and again, so that their queues drop samples between steps and, when a hold falls
+/// between two reads of a step, within one.
+#[test]
+fn a_group_under_heavy_load_replays_bit_for_bit_on_every_node() {
+    use capstep_launch::supervisor::contention::{Bursts, Contention};
+    use capstep_launch::supervisor::launcher::pid_of;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::time::Duration;
+    let _alone = alone();
+    // The queue of a 1 kHz input lasts its buffer in ticks of 1 ms.
+    let queue_ms = topics::SENSORS_JOINTS.spec.buffer as u64;
+    let bursts = Bursts {
+        shortest: Duration::from_millis(queue_ms + 2),
+        longest: Duration::from_millis(2 * queue_ms + 4),
+    };
+    let contention = match Contention::start(0.3, bursts) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            eprintln!("NOT LOADED by SCHED_FIFO bursts ({e}); the holds by SIGSTOP still are");
+            None
+        }
+    };
+    let out = temp_dir("loaded-replay");
+    let scenario =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/scenarios/walk-in-place.toml");
+    let run = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .arg("run")
+        .arg(&scenario)
+        .args(["--out", out.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("capstep run");
+    let done = Arc::new(AtomicBool::new(false));
+    let holder = {
+        let (done, out) = (done.clone(), out.clone());
+        std::thread::spawn(move || {
+            let victims = ["estimator", "wbik", "servo"];
+            let mut holds = 0u64;
+            while !done.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(97));
+                let victim = victims[holds as usize % victims.len()];
+                let Some(pid) = pid_of(&out, victim).and_then(rustix::process::Pid::from_raw)
+                else {
+                    continue;
+                };
+                // 1.5 to 3.5 queues long.
+                let hold = queue_ms * 3 / 2 + holds * 7 % (2 * queue_ms);
+                let stop = rustix::process::Signal::STOP;
+                if rustix::process::kill_process(pid, stop).is_ok() {
+                    std::thread::sleep(Duration::from_millis(hold));
+                    let _ = rustix::process::kill_process(pid, rustix::process::Signal::CONT);
+                    holds += 1;
+                }
+            }
+            holds
+        })
+    };
+    let res = run.wait_with_output().expect("the run ends");
+    done.store(true, Ordering::Relaxed);
+    let holds = holder.join().expect("holder");
+    let taken = contention.map(|c| c.cpu_time());
+    let log = std::fs::read(out.join("run.mcap")).unwrap_or_else(|e| {
+        panic!(
+            "run.mcap: {e}\n{}\n{}",
+            String::from_utf8_lossy(&res.stderr),
+            process_logs(&out)
+        )
+    });
+    let (between, within) = queue_drops(&log, &["estimator", "wbik", "servo"]);
+    eprintln!(
+        "{holds} holds, emulated contention {taken:?}; queues dropped {between} samples between \
+         steps, and within {within} steps"
+    );
+    assert!(holds > 30, "the nodes were held {holds} times");
+    assert!(
+        between > 0,
+        "the holds outlasted the queues: {between} samples dropped"
+    );
+    for node in capstep_launch::registry::replayable() {
+        let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
+        assert!(r.bit_exact(), "{node}: {r:?}");
+        assert!(r.periods > 1000, "{node}: {r:?}");
+    }
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -264,10 +264,11 @@ fn teleop_and_a_foxglove_teleop_client_drive_a_running_group_and_every_node_repl
         let yaw = capstep_tests::true_yaw;
         let end = &truth.last().expect("truth").msg;
         assert!(yaw(end) - yaw(b) > 0.3, "turned {}", yaw(end) - yaw(b));
-        for node in capstep_launch::registry::replayable() {
-            let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
-            assert!(r.bit_exact(), "{node}: {r:?}");
-        }
+    }
+    // Exact on any run, real time or not.
+    for node in capstep_launch::registry::replayable() {
+        let r = capstep_launch::registry::replay_node(node, &log).expect("replay");
+        assert!(r.bit_exact(), "{node}: {r:?}");
     }
     let _ = std::fs::remove_dir_all(&d.out);
 }
