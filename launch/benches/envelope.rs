@@ -9,7 +9,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use capstep_common::params::{InitialState, WalkingParams};
-use capstep_launch::experiments::envelope::{Envelope, Plant, Sweep, sweep};
+use capstep_launch::experiments::envelope::{Envelope, Logs, Plant, Sweep, sweep};
 use capstep_launch::results::{Table, bullets, publish};
 use capstep_launch::supervisor::launcher::StealMeter;
 
@@ -102,7 +102,8 @@ fn main() {
             }
             let mut plant = load(row.file);
             (row.change)(plant.params_mut(), &robot);
-            let e = sweep(&plant, &s, &scratch).unwrap_or_else(|e| panic!("{}: {e}", row.label));
+            let e = sweep(&plant, &s, &scratch, Logs::None)
+                .unwrap_or_else(|e| panic!("{}: {e}", row.label));
             let mut cells = vec![row.label.to_string()];
             cells.extend(e.recovered_ns.iter().map(|v| format!("{v:.1}")));
             t.row(cells);

@@ -260,6 +260,10 @@ struct EnvelopeArgs {
     /// Time after the push to judge the recovery (s).
     #[arg(long, default_value_t = envelope::SETTLE_S, allow_negative_numbers = true)]
     settle: f64,
+    /// Keep every robot run's log, summary and plots in OUT/runs (by default only the smallest
+    /// push that fell at each start is run again with its log, into OUT/falls).
+    #[arg(long)]
+    keep_logs: bool,
 }
 
 #[derive(Debug, Args)]
@@ -599,7 +603,7 @@ fn replay(a: &ReplayArgs) -> ExitCode {
 
 /// `capstep envelope`: the largest impulse recovered at each push start.
 fn envelope(a: &EnvelopeArgs) -> ExitCode {
-    use crate::experiments::envelope::{Plant, Sweep, sweep, table};
+    use crate::experiments::envelope::{Logs, Plant, Sweep, sweep, table};
     let usage = |e: &str| {
         eprintln!("capstep envelope: {e}");
         ExitCode::from(2)
@@ -635,7 +639,8 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         eprintln!("capstep envelope: {}: {e}", out.display());
         return ExitCode::from(1);
     }
-    let e = match sweep(&plant, &s, &out.join("runs")) {
+    let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
+    let e = match sweep(&plant, &s, out, logs) {
         Ok(e) => e,
         Err(crate::experiments::envelope::EnvelopeError::Settings(m)) => return usage(&m),
         Err(e) => {
@@ -646,8 +651,13 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
     if let Err(code) = write_json("envelope", &out.join("envelope.json"), &e) {
         return code;
     }
-    let _ = std::fs::remove_dir_all(out.join("runs"));
     println!("{}", table(&e));
+    if plant.kind() == "robot" && e.fell_ns.iter().any(Option::is_some) {
+        println!(
+            "the smallest push that fell at each start, with its log: {}",
+            out.join("falls").display()
+        );
+    }
     ExitCode::SUCCESS
 }
 

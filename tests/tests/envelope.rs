@@ -5,7 +5,7 @@
 
 use std::process::Command;
 
-use capstep_launch::experiments::envelope::{Plant, Sweep, sweep};
+use capstep_launch::experiments::envelope::{Logs, Plant, Sweep, sweep};
 use capstep_tests::scenario_path;
 
 /// Whether the LIPM walk of `push-envelope-lipm.toml` falls under a backward push of
@@ -61,7 +61,7 @@ fn the_envelope_brackets_the_largest_recovered_push() {
         settle_s: 3.0,
     };
     let dir = std::env::temp_dir().join(format!("capstep-envelope-{}", std::process::id()));
-    let e = sweep(&plant, &s, &dir).expect("sweep");
+    let e = sweep(&plant, &s, &dir, Logs::Falls).expect("sweep");
     assert_eq!(e.recovered_ns.len(), 2);
     let resolution = 7.5 / 4.0;
     for (&t, &v) in s.starts_s.iter().zip(&e.recovered_ns) {
@@ -129,5 +129,81 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
             .expect("runs");
         assert_eq!(res.status.code(), Some(2), "{bad:?}");
     }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// On the robot the search writes no log; the smallest push that fell at each start is run
+/// again with its log into `falls/`, and `--keep-logs` keeps every run's in `runs/`.
+#[test]
+fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked() {
+    let scenario = scenario_path("push-envelope.toml");
+    let sweep_into = |out: &std::path::Path, keep: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_capstep-it"));
+        c.args(["envelope", scenario.to_str().expect("path"), "--out"])
+            .arg(out)
+            .args([
+                "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
+            ])
+            .args(["--steps", "1"]);
+        if keep {
+            c.arg("--keep-logs");
+        }
+        let res = c.output().expect("runs");
+        assert!(
+            res.status.success(),
+            "{}",
+            String::from_utf8_lossy(&res.stderr)
+        );
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
+        )
+        .expect("json");
+        let dirs = |sub: &str| -> Vec<std::path::PathBuf> {
+            let mut d: Vec<_> = std::fs::read_dir(out.join(sub))
+                .map(|d| d.flatten().map(|e| e.path()).collect())
+                .unwrap_or_default();
+            d.sort();
+            d
+        };
+        (json, dirs("runs"), dirs("falls"))
+    };
+    let out = std::env::temp_dir().join(format!("capstep-envelope-logs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (json, runs, falls) = sweep_into(&out, false);
+    let fell = json["fell_ns"][0].as_f64().expect("a push fell");
+    let recovered = json["recovered_ns"][0].as_f64().expect("recovered");
+    assert!(fell > recovered, "{json}");
+    assert!(runs.is_empty(), "no run's log kept: {runs:?}");
+    assert!(!out.join("scratch").exists(), "the scratch is removed");
+    assert_eq!(falls.len(), 1, "{falls:?}");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(falls[0].join("summary.json")).expect("summary"),
+    )
+    .expect("json");
+    assert_eq!(summary["fell"], true, "{summary}");
+    let log = std::fs::read(falls[0].join("run.mcap")).expect("the fall's log");
+    let pushes = capstep_record::read_topic(&log, &capstep_msg::topics::SIM_TRUTH)
+        .expect("truth")
+        .iter()
+        .filter(|t| t.msg.push_force[0] != 0.0)
+        .count();
+    assert!(pushes > 0, "the log holds the push");
+    assert!(
+        falls[0].to_string_lossy().contains(&format!("{fell:.2}Ns")),
+        "{falls:?}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+    // Every run kept: one directory per impulse tried, each with its log.
+    let (json, runs, falls) = sweep_into(&out, true);
+    assert_eq!(
+        runs.len() as u64,
+        json["runs"].as_u64().expect("runs"),
+        "{runs:?}"
+    );
+    assert!(
+        runs.iter().all(|d| d.join("run.mcap").is_file()),
+        "{runs:?}"
+    );
+    assert_eq!(falls.len(), 1);
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -10,6 +10,11 @@
 //! dropped; the walk, the parameters and the simulator settings are the file's, so a variant of
 //! the controller is measured by a variant of the file (`[params]`). Runs of different phases go
 //! on in parallel threads, one per core.
+//!
+//! The robot's runs write no log while they search ([`Logs`]): once a start time's search is
+//! over, its smallest push that fell is run again with its log (lockstep runs are the same bit
+//! for bit), so that the fall that bounds each cell can be looked at; `--keep-logs` keeps every
+//! run's.
 
 use std::path::{Path, PathBuf};
 
@@ -108,6 +113,26 @@ pub struct Sweep {
     pub settle_s: f64,
 }
 
+/// Which of a sweep's robot runs keep their outputs (log, summary, plots) in the output
+/// directory. The LIPM's runs write none.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Logs {
+    /// None: only the outcome counts (a benchmark's sweep).
+    None,
+    /// At each start time, the smallest push that fell, run again with its log into
+    /// `falls/start-Ts-JNs/` (the command's default).
+    #[default]
+    Falls,
+    /// Every run's, into `runs/start-Ts-JNs/` (`--keep-logs`), and the falls' as with
+    /// [`Logs::Falls`].
+    All,
+}
+
+/// The directory of the run at `start_s` with `impulse_ns` under `dir`.
+pub fn run_dir(dir: &Path, start_s: f64, impulse_ns: f64) -> PathBuf {
+    dir.join(format!("start-{start_s:.2}s-{impulse_ns:.2}Ns"))
+}
+
 /// The largest impulse recovered at each start time.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Envelope {
@@ -119,6 +144,9 @@ pub struct Envelope {
     pub sweep: Sweep,
     /// Largest recovered impulse per start time [N s] (0: not even the weakest push tried).
     pub recovered_ns: Vec<f64>,
+    /// Smallest impulse tried that fell, per start time [N s] (none: the largest tried was
+    /// recovered).
+    pub fell_ns: Vec<Option<f64>>,
     /// Runs made.
     pub runs: usize,
 }
@@ -202,14 +230,15 @@ impl Sweep {
     }
 }
 
-/// Whether `plant` recovers from one push of `impulse_ns` starting at `start_s`; `scratch` is a
-/// directory for the robot run's outputs.
+/// Whether `plant` recovers from one push of `impulse_ns` starting at `start_s`; `out` is the
+/// robot run's output directory, and with `log` the run writes its log and plots there.
 fn recovers(
     plant: &Plant,
     sweep: &Sweep,
     start_s: f64,
     impulse_ns: f64,
-    scratch: &Path,
+    out: &Path,
+    log: bool,
 ) -> Result<bool, EnvelopeError> {
     let f = impulse_ns / sweep.duration_s;
     let force = [f * sweep.direction[0], f * sweep.direction[1]];
@@ -244,11 +273,10 @@ fn recovers(
             let run = run_sim(
                 &s,
                 &SimOptions {
-                    // Only whether it fell counts: neither a log nor plots.
-                    log: false,
-                    plots: false,
+                    log,
+                    plots: log,
                     lockstep: true,
-                    out: scratch.to_path_buf(),
+                    out: out.to_path_buf(),
                     dump_qp: None,
                 },
             )
@@ -258,23 +286,59 @@ fn recovers(
     }
 }
 
+/// What the search found at one start time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Found {
+    /// The largest impulse recovered (0 if the first fell, the largest tried if it was
+    /// recovered).
+    recovered: f64,
+    /// The smallest impulse that fell.
+    fell: Option<f64>,
+    /// Runs made.
+    runs: usize,
+}
+
 /// At one start time: the impulses `scan, 2 scan, ...` (the last at most `max`) until one falls,
-/// then bisection between the last recovered and it, to `scan / 2^steps`. Returns the largest
-/// impulse recovered (0 if the first falls, `max` if it is recovered) and the number of runs.
+/// then bisection between the last recovered and it, to `scan / 2^steps`; then, as `logs` asks,
+/// the smallest that fell again with its log into `out/falls`. `out` receives the runs' outputs
+/// (kept in `out/runs` with [`Logs::All`], else in `scratch`).
 fn largest_recovered(
     plant: &Plant,
     sweep: &Sweep,
     start_s: f64,
+    out: &Path,
     scratch: &Path,
-) -> Result<(f64, usize), EnvelopeError> {
-    search(sweep, |j| recovers(plant, sweep, start_s, j, scratch))
+    logs: Logs,
+) -> Result<Found, EnvelopeError> {
+    let robot = matches!(plant, Plant::Robot(_));
+    let found = search(sweep, |j| match logs {
+        Logs::All if robot => recovers(
+            plant,
+            sweep,
+            start_s,
+            j,
+            &run_dir(&out.join("runs"), start_s, j),
+            true,
+        ),
+        _ => recovers(plant, sweep, start_s, j, scratch, false),
+    })?;
+    if let (Some(j), true, Logs::Falls | Logs::All) = (found.fell, robot, logs) {
+        let dir = run_dir(&out.join("falls"), start_s, j);
+        if recovers(plant, sweep, start_s, j, &dir, true)? {
+            return Err(EnvelopeError::Run {
+                start_s,
+                impulse_ns: j,
+                message: "fell in the search and was recovered when run again with its log: \
+                          the runs are not repeatable"
+                    .into(),
+            });
+        }
+    }
+    Ok(found)
 }
 
 /// The search of [`largest_recovered`] over any test of an impulse (`recovers`).
-fn search<E>(
-    sweep: &Sweep,
-    mut recovers: impl FnMut(f64) -> Result<bool, E>,
-) -> Result<(f64, usize), E> {
+fn search<E>(sweep: &Sweep, mut recovers: impl FnMut(f64) -> Result<bool, E>) -> Result<Found, E> {
     let max = sweep.max_impulse_ns;
     let (mut lo, mut runs) = (0.0, 0);
     let mut hi = 0.0;
@@ -286,7 +350,11 @@ fn search<E>(
         }
         lo = hi;
         if hi >= max {
-            return Ok((max, runs));
+            return Ok(Found {
+                recovered: max,
+                fell: None,
+                runs,
+            });
         }
     }
     for _ in 0..sweep.steps {
@@ -298,29 +366,41 @@ fn search<E>(
             hi = mid;
         }
     }
-    Ok((lo, runs))
+    Ok(Found {
+        recovered: lo,
+        fell: Some(hi),
+        runs,
+    })
 }
 
-/// Runs the sweep, the start times shared among the cores; `scratch` receives the robot runs'
-/// outputs (one directory per thread).
+/// Runs the sweep, the start times shared among the cores, into `out`: the runs' outputs that
+/// `logs` keeps, and a scratch directory per thread (removed at the end).
 ///
 /// # Errors
 /// [`EnvelopeError`]: bad settings, or a run failed.
-pub fn sweep(plant: &Plant, sweep: &Sweep, scratch: &Path) -> Result<Envelope, EnvelopeError> {
+pub fn sweep(
+    plant: &Plant,
+    sweep: &Sweep,
+    out: &Path,
+    logs: Logs,
+) -> Result<Envelope, EnvelopeError> {
     sweep.check()?;
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(sweep.starts_s.len());
-    let results: Vec<Result<(usize, f64, usize), EnvelopeError>> = std::thread::scope(|scope| {
+    let scratch = out.join("scratch");
+    let results: Vec<Result<(usize, Found), EnvelopeError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|k| {
                 let dir: PathBuf = scratch.join(format!("worker-{k}"));
                 scope.spawn(move || {
-                    let mut out = Vec::new();
+                    let mut found = Vec::new();
                     for (i, &t) in sweep.starts_s.iter().enumerate().skip(k).step_by(threads) {
-                        out.push(largest_recovered(plant, sweep, t, &dir).map(|(v, r)| (i, v, r)));
+                        found.push(
+                            largest_recovered(plant, sweep, t, out, &dir, logs).map(|f| (i, f)),
+                        );
                     }
-                    out
+                    found
                 })
             })
             .collect();
@@ -335,18 +415,22 @@ pub fn sweep(plant: &Plant, sweep: &Sweep, scratch: &Path) -> Result<Envelope, E
             })
             .collect()
     });
+    let _ = std::fs::remove_dir_all(&scratch);
     let mut recovered = vec![0.0; sweep.starts_s.len()];
+    let mut fell = vec![None; sweep.starts_s.len()];
     let mut runs = 0;
     for r in results {
-        let (i, v, n) = r?;
-        recovered[i] = v;
-        runs += n;
+        let (i, f) = r?;
+        recovered[i] = f.recovered;
+        fell[i] = f.fell;
+        runs += f.runs;
     }
     Ok(Envelope {
         scenario: plant.name().to_string(),
         plant: plant.kind(),
         sweep: sweep.clone(),
         recovered_ns: recovered,
+        fell_ns: fell,
         runs,
     })
 }
@@ -386,25 +470,34 @@ mod tests {
 
     /// The search on a plant that recovers every impulse up to `boundary`, and the impulses it
     /// tried.
-    fn search_up_to(s: &Sweep, boundary: f64) -> ((f64, usize), Vec<f64>) {
+    fn search_up_to(s: &Sweep, boundary: f64) -> ((f64, usize), Vec<f64>, Option<f64>) {
         let mut tried = Vec::new();
         let r = search(s, |j| {
             tried.push(j);
             Ok::<_, ()>(j <= boundary)
         })
         .expect("no error");
-        (r, tried)
+        ((r.recovered, r.runs), tried, r.fell)
     }
 
     #[test]
     fn the_search_brackets_the_boundary_to_its_resolution() {
         let s = sweep_of(120.0, 7.5, 3);
-        let ((v, runs), tried) = search_up_to(&s, 37.3);
+        let ((v, runs), tried, fell) = search_up_to(&s, 37.3);
         // Scan 7.5 ... 37.5 (the first to fall), then 3 halvings of [30, 37.5].
         assert_eq!(&tried[..5], &[7.5, 15.0, 22.5, 30.0, 37.5]);
         assert_eq!(runs, 8);
         assert_eq!(runs, tried.len());
         assert!(v <= 37.3 && v > 37.3 - 7.5 / 8.0, "{v}");
+        // The smallest that fell is the bracket's top, one resolution above the answer.
+        let fell = fell.expect("one fell");
+        assert!(fell > 37.3 && (fell - v - 7.5 / 8.0).abs() < 1e-9, "{fell}");
+        let smallest = tried
+            .iter()
+            .copied()
+            .filter(|&j| j > 37.3)
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(fell, smallest);
         assert!(tried.iter().all(|&j| j <= 120.0));
     }
 
@@ -412,14 +505,14 @@ mod tests {
     fn the_search_ends_at_its_limits() {
         // The first impulse falls: the answer lies below the first step of the scan.
         let s = sweep_of(120.0, 7.5, 4);
-        let ((v, runs), _) = search_up_to(&s, 2.0);
+        let ((v, runs), _, _) = search_up_to(&s, 2.0);
         assert!(v <= 2.0 && v > 2.0 - 7.5 / 16.0, "{v}");
         assert_eq!(runs, 5);
         // Nothing is recovered: 0.
         assert_eq!(search_up_to(&s, -1.0).0.0, 0.0);
         // Everything is: the largest impulse tried, the scan's last step cut to it.
-        let ((v, runs), tried) = search_up_to(&sweep_of(20.0, 7.5, 4), 1e9);
-        assert_eq!((v, runs), (20.0, 3));
+        let ((v, runs), tried, fell) = search_up_to(&sweep_of(20.0, 7.5, 4), 1e9);
+        assert_eq!((v, runs, fell), (20.0, 3, None));
         assert_eq!(tried, vec![7.5, 15.0, 20.0]);
     }
 
@@ -431,7 +524,7 @@ mod tests {
             calls += 1;
             if calls == 3 { Err("run 3") } else { Ok(true) }
         });
-        assert_eq!(r, Err("run 3"));
+        assert_eq!(r.map(|f| f.runs), Err("run 3"));
         assert_eq!(calls, 3);
     }
 }
