@@ -291,6 +291,9 @@ pub struct LogWorker<W: Write + Seek + Send + 'static> {
     cdr: CdrWriter,
     batch: Batch,
     tx: Option<std::sync::mpsc::SyncSender<Job>>,
+    /// Batches the thread wrote, emptied with their memory kept, for the next steps: the loop
+    /// does not allocate a step's buffers anew.
+    spent: std::sync::mpsc::Receiver<Batch>,
     thread: Option<std::thread::JoinHandle<Result<W, RecordError>>>,
 }
 
@@ -314,15 +317,20 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
     pub fn spawn(mut log: McapLog<W>) -> Self {
         let base = log.time_base();
         let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(WORKER_QUEUE);
+        let (give_back, spent) = std::sync::mpsc::channel::<Batch>();
         let thread = std::thread::spawn(move || {
             for job in rx {
                 match job {
-                    Job::Batch(b) => {
+                    Job::Batch(mut b) => {
                         let mut start = 0;
                         for &(channel, end, log_ns, publish_ns) in &b.entries {
                             log.write_raw(channel, &b.data[start..end], log_ns, publish_ns)?;
                             start = end;
                         }
+                        b.data.clear();
+                        b.entries.clear();
+                        // The caller may have finished; then the batch is dropped here.
+                        let _ = give_back.send(b);
                     }
                     Job::FlushChunk => log.flush_chunk()?,
                 }
@@ -334,6 +342,7 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
             cdr: CdrWriter::new(),
             batch: Batch::default(),
             tx: Some(tx),
+            spent,
             thread: Some(thread),
         }
     }
@@ -373,7 +382,8 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
         if self.batch.entries.is_empty() {
             return Ok(());
         }
-        let batch = std::mem::take(&mut self.batch);
+        let next = self.spent.try_recv().unwrap_or_default();
+        let batch = std::mem::replace(&mut self.batch, next);
         self.send(Job::Batch(batch))
     }
 
