@@ -10,7 +10,13 @@
 //! as possible to the CP and pushing from the nearest edge is optimal for this one-dimensional
 //! problem, so a greedy roll-out over the next steps decides it.
 
-/// Steps looked ahead by [`capturable`].
+use crate::Axis;
+use crate::footstep::{FootstepPlan, SegmentKind};
+use crate::params::WalkingParams;
+use crate::plane::{rotate, unrotate};
+use crate::swing::SwingTrajectory;
+
+/// Steps looked ahead by [`capturable`] and [`impulse_bound`].
 pub const LOOKAHEAD_STEPS: usize = 4;
 
 /// The situation of one axis.
@@ -189,8 +195,22 @@ impl Rollout {
                 return false;
             }
             let s = if pushed { a.push_shift_m } else { 0.0 };
-            let pivot = self.xi.clamp(lo - s, hi - s);
-            self.xi = pivot + (self.xi - pivot) * (omega * (end - self.t)).exp();
+            let dt = end - self.t;
+            self.xi = match self.next {
+                // Before a lift-off the support shrinks to the stance sole: the capture point is
+                // driven towards it, then held there.
+                Next::LiftOff { stance, .. } => towards(
+                    self.xi,
+                    (lo - s, hi - s),
+                    (stance - h, stance + h),
+                    omega,
+                    dt,
+                ),
+                Next::Touchdown { .. } => {
+                    let pivot = self.xi.clamp(lo - s, hi - s);
+                    pivot + (self.xi - pivot) * (omega * dt).exp()
+                }
+            };
             self.t = end;
             if end < self.until {
                 // The push ended; the support stays.
@@ -238,6 +258,32 @@ impl Rollout {
     }
 }
 
+/// The capture point `xi` after `dt` with the pivot anywhere in `pivots`, driven towards
+/// `target` as fast as it can be (the pivot at the far end of the range) until it reaches it,
+/// then kept as close to it as the pivots allow.
+fn towards(xi: f64, pivots: (f64, f64), target: (f64, f64), omega: f64, dt: f64) -> f64 {
+    let (lo, hi) = pivots;
+    let goal = xi.clamp(target.0, target.1);
+    let diverge = |from: f64, pivot: f64, t: f64| pivot + (from - pivot) * (omega * t).exp();
+    if goal == xi {
+        let pivot = xi.clamp(lo, hi);
+        return diverge(xi, pivot, dt);
+    }
+    // Moving up needs the pivot below the capture point, moving down above it.
+    let pivot = if goal > xi { lo } else { hi };
+    if (goal > xi) != (xi > pivot) {
+        // Even the best pivot lets it move away from the target: as slowly as it can.
+        return diverge(xi, pivot, dt);
+    }
+    // It reaches the target's edge after ln((goal - pivot) / (xi - pivot)) / omega.
+    let reach_t = ((goal - pivot) / (xi - pivot)).ln() / omega;
+    if reach_t >= dt {
+        return diverge(xi, pivot, dt);
+    }
+    let held = goal.clamp(lo, hi);
+    diverge(goal, held, dt - reach_t)
+}
+
 /// The largest `x` in `[0, max]` for which `holds(x)` (assumed to hold below some value and not
 /// above it), to within `resolution`; 0 if it holds nowhere above 0.
 pub fn largest_holding(max: f64, resolution: f64, holds: impl Fn(f64) -> bool) -> f64 {
@@ -256,9 +302,178 @@ pub fn largest_holding(max: f64, resolution: f64, holds: impl Fn(f64) -> bool) -
     lo
 }
 
+/// A push for [`impulse_bound`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PushAt {
+    /// Its start \[s\] on the plan's timeline.
+    pub start_s: f64,
+    /// How long it lasts \[s\].
+    pub duration_s: f64,
+    /// Its horizontal direction (x, y), a unit vector.
+    pub direction: [f64; 2],
+}
+
+/// The capturability bound: the largest impulse \[N s\] (up to `max_ns`, to `resolution_ns`)
+/// of `push` at the centre of mass, from which the LIPM of `params` walking `plan` undisturbed
+/// until the push can still be captured by [`LOOKAHEAD_STEPS`] steps within the step limits and
+/// the plan's timing ([`captures_pushed`] on each axis of the stance foot's frame; the capture
+/// point at the push's start is the plan's reference, eq. 17). The step under way lands within
+/// what its swing can still reach ([`SwingTrajectory::reachable`], with the swing's
+/// acceleration limit and its frozen target), the later ones anywhere within the step limits.
+pub fn impulse_bound(
+    plan: &FootstepPlan,
+    params: &WalkingParams,
+    push: &PushAt,
+    max_ns: f64,
+    resolution_ns: f64,
+) -> f64 {
+    let t = push.start_s;
+    let axes = [Axis::X, Axis::Y].map(|axis| pushed_axis(plan, params, push, axis));
+    let omega = params.model.omega();
+    let lim = params.step_limits;
+    let footholds = plan.footholds();
+    let next = plan.next_touchdown(t);
+    let yaw = footholds[stance_foot(plan, t)].pose().yaw;
+    let swinging = swing_under_way(plan, params, t);
+    let swing_reach = |axis: Axis| {
+        let dir = rotate(
+            yaw,
+            if axis == Axis::X {
+                [1.0, 0.0]
+            } else {
+                [0.0, 1.0]
+            },
+        );
+        swinging
+            .as_ref()
+            .map(|s| s.reachable(t, dir, params.swing.max_acceleration_mps2))
+    };
+    let first = [swing_reach(Axis::X), swing_reach(Axis::Y)];
+    // The k-th step from now is taken by the foot of the foothold two before it; beyond the
+    // plan the feet go on alternating.
+    let lateral_sign = |k: usize| {
+        let j = next + k;
+        match footholds.get(j) {
+            Some(f) => f.side.lateral_sign(),
+            None => {
+                let last = footholds.len() - 1;
+                let s = footholds[last].side.lateral_sign();
+                if (j - last).is_multiple_of(2) { s } else { -s }
+            }
+        }
+    };
+    let within = |k: usize, (lo, hi): (f64, f64), a: usize| match (k, first[a]) {
+        // Where the step limits and the swing's reach meet; the swing's reach if they do not.
+        (0, Some((s0, s1))) if lo.max(s0) <= hi.min(s1) => (lo.max(s0), hi.min(s1)),
+        (0, Some(swing)) => swing,
+        _ => (lo, hi),
+    };
+    let reach_x =
+        |k: usize, prev: f64| within(k, (prev + lim.sagittal_min_m, prev + lim.sagittal_max_m), 0);
+    let reach_y = |k: usize, prev: f64| {
+        let sign = lateral_sign(k);
+        let (a, b) = (
+            prev + sign * lim.lateral_min_m,
+            prev + sign * lim.lateral_max_m,
+        );
+        within(k, (a.min(b), a.max(b)), 1)
+    };
+    let direction = unrotate(yaw, push.direction);
+    let per_newton_second = 1.0 / (push.duration_s * params.model.mass_kg * omega * omega);
+    largest_holding(max_ns, resolution_ns, |j| {
+        let shifted = |a: &PushedAxis, d: f64| PushedAxis {
+            push_shift_m: j * d * per_newton_second,
+            ..*a
+        };
+        captures_pushed(
+            &shifted(&axes[0], direction[0]),
+            omega,
+            LOOKAHEAD_STEPS,
+            &reach_x,
+        ) && captures_pushed(
+            &shifted(&axes[1], direction[1]),
+            omega,
+            LOOKAHEAD_STEPS,
+            &reach_y,
+        )
+    })
+}
+
+/// The swing of the step under way at `t`, as planned (none in double support).
+fn swing_under_way(plan: &FootstepPlan, params: &WalkingParams, t: f64) -> Option<SwingTrajectory> {
+    let segment = plan.segments()[plan.segment_index(t)];
+    let SegmentKind::Single { from, to, .. } = segment.kind else {
+        return None;
+    };
+    let f = plan.footholds();
+    let (a, b) = (f[from].pose(), f[to].pose());
+    Some(SwingTrajectory::new(
+        segment.t0,
+        segment.t1,
+        [a.pos[0], a.pos[1], 0.0],
+        [b.pos[0], b.pos[1], 0.0],
+        [a.yaw, b.yaw],
+        &params.swing,
+    ))
+}
+
+/// The stance foot at `t`: the support foot in single support, the one landed last in double
+/// support (the other lifts off next).
+fn stance_foot(plan: &FootstepPlan, t: f64) -> usize {
+    let (feet, n) = plan.stance(t);
+    feet[n - 1]
+}
+
+/// One axis of the stance foot's frame at the push's start, without the push's shift.
+fn pushed_axis(
+    plan: &FootstepPlan,
+    params: &WalkingParams,
+    push: &PushAt,
+    axis: Axis,
+) -> PushedAxis {
+    let t = push.start_s;
+    let a = axis.index();
+    let omega = params.model.omega();
+    let stance = stance_foot(plan, t);
+    let yaw = plan.footholds()[stance].pose().yaw;
+    let at = |p: [f64; 2]| unrotate(yaw, p)[a];
+    let cp = at([
+        plan.cp_ref(t, Axis::X, omega),
+        plan.cp_ref(t, Axis::Y, omega),
+    ]);
+    let h = params.foot.half_extent(axis);
+    let (feet, n) = plan.stance(t);
+    let pos: Vec<f64> = feet[..n]
+        .iter()
+        .map(|&j| at(plan.footholds()[j].position()))
+        .collect();
+    let lo = pos.iter().fold(f64::INFINITY, |m, &p| m.min(p - h));
+    let hi = pos.iter().fold(f64::NEG_INFINITY, |m, &p| m.max(p + h));
+    let segment = plan.segments()[plan.segment_index(t)];
+    let single = matches!(segment.kind, SegmentKind::Single { .. });
+    let lift_off_s = (!single).then(|| (segment.t1 - t).max(0.0));
+    let p = params.timing;
+    let touchdown_s = plan
+        .touchdown_time(plan.next_touchdown(t))
+        .map_or(f64::INFINITY, |t1| (t1 - t).max(0.0));
+    PushedAxis {
+        cp,
+        support: (lo, hi),
+        lift_off_s,
+        stance: at(plan.footholds()[stance].position()),
+        sole_half: h,
+        touchdown_s,
+        single_support_s: p.single_support_s,
+        double_support_s: p.double_support_s,
+        push_shift_m: 0.0,
+        push_s: push.duration_s,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::params::WalkingParams;
 
     const OMEGA: f64 = 3.569;
 
@@ -446,5 +661,52 @@ mod tests {
             2,
             &sagittal
         ));
+    }
+
+    /// Walking in place with the paper's parameters, the left foot first from 1 s.
+    fn in_place() -> (FootstepPlan, WalkingParams) {
+        let params = WalkingParams::paper();
+        let req = crate::footstep::WalkRequest {
+            steps: 20,
+            step_length_m: 0.0,
+            step_width_m: 0.22,
+            first_swing: crate::Side::Left,
+            start_delay_s: 1.0,
+        };
+        (FootstepPlan::new(&req, &params).expect("plan"), params)
+    }
+
+    fn bound_at(start_s: f64, direction: [f64; 2]) -> f64 {
+        let (plan, params) = in_place();
+        let push = PushAt {
+            start_s,
+            duration_s: 0.2,
+            direction,
+        };
+        impulse_bound(&plan, &params, &push, 200.0, 0.01)
+    }
+
+    #[test]
+    fn the_bound_mirrors_with_the_feet_and_grows_with_the_step_limits() {
+        let period = WalkingParams::paper().timing.step_period_s();
+        for t in [4.0, 4.2, 4.45, 4.6] {
+            // One step later the other foot supports: a push to the left then is a push to the
+            // right now.
+            let (left, right) = (bound_at(t, [0.0, 1.0]), bound_at(t + period, [0.0, -1.0]));
+            assert!((left - right).abs() < 0.02, "{t}: {left} {right}");
+            // Forward reach (0.4 m) is longer than backward (0.3 m).
+            let (fwd, back) = (bound_at(t, [1.0, 0.0]), bound_at(t, [-1.0, 0.0]));
+            assert!(fwd > back && back > 10.0, "{t}: {fwd} {back}");
+            // A diagonal push needs both axes: no more than either alone.
+            let d = std::f64::consts::FRAC_1_SQRT_2;
+            let diag = bound_at(t, [d, d]);
+            assert!(
+                diag <= fwd / d + 0.02 && diag <= left / d + 0.02,
+                "{t}: {diag}"
+            );
+        }
+        // Late in single support the step under way can hardly move: a backward push just before
+        // a touchdown is caught by fewer means than one early in the step.
+        assert!(bound_at(4.0, [-1.0, 0.0]) < bound_at(4.6, [-1.0, 0.0]));
     }
 }

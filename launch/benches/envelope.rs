@@ -120,6 +120,30 @@ fn main() {
             measured[SHIPPED].as_ref().expect("shipped row"),
             measured[REFERENCE].as_ref().expect("reference row"),
         );
+        // The capturability bound of the shipped robot's LIPM, and each cell's share of it.
+        let bound: Vec<f64> = robot
+            .bound_ns
+            .iter()
+            .map(|b| b.expect("the shipped walk has a bound"))
+            .collect();
+        let mut cells = vec!["capturability bound (LIPM, the robot's limits)".to_string()];
+        cells.extend(bound.iter().map(|v| format!("{v:.1}")));
+        t.row(cells);
+        let mut cells = vec!["robot as shipped / bound".to_string()];
+        cells.extend(
+            robot
+                .recovered_ns
+                .iter()
+                .zip(&bound)
+                .map(|(r, b)| format!("{:.0} %", 100.0 * r / b.max(1e-9))),
+        );
+        t.row(cells);
+        let worst = robot
+            .recovered_ns
+            .iter()
+            .zip(&bound)
+            .map(|(r, b)| r / b.max(1e-9))
+            .fold(f64::INFINITY, f64::min);
         let ratios: Vec<f64> = robot
             .recovered_ns
             .iter()
@@ -142,11 +166,13 @@ fn main() {
                 );
         summary.push(format!(
             "{name}: the robot as shipped recovers at least {:.1} N s (at {:.1} s), {:.0} to {:.0} % \
-             of the LIPM with the robot's dead zone, cell by cell",
+             of the LIPM with the robot's dead zone cell by cell, and at least {:.0} % of the \
+             capturability bound",
             weakest.0,
             weakest.1,
             lo * 100.0,
-            hi * 100.0
+            hi * 100.0,
+            worst * 100.0
         ));
         sections.push(format!("## {name}\n\n{t}"));
     }
@@ -158,8 +184,10 @@ fn main() {
          {} N s to {} N s with {} bisection, judged {} s after the push. The robot rows on \
          `push-envelope.toml` (the simulated robot, in lockstep), the LIPM rows on \
          `push-envelope-lipm.toml` (the ideal plant, legs without mass); a variant row changes \
-         the one parameter it names. The CP dead zone (`cp.dead_zone_m`) is {} m on the robot, \
-         {} m on the LIPM. The sweep is deterministic; it took {:.0} s on this \
+         the one parameter it names. The capturability bound is computed, not simulated: the largest \
+         impulse from which some steps within the limits still capture the LIPM with the plan's \
+         timing (`capstep_common::capture::impulse_bound`). The CP dead zone \
+         (`cp.dead_zone_m`) is {} m on the robot, {} m on the LIPM. The sweep is deterministic; it took {:.0} s on this \
          machine.\n\n{}\n{}",
         s.duration_s,
         s.scan_ns,

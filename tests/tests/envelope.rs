@@ -82,6 +82,11 @@ fn the_envelope_brackets_the_largest_recovered_push() {
             v + resolution
         );
     }
+    // The controller never recovers more than the LIPM's capturability bound allows.
+    for (&v, b) in e.recovered_ns.iter().zip(&e.bound_ns) {
+        let b = b.expect("a planned walk has a bound");
+        assert!(v <= b, "recovered {v} N s above the bound {b} N s");
+    }
     // Late in single support a push is recovered by a larger step: the envelope depends on phase.
     assert!(
         e.recovered_ns[1] > e.recovered_ns[0],
@@ -112,6 +117,8 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     )
     .expect("json");
     assert_eq!(json["recovered_ns"].as_array().map(Vec::len), Some(2));
+    assert_eq!(json["bound_ns"].as_array().map(Vec::len), Some(2));
+    assert!(String::from_utf8_lossy(&res.stdout).contains("capturability bound"));
     assert_eq!(json["sweep"]["direction"][1], 1.0);
     for bad in [
         vec!["--direction", "up"],

@@ -18,6 +18,8 @@
 
 use std::path::{Path, PathBuf};
 
+use capstep_common::capture::{PushAt, impulse_bound};
+use capstep_common::footstep::FootstepPlan;
 use capstep_sim::scenario::Push;
 use serde::Serialize;
 
@@ -62,6 +64,19 @@ impl Plant {
             Plant::Lipm(s) => &s.name,
             Plant::Robot(s) => &s.name,
         }
+    }
+
+    /// The footstep plan of its walk and the parameters, if it walks a planned request.
+    fn plan(&self) -> Option<(FootstepPlan, &capstep_common::params::WalkingParams)> {
+        let (walk, params) = match self {
+            Plant::Lipm(s) if s.velocity.is_none() => (&s.walk, &s.params),
+            Plant::Robot(s) => match &s.driver {
+                capstep_sim::scenario::Driver::Walk(w) => (w, &s.walking),
+                capstep_sim::scenario::Driver::Script(_) => return None,
+            },
+            Plant::Lipm(_) => return None,
+        };
+        FootstepPlan::new(walk, params).ok().map(|p| (p, params))
     }
 
     /// The walking parameters its runs use (to measure a variant of the controller).
@@ -147,6 +162,10 @@ pub struct Envelope {
     /// Smallest impulse tried that fell, per start time [N s] (none: the largest tried was
     /// recovered).
     pub fell_ns: Vec<Option<f64>>,
+    /// The capturability bound per start time [N s] with the gait's fixed timing
+    /// ([`capstep_common::capture::impulse_bound`], to the sweep's resolution; none for a walk
+    /// it does not plan, such as a velocity command or a script).
+    pub bound_ns: Vec<Option<f64>>,
     /// Runs made.
     pub runs: usize,
 }
@@ -416,6 +435,27 @@ pub fn sweep(
             .collect()
     });
     let _ = std::fs::remove_dir_all(&scratch);
+    let resolution = sweep.scan_ns / f64::from(1u32 << sweep.steps);
+    let planned = plant.plan();
+    let bound = sweep
+        .starts_s
+        .iter()
+        .map(|&start_s| {
+            let (plan, params) = planned.as_ref()?;
+            let push = PushAt {
+                start_s,
+                duration_s: sweep.duration_s,
+                direction: sweep.direction,
+            };
+            Some(impulse_bound(
+                plan,
+                params,
+                &push,
+                sweep.max_impulse_ns,
+                resolution,
+            ))
+        })
+        .collect();
     let mut recovered = vec![0.0; sweep.starts_s.len()];
     let mut fell = vec![None; sweep.starts_s.len()];
     let mut runs = 0;
@@ -431,6 +471,7 @@ pub fn sweep(
         sweep: sweep.clone(),
         recovered_ns: recovered,
         fell_ns: fell,
+        bound_ns: bound,
         runs,
     })
 }
@@ -439,12 +480,19 @@ pub fn sweep(
 pub fn table(e: &Envelope) -> String {
     let mut head = format!("{:<28}", "push start [s]");
     let mut row = format!("{:<28}", format!("{} ({})", e.scenario, e.plant));
-    for (t, v) in e.sweep.starts_s.iter().zip(&e.recovered_ns) {
+    let mut bound = format!("{:<28}", "capturability bound");
+    let mut ratio = format!("{:<28}", "recovered / bound");
+    for (k, (t, v)) in e.sweep.starts_s.iter().zip(&e.recovered_ns).enumerate() {
         head.push_str(&format!(" {t:>6.2}"));
         row.push_str(&format!(" {v:>6.1}"));
+        let b = e.bound_ns.get(k).copied().flatten();
+        bound.push_str(&b.map_or(format!(" {:>6}", "-"), |b| format!(" {b:>6.1}")));
+        ratio.push_str(&b.map_or(format!(" {:>6}", "-"), |b| {
+            format!(" {:>5.0}%", 100.0 * v / b.max(1e-9))
+        }));
     }
     format!(
-        "largest impulse recovered [N s], push of {} s towards ({:.2}, {:.2}), to {:.2} N s\n{head}\n{row}",
+        "largest impulse recovered [N s], push of {} s towards ({:.2}, {:.2}), to {:.2} N s\n{head}\n{row}\n{bound}\n{ratio}",
         e.sweep.duration_s,
         e.sweep.direction[0],
         e.sweep.direction[1],
