@@ -179,7 +179,8 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     let (json, runs, falls) = sweep_into(&out, false);
     let fell = json["fell_ns"][0].as_f64().expect("a push fell");
     let recovered = json["recovered_ns"][0].as_f64().expect("recovered");
-    assert!(fell > recovered, "{json}");
+    // The bracket's top: one bisection of the 30 N s scan above the answer.
+    assert!((fell - recovered - 15.0).abs() < 1e-9, "{json}");
     assert!(runs.is_empty(), "no run's log kept: {runs:?}");
     assert!(!out.join("scratch").exists(), "the scratch is removed");
     assert_eq!(falls.len(), 1, "{falls:?}");
@@ -196,7 +197,7 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
         .count();
     assert!(pushes > 0, "the log holds the push");
     assert!(
-        falls[0].to_string_lossy().contains(&format!("{fell:.2}Ns")),
+        falls[0].to_string_lossy().contains(&format!("{fell:.6}Ns")),
         "{falls:?}"
     );
     let _ = std::fs::remove_dir_all(&out);

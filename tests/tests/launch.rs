@@ -999,8 +999,9 @@ fn queue_drops(log: &[u8], nodes: &[&str]) -> (u64, u64) {
 /// for bit on its log, on every run of the test, real time or not: emulated contention takes
 /// 30 % of every CPU in SCHED_FIFO 99 bursts longer than a 1 kHz input's queue lasts, and the
 /// estimator, wbik and the servo in turn are held off their CPU (SIGSTOP) for longer than that
-/// again and again, so that their queues drop samples between steps and, when a hold falls
-/// between two reads of a step, within one.
+/// again and again, so that their queues drop samples between steps (checked) and, when a hold
+/// falls between two reads of a step, within one (by chance, counted and printed; the runner's
+/// and the replay driver's unit tests make that case on purpose).
 #[test]
 fn a_group_under_heavy_load_replays_bit_for_bit_on_every_node() {
     use capstep_launch::supervisor::contention::{Bursts, Contention};
@@ -1042,8 +1043,13 @@ fn a_group_under_heavy_load_replays_bit_for_bit_on_every_node() {
             while !done.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(97));
                 let victim = victims[holds as usize % victims.len()];
-                let Some(pid) = pid_of(&out, victim).and_then(rustix::process::Pid::from_raw)
-                else {
+                let Some(raw) = pid_of(&out, victim) else {
+                    continue;
+                };
+                // The process of the group, not one that took its number after it ended.
+                let ours = std::fs::read(format!("/proc/{raw}/cmdline"))
+                    .is_ok_and(|c| c.split(|&b| b == 0).any(|a| a == victim.as_bytes()));
+                let Some(pid) = rustix::process::Pid::from_raw(raw).filter(|_| ours) else {
                     continue;
                 };
                 // 1.5 to 3.5 queues long.

@@ -525,5 +525,15 @@ mod tests {
         assert!(o.runs().iter().all(|r| r.count == 1));
         let again = Offered::of_runs(o.count, o.runs());
         assert_eq!((again.runs(), again.lost), (o.runs(), 0));
+        // More runs than a record holds: the first ones named, the others counted.
+        let many: Vec<Run> = (0..MAX_RUNS as u64 + 2)
+            .map(|k| Run {
+                count: 1,
+                first: (k, k),
+                last_tick: k,
+            })
+            .collect();
+        let cut = Offered::of_runs(many.len() as u32, &many);
+        assert_eq!((cut.runs(), cut.lost), (&many[..MAX_RUNS], 2));
     }
 }

@@ -145,7 +145,8 @@ pub enum Logs {
 
 /// The directory of the run at `start_s` with `impulse_ns` under `dir`.
 pub fn run_dir(dir: &Path, start_s: f64, impulse_ns: f64) -> PathBuf {
-    dir.join(format!("start-{start_s:.2}s-{impulse_ns:.2}Ns"))
+    // Fine enough for starts 0.1 ms apart and the 20 bisections the sweep allows.
+    dir.join(format!("start-{start_s:.4}s-{impulse_ns:.6}Ns"))
 }
 
 /// The largest impulse recovered at each start time.

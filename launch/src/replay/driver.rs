@@ -168,7 +168,8 @@ impl<T: TopicMessage> InSlot<T> {
                 ));
             }
         }
-        self.cursor = b + 1;
+        // Runs of two publishers may lie in the log in another order than taken.
+        self.cursor = self.cursor.max(b + 1);
         Ok(())
     }
 }
@@ -184,6 +185,9 @@ impl<T: TopicMessage> Slot for InSlot<T> {
             ));
         }
         for run in o.runs() {
+            if run.count == 0 {
+                return Err(format!("{}: a run of no sample", self.topic));
+            }
             self.queue_run(run)?;
         }
         Ok(())
