@@ -102,7 +102,7 @@ fn main() {
             }
             let mut plant = load(row.file);
             (row.change)(plant.params_mut(), &robot);
-            let e = sweep(&plant, &s, &scratch, Logs::None)
+            let e = sweep(&plant, &s, &scratch, Logs::None, &|| {})
                 .unwrap_or_else(|e| panic!("{}: {e}", row.label));
             let mut cells = vec![row.label.to_string()];
             cells.extend(e.recovered_ns.iter().map(|v| format!("{v:.1}")));

@@ -224,6 +224,52 @@ enum Direction {
     Left,
     /// -y.
     Right,
+    /// +x +y, at 45 degrees.
+    ForwardLeft,
+    /// +x -y.
+    ForwardRight,
+    /// -x +y.
+    BackwardLeft,
+    /// -x -y.
+    BackwardRight,
+    /// All eight, every 45 degrees.
+    All,
+}
+
+impl Direction {
+    /// The eight directions, every 45 degrees counter-clockwise from forward.
+    const EIGHT: [Direction; 8] = [
+        Direction::Forward,
+        Direction::ForwardLeft,
+        Direction::Left,
+        Direction::BackwardLeft,
+        Direction::Backward,
+        Direction::BackwardRight,
+        Direction::Right,
+        Direction::ForwardRight,
+    ];
+
+    /// The unit vector (x, y); none for [`Direction::All`].
+    fn vector(self) -> Option<[f64; 2]> {
+        let d = std::f64::consts::FRAC_1_SQRT_2;
+        Some(match self {
+            Direction::Backward => [-1.0, 0.0],
+            Direction::Forward => [1.0, 0.0],
+            Direction::Left => [0.0, 1.0],
+            Direction::Right => [0.0, -1.0],
+            Direction::ForwardLeft => [d, d],
+            Direction::ForwardRight => [d, -d],
+            Direction::BackwardLeft => [-d, d],
+            Direction::BackwardRight => [-d, -d],
+            Direction::All => return None,
+        })
+    }
+
+    /// Its name on the command line.
+    fn name(self) -> String {
+        clap::ValueEnum::to_possible_value(&self)
+            .map_or_else(String::new, |v| v.get_name().to_string())
+    }
 }
 
 #[derive(Debug, Args)]
@@ -233,9 +279,9 @@ struct EnvelopeArgs {
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
-    /// The push's direction.
-    #[arg(long, value_enum, default_value = "backward")]
-    direction: Direction,
+    /// The push's directions, comma-separated (`all`: the eight, every 45 degrees).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "backward")]
+    direction: Vec<Direction>,
     /// The first push's start (s).
     #[arg(long, default_value_t = envelope::FIRST_START_S, allow_negative_numbers = true)]
     from: f64,
@@ -601,9 +647,9 @@ fn replay(a: &ReplayArgs) -> ExitCode {
     }
 }
 
-/// `capstep envelope`: the largest impulse recovered at each push start.
+/// `capstep envelope`: the largest impulse recovered at each push start, per direction.
 fn envelope(a: &EnvelopeArgs) -> ExitCode {
-    use crate::experiments::envelope::{Logs, Plant, Sweep, sweep, table};
+    use crate::experiments::envelope::{Logs, Plant, Sweep, csv, sweep, table};
     let usage = |e: &str| {
         eprintln!("capstep envelope: {e}");
         ExitCode::from(2)
@@ -611,16 +657,20 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
     if !(a.every > 0.0 && a.every.is_finite() && a.from.is_finite()) {
         return usage("--every must be positive and --from a number");
     }
-    let s = Sweep {
+    let mut directions: Vec<Direction> = Vec::new();
+    for d in a.direction.iter().flat_map(|d| match d {
+        Direction::All => Direction::EIGHT.to_vec(),
+        d => vec![*d],
+    }) {
+        if !directions.contains(&d) {
+            directions.push(d);
+        }
+    }
+    let sweep_towards = |direction: [f64; 2]| Sweep {
         starts_s: (0..a.count)
             .map(|k| a.from + f64::from(k) * a.every)
             .collect(),
-        direction: match a.direction {
-            Direction::Backward => [-1.0, 0.0],
-            Direction::Forward => [1.0, 0.0],
-            Direction::Left => [0.0, 1.0],
-            Direction::Right => [0.0, -1.0],
-        },
+        direction,
         duration_s: a.duration,
         max_impulse_ns: a.max_ns,
         scan_ns: a.scan_ns,
@@ -639,25 +689,83 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         eprintln!("capstep envelope: {}: {e}", out.display());
         return ExitCode::from(1);
     }
-    let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
-    let e = match sweep(&plant, &s, out, logs) {
-        Ok(e) => e,
-        Err(crate::experiments::envelope::EnvelopeError::Settings(m)) => return usage(&m),
+    // The runs' diagnostics (a falling robot's many) go to a file; the terminal shows progress.
+    let lines = out.join("runs.log");
+    match std::fs::File::create(&lines) {
+        Ok(f) => {
+            capstep_bus::diagnostics::lines_to(f);
+        }
         Err(e) => {
-            eprintln!("capstep envelope: {e}");
+            eprintln!("capstep envelope: {}: {e}", lines.display());
             return ExitCode::from(1);
         }
+    }
+    let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
+    let cells = directions.len() * a.count as usize;
+    let finished = std::sync::atomic::AtomicUsize::new(0);
+    let started = std::time::Instant::now();
+    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let progress = || {
+        let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let spent = started.elapsed().as_secs_f64();
+        let left = spent / n as f64 * (cells - n) as f64;
+        let line = format!("{n} of {cells} cells, {spent:.0} s, about {left:.0} s left");
+        // On a terminal one line kept up to date; elsewhere a line per direction.
+        if terminal {
+            eprint!("\rcapstep envelope: {line} ");
+            if n == cells {
+                eprintln!();
+            }
+        } else if n.is_multiple_of(a.count as usize) {
+            eprintln!("capstep envelope: {line}");
+        }
     };
-    if let Err(code) = write_json("envelope", &out.join("envelope.json"), &e) {
+    let mut envelopes = Vec::new();
+    for d in &directions {
+        let s = sweep_towards(d.vector().unwrap_or([1.0, 0.0]));
+        match sweep(&plant, &s, out, logs, &progress) {
+            Ok(e) => envelopes.push((d.name(), e)),
+            Err(crate::experiments::envelope::EnvelopeError::Settings(m)) => return usage(&m),
+            Err(e) => {
+                eprintln!(
+                    "\ncapstep envelope: {e} (the runs' diagnostics: {})",
+                    lines.display()
+                );
+                return ExitCode::from(1);
+            }
+        }
+    }
+    let named: Vec<_> = envelopes.iter().map(|(n, e)| (n.as_str(), e)).collect();
+    if let Err(code) = write_json(
+        "envelope",
+        &out.join("envelope.json"),
+        &envelopes.iter().map(|(_, e)| e).collect::<Vec<_>>(),
+    ) {
         return code;
     }
-    println!("{}", table(&e));
-    if plant.kind() == "robot" && e.fell_ns.iter().any(Option::is_some) {
+    let csv_path = out.join("envelope.csv");
+    if let Err(e) = std::fs::write(&csv_path, csv(&named)) {
+        eprintln!("capstep envelope: {}: {e}", csv_path.display());
+        return ExitCode::from(1);
+    }
+    for (name, e) in &named {
+        println!("{name}: {}\n", table(e));
+    }
+    if plant.kind() == "robot"
+        && envelopes
+            .iter()
+            .any(|(_, e)| e.fell_ns.iter().any(Option::is_some))
+    {
         println!(
             "the smallest push that fell at each start, with its log: {}",
             out.join("falls").display()
         );
     }
+    println!(
+        "envelope.json and envelope.csv in {}; the runs' diagnostics in {}",
+        out.display(),
+        lines.display()
+    );
     ExitCode::SUCCESS
 }
 

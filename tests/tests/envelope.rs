@@ -61,7 +61,7 @@ fn the_envelope_brackets_the_largest_recovered_push() {
         settle_s: 3.0,
     };
     let dir = std::env::temp_dir().join(format!("capstep-envelope-{}", std::process::id()));
-    let e = sweep(&plant, &s, &dir, Logs::Falls).expect("sweep");
+    let e = sweep(&plant, &s, &dir, Logs::Falls, &|| {}).expect("sweep");
     assert_eq!(e.recovered_ns.len(), 2);
     let resolution = 7.5 / 4.0;
     for (&t, &v) in s.starts_s.iter().zip(&e.recovered_ns) {
@@ -116,10 +116,50 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
         &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
     )
     .expect("json");
-    assert_eq!(json["recovered_ns"].as_array().map(Vec::len), Some(2));
-    assert_eq!(json["bound_ns"].as_array().map(Vec::len), Some(2));
+    assert_eq!(json[0]["recovered_ns"].as_array().map(Vec::len), Some(2));
+    assert_eq!(json[0]["bound_ns"].as_array().map(Vec::len), Some(2));
     assert!(String::from_utf8_lossy(&res.stdout).contains("capturability bound"));
-    assert_eq!(json["sweep"]["direction"][1], 1.0);
+    assert_eq!(json[0]["sweep"]["direction"][1], 1.0);
+    // Several directions in one run, `all` the eight every 45 degrees: one table each, one
+    // envelope each in the JSON, one CSV row per direction and start.
+    let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+        .args(["envelope", scenario.to_str().expect("path"), "--out"])
+        .arg(&out)
+        .args(["--count", "1", "--steps", "0", "--scan", "30"])
+        .args(["--direction", "forward-left,all"])
+        .output()
+        .expect("runs");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
+    )
+    .expect("json");
+    let dirs: Vec<[f64; 2]> = json
+        .as_array()
+        .expect("a list")
+        .iter()
+        .map(|e| [0, 1].map(|k| e["sweep"]["direction"][k].as_f64().expect("x, y")))
+        .collect();
+    assert_eq!(dirs.len(), 8, "forward-left once, then the seven others");
+    for (k, d) in dirs.iter().enumerate() {
+        assert!((d[0].hypot(d[1]) - 1.0).abs() < 1e-12, "{d:?}");
+        let angle = d[1].atan2(d[0]).to_degrees();
+        assert!(dirs[..k].iter().all(|e| e != d), "{d:?} twice");
+        assert!(
+            (angle / 45.0 - (angle / 45.0).round()).abs() < 1e-9,
+            "{angle}"
+        );
+    }
+    let csv = std::fs::read_to_string(out.join("envelope.csv")).expect("csv");
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 8, "{csv}");
+    assert!(rows[0].starts_with("forward-left,"), "{csv}");
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    assert_eq!(stdout.matches("capturability bound").count(), 8, "{stdout}");
     for bad in [
         vec!["--direction", "up"],
         vec!["--steps", "21"],
@@ -156,10 +196,14 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
             c.arg("--keep-logs");
         }
         let res = c.output().expect("runs");
+        let said = String::from_utf8_lossy(&res.stderr);
+        assert!(res.status.success(), "{said}");
+        // The falling runs' warnings go to the output directory's runs.log, not the terminal.
+        assert!(!said.contains("WARN"), "{said}");
+        let lines = std::fs::read_to_string(out.join("runs.log")).expect("runs.log");
         assert!(
-            res.status.success(),
-            "{}",
-            String::from_utf8_lossy(&res.stderr)
+            lines.contains("WARN"),
+            "the falls' diagnostics are kept: {lines}"
         );
         let json: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
@@ -177,8 +221,8 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     let out = std::env::temp_dir().join(format!("capstep-envelope-logs-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let (json, runs, falls) = sweep_into(&out, false);
-    let fell = json["fell_ns"][0].as_f64().expect("a push fell");
-    let recovered = json["recovered_ns"][0].as_f64().expect("recovered");
+    let fell = json[0]["fell_ns"][0].as_f64().expect("a push fell");
+    let recovered = json[0]["recovered_ns"][0].as_f64().expect("recovered");
     // The bracket's top: one bisection of the 30 N s scan above the answer.
     assert!((fell - recovered - 15.0).abs() < 1e-9, "{json}");
     assert!(runs.is_empty(), "no run's log kept: {runs:?}");
@@ -205,7 +249,7 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     let (json, runs, falls) = sweep_into(&out, true);
     assert_eq!(
         runs.len() as u64,
-        json["runs"].as_u64().expect("runs"),
+        json[0]["runs"].as_u64().expect("runs"),
         "{runs:?}"
     );
     assert!(

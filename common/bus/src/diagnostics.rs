@@ -1,13 +1,14 @@
 //! Diagnostics: every process logs through `tracing`. [`init`] installs the subscriber once per
-//! process: human-readable lines on stderr, filtered by `RUST_LOG` (default `info`), and every
+//! process: human-readable lines on stderr (or a file, [`lines_to`]), filtered by `RUST_LOG`
+//! (default `info`), and every
 //! event at warn level or above queued for the bus, where the process driver publishes it on the
 //! `log` topic ([`publish_pending`]) so that the recorder writes it into the MCAP log beside the
 //! data. The queue is bounded and lock-free: logging never blocks a loop, and what does not fit
 //! is counted ([`dropped`]).
 
 use std::fmt::Write as _;
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, OnceLock};
 
 use capstep_msg::LogRecord;
 use crossbeam_queue::ArrayQueue;
@@ -30,6 +31,39 @@ struct Sink {
 static SINK: OnceLock<Sink> = OnceLock::new();
 static DROPPED: AtomicU64 = AtomicU64::new(0);
 
+/// The file the lines go to instead of stderr, once a command chose one.
+static LINES: OnceLock<Mutex<std::fs::File>> = OnceLock::new();
+
+/// From now on the process's diagnostic lines go to `file` instead of stderr: a command whose
+/// terminal shows its own progress (a sweep of many runs) keeps the runs' diagnostics there.
+/// Once per process; false if they already go to a file.
+pub fn lines_to(file: std::fs::File) -> bool {
+    LINES.set(Mutex::new(file)).is_ok()
+}
+
+/// Stderr, or the file of [`lines_to`].
+struct Lines;
+
+impl std::io::Write for Lines {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match LINES.get() {
+            Some(f) => match f.lock() {
+                Ok(mut f) => f.write(buf),
+                // A writer that panicked holding it: the line is lost, not the process.
+                Err(_) => Ok(buf.len()),
+            },
+            None => std::io::stderr().write(buf),
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        match LINES.get() {
+            Some(f) => f.lock().map_or(Ok(()), |mut f| f.flush()),
+            None => std::io::stderr().flush(),
+        }
+    }
+}
+
 /// Installs the process's `tracing` subscriber (once; later calls do nothing) for the process
 /// `node`.
 pub fn init(node: &str) {
@@ -41,8 +75,9 @@ pub fn init(node: &str) {
     let _ = tracing_subscriber::registry()
         .with(
             tracing_subscriber::fmt::layer()
-                .with_writer(std::io::stderr)
-                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+                .with_writer(|| Lines)
+                // No colours: the lines may go to a file later (`lines_to`).
+                .with_ansi(false)
                 .with_target(false)
                 .with_filter(filter),
         )

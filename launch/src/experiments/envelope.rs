@@ -394,7 +394,8 @@ fn search<E>(sweep: &Sweep, mut recovers: impl FnMut(f64) -> Result<bool, E>) ->
 }
 
 /// Runs the sweep, the start times shared among the cores, into `out`: the runs' outputs that
-/// `logs` keeps, and a scratch directory per thread (removed at the end).
+/// `logs` keeps, and a scratch directory per thread (removed at the end). `done` is called as
+/// each start time's search ends (from the thread that ran it).
 ///
 /// # Errors
 /// [`EnvelopeError`]: bad settings, or a run failed.
@@ -403,6 +404,7 @@ pub fn sweep(
     sweep: &Sweep,
     out: &Path,
     logs: Logs,
+    done: &(dyn Fn() + Sync),
 ) -> Result<Envelope, EnvelopeError> {
     sweep.check()?;
     let threads = std::thread::available_parallelism()
@@ -419,6 +421,7 @@ pub fn sweep(
                         found.push(
                             largest_recovered(plant, sweep, t, out, &dir, logs).map(|f| (i, f)),
                         );
+                        done();
                     }
                     found
                 })
@@ -499,6 +502,27 @@ pub fn table(e: &Envelope) -> String {
         e.sweep.direction[1],
         e.sweep.scan_ns / f64::from(1u32 << e.sweep.steps)
     )
+}
+
+/// The envelopes of named directions as CSV: one row per direction and push start.
+pub fn csv(envelopes: &[(&str, &Envelope)]) -> String {
+    let mut out = String::from(
+        "direction,direction_x,direction_y,start_s,recovered_ns,fell_ns,bound_ns,share_of_bound\n",
+    );
+    let opt = |v: Option<f64>| v.map_or_else(String::new, |v| format!("{v}"));
+    for (name, e) in envelopes {
+        let [dx, dy] = e.sweep.direction;
+        for (k, (&t, &v)) in e.sweep.starts_s.iter().zip(&e.recovered_ns).enumerate() {
+            let bound = e.bound_ns.get(k).copied().flatten();
+            out.push_str(&format!(
+                "{name},{dx},{dy},{t},{v},{},{},{}\n",
+                opt(e.fell_ns.get(k).copied().flatten()),
+                opt(bound),
+                opt(bound.map(|b| v / b.max(1e-9)))
+            ));
+        }
+    }
+    out
 }
 
 #[cfg(test)]
