@@ -751,6 +751,10 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
     for (name, e) in &named {
         println!("{name}: {}\n", table(e));
     }
+    if let Err(e) = crate::experiments::envelope_plot::plot_envelopes(&named, out) {
+        eprintln!("capstep envelope: {e}");
+        return ExitCode::from(1);
+    }
     if plant.kind() == "robot"
         && envelopes
             .iter()
@@ -762,7 +766,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         );
     }
     println!(
-        "envelope.json and envelope.csv in {}; the runs' diagnostics in {}",
+        "envelope.json, envelope.csv and the plots in {}; the runs' diagnostics in {}",
         out.display(),
         lines.display()
     );

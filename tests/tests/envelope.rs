@@ -160,6 +160,10 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     assert!(rows[0].starts_with("forward-left,"), "{csv}");
     let stdout = String::from_utf8_lossy(&res.stdout);
     assert_eq!(stdout.matches("capturability bound").count(), 8, "{stdout}");
+    for png in ["polar.png", "heat_map.png"] {
+        let bytes = std::fs::read(out.join(png)).expect(png);
+        assert!(bytes.starts_with(b"\x89PNG"), "{png}");
+    }
     for bad in [
         vec!["--direction", "up"],
         vec!["--steps", "21"],

@@ -12,7 +12,7 @@ use crate::runs::output::ReportError;
 
 static FONT: Once = Once::new();
 
-fn register_font() {
+pub(crate) fn register_font() {
     FONT.call_once(|| {
         // The font bytes are a constant of the dependency; a failure would only drop the text.
         let _ = plotters::style::register_font(
