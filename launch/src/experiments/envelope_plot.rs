@@ -102,7 +102,8 @@ fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Report
         .y_desc("impulse to the left [N s]")
         .draw()
         .map_err(|e| err(e.to_string()))?;
-    let mut series: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = vec![
+    type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+    let mut series: Vec<Series> = vec![
         ("recovered, weakest phase", RGBColor(200, 30, 30), weakest),
         (
             "recovered, strongest phase",
@@ -166,7 +167,8 @@ fn heat_map(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Rep
             .map_err(|e| err(e.to_string()))?;
         for (j, &v) in e.recovered_ns.iter().enumerate() {
             let x = left + cell_w * j as i32;
-            let color = match e.bound_ns.get(j).copied().flatten() {
+            let bound = e.bound_ns.get(j).copied().flatten();
+            let color = match bound {
                 Some(b) => {
                     let share = (v / b.max(1e-9)).clamp(0.0, 1.0);
                     RGBColor(
@@ -182,12 +184,11 @@ fn heat_map(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Rep
                 color.filled(),
             ))
             .map_err(|e| err(e.to_string()))?;
-            root.draw(&Text::new(
-                format!("{v:.1}"),
-                (x + 24, y + 13),
-                font.clone(),
-            ))
-            .map_err(|e| err(e.to_string()))?;
+            let text = bound.map_or(format!("{v:.1}"), |b| {
+                format!("{v:.1} {:.0}%", 100.0 * v / b.max(1e-9))
+            });
+            root.draw(&Text::new(text, (x + 8, y + 13), font.clone()))
+                .map_err(|e| err(e.to_string()))?;
         }
     }
     root.present().map_err(|e| err(e.to_string()))?;
