@@ -185,9 +185,9 @@ fn heat_map(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Rep
             ))
             .map_err(|e| err(e.to_string()))?;
             let text = bound.map_or(format!("{v:.1}"), |b| {
-                format!("{v:.1} {:.0}%", 100.0 * v / b.max(1e-9))
+                format!("{v:.1} ({:.0}%)", 100.0 * v / b.max(1e-9))
             });
-            root.draw(&Text::new(text, (x + 8, y + 13), font.clone()))
+            root.draw(&Text::new(text, (x + 5, y + 13), font.clone()))
                 .map_err(|e| err(e.to_string()))?;
         }
     }
