@@ -84,6 +84,8 @@ fn main() {
     let started = Instant::now();
     let mut sections = Vec::new();
     let mut summary = Vec::new();
+    // The shipped robot's envelope per direction, for the table of all eight.
+    let mut shipped: Vec<([f64; 2], Envelope)> = Vec::new();
     for (name, direction) in [
         ("Backward", [-1.0, 0.0]),
         ("Forward", [1.0, 0.0]),
@@ -120,6 +122,7 @@ fn main() {
             measured[SHIPPED].as_ref().expect("shipped row"),
             measured[REFERENCE].as_ref().expect("reference row"),
         );
+        shipped.push((direction, robot.clone()));
         // The capturability bound of the shipped robot's LIPM, and each cell's share of it.
         let bound: Vec<f64> = robot
             .bound_ns
@@ -176,6 +179,68 @@ fn main() {
         ));
         sections.push(format!("## {name}\n\n{t}"));
     }
+    // Every 45 degrees, the robot as shipped: the directions not measured above as well.
+    let d = std::f64::consts::FRAC_1_SQRT_2;
+    let eight = [
+        ("forward", [1.0, 0.0]),
+        ("forward-left", [d, d]),
+        ("left", [0.0, 1.0]),
+        ("backward-left", [-d, d]),
+        ("backward", [-1.0, 0.0]),
+        ("backward-right", [-d, -d]),
+        ("right", [0.0, -1.0]),
+        ("forward-right", [d, -d]),
+    ];
+    let standard = Sweep::standard([1.0, 0.0]);
+    let mut header = vec!["direction".to_string()];
+    header.extend(standard.starts_s.iter().map(|t| format!("{t:.1}")));
+    header.push("weakest".into());
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    let mut all = Table::new(&header);
+    let shipped_plant = load(ROWS[SHIPPED].file);
+    let mut weakest_share = f64::INFINITY;
+    for (name, direction) in eight {
+        let e = match shipped.iter().find(|(d, _)| *d == direction) {
+            Some((_, e)) => e.clone(),
+            None => {
+                let mut plant = shipped_plant.clone();
+                (ROWS[SHIPPED].change)(plant.params_mut(), &robot);
+                let e = sweep(
+                    &plant,
+                    &Sweep::standard(direction),
+                    &scratch,
+                    Logs::None,
+                    &|| {},
+                )
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+                println!(
+                    "{name}, robot as shipped: {:?} ({:.0} s so far)",
+                    e.recovered_ns,
+                    started.elapsed().as_secs_f64()
+                );
+                e
+            }
+        };
+        let mut cells = vec![name.to_string()];
+        let mut weakest = f64::INFINITY;
+        for (v, b) in e.recovered_ns.iter().zip(&e.bound_ns) {
+            let b = b.expect("the shipped walk has a bound");
+            weakest_share = weakest_share.min(v / b.max(1e-9));
+            weakest = weakest.min(*v);
+            cells.push(format!("{v:.1} ({:.0} %)", 100.0 * v / b.max(1e-9)));
+        }
+        cells.push(format!("{weakest:.1}"));
+        all.row(cells);
+    }
+    summary.push(format!(
+        "Every 45 degrees, the robot as shipped recovers at least {:.0} % of the capturability \
+         bound in every cell",
+        weakest_share * 100.0
+    ));
+    sections.push(format!(
+        "## Every 45 degrees\n\nThe robot as shipped, each cell the impulse recovered [N s] and \
+         its share of the capturability bound.\n\n{all}"
+    ));
     let _ = std::fs::remove_dir_all(&scratch);
     let s = Sweep::standard([1.0, 0.0]);
     let body = format!(
