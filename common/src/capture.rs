@@ -102,7 +102,7 @@ pub struct PushedAxis {
 
 /// Foot positions tried at a touchdown while the push still acts: where it is best to land is
 /// then not where the capture point is.
-const PLACEMENTS: usize = 9;
+pub const PLACEMENTS: usize = 9;
 
 /// Whether some sequence of `steps` steps within `reach` (as in [`capturable`]) and some ZMP on
 /// the support captures the capture point of `a` after its push.
