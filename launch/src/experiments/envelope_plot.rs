@@ -7,7 +7,7 @@ use plotters::prelude::*;
 
 use crate::experiments::envelope::Envelope;
 use crate::runs::output::ReportError;
-use crate::runs::plot::register_font;
+use crate::runs::plot::{Line, draw_lines, register_font};
 
 /// Writes `polar.png` (with three directions or more) and `heat_map.png` of the named
 /// envelopes into `dir`; returns the files.
@@ -102,37 +102,29 @@ fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Report
         .y_desc("impulse to the left [N s]")
         .draw()
         .map_err(|e| err(e.to_string()))?;
-    type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
-    let mut series: Vec<Series> = vec![
-        ("recovered, weakest phase", RGBColor(200, 30, 30), weakest),
-        (
-            "recovered, strongest phase",
-            RGBColor(30, 30, 200),
-            strongest,
-        ),
+    let mut lines = vec![
+        Line {
+            label: "recovered, weakest phase",
+            color: RGBColor(200, 30, 30),
+            width: 3,
+            points: weakest,
+        },
+        Line {
+            label: "recovered, strongest phase",
+            color: RGBColor(30, 30, 200),
+            width: 3,
+            points: strongest,
+        },
     ];
-    if let Some(b) = bound {
-        series.push((
-            "capturability bound, weakest phase",
-            RGBColor(120, 120, 120),
-            b,
-        ));
+    if let Some(points) = bound {
+        lines.push(Line {
+            label: "capturability bound, weakest phase",
+            color: RGBColor(120, 120, 120),
+            width: 3,
+            points,
+        });
     }
-    for (label, color, points) in series {
-        c.draw_series(LineSeries::new(points, color.stroke_width(3)))
-            .map_err(|e| err(e.to_string()))?
-            .label(label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
-            });
-    }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
+    draw_lines(&mut c, &lines).map_err(err)?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(path.to_path_buf())
 }

@@ -105,7 +105,7 @@ pub(crate) fn chart(
 
 /// Draws `lines` into `c` (points with a non-finite y left out), with a legend of those that have
 /// a label, top right.
-fn draw_lines<'a, 'b: 'a>(
+pub(crate) fn draw_lines<'a, 'b: 'a>(
     c: &mut ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     lines: &[Line],
 ) -> Result<(), String> {
