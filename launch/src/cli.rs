@@ -310,6 +310,16 @@ struct EnvelopeArgs {
     /// push that fell at each start is run again with its log, into OUT/falls).
     #[arg(long)]
     keep_logs: bool,
+    /// Print the sweep's cells (one direction and start each), one command line each, and run
+    /// nothing.
+    #[arg(long, conflicts_with_all = ["cell", "merge"])]
+    list: bool,
+    /// Run only cell K of the sweep (as `--list` numbers them), into OUT/cells/K.
+    #[arg(long, value_name = "K", conflicts_with = "merge")]
+    cell: Option<usize>,
+    /// Join the cells' results in OUT/cells into the sweep's outputs in OUT, and run nothing.
+    #[arg(long)]
+    merge: bool,
 }
 
 #[derive(Debug, Args)]
@@ -649,7 +659,7 @@ fn replay(a: &ReplayArgs) -> ExitCode {
 
 /// `capstep envelope`: the largest impulse recovered at each push start, per direction.
 fn envelope(a: &EnvelopeArgs) -> ExitCode {
-    use crate::experiments::envelope::{Logs, Plant, Sweep, csv, sweep, table};
+    use crate::experiments::envelope::{Envelope, Logs, Plant, Sweep, sweep};
     let usage = |e: &str| {
         eprintln!("capstep envelope: {e}");
         ExitCode::from(2)
@@ -666,10 +676,37 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
             directions.push(d);
         }
     }
+    let mut starts: Vec<f64> = (0..a.count)
+        .map(|k| a.from + f64::from(k) * a.every)
+        .collect();
+    // Every cell one deterministic command line: this one with `--cell K`.
+    let cells: Vec<(Direction, f64)> = directions
+        .iter()
+        .flat_map(|&d| starts.iter().map(move |&t| (d, t)))
+        .collect();
+    if a.list {
+        let this: Vec<String> = std::env::args()
+            .filter(|x| x != "--list")
+            .map(|x| shell_word(&x))
+            .collect();
+        for k in 0..cells.len() {
+            println!("{} --cell {k}", this.join(" "));
+        }
+        return ExitCode::SUCCESS;
+    }
+    let mut out = a.out.clone();
+    if let Some(k) = a.cell {
+        let Some(&(d, t)) = cells.get(k) else {
+            return usage(&format!(
+                "--cell {k}: the sweep has cells 0 to {}",
+                cells.len().saturating_sub(1)
+            ));
+        };
+        (directions, starts) = (vec![d], vec![t]);
+        out = out.join("cells").join(k.to_string());
+    }
     let sweep_towards = |direction: [f64; 2]| Sweep {
-        starts_s: (0..a.count)
-            .map(|k| a.from + f64::from(k) * a.every)
-            .collect(),
+        starts_s: starts.clone(),
         direction,
         duration_s: a.duration,
         max_impulse_ns: a.max_ns,
@@ -677,7 +714,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         steps: a.steps,
         settle_s: a.settle,
     };
-    let (scenario, out) = (&a.scenario, &a.out);
+    let (scenario, out) = (&a.scenario, &out);
     let plant = match Plant::load(scenario) {
         Ok(p) => p,
         Err(e) => {
@@ -685,6 +722,23 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if a.merge {
+        let vectors: Vec<[f64; 2]> = directions
+            .iter()
+            .map(|d| d.vector().unwrap_or([1.0, 0.0]))
+            .collect();
+        return match merge_cells(out, &vectors, &starts) {
+            Ok(envelopes) => {
+                let named: Vec<(String, Envelope)> =
+                    directions.iter().map(|d| d.name()).zip(envelopes).collect();
+                write_envelopes(out, &named, None)
+            }
+            Err(e) => {
+                eprintln!("capstep envelope: --merge: {e}");
+                ExitCode::from(1)
+            }
+        };
+    }
     if let Err(e) = std::fs::create_dir_all(out) {
         eprintln!("capstep envelope: {}: {e}", out.display());
         return ExitCode::from(1);
@@ -735,12 +789,29 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
             }
         }
     }
+    if plant.kind() == "robot"
+        && envelopes
+            .iter()
+            .any(|(_, e)| e.fell_ns.iter().any(Option::is_some))
+    {
+        println!(
+            "the smallest push that fell at each start, with its log: {}",
+            out.join("falls").display()
+        );
+    }
+    write_envelopes(out, &envelopes, Some(&lines))
+}
+
+/// Writes the envelopes' JSON, CSV, plots and tables into `out`.
+fn write_envelopes(
+    out: &std::path::Path,
+    envelopes: &[(String, crate::experiments::envelope::Envelope)],
+    lines: Option<&std::path::Path>,
+) -> ExitCode {
+    use crate::experiments::envelope::{csv, table};
     let named: Vec<_> = envelopes.iter().map(|(n, e)| (n.as_str(), e)).collect();
-    if let Err(code) = write_json(
-        "envelope",
-        &out.join("envelope.json"),
-        &envelopes.iter().map(|(_, e)| e).collect::<Vec<_>>(),
-    ) {
+    let list: Vec<_> = envelopes.iter().map(|(_, e)| e).collect();
+    if let Err(code) = write_json("envelope", &out.join("envelope.json"), &list) {
         return code;
     }
     let csv_path = out.join("envelope.csv");
@@ -755,22 +826,48 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         eprintln!("capstep envelope: {e}");
         return ExitCode::from(1);
     }
-    if plant.kind() == "robot"
-        && envelopes
-            .iter()
-            .any(|(_, e)| e.fell_ns.iter().any(Option::is_some))
-    {
-        println!(
-            "the smallest push that fell at each start, with its log: {}",
-            out.join("falls").display()
-        );
-    }
     println!(
-        "envelope.json, envelope.csv and the plots in {}; the runs' diagnostics in {}",
+        "envelope.json, envelope.csv and the plots in {}{}",
         out.display(),
-        lines.display()
+        lines.map_or(String::new(), |l| format!(
+            "; the runs' diagnostics in {}",
+            l.display()
+        ))
     );
     ExitCode::SUCCESS
+}
+
+/// The cells `--cell` wrote into `out/cells`, joined per direction.
+fn merge_cells(
+    out: &std::path::Path,
+    directions: &[[f64; 2]],
+    starts: &[f64],
+) -> Result<Vec<crate::experiments::envelope::Envelope>, String> {
+    use crate::experiments::envelope::{Envelope, merge};
+    let dir = out.join("cells");
+    let entries = std::fs::read_dir(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let mut cells = Vec::new();
+    for entry in entries.flatten() {
+        let file = entry.path().join("envelope.json");
+        let text =
+            std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+        let list: Vec<Envelope> =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+        cells.extend(list);
+    }
+    merge(cells, directions, starts)
+}
+
+/// `s` as one word of a POSIX shell's command line.
+fn shell_word(s: &str) -> String {
+    let plain = !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=,:+@".contains(c));
+    if plain {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
 }
 
 /// `capstep kill-matrix`: each victim SIGKILLed once at each gait phase of the `--lift-off`-th

@@ -263,3 +263,73 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     assert_eq!(falls.len(), 1);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Past one machine: `--list` prints one command line per cell, each runs alone (here two at a
+/// time, as `xargs -P` would), and `--merge` joins them into what one run of the whole sweep
+/// writes, to the byte.
+#[test]
+fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
+    let scenario = scenario_path("push-envelope-lipm.toml");
+    let base = std::env::temp_dir().join(format!("capstep-envelope-cells-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let sweep = |out: &std::path::Path, extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_capstep-it"))
+            .args(["envelope", scenario.to_str().expect("path"), "--out"])
+            .arg(out)
+            .args([
+                "--direction",
+                "left,forward",
+                "--count",
+                "2",
+                "--steps",
+                "0",
+            ])
+            .args(extra)
+            .output()
+            .expect("runs")
+    };
+    let (whole, apart) = (base.join("whole"), base.join("apart"));
+    assert!(sweep(&whole, &[]).status.success());
+    let listed = sweep(&apart, &["--list"]);
+    assert!(listed.status.success());
+    let lines: Vec<String> = String::from_utf8_lossy(&listed.stdout)
+        .lines()
+        .map(str::to_string)
+        .collect();
+    assert_eq!(lines.len(), 4, "two directions, two starts: {lines:?}");
+    assert!(!apart.join("cells").exists(), "--list runs nothing");
+    std::thread::scope(|s| {
+        for pair in lines.chunks(2) {
+            s.spawn(move || {
+                for line in pair {
+                    let res = Command::new("sh").args(["-c", line]).output().expect("sh");
+                    assert!(
+                        res.status.success(),
+                        "{line}: {}",
+                        String::from_utf8_lossy(&res.stderr)
+                    );
+                }
+            });
+        }
+    });
+    // Not all cells there: said, nothing written.
+    let third = apart.join("cells").join("3");
+    let kept = base.join("cell-3");
+    std::fs::rename(&third, &kept).expect("move a cell away");
+    let res = sweep(&apart, &["--merge"]);
+    assert_eq!(res.status.code(), Some(1));
+    assert!(!apart.join("envelope.json").exists());
+    std::fs::rename(&kept, &third).expect("move it back");
+    assert!(sweep(&apart, &["--merge"]).status.success());
+    for file in ["envelope.json", "envelope.csv"] {
+        let (a, b) = (
+            std::fs::read(whole.join(file)).expect("whole"),
+            std::fs::read(apart.join(file)).expect("merged"),
+        );
+        assert!(a == b, "{file} differs");
+    }
+    // A cell that is not in the sweep, or two modes at once: a bad command line.
+    assert_eq!(sweep(&apart, &["--cell", "4"]).status.code(), Some(2));
+    assert_eq!(sweep(&apart, &["--list", "--merge"]).status.code(), Some(2));
+    let _ = std::fs::remove_dir_all(&base);
+}

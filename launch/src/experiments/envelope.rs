@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use capstep_common::capture::{PushAt, impulse_bound};
 use capstep_common::footstep::FootstepPlan;
 use capstep_sim::scenario::Push;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::runs::scenario::{Disturbance, Scenario};
 use crate::runs::simrun::{SimOptions, SimScenario, run_sim};
@@ -110,7 +110,7 @@ pub const SETTLE_S: f64 = 3.0;
 const MAX_SCAN_RUNS: f64 = 10_000.0;
 
 /// What a sweep measures.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Sweep {
     /// Push start times \[s\].
     pub starts_s: Vec<f64>,
@@ -150,12 +150,12 @@ pub fn run_dir(dir: &Path, start_s: f64, impulse_ns: f64) -> PathBuf {
 }
 
 /// The largest impulse recovered at each start time.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Envelope {
     /// Scenario name.
     pub scenario: String,
     /// "lipm" or "robot".
-    pub plant: &'static str,
+    pub plant: String,
     /// What was measured.
     pub sweep: Sweep,
     /// Largest recovered impulse per start time [N s] (0: not even the weakest push tried).
@@ -471,7 +471,7 @@ pub fn sweep(
     }
     Ok(Envelope {
         scenario: plant.name().to_string(),
-        plant: plant.kind(),
+        plant: plant.kind().to_string(),
         sweep: sweep.clone(),
         recovered_ns: recovered,
         fell_ns: fell,
@@ -502,6 +502,82 @@ pub fn table(e: &Envelope) -> String {
         e.sweep.direction[1],
         e.sweep.scan_ns / f64::from(1u32 << e.sweep.steps)
     )
+}
+
+/// Joins the envelopes of single cells (one direction, one start each, as `--cell` writes them)
+/// into one envelope per direction of `directions`, each over `starts`, in their orders.
+///
+/// # Errors
+/// A cell of another scenario, plant or sweep (other than its direction and start), one given
+/// twice or not asked for, or a cell of the sweep missing.
+pub fn merge(
+    cells: Vec<Envelope>,
+    directions: &[[f64; 2]],
+    starts: &[f64],
+) -> Result<Vec<Envelope>, String> {
+    let Some(first) = cells.first().cloned() else {
+        return Err("no cell to merge".into());
+    };
+    let settings = |e: &Envelope| {
+        let mut s = e.sweep.clone();
+        (s.starts_s, s.direction) = (Vec::new(), [0.0, 0.0]);
+        (e.scenario.clone(), e.plant.clone(), s)
+    };
+    let mut out: Vec<Envelope> = Vec::new();
+    for d in directions {
+        let mut mine: Vec<&Envelope> = cells.iter().filter(|e| e.sweep.direction == *d).collect();
+        if mine.is_empty() {
+            return Err(format!("no cell of the direction {d:?}"));
+        }
+        mine.sort_by(|a, b| a.sweep.starts_s[0].total_cmp(&b.sweep.starts_s[0]));
+        let theirs: Vec<f64> = mine.iter().flat_map(|e| e.sweep.starts_s.clone()).collect();
+        if let Some(t) = starts.iter().find(|t| !theirs.contains(t)) {
+            return Err(format!("no cell of the direction {d:?} at {t} s"));
+        }
+        let mut e = Envelope {
+            sweep: Sweep {
+                starts_s: Vec::new(),
+                direction: *d,
+                ..first.sweep.clone()
+            },
+            recovered_ns: Vec::new(),
+            fell_ns: Vec::new(),
+            bound_ns: Vec::new(),
+            runs: 0,
+            ..first.clone()
+        };
+        for c in mine {
+            if settings(c) != settings(&first) || c.sweep.starts_s.len() != 1 {
+                return Err(format!(
+                    "a cell of another sweep: {} ({}) {:?}",
+                    c.scenario, c.plant, c.sweep
+                ));
+            }
+            if e.sweep.starts_s.contains(&c.sweep.starts_s[0]) {
+                return Err(format!("two cells of {d:?} at {} s", c.sweep.starts_s[0]));
+            }
+            if !starts.contains(&c.sweep.starts_s[0]) {
+                return Err(format!(
+                    "a cell at {} s, not a start of the sweep",
+                    c.sweep.starts_s[0]
+                ));
+            }
+            e.sweep.starts_s.push(c.sweep.starts_s[0]);
+            e.recovered_ns.extend(&c.recovered_ns);
+            e.fell_ns.extend(&c.fell_ns);
+            e.bound_ns.extend(&c.bound_ns);
+            e.runs += c.runs;
+        }
+        out.push(e);
+    }
+    let used: usize = out.iter().map(|e| e.sweep.starts_s.len()).sum();
+    if used != cells.len() {
+        return Err(format!(
+            "{} cells of directions not asked for",
+            cells.len() - used
+        ));
+    }
+    Ok(out)
 }
 
 /// The envelopes of named directions as CSV: one row per direction and push start.
