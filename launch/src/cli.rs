@@ -755,7 +755,14 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         }
     }
     let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
-    let cells = directions.len() * a.count as usize;
+    if a.cell.is_some() && cell_done(out, &plant, &sweep_towards, &directions) {
+        println!(
+            "done already: {} (a cell's results are not made again)",
+            out.join("envelope.json").display()
+        );
+        return ExitCode::SUCCESS;
+    }
+    let cells = directions.len() * starts.len();
     let finished = std::sync::atomic::AtomicUsize::new(0);
     let started = std::time::Instant::now();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
@@ -770,7 +777,7 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
             if n == cells {
                 eprintln!();
             }
-        } else if n.is_multiple_of(a.count as usize) {
+        } else if n.is_multiple_of(starts.len()) {
             eprintln!("capstep envelope: {line}");
         }
     };
@@ -856,6 +863,25 @@ fn merge_cells(
         cells.extend(list);
     }
     merge(cells, directions, starts)
+}
+
+/// Whether `out` holds the results of the one-direction sweep `sweep_towards` makes for
+/// `directions` on `plant` (a cell run before, so that rerunning the list resumes it).
+fn cell_done(
+    out: &std::path::Path,
+    plant: &crate::experiments::envelope::Plant,
+    sweep_towards: &dyn Fn([f64; 2]) -> crate::experiments::envelope::Sweep,
+    directions: &[Direction],
+) -> bool {
+    let Some(d) = directions.first().and_then(|d| d.vector()) else {
+        return false;
+    };
+    std::fs::read_to_string(out.join("envelope.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Vec<crate::experiments::envelope::Envelope>>(&t).ok())
+        .is_some_and(|list| {
+            list.len() == 1 && list[0].sweep == sweep_towards(d) && list[0].scenario == plant.name()
+        })
 }
 
 /// `s` as one word of a POSIX shell's command line.

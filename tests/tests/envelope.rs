@@ -312,6 +312,16 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
             });
         }
     });
+    // A cell run again with its results in place is not made again (a list rerun resumes).
+    let again = Command::new("sh")
+        .args(["-c", &lines[1]])
+        .output()
+        .expect("sh");
+    assert!(again.status.success());
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("done already"),
+        "{again:?}"
+    );
     // Not all cells there: said, nothing written.
     let third = apart.join("cells").join("3");
     let kept = base.join("cell-3");

@@ -59,7 +59,8 @@ impl Plant {
         }
     }
 
-    fn name(&self) -> &str {
+    /// The scenario's name.
+    pub fn name(&self) -> &str {
         match self {
             Plant::Lipm(s) => &s.name,
             Plant::Robot(s) => &s.name,
