@@ -2,7 +2,8 @@
 //! the same figures, only the run time differs): `capstep envelope`'s standard sweep backward,
 //! forward and to the left, on the simulated robot in lockstep (`push-envelope.toml`) and on the
 //! ideal LIPM (`push-envelope-lipm.toml`), with the variants of the controller that its design
-//! notes compare, and each robot cell against the LIPM with the robot's dead zone. Run with
+//! notes compare, and each robot cell against the LIPM with the robot's dead zone and the
+//! capturability bound; then the robot as shipped every 45 degrees. Run with
 //! `cargo bench -p capstep-launch --bench envelope`; it writes `docs/results/envelope.md`.
 
 use std::path::Path;

@@ -723,11 +723,18 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         }
     };
     if a.merge {
+        let expected: Vec<Sweep> = cells
+            .iter()
+            .map(|&(d, t)| Sweep {
+                starts_s: vec![t],
+                ..sweep_towards(d.vector().unwrap_or([1.0, 0.0]))
+            })
+            .collect();
         let vectors: Vec<[f64; 2]> = directions
             .iter()
             .map(|d| d.vector().unwrap_or([1.0, 0.0]))
             .collect();
-        return match merge_cells(out, &vectors, &starts) {
+        return match merge_cells(out, &expected, plant.name(), &vectors) {
             Ok(envelopes) => {
                 let named: Vec<(String, Envelope)> =
                     directions.iter().map(|d| d.name()).zip(envelopes).collect();
@@ -743,6 +750,18 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         eprintln!("capstep envelope: {}: {e}", out.display());
         return ExitCode::from(1);
     }
+    let done = a.cell.is_some()
+        && directions
+            .first()
+            .and_then(|d| d.vector())
+            .is_some_and(|d| cell_done(out, &plant, &sweep_towards(d), a.keep_logs));
+    if done {
+        println!(
+            "done already: {} (a cell's results are not made again)",
+            out.join("envelope.json").display()
+        );
+        return ExitCode::SUCCESS;
+    }
     // The runs' diagnostics (a falling robot's many) go to a file; the terminal shows progress.
     let lines = out.join("runs.log");
     match std::fs::File::create(&lines) {
@@ -755,13 +774,6 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         }
     }
     let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
-    if a.cell.is_some() && cell_done(out, &plant, &sweep_towards, &directions) {
-        println!(
-            "done already: {} (a cell's results are not made again)",
-            out.join("envelope.json").display()
-        );
-        return ExitCode::SUCCESS;
-    }
     let cells = directions.len() * starts.len();
     let finished = std::sync::atomic::AtomicUsize::new(0);
     let started = std::time::Instant::now();
@@ -844,43 +856,54 @@ fn write_envelopes(
     ExitCode::SUCCESS
 }
 
-/// The cells `--cell` wrote into `out/cells`, joined per direction.
+/// The cells `--cell` wrote into `out/cells/K`, joined per direction ([`merge`]).
+///
+/// [`merge`]: crate::experiments::envelope::merge
 fn merge_cells(
     out: &std::path::Path,
+    expected: &[crate::experiments::envelope::Sweep],
+    scenario: &str,
     directions: &[[f64; 2]],
-    starts: &[f64],
 ) -> Result<Vec<crate::experiments::envelope::Envelope>, String> {
     use crate::experiments::envelope::{Envelope, merge};
-    let dir = out.join("cells");
-    let entries = std::fs::read_dir(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let mut cells = Vec::new();
-    for entry in entries.flatten() {
-        let file = entry.path().join("envelope.json");
-        let text =
-            std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+    for k in 0..expected.len() {
+        let file = out.join("cells").join(k.to_string()).join("envelope.json");
+        let text = std::fs::read_to_string(&file)
+            .map_err(|e| format!("no cell {k}: {}: {e}", file.display()))?;
         let list: Vec<Envelope> =
             serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
-        cells.extend(list);
+        match <[Envelope; 1]>::try_from(list) {
+            Ok([e]) => cells.push(e),
+            Err(list) => {
+                return Err(format!(
+                    "{}: {} envelopes, a cell has one",
+                    file.display(),
+                    list.len()
+                ));
+            }
+        }
     }
-    merge(cells, directions, starts)
+    merge(&cells, expected, scenario, directions)
 }
 
-/// Whether `out` holds the results of the one-direction sweep `sweep_towards` makes for
-/// `directions` on `plant` (a cell run before, so that rerunning the list resumes it).
+/// Whether `out` holds the results of the one-start sweep `sweep` on `plant` (a cell run before,
+/// so that rerunning the list resumes it), with every run's logs if `keep_logs`.
 fn cell_done(
     out: &std::path::Path,
     plant: &crate::experiments::envelope::Plant,
-    sweep_towards: &dyn Fn([f64; 2]) -> crate::experiments::envelope::Sweep,
-    directions: &[Direction],
+    sweep: &crate::experiments::envelope::Sweep,
+    keep_logs: bool,
 ) -> bool {
-    let Some(d) = directions.first().and_then(|d| d.vector()) else {
+    use crate::experiments::envelope::{Envelope, same_sweep};
+    if keep_logs && !out.join("runs").is_dir() {
         return false;
-    };
+    }
     std::fs::read_to_string(out.join("envelope.json"))
         .ok()
-        .and_then(|t| serde_json::from_str::<Vec<crate::experiments::envelope::Envelope>>(&t).ok())
+        .and_then(|t| serde_json::from_str::<Vec<Envelope>>(&t).ok())
         .is_some_and(|list| {
-            list.len() == 1 && list[0].sweep == sweep_towards(d) && list[0].scenario == plant.name()
+            list.len() == 1 && same_sweep(&list[0].sweep, sweep) && list[0].scenario == plant.name()
         })
 }
 

@@ -121,7 +121,8 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     assert!(String::from_utf8_lossy(&res.stdout).contains("capturability bound"));
     assert_eq!(json[0]["sweep"]["direction"][1], 1.0);
     // Several directions in one run, `all` the eight every 45 degrees: one table each, one
-    // envelope each in the JSON, one CSV row per direction and start.
+    // envelope each in the JSON, one CSV row per direction and start, the plots.
+    let _ = std::fs::remove_dir_all(&out);
     let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
         .args(["envelope", scenario.to_str().expect("path"), "--out"])
         .arg(&out)
@@ -265,8 +266,8 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
 }
 
 /// Past one machine: `--list` prints one command line per cell, each runs alone (here two at a
-/// time, as `xargs -P` would), and `--merge` joins them into what one run of the whole sweep
-/// writes, to the byte.
+/// time, as `xargs -P` would), and `--merge` joins them into the `envelope.json` and
+/// `envelope.csv` one run of the whole sweep writes, to the byte.
 #[test]
 fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
     let scenario = scenario_path("push-envelope-lipm.toml");
@@ -284,6 +285,8 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
                 "--steps",
                 "0",
             ])
+            // Starts whose decimals a JSON round trip may change in the last bit.
+            .args(["--from", "4.1", "--every", "0.3"])
             .args(extra)
             .output()
             .expect("runs")
@@ -328,8 +331,19 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
     std::fs::rename(&third, &kept).expect("move a cell away");
     let res = sweep(&apart, &["--merge"]);
     assert_eq!(res.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&res.stderr).contains("no cell 3"),
+        "{res:?}"
+    );
     assert!(!apart.join("envelope.json").exists());
     std::fs::rename(&kept, &third).expect("move it back");
+    // Cells of another sweep than the command line's: refused.
+    let other = sweep(&apart, &["--max", "90", "--merge"]);
+    assert_eq!(other.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&other.stderr).contains("another sweep"),
+        "{other:?}"
+    );
     assert!(sweep(&apart, &["--merge"]).status.success());
     for file in ["envelope.json", "envelope.csv"] {
         let (a, b) = (

@@ -505,78 +505,73 @@ pub fn table(e: &Envelope) -> String {
     )
 }
 
-/// Joins the envelopes of single cells (one direction, one start each, as `--cell` writes them)
-/// into one envelope per direction of `directions`, each over `starts`, in their orders.
+/// Whether two sweeps are the same but for what JSON's decimal numbers may have changed in their
+/// last bit.
+pub fn same_sweep(a: &Sweep, b: &Sweep) -> bool {
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0);
+    let all_close =
+        |x: &[f64], y: &[f64]| x.len() == y.len() && x.iter().zip(y).all(|(&x, &y)| close(x, y));
+    all_close(&a.starts_s, &b.starts_s)
+        && all_close(&a.direction, &b.direction)
+        && all_close(
+            &[a.duration_s, a.max_impulse_ns, a.scan_ns, a.settle_s],
+            &[b.duration_s, b.max_impulse_ns, b.scan_ns, b.settle_s],
+        )
+        && a.steps == b.steps
+}
+
+/// Joins the envelopes of single cells into the whole sweep: `cells[k]` is what cell `k` wrote
+/// (one envelope of one start), `expected[k]` the one-start sweep cell `k` is on the command line,
+/// and `directions` says which cells make each direction's envelope (the ones of its direction,
+/// in order). The result carries the command line's sweeps.
 ///
 /// # Errors
-/// A cell of another scenario, plant or sweep (other than its direction and start), one given
-/// twice or not asked for, or a cell of the sweep missing.
+/// A cell of another scenario or sweep than asked for, or of another number of cells.
 pub fn merge(
-    cells: Vec<Envelope>,
+    cells: &[Envelope],
+    expected: &[Sweep],
+    scenario: &str,
     directions: &[[f64; 2]],
-    starts: &[f64],
 ) -> Result<Vec<Envelope>, String> {
-    let Some(first) = cells.first().cloned() else {
-        return Err("no cell to merge".into());
-    };
-    let settings = |e: &Envelope| {
-        let mut s = e.sweep.clone();
-        (s.starts_s, s.direction) = (Vec::new(), [0.0, 0.0]);
-        (e.scenario.clone(), e.plant.clone(), s)
-    };
-    let mut out: Vec<Envelope> = Vec::new();
-    for d in directions {
-        let mut mine: Vec<&Envelope> = cells.iter().filter(|e| e.sweep.direction == *d).collect();
-        if mine.is_empty() {
-            return Err(format!("no cell of the direction {d:?}"));
-        }
-        mine.sort_by(|a, b| a.sweep.starts_s[0].total_cmp(&b.sweep.starts_s[0]));
-        let theirs: Vec<f64> = mine.iter().flat_map(|e| e.sweep.starts_s.clone()).collect();
-        if let Some(t) = starts.iter().find(|t| !theirs.contains(t)) {
-            return Err(format!("no cell of the direction {d:?} at {t} s"));
-        }
-        let mut e = Envelope {
-            sweep: Sweep {
-                starts_s: Vec::new(),
-                direction: *d,
-                ..first.sweep.clone()
-            },
-            recovered_ns: Vec::new(),
-            fell_ns: Vec::new(),
-            bound_ns: Vec::new(),
-            runs: 0,
-            ..first.clone()
-        };
-        for c in mine {
-            if settings(c) != settings(&first) || c.sweep.starts_s.len() != 1 {
-                return Err(format!(
-                    "a cell of another sweep: {} ({}) {:?}",
-                    c.scenario, c.plant, c.sweep
-                ));
-            }
-            if e.sweep.starts_s.contains(&c.sweep.starts_s[0]) {
-                return Err(format!("two cells of {d:?} at {} s", c.sweep.starts_s[0]));
-            }
-            if !starts.contains(&c.sweep.starts_s[0]) {
-                return Err(format!(
-                    "a cell at {} s, not a start of the sweep",
-                    c.sweep.starts_s[0]
-                ));
-            }
-            e.sweep.starts_s.push(c.sweep.starts_s[0]);
-            e.recovered_ns.extend(&c.recovered_ns);
-            e.fell_ns.extend(&c.fell_ns);
-            e.bound_ns.extend(&c.bound_ns);
-            e.runs += c.runs;
-        }
-        out.push(e);
-    }
-    let used: usize = out.iter().map(|e| e.sweep.starts_s.len()).sum();
-    if used != cells.len() {
+    if cells.len() != expected.len() {
         return Err(format!(
-            "{} cells of directions not asked for",
-            cells.len() - used
+            "{} cells, the sweep has {}",
+            cells.len(),
+            expected.len()
         ));
+    }
+    for (k, (c, want)) in cells.iter().zip(expected).enumerate() {
+        if c.scenario != scenario || !same_sweep(&c.sweep, want) {
+            return Err(format!(
+                "cell {k} is of another sweep: {} {:?}, asked for {scenario} {want:?}",
+                c.scenario, c.sweep
+            ));
+        }
+    }
+    let mut out = Vec::new();
+    for d in directions {
+        let mine: Vec<(&Envelope, &Sweep)> = cells
+            .iter()
+            .zip(expected)
+            .filter(|(_, s)| s.direction == *d)
+            .collect();
+        let Some(&(first, sweep)) = mine.first() else {
+            return Err(format!("no cell of the direction {d:?}"));
+        };
+        out.push(Envelope {
+            sweep: Sweep {
+                starts_s: mine.iter().flat_map(|(_, s)| s.starts_s.clone()).collect(),
+                ..sweep.clone()
+            },
+            recovered_ns: mine
+                .iter()
+                .flat_map(|(c, _)| c.recovered_ns.clone())
+                .collect(),
+            fell_ns: mine.iter().flat_map(|(c, _)| c.fell_ns.clone()).collect(),
+            bound_ns: mine.iter().flat_map(|(c, _)| c.bound_ns.clone()).collect(),
+            runs: mine.iter().map(|(c, _)| c.runs).sum(),
+            ..first.clone()
+        });
     }
     Ok(out)
 }

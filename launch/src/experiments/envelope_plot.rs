@@ -20,8 +20,12 @@ pub fn plot_envelopes(
 ) -> Result<Vec<PathBuf>, ReportError> {
     register_font();
     let mut files = Vec::new();
+    let polar_png = dir.join("polar.png");
     if envelopes.len() >= 3 {
-        files.push(polar(envelopes, &dir.join("polar.png"))?);
+        files.push(polar(envelopes, &polar_png)?);
+    } else {
+        // Not one of an earlier run beside this run's results.
+        let _ = std::fs::remove_file(&polar_png);
     }
     if !envelopes.is_empty() {
         files.push(heat_map(envelopes, &dir.join("heat_map.png"))?);
@@ -43,8 +47,9 @@ fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
     })
 }
 
-/// Per direction, the impulse recovered at the weakest and at the strongest phase and the bound
-/// at the weakest, as closed polygons in the plane of the push (x forward, y left).
+/// Per direction, the impulse recovered at the weakest and at the strongest phase and the
+/// smallest bound over the phases, as closed polygons in the plane of the push (x forward, y
+/// left).
 fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, ReportError> {
     let err = |e: String| plot_err(path, e);
     // Counter-clockwise from forward, so that the polygons close round the origin.
@@ -118,7 +123,7 @@ fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Report
     ];
     if let Some(points) = bound {
         lines.push(Line {
-            label: "capturability bound, weakest phase",
+            label: "capturability bound, smallest over the phases",
             color: RGBColor(120, 120, 120),
             width: 3,
             points,
