@@ -8,6 +8,13 @@ use std::process::Command;
 use capstep_launch::experiments::envelope::{Logs, Plant, Sweep, sweep};
 use capstep_tests::scenario_path;
 
+/// `capstep envelope SCENARIO --out OUT`, to be given its options.
+fn envelope(scenario: &std::path::Path, out: &std::path::Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_capstep-it"));
+    c.arg("envelope").arg(scenario).arg("--out").arg(out);
+    c
+}
+
 /// Whether the LIPM walk of `push-envelope-lipm.toml` falls under a backward push of
 /// `impulse_ns` over 0.2 s from `start_s`, run for 3 s after the push, through a scenario file
 /// and the command line.
@@ -100,9 +107,7 @@ fn the_envelope_brackets_the_largest_recovered_push() {
 fn the_command_writes_its_table_and_refuses_bad_options() {
     let out = std::env::temp_dir().join(format!("capstep-envelope-cli-{}", std::process::id()));
     let scenario = scenario_path("push-envelope-lipm.toml");
-    let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-        .args(["envelope", scenario.to_str().expect("path"), "--out"])
-        .arg(&out)
+    let res = envelope(&scenario, &out)
         .args(["--count", "2", "--steps", "2", "--direction", "left"])
         .output()
         .expect("runs");
@@ -123,9 +128,7 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     // Several directions in one run, `all` the eight every 45 degrees: one table each, one
     // envelope each in the JSON, one CSV row per direction and start, the plots.
     let _ = std::fs::remove_dir_all(&out);
-    let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-        .args(["envelope", scenario.to_str().expect("path"), "--out"])
-        .arg(&out)
+    let res = envelope(&scenario, &out)
         .args(["--count", "1", "--steps", "0", "--scan", "30"])
         .args(["--direction", "forward-left,all"])
         .output()
@@ -173,12 +176,7 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
         vec!["--max", "-5"],
         vec!["--wobble"],
     ] {
-        let res = Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-            .args(["envelope", scenario.to_str().expect("path"), "--out"])
-            .arg(&out)
-            .args(&bad)
-            .output()
-            .expect("runs");
+        let res = envelope(&scenario, &out).args(&bad).output().expect("runs");
         assert_eq!(res.status.code(), Some(2), "{bad:?}");
     }
     let _ = std::fs::remove_dir_all(&out);
@@ -190,13 +188,11 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
 fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked() {
     let scenario = scenario_path("push-envelope.toml");
     let sweep_into = |out: &std::path::Path, keep: bool| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_capstep-it"));
-        c.args(["envelope", scenario.to_str().expect("path"), "--out"])
-            .arg(out)
-            .args([
-                "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
-            ])
-            .args(["--steps", "1"]);
+        let mut c = envelope(&scenario, out);
+        c.args([
+            "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
+        ])
+        .args(["--steps", "1"]);
         if keep {
             c.arg("--keep-logs");
         }
@@ -274,9 +270,7 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
     let base = std::env::temp_dir().join(format!("capstep-envelope-cells-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let sweep = |out: &std::path::Path, extra: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_capstep-it"))
-            .args(["envelope", scenario.to_str().expect("path"), "--out"])
-            .arg(out)
+        envelope(&scenario, out)
             .args([
                 "--direction",
                 "left,forward",

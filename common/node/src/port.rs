@@ -207,8 +207,8 @@ impl<T: TopicMessage> Input<T> {
     }
 
     /// What was offered for this step so far.
-    pub fn offered(&self) -> Offered {
-        self.offered
+    pub fn offered(&self) -> &Offered {
+        &self.offered
     }
 
     /// Driver side: forgets the step's samples.
@@ -489,7 +489,7 @@ mod tests {
             ]
         );
         p.clear();
-        assert_eq!(p.offered(), Offered::default());
+        assert_eq!(*p.offered(), Offered::default());
         // On a topic many nodes publish, each node's samples are its own runs, though their
         // numbers follow one another.
         let mut p = Input::new(&LOG);
