@@ -8,6 +8,12 @@ use std::process::Command;
 use capstep_launch::experiments::envelope::{Logs, Plant, Sweep, sweep};
 use capstep_tests::scenario_path;
 
+/// The `envelope.json` the command wrote into `out`.
+fn envelope_json(out: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json");
+    serde_json::from_str(&text).expect("json")
+}
+
 /// `capstep envelope SCENARIO --out OUT`, to be given its options.
 fn envelope(scenario: &std::path::Path, out: &std::path::Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_capstep-it"));
@@ -117,10 +123,7 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
         String::from_utf8_lossy(&res.stderr)
     );
     assert!(String::from_utf8_lossy(&res.stdout).contains("push start [s]"));
-    let json: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
-    )
-    .expect("json");
+    let json: serde_json::Value = envelope_json(&out);
     assert_eq!(json[0]["recovered_ns"].as_array().map(Vec::len), Some(2));
     assert_eq!(json[0]["bound_ns"].as_array().map(Vec::len), Some(2));
     assert!(String::from_utf8_lossy(&res.stdout).contains("capturability bound"));
@@ -138,10 +141,7 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
         "{}",
         String::from_utf8_lossy(&res.stderr)
     );
-    let json: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
-    )
-    .expect("json");
+    let json: serde_json::Value = envelope_json(&out);
     let dirs: Vec<[f64; 2]> = json
         .as_array()
         .expect("a list")
@@ -206,10 +206,7 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
             lines.contains("WARN"),
             "the falls' diagnostics are kept: {lines}"
         );
-        let json: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(out.join("envelope.json")).expect("envelope.json"),
-        )
-        .expect("json");
+        let json: serde_json::Value = envelope_json(out);
         let dirs = |sub: &str| -> Vec<std::path::PathBuf> {
             let mut d: Vec<_> = std::fs::read_dir(out.join(sub))
                 .map(|d| d.flatten().map(|e| e.path()).collect())
