@@ -109,10 +109,7 @@ fn group(
 const STEAL: f64 = 0.5;
 
 fn main() {
-    let rounds: usize = std::env::var("CAPSTEP_ROUNDS")
-        .ok()
-        .and_then(|r| r.parse().ok())
-        .unwrap_or(2);
+    let rounds = support::count_from_env("CAPSTEP_ROUNDS", 2);
     let scenario = SimScenario::load(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/walk-in-place.toml"),
     )

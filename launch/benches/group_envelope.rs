@@ -20,10 +20,7 @@ const SHARE: f64 = 0.9;
 const CELL_S: f64 = 4.2;
 
 fn main() {
-    let runs: usize = std::env::var("CAPSTEP_RUNS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3);
+    let runs = support::count_from_env("CAPSTEP_RUNS", 3);
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
     let base_path = root.join("push-envelope.toml");
     let base = std::fs::read_to_string(&base_path).expect("push-envelope.toml");

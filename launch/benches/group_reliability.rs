@@ -10,10 +10,7 @@ use capstep_launch::results::{Table, publish};
 use capstep_launch::supervisor::launcher::{LaunchReport, StealMeter};
 
 fn main() {
-    let runs: usize = std::env::var("CAPSTEP_RUNS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(10);
+    let runs = support::count_from_env("CAPSTEP_RUNS", 10);
     let steal = StealMeter::start();
     let mut t = Table::new(&[
         "run",

@@ -3,6 +3,15 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+/// The count the environment variable `var` gives (runs, rounds), else `default`.
+#[allow(dead_code)]
+pub fn count_from_env(var: &str, default: usize) -> usize {
+    std::env::var(var)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
 /// `capstep run SCENARIO [ARGS]` (a file of `launch/scenarios/`) as a process group into a fresh
 /// directory named after `tag`, with `env` set; returns the directory and the command's output.
 #[allow(dead_code)]
