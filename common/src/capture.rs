@@ -1,4 +1,5 @@
-//! Capturability of the LIPM with the gait's fixed step timing: whether some sequence of allowed
+//! Capturability of the LIPM with the gait's step timing (fixed, or within the limits of the
+//! timing adaptation, `timing.adaptation`): whether some sequence of allowed
 //! footholds can still bring the capture point to rest. It defines "fell" for plants that cannot
 //! physically fall (the ideal LIPM of the offline loop).
 //!
@@ -346,6 +347,10 @@ pub struct PushAt {
 /// point at the push's start is the plan's reference, eq. 17). The step under way lands within
 /// what its swing can still reach ([`SwingTrajectory::reachable`], with the swing's
 /// acceleration limit and its frozen target), the later ones anywhere within the step limits.
+/// With `timing.adaptation` the largest over the timings it allows: the step under way (its
+/// swing retimed, [`SwingTrajectory::retime`], unless frozen) or the next one after a double
+/// support, and the steps after it, each landing after a single support from
+/// `timing.single_support_min_s` to T_SSP on a grid of 0.05 s.
 pub fn impulse_bound(
     plan: &FootstepPlan,
     params: &WalkingParams,
@@ -355,12 +360,67 @@ pub fn impulse_bound(
 ) -> f64 {
     let t = push.start_s;
     let axes = [Axis::X, Axis::Y].map(|axis| pushed_axis(plan, params, push, axis));
+    let swinging = swing_under_way(plan, params, t);
+    let fixed = bound_with(plan, params, push, &axes, swinging, max_ns, resolution_ns);
+    let p = params.timing;
+    if !p.adaptation {
+        return fixed;
+    }
+    // The adaptation's limits: the step under way (unless its target froze) and every later one
+    // may land after any single support from the shortest to T_SSP, on a grid of 0.05 s.
+    const GRID_S: f64 = 0.05;
+    let n = ((p.single_support_s - p.single_support_min_s) / GRID_S + 1e-9).floor() as usize;
+    let durations: Vec<f64> = (0..=n)
+        .map(|k| p.single_support_min_s + k as f64 * GRID_S)
+        .chain([p.single_support_s])
+        .collect();
+    let earliest = t + params.swing.freeze_s + p.control_period_s;
+    let segment = plan.segments()[plan.segment_index(t)];
+    let mut firsts = vec![(axes[0].touchdown_s, swinging)];
+    for &d in &durations {
+        match (axes[0].lift_off_s, swinging) {
+            (Some(lift_off), _) => firsts.push((lift_off + d, None)),
+            (None, Some(mut sw)) => {
+                let t1 = segment.t0 + d;
+                if t1 >= earliest - 1e-9 && (t1 == sw.end_time() || sw.retime(t, t1)) {
+                    firsts.push((t1 - t, Some(sw)));
+                }
+            }
+            (None, None) => {}
+        }
+    }
+    let mut best = fixed;
+    for &(touchdown_s, swing) in &firsts {
+        for &single_support_s in &durations {
+            let timed = axes.map(|a| PushedAxis {
+                touchdown_s,
+                single_support_s,
+                ..a
+            });
+            let b = bound_with(plan, params, push, &timed, swing, max_ns, resolution_ns);
+            best = best.max(b);
+        }
+    }
+    best
+}
+
+/// [`impulse_bound`] for the axes `axes` (x, y of the stance foot's frame) and the swing under
+/// way `swinging`, as timed.
+fn bound_with(
+    plan: &FootstepPlan,
+    params: &WalkingParams,
+    push: &PushAt,
+    axes: &[PushedAxis; 2],
+    swinging: Option<SwingTrajectory>,
+    max_ns: f64,
+    resolution_ns: f64,
+) -> f64 {
+    let t = push.start_s;
     let omega = params.model.omega();
     let lim = params.step_limits;
     let footholds = plan.footholds();
     let next = plan.next_touchdown(t);
     let yaw = footholds[stance_foot(plan, t)].pose().yaw;
-    let swinging = swing_under_way(plan, params, t);
     let swing_reach = |axis: Axis| {
         let dir = rotate(
             yaw,
@@ -743,5 +803,35 @@ mod tests {
         // Late in single support the step under way can hardly move: a backward push just before
         // a touchdown is caught by fewer means than one early in the step.
         assert!(bound_at(4.0, [-1.0, 0.0]) < bound_at(4.6, [-1.0, 0.0]));
+    }
+
+    #[test]
+    fn steps_that_may_land_sooner_capture_more_and_no_sooner_limit_is_the_fixed_timing() {
+        let (plan, fixed) = in_place();
+        let bound = |params: &WalkingParams, start_s: f64| {
+            let push = PushAt {
+                start_s,
+                duration_s: 0.2,
+                direction: [-1.0, 0.0],
+            };
+            impulse_bound(&plan, params, &push, 200.0, 0.01)
+        };
+        let mut adapted = fixed;
+        adapted.timing.adaptation = true;
+        // Around the touchdown (4.0 s: the step under way frozen, the next one's single support
+        // 0.8 s away) and early in a single support (4.2 s).
+        for t in [4.0, 4.2] {
+            let (a, f) = (bound(&adapted, t), bound(&fixed, t));
+            assert!(a > 1.15 * f, "{t}: adapted {a} fixed {f}");
+        }
+        // A step may only come sooner: late in a single support, with a swing that can still
+        // move, no less than with fixed timing.
+        assert!(bound(&adapted, 4.6) >= bound(&fixed, 4.6));
+        // With no single support shorter than T_SSP allowed the adaptation allows nothing.
+        let mut none = adapted;
+        none.timing.single_support_min_s = fixed.timing.single_support_s;
+        for t in [4.0, 4.2, 4.6] {
+            assert_eq!(bound(&none, t), bound(&fixed, t), "{t}");
+        }
     }
 }

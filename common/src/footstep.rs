@@ -354,10 +354,12 @@ impl FootstepPlan {
         footholds.extend(placed.iter().map(Foothold::placed));
         let segments = self.segments[..i].to_vec();
         let t = self.segments[i].t0;
-        // The step under way keeps its touchdown, put off or not (delay_touchdown).
-        let delay = self.segments[i].t1 - t - params.timing.single_support_s;
+        // The step under way keeps its touchdown, retimed or not (shift_touchdown); a
+        // difference of rounding from T_SSP is none.
+        let shift = self.segments[i].t1 - t - params.timing.single_support_s;
+        let shift = if shift > -1e-9 { shift.max(0.0) } else { shift };
         let mut plan = Self::with_timeline(footholds, segments, t, k, params);
-        plan.delay_touchdown(k, delay.max(0.0));
+        plan.shift_touchdown(k, shift);
         Ok(plan)
     }
 
@@ -452,10 +454,11 @@ impl FootstepPlan {
         }
     }
 
-    /// Lands foothold `j` `dt` \[s\] (>= 0) later: its single support lasts that much longer and
-    /// the rest of the timeline moves with it. Returns false, changing nothing, if `j` is no
-    /// step of the plan or `dt` is not a finite non-negative time.
-    pub fn delay_touchdown(&mut self, j: usize, dt: f64) -> bool {
+    /// Lands foothold `j` `dt` \[s\] later (earlier for a negative `dt`): its single support
+    /// lasts that much longer and the rest of the timeline moves with it. Returns false, changing
+    /// nothing, if `j` is no step of the plan, `dt` is not finite, or the single support would
+    /// not last a positive time.
+    pub fn shift_touchdown(&mut self, j: usize, dt: f64) -> bool {
         let Some(i) = self
             .segments
             .iter()
@@ -463,7 +466,8 @@ impl FootstepPlan {
         else {
             return false;
         };
-        if !(dt.is_finite() && dt >= 0.0) {
+        let seg = self.segments[i];
+        if !(dt.is_finite() && seg.t1 + dt > seg.t0) {
             return false;
         }
         self.segments[i].t1 += dt;
@@ -915,11 +919,11 @@ mod tests {
     }
 
     #[test]
-    fn a_delayed_touchdown_moves_the_rest_of_the_walk_with_it() {
+    fn a_retimed_touchdown_moves_the_rest_of_the_walk_with_it() {
         let mut p = plan(4, 0.2);
         let before = p.clone();
         let t2 = p.touchdown_time(2).expect("step");
-        assert!(p.delay_touchdown(3, 0.05));
+        assert!(p.shift_touchdown(3, 0.05));
         assert_eq!(
             p.touchdown_time(2),
             Some(t2),
@@ -945,10 +949,27 @@ mod tests {
             .continued_after(3, &Walk::Steps(request(2, 0.1)), &w, None)
             .expect("continued");
         assert_eq!(go_on.touchdown_time(3), Some(t3));
-        assert!(!p.delay_touchdown(0, 0.05), "an initial foot is no step");
-        assert!(!p.delay_touchdown(3, -0.01));
-        assert!(!p.delay_touchdown(3, f64::NAN));
+        assert!(!p.shift_touchdown(0, 0.05), "an initial foot is no step");
+        assert!(!p.shift_touchdown(3, f64::NAN));
+        let ssp = w.timing.single_support_s + 0.05;
+        assert!(!p.shift_touchdown(3, -ssp), "a single support of no time");
         assert_eq!(p.touchdown_time(3), Some(t3));
+        // Earlier: the walk after it comes sooner by as much, and a continued walk keeps it.
+        assert!(p.shift_touchdown(3, -0.3));
+        assert_relative_eq!(
+            p.touchdown_time(3).expect("step"),
+            t3 - 0.3,
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(p.end_time(), before.end_time() - 0.25, epsilon = 1e-12);
+        let go_on = p
+            .continued_after(3, &Walk::Steps(request(2, 0.1)), &w, None)
+            .expect("continued");
+        assert_relative_eq!(
+            go_on.touchdown_time(3).expect("step"),
+            t3 - 0.3,
+            epsilon = 1e-12
+        );
     }
 
     #[test]

@@ -21,6 +21,7 @@ pub mod servo;
 pub mod stabilizer;
 pub mod stats;
 pub mod swing;
+pub mod timing;
 pub mod walk;
 
 pub use capstep_config::{Axis, Side};

@@ -18,6 +18,8 @@
 //! 4. the swing foot is re-targeted to `F_ref + dF_1` (eq. 24); while that foothold lies on the
 //!    bound the swing can still reach and the capture point at touchdown beyond it, the touchdown
 //!    is put off by one tick, with the rest of the walk (`swing.max_delay_s`, not in the paper).
+//!    With `timing.adaptation` a push may also bring that touchdown forward, before the MPC
+//!    solves (step 0: [`crate::timing`]).
 //!
 //! The answer is a [`Plan`]: the CoM and ZMP over the next `N Ts` as a trajectory object that a
 //! faster loop samples without the solver.
@@ -351,6 +353,8 @@ pub struct PatternCounters {
     pub fallback_nominal: u64,
     /// Ticks that put a touchdown off (`swing.max_delay_s`).
     pub delayed_ticks: u64,
+    /// Ticks that retimed a touchdown (`timing.adaptation`).
+    pub retimed_ticks: u64,
     /// Velocity commands that lapsed (`drive.command_timeout_s`) and so stopped the walk.
     pub commands_timed_out: u64,
 }
@@ -692,6 +696,8 @@ impl PatternGenerator {
         }
         self.follow_drive(t);
         self.fix_frozen(t);
+        // The capture point as the plan took it in at the last tick (a velocity spike filtered).
+        self.adapt_timing(t, [0, 1].map(|a| self.cp_filters[a].value()));
         let ts = self.params.mpc.sample_time_s;
         let n = self.params.mpc.horizon_steps;
         let m = self.mpc[0].adjustable();
@@ -1114,6 +1120,172 @@ impl PatternGenerator {
         }
     }
 
+    /// Step-timing adaptation (`timing.adaptation`, [`crate::timing`]): while the filtered CP
+    /// error of the last tick is beyond the CP control's dead zone, brings the touchdown of the
+    /// first step whose target is not frozen (its swing under way, or one still to lift off)
+    /// forward, to a single support no shorter than `timing.single_support_min_s`, when the
+    /// step that would catch the capture point at its current time lies more than
+    /// [`crate::timing::HOLD_M`] outside its step limits (eq. 14, and the reach of its swing)
+    /// less `timing.step_margin_m`: to the latest time at which it needs the least. The rest of
+    /// the walk moves with it; the MPC then places the footholds on the new timeline.
+    fn adapt_timing(&mut self, t: f64, xi_w: [f64; 2]) {
+        let tp = self.params.timing;
+        let zone = self.params.cp.dead_zone_m;
+        if !tp.adaptation || !(0..2).any(|a| self.filters[a].value().abs() > zone) {
+            return;
+        }
+        let j = self.next_unfixed;
+        let Some(i) = self
+            .plan
+            .segments()
+            .iter()
+            .position(|s| matches!(s.kind, SegmentKind::Single { to, .. } if to == j))
+        else {
+            return;
+        };
+        let seg = self.plan.segments()[i];
+        let SegmentKind::Single { support, from, .. } = seg.kind else {
+            return;
+        };
+        let swing = match self.swing {
+            Some((k, sw)) if k == j => Some(sw),
+            Some(_) => None,
+            None if t >= seg.t0 => return,
+            None => None,
+        };
+        let max_acc = self.params.swing.max_acceleration_mps2;
+        // In the frame of the support the step leaves from, where eq. 14 is a box.
+        let base = self.target_pose(support);
+        let rel = |v: [f64; 2]| unrotate(base.yaw, [v[0] - base.pos[0], v[1] - base.pos[1]]);
+        let dirs = [rotate(base.yaw, [1.0, 0.0]), rotate(base.yaw, [0.0, 1.0])];
+        let sigma = [1.0, self.plan.footholds()[j].side.lateral_sign()];
+        let lim = self.params.step_limits;
+        let lift = rel(self.target(from));
+        let kinematic = [0, 1].map(|a| {
+            let (lo, hi) = [
+                (lim.sagittal_min_m, lim.sagittal_max_m),
+                (lim.lateral_min_m, lim.lateral_max_m),
+            ][a];
+            // The foot may always stay where it stands (as the MPC's bound lets it).
+            let stay = sigma[a] * lift[a];
+            (lo.min(stay), hi.max(stay))
+        });
+        // Until this step's single support begins (now, if under way), the capture point keeps
+        // its error from the walk's reference (eq. 17), which grows as it does from a ZMP that the
+        // ankle may move off the reference by the sole less its margin. On the support, the ZMP
+        // goes where the capture point lands nearest to the walk's own at the touchdown, which lies
+        // where it does from the reference foothold whenever the step lands (the walk after it
+        // moves with it): the step that catches it lands its difference from that off its
+        // reference.
+        // Along an axis whose footholds the walk does not go on from
+        // (`mpc.reanchor_footholds`), a support that a recovery step put off its reference
+        // leaves the later references where they were: the walk is taken from where the support
+        // is.
+        let moved = {
+            let (at, r) = (
+                self.target(support),
+                self.plan.footholds()[support].reference,
+            );
+            let d = unrotate(base.yaw, [at[0] - r[0], at[1] - r[1]]);
+            [0, 1].map(|a| {
+                if self.params.mpc.reanchor_footholds[a] {
+                    0.0
+                } else {
+                    d[a]
+                }
+            })
+        };
+        let shifted = |v: [f64; 2]| [v[0] + moved[0], v[1] + moved[1]];
+        let reference = shifted(rel(self.plan.footholds()[j].reference));
+        let omega = self.omega;
+        let cp_ref = |at: f64| shifted(rel(Axis::BOTH.map(|a| self.plan.cp_ref(at, a, omega))));
+        let foot = &self.params.foot;
+        let margin = self.params.mpc.support_sole_margin_m;
+        let half = [foot.length_m, foot.width_m].map(|l| (0.5 * l - margin).max(0.0));
+        let starts = seg.t0.max(t);
+        let start_cp = {
+            let (xi, r, r_s) = (rel(xi_w), cp_ref(t), cp_ref(starts));
+            let error = crate::timing::roll(
+                [xi[0] - r[0], xi[1] - r[1]],
+                &[crate::timing::Phase {
+                    duration: starts - t,
+                    centre: [0.0; 2],
+                    half,
+                }],
+                self.omega,
+            );
+            [r_s[0] + error[0], r_s[1] + error[1]]
+        };
+        let walk_cp = cp_ref(seg.t1);
+        let centre = rel(self.target(support));
+        let dt = tp.control_period_s;
+        let earliest = t + self.params.swing.freeze_s + dt;
+        let evaluate = |t1: f64| -> Option<crate::timing::Candidate> {
+            if t1 < earliest - 1e-9 {
+                return None;
+            }
+            let reach: [(f64, f64); 2] = match swing {
+                Some(mut sw) => {
+                    if t1 != sw.end_time() && !sw.retime(t, t1) {
+                        return None;
+                    }
+                    [0, 1].map(|a| {
+                        let (lo, hi) = sw.reachable(t, dirs[a], max_acc);
+                        let o = along(base.pos, dirs[a]);
+                        let (p, q) = (sigma[a] * (lo - o), sigma[a] * (hi - o));
+                        (p.min(q), p.max(q))
+                    })
+                }
+                None => {
+                    let d = crate::timing::rest_to_rest_reach(t1 - seg.t0, max_acc);
+                    [0, 1].map(|a| {
+                        let c = sigma[a] * lift[a];
+                        (c - d, c + d)
+                    })
+                }
+            };
+            let sole = crate::timing::Phase {
+                duration: t1 - starts,
+                centre,
+                half,
+            };
+            let cp = crate::timing::landing(start_cp, walk_cp, &sole, self.omega);
+            let violation = (0..2)
+                .map(|a| {
+                    let (k, r) = (kinematic[a], reach[a]);
+                    let both = (k.0.max(r.0), k.1.min(r.1));
+                    let limits = if both.0 <= both.1 { both } else { r };
+                    let need = sigma[a] * (reference[a] + cp[a] - walk_cp[a]);
+                    let walk = sigma[a] * reference[a];
+                    let (lo, hi) = crate::timing::shrunk(limits, tp.step_margin_m, walk);
+                    crate::timing::outside(need, (lo, hi)).powi(2)
+                })
+                .sum();
+            Some(crate::timing::Candidate { t1, violation })
+        };
+        let Some(current) = evaluate(seg.t1) else {
+            return;
+        };
+        // Every fourth tick from the shortest single support to T_SSP: 0.02 s apart.
+        let grid = 4.0 * dt;
+        let n = ((tp.single_support_s - tp.single_support_min_s) / grid + 1e-9).floor() as usize;
+        let candidates: Vec<_> = (0..=n)
+            .filter_map(|k| evaluate(seg.t0 + tp.single_support_min_s + k as f64 * grid))
+            .collect();
+        let Some(t1) = crate::timing::choose(current, &candidates) else {
+            return;
+        };
+        if let Some((_, sw)) = &mut self.swing
+            && swing.is_some()
+            && !sw.retime(t, t1)
+        {
+            return;
+        }
+        if self.plan.shift_touchdown(j, t1 - seg.t1) {
+            self.counters.retimed_ticks += 1;
+        }
+    }
+
     /// Puts the swinging foot's touchdown off by one control period while the MPC's foothold
     /// for it lies on the bound its swing can still reach, before the kinematic step limit
     /// (`reach_bound` per axis, as [`PatternGenerator::tick_with_budget`] built it), and the
@@ -1150,7 +1322,7 @@ impl PatternGenerator {
                     || (hi - step < ON_BOUND_M && hi < k_hi - ON_BOUND_M && cp_step > hi)
             })
         });
-        if held && sw.delay(t, sw.end_time() + dt) && self.plan.delay_touchdown(*k, dt) {
+        if held && sw.retime(t, sw.end_time() + dt) && self.plan.shift_touchdown(*k, dt) {
             self.counters.delayed_ticks += 1;
         }
     }
@@ -1424,6 +1596,51 @@ mod tests {
         on_time.swing.max_delay_s = 0.0;
         let pg = pushed_lipm(&on_time, -300.0, push, td + 0.3);
         assert_eq!(pg.counters().delayed_ticks, 0);
+        assert_eq!(touchdowns(&pg), planned);
+    }
+
+    #[test]
+    fn a_push_brings_the_next_touchdown_forward_and_undisturbed_walking_keeps_every_time() {
+        // The ideal LIPM's settings (as `push-envelope-lipm.toml`).
+        let mut p = WalkingParams::paper();
+        p.timing.adaptation = true;
+        p.mpc.initial_state = InitialState::Measured;
+        p.cp.dead_zone_m = 0.01;
+        p.model.swing_leg_cmp_gain_s2 = 0.0;
+        let planned = touchdowns(&generator());
+        let td = planned[0].expect("first step");
+        let quiet = pushed_lipm(&p, 0.0, (0.0, 0.0), td + 3.0);
+        assert_eq!(quiet.counters().retimed_ticks, 0);
+        assert_eq!(
+            touchdowns(&quiet),
+            planned,
+            "undisturbed, every step on time"
+        );
+        // 30 N s backward over 0.2 s across the first touchdown: the step after it lands sooner,
+        // no single support is shorter than the shortest allowed, and the walk after a retimed
+        // step moves with it (each touchdown as much sooner as the step before it, or more).
+        let push = (td - 0.1, td + 0.1);
+        let pg = pushed_lipm(&p, -150.0, push, td + 1.0);
+        assert!(pg.counters().retimed_ticks > 0);
+        let got = touchdowns(&pg);
+        assert!(got[1] < planned[1], "{got:?}");
+        let min = p.timing.single_support_min_s;
+        for seg in pg.footsteps().segments() {
+            if let SegmentKind::Single { .. } = seg.kind {
+                assert!(seg.t1 - seg.t0 >= min - 1e-9, "{seg:?}");
+            }
+        }
+        let sooner: Vec<f64> = got
+            .iter()
+            .zip(&planned)
+            .map(|(a, b)| b.expect("step") - a.expect("step"))
+            .collect();
+        assert!(sooner.windows(2).all(|w| w[1] >= w[0] - 1e-9), "{sooner:?}");
+        // Off, the same push leaves every step at its time (the delay aside).
+        p.timing.adaptation = false;
+        p.swing.max_delay_s = 0.0;
+        let pg = pushed_lipm(&p, -150.0, push, td + 1.0);
+        assert_eq!(pg.counters().retimed_ticks, 0);
         assert_eq!(touchdowns(&pg), planned);
     }
 

@@ -271,13 +271,18 @@ impl SwingTrajectory {
         self.horizontal[i] = (t, Quintic::new(now, [target, 0.0, 0.0], t1 - t));
     }
 
-    /// Moves the touchdown at time `t` to `t1` (later than the current one): the horizontal
-    /// motion and, if it has begun, the landing are laid anew from the foot's current state over
-    /// the longer rest, so the foot goes on smoothly, lands at the same speed and the freeze
-    /// moves with the touchdown. Returns false, changing nothing, once frozen or for a `t1` that
-    /// is not later.
-    pub fn delay(&mut self, t: f64, t1: f64) -> bool {
-        if self.is_frozen(t) || !(t1.is_finite() && t1 > self.t1) {
+    /// Moves the touchdown at time `t` to `t1`: the horizontal motion and, if it has begun, the
+    /// landing are laid anew from the foot's current state over the rest, so the foot goes on
+    /// smoothly, lands at the same speed and the freeze moves with the touchdown. An earlier
+    /// touchdown leaves the landing at least `freeze_s` (from the apex while the foot still
+    /// rises). Returns false, changing nothing, once frozen, for a `t1` that is not finite, or
+    /// one earlier than that.
+    pub fn retime(&mut self, t: f64, t1: f64) -> bool {
+        if self.is_frozen(t) || !t1.is_finite() || t1 == self.t1 {
+            return false;
+        }
+        let land_from = (self.t0 + self.t_apex).max(t);
+        if t1 < self.t1 && t1 < land_from + self.freeze_s {
             return false;
         }
         let t = t.max(self.t0);
@@ -535,38 +540,52 @@ mod tests {
     }
 
     #[test]
-    fn a_delayed_swing_goes_on_smoothly_and_lands_at_the_new_time_with_its_speed() {
+    fn a_retimed_swing_goes_on_smoothly_and_lands_at_the_new_time_with_its_speed() {
         let p = SwingParams {
             touchdown_speed_mps: 0.3,
             ..params()
         };
-        for at in [0.2, 0.5] {
-            // Before the apex (only the landing is stretched) and during the landing.
+        // Later and earlier, before the apex (0.28 s) and during the landing.
+        for (at, t1) in [(0.2, 0.75), (0.5, 0.75), (0.2, 0.45), (0.35, 0.5)] {
             let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], [0.0; 2], &p);
             let before = s.sample(at);
-            assert!(s.delay(at, 0.75));
-            assert_eq!(s.end_time(), 0.75);
+            assert!(s.retime(at, t1), "{at} -> {t1}");
+            assert_eq!(s.end_time(), t1);
             let after = s.sample(at);
             for i in 0..3 {
                 assert_relative_eq!(after.pos[i], before.pos[i], epsilon = 1e-12);
                 assert_relative_eq!(after.vel[i], before.vel[i], epsilon = 1e-9);
             }
-            // Still in the air at the old touchdown, on the target at the new one, at its speed.
-            assert!(s.sample(0.7).pos[2] > 0.005, "{:?}", s.sample(0.7));
-            let land = s.sample(0.75 - 1e-9);
+            if t1 > 0.7 {
+                assert!(
+                    s.sample(0.7).pos[2] > 0.005,
+                    "in the air: {:?}",
+                    s.sample(0.7)
+                );
+            }
+            // On the target at the new touchdown, at its speed.
+            let land = s.sample(t1 - 1e-9);
             assert_relative_eq!(land.pos[0], 0.2, epsilon = 1e-6);
             assert_relative_eq!(land.pos[1], 0.1, epsilon = 1e-6);
             assert_relative_eq!(land.pos[2], 0.0, epsilon = 1e-6);
             assert_relative_eq!(land.vel[2], -0.3, epsilon = 1e-4);
             assert!((0..=750).all(|k| s.sample(k as f64 * 1e-3).pos[2] >= 0.0));
             // The freeze moves with the touchdown.
-            assert!(!s.is_frozen(0.64));
-            assert!(s.is_frozen(0.65));
+            assert!(!s.is_frozen(t1 - 0.11));
+            assert!(s.is_frozen(t1 - 0.1));
         }
         let mut s = SwingTrajectory::new(0.0, 0.7, [0.0; 3], [0.2, 0.1, 0.0], [0.0; 2], &p);
-        assert!(!s.delay(0.3, 0.7), "not later");
-        assert!(!s.delay(0.3, f64::NAN), "not a time");
-        assert!(!s.delay(0.65, 0.8), "frozen");
+        assert!(!s.retime(0.3, 0.7), "the same time");
+        assert!(!s.retime(0.3, f64::NAN), "not a time");
+        assert!(!s.retime(0.65, 0.8), "frozen");
+        assert!(
+            !s.retime(0.2, 0.37),
+            "landing from the apex in less than the freeze"
+        );
+        assert!(
+            !s.retime(0.45, 0.54),
+            "landing from now in less than the freeze"
+        );
         assert_eq!(s.end_time(), 0.7);
     }
 

@@ -67,12 +67,26 @@ const ROWS: &[Row] = &[
         change: |p, _| p.swing.max_delay_s = 0.0,
         sideways: false,
     },
+    Row {
+        label: "LIPM, `measured`, steps brought forward (`timing.adaptation = true`)",
+        file: "push-envelope-lipm.toml",
+        change: |p, _| p.timing.adaptation = true,
+        sideways: true,
+    },
+    Row {
+        label: "robot, steps brought forward (`timing.adaptation = true`)",
+        file: "push-envelope.toml",
+        change: |p, _| p.timing.adaptation = true,
+        sideways: true,
+    },
 ];
 
 /// The LIPM row each robot cell is compared with: the same dead zone.
 const REFERENCE: usize = 1;
 /// The robot as shipped.
 const SHIPPED: usize = 3;
+/// The robot with steps brought forward: its bound is the one of the adaptation's limits.
+const ADAPTED: usize = 8;
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
@@ -133,6 +147,17 @@ fn main() {
         let mut cells = vec!["capturability bound (LIPM, the robot's limits)".to_string()];
         cells.extend(bound.iter().map(|v| format!("{v:.1}")));
         t.row(cells);
+        let adapted = measured[ADAPTED].as_ref().expect("adapted row");
+        let mut cells = vec![
+            "capturability bound, steps brought forward (`timing.adaptation`'s limits)".to_string(),
+        ];
+        cells.extend(
+            adapted
+                .bound_ns
+                .iter()
+                .map(|b| format!("{:.1}", b.expect("the adapted walk has a bound"))),
+        );
+        t.row(cells);
         let mut cells = vec!["robot as shipped / bound".to_string()];
         cells.extend(
             robot
@@ -177,6 +202,27 @@ fn main() {
             lo * 100.0,
             hi * 100.0,
             worst * 100.0
+        ));
+        let (robot_min, adapted_min) = [robot, adapted]
+            .map(|e| e.recovered_ns.iter().copied().fold(f64::INFINITY, f64::min))
+            .into();
+        let better = adapted
+            .recovered_ns
+            .iter()
+            .zip(&robot.recovered_ns)
+            .filter(|(a, r)| a > r)
+            .count();
+        let worse = adapted
+            .recovered_ns
+            .iter()
+            .zip(&robot.recovered_ns)
+            .filter(|(a, r)| a < r)
+            .count();
+        summary.push(format!(
+            "{name}, steps brought forward: the robot recovers at least {adapted_min:.1} N s \
+             (as shipped {robot_min:.1}), more than as shipped at {better} phases of {n}, less \
+             at {worse}",
+            n = robot.recovered_ns.len()
         ));
         sections.push(format!("## {name}\n\n{t}"));
     }
@@ -252,7 +298,8 @@ fn main() {
          `push-envelope-lipm.toml` (the ideal plant, legs without mass); a variant row changes \
          the one parameter it names. The capturability bound is computed, not simulated: the largest \
          impulse from which some steps within the limits still capture the LIPM with the plan's \
-         timing (`capstep_common::capture::impulse_bound`). The CP dead zone \
+         timing (`capstep_common::capture::impulse_bound`), or with the steps landing after any \
+         single support from `timing.single_support_min_s` to T_SSP. The CP dead zone \
          (`cp.dead_zone_m`) is {} m on the robot, {} m on the LIPM. The sweep is deterministic; it took {:.0} s on this \
          machine.\n\n{}\n{}",
         s.duration_s,

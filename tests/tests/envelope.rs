@@ -348,3 +348,52 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
     assert_eq!(sweep(&apart, &["--list", "--merge"]).status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// On the ideal LIPM, a push that no controller with the gait's fixed timing can capture (above
+/// the capturability bound of fixed timing) is captured once steps may land sooner
+/// (`timing.adaptation`), and still within the bound of the adaptation's own limits.
+#[test]
+fn steps_brought_forward_capture_a_push_beyond_the_bound_of_fixed_timing() {
+    let base = scenario_path("push-envelope-lipm.toml");
+    let dir = std::env::temp_dir().join(format!("capstep-envelope-timing-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let adapted_file = dir.join("push-envelope-lipm-timing.toml");
+    let text = std::fs::read_to_string(&base).expect("scenario");
+    std::fs::write(
+        &adapted_file,
+        format!("{text}\n[params.timing]\nadaptation = true\n"),
+    )
+    .expect("scenario file");
+    let s = Sweep {
+        starts_s: vec![4.0],
+        direction: [-1.0, 0.0],
+        duration_s: 0.2,
+        max_impulse_ns: 120.0,
+        scan_ns: 3.75,
+        steps: 1,
+        settle_s: 3.0,
+    };
+    let run = |file: &std::path::Path, name: &str| {
+        let plant = Plant::load(file).expect("scenario");
+        sweep(&plant, &s, &dir.join(name), Logs::None, &|| {}).expect("sweep")
+    };
+    let (fixed, adapted) = (run(&base, "fixed"), run(&adapted_file, "adapted"));
+    let fixed_bound = fixed.bound_ns[0].expect("bound");
+    let adapted_bound = adapted.bound_ns[0].expect("bound");
+    assert!(
+        fixed.recovered_ns[0] <= fixed_bound,
+        "{} {fixed_bound}",
+        fixed.recovered_ns[0]
+    );
+    assert!(
+        adapted.recovered_ns[0] > 1.1 * fixed_bound,
+        "recovered {} N s with steps brought forward, fixed timing's bound {fixed_bound} N s",
+        adapted.recovered_ns[0]
+    );
+    assert!(
+        adapted.recovered_ns[0] <= adapted_bound,
+        "{} {adapted_bound}",
+        adapted.recovered_ns[0]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

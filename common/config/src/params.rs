@@ -75,6 +75,15 @@ pub struct TimingParams {
     pub single_support_s: f64,
     /// Double-support time T_DSP \[s\].
     pub double_support_s: f64,
+    /// Whether a push may bring the next touchdown forward, to a single support no shorter than
+    /// `single_support_min_s` (the pattern generator's step timing); off, every step keeps
+    /// T_SSP. Either way a step may land later by `swing.max_delay_s`.
+    pub adaptation: bool,
+    /// Shortest single support a step brought forward may have \[s\].
+    pub single_support_min_s: f64,
+    /// How far inside its step limits (and its swing's reach) the timing puts the step that the
+    /// capture point needs \[m\].
+    pub step_margin_m: f64,
 }
 
 impl TimingParams {
@@ -519,6 +528,13 @@ impl WalkingParams {
             Closed(2.0),
             "s",
         )?;
+        range(
+            "timing.step_margin_m",
+            t.step_margin_m,
+            Closed(0.0),
+            Closed(0.2),
+            "m",
+        )?;
 
         let c = &self.mpc;
         range(
@@ -721,6 +737,14 @@ impl WalkingParams {
             "swing.max_delay_s",
             w.max_delay_s,
             Closed(0.0),
+            Closed(t.single_support_s),
+            "s",
+        )?;
+        // The freeze and one tick must fit in the shortest swing, which may not exceed T_SSP.
+        range(
+            "timing.single_support_min_s",
+            t.single_support_min_s,
+            Open(w.freeze_s + t.control_period_s),
             Closed(t.single_support_s),
             "s",
         )?;
@@ -1047,6 +1071,11 @@ mod tests {
             ),
             ("[swing]\nclearance_slope = 11.0", "swing.clearance_slope"),
             ("[swing]\nmax_delay_s = -0.1", "swing.max_delay_s"),
+            (
+                "[timing]\nsingle_support_min_s = 0.1",
+                "timing.single_support_min_s",
+            ),
+            ("[timing]\nstep_margin_m = -0.01", "timing.step_margin_m"),
             (
                 "[model]\nswing_leg_cmp_gain_s2 = -0.01",
                 "model.swing_leg_cmp_gain_s2",
