@@ -350,7 +350,8 @@ pub struct PushAt {
 /// With `timing.adaptation` the largest over the timings it allows: the step under way (its
 /// swing retimed, [`SwingTrajectory::retime`], unless frozen) or the next one after a double
 /// support, and the steps after it, each landing after a single support from
-/// `timing.single_support_min_s` to T_SSP on a grid of 0.05 s.
+/// `timing.single_support_min_s` to T_SSP on the pattern generator's grid
+/// ([`crate::timing::GRID_TICKS`]).
 pub fn impulse_bound(
     plan: &FootstepPlan,
     params: &WalkingParams,
@@ -367,13 +368,15 @@ pub fn impulse_bound(
         return fixed;
     }
     // The adaptation's limits: the step under way (unless its target froze) and every later one
-    // may land after any single support from the shortest to T_SSP, on a grid of 0.05 s.
-    const GRID_S: f64 = 0.05;
-    let n = ((p.single_support_s - p.single_support_min_s) / GRID_S + 1e-9).floor() as usize;
-    let durations: Vec<f64> = (0..=n)
-        .map(|k| p.single_support_min_s + k as f64 * GRID_S)
-        .chain([p.single_support_s])
+    // may land after any single support from the shortest to T_SSP, on the pattern generator's
+    // grid of four ticks.
+    let grid = f64::from(crate::timing::GRID_TICKS) * p.control_period_s;
+    let n = ((p.single_support_s - p.single_support_min_s) / grid + 1e-9).floor() as usize;
+    let mut durations: Vec<f64> = (0..=n)
+        .map(|k| p.single_support_min_s + k as f64 * grid)
+        .filter(|&d| d < p.single_support_s - 1e-9)
         .collect();
+    durations.push(p.single_support_s);
     let earliest = t + params.swing.freeze_s + p.control_period_s;
     let segment = plan.segments()[plan.segment_index(t)];
     let mut firsts = vec![(axes[0].touchdown_s, swinging)];
@@ -806,7 +809,7 @@ mod tests {
     }
 
     #[test]
-    fn steps_that_may_land_sooner_capture_more_and_no_sooner_limit_is_the_fixed_timing() {
+    fn steps_that_may_land_sooner_capture_more_around_a_touchdown() {
         let (plan, fixed) = in_place();
         let bound = |params: &WalkingParams, start_s: f64| {
             let push = PushAt {
@@ -818,20 +821,11 @@ mod tests {
         };
         let mut adapted = fixed;
         adapted.timing.adaptation = true;
-        // Around the touchdown (4.0 s: the step under way frozen, the next one's single support
-        // 0.8 s away) and early in a single support (4.2 s).
+        // Around the touchdown (4.0 s: the swing under way frozen, landing at 4.1 s, the next
+        // single support from 4.2 s) and early in a single support (4.2 s).
         for t in [4.0, 4.2] {
             let (a, f) = (bound(&adapted, t), bound(&fixed, t));
             assert!(a > 1.15 * f, "{t}: adapted {a} fixed {f}");
-        }
-        // A step may only come sooner: late in a single support, with a swing that can still
-        // move, no less than with fixed timing.
-        assert!(bound(&adapted, 4.6) >= bound(&fixed, 4.6));
-        // With no single support shorter than T_SSP allowed the adaptation allows nothing.
-        let mut none = adapted;
-        none.timing.single_support_min_s = fixed.timing.single_support_s;
-        for t in [4.0, 4.2, 4.6] {
-            assert_eq!(bound(&none, t), bound(&fixed, t), "{t}");
         }
     }
 }

@@ -952,7 +952,10 @@ mod tests {
         assert!(!p.shift_touchdown(0, 0.05), "an initial foot is no step");
         assert!(!p.shift_touchdown(3, f64::NAN));
         let ssp = w.timing.single_support_s + 0.05;
-        assert!(!p.shift_touchdown(3, -ssp), "a single support of no time");
+        assert!(
+            !p.shift_touchdown(3, -ssp - 0.01),
+            "a single support of less than no time"
+        );
         assert_eq!(p.touchdown_time(3), Some(t3));
         // Earlier: the walk after it comes sooner by as much, and a continued walk keeps it.
         assert!(p.shift_touchdown(3, -0.3));

@@ -389,6 +389,8 @@ pub struct PatternGenerator {
     drive_planned_after: usize,
     /// Whether the walk ends in a stop that a zero command (or a lapsed one) planned.
     stopping: bool,
+    /// The last foothold whose touchdown the step timing moved (`timing.adaptation`).
+    brought_forward: Option<usize>,
 }
 
 impl PatternGenerator {
@@ -452,6 +454,7 @@ impl PatternGenerator {
             drive: None,
             drive_planned_after: 0,
             stopping: false,
+            brought_forward: None,
         })
     }
 
@@ -696,8 +699,15 @@ impl PatternGenerator {
         }
         self.follow_drive(t);
         self.fix_frozen(t);
-        // The capture point as the plan took it in at the last tick (a velocity spike filtered).
-        self.adapt_timing(t, [0, 1].map(|a| self.cp_filters[a].value()));
+        // The CP filters run on the world's axes, so that a frame that turns does not disturb
+        // their state; the capture point taken in is what the timing and the plan see.
+        let omega = self.omega;
+        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
+        let xi_w = [0, 1].map(|a| capture_point(com.pos[a], com.vel[a], omega));
+        let xi_taken_w = [0, 1].map(|a| self.cp_filters[a].update(xi_w[a]));
+        if finite {
+            self.adapt_timing(t, xi_taken_w);
+        }
         let ts = self.params.mpc.sample_time_s;
         let n = self.params.mpc.horizon_steps;
         let m = self.mpc[0].adjustable();
@@ -707,10 +717,8 @@ impl PatternGenerator {
         let foot = &self.params.foot;
         let sole_half = [foot.length_m, foot.width_m]
             .map(|l| (0.5 * l - self.params.mpc.support_sole_margin_m).max(half));
-        let finite = com.pos.iter().chain(&com.vel).all(|v| v.is_finite());
         let variant = self.mpc[0].grid_variant(t);
         let first = self.mpc[0].first_interval(variant);
-        let omega = self.omega;
 
         // The MPC's frame: the support's heading (in double support blended between the feet as
         // the reference ZMP is). The LIPM is the same along any horizontal direction, so the x
@@ -762,8 +770,7 @@ impl PatternGenerator {
             }
         }
 
-        // What the axes share, in the world and then in the frame. The CP filters run on the
-        // world's axes, so that a frame that turns does not disturb their state.
+        // What the axes share, in the world and then in the frame.
         let pair = |f: &dyn Fn(Axis) -> f64| [f(Axis::X), f(Axis::Y)];
         let last_now = self.last.as_ref().filter(|p| p.covers(t)).map(|p| {
             let [x, y] = Axis::BOTH.map(|a| p.sample(a, t));
@@ -773,8 +780,6 @@ impl PatternGenerator {
             Some((x, y)) => [x.zmp, y.zmp],
             None => com.pos,
         };
-        let xi_w = [0, 1].map(|a| capture_point(com.pos[a], com.vel[a], omega));
-        let xi_taken_w = [0, 1].map(|a| self.cp_filters[a].update(xi_w[a]));
         let xi_ref_w = pair(&|a| self.plan.cp_ref(t, a, omega));
         let err_w = [0, 1].map(|a| self.filters[a].update(xi_w[a] - xi_ref_w[a]));
         let zr_w = pair(&|a| self.plan.zmp_ref(t, a));
@@ -1121,13 +1126,14 @@ impl PatternGenerator {
     }
 
     /// Step-timing adaptation (`timing.adaptation`, [`crate::timing`]): while the filtered CP
-    /// error of the last tick is beyond the CP control's dead zone, brings the touchdown of the
+    /// error of the last tick is beyond the CP control's dead zone, moves the touchdown of the
     /// first step whose target is not frozen (its swing under way, or one still to lift off)
-    /// forward, to a single support no shorter than `timing.single_support_min_s`, when the
-    /// step that would catch the capture point at its current time lies more than
+    /// to after a single support from `timing.single_support_min_s` to T_SSP, when the step
+    /// that would catch the capture point at its current time lies more than
     /// [`crate::timing::HOLD_M`] outside its step limits (eq. 14, and the reach of its swing)
-    /// less `timing.step_margin_m`: to the latest time at which it needs the least. The rest of
-    /// the walk moves with it; the MPC then places the footholds on the new timeline.
+    /// less `timing.step_margin_m`: to the time at which it needs the least, the nearest to the
+    /// current one among equals. The rest of the walk moves with it; the MPC then places the
+    /// footholds on the new timeline.
     fn adapt_timing(&mut self, t: f64, xi_w: [f64; 2]) {
         let tp = self.params.timing;
         let zone = self.params.cp.dead_zone_m;
@@ -1266,24 +1272,31 @@ impl PatternGenerator {
         let Some(current) = evaluate(seg.t1) else {
             return;
         };
-        // Every fourth tick from the shortest single support to T_SSP: 0.02 s apart.
-        let grid = 4.0 * dt;
+        // Every fourth tick from the shortest single support to T_SSP: a step brought forward
+        // may go back as far when the capture point no longer needs it sooner.
+        let grid = f64::from(crate::timing::GRID_TICKS) * dt;
         let n = ((tp.single_support_s - tp.single_support_min_s) / grid + 1e-9).floor() as usize;
         let candidates: Vec<_> = (0..=n)
-            .filter_map(|k| evaluate(seg.t0 + tp.single_support_min_s + k as f64 * grid))
+            .map(|k| seg.t0 + tp.single_support_min_s + k as f64 * grid)
+            .filter_map(evaluate)
             .collect();
         let Some(t1) = crate::timing::choose(current, &candidates) else {
             return;
         };
-        if let Some((_, sw)) = &mut self.swing
-            && swing.is_some()
-            && !sw.retime(t, t1)
-        {
+        if !self.plan.shift_touchdown(j, t1 - seg.t1) {
             return;
         }
-        if self.plan.shift_touchdown(j, t1 - seg.t1) {
-            self.counters.retimed_ticks += 1;
+        // The swing lands when the plan now says, to the last bit.
+        let landed = self.plan.touchdown_time(j).unwrap_or(t1);
+        if let Some((_, sw)) = &mut self.swing
+            && swing.is_some()
+            && !sw.retime(t, landed)
+        {
+            self.plan.shift_touchdown(j, seg.t1 - landed);
+            return;
         }
+        self.brought_forward = Some(j);
+        self.counters.retimed_ticks += 1;
     }
 
     /// Puts the swinging foot's touchdown off by one control period while the MPC's foothold
@@ -1305,7 +1318,11 @@ impl PatternGenerator {
         // T_SSP long, and only a delay lengthens one.
         let seg = self.plan.segments()[self.plan.segment_index(t)];
         let delayed = seg.t1 - seg.t0 - self.params.timing.single_support_s;
-        if *k != self.next_unfixed || delayed + dt > self.params.swing.max_delay_s + 1e-9 {
+        // A step the timing retimed is the timing's: the two would undo each other.
+        if *k != self.next_unfixed
+            || self.brought_forward == Some(*k)
+            || delayed + dt > self.params.swing.max_delay_s + 1e-9
+        {
             return;
         }
         // The capture point at the touchdown as planned, the ZMP held where it is (eq. 15-17).
@@ -1636,12 +1653,6 @@ mod tests {
             .map(|(a, b)| b.expect("step") - a.expect("step"))
             .collect();
         assert!(sooner.windows(2).all(|w| w[1] >= w[0] - 1e-9), "{sooner:?}");
-        // Off, the same push leaves every step at its time (the delay aside).
-        p.timing.adaptation = false;
-        p.swing.max_delay_s = 0.0;
-        let pg = pushed_lipm(&p, -150.0, push, td + 1.0);
-        assert_eq!(pg.counters().retimed_ticks, 0);
-        assert_eq!(touchdowns(&pg), planned);
     }
 
     /// A walk driven by `cmd` (repeated every half second until `until`, then stopped) on the

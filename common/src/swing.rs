@@ -275,8 +275,8 @@ impl SwingTrajectory {
     /// landing are laid anew from the foot's current state over the rest, so the foot goes on
     /// smoothly, lands at the same speed and the freeze moves with the touchdown. An earlier
     /// touchdown leaves the landing at least `freeze_s` (from the apex while the foot still
-    /// rises). Returns false, changing nothing, once frozen, for a `t1` that is not finite, or
-    /// one earlier than that.
+    /// rises). Returns false, changing nothing, once frozen, for a `t1` that is not finite or
+    /// is the current touchdown, or one earlier than that.
     pub fn retime(&mut self, t: f64, t1: f64) -> bool {
         if self.is_frozen(t) || !t1.is_finite() || t1 == self.t1 {
             return false;

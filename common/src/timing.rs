@@ -77,6 +77,9 @@ pub fn shrunk((lo, hi): (f64, f64), margin: f64, keep: f64) -> (f64, f64) {
     (a.min(k), b.max(k))
 }
 
+/// The candidate touchdowns lie this many control periods apart.
+pub const GRID_TICKS: u32 = 4;
+
 /// How far outside its limits the step at the current timing may need to be before the timing
 /// moves \[m\]: below, a capture point that wavers about the limit would move the touchdown
 /// back and forth every tick.
