@@ -670,6 +670,47 @@ fn a_late_push_beyond_the_swings_reach_is_caught_by_a_step_that_waits() {
     assert!(on_time.summary.fell, "{:?}", on_time.summary);
 }
 
+/// A backward push of 60 N s from 4.4 s, early in the right foot's swing (4.2 s to its planned
+/// touchdown at 4.9 s), beyond what the robot recovers there with the gait's timing (the rising
+/// scan of `capstep envelope` stops at 46.9 N s at this phase, docs/results/envelope.md): with
+/// steps brought forward (`timing.adaptation`) the swinging foot lands before its time and the
+/// robot recovers; with fixed timing it falls.
+#[test]
+fn a_push_beyond_the_fixed_timing_envelope_is_caught_by_a_step_brought_forward() {
+    let scenario = push_along_x(4.4, -60.0, 9.0);
+    let fixed = SimScenario::parse(&scenario, "timing-fixed").expect("scenario");
+    assert!(!fixed.walking.timing.adaptation, "off as shipped");
+    let (run_fixed, _) = run(&fixed, "timing-fixed");
+    assert!(run_fixed.summary.fell, "{:?}", run_fixed.summary);
+    let adapted = SimScenario::parse(
+        &format!(
+            "{scenario}
+[params.timing]
+adaptation = true
+"
+        ),
+        "timing-adapted",
+    )
+    .expect("scenario");
+    let (run_adapted, log) = run(&adapted, "timing-adapted");
+    assert!(!run_adapted.summary.fell, "{:?}", run_adapted.summary);
+    // The right foot (plans' feet are left, right) lands sooner than its planned 4.9 s, after no
+    // less than the shortest single support.
+    let plans = read_topic(&log, &PLAN_PATTERN).expect("plans");
+    let landing = plans
+        .iter()
+        .find(|p| p.msg.header.tick > 4400 && p.msg.contact[1])
+        .expect("the right foot lands")
+        .msg
+        .header
+        .tick;
+    let min_ticks = (adapted.walking.timing.single_support_min_s * 1000.0).round() as u64;
+    assert!(
+        landing < 4900 && landing >= 4200 + min_ticks,
+        "the right foot landed at tick {landing}"
+    );
+}
+
 /// A forward push of 49.4 N s from 5.2 s, late in the left foot's swing: the swing brakes hard
 /// before its touchdown at 5.7 s, and its leg's share of the dynamics stalls the capture point
 /// there. With that share in the prediction (`model.swing_leg_cmp_gain_s2`) the MPC asks for a
