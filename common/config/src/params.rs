@@ -752,226 +752,6 @@ impl WalkingParams {
                 "s (above swing.freeze_s plus one control period, at most timing.single_support_s)",
             )?;
         }
-        range(
-            "timing.step_margin_m",
-            t.step_margin_m,
-            Closed(0.0),
-            Closed(0.2),
-            "m",
-        )?;
-
-        let c = &self.mpc;
-        range(
-            "mpc.sample_time_s",
-            c.sample_time_s,
-            Closed(0.005),
-            Closed(0.5),
-            "s",
-        )?;
-        range(
-            "mpc.horizon_steps",
-            c.horizon_steps as f64,
-            Closed(2.0),
-            Closed(MAX_HORIZON_STEPS as f64),
-            "samples",
-        )?;
-        range("mpc.alpha", c.alpha, Closed(0.0), Closed(1e12), "")?;
-        range("mpc.beta", c.beta, Open(0.0), Closed(1e12), "")?;
-        range("mpc.gamma", c.gamma, Open(0.0), Closed(1e12), "")?;
-        range("mpc.mu", c.mu, Open(0.0), Closed(1e14), "")?;
-        range(
-            "mpc.terminal_cp_weight",
-            c.terminal_cp_weight,
-            Closed(0.0),
-            Closed(1e12),
-            "",
-        )?;
-        range(
-            "mpc.solver_max_iterations",
-            f64::from(c.solver_max_iterations),
-            Closed(1.0),
-            Closed(10_000.0),
-            "iterations",
-        )?;
-        range(
-            "mpc.solver_time_limit_s",
-            c.solver_time_limit_s,
-            Closed(1e-5),
-            Closed(t.control_period_s),
-            "s",
-        )?;
-        range(
-            "mpc.adjustable_steps",
-            c.adjustable_steps as f64,
-            Closed(0.0),
-            Closed(MAX_ADJUSTABLE_STEPS as f64),
-            "footholds",
-        )?;
-        range(
-            "mpc.zmp_region_length_m",
-            c.zmp_region_length_m,
-            Open(0.0),
-            Closed(1.0),
-            "m",
-        )?;
-        range(
-            "mpc.plan_follows_cp_dead_zone_m",
-            c.plan_follows_cp_dead_zone_m,
-            Closed(0.0),
-            Closed(1.0),
-            "m",
-        )?;
-        // Below the tick's Nyquist frequency (LowPass refuses more).
-        range(
-            "mpc.plan_follows_cp_cutoff_hz",
-            c.plan_follows_cp_cutoff_hz,
-            Open(0.0),
-            Open(0.5 / t.control_period_s),
-            "Hz",
-        )?;
-        let ratio = c.sample_time_s / t.control_period_s;
-        if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
-            return Err(ParamError::Inconsistent {
-                key: "mpc.sample_time_s",
-                reason: format!(
-                    "{} s must be a whole multiple of timing.control_period_s = {} s",
-                    c.sample_time_s, t.control_period_s
-                ),
-            });
-        }
-
-        let s = &self.step_limits;
-        range(
-            "step_limits.lateral_min_m",
-            s.lateral_min_m,
-            Closed(0.0),
-            Closed(2.0),
-            "m",
-        )?;
-        range(
-            "step_limits.lateral_max_m",
-            s.lateral_max_m,
-            Open(0.0),
-            Closed(2.0),
-            "m",
-        )?;
-        range(
-            "step_limits.sagittal_min_m",
-            s.sagittal_min_m,
-            Closed(-2.0),
-            Closed(2.0),
-            "m",
-        )?;
-        range(
-            "step_limits.sagittal_max_m",
-            s.sagittal_max_m,
-            Closed(-2.0),
-            Closed(2.0),
-            "m",
-        )?;
-        if s.lateral_max_m <= s.lateral_min_m {
-            return Err(ParamError::Inconsistent {
-                key: "step_limits.lateral_max_m",
-                reason: format!(
-                    "must exceed step_limits.lateral_min_m = {}",
-                    s.lateral_min_m
-                ),
-            });
-        }
-        if s.sagittal_max_m <= s.sagittal_min_m {
-            return Err(ParamError::Inconsistent {
-                key: "step_limits.sagittal_max_m",
-                reason: format!(
-                    "must exceed step_limits.sagittal_min_m = {}",
-                    s.sagittal_min_m
-                ),
-            });
-        }
-
-        for (key, v) in [
-            ("step_limits.yaw_step_max_rad", s.yaw_step_max_rad),
-            ("step_limits.yaw_out_max_rad", s.yaw_out_max_rad),
-            ("step_limits.yaw_in_max_rad", s.yaw_in_max_rad),
-        ] {
-            range(key, v, Closed(0.0), Closed(1.0), "rad")?;
-        }
-        self.validate_drive()?;
-
-        let p = &self.cp;
-        range("cp.k_cp", p.k_cp, Open(1.0), Closed(20.0), "")?;
-        range(
-            "cp.dead_zone_m",
-            p.dead_zone_m,
-            Closed(0.0),
-            Closed(0.5),
-            "m",
-        )?;
-        // The Nyquist limit of the 200 Hz tick bounds the cut-off.
-        let nyquist = 0.5 / t.control_period_s;
-        range(
-            "cp.filter_cutoff_hz",
-            p.filter_cutoff_hz,
-            Open(0.0),
-            Open(nyquist),
-            "Hz",
-        )?;
-        // At least one control period, at most a second.
-        range(
-            "cp.max_estimate_age_s",
-            p.max_estimate_age_s,
-            Closed(t.control_period_s),
-            Closed(1.0),
-            "s",
-        )?;
-
-        let w = &self.swing;
-        range("swing.rho", w.rho, Open(0.0), Open(1.0), "")?;
-        // At least one tick: a target frozen for less would move within the last control period,
-        // and the swing's re-planned quintic would span next to no time.
-        range(
-            "swing.freeze_s",
-            w.freeze_s,
-            Closed(t.control_period_s),
-            Open(t.single_support_s),
-            "s",
-        )?;
-        range("swing.height_m", w.height_m, Closed(0.0), Closed(0.5), "m")?;
-        range(
-            "swing.max_acceleration_mps2",
-            w.max_acceleration_mps2,
-            Open(0.0),
-            Closed(1000.0),
-            "m/s^2",
-        )?;
-        range(
-            "swing.touchdown_speed_mps",
-            w.touchdown_speed_mps,
-            Closed(0.0),
-            Closed(1.0),
-            "m/s",
-        )?;
-        range(
-            "swing.clearance_slope",
-            w.clearance_slope,
-            Closed(0.0),
-            Closed(10.0),
-            "",
-        )?;
-        range(
-            "swing.max_delay_s",
-            w.max_delay_s,
-            Closed(0.0),
-            Closed(t.single_support_s),
-            "s",
-        )?;
-        // The freeze and one tick must fit in the shortest swing, which may not exceed T_SSP.
-        range(
-            "timing.single_support_min_s",
-            t.single_support_min_s,
-            Open(w.freeze_s + t.control_period_s),
-            Closed(t.single_support_s),
-            "s",
-        )?;
 
         let f = &self.foot;
         range("foot.length_m", f.length_m, Open(0.0), Closed(1.0), "m")?;
@@ -1283,6 +1063,22 @@ mod tests {
             .expect_err("Lmax < Lmin")
             .to_string();
         assert!(msg.contains("step_limits.lateral_max_m"), "{msg}");
+    }
+
+    #[test]
+    fn the_shortest_single_support_is_checked_only_when_the_timing_adapts() {
+        let off: toml::Table = "[timing]\nadaptation = false\nsingle_support_min_s = 0.1"
+            .parse()
+            .expect("toml");
+        assert!(WalkingParams::with_overrides(&off).is_ok());
+        let on: toml::Table = "[timing]\nadaptation = true\nsingle_support_min_s = 0.1"
+            .parse()
+            .expect("toml");
+        let msg = WalkingParams::with_overrides(&on)
+            .expect_err("below the freeze")
+            .to_string();
+        assert!(msg.contains("timing.single_support_min_s"), "{msg}");
+        assert!(msg.contains("swing.freeze_s"), "{msg}");
     }
 
     #[test]
