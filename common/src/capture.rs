@@ -370,10 +370,7 @@ pub fn impulse_bound(
     // The adaptation's limits: the step under way (unless its target froze) and every later one
     // may land after any single support from the shortest to T_SSP, on the pattern generator's
     // grid of four ticks.
-    let grid = f64::from(crate::timing::GRID_TICKS) * p.control_period_s;
-    let n = ((p.single_support_s - p.single_support_min_s) / grid + 1e-9).floor() as usize;
-    let mut durations: Vec<f64> = (0..=n)
-        .map(|k| p.single_support_min_s + k as f64 * grid)
+    let mut durations: Vec<f64> = crate::timing::touchdowns(&p, 0.0)
         .filter(|&d| d < p.single_support_s - 1e-9)
         .collect();
     durations.push(p.single_support_s);

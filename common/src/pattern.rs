@@ -390,7 +390,7 @@ pub struct PatternGenerator {
     /// Whether the walk ends in a stop that a zero command (or a lapsed one) planned.
     stopping: bool,
     /// The last foothold whose touchdown the step timing moved (`timing.adaptation`).
-    brought_forward: Option<usize>,
+    retimed_step: Option<usize>,
 }
 
 impl PatternGenerator {
@@ -454,7 +454,7 @@ impl PatternGenerator {
             drive: None,
             drive_planned_after: 0,
             stopping: false,
-            brought_forward: None,
+            retimed_step: None,
         })
     }
 
@@ -1168,21 +1168,11 @@ impl PatternGenerator {
         let lim = self.params.step_limits;
         let lift = rel(self.target(from));
         let kinematic = [0, 1].map(|a| {
-            let (lo, hi) = [
-                (lim.sagittal_min_m, lim.sagittal_max_m),
-                (lim.lateral_min_m, lim.lateral_max_m),
-            ][a];
+            let (lo, hi) = step_bound_in_frame(&lim, sigma[1], 0.0, a, [0.0; 2]);
             // The foot may always stay where it stands (as the MPC's bound lets it).
             let stay = sigma[a] * lift[a];
             (lo.min(stay), hi.max(stay))
         });
-        // Until this step's single support begins (now, if under way), the capture point keeps
-        // its error from the walk's reference (eq. 17), which grows as it does from a ZMP that the
-        // ankle may move off the reference by the sole less its margin. On the support, the ZMP
-        // goes where the capture point lands nearest to the walk's own at the touchdown, which lies
-        // where it does from the reference foothold whenever the step lands (the walk after it
-        // moves with it): the step that catches it lands its difference from that off its
-        // reference.
         // Along an axis whose footholds the walk does not go on from
         // (`mpc.reanchor_footholds`), a support that a recovery step put off its reference
         // leaves the later references where they were: the walk is taken from where the support
@@ -1208,6 +1198,13 @@ impl PatternGenerator {
         let foot = &self.params.foot;
         let margin = self.params.mpc.support_sole_margin_m;
         let half = [foot.length_m, foot.width_m].map(|l| (0.5 * l - margin).max(0.0));
+        // Until this step's single support begins (now, if under way), the capture point keeps
+        // its error from the walk's reference (eq. 17), which grows as it does from a ZMP that the
+        // ankle may move off the reference by the sole less its margin. On the support, the ZMP
+        // goes where the capture point lands nearest to the walk's own at the touchdown, which lies
+        // where it does from the reference foothold whenever the step lands (the walk after it
+        // moves with it): the step that catches it lands its difference from that off its
+        // reference.
         let starts = seg.t0.max(t);
         let start_cp = {
             let (xi, r, r_s) = (rel(xi_w), cp_ref(t), cp_ref(starts));
@@ -1274,10 +1271,7 @@ impl PatternGenerator {
         };
         // Every fourth tick from the shortest single support to T_SSP: a step brought forward
         // may go back as far when the capture point no longer needs it sooner.
-        let grid = f64::from(crate::timing::GRID_TICKS) * dt;
-        let n = ((tp.single_support_s - tp.single_support_min_s) / grid + 1e-9).floor() as usize;
-        let candidates: Vec<_> = (0..=n)
-            .map(|k| seg.t0 + tp.single_support_min_s + k as f64 * grid)
+        let candidates: Vec<_> = crate::timing::touchdowns(&tp, seg.t0)
             .filter_map(evaluate)
             .collect();
         let Some(t1) = crate::timing::choose(current, &candidates) else {
@@ -1295,7 +1289,7 @@ impl PatternGenerator {
             self.plan.shift_touchdown(j, seg.t1 - landed);
             return;
         }
-        self.brought_forward = Some(j);
+        self.retimed_step = Some(j);
         self.counters.retimed_ticks += 1;
     }
 
@@ -1320,7 +1314,7 @@ impl PatternGenerator {
         let delayed = seg.t1 - seg.t0 - self.params.timing.single_support_s;
         // A step the timing retimed is the timing's: the two would undo each other.
         if *k != self.next_unfixed
-            || self.brought_forward == Some(*k)
+            || self.retimed_step == Some(*k)
             || delayed + dt > self.params.swing.max_delay_s + 1e-9
         {
             return;

@@ -80,6 +80,19 @@ pub fn shrunk((lo, hi): (f64, f64), margin: f64, keep: f64) -> (f64, f64) {
 /// The candidate touchdowns lie this many control periods apart.
 pub const GRID_TICKS: u32 = 4;
 
+/// The touchdowns a retimed step is tried at \[s\]: after single supports from `lift_off`, from
+/// `timing.single_support_min_s` every [`GRID_TICKS`] control periods up to T_SSP (from a
+/// `lift_off` of 0, the single supports themselves).
+pub fn touchdowns(
+    p: &crate::params::TimingParams,
+    lift_off: f64,
+) -> impl Iterator<Item = f64> + use<> {
+    let grid = f64::from(GRID_TICKS) * p.control_period_s;
+    let n = ((p.single_support_s - p.single_support_min_s) / grid + 1e-9).floor() as usize;
+    let first = lift_off + p.single_support_min_s;
+    (0..=n).map(move |k| first + k as f64 * grid)
+}
+
 /// How far outside its limits the step at the current timing may need to be before the timing
 /// moves \[m\]: below, a capture point that wavers about the limit would move the touchdown
 /// back and forth every tick.
