@@ -280,8 +280,12 @@ struct EnvelopeArgs {
     #[arg(long)]
     out: PathBuf,
     /// The push's directions, comma-separated (`all`: the eight, every 45 degrees).
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "backward")]
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "all")]
     direction: Vec<Direction>,
+    /// The variants of the controller, comma-separated (by default as shipped, footstep
+    /// adjustment off, and the step-timing adaptation switched from the file's setting).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    variant: Vec<crate::experiments::envelope::Variant>,
     /// The first push's start (s).
     #[arg(long, default_value_t = envelope::FIRST_START_S, allow_negative_numbers = true)]
     from: f64,
@@ -657,9 +661,10 @@ fn replay(a: &ReplayArgs) -> ExitCode {
     }
 }
 
-/// `capstep envelope`: the largest impulse recovered at each push start, per direction.
+/// `capstep envelope`: the largest impulse recovered at each push start, per variant and
+/// direction.
 fn envelope(a: &EnvelopeArgs) -> ExitCode {
-    use crate::experiments::envelope::{Envelope, Logs, Plant, Sweep, sweep};
+    use crate::experiments::envelope::{Logs, Plant, Sweep, Variant, sweep};
     let usage = |e: &str| {
         eprintln!("capstep envelope: {e}");
         ExitCode::from(2)
@@ -667,6 +672,10 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
     if !(a.every > 0.0 && a.every.is_finite() && a.from.is_finite()) {
         return usage("--every must be positive and --from a number");
     }
+    let plant = match Plant::load(&a.scenario) {
+        Ok(p) => p,
+        Err(e) => return usage(&e.to_string()),
+    };
     let mut directions: Vec<Direction> = Vec::new();
     for d in a.direction.iter().flat_map(|d| match d {
         Direction::All => Direction::EIGHT.to_vec(),
@@ -676,13 +685,38 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
             directions.push(d);
         }
     }
+    // A variant whose parameters are those of one before it is measured once.
+    let asked = if a.variant.is_empty() {
+        Variant::standard(plant.params())
+    } else {
+        a.variant.clone()
+    };
+    let mut variants: Vec<(Variant, capstep_common::params::WalkingParams)> = Vec::new();
+    for v in asked {
+        let mut p = *plant.params();
+        v.apply(&mut p);
+        match variants.iter().find(|(_, q)| *q == p) {
+            Some((same, _)) if *same != v => eprintln!(
+                "capstep envelope: {} has the parameters of {} in this file; measured once, as {}",
+                v.name(),
+                same.name(),
+                same.name()
+            ),
+            Some(_) => {}
+            None => variants.push((v, p)),
+        }
+    }
     let mut starts: Vec<f64> = (0..a.count)
         .map(|k| a.from + f64::from(k) * a.every)
         .collect();
     // Every cell one deterministic command line: this one with `--cell K`.
-    let cells: Vec<(Direction, f64)> = directions
+    let groups: Vec<(Variant, Direction)> = variants
         .iter()
-        .flat_map(|&d| starts.iter().map(move |&t| (d, t)))
+        .flat_map(|&(v, _)| directions.iter().map(move |&d| (v, d)))
+        .collect();
+    let cells: Vec<(Variant, Direction, f64)> = groups
+        .iter()
+        .flat_map(|&(v, d)| starts.iter().map(move |&t| (v, d, t)))
         .collect();
     if a.list {
         let this: Vec<String> = std::env::args()
@@ -695,49 +729,44 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         return ExitCode::SUCCESS;
     }
     let mut out = a.out.clone();
+    let mut groups = groups;
     if let Some(k) = a.cell {
-        let Some(&(d, t)) = cells.get(k) else {
+        let Some(&(v, d, t)) = cells.get(k) else {
             return usage(&format!(
                 "--cell {k}: the sweep has cells 0 to {}",
                 cells.len().saturating_sub(1)
             ));
         };
-        (directions, starts) = (vec![d], vec![t]);
+        (groups, starts) = (vec![(v, d)], vec![t]);
         out = out.join("cells").join(k.to_string());
     }
-    let sweep_towards = |direction: [f64; 2]| Sweep {
-        starts_s: starts.clone(),
-        direction,
+    let sweep_of = |(variant, direction): (Variant, Direction), starts_s: Vec<f64>| Sweep {
+        variant,
+        starts_s,
+        direction: direction.vector().unwrap_or([1.0, 0.0]),
         duration_s: a.duration,
         max_impulse_ns: a.max_ns,
         scan_ns: a.scan_ns,
         steps: a.steps,
         settle_s: a.settle,
     };
-    let (scenario, out) = (&a.scenario, &out);
-    let plant = match Plant::load(scenario) {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("capstep envelope: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    let out = &out;
     if a.merge {
         let expected: Vec<Sweep> = cells
             .iter()
-            .map(|&(d, t)| Sweep {
-                starts_s: vec![t],
-                ..sweep_towards(d.vector().unwrap_or([1.0, 0.0]))
-            })
+            .map(|&(v, d, t)| sweep_of((v, d), vec![t]))
             .collect();
-        let vectors: Vec<[f64; 2]> = directions
+        let keys: Vec<(Variant, [f64; 2])> = groups
             .iter()
-            .map(|d| d.vector().unwrap_or([1.0, 0.0]))
+            .map(|&(v, d)| (v, d.vector().unwrap_or([1.0, 0.0])))
             .collect();
-        return match merge_cells(out, &expected, plant.name(), &vectors) {
+        return match merge_cells(out, &expected, plant.name(), &keys) {
             Ok(envelopes) => {
-                let named: Vec<(String, Envelope)> =
-                    directions.iter().map(|d| d.name()).zip(envelopes).collect();
+                let named: Vec<(String, crate::experiments::envelope::Envelope)> = groups
+                    .iter()
+                    .map(|&(_, d)| d.name())
+                    .zip(envelopes)
+                    .collect();
                 write_envelopes(out, &named, None)
             }
             Err(e) => {
@@ -751,10 +780,9 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         return ExitCode::from(1);
     }
     let done = a.cell.is_some()
-        && directions
+        && groups
             .first()
-            .and_then(|d| d.vector())
-            .is_some_and(|d| cell_done(out, &plant, &sweep_towards(d), a.keep_logs));
+            .is_some_and(|&g| cell_done(out, &plant, &sweep_of(g, starts.clone()), a.keep_logs));
     if done {
         println!(
             "done already: {} (a cell's results are not made again)",
@@ -774,19 +802,19 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         }
     }
     let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
-    let cells = directions.len() * starts.len();
+    let total = groups.len() * starts.len();
     let finished = std::sync::atomic::AtomicUsize::new(0);
     let started = std::time::Instant::now();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let progress = || {
         let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         let spent = started.elapsed().as_secs_f64();
-        let left = spent / n as f64 * (cells - n) as f64;
-        let line = format!("{n} of {cells} cells, {spent:.0} s, about {left:.0} s left");
+        let left = spent / n as f64 * (total - n) as f64;
+        let line = format!("{n} of {total} cells, {spent:.0} s, about {left:.0} s left");
         // On a terminal one line kept up to date; elsewhere a line per direction.
         if terminal {
             eprint!("\rcapstep envelope: {line} ");
-            if n == cells {
+            if n == total {
                 eprintln!();
             }
         } else if n.is_multiple_of(starts.len()) {
@@ -794,9 +822,16 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         }
     };
     let mut envelopes = Vec::new();
-    for d in &directions {
-        let s = sweep_towards(d.vector().unwrap_or([1.0, 0.0]));
-        match sweep(&plant, &s, out, logs, &progress) {
+    for &(v, d) in &groups {
+        // Each variant's and direction's logs apart: their runs share start times and impulses.
+        let logs_dir = out.join(v.name()).join(d.name());
+        match sweep(
+            &plant,
+            &sweep_of((v, d), starts.clone()),
+            &logs_dir,
+            logs,
+            &progress,
+        ) {
             Ok(e) => envelopes.push((d.name(), e)),
             Err(crate::experiments::envelope::EnvelopeError::Settings(m)) => return usage(&m),
             Err(e) => {
@@ -815,13 +850,13 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
     {
         println!(
             "the smallest push that fell at each start, with its log: {}",
-            out.join("falls").display()
+            out.join("VARIANT/DIRECTION/falls").display()
         );
     }
     write_envelopes(out, &envelopes, Some(&lines))
 }
 
-/// Writes the envelopes' JSON, CSV, plots and tables into `out`.
+/// Writes the envelopes' JSON, CSV, plots (per variant) and tables into `out`.
 fn write_envelopes(
     out: &std::path::Path,
     envelopes: &[(String, crate::experiments::envelope::Envelope)],
@@ -838,12 +873,23 @@ fn write_envelopes(
         eprintln!("capstep envelope: {}: {e}", csv_path.display());
         return ExitCode::from(1);
     }
+    let mut variants = Vec::new();
     for (name, e) in &named {
         println!("{name}: {}\n", table(e));
+        if !variants.contains(&e.sweep.variant) {
+            variants.push(e.sweep.variant);
+        }
     }
-    if let Err(e) = crate::experiments::envelope_plot::plot_envelopes(&named, out) {
-        eprintln!("capstep envelope: {e}");
-        return ExitCode::from(1);
+    for v in variants {
+        let mine: Vec<_> = named
+            .iter()
+            .filter(|(_, e)| e.sweep.variant == v)
+            .copied()
+            .collect();
+        if let Err(e) = crate::experiments::envelope_plot::plot_envelopes(&mine, v, out) {
+            eprintln!("capstep envelope: {e}");
+            return ExitCode::from(1);
+        }
     }
     println!(
         "envelope.json, envelope.csv and the plots in {}{}",
@@ -856,14 +902,14 @@ fn write_envelopes(
     ExitCode::SUCCESS
 }
 
-/// The cells `--cell` wrote into `out/cells/K`, joined per direction ([`merge`]).
+/// The cells `--cell` wrote into `out/cells/K`, joined per variant and direction ([`merge`]).
 ///
 /// [`merge`]: crate::experiments::envelope::merge
 fn merge_cells(
     out: &std::path::Path,
     expected: &[crate::experiments::envelope::Sweep],
     scenario: &str,
-    directions: &[[f64; 2]],
+    groups: &[(crate::experiments::envelope::Variant, [f64; 2])],
 ) -> Result<Vec<crate::experiments::envelope::Envelope>, String> {
     use crate::experiments::envelope::{Envelope, merge};
     let mut cells = Vec::new();
@@ -884,7 +930,7 @@ fn merge_cells(
             }
         }
     }
-    merge(&cells, expected, scenario, directions)
+    merge(&cells, expected, scenario, groups)
 }
 
 /// Whether `out` holds the results of the one-start sweep `sweep` on `plant` (a cell run before,

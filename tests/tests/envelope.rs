@@ -5,7 +5,7 @@
 
 use std::process::Command;
 
-use capstep_launch::experiments::envelope::{Logs, Plant, Sweep, sweep};
+use capstep_launch::experiments::envelope::{Logs, Plant, Sweep, Variant, sweep};
 use capstep_tests::scenario_path;
 
 /// The `envelope.json` the command wrote into `out`.
@@ -65,6 +65,7 @@ fn the_envelope_brackets_the_largest_recovered_push() {
     let plant = Plant::load(&scenario_path("push-envelope-lipm.toml")).expect("scenario");
     assert_eq!(plant.kind(), "lipm");
     let s = Sweep {
+        variant: Variant::AsShipped,
         starts_s: vec![4.0, 4.6],
         direction: [-1.0, 0.0],
         duration_s: 0.2,
@@ -128,12 +129,48 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     assert_eq!(json[0]["bound_ns"].as_array().map(Vec::len), Some(2));
     assert!(String::from_utf8_lossy(&res.stdout).contains("capturability bound"));
     assert_eq!(json[0]["sweep"]["direction"][1], 1.0);
+    // By default three variants: as shipped, footstep adjustment off, and the file's timing
+    // adaptation (off) switched on, each its own envelope with its own heat map.
+    let variants: Vec<&str> = json
+        .as_array()
+        .expect("a list")
+        .iter()
+        .map(|e| e["sweep"]["variant"].as_str().expect("a variant"))
+        .collect();
+    assert_eq!(variants, ["as-shipped", "adjustment-off", "timing-on"]);
+    for v in &variants {
+        let bytes = std::fs::read(out.join(format!("heat_map-{v}.png"))).expect(v);
+        assert!(bytes.starts_with(b"\x89PNG"), "{v}");
+    }
+    // A variant with the parameters of one before it is measured once, and said so.
+    let _ = std::fs::remove_dir_all(&out);
+    let res = envelope(&scenario, &out)
+        .args([
+            "--count",
+            "1",
+            "--steps",
+            "0",
+            "--scan",
+            "30",
+            "--direction",
+            "left",
+        ])
+        .args(["--variant", "as-shipped,timing-off"])
+        .output()
+        .expect("runs");
+    assert!(res.status.success());
+    assert!(
+        String::from_utf8_lossy(&res.stderr)
+            .contains("timing-off has the parameters of as-shipped"),
+        "{res:?}"
+    );
+    assert_eq!(envelope_json(&out).as_array().map(Vec::len), Some(1));
     // Several directions in one run, `all` the eight every 45 degrees: one table each, one
     // envelope each in the JSON, one CSV row per direction and start, the plots.
     let _ = std::fs::remove_dir_all(&out);
     let res = envelope(&scenario, &out)
         .args(["--count", "1", "--steps", "0", "--scan", "30"])
-        .args(["--direction", "forward-left,all"])
+        .args(["--direction", "forward-left,all", "--variant", "as-shipped"])
         .output()
         .expect("runs");
     assert!(
@@ -161,15 +198,16 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     let csv = std::fs::read_to_string(out.join("envelope.csv")).expect("csv");
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 8, "{csv}");
-    assert!(rows[0].starts_with("forward-left,"), "{csv}");
+    assert!(rows[0].starts_with("as-shipped,forward-left,"), "{csv}");
     let stdout = String::from_utf8_lossy(&res.stdout);
     assert_eq!(stdout.matches("capturability bound").count(), 8, "{stdout}");
-    for png in ["polar.png", "heat_map.png"] {
+    for png in ["polar-as-shipped.png", "heat_map-as-shipped.png"] {
         let bytes = std::fs::read(out.join(png)).expect(png);
         assert!(bytes.starts_with(b"\x89PNG"), "{png}");
     }
     for bad in [
         vec!["--direction", "up"],
+        vec!["--variant", "stiffer"],
         vec!["--steps", "21"],
         vec!["--scan", "0"],
         vec!["--scan", "200"],
@@ -192,7 +230,14 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
         c.args([
             "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
         ])
-        .args(["--steps", "1"]);
+        .args([
+            "--steps",
+            "1",
+            "--direction",
+            "backward",
+            "--variant",
+            "as-shipped",
+        ]);
         if keep {
             c.arg("--keep-logs");
         }
@@ -208,7 +253,7 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
         );
         let json: serde_json::Value = envelope_json(out);
         let dirs = |sub: &str| -> Vec<std::path::PathBuf> {
-            let mut d: Vec<_> = std::fs::read_dir(out.join(sub))
+            let mut d: Vec<_> = std::fs::read_dir(out.join("as-shipped/backward").join(sub))
                 .map(|d| d.flatten().map(|e| e.path()).collect())
                 .unwrap_or_default();
             d.sort();
@@ -224,7 +269,10 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     // The bracket's top: one bisection of the 30 N s scan above the answer.
     assert!((fell - recovered - 15.0).abs() < 1e-9, "{json}");
     assert!(runs.is_empty(), "no run's log kept: {runs:?}");
-    assert!(!out.join("scratch").exists(), "the scratch is removed");
+    assert!(
+        !out.join("as-shipped/backward/scratch").exists(),
+        "the scratch is removed"
+    );
     assert_eq!(falls.len(), 1, "{falls:?}");
     let summary: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(falls[0].join("summary.json")).expect("summary"),
@@ -271,6 +319,8 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
             .args([
                 "--direction",
                 "left,forward",
+                "--variant",
+                "as-shipped,adjustment-off",
                 "--count",
                 "2",
                 "--steps",
@@ -290,10 +340,14 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
         .lines()
         .map(str::to_string)
         .collect();
-    assert_eq!(lines.len(), 4, "two directions, two starts: {lines:?}");
+    assert_eq!(
+        lines.len(),
+        8,
+        "two variants, two directions, two starts: {lines:?}"
+    );
     assert!(!apart.join("cells").exists(), "--list runs nothing");
     std::thread::scope(|s| {
-        for pair in lines.chunks(2) {
+        for pair in lines.chunks(4) {
             s.spawn(move || {
                 for line in pair {
                     let res = Command::new("sh").args(["-c", line]).output().expect("sh");
@@ -343,8 +397,32 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
         );
         assert!(a == b, "{file} differs");
     }
+    // Footstep adjustment pays on the LIPM: without it some cell recovers less, none more, so
+    // the variant reached the runs.
+    let json = envelope_json(&whole);
+    let list = json.as_array().expect("a list");
+    assert_eq!(list.len(), 4);
+    let mut less = 0;
+    for (shipped, off) in list[..2].iter().zip(&list[2..]) {
+        assert_eq!(shipped["sweep"]["variant"], "as-shipped");
+        assert_eq!(off["sweep"]["variant"], "adjustment-off");
+        assert_eq!(shipped["sweep"]["direction"], off["sweep"]["direction"]);
+        let cells = |e: &serde_json::Value| -> Vec<f64> {
+            e["recovered_ns"]
+                .as_array()
+                .expect("cells")
+                .iter()
+                .map(|v| v.as_f64().expect("N s"))
+                .collect()
+        };
+        for (a, b) in cells(shipped).into_iter().zip(cells(off)) {
+            assert!(b <= a, "{json}");
+            less += usize::from(b < a);
+        }
+    }
+    assert!(less > 0, "{json}");
     // A cell that is not in the sweep, or two modes at once: a bad command line.
-    assert_eq!(sweep(&apart, &["--cell", "4"]).status.code(), Some(2));
+    assert_eq!(sweep(&apart, &["--cell", "8"]).status.code(), Some(2));
     assert_eq!(sweep(&apart, &["--list", "--merge"]).status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&base);
 }
@@ -357,14 +435,8 @@ fn steps_brought_forward_capture_a_push_beyond_the_bound_of_fixed_timing() {
     let base = scenario_path("push-envelope-lipm.toml");
     let dir = std::env::temp_dir().join(format!("capstep-envelope-timing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
-    let adapted_file = dir.join("push-envelope-lipm-timing.toml");
-    let text = std::fs::read_to_string(&base).expect("scenario");
-    std::fs::write(
-        &adapted_file,
-        format!("{text}\n[params.timing]\nadaptation = true\n"),
-    )
-    .expect("scenario file");
     let s = Sweep {
+        variant: Variant::AsShipped,
         starts_s: vec![4.0],
         direction: [-1.0, 0.0],
         duration_s: 0.2,
@@ -373,11 +445,19 @@ fn steps_brought_forward_capture_a_push_beyond_the_bound_of_fixed_timing() {
         steps: 1,
         settle_s: 3.0,
     };
-    let run = |file: &std::path::Path, name: &str| {
-        let plant = Plant::load(file).expect("scenario");
-        sweep(&plant, &s, &dir.join(name), Logs::None, &|| {}).expect("sweep")
+    let plant = Plant::load(&base).expect("scenario");
+    assert!(
+        !plant.params().timing.adaptation,
+        "the file's timing is fixed"
+    );
+    let run = |variant: Variant| {
+        let s = Sweep {
+            variant,
+            ..s.clone()
+        };
+        sweep(&plant, &s, &dir.join(variant.name()), Logs::None, &|| {}).expect("sweep")
     };
-    let (fixed, adapted) = (run(&base, "fixed"), run(&adapted_file, "adapted"));
+    let (fixed, adapted) = (run(Variant::AsShipped), run(Variant::TimingOn));
     let fixed_bound = fixed.bound_ns[0].expect("bound");
     let adapted_bound = adapted.bound_ns[0].expect("bound");
     assert!(

@@ -80,11 +80,81 @@ impl Plant {
         FootstepPlan::new(walk, params).ok().map(|p| (p, params))
     }
 
+    /// The walking parameters its runs use.
+    pub fn params(&self) -> &capstep_common::params::WalkingParams {
+        match self {
+            Plant::Lipm(s) => &s.params,
+            Plant::Robot(s) => &s.walking,
+        }
+    }
+
     /// The walking parameters its runs use (to measure a variant of the controller).
     pub fn params_mut(&mut self) -> &mut capstep_common::params::WalkingParams {
         match self {
             Plant::Lipm(s) => &mut s.params,
             Plant::Robot(s) => &mut s.walking,
+        }
+    }
+}
+
+/// A variant of the controller a sweep measures: the scenario file's parameters with at most one
+/// change, so that what a mechanism adds is the difference of two rows of one run.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// The file's parameters.
+    #[default]
+    AsShipped,
+    /// Footstep adjustment off (`mpc.footstep_adjustment = false`): the ZMP-constrained MPC of
+    /// the paper's Figure 4 with the ankle and the stabilizer only.
+    AdjustmentOff,
+    /// Step-timing adaptation on (`timing.adaptation = true`).
+    TimingOn,
+    /// Step-timing adaptation off (`timing.adaptation = false`).
+    TimingOff,
+}
+
+impl Variant {
+    /// The command's default: as shipped, footstep adjustment off, and the timing adaptation
+    /// switched the other way from the file's.
+    pub fn standard(params: &capstep_common::params::WalkingParams) -> Vec<Self> {
+        let timing = if params.timing.adaptation {
+            Self::TimingOff
+        } else {
+            Self::TimingOn
+        };
+        vec![Self::AsShipped, Self::AdjustmentOff, timing]
+    }
+
+    /// Its name on the command line and in the outputs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::AsShipped => "as-shipped",
+            Self::AdjustmentOff => "adjustment-off",
+            Self::TimingOn => "timing-on",
+            Self::TimingOff => "timing-off",
+        }
+    }
+
+    /// The parameter it changes, as a scenario's `[params]` would.
+    pub fn change(self) -> &'static str {
+        match self {
+            Self::AsShipped => "the file's parameters",
+            Self::AdjustmentOff => "`mpc.footstep_adjustment = false`",
+            Self::TimingOn => "`timing.adaptation = true`",
+            Self::TimingOff => "`timing.adaptation = false`",
+        }
+    }
+
+    /// Applies the change to `params`.
+    pub fn apply(self, params: &mut capstep_common::params::WalkingParams) {
+        match self {
+            Self::AsShipped => {}
+            Self::AdjustmentOff => params.mpc.footstep_adjustment = false,
+            Self::TimingOn => params.timing.adaptation = true,
+            Self::TimingOff => params.timing.adaptation = false,
         }
     }
 }
@@ -113,6 +183,9 @@ const MAX_SCAN_RUNS: f64 = 10_000.0;
 /// What a sweep measures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Sweep {
+    /// The variant of the controller, applied to the plant's parameters.
+    #[serde(default)]
+    pub variant: Variant,
     /// Push start times \[s\].
     pub starts_s: Vec<f64>,
     /// Horizontal direction of the push (x, y), a unit vector.
@@ -194,6 +267,7 @@ impl Sweep {
     /// The standard sweep (`capstep envelope`'s defaults) towards `direction`.
     pub fn standard(direction: [f64; 2]) -> Self {
         Self {
+            variant: Variant::AsShipped,
             starts_s: (0..STARTS)
                 .map(|k| FIRST_START_S + f64::from(k) * EVERY_S)
                 .collect(),
@@ -408,6 +482,16 @@ pub fn sweep(
     done: &(dyn Fn() + Sync),
 ) -> Result<Envelope, EnvelopeError> {
     sweep.check()?;
+    let mut varied = plant.clone();
+    sweep.variant.apply(varied.params_mut());
+    varied.params_mut().validate().map_err(|e| {
+        EnvelopeError::Settings(format!(
+            "the variant {} ({}): {e}",
+            sweep.variant.name(),
+            sweep.variant.change()
+        ))
+    })?;
+    let plant = &varied;
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(sweep.starts_s.len());
@@ -483,10 +567,12 @@ pub fn sweep(
 
 /// The envelope as a table: one column per start time.
 pub fn table(e: &Envelope) -> String {
-    let mut head = format!("{:<28}", "push start [s]");
-    let mut row = format!("{:<28}", format!("{} ({})", e.scenario, e.plant));
-    let mut bound = format!("{:<28}", "capturability bound");
-    let mut ratio = format!("{:<28}", "recovered / bound");
+    let label = format!("{} ({}, {})", e.scenario, e.plant, e.sweep.variant.name());
+    let w = label.len().max(28);
+    let mut head = format!("{:<w$}", "push start [s]");
+    let mut row = format!("{label:<w$}");
+    let mut bound = format!("{:<w$}", "capturability bound");
+    let mut ratio = format!("{:<w$}", "recovered / bound");
     for (k, (t, v)) in e.sweep.starts_s.iter().zip(&e.recovered_ns).enumerate() {
         head.push_str(&format!(" {t:>6.2}"));
         row.push_str(&format!(" {v:>6.1}"));
@@ -518,12 +604,13 @@ pub fn same_sweep(a: &Sweep, b: &Sweep) -> bool {
             &[b.duration_s, b.max_impulse_ns, b.scan_ns, b.settle_s],
         )
         && a.steps == b.steps
+        && a.variant == b.variant
 }
 
 /// Joins the envelopes of single cells into the whole sweep: `cells[k]` is what cell `k` wrote
 /// (one envelope of one start), `expected[k]` the one-start sweep cell `k` is on the command line,
-/// and `directions` says which cells make each direction's envelope (the ones of its direction,
-/// in order). The result carries the command line's sweeps.
+/// and `groups` says which cells make each envelope (the ones of its variant and direction, in
+/// order). The result carries the command line's sweeps.
 ///
 /// # Errors
 /// A cell of another scenario or sweep than asked for, or of another number of cells.
@@ -531,7 +618,7 @@ pub fn merge(
     cells: &[Envelope],
     expected: &[Sweep],
     scenario: &str,
-    directions: &[[f64; 2]],
+    groups: &[(Variant, [f64; 2])],
 ) -> Result<Vec<Envelope>, String> {
     if cells.len() != expected.len() {
         return Err(format!(
@@ -549,14 +636,14 @@ pub fn merge(
         }
     }
     let mut out = Vec::new();
-    for d in directions {
+    for &(v, d) in groups {
         let mine: Vec<(&Envelope, &Sweep)> = cells
             .iter()
             .zip(expected)
-            .filter(|(_, s)| s.direction == *d)
+            .filter(|(_, s)| s.direction == d && s.variant == v)
             .collect();
         let Some(&(first, sweep)) = mine.first() else {
-            return Err(format!("no cell of the direction {d:?}"));
+            return Err(format!("no cell of the variant {} towards {d:?}", v.name()));
         };
         out.push(Envelope {
             sweep: Sweep {
@@ -576,10 +663,10 @@ pub fn merge(
     Ok(out)
 }
 
-/// The envelopes of named directions as CSV: one row per direction and push start.
+/// The envelopes of named directions as CSV: one row per variant, direction and push start.
 pub fn csv(envelopes: &[(&str, &Envelope)]) -> String {
     let mut out = String::from(
-        "direction,direction_x,direction_y,start_s,recovered_ns,fell_ns,bound_ns,share_of_bound\n",
+        "variant,direction,direction_x,direction_y,start_s,recovered_ns,fell_ns,bound_ns,share_of_bound\n",
     );
     let opt = |v: Option<f64>| v.map_or_else(String::new, |v| format!("{v}"));
     for (name, e) in envelopes {
@@ -587,7 +674,8 @@ pub fn csv(envelopes: &[(&str, &Envelope)]) -> String {
         for (k, (&t, &v)) in e.sweep.starts_s.iter().zip(&e.recovered_ns).enumerate() {
             let bound = e.bound_ns.get(k).copied().flatten();
             out.push_str(&format!(
-                "{name},{dx},{dy},{t},{v},{},{},{}\n",
+                "{},{name},{dx},{dy},{t},{v},{},{},{}\n",
+                e.sweep.variant.name(),
                 opt(e.fell_ns.get(k).copied().flatten()),
                 opt(bound),
                 opt(bound.map(|b| v / b.max(1e-9)))
@@ -603,6 +691,7 @@ mod tests {
 
     fn sweep_of(max: f64, scan: f64, steps: u32) -> Sweep {
         Sweep {
+            variant: Variant::AsShipped,
             starts_s: vec![4.0],
             direction: [-1.0, 0.0],
             duration_s: 0.2,

@@ -5,30 +5,36 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
-use crate::experiments::envelope::Envelope;
+use crate::experiments::envelope::{Envelope, Variant};
 use crate::runs::output::ReportError;
 use crate::runs::plot::{Line, draw_lines, register_font};
 
-/// Writes `polar.png` (with three directions or more) and `heat_map.png` of the named
-/// envelopes into `dir`; returns the files.
+/// Writes `polar-V.png` (with three directions or more) and `heat_map-V.png` of the named
+/// envelopes of the variant `V` into `dir`; returns the files.
 ///
 /// # Errors
 /// A plot could not be drawn or written.
 pub fn plot_envelopes(
     envelopes: &[(&str, &Envelope)],
+    variant: Variant,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, ReportError> {
     register_font();
     let mut files = Vec::new();
-    let polar_png = dir.join("polar.png");
+    let v = variant.name();
+    let polar_png = dir.join(format!("polar-{v}.png"));
     if envelopes.len() >= 3 {
-        files.push(polar(envelopes, &polar_png)?);
+        files.push(polar(envelopes, v, &polar_png)?);
     } else {
         // Not one of an earlier run beside this run's results.
         let _ = std::fs::remove_file(&polar_png);
     }
     if !envelopes.is_empty() {
-        files.push(heat_map(envelopes, &dir.join("heat_map.png"))?);
+        files.push(heat_map(
+            envelopes,
+            v,
+            &dir.join(format!("heat_map-{v}.png")),
+        )?);
     }
     Ok(files)
 }
@@ -50,7 +56,11 @@ fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
 /// Per direction, the impulse recovered at the weakest and at the strongest phase and the
 /// smallest bound over the phases, as closed polygons in the plane of the push (x forward, y
 /// left).
-fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, ReportError> {
+fn polar(
+    envelopes: &[(&str, &Envelope)],
+    variant: &str,
+    path: &Path,
+) -> Result<PathBuf, ReportError> {
     let err = |e: String| plot_err(path, e);
     // Counter-clockwise from forward, so that the polygons close round the origin.
     let mut sorted: Vec<&Envelope> = envelopes.iter().map(|(_, e)| *e).collect();
@@ -94,7 +104,7 @@ fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Report
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
     let mut c = ChartBuilder::on(&root)
         .caption(
-            "Largest push recovered per direction [N s] (x forward, y left)",
+            format!("Largest push recovered per direction [N s], {variant} (x forward, y left)"),
             ("sans-serif", 22),
         )
         .margin(20)
@@ -136,7 +146,11 @@ fn polar(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Report
 
 /// One row per direction, one column per push start: the impulse recovered, on a colour from red
 /// (none of the bound) to green (all of it); grey where there is no bound.
-fn heat_map(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, ReportError> {
+fn heat_map(
+    envelopes: &[(&str, &Envelope)],
+    variant: &str,
+    path: &Path,
+) -> Result<PathBuf, ReportError> {
     let err = |e: String| plot_err(path, e);
     let starts = envelopes.first().map_or(0, |(_, e)| e.sweep.starts_s.len());
     let (cell_w, cell_h, left, top) = (90i32, 44i32, 170i32, 70i32);
@@ -146,7 +160,7 @@ fn heat_map(envelopes: &[(&str, &Envelope)], path: &Path) -> Result<PathBuf, Rep
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
     let font = ("sans-serif", 16).into_font();
     root.draw(&Text::new(
-        "Largest push recovered [N s], coloured by its share of the capturability bound",
+        format!("Largest push recovered [N s], {variant}, coloured by its share of the capturability bound"),
         (10, 10),
         ("sans-serif", 18).into_font(),
     ))
