@@ -11,8 +11,9 @@ pub fn results_dir() -> PathBuf {
 }
 
 /// The commit of the source tree (`git rev-parse --short HEAD`, with `+changes` when a tracked
-/// file other than the results pages differs from it: the pages a sitting writes one after the
-/// other are its output, not what it measures), or `unknown` outside a git checkout.
+/// file other than the results pages and the README differs from it: the pages a sitting writes
+/// one after the other are its output, not what it measures), or `unknown` outside a git
+/// checkout.
 pub fn commit() -> String {
     let git = |args: &[&str]| {
         Command::new("git")
@@ -32,6 +33,7 @@ pub fn commit() -> String {
                 "--",
                 ":/",
                 ":(top,exclude)docs/results",
+                ":(top,exclude)README.md",
             ])
             .is_some_and(|s| !s.is_empty());
             if changed {
@@ -105,6 +107,53 @@ pub fn publish(
     let path = write(name, &page(title, command, steal, body))
         .map_err(|e| format!("docs/results/{name}.md not written: {e}"))?;
     println!("written to {}", path.display());
+    Ok(path)
+}
+
+/// `text` with what lies between the lines `<!-- results:NAME -->` and `<!-- /results:NAME -->`
+/// replaced by `body`: a measuring command's section of a hand-written page (the README).
+///
+/// # Errors
+/// The markers are missing, out of order or repeated (the message names them).
+pub fn splice(text: &str, name: &str, body: &str) -> Result<String, String> {
+    let (open, close) = (
+        format!("<!-- results:{name} -->\n"),
+        format!("<!-- /results:{name} -->"),
+    );
+    let once = |m: &str| match text.matches(m).count() {
+        1 => Ok(()),
+        n => Err(format!("the marker `{}` is there {n} times, not once", m.trim_end())),
+    };
+    once(&open)?;
+    once(&close)?;
+    let (a, b) = (
+        text.find(&open).map_or(0, |a| a + open.len()),
+        text.find(&close).unwrap_or(0),
+    );
+    if b < a {
+        return Err(format!("`{close}` comes before `{}`", open.trim_end()));
+    }
+    Ok(format!("{}{}\n{}", &text[..a], body.trim_end(), &text[b..]))
+}
+
+/// A measuring command's section of the README (between its markers, as [`splice`]): `body`
+/// under a line naming `command`, the commit, the date and the machine.
+///
+/// # Errors
+/// The README cannot be read or written, or lacks the markers.
+pub fn publish_readme_section(name: &str, command: &str, body: &str) -> Result<PathBuf, String> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let body = format!(
+        "Written by `{command}` at commit {} on {}; machine: {}.\n\n{}",
+        commit(),
+        today(),
+        machine_description(),
+        body.trim_end()
+    );
+    let new = splice(&text, name, &body).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(&path, new).map_err(|e| format!("{}: {e}", path.display()))?;
+    println!("written to {} (section {name})", path.display());
     Ok(path)
 }
 
@@ -238,6 +287,28 @@ mod tests {
         assert!(p.contains(&machine_description()));
         assert!(p.contains("took 1.2 %"));
         assert!(p.ends_with("| a |\n"));
+    }
+
+    #[test]
+    fn a_section_replaces_what_lies_between_its_markers_only() {
+        let text = "intro\n<!-- results:e -->\nold\nlines\n<!-- /results:e -->\nend\n";
+        assert_eq!(
+            splice(text, "e", "new\n").as_deref(),
+            Ok("intro\n<!-- results:e -->\nnew\n<!-- /results:e -->\nend\n")
+        );
+        // Twice gives the same: the markers stay.
+        let once = splice(text, "e", "new").expect("spliced");
+        assert_eq!(splice(&once, "e", "new"), Ok(once.clone()));
+        for bad in [
+            "no markers\n",
+            "<!-- results:e -->\nx\n",
+            "<!-- /results:e -->\n<!-- results:e -->\n",
+            "<!-- results:e -->\n<!-- results:e -->\n<!-- /results:e -->",
+        ] {
+            let e = splice(bad, "e", "new").expect_err(bad);
+            assert!(e.contains("results:e"), "{e}");
+        }
+        assert!(splice(text, "other", "x").is_err());
     }
 
     #[test]
