@@ -272,6 +272,24 @@ impl Direction {
     }
 }
 
+/// A foot on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FootArg {
+    /// The left foot.
+    Left,
+    /// The right foot.
+    Right,
+}
+
+impl From<FootArg> for capstep_sim::scenario::Foot {
+    fn from(f: FootArg) -> Self {
+        match f {
+            FootArg::Left => Self::Left,
+            FootArg::Right => Self::Right,
+        }
+    }
+}
+
 #[derive(Debug, Args)]
 struct EnvelopeArgs {
     /// The scenario (TOML): a LIPM (`capstep pattern`) or simulated-robot one.
@@ -314,8 +332,36 @@ struct EnvelopeArgs {
     /// push that fell at each start is run again with its log, into OUT/falls).
     #[arg(long)]
     keep_logs: bool,
-    /// Print the sweep's cells (one direction and start each), one command line each, and run
-    /// nothing.
+    /// The debris sweep instead of the pushes: the highest box the robot steps onto blind and
+    /// recovers from, per variant, foot and cover of the sole (writes debris.json, debris.csv).
+    #[arg(long, conflicts_with_all = ["list", "cell", "merge"])]
+    debris: bool,
+    /// With --debris: the feet that land on the box, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "left,right",
+        requires = "debris"
+    )]
+    foot: Vec<FootArg>,
+    /// With --debris: how much of the sole the box carries, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "whole,outer,inner",
+        requires = "debris"
+    )]
+    cover: Vec<crate::experiments::debris::Cover>,
+    /// With --debris: the highest box tried [m] (by default the swing's apex, `swing.height_m`).
+    #[arg(long = "max-height", requires = "debris")]
+    max_height_m: Option<f64>,
+    /// With --debris: spacing of the rising heights [m].
+    #[arg(long = "height-scan", default_value_t = 0.005, requires = "debris")]
+    height_scan_m: f64,
+    /// Print the sweep's cells (one variant, direction and start each), one command line each,
+    /// and run nothing.
     #[arg(long, conflicts_with_all = ["cell", "merge"])]
     list: bool,
     /// Run only cell K of the sweep (as `--list` numbers them), into OUT/cells/K.
@@ -706,6 +752,10 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
             None => variants.push((v, p)),
         }
     }
+    if a.debris {
+        let variants: Vec<_> = variants.iter().map(|(v, _)| *v).collect();
+        return debris(a, &plant, &variants);
+    }
     let mut starts: Vec<f64> = (0..a.count)
         .map(|k| a.from + f64::from(k) * a.every)
         .collect();
@@ -854,6 +904,94 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         );
     }
     write_envelopes(out, &envelopes, Some(&lines))
+}
+
+/// `capstep envelope --debris`: the highest box recovered per variant, foot and cover.
+fn debris(
+    a: &EnvelopeArgs,
+    plant: &crate::experiments::envelope::Plant,
+    variants: &[crate::experiments::envelope::Variant],
+) -> ExitCode {
+    use crate::experiments::debris::{DebrisCell, debris_csv, debris_sweep, debris_table};
+    use crate::experiments::envelope::EnvelopeError;
+    let max_height_m = a.max_height_m.unwrap_or(plant.params().swing.height_m);
+    let mut cells = Vec::new();
+    for &variant in variants {
+        for &foot in &a.foot {
+            for &cover in &a.cover {
+                let cell = DebrisCell {
+                    variant,
+                    foot: foot.into(),
+                    cover,
+                    from_s: a.from,
+                    max_height_m,
+                    scan_m: a.height_scan_m,
+                    steps: a.steps,
+                    settle_s: a.settle,
+                };
+                if !cells.contains(&cell) {
+                    cells.push(cell);
+                }
+            }
+        }
+    }
+    let out = &a.out;
+    if let Err(e) = std::fs::create_dir_all(out) {
+        eprintln!("capstep envelope: {}: {e}", out.display());
+        return ExitCode::from(1);
+    }
+    let lines = out.join("runs.log");
+    match std::fs::File::create(&lines) {
+        Ok(f) => {
+            capstep_bus::diagnostics::lines_to(f);
+        }
+        Err(e) => {
+            eprintln!("capstep envelope: {}: {e}", lines.display());
+            return ExitCode::from(1);
+        }
+    }
+    let finished = std::sync::atomic::AtomicUsize::new(0);
+    let started = std::time::Instant::now();
+    let total = cells.len();
+    let progress = || {
+        let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let spent = started.elapsed().as_secs_f64();
+        let left = spent / n as f64 * (total - n) as f64;
+        eprintln!(
+            "capstep envelope: {n} of {total} debris cells, {spent:.0} s, about {left:.0} s left"
+        );
+    };
+    let results = match debris_sweep(plant, &cells, out, &progress) {
+        Ok(r) => r,
+        Err(EnvelopeError::Settings(m)) => {
+            eprintln!("capstep envelope: {m}");
+            return ExitCode::from(2);
+        }
+        Err(e) => {
+            eprintln!(
+                "capstep envelope: {e} (the runs' diagnostics: {})",
+                lines.display()
+            );
+            return ExitCode::from(1);
+        }
+    };
+    if let Err(code) = write_json("envelope", &out.join("debris.json"), &results) {
+        return code;
+    }
+    let csv_path = out.join("debris.csv");
+    if let Err(e) = std::fs::write(&csv_path, debris_csv(&results)) {
+        eprintln!("capstep envelope: {}: {e}", csv_path.display());
+        return ExitCode::from(1);
+    }
+    println!("{}", debris_table(&results));
+    println!(
+        "debris.json and debris.csv in {}; the lowest box that fell in each cell, with its log, in \
+         {}; the runs' diagnostics in {}",
+        out.display(),
+        out.join("VARIANT/FOOT-COVER/falls").display(),
+        lines.display()
+    );
+    ExitCode::SUCCESS
 }
 
 /// Writes the envelopes' JSON, CSV, plots (per variant) and tables into `out`.

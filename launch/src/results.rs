@@ -122,7 +122,10 @@ pub fn splice(text: &str, name: &str, body: &str) -> Result<String, String> {
     );
     let once = |m: &str| match text.matches(m).count() {
         1 => Ok(()),
-        n => Err(format!("the marker `{}` is there {n} times, not once", m.trim_end())),
+        n => Err(format!(
+            "the marker `{}` is there {n} times, not once",
+            m.trim_end()
+        )),
     };
     once(&open)?;
     once(&close)?;

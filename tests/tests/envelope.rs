@@ -427,6 +427,70 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
+/// `--debris`: the highest box the robot steps onto blind per foot and cover, with the lowest
+/// that fell kept with its log; a box under the outer part of the sole (the paper's, the foot
+/// rolling inward) is recovered lower than one under the whole sole.
+#[test]
+fn the_debris_sweep_finds_the_highest_box_per_cover_and_refuses_bad_options() {
+    let out = std::env::temp_dir().join(format!("capstep-envelope-debris-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let scenario = scenario_path("push-envelope.toml");
+    let res = envelope(&scenario, &out)
+        .args(["--debris", "--variant", "as-shipped", "--foot", "left"])
+        .args([
+            "--cover",
+            "whole,outer",
+            "--max-height",
+            "0.05",
+            "--height-scan",
+            "0.025",
+        ])
+        .args(["--steps", "0"])
+        .output()
+        .expect("runs");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("debris.json")).expect("debris.json");
+    let json: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let cells = json.as_array().expect("a list");
+    assert_eq!(cells.len(), 2, "{json}");
+    let height = |k: usize| cells[k]["recovered_m"].as_f64().expect("m");
+    assert_eq!(cells[0]["cell"]["cover"], "whole");
+    assert_eq!(cells[1]["cell"]["cover"], "outer");
+    assert_eq!(
+        height(0),
+        0.05,
+        "the whole sole carries the apex's height: {json}"
+    );
+    assert!(cells[0]["fell_m"].is_null(), "{json}");
+    assert!(height(1) < height(0), "{json}");
+    let fell = cells[1]["fell_m"].as_f64().expect("a box fell");
+    let falls = out
+        .join("as-shipped/left-outer/falls")
+        .join(format!("height-{fell:.4}m"));
+    assert!(falls.join("run.mcap").is_file(), "{falls:?}");
+    let csv = std::fs::read_to_string(out.join("debris.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(String::from_utf8_lossy(&res.stdout).contains("highest box recovered"));
+    for bad in [
+        vec!["--debris", "--max-height", "0.2"],
+        vec!["--foot", "left"],
+        vec!["--debris", "--list"],
+    ] {
+        let res = envelope(&scenario, &out).args(&bad).output().expect("runs");
+        assert_eq!(res.status.code(), Some(2), "{bad:?}");
+    }
+    let lipm = envelope(&scenario_path("push-envelope-lipm.toml"), &out)
+        .arg("--debris")
+        .output()
+        .expect("runs");
+    assert_eq!(lipm.status.code(), Some(2), "{lipm:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 /// On the ideal LIPM, a push that no controller with the gait's fixed timing can capture (above
 /// the capturability bound of fixed timing) is captured once steps may land sooner
 /// (`timing.adaptation`), and still within the bound of the adaptation's own limits.

@@ -762,6 +762,36 @@ fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
     assert!(without.summary.fell, "{:?}", without.summary);
 }
 
+/// Blind debris higher than the paper's: a box of 6 cm under the whole left sole appears in the
+/// middle of a swing of the debris sweep's gait (apex 9 cm) and the foot lands on it unannounced.
+/// The robot recovers, and the left foot carried its load on top of the box.
+#[test]
+fn a_six_centimetre_box_under_the_whole_sole_is_stepped_onto_blind_and_recovered() {
+    let text = std::fs::read_to_string(scenario_file("debris-envelope.toml"))
+        .expect("scenario")
+        .replace("duration_s = 16.0", "duration_s = 9.0")
+        + "\n[[debris]]\nsize_m = [0.25, 0.2, 0.06]\nat_s = 5.4\nunder = \"left\"\n";
+    let scenario = SimScenario::parse(&text, "debris-envelope.toml").expect("scenario");
+    let (with, log) = run(&scenario, "debris-6cm");
+    let s = &with.summary;
+    assert!(!s.fell, "{s:?}");
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let last = truth.last().expect("truth").msg;
+    assert_eq!(last.obstacle_count, 1);
+    assert!(
+        (last.obstacles[0][2] - 0.06).abs() < 1e-9,
+        "{:?}",
+        last.obstacles[0]
+    );
+    let on_top = truth.iter().filter(|m| {
+        m.msg.obstacle_count == 1
+            && m.msg.sole_position[5] > 0.055
+            && m.msg.sole_force[5] > 0.5 * s.weight_n
+    });
+    // Loaded on top for more than a second of the 3.6 s after the box appeared.
+    assert!(on_top.count() > 1000, "the left foot stood on the box");
+}
+
 #[test]
 fn an_ideal_state_hands_the_pattern_generator_the_truth_and_still_replays() {
     let text = std::fs::read_to_string(scenario_file("walk-in-place.toml"))

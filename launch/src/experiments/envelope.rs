@@ -68,7 +68,7 @@ impl Plant {
     }
 
     /// The footstep plan of its walk and the parameters, if it walks a planned request.
-    fn plan(&self) -> Option<(FootstepPlan, &capstep_common::params::WalkingParams)> {
+    pub(crate) fn plan(&self) -> Option<(FootstepPlan, &capstep_common::params::WalkingParams)> {
         let (walk, params) = match self {
             Plant::Lipm(s) if s.velocity.is_none() => (&s.walk, &s.params),
             Plant::Robot(s) => match &s.driver {
@@ -258,6 +258,14 @@ pub enum EnvelopeError {
         /// What failed.
         message: String,
     },
+    /// A debris run could not be carried out.
+    #[error("run with a box of {height_m} m: {message}")]
+    DebrisRun {
+        /// The box's height \[m\].
+        height_m: f64,
+        /// What failed.
+        message: String,
+    },
     /// The sweep's settings are out of range.
     #[error("{0}")]
     Settings(String),
@@ -365,32 +373,57 @@ fn recovers(
             }];
             s.events.debris.clear();
             s.duration_s = end;
-            let run = run_sim(
-                &s,
-                &SimOptions {
-                    log,
-                    plots: log,
-                    lockstep: true,
-                    out: out.to_path_buf(),
-                    dump_qp: None,
-                },
-            )
-            .map_err(|e| err(e.to_string()))?;
-            Ok(!run.summary.fell)
+            robot_recovers(&s, out, log).map_err(err)
         }
     }
 }
 
+/// Whether the robot's lockstep run of `s` ends standing; `out` is its output directory, and
+/// with `log` it writes its log and plots there.
+pub(crate) fn robot_recovers(s: &SimScenario, out: &Path, log: bool) -> Result<bool, String> {
+    let run = run_sim(
+        s,
+        &SimOptions {
+            log,
+            plots: log,
+            lockstep: true,
+            out: out.to_path_buf(),
+            dump_qp: None,
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(!run.summary.fell)
+}
+
 /// What the search found at one start time.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Found {
+pub(crate) struct Found {
     /// The largest impulse recovered (0 if the first fell, the largest tried if it was
     /// recovered).
-    recovered: f64,
+    pub(crate) recovered: f64,
     /// The smallest impulse that fell.
-    fell: Option<f64>,
+    pub(crate) fell: Option<f64>,
     /// Runs made.
-    runs: usize,
+    pub(crate) runs: usize,
+}
+
+/// The rising grid of a search and its bisection: `scan, 2 scan, ...` up to `max`, then `steps`
+/// halvings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Grid {
+    pub(crate) max: f64,
+    pub(crate) scan: f64,
+    pub(crate) steps: u32,
+}
+
+impl Sweep {
+    fn grid(&self) -> Grid {
+        Grid {
+            max: self.max_impulse_ns,
+            scan: self.scan_ns,
+            steps: self.steps,
+        }
+    }
 }
 
 /// At one start time: the impulses `scan, 2 scan, ...` (the last at most `max`) until one falls,
@@ -406,7 +439,7 @@ fn largest_recovered(
     logs: Logs,
 ) -> Result<Found, EnvelopeError> {
     let robot = matches!(plant, Plant::Robot(_));
-    let found = search(sweep, |j| match logs {
+    let found = search(sweep.grid(), |j| match logs {
         Logs::All if robot => recovers(
             plant,
             sweep,
@@ -432,13 +465,17 @@ fn largest_recovered(
     Ok(found)
 }
 
-/// The search of [`largest_recovered`] over any test of an impulse (`recovers`).
-fn search<E>(sweep: &Sweep, mut recovers: impl FnMut(f64) -> Result<bool, E>) -> Result<Found, E> {
-    let max = sweep.max_impulse_ns;
+/// The search of [`largest_recovered`] over any test of a disturbance's size (`recovers`), on
+/// `grid`.
+pub(crate) fn search<E>(
+    grid: Grid,
+    mut recovers: impl FnMut(f64) -> Result<bool, E>,
+) -> Result<Found, E> {
+    let max = grid.max;
     let (mut lo, mut runs) = (0.0, 0);
     let mut hi = 0.0;
     for k in 1u32.. {
-        hi = (f64::from(k) * sweep.scan_ns).min(max);
+        hi = (f64::from(k) * grid.scan).min(max);
         runs += 1;
         if !recovers(hi)? {
             break;
@@ -452,7 +489,7 @@ fn search<E>(sweep: &Sweep, mut recovers: impl FnMut(f64) -> Result<bool, E>) ->
             });
         }
     }
-    for _ in 0..sweep.steps {
+    for _ in 0..grid.steps {
         let mid = 0.5 * (lo + hi);
         runs += 1;
         if recovers(mid)? {
@@ -706,7 +743,7 @@ mod tests {
     /// tried.
     fn search_up_to(s: &Sweep, boundary: f64) -> ((f64, usize), Vec<f64>, Option<f64>) {
         let mut tried = Vec::new();
-        let r = search(s, |j| {
+        let r = search(s.grid(), |j| {
             tried.push(j);
             Ok::<_, ()>(j <= boundary)
         })
@@ -754,7 +791,7 @@ mod tests {
     fn a_failed_run_ends_the_search_with_its_error() {
         let s = sweep_of(120.0, 7.5, 3);
         let mut calls = 0;
-        let r = search(&s, |_| {
+        let r = search(s.grid(), |_| {
             calls += 1;
             if calls == 3 { Err("run 3") } else { Ok(true) }
         });
