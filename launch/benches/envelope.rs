@@ -13,10 +13,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use capstep_common::params::{InitialState, WalkingParams};
+use capstep_launch::experiments::debris::{Cover, DebrisCell, debris_sweep, debris_table};
 use capstep_launch::experiments::envelope::{Envelope, Logs, Plant, Sweep, Variant, sweep};
 use capstep_launch::experiments::envelope_plot::plot_envelopes;
 use capstep_launch::results::{Table, bullets, publish, publish_readme_section, results_dir};
 use capstep_launch::supervisor::launcher::StealMeter;
+use capstep_sim::scenario::Foot;
 
 const COMMAND: &str = "cargo bench -p capstep-launch --bench envelope";
 
@@ -34,6 +36,10 @@ struct Row {
 
 const LIPM: &str = "push-envelope-lipm.toml";
 const ROBOT: &str = "push-envelope.toml";
+/// The debris sweep's gait: the robot's with a higher swing.
+const DEBRIS: &str = "debris-envelope.toml";
+/// Spacing of the debris sweep's rising heights \[m\].
+const DEBRIS_SCAN_M: f64 = 0.005;
 
 /// The rows; `timing` is the command's timing variant for the robot's file.
 fn rows(timing: Variant) -> Vec<Row> {
@@ -353,6 +359,87 @@ fn main() {
             ));
         }
     }
+    // Blind debris: the shipped gait (apex 5 cm) and the debris sweep's (9 cm), each variant.
+    let mut debris_sections = Vec::new();
+    let mut debris_lines = Vec::new();
+    for file in [ROBOT, DEBRIS] {
+        let plant = load(file);
+        let apex = plant.params().swing.height_m;
+        let mut cells = Vec::new();
+        for &variant in &standard {
+            for foot in [Foot::Left, Foot::Right] {
+                for cover in [Cover::Whole, Cover::Outer, Cover::Inner] {
+                    cells.push(DebrisCell {
+                        variant,
+                        foot,
+                        cover,
+                        from_s: Sweep::standard([1.0, 0.0]).starts_s[0],
+                        max_height_m: apex,
+                        scan_m: DEBRIS_SCAN_M,
+                        steps: 1,
+                        settle_s: Sweep::standard([1.0, 0.0]).settle_s,
+                    });
+                }
+            }
+        }
+        let results =
+            debris_sweep(&plant, &cells, &scratch, &|| {}).unwrap_or_else(|e| panic!("{e}"));
+        println!(
+            "debris on {file}: {} ({:.0} s so far)",
+            debris_table(&results),
+            started.elapsed().as_secs_f64()
+        );
+        let mut t = Table::new(&["variant, foot", "whole sole", "outer part", "inner part"]);
+        for &variant in &standard {
+            for (foot, name) in [(Foot::Left, "left"), (Foot::Right, "right")] {
+                let mut cells = vec![format!("{}, {name} foot", variant.name())];
+                for cover in [Cover::Whole, Cover::Outer, Cover::Inner] {
+                    let r = results
+                        .iter()
+                        .find(|r| {
+                            r.cell.variant == variant
+                                && r.cell.foot == foot
+                                && r.cell.cover == cover
+                        })
+                        .expect("every cell measured");
+                    cells.push(format!("{:.1}", 100.0 * r.recovered_m));
+                }
+                t.row(cells);
+            }
+        }
+        let lowest = |cover: Cover| {
+            weakest(
+                results
+                    .iter()
+                    .filter(|r| r.cell.variant == Variant::AsShipped && r.cell.cover == cover)
+                    .map(|r| 100.0 * r.recovered_m),
+            )
+        };
+        debris_lines.push(format!(
+            "Blind debris on `{file}` (swing apex {:.0} cm, the most tried): as shipped, at \
+             least {:.1} cm under the whole sole, {:.1} cm under its outer part, {:.1} cm under \
+             its inner part",
+            100.0 * apex,
+            lowest(Cover::Whole),
+            lowest(Cover::Outer),
+            lowest(Cover::Inner)
+        ));
+        debris_sections.push(format!(
+            "### On `{file}` (swing apex {:.0} cm)\n\n{t}",
+            100.0 * apex
+        ));
+    }
+    summary.extend(debris_lines.iter().cloned());
+    sections.push(format!(
+        "## Blind debris\n\n`capstep envelope --debris`: the highest box [cm] the robot steps \
+         onto blind and recovers from, rising by {:.1} cm to the swing's apex with 1 bisection, \
+         the box appearing under the swinging foot in the middle of its first swing from {} s \
+         and the run judged {} s after that touchdown.\n\n{}",
+        100.0 * DEBRIS_SCAN_M,
+        Sweep::standard([1.0, 0.0]).starts_s[0],
+        Sweep::standard([1.0, 0.0]).settle_s,
+        debris_sections.join("\n")
+    ));
     let _ = std::fs::remove_dir_all(&scratch);
     let s = Sweep::standard([1.0, 0.0]);
     let elapsed = started.elapsed().as_secs_f64();
@@ -408,8 +495,9 @@ fn main() {
          ![The robot as shipped: the impulse recovered per direction at the weakest and \
          strongest phase, and the bound](docs/results/envelope/polar-{v}.png)\n\
          ![The robot as shipped: each cell's impulse and share of the \
-         bound](docs/results/envelope/heat_map-{v}.png)\n",
-        share_line.join(", ")
+         bound](docs/results/envelope/heat_map-{v}.png)\n\n{}",
+        share_line.join(", "),
+        bullets(&debris_lines)
     );
     publish_readme_section("envelope", COMMAND, &readme).unwrap_or_else(|e| panic!("{e}"));
 }
