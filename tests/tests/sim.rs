@@ -792,6 +792,36 @@ fn a_six_centimetre_box_under_the_whole_sole_is_stepped_onto_blind_and_recovered
     assert!(on_top.count() > 1000, "the left foot stood on the box");
 }
 
+/// The paper's debris scenario with its two 3.5 cm boxes raised to 5 cm, the shipped swing's apex
+/// (under the outer part of the sole, the foot landing rolled): recovered, because the descent
+/// stops where the foot meets the box (`swing.early_contact_height_m`); pressed on down to the
+/// plan's height instead, the leg tips the robot off the box and it falls.
+#[test]
+fn the_paper_debris_raised_to_the_swing_apex_is_recovered_by_stopping_the_descent() {
+    let text = std::fs::read_to_string(scenario_file("paper-debris.toml"))
+        .expect("scenario")
+        .replace("size_m = [0.12, 0.12, 0.035]", "size_m = [0.12, 0.12, 0.05]");
+    assert_eq!(text.matches("0.05]").count(), 2, "two boxes raised");
+    let raised = SimScenario::parse(&text, "paper-debris.toml").expect("scenario");
+    assert_eq!(raised.walking.swing.height_m, 0.05);
+    let (with, log) = run(&raised, "paper-debris-5cm");
+    assert!(!with.summary.fell, "{:?}", with.summary);
+    let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
+    let on_top = truth.iter().any(|m| {
+        m.msg.obstacle_count == 3
+            && m.msg.sole_position[5] > 0.04
+            && m.msg.sole_force[5] > 0.5 * with.summary.weight_n
+    });
+    assert!(on_top, "the left foot stood on the third box");
+    let off = SimScenario::parse(
+        &(text + "\n[params.swing]\nearly_contact_height_m = 0.0\n"),
+        "paper-debris.toml",
+    )
+    .expect("scenario");
+    let (without, _) = run(&off, "paper-debris-5cm-pressed");
+    assert!(without.summary.fell, "{:?}", without.summary);
+}
+
 #[test]
 fn an_ideal_state_hands_the_pattern_generator_the_truth_and_still_replays() {
     let text = std::fs::read_to_string(scenario_file("walk-in-place.toml"))

@@ -252,6 +252,11 @@ pub struct SwingParams {
     /// asks for, the step waits, one control period per tick, up to this much in all (0: steps
     /// at their planned times).
     pub max_delay_s: f64,
+    /// A swing foot that measures more than `estimator.contact_on_n` while its planned sole is
+    /// still higher than this above the ground has landed early, on something the plan did not
+    /// know (debris): its descent stops where it met it, and it keeps that height until the plan
+    /// lifts it higher \[m\] (0: the plan's height throughout).
+    pub early_contact_height_m: f64,
 }
 
 /// Sole geometry.
@@ -735,6 +740,13 @@ impl WalkingParams {
             "",
         )?;
         range(
+            "swing.early_contact_height_m",
+            w.early_contact_height_m,
+            Closed(0.0),
+            Closed(w.height_m),
+            "m (at most swing.height_m)",
+        )?;
+        range(
             "swing.max_delay_s",
             w.max_delay_s,
             Closed(0.0),
@@ -1091,6 +1103,10 @@ mod tests {
             ),
             ("[swing]\nclearance_slope = 11.0", "swing.clearance_slope"),
             ("[swing]\nmax_delay_s = -0.1", "swing.max_delay_s"),
+            (
+                "[swing]\nearly_contact_height_m = 0.06",
+                "swing.early_contact_height_m",
+            ),
             (
                 "[timing]\nadaptation = true\nsingle_support_min_s = 0.1",
                 "timing.single_support_min_s",

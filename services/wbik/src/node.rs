@@ -97,6 +97,13 @@ pub struct WbikNode {
     plans_from_seq: Option<u64>,
     /// Whether the first plan gives the posture to start from.
     seed_from_first_plan: bool,
+    /// `swing.early_contact_height_m` (0: off), `estimator.contact_on_n` and
+    /// `cp.dead_zone_m`.
+    early_contact: (f64, f64, f64),
+    /// Per foot (left, right): the height its sole is held at after an early touchdown, and
+    /// the plan's height of the last tick.
+    held: [Option<f64>; 2],
+    last_plan_z: [f64; 2],
     /// The stabilizer's corrections of the last tick (left, right).
     pub correction: [SoleCorrection; 2],
     /// Iterations of the last solve.
@@ -139,6 +146,13 @@ impl WbikNode {
             plans_received_seq: 0,
             plans_from_seq: None,
             seed_from_first_plan: false,
+            early_contact: (
+                params.swing.early_contact_height_m,
+                params.estimator.contact_on_n,
+                params.cp.dead_zone_m,
+            ),
+            held: [None; 2],
+            last_plan_z: [0.0; 2],
             correction: [SoleCorrection::default(); 2],
             iterations: 0,
             plan_seq: 0,
@@ -283,6 +297,51 @@ impl WbikNode {
         })
     }
 
+    /// Blind debris: a swing foot that takes a load (`estimator.contact_on_n`) on its way down
+    /// while its planned sole is still above `swing.early_contact_height_m` has landed early, on
+    /// something the plan does not know. Its descent stops at the height where it met it, kept
+    /// until the plan lifts the foot above it again (the next swing), so that the leg does not
+    /// press on through the box and tip the robot away from it; the stabilizer's force
+    /// difference (eq. 25) takes up the rest.
+    ///
+    /// Only while the robot is balanced (the plan's capture-point error within `cp.dead_zone_m`):
+    /// recovering from a push, the body's own tilt brings a foot down early onto the floor (3 to
+    /// 4 cm above its plan in a 60 N s backward push), and held there it stood short of the
+    /// ground and cost the push envelope up to 8 N s.
+    fn hold_early_contacts(
+        &mut self,
+        t: f64,
+        feet: &mut [SoleTarget; 2],
+        force_z: [f64; 2],
+        cp_error: [f64; 2],
+    ) {
+        let (height, contact_n, dead_zone) = self.early_contact;
+        if height <= 0.0 {
+            return;
+        }
+        let balanced = cp_error.iter().all(|e| e.abs() <= dead_zone);
+        for k in 0..2 {
+            let z = feet[k].pos.z;
+            let descending = z < self.last_plan_z[k];
+            self.last_plan_z[k] = z;
+            match self.held[k] {
+                Some(h) if z > h => self.held[k] = None,
+                Some(h) => feet[k].pos.z = h,
+                None if balanced && descending && z > height && force_z[k] > contact_n => {
+                    tracing::info!(
+                        t_s = t,
+                        foot = if k == 0 { "left" } else { "right" },
+                        height_m = z,
+                        force_n = force_z[k],
+                        "early touchdown: the descent stops"
+                    );
+                    self.held[k] = Some(z);
+                }
+                None => {}
+            }
+        }
+    }
+
     fn solve_legs(
         &mut self,
         pelvis: &Vector3<f64>,
@@ -392,6 +451,9 @@ impl WbikNode {
             }
         });
         self.correction = self.stabilizer.update(1e-3, zmp, &sense);
+        let mut feet = feet;
+        let cp_error = c.msg.cp_error;
+        self.hold_early_contacts(t, &mut feet, [sense[0].force_z, sense[1].force_z], cp_error);
         let poses = [0, 1].map(|k| {
             let c = self.correction[k];
             // Roll and pitch about the sole's own axes (z-y-x: yaw first).
@@ -498,6 +560,68 @@ mod tests {
         };
         p.header.seq = 1;
         p
+    }
+
+    #[test]
+    fn a_foot_loaded_high_on_its_way_down_keeps_that_height_until_it_lifts_above_it() {
+        let model = RobotModel::builtin().expect("model");
+        let params = WalkingParams::paper();
+        let (height, contact_n) = (
+            params.swing.early_contact_height_m,
+            params.estimator.contact_on_n,
+        );
+        assert!(height > 0.0 && height < 0.03, "{height}");
+        let calm = [0.0, 0.5 * params.cp.dead_zone_m];
+        // The left foot's planned heights tick by tick and the load it measures; the right foot
+        // stands loaded throughout. What the node commands for the left foot.
+        let run = |node: &mut WbikNode, plan: &[(f64, f64)], cp_error: [f64; 2]| -> Vec<f64> {
+            plan.iter()
+                .enumerate()
+                .map(|(i, &(z, f))| {
+                    let mut feet = [z, 0.0].map(|z| SoleTarget {
+                        pos: Vector3::new(0.0, 0.0, z),
+                        yaw: 0.0,
+                    });
+                    node.hold_early_contacts(i as f64 * 1e-3, &mut feet, [f, 500.0], cp_error);
+                    assert_eq!(feet[1].pos.z, 0.0, "a standing foot is never held");
+                    feet[0].pos.z
+                })
+                .collect()
+        };
+        let load = contact_n + 1.0;
+        let down_onto_a_box = [
+            (0.05, 0.0),
+            (0.045, 0.0),
+            (0.04, load),
+            (0.03, load),
+            (0.0, load),
+            (0.0, load),
+            // The next swing: held until the plan lifts the foot above the box, then the plan's.
+            (0.02, load),
+            (0.04, 0.0),
+            (0.05, 0.0),
+            (0.03, 0.0),
+        ];
+        let mut node = WbikNode::from_params(&model, &params).expect("node");
+        let z = run(&mut node, &down_onto_a_box, calm);
+        assert_eq!(
+            z,
+            [0.05, 0.045, 0.04, 0.04, 0.04, 0.04, 0.04, 0.04, 0.05, 0.03]
+        );
+        let planned: Vec<f64> = down_onto_a_box.iter().map(|p| p.0).collect();
+        // Recovering from a push (the CP error beyond the dead zone): the plan's heights.
+        let mut node = WbikNode::from_params(&model, &params).expect("node");
+        let pushed = [calm[0], 2.0 * params.cp.dead_zone_m];
+        assert_eq!(run(&mut node, &down_onto_a_box, pushed), planned);
+        // A normal landing takes its load in the last millimetres: not early.
+        let mut node = WbikNode::from_params(&model, &params).expect("node");
+        let landing = [(0.03, 0.0), (0.5 * height, load), (0.0, load)];
+        assert_eq!(run(&mut node, &landing, calm), [0.03, 0.5 * height, 0.0]);
+        // Off (`swing.early_contact_height_m = 0`): the plan's heights.
+        let mut off = params;
+        off.swing.early_contact_height_m = 0.0;
+        let mut node = WbikNode::from_params(&model, &off).expect("node");
+        assert_eq!(run(&mut node, &down_onto_a_box, calm), planned);
     }
 
     #[test]
