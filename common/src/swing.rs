@@ -390,6 +390,7 @@ mod tests {
             touchdown_speed_mps: 0.0,
             clearance_slope: 0.0,
             max_delay_s: 0.1,
+            early_contact_height_m: 0.0,
         }
     }
 
