@@ -428,13 +428,21 @@ fn the_cells_run_apart_and_merge_into_the_whole_sweep() {
 }
 
 /// `--debris`: the highest box the robot steps onto blind per foot and cover, with the lowest
-/// that fell kept with its log; a box under the outer part of the sole (the paper's, the foot
-/// rolling inward) is recovered lower than one under the whole sole.
+/// that fell kept with its log. With the foot pressed on down to the plan's height
+/// (`swing.early_contact_height_m = 0`), a box under the outer part of the sole (the paper's, the
+/// foot rolling inward) is recovered lower than one under the whole sole.
 #[test]
 fn the_debris_sweep_finds_the_highest_box_per_cover_and_refuses_bad_options() {
     let out = std::env::temp_dir().join(format!("capstep-envelope-debris-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let scenario = scenario_path("push-envelope.toml");
+    std::fs::create_dir_all(&out).expect("dir");
+    let scenario = out.join("pressed.toml");
+    std::fs::write(
+        &scenario,
+        std::fs::read_to_string(scenario_path("push-envelope.toml")).expect("scenario")
+            + "\n[params.swing]\nearly_contact_height_m = 0.0\n",
+    )
+    .expect("scenario file");
     let res = envelope(&scenario, &out)
         .args(["--debris", "--variant", "as-shipped", "--foot", "left"])
         .args([

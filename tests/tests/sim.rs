@@ -800,7 +800,10 @@ fn a_six_centimetre_box_under_the_whole_sole_is_stepped_onto_blind_and_recovered
 fn the_paper_debris_raised_to_the_swing_apex_is_recovered_by_stopping_the_descent() {
     let text = std::fs::read_to_string(scenario_file("paper-debris.toml"))
         .expect("scenario")
-        .replace("size_m = [0.12, 0.12, 0.035]", "size_m = [0.12, 0.12, 0.05]");
+        .replace(
+            "size_m = [0.12, 0.12, 0.035]",
+            "size_m = [0.12, 0.12, 0.05]",
+        );
     assert_eq!(text.matches("0.05]").count(), 2, "two boxes raised");
     let raised = SimScenario::parse(&text, "paper-debris.toml").expect("scenario");
     assert_eq!(raised.walking.swing.height_m, 0.05);
