@@ -272,24 +272,6 @@ impl Direction {
     }
 }
 
-/// A foot on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum FootArg {
-    /// The left foot.
-    Left,
-    /// The right foot.
-    Right,
-}
-
-impl From<FootArg> for capstep_sim::scenario::Foot {
-    fn from(f: FootArg) -> Self {
-        match f {
-            FootArg::Left => Self::Left,
-            FootArg::Right => Self::Right,
-        }
-    }
-}
-
 #[derive(Debug, Args)]
 struct EnvelopeArgs {
     /// The scenario (TOML): a LIPM (`capstep pattern`) or simulated-robot one.
@@ -325,26 +307,31 @@ struct EnvelopeArgs {
     /// The push's duration (s).
     #[arg(long, default_value_t = envelope::PUSH_S, allow_negative_numbers = true)]
     duration: f64,
-    /// Time after the push to judge the recovery (s).
+    /// Time after the push (with --debris: after the touchdown on the box) to judge the
+    /// recovery (s).
     #[arg(long, default_value_t = envelope::SETTLE_S, allow_negative_numbers = true)]
     settle: f64,
-    /// Keep every robot run's log, summary and plots in OUT/runs (by default only the smallest
-    /// push that fell at each start is run again with its log, into OUT/falls).
+    /// Keep every robot run's log, summary and plots in OUT/VARIANT/DIRECTION/runs (by default
+    /// only the smallest push that fell at each start is run again with its log, into
+    /// OUT/VARIANT/DIRECTION/falls).
     #[arg(long)]
     keep_logs: bool,
     /// The debris sweep instead of the pushes: the highest box the robot steps onto blind and
     /// recovers from, per variant, foot and cover of the sole (writes debris.json, debris.csv).
-    #[arg(long, conflicts_with_all = ["list", "cell", "merge"])]
+    #[arg(long, conflicts_with_all = [
+        "list", "cell", "merge", "keep_logs", "direction", "every", "count", "max_ns", "scan_ns",
+        "duration",
+    ])]
     debris: bool,
-    /// With --debris: the feet that land on the box, comma-separated.
+    /// With --debris: the feet that land on the box, comma-separated (left, right).
     #[arg(
         long,
-        value_enum,
         value_delimiter = ',',
         default_value = "left,right",
+        value_parser = crate::experiments::debris::parse_foot,
         requires = "debris"
     )]
-    foot: Vec<FootArg>,
+    foot: Vec<capstep_sim::scenario::Foot>,
     /// With --debris: how much of the sole the box carries, comma-separated.
     #[arg(
         long,
@@ -354,7 +341,8 @@ struct EnvelopeArgs {
         requires = "debris"
     )]
     cover: Vec<crate::experiments::debris::Cover>,
-    /// With --debris: the highest box tried [m] (by default the swing's apex, `swing.height_m`).
+    /// With --debris: the highest box tried [m] (by default 5 mm below the swing's apex,
+    /// `swing.height_m`, the most allowed).
     #[arg(long = "max-height", requires = "debris")]
     max_height_m: Option<f64>,
     /// With --debris: spacing of the rising heights [m].
@@ -830,9 +818,16 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         return ExitCode::from(1);
     }
     let done = a.cell.is_some()
-        && groups
-            .first()
-            .is_some_and(|&g| cell_done(out, &plant, &sweep_of(g, starts.clone()), a.keep_logs));
+        && groups.first().is_some_and(|&g| {
+            let logs = group_dir(out, g);
+            cell_done(
+                out,
+                &logs,
+                &plant,
+                &sweep_of(g, starts.clone()),
+                a.keep_logs,
+            )
+        });
     if done {
         println!(
             "done already: {} (a cell's results are not made again)",
@@ -841,40 +836,15 @@ fn envelope(a: &EnvelopeArgs) -> ExitCode {
         return ExitCode::SUCCESS;
     }
     // The runs' diagnostics (a falling robot's many) go to a file; the terminal shows progress.
-    let lines = out.join("runs.log");
-    match std::fs::File::create(&lines) {
-        Ok(f) => {
-            capstep_bus::diagnostics::lines_to(f);
-        }
-        Err(e) => {
-            eprintln!("capstep envelope: {}: {e}", lines.display());
-            return ExitCode::from(1);
-        }
-    }
-    let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
-    let total = groups.len() * starts.len();
-    let finished = std::sync::atomic::AtomicUsize::new(0);
-    let started = std::time::Instant::now();
-    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let progress = || {
-        let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        let spent = started.elapsed().as_secs_f64();
-        let left = spent / n as f64 * (total - n) as f64;
-        let line = format!("{n} of {total} cells, {spent:.0} s, about {left:.0} s left");
-        // On a terminal one line kept up to date; elsewhere a line per direction.
-        if terminal {
-            eprint!("\rcapstep envelope: {line} ");
-            if n == total {
-                eprintln!();
-            }
-        } else if n.is_multiple_of(starts.len()) {
-            eprintln!("capstep envelope: {line}");
-        }
+    let Some(lines) = diagnostics_into(out) else {
+        return ExitCode::from(1);
     };
+    let logs = if a.keep_logs { Logs::All } else { Logs::Falls };
+    let progress = Progress::new(groups.len() * starts.len(), starts.len());
+    let progress = || progress.one_done();
     let mut envelopes = Vec::new();
     for &(v, d) in &groups {
-        // Each variant's and direction's logs apart: their runs share start times and impulses.
-        let logs_dir = out.join(v.name()).join(d.name());
+        let logs_dir = group_dir(out, (v, d));
         match sweep(
             &plant,
             &sweep_of((v, d), starts.clone()),
@@ -914,14 +884,16 @@ fn debris(
 ) -> ExitCode {
     use crate::experiments::debris::{DebrisCell, debris_csv, debris_sweep, debris_table};
     use crate::experiments::envelope::EnvelopeError;
-    let max_height_m = a.max_height_m.unwrap_or(plant.params().swing.height_m);
+    let max_height_m = a
+        .max_height_m
+        .unwrap_or_else(|| crate::experiments::debris::highest_box_m(plant.params()));
     let mut cells = Vec::new();
     for &variant in variants {
         for &foot in &a.foot {
             for &cover in &a.cover {
                 let cell = DebrisCell {
                     variant,
-                    foot: foot.into(),
+                    foot,
                     cover,
                     from_s: a.from,
                     max_height_m,
@@ -940,27 +912,11 @@ fn debris(
         eprintln!("capstep envelope: {}: {e}", out.display());
         return ExitCode::from(1);
     }
-    let lines = out.join("runs.log");
-    match std::fs::File::create(&lines) {
-        Ok(f) => {
-            capstep_bus::diagnostics::lines_to(f);
-        }
-        Err(e) => {
-            eprintln!("capstep envelope: {}: {e}", lines.display());
-            return ExitCode::from(1);
-        }
-    }
-    let finished = std::sync::atomic::AtomicUsize::new(0);
-    let started = std::time::Instant::now();
-    let total = cells.len();
-    let progress = || {
-        let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        let spent = started.elapsed().as_secs_f64();
-        let left = spent / n as f64 * (total - n) as f64;
-        eprintln!(
-            "capstep envelope: {n} of {total} debris cells, {spent:.0} s, about {left:.0} s left"
-        );
+    let Some(lines) = diagnostics_into(out) else {
+        return ExitCode::from(1);
     };
+    let progress = Progress::new(cells.len(), 1);
+    let progress = || progress.one_done();
     let results = match debris_sweep(plant, &cells, out, &progress) {
         Ok(r) => r,
         Err(EnvelopeError::Settings(m)) => {
@@ -994,6 +950,74 @@ fn debris(
     ExitCode::SUCCESS
 }
 
+/// The runs' diagnostics (a falling robot's many) into `out/runs.log`, not the terminal; its
+/// path, or none (said) if it cannot be created.
+fn diagnostics_into(out: &std::path::Path) -> Option<std::path::PathBuf> {
+    let lines = out.join("runs.log");
+    match std::fs::File::create(&lines) {
+        Ok(f) => {
+            capstep_bus::diagnostics::lines_to(f);
+            Some(lines)
+        }
+        Err(e) => {
+            eprintln!("capstep envelope: {}: {e}", lines.display());
+            None
+        }
+    }
+}
+
+/// The cells done and the time left, on a terminal one line kept up to date, elsewhere a line
+/// every `every` cells.
+struct Progress {
+    total: usize,
+    every: usize,
+    finished: std::sync::atomic::AtomicUsize,
+    started: std::time::Instant,
+    terminal: bool,
+}
+
+impl Progress {
+    fn new(total: usize, every: usize) -> Self {
+        Self {
+            total,
+            every: every.max(1),
+            finished: std::sync::atomic::AtomicUsize::new(0),
+            started: std::time::Instant::now(),
+            terminal: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        }
+    }
+
+    fn one_done(&self) {
+        let n = self
+            .finished
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            + 1;
+        let spent = self.started.elapsed().as_secs_f64();
+        let left = spent / n as f64 * self.total.saturating_sub(n) as f64;
+        let line = format!(
+            "{n} of {} cells, {spent:.0} s, about {left:.0} s left",
+            self.total
+        );
+        if self.terminal {
+            eprint!("\rcapstep envelope: {line} ");
+            if n == self.total {
+                eprintln!();
+            }
+        } else if n.is_multiple_of(self.every) {
+            eprintln!("capstep envelope: {line}");
+        }
+    }
+}
+
+/// Where the runs of a variant and direction keep their logs under `out`: apart, since their runs
+/// share start times and impulses.
+fn group_dir(
+    out: &std::path::Path,
+    (v, d): (crate::experiments::envelope::Variant, Direction),
+) -> std::path::PathBuf {
+    out.join(v.name()).join(d.name())
+}
+
 /// Writes the envelopes' JSON, CSV, plots (per variant) and tables into `out`.
 fn write_envelopes(
     out: &std::path::Path,
@@ -1010,6 +1034,13 @@ fn write_envelopes(
     if let Err(e) = std::fs::write(&csv_path, csv(&named)) {
         eprintln!("capstep envelope: {}: {e}", csv_path.display());
         return ExitCode::from(1);
+    }
+    // Not one of an earlier run's variants beside this run's.
+    for stale in std::fs::read_dir(out).into_iter().flatten().flatten() {
+        let name = stale.file_name().to_string_lossy().into_owned();
+        if (name.starts_with("polar-") || name.starts_with("heat_map-")) && name.ends_with(".png") {
+            let _ = std::fs::remove_file(stale.path());
+        }
     }
     let mut variants = Vec::new();
     for (name, e) in &named {
@@ -1072,15 +1103,17 @@ fn merge_cells(
 }
 
 /// Whether `out` holds the results of the one-start sweep `sweep` on `plant` (a cell run before,
-/// so that rerunning the list resumes it), with every run's logs if `keep_logs`.
+/// so that rerunning the list resumes it), with every run's logs in `logs` if `keep_logs`.
 fn cell_done(
     out: &std::path::Path,
+    logs: &std::path::Path,
     plant: &crate::experiments::envelope::Plant,
     sweep: &crate::experiments::envelope::Sweep,
     keep_logs: bool,
 ) -> bool {
     use crate::experiments::envelope::{Envelope, same_sweep};
-    if keep_logs && !out.join("runs").is_dir() {
+    // Only the robot's runs keep logs.
+    if keep_logs && plant.kind() == "robot" && !logs.join("runs").is_dir() {
         return false;
     }
     std::fs::read_to_string(out.join("envelope.json"))

@@ -303,6 +303,36 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
         "{runs:?}"
     );
     assert_eq!(falls.len(), 1);
+    // A cell of a sweep that keeps every log is done once its logs are there too: run again, it
+    // is not made again.
+    let cell = |out: &std::path::Path| {
+        envelope(&scenario, out)
+            .args([
+                "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
+            ])
+            .args([
+                "--steps",
+                "1",
+                "--direction",
+                "backward",
+                "--variant",
+                "as-shipped",
+            ])
+            .args(["--keep-logs", "--cell", "0"])
+            .output()
+            .expect("runs")
+    };
+    let first = cell(&out);
+    assert!(first.status.success(), "{first:?}");
+    assert!(
+        out.join("cells/0/as-shipped/backward/runs").is_dir(),
+        "the cell's logs"
+    );
+    let again = cell(&out);
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("done already"),
+        "{again:?}"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 
@@ -449,9 +479,9 @@ fn the_debris_sweep_finds_the_highest_box_per_cover_and_refuses_bad_options() {
             "--cover",
             "whole,outer",
             "--max-height",
-            "0.05",
+            "0.045",
             "--height-scan",
-            "0.025",
+            "0.0225",
         ])
         .args(["--steps", "0"])
         .output()
@@ -470,8 +500,8 @@ fn the_debris_sweep_finds_the_highest_box_per_cover_and_refuses_bad_options() {
     assert_eq!(cells[1]["cell"]["cover"], "outer");
     assert_eq!(
         height(0),
-        0.05,
-        "the whole sole carries the apex's height: {json}"
+        0.045,
+        "the whole sole carries the highest box: {json}"
     );
     assert!(cells[0]["fell_m"].is_null(), "{json}");
     assert!(height(1) < height(0), "{json}");
@@ -483,19 +513,28 @@ fn the_debris_sweep_finds_the_highest_box_per_cover_and_refuses_bad_options() {
     let csv = std::fs::read_to_string(out.join("debris.csv")).expect("csv");
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(String::from_utf8_lossy(&res.stdout).contains("highest box recovered"));
-    for bad in [
-        vec!["--debris", "--max-height", "0.2"],
-        vec!["--foot", "left"],
-        vec!["--debris", "--list"],
+    for (bad, said) in [
+        // Above the swing's apex less its clearance.
+        (vec!["--debris", "--max-height", "0.05"], "swing.height_m"),
+        (vec!["--foot", "left"], "--debris"),
+        (vec!["--debris", "--foot", "middle"], "not a foot"),
+        (vec!["--debris", "--list"], "--list"),
+        (vec!["--debris", "--direction", "left"], "--direction"),
     ] {
         let res = envelope(&scenario, &out).args(&bad).output().expect("runs");
         assert_eq!(res.status.code(), Some(2), "{bad:?}");
+        let stderr = String::from_utf8_lossy(&res.stderr);
+        assert!(stderr.contains(said), "{bad:?}: {stderr}");
     }
     let lipm = envelope(&scenario_path("push-envelope-lipm.toml"), &out)
         .arg("--debris")
         .output()
         .expect("runs");
     assert_eq!(lipm.status.code(), Some(2), "{lipm:?}");
+    assert!(
+        String::from_utf8_lossy(&lipm.stderr).contains("LIPM"),
+        "{lipm:?}"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -815,7 +815,7 @@ fn the_paper_debris_raised_to_the_swing_apex_is_recovered_by_stopping_the_descen
             && m.msg.sole_position[5] > 0.04
             && m.msg.sole_force[5] > 0.5 * with.summary.weight_n
     });
-    assert!(on_top, "the left foot stood on the third box");
+    assert!(on_top, "the left foot stood loaded on a 5 cm box");
     let off = SimScenario::parse(
         &(text + "\n[params.swing]\nearly_contact_height_m = 0.0\n"),
         "paper-debris.toml",

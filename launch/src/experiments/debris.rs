@@ -1,12 +1,13 @@
 //! `capstep envelope --debris`: the highest box the robot steps onto blind and recovers from, per
 //! variant of the controller, foot and cover of the sole.
 //!
-//! The box appears under the swinging foot in the middle of its swing (the foot then at its apex,
-//! `swing.height_m`, above the ground) of the first swing of that foot that lifts off at or after
-//! the sweep's start, so that the foot lands on it unannounced. It stays there; the run is judged
-//! `settle` after that touchdown. Its height rises on a grid until a run falls and is then
-//! bisected, as the push envelope's impulse ([`super::envelope`]). A box higher than the swing's
-//! apex would appear inside the foot: such heights are not tried.
+//! The box appears under the swinging foot at the apex of the first swing of that foot that lifts
+//! off at or after the sweep's start (`swing.rho` of its single support, the sole then
+//! `swing.height_m` above the ground), so that the foot lands on it unannounced. It stays there;
+//! the run is judged `settle` after that touchdown. Its height rises on a grid until a run falls
+//! and is then bisected, as the push envelope's impulse ([`super::envelope`]). A box must clear
+//! the apex by [`CLEARANCE_M`]: a higher one would appear inside the foot (or, on a real floor,
+//! meet the foot on its way), so such heights are not tried.
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +17,35 @@ use capstep_common::params::FootParams;
 use capstep_sim::scenario::{Debris, Foot};
 use serde::{Deserialize, Serialize};
 
-use super::envelope::{EnvelopeError, Grid, Plant, Variant, robot_recovers, search};
+use super::envelope::{EnvelopeError, Grid, Plant, Variant, on_cores, robot_recovers, search};
+
+/// How far below the swing's apex the highest box tried stays \[m\]: the foot tracks its plan
+/// to a few millimetres, and a box appearing inside the sole would throw it up.
+pub const CLEARANCE_M: f64 = 0.005;
+
+/// The highest box a debris sweep may try with `params`: the swing's apex less [`CLEARANCE_M`].
+pub fn highest_box_m(params: &capstep_common::params::WalkingParams) -> f64 {
+    params.swing.height_m - CLEARANCE_M
+}
+
+/// The name of a foot on the command line and in the outputs.
+pub fn foot_name(foot: Foot) -> &'static str {
+    match foot {
+        Foot::Left => "left",
+        Foot::Right => "right",
+    }
+}
+
+/// A foot from its name ([`foot_name`]).
+///
+/// # Errors
+/// Neither `left` nor `right`.
+pub fn parse_foot(name: &str) -> Result<Foot, String> {
+    [Foot::Left, Foot::Right]
+        .into_iter()
+        .find(|f| foot_name(*f) == name)
+        .ok_or_else(|| format!("`{name}` is not a foot: left or right"))
+}
 
 /// How much of the sole the box carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
@@ -83,7 +112,7 @@ pub struct DebrisCell {
 pub struct DebrisResult {
     /// What was measured.
     pub cell: DebrisCell,
-    /// When the box appeared \[s\] (the swing's middle) and when that swing was planned to land.
+    /// When the box appeared \[s\] (the swing's apex).
     pub at_s: f64,
     /// The planned touchdown on the box \[s\].
     pub touchdown_s: f64,
@@ -95,14 +124,14 @@ pub struct DebrisResult {
     pub runs: usize,
 }
 
-/// The middle of the first swing of `foot` lifting off at or after `from_s`, and its planned
+/// The apex of the first swing of `foot` lifting off at or after `from_s`, and its planned
 /// touchdown, on the plant's plan.
 fn swing_of(plant: &Plant, foot: Foot, from_s: f64) -> Result<(f64, f64), EnvelopeError> {
     let side = match foot {
         Foot::Left => Side::Left,
         Foot::Right => Side::Right,
     };
-    let (plan, _) = plant.plan().ok_or_else(|| {
+    let (plan, params) = plant.plan().ok_or_else(|| {
         EnvelopeError::Settings("--debris needs a scenario that walks a planned request".into())
     })?;
     plan.segments()
@@ -113,28 +142,19 @@ fn swing_of(plant: &Plant, foot: Foot, from_s: f64) -> Result<(f64, f64), Envelo
             }
             _ => false,
         })
-        .map(|s| (0.5 * (s.t0 + s.t1), s.t1))
+        .map(|s| (s.t0 + params.swing.rho * (s.t1 - s.t0), s.t1))
         .ok_or_else(|| {
             EnvelopeError::Settings(format!(
                 "the walk has no {} swing lifting off at or after {from_s} s",
-                match foot {
-                    Foot::Left => "left",
-                    Foot::Right => "right",
-                }
+                foot_name(foot)
             ))
         })
 }
 
 /// The directory of a cell's runs under `dir`.
 fn cell_dir(dir: &Path, c: &DebrisCell) -> PathBuf {
-    dir.join(c.variant.name()).join(format!(
-        "{}-{}",
-        match c.foot {
-            Foot::Left => "left",
-            Foot::Right => "right",
-        },
-        c.cover.name()
-    ))
+    dir.join(c.variant.name())
+        .join(format!("{}-{}", foot_name(c.foot), c.cover.name()))
 }
 
 /// Runs one cell on the robot `plant` (its scenario's disturbances dropped): the highest box
@@ -157,11 +177,11 @@ pub fn debris_cell(
     scenario.walking.validate().map_err(|e| {
         EnvelopeError::Settings(format!("the variant {}: {e}", cell.variant.name()))
     })?;
-    let apex = scenario.walking.swing.height_m;
-    if !(cell.max_height_m > 0.0 && cell.max_height_m <= apex) {
+    let highest = highest_box_m(&scenario.walking);
+    if !(cell.max_height_m > 0.0 && cell.max_height_m <= highest + 1e-12) {
         return Err(EnvelopeError::Settings(format!(
-            "highest box {} m must lie in (0, {apex}] m, the swing's apex (`swing.height_m`): a \
-             higher one would appear inside the foot",
+            "highest box {} m must lie in (0, {highest}] m, {CLEARANCE_M} m below the swing's \
+             apex (`swing.height_m`): a higher one would appear inside the foot",
             cell.max_height_m
         )));
     }
@@ -239,38 +259,9 @@ pub fn debris_sweep(
     out: &Path,
     done: &(dyn Fn() + Sync),
 ) -> Result<Vec<DebrisResult>, EnvelopeError> {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(cells.len())
-        .max(1);
-    let mut results: Vec<(usize, Result<DebrisResult, EnvelopeError>)> =
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..threads)
-                .map(|k| {
-                    scope.spawn(move || {
-                        let mut r = Vec::new();
-                        for (i, c) in cells.iter().enumerate().skip(k).step_by(threads) {
-                            r.push((i, debris_cell(plant, c, out)));
-                            done();
-                        }
-                        r
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| {
-                    h.join().unwrap_or_else(|_| {
-                        vec![(
-                            0,
-                            Err(EnvelopeError::Settings("a sweep thread panicked".into())),
-                        )]
-                    })
-                })
-                .collect()
-        });
-    results.sort_by_key(|(i, _)| *i);
-    results.into_iter().map(|(_, r)| r).collect()
+    on_cores(cells.len(), |i, _| debris_cell(plant, &cells[i], out), done)
+        .into_iter()
+        .collect()
 }
 
 /// The results as a table: one row per variant and foot, one column per cover.
@@ -286,11 +277,10 @@ pub fn debris_table(results: &[DebrisResult]) -> String {
         }
     }
     for (v, f) in keys {
-        let foot = match f {
-            Foot::Left => "left",
-            Foot::Right => "right",
-        };
-        out.push_str(&format!("{:<28}", format!("{}, {foot} foot", v.name())));
+        out.push_str(&format!(
+            "{:<28}",
+            format!("{}, {} foot", v.name(), foot_name(f))
+        ));
         for c in [Cover::Whole, Cover::Outer, Cover::Inner] {
             let cell = results
                 .iter()
@@ -311,10 +301,7 @@ pub fn debris_csv(results: &[DebrisResult]) -> String {
         out.push_str(&format!(
             "{},{},{},{},{},{},{},{}\n",
             r.cell.variant.name(),
-            match r.cell.foot {
-                Foot::Left => "left",
-                Foot::Right => "right",
-            },
+            foot_name(r.cell.foot),
             r.cell.cover.name(),
             r.at_s,
             r.touchdown_s,

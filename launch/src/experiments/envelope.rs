@@ -529,37 +529,15 @@ pub fn sweep(
         ))
     })?;
     let plant = &varied;
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(sweep.starts_s.len());
     let scratch = out.join("scratch");
-    let results: Vec<Result<(usize, Found), EnvelopeError>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads)
-            .map(|k| {
-                let dir: PathBuf = scratch.join(format!("worker-{k}"));
-                scope.spawn(move || {
-                    let mut found = Vec::new();
-                    for (i, &t) in sweep.starts_s.iter().enumerate().skip(k).step_by(threads) {
-                        found.push(
-                            largest_recovered(plant, sweep, t, out, &dir, logs).map(|f| (i, f)),
-                        );
-                        done();
-                    }
-                    found
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    vec![Err(EnvelopeError::Settings(
-                        "a sweep thread panicked".into(),
-                    ))]
-                })
-            })
-            .collect()
-    });
+    let results = on_cores(
+        sweep.starts_s.len(),
+        |i, worker| {
+            let dir = scratch.join(format!("worker-{worker}"));
+            largest_recovered(plant, sweep, sweep.starts_s[i], out, &dir, logs)
+        },
+        done,
+    );
     let _ = std::fs::remove_dir_all(&scratch);
     let resolution = sweep.scan_ns / f64::from(1u32 << sweep.steps);
     let planned = plant.plan();
@@ -585,8 +563,8 @@ pub fn sweep(
     let mut recovered = vec![0.0; sweep.starts_s.len()];
     let mut fell = vec![None; sweep.starts_s.len()];
     let mut runs = 0;
-    for r in results {
-        let (i, f) = r?;
+    for (i, r) in results.into_iter().enumerate() {
+        let f = r?;
         recovered[i] = f.recovered;
         fell[i] = f.fell;
         runs += f.runs;
@@ -600,6 +578,49 @@ pub fn sweep(
         bound_ns: bound,
         runs,
     })
+}
+
+/// `job(i, worker)` for `i` in `0..n`, shared among one thread per core (`worker` numbers the
+/// thread), the results in the order of `i`; `done` is called as each job ends.
+pub(crate) fn on_cores<T: Send, E: Send + From<String>>(
+    n: usize,
+    job: impl Fn(usize, usize) -> Result<T, E> + Sync,
+    done: &(dyn Fn() + Sync),
+) -> Vec<Result<T, E>> {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(n)
+        .max(1);
+    let job = &job;
+    let mut results: Vec<(usize, Result<T, E>)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|k| {
+                scope.spawn(move || {
+                    let mut r = Vec::new();
+                    for i in (k..n).step_by(threads) {
+                        r.push((i, job(i, k)));
+                        done();
+                    }
+                    r
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| vec![(0, Err(E::from("a sweep thread panicked".into())))])
+            })
+            .collect()
+    });
+    results.sort_by_key(|(i, _)| *i);
+    results.into_iter().map(|(_, r)| r).collect()
+}
+
+impl From<String> for EnvelopeError {
+    fn from(message: String) -> Self {
+        Self::Settings(message)
+    }
 }
 
 /// The envelope as a table: one column per start time.

@@ -25,9 +25,6 @@ pub fn plot_envelopes(
     let polar_png = dir.join(format!("polar-{v}.png"));
     if envelopes.len() >= 3 {
         files.push(polar(envelopes, v, &polar_png)?);
-    } else {
-        // Not one of an earlier run beside this run's results.
-        let _ = std::fs::remove_file(&polar_png);
     }
     if !envelopes.is_empty() {
         files.push(heat_map(

@@ -305,9 +305,8 @@ impl WbikNode {
     /// difference (eq. 25) takes up the rest.
     ///
     /// Only while the robot is balanced (the plan's capture-point error within `cp.dead_zone_m`):
-    /// recovering from a push, the body's own tilt brings a foot down early onto the floor (3 to
-    /// 4 cm above its plan in a 60 N s backward push), and held there it stood short of the
-    /// ground and cost the push envelope up to 8 N s.
+    /// recovering from a push, the body's own tilt brings a foot down early onto the floor, and
+    /// held there it stood short of the ground (docs/design/blind-debris.md).
     fn hold_early_contacts(
         &mut self,
         t: f64,
@@ -573,17 +572,18 @@ mod tests {
         assert!(height > 0.0 && height < 0.03, "{height}");
         let calm = [0.0, 0.5 * params.cp.dead_zone_m];
         // The left foot's planned heights tick by tick and the load it measures; the right foot
-        // stands loaded throughout. What the node commands for the left foot.
+        // is held by the plan 3 cm up and loaded throughout, but not on its way down. What the
+        // node commands for the left foot.
         let run = |node: &mut WbikNode, plan: &[(f64, f64)], cp_error: [f64; 2]| -> Vec<f64> {
             plan.iter()
                 .enumerate()
                 .map(|(i, &(z, f))| {
-                    let mut feet = [z, 0.0].map(|z| SoleTarget {
+                    let mut feet = [z, 0.03].map(|z| SoleTarget {
                         pos: Vector3::new(0.0, 0.0, z),
                         yaw: 0.0,
                     });
                     node.hold_early_contacts(i as f64 * 1e-3, &mut feet, [f, 500.0], cp_error);
-                    assert_eq!(feet[1].pos.z, 0.0, "a standing foot is never held");
+                    assert_eq!(feet[1].pos.z, 0.03, "a foot not coming down is never held");
                     feet[0].pos.z
                 })
                 .collect()
