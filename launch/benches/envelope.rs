@@ -13,7 +13,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use capstep_common::params::{InitialState, WalkingParams};
-use capstep_launch::experiments::debris::{Cover, DebrisCell, debris_sweep, debris_table};
+use capstep_launch::experiments::debris::{
+    CLEARANCE_M, Cover, DebrisCell, debris_sweep, debris_table, highest_box_m,
+};
 use capstep_launch::experiments::envelope::{Envelope, Logs, Plant, Sweep, Variant, sweep};
 use capstep_launch::experiments::envelope_plot::plot_envelopes;
 use capstep_launch::results::{Table, bullets, publish, publish_readme_section, results_dir};
@@ -364,7 +366,7 @@ fn main() {
     let mut debris_lines = Vec::new();
     for file in [ROBOT, DEBRIS] {
         let plant = load(file);
-        let apex = plant.params().swing.height_m;
+        let (apex, highest) = (plant.params().swing.height_m, highest_box_m(plant.params()));
         let mut cells = Vec::new();
         for &variant in &standard {
             for foot in [Foot::Left, Foot::Right] {
@@ -374,7 +376,7 @@ fn main() {
                         foot,
                         cover,
                         from_s: Sweep::standard([1.0, 0.0]).starts_s[0],
-                        max_height_m: apex,
+                        max_height_m: highest,
                         scan_m: DEBRIS_SCAN_M,
                         steps: 1,
                         settle_s: Sweep::standard([1.0, 0.0]).settle_s,
@@ -416,10 +418,11 @@ fn main() {
             )
         };
         debris_lines.push(format!(
-            "Blind debris on `{file}` (swing apex {:.0} cm, the most tried): as shipped, at \
-             least {:.1} cm under the whole sole, {:.1} cm under its outer part, {:.1} cm under \
-             its inner part",
+            "Blind debris on `{file}` (swing apex {:.0} cm, {:.1} cm the most tried): as shipped, \
+             at least {:.1} cm under the whole sole, {:.1} cm under its outer part, {:.1} cm \
+             under its inner part",
             100.0 * apex,
+            100.0 * highest,
             lowest(Cover::Whole),
             lowest(Cover::Outer),
             lowest(Cover::Inner)
@@ -432,10 +435,11 @@ fn main() {
     summary.extend(debris_lines.iter().cloned());
     sections.push(format!(
         "## Blind debris\n\n`capstep envelope --debris`: the highest box [cm] the robot steps \
-         onto blind and recovers from, rising by {:.1} cm to the swing's apex with 1 bisection, \
-         the box appearing under the swinging foot in the middle of its first swing from {} s \
-         and the run judged {} s after that touchdown.\n\n{}",
+         onto blind and recovers from, rising by {:.1} cm to {:.1} cm below the swing's apex with 1 \
+         bisection, the box appearing under the swinging foot at the apex of its first swing from \
+         {} s and the run judged {} s after that touchdown.\n\n{}",
         100.0 * DEBRIS_SCAN_M,
+        100.0 * CLEARANCE_M,
         Sweep::standard([1.0, 0.0]).starts_s[0],
         Sweep::standard([1.0, 0.0]).settle_s,
         debris_sections.join("\n")
