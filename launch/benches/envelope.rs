@@ -126,9 +126,16 @@ const SHIPPED: usize = 3;
 const NO_ADJUSTMENT: usize = 4;
 /// The robot with the timing adaptation switched: its bound is the one of its own limits.
 const TIMING: usize = 9;
-/// The robot's rows in the command's default variants, in its order, then the LIPM's: measured
-/// every 45 degrees.
-const EVERY_DIRECTION: [usize; 4] = [SHIPPED, NO_ADJUSTMENT, TIMING, REFERENCE];
+/// The LIPM as shipped (its own file's parameters).
+const LIPM_SHIPPED: usize = 0;
+/// The robot's rows in the command's default variants, in its order, then the LIPM's as shipped:
+/// measured every 45 degrees, with their short names for the README.
+const EVERY_DIRECTION: [(usize, &str); 4] = [
+    (SHIPPED, "robot as shipped"),
+    (NO_ADJUSTMENT, "adjustment off"),
+    (TIMING, "timing switched"),
+    (LIPM_SHIPPED, "LIPM"),
+];
 
 /// The eight directions, counter-clockwise from forward, as `capstep envelope` names them.
 fn eight() -> [(&'static str, [f64; 2]); 8] {
@@ -165,7 +172,7 @@ fn main() {
     let lipm = *load(LIPM).params();
     let standard = Variant::standard(&robot);
     let rows = rows(standard[2]);
-    for (k, v) in EVERY_DIRECTION[..3].iter().zip(&standard) {
+    for ((k, _), v) in EVERY_DIRECTION[..3].iter().zip(&standard) {
         assert_eq!(rows[*k].variant, *v, "the rows of the command's variants");
     }
     let steal = StealMeter::start();
@@ -302,7 +309,7 @@ fn main() {
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
     let mut weakest_rows: Vec<Vec<String>> = Vec::new();
     let mut shares = Vec::new();
-    for (j, &k) in EVERY_DIRECTION.iter().enumerate() {
+    for (j, &(k, _)) in EVERY_DIRECTION.iter().enumerate() {
         let mut all = Table::new(&header);
         let mut named: Vec<(&str, Envelope)> = Vec::new();
         let mut share = f64::INFINITY;
@@ -450,7 +457,7 @@ fn main() {
     let method = format!(
         "A push of {} s at the pelvis (the robot) or the CoM (the LIPM), impulses rising by {} N \
          s to {} N s with {} bisection, judged {} s after the push, at 8 push starts from {} s \
-         every {} s (two gait cycles). The robot on `{ROBOT}` (the simulated robot, in lockstep), \
+         every {:.1} s (two gait cycles). The robot on `{ROBOT}` (the simulated robot, in lockstep), \
          the LIPM on `{LIPM}` (the ideal plant, legs without mass); a variant row changes the one \
          parameter it names. The capturability bound is computed, not simulated: the largest \
          impulse from which some steps within the limits still capture the LIPM with the plan's \
@@ -479,28 +486,28 @@ fn main() {
         .unwrap_or_else(|e| panic!("{e}"));
     // The README's section: the weakest phase per direction of each, and the shipped plots.
     let mut head = vec!["direction".to_string()];
-    head.extend(EVERY_DIRECTION.iter().map(|&k| rows[k].label.clone()));
+    head.extend(EVERY_DIRECTION.iter().map(|&(_, short)| short.to_string()));
     head.push("bound".into());
-    head.push(format!("bound, {}", standard[2].change()));
+    head.push("bound, timing switched".into());
     let head: Vec<&str> = head.iter().map(String::as_str).collect();
     let mut t = Table::new(&head);
     for r in weakest_rows {
         t.row(r);
     }
     let mut share_line = Vec::new();
-    for (&k, s) in EVERY_DIRECTION.iter().zip(&shares) {
-        share_line.push(format!("{} {:.0} %", rows[k].label, s * 100.0));
+    for (&(k, short), s) in EVERY_DIRECTION.iter().zip(&shares) {
+        share_line.push(format!("{short} ({}): {:.0} %", rows[k].label, s * 100.0));
     }
     let v = Variant::AsShipped.name();
     let readme = format!(
         "The smallest impulse recovered over the 8 push starts [N s], per direction, and the \
-         smallest capturability bound over them. {method} The smallest share of the bound in any \
-         cell: {}. Every cell: [the envelope page](docs/results/envelope.md).\n\n{t}\n\
+         smallest capturability bound over them. {method} The smallest share, in any cell, of the \
+         bound of its own parameters:\n\n{}\nEvery cell: [the envelope page](docs/results/envelope.md).\n\n{t}\n\
          ![The robot as shipped: the impulse recovered per direction at the weakest and \
          strongest phase, and the bound](docs/results/envelope/polar-{v}.png)\n\
          ![The robot as shipped: each cell's impulse and share of the \
          bound](docs/results/envelope/heat_map-{v}.png)\n\n{}",
-        share_line.join(", "),
+        bullets(&share_line),
         bullets(&debris_lines)
     );
     publish_readme_section("envelope", COMMAND, &readme).unwrap_or_else(|e| panic!("{e}"));
