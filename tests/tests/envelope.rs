@@ -220,6 +220,25 @@ fn the_command_writes_its_table_and_refuses_bad_options() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// One start of the robot's backward sweep, as shipped, in a few runs: impulses by 30 N s up to
+/// 60, one bisection.
+const ROBOT_CELL: [&str; 14] = [
+    "--from",
+    "4.0",
+    "--count",
+    "1",
+    "--max",
+    "60",
+    "--scan",
+    "30",
+    "--steps",
+    "1",
+    "--direction",
+    "backward",
+    "--variant",
+    "as-shipped",
+];
+
 /// On the robot the search writes no log; the smallest push that fell at each start is run
 /// again with its log into `falls/`, and `--keep-logs` keeps every run's in `runs/`.
 #[test]
@@ -227,17 +246,7 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     let scenario = scenario_path("push-envelope.toml");
     let sweep_into = |out: &std::path::Path, keep: bool| {
         let mut c = envelope(&scenario, out);
-        c.args([
-            "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
-        ])
-        .args([
-            "--steps",
-            "1",
-            "--direction",
-            "backward",
-            "--variant",
-            "as-shipped",
-        ]);
+        c.args(ROBOT_CELL);
         if keep {
             c.arg("--keep-logs");
         }
@@ -307,17 +316,7 @@ fn the_robot_sweep_keeps_the_fall_that_bounds_each_cell_and_every_run_when_asked
     // is not made again.
     let cell = |out: &std::path::Path| {
         envelope(&scenario, out)
-            .args([
-                "--from", "4.0", "--count", "1", "--max", "60", "--scan", "30",
-            ])
-            .args([
-                "--steps",
-                "1",
-                "--direction",
-                "backward",
-                "--variant",
-                "as-shipped",
-            ])
+            .args(ROBOT_CELL)
             .args(["--keep-logs", "--cell", "0"])
             .output()
             .expect("runs")
