@@ -931,13 +931,8 @@ fn debris(
             return ExitCode::from(1);
         }
     };
-    if let Err(code) = write_json("envelope", &out.join("debris.json"), &results) {
+    if let Err(code) = write_results(out, "debris", &results, &debris_csv(&results)) {
         return code;
-    }
-    let csv_path = out.join("debris.csv");
-    if let Err(e) = std::fs::write(&csv_path, debris_csv(&results)) {
-        eprintln!("capstep envelope: {}: {e}", csv_path.display());
-        return ExitCode::from(1);
     }
     println!("{}", debris_table(&results));
     println!(
@@ -1018,6 +1013,21 @@ fn group_dir(
     out.join(v.name()).join(d.name())
 }
 
+/// A sweep's results as `out/STEM.json` and `out/STEM.csv`.
+fn write_results<T: serde::Serialize>(
+    out: &std::path::Path,
+    stem: &str,
+    json: &T,
+    csv: &str,
+) -> Result<(), ExitCode> {
+    write_json("envelope", &out.join(format!("{stem}.json")), json)?;
+    let csv_path = out.join(format!("{stem}.csv"));
+    std::fs::write(&csv_path, csv).map_err(|e| {
+        eprintln!("capstep envelope: {}: {e}", csv_path.display());
+        ExitCode::from(1)
+    })
+}
+
 /// Writes the envelopes' JSON, CSV, plots (per variant) and tables into `out`.
 fn write_envelopes(
     out: &std::path::Path,
@@ -1027,13 +1037,8 @@ fn write_envelopes(
     use crate::experiments::envelope::{csv, table};
     let named: Vec<_> = envelopes.iter().map(|(n, e)| (n.as_str(), e)).collect();
     let list: Vec<_> = envelopes.iter().map(|(_, e)| e).collect();
-    if let Err(code) = write_json("envelope", &out.join("envelope.json"), &list) {
+    if let Err(code) = write_results(out, "envelope", &list, &csv(&named)) {
         return code;
-    }
-    let csv_path = out.join("envelope.csv");
-    if let Err(e) = std::fs::write(&csv_path, csv(&named)) {
-        eprintln!("capstep envelope: {}: {e}", csv_path.display());
-        return ExitCode::from(1);
     }
     // Not one of an earlier run's variants beside this run's.
     for stale in std::fs::read_dir(out).into_iter().flatten().flatten() {
