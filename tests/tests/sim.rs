@@ -733,6 +733,24 @@ fn a_forward_push_is_caught_by_a_step_that_expects_the_braking_swing_to_stall_th
     assert!(massless.summary.fell, "{:?}", massless.summary);
 }
 
+/// The ticks of the truth, with as many boxes placed as `boxes` accepts, at which the left sole
+/// stood higher than `z` \[m\] carrying more than half of `weight_n`.
+fn left_loaded_above(
+    truth: &[capstep_record::Logged<capstep_msg::SimTruth>],
+    boxes: impl Fn(usize) -> bool,
+    z: f64,
+    weight_n: f64,
+) -> usize {
+    truth
+        .iter()
+        .filter(|m| {
+            boxes(m.msg.obstacle_count as usize)
+                && m.msg.sole_position[5] > z
+                && m.msg.sole_force[5] > 0.5 * weight_n
+        })
+        .count()
+}
+
 #[test]
 fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
     let path = scenario_file("paper-debris.toml");
@@ -747,11 +765,7 @@ fn the_debris_is_recovered_with_the_stabilizer_and_not_without() {
     let heights: Vec<f64> = last.obstacles[..3].iter().map(|o| o[2]).collect();
     for (k, h) in [0.025, 0.035, 0.035].into_iter().enumerate() {
         assert!((heights[k] - h).abs() < 1e-9, "{heights:?}");
-        let on_top = truth.iter().any(|m| {
-            m.msg.obstacle_count as usize > k
-                && m.msg.sole_position[5] > 0.5 * h
-                && m.msg.sole_force[5] > 0.5 * s.weight_n
-        });
+        let on_top = left_loaded_above(&truth, |n| n > k, 0.5 * h, s.weight_n) > 0;
         assert!(on_top, "left foot loaded on box {k}");
     }
     // The same run with the stabilizer's gains at zero falls.
@@ -783,13 +797,9 @@ fn a_six_centimetre_box_under_the_whole_sole_is_stepped_onto_blind_and_recovered
         "{:?}",
         last.obstacles[0]
     );
-    let on_top = truth.iter().filter(|m| {
-        m.msg.obstacle_count == 1
-            && m.msg.sole_position[5] > 0.055
-            && m.msg.sole_force[5] > 0.5 * s.weight_n
-    });
+    let on_top = left_loaded_above(&truth, |n| n == 1, 0.055, s.weight_n);
     // Loaded on top for more than a second of the 3.6 s after the box appeared.
-    assert!(on_top.count() > 1000, "the left foot stood on the box");
+    assert!(on_top > 1000, "the left foot stood on the box");
 }
 
 /// The paper's debris scenario with its two 3.5 cm boxes raised to 5 cm, the shipped swing's apex
@@ -810,11 +820,7 @@ fn the_paper_debris_raised_to_the_swing_apex_is_recovered_by_stopping_the_descen
     let (with, log) = run(&raised, "paper-debris-5cm");
     assert!(!with.summary.fell, "{:?}", with.summary);
     let truth = read_topic(&log, &SIM_TRUTH).expect("truth");
-    let on_top = truth.iter().any(|m| {
-        m.msg.obstacle_count == 3
-            && m.msg.sole_position[5] > 0.04
-            && m.msg.sole_force[5] > 0.5 * with.summary.weight_n
-    });
+    let on_top = left_loaded_above(&truth, |n| n == 3, 0.04, with.summary.weight_n) > 0;
     assert!(on_top, "the left foot stood loaded on a 5 cm box");
     let off = SimScenario::parse(
         &(text + "\n[params.swing]\nearly_contact_height_m = 0.0\n"),
