@@ -1129,10 +1129,10 @@ impl PatternGenerator {
     /// error of the last tick is beyond the CP control's dead zone, moves the touchdown of the
     /// first step whose target is not frozen (its swing under way, or one still to lift off)
     /// to after a single support from `timing.single_support_min_s` to T_SSP, when the step
-    /// that would catch the capture point at its current time lies more than
-    /// [`crate::timing::HOLD_M`] outside its step limits (eq. 14, and the reach of its swing)
-    /// less `timing.step_margin_m`: to the time at which it needs the least, the nearest to the
-    /// current one among equals. The rest of the walk moves with it; the MPC then places the
+    /// that would catch the capture point at its current time, and the step after it, lie more
+    /// than [`crate::timing::HOLD_M`] outside their step limits (eq. 14, and the reach of the
+    /// swing) less `timing.step_margin_m`: to the time at which they need the least, the nearest
+    /// to the current one among equals. The rest of the walk moves with it; the MPC then places the
     /// footholds on the new timeline.
     fn adapt_timing(&mut self, t: f64, xi_w: [f64; 2]) {
         let tp = self.params.timing;
@@ -1221,6 +1221,22 @@ impl PatternGenerator {
         };
         let walk_cp = cp_ref(seg.t1);
         let centre = rel(self.target(support));
+        // The step after this one, from its foothold: the walk's own step (x, y), its limits
+        // (eq. 14, for the other side) and the support the capture point's residual grows over
+        // until it lands (the double support and the shortest single support: this rule may
+        // bring that step forward too).
+        let next = self.plan.footholds().get(j + 1).map(|f| {
+            let r = &self.plan.footholds()[j].reference;
+            let walk = unrotate(base.yaw, [f.reference[0] - r[0], f.reference[1] - r[1]]);
+            let sigma = [1.0, f.side.lateral_sign()];
+            let limits = [0, 1].map(|a| step_bound_in_frame(&lim, sigma[1], 0.0, a, [0.0; 2]));
+            (walk, sigma, limits)
+        });
+        let grows_over = crate::timing::Phase {
+            duration: tp.double_support_s + tp.single_support_min_s,
+            centre: [0.0; 2],
+            half,
+        };
         let dt = tp.control_period_s;
         let earliest = t + self.params.swing.freeze_s + dt;
         let evaluate = |t1: f64| -> Option<crate::timing::Candidate> {
@@ -1253,17 +1269,32 @@ impl PatternGenerator {
                 half,
             };
             let cp = crate::timing::landing(start_cp, walk_cp, &sole, self.omega);
-            let violation = (0..2)
-                .map(|a| {
-                    let (k, r) = (kinematic[a], reach[a]);
-                    let both = (k.0.max(r.0), k.1.min(r.1));
-                    let limits = if both.0 <= both.1 { both } else { r };
-                    let need = sigma[a] * (reference[a] + cp[a] - walk_cp[a]);
-                    let walk = sigma[a] * reference[a];
-                    let (lo, hi) = crate::timing::shrunk(limits, tp.step_margin_m, walk);
-                    crate::timing::outside(need, (lo, hi)).powi(2)
-                })
-                .sum();
+            let mut residual = [0.0; 2];
+            let mut violation = 0.0;
+            for a in 0..2 {
+                let (k, r) = (kinematic[a], reach[a]);
+                let both = (k.0.max(r.0), k.1.min(r.1));
+                let limits = if both.0 <= both.1 { both } else { r };
+                let need = sigma[a] * (reference[a] + cp[a] - walk_cp[a]);
+                let walk = sigma[a] * reference[a];
+                let (lo, hi) = crate::timing::shrunk(limits, tp.step_margin_m, walk);
+                violation += crate::timing::outside(need, (lo, hi)).powi(2);
+                residual[a] = sigma[a] * (need - need.clamp(lo, hi));
+            }
+            // What this step cannot take is left to the next one, after it has grown over this
+            // step's support (eq. 15-16): a step brought forward that lands before the capture
+            // point has come over to its side leaves the next step out of reach.
+            if let Some((walk, sigma, limits)) = next {
+                let grown = crate::timing::roll(residual, &[grows_over], self.omega);
+                violation += (0..2)
+                    .map(|a| {
+                        let need = sigma[a] * (walk[a] + grown[a]);
+                        let (lo, hi) =
+                            crate::timing::shrunk(limits[a], tp.step_margin_m, sigma[a] * walk[a]);
+                        crate::timing::outside(need, (lo, hi)).powi(2)
+                    })
+                    .sum::<f64>();
+            }
             Some(crate::timing::Candidate { t1, violation })
         };
         let Some(current) = evaluate(seg.t1) else {

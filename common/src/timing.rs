@@ -10,9 +10,11 @@
 //! touchdown ([`landing`]); the walk's capture point at touchdown lies where it does from the
 //! foothold whenever the step lands, so the step that catches the capture point is its
 //! reference moved by the difference. How far that lies outside what the step may reach (the
-//! step limits of eq. 14 and the swing's reach, less a margin) decides: while the step at the
-//! current time is within ([`HOLD_M`]), the timing stays; otherwise it moves to the candidate
-//! that needs the least ([`choose`]). The MPC then places the footholds with that timing
+//! step limits of eq. 14 and the swing's reach, less a margin) decides, together with the step
+//! after it: what this step cannot take grows over its support (a double support and the
+//! shortest single support, [`roll`]) and must be taken by the next step within its own limits.
+//! While the two steps at the current time are within ([`HOLD_M`]), the timing stays; otherwise
+//! it moves to the candidate that needs the least ([`choose`]). The MPC then places the footholds with that timing
 //! (eq. 9-14). The search is over a grid of times, so the MPC stays a QP.
 
 /// One support the capture point is rolled over.

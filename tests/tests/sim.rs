@@ -711,6 +711,74 @@ adaptation = true
     );
 }
 
+/// Pushes across a touchdown, the weakest phases of the fixed-timing envelope (37.5 N s forward
+/// and 31.9 backward as shipped, docs/results/envelope.md): 48 N s forward from 4.8 s (the right
+/// foot lands at 4.9 s) and 40 N s backward from 4.0 s (the right foot lifted at 3.4 s and lands
+/// at 4.1 s). With fixed timing the step after the push lands a whole single support later and
+/// the robot falls. With `timing.adaptation` that step lands sooner; the timing weighs the step
+/// after it too, whose reach a step landing before the capture point has come over to its side
+/// would leave short sideways (the rule without that look-ahead let the robot fall sideways after
+/// the 40 N s push: the second step hit its lateral limit), and the robot recovers.
+#[test]
+fn pushes_across_a_touchdown_beyond_the_fixed_timing_envelope_are_caught_by_steps_brought_forward()
+{
+    for (start, impulse) in [(4.8, 48.0), (4.0, -40.0)] {
+        let scenario = push_along_x(start, impulse, 12.0);
+        let name = format!("touchdown-push-{start}-{impulse}");
+        let fixed = SimScenario::parse(&scenario, &name).expect("scenario");
+        assert!(!fixed.walking.timing.adaptation, "off as shipped");
+        let (run_fixed, _) = run(&fixed, &name);
+        assert!(
+            run_fixed.summary.fell,
+            "{start} s, {impulse} N s: {:?}",
+            run_fixed.summary
+        );
+        let adapted = SimScenario::parse(
+            &format!("{scenario}\n[params.timing]\nadaptation = true\n"),
+            &name,
+        )
+        .expect("scenario");
+        let (run_adapted, log) = run(&adapted, &name);
+        assert!(
+            !run_adapted.summary.fell,
+            "{start} s, {impulse} N s: {:?}",
+            run_adapted.summary
+        );
+        // A single support after the push ended sooner than T_SSP, and none was shorter than the
+        // shortest allowed (a plan's `contact` is left, right).
+        let plans = read_topic(&log, &PLAN_PATTERN).expect("plans");
+        let timing = adapted.walking.timing;
+        let period = timing.control_period_s;
+        let mut lift_off: [Option<u64>; 2] = [None; 2];
+        let mut supports = Vec::new();
+        for w in plans.windows(2) {
+            let (a, b) = (&w[0].msg, &w[1].msg);
+            for k in 0..2 {
+                if a.contact[k] && !b.contact[k] {
+                    lift_off[k] = Some(b.header.tick);
+                }
+                if !a.contact[k]
+                    && b.contact[k]
+                    && let Some(t0) = lift_off[k].take()
+                    && t0 as f64 / 1000.0 >= start - timing.single_support_s
+                {
+                    supports.push((b.header.tick - t0) as f64 / 1000.0);
+                }
+            }
+        }
+        assert!(
+            supports.iter().any(|&d| d < timing.single_support_s - 0.05),
+            "{start} s, {impulse} N s: single supports {supports:?}"
+        );
+        assert!(
+            supports
+                .iter()
+                .all(|&d| d >= timing.single_support_min_s - period - 1e-9),
+            "{start} s, {impulse} N s: single supports {supports:?}"
+        );
+    }
+}
+
 /// A forward push of 49.4 N s from 5.2 s, late in the left foot's swing: the swing brakes hard
 /// before its touchdown at 5.7 s, and its leg's share of the dynamics stalls the capture point
 /// there. With that share in the prediction (`model.swing_leg_cmp_gain_s2`) the MPC asks for a
