@@ -1226,10 +1226,13 @@ impl PatternGenerator {
         // until it lands (the double support and the shortest single support: this rule may
         // bring that step forward too).
         let next = self.plan.footholds().get(j + 1).map(|f| {
-            let r = &self.plan.footholds()[j].reference;
+            let from = &self.plan.footholds()[j];
+            let r = from.reference;
             let walk = unrotate(base.yaw, [f.reference[0] - r[0], f.reference[1] - r[1]]);
             let sigma = [1.0, f.side.lateral_sign()];
-            let limits = [0, 1].map(|a| step_bound_in_frame(&lim, sigma[1], 0.0, a, [0.0; 2]));
+            // Eq. 14 in the frame of the foothold it steps from, as the MPC bounds it.
+            let turn = angle_diff(from.yaw, base.yaw);
+            let limits = [0, 1].map(|a| step_bound_in_frame(&lim, sigma[1], turn, a, walk));
             (walk, sigma, limits)
         });
         let grows_over = crate::timing::Phase {

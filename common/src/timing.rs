@@ -14,8 +14,9 @@
 //! after it: what this step cannot take grows over its support (a double support and the
 //! shortest single support, [`roll`]) and must be taken by the next step within its own limits.
 //! While the two steps at the current time are within ([`HOLD_M`]), the timing stays; otherwise
-//! it moves to the candidate that needs the least ([`choose`]). The MPC then places the footholds with that timing
-//! (eq. 9-14). The search is over a grid of times, so the MPC stays a QP.
+//! it moves to the candidate that needs the least ([`choose`]). The MPC then places the
+//! footholds with that timing (eq. 9-14). The search is over a grid of times, so the MPC stays a
+//! QP.
 
 /// One support the capture point is rolled over.
 #[derive(Debug, Clone, Copy, PartialEq)]

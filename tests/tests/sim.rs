@@ -713,8 +713,8 @@ adaptation = true
 
 /// Pushes across a touchdown, the weakest phases of the fixed-timing envelope (37.5 N s forward
 /// and 31.9 backward as shipped, docs/results/envelope.md): 48 N s forward from 4.8 s (the right
-/// foot lands at 4.9 s) and 40 N s backward from 4.0 s (the right foot lifted at 3.4 s and lands
-/// at 4.1 s). With fixed timing the step after the push lands a whole single support later and
+/// foot lands at 4.9 s) and 40 N s backward from 4.0 s (the left foot lands at 4.1 s, the right
+/// one lifts at 4.2 s). With fixed timing the step after the push lands a whole single support later and
 /// the robot falls. With `timing.adaptation` that step lands sooner; the timing weighs the step
 /// after it too, whose reach a step landing before the capture point has come over to its side
 /// would leave short sideways (the rule without that look-ahead let the robot fall sideways after
@@ -727,7 +727,7 @@ fn pushes_across_a_touchdown_beyond_the_fixed_timing_envelope_are_caught_by_step
         let name = format!("touchdown-push-{start}-{impulse}");
         let fixed = SimScenario::parse(&scenario, &name).expect("scenario");
         assert!(!fixed.walking.timing.adaptation, "off as shipped");
-        let (run_fixed, _) = run(&fixed, &name);
+        let (run_fixed, _) = run(&fixed, &format!("{name}-fixed"));
         assert!(
             run_fixed.summary.fell,
             "{start} s, {impulse} N s: {:?}",
@@ -738,7 +738,7 @@ fn pushes_across_a_touchdown_beyond_the_fixed_timing_envelope_are_caught_by_step
             &name,
         )
         .expect("scenario");
-        let (run_adapted, log) = run(&adapted, &name);
+        let (run_adapted, log) = run(&adapted, &format!("{name}-adapted"));
         assert!(
             !run_adapted.summary.fell,
             "{start} s, {impulse} N s: {:?}",
