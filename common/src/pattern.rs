@@ -1132,8 +1132,8 @@ impl PatternGenerator {
     /// that would catch the capture point at its current time, and the step after it, lie more
     /// than [`crate::timing::HOLD_M`] outside their step limits (eq. 14, and the reach of the
     /// swing) less `timing.step_margin_m`: to the time at which they need the least, the nearest
-    /// to the current one among equals. The rest of the walk moves with it; the MPC then places the
-    /// footholds on the new timeline.
+    /// to the current one among equals. The rest of the walk moves with it; the MPC then places
+    /// the footholds on the new timeline.
     fn adapt_timing(&mut self, t: f64, xi_w: [f64; 2]) {
         let tp = self.params.timing;
         let zone = self.params.cp.dead_zone_m;
@@ -1222,9 +1222,9 @@ impl PatternGenerator {
         let walk_cp = cp_ref(seg.t1);
         let centre = rel(self.target(support));
         // The step after this one, from its foothold: the walk's own step (x, y), its limits
-        // (eq. 14, for the other side) and the support the capture point's residual grows over
-        // until it lands (the double support and the shortest single support: this rule may
-        // bring that step forward too).
+        // (eq. 14, for the other side's foot) and the support the capture point's residual grows
+        // over until it lands (the double support and the shortest single support: this rule
+        // may bring that step forward too).
         let next = self.plan.footholds().get(j + 1).map(|f| {
             let from = &self.plan.footholds()[j];
             let r = from.reference;
@@ -1281,8 +1281,9 @@ impl PatternGenerator {
                 let need = sigma[a] * (reference[a] + cp[a] - walk_cp[a]);
                 let walk = sigma[a] * reference[a];
                 let (lo, hi) = crate::timing::shrunk(limits, tp.step_margin_m, walk);
-                violation += crate::timing::outside(need, (lo, hi)).powi(2);
-                residual[a] = sigma[a] * (need - need.clamp(lo, hi));
+                let excess = need - need.clamp(lo, hi);
+                violation += excess * excess;
+                residual[a] = sigma[a] * excess;
             }
             // What this step cannot take is left to the next one, after it has grown over this
             // step's support (eq. 15-16): a step brought forward that lands before the capture
