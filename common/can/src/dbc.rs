@@ -213,9 +213,10 @@ impl<'a> Dbc<'a> {
                 if id > 0x7ff {
                     return Err(err(format!("{name}: only 11-bit ids are used, got {id}")));
                 }
-                if !matches!(size, 0..=8 | 12 | 16 | 20 | 24 | 32 | 48 | 64) {
+                if size > crate::MAX_DATA {
                     return Err(err(format!(
-                        "{name}: {size} bytes is no CAN (FD) frame length"
+                        "{name}: {size} bytes; a frame carries at most {} bytes",
+                        crate::MAX_DATA
                     )));
                 }
                 if messages.iter().any(|m| m.id == id || m.name == name) {
@@ -291,36 +292,19 @@ impl Signal<'_> {
         }
     }
 
-    /// The signal's bits within one little-endian 64-bit word, when the frame is a classic one
-    /// (at most 8 bytes): then a shift and a mask read and write it, not a loop over its bits.
-    fn word_mask(&self, data_len: usize) -> Option<u64> {
-        let end = self.start + self.len;
-        (data_len <= 8 && end <= 64).then(|| {
-            if self.len >= 64 {
-                !0
-            } else {
-                (1u64 << self.len) - 1
-            }
-        })
+    /// The signal's bits, at bit 0. A message is at most 8 bytes ([`MAX_DATA`](crate::MAX_DATA))
+    /// and a signal fits in its message (both checked when parsing), so every signal is a shift
+    /// and a mask of the frame's word.
+    fn mask(&self) -> u64 {
+        if self.len >= 64 {
+            !0
+        } else {
+            (1u64 << self.len) - 1
+        }
     }
 
-    fn read(&self, data: &[u8]) -> f64 {
-        let raw = match self.word_mask(data.len()) {
-            Some(mask) => {
-                let mut word = [0u8; 8];
-                word[..data.len()].copy_from_slice(data);
-                (u64::from_le_bytes(word) >> self.start) & mask
-            }
-            None => {
-                let mut raw: u64 = 0;
-                for i in 0..self.len {
-                    let bit = self.start + i;
-                    let byte = data[(bit / 8) as usize];
-                    raw |= u64::from((byte >> (bit % 8)) & 1) << i;
-                }
-                raw
-            }
-        };
+    fn read(&self, word: u64) -> f64 {
+        let raw = (word >> self.start) & self.mask();
         let value = if self.signed && self.len < 64 && raw & (1 << (self.len - 1)) != 0 {
             (raw | (!0u64 << self.len)) as i64
         } else {
@@ -329,27 +313,9 @@ impl Signal<'_> {
         value as f64 * self.factor + self.offset
     }
 
-    fn write(&self, data: &mut [u8], raw: i64) {
-        let raw = raw as u64;
-        if let Some(mask) = self.word_mask(data.len()) {
-            let n = data.len();
-            let mut word = [0u8; 8];
-            word[..n].copy_from_slice(data);
-            let w =
-                (u64::from_le_bytes(word) & !(mask << self.start)) | ((raw & mask) << self.start);
-            data.copy_from_slice(&w.to_le_bytes()[..n]);
-            return;
-        }
-        for i in 0..self.len {
-            let bit = self.start + i;
-            let byte = &mut data[(bit / 8) as usize];
-            let mask = 1u8 << (bit % 8);
-            if (raw >> i) & 1 == 1 {
-                *byte |= mask;
-            } else {
-                *byte &= !mask;
-            }
-        }
+    fn write(&self, word: u64, raw: i64) -> u64 {
+        let mask = self.mask();
+        (word & !(mask << self.start)) | ((raw as u64 & mask) << self.start)
     }
 }
 
@@ -368,6 +334,7 @@ impl Message<'static> {
             });
         }
         let mut frame = Frame::new(self.id, self.size);
+        let mut word = 0;
         for (s, &v) in self.signals.iter().zip(values) {
             let out_of_range = || CodecError::OutOfRange {
                 message: self.name,
@@ -385,8 +352,9 @@ impl Message<'static> {
             if raw < lo as f64 || raw > hi as f64 {
                 return Err(out_of_range());
             }
-            s.write(frame.data_mut(), raw as i64);
+            word = s.write(word, raw as i64);
         }
+        frame.set_word(word);
         Ok(frame)
     }
 
@@ -427,8 +395,9 @@ impl Message<'static> {
                 expected: self.signals.len(),
             });
         }
+        let word = frame.word();
         for (s, o) in self.signals.iter().zip(out.iter_mut()) {
-            let v = s.read(frame.data());
+            let v = s.read(word);
             let half_step = 0.5 * s.factor.abs();
             if v < s.min - half_step || v > s.max + half_step {
                 return Err(CodecError::OutOfRange {
@@ -512,5 +481,24 @@ BA_ "GenMsgCycleTime" BO_ 291 5;
             .expect_err("fit");
         assert!(e.what.contains("does not fit"), "{e}");
         assert!(Dbc::parse("BU_: A\nBO_ 1 X: 8 C\n").is_err());
+        let e = Dbc::parse("BU_: A\nBO_ 1 X: 64 A\n").expect_err("FD length");
+        assert!(e.what.contains("at most 8 bytes"), "{e}");
+    }
+
+    #[test]
+    fn a_frame_shorter_than_eight_bytes_keeps_no_bits_beyond_its_length() {
+        let dbc = Dbc::parse(
+            "BU_: A\nBO_ 2 X: 3 A\n SG_ LO : 0|8@1+ (1,0) [0|255] \"\" A\n \
+             SG_ HI : 16|8@1- (1,0) [-128|127] \"\" A\n",
+        )
+        .expect("parse");
+        let m = dbc.by_name("X").expect("X");
+        let f = m.encode(&[200.0, -2.0]).expect("encode");
+        assert_eq!(f.data(), &[200, 0, 0xfe]);
+        assert_eq!(f.word(), 0x00fe_00c8);
+        assert_eq!(m.decode(&f).expect("decode"), vec![200.0, -2.0]);
+        let mut g = Frame::new(2, 3);
+        g.set_word(!0);
+        assert_eq!((g.data(), g.word()), (&[0xff; 3][..], 0x00ff_ffff));
     }
 }

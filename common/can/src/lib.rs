@@ -85,6 +85,24 @@ impl Frame {
         let n = self.len();
         &mut self.data[..n]
     }
+
+    /// The data as one little-endian word (byte k in bits 8k..8k+8), zero beyond the length.
+    pub fn word(&self) -> u64 {
+        u64::from_le_bytes(self.data) & Self::len_mask(self.len())
+    }
+
+    /// Sets the data from one little-endian word; the bits beyond the length are dropped.
+    pub fn set_word(&mut self, word: u64) {
+        self.data = (word & Self::len_mask(self.len())).to_le_bytes();
+    }
+
+    fn len_mask(len: usize) -> u64 {
+        if len >= MAX_DATA {
+            !0
+        } else {
+            (1u64 << (8 * len)) - 1
+        }
+    }
 }
 
 /// Why a bus operation failed.

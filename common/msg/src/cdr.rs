@@ -49,16 +49,29 @@ impl CdrWriter {
         self.buf.extend_from_slice(&HEADER);
     }
 
-    fn align(&mut self, n: usize) {
-        let pos = self.buf.len() - HEADER.len();
-        let pad = (n - pos % n) % n;
-        self.buf.resize(self.buf.len() + pad, 0);
-    }
-
     /// Appends a little-endian primitive, aligned to its size.
     pub fn put<const N: usize>(&mut self, bytes: [u8; N]) {
-        self.align(N);
+        // N is a constant power of two (1, 2, 4, 8): the remainder is a mask, and most fields
+        // follow one of their own size, with nothing to pad.
+        let pad = (self.buf.len() - HEADER.len()).wrapping_neg() % N;
+        if pad != 0 {
+            self.buf.resize(self.buf.len() + pad, 0);
+        }
         self.buf.extend_from_slice(&bytes);
+    }
+
+    /// Appends primitives of `N` bytes back to back: aligned once, as each one after the first
+    /// follows one of its own size.
+    pub fn put_all<T: Copy, const N: usize>(&mut self, items: &[T], bytes: impl Fn(T) -> [u8; N]) {
+        let Some((&first, rest)) = items.split_first() else {
+            return;
+        };
+        self.put(bytes(first));
+        let start = self.buf.len();
+        self.buf.resize(start + rest.len() * N, 0);
+        for (out, &v) in self.buf[start..].chunks_exact_mut(N).zip(rest) {
+            out.copy_from_slice(&bytes(v));
+        }
     }
 
     /// Appends a `string`: its length with the terminating zero (`uint32`), the bytes, the zero.
@@ -140,6 +153,12 @@ pub trait CdrField: Sized {
     fn dependencies(_out: &mut Vec<(String, String)>) {}
     /// Appends the CDR form.
     fn write(&self, w: &mut CdrWriter);
+    /// Appends the CDR forms of `items`, back to back (a fixed array's elements).
+    fn write_all(items: &[Self], w: &mut CdrWriter) {
+        for v in items {
+            v.write(w);
+        }
+    }
     /// Reads the CDR form.
     fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError>;
     /// Whether every floating-point value in it is finite.
@@ -156,6 +175,9 @@ macro_rules! primitive {
             }
             fn write(&self, w: &mut CdrWriter) {
                 w.put(self.to_le_bytes());
+            }
+            fn write_all(items: &[Self], w: &mut CdrWriter) {
+                w.put_all(items, |v| v.to_le_bytes());
             }
             fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
                 Ok(<$t>::from_le_bytes(r.take()?))
@@ -177,6 +199,9 @@ impl CdrField for f64 {
     }
     fn write(&self, w: &mut CdrWriter) {
         w.put(self.to_le_bytes());
+    }
+    fn write_all(items: &[Self], w: &mut CdrWriter) {
+        w.put_all(items, |v| v.to_le_bytes());
     }
     fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
         Ok(f64::from_le_bytes(r.take()?))
@@ -220,9 +245,7 @@ impl<T: CdrField + Copy + Default, const N: usize> CdrField for [T; N] {
         T::dependencies(out);
     }
     fn write(&self, w: &mut CdrWriter) {
-        for v in self {
-            v.write(w);
-        }
+        T::write_all(self, w);
     }
     fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
         let mut out = [T::default(); N];
@@ -381,6 +404,32 @@ mod tests {
         ));
         let mut r = CdrReader::new(&[0, 1, 0, 0, 2]).expect("header");
         assert!(matches!(bool::read(&mut r), Err(CdrError::Bool(2, 4))));
+    }
+
+    #[test]
+    fn arrays_are_written_as_their_elements_one_by_one() {
+        let (a, b, c) = ([7u8, 8, 9], [[1.5f64, -2.0]; 2], [3u16, 4, 5]);
+        let mut whole = CdrWriter::new();
+        a.write(&mut whole);
+        b.write(&mut whole);
+        c.write(&mut whole);
+        let mut single = CdrWriter::new();
+        for v in a {
+            single.put(v.to_le_bytes());
+        }
+        for v in b.as_flattened() {
+            single.put(v.to_le_bytes());
+        }
+        for v in c {
+            single.put(v.to_le_bytes());
+        }
+        // 3 bytes, 5 of padding, 4 doubles, 3 u16.
+        assert_eq!(whole.bytes().len(), 4 + 8 + 32 + 6);
+        assert_eq!(whole.bytes(), single.bytes());
+        let mut r = CdrReader::new(whole.bytes()).expect("header");
+        assert_eq!(<[u8; 3]>::read(&mut r), Ok(a));
+        assert_eq!(<[[f64; 2]; 2]>::read(&mut r), Ok(b));
+        assert_eq!(<[u16; 3]>::read(&mut r), Ok(c));
     }
 
     #[test]

@@ -281,11 +281,12 @@ impl<W: Write + Seek> McapLog<W> {
 
 /// An [`McapLog`] written by a thread of its own, so that the zstd compression of its chunks
 /// (the largest single cost in a profile of a lockstep run that records) runs beside the caller
-/// instead of in its loop. The caller encodes each message and queues it with its times; at each
-/// [`end_step`](Self::end_step) the step's messages go to the thread in one batch, which writes
-/// them through the same log in the same order, so that the file is byte for byte the one the
-/// log would have written itself. A thread that falls behind holds the caller at the queue's
-/// bound ([`WORKER_QUEUE`] steps): nothing is dropped.
+/// instead of in its loop. The caller encodes each message and queues it with its times; every
+/// [`STEPS_PER_BATCH`] calls of [`end_step`](Self::end_step) (and at a chunk's flush and the end)
+/// the steps' messages go to the thread in one batch, which writes them through the same log in
+/// the same order, so that the file is byte for byte the one the log would have written itself.
+/// A thread that falls behind holds the caller at the queue's bound ([`WORKER_QUEUE`] batches):
+/// nothing is dropped.
 pub struct LogWorker<W: Write + Seek + Send + 'static> {
     base: TimeBase,
     cdr: CdrWriter,
@@ -297,14 +298,22 @@ pub struct LogWorker<W: Write + Seek + Send + 'static> {
     thread: Option<std::thread::JoinHandle<Result<W, RecordError>>>,
 }
 
-/// Steps queued for a [`LogWorker`]'s thread before the caller waits for it.
+/// Batches queued for a [`LogWorker`]'s thread before the caller waits for it.
 pub const WORKER_QUEUE: usize = 64;
+
+/// Steps a [`LogWorker`] gathers in one batch. Each hand-over wakes the thread (a system call
+/// on the caller's side, 3 % of a lockstep run's loop when it was every step); the batch's steps
+/// are 8 ms of a 1 kHz recorder, well within a chunk ([`LogWorker::flush_chunk`] hands over at
+/// once).
+pub const STEPS_PER_BATCH: usize = 8;
 
 /// One step's messages: their bytes back to back, and where each ends with its channel and times.
 #[derive(Default)]
 struct Batch {
     data: Vec<u8>,
     entries: Vec<(Channel, usize, u64, u64)>,
+    /// Steps ended in it.
+    steps: usize,
 }
 
 enum Job {
@@ -329,6 +338,7 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
                         }
                         b.data.clear();
                         b.entries.clear();
+                        b.steps = 0;
                         // The caller may have finished; then the batch is dropped here.
                         let _ = give_back.send(b);
                     }
@@ -374,12 +384,22 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
             .push((channel, self.batch.data.len(), log_time_ns, publish_time_ns));
     }
 
-    /// Hands the step's messages to the thread.
+    /// Ends a step: every [`STEPS_PER_BATCH`] steps, hands their messages to the thread.
     ///
     /// # Errors
     /// The thread stopped on an error writing the log: that error.
     pub fn end_step(&mut self) -> Result<(), RecordError> {
+        self.batch.steps += 1;
+        if self.batch.steps < STEPS_PER_BATCH {
+            return Ok(());
+        }
+        self.hand_over()
+    }
+
+    /// Hands the messages queued so far to the thread.
+    fn hand_over(&mut self) -> Result<(), RecordError> {
         if self.batch.entries.is_empty() {
+            self.batch.steps = 0;
             return Ok(());
         }
         let next = self.spent.try_recv().unwrap_or_default();
@@ -392,7 +412,7 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
     /// # Errors
     /// As [`Self::end_step`].
     pub fn flush_chunk(&mut self) -> Result<(), RecordError> {
-        self.end_step()?;
+        self.hand_over()?;
         self.send(Job::FlushChunk)
     }
 
@@ -423,7 +443,7 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
     /// # Errors
     /// Writing the log failed.
     pub fn finish(mut self) -> Result<W, RecordError> {
-        self.end_step()?;
+        self.hand_over()?;
         self.tx = None;
         self.join()
     }
@@ -437,7 +457,7 @@ impl<W: Write + Seek + Send + 'static> Drop for LogWorker<W> {
         if self.thread.is_none() {
             return;
         }
-        let closed = self.end_step().and_then(|()| {
+        let closed = self.hand_over().and_then(|()| {
             self.tx = None;
             self.join().map(drop)
         });

@@ -277,6 +277,17 @@ pub struct RunSamples {
 }
 
 impl RunSamples {
+    /// Empty, with room for a run of `ticks` ticks.
+    pub fn with_capacity(ticks: usize) -> Self {
+        Self {
+            plans: Vec::with_capacity(
+                (ticks as f64 * topics::PLAN_PATTERN.spec.rate_hz * 1e-3) as usize + 1,
+            ),
+            truth: Vec::with_capacity(ticks),
+            estimates: Vec::with_capacity(ticks),
+        }
+    }
+
     /// From an MCAP log.
     ///
     /// # Errors

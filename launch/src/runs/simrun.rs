@@ -538,7 +538,8 @@ pub fn run_sim(scenario: &SimScenario, options: &SimOptions) -> Result<SimRun, S
     let mut load = Vec::new();
     let mut gaps = [0u64; 3];
     let mut outcome = Outcome::new(weight, scenario.initial.com_height_m);
-    let mut samples = RunSamples::default();
+    // Sized up front: growing vectors of whole samples copied them again and again.
+    let mut samples = RunSamples::with_capacity(ticks as usize);
     let mut last_status = capstep_msg::CanStatus::default();
     let mut periodic = (!options.lockstep).then(|| Periodic::new(Duration::from_millis(1)));
     let started = Instant::now();
