@@ -302,9 +302,9 @@ pub struct LogWorker<W: Write + Seek + Send + 'static> {
 pub const WORKER_QUEUE: usize = 64;
 
 /// Steps a [`LogWorker`] gathers in one batch. Each hand-over wakes the thread (a system call
-/// on the caller's side, 3 % of a lockstep run's loop when it was every step); the batch's steps
-/// are 8 ms of a 1 kHz recorder, well within a chunk ([`LogWorker::flush_chunk`] hands over at
-/// once).
+/// on the caller's side, 3 % of a lockstep run's loop when it was every step); 8 steps of the
+/// recorder's (every 5 ms) are 40 ms, well within a chunk ([`LogWorker::flush_chunk`] hands over
+/// at once).
 pub const STEPS_PER_BATCH: usize = 8;
 
 /// One step's messages: their bytes back to back, and where each ends with its channel and times.
