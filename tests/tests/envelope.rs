@@ -517,6 +517,8 @@ fn the_debris_sweep_finds_the_highest_box_per_cover_and_refuses_bad_options() {
         (vec!["--debris", "--max-height", "0.05"], "swing.height_m"),
         (vec!["--foot", "left"], "--debris"),
         (vec!["--debris", "--foot", "middle"], "not a foot"),
+        (vec!["--debris", "--settle", "0"], "settle time 0 s"),
+        (vec!["--debris", "--steps", "21"], "21 bisection steps"),
         (vec!["--debris", "--list"], "--list"),
         (vec!["--debris", "--direction", "left"], "--direction"),
     ] {

@@ -193,11 +193,7 @@ pub fn debris_cell(
             cell.max_height_m
         )));
     }
-    if cell.steps > 20 || !(cell.settle_s > 0.0 && cell.settle_s <= 30.0) {
-        return Err(EnvelopeError::Settings(
-            "bisection steps must lie in 0..=20 and the settle time in (0, 30] s".into(),
-        ));
-    }
+    crate::experiments::envelope::check_judgement(cell.steps, cell.settle_s)?;
     let varied = Plant::Robot(Box::new(scenario.clone()));
     let (at_s, touchdown_s) = swing_of(&varied, cell.foot, cell.from_s)?;
     let (size, offset) = cell.cover.footprint(cell.foot, &scenario.walking.foot);

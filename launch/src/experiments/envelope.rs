@@ -319,20 +319,28 @@ impl Sweep {
                 self.scan_ns, self.max_impulse_ns
             ));
         }
-        if self.steps > 20 {
-            return bad(format!("{} bisection steps must lie in 0..=20", self.steps));
-        }
-        if !(self.settle_s > 0.0 && self.settle_s <= 30.0) {
-            return bad(format!(
-                "settle time {} s must lie in (0, 30] s",
-                self.settle_s
-            ));
-        }
+        check_judgement(self.steps, self.settle_s)?;
         if self.starts_s.is_empty() || !self.starts_s.iter().all(|t| *t > 0.0 && *t < 600.0) {
             return bad("push start times must lie in (0, 600) s".into());
         }
         Ok(())
     }
+}
+
+/// The search's bisection steps and the time a run is judged after its disturbance, as a push
+/// sweep and a debris sweep allow them.
+pub(crate) fn check_judgement(steps: u32, settle_s: f64) -> Result<(), EnvelopeError> {
+    if steps > 20 {
+        return Err(EnvelopeError::Settings(format!(
+            "{steps} bisection steps must lie in 0..=20"
+        )));
+    }
+    if !(settle_s > 0.0 && settle_s <= 30.0) {
+        return Err(EnvelopeError::Settings(format!(
+            "settle time {settle_s} s must lie in (0, 30] s"
+        )));
+    }
+    Ok(())
 }
 
 /// Whether `plant` recovers from one push of `impulse_ns` starting at `start_s`; `out` is the
