@@ -301,13 +301,14 @@ pub struct LogWorker<W: Write + Seek + Send + 'static> {
 /// Batches queued for a [`LogWorker`]'s thread before the caller waits for it.
 pub const WORKER_QUEUE: usize = 64;
 
-/// Steps a [`LogWorker`] gathers in one batch. Each hand-over wakes the thread (a system call
-/// on the caller's side, 3 % of a lockstep run's loop when it was every step); 8 steps of the
-/// recorder's (every 5 ms) are 40 ms, well within a chunk ([`LogWorker::flush_chunk`] hands over
-/// at once).
+/// Steps a [`LogWorker`] gathers in one batch. Each hand-over wakes the thread, a system call on
+/// the caller's side; 8 steps of the recorder's (every 5 ms) are 40 ms, well within a chunk
+/// ([`LogWorker::flush_chunk`] hands over at once). An error of the thread is reported at the
+/// hand-over after it.
 pub const STEPS_PER_BATCH: usize = 8;
 
-/// One step's messages: their bytes back to back, and where each ends with its channel and times.
+/// The messages of up to [`STEPS_PER_BATCH`] steps: their bytes back to back, and where each ends
+/// with its channel and times.
 #[derive(Default)]
 struct Batch {
     data: Vec<u8>,
@@ -387,7 +388,7 @@ impl<W: Write + Seek + Send + 'static> LogWorker<W> {
     /// Ends a step: every [`STEPS_PER_BATCH`] steps, hands their messages to the thread.
     ///
     /// # Errors
-    /// The thread stopped on an error writing the log: that error.
+    /// The thread stopped on an error writing the log (seen at a hand-over): that error.
     pub fn end_step(&mut self) -> Result<(), RecordError> {
         self.batch.steps += 1;
         if self.batch.steps < STEPS_PER_BATCH {
@@ -997,7 +998,7 @@ mod tests {
     }
 
     #[test]
-    fn a_worker_that_cannot_write_says_why_at_the_next_step() {
+    fn a_worker_that_cannot_write_says_why_at_the_next_hand_over() {
         let out = Failing {
             out: Cursor::new(Vec::new()),
             limit: 8192,

@@ -174,9 +174,8 @@ pub const SCAN_NS: f64 = 3.75;
 pub const BISECTIONS: u32 = 1;
 /// The standard sweep's push duration \[s\].
 pub const PUSH_S: f64 = 0.2;
-/// The standard sweep's time after the push to judge the recovery \[s\]: about seven steps.
-/// Judged 3 s after the push, runs that had drifted sideways counted as recovered and fell 3.9 s
-/// after it (48 N s forward from 4.0 s with the timing adaptation, 42 N s backward from 4.8 s).
+/// The standard sweep's time after the push to judge the recovery \[s\]: about six steps. Judged
+/// after 3 s, runs that had drifted sideways and fell later counted as recovered.
 pub const SETTLE_S: f64 = 5.0;
 
 /// Most rising impulses of one start time.

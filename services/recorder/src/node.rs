@@ -75,7 +75,8 @@ impl<W: Write + Seek + Send + 'static> Sink<W> {
         }
     }
 
-    /// The end of a step: a worker gets the step's messages.
+    /// The end of a step: a worker gets the messages of every few steps
+    /// ([`capstep_record::STEPS_PER_BATCH`]).
     fn end_step(&mut self) -> Result<(), RecordError> {
         match self {
             Sink::Inline(_) => Ok(()),
