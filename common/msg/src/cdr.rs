@@ -51,9 +51,9 @@ impl CdrWriter {
 
     /// Appends a little-endian primitive, aligned to its size.
     pub fn put<const N: usize>(&mut self, bytes: [u8; N]) {
-        // N is a constant power of two (1, 2, 4, 8): the remainder is a mask, and most fields
-        // follow one of their own size, with nothing to pad.
-        let pad = (self.buf.len() - HEADER.len()).wrapping_neg() % N;
+        // As the reader pads; N is a constant (1, 2, 4, 8), so the remainders are masks, and most
+        // fields follow one of their own size, with nothing to pad.
+        let pad = (N - (self.buf.len() - HEADER.len()) % N) % N;
         if pad != 0 {
             self.buf.resize(self.buf.len() + pad, 0);
         }
