@@ -4,9 +4,7 @@
 //!
 //! The legs are solved in closed form (`capstep_robot::leg_ik`), so the soles are exact; the
 //! pelvis position is the unknown, found by Newton's method on `com(pelvis) = com_desired` with
-//! a finite-difference 3x3 Jacobian, from the last tick's pelvis. The Jacobian is kept from tick
-//! to tick while its steps at least halve the error (a chord method): on a walk one step a tick,
-//! two leg solves instead of five.
+//! a finite-difference 3x3 Jacobian (two or three iterations from the last tick's pelvis).
 //! Plans apply from their `valid_from_tick` (logical execution time); the feet are those a plan
 //! gives at its start, and its feet ahead once a newer plan is overdue.
 //!
@@ -83,9 +81,6 @@ pub struct WbikNode {
     pending: Vec<PatternPlan>,
     current: Option<Active>,
     pelvis: Vector3<f64>,
-    /// The inverse of the last finite-difference Jacobian of the CoM in the pelvis position,
-    /// reused while its steps converge (a chord method).
-    com_jacobian_inv: Option<Matrix3<f64>>,
     q: Vec<f64>,
     stance: Stance,
     com_height: f64,
@@ -113,8 +108,6 @@ pub struct WbikNode {
     pub correction: [SoleCorrection; 2],
     /// Iterations of the last solve.
     pub iterations: usize,
-    /// Finite-difference Jacobians computed so far.
-    pub jacobians: u64,
     /// Sequence number of the plan used last (0: none), for replays.
     pub plan_seq: u64,
 }
@@ -142,7 +135,6 @@ impl WbikNode {
             pending: Vec::new(),
             current: None,
             pelvis: pelvis.translation.vector,
-            com_jacobian_inv: None,
             q: q.to_vec(),
             stance,
             com_height,
@@ -163,7 +155,6 @@ impl WbikNode {
             last_plan_z: [0.0; 2],
             correction: [SoleCorrection::default(); 2],
             iterations: 0,
-            jacobians: 0,
             plan_seq: 0,
         })
     }
@@ -403,32 +394,18 @@ impl WbikNode {
                 return Err(WbikError::NotConverged(err.norm()));
             }
             self.iterations += 1;
-            // The Jacobian changes little from tick to tick: the last one is reused while its
-            // steps at least halve the error, which saves its three leg solves on most ticks.
-            let inv = match self.com_jacobian_inv {
-                Some(inv) => inv,
-                None => {
-                    let h = 1e-5;
-                    let mut jac = Matrix3::zeros();
-                    for k in 0..3 {
-                        let mut pk = p;
-                        pk[k] += h;
-                        let ck = self.solve_legs(&pk, yaw, feet)?;
-                        jac.set_column(k, &((ck - c) / h));
-                    }
-                    let inv = jac.try_inverse().unwrap_or_else(Matrix3::identity);
-                    self.com_jacobian_inv = Some(inv);
-                    self.jacobians += 1;
-                    inv
-                }
-            };
-            p += inv * err;
-            c = self.solve_legs(&p, yaw, feet)?;
-            let before = err.norm();
-            err = com - c;
-            if err.norm() > 0.5 * before {
-                self.com_jacobian_inv = None;
+            let h = 1e-5;
+            let mut jac = Matrix3::zeros();
+            for k in 0..3 {
+                let mut pk = p;
+                pk[k] += h;
+                let ck = self.solve_legs(&pk, yaw, feet)?;
+                jac.set_column(k, &((ck - c) / h));
             }
+            let step = jac.try_inverse().map_or(err, |inv| inv * err);
+            p += step;
+            c = self.solve_legs(&p, yaw, feet)?;
+            err = com - c;
         }
         self.pelvis = p;
         let mut out = JointTargets {
@@ -702,32 +679,6 @@ mod tests {
             Isometry3::translation(0.9, -0.11, 0.0),
         ];
         assert!(node.solve(&Vector3::new(0.0, 0.0, 0.77), &far).is_err());
-    }
-
-    #[test]
-    fn a_smoothly_moving_com_reuses_its_jacobian_from_tick_to_tick() {
-        let model = RobotModel::builtin().expect("model");
-        let (pelvis, q) = capstep_robot::stand(&model, 0.77, 0.11).expect("stand");
-        let mut node = WbikNode::new(&model, &pelvis, &q, &WalkingParams::paper()).expect("node");
-        let feet = [0.11, -0.11].map(|y| Isometry3::translation(0.0, y, 0.0));
-        // Swaying over the feet as in a walk in place: 6 cm at 0.6 Hz, 2 s at 1 kHz.
-        for k in 0..2000 {
-            let t = k as f64 * 1e-3;
-            let com = Vector3::new(
-                0.01 * t,
-                0.06 * (std::f64::consts::TAU * 0.6 * t).sin(),
-                0.77,
-            );
-            node.solve(&com, &feet).expect("solvable");
-            assert!((node.com() - com).norm() <= COM_TOLERANCE_M, "tick {k}");
-            assert!(
-                node.iterations <= 2,
-                "tick {k}: {} iterations",
-                node.iterations
-            );
-        }
-        // A Jacobian each tick would be 2000 (each three leg solves).
-        assert!(node.jacobians <= 5, "{} Jacobians", node.jacobians);
     }
 
     #[test]
