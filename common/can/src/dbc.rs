@@ -132,7 +132,7 @@ fn parse_signal(rest: &str, line: usize) -> Result<Signal<'_>, DbcError> {
         "0+" | "0-" => return Err(err("big-endian signals are not supported")),
         _ => return Err(err("bad byte order/sign")),
     };
-    if len == 0 || len > 64 || start + len > 512 {
+    if len == 0 || len > 64 || start + len > 8 * crate::MAX_DATA as u32 {
         return Err(err("bit range outside a frame"));
     }
     let spec = spec.trim();
