@@ -281,7 +281,8 @@ impl RunSamples {
     pub fn with_capacity(ticks: usize) -> Self {
         Self {
             plans: Vec::with_capacity(
-                (ticks as f64 * topics::PLAN_PATTERN.spec.rate_hz * 1e-3) as usize + 1,
+                (capstep_node::tick_s(ticks as u64) * topics::PLAN_PATTERN.spec.rate_hz) as usize
+                    + 1,
             ),
             truth: Vec::with_capacity(ticks),
             estimates: Vec::with_capacity(ticks),
